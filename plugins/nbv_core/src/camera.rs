@@ -1,0 +1,306 @@
+//! The pinhole RGB-D camera model and the look-at viewpoint parametrisation ξ = {p_c, p_t}.
+//!
+//! This is the only place in the project where the camera model lives: the renderer, the
+//! fusion, the utility and the recorder all go through [`CameraIntrinsics`] and [`Viewpoint`].
+//!
+//! # Conventions
+//! - World frame: right-handed, metres, **+z up** (the floor is z = 0).
+//! - Camera (optical) frame: **+z forward** along the viewing direction, **+x right**, **+y down**
+//!   in the image, as in OpenCV and ROS `*_optical_frame`s. Pixel (u, v) has its centre at
+//!   integer coordinates; u grows to the right, v downwards.
+//! - Depth images hold the z-distance along the optical axis in metres (as the RealSense does),
+//!   not the Euclidean range.
+//! - Roll is not controlled by ξ: the camera's x axis is kept horizontal (perpendicular to world
+//!   +z), so the image's "down" points as much towards the floor as the viewing direction allows.
+//!   When the viewing direction is (nearly) vertical the world +x axis is used as the reference
+//!   instead, so the rotation stays defined everywhere.
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::CoreError;
+
+/// Pinhole intrinsics and depth range of an RGB-D camera (pixels and metres).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraIntrinsics {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Focal length along x, in pixels.
+    pub fx: f64,
+    /// Focal length along y, in pixels.
+    pub fy: f64,
+    /// Principal point x, in pixels.
+    pub cx: f64,
+    /// Principal point y, in pixels.
+    pub cy: f64,
+    /// Nearest measurable depth in metres.
+    pub min_depth_m: f64,
+    /// Farthest measurable depth in metres.
+    pub max_depth_m: f64,
+}
+
+impl Default for CameraIntrinsics {
+    fn default() -> Self {
+        Self::realsense_l515()
+    }
+}
+
+impl CameraIntrinsics {
+    /// The Intel RealSense L515 used in the paper: 960 × 540, depth 0.10–0.75 m.
+    pub fn realsense_l515() -> Self {
+        Self {
+            width: 960,
+            height: 540,
+            fx: 685.50,
+            fy: 685.64,
+            cx: 485.36,
+            cy: 270.73,
+            min_depth_m: 0.10,
+            max_depth_m: 0.75,
+        }
+    }
+
+    /// The same camera with every image dimension divided by `factor` (intrinsics scaled too).
+    pub fn downscaled(&self, factor: u32) -> Self {
+        let f = factor.max(1) as f64;
+        Self {
+            width: (self.width / factor.max(1)).max(1),
+            height: (self.height / factor.max(1)).max(1),
+            fx: self.fx / f,
+            fy: self.fy / f,
+            cx: (self.cx + 0.5) / f - 0.5,
+            cy: (self.cy + 0.5) / f - 0.5,
+            ..*self
+        }
+    }
+
+    /// Checks that the numbers describe a usable camera.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        let finite = [self.fx, self.fy, self.cx, self.cy, self.min_depth_m, self.max_depth_m]
+            .iter()
+            .all(|v| v.is_finite());
+        if !finite || self.width == 0 || self.height == 0 || self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(CoreError::InvalidConfig(format!("camera intrinsics are not usable: {self:?}")));
+        }
+        if !(self.min_depth_m > 0.0 && self.max_depth_m > self.min_depth_m) {
+            return Err(CoreError::InvalidConfig(format!(
+                "camera depth range must satisfy 0 < min < max, got {}..{} m",
+                self.min_depth_m, self.max_depth_m
+            )));
+        }
+        Ok(())
+    }
+
+    /// Number of pixels in one image.
+    pub fn pixel_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Direction through pixel (u, v) in the camera frame, scaled so that its z component is 1.
+    ///
+    /// Multiplying it by a z-depth gives the 3D point in the camera frame.
+    #[inline]
+    pub fn pixel_ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        Vector3::new((u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0)
+    }
+
+    /// Projects a point in the camera frame to pixel coordinates; `None` behind the camera.
+    #[inline]
+    pub fn project(&self, p_cam: &Vector3<f64>) -> Option<(f64, f64)> {
+        if p_cam.z <= 1e-9 {
+            return None;
+        }
+        Some((self.fx * p_cam.x / p_cam.z + self.cx, self.fy * p_cam.y / p_cam.z + self.cy))
+    }
+
+    /// Horizontal and vertical field of view in radians.
+    pub fn fov_rad(&self) -> (f64, f64) {
+        let w = self.width as f64;
+        let h = self.height as f64;
+        (
+            (self.cx / self.fx).atan() + ((w - self.cx) / self.fx).atan(),
+            (self.cy / self.fy).atan() + ((h - self.cy) / self.fy).atan(),
+        )
+    }
+
+    /// Iterates all camera-frame pixel rays (z = 1) in row-major order.
+    pub fn pixel_rays(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
+        (0..self.height).flat_map(move |v| (0..self.width).map(move |u| self.pixel_ray(u as f64, v as f64)))
+    }
+}
+
+/// A 5-DoF viewpoint ξ = {p_c, p_t}: the camera at `camera_m` looking at `target_m` (metres, world).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Viewpoint {
+    /// Camera position p_c in metres.
+    pub camera_m: Vector3<f64>,
+    /// Looked-at target position p_t in metres.
+    pub target_m: Vector3<f64>,
+}
+
+/// The derivative of the camera's rotation matrix with respect to the six components of ξ.
+///
+/// `d_rotation[k]` is ∂R/∂ξ_k for ξ = (p_c.x, p_c.y, p_c.z, p_t.x, p_t.y, p_t.z).
+#[derive(Clone, Copy, Debug)]
+pub struct RotationJacobian {
+    /// ∂R/∂ξ_k, one 3×3 matrix per component of ξ.
+    pub d_rotation: [Matrix3<f64>; 6],
+}
+
+impl Viewpoint {
+    /// Builds a viewpoint from camera and target positions in metres.
+    pub fn new(camera_m: Vector3<f64>, target_m: Vector3<f64>) -> Self {
+        Self { camera_m, target_m }
+    }
+
+    /// ξ as the six numbers (p_c, p_t).
+    pub fn to_array(&self) -> [f64; 6] {
+        [
+            self.camera_m.x,
+            self.camera_m.y,
+            self.camera_m.z,
+            self.target_m.x,
+            self.target_m.y,
+            self.target_m.z,
+        ]
+    }
+
+    /// ξ from the six numbers (p_c, p_t).
+    pub fn from_array(a: [f64; 6]) -> Self {
+        Self::new(Vector3::new(a[0], a[1], a[2]), Vector3::new(a[3], a[4], a[5]))
+    }
+
+    /// Fails on a NaN/infinite component or when camera and target coincide.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if !self.to_array().iter().all(|v| v.is_finite()) {
+            return Err(CoreError::InvalidViewpoint(format!("non-finite viewpoint {self:?}")));
+        }
+        if (self.target_m - self.camera_m).norm() < 1e-6 {
+            return Err(CoreError::InvalidViewpoint(format!(
+                "camera and target coincide at {:?}",
+                self.camera_m
+            )));
+        }
+        Ok(())
+    }
+
+    /// Unit viewing direction (camera → target).
+    pub fn forward(&self) -> Vector3<f64> {
+        (self.target_m - self.camera_m).normalize()
+    }
+
+    /// Rotation camera frame → world frame (columns: camera x, y, z axes in world coordinates).
+    pub fn rotation(&self) -> Matrix3<f64> {
+        look_at_rotation(&(self.target_m - self.camera_m)).0
+    }
+
+    /// The camera-to-world pose.
+    pub fn pose(&self) -> Isometry3<f64> {
+        let r = Rotation3::from_matrix_unchecked(self.rotation());
+        Isometry3::from_parts(Translation3::from(self.camera_m), UnitQuaternion::from_rotation_matrix(&r))
+    }
+
+    /// Rotation and its exact derivative with respect to ξ (used by the utility gradient).
+    pub fn rotation_with_jacobian(&self) -> (Matrix3<f64>, RotationJacobian) {
+        let (r, d_dir) = look_at_rotation(&(self.target_m - self.camera_m));
+        // The rotation depends on ξ only through the direction vector w = p_t − p_c:
+        // ∂w/∂p_c = −I and ∂w/∂p_t = +I.
+        let mut d_rotation = [Matrix3::zeros(); 6];
+        for k in 0..3 {
+            d_rotation[k] = -d_dir[k];
+            d_rotation[k + 3] = d_dir[k];
+        }
+        (r, RotationJacobian { d_rotation })
+    }
+
+    /// Transforms a camera-frame point to world coordinates.
+    pub fn camera_to_world(&self, p_cam: &Vector3<f64>) -> Vector3<f64> {
+        self.camera_m + self.rotation() * p_cam
+    }
+
+    /// Transforms a world point into the camera frame.
+    pub fn world_to_camera(&self, p_world: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation().transpose() * (p_world - self.camera_m)
+    }
+
+    /// Euclidean distance between the camera positions of two viewpoints, in metres.
+    pub fn camera_distance(&self, other: &Viewpoint) -> f64 {
+        (self.camera_m - other.camera_m).norm()
+    }
+}
+
+/// Look-at rotation for direction `w` (not necessarily unit) and ∂R/∂w_k for k = x, y, z.
+///
+/// R = [x y z] with z = w/|w|, x = normalize(z × up), y = z × x, up = world +z (or world +x when
+/// z is within ~0.6° of vertical).
+fn look_at_rotation(w: &Vector3<f64>) -> (Matrix3<f64>, [Matrix3<f64>; 3]) {
+    let n = w.norm().max(1e-12);
+    let z = w / n;
+    let up = if z.z.abs() > 0.99995 { Vector3::x() } else { Vector3::z() };
+    let a = z.cross(&up);
+    let an = a.norm().max(1e-12);
+    let x = a / an;
+    let y = z.cross(&x);
+    let r = Matrix3::from_columns(&[x, y, z]);
+
+    let mut d = [Matrix3::zeros(); 3];
+    for (k, dk) in d.iter_mut().enumerate() {
+        let e = Vector3::ith(k, 1.0);
+        // d(w/|w|) = (I − z zᵀ) e / |w|
+        let dz = (e - z * z[k]) / n;
+        let da = dz.cross(&up);
+        let dx = (da - x * x.dot(&da)) / an;
+        let dy = dz.cross(&x) + z.cross(&dx);
+        *dk = Matrix3::from_columns(&[dx, dy, dz]);
+    }
+    (r, d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn look_at_axes_follow_the_documented_convention() {
+        let vp = Viewpoint::new(Vector3::new(0.0, 0.0, 1.0), Vector3::new(1.0, 0.0, 1.0));
+        let r = vp.rotation();
+        assert!((r.column(2) - Vector3::x()).norm() < 1e-12, "z forward");
+        assert!((r.column(0) + Vector3::y()).norm() < 1e-12, "x right is world -y when looking along +x");
+        assert!((r.column(1) + Vector3::z()).norm() < 1e-12, "y down is world -z");
+        assert!((r.determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn projection_inverts_pixel_ray() {
+        let k = CameraIntrinsics::realsense_l515();
+        let p = k.pixel_ray(123.0, 456.0) * 0.4;
+        let (u, v) = k.project(&p).unwrap();
+        assert!((u - 123.0).abs() < 1e-9 && (v - 456.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn rotation_jacobian_matches_finite_differences() {
+        let vp = Viewpoint::new(Vector3::new(0.3, -0.4, 1.1), Vector3::new(0.0, 0.1, 0.9));
+        let (_, jac) = vp.rotation_with_jacobian();
+        let h = 1e-6;
+        for k in 0..6 {
+            let mut a = vp.to_array();
+            a[k] += h;
+            let rp = Viewpoint::from_array(a).rotation();
+            a[k] -= 2.0 * h;
+            let rm = Viewpoint::from_array(a).rotation();
+            let fd = (rp - rm) / (2.0 * h);
+            assert!((fd - jac.d_rotation[k]).norm() < 1e-6, "component {k}: {fd} vs {}", jac.d_rotation[k]);
+        }
+    }
+
+    #[test]
+    fn vertical_view_is_well_defined() {
+        let vp = Viewpoint::new(Vector3::new(0.0, 0.0, 1.0), Vector3::new(0.0, 0.0, 0.0));
+        let r = vp.rotation();
+        assert!(r.iter().all(|v| v.is_finite()));
+        assert!((r.determinant() - 1.0).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,629 @@
+//! The viewpoint utility of paper §IV-C: differentiable ray sampling of the expected semantic
+//! information gain I_s(ξ) and its exact gradient ∂I_s/∂ξ.
+//!
+//! For every ray r(t) = p_c + t·d through the camera's field of view, N_r points are sampled
+//! uniformly in t ∈ [t_n, t_f] (t is the Euclidean distance along the unit direction d, metres).
+//! At each point the occupancy p_o and semantic probability p_s are trilinearly interpolated
+//! between voxel centres, and
+//!
+//! ```text
+//! I_s(r) = Σ_i T(i) · H(p_s(i)),   T(i) = Π_{j<i} (1 − α(p_o(j))),   I_s(ξ) = Σ_r I_s(r)
+//! ```
+//!
+//! with H the binary Shannon entropy in bits and α the opacity (see [`Opacity`]). Outside the grid
+//! p_o = 0 (known empty: the grid covers the whole plant region) and p_s = 1 (certain background).
+//!
+//! # The gradient
+//! The gradient is exact forward-mode differentiation, written out by hand. Every sample point
+//! depends on ξ through ∂x/∂ξ = E + t·D, with E = [I₃ 0] and D = ∂d/∂ξ (one 3 × 6 matrix per
+//! ray, from [`Viewpoint::rotation_with_jacobian`]). Any derivative carried along a ray is
+//! therefore a·E + b·D for two 3-vectors (a, b): the six tangent components cost the same as
+//! two spatial gradients, and D is applied once per ray at the end.
+//!
+//! # Pruning (exact)
+//! With `prune` on, work that provably adds nothing is skipped:
+//! - a sample whose trilinear stencil lies entirely outside the grid has α = 0 and H = 0;
+//! - a sample whose stencil touches no ROI voxel has H = 0 (only ROI voxels carry entropy, see
+//!   [`crate::grid`]), so a ray stops at its exit from the ROI's stencil box, and a ray that
+//!   never enters it contributes exactly 0;
+//! - a ray stops once T drops below `transmittance_cutoff`; what it skips is at most
+//!   `cutoff × remaining samples` bits per ray (0 disables this, making pruning bit-exact up to
+//!   summation order).
+//!
+//! The dense reference (`prune = false`) evaluates every sample of every ray.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::camera::{CameraIntrinsics, Viewpoint};
+use crate::grid::VoxelGrid;
+use crate::CoreError;
+
+/// How occupancy becomes opacity along a ray.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Opacity {
+    /// α = p_o, as written in the paper.
+    Raw,
+    /// A steep sigmoid of p_o, as in the authors' released code, rescaled so that α(0) = 0,
+    /// α(0.5) = 0.5 and α(1) = 1: α = (σ(k(p_o − ½)) − σ(−k/2)) / (σ(k/2) − σ(−k/2)).
+    Sigmoid {
+        /// Steepness k.
+        steepness: f64,
+    },
+}
+
+/// The quantity the planner maximises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// I_s(ξ): the summed gain in bits (paper Eq. 8).
+    Sum,
+    /// log(mean gain per ray), as in the authors' released code.
+    LogMean,
+}
+
+/// Parameters of the ray-sampling utility.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UtilityConfig {
+    /// Near bound t_n in metres.
+    pub near_m: f64,
+    /// Far bound t_f in metres.
+    pub far_m: f64,
+    /// Samples per ray N_r.
+    pub samples_per_ray: usize,
+    /// Cast one ray per `stride × stride` pixel block (1 = every pixel, the paper's setting).
+    pub stride: u32,
+    /// Occupancy → opacity mapping.
+    pub opacity: Opacity,
+    /// What is returned as `value` and differentiated.
+    pub objective: Objective,
+    /// Skip work that provably adds nothing (see module docs).
+    pub prune: bool,
+    /// With `prune`, stop a ray once its transmittance falls below this.
+    pub transmittance_cutoff: f64,
+}
+
+impl Default for UtilityConfig {
+    /// The default is the sigmoid opacity with k = 20: with α = p_o, free space that OctoMap
+    /// clamps at p_o = 0.12 absorbs 12 % per sample, so 5 cm of already-observed air in front of
+    /// the ROI hides it; the sigmoid makes observed free space nearly transparent (α(0.12) ≈ 6e-4)
+    /// while unknown space still occludes (α(0.5) = 0.5). The objective is the paper's sum.
+    fn default() -> Self {
+        Self {
+            near_m: 0.10,
+            far_m: 0.75,
+            samples_per_ray: 128,
+            stride: 1,
+            opacity: Opacity::Sigmoid { steepness: 20.0 },
+            objective: Objective::Sum,
+            prune: true,
+            transmittance_cutoff: 1e-6,
+        }
+    }
+}
+
+impl UtilityConfig {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if !(self.near_m > 0.0 && self.far_m > self.near_m && self.far_m.is_finite()) {
+            return Err(CoreError::InvalidConfig(format!(
+                "utility needs 0 < near < far, got {}..{} m",
+                self.near_m, self.far_m
+            )));
+        }
+        if self.samples_per_ray < 2 || self.stride == 0 {
+            return Err(CoreError::InvalidConfig("utility needs ≥ 2 samples per ray and stride ≥ 1".into()));
+        }
+        if let Opacity::Sigmoid { steepness } = self.opacity {
+            if !(steepness > 0.0 && steepness.is_finite()) {
+                return Err(CoreError::InvalidConfig("sigmoid steepness must be > 0".into()));
+            }
+        }
+        if !(0.0..1.0).contains(&self.transmittance_cutoff) {
+            return Err(CoreError::InvalidConfig("transmittance cutoff must lie in [0, 1)".into()));
+        }
+        Ok(())
+    }
+}
+
+/// The utility of one viewpoint and its gradient.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Utility {
+    /// The objective (I_s in bits, or log mean gain).
+    pub value: f64,
+    /// I_s(ξ) in bits, scaled by stride² to estimate the full-resolution sum.
+    pub gain_bits: f64,
+    /// ∂value/∂ξ for ξ = (p_c, p_t), per metre.
+    pub gradient: [f64; 6],
+    /// Rays in the evaluation.
+    pub rays: usize,
+    /// Rays that were actually marched (the rest provably add nothing).
+    pub rays_marched: usize,
+    /// Samples evaluated.
+    pub samples: u64,
+}
+
+impl Utility {
+    /// Euclidean norm of the gradient.
+    pub fn gradient_norm(&self) -> f64 {
+        self.gradient.iter().map(|g| g * g).sum::<f64>().sqrt()
+    }
+}
+
+/// Per-ray gain (bits) at the evaluation's ray resolution, row-major (paper Fig. 4 bottom row).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GainImage {
+    /// Width in rays.
+    pub width: u32,
+    /// Height in rays.
+    pub height: u32,
+    /// Gain of each ray in bits.
+    pub gain_bits: Vec<f32>,
+}
+
+/// Binary Shannon entropy in bits and its derivative.
+#[inline]
+fn entropy_bits(p: f64) -> (f64, f64) {
+    const EPS: f64 = 1e-12;
+    if p <= 0.0 || p >= 1.0 {
+        return (0.0, 0.0);
+    }
+    let q = 1.0 - p;
+    let h = -(p * p.log2() + q * q.log2());
+    let pc = p.clamp(EPS, 1.0 - EPS);
+    (h, ((1.0 - pc) / pc).log2())
+}
+
+/// Opacity and its derivative with respect to p_o.
+#[derive(Clone, Copy)]
+enum OpacityFn {
+    Raw,
+    Sigmoid { k: f64, s0: f64, inv_span: f64 },
+}
+
+impl OpacityFn {
+    fn new(o: Opacity) -> Self {
+        match o {
+            Opacity::Raw => OpacityFn::Raw,
+            Opacity::Sigmoid { steepness: k } => {
+                let s0 = 1.0 / (1.0 + (k / 2.0).exp());
+                let s1 = 1.0 / (1.0 + (-k / 2.0).exp());
+                OpacityFn::Sigmoid { k, s0, inv_span: 1.0 / (s1 - s0) }
+            }
+        }
+    }
+
+    #[inline]
+    fn eval(self, p: f64) -> (f64, f64) {
+        match self {
+            OpacityFn::Raw => (p.clamp(0.0, 1.0), 1.0),
+            OpacityFn::Sigmoid { k, s0, inv_span } => {
+                let s = 1.0 / (1.0 + (-k * (p - 0.5)).exp());
+                (((s - s0) * inv_span).clamp(0.0, 1.0), k * s * (1.0 - s) * inv_span)
+            }
+        }
+    }
+}
+
+/// Read-only view of the grid for the sampler.
+struct Sampler<'a> {
+    occ: &'a [i16],
+    lut: &'a [f64],
+    grid: &'a VoxelGrid,
+    dims: [i64; 3],
+    min: Vector3<f64>,
+    inv_res: f64,
+    roi_lo: [i64; 3],
+    roi_hi: [i64; 3],
+}
+
+/// A trilinearly interpolated value and its spatial gradient (per metre).
+#[derive(Clone, Copy)]
+struct Interp {
+    value: f64,
+    grad: Vector3<f64>,
+}
+
+#[inline]
+fn lerp(a: f64, b: f64, t: f64) -> f64 {
+    a + (b - a) * t
+}
+
+#[inline]
+fn trilinear(c: &[f64; 8], f: &[f64; 3], inv_res: f64) -> Interp {
+    // c index: dx + 2 dy + 4 dz
+    let (fx, fy, fz) = (f[0], f[1], f[2]);
+    let c00 = lerp(c[0], c[1], fx);
+    let c10 = lerp(c[2], c[3], fx);
+    let c01 = lerp(c[4], c[5], fx);
+    let c11 = lerp(c[6], c[7], fx);
+    let c0 = lerp(c00, c10, fy);
+    let c1 = lerp(c01, c11, fy);
+    let dz = c1 - c0;
+    let dy = lerp(c10 - c00, c11 - c01, fz);
+    let dx = lerp(lerp(c[1] - c[0], c[3] - c[2], fy), lerp(c[5] - c[4], c[7] - c[6], fy), fz);
+    Interp { value: lerp(c0, c1, fz), grad: Vector3::new(dx, dy, dz) * inv_res }
+}
+
+impl<'a> Sampler<'a> {
+    fn new(grid: &'a VoxelGrid) -> Self {
+        let spec = grid.spec();
+        let b = grid.roi_box();
+        Self {
+            occ: grid.occupancy_raw(),
+            lut: grid.occupancy_lut(),
+            grid,
+            dims: spec.dims.map(|d| d as i64),
+            min: spec.min_m,
+            inv_res: 1.0 / spec.resolution_m,
+            roi_lo: b.lo.map(|v| v as i64),
+            roi_hi: b.hi.map(|v| v as i64),
+        }
+    }
+
+    /// Base corner and fractions of a world point (voxel centres at integer coordinates).
+    #[inline]
+    fn locate(&self, x: &Vector3<f64>) -> ([i64; 3], [f64; 3]) {
+        let mut i0 = [0i64; 3];
+        let mut f = [0.0; 3];
+        for k in 0..3 {
+            let g = (x[k] - self.min[k]) * self.inv_res - 0.5;
+            let fl = g.floor();
+            i0[k] = fl as i64;
+            f[k] = g - fl;
+        }
+        (i0, f)
+    }
+
+    #[inline]
+    fn occupancy(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
+        let [nx, ny, nz] = self.dims;
+        let mut c = [0.0f64; 8];
+        if i0[0] >= 0 && i0[1] >= 0 && i0[2] >= 0 && i0[0] + 1 < nx && i0[1] + 1 < ny && i0[2] + 1 < nz {
+            let sx = 1usize;
+            let sy = nx as usize;
+            let sz = (nx * ny) as usize;
+            let base = (i0[0] + nx * (i0[1] + ny * i0[2])) as usize;
+            let offs = [0, sx, sy, sx + sy, sz, sz + sx, sz + sy, sz + sy + sx];
+            for (ci, o) in c.iter_mut().zip(offs) {
+                *ci = self.lut[self.occ[base + o] as u16 as usize];
+            }
+        } else {
+            for (n, ci) in c.iter_mut().enumerate() {
+                let (i, j, k) = (i0[0] + (n & 1) as i64, i0[1] + (n >> 1 & 1) as i64, i0[2] + (n >> 2) as i64);
+                if i >= 0 && j >= 0 && k >= 0 && i < nx && j < ny && k < nz {
+                    *ci = self.lut[self.occ[(i + nx * (j + ny * k)) as usize] as u16 as usize];
+                }
+            }
+        }
+        trilinear(&c, f, self.inv_res)
+    }
+
+    /// True when the stencil at `i0` touches an ROI voxel (otherwise p_s ≡ 1 and H ≡ 0).
+    #[inline]
+    fn stencil_touches_roi(&self, i0: &[i64; 3]) -> bool {
+        (0..3).all(|k| i0[k] + 1 >= self.roi_lo[k] && i0[k] < self.roi_hi[k])
+    }
+
+    #[inline]
+    fn semantic(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
+        let mut c = [1.0f64; 8];
+        for (n, ci) in c.iter_mut().enumerate() {
+            *ci = self
+                .grid
+                .semantic_prob_at(i0[0] + (n & 1) as i64, i0[1] + (n >> 1 & 1) as i64, i0[2] + (n >> 2) as i64);
+        }
+        trilinear(&c, f, self.inv_res)
+    }
+}
+
+/// Entry and exit distances of a ray into an axis-aligned box, or `None` if it misses.
+#[inline]
+fn slab(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for k in 0..3 {
+        if d[k].abs() < 1e-15 {
+            if o[k] < lo[k] || o[k] > hi[k] {
+                return None;
+            }
+        } else {
+            let a = (lo[k] - o[k]) / d[k];
+            let b = (hi[k] - o[k]) / d[k];
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
+/// Result of marching one ray: gain, tangent (a, b) and samples evaluated.
+struct RayResult {
+    gain: f64,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    samples: u32,
+}
+
+struct RaySetup {
+    near: f64,
+    dt: f64,
+    n: usize,
+    opacity: OpacityFn,
+    prune: bool,
+    cutoff: f64,
+    /// Stencil box of the grid (world), for skipping samples before the grid.
+    grid_lo: Vector3<f64>,
+    grid_hi: Vector3<f64>,
+    /// Stencil box of the ROI (world), where entropy can be non-zero.
+    info_lo: Vector3<f64>,
+    info_hi: Vector3<f64>,
+}
+
+fn march(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> RayResult {
+    let mut out = RayResult { gain: 0.0, a: Vector3::zeros(), b: Vector3::zeros(), samples: 0 };
+    let (mut i_start, mut i_end) = (0usize, setup.n - 1);
+    if setup.prune {
+        let far = setup.near + setup.dt * (setup.n - 1) as f64;
+        let Some((ti0, ti1)) = slab(o, d, &setup.info_lo, &setup.info_hi) else { return out };
+        if ti1 < setup.near || ti0 > far {
+            return out;
+        }
+        let tg0 = slab(o, d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
+        i_start = (((tg0.max(setup.near) - setup.near) / setup.dt).floor().max(0.0)) as usize;
+        i_end = (((ti1.min(far) - setup.near) / setup.dt).ceil() as usize).min(setup.n - 1);
+    }
+    let mut t_trans = 1.0f64;
+    let mut dt_a = Vector3::zeros();
+    let mut dt_b = Vector3::zeros();
+    for i in i_start..=i_end {
+        let t = setup.near + setup.dt * i as f64;
+        let x = o + d * t;
+        let (i0, f) = s.locate(&x);
+        if !setup.prune || s.stencil_touches_roi(&i0) {
+            let ps = s.semantic(&i0, &f);
+            let (h, dh) = entropy_bits(ps.value);
+            if h != 0.0 || dh != 0.0 {
+                out.gain += t_trans * h;
+                // d(T·H) = dT·H + T·H'·∇p_s·(E + tD)
+                let g = ps.grad * (t_trans * dh);
+                out.a += dt_a * h + g;
+                out.b += dt_b * h + g * t;
+            }
+        }
+        let po = s.occupancy(&i0, &f);
+        let (alpha, dalpha) = setup.opacity.eval(po.value);
+        // dT' = dT·(1 − α) − T·α'·∇p_o·(E + tD)
+        let g = po.grad * (t_trans * dalpha);
+        dt_a = dt_a * (1.0 - alpha) - g;
+        dt_b = dt_b * (1.0 - alpha) - g * t;
+        t_trans *= 1.0 - alpha;
+        out.samples += 1;
+        if setup.prune && t_trans < setup.cutoff {
+            break;
+        }
+    }
+    out
+}
+
+/// Evaluates the utility of `viewpoint` and its gradient.
+pub fn evaluate_utility(
+    grid: &VoxelGrid,
+    intrinsics: &CameraIntrinsics,
+    viewpoint: &Viewpoint,
+    config: &UtilityConfig,
+) -> Result<Utility, CoreError> {
+    evaluate(grid, intrinsics, viewpoint, config, false).map(|(u, _)| u)
+}
+
+/// Evaluates the utility and also returns the per-ray gain image.
+pub fn evaluate_utility_with_image(
+    grid: &VoxelGrid,
+    intrinsics: &CameraIntrinsics,
+    viewpoint: &Viewpoint,
+    config: &UtilityConfig,
+) -> Result<(Utility, GainImage), CoreError> {
+    evaluate(grid, intrinsics, viewpoint, config, true).map(|(u, img)| (u, img.expect("image requested")))
+}
+
+fn evaluate(
+    grid: &VoxelGrid,
+    intrinsics: &CameraIntrinsics,
+    viewpoint: &Viewpoint,
+    config: &UtilityConfig,
+    want_image: bool,
+) -> Result<(Utility, Option<GainImage>), CoreError> {
+    config.validate()?;
+    viewpoint.validate()?;
+    let spec = grid.spec();
+    let res = spec.resolution_m;
+    let rb = grid.roi_box();
+    let corner = |i: usize, k: usize| spec.min_m[k] + i as f64 * res;
+    let setup = RaySetup {
+        near: config.near_m,
+        dt: (config.far_m - config.near_m) / (config.samples_per_ray - 1) as f64,
+        n: config.samples_per_ray,
+        opacity: OpacityFn::new(config.opacity),
+        prune: config.prune,
+        cutoff: config.transmittance_cutoff,
+        grid_lo: spec.min_m - Vector3::repeat(0.5 * res + 1e-9),
+        grid_hi: spec.max_m() + Vector3::repeat(0.5 * res + 1e-9),
+        info_lo: Vector3::from_fn(|k, _| corner(rb.lo[k], k) - 0.5 * res - 1e-9),
+        info_hi: Vector3::from_fn(|k, _| corner(rb.hi[k], k) + 0.5 * res + 1e-9),
+    };
+    let sampler = Sampler::new(grid);
+    let (rot, jac) = viewpoint.rotation_with_jacobian();
+    let origin = viewpoint.camera_m;
+    let s = config.stride;
+    let cols = intrinsics.width.div_ceil(s);
+    let rows = intrinsics.height.div_ceil(s);
+    let offset = (s - 1) as f64 / 2.0;
+
+    struct Row {
+        gain: f64,
+        grad: [f64; 6],
+        marched: usize,
+        samples: u64,
+        image: Vec<f32>,
+    }
+    let per_row: Vec<Row> = (0..rows)
+        .into_par_iter()
+        .map(|r| {
+            let mut row = Row { gain: 0.0, grad: [0.0; 6], marched: 0, samples: 0, image: Vec::new() };
+            if want_image {
+                row.image.reserve(cols as usize);
+            }
+            let v = (r * s) as f64 + offset;
+            for c in 0..cols {
+                let u = (c * s) as f64 + offset;
+                let dc = intrinsics.pixel_ray(u.min(intrinsics.width as f64 - 1.0), v.min(intrinsics.height as f64 - 1.0)).normalize();
+                let d = rot * dc;
+                let ray = march(&sampler, &setup, &origin, &d);
+                if ray.samples > 0 {
+                    row.marched += 1;
+                    row.samples += ray.samples as u64;
+                }
+                if ray.gain != 0.0 || ray.a != Vector3::zeros() || ray.b != Vector3::zeros() {
+                    row.gain += ray.gain;
+                    for k in 0..6 {
+                        let dd = jac.d_rotation[k] * dc;
+                        row.grad[k] += ray.b.dot(&dd) + if k < 3 { ray.a[k] } else { 0.0 };
+                    }
+                }
+                if want_image {
+                    row.image.push(ray.gain as f32);
+                }
+            }
+            row
+        })
+        .collect();
+
+    let scale = (s as f64) * (s as f64);
+    let mut gain = 0.0;
+    let mut grad = [0.0; 6];
+    let mut marched = 0;
+    let mut samples = 0;
+    for row in &per_row {
+        gain += row.gain;
+        for k in 0..6 {
+            grad[k] += row.grad[k];
+        }
+        marched += row.marched;
+        samples += row.samples;
+    }
+    let rays = (rows * cols) as usize;
+    let gain_bits = gain * scale;
+    let grad_sum = grad.map(|g| g * scale);
+    let (value, gradient) = match config.objective {
+        Objective::Sum => (gain_bits, grad_sum),
+        Objective::LogMean => {
+            let g = gain.max(1e-300);
+            ((g / rays as f64).ln(), grad.map(|x| x / g))
+        }
+    };
+    let image = want_image.then(|| GainImage {
+        width: cols,
+        height: rows,
+        gain_bits: per_row.into_iter().flat_map(|r| r.image).collect(),
+    });
+    Ok((Utility { value, gain_bits, gradient, rays, rays_marched: marched, samples }, image))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::DepthImage;
+    use crate::fusion::fuse_depth;
+    use crate::grid::{FusionParams, GridSpec, Roi};
+
+    /// A small grid with a partially observed ROI and clutter in front of it.
+    fn scene() -> (VoxelGrid, CameraIntrinsics, Viewpoint) {
+        let spec = GridSpec::centred(Vector3::zeros(), Vector3::new(0.12, 0.12, 0.12), 0.002).unwrap();
+        let roi = Roi { centre_m: Vector3::zeros(), edge_m: 0.06 };
+        let mut grid = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
+        let k = CameraIntrinsics::realsense_l515().downscaled(12);
+        // Observe from the side: a wall of depth that leaves part of the ROI unknown.
+        let side = Viewpoint::new(Vector3::new(0.0, -0.3, 0.02), Vector3::new(0.0, 0.0, 0.0));
+        let mut depth = DepthImage::new(k.width, k.height);
+        for v in 0..k.height {
+            for u in 0..k.width {
+                depth.depth_m[(v * k.width + u) as usize] = if u < k.width / 2 { 0.29 + 0.0003 * v as f32 } else { 0.0 };
+            }
+        }
+        fuse_depth(&mut grid, &k, &side.pose(), &depth, None).unwrap();
+        (grid, k, Viewpoint::new(Vector3::new(-0.31, 0.05, 0.03), Vector3::new(0.004, -0.003, 0.002)))
+    }
+
+    fn dense(c: &UtilityConfig) -> UtilityConfig {
+        UtilityConfig { prune: false, ..*c }
+    }
+
+    #[test]
+    fn gradient_matches_central_finite_differences() {
+        let (grid, k, vp) = scene();
+        for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
+            let cfg = UtilityConfig { opacity, transmittance_cutoff: 0.0, ..Default::default() };
+            let u = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
+            assert!(u.value > 0.0);
+            // Trilinear interpolation has kinks at voxel faces; a step far below the voxel size
+            // (2 mm) keeps almost every sample on one side of them, and f64 keeps rounding small.
+            let h = 1e-8;
+            let fd: Vec<f64> = (0..6)
+                .map(|c| {
+                    let mut a = vp.to_array();
+                    a[c] += h;
+                    let up = evaluate_utility(&grid, &k, &Viewpoint::from_array(a), &cfg).unwrap().value;
+                    a[c] -= 2.0 * h;
+                    let um = evaluate_utility(&grid, &k, &Viewpoint::from_array(a), &cfg).unwrap().value;
+                    (up - um) / (2.0 * h)
+                })
+                .collect();
+            let norm = fd.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let err = (0..6).map(|c| (fd[c] - u.gradient[c]).powi(2)).sum::<f64>().sqrt();
+            assert!(err / norm < 1e-3, "{opacity:?}: analytic {:?} vs FD {fd:?}", u.gradient);
+        }
+    }
+
+    #[test]
+    fn pruned_matches_dense() {
+        let (grid, k, vp) = scene();
+        let cfg = UtilityConfig::default();
+        let p = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
+        let d = evaluate_utility(&grid, &k, &vp, &dense(&cfg)).unwrap();
+        assert!(((p.value - d.value) / d.value).abs() < 1e-3, "{} vs {}", p.value, d.value);
+        let dot: f64 = (0..6).map(|c| p.gradient[c] * d.gradient[c]).sum();
+        assert!(dot / (p.gradient_norm() * d.gradient_norm()) > 0.999);
+        assert!(p.samples * 4 < d.samples, "pruning should skip most samples: {} vs {}", p.samples, d.samples);
+    }
+
+    #[test]
+    fn log_mean_objective_is_log_of_mean_gain() {
+        let (grid, k, vp) = scene();
+        let sum = evaluate_utility(&grid, &k, &vp, &UtilityConfig::default()).unwrap();
+        let cfg = UtilityConfig { objective: Objective::LogMean, ..Default::default() };
+        let lm = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
+        assert!((lm.value - (sum.gain_bits / sum.rays as f64).ln()).abs() < 1e-9);
+        for c in 0..6 {
+            assert!((lm.gradient[c] - sum.gradient[c] / sum.gain_bits).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn gain_image_sums_to_the_utility() {
+        let (grid, k, vp) = scene();
+        let (u, img) = evaluate_utility_with_image(&grid, &k, &vp, &UtilityConfig::default()).unwrap();
+        assert_eq!(img.gain_bits.len(), (img.width * img.height) as usize);
+        let s: f64 = img.gain_bits.iter().map(|g| *g as f64).sum();
+        assert!((s - u.gain_bits).abs() / u.gain_bits < 1e-5);
+    }
+
+    #[test]
+    fn looking_away_from_the_roi_gains_nothing() {
+        let (grid, k, _) = scene();
+        let away = Viewpoint::new(Vector3::new(-0.31, 0.0, 0.0), Vector3::new(-0.5, 0.0, 0.0));
+        let u = evaluate_utility(&grid, &k, &away, &UtilityConfig::default()).unwrap();
+        assert_eq!(u.gain_bits, 0.0);
+        assert_eq!(u.rays_marched, 0);
+    }
+}
