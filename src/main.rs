@@ -1,1 +1,226 @@
-fn main() {}
+//! `nbv`: headless gradient-based next-best-view planning for tomato-plant nodes.
+
+mod bench;
+mod table;
+mod trial;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use nalgebra::Vector3;
+
+use nbv_sim::config::{OccluderSide, SceneSpec, TrialConfig};
+use trial::{PlannerKind, RecordTarget, RunOptions};
+
+/// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
+/// tomato-plant nodes (GradientNBV, ICRA 2024). With no subcommand, runs `nbv run` with its
+/// defaults: preset stage4, its middle node, 5 views, scripted planner, recorded to
+/// recordings/stage4-scripted-seed0.rrd.
+#[derive(Parser, Debug)]
+#[command(name = "nbv", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run one trial, print its per-view table and record it to Rerun.
+    Run(RunArgs),
+    /// Measure fusion, utility + gradient and rendering on this machine; prints one JSON line.
+    Bench(bench::BenchArgs),
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum SceneKind {
+    /// A procedural tomato plant (see --plant and --target-node).
+    Plant,
+    /// The occlusion experiment: one target object and a box occluder (see --occluder).
+    Occlusion,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum OccluderArg {
+    Left,
+    Right,
+    Top,
+    Bottom,
+    /// No occluder.
+    None,
+}
+
+#[derive(Args, Debug, Clone)]
+struct RunArgs {
+    /// Scene to simulate.
+    #[arg(long, value_enum, default_value = "plant")]
+    scene: SceneKind,
+    /// Plant preset, stage1 (young) … stage8 (dense canopy).
+    #[arg(long, default_value = "stage4")]
+    plant: String,
+    /// Target node: bottom, middle, top (among nodes 0.55–1.45 m high) or a node index.
+    #[arg(long, default_value = "middle")]
+    target_node: String,
+    /// Side of the target the box occluder covers (occlusion scene).
+    #[arg(long, value_enum, default_value = "left")]
+    occluder: OccluderArg,
+    /// Seed of every random choice (plant growth, depth noise, detector, planner).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Number of planned views after the predefined view 0.
+    #[arg(long, default_value_t = 5, value_parser = parse_views)]
+    views: usize,
+    /// Planner.
+    #[arg(long, value_enum, default_value = "scripted")]
+    planner: PlannerKind,
+    /// Recording file (default recordings/<scene>-<planner>-seed<N>.rrd).
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["no_record", "connect"])]
+    record: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long)]
+    no_record: bool,
+    /// Stream to a running Rerun viewer instead of a file (host:port or a rerun+http:// URL).
+    #[arg(long, value_name = "ADDR", conflicts_with = "no_record")]
+    connect: Option<String>,
+    /// Record only poses, detections and metrics (no images or voxels): small files.
+    #[arg(long)]
+    no_images: bool,
+    /// Write the per-view metrics and the full configuration as JSON.
+    #[arg(long, value_name = "PATH.json")]
+    metrics: Option<PathBuf>,
+}
+
+fn parse_views(s: &str) -> Result<usize, String> {
+    let v: i64 = s.parse().map_err(|_| format!("{s:?} is not a whole number"))?;
+    if v <= 0 {
+        return Err(format!("views must be at least 1, got {v}"));
+    }
+    Ok(v as usize)
+}
+
+/// `RunArgs` alone, to get its defaults from clap itself (one source of truth).
+#[derive(Parser)]
+struct RunDefaults {
+    #[command(flatten)]
+    args: RunArgs,
+}
+
+impl Default for RunArgs {
+    fn default() -> Self {
+        RunDefaults::parse_from(["nbv"]).args
+    }
+}
+
+impl RunArgs {
+    fn config(&self) -> TrialConfig {
+        let mut cfg = match self.scene {
+            SceneKind::Plant => {
+                let mut c = TrialConfig::default_plant();
+                if let SceneSpec::Plant { preset, plant_seed, target_node, .. } = &mut c.scene {
+                    *preset = self.plant.clone();
+                    *plant_seed = self.seed;
+                    *target_node = self.target_node.clone();
+                }
+                c
+            }
+            SceneKind::Occlusion => {
+                let side = match self.occluder {
+                    OccluderArg::Left => Some(OccluderSide::Left),
+                    OccluderArg::Right => Some(OccluderSide::Right),
+                    OccluderArg::Top => Some(OccluderSide::Top),
+                    OccluderArg::Bottom => Some(OccluderSide::Bottom),
+                    OccluderArg::None => None,
+                };
+                let mut c = TrialConfig::occlusion(side);
+                c.start_camera_offset_m = Vector3::new(-0.35, 0.0, 0.0);
+                c
+            }
+        };
+        cfg.seed = self.seed;
+        cfg.views = self.views;
+        cfg.planner = self.planner.name().to_string();
+        cfg
+    }
+}
+
+/// Runs one trial and reports it.
+fn run(args: RunArgs) -> Result<()> {
+    let config = args.config();
+    let record = if args.no_record {
+        RecordTarget::None
+    } else if let Some(addr) = &args.connect {
+        RecordTarget::Connect(addr.clone())
+    } else {
+        RecordTarget::File(args.record.clone().unwrap_or_else(|| trial::default_record_path(&config)))
+    };
+    if let Some(path) = &args.metrics {
+        check_writable(path)?;
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let handler_flag = stop.clone();
+    // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
+    let _ = ctrlc::set_handler(move || {
+        if handler_flag.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+        eprintln!("stopping after this view (Ctrl-C again to abort)…");
+    });
+    let options = RunOptions { planner: args.planner, record: record.clone(), log_images: !args.no_images, with_logging: true };
+    let started = std::time::Instant::now();
+    let prepared = trial::prepare(config, &options, stop)?;
+    let result = prepared.run()?;
+    let elapsed = started.elapsed();
+    println!("{}", table::per_view_table(&result));
+    for w in &result.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(path) = &args.metrics {
+        let json = serde_json::to_string_pretty(&result).context("serialising metrics")?;
+        std::fs::write(path, json).with_context(|| format!("cannot write metrics to {}", path.display()))?;
+        println!("metrics: {}", path.display());
+    }
+    match &record {
+        RecordTarget::File(p) => println!("recording: {}  (open with: rerun {})", p.display(), p.display()),
+        RecordTarget::Connect(a) => println!("streamed to the Rerun viewer at {a}"),
+        RecordTarget::None => {}
+    }
+    println!(
+        "{} views in {:.2} s{}",
+        result.views.len(),
+        elapsed.as_secs_f64(),
+        if result.completed { "" } else { " (stopped early)" }
+    );
+    Ok(())
+}
+
+/// Fails early when a file cannot be created (so a long run does not end in a write error).
+fn check_writable(path: &std::path::Path) -> Result<()> {
+    if path.is_dir() {
+        anyhow::bail!("cannot write {}: it is a directory", path.display());
+    }
+    let existed = path.exists();
+    std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    if !existed {
+        let _ = std::fs::remove_file(path);
+    }
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let outcome = match cli.command {
+        None => run(RunArgs::default()),
+        Some(Command::Run(args)) => run(args),
+        Some(Command::Bench(args)) => bench::run(args),
+    };
+    if let Err(e) = outcome {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

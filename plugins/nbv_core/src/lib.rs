@@ -39,10 +39,12 @@
 
 pub mod camera;
 mod error;
+pub mod detection;
 pub mod frame;
 pub mod fusion;
 pub mod grid;
 pub mod metrics;
+pub mod synthetic;
 pub mod tracker;
 pub mod utility;
 
@@ -51,6 +53,7 @@ pub use error::CoreError;
 /// The types most users need.
 pub mod prelude {
     pub use crate::camera::{CameraIntrinsics, Viewpoint};
+    pub use crate::detection::{label_image, localize_mask, InstanceMask};
     pub use crate::frame::{DepthImage, PixelLabel};
     pub use crate::fusion::{fuse_depth, FusionStats};
     pub use crate::grid::{FusionParams, GridSpec, Roi, VoxelGrid, CLASS_BACKGROUND, CLASS_FRUIT_NODE, CLASS_LEAF_NODE};

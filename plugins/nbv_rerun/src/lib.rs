@@ -1,1 +1,359 @@
-//! stub
+//! # nbv_rerun
+//!
+//! Streams a gradient-nbv run to a Rerun recording (a `.rrd` file or a running viewer).
+//!
+//! Timelines: `tick` (one per simulation tick) and `view` (the view index k). Entity paths:
+//!
+//! | path | what | when |
+//! |---|---|---|
+//! | `world` | view coordinates (right-handed, z up) | static |
+//! | `world/scene/<kind>` | plant parts and props as meshes, one per part kind, coloured by kind | static |
+//! | `world/roi` | the ROI cube | static |
+//! | `world/ground_truth/nodes` | true node positions, labelled, class-coloured | static |
+//! | `world/ground_truth/target` | the true target node | static |
+//! | `world/camera` | camera pose (Transform3D) | every tick |
+//! | `world/camera/image` | Pinhole (L515 intrinsics, RDF optical frame) | static |
+//! | `world/camera/image/rgb` | colour image | every tick |
+//! | `world/camera/image/depth` | depth image, metres (meter = 1) | every tick |
+//! | `world/camera/image/segmentation` | part-class segmentation (AnnotationContext names classes) | every tick |
+//! | `world/camera/image/gain` | per-ray expected gain of the view, bits | every tick |
+//! | `world/detections` | detected nodes (3D estimates) with class and score | every tick |
+//! | `world/trajectory` | camera positions so far (line strip) | every tick |
+//! | `world/map/occupied` | occupied voxels (p_o > 0.5) in the grid, coloured by class | every tick |
+//! | `world/tracks` | tracked nodes with their 1σ covariance ellipsoids | every tick |
+//! | `world/planner/gradient` | ∂I_s/∂p_c as an arrow from the camera | when a planner gives one |
+//! | `world/planner/candidates` | candidate camera positions, as arrows to their targets | when a planner samples |
+//! | `metrics/<name>` | per-view scalars: `roi_coverage`, `f1`, `utility`, `utility_calls`, `trajectory_m` | every tick |
+
+use bevy::prelude::*;
+use rerun::RecordingStream;
+
+use nbv_core::camera::CameraIntrinsics;
+use nbv_sim::plant::PartKind;
+use nbv_sim::planner::PlannerOutput;
+use nbv_sim::scene::SceneTruth;
+use nbv_sim::{CurrentView, DetectionsThisView, NbvSet, Perception, SensorFrame, Trial, TrialLog, ViewUtility};
+
+/// Entity paths written by the recorder (documented in the README).
+pub mod paths {
+    /// Root of the 3D scene.
+    pub const WORLD: &str = "world";
+    /// Prefix of the static scene meshes.
+    pub const SCENE: &str = "world/scene";
+    /// The ROI box.
+    pub const ROI: &str = "world/roi";
+    /// Ground-truth nodes.
+    pub const GT_NODES: &str = "world/ground_truth/nodes";
+    /// Ground-truth target node.
+    pub const GT_TARGET: &str = "world/ground_truth/target";
+    /// Camera pose.
+    pub const CAMERA: &str = "world/camera";
+    /// Camera pinhole.
+    pub const IMAGE: &str = "world/camera/image";
+    /// Colour image.
+    pub const RGB: &str = "world/camera/image/rgb";
+    /// Depth image.
+    pub const DEPTH: &str = "world/camera/image/depth";
+    /// Segmentation image.
+    pub const SEGMENTATION: &str = "world/camera/image/segmentation";
+    /// Gain image.
+    pub const GAIN: &str = "world/camera/image/gain";
+    /// Detected nodes.
+    pub const DETECTIONS: &str = "world/detections";
+    /// Camera trajectory.
+    pub const TRAJECTORY: &str = "world/trajectory";
+    /// Occupied voxels.
+    pub const OCCUPIED: &str = "world/map/occupied";
+    /// Tracked nodes.
+    pub const TRACKS: &str = "world/tracks";
+    /// Planner gradient arrow.
+    pub const GRADIENT: &str = "world/planner/gradient";
+    /// Planner candidates.
+    pub const CANDIDATES: &str = "world/planner/candidates";
+    /// Per-view metric scalars.
+    pub const METRICS: &str = "metrics";
+}
+
+/// The recording stream used by the recorder (clone it to flush after the app ends).
+#[derive(Resource, Clone)]
+pub struct Recorder {
+    /// The Rerun stream.
+    pub stream: RecordingStream,
+    /// Log images and voxels at all (off makes recordings small: poses and metrics only).
+    pub log_images: bool,
+    tick: i64,
+}
+
+/// Streams every tick to `stream`.
+pub struct RerunRecorderPlugin {
+    /// Destination (file or viewer).
+    pub stream: RecordingStream,
+    /// Also log images, gain images and the voxel map.
+    pub log_images: bool,
+}
+
+impl Plugin for RerunRecorderPlugin {
+    fn build(&self, app: &mut App) {
+        app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
+            .add_systems(Startup, log_static_scene)
+            .add_systems(Update, log_tick.in_set(NbvSet::Record));
+    }
+}
+
+fn rgba(c: [u8; 3]) -> rerun::Color {
+    rerun::Color::from_rgb(c[0], c[1], c[2])
+}
+
+fn v3(v: &nalgebra::Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+fn warn_on_err(what: &str, r: rerun::RecordingStreamResult<()>) {
+    if let Err(e) = r {
+        warn!("rerun: could not log {what}: {e}");
+    }
+}
+
+/// Segmentation class descriptions: 0 = nothing, then every part kind.
+fn annotation_context() -> rerun::AnnotationContext {
+    let mut classes: Vec<rerun::datatypes::ClassDescriptionMapElem> =
+        vec![(0u16, "no return", rerun::Rgba32::from_rgb(0, 0, 0)).into()];
+    for k in PartKind::ALL {
+        let c = k.color();
+        classes.push((k.segmentation_id(), k.label(), rerun::Rgba32::from_rgb(c[0], c[1], c[2])).into());
+    }
+    rerun::AnnotationContext::new(classes)
+}
+
+fn pinhole(k: &CameraIntrinsics) -> rerun::Pinhole {
+    rerun::Pinhole::from_focal_length_and_resolution([k.fx as f32, k.fy as f32], [k.width as f32, k.height as f32])
+        .with_principal_point([k.cx as f32, k.cy as f32])
+        .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
+}
+
+fn log_static_scene(rec: Res<Recorder>, truth: Res<SceneTruth>, trial: Res<Trial>) {
+    let s = &rec.stream;
+    warn_on_err("world", s.log_static(paths::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
+    for kind in PartKind::ALL {
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        for part in truth.parts.iter().filter(|p| p.kind == kind) {
+            let base = positions.len() as u32;
+            positions.extend(part.mesh.vertices.iter().map(v3));
+            triangles.extend(part.mesh.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+        }
+        if triangles.is_empty() {
+            continue;
+        }
+        let label = kind.label().replace(' ', "_");
+        let mesh = rerun::Mesh3D::new(positions)
+            .with_triangle_indices(triangles)
+            .with_albedo_factor(rerun::Rgba32::from_rgb(kind.color()[0], kind.color()[1], kind.color()[2]));
+        warn_on_err("scene mesh", s.log_static(format!("{}/{label}", paths::SCENE), &mesh));
+    }
+    let h = truth.roi.edge_m as f32 / 2.0;
+    warn_on_err(
+        "roi",
+        s.log_static(
+            paths::ROI,
+            &rerun::Boxes3D::from_centers_and_half_sizes([v3(&truth.roi.centre_m)], [[h, h, h]])
+                .with_colors([rerun::Color::from_rgb(255, 200, 0)])
+                .with_labels(["ROI"]),
+        ),
+    );
+    let nodes = &truth.nodes;
+    let class_color = |c: i8| if c == 0 { rgba(PartKind::FruitNode.color()) } else { rgba(PartKind::LeafNode.color()) };
+    warn_on_err(
+        "nodes",
+        s.log_static(
+            paths::GT_NODES,
+            &rerun::Points3D::new(nodes.iter().map(|n| v3(&n.position_m)))
+                .with_colors(nodes.iter().map(|n| class_color(n.class)))
+                .with_labels(nodes.iter().map(|n| format!("node {} ({})", n.id, if n.class == 0 { "fruit" } else { "leaf" })))
+                .with_radii([0.004f32]),
+        ),
+    );
+    warn_on_err(
+        "target",
+        s.log_static(
+            paths::GT_TARGET,
+            &rerun::Points3D::new([v3(&truth.target.position_m)])
+                .with_labels([format!("target node {}", truth.target.id)])
+                .with_radii([0.006f32])
+                .with_colors([rerun::Color::from_rgb(255, 0, 255)]),
+        ),
+    );
+    warn_on_err("pinhole", s.log_static(paths::IMAGE, &pinhole(&trial.0.camera)));
+    warn_on_err("annotations", s.log_static(paths::SEGMENTATION, &annotation_context()));
+}
+
+#[allow(clippy::too_many_arguments)]
+fn log_tick(
+    mut rec: ResMut<Recorder>,
+    trial: Res<Trial>,
+    frame: Res<SensorFrame>,
+    detections: Res<DetectionsThisView>,
+    perception: Res<Perception>,
+    utility: Res<ViewUtility>,
+    planner: Res<PlannerOutput>,
+    log: Res<TrialLog>,
+    view: Res<CurrentView>,
+) {
+    let tick = rec.tick;
+    rec.tick += 1;
+    let s = &rec.stream;
+    let k = log.records.len().saturating_sub(1);
+    s.set_time_sequence("tick", tick);
+    s.set_time_sequence("view", k as i64);
+    let cam = &trial.0.camera;
+    let wh = [cam.width, cam.height];
+    if let Some(f) = frame.0.as_ref() {
+        let q = f.pose.rotation;
+        warn_on_err(
+            "camera",
+            s.log(
+                paths::CAMERA,
+                &rerun::Transform3D::from_translation_rotation(
+                    v3(&f.pose.translation.vector),
+                    rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
+                ),
+            ),
+        );
+        if rec.log_images {
+            let rgb: Vec<u8> = f.color.iter().flatten().copied().collect();
+            warn_on_err("rgb", s.log(paths::RGB, &rerun::Image::from_rgb24(rgb, wh)));
+            let depth: Vec<u8> = f.depth.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
+            warn_on_err(
+                "depth",
+                s.log(
+                    paths::DEPTH,
+                    &rerun::DepthImage::from_data_type_and_bytes(depth, wh, rerun::datatypes::ChannelDatatype::F32).with_meter(1.0),
+                ),
+            );
+            let seg: Vec<u8> = f.segmentation.iter().flat_map(|c| c.to_le_bytes()).collect();
+            warn_on_err(
+                "segmentation",
+                s.log(
+                    paths::SEGMENTATION,
+                    &rerun::SegmentationImage::new(
+                        seg,
+                        rerun::components::ImageFormat::segmentation(wh, rerun::datatypes::ChannelDatatype::U16),
+                    ),
+                ),
+            );
+        }
+    }
+    if let (true, Some(img)) = (rec.log_images, utility.gain_image.as_ref()) {
+        let bytes: Vec<u8> = img.gain_bits.iter().flat_map(|g| g.to_le_bytes()).collect();
+        warn_on_err(
+            "gain",
+            s.log(
+                paths::GAIN,
+                &rerun::Image::from_color_model_and_bytes(
+                    bytes,
+                    [img.width, img.height],
+                    rerun::datatypes::ColorModel::L,
+                    rerun::datatypes::ChannelDatatype::F32,
+                ),
+            ),
+        );
+    }
+    let d = &detections.localized;
+    warn_on_err(
+        "detections",
+        s.log(
+            paths::DETECTIONS,
+            &rerun::Points3D::new(d.iter().map(|x| v3(&x.position_m)))
+                .with_labels(d.iter().map(|x| format!("{} {:.2}", if x.class == 0 { "fruit node" } else { "leaf node" }, x.score)))
+                .with_radii([0.005f32]),
+        ),
+    );
+    let traj: Vec<[f32; 3]> = log.trajectory.iter().take(k + 1).map(|v| v3(&v.camera_m)).collect();
+    if traj.len() >= 2 {
+        warn_on_err("trajectory", s.log(paths::TRAJECTORY, &rerun::LineStrips3D::new([traj])));
+    }
+    let tracks = perception.tracker.tracks();
+    warn_on_err(
+        "tracks",
+        s.log(
+            paths::TRACKS,
+            &rerun::Ellipsoids3D::from_centers_and_half_sizes(
+                tracks.iter().map(|t| v3(&t.mean_m)),
+                tracks.iter().map(|t| {
+                    let e = t.covariance.symmetric_eigen();
+                    let sd = e.eigenvalues.map(|l| l.max(0.0).sqrt() as f32);
+                    [sd.x, sd.y, sd.z]
+                }),
+            )
+            .with_quaternions(tracks.iter().map(|t| {
+                let e = t.covariance.symmetric_eigen();
+                let mut m = e.eigenvectors;
+                if m.determinant() < 0.0 {
+                    m.column_mut(2).neg_mut();
+                }
+                let q = nalgebra::UnitQuaternion::from_matrix(&m);
+                rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
+            }))
+            .with_labels(tracks.iter().map(|t| format!("track {} ({})", t.id, if t.class() == 0 { "fruit" } else { "leaf" }))),
+        ),
+    );
+    if rec.log_images {
+        let occupied: Vec<([usize; 3], f64, i8)> = perception.grid.occupied_voxels(0.5).collect();
+        let spec = perception.grid.spec();
+        let colour = |c: i8| match c {
+            0 => rgba(PartKind::FruitNode.color()),
+            1 => rgba(PartKind::LeafNode.color()),
+            _ => rerun::Color::from_rgb(120, 120, 120),
+        };
+        warn_on_err(
+            "voxels",
+            s.log(
+                paths::OCCUPIED,
+                &rerun::Points3D::new(occupied.iter().map(|(v, _, _)| v3(&spec.centre_of(*v))))
+                    .with_colors(occupied.iter().map(|(_, _, c)| colour(*c)))
+                    .with_radii([spec.resolution_m as f32 * 0.5]),
+            ),
+        );
+    }
+    if let Some(g) = planner.gradient {
+        let c = view_before_move(&log, k);
+        let scale = 0.05 / (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt().max(1e-12);
+        warn_on_err(
+            "gradient",
+            s.log(
+                paths::GRADIENT,
+                &rerun::Arrows3D::from_vectors([[(g[0] * scale) as f32, (g[1] * scale) as f32, (g[2] * scale) as f32]])
+                    .with_origins([c]),
+            ),
+        );
+    }
+    if !planner.candidates.is_empty() {
+        warn_on_err(
+            "candidates",
+            s.log(
+                paths::CANDIDATES,
+                &rerun::Arrows3D::from_vectors(planner.candidates.iter().map(|(v, _)| v3(&((v.target_m - v.camera_m).normalize() * 0.05))))
+                    .with_origins(planner.candidates.iter().map(|(v, _)| v3(&v.camera_m)))
+                    .with_labels(planner.candidates.iter().map(|(_, u)| format!("{u:.0} bits"))),
+            ),
+        );
+    }
+    if let Some(r) = log.records.last() {
+        for (name, value) in [
+            ("roi_coverage", r.roi_coverage),
+            ("f1", r.f1),
+            ("utility", r.utility),
+            ("utility_calls", r.utility_calls as f64),
+            ("trajectory_m", r.trajectory_m),
+        ] {
+            if value.is_finite() {
+                warn_on_err("metric", s.log(format!("{}/{name}", paths::METRICS), &rerun::Scalars::single(value)));
+            }
+        }
+    }
+    let _ = view;
+}
+
+fn view_before_move(log: &TrialLog, k: usize) -> [f32; 3] {
+    log.trajectory.get(k).map(|v| v3(&v.camera_m)).unwrap_or([0.0; 3])
+}

@@ -1,1 +1,169 @@
-//! stub
+//! # nbv_sim
+//!
+//! Bevy plugins of the gradient-nbv simulation: the tomato-plant scene, the RGB-D sensor, the
+//! node detector, perception (fusion and tracking), evaluation, and the planner API.
+//!
+//! Every tick is one view and runs the system sets of [`NbvSet`] in this fixed order:
+//! sense → detect → fuse → track → plan → act → evaluate → record.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use bevy::prelude::*;
+use thiserror::Error;
+
+pub mod config;
+pub mod convert;
+pub mod detector;
+mod pipeline;
+pub mod plant;
+pub mod planner;
+pub mod raycast;
+pub mod scene;
+pub mod sensor;
+
+pub use pipeline::{
+    CurrentView, DetectionsThisView, Perception, SensorFrame, TrialLog, TrialResult, ViewRecord, ViewUtility,
+};
+
+use config::TrialConfig;
+use detector::{Detector, SimulatedDetector};
+use planner::{PlannerOutput, ViewConstraints};
+use scene::SceneTruth;
+
+/// Errors of the simulation crate.
+#[derive(Debug, Error)]
+pub enum SimError {
+    /// A configuration value is invalid.
+    #[error("invalid configuration: {0}")]
+    InvalidConfig(String),
+    /// An unknown plant preset was requested.
+    #[error("unknown plant preset {0}")]
+    UnknownPreset(String),
+    /// The requested target node does not exist.
+    #[error("invalid target node: {0}")]
+    InvalidTarget(String),
+    /// Scene geometry could not be built.
+    #[error("scene geometry: {0}")]
+    Geometry(String),
+    /// A core computation failed.
+    #[error(transparent)]
+    Core(#[from] nbv_core::CoreError),
+}
+
+/// The per-tick stages, run in this order every tick (one tick = one view).
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum NbvSet {
+    /// Render the RGB-D frame from the current view.
+    Sense,
+    /// Detect nodes and localise them in 3D.
+    Detect,
+    /// Fuse depth and semantics into the voxel grid.
+    Fuse,
+    /// Update the node tracker.
+    Track,
+    /// Planner plugins propose the next view.
+    Plan,
+    /// Move the camera (directly, or through the arm).
+    Act,
+    /// Compute the view's metrics.
+    Evaluate,
+    /// Stream the tick to recorders.
+    Record,
+}
+
+/// The trial's configuration (a resource).
+#[derive(Resource, Clone, Debug)]
+pub struct Trial(pub TrialConfig);
+
+/// The node detector in use.
+#[derive(Resource)]
+pub struct ActiveDetector(pub Box<dyn Detector>);
+
+/// Set from outside (for example by a Ctrl-C handler) to end the trial cleanly after this tick.
+#[derive(Resource, Clone, Default)]
+pub struct StopSignal(pub Arc<AtomicBool>);
+
+impl StopSignal {
+    /// True once a stop was requested.
+    pub fn requested(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Where the finished trial's result is handed out of the app (the schedule runner consumes it).
+#[derive(Resource, Clone, Default)]
+pub struct TrialOutput(pub Arc<Mutex<Option<TrialResult>>>);
+
+/// The simulation: scene, sensor, detector, perception, motion and evaluation for one trial.
+///
+/// Add exactly one planner plugin besides it (it fills [`NbvSet::Plan`]).
+pub struct NbvSimPlugin {
+    config: TrialConfig,
+    truth: Mutex<Option<SceneTruth>>,
+}
+
+impl NbvSimPlugin {
+    /// Validates the configuration and builds the scene, so that bad input fails here, before
+    /// any app or file exists.
+    pub fn new(config: TrialConfig) -> Result<Self, SimError> {
+        config.validate()?;
+        let truth = SceneTruth::build(&config)?;
+        Ok(Self { config, truth: Mutex::new(Some(truth)) })
+    }
+
+    /// The validated configuration.
+    pub fn config(&self) -> &TrialConfig {
+        &self.config
+    }
+}
+
+impl Plugin for NbvSimPlugin {
+    fn build(&self, app: &mut App) {
+        let cfg = self.config.clone();
+        let truth = self.truth.lock().expect("scene lock").take().expect("NbvSimPlugin is added once");
+        let grid = nbv_core::grid::VoxelGrid::new(truth.grid, truth.roi, cfg.fusion).expect("valid grid");
+        let constraints = ViewConstraints::around_start(&truth.start_view, &truth.grid, truth.roi);
+        let detector = SimulatedDetector::new(cfg.detector, cfg.seed ^ 0xDE7E).expect("validated detector");
+        app.configure_sets(
+            Update,
+            (
+                NbvSet::Sense,
+                NbvSet::Detect,
+                NbvSet::Fuse,
+                NbvSet::Track,
+                NbvSet::Plan,
+                NbvSet::Act,
+                NbvSet::Evaluate,
+                NbvSet::Record,
+            )
+                .chain(),
+        )
+        .insert_resource(CurrentView { view: truth.start_view, index: 0 })
+        .insert_resource(constraints)
+        .insert_resource(Perception { grid, tracker: nbv_core::tracker::NodeTracker::new(Default::default()) })
+        .insert_resource(ActiveDetector(Box::new(detector)))
+        .insert_resource(truth)
+        .insert_resource(Trial(cfg))
+        .init_resource::<StopSignal>()
+        .init_resource::<TrialOutput>()
+        .init_resource::<SensorFrame>()
+        .init_resource::<DetectionsThisView>()
+        .init_resource::<ViewUtility>()
+        .init_resource::<PlannerOutput>()
+        .init_resource::<TrialLog>()
+        .add_systems(Startup, scene::spawn_scene)
+        .add_systems(First, pipeline::stop_on_signal)
+        .add_systems(Update, pipeline::sense.in_set(NbvSet::Sense))
+        .add_systems(Update, pipeline::detect.in_set(NbvSet::Detect))
+        .add_systems(Update, pipeline::fuse.in_set(NbvSet::Fuse))
+        .add_systems(Update, pipeline::track.in_set(NbvSet::Track))
+        .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(PlannerSystems))
+        .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
+        .add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
+    }
+}
+
+/// Planner systems go in this set (inside [`NbvSet::Plan`]) so they run after the output reset.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct PlannerSystems;

@@ -1,1 +1,41 @@
-//! stub
+//! # planner_scripted
+//!
+//! A planner that ignores the map and moves the camera through a fixed sweep of viewpoints
+//! across the camera region V^C, always looking at the ROI centre. It exercises the whole
+//! pipeline end to end and is the smallest example of a planner plugin.
+
+use bevy::prelude::*;
+use nalgebra::Vector3;
+
+use nbv_core::camera::Viewpoint;
+use nbv_sim::planner::{planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::{CurrentView, NbvSet, PlannerSystems, Trial};
+
+/// Adds the scripted planner to [`NbvSet::Plan`].
+pub struct ScriptedPlannerPlugin;
+
+impl Plugin for ScriptedPlannerPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(Update, plan_scripted.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+/// The k-th of `n` sweep viewpoints: a zig-zag over the y–z face of V^C nearest the ROI.
+pub fn sweep_view(constraints: &ViewConstraints, k: usize, n: usize) -> Viewpoint {
+    let (lo, hi) = (constraints.camera_min_m, constraints.camera_max_m);
+    let s = if n > 1 { k as f64 / (n - 1) as f64 } else { 0.5 };
+    let y = lo.y + (hi.y - lo.y) * s;
+    let z = if k % 2 == 0 { lo.z + 0.25 * (hi.z - lo.z) } else { lo.z + 0.75 * (hi.z - lo.z) };
+    // The face of V^C closest to the ROI, so the camera stays near the plant.
+    let x = if (constraints.roi.centre_m.x - hi.x).abs() < (constraints.roi.centre_m.x - lo.x).abs() { hi.x } else { lo.x };
+    Viewpoint::new(Vector3::new(x, y, z), constraints.roi.centre_m)
+}
+
+fn plan_scripted(
+    trial: Res<Trial>,
+    view: Res<CurrentView>,
+    constraints: Res<ViewConstraints>,
+    mut out: ResMut<PlannerOutput>,
+) {
+    out.proposal = Some(sweep_view(&constraints, view.index, trial.0.views));
+}

@@ -1,0 +1,66 @@
+//! Criterion benches of the core in the paper's setting (960 × 540, 2 mm grid, 128 samples).
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use nalgebra::Vector3;
+use nbv_core::prelude::*;
+use nbv_core::synthetic::SyntheticScene;
+
+fn bench_fusion(c: &mut Criterion) {
+    let scene = SyntheticScene::cluttered_roi();
+    let camera = CameraIntrinsics::realsense_l515();
+    let view = scene.arc_views(1, 0.0)[0];
+    let depth = scene.render_depth(&camera, &view);
+    let mut grid = scene.paper_grid();
+    c.bench_function("fuse_depth 960x540 into 150x150x350", |b| {
+        b.iter(|| fuse_depth(&mut grid, &camera, &view.pose(), &depth, None).unwrap())
+    });
+}
+
+fn bench_utility(c: &mut Criterion) {
+    let scene = SyntheticScene::cluttered_roi();
+    let camera = CameraIntrinsics::realsense_l515();
+    let mut grid = scene.paper_grid();
+    for v in scene.arc_views(3, 1.2) {
+        let depth = scene.render_depth(&camera, &v);
+        fuse_depth(&mut grid, &camera, &v.pose(), &depth, None).unwrap();
+    }
+    let view = Viewpoint::new(Vector3::new(-0.33, 0.1, 1.05), scene.roi.centre_m);
+    let cfg = UtilityConfig::default();
+    c.bench_function("utility+gradient 960x540x128", |b| {
+        b.iter(|| evaluate_utility(&grid, &camera, &view, &cfg).unwrap())
+    });
+    let strided = UtilityConfig { stride: 8, ..cfg };
+    c.bench_function("utility+gradient stride 8", |b| {
+        b.iter(|| evaluate_utility(&grid, &camera, &view, &strided).unwrap())
+    });
+}
+
+fn bench_tracking(c: &mut Criterion) {
+    let dets: Vec<Detection3d> = (0..20)
+        .map(|i| Detection3d {
+            position_m: Vector3::new(0.0, 0.03 * i as f64, 1.0),
+            variance_along_view_m2: 1e-4,
+            view_dir: Vector3::x(),
+            class: (i % 2) as i8,
+            score: 0.9,
+        })
+        .collect();
+    c.bench_function("tracker update 20 detections x 20 tracks", |b| {
+        b.iter_batched(
+            || {
+                let mut t = NodeTracker::new(TrackerParams::default());
+                t.update(&dets).unwrap();
+                t
+            },
+            |mut t| t.update(&dets).unwrap(),
+            criterion::BatchSize::SmallInput,
+        )
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(10).measurement_time(std::time::Duration::from_secs(4));
+    targets = bench_fusion, bench_utility, bench_tracking
+}
+criterion_main!(benches);

@@ -1,0 +1,184 @@
+//! The full, serialisable configuration of one trial, validated at load time.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use nbv_core::camera::CameraIntrinsics;
+use nbv_core::grid::FusionParams;
+use nbv_core::utility::UtilityConfig;
+
+use crate::detector::SimulatedDetectorParams;
+use crate::sensor::DepthNoise;
+use crate::SimError;
+
+/// Which side of the target the occlusion experiment's box covers, as seen from the robot
+/// (looking along +x: left is +y, top is +z).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OccluderSide {
+    /// Covers the target's +y half.
+    Left,
+    /// Covers the target's −y half.
+    Right,
+    /// Covers the target's upper half.
+    Top,
+    /// Covers the target's lower half.
+    Bottom,
+}
+
+impl std::str::FromStr for OccluderSide {
+    type Err = SimError;
+    fn from_str(s: &str) -> Result<Self, SimError> {
+        match s {
+            "left" => Ok(Self::Left),
+            "right" => Ok(Self::Right),
+            "top" => Ok(Self::Top),
+            "bottom" => Ok(Self::Bottom),
+            other => Err(SimError::InvalidConfig(format!("occluder side {other:?} is not left, right, top or bottom"))),
+        }
+    }
+}
+
+/// What the scene holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SceneSpec {
+    /// A procedural tomato plant.
+    Plant {
+        /// Preset name (`stage1` … `stage8`).
+        preset: String,
+        /// Seed of the plant's growth.
+        plant_seed: u64,
+        /// Stem base position in metres.
+        base_m: Vector3<f64>,
+        /// Rotation of the plant about its stem, radians.
+        yaw_rad: f64,
+        /// Target node: `bottom`, `middle`, `top` or a node index.
+        target_node: String,
+    },
+    /// The occlusion experiment: a single target object and an optional box occluder.
+    Occlusion {
+        /// Centre of the target object in metres.
+        target_m: Vector3<f64>,
+        /// Side the box covers; `None` for no box.
+        occluder: Option<OccluderSide>,
+    },
+}
+
+impl SceneSpec {
+    /// Short name used in file names (`stage4`, `occlusion-left`).
+    pub fn short_name(&self) -> String {
+        match self {
+            SceneSpec::Plant { preset, .. } => preset.clone(),
+            SceneSpec::Occlusion { occluder: Some(side), .. } => format!("occlusion-{}", format!("{side:?}").to_lowercase()),
+            SceneSpec::Occlusion { occluder: None, .. } => "occlusion".into(),
+        }
+    }
+}
+
+/// Everything that defines one trial. Serialised verbatim into `--metrics` files.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrialConfig {
+    /// Master seed of every random choice in the trial.
+    pub seed: u64,
+    /// Planned views after the predefined view 0 (the trial records views 0 ..= views).
+    pub views: usize,
+    /// Planner name (as chosen with `--planner`).
+    pub planner: String,
+    /// The scene.
+    pub scene: SceneSpec,
+    /// Camera intrinsics and depth range.
+    pub camera: CameraIntrinsics,
+    /// Depth noise model.
+    pub depth_noise: DepthNoise,
+    /// Simulated detector parameters.
+    pub detector: SimulatedDetectorParams,
+    /// Occupancy/semantic fusion parameters.
+    pub fusion: FusionParams,
+    /// Grid extent in metres (paper: 0.3 × 0.3 × 0.7).
+    pub grid_size_m: [f64; 3],
+    /// Voxel edge in metres (paper: 0.002).
+    pub grid_resolution_m: f64,
+    /// ROI cube edge in metres (paper: 0.06).
+    pub roi_edge_m: f64,
+    /// Offset of the ROI centre from the true target position, metres (paper: up to ±0.03).
+    pub roi_offset_m: Vector3<f64>,
+    /// Utility evaluation settings.
+    pub utility: UtilityConfig,
+    /// Camera start position relative to the ROI centre, metres.
+    pub start_camera_offset_m: Vector3<f64>,
+}
+
+impl TrialConfig {
+    /// The embedded default: preset `stage4`, its middle node, 5 views, scripted planner.
+    pub fn default_plant() -> Self {
+        Self {
+            seed: 0,
+            views: 5,
+            planner: "scripted".into(),
+            scene: SceneSpec::Plant {
+                preset: "stage4".into(),
+                plant_seed: 0,
+                base_m: Vector3::new(0.65, 0.0, 0.0),
+                yaw_rad: 0.0,
+                target_node: "middle".into(),
+            },
+            camera: CameraIntrinsics::realsense_l515(),
+            depth_noise: DepthNoise::default(),
+            detector: SimulatedDetectorParams::default(),
+            fusion: FusionParams::default(),
+            grid_size_m: [0.3, 0.3, 0.7],
+            grid_resolution_m: 0.002,
+            roi_edge_m: 0.06,
+            roi_offset_m: Vector3::zeros(),
+            utility: UtilityConfig::default(),
+            start_camera_offset_m: Vector3::new(-0.35, 0.0, 0.0),
+        }
+    }
+
+    /// The occlusion scene with the box on `side`.
+    pub fn occlusion(side: Option<OccluderSide>) -> Self {
+        Self {
+            scene: SceneSpec::Occlusion { target_m: Vector3::new(0.65, 0.0, 1.0), occluder: side },
+            ..Self::default_plant()
+        }
+    }
+
+    /// Checks every value; the error names the offending field.
+    pub fn validate(&self) -> Result<(), SimError> {
+        if self.views == 0 {
+            return Err(SimError::InvalidConfig("views must be at least 1".into()));
+        }
+        self.camera.validate().map_err(|e| SimError::InvalidConfig(format!("camera: {e}")))?;
+        self.fusion.validate().map_err(|e| SimError::InvalidConfig(format!("fusion: {e}")))?;
+        self.utility.validate().map_err(|e| SimError::InvalidConfig(format!("utility: {e}")))?;
+        self.detector.validate()?;
+        if !(self.depth_noise.sigma_at_zero_m >= 0.0 && self.depth_noise.sigma_per_m2 >= 0.0) {
+            return Err(SimError::InvalidConfig("depth noise must be non-negative".into()));
+        }
+        if !(self.grid_resolution_m > 0.0 && self.grid_size_m.iter().all(|s| *s > 0.0 && s.is_finite())) {
+            return Err(SimError::InvalidConfig("grid size and resolution must be positive".into()));
+        }
+        if !(self.roi_edge_m > 0.0 && self.roi_edge_m.is_finite()) {
+            return Err(SimError::InvalidConfig("roi_edge_m must be positive".into()));
+        }
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        if !finite(&self.roi_offset_m) || !finite(&self.start_camera_offset_m) {
+            return Err(SimError::InvalidConfig("offsets must be finite".into()));
+        }
+        match &self.scene {
+            SceneSpec::Plant { preset, base_m, yaw_rad, .. } => {
+                crate::plant::preset(preset)?;
+                if !finite(base_m) || !yaw_rad.is_finite() {
+                    return Err(SimError::InvalidConfig("plant placement must be finite".into()));
+                }
+            }
+            SceneSpec::Occlusion { target_m, .. } => {
+                if !finite(target_m) {
+                    return Err(SimError::InvalidConfig("target position must be finite".into()));
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,228 @@
+//! Node detection: the [`Detector`] trait and the [`SimulatedDetector`] standing in for the
+//! paper's Mask R-CNN.
+//!
+//! A detector returns what a learned instance-segmentation model returns: instance masks with a
+//! class and a score. A real model only needs `DetectorInput::frame.color`; the simulated one
+//! also reads the ground-truth instance image and the scene to decide what a model would see.
+
+use nalgebra::{Isometry3, Point3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use nbv_core::camera::CameraIntrinsics;
+use nbv_core::detection::InstanceMask;
+
+use crate::raycast::SceneRaycaster;
+use crate::sensor::{RgbdFrame, NO_PART};
+use crate::SimError;
+
+/// Everything a detector may look at for one frame.
+pub struct DetectorInput<'a> {
+    /// The rendered frame.
+    pub frame: &'a RgbdFrame,
+    /// Camera intrinsics.
+    pub intrinsics: &'a CameraIntrinsics,
+    /// Scene geometry (ground truth; a learned detector ignores it).
+    pub scene: &'a SceneRaycaster,
+    /// Index of the frame in the trial (for seeding).
+    pub frame_index: u64,
+}
+
+/// A node detector.
+pub trait Detector: Send + Sync + 'static {
+    /// Short name for logs and recordings.
+    fn name(&self) -> &str;
+    /// Instance masks of the nodes found in the frame.
+    fn detect(&mut self, input: &DetectorInput) -> Result<Vec<InstanceMask>, SimError>;
+}
+
+/// Parameters of the simulated detector.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimulatedDetectorParams {
+    /// Minimum visible fraction of the node's unoccluded pixel area.
+    pub min_visible_fraction: f64,
+    /// Minimum number of visible pixels.
+    pub min_pixels: usize,
+    /// Probability of reporting the other node class.
+    pub class_confusion: f64,
+    /// Probability that a mask pixel on the mask's border is dropped.
+    pub edge_drop_prob: f64,
+    /// Probability that a pixel bordering the mask is added to it.
+    pub edge_grow_prob: f64,
+    /// Standard deviation of the score noise.
+    pub score_noise: f64,
+}
+
+impl Default for SimulatedDetectorParams {
+    fn default() -> Self {
+        Self {
+            min_visible_fraction: 0.4,
+            min_pixels: 80,
+            class_confusion: 0.05,
+            edge_drop_prob: 0.3,
+            edge_grow_prob: 0.3,
+            score_noise: 0.03,
+        }
+    }
+}
+
+impl SimulatedDetectorParams {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let unit = |p: f64| (0.0..=1.0).contains(&p);
+        if !(unit(self.min_visible_fraction)
+            && unit(self.class_confusion)
+            && unit(self.edge_drop_prob)
+            && unit(self.edge_grow_prob)
+            && self.score_noise >= 0.0)
+        {
+            return Err(SimError::InvalidConfig("detector probabilities must lie in [0, 1]".into()));
+        }
+        Ok(())
+    }
+}
+
+/// A node's visibility in one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NodeVisibility {
+    /// Node id.
+    pub node: u32,
+    /// Pixels showing the node in the frame.
+    pub visible_pixels: usize,
+    /// Pixels it would cover with nothing in front of it.
+    pub unoccluded_pixels: usize,
+}
+
+impl NodeVisibility {
+    /// visible / unoccluded (0 when it would not be in view at all).
+    pub fn fraction(&self) -> f64 {
+        if self.unoccluded_pixels == 0 { 0.0 } else { (self.visible_pixels as f64 / self.unoccluded_pixels as f64).min(1.0) }
+    }
+}
+
+/// Counts, for every node, its visible and unoccluded pixels in `frame`.
+pub fn node_visibility(frame: &RgbdFrame, intrinsics: &CameraIntrinsics, scene: &SceneRaycaster) -> Vec<NodeVisibility> {
+    let pose: &Isometry3<f64> = &frame.pose;
+    let inv = pose.inverse();
+    let w = intrinsics.width as usize;
+    let mut visible = std::collections::HashMap::<u32, usize>::new();
+    for &p in &frame.part {
+        if p != NO_PART {
+            if let Some(n) = scene.parts()[p as usize].node {
+                *visible.entry(n).or_default() += 1;
+            }
+        }
+    }
+    let rot = pose.rotation.to_rotation_matrix().into_inner();
+    let origin = pose.translation.vector;
+    scene
+        .node_ids()
+        .map(|node| {
+            // Project the node's vertices to bound its image footprint, then cast only there.
+            let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+            let mut any = false;
+            for v in scene.node_vertices(node) {
+                let pc = (inv * Point3::from(v)).coords;
+                if let Some((u, vv)) = intrinsics.project(&pc) {
+                    any = true;
+                    u0 = u0.min(u);
+                    v0 = v0.min(vv);
+                    u1 = u1.max(u);
+                    v1 = v1.max(vv);
+                }
+            }
+            let mut unoccluded = 0;
+            if any {
+                let clamp_u = |x: f64| x.clamp(0.0, intrinsics.width as f64 - 1.0) as usize;
+                let clamp_v = |x: f64| x.clamp(0.0, intrinsics.height as f64 - 1.0) as usize;
+                for v in clamp_v(v0.floor())..=clamp_v(v1.ceil()) {
+                    for u in clamp_u(u0.floor())..=clamp_u(u1.ceil()) {
+                        let ray = intrinsics.pixel_ray(u as f64, v as f64);
+                        let n = ray.norm();
+                        let d = rot * (ray / n);
+                        if let Some(t) = scene.cast_node(node, &origin, &d, intrinsics.max_depth_m * 2.0) {
+                            let z = t / n;
+                            if z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
+                                unoccluded += 1;
+                            }
+                        }
+                    }
+                }
+                if u1 < 0.0 || v1 < 0.0 || u0 >= intrinsics.width as f64 || v0 >= intrinsics.height as f64 {
+                    unoccluded = 0;
+                }
+            }
+            let _ = w;
+            NodeVisibility { node, visible_pixels: visible.get(&node).copied().unwrap_or(0), unoccluded_pixels: unoccluded }
+        })
+        .collect()
+}
+
+/// Simulated Mask R-CNN: detects a node when enough of it is visible, with a noisy score, a small
+/// class-confusion probability and noisy mask edges, all seeded.
+pub struct SimulatedDetector {
+    params: SimulatedDetectorParams,
+    seed: u64,
+}
+
+impl SimulatedDetector {
+    /// A detector with `params`, seeded by `seed`.
+    pub fn new(params: SimulatedDetectorParams, seed: u64) -> Result<Self, SimError> {
+        params.validate()?;
+        Ok(Self { params, seed })
+    }
+}
+
+impl Detector for SimulatedDetector {
+    fn name(&self) -> &str {
+        "simulated-mask-rcnn"
+    }
+
+    fn detect(&mut self, input: &DetectorInput) -> Result<Vec<InstanceMask>, SimError> {
+        let p = self.params;
+        let frame = input.frame;
+        let k = input.intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ input.frame_index.wrapping_mul(0x2545_F491_4F6C_DD1D));
+        let mut out = Vec::new();
+        for vis in node_visibility(frame, k, input.scene) {
+            if vis.visible_pixels < p.min_pixels || vis.fraction() < p.min_visible_fraction {
+                continue;
+            }
+            let node_of = |px: usize| {
+                let part = frame.part[px];
+                part != NO_PART && input.scene.parts()[part as usize].node == Some(vis.node)
+            };
+            let class = input
+                .scene
+                .parts()
+                .iter()
+                .find(|pi| pi.node == Some(vis.node))
+                .and_then(|pi| pi.kind.node_class())
+                .unwrap_or(0);
+            let mut pixels = Vec::with_capacity(vis.visible_pixels);
+            for px in 0..w * h {
+                let inside = node_of(px);
+                let (u, v) = (px % w, px / w);
+                let neighbours = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
+                let border = neighbours.iter().any(|&(a, b)| a < w && b < h && node_of(b * w + a) != inside);
+                let keep = if !border {
+                    inside
+                } else if inside {
+                    !rng.random_bool(p.edge_drop_prob)
+                } else {
+                    rng.random_bool(p.edge_grow_prob)
+                };
+                if keep {
+                    pixels.push(px as u32);
+                }
+            }
+            let confused = rng.random_bool(p.class_confusion);
+            let noise: f64 = rng.random_range(-1.0..1.0) * p.score_noise * 1.7;
+            let score = (0.6 + 0.35 * vis.fraction() + noise).clamp(0.05, 0.99);
+            out.push(InstanceMask { class: if confused { 1 - class } else { class }, score: score as f32, pixels });
+        }
+        Ok(out)
+    }
+}

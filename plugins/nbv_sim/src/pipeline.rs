@@ -1,0 +1,343 @@
+//! The per-tick systems and the resources they share.
+
+use bevy::prelude::*;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use nbv_core::camera::Viewpoint;
+use nbv_core::detection::{label_image, localize_mask, InstanceMask};
+use nbv_core::fusion::fuse_depth;
+use nbv_core::grid::VoxelGrid;
+use nbv_core::metrics::{node_detected, reconstruction_f1};
+use nbv_core::tracker::{Detection3d, NodeTracker};
+use nbv_core::utility::{evaluate_utility_with_image, GainImage, Utility};
+
+use crate::config::TrialConfig;
+use crate::detector::{node_visibility, DetectorInput};
+use crate::planner::{target_track, PlannerOutput, ViewConstraints};
+use crate::scene::{SceneTruth, F1_CUBE_EDGE_M};
+use crate::sensor::{render_frame, RgbdFrame};
+use crate::{ActiveDetector, StopSignal, Trial, TrialOutput};
+
+/// Minimum masked pixels with depth to localise a detection.
+const MIN_LOCALIZE_POINTS: usize = 20;
+/// A target counts as detected within this distance of the truth (paper: 2 cm).
+const DETECTION_RADIUS_M: f64 = 0.02;
+
+/// The view being sensed this tick: ξ_k and k.
+#[derive(Resource, Clone, Copy, Debug)]
+pub struct CurrentView {
+    /// The viewpoint ξ_k.
+    pub view: Viewpoint,
+    /// The view index k (0 is the predefined start view).
+    pub index: usize,
+}
+
+/// The frame rendered this tick.
+#[derive(Resource, Default)]
+pub struct SensorFrame(pub Option<RgbdFrame>);
+
+/// This tick's detections: masks, their 3D estimates and the tracks they joined.
+#[derive(Resource, Default, Debug, Clone)]
+pub struct DetectionsThisView {
+    /// Instance masks from the detector.
+    pub masks: Vec<InstanceMask>,
+    /// 3D estimates, one per localisable mask.
+    pub localized: Vec<Detection3d>,
+    /// Track id of each 3D estimate.
+    pub track_ids: Vec<u32>,
+}
+
+/// The map state: voxel grid and node tracker.
+#[derive(Resource)]
+pub struct Perception {
+    /// The 4D voxel grid.
+    pub grid: VoxelGrid,
+    /// The node tracker.
+    pub tracker: NodeTracker,
+}
+
+/// I_s of the view taken (evaluated on the map before its frame was fused) and its gain image.
+#[derive(Resource, Default)]
+pub struct ViewUtility {
+    /// The utility, when evaluated.
+    pub utility: Option<Utility>,
+    /// Per-ray gain image.
+    pub gain_image: Option<GainImage>,
+}
+
+/// Metrics of one view (the `views` entries of `--metrics` files).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ViewRecord {
+    /// View index (0 = predefined).
+    pub view: usize,
+    /// ROI coverage in %.
+    pub roi_coverage: f64,
+    /// F1 of the 3D node reconstruction in %.
+    pub f1: f64,
+    /// Precision in %.
+    pub precision: f64,
+    /// Recall in %.
+    pub recall: f64,
+    /// Utility evaluations used to reach this view.
+    pub utility_calls: u64,
+    /// Camera trajectory length up to this view, metres.
+    pub trajectory_m: f64,
+    /// A track lies within 2 cm of the true target with the right class.
+    pub target_detected: bool,
+    /// σ of the target track's position, metres.
+    pub target_sigma_m: Option<f64>,
+    /// I_s of this view in bits, evaluated before fusing its frame.
+    pub utility: f64,
+    /// Camera position p_c, metres.
+    pub camera_m: [f64; 3],
+    /// Looked-at target p_t, metres.
+    pub target_m: [f64; 3],
+    /// Detections in this view.
+    pub detections: usize,
+    /// Visible fraction of the true target node in this view (ground truth).
+    pub target_visible_fraction: f64,
+    /// Proposals rejected so far (NaN, out of bounds, unreachable).
+    pub motion_failures: u32,
+}
+
+/// The trial's log so far.
+#[derive(Resource, Default, Debug, Clone)]
+pub struct TrialLog {
+    /// One record per evaluated view.
+    pub records: Vec<ViewRecord>,
+    /// Camera positions of views 0 ..= k.
+    pub trajectory: Vec<Viewpoint>,
+    /// Utility evaluations so far.
+    pub utility_calls: u64,
+    /// Rejected proposals so far.
+    pub motion_failures: u32,
+    /// Problems worth telling the user.
+    pub warnings: Vec<String>,
+    /// Utility calls made before this tick's planning (snapshot for the record).
+    calls_before_tick: u64,
+}
+
+/// A finished (or stopped) trial.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrialResult {
+    /// The configuration, seed included.
+    pub trial: TrialConfig,
+    /// Per-view metrics.
+    pub views: Vec<ViewRecord>,
+    /// Warnings raised during the trial.
+    pub warnings: Vec<String>,
+    /// False when the trial was stopped before its last view.
+    pub completed: bool,
+}
+
+/// Ends the app when a stop was requested (Ctrl-C), keeping what was recorded.
+pub(crate) fn stop_on_signal(
+    stop: Res<StopSignal>,
+    log: Res<TrialLog>,
+    trial: Res<Trial>,
+    output: Res<TrialOutput>,
+    mut exit: MessageWriter<AppExit>,
+) {
+    if stop.requested() {
+        publish(&trial.0, &log, &output, false);
+        exit.write(AppExit::Success);
+    }
+}
+
+fn publish(trial: &TrialConfig, log: &TrialLog, output: &TrialOutput, completed: bool) {
+    let result = TrialResult { trial: trial.clone(), views: log.records.clone(), warnings: log.warnings.clone(), completed };
+    *output.0.lock().expect("trial output lock") = Some(result);
+}
+
+fn frame_seed(seed: u64, view: usize, stream: u64) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (view as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ stream
+}
+
+pub(crate) fn sense(
+    trial: Res<Trial>,
+    truth: Res<SceneTruth>,
+    view: Res<CurrentView>,
+    mut frame: ResMut<SensorFrame>,
+) {
+    let cfg = &trial.0;
+    frame.0 = Some(render_frame(
+        &truth.raycaster,
+        &cfg.camera,
+        &view.view.pose(),
+        &cfg.depth_noise,
+        frame_seed(cfg.seed, view.index, 1),
+    ));
+}
+
+pub(crate) fn detect(
+    trial: Res<Trial>,
+    truth: Res<SceneTruth>,
+    view: Res<CurrentView>,
+    frame: Res<SensorFrame>,
+    mut detector: ResMut<ActiveDetector>,
+    mut out: ResMut<DetectionsThisView>,
+    mut log: ResMut<TrialLog>,
+) {
+    let Some(frame) = frame.0.as_ref() else { return };
+    let cfg = &trial.0;
+    let input = DetectorInput { frame, intrinsics: &cfg.camera, scene: &truth.raycaster, frame_index: view.index as u64 };
+    let masks = match detector.0.detect(&input) {
+        Ok(m) => m,
+        Err(e) => {
+            let msg = format!("view {}: detector {} failed: {e}", view.index, detector.0.name());
+            warn!("{msg}");
+            log.warnings.push(msg);
+            Vec::new()
+        }
+    };
+    let localized = masks
+        .iter()
+        .filter_map(|m| localize_mask(m, &frame.depth, &cfg.camera, &frame.pose, MIN_LOCALIZE_POINTS))
+        .collect();
+    *out = DetectionsThisView { masks, localized, track_ids: Vec::new() };
+}
+
+pub(crate) fn fuse(
+    trial: Res<Trial>,
+    view: Res<CurrentView>,
+    frame: Res<SensorFrame>,
+    detections: Res<DetectionsThisView>,
+    mut perception: ResMut<Perception>,
+    mut utility: ResMut<ViewUtility>,
+    mut log: ResMut<TrialLog>,
+) {
+    let Some(frame) = frame.0.as_ref() else { return };
+    let cfg = &trial.0;
+    // I_s of the view about to be observed, for the record (not a planner call).
+    *utility = match evaluate_utility_with_image(&perception.grid, &cfg.camera, &view.view, &cfg.utility) {
+        Ok((u, img)) => ViewUtility { utility: Some(u), gain_image: Some(img) },
+        Err(e) => {
+            let msg = format!("view {}: utility failed: {e}", view.index);
+            warn!("{msg}");
+            log.warnings.push(msg);
+            ViewUtility::default()
+        }
+    };
+    let labels = label_image(cfg.camera.pixel_count(), &detections.masks);
+    if let Err(e) = fuse_depth(&mut perception.grid, &cfg.camera, &frame.pose, &frame.depth, Some(&labels)) {
+        let msg = format!("view {}: fusion failed: {e}", view.index);
+        warn!("{msg}");
+        log.warnings.push(msg);
+    }
+    log.calls_before_tick = log.utility_calls;
+}
+
+pub(crate) fn track(mut perception: ResMut<Perception>, mut detections: ResMut<DetectionsThisView>, mut log: ResMut<TrialLog>) {
+    perception.tracker.predict();
+    match perception.tracker.update(&detections.localized) {
+        Ok(ids) => detections.track_ids = ids,
+        Err(e) => log.warnings.push(format!("tracker: {e}")),
+    }
+}
+
+pub(crate) fn clear_planner_output(mut out: ResMut<PlannerOutput>) {
+    *out = PlannerOutput::default();
+}
+
+/// Moves the camera to the planner's proposal after checking it; a bad proposal is reported,
+/// counted, and the camera stays where it is.
+pub(crate) fn act(
+    trial: Res<Trial>,
+    constraints: Res<ViewConstraints>,
+    planner: Res<PlannerOutput>,
+    mut view: ResMut<CurrentView>,
+    mut log: ResMut<TrialLog>,
+) {
+    log.utility_calls += planner.utility_calls;
+    if view.index == 0 && log.trajectory.is_empty() {
+        let v = view.view;
+        log.trajectory.push(v);
+    }
+    if view.index >= trial.0.views {
+        return;
+    }
+    let next = match planner.proposal {
+        Some(p) => match constraints.check(&p) {
+            Ok(()) => p,
+            Err(e) => {
+                let msg = format!("view {}: planner {} proposed an invalid viewpoint: {e}", view.index + 1, trial.0.planner);
+                warn!("{msg}");
+                log.warnings.push(msg);
+                log.motion_failures += 1;
+                view.view
+            }
+        },
+        None => view.view,
+    };
+    view.view = next;
+    view.index += 1;
+    log.trajectory.push(next);
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn evaluate(
+    trial: Res<Trial>,
+    truth: Res<SceneTruth>,
+    perception: Res<Perception>,
+    frame: Res<SensorFrame>,
+    detections: Res<DetectionsThisView>,
+    utility: Res<ViewUtility>,
+    view: Res<CurrentView>,
+    mut log: ResMut<TrialLog>,
+    output: Res<TrialOutput>,
+    mut exit: MessageWriter<AppExit>,
+) {
+    let cfg = &trial.0;
+    // The view evaluated this tick is the one sensed, i.e. the one before `act` moved on.
+    let k = log.records.len();
+    let sensed = log.trajectory[k];
+    let f1 = reconstruction_f1(
+        &perception.grid,
+        &truth.target.position_m,
+        &truth.target_gt_points,
+        F1_CUBE_EDGE_M,
+        cfg.grid_resolution_m,
+    );
+    let track = target_track(&perception.tracker, &truth.roi);
+    let detected = perception
+        .tracker
+        .tracks()
+        .iter()
+        .any(|t| node_detected(&t.mean_m, t.class(), &truth.target.position_m, truth.target.class, DETECTION_RADIUS_M));
+    let positions: Vec<Vector3<f64>> = log.trajectory[..=k].iter().map(|v| v.camera_m).collect();
+    let visible = frame
+        .0
+        .as_ref()
+        .map(|f| {
+            node_visibility(f, &cfg.camera, &truth.raycaster)
+                .into_iter()
+                .find(|v| v.node == truth.target.id)
+                .map_or(0.0, |v| v.fraction())
+        })
+        .unwrap_or(0.0);
+    let record = ViewRecord {
+        view: k,
+        roi_coverage: 100.0 * perception.grid.roi_coverage(),
+        f1: 100.0 * f1.f1,
+        precision: 100.0 * f1.precision,
+        recall: 100.0 * f1.recall,
+        utility_calls: log.calls_before_tick,
+        trajectory_m: nbv_core::metrics::trajectory_length_m(&positions),
+        target_detected: detected,
+        target_sigma_m: track.map(|t| t.sigma_m()),
+        utility: utility.utility.map_or(f64::NAN, |u| u.gain_bits),
+        camera_m: sensed.camera_m.into(),
+        target_m: sensed.target_m.into(),
+        detections: detections.localized.len(),
+        target_visible_fraction: visible,
+        motion_failures: log.motion_failures,
+    };
+    debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
+    log.records.push(record);
+    let _ = view;
+    if k >= cfg.views {
+        publish(cfg, &log, &output, true);
+        exit.write(AppExit::Success);
+    }
+}

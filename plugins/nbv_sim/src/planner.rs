@@ -1,0 +1,143 @@
+//! The planner API: what a planner plugin reads and writes.
+//!
+//! A planner is a Bevy plugin that adds its systems to [`crate::NbvSet::Plan`] with the run
+//! condition [`planning_needed`]. It reads [`crate::Perception`] (voxel grid and tracker),
+//! [`crate::CurrentView`] and [`ViewConstraints`], and writes its proposal for the next view into
+//! [`PlannerOutput`]. Utility evaluations go through [`PlannerOutput::evaluate`] so they are
+//! counted (the paper's "ray-tracing calls").
+
+use bevy::prelude::*;
+use nalgebra::Vector3;
+
+use nbv_core::camera::{CameraIntrinsics, Viewpoint};
+use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
+use nbv_core::tracker::{NodeTracker, Track};
+use nbv_core::utility::{evaluate_utility, Utility, UtilityConfig};
+use nbv_core::CoreError;
+
+use crate::{CurrentView, Trial};
+
+/// Half-extents of the camera region V^C around the start camera (authors' code: ±0.20 m in x,
+/// ±0.10 m in y, ±0.15 m in z).
+pub const CAMERA_REGION_HALF_M: [f64; 3] = [0.20, 0.10, 0.15];
+/// Gap kept between V^C and the grid region V^T, metres.
+pub const REGION_GAP_M: f64 = 0.01;
+
+/// Where viewpoints may go: p_c ∈ V^C (an axis-aligned box), p_t ∈ the ROI.
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub struct ViewConstraints {
+    /// Lower corner of V^C, metres.
+    pub camera_min_m: Vector3<f64>,
+    /// Upper corner of V^C, metres.
+    pub camera_max_m: Vector3<f64>,
+    /// The ROI (p_t's region).
+    pub roi: Roi,
+}
+
+impl ViewConstraints {
+    /// V^C as the box [`CAMERA_REGION_HALF_M`] around `start`, shrunk along each axis where it
+    /// would reach into the grid box `grid` so that V^C ∩ V^T = ∅ with a [`REGION_GAP_M`] gap.
+    pub fn around_start(start: &Viewpoint, grid: &GridSpec, roi: Roi) -> Self {
+        let half = Vector3::from(CAMERA_REGION_HALF_M);
+        let mut lo = start.camera_m - half;
+        let mut hi = start.camera_m + half;
+        let (gmin, gmax) = (grid.min_m, grid.max_m());
+        let overlaps = |lo: &Vector3<f64>, hi: &Vector3<f64>| (0..3).all(|k| lo[k] < gmax[k] && hi[k] > gmin[k]);
+        if overlaps(&lo, &hi) {
+            // Cut along the axis where the start camera is farthest outside the grid.
+            let outside = |k: usize| (gmin[k] - start.camera_m[k]).max(start.camera_m[k] - gmax[k]);
+            let k = (0..3).max_by(|a, b| outside(*a).total_cmp(&outside(*b))).unwrap();
+            if start.camera_m[k] < gmin[k] {
+                hi[k] = hi[k].min(gmin[k] - REGION_GAP_M);
+            } else {
+                lo[k] = lo[k].max(gmax[k] + REGION_GAP_M);
+            }
+        }
+        Self { camera_min_m: lo, camera_max_m: hi, roi }
+    }
+
+    /// Projects a viewpoint onto the constraints (p_c into V^C, p_t into the ROI).
+    pub fn project(&self, v: &Viewpoint) -> Viewpoint {
+        let c = Vector3::from_fn(|k, _| v.camera_m[k].clamp(self.camera_min_m[k], self.camera_max_m[k]));
+        Viewpoint::new(c, self.roi.clamp(&v.target_m))
+    }
+
+    /// Checks that a viewpoint is finite and satisfies the constraints (1 µm tolerance).
+    pub fn check(&self, v: &Viewpoint) -> Result<(), CoreError> {
+        v.validate()?;
+        let eps = 1e-6;
+        let inside = (0..3).all(|k| v.camera_m[k] >= self.camera_min_m[k] - eps && v.camera_m[k] <= self.camera_max_m[k] + eps);
+        if !inside {
+            return Err(CoreError::InvalidViewpoint(format!(
+                "camera {:?} is outside the camera region V^C [{:?}, {:?}]",
+                v.camera_m.as_slice(),
+                self.camera_min_m.as_slice(),
+                self.camera_max_m.as_slice()
+            )));
+        }
+        if (self.roi.clamp(&v.target_m) - v.target_m).norm() > eps {
+            return Err(CoreError::InvalidViewpoint(format!("target {:?} is outside the ROI", v.target_m.as_slice())));
+        }
+        Ok(())
+    }
+}
+
+/// What the planner proposes this tick, and what it did to get there.
+#[derive(Resource, Default, Debug, Clone)]
+pub struct PlannerOutput {
+    /// The next viewpoint ξ_{k+1}; `None` keeps the current one.
+    pub proposal: Option<Viewpoint>,
+    /// Utility evaluations made this tick.
+    pub utility_calls: u64,
+    /// Gradient ∂I_s/∂ξ at the current view, when the planner computed one.
+    pub gradient: Option<[f64; 6]>,
+    /// Evaluated or drawn candidates with their utility (`NaN` when not evaluated).
+    pub candidates: Vec<(Viewpoint, f64)>,
+    /// Utility of the current view, when the planner computed it.
+    pub current_utility: Option<f64>,
+}
+
+impl PlannerOutput {
+    /// Evaluates the utility at `view` and counts the call.
+    pub fn evaluate(
+        &mut self,
+        grid: &VoxelGrid,
+        camera: &CameraIntrinsics,
+        view: &Viewpoint,
+        config: &UtilityConfig,
+    ) -> Result<Utility, CoreError> {
+        self.utility_calls += 1;
+        evaluate_utility(grid, camera, view, config)
+    }
+}
+
+/// Run condition: true on every tick except the last view's (nothing left to plan).
+pub fn planning_needed(view: Res<CurrentView>, trial: Res<Trial>) -> bool {
+    view.index < trial.0.views
+}
+
+/// The tracker's track of the target: the one nearest the ROI centre and inside the ROI.
+pub fn target_track<'a>(tracker: &'a NodeTracker, roi: &Roi) -> Option<&'a Track> {
+    tracker.nearest(&roi.centre_m, roi.edge_m * 0.5 * 3f64.sqrt()).filter(|t| roi.contains(&t.mean_m))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_region_stays_out_of_the_grid() {
+        let roi = Roi { centre_m: Vector3::new(0.6, 0.0, 1.0), edge_m: 0.06 };
+        let grid = GridSpec::paper_default(roi.centre_m);
+        let start = Viewpoint::new(roi.centre_m + Vector3::new(-0.35, 0.0, 0.0), roi.centre_m);
+        let c = ViewConstraints::around_start(&start, &grid, roi);
+        assert!(c.camera_max_m.x <= grid.min_m.x - REGION_GAP_M + 1e-12);
+        assert!(c.check(&start).is_ok());
+        let far = Viewpoint::new(Vector3::new(0.6, 0.0, 1.0), roi.centre_m + Vector3::new(0.1, 0.0, 0.0));
+        assert!(c.check(&far).is_err());
+        let p = c.project(&far);
+        assert!(c.check(&p).is_ok());
+        let nan = Viewpoint::new(Vector3::new(f64::NAN, 0.0, 0.0), roi.centre_m);
+        assert!(c.check(&nan).is_err());
+    }
+}

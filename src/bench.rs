@@ -1,0 +1,107 @@
+//! `nbv bench`: the core's figures on this machine, as one JSON line.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use nbv_core::prelude::*;
+use nbv_core::synthetic::SyntheticScene;
+
+/// Options of `nbv bench`.
+#[derive(Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// Repetitions per measurement (the median is reported).
+    #[arg(long, default_value_t = 7)]
+    pub repeat: usize,
+}
+
+#[derive(Serialize)]
+struct BenchReport {
+    /// Median time to fuse one 960 × 540 frame into the 150 × 150 × 350 grid, ms.
+    fuse_ms: f64,
+    /// Median time of utility + gradient, 960 × 540 rays × 128 samples, pruned, ms.
+    utility_ms: f64,
+    /// Time of the dense (unpruned) reference evaluation, ms.
+    utility_dense_ms: f64,
+    /// |pruned − dense| / dense of the utility value.
+    utility_rel_err: f64,
+    /// Cosine between pruned and dense gradients.
+    gradient_cosine: f64,
+    /// Median time of utility + gradient with one ray per 8 × 8 pixels, ms.
+    utility_stride8_ms: f64,
+    /// Relative error of the stride-8 estimate against the dense value.
+    utility_stride8_rel_err: f64,
+    /// Resident bytes of the default grid.
+    grid_bytes: usize,
+    /// Median time to render a 960 × 540 RGB-D frame of preset stage4, ms.
+    render_ms: f64,
+    /// Threads used (rayon).
+    threads: usize,
+}
+
+fn median_ms(repeat: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..repeat.max(1))
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+/// Runs the measurements and prints the JSON line.
+pub fn run(args: BenchArgs) -> Result<()> {
+    let scene = SyntheticScene::cluttered_roi();
+    let camera = CameraIntrinsics::realsense_l515();
+    let view = scene.arc_views(1, 0.0)[0];
+    let depth = scene.render_depth(&camera, &view);
+    let mut grid = scene.paper_grid();
+    let fuse_ms = median_ms(args.repeat, || {
+        fuse_depth(&mut grid, &camera, &view.pose(), &depth, None).expect("fusion");
+    });
+
+    let mut grid = scene.paper_grid();
+    for v in scene.arc_views(3, 1.2) {
+        let d = scene.render_depth(&camera, &v);
+        fuse_depth(&mut grid, &camera, &v.pose(), &d, None)?;
+    }
+    let probe = Viewpoint::new(Vector3::new(-0.33, 0.1, 1.05), scene.roi.centre_m);
+    let cfg = UtilityConfig::default();
+    let mut pruned = None;
+    let utility_ms = median_ms(args.repeat, || pruned = Some(evaluate_utility(&grid, &camera, &probe, &cfg).expect("utility")));
+    let pruned = pruned.expect("ran");
+    let dense_cfg = UtilityConfig { prune: false, ..cfg };
+    let mut dense = None;
+    let utility_dense_ms = median_ms(1, || dense = Some(evaluate_utility(&grid, &camera, &probe, &dense_cfg).expect("utility")));
+    let dense = dense.expect("ran");
+    let strided_cfg = UtilityConfig { stride: 8, ..cfg };
+    let mut strided = None;
+    let utility_stride8_ms = median_ms(args.repeat, || strided = Some(evaluate_utility(&grid, &camera, &probe, &strided_cfg).expect("utility")));
+    let strided = strided.expect("ran");
+    let dot: f64 = (0..6).map(|k| pruned.gradient[k] * dense.gradient[k]).sum();
+
+    let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
+    let render_ms = median_ms(args.repeat, || {
+        nbv_sim::sensor::render_frame(&truth.raycaster, &camera, &truth.start_view.pose(), &Default::default(), 1);
+    });
+
+    let report = BenchReport {
+        fuse_ms,
+        utility_ms,
+        utility_dense_ms,
+        utility_rel_err: ((pruned.value - dense.value) / dense.value).abs(),
+        gradient_cosine: dot / (pruned.gradient_norm() * dense.gradient_norm()),
+        utility_stride8_ms,
+        utility_stride8_rel_err: ((strided.value - dense.value) / dense.value).abs(),
+        grid_bytes: scene.paper_grid().resident_bytes(),
+        render_ms,
+        threads: rayon::current_num_threads(),
+    };
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}

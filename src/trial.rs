@@ -1,0 +1,139 @@
+//! Building and running one trial as a headless Bevy app.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use bevy::app::ScheduleRunnerPlugin;
+use bevy::prelude::*;
+
+use nbv_rerun::RerunRecorderPlugin;
+use nbv_sim::config::TrialConfig;
+use nbv_sim::{NbvSimPlugin, StopSignal, TrialOutput, TrialResult};
+
+/// The planners the app can run (`--planner`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlannerKind {
+    /// A fixed sweep across the camera region, looking at the ROI (no utility calls).
+    Scripted,
+}
+
+impl PlannerKind {
+    /// Name used in file names and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            PlannerKind::Scripted => "scripted",
+        }
+    }
+
+    /// Adds the planner's plugin: the one line per planner.
+    fn add_to(self, app: &mut App) {
+        match self {
+            PlannerKind::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
+        };
+    }
+}
+
+/// Where the recording goes.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RecordTarget {
+    /// Write an `.rrd` file.
+    File(PathBuf),
+    /// Stream to a running viewer at this gRPC URL.
+    Connect(String),
+    /// Do not record.
+    None,
+}
+
+/// Opens the Rerun stream; fails (creating nothing else) if the file cannot be written.
+pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun::RecordingStream>> {
+    let builder = rerun::RecordingStreamBuilder::new("gradient_nbv").recording_name(name);
+    match target {
+        RecordTarget::None => Ok(None),
+        RecordTarget::File(path) => {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                if !dir.exists() {
+                    std::fs::create_dir_all(dir)
+                        .with_context(|| format!("cannot create the recording directory {}", dir.display()))?;
+                }
+            }
+            if path.is_dir() {
+                bail!("cannot write the recording to {}: it is a directory", path.display());
+            }
+            let stream = builder
+                .save(path)
+                .with_context(|| format!("cannot write the recording to {}", path.display()))?;
+            Ok(Some(stream))
+        }
+        RecordTarget::Connect(addr) => {
+            let url = if addr.contains("://") { addr.clone() } else { format!("rerun+http://{addr}/proxy") };
+            let stream = builder.connect_grpc_opts(url.clone()).with_context(|| format!("cannot connect to a Rerun viewer at {url}"))?;
+            Ok(Some(stream))
+        }
+    }
+}
+
+/// A ready-to-run trial.
+pub struct PreparedTrial {
+    app: App,
+    output: TrialOutput,
+    recording: Option<rerun::RecordingStream>,
+}
+
+/// Options of one run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// The planner.
+    pub planner: PlannerKind,
+    /// Recording destination.
+    pub record: RecordTarget,
+    /// Log images and the voxel map (large) besides poses and metrics.
+    pub log_images: bool,
+    /// Install Bevy's log plugin (once per process).
+    pub with_logging: bool,
+}
+
+/// Validates the configuration, builds the scene and the app, and opens the recording: every
+/// error that bad input can cause happens here, before anything is written.
+pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> Result<PreparedTrial> {
+    let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
+    let cfg = sim.config().clone();
+    let name = format!("{}-{}-seed{}", cfg.scene.short_name(), cfg.planner, cfg.seed);
+    let recording = open_recording(&options.record, &name)?;
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::ZERO)));
+    if options.with_logging {
+        app.add_plugins(bevy::log::LogPlugin::default());
+    }
+    app.add_plugins(sim);
+    options.planner.add_to(&mut app);
+    if let Some(stream) = &recording {
+        app.add_plugins(RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images });
+    }
+    app.insert_resource(StopSignal(stop));
+    let output = app.world().resource::<TrialOutput>().clone();
+    Ok(PreparedTrial { app, output, recording })
+}
+
+impl PreparedTrial {
+    /// Runs the trial to its last view (or until stopped) and flushes the recording.
+    pub fn run(mut self) -> Result<TrialResult> {
+        let exit = self.app.run();
+        if let Some(rec) = self.recording.take() {
+            rec.flush_blocking().context("flushing the recording")?;
+            drop(rec);
+        }
+        if let AppExit::Error(code) = exit {
+            bail!("the simulation exited with error code {code}");
+        }
+        let result = self.output.0.lock().expect("trial output lock").take();
+        result.context("the trial ended without a result")
+    }
+}
+
+/// The default recording path `recordings/<scene>-<planner>-seed<N>.rrd`.
+pub fn default_record_path(config: &TrialConfig) -> PathBuf {
+    Path::new("recordings").join(format!("{}-{}-seed{}.rrd", config.scene.short_name(), config.planner, config.seed))
+}
