@@ -70,7 +70,7 @@ struct RunArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Number of planned views after the predefined view 0.
-    #[arg(long, default_value_t = 5, value_parser = parse_views)]
+    #[arg(long, default_value_t = 5, value_parser = parse_views, allow_hyphen_values = true)]
     views: usize,
     /// Planner.
     #[arg(long, value_enum, default_value = "scripted")]

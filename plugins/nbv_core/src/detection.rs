@@ -83,8 +83,8 @@ mod tests {
         let vp = Viewpoint::new(Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0));
         let mut depth = DepthImage::new(k.width, k.height);
         let mut pixels = Vec::new();
-        for v in 20..30 {
-            for u in 40..50 {
+        for v in 22..32 {
+            for u in 43..53 {
                 let p = v * k.width + u;
                 depth.depth_m[p as usize] = 0.4;
                 pixels.push(p);

@@ -1,0 +1,49 @@
+//! Helpers shared by the end-to-end tests: running the real `nbv` binary and reading recordings.
+
+#![allow(dead_code)]
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// A fresh, empty directory for one test.
+pub fn scratch_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("nbv-e2e-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The `nbv` command.
+pub fn nbv() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_nbv"))
+}
+
+/// Runs `nbv` with `args`, returning its output.
+pub fn run(args: &[&str]) -> Output {
+    nbv().args(args).output().expect("nbv runs")
+}
+
+/// Entity paths present in an `.rrd` file (decoding it fully; fails on a corrupt file).
+pub fn entity_paths(path: &Path) -> BTreeSet<String> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).expect("recording exists"));
+    let mut out = BTreeSet::new();
+    for msg in re_log_encoding::rrd::DecoderApp::decode_lazy(file) {
+        let msg = msg.expect("the recording decodes");
+        if let re_log_types::LogMsg::ArrowMsg(_, arrow) = &msg {
+            let chunk = re_chunk::Chunk::from_arrow_msg(arrow).expect("a valid chunk");
+            out.insert(chunk.entity_path().to_string());
+        }
+    }
+    out
+}
+
+/// Parses the `--metrics` JSON.
+pub fn metrics(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("metrics written")).expect("valid JSON")
+}
+
+/// True when the official `rerun` CLI is on PATH (optional extra check).
+pub fn rerun_cli_available() -> bool {
+    Command::new("rerun").arg("--version").output().map(|o| o.status.success()).unwrap_or(false)
+}

@@ -1,0 +1,125 @@
+//! End-to-end: the real `nbv` binary runs trials, records them, and rejects bad input.
+
+mod common;
+
+use common::*;
+
+#[test]
+fn a_run_writes_a_readable_recording_with_the_documented_paths() {
+    let dir = scratch_dir("record");
+    let rrd = dir.join("run.rrd");
+    let json = dir.join("m.json");
+    let out = run(&["run", "--views", "2", "--record", rrd.to_str().unwrap(), "--metrics", json.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("coverage%"), "per-view table printed: {stdout}");
+
+    let paths = entity_paths(&rrd);
+    for p in [
+        "/world",
+        "/world/scene/stem",
+        "/world/scene/leaflet",
+        "/world/roi",
+        "/world/ground_truth/nodes",
+        "/world/ground_truth/target",
+        "/world/camera",
+        "/world/camera/image",
+        "/world/camera/image/rgb",
+        "/world/camera/image/depth",
+        "/world/camera/image/segmentation",
+        "/world/camera/image/gain",
+        "/world/detections",
+        "/world/tracks",
+        "/world/trajectory",
+        "/world/map/occupied",
+        "/metrics/roi_coverage",
+        "/metrics/f1",
+    ] {
+        assert!(paths.contains(p), "{p} missing from {paths:?}");
+    }
+    if rerun_cli_available() {
+        let v = std::process::Command::new("rerun").args(["rrd", "verify", rrd.to_str().unwrap()]).output().unwrap();
+        assert!(v.status.success(), "rerun rrd verify: {}", String::from_utf8_lossy(&v.stderr));
+    }
+
+    let m = metrics(&json);
+    assert_eq!(m["trial"]["seed"], 0);
+    let views = m["views"].as_array().unwrap();
+    assert_eq!(views.len(), 3, "views 0, 1, 2");
+    for key in ["view", "roi_coverage", "f1", "precision", "recall", "utility_calls", "trajectory_m", "target_detected", "target_sigma_m", "utility"] {
+        assert!(views[0].get(key).is_some(), "{key} missing");
+    }
+    // Coverage never decreases as views are added.
+    let cov: Vec<f64> = views.iter().map(|v| v["roi_coverage"].as_f64().unwrap()).collect();
+    assert!(cov.windows(2).all(|w| w[1] >= w[0]), "{cov:?}");
+    assert!(cov[2] > cov[0]);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_numbers() {
+    let dir = scratch_dir("determinism");
+    let once = |name: &str, seed: &str| {
+        let json = dir.join(name);
+        let out = run(&["run", "--views", "2", "--no-record", "--seed", seed, "--plant", "stage2", "--metrics", json.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        metrics(&json)["views"].clone()
+    };
+    assert_eq!(once("a.json", "7"), once("b.json", "7"));
+    assert_ne!(once("a.json", "7"), once("c.json", "8"));
+}
+
+fn assert_clean_failure(args: &[&str], expected: &str, dir: &std::path::Path) {
+    let out = run(args);
+    assert!(!out.status.success(), "{args:?} should fail");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert!(lines.iter().any(|l| l.contains(expected)), "{args:?}: expected {expected:?} in {stderr}");
+    assert!(lines.len() <= 3, "{args:?}: a short error, got {stderr}");
+    let files: Vec<_> = std::fs::read_dir(dir).unwrap().collect();
+    assert!(files.is_empty(), "{args:?} left files behind: {files:?}");
+}
+
+#[test]
+fn bad_input_fails_clearly_and_writes_nothing() {
+    let dir = scratch_dir("bad-input");
+    let rrd = dir.join("x.rrd");
+    let r = rrd.to_str().unwrap();
+    assert_clean_failure(&["run", "--plant", "stage42", "--record", r], "unknown plant preset", &dir);
+    assert_clean_failure(&["run", "--views", "0", "--record", r], "views must be at least 1", &dir);
+    assert_clean_failure(&["run", "--views", "-3", "--record", r], "views must be at least 1", &dir);
+    assert_clean_failure(&["run", "--target-node", "99", "--record", r], "does not exist", &dir);
+    let blocker = std::env::temp_dir().join(format!("nbv-e2e-{}-blocker", std::process::id()));
+    std::fs::write(&blocker, b"a file, not a directory").unwrap();
+    let inside_file = blocker.join("x.rrd");
+    assert_clean_failure(&["run", "--record", inside_file.to_str().unwrap()], "cannot", &dir);
+    let _ = std::fs::remove_file(&blocker);
+}
+
+#[test]
+fn ctrl_c_leaves_a_readable_recording() {
+    let dir = scratch_dir("ctrl-c");
+    let rrd = dir.join("stopped.rrd");
+    let json = dir.join("stopped.json");
+    let child = nbv()
+        .args(["run", "--views", "200", "--no-images", "--record", rrd.to_str().unwrap(), "--metrics", json.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until a few views have been recorded.
+    let start = std::time::Instant::now();
+    while std::fs::metadata(&rrd).map(|m| m.len()).unwrap_or(0) < 200_000 && start.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let paths = entity_paths(&rrd);
+    assert!(paths.contains("/world/camera"));
+    let m = metrics(&json);
+    let n = m["views"].as_array().unwrap().len();
+    assert!(n >= 1 && n < 201, "{n} views recorded");
+    assert_eq!(m["completed"], false);
+}
