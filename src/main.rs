@@ -52,6 +52,14 @@ enum OccluderArg {
     None,
 }
 
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum GradientOptimizerArg {
+    /// ξ ← ξ + α ∂f/∂ξ.
+    Ascent,
+    /// Adam, lr 0.03.
+    Adam,
+}
+
 #[derive(Args, Debug, Clone)]
 struct RunArgs {
     /// Scene to simulate.
@@ -72,7 +80,7 @@ struct RunArgs {
     /// Number of planned views after the predefined view 0.
     #[arg(long, default_value_t = 5, value_parser = parse_views, allow_hyphen_values = true)]
     views: usize,
-    /// Planner.
+    /// Planner: gradient (GradientNBV), sampling (SamplingNBV), random, or scripted (fixed sweep).
     #[arg(long, value_enum, default_value = "scripted")]
     planner: PlannerKind,
     /// Recording file (default recordings/<scene>-<planner>-seed<N>.rrd).
@@ -87,6 +95,13 @@ struct RunArgs {
     /// Record only poses, detections and metrics (no images or voxels): small files.
     #[arg(long)]
     no_images: bool,
+    /// GradientNBV's optimiser: plain ascent (paper, α = --step-size) or Adam on −log(mean gain)
+    /// with learning rate 0.03 (authors' code).
+    #[arg(long, value_enum, default_value = "ascent")]
+    gradient_optimizer: GradientOptimizerArg,
+    /// GradientNBV's step size α in m² (ascent on log mean gain; paper: 0.065).
+    #[arg(long, default_value_t = 0.065)]
+    step_size: f64,
     /// Write the per-view metrics and the full configuration as JSON.
     #[arg(long, value_name = "PATH.json")]
     metrics: Option<PathBuf>,
@@ -141,6 +156,16 @@ impl RunArgs {
         cfg.seed = self.seed;
         cfg.views = self.views;
         cfg.planner = self.planner.name().to_string();
+        if self.planner == PlannerKind::Gradient {
+            let params = match self.gradient_optimizer {
+                GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
+                    optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
+                    ..Default::default()
+                },
+                GradientOptimizerArg::Adam => planner_gradient::GradientParams::adam(),
+            };
+            cfg.planner_params = serde_json::to_value(params).expect("serialisable");
+        }
         cfg
     }
 }

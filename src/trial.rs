@@ -16,6 +16,12 @@ use nbv_sim::{NbvSimPlugin, StopSignal, TrialOutput, TrialResult};
 /// The planners the app can run (`--planner`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PlannerKind {
+    /// GradientNBV: gradient ascent on the utility, one utility call per view.
+    Gradient,
+    /// SamplingNBV: best of 10 local candidates, 10 utility calls per view.
+    Sampling,
+    /// Random: one local candidate, no utility call.
+    Random,
     /// A fixed sweep across the camera region, looking at the ROI (no utility calls).
     Scripted,
 }
@@ -24,6 +30,9 @@ impl PlannerKind {
     /// Name used in file names and logs.
     pub fn name(self) -> &'static str {
         match self {
+            PlannerKind::Gradient => "gradient",
+            PlannerKind::Sampling => "sampling",
+            PlannerKind::Random => "random",
             PlannerKind::Scripted => "scripted",
         }
     }
@@ -31,6 +40,9 @@ impl PlannerKind {
     /// Adds the planner's plugin: the one line per planner.
     fn add_to(self, app: &mut App) {
         match self {
+            PlannerKind::Gradient => app.add_plugins(planner_gradient::GradientPlannerPlugin),
+            PlannerKind::Sampling => app.add_plugins(planner_sampling::SamplingPlannerPlugin),
+            PlannerKind::Random => app.add_plugins(planner_random::RandomPlannerPlugin),
             PlannerKind::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
         };
     }

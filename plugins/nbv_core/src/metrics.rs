@@ -101,7 +101,7 @@ pub fn node_detected(track_mean_m: &Vector3<f64>, track_class: i8, true_m: &Vect
 
 /// Total length of a polyline of camera positions, metres.
 pub fn trajectory_length_m(positions: &[Vector3<f64>]) -> f64 {
-    positions.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+    positions.windows(2).map(|w| (w[1] - w[0]).norm()).fold(0.0, |a, b| a + b)
 }
 
 #[cfg(test)]

@@ -107,6 +107,9 @@ pub struct TrialConfig {
     pub utility: UtilityConfig,
     /// Camera start position relative to the ROI centre, metres.
     pub start_camera_offset_m: Vector3<f64>,
+    /// Planner-specific parameters (each planner documents its own; `null` = its defaults).
+    #[serde(default)]
+    pub planner_params: serde_json::Value,
 }
 
 impl TrialConfig {
@@ -133,6 +136,7 @@ impl TrialConfig {
             roi_offset_m: Vector3::zeros(),
             utility: UtilityConfig::default(),
             start_camera_offset_m: Vector3::new(-0.35, 0.0, 0.0),
+            planner_params: serde_json::Value::Null,
         }
     }
 

@@ -15,6 +15,9 @@ use nbv_core::tracker::{NodeTracker, Track};
 use nbv_core::utility::{evaluate_utility, Utility, UtilityConfig};
 use nbv_core::CoreError;
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
 use crate::{CurrentView, Trial};
 
 /// Half-extents of the camera region V^C around the start camera (authors' code: ±0.20 m in x,
@@ -119,6 +122,38 @@ pub fn planning_needed(view: Res<CurrentView>, trial: Res<Trial>) -> bool {
 /// The tracker's track of the target: the one nearest the ROI centre and inside the ROI.
 pub fn target_track<'a>(tracker: &'a NodeTracker, roi: &Roi) -> Option<&'a Track> {
     tracker.nearest(&roi.centre_m, roi.edge_m * 0.5 * 3f64.sqrt()).filter(|t| roi.contains(&t.mean_m))
+}
+
+/// A planner's own random stream, seeded from the trial seed and a per-planner constant, so
+/// planners never share (and perturb) each other's draws.
+pub fn planner_rng(trial_seed: u64, stream: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(trial_seed.wrapping_mul(0xD134_2543_DE82_EF95) ^ stream)
+}
+
+/// A point drawn uniformly from the ball of `radius_m` around `centre`.
+pub fn uniform_in_ball(rng: &mut impl Rng, centre: &Vector3<f64>, radius_m: f64) -> Vector3<f64> {
+    loop {
+        let v = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        if v.norm_squared() <= 1.0 {
+            return centre + v * radius_m;
+        }
+    }
+}
+
+/// A local candidate (paper §V): p_c and p_t each uniform within `radius_m` of the current ones,
+/// projected onto the constraints.
+pub fn draw_candidate(rng: &mut impl Rng, current: &Viewpoint, constraints: &ViewConstraints, radius_m: f64) -> Viewpoint {
+    let v = Viewpoint::new(uniform_in_ball(rng, &current.camera_m, radius_m), uniform_in_ball(rng, &current.target_m, radius_m));
+    constraints.project(&v)
+}
+
+/// The current view with p_t moved to the target track's estimate once the tracker has one
+/// (paper §IV-E: the target node's position is assigned to p_t), kept inside the ROI.
+pub fn anchored_view(current: &Viewpoint, tracker: &NodeTracker, constraints: &ViewConstraints) -> Viewpoint {
+    match target_track(tracker, &constraints.roi) {
+        Some(t) => constraints.project(&Viewpoint::new(current.camera_m, t.mean_m)),
+        None => constraints.project(current),
+    }
 }
 
 #[cfg(test)]

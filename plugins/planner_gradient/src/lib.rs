@@ -1,0 +1,176 @@
+//! # planner_gradient
+//!
+//! GradientNBV (paper §IV-D): one utility evaluation per view gives I_s(ξ_k) and its exact
+//! gradient, and the viewpoint moves uphill, ξ_{k+1} = Π(ξ_k + α ∂f/∂ξ), where Π projects p_c
+//! into the camera region V^C and p_t into the ROI.
+//!
+//! # Objective and step size
+//! I_s in bits grows with the image resolution and the ROI size, so a fixed α on its raw gradient
+//! would move the camera by arbitrary amounts. The planner therefore ascends f = log(mean gain)
+//! (= log I_s + const, the authors' released objective), whose gradient is scale-free (1/m): with
+//! the paper's α = 0.065 m² the first steps move the camera by roughly 0.1 m, the distance the
+//! paper reports. A step is capped at `max_step_m` for p_c and for p_t, which matters only when
+//! the gain is nearly zero and its logarithm steep.
+//!
+//! Adam on −log(mean gain) with learning rate 0.03 (the authors' code) is available as an option.
+
+use bevy::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use nbv_core::camera::Viewpoint;
+use nbv_core::utility::{Objective, UtilityConfig};
+use nbv_sim::planner::{anchored_view, planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+
+/// How the gradient becomes a step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Optimizer {
+    /// Plain gradient ascent with step size α (m²).
+    Ascent {
+        /// α (paper: 0.065).
+        step_size: f64,
+    },
+    /// Adam on −log(mean gain).
+    Adam {
+        /// Learning rate (authors' code: 0.03).
+        learning_rate: f64,
+        /// First-moment decay.
+        beta1: f64,
+        /// Second-moment decay.
+        beta2: f64,
+    },
+}
+
+/// GradientNBV parameters (read from the trial's `planner_params`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GradientParams {
+    /// The optimiser.
+    pub optimizer: Optimizer,
+    /// Largest move of p_c, and of p_t, in one view, metres.
+    pub max_step_m: f64,
+}
+
+impl Default for GradientParams {
+    fn default() -> Self {
+        Self { optimizer: Optimizer::Ascent { step_size: 0.065 }, max_step_m: 0.15 }
+    }
+}
+
+impl GradientParams {
+    /// Adam with the authors' learning rate.
+    pub fn adam() -> Self {
+        Self { optimizer: Optimizer::Adam { learning_rate: 0.03, beta1: 0.9, beta2: 0.999 }, ..Self::default() }
+    }
+}
+
+/// Adds GradientNBV.
+#[derive(Default)]
+pub struct GradientPlannerPlugin;
+
+#[derive(Resource)]
+struct GradientState {
+    params: GradientParams,
+    adam_m: [f64; 6],
+    adam_v: [f64; 6],
+    adam_t: i32,
+}
+
+impl Plugin for GradientPlannerPlugin {
+    fn build(&self, app: &mut App) {
+        let trial = &app.world().resource::<Trial>().0;
+        let params = if trial.planner_params.is_null() {
+            GradientParams::default()
+        } else {
+            serde_json::from_value(trial.planner_params.clone()).unwrap_or_else(|e| {
+                warn!("gradient planner: ignoring unreadable planner_params ({e}); using the defaults");
+                GradientParams::default()
+            })
+        };
+        app.insert_resource(GradientState { params, adam_m: [0.0; 6], adam_v: [0.0; 6], adam_t: 0 })
+            .add_systems(Update, plan_gradient.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+/// Scales the camera and target parts of a step so neither exceeds `max_m`.
+fn cap_step(step: &mut [f64; 6], max_m: f64) {
+    for part in [0usize, 3] {
+        let n = (step[part].powi(2) + step[part + 1].powi(2) + step[part + 2].powi(2)).sqrt();
+        if n > max_m {
+            for k in part..part + 3 {
+                step[k] *= max_m / n;
+            }
+        }
+    }
+}
+
+fn plan_gradient(
+    trial: Res<Trial>,
+    view: Res<CurrentView>,
+    perception: Res<Perception>,
+    constraints: Res<ViewConstraints>,
+    mut state: ResMut<GradientState>,
+    mut out: ResMut<PlannerOutput>,
+) {
+    let cfg = &trial.0;
+    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let utility_cfg = UtilityConfig { objective: Objective::LogMean, ..cfg.utility };
+    let u = match out.evaluate(&perception.grid, &cfg.camera, &current, &utility_cfg) {
+        Ok(u) => u,
+        Err(e) => {
+            warn!("gradient: utility failed at {current:?}: {e}");
+            out.proposal = Some(current);
+            return;
+        }
+    };
+    out.current_utility = Some(u.gain_bits);
+    out.gradient = Some(u.gradient);
+    let g = u.gradient;
+    let mut step = [0.0; 6];
+    if u.gain_bits > 0.0 && g.iter().all(|x| x.is_finite()) {
+        let params = state.params;
+        match params.optimizer {
+            Optimizer::Ascent { step_size } => {
+                for k in 0..6 {
+                    step[k] = step_size * g[k];
+                }
+            }
+            Optimizer::Adam { learning_rate, beta1, beta2 } => {
+                state.adam_t += 1;
+                let t = state.adam_t;
+                for k in 0..6 {
+                    let loss_grad = -g[k];
+                    state.adam_m[k] = beta1 * state.adam_m[k] + (1.0 - beta1) * loss_grad;
+                    state.adam_v[k] = beta2 * state.adam_v[k] + (1.0 - beta2) * loss_grad * loss_grad;
+                    let m_hat = state.adam_m[k] / (1.0 - beta1.powi(t));
+                    let v_hat = state.adam_v[k] / (1.0 - beta2.powi(t));
+                    step[k] = -learning_rate * m_hat / (v_hat.sqrt() + 1e-8);
+                }
+            }
+        }
+        cap_step(&mut step, params.max_step_m);
+    }
+    let xi = current.to_array();
+    let next = Viewpoint::from_array(std::array::from_fn(|k| xi[k] + step[k]));
+    out.proposal = Some(constraints.project(&next));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steps_are_capped_per_part() {
+        let mut s = [3.0, 4.0, 0.0, 0.01, 0.0, 0.0];
+        cap_step(&mut s, 0.1);
+        assert!(((s[0] * s[0] + s[1] * s[1]).sqrt() - 0.1).abs() < 1e-12);
+        assert_eq!(s[3], 0.01);
+    }
+
+    #[test]
+    fn params_round_trip_through_json() {
+        let p = GradientParams::adam();
+        let v = serde_json::to_value(p).unwrap();
+        assert_eq!(serde_json::from_value::<GradientParams>(v).unwrap(), p);
+    }
+}

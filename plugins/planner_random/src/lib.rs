@@ -1,0 +1,41 @@
+//! # planner_random
+//!
+//! The paper's Random baseline (§V): one local candidate, p_c and p_t each uniform within 0.1 m
+//! of the current ones and projected onto the constraints, taken without evaluating it.
+
+use bevy::prelude::*;
+use rand_chacha::ChaCha8Rng;
+
+use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+
+/// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
+pub const RADIUS_M: f64 = 0.1;
+
+/// Adds the random planner.
+pub struct RandomPlannerPlugin;
+
+/// The planner's random stream.
+#[derive(Resource)]
+struct RandomState(ChaCha8Rng);
+
+impl Plugin for RandomPlannerPlugin {
+    fn build(&self, app: &mut App) {
+        let seed = app.world().resource::<Trial>().0.seed;
+        app.insert_resource(RandomState(planner_rng(seed, 0x52414E44)))
+            .add_systems(Update, plan_random.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+fn plan_random(
+    view: Res<CurrentView>,
+    perception: Res<Perception>,
+    constraints: Res<ViewConstraints>,
+    mut state: ResMut<RandomState>,
+    mut out: ResMut<PlannerOutput>,
+) {
+    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let candidate = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
+    out.candidates.push((candidate, f64::NAN));
+    out.proposal = Some(candidate);
+}

@@ -1,0 +1,59 @@
+//! # planner_sampling
+//!
+//! SamplingNBV (paper §V): N_c = 10 local candidates, p_c and p_t each uniform within 0.1 m of the
+//! current ones and projected onto the constraints; I_s is evaluated for each (N_c utility calls
+//! per view) and the best one is taken.
+
+use bevy::prelude::*;
+use rand_chacha::ChaCha8Rng;
+
+use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+
+/// Candidates per view (paper: 10).
+pub const CANDIDATES: usize = 10;
+/// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
+pub const RADIUS_M: f64 = 0.1;
+
+/// Adds SamplingNBV.
+pub struct SamplingPlannerPlugin;
+
+#[derive(Resource)]
+struct SamplingState(ChaCha8Rng);
+
+impl Plugin for SamplingPlannerPlugin {
+    fn build(&self, app: &mut App) {
+        let seed = app.world().resource::<Trial>().0.seed;
+        app.insert_resource(SamplingState(planner_rng(seed, 0x53414D50)))
+            .add_systems(Update, plan_sampling.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+fn plan_sampling(
+    trial: Res<Trial>,
+    view: Res<CurrentView>,
+    perception: Res<Perception>,
+    constraints: Res<ViewConstraints>,
+    mut state: ResMut<SamplingState>,
+    mut out: ResMut<PlannerOutput>,
+) {
+    let cfg = &trial.0;
+    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let mut best: Option<(nbv_core::camera::Viewpoint, f64)> = None;
+    for _ in 0..CANDIDATES {
+        let c = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
+        let gain = match out.evaluate(&perception.grid, &cfg.camera, &c, &cfg.utility) {
+            Ok(u) => u.gain_bits,
+            Err(e) => {
+                warn!("sampling: candidate {c:?} could not be evaluated: {e}");
+                continue;
+            }
+        };
+        out.candidates.push((c, gain));
+        // Ties keep the earlier candidate, so the choice is deterministic.
+        if best.is_none_or(|(_, g)| gain > g) {
+            best = Some((c, gain));
+        }
+    }
+    out.proposal = best.map(|(c, _)| c).or(Some(current));
+}
