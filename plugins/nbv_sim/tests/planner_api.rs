@@ -1,0 +1,88 @@
+//! The planner API from a plugin author's point of view: a custom planner in a few lines, and
+//! what happens when a planner misbehaves.
+
+use std::time::Duration;
+
+use bevy::app::ScheduleRunnerPlugin;
+use bevy::prelude::*;
+use nalgebra::Vector3;
+
+use nbv_core::camera::Viewpoint;
+use nbv_sim::config::TrialConfig;
+use nbv_sim::planner::{planning_needed, PlannerOutput};
+use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialOutput, TrialResult};
+
+/// The README's smallest planner: slide the camera 2 cm along +y every view.
+struct SlidePlanner;
+
+impl Plugin for SlidePlanner {
+    fn build(&self, app: &mut App) {
+        app.add_systems(Update, slide.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+fn slide(view: Res<CurrentView>, mut out: ResMut<PlannerOutput>) {
+    let v = view.view;
+    out.proposal = Some(Viewpoint::new(v.camera_m + Vector3::new(0.0, 0.02, 0.0), v.target_m));
+}
+
+fn small_trial(views: usize) -> TrialConfig {
+    let mut cfg = TrialConfig::occlusion(Some(nbv_sim::config::OccluderSide::Top));
+    cfg.camera = cfg.camera.downscaled(4);
+    cfg.views = views;
+    cfg
+}
+
+fn run_with(planner: impl Plugin, cfg: TrialConfig) -> TrialResult {
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::ZERO)))
+        .add_plugins(NbvSimPlugin::new(cfg).unwrap())
+        .add_plugins(planner);
+    let output = app.world().resource::<TrialOutput>().clone();
+    app.run();
+    let result = output.0.lock().unwrap().take().expect("a result");
+    result
+}
+
+#[test]
+fn a_custom_planner_plugin_drives_the_loop() {
+    let result = run_with(SlidePlanner, small_trial(3));
+    assert!(result.completed);
+    assert_eq!(result.views.len(), 4);
+    for (k, v) in result.views.iter().enumerate() {
+        assert_eq!(v.view, k);
+        assert!((v.trajectory_m - 0.02 * k as f64).abs() < 1e-9, "{k}: {}", v.trajectory_m);
+    }
+    assert!(result.warnings.is_empty(), "{:?}", result.warnings);
+}
+
+/// Proposes NaN, then a camera inside the plant, then nothing.
+struct BadPlanner;
+
+impl Plugin for BadPlanner {
+    fn build(&self, app: &mut App) {
+        app.add_systems(Update, bad.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+fn bad(view: Res<CurrentView>, mut out: ResMut<PlannerOutput>) {
+    let v = view.view;
+    out.proposal = match view.index {
+        0 => Some(Viewpoint::new(Vector3::new(f64::NAN, 0.0, 1.0), v.target_m)),
+        1 => Some(Viewpoint::new(v.target_m, v.target_m + Vector3::new(0.1, 0.0, 0.0))),
+        _ => None,
+    };
+}
+
+#[test]
+fn nan_and_out_of_bounds_proposals_are_caught_and_the_trial_goes_on() {
+    let result = run_with(BadPlanner, small_trial(3));
+    assert!(result.completed);
+    assert_eq!(result.views.len(), 4);
+    assert_eq!(result.views.last().unwrap().motion_failures, 2);
+    assert_eq!(result.warnings.len(), 2, "{:?}", result.warnings);
+    assert!(result.warnings[0].contains("non-finite"), "{}", result.warnings[0]);
+    assert!(result.warnings[1].contains("outside the camera region"), "{}", result.warnings[1]);
+    // The camera never moved.
+    assert!(result.views.iter().all(|v| v.trajectory_m == 0.0));
+}
