@@ -38,6 +38,10 @@ struct BenchReport {
     grid_bytes: usize,
     /// Median time to render a 960 × 540 RGB-D frame of preset stage4, ms.
     render_ms: f64,
+    /// Rays marched by the pruned evaluation (of 518 400).
+    utility_rays_marched: usize,
+    /// Samples evaluated by the pruned evaluation.
+    utility_samples: u64,
     /// Threads used (rayon).
     threads: usize,
 }
@@ -100,6 +104,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
         utility_stride8_rel_err: ((strided.value - dense.value) / dense.value).abs(),
         grid_bytes: scene.paper_grid().resident_bytes(),
         render_ms,
+        utility_rays_marched: pruned.rays_marched,
+        utility_samples: pruned.samples,
         threads: rayon::current_num_threads(),
     };
     println!("{}", serde_json::to_string(&report)?);

@@ -277,8 +277,12 @@ pub struct VoxelGrid {
     occupancy: Vec<i16>,
     observed: Vec<u64>,
     semantic: Vec<SemanticVoxel>,
-    /// p_s of each ROI-box voxel, refreshed after every fusion (the utility reads it).
+    /// p_s of each ROI-box voxel, refreshed after every fusion (the utility reads it), stored
+    /// with a one-voxel border of 1.0 (certain background) so that any trilinear stencil that
+    /// touches the ROI reads it without bounds checks.
     semantic_prob: Vec<f64>,
+    /// Dimensions of the padded `semantic_prob` array.
+    semantic_pad_dims: [usize; 3],
     /// Occupancy log-odds (fixed point) → probability.
     occupancy_lut: Vec<f64>,
     hit_q: i16,
@@ -310,7 +314,8 @@ impl VoxelGrid {
             params,
             occupancy: vec![0; n],
             observed: vec![0; n.div_ceil(64)],
-            semantic_prob: vec![0.5; roi_box.len()],
+            semantic_prob: padded_semantic(&roi_box),
+            semantic_pad_dims: roi_box.dims().map(|d| d + 2),
             semantic,
             occupancy_lut,
             hit_q: quantize_logodds(params.prob_hit),
@@ -387,24 +392,34 @@ impl VoxelGrid {
     pub fn semantic(&self, v: [usize; 3]) -> (i8, f64) {
         if self.roi_box.contains(v) {
             let l = self.roi_box.local_index(v);
-            (self.semantic[l].class, self.semantic_prob[l])
+            (self.semantic[l].class, self.semantic_prob[self.padded_index(v)])
         } else {
             (CLASS_BACKGROUND, 1.0)
         }
+    }
+
+    /// Index of ROI voxel `v` in the padded semantic array.
+    #[inline]
+    fn padded_index(&self, v: [usize; 3]) -> usize {
+        let b = &self.roi_box;
+        let d = self.semantic_pad_dims;
+        (v[0] + 1 - b.lo[0]) + d[0] * ((v[1] + 1 - b.lo[1]) + d[1] * (v[2] + 1 - b.lo[2]))
+    }
+
+    /// The padded p_s array, its dimensions and the grid index of its first element (lo − 1).
+    pub(crate) fn padded_semantic(&self) -> (&[f64], [usize; 3], [i64; 3]) {
+        let lo = self.roi_box.lo.map(|v| v as i64 - 1);
+        (&self.semantic_prob, self.semantic_pad_dims, lo)
     }
 
     /// p_s of a voxel that may lie outside the grid (outside: certain background).
     #[inline]
     pub(crate) fn semantic_prob_at(&self, i: i64, j: i64, k: i64) -> f64 {
         let b = &self.roi_box;
-        if i >= b.lo[0] as i64
-            && j >= b.lo[1] as i64
-            && k >= b.lo[2] as i64
-            && i < b.hi[0] as i64
-            && j < b.hi[1] as i64
-            && k < b.hi[2] as i64
-        {
-            self.semantic_prob[b.local_index([i as usize, j as usize, k as usize])]
+        let d = self.semantic_pad_dims;
+        let (pi, pj, pk) = (i - b.lo[0] as i64 + 1, j - b.lo[1] as i64 + 1, k - b.lo[2] as i64 + 1);
+        if pi >= 0 && pj >= 0 && pk >= 0 && pi < d[0] as i64 && pj < d[1] as i64 && pk < d[2] as i64 {
+            self.semantic_prob[pi as usize + d[0] * (pj as usize + d[1] * pk as usize)]
         } else {
             1.0
         }
@@ -498,18 +513,33 @@ impl VoxelGrid {
         for v in b.iter() {
             let Some((class, prob)) = measurement(v) else { continue };
             let l = b.local_index(v);
+            let pl = self.padded_index(v);
             let cell = &mut self.semantic[l];
             let prob = prob.clamp(1e-6, 1.0 - 1e-6);
             if class == cell.class {
                 cell.logodds = (cell.logodds as f64 + logit(prob)).clamp(-clamp, clamp) as f32;
-            } else if prob > self.semantic_prob[l] {
+            } else if prob > self.semantic_prob[pl] {
                 cell.class = class;
                 cell.logodds = logit(prob).clamp(-clamp, clamp) as f32;
             }
-            self.semantic_prob[l] = sigmoid(cell.logodds as f64);
+            self.semantic_prob[pl] = sigmoid(cell.logodds as f64);
         }
         self.frames_fused += 1;
     }
+}
+
+/// The initial padded p_s array: 0.5 inside the ROI box, 1.0 on its one-voxel border.
+fn padded_semantic(b: &VoxelBox) -> Vec<f64> {
+    let d = b.dims().map(|d| d + 2);
+    let mut out = vec![1.0; d[0] * d[1] * d[2]];
+    for k in 1..d[2] - 1 {
+        for j in 1..d[1] - 1 {
+            for i in 1..d[0] - 1 {
+                out[i + d[0] * (j + d[1] * k)] = 0.5;
+            }
+        }
+    }
+    out
 }
 
 /// Voxels whose centres lie inside the ROI cube.

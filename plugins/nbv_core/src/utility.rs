@@ -217,6 +217,9 @@ struct Sampler<'a> {
     inv_res: f64,
     roi_lo: [i64; 3],
     roi_hi: [i64; 3],
+    sem: &'a [f64],
+    sem_dims: [usize; 3],
+    sem_lo: [i64; 3],
 }
 
 /// A trilinearly interpolated value and its spatial gradient (per metre).
@@ -251,7 +254,11 @@ impl<'a> Sampler<'a> {
     fn new(grid: &'a VoxelGrid) -> Self {
         let spec = grid.spec();
         let b = grid.roi_box();
+        let (sem, sem_dims, sem_lo) = grid.padded_semantic();
         Self {
+            sem,
+            sem_dims,
+            sem_lo,
             occ: grid.occupancy_raw(),
             lut: grid.occupancy_lut(),
             grid,
@@ -270,25 +277,36 @@ impl<'a> Sampler<'a> {
         let mut f = [0.0; 3];
         for k in 0..3 {
             let g = (x[k] - self.min[k]) * self.inv_res - 0.5;
-            let fl = g.floor();
-            i0[k] = fl as i64;
-            f[k] = g - fl;
+            // floor() is a libm call on baseline x86-64; truncation plus a correction is not.
+            let mut fl = g as i64;
+            if (fl as f64) > g {
+                fl -= 1;
+            }
+            i0[k] = fl;
+            f[k] = g - fl as f64;
         }
         (i0, f)
     }
 
+    /// Interpolated occupancy; `uniform` is the shared raw value when all eight corners hold the
+    /// same one (then p_o is exactly that value and its gradient exactly zero).
     #[inline]
-    fn occupancy(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
+    fn occupancy(&self, i0: &[i64; 3], f: &[f64; 3]) -> (Interp, Option<i16>) {
         let [nx, ny, nz] = self.dims;
         let mut c = [0.0f64; 8];
         if i0[0] >= 0 && i0[1] >= 0 && i0[2] >= 0 && i0[0] + 1 < nx && i0[1] + 1 < ny && i0[2] + 1 < nz {
-            let sx = 1usize;
             let sy = nx as usize;
             let sz = (nx * ny) as usize;
             let base = (i0[0] + nx * (i0[1] + ny * i0[2])) as usize;
-            let offs = [0, sx, sy, sx + sy, sz, sz + sx, sz + sy, sz + sy + sx];
-            for (ci, o) in c.iter_mut().zip(offs) {
-                *ci = self.lut[self.occ[base + o] as u16 as usize];
+            // One bounds check for the whole stencil, then plain loads.
+            let w = &self.occ[base..=base + sz + sy + 1];
+            let raw = [w[0], w[1], w[sy], w[sy + 1], w[sz], w[sz + 1], w[sz + sy], w[sz + sy + 1]];
+            if raw.iter().all(|&r| r == raw[0]) {
+                let p = self.lut[raw[0] as u16 as usize];
+                return (Interp { value: p, grad: Vector3::zeros() }, Some(raw[0]));
+            }
+            for (ci, r) in c.iter_mut().zip(raw) {
+                *ci = self.lut[r as u16 as usize];
             }
         } else {
             for (n, ci) in c.iter_mut().enumerate() {
@@ -298,7 +316,7 @@ impl<'a> Sampler<'a> {
                 }
             }
         }
-        trilinear(&c, f, self.inv_res)
+        (trilinear(&c, f, self.inv_res), None)
     }
 
     /// True when the stencil at `i0` touches an ROI voxel (otherwise p_s ≡ 1 and H ≡ 0).
@@ -310,12 +328,60 @@ impl<'a> Sampler<'a> {
     #[inline]
     fn semantic(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
         let mut c = [1.0f64; 8];
+        if self.stencil_touches_roi(i0) {
+            // Inside the padded array: direct reads.
+            let d = self.sem_dims;
+            let base = (i0[0] - self.sem_lo[0]) as usize
+                + d[0] * ((i0[1] - self.sem_lo[1]) as usize + d[1] * (i0[2] - self.sem_lo[2]) as usize);
+            let (sy, sz) = (d[0], d[0] * d[1]);
+            let offs = [0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1];
+            for (ci, o) in c.iter_mut().zip(offs) {
+                *ci = self.sem[base + o];
+            }
+        } else {
+            return Interp { value: 1.0, grad: Vector3::zeros() };
+        }
+        if c.iter().all(|&v| v == c[0]) {
+            return Interp { value: c[0], grad: Vector3::zeros() };
+        }
+        trilinear(&c, f, self.inv_res)
+    }
+
+    /// The same as [`Sampler::semantic`] with a bounds check per corner: the dense reference
+    /// uses it, so the pruned-versus-dense test also checks the padded fast path.
+    fn semantic_checked(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
+        let mut c = [1.0f64; 8];
         for (n, ci) in c.iter_mut().enumerate() {
             *ci = self
                 .grid
                 .semantic_prob_at(i0[0] + (n & 1) as i64, i0[1] + (n >> 1 & 1) as i64, i0[2] + (n >> 2) as i64);
         }
+        if c.iter().all(|&v| v == c[0]) {
+            return Interp { value: c[0], grad: Vector3::zeros() };
+        }
         trilinear(&c, f, self.inv_res)
+    }
+}
+
+/// Remembers the last (input → output) of an expensive scalar function: along a ray, runs of
+/// samples in uniform space (unknown, or observed free) repeat the same input.
+struct Memo {
+    input: u64,
+    output: (f64, f64),
+}
+
+impl Memo {
+    fn new() -> Self {
+        Self { input: u64::MAX, output: (0.0, 0.0) }
+    }
+
+    #[inline]
+    fn get(&mut self, input: u64, f: impl FnOnce() -> (f64, f64)) -> (f64, f64) {
+        if input != self.input {
+            self.input = input;
+            self.output = f();
+        }
+        self.output
     }
 }
 
@@ -336,6 +402,35 @@ fn slab(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>
         }
     }
     (t0 <= t1).then_some((t0, t1))
+}
+
+/// Pixel rectangle (u0, u1, v0, v1) bounding the projection of an axis-aligned box, or `None`
+/// when a corner lies behind (or on) the camera plane and the projection is unbounded.
+fn projected_rect(
+    k: &CameraIntrinsics,
+    rot: &nalgebra::Matrix3<f64>,
+    origin: &Vector3<f64>,
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+) -> Option<(f64, f64, f64, f64)> {
+    let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for n in 0..8 {
+        let corner = Vector3::new(
+            if n & 1 == 0 { lo.x } else { hi.x },
+            if n & 2 == 0 { lo.y } else { hi.y },
+            if n & 4 == 0 { lo.z } else { hi.z },
+        );
+        let pc = rot.transpose() * (corner - origin);
+        if pc.z <= 1e-6 {
+            return None;
+        }
+        let (u, v) = k.project(&pc)?;
+        u0 = u0.min(u);
+        u1 = u1.max(u);
+        v0 = v0.min(v);
+        v1 = v1.max(v);
+    }
+    Some((u0 - 1.0, u1 + 1.0, v0 - 1.0, v1 + 1.0))
 }
 
 /// Result of marching one ray: gain, tangent (a, b) and samples evaluated.
@@ -377,13 +472,15 @@ fn march(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> R
     let mut t_trans = 1.0f64;
     let mut dt_a = Vector3::zeros();
     let mut dt_b = Vector3::zeros();
+    let mut opacity_memo = Memo::new();
+    let mut entropy_memo = Memo::new();
     for i in i_start..=i_end {
         let t = setup.near + setup.dt * i as f64;
         let x = o + d * t;
         let (i0, f) = s.locate(&x);
         if !setup.prune || s.stencil_touches_roi(&i0) {
-            let ps = s.semantic(&i0, &f);
-            let (h, dh) = entropy_bits(ps.value);
+            let ps = if setup.prune { s.semantic(&i0, &f) } else { s.semantic_checked(&i0, &f) };
+            let (h, dh) = entropy_memo.get(ps.value.to_bits(), || entropy_bits(ps.value));
             if h != 0.0 || dh != 0.0 {
                 out.gain += t_trans * h;
                 // d(T·H) = dT·H + T·H'·∇p_s·(E + tD)
@@ -392,12 +489,20 @@ fn march(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> R
                 out.b += dt_b * h + g * t;
             }
         }
-        let po = s.occupancy(&i0, &f);
-        let (alpha, dalpha) = setup.opacity.eval(po.value);
+        let (po, uniform) = s.occupancy(&i0, &f);
+        let (alpha, dalpha) = match uniform {
+            // Identical corners: p_o is the table value and ∇p_o = 0, so only α is needed.
+            Some(raw) => opacity_memo.get(raw as u16 as u64, || setup.opacity.eval(po.value)),
+            None => setup.opacity.eval(po.value),
+        };
         // dT' = dT·(1 − α) − T·α'·∇p_o·(E + tD)
-        let g = po.grad * (t_trans * dalpha);
-        dt_a = dt_a * (1.0 - alpha) - g;
-        dt_b = dt_b * (1.0 - alpha) - g * t;
+        dt_a *= 1.0 - alpha;
+        dt_b *= 1.0 - alpha;
+        if uniform.is_none() {
+            let g = po.grad * (t_trans * dalpha);
+            dt_a -= g;
+            dt_b -= g * t;
+        }
         t_trans *= 1.0 - alpha;
         out.samples += 1;
         if setup.prune && t_trans < setup.cutoff {
@@ -459,6 +564,22 @@ fn evaluate(
     let cols = intrinsics.width.div_ceil(s);
     let rows = intrinsics.height.div_ceil(s);
     let offset = (s - 1) as f64 / 2.0;
+    // Rays outside the image rectangle that bounds the projection of the ROI's stencil box
+    // cannot enter it (the box is convex), so with pruning only that rectangle is marched.
+    let (row_range, col_range) = if config.prune {
+        match projected_rect(intrinsics, &rot, &origin, &setup.info_lo, &setup.info_hi) {
+            Some((u0, u1, v0, v1)) => {
+                let to_idx = |x: f64, n: u32| ((x - offset) / s as f64).clamp(0.0, n as f64);
+                (to_idx(v0, rows).floor() as u32..to_idx(v1, rows).ceil().min(rows as f64) as u32 + 1,
+                 to_idx(u0, cols).floor() as u32..to_idx(u1, cols).ceil().min(cols as f64) as u32 + 1)
+            }
+            None => (0..rows, 0..cols),
+        }
+    } else {
+        (0..rows, 0..cols)
+    };
+    let row_range = row_range.start..row_range.end.min(rows);
+    let col_range = col_range.start..col_range.end.min(cols);
 
     struct Row {
         gain: f64,
@@ -472,10 +593,13 @@ fn evaluate(
         .map(|r| {
             let mut row = Row { gain: 0.0, grad: [0.0; 6], marched: 0, samples: 0, image: Vec::new() };
             if want_image {
-                row.image.reserve(cols as usize);
+                row.image.resize(cols as usize, 0.0);
+            }
+            if !row_range.contains(&r) {
+                return row;
             }
             let v = (r * s) as f64 + offset;
-            for c in 0..cols {
+            for c in col_range.clone() {
                 let u = (c * s) as f64 + offset;
                 let dc = intrinsics.pixel_ray(u.min(intrinsics.width as f64 - 1.0), v.min(intrinsics.height as f64 - 1.0)).normalize();
                 let d = rot * dc;
@@ -492,7 +616,7 @@ fn evaluate(
                     }
                 }
                 if want_image {
-                    row.image.push(ray.gain as f32);
+                    row.image[c as usize] = ray.gain as f32;
                 }
             }
             row
