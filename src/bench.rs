@@ -34,7 +34,7 @@ struct BenchReport {
     utility_stride8_ms: f64,
     /// Relative error of the stride-8 estimate against the dense value.
     utility_stride8_rel_err: f64,
-    /// Resident bytes of the default grid.
+    /// Resident bytes of the default grid with its fusion scratch, after fusing a frame.
     grid_bytes: usize,
     /// Median time to render a 960 × 540 RGB-D frame of preset stage4, ms.
     render_ms: f64,
@@ -68,6 +68,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let fuse_ms = median_ms(args.repeat, || {
         fuse_depth(&mut grid, &camera, &view.pose(), &depth, None).expect("fusion");
     });
+    // Resident after fusing, so the per-pixel scratch is counted too.
+    let grid_bytes = grid.resident_bytes();
 
     let mut grid = scene.paper_grid();
     for v in scene.arc_views(3, 1.2) {
@@ -102,7 +104,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         gradient_cosine: dot / (pruned.gradient_norm() * dense.gradient_norm()),
         utility_stride8_ms,
         utility_stride8_rel_err: ((strided.value - dense.value) / dense.value).abs(),
-        grid_bytes: scene.paper_grid().resident_bytes(),
+        grid_bytes,
         render_ms,
         utility_rays_marched: pruned.rays_marched,
         utility_samples: pruned.samples,

@@ -25,6 +25,8 @@ use crate::CoreError;
 pub(crate) struct FrameMarks {
     hit: Vec<AtomicU64>,
     miss: Vec<AtomicU64>,
+    /// Per-pixel segments of the last frame, kept to avoid re-allocating ~33 MB per frame.
+    segments: Vec<Option<PixelSegment>>,
 }
 
 impl FrameMarks {
@@ -33,11 +35,12 @@ impl FrameMarks {
         Self {
             hit: (0..words).map(|_| AtomicU64::new(0)).collect(),
             miss: (0..words).map(|_| AtomicU64::new(0)).collect(),
+            segments: Vec::new(),
         }
     }
 
     pub(crate) fn bytes(&self) -> usize {
-        (self.hit.len() + self.miss.len()) * 8
+        (self.hit.len() + self.miss.len()) * 8 + self.segments.capacity() * std::mem::size_of::<Option<PixelSegment>>()
     }
 
     fn clear(&mut self) {
@@ -53,6 +56,22 @@ impl FrameMarks {
         // most of the (much slower) atomic read-modify-writes.
         if w.load(Ordering::Relaxed) & bit == 0 {
             w.fetch_or(bit, Ordering::Relaxed);
+        }
+    }
+
+    /// Marks `len` consecutive voxels starting at `first` as missed (word-wise).
+    fn set_run(&self, first: usize, len: usize) {
+        let (mut i, end) = (first, first + len);
+        while i < end {
+            let w = i >> 6;
+            let b0 = i & 63;
+            let n = (64 - b0).min(end - i);
+            let mask = if n == 64 { u64::MAX } else { ((1u64 << n) - 1) << b0 };
+            let word = &self.miss[w];
+            if word.load(Ordering::Relaxed) & mask != mask {
+                word.fetch_or(mask, Ordering::Relaxed);
+            }
+            i += n;
         }
     }
 
@@ -160,6 +179,17 @@ pub fn traverse_segment(spec: &GridSpec, from: &Vector3<f64>, to: &Vector3<f64>,
     visit(idx as usize, end_inside);
 }
 
+/// How the voxels crossed by the frame's rays are found. Both give the same set.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FusionMethod {
+    /// Voxel-centric: each candidate voxel looks for one pixel ray that crosses it, with the
+    /// exact segment–cube test the DDA implies (the default; ~5× faster on a full frame).
+    #[default]
+    VoxelCentric,
+    /// Ray-centric: walk every ray with [`traverse_segment`] (the reference).
+    RayWalk,
+}
+
 /// Fuses one depth frame (and optionally its per-pixel semantic labels) taken from `pose`.
 ///
 /// `pose` maps camera-frame points (see [`crate::camera`]) to world coordinates. `labels`, when
@@ -170,6 +200,38 @@ pub fn fuse_depth(
     pose: &Isometry3<f64>,
     depth: &DepthImage,
     labels: Option<&[PixelLabel]>,
+) -> Result<FusionStats, CoreError> {
+    fuse_depth_with(grid, intrinsics, pose, depth, labels, FusionMethod::default())
+}
+
+/// One pixel's segment: from the camera to its measured point (or to the maximum range),
+/// prepared for many cube tests.
+#[derive(Clone, Copy)]
+struct PixelSegment {
+    end: Vector3<f64>,
+    /// 1 / (end − origin), componentwise (∞ where a component is 0).
+    inv_d: Vector3<f64>,
+    /// |end − origin| in metres.
+    len: f64,
+    /// The segment ends on a measured surface (its end voxel is hit).
+    is_hit: bool,
+}
+
+impl PixelSegment {
+    fn new(origin: &Vector3<f64>, end: Vector3<f64>, is_hit: bool) -> Self {
+        let d = end - origin;
+        Self { end, inv_d: d.map(|x| 1.0 / x), len: d.norm(), is_hit }
+    }
+}
+
+/// [`fuse_depth`] with an explicit [`FusionMethod`].
+pub fn fuse_depth_with(
+    grid: &mut VoxelGrid,
+    intrinsics: &CameraIntrinsics,
+    pose: &Isometry3<f64>,
+    depth: &DepthImage,
+    labels: Option<&[PixelLabel]>,
+    method: FusionMethod,
 ) -> Result<FusionStats, CoreError> {
     if depth.width != intrinsics.width || depth.height != intrinsics.height {
         return Err(CoreError::InvalidInput(format!(
@@ -190,62 +252,67 @@ pub fn fuse_depth(
     let rot = pose.rotation.to_rotation_matrix().into_inner();
     let origin = pose.translation.vector;
     let w = depth.width as usize;
-    let marks = &grid.scratch;
 
-    // Walk all rays; collect node-labelled hits that land in the ROI (the only voxels whose
-    // semantics can change, see grid docs).
-    let per_row: Vec<(usize, usize, Vec<(usize, i8, f32)>)> = (0..depth.height as usize)
-        .into_par_iter()
-        .map(|v| {
-            let mut valid = 0;
-            let mut free = 0;
-            let mut node_hits = Vec::new();
-            for u in 0..w {
-                let p = v * w + u;
-                let z = depth.depth_m[p] as f64;
-                let ray = intrinsics.pixel_ray(u as f64, v as f64);
-                let has_return = z.is_finite() && z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m;
-                let (end, is_hit) = if has_return {
-                    valid += 1;
-                    (origin + rot * (ray * z), true)
-                } else if params.free_space_on_no_return {
-                    free += 1;
-                    (origin + rot * (ray * intrinsics.max_depth_m), false)
-                } else {
-                    continue;
-                };
-                let label = labels.map(|l| l[p]).filter(|l| l.class != CLASS_BACKGROUND);
-                traverse_segment(&spec, &origin, &end, |idx, endpoint| {
-                    if endpoint && is_hit {
-                        FrameMarks::set(&marks.hit, idx);
-                        if let Some(l) = label {
-                            let vox = spec.unlinear(idx);
-                            if roi_box.contains(vox) {
-                                node_hits.push((roi_box.local_index(vox), l.class, l.score));
-                            }
-                        }
-                    } else {
-                        FrameMarks::set(&marks.miss, idx);
-                    }
-                });
+    // Every pixel's segment, computed once (both methods use exactly these end points).
+    let mut segments = std::mem::take(&mut grid.scratch.segments);
+    segments.resize(depth.depth_m.len(), None);
+    segments.par_iter_mut().enumerate().for_each(|(p, out)| {
+        *out = {
+            let (u, v) = (p % w, p / w);
+            let z = depth.depth_m[p] as f64;
+            let ray = intrinsics.pixel_ray(u as f64, v as f64);
+            if z.is_finite() && z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
+                Some(PixelSegment::new(&origin, origin + rot * (ray * z), true))
+            } else if params.free_space_on_no_return {
+                Some(PixelSegment::new(&origin, origin + rot * (ray * intrinsics.max_depth_m), false))
+            } else {
+                None
             }
-            (valid, free, node_hits)
-        })
-        .collect();
-
+        };
+    });
     let mut stats = FusionStats::default();
-    // Best node label per ROI voxel: highest score, ties to the lower class id (order-free).
+    for s in segments.iter().flatten() {
+        if s.is_hit {
+            stats.valid_pixels += 1;
+        } else {
+            stats.free_rays += 1;
+        }
+    }
+
+    let marks = &grid.scratch;
+    // The camera near or inside the grid makes voxel projections unbounded: walk rays then.
+    let near = spec.min_m - Vector3::repeat(4.0 * spec.resolution_m);
+    let far = spec.max_m() + Vector3::repeat(4.0 * spec.resolution_m);
+    let camera_near_grid = (0..3).all(|k| origin[k] > near[k] && origin[k] < far[k]);
+    match method {
+        FusionMethod::RayWalk => walk_rays(&spec, &origin, &segments, marks),
+        FusionMethod::VoxelCentric if camera_near_grid => walk_rays(&spec, &origin, &segments, marks),
+        FusionMethod::VoxelCentric => {
+            mark_hits(&spec, &segments, marks);
+            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, marks);
+        }
+    }
+
+    // Node-labelled hits in the ROI (the only voxels whose semantics can change, see grid docs).
     let mut best: Vec<Option<(f32, i8)>> = vec![None; roi_box.len()];
-    for (valid, free, hits) in &per_row {
-        stats.valid_pixels += valid;
-        stats.free_rays += free;
-        for &(l, class, score) in hits {
-            let better = match best[l] {
+    if let Some(labels) = labels {
+        for (p, seg) in segments.iter().enumerate() {
+            let (Some(seg), l) = (seg, labels[p]) else { continue };
+            if !seg.is_hit || l.class == CLASS_BACKGROUND {
+                continue;
+            }
+            let Some(vox) = spec.voxel_of(&seg.end) else { continue };
+            if !roi_box.contains(vox) {
+                continue;
+            }
+            // Highest score wins, ties to the lower class id (order-free).
+            let li = roi_box.local_index(vox);
+            let better = match best[li] {
                 None => true,
-                Some((s, c)) => score > s || (score == s && class < c),
+                Some((s, c)) => l.score > s || (l.score == s && l.class < c),
             };
             if better {
-                best[l] = Some((score, class));
+                best[li] = Some((l.score, l.class));
             }
         }
     }
@@ -256,6 +323,7 @@ pub fn fuse_depth(
         stats.voxels_missed += (marks.miss_word(wi) & !h).count_ones() as usize;
     }
 
+    grid.scratch.segments = segments;
     grid.apply_occupancy_marks();
     let background = params.background_prob;
     let marks = &grid.scratch;
@@ -275,6 +343,260 @@ pub fn fuse_depth(
         }
     });
     Ok(stats)
+}
+
+/// Ray-centric marking: walk every segment.
+fn walk_rays(spec: &GridSpec, origin: &Vector3<f64>, segments: &[Option<PixelSegment>], marks: &FrameMarks) {
+    segments.par_chunks(4096).for_each(|chunk| {
+        for seg in chunk.iter().flatten() {
+            traverse_segment(spec, origin, &seg.end, |idx, endpoint| {
+                if endpoint && seg.is_hit {
+                    FrameMarks::set(&marks.hit, idx);
+                } else {
+                    FrameMarks::set(&marks.miss, idx);
+                }
+            });
+        }
+    });
+}
+
+/// Marks the voxel holding each measured point.
+fn mark_hits(spec: &GridSpec, segments: &[Option<PixelSegment>], marks: &FrameMarks) {
+    segments.par_chunks(4096).for_each(|chunk| {
+        for seg in chunk.iter().flatten().filter(|s| s.is_hit) {
+            if let Some(v) = spec.voxel_of(&seg.end) {
+                FrameMarks::set(&marks.hit, spec.linear(v[0], v[1], v[2]));
+            }
+        }
+    });
+}
+
+/// The exact predicate of the ray walk — does the segment cross the cube `[lo, hi]` with
+/// positive length? — with a precomputed inverse direction (no divisions).
+#[inline]
+fn prepared_crosses(o: &Vector3<f64>, s: &PixelSegment, lo: &Vector3<f64>, hi: &Vector3<f64>) -> bool {
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for k in 0..3 {
+        let inv = s.inv_d[k];
+        if inv.is_infinite() {
+            if o[k] < lo[k] || o[k] >= hi[k] {
+                return false;
+            }
+        } else {
+            let a = (lo[k] - o[k]) * inv;
+            let b = (hi[k] - o[k]) * inv;
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+    }
+    t0 < t1
+}
+
+/// Voxel-centric marking of crossed voxels.
+///
+/// A pinhole ray crosses a convex cell only if its pixel lies inside the cell's projection, so
+/// each voxel only needs the pixels in the bounding rectangle of its projected corners. Blocks of
+/// 8³ voxels are skipped whole when they project outside the image or lie farther from the
+/// camera than every segment in their rectangle reaches (a per-8 × 8-pixel-tile maximum of the
+/// segment lengths). Inside a block, each voxel first tries the pixel nearest to its centre's
+/// projection (usually enough), then the rest of its rectangle. Every decision uses the exact
+/// segment–cube predicate of the ray walk, so the marked set is the same.
+fn mark_crossed_voxels(
+    spec: &GridSpec,
+    k: &CameraIntrinsics,
+    rot: &nalgebra::Matrix3<f64>,
+    origin: &Vector3<f64>,
+    segments: &[Option<PixelSegment>],
+    marks: &FrameMarks,
+) {
+    const TILE: usize = 8;
+    const BLOCK: usize = 8;
+    let (w, h) = (k.width as usize, k.height as usize);
+    let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
+    // Pixels without a segment count as length −∞, so every test against them fails.
+    let seg_len = |p: usize| segments[p].as_ref().map_or(f64::NEG_INFINITY, |s| s.len);
+    // Longest and shortest segment per pixel tile.
+    let tile_range: Vec<(f64, f64)> = (0..tw * th)
+        .into_par_iter()
+        .map(|t| {
+            let (tx, ty) = (t % tw, t / tw);
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for v in ty * TILE..((ty + 1) * TILE).min(h) {
+                for u in tx * TILE..((tx + 1) * TILE).min(w) {
+                    lo = lo.min(seg_len(v * w + u));
+                    hi = hi.max(seg_len(v * w + u));
+                }
+            }
+            (lo, hi)
+        })
+        .collect();
+    let rect_range = |u0: usize, u1: usize, v0: usize, v1: usize| {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for ty in v0 / TILE..=v1 / TILE {
+            for tx in u0 / TILE..=u1 / TILE {
+                let (a, b) = tile_range[ty * tw + tx];
+                lo = lo.min(a);
+                hi = hi.max(b);
+            }
+        }
+        (lo, hi)
+    };
+    let rect_max = |u0: usize, u1: usize, v0: usize, v1: usize| rect_range(u0, u1, v0, v1).1;
+    // Beyond this depth the ray through the nearest pixel centre may miss a voxel's inscribed
+    // ball (it passes within z·(√2/2)/f of the voxel centre).
+    let f_min = k.fx.min(k.fy);
+    let sure_depth = 0.5 * spec.resolution_m * f_min / std::f64::consts::SQRT_2 * (1.0 - 1e-9);
+    let rt = rot.transpose();
+    // Pixel rectangle (inclusive, clipped) of pixel centres inside the projection of a world box.
+    let rect_of = |lo: &Vector3<f64>, hi: &Vector3<f64>| -> Option<(usize, usize, usize, usize)> {
+        let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for n in 0..8 {
+            let c = Vector3::new(
+                if n & 1 == 0 { lo.x } else { hi.x },
+                if n & 2 == 0 { lo.y } else { hi.y },
+                if n & 4 == 0 { lo.z } else { hi.z },
+            );
+            let pc = rt * (c - origin);
+            if pc.z <= 1e-9 {
+                return Some((0, w - 1, 0, h - 1));
+            }
+            let (u, v) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
+            u0 = u0.min(u);
+            u1 = u1.max(u);
+            v0 = v0.min(v);
+            v1 = v1.max(v);
+        }
+        let (a, b) = (u0.ceil().max(0.0), u1.floor().min(w as f64 - 1.0));
+        let (c, d) = (v0.ceil().max(0.0), v1.floor().min(h as f64 - 1.0));
+        (a <= b && c <= d).then(|| (a as usize, b as usize, c as usize, d as usize))
+    };
+    let block_inside = |lo: &Vector3<f64>, hi: &Vector3<f64>| -> bool {
+        (0..8).all(|n| {
+            let c = Vector3::new(
+                if n & 1 == 0 { lo.x } else { hi.x },
+                if n & 2 == 0 { lo.y } else { hi.y },
+                if n & 4 == 0 { lo.z } else { hi.z },
+            );
+            let pc = rt * (c - origin);
+            if !(pc.z > 1e-6 && pc.z < sure_depth) {
+                return false;
+            }
+            let (u, v) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
+            u >= 1.0 && v >= 1.0 && u <= w as f64 - 2.0 && v <= h as f64 - 2.0
+        })
+    };
+    // Longest pixel ray with unit depth (an image corner): distance per metre of depth.
+    let max_ray_norm = [(0.0, 0.0), (w as f64 - 1.0, 0.0), (0.0, h as f64 - 1.0), (w as f64 - 1.0, h as f64 - 1.0)]
+        .iter()
+        .map(|&(u, v)| k.pixel_ray(u, v).norm())
+        .fold(1.0, f64::max);
+    let res = spec.resolution_m;
+    let nb = spec.dims.map(|d| d.div_ceil(BLOCK));
+    (0..nb[0] * nb[1] * nb[2]).into_par_iter().for_each(|b| {
+        let bi = [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])];
+        let vlo = bi.map(|x| x * BLOCK);
+        let vhi = [0, 1, 2].map(|a| ((bi[a] + 1) * BLOCK).min(spec.dims[a]));
+        let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
+        let bhi = spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
+        let Some((u0, u1, v0, v1)) = rect_of(&blo, &bhi) else { return };
+        let closest = Vector3::from_fn(|a, _| origin[a].clamp(blo[a], bhi[a]));
+        let (shortest, longest) = rect_range(u0, u1, v0, v1);
+        if (closest - origin).norm() >= longest {
+            return;
+        }
+        // Whole-block acceptance: every voxel's nearest-pixel ray passes through its inscribed
+        // ball (all of the block is nearer than `sure_depth` and projects well inside the
+        // image) and every segment in the rectangle reaches past the block's farthest point.
+        let farthest = Vector3::from_fn(|a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] });
+        if (farthest - origin).norm() < shortest && block_inside(&blo, &bhi) {
+            for vk in vlo[2]..vhi[2] {
+                for vj in vlo[1]..vhi[1] {
+                    let first = spec.linear(vlo[0], vj, vk);
+                    marks.set_run(first, vhi[0] - vlo[0]);
+                }
+            }
+            return;
+        }
+        // Camera-frame offsets of one voxel step along each grid axis (incremental projection).
+        let (ax, ay, az) = (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
+        let half_diag = 0.5 * 3f64.sqrt() * res;
+        let first_centre = spec.centre_of(vlo);
+        let pc_first = rt * (first_centre - origin);
+        for vk in vlo[2]..vhi[2] {
+            for vj in vlo[1]..vhi[1] {
+                let mut pc = pc_first + ay * (vj - vlo[1]) as f64 + az * (vk - vlo[2]) as f64;
+                let mut lo = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
+                let mut idx = spec.linear(vlo[0], vj, vk);
+                for _vi in vlo[0]..vhi[0] {
+                    let hi = lo + Vector3::repeat(res);
+                    let closest = Vector3::new(origin.x.clamp(lo.x, hi.x), origin.y.clamp(lo.y, hi.y), origin.z.clamp(lo.z, hi.z));
+                    let reach = (closest - origin).norm();
+                    // A segment shorter than the distance to the cube cannot cross it.
+                    let crosses = |p: usize| {
+                        segments[p].as_ref().is_some_and(|s| s.len > reach && prepared_crosses(origin, s, &lo, &hi))
+                    };
+                    let crossed = 'test: {
+                        if pc.z <= half_diag {
+                            // The cube touches the camera plane. Rays only reach its part with
+                            // depth ≤ 2ρ, at most 2ρ·|ray|max from the camera: usually nearer
+                            // than the cube is, so nothing crosses it.
+                            if reach > 2.0 * half_diag * max_ray_norm {
+                                break 'test false;
+                            }
+                            let Some((a, b, c, d)) = rect_of(&lo, &hi) else { break 'test false };
+                            break 'test (c..=d).any(|v| (a..=b).any(|u| crosses(v * w + u)));
+                        }
+                        let inv_z = 1.0 / pc.z;
+                        let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
+                        // The pixel nearest to the projected centre first: usually enough.
+                        let (un, vn) = (uc + 0.5, vc + 0.5);
+                        if un >= 0.0 && vn >= 0.0 && un < w as f64 && vn < h as f64 {
+                            let p = vn as usize * w + un as usize;
+                            // Sufficient: the ray passes strictly inside the voxel's inscribed ball
+                            // and the segment reaches the ball's centre plane.
+                            let (du, dv) = ((un.floor() - uc) / k.fx, (vn.floor() - vc) / k.fy);
+                            let off = pc.z * (du * du + dv * dv).sqrt();
+                            let dist = pc.norm();
+                            if off < 0.5 * res * (1.0 - 1e-9) && seg_len(p) > dist {
+                                break 'test true;
+                            }
+                            if crosses(p) {
+                                break 'test true;
+                            }
+                        }
+                        // Otherwise every pixel within the projection of the bounding sphere
+                        // (radius ρ): |x'/z' − x/z| ≤ ρ (1 + |x|/z) / (z − ρ) for any point of it.
+                        let r = half_diag / (pc.z - half_diag);
+                        let (ru, rv) = (k.fx * r * (1.0 + pc.x.abs() * inv_z), k.fy * r * (1.0 + pc.y.abs() * inv_z));
+                        let (a, b) = ((uc - ru).ceil().max(0.0), (uc + ru).floor().min(w as f64 - 1.0));
+                        let (c, d) = ((vc - rv).ceil().max(0.0), (vc + rv).floor().min(h as f64 - 1.0));
+                        if a > b || c > d {
+                            break 'test false;
+                        }
+                        let (mut a, mut b, mut c, mut d) = (a as usize, b as usize, c as usize, d as usize);
+                        if (b - a + 1) * (d - c + 1) > 64 {
+                            // Seen at a grazing angle the sphere bound is loose: use the corners.
+                            let Some(r) = rect_of(&lo, &hi) else { break 'test false };
+                            (a, b, c, d) = (r.0.max(a), r.1.min(b), r.2.max(c), r.3.min(d));
+                            if a > b || c > d {
+                                break 'test false;
+                            }
+                        }
+                        if reach >= rect_max(a, b, c, d) {
+                            break 'test false;
+                        }
+                        (c..=d).any(|v| (a..=b).any(|u| crosses(v * w + u)))
+                    };
+                    if crossed {
+                        FrameMarks::set(&marks.miss, idx);
+                    }
+                    pc += ax;
+                    lo.x += res;
+                    idx += 1;
+                }
+            }
+        }
+    });
 }
 
 #[cfg(test)]
@@ -402,5 +724,47 @@ mod tests {
             })
         };
         assert_eq!(run(1), run(4));
+    }
+
+    #[test]
+    fn voxel_centric_and_ray_walk_fusion_agree_exactly() {
+        let spec = GridSpec::centred(Vector3::zeros(), Vector3::new(0.1, 0.08, 0.12), 0.002).unwrap();
+        let roi = Roi { centre_m: Vector3::zeros(), edge_m: 0.03 };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // Small images exercise the per-voxel search, the full-resolution one the whole-block
+        // acceptance (its pixels are dense enough).
+        for case in 0..6 {
+            let k = if case >= 4 { CameraIntrinsics::realsense_l515() } else { CameraIntrinsics::realsense_l515().downscaled(3) };
+            let cam = Vector3::new(-0.25 + 0.02 * case as f64, rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
+            let vp = if case == 5 {
+                // Looking past the grid's side: the camera plane cuts through the grid.
+                crate::camera::Viewpoint::new(Vector3::new(-0.062, -0.2, 0.0), Vector3::new(-0.01, 0.1, 0.01))
+            } else {
+                crate::camera::Viewpoint::new(cam, Vector3::new(0.0, rng.random_range(-0.01..0.01), 0.0))
+            };
+            let mut depth = DepthImage::new(k.width, k.height);
+            for (p, d) in depth.depth_m.iter_mut().enumerate() {
+                *d = if case >= 4 {
+                    // A smooth surface behind the grid's front half, with holes.
+                    let u = (p % k.width as usize) as f32;
+                    if rng.random_bool(0.02) { 0.0 } else { 0.27 + 0.01 * (u / 40.0).sin() + rng.random_range(-0.001..0.001) }
+                } else if rng.random_bool(0.15) {
+                    0.0
+                } else {
+                    rng.random_range(0.15..0.32)
+                };
+            }
+            let fuse = |method| {
+                let mut g = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
+                let stats = fuse_depth_with(&mut g, &k, &vp.pose(), &depth, None, method).unwrap();
+                (stats, g.occupancy_raw().to_vec())
+            };
+            let (sa, a) = fuse(FusionMethod::VoxelCentric);
+            let (sb, b) = fuse(FusionMethod::RayWalk);
+            assert_eq!(sa, sb, "case {case}");
+            assert!(sa.voxels_missed > 1000, "case {case}: {sa:?}");
+            let differ = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+            assert_eq!(differ, 0, "case {case}: {differ} voxels differ");
+        }
     }
 }

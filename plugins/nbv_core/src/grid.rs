@@ -14,8 +14,8 @@
 //!   and a node measurement with score s < 1 loses the "greater probability wins" comparison.
 //!   Storing those constants would cost 31.5 MB and change nothing.
 //!
-//! The default grid with its fusion scratch bitsets is about 19.7 MB resident
-//! ([`VoxelGrid::resident_bytes`]).
+//! The default grid is about 19.7 MB resident, and about 53 MB once a full 960 × 540 frame has
+//! been fused (the fusion keeps its per-pixel segment buffer) ([`VoxelGrid::resident_bytes`]).
 //!
 //! # Semantic probability
 //! p_s(x) is the probability that voxel x belongs to class c_s(x) (−1 background, 0 fruit node,
@@ -584,10 +584,14 @@ mod tests {
     }
 
     #[test]
-    fn default_grid_fits_in_64_mb() {
-        let spec = GridSpec::paper_default(Vector3::zeros());
-        assert_eq!(spec.dims, [150, 150, 350]);
-        let g = VoxelGrid::new(spec, Roi { centre_m: Vector3::zeros(), edge_m: 0.06 }, FusionParams::default()).unwrap();
+    fn default_grid_fits_in_64_mb_after_a_full_frame() {
+        let scene = crate::synthetic::SyntheticScene::cluttered_roi();
+        let mut g = scene.paper_grid();
+        assert_eq!(g.spec().dims, [150, 150, 350]);
+        let camera = crate::camera::CameraIntrinsics::realsense_l515();
+        let view = scene.arc_views(1, 0.0)[0];
+        let depth = scene.render_depth(&camera, &view);
+        crate::fusion::fuse_depth(&mut g, &camera, &view.pose(), &depth, None).unwrap();
         assert!(g.resident_bytes() <= 64_000_000, "{} bytes", g.resident_bytes());
     }
 
