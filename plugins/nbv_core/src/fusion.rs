@@ -280,15 +280,11 @@ pub fn fuse_depth_with(
     }
 
     let marks = &grid.scratch;
-    // The camera near or inside the grid makes voxel projections unbounded: walk rays then.
-    let near = spec.min_m - Vector3::repeat(4.0 * spec.resolution_m);
-    let far = spec.max_m() + Vector3::repeat(4.0 * spec.resolution_m);
-    let camera_near_grid = (0..3).all(|k| origin[k] > near[k] && origin[k] < far[k]);
     match method {
         FusionMethod::RayWalk => walk_rays(&spec, &origin, &segments, marks),
-        FusionMethod::VoxelCentric if camera_near_grid => walk_rays(&spec, &origin, &segments, marks),
         FusionMethod::VoxelCentric => {
             mark_hits(&spec, &segments, marks);
+            walk_near_parts(&spec, &origin, &segments, marks);
             mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, marks);
         }
     }
@@ -356,6 +352,30 @@ fn walk_rays(spec: &GridSpec, origin: &Vector3<f64>, segments: &[Option<PixelSeg
                     FrameMarks::set(&marks.miss, idx);
                 }
             });
+        }
+    });
+}
+
+/// Voxels nearer than this to the camera (metres) are found by walking rays, farther ones
+/// voxel-centrically: near the camera a voxel covers thousands of pixels, far from it a few.
+const NEAR_WALK_M: f64 = 0.06;
+
+/// Walks the first [`NEAR_WALK_M`] (plus a voxel diagonal) of every segment, marking crossed
+/// voxels as missed. Every voxel nearer than `NEAR_WALK_M` that a full segment crosses, it
+/// crosses within that length; every voxel the truncated walk visits, the full segment crosses.
+/// (The measured end voxels are hit anyway, and hits win.) Costs nothing when the camera is
+/// farther than that from the grid.
+fn walk_near_parts(spec: &GridSpec, origin: &Vector3<f64>, segments: &[Option<PixelSegment>], marks: &FrameMarks) {
+    let limit = NEAR_WALK_M + 2.0 * 3f64.sqrt() * spec.resolution_m;
+    let near_lo = spec.min_m - Vector3::repeat(limit);
+    let near_hi = spec.max_m() + Vector3::repeat(limit);
+    if !(0..3).all(|k| origin[k] > near_lo[k] && origin[k] < near_hi[k]) {
+        return;
+    }
+    segments.par_chunks(4096).for_each(|chunk| {
+        for seg in chunk.iter().flatten() {
+            let end = if seg.len > limit { origin + (seg.end - origin) * (limit / seg.len) } else { seg.end };
+            traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
         }
     });
 }
@@ -443,9 +463,9 @@ fn mark_crossed_voxels(
     };
     let rect_max = |u0: usize, u1: usize, v0: usize, v1: usize| rect_range(u0, u1, v0, v1).1;
     // Beyond this depth the ray through the nearest pixel centre may miss a voxel's inscribed
-    // ball (it passes within z·(√2/2)/f of the voxel centre).
+    // ball: it passes within z·(√2/2)/f of the voxel centre, which must stay below res/2.
     let f_min = k.fx.min(k.fy);
-    let sure_depth = 0.5 * spec.resolution_m * f_min / std::f64::consts::SQRT_2 * (1.0 - 1e-9);
+    let sure_depth = spec.resolution_m * f_min / std::f64::consts::SQRT_2 * (1.0 - 1e-9);
     let rt = rot.transpose();
     // Pixel rectangle (inclusive, clipped) of pixel centres inside the projection of a world box.
     let rect_of = |lo: &Vector3<f64>, hi: &Vector3<f64>| -> Option<(usize, usize, usize, usize)> {
@@ -508,6 +528,9 @@ fn mark_crossed_voxels(
         // ball (all of the block is nearer than `sure_depth` and projects well inside the
         // image) and every segment in the rectangle reaches past the block's farthest point.
         let farthest = Vector3::from_fn(|a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] });
+        if (farthest - origin).norm() < NEAR_WALK_M {
+            return;
+        }
         if (farthest - origin).norm() < shortest && block_inside(&blo, &bhi) {
             for vk in vlo[2]..vhi[2] {
                 for vj in vlo[1]..vhi[1] {
@@ -531,6 +554,13 @@ fn mark_crossed_voxels(
                     let hi = lo + Vector3::repeat(res);
                     let closest = Vector3::new(origin.x.clamp(lo.x, hi.x), origin.y.clamp(lo.y, hi.y), origin.z.clamp(lo.z, hi.z));
                     let reach = (closest - origin).norm();
+                    if reach < NEAR_WALK_M {
+                        // Done by `walk_near_parts`.
+                        pc += ax;
+                        lo.x += res;
+                        idx += 1;
+                        continue;
+                    }
                     // A segment shorter than the distance to the cube cannot cross it.
                     let crosses = |p: usize| {
                         segments[p].as_ref().is_some_and(|s| s.len > reach && prepared_crosses(origin, s, &lo, &hi))
@@ -550,7 +580,14 @@ fn mark_crossed_voxels(
                         let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
                         // The pixel nearest to the projected centre first: usually enough.
                         let (un, vn) = (uc + 0.5, vc + 0.5);
-                        if un >= 0.0 && vn >= 0.0 && un < w as f64 && vn < h as f64 {
+                        if !(un >= 0.0 && vn >= 0.0 && un < w as f64 && vn < h as f64) {
+                            // Centre outside the image: if the cube overlaps the image at all,
+                            // the border pixel nearest to the centre is the likeliest to see it.
+                            let p = (vn.clamp(0.0, h as f64 - 1.0) as usize) * w + un.clamp(0.0, w as f64 - 1.0) as usize;
+                            if crosses(p) {
+                                break 'test true;
+                            }
+                        } else {
                             let p = vn as usize * w + un as usize;
                             // Sufficient: the ray passes strictly inside the voxel's inscribed ball
                             // and the segment reaches the ball's centre plane.
@@ -733,12 +770,15 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         // Small images exercise the per-voxel search, the full-resolution one the whole-block
         // acceptance (its pixels are dense enough).
-        for case in 0..6 {
-            let k = if case >= 4 { CameraIntrinsics::realsense_l515() } else { CameraIntrinsics::realsense_l515().downscaled(3) };
+        for case in 0..7 {
+            let k = if (4..6).contains(&case) { CameraIntrinsics::realsense_l515() } else { CameraIntrinsics::realsense_l515().downscaled(3) };
             let cam = Vector3::new(-0.25 + 0.02 * case as f64, rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
             let vp = if case == 5 {
                 // Looking past the grid's side: the camera plane cuts through the grid.
                 crate::camera::Viewpoint::new(Vector3::new(-0.062, -0.2, 0.0), Vector3::new(-0.01, 0.1, 0.01))
+            } else if case == 6 {
+                // Inside the grid: voxels all around and behind the camera.
+                crate::camera::Viewpoint::new(Vector3::new(-0.02, 0.01, -0.03), Vector3::new(0.05, 0.0, 0.02))
             } else {
                 crate::camera::Viewpoint::new(cam, Vector3::new(0.0, rng.random_range(-0.01..0.01), 0.0))
             };
