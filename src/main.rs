@@ -1,6 +1,9 @@
 //! `nbv`: headless gradient-based next-best-view planning for tomato-plant nodes.
 
 mod bench;
+mod experiment;
+mod plot;
+mod report;
 mod table;
 mod trial;
 
@@ -32,6 +35,10 @@ enum Command {
     Run(RunArgs),
     /// Measure fusion, utility + gradient and rendering on this machine; prints one JSON line.
     Bench(bench::BenchArgs),
+    /// Run the paper's occlusion (Table I) or node (Table II) experiment as a resumable batch.
+    Experiment(experiment::ExperimentArgs),
+    /// Merge results files into tables (Markdown, CSV) and PNG plots.
+    Report(report::ReportArgs),
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -243,6 +250,8 @@ fn main() {
         None => run(RunArgs::default()),
         Some(Command::Run(args)) => run(args),
         Some(Command::Bench(args)) => bench::run(args),
+        Some(Command::Experiment(args)) => experiment::run(args),
+        Some(Command::Report(args)) => report::run(args),
     };
     if let Err(e) = outcome {
         eprintln!("error: {e:#}");

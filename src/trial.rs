@@ -14,7 +14,7 @@ use nbv_sim::config::TrialConfig;
 use nbv_sim::{NbvSimPlugin, StopSignal, TrialOutput, TrialResult};
 
 /// The planners the app can run (`--planner`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum)]
 pub enum PlannerKind {
     /// GradientNBV: gradient ascent on the utility, one utility call per view.
     Gradient,

@@ -2,7 +2,11 @@
 
 use serde::{Deserialize, Serialize};
 
-/// A depth image: z-distance along the optical axis in metres, row-major; 0 means no return.
+/// A depth image: z-distance along the optical axis in metres, row-major.
+///
+/// 0 (or any value beyond the camera's range) means no return: nothing within the maximum range,
+/// so the fusion marks free space along the pixel up to that range. NaN means the pixel could not
+/// be measured (for example a surface nearer than the minimum range): the fusion skips it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DepthImage {
     /// Width in pixels.

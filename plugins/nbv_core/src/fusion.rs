@@ -2,8 +2,9 @@
 //!
 //! Every pixel casts a ray from the camera to its measured point. The ray is clipped to the grid
 //! and walked with the exact 3D-DDA of Amanatides & Woo (1987): each voxel it crosses gets a miss,
-//! the voxel holding the measured point a hit. A pixel with no return (or a depth outside the
-//! camera's range) marks free space up to the maximum range.
+//! the voxel holding the measured point a hit. A pixel with no return (0, or a depth outside the
+//! camera's range) marks free space up to the maximum range; an unmeasurable pixel (NaN) is
+//! skipped.
 //!
 //! As in OctoMap's `insertPointCloud`, a voxel is updated at most once per frame, and a voxel that
 //! is both hit and crossed in the same frame counts as hit. This makes the frame's effect the union
@@ -261,7 +262,9 @@ pub fn fuse_depth_with(
             let (u, v) = (p % w, p / w);
             let z = depth.depth_m[p] as f64;
             let ray = intrinsics.pixel_ray(u as f64, v as f64);
-            if z.is_finite() && z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
+            if z.is_nan() {
+                None
+            } else if z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
                 Some(PixelSegment::new(&origin, origin + rot * (ray * z), true))
             } else if params.free_space_on_no_return {
                 Some(PixelSegment::new(&origin, origin + rot * (ray * intrinsics.max_depth_m), false))

@@ -60,6 +60,8 @@ pub enum Opacity {
 pub enum Objective {
     /// I_s(ξ): the summed gain in bits (paper Eq. 8).
     Sum,
+    /// I_s(ξ) / number of rays: the mean gain per ray in bits, independent of image size.
+    Mean,
     /// log(mean gain per ray), as in the authors' released code.
     LogMean,
 }
@@ -641,6 +643,7 @@ fn evaluate(
     let grad_sum = grad.map(|g| g * scale);
     let (value, gradient) = match config.objective {
         Objective::Sum => (gain_bits, grad_sum),
+        Objective::Mean => (gain / rays as f64, grad.map(|x| x / rays as f64)),
         Objective::LogMean => {
             let g = gain.max(1e-300);
             ((g / rays as f64).ln(), grad.map(|x| x / g))

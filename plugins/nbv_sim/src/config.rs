@@ -107,6 +107,9 @@ pub struct TrialConfig {
     pub utility: UtilityConfig,
     /// Camera start position relative to the ROI centre, metres.
     pub start_camera_offset_m: Vector3<f64>,
+    /// Start target p_t relative to the ROI centre, metres (clamped into the ROI).
+    #[serde(default)]
+    pub start_target_offset_m: Vector3<f64>,
     /// Planner-specific parameters (each planner documents its own; `null` = its defaults).
     #[serde(default)]
     pub planner_params: serde_json::Value,
@@ -136,6 +139,7 @@ impl TrialConfig {
             roi_offset_m: Vector3::zeros(),
             utility: UtilityConfig::default(),
             start_camera_offset_m: Vector3::new(-0.35, 0.0, 0.0),
+            start_target_offset_m: Vector3::zeros(),
             planner_params: serde_json::Value::Null,
         }
     }
@@ -167,7 +171,7 @@ impl TrialConfig {
             return Err(SimError::InvalidConfig("roi_edge_m must be positive".into()));
         }
         let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
-        if !finite(&self.roi_offset_m) || !finite(&self.start_camera_offset_m) {
+        if !finite(&self.roi_offset_m) || !finite(&self.start_camera_offset_m) || !finite(&self.start_target_offset_m) {
             return Err(SimError::InvalidConfig("offsets must be finite".into()));
         }
         match &self.scene {

@@ -45,7 +45,10 @@ impl ViewConstraints {
         let mut lo = start.camera_m - half;
         let mut hi = start.camera_m + half;
         let (gmin, gmax) = (grid.min_m, grid.max_m());
-        let overlaps = |lo: &Vector3<f64>, hi: &Vector3<f64>| (0..3).all(|k| lo[k] < gmax[k] && hi[k] > gmin[k]);
+        // Touching counts as overlapping: the regions must stay REGION_GAP_M apart.
+        let overlaps = |lo: &Vector3<f64>, hi: &Vector3<f64>| {
+            (0..3).all(|k| lo[k] < gmax[k] + REGION_GAP_M && hi[k] > gmin[k] - REGION_GAP_M)
+        };
         if overlaps(&lo, &hi) {
             // Cut along the axis where the start camera is farthest outside the grid.
             let outside = |k: usize| (gmin[k] - start.camera_m[k]).max(start.camera_m[k] - gmax[k]);

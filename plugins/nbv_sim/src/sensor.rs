@@ -49,7 +49,8 @@ pub const NO_PART: u32 = u32::MAX;
 pub struct RgbdFrame {
     /// sRGB colour per pixel.
     pub color: Vec<[u8; 3]>,
-    /// Depth (z, metres; 0 = no return).
+    /// Depth (z, metres; 0 = no surface within the maximum range, NaN = a surface nearer than
+    /// the minimum range, which the sensor cannot measure).
     pub depth: DepthImage,
     /// Segmentation class per pixel ([`crate::plant::PartKind::segmentation_id`], 0 = none).
     pub segmentation: Vec<u16>,
@@ -94,7 +95,10 @@ pub fn render_frame(
                     let g: f64 = StandardNormal.sample(&mut rng);
                     z += sigma * g;
                 }
-                if z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
+                if z < intrinsics.min_depth_m {
+                    // A surface too close to measure: "invalid", not "nothing there".
+                    depth[u] = f32::NAN;
+                } else if z <= intrinsics.max_depth_m {
                     depth[u] = z as f32;
                 }
                 let shade = 0.35 + 0.65 * hit.normal.dot(&light).abs().max(hit.normal.dot(&d).abs() * 0.8);

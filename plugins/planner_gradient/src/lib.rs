@@ -5,14 +5,16 @@
 //! into the camera region V^C and p_t into the ROI.
 //!
 //! # Objective and step size
-//! I_s in bits grows with the image resolution and the ROI size, so a fixed α on its raw gradient
-//! would move the camera by arbitrary amounts. The planner therefore ascends f = log(mean gain)
-//! (= log I_s + const, the authors' released objective), whose gradient is scale-free (1/m): with
-//! the paper's α = 0.065 m² the first steps move the camera by roughly 0.1 m, the distance the
-//! paper reports. A step is capped at `max_step_m` for p_c and for p_t, which matters only when
-//! the gain is nearly zero and its logarithm steep.
+//! I_s in bits grows with the number of rays (518 400 at full resolution), so α = 0.065 on its
+//! raw gradient would move the camera by kilometres. Plain ascent therefore climbs the mean gain
+//! per ray, f = I_s / N_rays (bits): the same direction as ∂I_s/∂ξ, with a scale that does not
+//! depend on the image size. With the paper's α = 0.065 the first steps move the camera by about
+//! 0.1 m, the distance the paper reports, and the steps shrink as the ROI gets explored and the
+//! gain falls — the smooth, short trajectories of the paper. A step is capped at `max_step_m`
+//! for p_c and for p_t.
 //!
-//! Adam on −log(mean gain) with learning rate 0.03 (the authors' code) is available as an option.
+//! Adam on −log(mean gain) with learning rate 0.03 (the authors' released code) is an option;
+//! Adam normalises its steps, so they do not shrink with the gain.
 
 use bevy::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -26,7 +28,7 @@ use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Optimizer {
-    /// Plain gradient ascent with step size α (m²).
+    /// Plain gradient ascent on the mean gain per ray with step size α (m² per bit).
     Ascent {
         /// α (paper: 0.065).
         step_size: f64,
@@ -114,7 +116,11 @@ fn plan_gradient(
 ) {
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
-    let utility_cfg = UtilityConfig { objective: Objective::LogMean, ..cfg.utility };
+    let objective = match state.params.optimizer {
+        Optimizer::Ascent { .. } => Objective::Mean,
+        Optimizer::Adam { .. } => Objective::LogMean,
+    };
+    let utility_cfg = UtilityConfig { objective, ..cfg.utility };
     let u = match out.evaluate(&perception.grid, &cfg.camera, &current, &utility_cfg) {
         Ok(u) => u,
         Err(e) => {

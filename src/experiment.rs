@@ -1,0 +1,304 @@
+//! `nbv experiment`: the paper's two experiments as resumable, shardable batches of trials.
+
+use std::collections::HashSet;
+use std::fs::OpenOptions;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use nbv_sim::config::{OccluderSide, SceneSpec, TrialConfig};
+use nbv_sim::ViewRecord;
+
+use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+
+/// Which experiment.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExperimentKind {
+    /// Paper §VI-C, Table I: a target object behind a box on one of four sides; 20 views.
+    Occlusion,
+    /// Paper §VI-D, Table II: 8 plants × 3 target nodes × 12 rotations; 5 views.
+    Nodes,
+}
+
+impl ExperimentKind {
+    /// Name in results files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ExperimentKind::Occlusion => "occlusion",
+            ExperimentKind::Nodes => "nodes",
+        }
+    }
+}
+
+/// Options of `nbv experiment`.
+#[derive(Args, Debug, Clone)]
+pub struct ExperimentArgs {
+    /// The experiment to run.
+    #[arg(value_enum)]
+    pub which: ExperimentKind,
+    /// A small representative subset (occlusion: one trial per side, 10 views; nodes: 3 plants ×
+    /// 3 targets × 2 rotations) that runs in a few minutes.
+    #[arg(long)]
+    pub quick: bool,
+    /// Planners to compare, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "gradient,sampling,random")]
+    pub planners: Vec<PlannerKind>,
+    /// Experiment seed: every trial's random choices derive from (experiment, trial, seed).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Results file (JSON lines, appended; default results/<experiment>[-quick].jsonl).
+    #[arg(long, value_name = "PATH")]
+    pub out: Option<PathBuf>,
+    /// Run only shard K of N (1-based), e.g. `--shard 3/8`, to split a sweep across machines.
+    #[arg(long, value_name = "K/N", value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Trials run at the same time (each also uses every core for rendering and fusion).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (k, n) = s.split_once('/').ok_or_else(|| format!("{s:?} is not K/N"))?;
+    let k: usize = k.trim().parse().map_err(|_| format!("{k:?} is not a whole number"))?;
+    let n: usize = n.trim().parse().map_err(|_| format!("{n:?} is not a whole number"))?;
+    if n == 0 || k == 0 || k > n {
+        return Err(format!("shard {k}/{n}: need 1 ≤ K ≤ N"));
+    }
+    Ok((k, n))
+}
+
+/// One finished trial: a line of the results file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrialLine {
+    /// Experiment name.
+    pub experiment: String,
+    /// Trial index within the experiment (the same scene and start for every planner).
+    pub trial: usize,
+    /// Planner name.
+    pub planner: String,
+    /// Experiment seed.
+    pub seed: u64,
+    /// True when this trial belongs to the `--quick` subset run.
+    pub quick: bool,
+    /// The target was not detected in view 0 (the denominator of occluded-node recall).
+    pub initially_undetected: bool,
+    /// Wall time of the trial, seconds.
+    pub elapsed_s: f64,
+    /// Warnings raised during the trial.
+    pub warnings: Vec<String>,
+    /// The full trial configuration.
+    pub config: TrialConfig,
+    /// Per-view records (as in `--metrics`).
+    pub views: Vec<ViewRecord>,
+}
+
+impl TrialLine {
+    /// Identity of a trial across runs and shards.
+    pub fn key(&self) -> (String, usize, String, u64, bool) {
+        (self.experiment.clone(), self.trial, self.planner.clone(), self.seed, self.quick)
+    }
+}
+
+/// Deterministic per-trial random stream.
+fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
+    let tag = match kind {
+        ExperimentKind::Occlusion => 0x4F43_434Cu64,
+        ExperimentKind::Nodes => 0x4E4F_4445u64,
+    };
+    ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ tag ^ (trial as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9))
+}
+
+/// The scene and start of trial `trial` (identical for every planner).
+pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool) -> TrialConfig {
+    let mut rng = trial_rng(kind, trial, seed);
+    let mut u = |a: f64| rng.random_range(-a..=a);
+    match kind {
+        ExperimentKind::Occlusion => {
+            // 4 sides × 4 random starts (quick: 1 per side).
+            let per_side = if quick { 1 } else { 4 };
+            let side = [OccluderSide::Left, OccluderSide::Right, OccluderSide::Top, OccluderSide::Bottom][trial / per_side];
+            let target = Vector3::new(0.65, u(0.15), 1.0 + u(0.15));
+            let mut c = TrialConfig::occlusion(Some(side));
+            c.scene = SceneSpec::Occlusion { target_m: target, occluder: Some(side) };
+            c.views = if quick { 10 } else { 20 };
+            // Random initial ξ: p_c inside the camera region around the nominal start,
+            // p_t anywhere in the ROI.
+            c.start_camera_offset_m = Vector3::new(-0.35 + u(0.05), u(0.08), u(0.10));
+            c.start_target_offset_m = Vector3::new(u(0.03), u(0.03), u(0.03));
+            c.seed = seed ^ (trial as u64) << 20;
+            c
+        }
+        ExperimentKind::Nodes => {
+            let (preset, target, rotation) = if quick {
+                let presets = ["stage2", "stage5", "stage8"];
+                (presets[trial / 6], trial / 2 % 3, (trial % 2) * 6)
+            } else {
+                (nbv_sim::plant::PRESETS[trial / 36].name, trial / 12 % 3, trial % 12)
+            };
+            let mut c = TrialConfig::default_plant();
+            c.scene = SceneSpec::Plant {
+                preset: preset.to_string(),
+                plant_seed: seed,
+                base_m: Vector3::new(0.65, u(0.10), u(0.10)),
+                yaw_rad: (rotation as f64 * 30.0).to_radians(),
+                target_node: ["bottom", "middle", "top"][target].to_string(),
+            };
+            c.views = 5;
+            c.roi_offset_m = Vector3::new(u(0.03), u(0.03), u(0.03));
+            c.seed = seed ^ (trial as u64) << 20;
+            c
+        }
+    }
+}
+
+/// Number of trials per planner.
+pub fn trial_count(kind: ExperimentKind, quick: bool) -> usize {
+    match (kind, quick) {
+        (ExperimentKind::Occlusion, false) => 16,
+        (ExperimentKind::Occlusion, true) => 4,
+        (ExperimentKind::Nodes, false) => 288,
+        (ExperimentKind::Nodes, true) => 18,
+    }
+}
+
+/// Reads the keys of trials already in a results file (a torn last line is ignored).
+fn done_keys(path: &Path) -> Result<HashSet<(String, usize, String, u64, bool)>> {
+    let mut keys = HashSet::new();
+    if !path.exists() {
+        return Ok(keys);
+    }
+    let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    for line in BufReader::new(f).lines() {
+        let line = line?;
+        if let Ok(t) = serde_json::from_str::<TrialLine>(&line) {
+            keys.insert(t.key());
+        }
+    }
+    Ok(keys)
+}
+
+/// Runs (the pending part of) an experiment, appending one line per finished trial.
+pub fn run(args: ExperimentArgs) -> Result<()> {
+    let kind = args.which;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("results").join(format!("{}{}.jsonl", kind.name(), if args.quick { "-quick" } else { "" }))
+    });
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    if args.planners.is_empty() {
+        bail!("no planner given");
+    }
+    let done = done_keys(&out)?;
+    let n = trial_count(kind, args.quick);
+    // Trial-major order, so an interrupted sweep has comparable trials for every planner.
+    let all: Vec<(usize, PlannerKind)> =
+        (0..n).flat_map(|t| args.planners.iter().map(move |p| (t, *p))).collect();
+    let pending: Vec<(usize, PlannerKind)> = all
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1))
+        .map(|(_, x)| *x)
+        .filter(|(t, p)| !done.contains(&(kind.name().to_string(), *t, p.name().to_string(), args.seed, args.quick)))
+        .collect();
+    let total_in_shard = all.iter().enumerate().filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1)).count();
+    eprintln!(
+        "{} experiment{}: {} trials in this shard, {} already in {}, {} to run",
+        kind.name(),
+        if args.quick { " (quick)" } else { "" },
+        total_in_shard,
+        total_in_shard - pending.len(),
+        out.display(),
+        pending.len()
+    );
+    let file = Mutex::new(
+        OpenOptions::new().create(true).append(true).open(&out).with_context(|| format!("cannot write {}", out.display()))?,
+    );
+    let bar = ProgressBar::new(pending.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} trials · ETA {eta} · {msg}")
+            .expect("valid template"),
+    );
+    let next = AtomicUsize::new(0);
+    let failures = Mutex::new(Vec::new());
+    let stop = Arc::new(AtomicBool::new(false));
+    let handler_flag = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        if handler_flag.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+        eprintln!("finishing the running trials, then stopping (Ctrl-C again to abort)…");
+    });
+    let started = std::time::Instant::now();
+    // Trials run on plain threads, not rayon workers: each trial's Bevy app blocks its thread
+    // while its systems use the rayon pool for rendering and fusion.
+    std::thread::scope(|scope| {
+        for _ in 0..args.jobs.max(1) {
+            scope.spawn(|| loop {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(t, planner)) = pending.get(i) else { break };
+                match run_one(kind, t, planner, args.seed, args.quick) {
+                    Ok(line) => {
+                        let json = serde_json::to_string(&line).expect("serialisable");
+                        let mut f = file.lock().expect("results lock");
+                        if let Err(e) = writeln!(f, "{json}").and_then(|_| f.flush()) {
+                            failures.lock().expect("lock").push(format!("trial {t} {}: cannot write: {e}", planner.name()));
+                        }
+                        bar.set_message(format!("trial {t} {} done", planner.name()));
+                    }
+                    Err(e) => failures.lock().expect("lock").push(format!("trial {t} {}: {e:#}", planner.name())),
+                }
+                bar.inc(1);
+            });
+        }
+    });
+    bar.finish_and_clear();
+    let failures = failures.into_inner().expect("lock");
+    eprintln!(
+        "ran {} trials in {:.1} s; results in {}",
+        next.load(Ordering::Relaxed).min(pending.len()),
+        started.elapsed().as_secs_f64(),
+        out.display()
+    );
+    for f in &failures {
+        eprintln!("error: {f}");
+    }
+    if !failures.is_empty() {
+        bail!("{} trials failed", failures.len());
+    }
+    Ok(())
+}
+
+/// Runs one trial without recording.
+pub fn run_one(kind: ExperimentKind, trial: usize, planner: PlannerKind, seed: u64, quick: bool) -> Result<TrialLine> {
+    let mut config = trial_config(kind, trial, seed, quick);
+    config.planner = planner.name().to_string();
+    let options = RunOptions { planner, record: RecordTarget::None, log_images: false, with_logging: false };
+    let started = std::time::Instant::now();
+    let result = trial::prepare(config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
+    Ok(TrialLine {
+        experiment: kind.name().to_string(),
+        trial,
+        planner: planner.name().to_string(),
+        seed,
+        quick,
+        initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
+        elapsed_s: started.elapsed().as_secs_f64(),
+        warnings: result.warnings,
+        config,
+        views: result.views,
+    })
+}
