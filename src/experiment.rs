@@ -221,9 +221,13 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         out.display(),
         pending.len()
     );
-    let file = Mutex::new(
-        OpenOptions::new().create(true).append(true).open(&out).with_context(|| format!("cannot write {}", out.display()))?,
-    );
+    let mut handle =
+        OpenOptions::new().create(true).append(true).open(&out).with_context(|| format!("cannot write {}", out.display()))?;
+    // A sweep killed mid-write leaves a torn last line: start the next record on a new line.
+    if std::fs::read(&out).map(|b| b.last().is_some_and(|c| *c != b'\n')).unwrap_or(false) {
+        writeln!(handle).with_context(|| format!("cannot write {}", out.display()))?;
+    }
+    let file = Mutex::new(handle);
     let bar = ProgressBar::new(pending.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} trials · ETA {eta} · {msg}")

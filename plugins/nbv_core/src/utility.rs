@@ -143,6 +143,9 @@ pub struct Utility {
     pub rays: usize,
     /// Rays that were actually marched (the rest provably add nothing).
     pub rays_marched: usize,
+    /// Rays inside the image rectangle bounding the ROI's projection (all rays when it is
+    /// unbounded or pruning is off): the "ROI rays", a natural per-ray normaliser of I_s.
+    pub roi_rays: usize,
     /// Samples evaluated.
     pub samples: u64,
 }
@@ -654,7 +657,8 @@ fn evaluate(
         height: rows,
         gain_bits: per_row.into_iter().flat_map(|r| r.image).collect(),
     });
-    Ok((Utility { value, gain_bits, gradient, rays, rays_marched: marched, samples }, image))
+    let roi_rays = (row_range.end.saturating_sub(row_range.start) * col_range.end.saturating_sub(col_range.start)) as usize;
+    Ok((Utility { value, gain_bits, gradient, rays, rays_marched: marched, roi_rays, samples }, image))
 }
 
 #[cfg(test)]

@@ -8,11 +8,12 @@
 //! stem). The numbers follow greenhouse tomato descriptions:
 //! - stem diameter 10–15 mm; internodes 5–10 cm (Heuvelink, *Tomatoes*, CABI 2005, ch. 3:
 //!   a new leaf every ~7 cm of stem in high-wire cultivation);
-//! - compound leaves 30–50 cm long with 5–9 leaflets (pairs plus a terminal one), leaflets
-//!   6–10 cm long, the leaf shortening towards the apex;
+//! - compound leaves 30–50 cm long with 5–9 leaflets (pairs plus a terminal one) 7–16 cm long
+//!   and small intercalary leaflets between the pairs, the leaf shortening towards the apex;
 //! - a truss after every three leaves once the plant is old enough, 3–6 fruits of 4–7 cm diameter
 //!   on a 6–12 cm peduncle (round truss tomato);
-//! - phyllotaxis by the golden angle (137.5°) with ±10° jitter, so leaves overlap each other and
+//! - leaves alternating between the two paths beside the row (±50° around local ±x), as plants
+//!   trained in greenhouse rows spread them, so seen from a path leaves overlap each other and
 //!   hide nodes from many directions.
 //!
 //! The node itself (the target of the paper) is modelled as a collar around the stem, 2.4 cm tall
@@ -359,10 +360,11 @@ impl PlantModel {
         let radii: Vec<f64> = stem_path.iter().map(|p| stem_radius * (1.0 - 0.4 * p.z / z.max(1e-3))).collect();
         push(&mut parts, PartKind::Stem, None, MeshData::tube(&stem_path, &radii, 10));
 
-        let golden = 137.5f64.to_radians();
-        let mut azimuth = rng.random_range(0.0..std::f64::consts::TAU);
         for (i, &p) in node_points.iter().enumerate() {
-            azimuth += golden + rng.random_range(-10f64..10.0).to_radians();
+            // Row-trained plants spread their leaves into the paths on both sides of the row
+            // (the row runs along local y): alternate sides, ±50° around the path direction.
+            let side = if i % 2 == 0 { 0.0 } else { std::f64::consts::PI };
+            let azimuth = side + rng.random_range(-50f64..50.0).to_radians();
             let is_truss = i >= first_truss && (i - first_truss) % 3 == 0;
             let node_id = nodes.len() as u32;
             let (kind, class) = if is_truss { (PartKind::FruitNode, 0) } else { (PartKind::LeafNode, 1) };
@@ -409,7 +411,8 @@ impl PlantModel {
             } else {
                 let len = rng.random_range(0.30..0.50) * (1.0 - 0.35 * rel.powi(2)) * (0.8 + 0.2 * stage.min(4.0) / 4.0);
                 let elevation = rng.random_range(35f64..55.0).to_radians();
-                let droop = rng.random_range(0.5..0.9);
+                // Rachis arching over: the outer half of the leaf hangs below the node.
+                let droop = rng.random_range(0.9..1.4);
                 let path: Vec<Vector3<f64>> = (0..=12)
                     .map(|k| {
                         let s = k as f64 / 12.0;
@@ -425,22 +428,29 @@ impl PlantModel {
                     if c % 2 == 0 { c - 1 } else { c }
                 };
                 let pairs = (count - 1) / 2;
-                let leaflet_len = len * rng.random_range(0.2..0.26);
+                let leaflet_len = len * rng.random_range(0.24..0.32);
                 for k in 0..pairs {
-                    let s = 0.35 + 0.5 * k as f64 / pairs.max(1) as f64;
+                    let s = 0.2 + 0.65 * k as f64 / pairs.max(1) as f64;
                     let at = point_along(&path, s);
                     let tangent = (point_along(&path, (s + 0.02).min(1.0)) - at).normalize();
                     let lateral = tangent.cross(&Vector3::z()).normalize();
                     for side in [-1.0, 1.0] {
-                        let out = (lateral * side + tangent * 0.6 + Vector3::z() * rng.random_range(-0.2..0.2)).normalize();
-                        let across = out.cross(&Vector3::z()).normalize();
+                        let out = (lateral * side + tangent * 0.6 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
+                        // Blades hang tilted about their midrib (35–75°), not flat.
+                        let across = tilt(&out, &out.cross(&Vector3::z()).normalize(), rng.random_range(35f64..75.0).to_radians() * side);
                         let l = leaflet_len * rng.random_range(0.8..1.1);
-                        push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&at, &out, &across, l, 0.45 * l));
+                        push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&at, &out, &across, l, 0.5 * l));
+                        // A small intercalary leaflet between this pair and the next.
+                        let mid = point_along(&path, (s + 0.325 / pairs.max(1) as f64).min(0.95));
+                        let small = (lateral * side + tangent * 0.2 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
+                        let l2 = 0.4 * l;
+                        let small_across = tilt(&small, &small.cross(&Vector3::z()).normalize(), 0.9 * side);
+                        push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&mid, &small, &small_across, l2, 0.5 * l2));
                     }
                 }
                 let tip = *path.last().unwrap();
                 let tangent = (tip - point_along(&path, 0.97)).normalize();
-                let across = tangent.cross(&Vector3::z()).normalize();
+                let across = tilt(&tangent, &tangent.cross(&Vector3::z()).normalize(), rng.random_range(-0.8..0.8));
                 push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&tip, &tangent, &across, leaflet_len, 0.45 * leaflet_len));
             }
             node_part_ids.push(push(&mut parts, kind, Some(node_id), node_mesh));
@@ -539,6 +549,11 @@ pub fn sample_surface_points<'a>(
         }
     }
     out
+}
+
+/// Rotates `v` (perpendicular to the unit `axis`) about `axis` by `angle_rad`.
+fn tilt(axis: &Vector3<f64>, v: &Vector3<f64>, angle_rad: f64) -> Vector3<f64> {
+    (v * angle_rad.cos() + axis.cross(v) * angle_rad.sin()).normalize()
 }
 
 /// Point at arc-length fraction `s` ∈ [0, 1] of a polyline.

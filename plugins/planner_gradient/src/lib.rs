@@ -7,11 +7,12 @@
 //! # Objective and step size
 //! I_s in bits grows with the number of rays (518 400 at full resolution), so α = 0.065 on its
 //! raw gradient would move the camera by kilometres. Plain ascent therefore climbs the mean gain
-//! per ray, f = I_s / N_rays (bits): the same direction as ∂I_s/∂ξ, with a scale that does not
-//! depend on the image size. With the paper's α = 0.065 the first steps move the camera by about
-//! 0.1 m, the distance the paper reports, and the steps shrink as the ROI gets explored and the
-//! gain falls — the smooth, short trajectories of the paper. A step is capped at `max_step_m`
-//! for p_c and for p_t.
+//! per ROI ray, f = I_s / N_ROI, where N_ROI is the number of rays inside the image rectangle
+//! bounding the ROI's projection at ξ_k (held fixed for the step): the same direction as
+//! ∂I_s/∂ξ, with a scale that depends neither on the image size nor on how large the ROI
+//! appears. With the paper's α = 0.065 the first steps move the camera by several centimetres,
+//! and the steps shrink as the ROI gets explored and the gain falls — the smooth, short
+//! trajectories of the paper. A step is capped at `max_step_m` for p_c and for p_t.
 //!
 //! Adam on −log(mean gain) with learning rate 0.03 (the authors' released code) is an option;
 //! Adam normalises its steps, so they do not shrink with the gain.
@@ -28,7 +29,7 @@ use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Optimizer {
-    /// Plain gradient ascent on the mean gain per ray with step size α (m² per bit).
+    /// Plain gradient ascent on the mean gain per ROI ray with step size α (m² per bit).
     Ascent {
         /// α (paper: 0.065).
         step_size: f64,
@@ -117,7 +118,7 @@ fn plan_gradient(
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     let objective = match state.params.optimizer {
-        Optimizer::Ascent { .. } => Objective::Mean,
+        Optimizer::Ascent { .. } => Objective::Sum,
         Optimizer::Adam { .. } => Objective::LogMean,
     };
     let utility_cfg = UtilityConfig { objective, ..cfg.utility };
@@ -137,8 +138,11 @@ fn plan_gradient(
         let params = state.params;
         match params.optimizer {
             Optimizer::Ascent { step_size } => {
+                // Mean gain per ROI ray: I_s over the rays that can see the ROI (held fixed
+                // for the step).
+                let per_ray = 1.0 / u.roi_rays.max(1) as f64;
                 for k in 0..6 {
-                    step[k] = step_size * g[k];
+                    step[k] = step_size * g[k] * per_ray;
                 }
             }
             Optimizer::Adam { learning_rate, beta1, beta2 } => {

@@ -1,0 +1,111 @@
+//! End-to-end: the quick experiment subsets reproduce the paper's qualitative claims, and the
+//! batch runner resumes and shards without losing or repeating trials.
+
+mod common;
+
+use std::collections::HashMap;
+
+use common::*;
+
+/// Mean of `key` at view `k` per planner, from a results file.
+fn means(path: &std::path::Path, key: &str, k: usize) -> HashMap<String, f64> {
+    let mut sums: HashMap<String, (f64, usize)> = HashMap::new();
+    for line in std::fs::read_to_string(path).unwrap().lines() {
+        let t: serde_json::Value = serde_json::from_str(line).unwrap();
+        let v = t["views"][k][key].as_f64().unwrap();
+        let e = sums.entry(t["planner"].as_str().unwrap().to_string()).or_default();
+        e.0 += v;
+        e.1 += 1;
+    }
+    sums.into_iter().map(|(p, (s, n))| (p, s / n as f64)).collect()
+}
+
+#[test]
+fn quick_node_experiment_shows_the_papers_claims() {
+    let dir = scratch_dir("exp-nodes");
+    let out = dir.join("nodes.jsonl");
+    let run_out = run(&["experiment", "nodes", "--quick", "--out", out.to_str().unwrap()]);
+    assert!(run_out.status.success(), "{}", String::from_utf8_lossy(&run_out.stderr));
+    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 54, "18 trials × 3 planners");
+    let last = 5;
+    let cov = means(&out, "roi_coverage", last);
+    let f1 = means(&out, "f1", last);
+    let calls = means(&out, "utility_calls", last);
+    let traj = means(&out, "trajectory_m", last);
+    let (g, s, r) = ("gradient", "sampling", "random");
+    // GradientNBV and SamplingNBV explore the ROI and reconstruct the node about equally well…
+    assert!((cov[g] - cov[s]).abs() < 5.0, "coverage {cov:?}");
+    assert!((f1[g] - f1[s]).abs() < 5.0, "F1 {f1:?}");
+    // …both better than Random…
+    assert!(cov[g] > cov[r] && cov[s] > cov[r], "coverage {cov:?}");
+    assert!(f1[g] > f1[r] && f1[s] > f1[r], "F1 {f1:?}");
+    // …with ten times fewer utility calls and a shorter trajectory for GradientNBV.
+    assert_eq!(calls[g], 5.0);
+    assert_eq!(calls[s], 50.0);
+    assert!(traj[g] < traj[s], "trajectory {traj:?}");
+
+    let report_dir = dir.join("report");
+    let rep = run(&["report", out.to_str().unwrap(), "--out", report_dir.to_str().unwrap()]);
+    assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
+    let md = std::fs::read_to_string(report_dir.join("nodes.md")).unwrap();
+    assert!(md.contains("ROI coverage") && md.contains("GradientNBV") && md.contains("**"), "{md}");
+    for png in ["nodes-roi_coverage.png", "nodes-f1.png", "nodes-recall.png", "nodes-trajectories.png"] {
+        let bytes = std::fs::read(report_dir.join(png)).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png} is a PNG");
+    }
+}
+
+#[test]
+fn quick_occlusion_experiment_explores_the_occluded_side() {
+    let dir = scratch_dir("exp-occlusion");
+    let out = dir.join("occlusion.jsonl");
+    let run_out = run(&["experiment", "occlusion", "--quick", "--out", out.to_str().unwrap()]);
+    assert!(run_out.status.success(), "{}", String::from_utf8_lossy(&run_out.stderr));
+    let start = means(&out, "roi_coverage", 0);
+    let cov = means(&out, "roi_coverage", 10);
+    let calls = means(&out, "utility_calls", 10);
+    let (g, s, r) = ("gradient", "sampling", "random");
+    assert!(cov[g] > start[g] + 30.0 && cov[s] > start[s] + 30.0, "{start:?} → {cov:?}");
+    assert!((cov[g] - cov[s]).abs() < 10.0, "{cov:?}");
+    assert!(cov[g] > cov[r] + 10.0 && cov[s] > cov[r] + 10.0, "{cov:?}");
+    assert_eq!(calls[g] * 10.0, calls[s]);
+}
+
+#[test]
+fn sweeps_resume_and_shard_without_losing_or_repeating_trials() {
+    let dir = scratch_dir("exp-shards");
+    let a = dir.join("a.jsonl");
+    let b = dir.join("b.jsonl");
+    let base = ["experiment", "occlusion", "--quick", "--planners", "random"];
+    let with = |extra: &[&str]| {
+        let mut v: Vec<&str> = base.to_vec();
+        v.extend_from_slice(extra);
+        let out = run(&v);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    with(&["--shard", "1/2", "--out", a.to_str().unwrap()]);
+    with(&["--shard", "2/2", "--out", b.to_str().unwrap()]);
+    let lines = |p: &std::path::Path| std::fs::read_to_string(p).unwrap().lines().map(String::from).collect::<Vec<_>>();
+    assert_eq!(lines(&a).len() + lines(&b).len(), 4);
+    // Resuming a shard that is complete runs nothing and keeps the file as it was.
+    let before = lines(&a);
+    let msg = with(&["--shard", "1/2", "--out", a.to_str().unwrap()]);
+    assert!(msg.contains("0 to run"), "{msg}");
+    assert_eq!(lines(&a), before);
+    // An interrupted file (a torn last line) resumes with the missing trials only.
+    let full = dir.join("full.jsonl");
+    let mut text = lines(&a).join("\n");
+    text.push_str("\n{\"experiment\": \"occlu");
+    std::fs::write(&full, text).unwrap();
+    let msg = with(&["--out", full.to_str().unwrap()]);
+    assert!(msg.contains("2 to run"), "{msg}");
+    let readable = lines(&full).iter().filter(|l| serde_json::from_str::<serde_json::Value>(l).is_ok()).count();
+    assert_eq!(readable, 4, "every trial once, the torn line left aside");
+    // Merging the shards gives the same numbers as the single file.
+    let rep_dir = dir.join("rep");
+    let out = run(&["report", a.to_str().unwrap(), b.to_str().unwrap(), "--out", rep_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let md = std::fs::read_to_string(rep_dir.join("occlusion.md")).unwrap();
+    assert!(md.contains("Random 4"), "{md}");
+}
