@@ -235,14 +235,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     );
     let next = AtomicUsize::new(0);
     let failures = Mutex::new(Vec::new());
-    let stop = Arc::new(AtomicBool::new(false));
-    let handler_flag = stop.clone();
-    let _ = ctrlc::set_handler(move || {
-        if handler_flag.swap(true, Ordering::Relaxed) {
-            std::process::exit(130);
-        }
-        eprintln!("finishing the running trials, then stopping (Ctrl-C again to abort)…");
-    });
+    let stop = trial::stop_on_ctrl_c("finishing the running trials, then stopping (Ctrl-C again to abort)…");
     let started = std::time::Instant::now();
     // Trials run on plain threads, not rayon workers: each trial's Bevy app blocks its thread
     // while its systems use the rayon pool for rendering and fusion.

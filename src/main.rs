@@ -8,8 +8,6 @@ mod table;
 mod trial;
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -190,15 +188,8 @@ fn run(args: RunArgs) -> Result<()> {
     if let Some(path) = &args.metrics {
         check_writable(path)?;
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let handler_flag = stop.clone();
     // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
-    let _ = ctrlc::set_handler(move || {
-        if handler_flag.swap(true, Ordering::Relaxed) {
-            std::process::exit(130);
-        }
-        eprintln!("stopping after this view (Ctrl-C again to abort)…");
-    });
+    let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
     let options = RunOptions { planner: args.planner, record: record.clone(), log_images: !args.no_images, with_logging: true };
     let started = std::time::Instant::now();
     let prepared = trial::prepare(config, &options, stop)?;

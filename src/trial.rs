@@ -145,6 +145,20 @@ impl PreparedTrial {
     }
 }
 
+/// Installs the Ctrl-C handler: the first press sets the returned flag (the caller finishes its
+/// current step and stops cleanly, printing `message`), a second one exits at once.
+pub fn stop_on_ctrl_c(message: &'static str) -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, std::sync::atomic::Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+        eprintln!("{message}");
+    });
+    stop
+}
+
 /// The default recording path `recordings/<scene>-<planner>-seed<N>.rrd`.
 pub fn default_record_path(config: &TrialConfig) -> PathBuf {
     Path::new("recordings").join(format!("{}-{}-seed{}.rrd", config.scene.short_name(), config.planner, config.seed))

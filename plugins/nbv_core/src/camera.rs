@@ -125,6 +125,38 @@ impl CameraIntrinsics {
         )
     }
 
+    /// Continuous pixel bounds (u0, u1, v0, v1) of the projection of the world box `[lo, hi]`
+    /// seen from a camera at `origin` with world-to-camera rotation `world_to_camera`, or `None`
+    /// when a corner lies within `min_depth_m` of the camera plane (the projection is unbounded).
+    /// The box is convex, so its projection lies inside these bounds.
+    pub fn project_box(
+        &self,
+        world_to_camera: &Matrix3<f64>,
+        origin: &Vector3<f64>,
+        lo: &Vector3<f64>,
+        hi: &Vector3<f64>,
+        min_depth_m: f64,
+    ) -> Option<(f64, f64, f64, f64)> {
+        let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for n in 0..8 {
+            let corner = Vector3::new(
+                if n & 1 == 0 { lo.x } else { hi.x },
+                if n & 2 == 0 { lo.y } else { hi.y },
+                if n & 4 == 0 { lo.z } else { hi.z },
+            );
+            let pc = world_to_camera * (corner - origin);
+            if pc.z <= min_depth_m {
+                return None;
+            }
+            let (u, v) = (self.fx * pc.x / pc.z + self.cx, self.fy * pc.y / pc.z + self.cy);
+            u0 = u0.min(u);
+            u1 = u1.max(u);
+            v0 = v0.min(v);
+            v1 = v1.max(v);
+        }
+        Some((u0, u1, v0, v1))
+    }
+
     /// Iterates all camera-frame pixel rays (z = 1) in row-major order.
     pub fn pixel_rays(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
         (0..self.height).flat_map(move |v| (0..self.width).map(move |u| self.pixel_ray(u as f64, v as f64)))

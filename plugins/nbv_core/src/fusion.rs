@@ -472,41 +472,26 @@ fn mark_crossed_voxels(
     let rt = rot.transpose();
     // Pixel rectangle (inclusive, clipped) of pixel centres inside the projection of a world box.
     let rect_of = |lo: &Vector3<f64>, hi: &Vector3<f64>| -> Option<(usize, usize, usize, usize)> {
-        let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-        for n in 0..8 {
-            let c = Vector3::new(
-                if n & 1 == 0 { lo.x } else { hi.x },
-                if n & 2 == 0 { lo.y } else { hi.y },
-                if n & 4 == 0 { lo.z } else { hi.z },
-            );
-            let pc = rt * (c - origin);
-            if pc.z <= 1e-9 {
-                return Some((0, w - 1, 0, h - 1));
-            }
-            let (u, v) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
-            u0 = u0.min(u);
-            u1 = u1.max(u);
-            v0 = v0.min(v);
-            v1 = v1.max(v);
-        }
+        let Some((u0, u1, v0, v1)) = k.project_box(&rt, origin, lo, hi, 1e-9) else {
+            return Some((0, w - 1, 0, h - 1));
+        };
         let (a, b) = (u0.ceil().max(0.0), u1.floor().min(w as f64 - 1.0));
         let (c, d) = (v0.ceil().max(0.0), v1.floor().min(h as f64 - 1.0));
         (a <= b && c <= d).then(|| (a as usize, b as usize, c as usize, d as usize))
     };
+    // The block lies nearer than `sure_depth` and projects at least a pixel inside the image.
     let block_inside = |lo: &Vector3<f64>, hi: &Vector3<f64>| -> bool {
-        (0..8).all(|n| {
+        let near = (0..8).all(|n| {
             let c = Vector3::new(
                 if n & 1 == 0 { lo.x } else { hi.x },
                 if n & 2 == 0 { lo.y } else { hi.y },
                 if n & 4 == 0 { lo.z } else { hi.z },
             );
-            let pc = rt * (c - origin);
-            if !(pc.z > 1e-6 && pc.z < sure_depth) {
-                return false;
-            }
-            let (u, v) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
-            u >= 1.0 && v >= 1.0 && u <= w as f64 - 2.0 && v <= h as f64 - 2.0
-        })
+            (rt * (c - origin)).z < sure_depth
+        });
+        near && k
+            .project_box(&rt, origin, lo, hi, 1e-6)
+            .is_some_and(|(u0, u1, v0, v1)| u0 >= 1.0 && v0 >= 1.0 && u1 <= w as f64 - 2.0 && v1 <= h as f64 - 2.0)
     };
     // Longest pixel ray with unit depth (an image corner): distance per metre of depth.
     let max_ray_norm = [(0.0, 0.0), (w as f64 - 1.0, 0.0), (0.0, h as f64 - 1.0), (w as f64 - 1.0, h as f64 - 1.0)]

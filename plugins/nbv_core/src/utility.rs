@@ -409,35 +409,6 @@ fn slab(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>
     (t0 <= t1).then_some((t0, t1))
 }
 
-/// Pixel rectangle (u0, u1, v0, v1) bounding the projection of an axis-aligned box, or `None`
-/// when a corner lies behind (or on) the camera plane and the projection is unbounded.
-fn projected_rect(
-    k: &CameraIntrinsics,
-    rot: &nalgebra::Matrix3<f64>,
-    origin: &Vector3<f64>,
-    lo: &Vector3<f64>,
-    hi: &Vector3<f64>,
-) -> Option<(f64, f64, f64, f64)> {
-    let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for n in 0..8 {
-        let corner = Vector3::new(
-            if n & 1 == 0 { lo.x } else { hi.x },
-            if n & 2 == 0 { lo.y } else { hi.y },
-            if n & 4 == 0 { lo.z } else { hi.z },
-        );
-        let pc = rot.transpose() * (corner - origin);
-        if pc.z <= 1e-6 {
-            return None;
-        }
-        let (u, v) = k.project(&pc)?;
-        u0 = u0.min(u);
-        u1 = u1.max(u);
-        v0 = v0.min(v);
-        v1 = v1.max(v);
-    }
-    Some((u0 - 1.0, u1 + 1.0, v0 - 1.0, v1 + 1.0))
-}
-
 /// Result of marching one ray: gain, tangent (a, b) and samples evaluated.
 struct RayResult {
     gain: f64,
@@ -572,8 +543,9 @@ fn evaluate(
     // Rays outside the image rectangle that bounds the projection of the ROI's stencil box
     // cannot enter it (the box is convex), so with pruning only that rectangle is marched.
     let (row_range, col_range) = if config.prune {
-        match projected_rect(intrinsics, &rot, &origin, &setup.info_lo, &setup.info_hi) {
+        match intrinsics.project_box(&rot.transpose(), &origin, &setup.info_lo, &setup.info_hi, 1e-6) {
             Some((u0, u1, v0, v1)) => {
+                let (u0, u1, v0, v1) = (u0 - 1.0, u1 + 1.0, v0 - 1.0, v1 + 1.0);
                 let to_idx = |x: f64, n: u32| ((x - offset) / s as f64).clamp(0.0, n as f64);
                 (to_idx(v0, rows).floor() as u32..to_idx(v1, rows).ceil().min(rows as f64) as u32 + 1,
                  to_idx(u0, cols).floor() as u32..to_idx(u1, cols).ceil().min(cols as f64) as u32 + 1)
