@@ -115,7 +115,9 @@ fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
         ExperimentKind::Occlusion => 0x4F43_434Cu64,
         ExperimentKind::Nodes => 0x4E4F_4445u64,
     };
-    ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ tag ^ (trial as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9))
+    ChaCha8Rng::seed_from_u64(
+        seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ tag ^ (trial as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9),
+    )
 }
 
 /// The scene and start of trial `trial` (identical for every planner).
@@ -126,7 +128,8 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool) 
         ExperimentKind::Occlusion => {
             // 4 sides × 4 random starts (quick: 1 per side).
             let per_side = if quick { 1 } else { 4 };
-            let side = [OccluderSide::Left, OccluderSide::Right, OccluderSide::Top, OccluderSide::Bottom][trial / per_side];
+            let side =
+                [OccluderSide::Left, OccluderSide::Right, OccluderSide::Top, OccluderSide::Bottom][trial / per_side];
             let target = Vector3::new(0.65, u(0.15), 1.0 + u(0.15));
             let mut c = TrialConfig::occlusion(Some(side));
             c.scene = SceneSpec::Occlusion { target_m: target, occluder: Some(side) };
@@ -202,8 +205,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     let done = done_keys(&out)?;
     let n = trial_count(kind, args.quick);
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
-    let all: Vec<(usize, PlannerKind)> =
-        (0..n).flat_map(|t| args.planners.iter().map(move |p| (t, *p))).collect();
+    let all: Vec<(usize, PlannerKind)> = (0..n).flat_map(|t| args.planners.iter().map(move |p| (t, *p))).collect();
     let pending: Vec<(usize, PlannerKind)> = all
         .iter()
         .enumerate()
@@ -221,8 +223,11 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         out.display(),
         pending.len()
     );
-    let mut handle =
-        OpenOptions::new().create(true).append(true).open(&out).with_context(|| format!("cannot write {}", out.display()))?;
+    let mut handle = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&out)
+        .with_context(|| format!("cannot write {}", out.display()))?;
     // A sweep killed mid-write leaves a torn last line: start the next record on a new line.
     if std::fs::read(&out).map(|b| b.last().is_some_and(|c| *c != b'\n')).unwrap_or(false) {
         writeln!(handle).with_context(|| format!("cannot write {}", out.display()))?;
@@ -252,7 +257,10 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                         let json = serde_json::to_string(&line).expect("serialisable");
                         let mut f = file.lock().expect("results lock");
                         if let Err(e) = writeln!(f, "{json}").and_then(|_| f.flush()) {
-                            failures.lock().expect("lock").push(format!("trial {t} {}: cannot write: {e}", planner.name()));
+                            failures
+                                .lock()
+                                .expect("lock")
+                                .push(format!("trial {t} {}: cannot write: {e}", planner.name()));
                         }
                         bar.set_message(format!("trial {t} {} done", planner.name()));
                     }

@@ -175,16 +175,24 @@ pub struct Series {
 }
 
 /// A line chart with axes, ticks, title, axis labels and legend.
-pub fn line_chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series], connect: bool) -> Result<()> {
+pub fn line_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    connect: bool,
+) -> Result<()> {
     let (w, h) = (900usize, 560usize);
     let (left, right, top, bottom) = (90.0, 30.0, 60.0, 70.0);
     let mut c = Canvas::new(w, h);
     let all_x = series.iter().flat_map(|s| s.x.iter().copied());
-    let all_y = series.iter().flat_map(|s| {
-        s.y.iter().copied().chain(s.band.iter().flat_map(|(l, u)| l.iter().chain(u.iter()).copied()))
-    });
+    let all_y = series
+        .iter()
+        .flat_map(|s| s.y.iter().copied().chain(s.band.iter().flat_map(|(l, u)| l.iter().chain(u.iter()).copied())));
     let (mut x0, mut x1) = all_x.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
-    let (mut y0, mut y1) = all_y.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (mut y0, mut y1) =
+        all_y.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     if !x0.is_finite() {
         (x0, x1) = (0.0, 1.0);
     }
@@ -203,11 +211,11 @@ pub fn line_chart(path: &Path, title: &str, x_label: &str, y_label: &str, series
     for i in 0..=5 {
         let yv = y0 + (y1 - y0) * i as f64 / 5.0;
         c.line(left, py(yv), w as f64 - right, py(yv), grid, 1);
-        let label = format_tick(yv);
+        let label = format_tick(yv, (y1 - y0) / 5.0);
         c.text(left - 8.0 - Canvas::text_width(&label, 2), py(yv) - 7.0, &label, axis, 2);
         let xv = x0 + (x1 - x0) * i as f64 / 5.0;
         c.line(px(xv), top, px(xv), h as f64 - bottom, grid, 1);
-        let label = format_tick(xv);
+        let label = format_tick(xv, (x1 - x0) / 5.0);
         c.text(px(xv) - Canvas::text_width(&label, 2) / 2.0, h as f64 - bottom + 10.0, &label, axis, 2);
     }
     c.line(left, h as f64 - bottom, w as f64 - right, h as f64 - bottom, axis, 2);
@@ -237,12 +245,8 @@ pub fn line_chart(path: &Path, title: &str, x_label: &str, y_label: &str, series
     c.save_png(path)
 }
 
-fn format_tick(v: f64) -> String {
-    if v.abs() >= 100.0 {
-        format!("{v:.0}")
-    } else if v.abs() >= 1.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.2}")
-    }
+/// A tick label with enough decimals to tell ticks `step` apart.
+fn format_tick(v: f64, step: f64) -> String {
+    let decimals = if step >= 1.0 { 0 } else { (-step.log10()).ceil().max(0.0) as usize + 1 };
+    format!("{v:.*}", decimals.min(4))
 }

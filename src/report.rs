@@ -58,7 +58,12 @@ struct Metric {
 const METRICS: [Metric; 6] = [
     Metric { key: "roi_coverage", title: "ROI coverage (%) ↑", higher_is_better: true, decimals: 1 },
     Metric { key: "f1", title: "F1-score of 3D node reconstruction (%) ↑", higher_is_better: true, decimals: 1 },
-    Metric { key: "utility_calls", title: "Number of utility (ray-tracing) calls ↓", higher_is_better: false, decimals: 0 },
+    Metric {
+        key: "utility_calls",
+        title: "Number of utility (ray-tracing) calls ↓",
+        higher_is_better: false,
+        decimals: 0,
+    },
     Metric { key: "trajectory_m", title: "Trajectory distance (m) ↓", higher_is_better: false, decimals: 2 },
     Metric { key: "recall", title: "Recall of occluded node detection (%) ↑", higher_is_better: true, decimals: 1 },
     Metric { key: "sigma", title: "σ of 3D node position (m × 10⁻²) ↓", higher_is_better: false, decimals: 2 },
@@ -78,7 +83,8 @@ fn metric_stat(trials: &[&TrialLine], metric: &str, view: usize) -> Stat {
             Stat::of(&hits)
         }
         "sigma" => {
-            let s: Vec<f64> = trials.iter().filter_map(|t| t.views.get(view)?.target_sigma_m).map(|s| s * 100.0).collect();
+            let s: Vec<f64> =
+                trials.iter().filter_map(|t| t.views.get(view)?.target_sigma_m).map(|s| s * 100.0).collect();
             Stat::of(&s)
         }
         _ => {
@@ -177,8 +183,10 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> ExperimentReport {
         let _ = writeln!(md, "**{}** (mean ± standard error; best in bold)\n", m.title);
         let _ = writeln!(md, "| # views | {} |", views.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(" | "));
         let _ = writeln!(md, "|---|{}", "---|".repeat(views.len()));
-        let stats: Vec<(&str, Vec<Stat>)> =
-            by_planner.values().map(|(p, ts)| (*p, views.iter().map(|&v| metric_stat(ts, m.key, v)).collect())).collect();
+        let stats: Vec<(&str, Vec<Stat>)> = by_planner
+            .values()
+            .map(|(p, ts)| (*p, views.iter().map(|&v| metric_stat(ts, m.key, v)).collect()))
+            .collect();
         for (p, row) in &stats {
             let cells: Vec<String> = row
                 .iter()
@@ -188,9 +196,17 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> ExperimentReport {
                         return "–".into();
                     }
                     let col: Vec<f64> = stats.iter().map(|(_, r)| r[c].mean).filter(|x| x.is_finite()).collect();
-                    let best = if m.higher_is_better { col.iter().cloned().fold(f64::MIN, f64::max) } else { col.iter().cloned().fold(f64::MAX, f64::min) };
+                    let best = if m.higher_is_better {
+                        col.iter().cloned().fold(f64::MIN, f64::max)
+                    } else {
+                        col.iter().cloned().fold(f64::MAX, f64::min)
+                    };
                     let text = format!("{:.*} ± {:.*}", m.decimals, s.mean, m.decimals, s.se);
-                    if (s.mean - best).abs() < 1e-12 && col.len() > 1 { format!("**{text}**") } else { text }
+                    if (s.mean - best).abs() < 1e-12 && col.len() > 1 {
+                        format!("**{text}**")
+                    } else {
+                        text
+                    }
                 })
                 .collect();
             let _ = writeln!(md, "| {} | {} |", display_name(p), cells.join(" | "));
@@ -244,15 +260,23 @@ fn plots(experiment: &str, trials: &[TrialLine], out: &std::path::Path) -> Resul
                     label: display_name(p).to_string(),
                     color: COLORS[(*order).min(3)],
                     x: (0..=max_view).map(|v| v as f64).collect(),
+                    // 95 % normal-approximation band, clipped to the 0–100 % a percentage can take.
                     band: Some((
-                        y.iter().zip(&se).map(|(m, s)| m - 1.96 * s).collect(),
-                        y.iter().zip(&se).map(|(m, s)| m + 1.96 * s).collect(),
+                        y.iter().zip(&se).map(|(m, s)| (m - 1.96 * s).max(0.0)).collect(),
+                        y.iter().zip(&se).map(|(m, s)| (m + 1.96 * s).min(100.0)).collect(),
                     )),
                     y,
                 }
             })
             .collect();
-        line_chart(&out.join(format!("{experiment}-{key}.png")), &format!("{title} ({experiment})"), "VIEWS", ylabel, &series, true)?;
+        line_chart(
+            &out.join(format!("{experiment}-{key}.png")),
+            &format!("{title} ({experiment})"),
+            "VIEWS",
+            ylabel,
+            &series,
+            true,
+        )?;
     }
     // Camera trajectories (y–z, as seen from the robot) of the lowest-numbered trial.
     let series: Vec<Series> = by_planner
@@ -268,7 +292,14 @@ fn plots(experiment: &str, trials: &[TrialLine], out: &std::path::Path) -> Resul
             })
         })
         .collect();
-    line_chart(&out.join(format!("{experiment}-trajectories.png")), &format!("CAMERA TRAJECTORIES ({experiment})"), "Y (M)", "Z (M)", &series, true)
+    line_chart(
+        &out.join(format!("{experiment}-trajectories.png")),
+        &format!("CAMERA TRAJECTORIES ({experiment})"),
+        "Y (M)",
+        "Z (M)",
+        &series,
+        true,
+    )
 }
 
 #[cfg(test)]

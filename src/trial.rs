@@ -74,14 +74,15 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
             if path.is_dir() {
                 bail!("cannot write the recording to {}: it is a directory", path.display());
             }
-            let stream = builder
-                .save(path)
-                .with_context(|| format!("cannot write the recording to {}", path.display()))?;
+            let stream =
+                builder.save(path).with_context(|| format!("cannot write the recording to {}", path.display()))?;
             Ok(Some(stream))
         }
         RecordTarget::Connect(addr) => {
             let url = if addr.contains("://") { addr.clone() } else { format!("rerun+http://{addr}/proxy") };
-            let stream = builder.connect_grpc_opts(url.clone()).with_context(|| format!("cannot connect to a Rerun viewer at {url}"))?;
+            let stream = builder
+                .connect_grpc_opts(url.clone())
+                .with_context(|| format!("cannot connect to a Rerun viewer at {url}"))?;
             Ok(Some(stream))
         }
     }

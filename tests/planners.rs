@@ -7,8 +7,20 @@ use common::*;
 fn trial(dir: &std::path::Path, planner: &str, views: &str, seed: &str, side: &str) -> Vec<serde_json::Value> {
     let json = dir.join(format!("{planner}-{views}-{seed}-{side}.json"));
     let out = run(&[
-        "run", "--scene", "occlusion", "--occluder", side, "--planner", planner, "--views", views, "--seed", seed,
-        "--no-record", "--metrics", json.to_str().unwrap(),
+        "run",
+        "--scene",
+        "occlusion",
+        "--occluder",
+        side,
+        "--planner",
+        planner,
+        "--views",
+        views,
+        "--seed",
+        seed,
+        "--no-record",
+        "--metrics",
+        json.to_str().unwrap(),
     ]);
     assert!(out.status.success(), "{planner}: {}", String::from_utf8_lossy(&out.stderr));
     metrics(&json)["views"].as_array().unwrap().clone()

@@ -46,7 +46,18 @@ fn a_run_writes_a_readable_recording_with_the_documented_paths() {
     assert_eq!(m["trial"]["seed"], 0);
     let views = m["views"].as_array().unwrap();
     assert_eq!(views.len(), 3, "views 0, 1, 2");
-    for key in ["view", "roi_coverage", "f1", "precision", "recall", "utility_calls", "trajectory_m", "target_detected", "target_sigma_m", "utility"] {
+    for key in [
+        "view",
+        "roi_coverage",
+        "f1",
+        "precision",
+        "recall",
+        "utility_calls",
+        "trajectory_m",
+        "target_detected",
+        "target_sigma_m",
+        "utility",
+    ] {
         assert!(views[0].get(key).is_some(), "{key} missing");
     }
     // Coverage never decreases as views are added.
@@ -60,7 +71,18 @@ fn the_same_seed_gives_the_same_numbers() {
     let dir = scratch_dir("determinism");
     let once = |name: &str, seed: &str| {
         let json = dir.join(name);
-        let out = run(&["run", "--views", "2", "--no-record", "--seed", seed, "--plant", "stage2", "--metrics", json.to_str().unwrap()]);
+        let out = run(&[
+            "run",
+            "--views",
+            "2",
+            "--no-record",
+            "--seed",
+            seed,
+            "--plant",
+            "stage2",
+            "--metrics",
+            json.to_str().unwrap(),
+        ]);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         metrics(&json)["views"].clone()
     };
@@ -101,7 +123,16 @@ fn ctrl_c_leaves_a_readable_recording() {
     let rrd = dir.join("stopped.rrd");
     let json = dir.join("stopped.json");
     let child = nbv()
-        .args(["run", "--views", "200", "--no-images", "--record", rrd.to_str().unwrap(), "--metrics", json.to_str().unwrap()])
+        .args([
+            "run",
+            "--views",
+            "200",
+            "--no-images",
+            "--record",
+            rrd.to_str().unwrap(),
+            "--metrics",
+            json.to_str().unwrap(),
+        ])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()

@@ -78,9 +78,8 @@ impl CameraIntrinsics {
 
     /// Checks that the numbers describe a usable camera.
     pub fn validate(&self) -> Result<(), CoreError> {
-        let finite = [self.fx, self.fy, self.cx, self.cy, self.min_depth_m, self.max_depth_m]
-            .iter()
-            .all(|v| v.is_finite());
+        let finite =
+            [self.fx, self.fy, self.cx, self.cy, self.min_depth_m, self.max_depth_m].iter().all(|v| v.is_finite());
         if !finite || self.width == 0 || self.height == 0 || self.fx <= 0.0 || self.fy <= 0.0 {
             return Err(CoreError::InvalidConfig(format!("camera intrinsics are not usable: {self:?}")));
         }
@@ -189,14 +188,7 @@ impl Viewpoint {
 
     /// ξ as the six numbers (p_c, p_t).
     pub fn to_array(&self) -> [f64; 6] {
-        [
-            self.camera_m.x,
-            self.camera_m.y,
-            self.camera_m.z,
-            self.target_m.x,
-            self.target_m.y,
-            self.target_m.z,
-        ]
+        [self.camera_m.x, self.camera_m.y, self.camera_m.z, self.target_m.x, self.target_m.y, self.target_m.z]
     }
 
     /// ξ from the six numbers (p_c, p_t).
@@ -210,10 +202,7 @@ impl Viewpoint {
             return Err(CoreError::InvalidViewpoint(format!("non-finite viewpoint {self:?}")));
         }
         if (self.target_m - self.camera_m).norm() < 1e-6 {
-            return Err(CoreError::InvalidViewpoint(format!(
-                "camera and target coincide at {:?}",
-                self.camera_m
-            )));
+            return Err(CoreError::InvalidViewpoint(format!("camera and target coincide at {:?}", self.camera_m)));
         }
         Ok(())
     }

@@ -165,7 +165,11 @@ pub fn traverse_segment(spec: &GridSpec, from: &Vector3<f64>, to: &Vector3<f64>,
         // Step along the axis whose boundary comes first, among axes that still have to move,
         // so the walk ends exactly in the end voxel despite rounding.
         let k = if t_max[0] <= t_max[1] {
-            if t_max[0] <= t_max[2] { 0 } else { 2 }
+            if t_max[0] <= t_max[2] {
+                0
+            } else {
+                2
+            }
         } else if t_max[1] <= t_max[2] {
             1
         } else {
@@ -515,7 +519,10 @@ fn mark_crossed_voxels(
         // Whole-block acceptance: every voxel's nearest-pixel ray passes through its inscribed
         // ball (all of the block is nearer than `sure_depth` and projects well inside the
         // image) and every segment in the rectangle reaches past the block's farthest point.
-        let farthest = Vector3::from_fn(|a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] });
+        let farthest =
+            Vector3::from_fn(
+                |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
+            );
         if (farthest - origin).norm() < NEAR_WALK_M {
             return;
         }
@@ -529,7 +536,8 @@ fn mark_crossed_voxels(
             return;
         }
         // Camera-frame offsets of one voxel step along each grid axis (incremental projection).
-        let (ax, ay, az) = (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
+        let (ax, ay, az) =
+            (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
         let half_diag = 0.5 * 3f64.sqrt() * res;
         let first_centre = spec.centre_of(vlo);
         let pc_first = rt * (first_centre - origin);
@@ -540,7 +548,11 @@ fn mark_crossed_voxels(
                 let mut idx = spec.linear(vlo[0], vj, vk);
                 for _vi in vlo[0]..vhi[0] {
                     let hi = lo + Vector3::repeat(res);
-                    let closest = Vector3::new(origin.x.clamp(lo.x, hi.x), origin.y.clamp(lo.y, hi.y), origin.z.clamp(lo.z, hi.z));
+                    let closest = Vector3::new(
+                        origin.x.clamp(lo.x, hi.x),
+                        origin.y.clamp(lo.y, hi.y),
+                        origin.z.clamp(lo.z, hi.z),
+                    );
                     let reach = (closest - origin).norm();
                     if reach < NEAR_WALK_M {
                         // Done by `walk_near_parts`.
@@ -571,7 +583,8 @@ fn mark_crossed_voxels(
                         if !(un >= 0.0 && vn >= 0.0 && un < w as f64 && vn < h as f64) {
                             // Centre outside the image: if the cube overlaps the image at all,
                             // the border pixel nearest to the centre is the likeliest to see it.
-                            let p = (vn.clamp(0.0, h as f64 - 1.0) as usize) * w + un.clamp(0.0, w as f64 - 1.0) as usize;
+                            let p =
+                                (vn.clamp(0.0, h as f64 - 1.0) as usize) * w + un.clamp(0.0, w as f64 - 1.0) as usize;
                             if crosses(p) {
                                 break 'test true;
                             }
@@ -741,10 +754,14 @@ mod tests {
                 let mut g = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
                 fuse_depth(&mut g, &k, &vp.pose(), &depth, Some(&labels)).unwrap();
                 let occ: Vec<i16> = g.occupancy_raw().to_vec();
-                let sem: Vec<(i8, u64)> = g.roi_box().iter().map(|v| {
-                    let (c, p) = g.semantic(v);
-                    (c, p.to_bits())
-                }).collect();
+                let sem: Vec<(i8, u64)> = g
+                    .roi_box()
+                    .iter()
+                    .map(|v| {
+                        let (c, p) = g.semantic(v);
+                        (c, p.to_bits())
+                    })
+                    .collect();
                 (occ, sem)
             })
         };
@@ -759,8 +776,13 @@ mod tests {
         // Small images exercise the per-voxel search, the full-resolution one the whole-block
         // acceptance (its pixels are dense enough).
         for case in 0..7 {
-            let k = if (4..6).contains(&case) { CameraIntrinsics::realsense_l515() } else { CameraIntrinsics::realsense_l515().downscaled(3) };
-            let cam = Vector3::new(-0.25 + 0.02 * case as f64, rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
+            let k = if (4..6).contains(&case) {
+                CameraIntrinsics::realsense_l515()
+            } else {
+                CameraIntrinsics::realsense_l515().downscaled(3)
+            };
+            let cam =
+                Vector3::new(-0.25 + 0.02 * case as f64, rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05));
             let vp = if case == 5 {
                 // Looking past the grid's side: the camera plane cuts through the grid.
                 crate::camera::Viewpoint::new(Vector3::new(-0.062, -0.2, 0.0), Vector3::new(-0.01, 0.1, 0.01))
@@ -775,7 +797,11 @@ mod tests {
                 *d = if case >= 4 {
                     // A smooth surface behind the grid's front half, with holes.
                     let u = (p % k.width as usize) as f32;
-                    if rng.random_bool(0.02) { 0.0 } else { 0.27 + 0.01 * (u / 40.0).sin() + rng.random_range(-0.001..0.001) }
+                    if rng.random_bool(0.02) {
+                        0.0
+                    } else {
+                        0.27 + 0.01 * (u / 40.0).sin() + rng.random_range(-0.001..0.001)
+                    }
                 } else if rng.random_bool(0.15) {
                     0.0
                 } else {

@@ -304,9 +304,7 @@ impl VoxelGrid {
         let n = spec.voxel_count();
         let roi_box = roi_voxel_box(&spec, &roi);
         let semantic = vec![SemanticVoxel { class: CLASS_BACKGROUND, logodds: 0.0 }; roi_box.len()];
-        let occupancy_lut = (0..=u16::MAX)
-            .map(|bits| sigmoid(bits as i16 as f64 / LOGODDS_SCALE))
-            .collect();
+        let occupancy_lut = (0..=u16::MAX).map(|bits| sigmoid(bits as i16 as f64 / LOGODDS_SCALE)).collect();
         Ok(Self {
             spec,
             roi,
@@ -447,10 +445,7 @@ impl VoxelGrid {
     /// Centres of voxels with p_o above `threshold` inside an axis-aligned box (metres).
     pub fn occupied_centres_in(&self, min_m: &Vector3<f64>, max_m: &Vector3<f64>, threshold: f64) -> Vec<Vector3<f64>> {
         let b = self.box_of(min_m, max_m);
-        b.iter()
-            .filter(|v| self.occupancy_prob(*v) > threshold)
-            .map(|v| self.spec.centre_of(v))
-            .collect()
+        b.iter().filter(|v| self.occupancy_prob(*v) > threshold).map(|v| self.spec.centre_of(v)).collect()
     }
 
     /// Voxels whose centres lie in the world box `[min_m, max_m]`, clipped to the grid.

@@ -38,8 +38,8 @@
 //! ```
 
 pub mod camera;
-mod error;
 pub mod detection;
+mod error;
 pub mod frame;
 pub mod fusion;
 pub mod grid;
@@ -56,9 +56,13 @@ pub mod prelude {
     pub use crate::detection::{label_image, localize_mask, InstanceMask};
     pub use crate::frame::{DepthImage, PixelLabel};
     pub use crate::fusion::{fuse_depth, FusionStats};
-    pub use crate::grid::{FusionParams, GridSpec, Roi, VoxelGrid, CLASS_BACKGROUND, CLASS_FRUIT_NODE, CLASS_LEAF_NODE};
+    pub use crate::grid::{
+        FusionParams, GridSpec, Roi, VoxelGrid, CLASS_BACKGROUND, CLASS_FRUIT_NODE, CLASS_LEAF_NODE,
+    };
     pub use crate::metrics::{reconstruction_f1, F1Score};
     pub use crate::tracker::{Detection3d, NodeTracker, Track, TrackerParams};
-    pub use crate::utility::{evaluate_utility, evaluate_utility_with_image, GainImage, Objective, Opacity, Utility, UtilityConfig};
+    pub use crate::utility::{
+        evaluate_utility, evaluate_utility_with_image, GainImage, Objective, Opacity, Utility, UtilityConfig,
+    };
     pub use crate::CoreError;
 }

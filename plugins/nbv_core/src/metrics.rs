@@ -85,17 +85,20 @@ pub fn reconstruction_f1(
     let h = Vector3::repeat(edge_m / 2.0);
     let (lo, hi) = (node_m - h, node_m + h);
     let rec = grid.occupied_centres_in(&lo, &hi, 0.5);
-    let gt: Vec<Vector3<f64>> = ground_truth_points
-        .iter()
-        .filter(|p| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]))
-        .copied()
-        .collect();
+    let gt: Vec<Vector3<f64>> =
+        ground_truth_points.iter().filter(|p| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k])).copied().collect();
     point_set_f1(&rec, &gt, threshold_m)
 }
 
 /// A node counts as detected when a track lies within `radius_m` of it with the right class
 /// (paper: 2 cm).
-pub fn node_detected(track_mean_m: &Vector3<f64>, track_class: i8, true_m: &Vector3<f64>, true_class: i8, radius_m: f64) -> bool {
+pub fn node_detected(
+    track_mean_m: &Vector3<f64>,
+    track_class: i8,
+    true_m: &Vector3<f64>,
+    true_class: i8,
+    radius_m: f64,
+) -> bool {
     (track_mean_m - true_m).norm() <= radius_m && track_class == true_class
 }
 

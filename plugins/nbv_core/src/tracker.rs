@@ -81,7 +81,11 @@ pub struct Track {
 impl Track {
     /// Majority-vote class (ties go to the fruit node, class 0).
     pub fn class(&self) -> i8 {
-        if self.votes[1] > self.votes[0] { 1 } else { 0 }
+        if self.votes[1] > self.votes[0] {
+            1
+        } else {
+            0
+        }
     }
 
     /// Positional standard deviation: √(trace Σ / 3), metres.
@@ -119,7 +123,8 @@ impl NodeTracker {
             }
         }
         let p = self.params;
-        let covs: Vec<Matrix3<f64>> = detections.iter().map(|d| d.covariance(p.lateral_sigma_m, p.min_sigma_m)).collect();
+        let covs: Vec<Matrix3<f64>> =
+            detections.iter().map(|d| d.covariance(p.lateral_sigma_m, p.min_sigma_m)).collect();
         let mut pairs = Vec::new();
         for (ti, t) in self.tracks.iter().enumerate() {
             for (di, d) in detections.iter().enumerate() {

@@ -357,9 +357,11 @@ impl<'a> Sampler<'a> {
     fn semantic_checked(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
         let mut c = [1.0f64; 8];
         for (n, ci) in c.iter_mut().enumerate() {
-            *ci = self
-                .grid
-                .semantic_prob_at(i0[0] + (n & 1) as i64, i0[1] + (n >> 1 & 1) as i64, i0[2] + (n >> 2) as i64);
+            *ci = self.grid.semantic_prob_at(
+                i0[0] + (n & 1) as i64,
+                i0[1] + (n >> 1 & 1) as i64,
+                i0[2] + (n >> 2) as i64,
+            );
         }
         if c.iter().all(|&v| v == c[0]) {
             return Interp { value: c[0], grad: Vector3::zeros() };
@@ -547,8 +549,10 @@ fn evaluate(
             Some((u0, u1, v0, v1)) => {
                 let (u0, u1, v0, v1) = (u0 - 1.0, u1 + 1.0, v0 - 1.0, v1 + 1.0);
                 let to_idx = |x: f64, n: u32| ((x - offset) / s as f64).clamp(0.0, n as f64);
-                (to_idx(v0, rows).floor() as u32..to_idx(v1, rows).ceil().min(rows as f64) as u32 + 1,
-                 to_idx(u0, cols).floor() as u32..to_idx(u1, cols).ceil().min(cols as f64) as u32 + 1)
+                (
+                    to_idx(v0, rows).floor() as u32..to_idx(v1, rows).ceil().min(rows as f64) as u32 + 1,
+                    to_idx(u0, cols).floor() as u32..to_idx(u1, cols).ceil().min(cols as f64) as u32 + 1,
+                )
             }
             None => (0..rows, 0..cols),
         }
@@ -578,7 +582,9 @@ fn evaluate(
             let v = (r * s) as f64 + offset;
             for c in col_range.clone() {
                 let u = (c * s) as f64 + offset;
-                let dc = intrinsics.pixel_ray(u.min(intrinsics.width as f64 - 1.0), v.min(intrinsics.height as f64 - 1.0)).normalize();
+                let dc = intrinsics
+                    .pixel_ray(u.min(intrinsics.width as f64 - 1.0), v.min(intrinsics.height as f64 - 1.0))
+                    .normalize();
                 let d = rot * dc;
                 let ray = march(&sampler, &setup, &origin, &d);
                 if ray.samples > 0 {
@@ -629,7 +635,8 @@ fn evaluate(
         height: rows,
         gain_bits: per_row.into_iter().flat_map(|r| r.image).collect(),
     });
-    let roi_rays = (row_range.end.saturating_sub(row_range.start) * col_range.end.saturating_sub(col_range.start)) as usize;
+    let roi_rays =
+        (row_range.end.saturating_sub(row_range.start) * col_range.end.saturating_sub(col_range.start)) as usize;
     Ok((Utility { value, gain_bits, gradient, rays, rays_marched: marched, roi_rays, samples }, image))
 }
 
@@ -651,7 +658,8 @@ mod tests {
         let mut depth = DepthImage::new(k.width, k.height);
         for v in 0..k.height {
             for u in 0..k.width {
-                depth.depth_m[(v * k.width + u) as usize] = if u < k.width / 2 { 0.29 + 0.0003 * v as f32 } else { 0.0 };
+                depth.depth_m[(v * k.width + u) as usize] =
+                    if u < k.width / 2 { 0.29 + 0.0003 * v as f32 } else { 0.0 };
             }
         }
         fuse_depth(&mut grid, &k, &side.pose(), &depth, None).unwrap();

@@ -29,8 +29,8 @@ use bevy::prelude::*;
 use rerun::RecordingStream;
 
 use nbv_core::camera::CameraIntrinsics;
-use nbv_sim::plant::PartKind;
 use nbv_sim::planner::PlannerOutput;
+use nbv_sim::plant::PartKind;
 use nbv_sim::scene::SceneTruth;
 use nbv_sim::{CurrentView, DetectionsThisView, NbvSet, Perception, SensorFrame, Trial, TrialLog, ViewUtility};
 
@@ -169,7 +169,9 @@ fn log_static_scene(rec: Res<Recorder>, truth: Res<SceneTruth>, trial: Res<Trial
             paths::GT_NODES,
             &rerun::Points3D::new(nodes.iter().map(|n| v3(&n.position_m)))
                 .with_colors(nodes.iter().map(|n| class_color(n.class)))
-                .with_labels(nodes.iter().map(|n| format!("node {} ({})", n.id, if n.class == 0 { "fruit" } else { "leaf" })))
+                .with_labels(
+                    nodes.iter().map(|n| format!("node {} ({})", n.id, if n.class == 0 { "fruit" } else { "leaf" })),
+                )
                 .with_radii([0.004f32]),
         ),
     );
@@ -227,7 +229,8 @@ fn log_tick(
                 "depth",
                 s.log(
                     paths::DEPTH,
-                    &rerun::DepthImage::from_data_type_and_bytes(depth, wh, rerun::datatypes::ChannelDatatype::F32).with_meter(1.0),
+                    &rerun::DepthImage::from_data_type_and_bytes(depth, wh, rerun::datatypes::ChannelDatatype::F32)
+                        .with_meter(1.0),
                 ),
             );
             let seg: Vec<u8> = f.segmentation.iter().flat_map(|c| c.to_le_bytes()).collect();
@@ -264,7 +267,10 @@ fn log_tick(
         s.log(
             paths::DETECTIONS,
             &rerun::Points3D::new(d.iter().map(|x| v3(&x.position_m)))
-                .with_labels(d.iter().map(|x| format!("{} {:.2}", if x.class == 0 { "fruit node" } else { "leaf node" }, x.score)))
+                .with_labels(
+                    d.iter()
+                        .map(|x| format!("{} {:.2}", if x.class == 0 { "fruit node" } else { "leaf node" }, x.score)),
+                )
                 .with_radii([0.005f32]),
         ),
     );
@@ -294,7 +300,9 @@ fn log_tick(
                 let q = nalgebra::UnitQuaternion::from_matrix(&m);
                 rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
             }))
-            .with_labels(tracks.iter().map(|t| format!("track {} ({})", t.id, if t.class() == 0 { "fruit" } else { "leaf" }))),
+            .with_labels(
+                tracks.iter().map(|t| format!("track {} ({})", t.id, if t.class() == 0 { "fruit" } else { "leaf" })),
+            ),
         ),
     );
     if rec.log_images {
@@ -332,9 +340,11 @@ fn log_tick(
             "candidates",
             s.log(
                 paths::CANDIDATES,
-                &rerun::Arrows3D::from_vectors(planner.candidates.iter().map(|(v, _)| v3(&((v.target_m - v.camera_m).normalize() * 0.05))))
-                    .with_origins(planner.candidates.iter().map(|(v, _)| v3(&v.camera_m)))
-                    .with_labels(planner.candidates.iter().map(|(_, u)| format!("{u:.0} bits"))),
+                &rerun::Arrows3D::from_vectors(
+                    planner.candidates.iter().map(|(v, _)| v3(&((v.target_m - v.camera_m).normalize() * 0.05))),
+                )
+                .with_origins(planner.candidates.iter().map(|(v, _)| v3(&v.camera_m)))
+                .with_labels(planner.candidates.iter().map(|(_, u)| format!("{u:.0} bits"))),
             ),
         );
     }

@@ -70,7 +70,9 @@ impl SceneSpec {
     pub fn short_name(&self) -> String {
         match self {
             SceneSpec::Plant { preset, .. } => preset.clone(),
-            SceneSpec::Occlusion { occluder: Some(side), .. } => format!("occlusion-{}", format!("{side:?}").to_lowercase()),
+            SceneSpec::Occlusion { occluder: Some(side), .. } => {
+                format!("occlusion-{}", format!("{side:?}").to_lowercase())
+            }
             SceneSpec::Occlusion { occluder: None, .. } => "occlusion".into(),
         }
     }

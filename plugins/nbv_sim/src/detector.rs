@@ -97,12 +97,20 @@ pub struct NodeVisibility {
 impl NodeVisibility {
     /// visible / unoccluded (0 when it would not be in view at all).
     pub fn fraction(&self) -> f64 {
-        if self.unoccluded_pixels == 0 { 0.0 } else { (self.visible_pixels as f64 / self.unoccluded_pixels as f64).min(1.0) }
+        if self.unoccluded_pixels == 0 {
+            0.0
+        } else {
+            (self.visible_pixels as f64 / self.unoccluded_pixels as f64).min(1.0)
+        }
     }
 }
 
 /// Counts, for every node, its visible and unoccluded pixels in `frame`.
-pub fn node_visibility(frame: &RgbdFrame, intrinsics: &CameraIntrinsics, scene: &SceneRaycaster) -> Vec<NodeVisibility> {
+pub fn node_visibility(
+    frame: &RgbdFrame,
+    intrinsics: &CameraIntrinsics,
+    scene: &SceneRaycaster,
+) -> Vec<NodeVisibility> {
     let pose: &Isometry3<f64> = &frame.pose;
     let inv = pose.inverse();
     let w = intrinsics.width as usize;
@@ -154,7 +162,11 @@ pub fn node_visibility(frame: &RgbdFrame, intrinsics: &CameraIntrinsics, scene: 
                 }
             }
             let _ = w;
-            NodeVisibility { node, visible_pixels: visible.get(&node).copied().unwrap_or(0), unoccluded_pixels: unoccluded }
+            NodeVisibility {
+                node,
+                visible_pixels: visible.get(&node).copied().unwrap_or(0),
+                unoccluded_pixels: unoccluded,
+            }
         })
         .collect()
 }

@@ -146,7 +146,8 @@ pub(crate) fn stop_on_signal(
 }
 
 fn publish(trial: &TrialConfig, log: &TrialLog, output: &TrialOutput, completed: bool) {
-    let result = TrialResult { trial: trial.clone(), views: log.records.clone(), warnings: log.warnings.clone(), completed };
+    let result =
+        TrialResult { trial: trial.clone(), views: log.records.clone(), warnings: log.warnings.clone(), completed };
     *output.0.lock().expect("trial output lock") = Some(result);
 }
 
@@ -154,12 +155,7 @@ fn frame_seed(seed: u64, view: usize, stream: u64) -> u64 {
     seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (view as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ stream
 }
 
-pub(crate) fn sense(
-    trial: Res<Trial>,
-    truth: Res<SceneTruth>,
-    view: Res<CurrentView>,
-    mut frame: ResMut<SensorFrame>,
-) {
+pub(crate) fn sense(trial: Res<Trial>, truth: Res<SceneTruth>, view: Res<CurrentView>, mut frame: ResMut<SensorFrame>) {
     let cfg = &trial.0;
     frame.0 = Some(render_frame(
         &truth.raycaster,
@@ -181,7 +177,8 @@ pub(crate) fn detect(
 ) {
     let Some(frame) = frame.0.as_ref() else { return };
     let cfg = &trial.0;
-    let input = DetectorInput { frame, intrinsics: &cfg.camera, scene: &truth.raycaster, frame_index: view.index as u64 };
+    let input =
+        DetectorInput { frame, intrinsics: &cfg.camera, scene: &truth.raycaster, frame_index: view.index as u64 };
     let masks = match detector.0.detect(&input) {
         Ok(m) => m,
         Err(e) => {
@@ -228,7 +225,11 @@ pub(crate) fn fuse(
     log.calls_before_tick = log.utility_calls;
 }
 
-pub(crate) fn track(mut perception: ResMut<Perception>, mut detections: ResMut<DetectionsThisView>, mut log: ResMut<TrialLog>) {
+pub(crate) fn track(
+    mut perception: ResMut<Perception>,
+    mut detections: ResMut<DetectionsThisView>,
+    mut log: ResMut<TrialLog>,
+) {
     perception.tracker.predict();
     match perception.tracker.update(&detections.localized) {
         Ok(ids) => detections.track_ids = ids,
@@ -261,7 +262,8 @@ pub(crate) fn act(
         Some(p) => match constraints.check(&p) {
             Ok(()) => p,
             Err(e) => {
-                let msg = format!("view {}: planner {} proposed an invalid viewpoint: {e}", view.index + 1, trial.0.planner);
+                let msg =
+                    format!("view {}: planner {} proposed an invalid viewpoint: {e}", view.index + 1, trial.0.planner);
                 warn!("{msg}");
                 log.warnings.push(msg);
                 log.motion_failures += 1;
@@ -300,11 +302,10 @@ pub(crate) fn evaluate(
         cfg.grid_resolution_m,
     );
     let track = target_track(&perception.tracker, &truth.roi);
-    let detected = perception
-        .tracker
-        .tracks()
-        .iter()
-        .any(|t| node_detected(&t.mean_m, t.class(), &truth.target.position_m, truth.target.class, DETECTION_RADIUS_M));
+    let detected =
+        perception.tracker.tracks().iter().any(|t| {
+            node_detected(&t.mean_m, t.class(), &truth.target.position_m, truth.target.class, DETECTION_RADIUS_M)
+        });
     let positions: Vec<Vector3<f64>> = log.trajectory[..=k].iter().map(|v| v.camera_m).collect();
     let visible = frame
         .0

@@ -72,7 +72,8 @@ impl ViewConstraints {
     pub fn check(&self, v: &Viewpoint) -> Result<(), CoreError> {
         v.validate()?;
         let eps = 1e-6;
-        let inside = (0..3).all(|k| v.camera_m[k] >= self.camera_min_m[k] - eps && v.camera_m[k] <= self.camera_max_m[k] + eps);
+        let inside =
+            (0..3).all(|k| v.camera_m[k] >= self.camera_min_m[k] - eps && v.camera_m[k] <= self.camera_max_m[k] + eps);
         if !inside {
             return Err(CoreError::InvalidViewpoint(format!(
                 "camera {:?} is outside the camera region V^C [{:?}, {:?}]",
@@ -145,8 +146,16 @@ pub fn uniform_in_ball(rng: &mut impl Rng, centre: &Vector3<f64>, radius_m: f64)
 
 /// A local candidate (paper §V): p_c and p_t each uniform within `radius_m` of the current ones,
 /// projected onto the constraints.
-pub fn draw_candidate(rng: &mut impl Rng, current: &Viewpoint, constraints: &ViewConstraints, radius_m: f64) -> Viewpoint {
-    let v = Viewpoint::new(uniform_in_ball(rng, &current.camera_m, radius_m), uniform_in_ball(rng, &current.target_m, radius_m));
+pub fn draw_candidate(
+    rng: &mut impl Rng,
+    current: &Viewpoint,
+    constraints: &ViewConstraints,
+    radius_m: f64,
+) -> Viewpoint {
+    let v = Viewpoint::new(
+        uniform_in_ball(rng, &current.camera_m, radius_m),
+        uniform_in_ball(rng, &current.target_m, radius_m),
+    );
     constraints.project(&v)
 }
 

@@ -333,7 +333,13 @@ impl PlantModel {
         let node_count = 6 + 2 * preset.stage as usize;
         let stem_radius = 0.005 + 0.0025 * (stage - 1.0) / 7.0;
         let first_truss = if preset.stage >= 2 { 5 } else { usize::MAX };
-        let leaflet_max = if preset.stage >= 7 { 9 } else if preset.stage >= 4 { 7 } else { 5 };
+        let leaflet_max = if preset.stage >= 7 {
+            9
+        } else if preset.stage >= 4 {
+            7
+        } else {
+            5
+        };
         let mut parts: Vec<PlantPart> = Vec::new();
         let mut nodes = Vec::new();
 
@@ -398,7 +404,8 @@ impl PlantModel {
                         let s = 0.35 + 0.65 * f as f64 / fruits as f64;
                         let at = point_along(&path, s);
                         let radius = rng.random_range(0.02..0.035);
-                        let side = Rotation3::from_axis_angle(&Vector3::z_axis(), if f % 2 == 0 { 0.9 } else { -0.9 }) * horiz;
+                        let side =
+                            Rotation3::from_axis_angle(&Vector3::z_axis(), if f % 2 == 0 { 0.9 } else { -0.9 }) * horiz;
                         let hang = at + side * (radius * 0.6) - Vector3::z() * (radius + 0.012);
                         ped.append(&MeshData::tube(&[at, hang + Vector3::z() * radius], &[0.0015, 0.0015], 4));
                         MeshData::sphere(&hang, radius, 8, 12)
@@ -409,23 +416,30 @@ impl PlantModel {
                     push(&mut parts, PartKind::Fruit, None, f);
                 }
             } else {
-                let len = rng.random_range(0.30..0.50) * (1.0 - 0.35 * rel.powi(2)) * (0.8 + 0.2 * stage.min(4.0) / 4.0);
+                let len =
+                    rng.random_range(0.30..0.50) * (1.0 - 0.35 * rel.powi(2)) * (0.8 + 0.2 * stage.min(4.0) / 4.0);
                 let elevation = rng.random_range(35f64..55.0).to_radians();
                 // Rachis arching over: the outer half of the leaf hangs below the node.
                 let droop = rng.random_range(0.9..1.4);
                 let path: Vec<Vector3<f64>> = (0..=12)
                     .map(|k| {
                         let s = k as f64 / 12.0;
-                        p + horiz * (len * s * elevation.cos()) + Vector3::z() * (len * (s * elevation.sin() - droop * s * s))
+                        p + horiz * (len * s * elevation.cos())
+                            + Vector3::z() * (len * (s * elevation.sin() - droop * s * s))
                     })
                     .collect();
                 let (base_path, rest_path) = split_path(&path, 0.025);
                 node_mesh.append(&MeshData::tube(&base_path, &vec![0.0035; base_path.len()], 6));
-                let radii: Vec<f64> = (0..rest_path.len()).map(|k| 0.0032 - 0.0015 * k as f64 / rest_path.len() as f64).collect();
+                let radii: Vec<f64> =
+                    (0..rest_path.len()).map(|k| 0.0032 - 0.0015 * k as f64 / rest_path.len() as f64).collect();
                 push(&mut parts, PartKind::Petiole, None, MeshData::tube(&rest_path, &radii, 6));
                 let count = {
                     let c = rng.random_range(5..=leaflet_max);
-                    if c % 2 == 0 { c - 1 } else { c }
+                    if c % 2 == 0 {
+                        c - 1
+                    } else {
+                        c
+                    }
                 };
                 let pairs = (count - 1) / 2;
                 let leaflet_len = len * rng.random_range(0.24..0.32);
@@ -435,23 +449,39 @@ impl PlantModel {
                     let tangent = (point_along(&path, (s + 0.02).min(1.0)) - at).normalize();
                     let lateral = tangent.cross(&Vector3::z()).normalize();
                     for side in [-1.0, 1.0] {
-                        let out = (lateral * side + tangent * 0.6 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
+                        let out =
+                            (lateral * side + tangent * 0.6 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
                         // Blades hang tilted about their midrib (35–75°), not flat.
-                        let across = tilt(&out, &out.cross(&Vector3::z()).normalize(), rng.random_range(35f64..75.0).to_radians() * side);
+                        let across = tilt(
+                            &out,
+                            &out.cross(&Vector3::z()).normalize(),
+                            rng.random_range(35f64..75.0).to_radians() * side,
+                        );
                         let l = leaflet_len * rng.random_range(0.8..1.1);
                         push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&at, &out, &across, l, 0.5 * l));
                         // A small intercalary leaflet between this pair and the next.
                         let mid = point_along(&path, (s + 0.325 / pairs.max(1) as f64).min(0.95));
-                        let small = (lateral * side + tangent * 0.2 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
+                        let small =
+                            (lateral * side + tangent * 0.2 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
                         let l2 = 0.4 * l;
                         let small_across = tilt(&small, &small.cross(&Vector3::z()).normalize(), 0.9 * side);
-                        push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&mid, &small, &small_across, l2, 0.5 * l2));
+                        push(
+                            &mut parts,
+                            PartKind::Leaflet,
+                            None,
+                            MeshData::leaflet(&mid, &small, &small_across, l2, 0.5 * l2),
+                        );
                     }
                 }
                 let tip = *path.last().unwrap();
                 let tangent = (tip - point_along(&path, 0.97)).normalize();
                 let across = tilt(&tangent, &tangent.cross(&Vector3::z()).normalize(), rng.random_range(-0.8..0.8));
-                push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&tip, &tangent, &across, leaflet_len, 0.45 * leaflet_len));
+                push(
+                    &mut parts,
+                    PartKind::Leaflet,
+                    None,
+                    MeshData::leaflet(&tip, &tangent, &across, leaflet_len, 0.45 * leaflet_len),
+                );
             }
             node_part_ids.push(push(&mut parts, kind, Some(node_id), node_mesh));
             nodes.push(NodeTruth { id: node_id, class, position_m: p, branch_start_m: p, part_ids: node_part_ids });
@@ -644,7 +674,8 @@ mod tests {
                 let part = &m.parts[n.part_ids[0] as usize];
                 assert_eq!(part.node, Some(n.id));
                 assert_eq!(part.kind.node_class(), Some(n.class));
-                let nearest = part.mesh.vertices.iter().map(|v| (v - n.position_m).norm()).fold(f64::INFINITY, f64::min);
+                let nearest =
+                    part.mesh.vertices.iter().map(|v| (v - n.position_m).norm()).fold(f64::INFINITY, f64::min);
                 assert!(nearest < 0.02, "node {} collar is {nearest} m away", n.id);
             }
             let truss = m.nodes.iter().filter(|n| n.class == 0).count();

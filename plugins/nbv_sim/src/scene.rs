@@ -60,8 +60,10 @@ impl SceneTruth {
         }
         let grid = GridSpec::centred(roi.centre_m, Vector3::from(config.grid_size_m), config.grid_resolution_m)
             .map_err(|e| SimError::InvalidConfig(e.to_string()))?;
-        let start_view =
-            Viewpoint::new(roi.centre_m + config.start_camera_offset_m, roi.clamp(&(roi.centre_m + config.start_target_offset_m)));
+        let start_view = Viewpoint::new(
+            roi.centre_m + config.start_camera_offset_m,
+            roi.clamp(&(roi.centre_m + config.start_target_offset_m)),
+        );
         if grid.voxel_of(&start_view.camera_m).is_some() {
             return Err(SimError::InvalidConfig(
                 "the start camera lies inside the voxel grid (V^C and V^T must not overlap)".into(),

@@ -27,7 +27,8 @@ pub fn sweep_view(constraints: &ViewConstraints, k: usize, n: usize) -> Viewpoin
     let y = lo.y + (hi.y - lo.y) * s;
     let z = if k % 2 == 0 { lo.z + 0.25 * (hi.z - lo.z) } else { lo.z + 0.75 * (hi.z - lo.z) };
     // The face of V^C closest to the ROI, so the camera stays near the plant.
-    let x = if (constraints.roi.centre_m.x - hi.x).abs() < (constraints.roi.centre_m.x - lo.x).abs() { hi.x } else { lo.x };
+    let x =
+        if (constraints.roi.centre_m.x - hi.x).abs() < (constraints.roi.centre_m.x - lo.x).abs() { hi.x } else { lo.x };
     Viewpoint::new(Vector3::new(x, y, z), constraints.roi.centre_m)
 }
 
