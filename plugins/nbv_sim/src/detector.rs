@@ -213,8 +213,18 @@ impl Detector for SimulatedDetector {
                 .find(|pi| pi.node == Some(vis.node))
                 .and_then(|pi| pi.kind.node_class())
                 .unwrap_or(0);
+            // Only pixels of the node and their neighbours can be kept or sit on its border: scan
+            // the node's bounding box grown by one pixel (row-major, as over the whole image, so
+            // the random draws are the same).
+            let (mut u0, mut u1, mut v0, mut v1) = (usize::MAX, 0, usize::MAX, 0);
+            for px in (0..w * h).filter(|&px| node_of(px)) {
+                let (u, v) = (px % w, px / w);
+                (u0, u1, v0, v1) = (u0.min(u), u1.max(u), v0.min(v), v1.max(v));
+            }
             let mut pixels = Vec::with_capacity(vis.visible_pixels);
-            for px in 0..w * h {
+            let box_pixels = (v0.saturating_sub(1)..=(v1 + 1).min(h - 1))
+                .flat_map(|v| (u0.saturating_sub(1)..=(u1 + 1).min(w - 1)).map(move |u| v * w + u));
+            for px in box_pixels {
                 let inside = node_of(px);
                 let (u, v) = (px % w, px / w);
                 let neighbours = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
