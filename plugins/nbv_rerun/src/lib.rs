@@ -32,7 +32,7 @@ use nbv_core::camera::CameraIntrinsics;
 use nbv_sim::planner::PlannerOutput;
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::SceneTruth;
-use nbv_sim::{CurrentView, DetectionsThisView, NbvSet, Perception, SensorFrame, Trial, TrialLog, ViewUtility};
+use nbv_sim::{DetectionsThisView, NbvSet, Perception, SensorFrame, Trial, TrialLog, ViewUtility};
 
 /// Entity paths written by the recorder (documented in the README).
 pub mod paths {
@@ -199,7 +199,6 @@ fn log_tick(
     utility: Res<ViewUtility>,
     planner: Res<PlannerOutput>,
     log: Res<TrialLog>,
-    view: Res<CurrentView>,
 ) {
     let tick = rec.tick;
     rec.tick += 1;
@@ -361,7 +360,6 @@ fn log_tick(
             }
         }
     }
-    let _ = view;
 }
 
 fn view_before_move(log: &TrialLog, k: usize) -> [f32; 3] {

@@ -113,7 +113,6 @@ pub fn node_visibility(
 ) -> Vec<NodeVisibility> {
     let pose: &Isometry3<f64> = &frame.pose;
     let inv = pose.inverse();
-    let w = intrinsics.width as usize;
     let mut visible = std::collections::HashMap::<u32, usize>::new();
     for &p in &frame.part {
         if p != NO_PART {
@@ -161,7 +160,6 @@ pub fn node_visibility(
                     unoccluded = 0;
                 }
             }
-            let _ = w;
             NodeVisibility {
                 node,
                 visible_pixels: visible.get(&node).copied().unwrap_or(0),

@@ -285,7 +285,6 @@ pub(crate) fn evaluate(
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
     utility: Res<ViewUtility>,
-    view: Res<CurrentView>,
     mut log: ResMut<TrialLog>,
     output: Res<TrialOutput>,
     mut exit: MessageWriter<AppExit>,
@@ -336,7 +335,6 @@ pub(crate) fn evaluate(
     };
     debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
     log.records.push(record);
-    let _ = view;
     if k >= cfg.views {
         publish(cfg, &log, &output, true);
         exit.write(AppExit::Success);
