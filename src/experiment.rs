@@ -307,3 +307,25 @@ pub fn run_one(kind: ExperimentKind, trial: usize, planner: PlannerKind, seed: u
         views: result.views,
     })
 }
+
+#[cfg(test)]
+mod reach_tests {
+    use super::*;
+
+    /// Every start view of both full experiments can be taken by the arm at its default base
+    /// (otherwise those trials would fail before their first view).
+    #[test]
+    fn every_experiment_start_view_is_reachable_by_the_arm() {
+        for kind in [ExperimentKind::Occlusion, ExperimentKind::Nodes] {
+            let mut unreachable = Vec::new();
+            for t in 0..trial_count(kind, false) {
+                let cfg = trial_config(kind, t, 0, false);
+                let sim = nbv_sim::NbvSimPlugin::new(cfg.clone()).unwrap();
+                if let Err(e) = sim.with_scene(|s| nbv_robot::ArmPlugin::new(&cfg.robot, s)) {
+                    unreachable.push(format!("{kind:?} trial {t}: {e}"));
+                }
+            }
+            assert!(unreachable.is_empty(), "{unreachable:#?}");
+        }
+    }
+}

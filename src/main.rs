@@ -110,6 +110,23 @@ struct RunArgs {
     /// Write the per-view metrics and the full configuration as JSON.
     #[arg(long, value_name = "PATH.json")]
     metrics: Option<PathBuf>,
+    /// Move the camera freely instead of carrying it on the ABB IRB 1200 (no reach limits,
+    /// no collisions, straight-line trajectories).
+    #[arg(long)]
+    free_camera: bool,
+    /// URDF of the arm carrying the camera (default: the embedded IRB 1200 with an L515,
+    /// assets/abb_irb1200_5_09.urdf). It needs a link named camera_optical_frame.
+    #[arg(long, value_name = "PATH.urdf", conflicts_with = "free_camera")]
+    urdf: Option<PathBuf>,
+    /// Treat leaves as obstacles for the arm (by default it may brush through leaves, but never
+    /// through the stem, trusses, fruits or props).
+    #[arg(long, conflicts_with = "free_camera")]
+    leaves_are_obstacles: bool,
+    /// Run the trial configuration in this JSON file instead of building one from the options
+    /// above: a `--metrics` file (its "trial"), a line of an experiment's results (its
+    /// "config"), or a bare configuration. Replays any recorded trial exactly.
+    #[arg(long, value_name = "PATH.json")]
+    config: Option<PathBuf>,
 }
 
 fn parse_views(s: &str) -> Result<usize, String> {
@@ -160,6 +177,11 @@ impl RunArgs {
         };
         cfg.seed = self.seed;
         cfg.views = self.views;
+        if self.free_camera {
+            cfg.robot = nbv_sim::config::RobotConfig::free_camera();
+        }
+        cfg.robot.urdf = self.urdf.as_ref().map(|p| p.display().to_string());
+        cfg.robot.leaves_are_obstacles = self.leaves_are_obstacles;
         cfg.planner = self.planner.name().to_string();
         if self.planner == PlannerKind::Gradient {
             let params = match self.gradient_optimizer {
@@ -175,9 +197,28 @@ impl RunArgs {
     }
 }
 
+/// Reads a trial configuration from a metrics file, a results line or a bare configuration.
+fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    // A whole JSON document, or else the first line of a JSON-lines results file.
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .or_else(|_| serde_json::from_str(text.lines().next().unwrap_or("")))
+        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let inner =
+        ["trial", "config"].iter().find_map(|k| value.get(k).filter(|v| v.is_object()).cloned()).unwrap_or(value);
+    serde_json::from_value(inner).with_context(|| format!("{} does not hold a trial configuration", path.display()))
+}
+
 /// Runs one trial and reports it.
-fn run(args: RunArgs) -> Result<()> {
-    let config = args.config();
+fn run(mut args: RunArgs) -> Result<()> {
+    let config = match &args.config {
+        Some(path) => {
+            let c = load_config(path)?;
+            args.planner = c.planner.parse().map_err(|e: String| anyhow::anyhow!("{}: {e}", path.display()))?;
+            c
+        }
+        None => args.config(),
+    };
     let record = if args.no_record {
         RecordTarget::None
     } else if let Some(addr) = &args.connect {

@@ -6,15 +6,16 @@ use nbv_sim::TrialResult;
 pub fn per_view_table(result: &TrialResult) -> String {
     let mut out = String::new();
     out.push_str(&format!(
-        "{} · planner {} · seed {}\n",
+        "{} · planner {} · seed {} · camera {}\n",
         result.trial.scene.short_name(),
         result.trial.planner,
-        result.trial.seed
+        result.trial.seed,
+        if result.trial.robot.enabled { "on the arm" } else { "free" }
     ));
-    out.push_str("view  coverage%   F1%  prec%  rec%  calls  traj_m  detected  sigma_mm  gain_bits\n");
+    out.push_str("view  coverage%   F1%  prec%  rec%  calls  traj_m  detected  sigma_mm  gain_bits  refused\n");
     for v in &result.views {
         out.push_str(&format!(
-            "{:>4}  {:>9.1} {:>5.1} {:>6.1} {:>5.1} {:>6} {:>7.3}  {:>8}  {:>8}  {:>9.0}\n",
+            "{:>4}  {:>9.1} {:>5.1} {:>6.1} {:>5.1} {:>6} {:>7.3}  {:>8}  {:>8}  {:>9.0}  {:>7}\n",
             v.view,
             v.roi_coverage,
             v.f1,
@@ -24,7 +25,8 @@ pub fn per_view_table(result: &TrialResult) -> String {
             v.trajectory_m,
             if v.target_detected { "yes" } else { "no" },
             v.target_sigma_m.map_or("-".to_string(), |s| format!("{:.1}", s * 1000.0)),
-            v.utility
+            v.utility,
+            v.motion_failures
         ));
     }
     out

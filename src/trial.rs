@@ -10,6 +10,7 @@ use bevy::app::ScheduleRunnerPlugin;
 use bevy::prelude::*;
 
 use nbv_rerun::RerunRecorderPlugin;
+use nbv_robot::ArmPlugin;
 use nbv_sim::config::TrialConfig;
 use nbv_sim::{NbvSimPlugin, StopSignal, TrialOutput, TrialResult};
 
@@ -45,6 +46,13 @@ impl PlannerKind {
             PlannerKind::Random => app.add_plugins(planner_random::RandomPlannerPlugin),
             PlannerKind::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
         };
+    }
+}
+
+impl std::str::FromStr for PlannerKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        <Self as clap::ValueEnum>::from_str(s, false).map_err(|_| format!("unknown planner {s:?}"))
     }
 }
 
@@ -113,6 +121,11 @@ pub struct RunOptions {
 pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> Result<PreparedTrial> {
     let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
     let cfg = sim.config().clone();
+    let arm = if cfg.robot.enabled {
+        Some(sim.with_scene(|scene| ArmPlugin::new(&cfg.robot, scene)).context("cannot set up the arm")?)
+    } else {
+        None
+    };
     let name = format!("{}-{}-seed{}", cfg.scene.short_name(), cfg.planner, cfg.seed);
     let recording = open_recording(&options.record, &name)?;
     let mut app = App::new();
@@ -121,6 +134,9 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
         app.add_plugins(bevy::log::LogPlugin::default());
     }
     app.add_plugins(sim);
+    if let Some(arm) = arm {
+        app.add_plugins(arm);
+    }
     options.planner.add_to(&mut app);
     if let Some(stream) = &recording {
         app.add_plugins(RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images });

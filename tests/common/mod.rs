@@ -47,3 +47,17 @@ pub fn metrics(path: &Path) -> serde_json::Value {
 pub fn rerun_cli_available() -> bool {
     Command::new("rerun").arg("--version").output().map(|o| o.status.success()).unwrap_or(false)
 }
+
+/// Rows logged per entity path in an `.rrd` file (static and temporal alike).
+pub fn rows_per_path(path: &Path) -> std::collections::BTreeMap<String, usize> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).expect("recording exists"));
+    let mut out = std::collections::BTreeMap::new();
+    for msg in re_log_encoding::rrd::DecoderApp::decode_lazy(file) {
+        let msg = msg.expect("the recording decodes");
+        if let re_log_types::LogMsg::ArrowMsg(_, arrow) = &msg {
+            let chunk = re_chunk::Chunk::from_arrow_msg(arrow).expect("a valid chunk");
+            *out.entry(chunk.entity_path().to_string()).or_insert(0) += chunk.num_rows();
+        }
+    }
+    out
+}

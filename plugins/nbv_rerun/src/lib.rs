@@ -2,7 +2,8 @@
 //!
 //! Streams a gradient-nbv run to a Rerun recording (a `.rrd` file or a running viewer).
 //!
-//! Timelines: `tick` (one per simulation tick) and `view` (the view index k). Entity paths:
+//! Timelines: `tick` (one per simulation tick), `view` (the view index k) and, when the arm
+//! carries the camera, `sim_time` (simulated seconds). Entity paths:
 //!
 //! | path | what | when |
 //! |---|---|---|
@@ -11,24 +12,28 @@
 //! | `world/roi` | the ROI cube | static |
 //! | `world/ground_truth/nodes` | true node positions, labelled, class-coloured | static |
 //! | `world/ground_truth/target` | the true target node | static |
-//! | `world/camera` | camera pose (Transform3D) | every tick |
+//! | `world/robot/<link>` | each arm link's pose (Transform3D) | every tick |
+//! | `world/robot/<link>/geometry` | the link's primitives (boxes, cylinders, spheres, capsules) | static |
+//! | `world/camera` | camera pose (Transform3D) | every view |
 //! | `world/camera/image` | Pinhole (L515 intrinsics, RDF optical frame) | static |
-//! | `world/camera/image/rgb` | colour image | every tick |
-//! | `world/camera/image/depth` | depth image, metres (meter = 1) | every tick |
-//! | `world/camera/image/segmentation` | part-class segmentation (AnnotationContext names classes) | every tick |
-//! | `world/camera/image/gain` | per-ray expected gain of the view, bits | every tick |
-//! | `world/detections` | detected nodes (3D estimates) with class and score | every tick |
-//! | `world/trajectory` | camera positions so far (line strip) | every tick |
-//! | `world/map/occupied` | occupied voxels (p_o > 0.5) in the grid, coloured by class | every tick |
-//! | `world/tracks` | tracked nodes with their 1σ covariance ellipsoids | every tick |
+//! | `world/camera/image/rgb` | colour image | every view |
+//! | `world/camera/image/depth` | depth image, metres (meter = 1) | every view |
+//! | `world/camera/image/segmentation` | part-class segmentation (AnnotationContext names classes) | every view |
+//! | `world/camera/image/gain` | per-ray expected gain of the view, bits | every view |
+//! | `world/detections` | detected nodes (3D estimates) with class and score | every view |
+//! | `world/trajectory` | camera positions so far (line strip) | every view |
+//! | `world/map/occupied` | occupied voxels (p_o > 0.5) in the grid, coloured by class | every view |
+//! | `world/tracks` | tracked nodes with their 1σ covariance ellipsoids | every view |
 //! | `world/planner/gradient` | ∂I_s/∂p_c as an arrow from the camera | when a planner gives one |
 //! | `world/planner/candidates` | candidate camera positions, as arrows to their targets | when a planner samples |
-//! | `metrics/<name>` | per-view scalars: `roi_coverage`, `f1`, `utility`, `utility_calls`, `trajectory_m` | every tick |
+//! | `metrics/<name>` | per-view scalars: `roi_coverage`, `f1`, `utility`, `utility_calls`, `trajectory_m` | every view |
 
 use bevy::prelude::*;
 use rerun::RecordingStream;
 
 use nbv_core::camera::CameraIntrinsics;
+use nbv_robot::model::Geometry;
+use nbv_robot::{Arm, ArmState};
 use nbv_sim::planner::PlannerOutput;
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::SceneTruth;
@@ -46,6 +51,8 @@ pub mod paths {
     pub const GT_NODES: &str = "world/ground_truth/nodes";
     /// Ground-truth target node.
     pub const GT_TARGET: &str = "world/ground_truth/target";
+    /// Prefix of the arm's links (`world/robot/<link>`).
+    pub const ROBOT: &str = "world/robot";
     /// Camera pose.
     pub const CAMERA: &str = "world/camera";
     /// Camera pinhole.
@@ -95,8 +102,8 @@ pub struct RerunRecorderPlugin {
 impl Plugin for RerunRecorderPlugin {
     fn build(&self, app: &mut App) {
         app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
-            .add_systems(Startup, log_static_scene)
-            .add_systems(Update, log_tick.in_set(NbvSet::Record));
+            .add_systems(Startup, (log_static_scene, log_arm_geometry))
+            .add_systems(Update, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));
     }
 }
 
@@ -189,9 +196,89 @@ fn log_static_scene(rec: Res<Recorder>, truth: Res<SceneTruth>, trial: Res<Trial
     warn_on_err("annotations", s.log_static(paths::SEGMENTATION, &annotation_context()));
 }
 
+fn quat(q: &nalgebra::UnitQuaternion<f64>) -> rerun::Quaternion {
+    rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
+}
+
+/// The arm's link primitives, static, in each link's frame.
+fn log_arm_geometry(rec: Res<Recorder>, arm: Option<Res<Arm>>) {
+    let Some(arm) = arm else { return };
+    let colour = rerun::Color::from_rgb(235, 110, 20);
+    for link in &arm.0.model.links {
+        let path = format!("{}/{}/geometry", paths::ROBOT, link.name);
+        for (i, p) in link.visuals.iter().enumerate() {
+            let (c, q) = (v3(&p.origin.translation.vector), quat(&p.origin.rotation));
+            let path = format!("{path}/{i}");
+            let r = match p.geometry {
+                Geometry::Box { size_m } => s_log(
+                    &rec,
+                    &path,
+                    &rerun::Boxes3D::from_centers_and_half_sizes(
+                        [c],
+                        [[size_m[0] as f32 / 2.0, size_m[1] as f32 / 2.0, size_m[2] as f32 / 2.0]],
+                    )
+                    .with_quaternions([q])
+                    .with_colors([colour]),
+                ),
+                Geometry::Cylinder { radius_m, length_m } => s_log(
+                    &rec,
+                    &path,
+                    &rerun::Cylinders3D::from_lengths_and_radii([length_m as f32], [radius_m as f32])
+                        .with_centers([c])
+                        .with_quaternions([q])
+                        .with_colors([colour]),
+                ),
+                Geometry::Sphere { radius_m } => s_log(
+                    &rec,
+                    &path,
+                    &rerun::Ellipsoids3D::from_centers_and_radii([c], [radius_m as f32]).with_colors([colour]),
+                ),
+                Geometry::Capsule { radius_m, length_m } => {
+                    // Rerun's capsules start at their origin; URDF's are centred on it.
+                    let start = p.origin * nalgebra::Point3::new(0.0, 0.0, -length_m / 2.0);
+                    s_log(
+                        &rec,
+                        &path,
+                        &rerun::Capsules3D::from_lengths_and_radii([length_m as f32], [radius_m as f32])
+                            .with_translations([v3(&start.coords)])
+                            .with_quaternions([q])
+                            .with_colors([colour]),
+                    )
+                }
+            };
+            warn_on_err("arm geometry", r);
+        }
+    }
+}
+
+fn s_log(rec: &Recorder, path: &str, a: &impl rerun::AsComponents) -> rerun::RecordingStreamResult<()> {
+    rec.stream.log_static(path, a)
+}
+
+/// The tick's timelines and every arm link's pose (runs every tick).
+fn log_arm(mut rec: ResMut<Recorder>, log: Res<TrialLog>, arm: Option<Res<Arm>>, state: Option<Res<ArmState>>) {
+    let tick = rec.tick;
+    rec.tick += 1;
+    let s = &rec.stream;
+    s.set_time_sequence("tick", tick);
+    s.set_time_sequence("view", log.records.len().saturating_sub(1) as i64);
+    let (Some(arm), Some(state)) = (arm, state) else { return };
+    s.set_duration_secs("sim_time", state.time_s);
+    for (link, pose) in arm.0.model.links.iter().zip(&state.link_poses) {
+        warn_on_err(
+            "arm link",
+            s.log(
+                format!("{}/{}", paths::ROBOT, link.name),
+                &rerun::Transform3D::from_translation_rotation(v3(&pose.translation.vector), quat(&pose.rotation)),
+            ),
+        );
+    }
+}
+
+/// The view's images, detections, map, tracks, planner output and metrics (view ticks only).
 #[allow(clippy::too_many_arguments)]
 fn log_tick(
-    mut rec: ResMut<Recorder>,
+    rec: Res<Recorder>,
     trial: Res<Trial>,
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
@@ -200,12 +287,8 @@ fn log_tick(
     planner: Res<PlannerOutput>,
     log: Res<TrialLog>,
 ) {
-    let tick = rec.tick;
-    rec.tick += 1;
     let s = &rec.stream;
     let k = log.records.len().saturating_sub(1);
-    s.set_time_sequence("tick", tick);
-    s.set_time_sequence("view", k as i64);
     let cam = &trial.0.camera;
     let wh = [cam.width, cam.height];
     if let Some(f) = frame.0.as_ref() {

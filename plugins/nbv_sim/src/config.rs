@@ -78,6 +78,76 @@ impl SceneSpec {
     }
 }
 
+/// What carries the camera: the simulated arm (the paper's ABB IRB 1200) or nothing.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RobotConfig {
+    /// Carry the camera on the arm (`true`) or move it freely from viewpoint to viewpoint.
+    pub enabled: bool,
+    /// URDF file of the arm; `None` = the embedded ABB IRB 1200-5/0.9 with a RealSense L515
+    /// (`assets/abb_irb1200_5_09.urdf`).
+    pub urdf: Option<String>,
+    /// Position of the arm's root frame (the pedestal's foot) in the world, metres. The
+    /// default, 0.25 m behind the origin (0.9 m from the plant's stem), is where every start
+    /// view of both experiments is reachable and ~90 % of the camera regions' corners are
+    /// (measured over all 304 start views; nearer bases lose low views to the joint limits,
+    /// farther ones lose high views to the reach).
+    pub base_m: Vector3<f64>,
+    /// Rotation of the root frame about z, radians (0: the arm faces +x, towards the plant).
+    pub base_yaw_rad: f64,
+    /// Fraction of the joint velocity limits used for moves, in (0, 1].
+    pub speed_fraction: f64,
+    /// Simulated time per tick while the arm moves, seconds.
+    pub tick_s: f64,
+    /// Distance kept between the arm (camera included) and the scene and the floor, metres.
+    pub clearance_m: f64,
+    /// Treat leaves (leaflets and petioles) as obstacles. Off (the default), the arm may brush
+    /// through leaves — as a real arm pushes them aside in a greenhouse — but never the stem,
+    /// trusses, fruits or the experiment's props. On, many views in dense canopies are refused
+    /// and GradientNBV, which can only shorten its step, often stays stuck behind a leaf.
+    pub leaves_are_obstacles: bool,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            urdf: None,
+            base_m: Vector3::new(-0.25, 0.0, 0.0),
+            base_yaw_rad: 0.0,
+            speed_fraction: 0.5,
+            tick_s: 0.05,
+            clearance_m: 0.005,
+            leaves_are_obstacles: false,
+        }
+    }
+}
+
+impl RobotConfig {
+    /// The free camera (no arm).
+    pub fn free_camera() -> Self {
+        Self { enabled: false, ..Self::default() }
+    }
+
+    /// Checks every value; the error names the offending field.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |m: &str| Err(SimError::InvalidConfig(format!("robot: {m}")));
+        if !self.base_m.iter().all(|x| x.is_finite()) || !self.base_yaw_rad.is_finite() {
+            return bad("base_m and base_yaw_rad must be finite");
+        }
+        if !(self.speed_fraction > 0.0 && self.speed_fraction <= 1.0) {
+            return bad("speed_fraction must be in (0, 1]");
+        }
+        if !(self.tick_s > 0.0 && self.tick_s.is_finite()) {
+            return bad("tick_s must be positive");
+        }
+        if !(self.clearance_m >= 0.0 && self.clearance_m.is_finite()) {
+            return bad("clearance_m must be non-negative");
+        }
+        Ok(())
+    }
+}
+
 /// Everything that defines one trial. Serialised verbatim into `--metrics` files.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrialConfig {
@@ -115,6 +185,9 @@ pub struct TrialConfig {
     /// Planner-specific parameters (each planner documents its own; `null` = its defaults).
     #[serde(default)]
     pub planner_params: serde_json::Value,
+    /// What carries the camera.
+    #[serde(default)]
+    pub robot: RobotConfig,
 }
 
 impl TrialConfig {
@@ -143,6 +216,7 @@ impl TrialConfig {
             start_camera_offset_m: Vector3::new(-0.35, 0.0, 0.0),
             start_target_offset_m: Vector3::zeros(),
             planner_params: serde_json::Value::Null,
+            robot: RobotConfig::default(),
         }
     }
 
@@ -163,6 +237,7 @@ impl TrialConfig {
         self.fusion.validate().map_err(|e| SimError::InvalidConfig(format!("fusion: {e}")))?;
         self.utility.validate().map_err(|e| SimError::InvalidConfig(format!("utility: {e}")))?;
         self.detector.validate()?;
+        self.robot.validate()?;
         if !(self.depth_noise.sigma_at_zero_m >= 0.0 && self.depth_noise.sigma_per_m2 >= 0.0) {
             return Err(SimError::InvalidConfig("depth noise must be non-negative".into()));
         }

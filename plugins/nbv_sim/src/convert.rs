@@ -41,6 +41,11 @@ pub fn to_isometry(t: &bevy::transform::components::Transform) -> Isometry3<f64>
     Isometry3::from_parts(Translation3::from(to_vector3(t.translation)), to_unit_quaternion(t.rotation))
 }
 
+/// nalgebra isometry → parry pose (collision queries).
+pub fn to_parry_pose(iso: &Isometry3<f64>) -> bevy_rapier3d::parry::math::Pose {
+    bevy_rapier3d::parry::math::Pose::from_parts(to_vec3(&iso.translation.vector), to_quat(&iso.rotation))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

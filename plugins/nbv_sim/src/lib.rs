@@ -3,8 +3,12 @@
 //! Bevy plugins of the gradient-nbv simulation: the tomato-plant scene, the RGB-D sensor, the
 //! node detector, perception (fusion and tracking), evaluation, and the planner API.
 //!
-//! Every tick is one view and runs the system sets of [`NbvSet`] in this fixed order:
-//! sense → detect → fuse → track → plan → act → evaluate → record.
+//! Every tick runs the system sets of [`NbvSet`] in this fixed order:
+//! move → sense → detect → fuse → track → plan → act → evaluate → record.
+//! `Move` runs every tick: the camera's carrier (the free camera, or the arm of `nbv_robot`)
+//! advances towards the goal `act` set. The sets from `Sense` to `Evaluate` run only on view
+//! ticks, when the camera is at rest ([`view_tick`]); `Record` runs every tick, so a replay
+//! shows the arm moving between views. With the free camera every other tick is a view tick.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -23,12 +27,13 @@ pub mod scene;
 pub mod sensor;
 
 pub use pipeline::{
-    CurrentView, DetectionsThisView, Perception, SensorFrame, TrialLog, TrialResult, ViewRecord, ViewUtility,
+    arrive, view_tick, CameraCarrier, CurrentView, DetectionsThisView, MotionGoal, Perception, SensorFrame, TrialLog,
+    TrialResult, ViewRecord, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
 use detector::{Detector, SimulatedDetector};
-use planner::{PlannerOutput, ViewConstraints};
+use planner::{PlannerOutput, Reachability, ViewConstraints};
 use scene::SceneTruth;
 
 /// Errors of the simulation crate.
@@ -51,9 +56,11 @@ pub enum SimError {
     Core(#[from] nbv_core::CoreError),
 }
 
-/// The per-tick stages, run in this order every tick (one tick = one view).
+/// The per-tick stages, run in this order every tick; `Sense` to `Evaluate` only on view ticks.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum NbvSet {
+    /// The camera's carrier moves towards the goal (every tick); then the view tick is decided.
+    Move,
     /// Render the RGB-D frame from the current view.
     Sense,
     /// Detect nodes and localise them in 3D.
@@ -64,7 +71,7 @@ pub enum NbvSet {
     Track,
     /// Planner plugins propose the next view.
     Plan,
-    /// Move the camera (directly, or through the arm).
+    /// Check the proposal and hand it to the camera's carrier as the goal.
     Act,
     /// Compute the view's metrics.
     Evaluate,
@@ -116,6 +123,13 @@ impl NbvSimPlugin {
     pub fn config(&self) -> &TrialConfig {
         &self.config
     }
+
+    /// Gives `f` the scene built for the trial (before the plugin is added), so that other
+    /// plugins can be set up from it (the arm's collision world, for one).
+    pub fn with_scene<R>(&self, f: impl FnOnce(&SceneTruth) -> R) -> R {
+        let guard = self.truth.lock().expect("scene lock");
+        f(guard.as_ref().expect("the scene is available until the plugin is added"))
+    }
 }
 
 impl Plugin for NbvSimPlugin {
@@ -128,6 +142,7 @@ impl Plugin for NbvSimPlugin {
         app.configure_sets(
             Update,
             (
+                NbvSet::Move,
                 NbvSet::Sense,
                 NbvSet::Detect,
                 NbvSet::Fuse,
@@ -138,6 +153,11 @@ impl Plugin for NbvSimPlugin {
                 NbvSet::Record,
             )
                 .chain(),
+        )
+        .configure_sets(
+            Update,
+            (NbvSet::Sense, NbvSet::Detect, NbvSet::Fuse, NbvSet::Track, NbvSet::Plan, NbvSet::Act, NbvSet::Evaluate)
+                .run_if(view_tick),
         )
         .insert_resource(CurrentView { view: truth.start_view, index: 0 })
         .insert_resource(constraints)
@@ -152,6 +172,10 @@ impl Plugin for NbvSimPlugin {
         .init_resource::<ViewUtility>()
         .init_resource::<PlannerOutput>()
         .init_resource::<TrialLog>()
+        .init_resource::<MotionGoal>()
+        .insert_resource(ViewTick(true))
+        .init_resource::<CameraCarrier>()
+        .init_resource::<Reachability>()
         .add_systems(Startup, scene::spawn_scene)
         .add_systems(First, pipeline::stop_on_signal)
         .add_systems(Update, pipeline::sense.in_set(NbvSet::Sense))
@@ -160,9 +184,22 @@ impl Plugin for NbvSimPlugin {
         .add_systems(Update, pipeline::track.in_set(NbvSet::Track))
         .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(PlannerSystems))
         .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
+        .add_systems(
+            Update,
+            pipeline::teleport_camera
+                .in_set(NbvSet::Move)
+                .in_set(CarrierSystems)
+                .run_if(resource_equals(CameraCarrier::Free)),
+        )
+        .add_systems(Update, pipeline::decide_view_tick.in_set(NbvSet::Move).after(CarrierSystems))
         .add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
     }
 }
+
+/// Camera carriers' motion systems go in this set (inside [`NbvSet::Move`]), before the view
+/// tick is decided.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct CarrierSystems;
 
 /// Planner systems go in this set (inside [`NbvSet::Plan`]) so they run after the output reset.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -1,7 +1,6 @@
 //! The per-tick systems and the resources they share.
 
 use bevy::prelude::*;
-use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use nbv_core::camera::Viewpoint;
@@ -14,7 +13,7 @@ use nbv_core::utility::{evaluate_utility_with_image, GainImage, Utility};
 
 use crate::config::TrialConfig;
 use crate::detector::{node_visibility, DetectorInput};
-use crate::planner::{target_track, PlannerOutput, ViewConstraints};
+use crate::planner::{target_track, PlannerOutput, Reachability, ViewConstraints};
 use crate::scene::{SceneTruth, F1_CUBE_EDGE_M};
 use crate::sensor::{render_frame, RgbdFrame};
 use crate::{ActiveDetector, StopSignal, Trial, TrialOutput};
@@ -31,6 +30,40 @@ pub struct CurrentView {
     pub view: Viewpoint,
     /// The view index k (0 is the predefined start view).
     pub index: usize,
+}
+
+/// Where the camera is heading: set by `act`, cleared by the camera's carrier on arrival.
+#[derive(Resource, Default, Debug, Clone, Copy)]
+pub struct MotionGoal(pub Option<Viewpoint>);
+
+/// True on ticks where a view is taken (the camera is at rest); decided at the end of
+/// [`crate::NbvSet::Move`] and constant for the rest of the tick.
+#[derive(Resource, Default, Debug, Clone, Copy)]
+pub struct ViewTick(pub bool);
+
+/// What carries the camera. The free camera jumps to each viewpoint; the arm moves it over
+/// several ticks.
+#[derive(Resource, Default, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CameraCarrier {
+    /// The camera moves straight to the next viewpoint in one tick.
+    #[default]
+    Free,
+    /// A robot plugin moves the camera and clears [`MotionGoal`] when it arrives.
+    Arm,
+}
+
+/// Run condition: a view is taken this tick.
+pub fn view_tick(tick: Res<ViewTick>) -> bool {
+    tick.0
+}
+
+/// Completes a move: the camera is at `reached` (view index advances) after travelling
+/// `path_m` metres. Carriers call it when they arrive.
+pub fn arrive(view: &mut CurrentView, goal: &mut MotionGoal, log: &mut TrialLog, reached: Viewpoint, path_m: f64) {
+    view.view = reached;
+    view.index += 1;
+    goal.0 = None;
+    log.camera_path_m += path_m;
 }
 
 /// The frame rendered this tick.
@@ -108,6 +141,9 @@ pub struct TrialLog {
     pub records: Vec<ViewRecord>,
     /// Camera positions of views 0 ..= k.
     pub trajectory: Vec<Viewpoint>,
+    /// Length of the camera's actual path so far, metres (along the arm's motion when an arm
+    /// carries it).
+    pub camera_path_m: f64,
     /// Utility evaluations so far.
     pub utility_calls: u64,
     /// Rejected proposals so far.
@@ -116,6 +152,8 @@ pub struct TrialLog {
     pub warnings: Vec<String>,
     /// Utility calls made before this tick's planning (snapshot for the record).
     calls_before_tick: u64,
+    /// Motion failures before this tick's planning (snapshot for the record).
+    failures_before_tick: u32,
 }
 
 /// A finished (or stopped) trial.
@@ -223,6 +261,7 @@ pub(crate) fn fuse(
         log.warnings.push(msg);
     }
     log.calls_before_tick = log.utility_calls;
+    log.failures_before_tick = log.motion_failures;
 }
 
 pub(crate) fn track(
@@ -241,29 +280,34 @@ pub(crate) fn clear_planner_output(mut out: ResMut<PlannerOutput>) {
     *out = PlannerOutput::default();
 }
 
-/// Moves the camera to the planner's proposal after checking it; a bad proposal is reported,
-/// counted, and the camera stays where it is.
+/// Sends the camera towards the planner's proposal after checking it against the constraints
+/// and the motion check; a bad proposal is reported, counted, and the camera stays.
 pub(crate) fn act(
     trial: Res<Trial>,
     constraints: Res<ViewConstraints>,
+    reach: Res<Reachability>,
     planner: Res<PlannerOutput>,
-    mut view: ResMut<CurrentView>,
+    view: Res<CurrentView>,
+    mut goal: ResMut<MotionGoal>,
     mut log: ResMut<TrialLog>,
 ) {
     log.utility_calls += planner.utility_calls;
-    if view.index == 0 && log.trajectory.is_empty() {
-        let v = view.view;
-        log.trajectory.push(v);
-    }
+    log.motion_failures += planner.motion_failures;
     if view.index >= trial.0.views {
         return;
     }
     let next = match planner.proposal {
-        Some(p) => match constraints.check(&p) {
+        Some(p) => match constraints.check(&p).map_err(|e| e.to_string()).and_then(|()| {
+            // The planner should have asked already; a refusal here is its mistake, counted once.
+            reach.0.check(&p).map_err(|e| e.to_string())
+        }) {
             Ok(()) => p,
             Err(e) => {
-                let msg =
-                    format!("view {}: planner {} proposed an invalid viewpoint: {e}", view.index + 1, trial.0.planner);
+                let msg = format!(
+                    "view {}: planner {} proposed a viewpoint it cannot take: {e}",
+                    view.index + 1,
+                    trial.0.planner
+                );
                 warn!("{msg}");
                 log.warnings.push(msg);
                 log.motion_failures += 1;
@@ -272,15 +316,27 @@ pub(crate) fn act(
         },
         None => view.view,
     };
-    view.view = next;
-    view.index += 1;
-    log.trajectory.push(next);
+    goal.0 = Some(next);
+}
+
+/// The free camera's move: straight to the goal in one tick.
+pub(crate) fn teleport_camera(mut view: ResMut<CurrentView>, mut goal: ResMut<MotionGoal>, mut log: ResMut<TrialLog>) {
+    if let Some(g) = goal.0 {
+        let path = (g.camera_m - view.view.camera_m).norm();
+        arrive(&mut view, &mut goal, &mut log, g, path);
+    }
+}
+
+/// Decides whether this tick takes a view (the camera is at rest).
+pub(crate) fn decide_view_tick(goal: Res<MotionGoal>, mut tick: ResMut<ViewTick>) {
+    tick.0 = goal.0.is_none();
 }
 
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn evaluate(
     trial: Res<Trial>,
     truth: Res<SceneTruth>,
+    view: Res<CurrentView>,
     perception: Res<Perception>,
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
@@ -290,9 +346,10 @@ pub(crate) fn evaluate(
     mut exit: MessageWriter<AppExit>,
 ) {
     let cfg = &trial.0;
-    // The view evaluated this tick is the one sensed, i.e. the one before `act` moved on.
-    let k = log.records.len();
-    let sensed = log.trajectory[k];
+    // The view evaluated this tick is the one sensed (the camera only moves in later ticks).
+    let k = view.index;
+    let sensed = view.view;
+    log.trajectory.push(sensed);
     let f1 = reconstruction_f1(
         &perception.grid,
         &truth.target.position_m,
@@ -305,7 +362,6 @@ pub(crate) fn evaluate(
         perception.tracker.tracks().iter().any(|t| {
             node_detected(&t.mean_m, t.class(), &truth.target.position_m, truth.target.class, DETECTION_RADIUS_M)
         });
-    let positions: Vec<Vector3<f64>> = log.trajectory[..=k].iter().map(|v| v.camera_m).collect();
     let visible = frame
         .0
         .as_ref()
@@ -323,7 +379,7 @@ pub(crate) fn evaluate(
         precision: 100.0 * f1.precision,
         recall: 100.0 * f1.recall,
         utility_calls: log.calls_before_tick,
-        trajectory_m: nbv_core::metrics::trajectory_length_m(&positions),
+        trajectory_m: log.camera_path_m,
         target_detected: detected,
         target_sigma_m: track.map(|t| t.sigma_m()),
         utility: utility.utility.map_or(f64::NAN, |u| u.gain_bits),
@@ -331,7 +387,7 @@ pub(crate) fn evaluate(
         target_m: sensed.target_m.into(),
         detections: detections.localized.len(),
         target_visible_fraction: visible,
-        motion_failures: log.motion_failures,
+        motion_failures: log.failures_before_tick,
     };
     debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
     log.records.push(record);

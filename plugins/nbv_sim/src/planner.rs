@@ -5,6 +5,12 @@
 //! [`crate::CurrentView`] and [`ViewConstraints`], and writes its proposal for the next view into
 //! [`PlannerOutput`]. Utility evaluations go through [`PlannerOutput::evaluate`] so they are
 //! counted (the paper's "ray-tracing calls").
+//!
+//! The camera is carried by something (the arm, or nothing in the free-camera mode) that may
+//! not reach every viewpoint. Before proposing, a planner asks [`PlannerOutput::reachable`]
+//! (which consults [`Reachability`] and counts each refusal as a motion failure) and reacts
+//! within [`MAX_MOTION_TRIES`] tries: GradientNBV halves its step, SamplingNBV takes its next
+//! best candidate, Random draws again.
 
 use bevy::prelude::*;
 use nalgebra::Vector3;
@@ -14,6 +20,8 @@ use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::tracker::{NodeTracker, Track};
 use nbv_core::utility::{evaluate_utility, Utility, UtilityConfig};
 use nbv_core::CoreError;
+
+use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -89,6 +97,48 @@ impl ViewConstraints {
     }
 }
 
+/// Most proposals a planner tries per view before it keeps the current viewpoint.
+pub const MAX_MOTION_TRIES: usize = 5;
+
+/// Why the camera cannot move to a viewpoint.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum MotionFailure {
+    /// No joint configuration within the limits puts the camera there.
+    #[error("unreachable: {0}")]
+    Unreachable(String),
+    /// Every way there collides (with the scene, the floor or the arm itself).
+    #[error("in collision: {0}")]
+    Collision(String),
+    /// The request itself is malformed (NaN, outside the constraints).
+    #[error("invalid: {0}")]
+    Invalid(String),
+}
+
+/// Answers whether the camera can move from where it is to a viewpoint.
+pub trait MotionCheck: Send + Sync + 'static {
+    /// `Ok` when the camera's carrier can move it to `view` now.
+    fn check(&self, view: &Viewpoint) -> Result<(), MotionFailure>;
+}
+
+/// The free camera: every finite viewpoint is reachable.
+struct FreeCamera;
+
+impl MotionCheck for FreeCamera {
+    fn check(&self, view: &Viewpoint) -> Result<(), MotionFailure> {
+        view.validate().map_err(|e| MotionFailure::Invalid(e.to_string()))
+    }
+}
+
+/// The motion check in use (a resource; the arm plugin replaces the free camera's).
+#[derive(Resource, Clone)]
+pub struct Reachability(pub Arc<dyn MotionCheck>);
+
+impl Default for Reachability {
+    fn default() -> Self {
+        Self(Arc::new(FreeCamera))
+    }
+}
+
 /// What the planner proposes this tick, and what it did to get there.
 #[derive(Resource, Default, Debug, Clone)]
 pub struct PlannerOutput {
@@ -102,6 +152,10 @@ pub struct PlannerOutput {
     pub candidates: Vec<(Viewpoint, f64)>,
     /// Utility of the current view, when the planner computed it.
     pub current_utility: Option<f64>,
+    /// Proposals refused by the motion check this tick.
+    pub motion_failures: u32,
+    /// The last refusal's reason.
+    pub last_motion_failure: Option<MotionFailure>,
 }
 
 impl PlannerOutput {
@@ -115,6 +169,19 @@ impl PlannerOutput {
     ) -> Result<Utility, CoreError> {
         self.utility_calls += 1;
         evaluate_utility(grid, camera, view, config)
+    }
+
+    /// Asks whether the camera can move to `view`; a refusal is counted as a motion failure.
+    pub fn reachable(&mut self, reach: &Reachability, view: &Viewpoint) -> bool {
+        match reach.0.check(view) {
+            Ok(()) => true,
+            Err(e) => {
+                debug!("motion check refused {view:?}: {e}");
+                self.motion_failures += 1;
+                self.last_motion_failure = Some(e);
+                false
+            }
+        }
     }
 }
 

@@ -42,7 +42,8 @@ pub struct SceneRaycaster {
     node_meshes: Vec<(u32, TriMesh)>,
 }
 
-fn build_trimesh(meshes: &[&MeshData]) -> Result<TriMesh, SimError> {
+/// One triangle mesh from several meshes (world coordinates).
+pub(crate) fn build_trimesh(meshes: &[&MeshData]) -> Result<TriMesh, SimError> {
     let mut vertices: Vec<PVec> = Vec::new();
     let mut indices = Vec::new();
     for m in meshes {

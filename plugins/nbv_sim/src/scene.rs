@@ -43,6 +43,20 @@ pub struct SceneTruth {
 }
 
 impl SceneTruth {
+    /// The parts of the kinds `include` accepts as one triangle mesh, for collision checks;
+    /// `None` when no part is included.
+    pub fn collision_mesh(
+        &self,
+        include: impl Fn(PartKind) -> bool,
+    ) -> Result<Option<bevy_rapier3d::parry::shape::TriMesh>, SimError> {
+        let meshes: Vec<&crate::plant::MeshData> =
+            self.parts.iter().filter(|p| include(p.kind) && !p.mesh.triangles.is_empty()).map(|p| &p.mesh).collect();
+        if meshes.is_empty() {
+            return Ok(None);
+        }
+        crate::raycast::build_trimesh(&meshes).map(Some)
+    }
+
     /// Builds the scene of a (validated) trial configuration.
     pub fn build(config: &TrialConfig) -> Result<Self, SimError> {
         let (parts, nodes, target) = match &config.scene {

@@ -16,13 +16,19 @@
 //!
 //! Adam on −log(mean gain) with learning rate 0.03 (the authors' released code) is an option;
 //! Adam normalises its steps, so they do not shrink with the gain.
+//!
+//! # Motion failures
+//! When the arm cannot take the new viewpoint (out of reach, colliding), the step is halved and
+//! tried again, up to [`MAX_MOTION_TRIES`] times; then the camera stays for this view.
 
 use bevy::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::{Objective, UtilityConfig};
-use nbv_sim::planner::{anchored_view, planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::planner::{
+    anchored_view, planning_needed, PlannerOutput, Reachability, ViewConstraints, MAX_MOTION_TRIES,
+};
 use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 
 /// How the gradient becomes a step.
@@ -112,6 +118,7 @@ fn plan_gradient(
     view: Res<CurrentView>,
     perception: Res<Perception>,
     constraints: Res<ViewConstraints>,
+    reach: Res<Reachability>,
     mut state: ResMut<GradientState>,
     mut out: ResMut<PlannerOutput>,
 ) {
@@ -161,8 +168,15 @@ fn plan_gradient(
         cap_step(&mut step, params.max_step_m);
     }
     let xi = current.to_array();
-    let next = Viewpoint::from_array(std::array::from_fn(|k| xi[k] + step[k]));
-    out.proposal = Some(constraints.project(&next));
+    let mut scale = 1.0;
+    for _ in 0..MAX_MOTION_TRIES {
+        let next = constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + scale * step[k])));
+        if out.reachable(&reach, &next) {
+            out.proposal = Some(next);
+            return;
+        }
+        scale *= 0.5;
+    }
 }
 
 #[cfg(test)]

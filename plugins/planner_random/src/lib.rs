@@ -1,12 +1,16 @@
 //! # planner_random
 //!
 //! The paper's Random baseline (§V): one local candidate, p_c and p_t each uniform within 0.1 m
-//! of the current ones and projected onto the constraints, taken without evaluating it.
+//! of the current ones and projected onto the constraints, taken without evaluating it. When
+//! the arm cannot take it, another is drawn, up to [`MAX_MOTION_TRIES`] draws.
 
 use bevy::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
-use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::planner::{
+    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, Reachability, ViewConstraints,
+    MAX_MOTION_TRIES,
+};
 use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 
 /// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
@@ -31,11 +35,17 @@ fn plan_random(
     view: Res<CurrentView>,
     perception: Res<Perception>,
     constraints: Res<ViewConstraints>,
+    reach: Res<Reachability>,
     mut state: ResMut<RandomState>,
     mut out: ResMut<PlannerOutput>,
 ) {
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
-    let candidate = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
-    out.candidates.push((candidate, f64::NAN));
-    out.proposal = Some(candidate);
+    for _ in 0..MAX_MOTION_TRIES {
+        let candidate = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
+        out.candidates.push((candidate, f64::NAN));
+        if out.reachable(&reach, &candidate) {
+            out.proposal = Some(candidate);
+            return;
+        }
+    }
 }

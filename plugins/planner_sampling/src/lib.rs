@@ -2,12 +2,15 @@
 //!
 //! SamplingNBV (paper §V): N_c = 10 local candidates, p_c and p_t each uniform within 0.1 m of the
 //! current ones and projected onto the constraints; I_s is evaluated for each (N_c utility calls
-//! per view) and the best one is taken.
+//! per view) and the best one is taken. When the arm cannot take it (unreachable or colliding),
+//! the next best is tried, down the ranking; when none can be taken the camera stays.
 
 use bevy::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
-use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::planner::{
+    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, Reachability, ViewConstraints,
+};
 use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 
 /// Candidates per view (paper: 10).
@@ -34,12 +37,12 @@ fn plan_sampling(
     view: Res<CurrentView>,
     perception: Res<Perception>,
     constraints: Res<ViewConstraints>,
+    reach: Res<Reachability>,
     mut state: ResMut<SamplingState>,
     mut out: ResMut<PlannerOutput>,
 ) {
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
-    let mut best: Option<(nbv_core::camera::Viewpoint, f64)> = None;
     for _ in 0..CANDIDATES {
         let c = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
         let gain = match out.evaluate(&perception.grid, &cfg.camera, &c, &cfg.utility) {
@@ -50,10 +53,9 @@ fn plan_sampling(
             }
         };
         out.candidates.push((c, gain));
-        // Ties keep the earlier candidate, so the choice is deterministic.
-        if best.is_none_or(|(_, g)| gain > g) {
-            best = Some((c, gain));
-        }
     }
-    out.proposal = best.map(|(c, _)| c).or(Some(current));
+    // Best first; the sort is stable, so ties keep the earlier candidate (deterministic).
+    let mut ranked = out.candidates.clone();
+    ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+    out.proposal = ranked.into_iter().map(|(c, _)| c).find(|c| out.reachable(&reach, c));
 }

@@ -8,7 +8,7 @@ use bevy::prelude::*;
 use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
-use nbv_sim::planner::{planning_needed, PlannerOutput, ViewConstraints};
+use nbv_sim::planner::{planning_needed, PlannerOutput, Reachability, ViewConstraints};
 use nbv_sim::{CurrentView, NbvSet, PlannerSystems, Trial};
 
 /// Adds the scripted planner to [`NbvSet::Plan`].
@@ -20,15 +20,14 @@ impl Plugin for ScriptedPlannerPlugin {
     }
 }
 
-/// The k-th of `n` sweep viewpoints: a zig-zag over the y–z face of V^C nearest the ROI.
+/// The k-th of `n` sweep viewpoints: a zig-zag over the y–z section through the middle of V^C
+/// (about the start's distance from the ROI, clear of the plant's outer leaves).
 pub fn sweep_view(constraints: &ViewConstraints, k: usize, n: usize) -> Viewpoint {
     let (lo, hi) = (constraints.camera_min_m, constraints.camera_max_m);
     let s = if n > 1 { k as f64 / (n - 1) as f64 } else { 0.5 };
     let y = lo.y + (hi.y - lo.y) * s;
     let z = if k % 2 == 0 { lo.z + 0.25 * (hi.z - lo.z) } else { lo.z + 0.75 * (hi.z - lo.z) };
-    // The face of V^C closest to the ROI, so the camera stays near the plant.
-    let x =
-        if (constraints.roi.centre_m.x - hi.x).abs() < (constraints.roi.centre_m.x - lo.x).abs() { hi.x } else { lo.x };
+    let x = 0.5 * (lo.x + hi.x);
     Viewpoint::new(Vector3::new(x, y, z), constraints.roi.centre_m)
 }
 
@@ -36,7 +35,10 @@ fn plan_scripted(
     trial: Res<Trial>,
     view: Res<CurrentView>,
     constraints: Res<ViewConstraints>,
+    reach: Res<Reachability>,
     mut out: ResMut<PlannerOutput>,
 ) {
-    out.proposal = Some(sweep_view(&constraints, view.index, trial.0.views));
+    // A sweep point the arm cannot take is skipped (the camera stays for that view).
+    let next = sweep_view(&constraints, view.index, trial.0.views);
+    out.proposal = out.reachable(&reach, &next).then_some(next);
 }

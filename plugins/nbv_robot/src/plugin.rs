@@ -1,0 +1,222 @@
+//! The arm in the Bevy world.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+use bevy::prelude::*;
+use bevy_rapier3d::prelude::Collider;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use nbv_core::camera::Viewpoint;
+use nbv_sim::config::RobotConfig;
+use nbv_sim::convert::to_transform;
+use nbv_sim::planner::{MotionCheck, MotionFailure, Reachability};
+use nbv_sim::plant::PartKind;
+use nbv_sim::scene::SceneTruth;
+use nbv_sim::{arrive, CameraCarrier, CarrierSystems, CurrentView, MotionGoal, NbvSet, TrialLog};
+
+use crate::collision::{link_shape, ArmCollision};
+use crate::model::{ArmModel, Joints, DOF};
+use crate::motion::{ArmPlanner, JointPath, MotionSettings};
+use crate::RobotError;
+
+/// Joints the start configuration is chosen nearest to: the IRB 1200's calibration pose.
+pub const HOME_JOINTS: Joints = [0.0; DOF];
+
+/// The arm's planner (model, IK, collision world), shared with the motion checks.
+#[derive(Resource, Clone)]
+pub struct Arm(pub Arc<ArmPlanner>);
+
+/// A move in progress.
+#[derive(Clone, Debug)]
+pub struct ActiveMove {
+    /// The joint path.
+    pub path: JointPath,
+    /// Time spent on it so far, seconds.
+    pub elapsed_s: f64,
+    /// The viewpoint it ends at.
+    pub goal: Viewpoint,
+}
+
+/// The arm's state: joints, the move in progress, and every link's world pose.
+#[derive(Resource, Clone, Debug)]
+pub struct ArmState {
+    /// Current joints, radians.
+    pub joints: Joints,
+    /// The move in progress.
+    pub active: Option<ActiveMove>,
+    /// Simulated time, seconds.
+    pub time_s: f64,
+    /// World pose of every link (model order), from forward kinematics of `joints`.
+    pub link_poses: Vec<Isometry3<f64>>,
+    /// Simulated time per tick, seconds.
+    pub tick_s: f64,
+}
+
+/// Marks a link entity; `index` is the link's index in the model.
+#[derive(Component, Clone, Copy, Debug)]
+pub struct ArmLink {
+    /// Index into [`ArmModel::links`].
+    pub index: usize,
+}
+
+/// Puts the arm into the simulation as the camera's carrier.
+pub struct ArmPlugin {
+    planner: Arc<ArmPlanner>,
+    start: Joints,
+    tick_s: f64,
+    warnings: Mutex<Vec<String>>,
+}
+
+struct ArmReach {
+    planner: Arc<ArmPlanner>,
+    joints: Joints,
+}
+
+impl MotionCheck for ArmReach {
+    fn check(&self, view: &Viewpoint) -> Result<(), MotionFailure> {
+        view.validate().map_err(|e| MotionFailure::Invalid(e.to_string()))?;
+        self.planner.plan(&self.joints, &view.pose()).map(|_| ())
+    }
+}
+
+impl ArmPlugin {
+    /// Loads the arm, places it, builds its collision world from the scene and solves the
+    /// start view. Errors on a bad URDF or a start view the arm cannot reach; a start view
+    /// that reaches but collides is kept with a warning (the trial defines it).
+    pub fn new(robot: &RobotConfig, scene: &SceneTruth) -> Result<Self, RobotError> {
+        let model = match &robot.urdf {
+            Some(path) => ArmModel::from_urdf_file(Path::new(path))?,
+            None => ArmModel::irb1200(),
+        };
+        let base = Isometry3::from_parts(
+            Translation3::from(robot.base_m),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), robot.base_yaw_rad),
+        );
+        let leaves = robot.leaves_are_obstacles;
+        let obstacles = scene
+            .collision_mesh(|k| leaves || !matches!(k, PartKind::Leaflet | PartKind::Petiole))
+            .map_err(|e| RobotError::Kinematics(format!("scene collision mesh: {e}")))?;
+        let mut collision = ArmCollision::new(&model, base, robot.clearance_m);
+        if let Some(mesh) = obstacles {
+            collision = collision.with_scene(mesh);
+        }
+        let settings = MotionSettings { speed_fraction: robot.speed_fraction, ..MotionSettings::default() };
+        let planner = ArmPlanner::new(model, base, collision, settings)?;
+        let view = scene.start_view;
+        let sols = planner
+            .solutions(&HOME_JOINTS, &view.pose())
+            .map_err(|e| RobotError::StartUnreachable(format!("camera at {:?}: {e}", view.camera_m.as_slice())))?;
+        let mut warnings = Vec::new();
+        let start = match sols.iter().find(|q| planner.contact(q).is_none()) {
+            Some(q) => *q,
+            None => {
+                let c = planner.contact(&sols[0]).expect("all solutions collide");
+                warnings.push(format!("the start view puts the arm in collision ({c}); moves away are still allowed"));
+                sols[0]
+            }
+        };
+        Ok(Self { planner: Arc::new(planner), start, tick_s: robot.tick_s, warnings: Mutex::new(warnings) })
+    }
+
+    /// The start joints, radians.
+    pub fn start_joints(&self) -> Joints {
+        self.start
+    }
+
+    /// The planner (model, IK, collisions).
+    pub fn planner(&self) -> &Arc<ArmPlanner> {
+        &self.planner
+    }
+}
+
+impl Plugin for ArmPlugin {
+    fn build(&self, app: &mut App) {
+        let planner = self.planner.clone();
+        let state = ArmState {
+            joints: self.start,
+            active: None,
+            time_s: 0.0,
+            link_poses: planner.link_poses_world(&self.start),
+            tick_s: self.tick_s,
+        };
+        let warnings = std::mem::take(&mut *self.warnings.lock().expect("warnings"));
+        if let Some(mut log) = app.world_mut().get_resource_mut::<TrialLog>() {
+            log.warnings.extend(warnings);
+        }
+        app.insert_resource(CameraCarrier::Arm)
+            .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
+            .insert_resource(Arm(planner))
+            .insert_resource(state)
+            .add_systems(Startup, spawn_links)
+            .add_systems(
+                Update,
+                (drive_arm, update_links, update_reachability).chain().in_set(NbvSet::Move).in_set(CarrierSystems),
+            );
+    }
+}
+
+fn spawn_links(mut commands: Commands, arm: Res<Arm>, state: Res<ArmState>) {
+    for (i, link) in arm.0.model.links.iter().enumerate() {
+        let mut e =
+            commands.spawn((Name::new(link.name.clone()), ArmLink { index: i }, to_transform(&state.link_poses[i])));
+        if let Some(shape) = link_shape(&link.collisions, 0.0) {
+            e.insert(Collider::from(shape));
+        }
+    }
+}
+
+/// Starts, advances and finishes moves towards the goal `act` set.
+fn drive_arm(
+    arm: Res<Arm>,
+    mut state: ResMut<ArmState>,
+    mut goal: ResMut<MotionGoal>,
+    mut view: ResMut<CurrentView>,
+    mut log: ResMut<TrialLog>,
+) {
+    if state.active.is_none() {
+        let Some(g) = goal.0 else { return };
+        match arm.0.plan(&state.joints, &g.pose()) {
+            Ok(path) => state.active = Some(ActiveMove { path, elapsed_s: 0.0, goal: g }),
+            Err(e) => {
+                // `act` checked the goal, so this only happens if a check and the plan disagree;
+                // never freeze: stay and count it.
+                let msg = format!("view {}: the arm cannot move to the goal: {e}", view.index + 1);
+                warn!("{msg}");
+                log.warnings.push(msg);
+                log.motion_failures += 1;
+                let here = view.view;
+                arrive(&mut view, &mut goal, &mut log, here, 0.0);
+                return;
+            }
+        }
+    }
+    let tick = state.tick_s;
+    state.time_s += tick;
+    let active = state.active.as_mut().expect("a move is active");
+    active.elapsed_s += tick;
+    let done = active.elapsed_s >= active.path.duration_s;
+    let q = if done { active.path.goal } else { active.path.at(active.elapsed_s) };
+    let (reached, path_m) = (active.goal, active.path.camera_path_m);
+    state.joints = q;
+    if done {
+        state.active = None;
+        arrive(&mut view, &mut goal, &mut log, reached, path_m);
+    }
+}
+
+/// Forward kinematics of the joint state onto the link entities.
+fn update_links(arm: Res<Arm>, mut state: ResMut<ArmState>, mut links: Query<(&ArmLink, &mut Transform)>) {
+    let poses = arm.0.link_poses_world(&state.joints);
+    for (link, mut t) in &mut links {
+        *t = to_transform(&poses[link.index]);
+    }
+    state.link_poses = poses;
+}
+
+/// Hands the planners a motion check from the current joints.
+fn update_reachability(arm: Res<Arm>, state: Res<ArmState>, mut reach: ResMut<Reachability>) {
+    if state.active.is_none() {
+        *reach = Reachability(Arc::new(ArmReach { planner: arm.0.clone(), joints: state.joints }));
+    }
+}
