@@ -107,6 +107,10 @@ struct RunArgs {
     /// GradientNBV's step size α in m² (ascent on log mean gain; paper: 0.065).
     #[arg(long, default_value_t = 0.065)]
     step_size: f64,
+    /// Keep GradientNBV's α fixed (the paper's rule) instead of halving it each time the
+    /// camera's step turns back.
+    #[arg(long)]
+    fixed_step: bool,
     /// Write the per-view metrics and the full configuration as JSON.
     #[arg(long, value_name = "PATH.json")]
     metrics: Option<PathBuf>,
@@ -187,6 +191,7 @@ impl RunArgs {
             let params = match self.gradient_optimizer {
                 GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
                     optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
+                    settle: !self.fixed_step,
                     ..Default::default()
                 },
                 GradientOptimizerArg::Adam => planner_gradient::GradientParams::adam(),

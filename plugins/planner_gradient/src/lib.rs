@@ -17,6 +17,13 @@
 //! Adam on −log(mean gain) with learning rate 0.03 (the authors' released code) is an option;
 //! Adam normalises its steps, so they do not shrink with the gain.
 //!
+//! # Settling
+//! With a fixed α the camera keeps oscillating once the visible ROI is explored: the remaining
+//! gain (partly observed voxels at the ROI's boundary) keeps a gradient whose direction flips
+//! from view to view. With `settle` (the default) the step size is halved each time the camera's
+//! step turns back against the previous one (negative dot product), so the ascent settles where
+//! the paper's does; `settle: false` is the paper's fixed α.
+//!
 //! # Motion failures
 //! When the arm cannot take the new viewpoint (out of reach, colliding), the step is halved and
 //! tried again, up to [`MAX_MOTION_TRIES`] times; then the camera stays for this view.
@@ -58,11 +65,19 @@ pub struct GradientParams {
     pub optimizer: Optimizer,
     /// Largest move of p_c, and of p_t, in one view, metres.
     pub max_step_m: f64,
+    /// Halve the ascent's step size whenever the camera's step turns back (see the crate docs);
+    /// `false` keeps the paper's fixed α.
+    #[serde(default = "settle_by_default")]
+    pub settle: bool,
+}
+
+fn settle_by_default() -> bool {
+    true
 }
 
 impl Default for GradientParams {
     fn default() -> Self {
-        Self { optimizer: Optimizer::Ascent { step_size: 0.065 }, max_step_m: 0.15 }
+        Self { optimizer: Optimizer::Ascent { step_size: 0.065 }, max_step_m: 0.15, settle: true }
     }
 }
 
@@ -83,6 +98,10 @@ struct GradientState {
     adam_m: [f64; 6],
     adam_v: [f64; 6],
     adam_t: i32,
+    /// Camera part of the last planned step, for the settling rule.
+    last_camera_step: Option<[f64; 3]>,
+    /// Current multiplier of α (halved on every reversal).
+    step_scale: f64,
 }
 
 impl Plugin for GradientPlannerPlugin {
@@ -96,8 +115,29 @@ impl Plugin for GradientPlannerPlugin {
                 GradientParams::default()
             })
         };
-        app.insert_resource(GradientState { params, adam_m: [0.0; 6], adam_v: [0.0; 6], adam_t: 0 })
-            .add_systems(Update, plan_gradient.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+        app.insert_resource(GradientState {
+            params,
+            adam_m: [0.0; 6],
+            adam_v: [0.0; 6],
+            adam_t: 0,
+            last_camera_step: None,
+            step_scale: 1.0,
+        })
+        .add_systems(Update, plan_gradient.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+/// The settling rule: halve the step scale when the camera's step turns back, then apply it.
+fn settle(state: &mut GradientState, step: &mut [f64; 6]) {
+    let camera = [step[0], step[1], step[2]];
+    if let Some(last) = state.last_camera_step {
+        if camera.iter().zip(&last).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
+            state.step_scale *= 0.5;
+        }
+    }
+    state.last_camera_step = Some(camera);
+    for x in step.iter_mut() {
+        *x *= state.step_scale;
     }
 }
 
@@ -151,6 +191,9 @@ fn plan_gradient(
                 for k in 0..6 {
                     step[k] = step_size * g[k] * per_ray;
                 }
+                if params.settle {
+                    settle(&mut state, &mut step);
+                }
             }
             Optimizer::Adam { learning_rate, beta1, beta2 } => {
                 state.adam_t += 1;
@@ -189,6 +232,31 @@ mod tests {
         cap_step(&mut s, 0.1);
         assert!(((s[0] * s[0] + s[1] * s[1]).sqrt() - 0.1).abs() < 1e-12);
         assert_eq!(s[3], 0.01);
+    }
+
+    #[test]
+    fn reversals_halve_the_step_and_forward_steps_keep_it() {
+        let mut state = GradientState {
+            params: GradientParams::default(),
+            adam_m: [0.0; 6],
+            adam_v: [0.0; 6],
+            adam_t: 0,
+            last_camera_step: None,
+            step_scale: 1.0,
+        };
+        let mut forward = [0.02, 0.0, 0.0, 0.01, 0.0, 0.0];
+        settle(&mut state, &mut forward);
+        assert_eq!(forward[0], 0.02);
+        let mut back = [-0.02, 0.001, 0.0, 0.0, 0.0, 0.0];
+        settle(&mut state, &mut back);
+        assert_eq!(back[0], -0.01, "the reversal halves it");
+        let mut again = [-0.02, 0.0, 0.0, 0.0, 0.0, 0.0];
+        settle(&mut state, &mut again);
+        assert_eq!(again[0], -0.01, "same direction: the scale stays");
+        // Old parameter files without `settle` read as settling.
+        let old: GradientParams =
+            serde_json::from_str(r#"{"optimizer":{"kind":"ascent","step_size":0.065},"max_step_m":0.15}"#).unwrap();
+        assert!(old.settle);
     }
 
     #[test]
