@@ -26,16 +26,7 @@ pub fn run(args: &[&str]) -> Output {
 
 /// Entity paths present in an `.rrd` file (decoding it fully; fails on a corrupt file).
 pub fn entity_paths(path: &Path) -> BTreeSet<String> {
-    let file = std::io::BufReader::new(std::fs::File::open(path).expect("recording exists"));
-    let mut out = BTreeSet::new();
-    for msg in re_log_encoding::rrd::DecoderApp::decode_lazy(file) {
-        let msg = msg.expect("the recording decodes");
-        if let re_log_types::LogMsg::ArrowMsg(_, arrow) = &msg {
-            let chunk = re_chunk::Chunk::from_arrow_msg(arrow).expect("a valid chunk");
-            out.insert(chunk.entity_path().to_string());
-        }
-    }
-    out
+    rows_per_path(path).into_keys().collect()
 }
 
 /// Parses the `--metrics` JSON.
