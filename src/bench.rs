@@ -36,8 +36,10 @@ struct BenchReport {
     utility_stride8_rel_err: f64,
     /// Resident bytes of the default grid with its fusion scratch, after fusing a frame.
     grid_bytes: usize,
-    /// Median time to render a 960 × 540 RGB-D frame of preset stage4, ms.
+    /// Median time to render a 960 × 540 RGB-D frame of preset stage4 (depth buffer), ms.
     render_ms: f64,
+    /// The same frame by casting one ray per pixel (the reference renderer), ms.
+    render_by_rays_ms: f64,
     /// Rays marched by the pruned evaluation (of 518 400).
     utility_rays_marched: usize,
     /// Samples evaluated by the pruned evaluation.
@@ -99,6 +101,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let render_ms = median_ms(args.repeat, || {
         nbv_sim::sensor::render_frame(&truth.raycaster, &camera, &truth.start_view.pose(), &Default::default(), 1);
     });
+    let render_by_rays_ms = median_ms(args.repeat.min(3), || {
+        nbv_sim::sensor::render_frame_by_rays(
+            &truth.raycaster,
+            &camera,
+            &truth.start_view.pose(),
+            &Default::default(),
+            1,
+        );
+    });
 
     let report = BenchReport {
         fuse_ms,
@@ -110,6 +121,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         utility_stride8_rel_err: ((strided.value - dense.value) / dense.value).abs(),
         grid_bytes,
         render_ms,
+        render_by_rays_ms,
         utility_rays_marched: pruned.rays_marched,
         utility_samples: pruned.samples,
         threads: rayon::current_num_threads(),

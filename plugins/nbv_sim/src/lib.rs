@@ -22,6 +22,7 @@ pub mod detector;
 mod pipeline;
 pub mod planner;
 pub mod plant;
+pub mod raster;
 pub mod raycast;
 pub mod scene;
 pub mod sensor;

@@ -1,4 +1,5 @@
-//! The scene's geometry as one ray-castable BVH (parry, via bevy_rapier3d).
+//! The scene's geometry as one ray-castable BVH (parry, via bevy_rapier3d), and its triangles
+//! for the depth buffer.
 //!
 //! The RGB-D sensor casts one ray per pixel, 518 400 per frame. Casting them through one
 //! triangle mesh holding every static part (one BVH over all triangles) is far cheaper than
@@ -37,6 +38,10 @@ pub struct RayHit {
 /// All static geometry merged into one BVH, plus per-node meshes for visibility tests.
 pub struct SceneRaycaster {
     mesh: TriMesh,
+    /// The BVH's triangles in world coordinates (metres), in the BVH's index order.
+    triangles: Vec<[Vector3<f64>; 3]>,
+    /// Unit normal of each triangle (zero for a degenerate one).
+    triangle_normals: Vec<Vector3<f64>>,
     triangle_part: Vec<u32>,
     parts: Vec<PartInfo>,
     node_meshes: Vec<(u32, TriMesh)>,
@@ -67,6 +72,12 @@ impl SceneRaycaster {
         }
         let meshes: Vec<&MeshData> = parts.iter().map(|p| p.2).collect();
         let mesh = build_trimesh(&meshes)?;
+        let triangles: Vec<[Vector3<f64>; 3]> =
+            meshes.iter().flat_map(|m| m.triangles.iter().map(|t| t.map(|i| m.vertices[i as usize]))).collect();
+        let triangle_normals = triangles
+            .iter()
+            .map(|t| (t[1] - t[0]).cross(&(t[2] - t[0])).try_normalize(0.0).unwrap_or_default())
+            .collect();
         let mut node_ids: Vec<u32> = parts.iter().filter_map(|p| p.1).collect();
         node_ids.sort();
         node_ids.dedup();
@@ -77,6 +88,8 @@ impl SceneRaycaster {
         }
         Ok(Self {
             mesh,
+            triangles,
+            triangle_normals,
             triangle_part,
             parts: parts.iter().map(|p| PartInfo { kind: p.0, node: p.1 }).collect(),
             node_meshes,
@@ -86,6 +99,23 @@ impl SceneRaycaster {
     /// Metadata of every part, by part index.
     pub fn parts(&self) -> &[PartInfo] {
         &self.parts
+    }
+
+    /// Every triangle in world coordinates (metres), indexed like [`Self::triangle_part`].
+    pub fn triangles(&self) -> &[[Vector3<f64>; 3]] {
+        &self.triangles
+    }
+
+    /// Part index of triangle `triangle`.
+    #[inline]
+    pub fn triangle_part(&self, triangle: u32) -> u32 {
+        self.triangle_part[triangle as usize]
+    }
+
+    /// Unit normal (world) of triangle `triangle`.
+    #[inline]
+    pub fn triangle_normal(&self, triangle: u32) -> Vector3<f64> {
+        self.triangle_normals[triangle as usize]
     }
 
     /// Number of triangles in the BVH.

@@ -1,4 +1,5 @@
-//! The simulated RGB-D camera: colour, depth, part instance and class per pixel, by ray casting.
+//! The simulated RGB-D camera: colour, depth, part instance and class per pixel, by depth
+//! buffering the scene's triangles (or, as the reference, by ray casting).
 
 use nalgebra::{Isometry3, Vector3};
 use rand::SeedableRng;
@@ -10,7 +11,8 @@ use serde::{Deserialize, Serialize};
 use nbv_core::camera::CameraIntrinsics;
 use nbv_core::frame::DepthImage;
 
-use crate::raycast::SceneRaycaster;
+use crate::raster::{rasterize, NO_TRIANGLE};
+use crate::raycast::{PartInfo, SceneRaycaster};
 
 /// Gaussian depth noise with a standard deviation growing with range:
 /// σ(z) = `sigma_at_zero_m` + `sigma_per_m2` · z² (z in metres).
@@ -60,8 +62,9 @@ pub struct RgbdFrame {
     pub pose: Isometry3<f64>,
 }
 
-/// Renders a frame from `pose` on all cores; noise is seeded by (`seed`, row), so the result does
-/// not depend on the number of threads.
+/// Renders a frame from `pose` on all cores by depth-buffering the scene's triangles
+/// ([`crate::raster`]); noise is seeded by (`seed`, row), so the result does not depend on the
+/// number of threads.
 pub fn render_frame(
     scene: &SceneRaycaster,
     intrinsics: &CameraIntrinsics,
@@ -69,11 +72,68 @@ pub fn render_frame(
     noise: &DepthNoise,
     seed: u64,
 ) -> RgbdFrame {
+    let buffer = rasterize(scene.triangles(), intrinsics, pose, max_ray_m(intrinsics));
+    let w = intrinsics.width as usize;
+    shade(scene.parts(), intrinsics, pose, noise, seed, |u, v, _, _| {
+        let i = v * w + u;
+        let t = buffer.triangle[i];
+        (t != NO_TRIANGLE).then(|| SurfaceHit {
+            z_m: buffer.depth_z_m[i],
+            part: scene.triangle_part(t),
+            normal: scene.triangle_normal(t),
+        })
+    })
+}
+
+/// The same frame as [`render_frame`], by casting one ray per pixel through the scene's BVH:
+/// the reference the depth buffer is tested against (several times slower).
+pub fn render_frame_by_rays(
+    scene: &SceneRaycaster,
+    intrinsics: &CameraIntrinsics,
+    pose: &Isometry3<f64>,
+    noise: &DepthNoise,
+    seed: u64,
+) -> RgbdFrame {
+    let origin = pose.translation.vector;
+    let max_t = max_ray_m(intrinsics);
+    shade(scene.parts(), intrinsics, pose, noise, seed, |_, _, d, ray_norm| {
+        scene.cast(&origin, d, max_t).map(|hit| SurfaceHit {
+            z_m: hit.distance_m / ray_norm,
+            part: hit.part,
+            normal: hit.normal,
+        })
+    })
+}
+
+/// Surfaces are looked for up to twice the maximum range, so that a surface just beyond it reads
+/// as "no return" rather than as whatever lies behind.
+fn max_ray_m(intrinsics: &CameraIntrinsics) -> f64 {
+    intrinsics.max_depth_m * 2.0
+}
+
+/// The first surface a pixel sees.
+struct SurfaceHit {
+    /// Depth along the optical axis, metres.
+    z_m: f64,
+    /// Part index.
+    part: u32,
+    /// Unit surface normal (world; either side).
+    normal: Vector3<f64>,
+}
+
+/// Turns per-pixel hits into a frame: range limits, seeded depth noise, shading and labels.
+/// `hit(u, v, unit ray (world), norm of K⁻¹(u, v, 1))` gives the pixel's first surface.
+fn shade(
+    parts: &[PartInfo],
+    intrinsics: &CameraIntrinsics,
+    pose: &Isometry3<f64>,
+    noise: &DepthNoise,
+    seed: u64,
+    hit: impl Fn(usize, usize, &Vector3<f64>, f64) -> Option<SurfaceHit> + Sync,
+) -> RgbdFrame {
     let w = intrinsics.width as usize;
     let h = intrinsics.height as usize;
     let rot = pose.rotation.to_rotation_matrix().into_inner();
-    let origin = pose.translation.vector;
-    let max_t = intrinsics.max_depth_m * 2.0;
     let light = Vector3::new(0.3, 0.4, 1.0).normalize();
     let rows: Vec<(Vec<[u8; 3]>, Vec<f32>, Vec<u16>, Vec<u32>)> = (0..h)
         .into_par_iter()
@@ -87,9 +147,9 @@ pub fn render_frame(
                 let ray = intrinsics.pixel_ray(u as f64, v as f64);
                 let n = ray.norm();
                 let d = rot * (ray / n);
-                let Some(hit) = scene.cast(&origin, &d, max_t) else { continue };
-                let info = &scene.parts()[hit.part as usize];
-                let mut z = hit.distance_m / n;
+                let Some(surface) = hit(u, v, &d, n) else { continue };
+                let kind = parts[surface.part as usize].kind;
+                let mut z = surface.z_m;
                 let sigma = noise.sigma_m(z);
                 if sigma > 0.0 {
                     let g: f64 = StandardNormal.sample(&mut rng);
@@ -101,11 +161,11 @@ pub fn render_frame(
                 } else if z <= intrinsics.max_depth_m {
                     depth[u] = z as f32;
                 }
-                let shade = 0.35 + 0.65 * hit.normal.dot(&light).abs().max(hit.normal.dot(&d).abs() * 0.8);
-                let base = info.kind.color();
-                color[u] = base.map(|c| (c as f64 * shade).min(255.0) as u8);
-                seg[u] = info.kind.segmentation_id();
-                part[u] = hit.part;
+                let normal = surface.normal;
+                let shade = 0.35 + 0.65 * normal.dot(&light).abs().max(normal.dot(&d).abs() * 0.8);
+                color[u] = kind.color().map(|c| (c as f64 * shade).min(255.0) as u8);
+                seg[u] = kind.segmentation_id();
+                part[u] = surface.part;
             }
             (color, depth, seg, part)
         })
@@ -159,6 +219,47 @@ mod tests {
             }
         }
         assert!(checked > 1000);
+    }
+
+    /// The depth buffer sees what the ray caster sees: the same part at all but a few pixels
+    /// (where a ray grazes a shared edge either neighbour is right), and the same depth to
+    /// parry's single-precision hit distance.
+    #[test]
+    fn depth_buffer_matches_ray_casting_on_a_plant() {
+        let truth = crate::scene::SceneTruth::build(&crate::config::TrialConfig::default_plant()).unwrap();
+        let k = CameraIntrinsics::realsense_l515();
+        for (i, pose) in [
+            truth.start_view.pose(),
+            Viewpoint::new(truth.start_view.camera_m + Vector3::new(0.0, 0.1, 0.1), truth.roi.centre_m).pose(),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let fast = render_frame(&truth.raycaster, &k, pose, &DepthNoise::NONE, 0);
+            let reference = render_frame_by_rays(&truth.raycaster, &k, pose, &DepthNoise::NONE, 0);
+            let mut different_part = 0;
+            let mut hits = 0;
+            let mut worst = 0.0f64;
+            for p in 0..fast.part.len() {
+                if fast.part[p] != reference.part[p] {
+                    different_part += 1;
+                    continue;
+                }
+                if fast.part[p] != NO_PART {
+                    hits += 1;
+                    let (a, b) = (fast.depth.depth_m[p], reference.depth.depth_m[p]);
+                    if a.is_finite() && b.is_finite() {
+                        worst = worst.max((a - b).abs() as f64);
+                    }
+                }
+            }
+            assert!(hits > 50_000, "view {i}: the plant fills part of the image ({hits} pixels)");
+            assert!(different_part * 2000 < fast.part.len(), "view {i}: {different_part} pixels disagree");
+            // Measured: 1 of 518 400 pixels disagrees and depths differ by ≤ 2e-5 m (parry works in
+            // f32, and grazing triangles magnify its rounding). 0.1 mm is far below the 2 mm voxel
+            // and the 0.7 mm depth noise.
+            assert!(worst < 1e-4, "view {i}: depth differs by {worst} m");
+        }
     }
 
     #[test]
