@@ -291,8 +291,9 @@ pub fn fuse_depth_with(
         FusionMethod::RayWalk => walk_rays(&spec, &origin, &segments, marks),
         FusionMethod::VoxelCentric => {
             mark_hits(&spec, &segments, marks);
-            walk_near_parts(&spec, &origin, &segments, marks);
-            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, marks);
+            let near_m = near_walk_m(&spec, intrinsics);
+            walk_near_parts(&spec, &origin, &segments, marks, near_m);
+            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, marks, near_m);
         }
     }
 
@@ -364,16 +365,43 @@ fn walk_rays(spec: &GridSpec, origin: &Vector3<f64>, segments: &[Option<PixelSeg
 }
 
 /// Voxels nearer than this to the camera (metres) are found by walking rays, farther ones
-/// voxel-centrically: near the camera a voxel covers thousands of pixels, far from it a few.
-const NEAR_WALK_M: f64 = 0.06;
+/// voxel-centrically (see [`near_walk_m`]). Kept small because every pixel's ray pays for the
+/// walk whenever the camera is this close to the grid, as it is at the edge of the occlusion
+/// experiment's camera region: 5 mm instead of 60 mm cut fusion there from about 115 to 65 ms
+/// per frame.
+const NEAR_WALK_M: f64 = 0.005;
 
-/// Walks the first [`NEAR_WALK_M`] (plus a voxel diagonal) of every segment, marking crossed
-/// voxels as missed. Every voxel nearer than `NEAR_WALK_M` that a full segment crosses, it
+/// Longest pixel ray of unit depth (an image corner): distance per metre of depth.
+fn max_ray_norm(k: &CameraIntrinsics) -> f64 {
+    let (w, h) = (k.width as f64, k.height as f64);
+    [(0.0, 0.0), (w - 1.0, 0.0), (0.0, h - 1.0), (w - 1.0, h - 1.0)]
+        .iter()
+        .map(|&(u, v)| k.pixel_ray(u, v).norm())
+        .fold(1.0, f64::max)
+}
+
+/// Distance from the camera (metres) within which voxels are found by walking rays: at least
+/// [`NEAR_WALK_M`], and beyond 2ρ·|ray|max (ρ the voxel's half diagonal; 4.5 mm for the L515 at
+/// 2 mm), so that every voxel touching the camera plane, whose pixel rectangle is huge and badly
+/// bounded, is walked rather than tested voxel-centrically.
+fn near_walk_m(spec: &GridSpec, k: &CameraIntrinsics) -> f64 {
+    let half_diag = 0.5 * 3f64.sqrt() * spec.resolution_m;
+    NEAR_WALK_M.max(2.0 * half_diag * max_ray_norm(k) * (1.0 + 1e-6))
+}
+
+/// Walks the first `near_m` (plus a voxel diagonal) of every segment, marking crossed
+/// voxels as missed. Every voxel nearer than `near_m` that a full segment crosses, it
 /// crosses within that length; every voxel the truncated walk visits, the full segment crosses.
 /// (The measured end voxels are hit anyway, and hits win.) Costs nothing when the camera is
 /// farther than that from the grid.
-fn walk_near_parts(spec: &GridSpec, origin: &Vector3<f64>, segments: &[Option<PixelSegment>], marks: &FrameMarks) {
-    let limit = NEAR_WALK_M + 2.0 * 3f64.sqrt() * spec.resolution_m;
+fn walk_near_parts(
+    spec: &GridSpec,
+    origin: &Vector3<f64>,
+    segments: &[Option<PixelSegment>],
+    marks: &FrameMarks,
+    near_m: f64,
+) {
+    let limit = near_m + 2.0 * 3f64.sqrt() * spec.resolution_m;
     let near_lo = spec.min_m - Vector3::repeat(limit);
     let near_hi = spec.max_m() + Vector3::repeat(limit);
     if !(0..3).all(|k| origin[k] > near_lo[k] && origin[k] < near_hi[k]) {
@@ -435,6 +463,7 @@ fn mark_crossed_voxels(
     origin: &Vector3<f64>,
     segments: &[Option<PixelSegment>],
     marks: &FrameMarks,
+    near_m: f64,
 ) {
     const TILE: usize = 8;
     const BLOCK: usize = 8;
@@ -497,11 +526,6 @@ fn mark_crossed_voxels(
             .project_box(&rt, origin, lo, hi, 1e-6)
             .is_some_and(|(u0, u1, v0, v1)| u0 >= 1.0 && v0 >= 1.0 && u1 <= w as f64 - 2.0 && v1 <= h as f64 - 2.0)
     };
-    // Longest pixel ray with unit depth (an image corner): distance per metre of depth.
-    let max_ray_norm = [(0.0, 0.0), (w as f64 - 1.0, 0.0), (0.0, h as f64 - 1.0), (w as f64 - 1.0, h as f64 - 1.0)]
-        .iter()
-        .map(|&(u, v)| k.pixel_ray(u, v).norm())
-        .fold(1.0, f64::max);
     let res = spec.resolution_m;
     let nb = spec.dims.map(|d| d.div_ceil(BLOCK));
     (0..nb[0] * nb[1] * nb[2]).into_par_iter().for_each(|b| {
@@ -523,7 +547,7 @@ fn mark_crossed_voxels(
             Vector3::from_fn(
                 |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
             );
-        if (farthest - origin).norm() < NEAR_WALK_M {
+        if (farthest - origin).norm() < near_m {
             return;
         }
         if (farthest - origin).norm() < shortest && block_inside(&blo, &bhi) {
@@ -554,7 +578,7 @@ fn mark_crossed_voxels(
                         origin.z.clamp(lo.z, hi.z),
                     );
                     let reach = (closest - origin).norm();
-                    if reach < NEAR_WALK_M {
+                    if reach < near_m {
                         // Done by `walk_near_parts`.
                         pc += ax;
                         lo.x += res;
@@ -568,13 +592,9 @@ fn mark_crossed_voxels(
                     let crossed = 'test: {
                         if pc.z <= half_diag {
                             // The cube touches the camera plane. Rays only reach its part with
-                            // depth ≤ 2ρ, at most 2ρ·|ray|max from the camera: usually nearer
-                            // than the cube is, so nothing crosses it.
-                            if reach > 2.0 * half_diag * max_ray_norm {
-                                break 'test false;
-                            }
-                            let Some((a, b, c, d)) = rect_of(&lo, &hi) else { break 'test false };
-                            break 'test (c..=d).any(|v| (a..=b).any(|u| crosses(v * w + u)));
+                            // depth ≤ 2ρ, at most 2ρ·|ray|max from the camera, nearer than
+                            // `near_m` ≤ `reach`: nothing crosses it.
+                            break 'test false;
                         }
                         let inv_z = 1.0 / pc.z;
                         let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
@@ -775,7 +795,14 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         // Small images exercise the per-voxel search, the full-resolution one the whole-block
         // acceptance (its pixels are dense enough).
-        for case in 0..7 {
+        for case in 0..9 {
+            // Cases 7 and 8: the camera 3 mm in front of the grid's face (the edge of a camera
+            // region), in 5 mm voxels (where 2ρ·|ray|max, 11 mm, sets the near walk) and in 2 mm.
+            let spec = if case == 7 {
+                GridSpec::centred(Vector3::zeros(), Vector3::new(0.1, 0.08, 0.12), 0.005).unwrap()
+            } else {
+                spec
+            };
             let k = if (4..6).contains(&case) {
                 CameraIntrinsics::realsense_l515()
             } else {
@@ -789,6 +816,8 @@ mod tests {
             } else if case == 6 {
                 // Inside the grid: voxels all around and behind the camera.
                 crate::camera::Viewpoint::new(Vector3::new(-0.02, 0.01, -0.03), Vector3::new(0.05, 0.0, 0.02))
+            } else if case >= 7 {
+                crate::camera::Viewpoint::new(Vector3::new(-0.053, 0.01, 0.0), Vector3::new(0.05, -0.01, 0.01))
             } else {
                 crate::camera::Viewpoint::new(cam, Vector3::new(0.0, rng.random_range(-0.01..0.01), 0.0))
             };

@@ -255,10 +255,14 @@ pub(crate) fn fuse(
         }
     };
     let labels = label_image(cfg.camera.pixel_count(), &detections.masks);
-    if let Err(e) = fuse_depth(&mut perception.grid, &cfg.camera, &frame.pose, &frame.depth, Some(&labels)) {
-        let msg = format!("view {}: fusion failed: {e}", view.index);
-        warn!("{msg}");
-        log.warnings.push(msg);
+    let started = std::time::Instant::now();
+    match fuse_depth(&mut perception.grid, &cfg.camera, &frame.pose, &frame.depth, Some(&labels)) {
+        Ok(stats) => debug!("view {}: fused in {:.1} ms: {stats:?}", view.index, started.elapsed().as_secs_f64() * 1e3),
+        Err(e) => {
+            let msg = format!("view {}: fusion failed: {e}", view.index);
+            warn!("{msg}");
+            log.warnings.push(msg);
+        }
     }
     log.calls_before_tick = log.utility_calls;
     log.failures_before_tick = log.motion_failures;

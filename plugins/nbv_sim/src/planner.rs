@@ -168,7 +168,17 @@ impl PlannerOutput {
         config: &UtilityConfig,
     ) -> Result<Utility, CoreError> {
         self.utility_calls += 1;
-        evaluate_utility(grid, camera, view, config)
+        let started = std::time::Instant::now();
+        let u = evaluate_utility(grid, camera, view, config)?;
+        debug!(
+            "utility {:.4} at {view:?}: {} of {} rays marched, {} samples, {:.1} ms",
+            u.value,
+            u.rays_marched,
+            u.rays,
+            u.samples,
+            started.elapsed().as_secs_f64() * 1e3
+        );
+        Ok(u)
     }
 
     /// Asks whether the camera can move to `view`; a refusal is counted as a motion failure.
