@@ -21,7 +21,8 @@
 //! With a fixed α the camera keeps oscillating once the visible ROI is explored: the remaining
 //! gain (partly observed voxels at the ROI's boundary) keeps a gradient whose direction flips
 //! from view to view. With `settle` (the default) the step size is halved each time the camera's
-//! step turns back against the previous one (negative dot product), so the ascent settles where
+//! step turns back against the previous one (negative dot product of the camera displacements
+//! actually taken, after projection onto the constraints), so the ascent settles where
 //! the paper's does; `settle: false` is the paper's fixed α.
 //!
 //! # Motion failures
@@ -128,8 +129,14 @@ impl Plugin for GradientPlannerPlugin {
 }
 
 /// The settling rule: halve the step scale when the camera's step turns back, then apply it.
-fn settle(state: &mut GradientState, step: &mut [f64; 6]) {
-    let camera = [step[0], step[1], step[2]];
+///
+/// `taken` maps a step to the camera displacement it would really produce (after projection
+/// onto the constraints). Reversals are judged on that, not on the raw step: with the camera
+/// pinned against a face of its region, the raw step's push into the face (clipped away every
+/// time) would otherwise hide a sideways step flipping back and forth.
+fn settle(state: &mut GradientState, step: &mut [f64; 6], taken: impl Fn(&[f64; 6]) -> [f64; 3]) {
+    let scaled: [f64; 6] = std::array::from_fn(|k| step[k] * state.step_scale);
+    let camera = taken(&scaled);
     if let Some(last) = state.last_camera_step {
         if camera.iter().zip(&last).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
             state.step_scale *= 0.5;
@@ -192,7 +199,11 @@ fn plan_gradient(
                     step[k] = step_size * g[k] * per_ray;
                 }
                 if params.settle {
-                    settle(&mut state, &mut step);
+                    let xi = current.to_array();
+                    settle(&mut state, &mut step, |s| {
+                        let next = constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + s[k])));
+                        (next.camera_m - current.camera_m).into()
+                    });
                 }
             }
             Optimizer::Adam { learning_rate, beta1, beta2 } => {
@@ -244,15 +255,26 @@ mod tests {
             last_camera_step: None,
             step_scale: 1.0,
         };
+        let free = |s: &[f64; 6]| [s[0], s[1], s[2]];
         let mut forward = [0.02, 0.0, 0.0, 0.01, 0.0, 0.0];
-        settle(&mut state, &mut forward);
+        settle(&mut state, &mut forward, free);
         assert_eq!(forward[0], 0.02);
         let mut back = [-0.02, 0.001, 0.0, 0.0, 0.0, 0.0];
-        settle(&mut state, &mut back);
+        settle(&mut state, &mut back, free);
         assert_eq!(back[0], -0.01, "the reversal halves it");
         let mut again = [-0.02, 0.0, 0.0, 0.0, 0.0, 0.0];
-        settle(&mut state, &mut again);
+        settle(&mut state, &mut again, free);
         assert_eq!(again[0], -0.01, "same direction: the scale stays");
+        // Pinned against the region's +x face: the raw steps agree (their push into the face
+        // dominates the dot product), but the displacements actually taken flip in y.
+        state.last_camera_step = None;
+        state.step_scale = 1.0;
+        let pinned = |s: &[f64; 6]| [0.0, s[1], s[2]];
+        let mut right = [0.05, 0.01, 0.0, 0.0, 0.0, 0.0];
+        settle(&mut state, &mut right, pinned);
+        let mut left = [0.05, -0.01, 0.0, 0.0, 0.0, 0.0];
+        settle(&mut state, &mut left, pinned);
+        assert_eq!(left[1], -0.005, "a reversal of the step actually taken halves it");
         // Old parameter files without `settle` read as settling.
         let old: GradientParams =
             serde_json::from_str(r#"{"optimizer":{"kind":"ascent","step_size":0.065},"max_step_m":0.15}"#).unwrap();
