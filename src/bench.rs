@@ -24,6 +24,8 @@ struct BenchReport {
     fuse_ms: f64,
     /// Median time of utility + gradient, 960 × 540 rays × 128 samples, pruned, ms.
     utility_ms: f64,
+    /// Median time of the value alone (no gradient), as SamplingNBV and the per-view record use it, ms.
+    utility_value_ms: f64,
     /// Time of the dense (unpruned) reference evaluation, ms.
     utility_dense_ms: f64,
     /// |pruned − dense| / dense of the utility value.
@@ -84,6 +86,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let utility_ms =
         median_ms(args.repeat, || pruned = Some(evaluate_utility(&grid, &camera, &probe, &cfg).expect("utility")));
     let pruned = pruned.expect("ran");
+    let utility_value_ms = median_ms(args.repeat, || {
+        evaluate_utility_value(&grid, &camera, &probe, &cfg).expect("utility");
+    });
     let dense_cfg = UtilityConfig { prune: false, ..cfg };
     let mut dense = None;
     let utility_dense_ms =
@@ -114,6 +119,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let report = BenchReport {
         fuse_ms,
         utility_ms,
+        utility_value_ms,
         utility_dense_ms,
         utility_rel_err: ((pruned.value - dense.value) / dense.value).abs(),
         gradient_cosine: dot / (pruned.gradient_norm() * dense.gradient_norm()),

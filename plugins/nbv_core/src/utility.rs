@@ -434,7 +434,9 @@ struct RaySetup {
     info_hi: Vector3<f64>,
 }
 
-fn march(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> RayResult {
+/// Marches one ray; with `GRAD` false the tangents are skipped (left zero) and the gain is the
+/// same, bit for bit: the value's arithmetic does not depend on them.
+fn march<const GRAD: bool>(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> RayResult {
     let mut out = RayResult { gain: 0.0, a: Vector3::zeros(), b: Vector3::zeros(), samples: 0 };
     let (mut i_start, mut i_end) = (0usize, setup.n - 1);
     if setup.prune {
@@ -461,10 +463,12 @@ fn march(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> R
             let (h, dh) = entropy_memo.get(ps.value.to_bits(), || entropy_bits(ps.value));
             if h != 0.0 || dh != 0.0 {
                 out.gain += t_trans * h;
-                // d(T·H) = dT·H + T·H'·∇p_s·(E + tD)
-                let g = ps.grad * (t_trans * dh);
-                out.a += dt_a * h + g;
-                out.b += dt_b * h + g * t;
+                if GRAD {
+                    // d(T·H) = dT·H + T·H'·∇p_s·(E + tD)
+                    let g = ps.grad * (t_trans * dh);
+                    out.a += dt_a * h + g;
+                    out.b += dt_b * h + g * t;
+                }
             }
         }
         let (po, uniform) = s.occupancy(&i0, &f);
@@ -473,13 +477,15 @@ fn march(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> R
             Some(raw) => opacity_memo.get(raw as u16 as u64, || setup.opacity.eval(po.value)),
             None => setup.opacity.eval(po.value),
         };
-        // dT' = dT·(1 − α) − T·α'·∇p_o·(E + tD)
-        dt_a *= 1.0 - alpha;
-        dt_b *= 1.0 - alpha;
-        if uniform.is_none() {
-            let g = po.grad * (t_trans * dalpha);
-            dt_a -= g;
-            dt_b -= g * t;
+        if GRAD {
+            // dT' = dT·(1 − α) − T·α'·∇p_o·(E + tD)
+            dt_a *= 1.0 - alpha;
+            dt_b *= 1.0 - alpha;
+            if uniform.is_none() {
+                let g = po.grad * (t_trans * dalpha);
+                dt_a -= g;
+                dt_b -= g * t;
+            }
         }
         t_trans *= 1.0 - alpha;
         out.samples += 1;
@@ -497,7 +503,29 @@ pub fn evaluate_utility(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false).map(|(u, _)| u)
+    evaluate(grid, intrinsics, viewpoint, config, false, true).map(|(u, _)| u)
+}
+
+/// Evaluates only the utility's value, without the gradient (returned as zeros): all that a
+/// planner ranking candidates, or a per-view record, needs. The value is the same as
+/// [`evaluate_utility`]'s bit for bit, at a fraction of the cost (no tangents are carried).
+pub fn evaluate_utility_value(
+    grid: &VoxelGrid,
+    intrinsics: &CameraIntrinsics,
+    viewpoint: &Viewpoint,
+    config: &UtilityConfig,
+) -> Result<Utility, CoreError> {
+    evaluate(grid, intrinsics, viewpoint, config, false, false).map(|(u, _)| u)
+}
+
+/// [`evaluate_utility_value`] with the per-ray gain image.
+pub fn evaluate_utility_value_with_image(
+    grid: &VoxelGrid,
+    intrinsics: &CameraIntrinsics,
+    viewpoint: &Viewpoint,
+    config: &UtilityConfig,
+) -> Result<(Utility, GainImage), CoreError> {
+    evaluate(grid, intrinsics, viewpoint, config, true, false).map(|(u, img)| (u, img.expect("image requested")))
 }
 
 /// Evaluates the utility and also returns the per-ray gain image.
@@ -507,7 +535,7 @@ pub fn evaluate_utility_with_image(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<(Utility, GainImage), CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, true).map(|(u, img)| (u, img.expect("image requested")))
+    evaluate(grid, intrinsics, viewpoint, config, true, true).map(|(u, img)| (u, img.expect("image requested")))
 }
 
 fn evaluate(
@@ -516,6 +544,7 @@ fn evaluate(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
     want_image: bool,
+    want_gradient: bool,
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
     config.validate()?;
     viewpoint.validate()?;
@@ -586,7 +615,11 @@ fn evaluate(
                     .pixel_ray(u.min(intrinsics.width as f64 - 1.0), v.min(intrinsics.height as f64 - 1.0))
                     .normalize();
                 let d = rot * dc;
-                let ray = march(&sampler, &setup, &origin, &d);
+                let ray = if want_gradient {
+                    march::<true>(&sampler, &setup, &origin, &d)
+                } else {
+                    march::<false>(&sampler, &setup, &origin, &d)
+                };
                 if ray.samples > 0 {
                     row.marched += 1;
                     row.samples += ray.samples as u64;
@@ -706,6 +739,24 @@ mod tests {
         let dot: f64 = (0..6).map(|c| p.gradient[c] * d.gradient[c]).sum();
         assert!(dot / (p.gradient_norm() * d.gradient_norm()) > 0.999);
         assert!(p.samples * 4 < d.samples, "pruning should skip most samples: {} vs {}", p.samples, d.samples);
+    }
+
+    #[test]
+    fn value_only_evaluation_is_bit_identical_and_carries_no_gradient() {
+        let (grid, k, vp) = scene();
+        for objective in [Objective::Sum, Objective::Mean, Objective::LogMean] {
+            let cfg = UtilityConfig { objective, ..Default::default() };
+            let full = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
+            let (value, image) = evaluate_utility_value_with_image(&grid, &k, &vp, &cfg).unwrap();
+            assert!(full.gradient_norm() > 0.0);
+            assert_eq!(value.value.to_bits(), full.value.to_bits(), "{objective:?}");
+            assert_eq!(value.gain_bits.to_bits(), full.gain_bits.to_bits());
+            assert_eq!(value.gradient, [0.0; 6]);
+            assert_eq!((value.rays_marched, value.samples), (full.rays_marched, full.samples));
+            let (_, full_image) = evaluate_utility_with_image(&grid, &k, &vp, &cfg).unwrap();
+            assert_eq!(image, full_image);
+            assert_eq!(evaluate_utility_value(&grid, &k, &vp, &cfg).unwrap(), value);
+        }
     }
 
     #[test]

@@ -9,7 +9,7 @@ use nbv_core::fusion::fuse_depth;
 use nbv_core::grid::VoxelGrid;
 use nbv_core::metrics::{node_detected, reconstruction_f1};
 use nbv_core::tracker::{Detection3d, NodeTracker};
-use nbv_core::utility::{evaluate_utility_with_image, GainImage, Utility};
+use nbv_core::utility::{evaluate_utility_value_with_image, GainImage, Utility};
 
 use crate::config::TrialConfig;
 use crate::detector::{node_visibility, DetectorInput};
@@ -93,7 +93,7 @@ pub struct Perception {
 /// I_s of the view taken (evaluated on the map before its frame was fused) and its gain image.
 #[derive(Resource, Default)]
 pub struct ViewUtility {
-    /// The utility, when evaluated.
+    /// The utility's value, when evaluated (its `gradient` is not computed: zeros).
     pub utility: Option<Utility>,
     /// Per-ray gain image.
     pub gain_image: Option<GainImage>,
@@ -245,7 +245,7 @@ pub(crate) fn fuse(
     let Some(frame) = frame.0.as_ref() else { return };
     let cfg = &trial.0;
     // I_s of the view about to be observed, for the record (not a planner call).
-    *utility = match evaluate_utility_with_image(&perception.grid, &cfg.camera, &view.view, &cfg.utility) {
+    *utility = match evaluate_utility_value_with_image(&perception.grid, &cfg.camera, &view.view, &cfg.utility) {
         Ok((u, img)) => ViewUtility { utility: Some(u), gain_image: Some(img) },
         Err(e) => {
             let msg = format!("view {}: utility failed: {e}", view.index);

@@ -18,7 +18,7 @@ use nalgebra::Vector3;
 use nbv_core::camera::{CameraIntrinsics, Viewpoint};
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::tracker::{NodeTracker, Track};
-use nbv_core::utility::{evaluate_utility, Utility, UtilityConfig};
+use nbv_core::utility::{evaluate_utility, evaluate_utility_value, Utility, UtilityConfig};
 use nbv_core::CoreError;
 
 use std::sync::Arc;
@@ -159,7 +159,7 @@ pub struct PlannerOutput {
 }
 
 impl PlannerOutput {
-    /// Evaluates the utility at `view` and counts the call.
+    /// Evaluates the utility and its gradient at `view` and counts the call.
     pub fn evaluate(
         &mut self,
         grid: &VoxelGrid,
@@ -167,11 +167,33 @@ impl PlannerOutput {
         view: &Viewpoint,
         config: &UtilityConfig,
     ) -> Result<Utility, CoreError> {
+        self.counted("utility + gradient", view, || evaluate_utility(grid, camera, view, config))
+    }
+
+    /// Evaluates only the utility's value at `view` (no gradient, same value; see
+    /// [`nbv_core::utility::evaluate_utility_value`]) and counts the call.
+    pub fn evaluate_value(
+        &mut self,
+        grid: &VoxelGrid,
+        camera: &CameraIntrinsics,
+        view: &Viewpoint,
+        config: &UtilityConfig,
+    ) -> Result<Utility, CoreError> {
+        self.counted("utility value", view, || evaluate_utility_value(grid, camera, view, config))
+    }
+
+    /// Counts one utility call and logs its cost.
+    fn counted(
+        &mut self,
+        what: &str,
+        view: &Viewpoint,
+        call: impl FnOnce() -> Result<Utility, CoreError>,
+    ) -> Result<Utility, CoreError> {
         self.utility_calls += 1;
         let started = std::time::Instant::now();
-        let u = evaluate_utility(grid, camera, view, config)?;
+        let u = call()?;
         debug!(
-            "utility {:.4} at {view:?}: {} of {} rays marched, {} samples, {:.1} ms",
+            "{what} {:.4} at {view:?}: {} of {} rays marched, {} samples, {:.1} ms",
             u.value,
             u.rays_marched,
             u.rays,

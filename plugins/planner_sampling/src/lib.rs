@@ -45,7 +45,7 @@ fn plan_sampling(
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     for _ in 0..CANDIDATES {
         let c = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
-        let gain = match out.evaluate(&perception.grid, &cfg.camera, &c, &cfg.utility) {
+        let gain = match out.evaluate_value(&perception.grid, &cfg.camera, &c, &cfg.utility) {
             Ok(u) => u.gain_bits,
             Err(e) => {
                 warn!("sampling: candidate {c:?} could not be evaluated: {e}");
