@@ -1,10 +1,10 @@
 //! The scene's geometry as one ray-castable BVH (parry, via bevy_rapier3d), and its triangles
 //! for the depth buffer.
 //!
-//! The RGB-D sensor casts one ray per pixel, 518 400 per frame. Casting them through one
-//! triangle mesh holding every static part (one BVH over all triangles) is far cheaper than
-//! going through the collider broad phase for each ray, and gives the triangle index, from which
-//! the part (and so the instance and class) of every pixel follows.
+//! The sensor renders by depth-buffering [`SceneRaycaster::triangles`]; the BVH answers the
+//! single rays (node visibility, the reference renderer `sensor::render_frame_by_rays`). One
+//! triangle mesh holding every static part is far cheaper per ray than the collider broad phase,
+//! and gives the triangle index, from which the part (and so the instance and class) follows.
 
 use bevy_rapier3d::parry::math::Vector as PVec;
 use bevy_rapier3d::parry::query::{Ray, RayCast};

@@ -187,6 +187,11 @@ fn plan_gradient(
     out.current_utility = Some(u.gain_bits);
     out.gradient = Some(u.gradient);
     let g = u.gradient;
+    // The viewpoint a step (scaled by `scale`) leads to, projected onto the constraints.
+    let xi = current.to_array();
+    let stepped = |s: &[f64; 6], scale: f64| {
+        constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + scale * s[k])))
+    };
     let mut step = [0.0; 6];
     if u.gain_bits > 0.0 && g.iter().all(|x| x.is_finite()) {
         let params = state.params;
@@ -199,11 +204,7 @@ fn plan_gradient(
                     step[k] = step_size * g[k] * per_ray;
                 }
                 if params.settle {
-                    let xi = current.to_array();
-                    settle(&mut state, &mut step, |s| {
-                        let next = constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + s[k])));
-                        (next.camera_m - current.camera_m).into()
-                    });
+                    settle(&mut state, &mut step, |s| (stepped(s, 1.0).camera_m - current.camera_m).into());
                 }
             }
             Optimizer::Adam { learning_rate, beta1, beta2 } => {
@@ -221,10 +222,9 @@ fn plan_gradient(
         }
         cap_step(&mut step, params.max_step_m);
     }
-    let xi = current.to_array();
     let mut scale = 1.0;
     for _ in 0..MAX_MOTION_TRIES {
-        let next = constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + scale * step[k])));
+        let next = stepped(&step, scale);
         if out.reachable(&reach, &next) {
             out.proposal = Some(next);
             return;
