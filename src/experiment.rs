@@ -62,9 +62,14 @@ pub struct ExperimentArgs {
     /// Run only shard K of N (1-based), e.g. `--shard 3/8`, to split a sweep across machines.
     #[arg(long, value_name = "K/N", value_parser = parse_shard)]
     pub shard: Option<(usize, usize)>,
-    /// Trials run at the same time (each also uses every core for rendering and fusion).
-    #[arg(long, default_value_t = 2)]
+    /// Trials run at the same time, each on one core (default: every core of this machine).
+    #[arg(long, default_value_t = default_jobs())]
     pub jobs: usize,
+}
+
+/// One job per core.
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 
 fn parse_shard(s: &str) -> Result<(usize, usize), String> {
@@ -242,17 +247,20 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     let failures = Mutex::new(Vec::new());
     let stop = trial::stop_on_ctrl_c("finishing the running trials, then stopping (Ctrl-C again to abort)…");
     let started = std::time::Instant::now();
-    // Trials run on plain threads, not rayon workers: each trial's Bevy app blocks its thread
-    // while its systems use the rayon pool for rendering and fusion.
-    std::thread::scope(|scope| {
+    // Each job runs its trials one after another inside its own one-thread rayon pool, with
+    // Bevy's systems on that same thread: the sweep's parallelism is across trials, so no core
+    // waits on another one's hand-off (with shared pools the two cores were ~88 % busy).
+    std::thread::scope(|scope| -> Result<()> {
         for _ in 0..args.jobs.max(1) {
-            scope.spawn(|| loop {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a trial thread")?;
+            let (next, pending, stop, file, failures, bar) = (&next, &pending, &stop, &file, &failures, &bar);
+            scope.spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(&(t, planner)) = pending.get(i) else { break };
-                match run_one(kind, t, planner, args.seed, args.quick) {
+                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick)) {
                     Ok(line) => {
                         let json = serde_json::to_string(&line).expect("serialisable");
                         let mut f = file.lock().expect("results lock");
@@ -269,7 +277,8 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
                 bar.inc(1);
             });
         }
-    });
+        Ok(())
+    })?;
     bar.finish_and_clear();
     let failures = failures.into_inner().expect("lock");
     eprintln!(
@@ -291,7 +300,13 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
 pub fn run_one(kind: ExperimentKind, trial: usize, planner: PlannerKind, seed: u64, quick: bool) -> Result<TrialLine> {
     let mut config = trial_config(kind, trial, seed, quick);
     config.planner = planner.name().to_string();
-    let options = RunOptions { planner, record: RecordTarget::None, log_images: false, with_logging: false };
+    let options = RunOptions {
+        planner,
+        record: RecordTarget::None,
+        log_images: false,
+        with_logging: false,
+        single_threaded: true,
+    };
     let started = std::time::Instant::now();
     let result = trial::prepare(config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
     Ok(TrialLine {

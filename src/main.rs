@@ -236,8 +236,13 @@ fn run(mut args: RunArgs) -> Result<()> {
     }
     // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
     let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
-    let options =
-        RunOptions { planner: args.planner, record: record.clone(), log_images: !args.no_images, with_logging: true };
+    let options = RunOptions {
+        planner: args.planner,
+        record: record.clone(),
+        log_images: !args.no_images,
+        with_logging: true,
+        single_threaded: false,
+    };
     let started = std::time::Instant::now();
     let prepared = trial::prepare(config, &options, stop)?;
     let result = prepared.run()?;

@@ -114,6 +114,10 @@ pub struct RunOptions {
     pub log_images: bool,
     /// Install Bevy's log plugin (once per process).
     pub with_logging: bool,
+    /// Run every system on the calling thread instead of Bevy's task pool. Batch sweeps use it
+    /// with a one-thread rayon pool per trial: trials in parallel, each on one core, keep every
+    /// core busy without hand-offs between threads (results are the same either way).
+    pub single_threaded: bool,
 }
 
 /// Validates the configuration, builds the scene and the app, and opens the recording: every
@@ -142,6 +146,12 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
         app.add_plugins(RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images });
     }
     app.insert_resource(StopSignal(stop));
+    if options.single_threaded {
+        let mut schedules = app.world_mut().resource_mut::<Schedules>();
+        for (_, schedule) in schedules.iter_mut() {
+            schedule.set_executor(bevy::ecs::schedule::SingleThreadedExecutor::new());
+        }
+    }
     let output = app.world().resource::<TrialOutput>().clone();
     Ok(PreparedTrial { app, output, recording })
 }

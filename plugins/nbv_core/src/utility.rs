@@ -176,9 +176,18 @@ fn entropy_bits(p: f64) -> (f64, f64) {
         return (0.0, 0.0);
     }
     let q = 1.0 - p;
-    let h = -(p * p.log2() + q * q.log2());
-    let pc = p.clamp(EPS, 1.0 - EPS);
-    (h, ((1.0 - pc) / pc).log2())
+    let (lp, lq) = (p.log2(), q.log2());
+    let h = -(p * lp + q * lq);
+    // H'(p) = log2(q/p); the clamp only matters within 1e-12 of 0 or 1.
+    let dh = if p > EPS && p < 1.0 - EPS {
+        lq - lp
+    } else {
+        {
+            let pc = p.clamp(EPS, 1.0 - EPS);
+            ((1.0 - pc) / pc).log2()
+        }
+    };
+    (h, dh)
 }
 
 /// Opacity and its derivative with respect to p_o.
@@ -276,7 +285,7 @@ impl<'a> Sampler<'a> {
     }
 
     /// Base corner and fractions of a world point (voxel centres at integer coordinates).
-    #[inline]
+    #[inline(always)]
     fn locate(&self, x: &Vector3<f64>) -> ([i64; 3], [f64; 3]) {
         let mut i0 = [0i64; 3];
         let mut f = [0.0; 3];
@@ -295,7 +304,7 @@ impl<'a> Sampler<'a> {
 
     /// Interpolated occupancy; `uniform` is the shared raw value when all eight corners hold the
     /// same one (then p_o is exactly that value and its gradient exactly zero).
-    #[inline]
+    #[inline(always)]
     fn occupancy(&self, i0: &[i64; 3], f: &[f64; 3]) -> (Interp, Option<i16>) {
         let [nx, ny, nz] = self.dims;
         let mut c = [0.0f64; 8];
@@ -306,7 +315,11 @@ impl<'a> Sampler<'a> {
             // One bounds check for the whole stencil, then plain loads.
             let w = &self.occ[base..=base + sz + sy + 1];
             let raw = [w[0], w[1], w[sy], w[sy + 1], w[sz], w[sz + 1], w[sz + sy], w[sz + sy + 1]];
-            if raw.iter().all(|&r| r == raw[0]) {
+            // All eight equal, tested as four x-adjacent pairs without branching per corner.
+            let pair = |a: i16, b: i16| a as u16 as u32 | (b as u16 as u32) << 16;
+            let p0 = pair(raw[0], raw[1]);
+            let same = (p0 == pair(raw[2], raw[3])) & (p0 == pair(raw[4], raw[5])) & (p0 == pair(raw[6], raw[7]));
+            if same & (raw[0] == raw[1]) {
                 let p = self.lut[raw[0] as u16 as usize];
                 return (Interp { value: p, grad: Vector3::zeros() }, Some(raw[0]));
             }
@@ -330,7 +343,7 @@ impl<'a> Sampler<'a> {
         (0..3).all(|k| i0[k] + 1 >= self.roi_lo[k] && i0[k] < self.roi_hi[k])
     }
 
-    #[inline]
+    #[inline(always)]
     fn semantic(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
         let mut c = [1.0f64; 8];
         if self.stencil_touches_roi(i0) {
