@@ -109,3 +109,44 @@ fn sweeps_resume_and_shard_without_losing_or_repeating_trials() {
     let md = std::fs::read_to_string(rep_dir.join("occlusion.md")).unwrap();
     assert!(md.contains("Random 4"), "{md}");
 }
+
+#[test]
+fn a_results_line_replays_bit_for_bit() {
+    // A sweep runs each trial on one core; `nbv run` uses every core. Both must give the same
+    // numbers, and `--config` must read the recorded configuration back exactly.
+    let dir = scratch_dir("exp-replay");
+    let results = dir.join("r.jsonl");
+    let out = run(&[
+        "experiment",
+        "occlusion",
+        "--quick",
+        "--planners",
+        "gradient",
+        "--shard",
+        "1/4",
+        "--out",
+        results.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&results).unwrap();
+    let line: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    let line_path = dir.join("line.json");
+    std::fs::write(&line_path, serde_json::to_string(&line).unwrap()).unwrap();
+    let metrics_path = dir.join("m.json");
+    let out = run(&[
+        "run",
+        "--config",
+        line_path.to_str().unwrap(),
+        "--no-record",
+        "--metrics",
+        metrics_path.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let replayed = metrics(&metrics_path);
+    let (a, b) = (line["views"].as_array().unwrap(), replayed["views"].as_array().unwrap());
+    assert_eq!(a.len(), b.len());
+    assert!(a[a.len() - 1]["utility_calls"].as_f64().unwrap() > 0.0);
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        assert_eq!(x, y, "view {k} differs");
+    }
+}
