@@ -34,6 +34,9 @@
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{CameraIntrinsics, Viewpoint};
@@ -447,21 +450,29 @@ struct RaySetup {
     info_hi: Vector3<f64>,
 }
 
+/// The samples of a ray that can matter: all of them, or with pruning those from the grid's
+/// entry to the ROI's exit (`None` when the ray misses the ROI's stencil box).
+#[inline]
+fn sample_range(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<(usize, usize)> {
+    if !setup.prune {
+        return Some((0, setup.n - 1));
+    }
+    let far = setup.near + setup.dt * (setup.n - 1) as f64;
+    let (ti0, ti1) = slab(o, d, &setup.info_lo, &setup.info_hi)?;
+    if ti1 < setup.near || ti0 > far {
+        return None;
+    }
+    let tg0 = slab(o, d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
+    let i_start = (((tg0.max(setup.near) - setup.near) / setup.dt).floor().max(0.0)) as usize;
+    let i_end = (((ti1.min(far) - setup.near) / setup.dt).ceil() as usize).min(setup.n - 1);
+    Some((i_start, i_end))
+}
+
 /// Marches one ray; with `GRAD` false the tangents are skipped (left zero) and the gain is the
 /// same, bit for bit: the value's arithmetic does not depend on them.
 fn march<const GRAD: bool>(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> RayResult {
     let mut out = RayResult { gain: 0.0, a: Vector3::zeros(), b: Vector3::zeros(), samples: 0 };
-    let (mut i_start, mut i_end) = (0usize, setup.n - 1);
-    if setup.prune {
-        let far = setup.near + setup.dt * (setup.n - 1) as f64;
-        let Some((ti0, ti1)) = slab(o, d, &setup.info_lo, &setup.info_hi) else { return out };
-        if ti1 < setup.near || ti0 > far {
-            return out;
-        }
-        let tg0 = slab(o, d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
-        i_start = (((tg0.max(setup.near) - setup.near) / setup.dt).floor().max(0.0)) as usize;
-        i_end = (((ti1.min(far) - setup.near) / setup.dt).ceil() as usize).min(setup.n - 1);
-    }
+    let Some((i_start, i_end)) = sample_range(setup, o, d) else { return out };
     let mut t_trans = 1.0f64;
     let mut dt_a = Vector3::zeros();
     let mut dt_b = Vector3::zeros();
@@ -516,7 +527,7 @@ pub fn evaluate_utility(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false, true).map(|(u, _)| u)
+    evaluate(grid, intrinsics, viewpoint, config, false, true, true).map(|(u, _)| u)
 }
 
 /// Evaluates only the utility's value, without the gradient (returned as zeros): all that a
@@ -528,7 +539,7 @@ pub fn evaluate_utility_value(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false, false).map(|(u, _)| u)
+    evaluate(grid, intrinsics, viewpoint, config, false, false, true).map(|(u, _)| u)
 }
 
 /// [`evaluate_utility_value`] with the per-ray gain image.
@@ -538,7 +549,7 @@ pub fn evaluate_utility_value_with_image(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<(Utility, GainImage), CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, true, false).map(|(u, img)| (u, img.expect("image requested")))
+    evaluate(grid, intrinsics, viewpoint, config, true, false, true).map(|(u, img)| (u, img.expect("image requested")))
 }
 
 /// Evaluates the utility and also returns the per-ray gain image.
@@ -548,7 +559,7 @@ pub fn evaluate_utility_with_image(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<(Utility, GainImage), CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, true, true).map(|(u, img)| (u, img.expect("image requested")))
+    evaluate(grid, intrinsics, viewpoint, config, true, true, true).map(|(u, img)| (u, img.expect("image requested")))
 }
 
 fn evaluate(
@@ -558,6 +569,7 @@ fn evaluate(
     config: &UtilityConfig,
     want_image: bool,
     want_gradient: bool,
+    allow_simd: bool,
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
     config.validate()?;
     viewpoint.validate()?;
@@ -578,6 +590,11 @@ fn evaluate(
         info_hi: Vector3::from_fn(|k, _| corner(rb.hi[k], k) + 0.5 * res + 1e-9),
     };
     let sampler = Sampler::new(grid);
+    // Four rays per instruction where the CPU allows; the dense reference stays scalar.
+    #[cfg(target_arch = "x86_64")]
+    let use_simd = config.prune && allow_simd && avx2::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = allow_simd;
     let (rot, jac) = viewpoint.rotation_with_jacobian();
     let origin = viewpoint.camera_m;
     let s = config.stride;
@@ -622,17 +639,14 @@ fn evaluate(
                 return row;
             }
             let v = (r * s) as f64 + offset;
-            for c in col_range.clone() {
+            let camera_ray = |c: u32| {
                 let u = (c * s) as f64 + offset;
-                let dc = intrinsics
+                intrinsics
                     .pixel_ray(u.min(intrinsics.width as f64 - 1.0), v.min(intrinsics.height as f64 - 1.0))
-                    .normalize();
-                let d = rot * dc;
-                let ray = if want_gradient {
-                    march::<true>(&sampler, &setup, &origin, &d)
-                } else {
-                    march::<false>(&sampler, &setup, &origin, &d)
-                };
+                    .normalize()
+            };
+            // Rays are added in column order on either path, so the sum does not depend on it.
+            let add = |row: &mut Row, c: u32, dc: &Vector3<f64>, ray: &RayResult| {
                 if ray.samples > 0 {
                     row.marched += 1;
                     row.samples += ray.samples as u64;
@@ -647,6 +661,42 @@ fn evaluate(
                 if want_image {
                     row.image[c as usize] = ray.gain as f32;
                 }
+            };
+            #[cfg(target_arch = "x86_64")]
+            if use_simd {
+                let mut c = col_range.start;
+                while c < col_range.end {
+                    let lanes = (col_range.end - c).min(4) as usize;
+                    let mut dc = [Vector3::zeros(); 4];
+                    let mut d = [Vector3::zeros(); 4];
+                    for l in 0..lanes {
+                        dc[l] = camera_ray(c + l as u32);
+                        d[l] = rot * dc[l];
+                    }
+                    // SAFETY: `use_simd` holds only where the CPU has AVX2.
+                    let rays = unsafe {
+                        if want_gradient {
+                            avx2::march4::<true>(&sampler, &setup, &origin, &d, lanes)
+                        } else {
+                            avx2::march4::<false>(&sampler, &setup, &origin, &d, lanes)
+                        }
+                    };
+                    for l in 0..lanes {
+                        add(&mut row, c + l as u32, &dc[l], &rays[l]);
+                    }
+                    c += 4;
+                }
+                return row;
+            }
+            for c in col_range.clone() {
+                let dc = camera_ray(c);
+                let d = rot * dc;
+                let ray = if want_gradient {
+                    march::<true>(&sampler, &setup, &origin, &d)
+                } else {
+                    march::<false>(&sampler, &setup, &origin, &d)
+                };
+                add(&mut row, c, &dc, &ray);
             }
             row
         })
@@ -769,6 +819,45 @@ mod tests {
             let (_, full_image) = evaluate_utility_with_image(&grid, &k, &vp, &cfg).unwrap();
             assert_eq!(image, full_image);
             assert_eq!(evaluate_utility_value(&grid, &k, &vp, &cfg).unwrap(), value);
+        }
+    }
+
+    #[test]
+    fn four_ray_marcher_matches_the_scalar_one() {
+        // On CPUs without AVX2 both evaluations are scalar and the test is trivially exact.
+        let (grid, k, vp) = scene();
+        let views = [vp, Viewpoint::new(Vector3::new(0.05, -0.3, 0.1), Vector3::new(0.01, 0.0, -0.01))];
+        for view in views {
+            for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
+                let cfg = UtilityConfig { opacity, ..Default::default() };
+                let (simd, simd_img) = evaluate(&grid, &k, &view, &cfg, true, true, true).unwrap();
+                let (scalar, scalar_img) = evaluate(&grid, &k, &view, &cfg, true, true, false).unwrap();
+                assert!(scalar.value > 0.0);
+                assert!(
+                    ((simd.value - scalar.value) / scalar.value).abs() < 1e-9,
+                    "{} vs {}",
+                    simd.value,
+                    scalar.value
+                );
+                let norm = scalar.gradient_norm();
+                for c in 0..6 {
+                    assert!(
+                        (simd.gradient[c] - scalar.gradient[c]).abs() < 1e-9 * norm,
+                        "{:?} vs {:?}",
+                        simd.gradient,
+                        scalar.gradient
+                    );
+                }
+                assert_eq!(
+                    (simd.samples, simd.rays_marched, simd.roi_rays),
+                    (scalar.samples, scalar.rays_marched, scalar.roi_rays)
+                );
+                let (a, b) = (simd_img.unwrap(), scalar_img.unwrap());
+                assert_eq!((a.width, a.height), (b.width, b.height));
+                for (x, y) in a.gain_bits.iter().zip(&b.gain_bits) {
+                    assert!((x - y).abs() <= 1e-6 * y.abs().max(1e-3), "{x} vs {y}");
+                }
+            }
         }
     }
 
