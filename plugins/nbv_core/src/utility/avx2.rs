@@ -18,8 +18,10 @@ pub(super) fn available() -> bool {
     is_x86_feature_detected!("avx2")
 }
 
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+/// ln 2 split for Cody–Waite reduction: the high part has trailing zero bits, so n·LN2_HI is
+/// exact for the |n| ≤ 1010 used here (fdlibm's constants).
+const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
+const LN2_LO: f64 = f64::from_bits(0x3DEA_39EF_3579_3C76);
 
 /// e^x for |x| ≤ 700 (Cody–Waite reduction to |r| ≤ ln2/2, then a degree-12 Taylor polynomial,
 /// whose truncation error there is below 3e-16 relative).
