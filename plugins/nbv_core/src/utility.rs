@@ -32,7 +32,7 @@
 //!
 //! The dense reference (`prune = false`) evaluates every sample of every ray.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
 #[cfg(target_arch = "x86_64")]
@@ -410,7 +410,14 @@ impl Memo {
 
 /// Entry and exit distances of a ray into an axis-aligned box, or `None` if it misses.
 #[inline]
-fn slab(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<(f64, f64)> {
+/// `inv_d` is d's componentwise inverse, computed once per ray for its several boxes.
+fn slab_inv(
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    inv_d: &Vector3<f64>,
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+) -> Option<(f64, f64)> {
     let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
     for k in 0..3 {
         if d[k].abs() < 1e-15 {
@@ -418,8 +425,8 @@ fn slab(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>
                 return None;
             }
         } else {
-            let a = (lo[k] - o[k]) / d[k];
-            let b = (hi[k] - o[k]) / d[k];
+            let a = (lo[k] - o[k]) * inv_d[k];
+            let b = (hi[k] - o[k]) * inv_d[k];
             t0 = t0.max(a.min(b));
             t1 = t1.min(a.max(b));
         }
@@ -458,11 +465,12 @@ fn sample_range(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<
         return Some((0, setup.n - 1));
     }
     let far = setup.near + setup.dt * (setup.n - 1) as f64;
-    let (ti0, ti1) = slab(o, d, &setup.info_lo, &setup.info_hi)?;
+    let inv_d = d.map(|x| 1.0 / x);
+    let (ti0, ti1) = slab_inv(o, d, &inv_d, &setup.info_lo, &setup.info_hi)?;
     if ti1 < setup.near || ti0 > far {
         return None;
     }
-    let tg0 = slab(o, d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
+    let tg0 = slab_inv(o, d, &inv_d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
     let i_start = (((tg0.max(setup.near) - setup.near) / setup.dt).floor().max(0.0)) as usize;
     let i_end = (((ti1.min(far) - setup.near) / setup.dt).ceil() as usize).min(setup.n - 1);
     Some((i_start, i_end))
@@ -623,7 +631,12 @@ fn evaluate(
 
     struct Row {
         gain: f64,
-        grad: [f64; 6],
+        /// Σ over rays of b·dcᵀ: each ray's tangent b reaches ξ through ∂d/∂ξ_k = ∂R/∂ξ_k·dc,
+        /// and bᵀ·∂R/∂ξ_k·dc = ⟨∂R/∂ξ_k, b·dcᵀ⟩, so one outer product per ray replaces six
+        /// matrix–vector products.
+        b_dc: Matrix3<f64>,
+        /// Σ over rays of a (the direct ∂/∂p_c part).
+        a: Vector3<f64>,
         marched: usize,
         samples: u64,
         image: Vec<f32>,
@@ -631,7 +644,14 @@ fn evaluate(
     let per_row: Vec<Row> = (0..rows)
         .into_par_iter()
         .map(|r| {
-            let mut row = Row { gain: 0.0, grad: [0.0; 6], marched: 0, samples: 0, image: Vec::new() };
+            let mut row = Row {
+                gain: 0.0,
+                b_dc: Matrix3::zeros(),
+                a: Vector3::zeros(),
+                marched: 0,
+                samples: 0,
+                image: Vec::new(),
+            };
             if want_image {
                 row.image.resize(cols as usize, 0.0);
             }
@@ -653,10 +673,8 @@ fn evaluate(
                 }
                 if ray.gain != 0.0 || ray.a != Vector3::zeros() || ray.b != Vector3::zeros() {
                     row.gain += ray.gain;
-                    for k in 0..6 {
-                        let dd = jac.d_rotation[k] * dc;
-                        row.grad[k] += ray.b.dot(&dd) + if k < 3 { ray.a[k] } else { 0.0 };
-                    }
+                    row.b_dc += ray.b * dc.transpose();
+                    row.a += ray.a;
                 }
                 if want_image {
                     row.image[c as usize] = ray.gain as f32;
@@ -709,8 +727,8 @@ fn evaluate(
     let mut samples = 0;
     for row in &per_row {
         gain += row.gain;
-        for k in 0..6 {
-            grad[k] += row.grad[k];
+        for (k, g) in grad.iter_mut().enumerate() {
+            *g += jac.d_rotation[k].component_mul(&row.b_dc).sum() + if k < 3 { row.a[k] } else { 0.0 };
         }
         marched += row.marched;
         samples += row.samples;
