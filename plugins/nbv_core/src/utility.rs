@@ -34,14 +34,14 @@
 
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
-
-#[cfg(target_arch = "x86_64")]
-mod avx2;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{CameraIntrinsics, Viewpoint};
 use crate::grid::VoxelGrid;
 use crate::CoreError;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 
 /// How occupancy becomes opacity along a ray.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -171,10 +171,12 @@ pub struct GainImage {
     pub gain_bits: Vec<f32>,
 }
 
+/// The entropy's derivative log2(q/p) is taken at p clamped this far from 0 and 1.
+const ENTROPY_EPS: f64 = 1e-12;
+
 /// Binary Shannon entropy in bits and its derivative.
 #[inline]
 fn entropy_bits(p: f64) -> (f64, f64) {
-    const EPS: f64 = 1e-12;
     if p <= 0.0 || p >= 1.0 {
         return (0.0, 0.0);
     }
@@ -182,13 +184,11 @@ fn entropy_bits(p: f64) -> (f64, f64) {
     let (lp, lq) = (p.log2(), q.log2());
     let h = -(p * lp + q * lq);
     // H'(p) = log2(q/p); the clamp only matters within 1e-12 of 0 or 1.
-    let dh = if p > EPS && p < 1.0 - EPS {
+    let dh = if p > ENTROPY_EPS && p < 1.0 - ENTROPY_EPS {
         lq - lp
     } else {
-        {
-            let pc = p.clamp(EPS, 1.0 - EPS);
-            ((1.0 - pc) / pc).log2()
-        }
+        let pc = p.clamp(ENTROPY_EPS, 1.0 - ENTROPY_EPS);
+        ((1.0 - pc) / pc).log2()
     };
     (h, dh)
 }
@@ -409,8 +409,8 @@ impl Memo {
 }
 
 /// Entry and exit distances of a ray into an axis-aligned box, or `None` if it misses.
-#[inline]
 /// `inv_d` is d's componentwise inverse, computed once per ray for its several boxes.
+#[inline]
 fn slab_inv(
     o: &Vector3<f64>,
     d: &Vector3<f64>,

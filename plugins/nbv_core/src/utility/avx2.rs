@@ -1,17 +1,19 @@
 //! The ray march of [`super::march`] for four neighbouring rays at once, with AVX2.
 //!
-//! Same equations, same samples and the same order of operations per ray, with three
+//! Same equations, same samples and the same order of operations per ray, with two
 //! differences that change results only in the last bits: `exp` and `log2` are evaluated by the
-//! polynomials below (within ~2 ulp of libm), every sample is interpolated (the scalar path's
-//! shortcut for uniform stencils gives bit-identical values there, so it is not needed), and the
-//! entropy's derivative uses the clamped probability throughout. The scalar marcher stays the
-//! reference (the dense evaluation and machines without AVX2 use it); a test compares the two.
+//! polynomials below (within 1e-15 of libm), and the entropy's derivative uses the clamped
+//! probability throughout. The scalar path's shortcuts become per-lane memos: a lane whose
+//! stencil is uniform with the raw value it saw last reuses its α, and one that repeats its
+//! last p_s reuses its entropy (both exact: the skipped work would give the same bits). The
+//! scalar marcher stays the reference (the dense evaluation and machines without AVX2 use it);
+//! a test compares the two.
 
 use std::arch::x86_64::*;
 
 use nalgebra::Vector3;
 
-use super::{sample_range, OpacityFn, RayResult, RaySetup, Sampler};
+use super::{sample_range, OpacityFn, RayResult, RaySetup, Sampler, ENTROPY_EPS};
 
 /// True when this CPU can run [`march4`].
 pub(super) fn available() -> bool {
@@ -150,7 +152,8 @@ unsafe fn lerp(a: __m256d, b: __m256d, t: __m256d) -> __m256d {
     _mm256_add_pd(a, _mm256_mul_pd(_mm256_sub_pd(b, a), t))
 }
 
-/// Trilinear value and spatial gradient (per metre) from eight corners (index dx + 2dy + 4dz).
+/// Trilinear value and spatial gradient (per metre) from eight corners (index dx + 2dy + 4dz):
+/// the lane-wise twin of [`super::trilinear`], operation for operation.
 #[inline]
 #[target_feature(enable = "avx2")]
 unsafe fn trilinear(c: &[__m256d; 8], f: &[__m256d; 3], inv_res: __m256d) -> (__m256d, V3) {
@@ -264,7 +267,7 @@ pub(super) unsafe fn march4<const GRAD: bool>(
         OpacityFn::Raw => (0.0, 0.0, 1.0, true),
         OpacityFn::Sigmoid { k, s0, inv_span } => (k, s0, inv_span, false),
     };
-    let eps = _mm256_set1_pd(1e-12);
+    let eps = _mm256_set1_pd(ENTROPY_EPS);
 
     let mut t_trans = one;
     let mut dt_a = V3::zero();
