@@ -28,6 +28,9 @@ pub(crate) struct FrameMarks {
     miss: Vec<AtomicU64>,
     /// Per-pixel segments of the last frame, kept to avoid re-allocating ~33 MB per frame.
     segments: Vec<Option<PixelSegment>>,
+    /// Per-pixel segment lengths (metres) as `f32`, −∞ without a segment: a 2 MB copy of the
+    /// one field most voxel tests need, so they stay in cache (see [`LengthBound`]).
+    lengths: Vec<f32>,
 }
 
 impl FrameMarks {
@@ -37,11 +40,14 @@ impl FrameMarks {
             hit: (0..words).map(|_| AtomicU64::new(0)).collect(),
             miss: (0..words).map(|_| AtomicU64::new(0)).collect(),
             segments: Vec::new(),
+            lengths: Vec::new(),
         }
     }
 
     pub(crate) fn bytes(&self) -> usize {
-        (self.hit.len() + self.miss.len()) * 8 + self.segments.capacity() * std::mem::size_of::<Option<PixelSegment>>()
+        (self.hit.len() + self.miss.len()) * 8
+            + self.segments.capacity() * std::mem::size_of::<Option<PixelSegment>>()
+            + self.lengths.capacity() * std::mem::size_of::<f32>()
     }
 
     fn clear(&mut self) {
@@ -277,6 +283,12 @@ pub fn fuse_depth_with(
             }
         };
     });
+    let mut lengths = std::mem::take(&mut grid.scratch.lengths);
+    lengths.resize(segments.len(), 0.0);
+    lengths
+        .par_iter_mut()
+        .zip(segments.par_iter())
+        .for_each(|(l, s)| *l = s.as_ref().map_or(f32::NEG_INFINITY, |s| s.len as f32));
     let mut stats = FusionStats::default();
     for s in segments.iter().flatten() {
         if s.is_hit {
@@ -293,7 +305,7 @@ pub fn fuse_depth_with(
             mark_hits(&spec, &segments, marks);
             let near_m = near_walk_m(&spec, intrinsics);
             walk_near_parts(&spec, &origin, &segments, marks, near_m);
-            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, marks, near_m);
+            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, &lengths, marks, near_m);
         }
     }
 
@@ -328,6 +340,7 @@ pub fn fuse_depth_with(
     }
 
     grid.scratch.segments = segments;
+    grid.scratch.lengths = lengths;
     grid.apply_occupancy_marks();
     let background = params.background_prob;
     let marks = &grid.scratch;
@@ -426,6 +439,22 @@ fn mark_hits(spec: &GridSpec, segments: &[Option<PixelSegment>], marks: &FrameMa
     });
 }
 
+/// Relative slack that makes a bound on an `f32`-rounded segment length hold for the exact
+/// `f64` length (rounding to the nearest `f32` moves a value by at most 2⁻²⁴ of it).
+const F32_LENGTH_SLACK: f64 = 1.0 / (1u64 << 22) as f64;
+
+/// A lower bound (metres) on the segment length stored as `l` in [`FrameMarks::lengths`].
+#[inline(always)]
+fn length_at_least(l: f32) -> f64 {
+    l as f64 * (1.0 - F32_LENGTH_SLACK)
+}
+
+/// An upper bound (metres) on the segment length stored as `l` in [`FrameMarks::lengths`].
+#[inline(always)]
+fn length_at_most(l: f32) -> f64 {
+    l as f64 * (1.0 + F32_LENGTH_SLACK)
+}
+
 /// The exact predicate of the ray walk — does the segment cross the cube `[lo, hi]` with
 /// positive length? — with a precomputed inverse direction (no divisions).
 #[inline]
@@ -447,43 +476,81 @@ fn prepared_crosses(o: &Vector3<f64>, s: &PixelSegment, lo: &Vector3<f64>, hi: &
     t0 < t1
 }
 
+/// `max(⌈x⌉, 0)`, without the libm call that `ceil` is on the baseline x86-64 target (no SSE4.1).
+#[inline(always)]
+fn ceil_non_negative(x: f64) -> f64 {
+    const EXACT: f64 = (1u64 << 52) as f64; // at and above this every f64 is an integer
+    if !(x > 0.0) {
+        0.0
+    } else if x >= EXACT {
+        x
+    } else {
+        let t = (x as u64) as f64;
+        if t < x {
+            t + 1.0
+        } else {
+            t
+        }
+    }
+}
+
+/// `min(⌊x⌋, max)` for an integer `max` in `[0, 2⁵²)`, except that any negative result is −1
+/// (callers only compare it with a non-negative lower bound); no libm call, like
+/// [`ceil_non_negative`].
+#[inline(always)]
+fn floor_at_most(x: f64, max: f64) -> f64 {
+    if !(x < max) {
+        max
+    } else if x >= 0.0 {
+        (x as u64) as f64
+    } else {
+        -1.0
+    }
+}
+
 /// Voxel-centric marking of crossed voxels.
 ///
 /// A pinhole ray crosses a convex cell only if its pixel lies inside the cell's projection, so
-/// each voxel only needs the pixels in the bounding rectangle of its projected corners. Blocks of
-/// 8³ voxels are skipped whole when they project outside the image or lie farther from the
-/// camera than every segment in their rectangle reaches (a per-8 × 8-pixel-tile maximum of the
-/// segment lengths). Inside a block, each voxel first tries the pixel nearest to its centre's
-/// projection (usually enough), then the rest of its rectangle. Every decision uses the exact
-/// segment–cube predicate of the ray walk, so the marked set is the same.
+/// each voxel only needs the pixels in the bounding rectangle of its projected corners. Boxes of
+/// 16³ voxels, and then the octants of undecided boxes down to 4³, are decided whole when they
+/// can be: skipped when they project outside the image or lie farther from the camera than every
+/// segment in their rectangle reaches (per-8 × 8-pixel-tile bounds on the segment lengths),
+/// marked when every segment there reaches past them. Inside an undecided 4³ box, each voxel
+/// first tries the pixel nearest to its centre's projection (usually enough), then the rest of
+/// its rectangle. Every decision uses the exact segment–cube predicate of the ray walk, or a
+/// bound that implies it, so the marked set is the same.
+///
+/// On the bench frame (`nbv bench`) the octant split took the instructions per frame from 0.97 G
+/// to 0.73 G: a surface cuts a 16³ box, but most of its octants lie wholly in front or behind.
 fn mark_crossed_voxels(
     spec: &GridSpec,
     k: &CameraIntrinsics,
     rot: &nalgebra::Matrix3<f64>,
     origin: &Vector3<f64>,
     segments: &[Option<PixelSegment>],
+    lengths: &[f32],
     marks: &FrameMarks,
     near_m: f64,
 ) {
     const TILE: usize = 8;
-    const BLOCK: usize = 8;
+    const BLOCK: usize = 16;
+    const LEAF: usize = 4;
     let (w, h) = (k.width as usize, k.height as usize);
     let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
-    // Pixels without a segment count as length −∞, so every test against them fails.
-    let seg_len = |p: usize| segments[p].as_ref().map_or(f64::NEG_INFINITY, |s| s.len);
-    // Longest and shortest segment per pixel tile.
+    // Bounds on the shortest and longest segment per pixel tile (pixels without a segment have
+    // length −∞, so every test against them fails).
     let tile_range: Vec<(f64, f64)> = (0..tw * th)
         .into_par_iter()
         .map(|t| {
             let (tx, ty) = (t % tw, t / tw);
-            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
             for v in ty * TILE..((ty + 1) * TILE).min(h) {
-                for u in tx * TILE..((tx + 1) * TILE).min(w) {
-                    lo = lo.min(seg_len(v * w + u));
-                    hi = hi.max(seg_len(v * w + u));
+                for &l in &lengths[v * w + tx * TILE..v * w + ((tx + 1) * TILE).min(w)] {
+                    lo = lo.min(l);
+                    hi = hi.max(l);
                 }
             }
-            (lo, hi)
+            (length_at_least(lo), length_at_most(hi))
         })
         .collect();
     let rect_range = |u0: usize, u1: usize, v0: usize, v1: usize| {
@@ -527,28 +594,26 @@ fn mark_crossed_voxels(
             .is_some_and(|(u0, u1, v0, v1)| u0 >= 1.0 && v0 >= 1.0 && u1 <= w as f64 - 2.0 && v1 <= h as f64 - 2.0)
     };
     let res = spec.resolution_m;
-    let nb = spec.dims.map(|d| d.div_ceil(BLOCK));
-    (0..nb[0] * nb[1] * nb[2]).into_par_iter().for_each(|b| {
-        let bi = [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])];
-        let vlo = bi.map(|x| x * BLOCK);
-        let vhi = [0, 1, 2].map(|a| ((bi[a] + 1) * BLOCK).min(spec.dims[a]));
+    // Decides a whole box of voxels `[vlo, vhi)` when it can: nothing in it is crossed, or
+    // everything is (then marks it). Returns true when the box is undecided.
+    let undecided = |vlo: [usize; 3], vhi: [usize; 3]| -> bool {
         let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
         let bhi = spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
-        let Some((u0, u1, v0, v1)) = rect_of(&blo, &bhi) else { return };
+        let Some((u0, u1, v0, v1)) = rect_of(&blo, &bhi) else { return false };
         let closest = Vector3::from_fn(|a, _| origin[a].clamp(blo[a], bhi[a]));
         let (shortest, longest) = rect_range(u0, u1, v0, v1);
         if (closest - origin).norm() >= longest {
-            return;
+            return false;
         }
-        // Whole-block acceptance: every voxel's nearest-pixel ray passes through its inscribed
-        // ball (all of the block is nearer than `sure_depth` and projects well inside the
-        // image) and every segment in the rectangle reaches past the block's farthest point.
+        // Whole-box acceptance: every voxel's nearest-pixel ray passes through its inscribed
+        // ball (all of the box is nearer than `sure_depth` and projects well inside the
+        // image) and every segment in the rectangle reaches past the box's farthest point.
         let farthest =
             Vector3::from_fn(
                 |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
             );
         if (farthest - origin).norm() < near_m {
-            return;
+            return false;
         }
         if (farthest - origin).norm() < shortest && block_inside(&blo, &bhi) {
             for vk in vlo[2]..vhi[2] {
@@ -557,8 +622,12 @@ fn mark_crossed_voxels(
                     marks.set_run(first, vhi[0] - vlo[0]);
                 }
             }
-            return;
+            return false;
         }
+        true
+    };
+    // Every voxel of the box `[vlo, vhi)`, one at a time.
+    let each_voxel = |vlo: [usize; 3], vhi: [usize; 3]| {
         // Camera-frame offsets of one voxel step along each grid axis (incremental projection).
         let (ax, ay, az) =
             (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
@@ -585,9 +654,13 @@ fn mark_crossed_voxels(
                         idx += 1;
                         continue;
                     }
-                    // A segment shorter than the distance to the cube cannot cross it.
+                    // A segment shorter than the distance to the cube cannot cross it; the compact
+                    // length array says so without touching the 64-byte segment.
                     let crosses = |p: usize| {
-                        segments[p].as_ref().is_some_and(|s| s.len > reach && prepared_crosses(origin, s, &lo, &hi))
+                        length_at_most(lengths[p]) > reach
+                            && segments[p]
+                                .as_ref()
+                                .is_some_and(|s| s.len > reach && prepared_crosses(origin, s, &lo, &hi))
                     };
                     let crossed = 'test: {
                         if pc.z <= half_diag {
@@ -609,13 +682,15 @@ fn mark_crossed_voxels(
                                 break 'test true;
                             }
                         } else {
-                            let p = vn as usize * w + un as usize;
+                            // Truncation is ⌊·⌋ here (both are ≥ 0), without a libm call.
+                            let (ui, vi) = (un as usize, vn as usize);
+                            let p = vi * w + ui;
                             // Sufficient: the ray passes strictly inside the voxel's inscribed ball
                             // and the segment reaches the ball's centre plane.
-                            let (du, dv) = ((un.floor() - uc) / k.fx, (vn.floor() - vc) / k.fy);
+                            let (du, dv) = ((ui as f64 - uc) / k.fx, (vi as f64 - vc) / k.fy);
                             let off = pc.z * (du * du + dv * dv).sqrt();
                             let dist = pc.norm();
-                            if off < 0.5 * res * (1.0 - 1e-9) && seg_len(p) > dist {
+                            if off < 0.5 * res * (1.0 - 1e-9) && length_at_least(lengths[p]) > dist {
                                 break 'test true;
                             }
                             if crosses(p) {
@@ -626,8 +701,8 @@ fn mark_crossed_voxels(
                         // (radius ρ): |x'/z' − x/z| ≤ ρ (1 + |x|/z) / (z − ρ) for any point of it.
                         let r = half_diag / (pc.z - half_diag);
                         let (ru, rv) = (k.fx * r * (1.0 + pc.x.abs() * inv_z), k.fy * r * (1.0 + pc.y.abs() * inv_z));
-                        let (a, b) = ((uc - ru).ceil().max(0.0), (uc + ru).floor().min(w as f64 - 1.0));
-                        let (c, d) = ((vc - rv).ceil().max(0.0), (vc + rv).floor().min(h as f64 - 1.0));
+                        let (a, b) = (ceil_non_negative(uc - ru), floor_at_most(uc + ru, w as f64 - 1.0));
+                        let (c, d) = (ceil_non_negative(vc - rv), floor_at_most(vc + rv, h as f64 - 1.0));
                         if a > b || c > d {
                             break 'test false;
                         }
@@ -651,6 +726,35 @@ fn mark_crossed_voxels(
                     pc += ax;
                     lo.x += res;
                     idx += 1;
+                }
+            }
+        }
+    };
+    // Blocks of BLOCK³ voxels; an undecided box is split into its eight octants, each decided
+    // whole if it can be (a surface usually cuts only some of them), down to boxes of
+    // LEAF³ voxels, which go voxel by voxel.
+    let nb = spec.dims.map(|d| d.div_ceil(BLOCK));
+    (0..nb[0] * nb[1] * nb[2]).into_par_iter().for_each(|b| {
+        let bi = [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])];
+        let vlo = bi.map(|x| x * BLOCK);
+        let vhi = [0, 1, 2].map(|a| ((bi[a] + 1) * BLOCK).min(spec.dims[a]));
+        // Depth-first, so at most 7 pending octants per level.
+        let mut pending = vec![(vlo, vhi, BLOCK)];
+        while let Some((vlo, vhi, size)) = pending.pop() {
+            if !undecided(vlo, vhi) {
+                continue;
+            }
+            if size <= LEAF {
+                each_voxel(vlo, vhi);
+                continue;
+            }
+            let half = size / 2;
+            let mid = [0, 1, 2].map(|a| (vlo[a] + half).min(vhi[a]));
+            for octant in 0..8 {
+                let olo = [0, 1, 2].map(|a| if octant >> a & 1 == 0 { vlo[a] } else { mid[a] });
+                let ohi = [0, 1, 2].map(|a| if octant >> a & 1 == 0 { mid[a] } else { vhi[a] });
+                if (0..3).all(|a| olo[a] < ohi[a]) {
+                    pending.push((olo, ohi, half));
                 }
             }
         }

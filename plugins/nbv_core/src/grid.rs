@@ -104,7 +104,9 @@ impl GridSpec {
     pub fn voxel_of(&self, p: &Vector3<f64>) -> Option<[usize; 3]> {
         let mut out = [0usize; 3];
         for k in 0..3 {
-            let g = ((p[k] - self.min_m[k]) / self.resolution_m).floor();
+            // Tested before flooring (equivalent, as the bounds are integers) so that the cast's
+            // truncation is the floor, without the libm call `floor` is on baseline x86-64.
+            let g = (p[k] - self.min_m[k]) / self.resolution_m;
             if !(g >= 0.0 && g < self.dims[k] as f64) {
                 return None;
             }
@@ -482,6 +484,16 @@ impl VoxelGrid {
                         continue;
                     }
                     *obs_word |= any;
+                    if hits == 0 && misses == u64::MAX {
+                        // A word of misses only (free space, the common case): one vectorised
+                        // pass over its 64 cells instead of 64 bit lookups.
+                        if let Some(cells) = occ.get_mut(w * 64..w * 64 + 64) {
+                            for cell in cells {
+                                *cell = cell.saturating_add(miss_q).clamp(lo, hi);
+                            }
+                            continue;
+                        }
+                    }
                     let mut bits = any;
                     while bits != 0 {
                         let b = bits.trailing_zeros() as usize;
