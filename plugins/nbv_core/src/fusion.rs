@@ -264,15 +264,24 @@ pub fn fuse_depth_with(
     let origin = pose.translation.vector;
     let w = depth.width as usize;
 
-    // Every pixel's segment, computed once (both methods use exactly these end points).
+    // Every pixel's segment, computed once (both methods use exactly these end points), with its
+    // length as `f32` and, for the voxel-centric method, its hit voxel: one pass over the 33 MB
+    // of segments instead of four.
     let mut segments = std::mem::take(&mut grid.scratch.segments);
     segments.resize(depth.depth_m.len(), None);
-    segments.par_iter_mut().enumerate().for_each(|(p, out)| {
-        *out = {
+    let mut lengths = std::mem::take(&mut grid.scratch.lengths);
+    lengths.resize(segments.len(), 0.0);
+    let marks = &grid.scratch;
+    let mark_hits = method == FusionMethod::VoxelCentric;
+    let (valid_pixels, free_rays) = segments
+        .par_iter_mut()
+        .zip(lengths.par_iter_mut())
+        .enumerate()
+        .map(|(p, (out, len))| {
             let (u, v) = (p % w, p / w);
             let z = depth.depth_m[p] as f64;
             let ray = intrinsics.pixel_ray(u as f64, v as f64);
-            if z.is_nan() {
+            *out = if z.is_nan() {
                 None
             } else if z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
                 Some(PixelSegment::new(&origin, origin + rot * (ray * z), true))
@@ -280,29 +289,26 @@ pub fn fuse_depth_with(
                 Some(PixelSegment::new(&origin, origin + rot * (ray * intrinsics.max_depth_m), false))
             } else {
                 None
+            };
+            *len = out.as_ref().map_or(f32::NEG_INFINITY, |s| s.len as f32);
+            match out {
+                Some(s) if s.is_hit => {
+                    // The voxel holding the measured point.
+                    if let Some(v) = mark_hits.then(|| spec.voxel_of(&s.end)).flatten() {
+                        FrameMarks::set(&marks.hit, spec.linear(v[0], v[1], v[2]));
+                    }
+                    (1, 0)
+                }
+                Some(_) => (0, 1),
+                None => (0, 0),
             }
-        };
-    });
-    let mut lengths = std::mem::take(&mut grid.scratch.lengths);
-    lengths.resize(segments.len(), 0.0);
-    lengths
-        .par_iter_mut()
-        .zip(segments.par_iter())
-        .for_each(|(l, s)| *l = s.as_ref().map_or(f32::NEG_INFINITY, |s| s.len as f32));
-    let mut stats = FusionStats::default();
-    for s in segments.iter().flatten() {
-        if s.is_hit {
-            stats.valid_pixels += 1;
-        } else {
-            stats.free_rays += 1;
-        }
-    }
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let mut stats = FusionStats { valid_pixels, free_rays, ..Default::default() };
 
-    let marks = &grid.scratch;
     match method {
         FusionMethod::RayWalk => walk_rays(&spec, &origin, &segments, marks),
         FusionMethod::VoxelCentric => {
-            mark_hits(&spec, &segments, marks);
             let near_m = near_walk_m(&spec, intrinsics);
             walk_near_parts(&spec, &origin, &segments, marks, near_m);
             mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, &lengths, marks, near_m);
@@ -312,9 +318,13 @@ pub fn fuse_depth_with(
     // Node-labelled hits in the ROI (the only voxels whose semantics can change, see grid docs).
     let mut best: Vec<Option<(f32, i8)>> = vec![None; roi_box.len()];
     if let Some(labels) = labels {
-        for (p, seg) in segments.iter().enumerate() {
-            let (Some(seg), l) = (seg, labels[p]) else { continue };
-            if !seg.is_hit || l.class == CLASS_BACKGROUND {
+        // Labels first: most pixels are background, and their segments need not be read.
+        for (p, l) in labels.iter().enumerate() {
+            if l.class == CLASS_BACKGROUND {
+                continue;
+            }
+            let Some(seg) = &segments[p] else { continue };
+            if !seg.is_hit {
                 continue;
             }
             let Some(vox) = spec.voxel_of(&seg.end) else { continue };
@@ -424,17 +434,6 @@ fn walk_near_parts(
         for seg in chunk.iter().flatten() {
             let end = if seg.len > limit { origin + (seg.end - origin) * (limit / seg.len) } else { seg.end };
             traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
-        }
-    });
-}
-
-/// Marks the voxel holding each measured point.
-fn mark_hits(spec: &GridSpec, segments: &[Option<PixelSegment>], marks: &FrameMarks) {
-    segments.par_chunks(4096).for_each(|chunk| {
-        for seg in chunk.iter().flatten().filter(|s| s.is_hit) {
-            if let Some(v) = spec.voxel_of(&seg.end) {
-                FrameMarks::set(&marks.hit, spec.linear(v[0], v[1], v[2]));
-            }
         }
     });
 }
