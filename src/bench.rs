@@ -24,6 +24,10 @@ struct BenchReport {
     fuse_ms: f64,
     /// Median time of utility + gradient, 960 × 540 rays × 128 samples, pruned, ms.
     utility_ms: f64,
+    /// The ray marcher this CPU runs (`avx512`, `avx2` or `scalar`), see `Backend`.
+    utility_backend: &'static str,
+    /// `utility_ms` with the one-ray-at-a-time reference marcher, ms.
+    utility_scalar_ms: f64,
     /// Median time of the value alone (no gradient), as SamplingNBV and the per-view record use it, ms.
     utility_value_ms: f64,
     /// Time of the dense (unpruned) reference evaluation, ms.
@@ -86,6 +90,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let utility_ms =
         median_ms(args.repeat, || pruned = Some(evaluate_utility(&grid, &camera, &probe, &cfg).expect("utility")));
     let pruned = pruned.expect("ran");
+    let utility_scalar_ms = median_ms(args.repeat, || {
+        evaluate_utility_with_backend(&grid, &camera, &probe, &cfg, true, Backend::Scalar).expect("utility");
+    });
     let utility_value_ms = median_ms(args.repeat, || {
         evaluate_utility_value(&grid, &camera, &probe, &cfg).expect("utility");
     });
@@ -118,6 +125,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
     let report = BenchReport {
         fuse_ms,
+        utility_backend: Backend::detect().name(),
+        utility_scalar_ms,
         utility_ms,
         utility_value_ms,
         utility_dense_ms,

@@ -29,6 +29,12 @@ fn bench_utility(c: &mut Criterion) {
     c.bench_function("utility+gradient 960x540x128", |b| {
         b.iter(|| evaluate_utility(&grid, &camera, &view, &cfg).unwrap())
     });
+    // Each ray marcher this CPU runs, so their speed-up can be read off one report.
+    for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512].into_iter().filter(|b| b.is_available()) {
+        c.bench_function(&format!("utility+gradient 960x540x128 {}", backend.name()), |b| {
+            b.iter(|| evaluate_utility_with_backend(&grid, &camera, &view, &cfg, true, backend).unwrap())
+        });
+    }
     let strided = UtilityConfig { stride: 8, ..cfg };
     c.bench_function("utility+gradient stride 8", |b| {
         b.iter(|| evaluate_utility(&grid, &camera, &view, &strided).unwrap())

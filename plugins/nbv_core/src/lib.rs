@@ -62,8 +62,8 @@ pub mod prelude {
     pub use crate::metrics::{reconstruction_f1, F1Score};
     pub use crate::tracker::{Detection3d, NodeTracker, Track, TrackerParams};
     pub use crate::utility::{
-        evaluate_utility, evaluate_utility_value, evaluate_utility_value_with_image, evaluate_utility_with_image,
-        GainImage, Objective, Opacity, Utility, UtilityConfig,
+        evaluate_utility, evaluate_utility_value, evaluate_utility_value_with_image, evaluate_utility_with_backend,
+        evaluate_utility_with_image, Backend, GainImage, Objective, Opacity, Utility, UtilityConfig,
     };
     pub use crate::CoreError;
 }

@@ -41,7 +41,56 @@ use crate::grid::VoxelGrid;
 use crate::CoreError;
 
 #[cfg(target_arch = "x86_64")]
-mod avx2;
+mod simd;
+
+/// Which ray marcher evaluates the utility: all give the same samples and equations, the SIMD
+/// ones agree with each other bit for bit and with the scalar one to the last bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// One ray at a time (the reference; always available).
+    Scalar,
+    /// Four rays per instruction (x86-64 with AVX2).
+    Avx2,
+    /// Eight rays per instruction (x86-64 with AVX-512F).
+    Avx512,
+}
+
+impl Backend {
+    /// The widest marcher this CPU can run.
+    pub fn detect() -> Self {
+        [Backend::Avx512, Backend::Avx2].into_iter().find(|b| b.is_available()).unwrap_or(Backend::Scalar)
+    }
+
+    /// Whether this CPU can run it.
+    pub fn is_available(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        return match self {
+            Backend::Scalar => true,
+            Backend::Avx2 => simd::avx2::available(),
+            Backend::Avx512 => simd::avx512::available(),
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        return self == Backend::Scalar;
+    }
+
+    /// Rays marched per call (1 for the scalar marcher).
+    pub fn lanes(self) -> usize {
+        match self {
+            Backend::Scalar => 1,
+            Backend::Avx2 => 4,
+            Backend::Avx512 => 8,
+        }
+    }
+
+    /// A short lower-case name (`scalar`, `avx2`, `avx512`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Scalar => "scalar",
+            Backend::Avx2 => "avx2",
+            Backend::Avx512 => "avx512",
+        }
+    }
+}
 
 /// How occupancy becomes opacity along a ray.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -435,6 +484,7 @@ fn slab_inv(
 }
 
 /// Result of marching one ray: gain, tangent (a, b) and samples evaluated.
+#[derive(Default)]
 struct RayResult {
     gain: f64,
     a: Vector3<f64>,
@@ -535,7 +585,7 @@ pub fn evaluate_utility(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false, true, true).map(|(u, _)| u)
+    evaluate(grid, intrinsics, viewpoint, config, false, true, Backend::detect()).map(|(u, _)| u)
 }
 
 /// Evaluates only the utility's value, without the gradient (returned as zeros): all that a
@@ -547,7 +597,7 @@ pub fn evaluate_utility_value(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false, false, true).map(|(u, _)| u)
+    evaluate(grid, intrinsics, viewpoint, config, false, false, Backend::detect()).map(|(u, _)| u)
 }
 
 /// [`evaluate_utility_value`] with the per-ray gain image.
@@ -557,7 +607,8 @@ pub fn evaluate_utility_value_with_image(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<(Utility, GainImage), CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, true, false, true).map(|(u, img)| (u, img.expect("image requested")))
+    evaluate(grid, intrinsics, viewpoint, config, true, false, Backend::detect())
+        .map(|(u, img)| (u, img.expect("image requested")))
 }
 
 /// Evaluates the utility and also returns the per-ray gain image.
@@ -567,7 +618,22 @@ pub fn evaluate_utility_with_image(
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
 ) -> Result<(Utility, GainImage), CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, true, true, true).map(|(u, img)| (u, img.expect("image requested")))
+    evaluate(grid, intrinsics, viewpoint, config, true, true, Backend::detect())
+        .map(|(u, img)| (u, img.expect("image requested")))
+}
+
+/// [`evaluate_utility`] (or, with `want_gradient` false, [`evaluate_utility_value`]) with a chosen
+/// ray marcher, for comparing them; an error if this CPU cannot run it. The other entry points
+/// use [`Backend::detect`].
+pub fn evaluate_utility_with_backend(
+    grid: &VoxelGrid,
+    intrinsics: &CameraIntrinsics,
+    viewpoint: &Viewpoint,
+    config: &UtilityConfig,
+    want_gradient: bool,
+    backend: Backend,
+) -> Result<Utility, CoreError> {
+    evaluate(grid, intrinsics, viewpoint, config, false, want_gradient, backend).map(|(u, _)| u)
 }
 
 fn evaluate(
@@ -577,7 +643,7 @@ fn evaluate(
     config: &UtilityConfig,
     want_image: bool,
     want_gradient: bool,
-    allow_simd: bool,
+    backend: Backend,
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
     config.validate()?;
     viewpoint.validate()?;
@@ -598,11 +664,11 @@ fn evaluate(
         info_hi: Vector3::from_fn(|k, _| corner(rb.hi[k], k) + 0.5 * res + 1e-9),
     };
     let sampler = Sampler::new(grid);
-    // Four rays per instruction where the CPU allows; the dense reference stays scalar.
-    #[cfg(target_arch = "x86_64")]
-    let use_simd = config.prune && allow_simd && avx2::available();
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = allow_simd;
+    if !backend.is_available() {
+        return Err(CoreError::InvalidInput(format!("this CPU cannot run the {} ray marcher", backend.name())));
+    }
+    // Several rays per instruction where the CPU allows; the dense reference stays scalar.
+    let backend = if config.prune { backend } else { Backend::Scalar };
     let (rot, jac) = viewpoint.rotation_with_jacobian();
     let origin = viewpoint.camera_m;
     let s = config.stride;
@@ -681,28 +747,31 @@ fn evaluate(
                 }
             };
             #[cfg(target_arch = "x86_64")]
-            if use_simd {
+            if backend != Backend::Scalar {
+                let args = simd::MarchArgs { sampler: &sampler, setup: &setup, origin };
+                let n = backend.lanes() as u32;
+                let (mut dc, mut d) = ([Vector3::zeros(); 8], [Vector3::zeros(); 8]);
+                let mut rays: [RayResult; 8] = std::array::from_fn(|_| RayResult::default());
                 let mut c = col_range.start;
                 while c < col_range.end {
-                    let lanes = (col_range.end - c).min(4) as usize;
-                    let mut dc = [Vector3::zeros(); 4];
-                    let mut d = [Vector3::zeros(); 4];
+                    let lanes = (col_range.end - c).min(n) as usize;
                     for l in 0..lanes {
                         dc[l] = camera_ray(c + l as u32);
                         d[l] = rot * dc[l];
                     }
-                    // SAFETY: `use_simd` holds only where the CPU has AVX2.
-                    let rays = unsafe {
-                        if want_gradient {
-                            avx2::march4::<true>(&sampler, &setup, &origin, &d, lanes)
-                        } else {
-                            avx2::march4::<false>(&sampler, &setup, &origin, &d, lanes)
+                    // SAFETY: the backend was checked to be available on this CPU above.
+                    unsafe {
+                        match (backend, want_gradient) {
+                            (Backend::Avx512, true) => simd::avx512::march::<true>(&args, &d[..lanes], &mut rays),
+                            (Backend::Avx512, false) => simd::avx512::march::<false>(&args, &d[..lanes], &mut rays),
+                            (_, true) => simd::avx2::march::<true>(&args, &d[..lanes], &mut rays),
+                            (_, false) => simd::avx2::march::<false>(&args, &d[..lanes], &mut rays),
                         }
-                    };
+                    }
                     for l in 0..lanes {
                         add(&mut row, c + l as u32, &dc[l], &rays[l]);
                     }
-                    c += 4;
+                    c += n;
                 }
                 return row;
             }
@@ -841,39 +910,54 @@ mod tests {
     }
 
     #[test]
-    fn four_ray_marcher_matches_the_scalar_one() {
-        // On CPUs without AVX2 both evaluations are scalar and the test is trivially exact.
+    fn simd_marchers_match_the_scalar_one_and_each_other() {
         let (grid, k, vp) = scene();
         let views = [vp, Viewpoint::new(Vector3::new(0.05, -0.3, 0.1), Vector3::new(0.01, 0.0, -0.01))];
         for view in views {
             for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
                 let cfg = UtilityConfig { opacity, ..Default::default() };
-                let (simd, simd_img) = evaluate(&grid, &k, &view, &cfg, true, true, true).unwrap();
-                let (scalar, scalar_img) = evaluate(&grid, &k, &view, &cfg, true, true, false).unwrap();
+                let (scalar, scalar_img) = evaluate(&grid, &k, &view, &cfg, true, true, Backend::Scalar).unwrap();
                 assert!(scalar.value > 0.0);
-                assert!(
-                    ((simd.value - scalar.value) / scalar.value).abs() < 1e-9,
-                    "{} vs {}",
-                    simd.value,
-                    scalar.value
-                );
-                let norm = scalar.gradient_norm();
-                for c in 0..6 {
+                let mut simd_runs = Vec::new();
+                for backend in [Backend::Avx2, Backend::Avx512] {
+                    if !backend.is_available() {
+                        eprintln!("no {} on this CPU: not compared", backend.name());
+                        continue;
+                    }
+                    let (simd, simd_img) = evaluate(&grid, &k, &view, &cfg, true, true, backend).unwrap();
                     assert!(
-                        (simd.gradient[c] - scalar.gradient[c]).abs() < 1e-9 * norm,
-                        "{:?} vs {:?}",
-                        simd.gradient,
-                        scalar.gradient
+                        ((simd.value - scalar.value) / scalar.value).abs() < 1e-9,
+                        "{}: {} vs {}",
+                        backend.name(),
+                        simd.value,
+                        scalar.value
                     );
+                    let norm = scalar.gradient_norm();
+                    for c in 0..6 {
+                        assert!(
+                            (simd.gradient[c] - scalar.gradient[c]).abs() < 1e-9 * norm,
+                            "{}: {:?} vs {:?}",
+                            backend.name(),
+                            simd.gradient,
+                            scalar.gradient
+                        );
+                    }
+                    assert_eq!(
+                        (simd.samples, simd.rays_marched, simd.roi_rays),
+                        (scalar.samples, scalar.rays_marched, scalar.roi_rays)
+                    );
+                    let (a, b) = (simd_img.unwrap(), scalar_img.as_ref().unwrap());
+                    assert_eq!((a.width, a.height), (b.width, b.height));
+                    for (x, y) in a.gain_bits.iter().zip(&b.gain_bits) {
+                        assert!((x - y).abs() <= 1e-6 * y.abs().max(1e-3), "{x} vs {y}");
+                    }
+                    simd_runs.push((simd, a));
                 }
-                assert_eq!(
-                    (simd.samples, simd.rays_marched, simd.roi_rays),
-                    (scalar.samples, scalar.rays_marched, scalar.roi_rays)
-                );
-                let (a, b) = (simd_img.unwrap(), scalar_img.unwrap());
-                assert_eq!((a.width, a.height), (b.width, b.height));
-                for (x, y) in a.gain_bits.iter().zip(&b.gain_bits) {
-                    assert!((x - y).abs() <= 1e-6 * y.abs().max(1e-3), "{x} vs {y}");
+                // Same operations per lane: four and eight lanes give the same bits.
+                if let [(u4, i4), (u8, i8)] = &simd_runs[..] {
+                    assert_eq!(u4.value.to_bits(), u8.value.to_bits());
+                    assert_eq!(u4.gradient.map(f64::to_bits), u8.gradient.map(f64::to_bits));
+                    assert_eq!(i4.gain_bits, i8.gain_bits);
                 }
             }
         }
