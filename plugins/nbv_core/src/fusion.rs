@@ -26,8 +26,9 @@ use crate::CoreError;
 pub(crate) struct FrameMarks {
     hit: Vec<AtomicU64>,
     miss: Vec<AtomicU64>,
-    /// Per-pixel segments of the last frame, kept to avoid re-allocating ~33 MB per frame.
-    segments: Vec<Option<PixelSegment>>,
+    /// Per-pixel 1 / (segment end − camera), componentwise, of the last frame (kept to avoid
+    /// re-allocating 12 MB per frame): all that the exact cube test needs of a segment.
+    inv_d: Vec<[f64; 3]>,
     /// Per-pixel segment lengths (metres) as `f32`, −∞ without a segment: a 2 MB copy of the
     /// one field most voxel tests need, so they stay in cache (see [`LengthBound`]).
     lengths: Vec<f32>,
@@ -39,14 +40,14 @@ impl FrameMarks {
         Self {
             hit: (0..words).map(|_| AtomicU64::new(0)).collect(),
             miss: (0..words).map(|_| AtomicU64::new(0)).collect(),
-            segments: Vec::new(),
+            inv_d: Vec::new(),
             lengths: Vec::new(),
         }
     }
 
     pub(crate) fn bytes(&self) -> usize {
         (self.hit.len() + self.miss.len()) * 8
-            + self.segments.capacity() * std::mem::size_of::<Option<PixelSegment>>()
+            + self.inv_d.capacity() * std::mem::size_of::<[f64; 3]>()
             + self.lengths.capacity() * std::mem::size_of::<f32>()
     }
 
@@ -215,23 +216,54 @@ pub fn fuse_depth(
     fuse_depth_with(grid, intrinsics, pose, depth, labels, FusionMethod::default())
 }
 
-/// One pixel's segment: from the camera to its measured point (or to the maximum range),
-/// prepared for many cube tests.
+/// One pixel's segment: from the camera to its measured point, or to the maximum range.
 #[derive(Clone, Copy)]
 struct PixelSegment {
+    /// End point (metres, world).
     end: Vector3<f64>,
-    /// 1 / (end − origin), componentwise (∞ where a component is 0).
-    inv_d: Vector3<f64>,
-    /// |end − origin| in metres.
-    len: f64,
     /// The segment ends on a measured surface (its end voxel is hit).
     is_hit: bool,
 }
 
-impl PixelSegment {
-    fn new(origin: &Vector3<f64>, end: Vector3<f64>, is_hit: bool) -> Self {
-        let d = end - origin;
-        Self { end, inv_d: d.map(|x| 1.0 / x), len: d.norm(), is_hit }
+/// What a frame's segments are computed from; every use recomputes them the same way, so all
+/// agree bit for bit without storing 33 MB of end points.
+struct FrameRays<'a> {
+    intrinsics: &'a CameraIntrinsics,
+    depth: &'a DepthImage,
+    rot: nalgebra::Matrix3<f64>,
+    origin: Vector3<f64>,
+    free_space_on_no_return: bool,
+}
+
+impl FrameRays<'_> {
+    /// The segment of pixel (u, v) at index `p`, or `None` for an unmeasurable pixel (NaN) or
+    /// one without a return when free space is not marked.
+    #[inline]
+    fn segment(&self, u: usize, v: usize, p: usize) -> Option<PixelSegment> {
+        let k = self.intrinsics;
+        let z = self.depth.depth_m[p] as f64;
+        let ray = k.pixel_ray(u as f64, v as f64);
+        if z.is_nan() {
+            None
+        } else if z >= k.min_depth_m && z <= k.max_depth_m {
+            Some(PixelSegment { end: self.origin + self.rot * (ray * z), is_hit: true })
+        } else if self.free_space_on_no_return {
+            Some(PixelSegment { end: self.origin + self.rot * (ray * k.max_depth_m), is_hit: false })
+        } else {
+            None
+        }
+    }
+
+    /// Every pixel's segment, in parallel, with its index.
+    fn for_each(&self, f: impl Fn(usize, PixelSegment) + Sync) {
+        let w = self.depth.width as usize;
+        (0..self.depth.height as usize).into_par_iter().for_each(|v| {
+            for u in 0..w {
+                if let Some(s) = self.segment(u, v, v * w + u) {
+                    f(v * w + u, s);
+                }
+            }
+        });
     }
 }
 
@@ -264,54 +296,56 @@ pub fn fuse_depth_with(
     let origin = pose.translation.vector;
     let w = depth.width as usize;
 
-    // Every pixel's segment, computed once (both methods use exactly these end points), with its
-    // length as `f32` and, for the voxel-centric method, its hit voxel: one pass over the 33 MB
-    // of segments instead of four.
-    let mut segments = std::mem::take(&mut grid.scratch.segments);
-    segments.resize(depth.depth_m.len(), None);
+    let rays = FrameRays {
+        intrinsics,
+        depth,
+        rot,
+        origin,
+        free_space_on_no_return: params.free_space_on_no_return,
+    };
+    // Per pixel, what the voxel tests need: the segment's inverse direction and its length as
+    // `f32`; and, for the voxel-centric method, its hit voxel. One pass, row by row.
+    let mut inv_d = std::mem::take(&mut grid.scratch.inv_d);
+    inv_d.resize(depth.depth_m.len(), [0.0; 3]);
     let mut lengths = std::mem::take(&mut grid.scratch.lengths);
-    lengths.resize(segments.len(), 0.0);
+    lengths.resize(depth.depth_m.len(), 0.0);
     let marks = &grid.scratch;
     let mark_hits = method == FusionMethod::VoxelCentric;
-    let (valid_pixels, free_rays) = segments
-        .par_iter_mut()
-        .zip(lengths.par_iter_mut())
+    let (valid_pixels, free_rays) = inv_d
+        .par_chunks_mut(w)
+        .zip(lengths.par_chunks_mut(w))
         .enumerate()
-        .map(|(p, (out, len))| {
-            let (u, v) = (p % w, p / w);
-            let z = depth.depth_m[p] as f64;
-            let ray = intrinsics.pixel_ray(u as f64, v as f64);
-            *out = if z.is_nan() {
-                None
-            } else if z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
-                Some(PixelSegment::new(&origin, origin + rot * (ray * z), true))
-            } else if params.free_space_on_no_return {
-                Some(PixelSegment::new(&origin, origin + rot * (ray * intrinsics.max_depth_m), false))
-            } else {
-                None
-            };
-            *len = out.as_ref().map_or(f32::NEG_INFINITY, |s| s.len as f32);
-            match out {
-                Some(s) if s.is_hit => {
+        .map(|(v, (inv_row, len_row))| {
+            let mut counts = (0, 0);
+            for u in 0..w {
+                let Some(s) = rays.segment(u, v, v * w + u) else {
+                    len_row[u] = f32::NEG_INFINITY;
+                    continue;
+                };
+                let d = s.end - origin;
+                inv_row[u] = [1.0 / d.x, 1.0 / d.y, 1.0 / d.z];
+                len_row[u] = d.norm() as f32;
+                if s.is_hit {
                     // The voxel holding the measured point.
                     if let Some(v) = mark_hits.then(|| spec.voxel_of(&s.end)).flatten() {
                         FrameMarks::set(&marks.hit, spec.linear(v[0], v[1], v[2]));
                     }
-                    (1, 0)
+                    counts.0 += 1;
+                } else {
+                    counts.1 += 1;
                 }
-                Some(_) => (0, 1),
-                None => (0, 0),
             }
+            counts
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     let mut stats = FusionStats { valid_pixels, free_rays, ..Default::default() };
 
     match method {
-        FusionMethod::RayWalk => walk_rays(&spec, &origin, &segments, marks),
+        FusionMethod::RayWalk => walk_rays(&spec, &rays, marks),
         FusionMethod::VoxelCentric => {
             let near_m = near_walk_m(&spec, intrinsics);
-            walk_near_parts(&spec, &origin, &segments, marks, near_m);
-            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &segments, &lengths, marks, near_m);
+            walk_near_parts(&spec, &rays, marks, near_m);
+            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &inv_d, &lengths, marks, near_m);
         }
     }
 
@@ -323,7 +357,7 @@ pub fn fuse_depth_with(
             if l.class == CLASS_BACKGROUND {
                 continue;
             }
-            let Some(seg) = &segments[p] else { continue };
+            let Some(seg) = rays.segment(p % w, p / w, p) else { continue };
             if !seg.is_hit {
                 continue;
             }
@@ -349,7 +383,7 @@ pub fn fuse_depth_with(
         stats.voxels_missed += (marks.miss_word(wi) & !h).count_ones() as usize;
     }
 
-    grid.scratch.segments = segments;
+    grid.scratch.inv_d = inv_d;
     grid.scratch.lengths = lengths;
     grid.apply_occupancy_marks();
     let background = params.background_prob;
@@ -373,17 +407,15 @@ pub fn fuse_depth_with(
 }
 
 /// Ray-centric marking: walk every segment.
-fn walk_rays(spec: &GridSpec, origin: &Vector3<f64>, segments: &[Option<PixelSegment>], marks: &FrameMarks) {
-    segments.par_chunks(4096).for_each(|chunk| {
-        for seg in chunk.iter().flatten() {
-            traverse_segment(spec, origin, &seg.end, |idx, endpoint| {
-                if endpoint && seg.is_hit {
-                    FrameMarks::set(&marks.hit, idx);
-                } else {
-                    FrameMarks::set(&marks.miss, idx);
-                }
-            });
-        }
+fn walk_rays(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks) {
+    rays.for_each(|_, seg| {
+        traverse_segment(spec, &rays.origin, &seg.end, |idx, endpoint| {
+            if endpoint && seg.is_hit {
+                FrameMarks::set(&marks.hit, idx);
+            } else {
+                FrameMarks::set(&marks.miss, idx);
+            }
+        });
     });
 }
 
@@ -417,24 +449,18 @@ fn near_walk_m(spec: &GridSpec, k: &CameraIntrinsics) -> f64 {
 /// crosses within that length; every voxel the truncated walk visits, the full segment crosses.
 /// (The measured end voxels are hit anyway, and hits win.) Costs nothing when the camera is
 /// farther than that from the grid.
-fn walk_near_parts(
-    spec: &GridSpec,
-    origin: &Vector3<f64>,
-    segments: &[Option<PixelSegment>],
-    marks: &FrameMarks,
-    near_m: f64,
-) {
+fn walk_near_parts(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks, near_m: f64) {
+    let origin = &rays.origin;
     let limit = near_m + 2.0 * 3f64.sqrt() * spec.resolution_m;
     let near_lo = spec.min_m - Vector3::repeat(limit);
     let near_hi = spec.max_m() + Vector3::repeat(limit);
     if !(0..3).all(|k| origin[k] > near_lo[k] && origin[k] < near_hi[k]) {
         return;
     }
-    segments.par_chunks(4096).for_each(|chunk| {
-        for seg in chunk.iter().flatten() {
-            let end = if seg.len > limit { origin + (seg.end - origin) * (limit / seg.len) } else { seg.end };
-            traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
-        }
+    rays.for_each(|_, seg| {
+        let len = (seg.end - origin).norm();
+        let end = if len > limit { origin + (seg.end - origin) * (limit / len) } else { seg.end };
+        traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
     });
 }
 
@@ -457,10 +483,10 @@ fn length_at_most(l: f32) -> f64 {
 /// The exact predicate of the ray walk — does the segment cross the cube `[lo, hi]` with
 /// positive length? — with a precomputed inverse direction (no divisions).
 #[inline]
-fn prepared_crosses(o: &Vector3<f64>, s: &PixelSegment, lo: &Vector3<f64>, hi: &Vector3<f64>) -> bool {
+fn prepared_crosses(o: &Vector3<f64>, inv_d: &[f64; 3], lo: &Vector3<f64>, hi: &Vector3<f64>) -> bool {
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
     for k in 0..3 {
-        let inv = s.inv_d[k];
+        let inv = inv_d[k];
         if inv.is_infinite() {
             if o[k] < lo[k] || o[k] >= hi[k] {
                 return false;
@@ -526,7 +552,7 @@ fn mark_crossed_voxels(
     k: &CameraIntrinsics,
     rot: &nalgebra::Matrix3<f64>,
     origin: &Vector3<f64>,
-    segments: &[Option<PixelSegment>],
+    inv_d: &[[f64; 3]],
     lengths: &[f32],
     marks: &FrameMarks,
     near_m: f64,
@@ -653,14 +679,10 @@ fn mark_crossed_voxels(
                         idx += 1;
                         continue;
                     }
-                    // A segment shorter than the distance to the cube cannot cross it; the compact
-                    // length array says so without touching the 64-byte segment.
-                    let crosses = |p: usize| {
-                        length_at_most(lengths[p]) > reach
-                            && segments[p]
-                                .as_ref()
-                                .is_some_and(|s| s.len > reach && prepared_crosses(origin, s, &lo, &hi))
-                    };
+                    // A segment shorter than the distance to the cube cannot cross it (pixels
+                    // without one have length −∞); the compact length array says so first.
+                    let crosses =
+                        |p: usize| length_at_most(lengths[p]) > reach && prepared_crosses(origin, &inv_d[p], &lo, &hi);
                     let crossed = 'test: {
                         if pc.z <= half_diag {
                             // The cube touches the camera plane. Rays only reach its part with
