@@ -18,6 +18,21 @@ use nalgebra::Vector3;
 
 use super::{sample_range, OpacityFn, RayResult, RaySetup, Sampler, ENTROPY_EPS};
 
+/// Implements [`Lanes`] methods as one-line forwards to intrinsics, each with the backend's
+/// target feature (so it inlines into the marcher compiled for that feature).
+macro_rules! forward {
+    ($feature:literal; $(fn $name:ident($($arg:ident: $ty:ty),*) -> $ret:ty = $body:expr;)*) => {
+        $(
+            #[inline]
+            #[target_feature(enable = $feature)]
+            unsafe fn $name($($arg: $ty),*) -> $ret {
+                $body
+            }
+        )*
+    };
+}
+use forward;
+
 pub(super) mod avx2;
 pub(super) mod avx512;
 
