@@ -296,13 +296,7 @@ pub fn fuse_depth_with(
     let origin = pose.translation.vector;
     let w = depth.width as usize;
 
-    let rays = FrameRays {
-        intrinsics,
-        depth,
-        rot,
-        origin,
-        free_space_on_no_return: params.free_space_on_no_return,
-    };
+    let rays = FrameRays { intrinsics, depth, rot, origin, free_space_on_no_return: params.free_space_on_no_return };
     // Per pixel, what the voxel tests need: the segment's inverse direction and its length as
     // `f32`; and, for the voxel-centric method, its hit voxel. One pass, row by row.
     let mut inv_d = std::mem::take(&mut grid.scratch.inv_d);
@@ -352,7 +346,7 @@ pub fn fuse_depth_with(
     // Node-labelled hits in the ROI (the only voxels whose semantics can change, see grid docs).
     let mut best: Vec<Option<(f32, i8)>> = vec![None; roi_box.len()];
     if let Some(labels) = labels {
-        // Labels first: most pixels are background, and their segments need not be read.
+        // Labels first: most pixels are background, and their segments need not be recomputed.
         for (p, l) in labels.iter().enumerate() {
             if l.class == CLASS_BACKGROUND {
                 continue;
