@@ -238,7 +238,9 @@ struct FrameRays<'a> {
 impl FrameRays<'_> {
     /// The segment of pixel (u, v) at index `p`, or `None` for an unmeasurable pixel (NaN) or
     /// one without a return when free space is not marked.
-    #[inline]
+    // Always inlined: returned through memory, the end point's halves were read back before
+    // their stores retired (a store-forwarding stall, ~30 % of the per-pixel pass in `perf`).
+    #[inline(always)]
     fn segment(&self, u: usize, v: usize, p: usize) -> Option<PixelSegment> {
         let k = self.intrinsics;
         let z = self.depth.depth_m[p] as f64;
