@@ -490,14 +490,32 @@ fn prepared_crosses(o: &Vector3<f64>, inv_d: &[f64; 3], lo: &Vector3<f64>, hi: &
         } else {
             let a = (lo[k] - o[k]) * inv;
             let b = (hi[k] - o[k]) * inv;
-            t0 = t0.max(a.min(b));
-            t1 = t1.min(a.max(b));
+            // Plain comparisons: neither is NaN (inv is finite here), so they pick what
+            // `f64::min`/`max` would, without those functions' NaN handling.
+            let (near, far) = if a < b { (a, b) } else { (b, a) };
+            t0 = if near > t0 { near } else { t0 };
+            t1 = if far < t1 { far } else { t1 };
         }
     }
     t0 < t1
 }
 
+/// `x.clamp(lo, hi)` for finite values with lo ≤ hi, without `f64::clamp`'s assertion and NaN
+/// handling (the same result for such inputs).
+#[inline(always)]
+fn clamp_finite(x: f64, lo: f64, hi: f64) -> f64 {
+    if x < lo {
+        lo
+    } else if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
 /// `max(⌈x⌉, 0)`, without the libm call that `ceil` is on the baseline x86-64 target (no SSE4.1).
+/// (Casts here and in the voxel loop go through `i64`: a saturating `f64 → u64` cast is about
+/// twice the instructions, and every value cast is a non-negative integer below 2⁵².)
 #[inline(always)]
 fn ceil_non_negative(x: f64) -> f64 {
     const EXACT: f64 = (1u64 << 52) as f64; // at and above this every f64 is an integer
@@ -506,7 +524,7 @@ fn ceil_non_negative(x: f64) -> f64 {
     } else if x >= EXACT {
         x
     } else {
-        let t = (x as u64) as f64;
+        let t = (x as i64) as f64;
         if t < x {
             t + 1.0
         } else {
@@ -523,7 +541,7 @@ fn floor_at_most(x: f64, max: f64) -> f64 {
     if !(x < max) {
         max
     } else if x >= 0.0 {
-        (x as u64) as f64
+        (x as i64) as f64
     } else {
         -1.0
     }
@@ -653,6 +671,9 @@ fn mark_crossed_voxels(
         let (ax, ay, az) =
             (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
         let half_diag = 0.5 * 3f64.sqrt() * res;
+        // Camera-frame half extents of a voxel's bounding box (≤ ρ on each axis), padded for
+        // rounding: every point of a voxel lies within pc ± ext.
+        let ext = (ax.abs() + ay.abs() + az.abs()) * (0.5 * (1.0 + 1e-9));
         let first_centre = spec.centre_of(vlo);
         let pc_first = rt * (first_centre - origin);
         for vk in vlo[2]..vhi[2] {
@@ -663,9 +684,9 @@ fn mark_crossed_voxels(
                 for _vi in vlo[0]..vhi[0] {
                     let hi = lo + Vector3::repeat(res);
                     let closest = Vector3::new(
-                        origin.x.clamp(lo.x, hi.x),
-                        origin.y.clamp(lo.y, hi.y),
-                        origin.z.clamp(lo.z, hi.z),
+                        clamp_finite(origin.x, lo.x, hi.x),
+                        clamp_finite(origin.y, lo.y, hi.y),
+                        clamp_finite(origin.z, lo.z, hi.z),
                     );
                     let reach = (closest - origin).norm();
                     if reach < near_m {
@@ -680,7 +701,7 @@ fn mark_crossed_voxels(
                     let crosses =
                         |p: usize| length_at_most(lengths[p]) > reach && prepared_crosses(origin, &inv_d[p], &lo, &hi);
                     let crossed = 'test: {
-                        if pc.z <= half_diag {
+                        if pc.z <= half_diag.max(ext.z) {
                             // The cube touches the camera plane. Rays only reach its part with
                             // depth ≤ 2ρ, at most 2ρ·|ray|max from the camera, nearer than
                             // `near_m` ≤ `reach`: nothing crosses it.
@@ -693,14 +714,14 @@ fn mark_crossed_voxels(
                         if !(un >= 0.0 && vn >= 0.0 && un < w as f64 && vn < h as f64) {
                             // Centre outside the image: if the cube overlaps the image at all,
                             // the border pixel nearest to the centre is the likeliest to see it.
-                            let p =
-                                (vn.clamp(0.0, h as f64 - 1.0) as usize) * w + un.clamp(0.0, w as f64 - 1.0) as usize;
+                            let p = (vn.clamp(0.0, h as f64 - 1.0) as i64 as usize) * w
+                                + un.clamp(0.0, w as f64 - 1.0) as i64 as usize;
                             if crosses(p) {
                                 break 'test true;
                             }
                         } else {
                             // Truncation is ⌊·⌋ here (both are ≥ 0), without a libm call.
-                            let (ui, vi) = (un as usize, vn as usize);
+                            let (ui, vi) = (un as i64 as usize, vn as i64 as usize);
                             let p = vi * w + ui;
                             // Sufficient: the ray passes strictly inside the voxel's inscribed ball
                             // and the segment reaches the ball's centre plane.
@@ -714,16 +735,32 @@ fn mark_crossed_voxels(
                                 break 'test true;
                             }
                         }
-                        // Otherwise every pixel within the projection of the bounding sphere
-                        // (radius ρ): |x'/z' − x/z| ≤ ρ (1 + |x|/z) / (z − ρ) for any point of it.
-                        let r = half_diag / (pc.z - half_diag);
-                        let (ru, rv) = (k.fx * r * (1.0 + pc.x.abs() * inv_z), k.fy * r * (1.0 + pc.y.abs() * inv_z));
-                        let (a, b) = (ceil_non_negative(uc - ru), floor_at_most(uc + ru, w as f64 - 1.0));
-                        let (c, d) = (ceil_non_negative(vc - rv), floor_at_most(vc + rv, h as f64 - 1.0));
+                        // Otherwise every pixel within the projection of the voxel's camera-frame
+                        // bounding box (z > 0 on all of it): x/z is monotonic in x and in z, so
+                        // its extremes are at the box's corners, picked by the sign of x (and
+                        // likewise for y). Half a pixel-millionth of slack for rounding.
+                        let (iz_near, iz_far) = (1.0 / (pc.z - ext.z), 1.0 / (pc.z + ext.z));
+                        let extreme = |lo: f64, hi: f64| {
+                            (
+                                lo * if lo >= 0.0 { iz_far } else { iz_near },
+                                hi * if hi >= 0.0 { iz_near } else { iz_far },
+                            )
+                        };
+                        let (xl, xh) = extreme(pc.x - ext.x, pc.x + ext.x);
+                        let (yl, yh) = extreme(pc.y - ext.y, pc.y + ext.y);
+                        let (a, b) = (
+                            ceil_non_negative(k.fx * xl + k.cx - 1e-6),
+                            floor_at_most(k.fx * xh + k.cx + 1e-6, w as f64 - 1.0),
+                        );
+                        let (c, d) = (
+                            ceil_non_negative(k.fy * yl + k.cy - 1e-6),
+                            floor_at_most(k.fy * yh + k.cy + 1e-6, h as f64 - 1.0),
+                        );
                         if a > b || c > d {
                             break 'test false;
                         }
-                        let (mut a, mut b, mut c, mut d) = (a as usize, b as usize, c as usize, d as usize);
+                        let (mut a, mut b, mut c, mut d) =
+                            (a as i64 as usize, b as i64 as usize, c as i64 as usize, d as i64 as usize);
                         if (b - a + 1) * (d - c + 1) > 64 {
                             // Seen at a grazing angle the sphere bound is loose: use the corners.
                             let Some(r) = rect_of(&lo, &hi) else { break 'test false };
