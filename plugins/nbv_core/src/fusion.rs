@@ -1008,4 +1008,28 @@ mod tests {
             assert_eq!(differ, 0, "case {case}: {differ} voxels differ");
         }
     }
+
+    #[test]
+    fn voxel_centric_fusion_is_exact_on_the_bench_scene() {
+        // Full resolution, the paper's 2 mm grid and clutter, from random views 0.12–0.6 m
+        // away: every shortcut of the voxel-centric method (box and octant decisions, the
+        // nearest-pixel test, the f32 length bounds, the bounding-box pixel rectangle) is hit.
+        let scene = crate::synthetic::SyntheticScene::cluttered_roi();
+        let k = CameraIntrinsics::realsense_l515();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for case in 0..4 {
+            let dist = if case == 0 { 0.12 } else { rng.random_range(0.15..0.6) };
+            let (az, el): (f64, f64) = (rng.random_range(-2.0..2.0), rng.random_range(-0.8..0.8));
+            let cam = scene.roi.centre_m + Vector3::new(-az.cos() * el.cos(), az.sin() * el.cos(), el.sin()) * dist;
+            let target = scene.roi.centre_m + Vector3::from_fn(|_, _| rng.random_range(-0.05..0.05));
+            let view = crate::camera::Viewpoint::new(cam, target);
+            let depth = scene.render_depth(&k, &view);
+            let (mut a, mut b) = (scene.paper_grid(), scene.paper_grid());
+            let sa = fuse_depth_with(&mut a, &k, &view.pose(), &depth, None, FusionMethod::VoxelCentric).unwrap();
+            let sb = fuse_depth_with(&mut b, &k, &view.pose(), &depth, None, FusionMethod::RayWalk).unwrap();
+            assert!(sa.voxels_missed > 100_000, "case {case}: the view sees the grid ({sa:?})");
+            assert_eq!(sa, sb, "case {case}");
+            assert!(a.occupied_voxels(0.0).eq(b.occupied_voxels(0.0)), "case {case}: the grids differ");
+        }
+    }
 }
