@@ -669,6 +669,8 @@ fn evaluate(
     }
     // Several rays per instruction where the CPU allows; the dense reference stays scalar.
     let backend = if config.prune { backend } else { Backend::Scalar };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = backend; // only the scalar marcher exists there
     let (rot, jac) = viewpoint.rotation_with_jacobian();
     let origin = viewpoint.camera_m;
     let s = config.stride;
