@@ -341,7 +341,7 @@ pub fn fuse_depth_with(
         FusionMethod::VoxelCentric => {
             let near_m = near_walk_m(&spec, intrinsics);
             walk_near_parts(&spec, &rays, marks, near_m);
-            mark_crossed_voxels(&spec, intrinsics, &rot, &origin, &inv_d, &lengths, marks, near_m);
+            mark_crossed_voxels(&spec, &rays, &inv_d, &lengths, marks, near_m);
         }
     }
 
@@ -519,17 +519,19 @@ fn clamp_finite(x: f64, lo: f64, hi: f64) -> f64 {
 #[inline(always)]
 fn ceil_non_negative(x: f64) -> f64 {
     const EXACT: f64 = (1u64 << 52) as f64; // at and above this every f64 is an integer
-    if !(x > 0.0) {
-        0.0
-    } else if x >= EXACT {
-        x
-    } else {
-        let t = (x as i64) as f64;
-        if t < x {
-            t + 1.0
+    if x > 0.0 {
+        if x >= EXACT {
+            x
         } else {
-            t
+            let t = (x as i64) as f64;
+            if t < x {
+                t + 1.0
+            } else {
+                t
+            }
         }
+    } else {
+        0.0 // also for NaN
     }
 }
 
@@ -538,12 +540,14 @@ fn ceil_non_negative(x: f64) -> f64 {
 /// [`ceil_non_negative`].
 #[inline(always)]
 fn floor_at_most(x: f64, max: f64) -> f64 {
-    if !(x < max) {
-        max
-    } else if x >= 0.0 {
-        (x as i64) as f64
+    if x < max {
+        if x >= 0.0 {
+            (x as i64) as f64
+        } else {
+            -1.0
+        }
     } else {
-        -1.0
+        max // also for NaN
     }
 }
 
@@ -563,14 +567,13 @@ fn floor_at_most(x: f64, max: f64) -> f64 {
 /// to 0.73 G: a surface cuts a 16³ box, but most of its octants lie wholly in front or behind.
 fn mark_crossed_voxels(
     spec: &GridSpec,
-    k: &CameraIntrinsics,
-    rot: &nalgebra::Matrix3<f64>,
-    origin: &Vector3<f64>,
+    rays: &FrameRays,
     inv_d: &[[f64; 3]],
     lengths: &[f32],
     marks: &FrameMarks,
     near_m: f64,
 ) {
+    let (k, rot, origin) = (rays.intrinsics, &rays.rot, &rays.origin);
     const TILE: usize = 8;
     const BLOCK: usize = 16;
     const LEAF: usize = 4;
@@ -616,7 +619,7 @@ fn mark_crossed_voxels(
         };
         let (a, b) = (u0.ceil().max(0.0), u1.floor().min(w as f64 - 1.0));
         let (c, d) = (v0.ceil().max(0.0), v1.floor().min(h as f64 - 1.0));
-        (a <= b && c <= d).then(|| (a as usize, b as usize, c as usize, d as usize))
+        (a <= b && c <= d).then_some((a as usize, b as usize, c as usize, d as usize))
     };
     // The block lies nearer than `sure_depth` and projects at least a pixel inside the image.
     let block_inside = |lo: &Vector3<f64>, hi: &Vector3<f64>| -> bool {

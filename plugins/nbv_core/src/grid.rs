@@ -300,7 +300,7 @@ impl VoxelGrid {
     /// p_s = 0.5 inside it.
     pub fn new(spec: GridSpec, roi: Roi, params: FusionParams) -> Result<Self, CoreError> {
         params.validate()?;
-        if !(roi.edge_m.is_finite() && roi.edge_m > 0.0) || !roi.centre_m.iter().all(|c| c.is_finite()) {
+        if !(roi.edge_m.is_finite() && roi.edge_m > 0.0 && roi.centre_m.iter().all(|c| c.is_finite())) {
             return Err(CoreError::InvalidConfig(format!("ROI is not usable: {roi:?}")));
         }
         let n = spec.voxel_count();

@@ -318,8 +318,8 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
     let mut end = V::IA::default();
     start.as_mut().fill(i64::MAX);
     end.as_mut().fill(-1);
-    for l in 0..lanes {
-        if let Some((a, b)) = sample_range(setup, o, &d[l]) {
+    for (l, dl) in d.iter().enumerate() {
+        if let Some((a, b)) = sample_range(setup, o, dl) {
             start.as_mut()[l] = a as i64;
             end.as_mut()[l] = b as i64;
         }
@@ -332,10 +332,10 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
     let startv = V::load_i(&start);
     let endv = V::load_i(&end);
     let (mut ax, mut ay, mut az) = (V::FA::default(), V::FA::default(), V::FA::default());
-    for l in 0..lanes {
-        ax.as_mut()[l] = d[l].x;
-        ay.as_mut()[l] = d[l].y;
-        az.as_mut()[l] = d[l].z;
+    for (l, dl) in d.iter().enumerate() {
+        ax.as_mut()[l] = dl.x;
+        ay.as_mut()[l] = dl.y;
+        az.as_mut()[l] = dl.z;
     }
     let (dx, dy, dz) = (V::load(&ax), V::load(&ay), V::load(&az));
     let (ox, oy, oz) = (V::splat(o.x), V::splat(o.y), V::splat(o.z));
@@ -459,8 +459,8 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
                             &[fa[0].as_ref()[l], fa[1].as_ref()[l], fa[2].as_ref()[l]],
                         );
                         v.as_mut()[l] = p.value;
-                        for k in 0..3 {
-                            g[k].as_mut()[l] = p.grad[k];
+                        for (gk, pk) in g.iter_mut().zip(p.grad.iter()) {
+                            gk.as_mut()[l] = *pk;
                         }
                     }
                 }
@@ -538,12 +538,12 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
     let g = V::store(gain);
     let n = V::store_i(samples);
     let (a, b) = (acc_a.store(), acc_b.store());
-    for l in 0..lanes {
-        out[l].gain = g.as_ref()[l];
-        out[l].samples = n.as_ref()[l] as u32;
+    for (l, r) in out.iter_mut().take(lanes).enumerate() {
+        r.gain = g.as_ref()[l];
+        r.samples = n.as_ref()[l] as u32;
         if GRAD {
-            out[l].a = Vector3::new(a[0].as_ref()[l], a[1].as_ref()[l], a[2].as_ref()[l]);
-            out[l].b = Vector3::new(b[0].as_ref()[l], b[1].as_ref()[l], b[2].as_ref()[l]);
+            r.a = Vector3::new(a[0].as_ref()[l], a[1].as_ref()[l], a[2].as_ref()[l]);
+            r.b = Vector3::new(b[0].as_ref()[l], b[1].as_ref()[l], b[2].as_ref()[l]);
         }
     }
 }
