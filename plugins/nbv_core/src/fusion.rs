@@ -30,7 +30,7 @@ pub(crate) struct FrameMarks {
     /// re-allocating 12 MB per frame): all that the exact cube test needs of a segment.
     inv_d: Vec<[f64; 3]>,
     /// Per-pixel segment lengths (metres) as `f32`, −∞ without a segment: a 2 MB copy of the
-    /// one field most voxel tests need, so they stay in cache (see [`LengthBound`]).
+    /// one field most voxel tests need, so they stay in cache (see [`length_at_least`]).
     lengths: Vec<f32>,
 }
 
@@ -256,13 +256,13 @@ impl FrameRays<'_> {
         }
     }
 
-    /// Every pixel's segment, in parallel, with its index.
-    fn for_each(&self, f: impl Fn(usize, PixelSegment) + Sync) {
+    /// Every pixel's segment, in parallel.
+    fn for_each(&self, f: impl Fn(PixelSegment) + Sync) {
         let w = self.depth.width as usize;
         (0..self.depth.height as usize).into_par_iter().for_each(|v| {
             for u in 0..w {
                 if let Some(s) = self.segment(u, v, v * w + u) {
-                    f(v * w + u, s);
+                    f(s);
                 }
             }
         });
@@ -404,7 +404,7 @@ pub fn fuse_depth_with(
 
 /// Ray-centric marking: walk every segment.
 fn walk_rays(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks) {
-    rays.for_each(|_, seg| {
+    rays.for_each(|seg| {
         traverse_segment(spec, &rays.origin, &seg.end, |idx, endpoint| {
             if endpoint && seg.is_hit {
                 FrameMarks::set(&marks.hit, idx);
@@ -453,7 +453,7 @@ fn walk_near_parts(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks, near_m
     if !(0..3).all(|k| origin[k] > near_lo[k] && origin[k] < near_hi[k]) {
         return;
     }
-    rays.for_each(|_, seg| {
+    rays.for_each(|seg| {
         let len = (seg.end - origin).norm();
         let end = if len > limit { origin + (seg.end - origin) * (limit / len) } else { seg.end };
         traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
@@ -669,14 +669,14 @@ fn mark_crossed_voxels(
         true
     };
     // Every voxel of the box `[vlo, vhi)`, one at a time.
+    // Camera-frame offsets of one voxel step along each grid axis (incremental projection).
+    let (ax, ay, az) =
+        (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
+    let half_diag = 0.5 * 3f64.sqrt() * res;
+    // Camera-frame half extents of a voxel's bounding box (≤ ρ on each axis), padded for
+    // rounding: every point of a voxel lies within pc ± ext.
+    let ext = (ax.abs() + ay.abs() + az.abs()) * (0.5 * (1.0 + 1e-9));
     let each_voxel = |vlo: [usize; 3], vhi: [usize; 3]| {
-        // Camera-frame offsets of one voxel step along each grid axis (incremental projection).
-        let (ax, ay, az) =
-            (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
-        let half_diag = 0.5 * 3f64.sqrt() * res;
-        // Camera-frame half extents of a voxel's bounding box (≤ ρ on each axis), padded for
-        // rounding: every point of a voxel lies within pc ± ext.
-        let ext = (ax.abs() + ay.abs() + az.abs()) * (0.5 * (1.0 + 1e-9));
         let first_centre = spec.centre_of(vlo);
         let pc_first = rt * (first_centre - origin);
         for vk in vlo[2]..vhi[2] {
@@ -765,7 +765,7 @@ fn mark_crossed_voxels(
                         let (mut a, mut b, mut c, mut d) =
                             (a as i64 as usize, b as i64 as usize, c as i64 as usize, d as i64 as usize);
                         if (b - a + 1) * (d - c + 1) > 64 {
-                            // Seen at a grazing angle the sphere bound is loose: use the corners.
+                            // Seen at a grazing angle the box bound is loose: use the corners.
                             let Some(r) = rect_of(&lo, &hi) else { break 'test false };
                             (a, b, c, d) = (r.0.max(a), r.1.min(b), r.2.max(c), r.3.min(d));
                             if a > b || c > d {
