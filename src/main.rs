@@ -4,6 +4,7 @@ mod bench;
 mod experiment;
 mod plot;
 mod report;
+mod scenes;
 mod table;
 mod trial;
 
@@ -37,6 +38,9 @@ enum Command {
     Experiment(experiment::ExperimentArgs),
     /// Merge results files into tables (Markdown, CSV) and PNG plots.
     Report(report::ReportArgs),
+    /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
+    /// per plant preset or occluder side, as a Markdown table.
+    Scenes(scenes::ScenesArgs),
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -295,6 +299,7 @@ fn main() {
         Some(Command::Bench(args)) => bench::run(args),
         Some(Command::Experiment(args)) => experiment::run(args),
         Some(Command::Report(args)) => report::run(args),
+        Some(Command::Scenes(args)) => scenes::run(args),
     };
     if let Err(e) = outcome {
         eprintln!("error: {e:#}");

@@ -8,13 +8,14 @@
 //! stem). The numbers follow greenhouse tomato descriptions:
 //! - stem diameter 10–15 mm; internodes 5–10 cm (Heuvelink, *Tomatoes*, CABI 2005, ch. 3:
 //!   a new leaf every ~7 cm of stem in high-wire cultivation);
-//! - compound leaves 30–50 cm long with 5–9 leaflets (pairs plus a terminal one) 7–16 cm long
-//!   and small intercalary leaflets between the pairs, the leaf shortening towards the apex;
+//! - compound leaves 35–50 cm long with 5–9 primary leaflets (pairs plus a terminal one) of about
+//!   a third of the leaf's length and two intercalary leaflets between the pairs, 0.06–0.08 m² of
+//!   leaf per full-grown leaf, the leaf shortening towards the apex (see `LeafShape` for the
+//!   sources and the posture: old leaves arch over and hang in front of the nodes below);
 //! - a truss after every three leaves once the plant is old enough, 3–6 fruits of 4–7 cm diameter
 //!   on a 6–12 cm peduncle (round truss tomato);
-//! - leaves alternating between the two paths beside the row (±50° around local ±x), as plants
-//!   trained in greenhouse rows spread them, so seen from a path leaves overlap each other and
-//!   hide nodes from many directions.
+//! - spiral phyllotaxis (137.5° between successive leaves), so leaves above and below a node
+//!   overlap it from many directions.
 //!
 //! The node itself (the target of the paper) is modelled as a collar around the stem, 2.4 cm tall
 //! and 15 % thicker than the stem, plus the first 2.5 cm of its petiole or peduncle: those
@@ -324,6 +325,88 @@ pub struct PlantModel {
 
 /// Stem base height above the floor (the lowest leaves were removed, as in de-leafed crops), m.
 const FIRST_NODE_HEIGHT_M: f64 = 0.45;
+/// Divergence between successive leaves of a spiral phyllotaxis, radians (137.5°).
+const GOLDEN_ANGLE_RAD: f64 = 2.399_963_229_728_653;
+
+/// The shape of one compound leaf, drawn per leaf.
+///
+/// Dimensions: a full-grown leaf of a high-wire crop is 35–50 cm long (Heuvelink, *Tomatoes*,
+/// CABI 2005, ch. 3) and carries 5–9 primary leaflets (pairs and a terminal one) with smaller
+/// intercalary leaflets between the pairs; the distal leaflets are the largest. The leaf area
+/// follows from the canopy: a crop kept at a leaf area index of about 3 at 2.5 stems m⁻² with
+/// 15–18 leaves per stem carries 0.06–0.08 m² per leaf (Heuvelink 2005, ch. 4), which primary
+/// leaflets of 0.39–0.47 of the leaf's length give (a test checks the area). Posture: the
+/// petiole leaves the stem steeply (55° on old leaves to 80° near the apex), the rachis arches
+/// over so that the distal half of an old leaf hangs below its node, in front of the nodes
+/// beneath it, and the leaflets stand at right angles to the rachis, pendant and turned about
+/// their midrib (leaf epinasty), as in digitised greenhouse canopies (Sarlikioti et al. 2011,
+/// Ann. Bot. 107:875). The first pair sits 8 % of the way along the rachis, after a short
+/// bare petiole.
+///
+/// These shapes, not the sensor or the detector, set how much of a node's ROI view 0 sees
+/// (`nbv scenes nodes` measures it: about the paper's 45 %).
+struct LeafShape {
+    /// Rachis length, metres.
+    length_m: f64,
+    /// Angle of the petiole above the horizontal where it leaves the stem, radians.
+    elevation_rad: f64,
+    /// How far the rachis arches down (tip height = length · (sin elevation − droop)).
+    droop: f64,
+    /// Pairs of primary leaflets.
+    pairs: usize,
+    /// Length of a mid-leaf primary leaflet, metres.
+    leaflet_m: f64,
+}
+
+impl LeafShape {
+    /// Draws the leaf at relative stem position `rel` (0 bottom, 1 apex) of a plant at `stage`.
+    fn sample(rng: &mut ChaCha8Rng, stage: f64, rel: f64, leaflet_max: usize) -> Self {
+        let length_m = rng.random_range(0.35..0.50) * (1.0 - 0.35 * rel.powi(2)) * (0.8 + 0.2 * stage.min(4.0) / 4.0);
+        let elevation_rad = (55.0 + 25.0 * rel + rng.random_range(-8.0..8.0f64)).to_radians();
+        let droop = 1.0 + 0.7 * (1.0 - rel) + rng.random_range(-0.15..0.15);
+        let count = rng.random_range(5..=leaflet_max) | 1;
+        let leaflet_m = length_m * rng.random_range(0.39..0.47);
+        Self { length_m, elevation_rad, droop, pairs: (count - 1) / 2, leaflet_m }
+    }
+
+    /// The leaflet blades along the rachis `path` (from the node to the tip).
+    fn blades(&self, rng: &mut ChaCha8Rng, path: &[Vector3<f64>]) -> Vec<MeshData> {
+        let mut blades = Vec::new();
+        let pairs = self.pairs.max(1);
+        for k in 0..self.pairs {
+            let s = 0.08 + 0.7 * k as f64 / pairs as f64;
+            let at = point_along(path, s);
+            let tangent = (point_along(path, (s + 0.02).min(1.0)) - at).normalize();
+            let lateral = tangent.cross(&Vector3::z()).normalize();
+            // Basal leaflets are smaller than distal ones.
+            let size = self.leaflet_m * (0.75 + 0.4 * s);
+            for side in [-1.0, 1.0] {
+                // At right angles to the rachis and pendant: the blade points sideways and down.
+                let out = (lateral * side + Vector3::z() * rng.random_range(-0.9..-0.2)).normalize();
+                // Blades hang tilted about their midrib (44–94°), not flat.
+                let across =
+                    tilt(&out, &out.cross(&Vector3::z()).normalize(), rng.random_range(44f64..94.0).to_radians() * side);
+                let l = size * rng.random_range(0.85..1.1);
+                blades.push(MeshData::leaflet(&at, &out, &across, l, 0.55 * l));
+                // Two small intercalary leaflets between this pair and the next.
+                for j in 1..=2 {
+                    let mid = point_along(path, (s + j as f64 * 0.7 / (3.0 * pairs as f64)).min(0.95));
+                    let small =
+                        (lateral * side + tangent * 0.2 + Vector3::z() * rng.random_range(-0.5..0.1)).normalize();
+                    let l2 = rng.random_range(0.3..0.4) * l;
+                    let small_across = tilt(&small, &small.cross(&Vector3::z()).normalize(), 0.9 * side);
+                    blades.push(MeshData::leaflet(&mid, &small, &small_across, l2, 0.55 * l2));
+                }
+            }
+        }
+        let tip = *path.last().expect("a rachis has points");
+        let tangent = (tip - point_along(path, 0.97)).normalize();
+        let across = tilt(&tangent, &tangent.cross(&Vector3::z()).normalize(), rng.random_range(-0.8..0.8));
+        let l = self.leaflet_m * 1.15;
+        blades.push(MeshData::leaflet(&tip, &tangent, &across, l, 0.5 * l));
+        blades
+    }
+}
 
 impl PlantModel {
     /// Grows the plant of `preset` from `seed`, its stem base at `base_m`, turned by `yaw_rad`.
@@ -355,6 +438,7 @@ impl PlantModel {
         }
         let apex = Vector3::new(0.0, 0.0, z - 0.02);
         axis.push(apex);
+        let phase = rng.random_range(0.0..std::f64::consts::TAU);
 
         let push = |parts: &mut Vec<PlantPart>, kind, node, mesh: MeshData| {
             let id = parts.len() as u32;
@@ -367,10 +451,10 @@ impl PlantModel {
         push(&mut parts, PartKind::Stem, None, MeshData::tube(&stem_path, &radii, 10));
 
         for (i, &p) in node_points.iter().enumerate() {
-            // Row-trained plants spread their leaves into the paths on both sides of the row
-            // (the row runs along local y): alternate sides, ±50° around the path direction.
-            let side = if i % 2 == 0 { 0.0 } else { std::f64::consts::PI };
-            let azimuth = side + rng.random_range(-50f64..50.0).to_radians();
+            // Spiral phyllotaxis: each leaf turns ~137.5° from the one below (tomato's shoot
+            // apex, Reinhardt et al. 2000, Plant Cell 12:507), with some scatter from training
+            // the stem along its string.
+            let azimuth = phase + i as f64 * GOLDEN_ANGLE_RAD + rng.random_range(-20f64..20.0).to_radians();
             let is_truss = i >= first_truss && (i - first_truss) % 3 == 0;
             let node_id = nodes.len() as u32;
             let (kind, class) = if is_truss { (PartKind::FruitNode, 0) } else { (PartKind::LeafNode, 1) };
@@ -384,7 +468,8 @@ impl PlantModel {
             );
             let mut node_mesh = collar;
             let mut node_part_ids = Vec::new();
-            // Relative position along the stem: leaves near the apex are younger and shorter.
+            // Relative position along the stem: leaves near the apex are younger, shorter and
+            // more upright; older ones lower down spread and hang.
             let rel = i as f64 / (node_count.max(2) - 1) as f64;
             if is_truss {
                 let len = rng.random_range(0.06..0.12);
@@ -416,16 +501,12 @@ impl PlantModel {
                     push(&mut parts, PartKind::Fruit, None, f);
                 }
             } else {
-                let len =
-                    rng.random_range(0.30..0.50) * (1.0 - 0.35 * rel.powi(2)) * (0.8 + 0.2 * stage.min(4.0) / 4.0);
-                let elevation = rng.random_range(35f64..55.0).to_radians();
-                // Rachis arching over: the outer half of the leaf hangs below the node.
-                let droop = rng.random_range(0.9..1.4);
-                let path: Vec<Vector3<f64>> = (0..=12)
+                let leaf = LeafShape::sample(&mut rng, stage, rel, leaflet_max);
+                let path: Vec<Vector3<f64>> = (0..=16)
                     .map(|k| {
-                        let s = k as f64 / 12.0;
-                        p + horiz * (len * s * elevation.cos())
-                            + Vector3::z() * (len * (s * elevation.sin() - droop * s * s))
+                        let s = k as f64 / 16.0;
+                        p + horiz * (leaf.length_m * s * leaf.elevation_rad.cos())
+                            + Vector3::z() * (leaf.length_m * (s * leaf.elevation_rad.sin() - leaf.droop * s * s))
                     })
                     .collect();
                 let (base_path, rest_path) = split_path(&path, 0.025);
@@ -433,55 +514,9 @@ impl PlantModel {
                 let radii: Vec<f64> =
                     (0..rest_path.len()).map(|k| 0.0032 - 0.0015 * k as f64 / rest_path.len() as f64).collect();
                 push(&mut parts, PartKind::Petiole, None, MeshData::tube(&rest_path, &radii, 6));
-                let count = {
-                    let c = rng.random_range(5..=leaflet_max);
-                    if c % 2 == 0 {
-                        c - 1
-                    } else {
-                        c
-                    }
-                };
-                let pairs = (count - 1) / 2;
-                let leaflet_len = len * rng.random_range(0.24..0.32);
-                for k in 0..pairs {
-                    let s = 0.2 + 0.65 * k as f64 / pairs.max(1) as f64;
-                    let at = point_along(&path, s);
-                    let tangent = (point_along(&path, (s + 0.02).min(1.0)) - at).normalize();
-                    let lateral = tangent.cross(&Vector3::z()).normalize();
-                    for side in [-1.0, 1.0] {
-                        let out =
-                            (lateral * side + tangent * 0.6 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
-                        // Blades hang tilted about their midrib (35–75°), not flat.
-                        let across = tilt(
-                            &out,
-                            &out.cross(&Vector3::z()).normalize(),
-                            rng.random_range(35f64..75.0).to_radians() * side,
-                        );
-                        let l = leaflet_len * rng.random_range(0.8..1.1);
-                        push(&mut parts, PartKind::Leaflet, None, MeshData::leaflet(&at, &out, &across, l, 0.5 * l));
-                        // A small intercalary leaflet between this pair and the next.
-                        let mid = point_along(&path, (s + 0.325 / pairs.max(1) as f64).min(0.95));
-                        let small =
-                            (lateral * side + tangent * 0.2 + Vector3::z() * rng.random_range(-0.3..0.1)).normalize();
-                        let l2 = 0.4 * l;
-                        let small_across = tilt(&small, &small.cross(&Vector3::z()).normalize(), 0.9 * side);
-                        push(
-                            &mut parts,
-                            PartKind::Leaflet,
-                            None,
-                            MeshData::leaflet(&mid, &small, &small_across, l2, 0.5 * l2),
-                        );
-                    }
+                for blade in leaf.blades(&mut rng, &path) {
+                    push(&mut parts, PartKind::Leaflet, None, blade);
                 }
-                let tip = *path.last().unwrap();
-                let tangent = (tip - point_along(&path, 0.97)).normalize();
-                let across = tilt(&tangent, &tangent.cross(&Vector3::z()).normalize(), rng.random_range(-0.8..0.8));
-                push(
-                    &mut parts,
-                    PartKind::Leaflet,
-                    None,
-                    MeshData::leaflet(&tip, &tangent, &across, leaflet_len, 0.45 * leaflet_len),
-                );
             }
             node_part_ids.push(push(&mut parts, kind, Some(node_id), node_mesh));
             nodes.push(NodeTruth { id: node_id, class, position_m: p, branch_start_m: p, part_ids: node_part_ids });
@@ -695,6 +730,23 @@ mod tests {
             let lo = f.mesh.vertices.iter().fold(f64::INFINITY, |a, v| a.min(v.z));
             let hi = f.mesh.vertices.iter().fold(f64::NEG_INFINITY, |a, v| a.max(v.z));
             assert!((0.04..=0.07).contains(&(hi - lo)), "fruit diameter {}", hi - lo);
+        }
+    }
+
+    /// Full-grown leaves carry what a greenhouse canopy at LAI ≈ 3 and 2.5 stems m⁻² does:
+    /// 0.06–0.08 m² per leaf (one side), averaged over the leaves of mature presets.
+    #[test]
+    fn leaf_area_matches_a_greenhouse_canopy() {
+        for name in ["stage4", "stage6", "stage8"] {
+            let p = preset(name).unwrap();
+            let (mut area, mut leaves) = (0.0, 0);
+            for seed in 0..4 {
+                let m = PlantModel::generate(&p, seed, &Vector3::zeros(), 0.0);
+                area += m.parts.iter().filter(|p| p.kind == PartKind::Leaflet).map(|p| p.mesh.area_m2()).sum::<f64>();
+                leaves += m.nodes.iter().filter(|n| n.class == nbv_core::grid::CLASS_LEAF_NODE).count();
+            }
+            let per_leaf = area / leaves as f64;
+            assert!((0.055..=0.09).contains(&per_leaf), "{name}: {per_leaf:.4} m² per leaf");
         }
     }
 

@@ -1,0 +1,142 @@
+//! `nbv scenes`: how hard an experiment's scenes are before any planning: per scene group, the
+//! mean ROI coverage at view 0 and how many trials start with the target undetected (the
+//! denominator of occluded-node recall). This is what the scenes are calibrated against
+//! (paper, node experiment: 45 % and 165 of 288; occlusion experiment: 7–13 %).
+
+use std::collections::BTreeMap;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+use nbv_sim::config::{RobotConfig, SceneSpec};
+
+use crate::experiment::{trial_config, trial_count, ExperimentKind};
+use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+
+/// Options of `nbv scenes`.
+#[derive(Args, Debug, Clone)]
+pub struct ScenesArgs {
+    /// The experiment whose scenes are measured (all its trials, as `nbv experiment` runs them).
+    #[arg(value_enum, default_value = "nodes")]
+    pub which: ExperimentKind,
+    /// Experiment seed (as for `nbv experiment`).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Measure the `--quick` subset instead of the full experiment.
+    #[arg(long)]
+    pub quick: bool,
+    /// Also write what the camera sees at view 0 as PNG images (`<scene>-trial<N>.png`) here.
+    #[arg(long, value_name = "DIR")]
+    pub images: Option<std::path::PathBuf>,
+}
+
+/// View 0 of one trial.
+struct StartView {
+    group: String,
+    coverage_pct: f64,
+    undetected: bool,
+    visible_fraction: f64,
+}
+
+/// Runs view 0 of every trial and prints one Markdown line per scene group and a total.
+pub fn run(args: ScenesArgs) -> Result<()> {
+    let n = trial_count(args.which, args.quick);
+    if let Some(dir) = &args.images {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let bar = ProgressBar::new(n as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} start views · ETA {eta}")
+            .expect("valid template"),
+    );
+    let views: Vec<StartView> = (0..n)
+        .into_par_iter()
+        .map(|t| {
+            if let Some(dir) = &args.images {
+                write_start_image(dir, args.which, t, args.seed, args.quick)?;
+            }
+            let view = start_view(args.which, t, args.seed, args.quick);
+            bar.inc(1);
+            view
+        })
+        .collect::<Result<_>>()?;
+    bar.finish_and_clear();
+    let mut groups: BTreeMap<String, Vec<&StartView>> = BTreeMap::new();
+    for v in &views {
+        groups.entry(v.group.clone()).or_default().push(v);
+    }
+    println!("| scenes | trials | ROI coverage at view 0 (%) | target undetected at view 0 | visible fraction of the target |");
+    println!("|---|---|---|---|---|");
+    let line = |name: &str, vs: &[&StartView]| {
+        let k = vs.len() as f64;
+        println!(
+            "| {name} | {} | {:.1} | {} ({:.0} %) | {:.2} |",
+            vs.len(),
+            vs.iter().map(|v| v.coverage_pct).sum::<f64>() / k,
+            vs.iter().filter(|v| v.undetected).count(),
+            100.0 * vs.iter().filter(|v| v.undetected).count() as f64 / k,
+            vs.iter().map(|v| v.visible_fraction).sum::<f64>() / k,
+        );
+    };
+    for (name, vs) in &groups {
+        line(name, vs);
+    }
+    let all: Vec<&StartView> = views.iter().collect();
+    line("**all**", &all);
+    Ok(())
+}
+
+/// View 0 of trial `t`: it does not depend on the planner or on what carries the camera, so the
+/// trial runs one scripted view on the free camera and keeps its first record.
+fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool) -> Result<StartView> {
+    let mut config = trial_config(kind, t, seed, quick);
+    config.views = 1;
+    config.robot = RobotConfig::free_camera();
+    config.planner = PlannerKind::Scripted.name().to_string();
+    let group = match &config.scene {
+        SceneSpec::Plant { preset, .. } => preset.clone(),
+        other => other.short_name(),
+    };
+    let options = RunOptions {
+        planner: PlannerKind::Scripted,
+        record: RecordTarget::None,
+        log_images: false,
+        with_logging: false,
+        single_threaded: true,
+    };
+    let result = trial::prepare(config, &options, Arc::new(AtomicBool::new(false)))?.run()?;
+    let v0 = result.views.first().with_context(|| format!("trial {t} recorded no view"))?;
+    Ok(StartView {
+        group,
+        coverage_pct: v0.roi_coverage,
+        undetected: !v0.target_detected,
+        visible_fraction: v0.target_visible_fraction,
+    })
+}
+
+/// Writes the colour image of trial `t`'s view 0 (rendered without noise) to `dir`.
+fn write_start_image(dir: &std::path::Path, kind: ExperimentKind, t: usize, seed: u64, quick: bool) -> Result<()> {
+    let config = trial_config(kind, t, seed, quick);
+    let truth = nbv_sim::scene::SceneTruth::build(&config)?;
+    let frame = nbv_sim::sensor::render_frame(
+        &truth.raycaster,
+        &config.camera,
+        &truth.start_view.pose(),
+        &nbv_sim::sensor::DepthNoise::NONE,
+        0,
+    );
+    let path = dir.join(format!("{}-trial{t}.png", config.scene.short_name()));
+    let file = std::fs::File::create(&path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), config.camera.width, config.camera.height);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let rgb: Vec<u8> = frame.color.iter().flatten().copied().collect();
+    enc.write_header()
+        .and_then(|mut w| w.write_image_data(&rgb))
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
