@@ -384,8 +384,11 @@ impl LeafShape {
                 // At right angles to the rachis and pendant: the blade points sideways and down.
                 let out = (lateral * side + Vector3::z() * rng.random_range(-0.9..-0.2)).normalize();
                 // Blades hang tilted about their midrib (44–94°), not flat.
-                let across =
-                    tilt(&out, &out.cross(&Vector3::z()).normalize(), rng.random_range(44f64..94.0).to_radians() * side);
+                let across = tilt(
+                    &out,
+                    &out.cross(&Vector3::z()).normalize(),
+                    rng.random_range(44f64..94.0).to_radians() * side,
+                );
                 let l = size * rng.random_range(0.85..1.1);
                 blades.push(MeshData::leaflet(&at, &out, &across, l, 0.55 * l));
                 // Two small intercalary leaflets between this pair and the next.
