@@ -2,6 +2,7 @@
 
 mod bench;
 mod experiment;
+mod plant;
 mod plot;
 mod report;
 mod scenes;
@@ -38,6 +39,8 @@ enum Command {
     Experiment(experiment::ExperimentArgs),
     /// Merge results files into tables (Markdown, CSV) and PNG plots.
     Report(report::ReportArgs),
+    /// Plant presets as files: `nbv plant export --plant stage4 --out plant.glb`.
+    Plant(plant::PlantArgs),
     /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
     /// per plant preset or occluder side, as a Markdown table.
     Scenes(scenes::ScenesArgs),
@@ -61,6 +64,39 @@ enum OccluderArg {
     None,
 }
 
+/// Units of a mesh file (`--mesh-units`).
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeshUnitsArg {
+    /// Metres.
+    M,
+    /// Millimetres.
+    Mm,
+}
+
+/// Up axis of a mesh file (`--mesh-up`).
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeshUpArg {
+    /// z up.
+    Z,
+    /// y up.
+    Y,
+}
+
+/// The mesh frame the two options describe.
+pub fn mesh_frame(units: MeshUnitsArg, up: MeshUpArg) -> nbv_sim::plant_file::MeshFrame {
+    use nbv_sim::plant_file::{MeshFrame, MeshUnits, MeshUp};
+    MeshFrame {
+        units: match units {
+            MeshUnitsArg::M => MeshUnits::M,
+            MeshUnitsArg::Mm => MeshUnits::Mm,
+        },
+        up: match up {
+            MeshUpArg::Z => MeshUp::Z,
+            MeshUpArg::Y => MeshUp::Y,
+        },
+    }
+}
+
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum GradientOptimizerArg {
     /// ξ ← ξ + α ∂f/∂ξ.
@@ -77,6 +113,16 @@ struct RunArgs {
     /// Plant preset, stage1 (young) … stage8 (dense canopy).
     #[arg(long, default_value = "stage4")]
     plant: String,
+    /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset;
+    /// see the README for how parts and nodes are named.
+    #[arg(long, value_name = "PATH")]
+    plant_mesh: Option<PathBuf>,
+    /// Units of the mesh file's coordinates.
+    #[arg(long, value_enum, default_value = "m")]
+    mesh_units: MeshUnitsArg,
+    /// Up axis of the mesh file (glTF's own convention is y).
+    #[arg(long, value_enum, default_value = "z")]
+    mesh_up: MeshUpArg,
     /// Target node: bottom, middle, top (among nodes 0.55–1.45 m high) or a node index.
     #[arg(long, default_value = "middle")]
     target_node: String,
@@ -163,10 +209,19 @@ impl RunArgs {
         let mut cfg = match self.scene {
             SceneKind::Plant => {
                 let mut c = TrialConfig::default_plant();
-                if let SceneSpec::Plant { preset, plant_seed, target_node, .. } = &mut c.scene {
+                if let SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node } = &mut c.scene {
                     *preset = self.plant.clone();
                     *plant_seed = self.seed;
                     *target_node = self.target_node.clone();
+                    if let Some(path) = &self.plant_mesh {
+                        c.scene = SceneSpec::PlantMesh {
+                            path: path.display().to_string(),
+                            frame: mesh_frame(self.mesh_units, self.mesh_up),
+                            base_m: *base_m,
+                            yaw_rad: *yaw_rad,
+                            target_node: self.target_node.clone(),
+                        };
+                    }
                 }
                 c
             }
@@ -300,6 +355,7 @@ fn main() {
         Some(Command::Experiment(args)) => experiment::run(args),
         Some(Command::Report(args)) => report::run(args),
         Some(Command::Scenes(args)) => scenes::run(args),
+        Some(Command::Plant(args)) => plant::run(args),
     };
     if let Err(e) = outcome {
         eprintln!("error: {e:#}");

@@ -56,6 +56,20 @@ pub enum SceneSpec {
         /// Target node: `bottom`, `middle`, `top` or a node index.
         target_node: String,
     },
+    /// A plant read from a mesh file (see [`crate::plant_file`] for the naming convention).
+    PlantMesh {
+        /// The file (`.glb`, `.gltf`, `.obj` or `.ply`).
+        path: String,
+        /// Units and up axis of its coordinates.
+        #[serde(default)]
+        frame: crate::plant_file::MeshFrame,
+        /// Where its origin (the stem base) is put, metres.
+        base_m: Vector3<f64>,
+        /// Rotation of the plant about its stem, radians.
+        yaw_rad: f64,
+        /// Target node: `bottom`, `middle`, `top` or a node index.
+        target_node: String,
+    },
     /// The occlusion experiment: a single target object and an optional box occluder.
     Occlusion {
         /// Centre of the target object in metres.
@@ -70,6 +84,9 @@ impl SceneSpec {
     pub fn short_name(&self) -> String {
         match self {
             SceneSpec::Plant { preset, .. } => preset.clone(),
+            SceneSpec::PlantMesh { path, .. } => std::path::Path::new(path)
+                .file_stem()
+                .map_or_else(|| "plant".to_string(), |s| s.to_string_lossy().into_owned()),
             SceneSpec::Occlusion { occluder: Some(side), .. } => {
                 format!("occlusion-{}", format!("{side:?}").to_lowercase())
             }
@@ -254,6 +271,11 @@ impl TrialConfig {
         match &self.scene {
             SceneSpec::Plant { preset, base_m, yaw_rad, .. } => {
                 crate::plant::preset(preset)?;
+                if !finite(base_m) || !yaw_rad.is_finite() {
+                    return Err(SimError::InvalidConfig("plant placement must be finite".into()));
+                }
+            }
+            SceneSpec::PlantMesh { base_m, yaw_rad, .. } => {
                 if !finite(base_m) || !yaw_rad.is_finite() {
                     return Err(SimError::InvalidConfig("plant placement must be finite".into()));
                 }

@@ -22,6 +22,7 @@ pub mod detector;
 mod pipeline;
 pub mod planner;
 pub mod plant;
+pub mod plant_file;
 pub mod raster;
 pub mod raycast;
 pub mod scene;
@@ -49,6 +50,9 @@ pub enum SimError {
     /// The requested target node does not exist.
     #[error("invalid target node: {0}")]
     InvalidTarget(String),
+    /// A plant file cannot be used.
+    #[error(transparent)]
+    PlantFile(#[from] plant_file::PlantFileError),
     /// Scene geometry could not be built.
     #[error("scene geometry: {0}")]
     Geometry(String),

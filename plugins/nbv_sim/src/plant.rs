@@ -319,7 +319,7 @@ pub struct PlantModel {
     pub nodes: Vec<NodeTruth>,
     /// Stem axis polyline (one point per node plus base and apex), metres.
     pub stem_axis: Vec<Vector3<f64>>,
-    /// Stem radius in metres.
+    /// Stem radius at the base in metres (0 for a plant read from a mesh file).
     pub stem_radius_m: f64,
 }
 
@@ -525,13 +525,26 @@ impl PlantModel {
             nodes.push(NodeTruth { id: node_id, class, position_m: p, branch_start_m: p, part_ids: node_part_ids });
         }
 
+        // Vertices as `f32` values, as a mesh file stores them: a preset written to glTF and read
+        // back is then the same plant to the last bit.
+        for part in &mut parts {
+            part.mesh.vertices.iter_mut().for_each(|v| *v = v.map(|x| x as f32 as f64));
+        }
         let mut model = PlantModel { parts, nodes, stem_axis: axis, stem_radius_m: stem_radius };
         model.place(base_m, yaw_rad);
         model
     }
 
+    /// A plant from its parts and nodes (read from a mesh file), stem base at the origin: the
+    /// stem axis is taken through the node junctions and the stem radius is unknown (0).
+    pub fn from_parts(parts: Vec<PlantPart>, nodes: Vec<NodeTruth>) -> PlantModel {
+        let mut axis: Vec<Vector3<f64>> = nodes.iter().map(|n| n.position_m).collect();
+        axis.sort_by(|a, b| a.z.total_cmp(&b.z));
+        PlantModel { parts, nodes, stem_axis: axis, stem_radius_m: 0.0 }
+    }
+
     /// Moves the whole plant: rotate about the stem base's vertical axis, then translate.
-    fn place(&mut self, base_m: &Vector3<f64>, yaw_rad: f64) {
+    pub fn place(&mut self, base_m: &Vector3<f64>, yaw_rad: f64) {
         let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_rad);
         let tf = |v: &Vector3<f64>| r * v + base_m;
         for part in &mut self.parts {
@@ -557,10 +570,15 @@ impl PlantModel {
                 SimError::InvalidTarget(format!("node {i} does not exist (plant has {} nodes)", self.nodes.len()))
             });
         }
-        let eligible: Vec<&NodeTruth> =
+        let mut eligible: Vec<&NodeTruth> =
             self.nodes.iter().filter(|n| n.position_m.z >= min_height_m && n.position_m.z <= max_height_m).collect();
+        // Bottom to top (a preset's nodes already are; a mesh file's are in id order).
+        eligible.sort_by(|a, b| a.position_m.z.total_cmp(&b.position_m.z));
         if eligible.is_empty() {
-            return Err(SimError::InvalidTarget("no node lies within the reachable height band".into()));
+            return Err(SimError::InvalidTarget(format!(
+                "no node lies within the reachable height band {min_height_m}–{max_height_m} m (for a mesh \
+                 file: are --mesh-units and --mesh-up right?)"
+            )));
         }
         let idx = match which {
             "bottom" => 0,

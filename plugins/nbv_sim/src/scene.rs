@@ -66,6 +66,12 @@ impl SceneTruth {
                 let target = model.select_node(target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
                 (model.parts, model.nodes, target)
             }
+            SceneSpec::PlantMesh { path, frame, base_m, yaw_rad, target_node } => {
+                let mut model = crate::plant_file::load_plant(std::path::Path::new(path), *frame)?;
+                model.place(base_m, *yaw_rad);
+                let target = model.select_node(target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
+                (model.parts, model.nodes, target)
+            }
             SceneSpec::Occlusion { target_m, occluder } => occlusion_scene(target_m, *occluder),
         };
         let roi = Roi { centre_m: target.position_m + config.roi_offset_m, edge_m: config.roi_edge_m };

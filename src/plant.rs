@@ -1,0 +1,55 @@
+//! `nbv plant export`: a preset written as a glTF file in the plant-file convention (see
+//! `nbv_sim::plant_file`), to inspect in any 3D tool or to start a lab's own plant from.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use nalgebra::Vector3;
+
+use nbv_sim::plant::{preset, PlantModel};
+
+/// Options of `nbv plant`.
+#[derive(Args, Debug, Clone)]
+pub struct PlantArgs {
+    #[command(subcommand)]
+    command: PlantCommand,
+}
+
+#[derive(Subcommand, Debug, Clone)]
+enum PlantCommand {
+    /// Write a preset as binary glTF (.glb, y up, metres): one named object per part, node
+    /// junctions as extras. `nbv run --plant-mesh FILE --mesh-up y` runs it exactly as the preset.
+    Export {
+        /// Plant preset, stage1 … stage8.
+        #[arg(long, default_value = "stage4")]
+        plant: String,
+        /// Seed of the plant's growth (as `nbv run --seed`).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The file to write (.glb).
+        #[arg(long, value_name = "PATH.glb")]
+        out: PathBuf,
+    },
+}
+
+/// Runs `nbv plant`.
+pub fn run(args: PlantArgs) -> Result<()> {
+    match args.command {
+        PlantCommand::Export { plant, seed, out } => {
+            let p = preset(&plant)?;
+            // In its own frame: stem base at the origin, not turned (the trial places it).
+            let model = PlantModel::generate(&p, seed, &Vector3::zeros(), 0.0);
+            nbv_sim::plant_file::export_glb(&model, &out).context("cannot export the plant")?;
+            println!(
+                "{}: {} seed {seed}, {} parts, {} nodes, {} triangles",
+                out.display(),
+                p.name,
+                model.parts.len(),
+                model.nodes.len(),
+                model.triangle_count()
+            );
+            Ok(())
+        }
+    }
+}
