@@ -65,6 +65,87 @@ pub struct ExperimentArgs {
     /// Trials run at the same time, each on one core (default: every core of this machine).
     #[arg(long, default_value_t = default_jobs())]
     pub jobs: usize,
+    #[command(flatten)]
+    pub plants: PlantsArgs,
+}
+
+/// Where the node experiment's plants come from (`--plants`, with the files' frame).
+#[derive(Args, Debug, Clone)]
+pub struct PlantsArgs {
+    /// Run the node protocol (3 nodes × 12 rotations per plant) on every mesh file in this
+    /// folder (.glb, .gltf, .obj, .ply, in name order) instead of the eight presets.
+    #[arg(long, value_name = "DIR")]
+    pub plants: Option<PathBuf>,
+    /// Units of the files' coordinates.
+    #[arg(long, value_enum, default_value = "m")]
+    pub mesh_units: crate::MeshUnitsArg,
+    /// Up axis of the files (auto: y for glTF, z for OBJ and PLY).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub mesh_up: crate::MeshUpArg,
+}
+
+/// The node experiment's plants.
+#[derive(Clone, Debug, Default)]
+pub enum NodePlants {
+    /// The presets stage1 … stage8.
+    #[default]
+    Presets,
+    /// Mesh files, read in this frame.
+    Files {
+        /// The files, in name order.
+        paths: Vec<PathBuf>,
+        /// Units and up axis.
+        frame: nbv_sim::plant_file::MeshFrame,
+    },
+}
+
+impl NodePlants {
+    /// The plants `args` name: the presets, or every mesh file in `--plants`.
+    pub fn from_args(args: &PlantsArgs) -> Result<Self> {
+        let Some(dir) = &args.plants else { return Ok(NodePlants::Presets) };
+        let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+            .with_context(|| format!("cannot read the plant folder {}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| ["glb", "gltf", "obj", "ply"].contains(&e.to_ascii_lowercase().as_str()))
+            })
+            .collect();
+        paths.sort();
+        if paths.is_empty() {
+            bail!("{} holds no plant file (.glb, .gltf, .obj, .ply)", dir.display());
+        }
+        let frame = crate::mesh_frame(args.mesh_units, args.mesh_up);
+        // Every file is read and given a target before the sweep starts, so a bad one fails here.
+        for path in &paths {
+            let mut model = nbv_sim::plant_file::load_plant(path, frame)?;
+            model.place(&TrialConfig::default_plant_base_m(), 0.0);
+            let band = nbv_sim::scene::TARGET_HEIGHT_BAND_M;
+            model.select_node("bottom", band.0, band.1).with_context(|| format!("{}", path.display()))?;
+        }
+        Ok(NodePlants::Files { paths, frame })
+    }
+
+    /// How many plants.
+    fn count(&self) -> usize {
+        match self {
+            NodePlants::Presets => nbv_sim::plant::PRESETS.len(),
+            NodePlants::Files { paths, .. } => paths.len(),
+        }
+    }
+
+    /// Plants of the `--quick` subset (indices): three spread over the stages or files.
+    fn quick(&self) -> Vec<usize> {
+        match self {
+            NodePlants::Presets => vec![1, 4, 7],
+            NodePlants::Files { paths, .. } => {
+                let mut v = vec![0, paths.len() / 2, paths.len() - 1];
+                v.dedup();
+                v
+            }
+        }
+    }
 }
 
 /// One job per core.
@@ -126,7 +207,7 @@ fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
 }
 
 /// The scene and start of trial `trial` (identical for every planner).
-pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool) -> TrialConfig {
+pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, plants: &NodePlants) -> TrialConfig {
     let mut rng = trial_rng(kind, trial, seed);
     let mut u = |a: f64| rng.random_range(-a..=a);
     match kind {
@@ -147,19 +228,30 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool) 
             c
         }
         ExperimentKind::Nodes => {
-            let (preset, target, rotation) = if quick {
-                let presets = ["stage2", "stage5", "stage8"];
-                (presets[trial / 6], trial / 2 % 3, (trial % 2) * 6)
+            let (plant, target, rotation) = if quick {
+                (plants.quick()[trial / 6], trial / 2 % 3, (trial % 2) * 6)
             } else {
-                (nbv_sim::plant::PRESETS[trial / 36].name, trial / 12 % 3, trial % 12)
+                (trial / 36, trial / 12 % 3, trial % 12)
             };
             let mut c = TrialConfig::default_plant();
-            c.scene = SceneSpec::Plant {
-                preset: preset.to_string(),
-                plant_seed: seed,
-                base_m: Vector3::new(0.65, u(0.10), u(0.10)),
-                yaw_rad: (rotation as f64 * 30.0).to_radians(),
-                target_node: ["bottom", "middle", "top"][target].to_string(),
+            let base_m = Vector3::new(0.65, u(0.10), u(0.10));
+            let yaw_rad = (rotation as f64 * 30.0).to_radians();
+            let target_node = ["bottom", "middle", "top"][target].to_string();
+            c.scene = match plants {
+                NodePlants::Presets => SceneSpec::Plant {
+                    preset: nbv_sim::plant::PRESETS[plant].name.to_string(),
+                    plant_seed: seed,
+                    base_m,
+                    yaw_rad,
+                    target_node,
+                },
+                NodePlants::Files { paths, frame } => SceneSpec::PlantMesh {
+                    path: paths[plant].display().to_string(),
+                    frame: *frame,
+                    base_m,
+                    yaw_rad,
+                    target_node,
+                },
             };
             c.views = 5;
             c.roi_offset_m = Vector3::new(u(0.03), u(0.03), u(0.03));
@@ -170,12 +262,12 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool) 
 }
 
 /// Number of trials per planner.
-pub fn trial_count(kind: ExperimentKind, quick: bool) -> usize {
+pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> usize {
     match (kind, quick) {
         (ExperimentKind::Occlusion, false) => 16,
         (ExperimentKind::Occlusion, true) => 4,
-        (ExperimentKind::Nodes, false) => 288,
-        (ExperimentKind::Nodes, true) => 18,
+        (ExperimentKind::Nodes, false) => 36 * plants.count(),
+        (ExperimentKind::Nodes, true) => 6 * plants.quick().len(),
     }
 }
 
@@ -198,8 +290,21 @@ fn done_keys(path: &Path) -> Result<HashSet<(String, usize, String, u64, bool)>>
 /// Runs (the pending part of) an experiment, appending one line per finished trial.
 pub fn run(args: ExperimentArgs) -> Result<()> {
     let kind = args.which;
+    let plants = NodePlants::from_args(&args.plants)?;
+    if kind == ExperimentKind::Occlusion && args.plants.plants.is_some() {
+        bail!("--plants is for the node experiment; the occlusion experiment has no plant");
+    }
+    if args.jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    let folder = args.plants.plants.as_ref().and_then(|d| d.file_name()).map(|n| format!("-{}", n.to_string_lossy()));
     let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("results").join(format!("{}{}.jsonl", kind.name(), if args.quick { "-quick" } else { "" }))
+        PathBuf::from("results").join(format!(
+            "{}{}{}.jsonl",
+            kind.name(),
+            folder.unwrap_or_default(),
+            if args.quick { "-quick" } else { "" }
+        ))
     });
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -208,7 +313,7 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
         bail!("no planner given");
     }
     let done = done_keys(&out)?;
-    let n = trial_count(kind, args.quick);
+    let n = trial_count(kind, args.quick, &plants);
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
     let all: Vec<(usize, PlannerKind)> = (0..n).flat_map(|t| args.planners.iter().map(move |p| (t, *p))).collect();
     let pending: Vec<(usize, PlannerKind)> = all
@@ -253,14 +358,15 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..args.jobs.max(1) {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a trial thread")?;
-            let (next, pending, stop, file, failures, bar) = (&next, &pending, &stop, &file, &failures, &bar);
+            let (next, pending, stop, file, failures, bar, plants) =
+                (&next, &pending, &stop, &file, &failures, &bar, &plants);
             scope.spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(&(t, planner)) = pending.get(i) else { break };
-                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick)) {
+                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, plants)) {
                     Ok(line) => {
                         let json = serde_json::to_string(&line).expect("serialisable");
                         let mut f = file.lock().expect("results lock");
@@ -297,8 +403,15 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
 }
 
 /// Runs one trial without recording.
-pub fn run_one(kind: ExperimentKind, trial: usize, planner: PlannerKind, seed: u64, quick: bool) -> Result<TrialLine> {
-    let mut config = trial_config(kind, trial, seed, quick);
+pub fn run_one(
+    kind: ExperimentKind,
+    trial: usize,
+    planner: PlannerKind,
+    seed: u64,
+    quick: bool,
+    plants: &NodePlants,
+) -> Result<TrialLine> {
+    let mut config = trial_config(kind, trial, seed, quick, plants);
     config.planner = planner.name().to_string();
     let options = RunOptions {
         planner,
@@ -333,8 +446,8 @@ mod reach_tests {
     fn every_experiment_start_view_is_reachable_by_the_arm() {
         for kind in [ExperimentKind::Occlusion, ExperimentKind::Nodes] {
             let mut unreachable = Vec::new();
-            for t in 0..trial_count(kind, false) {
-                let cfg = trial_config(kind, t, 0, false);
+            for t in 0..trial_count(kind, false, &NodePlants::Presets) {
+                let cfg = trial_config(kind, t, 0, false, &NodePlants::Presets);
                 let sim = nbv_sim::NbvSimPlugin::new(cfg.clone()).unwrap();
                 if let Err(e) = sim.with_scene(|s| nbv_robot::ArmPlugin::new(&cfg.robot, s)) {
                     unreachable.push(format!("{kind:?} trial {t}: {e}"));

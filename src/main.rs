@@ -76,6 +76,8 @@ pub enum MeshUnitsArg {
 /// Up axis of a mesh file (`--mesh-up`).
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MeshUpArg {
+    /// The format's convention: y for glTF, z for OBJ and PLY.
+    Auto,
     /// z up.
     Z,
     /// y up.
@@ -91,6 +93,7 @@ pub fn mesh_frame(units: MeshUnitsArg, up: MeshUpArg) -> nbv_sim::plant_file::Me
             MeshUnitsArg::Mm => MeshUnits::Mm,
         },
         up: match up {
+            MeshUpArg::Auto => MeshUp::Auto,
             MeshUpArg::Z => MeshUp::Z,
             MeshUpArg::Y => MeshUp::Y,
         },
@@ -120,8 +123,8 @@ struct RunArgs {
     /// Units of the mesh file's coordinates.
     #[arg(long, value_enum, default_value = "m")]
     mesh_units: MeshUnitsArg,
-    /// Up axis of the mesh file (glTF's own convention is y).
-    #[arg(long, value_enum, default_value = "z")]
+    /// Up axis of the mesh file (auto: y for glTF, as its specification says; z for OBJ, PLY).
+    #[arg(long, value_enum, default_value = "auto")]
     mesh_up: MeshUpArg,
     /// Target node: bottom, middle, top (among nodes 0.55–1.45 m high) or a node index.
     #[arg(long, default_value = "middle")]

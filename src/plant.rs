@@ -19,7 +19,7 @@ pub struct PlantArgs {
 #[derive(Subcommand, Debug, Clone)]
 enum PlantCommand {
     /// Write a preset as binary glTF (.glb, y up, metres): one named object per part, node
-    /// junctions as extras. `nbv run --plant-mesh FILE --mesh-up y` runs it exactly as the preset.
+    /// junctions as extras. `nbv run --plant-mesh FILE` runs it exactly as the preset.
     Export {
         /// Plant preset, stage1 … stage8.
         #[arg(long, default_value = "stage4")]

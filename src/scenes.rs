@@ -12,9 +12,9 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
-use nbv_sim::config::{RobotConfig, SceneSpec};
+use nbv_sim::config::RobotConfig;
 
-use crate::experiment::{trial_config, trial_count, ExperimentKind};
+use crate::experiment::{trial_config, trial_count, ExperimentKind, NodePlants, PlantsArgs};
 use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
 
 /// Options of `nbv scenes`.
@@ -32,6 +32,8 @@ pub struct ScenesArgs {
     /// Also write what the camera sees at view 0 as PNG images (`<scene>-trial<N>.png`) here.
     #[arg(long, value_name = "DIR")]
     pub images: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub plants: PlantsArgs,
 }
 
 /// View 0 of one trial.
@@ -44,7 +46,8 @@ struct StartView {
 
 /// Runs view 0 of every trial and prints one Markdown line per scene group and a total.
 pub fn run(args: ScenesArgs) -> Result<()> {
-    let n = trial_count(args.which, args.quick);
+    let plants = NodePlants::from_args(&args.plants)?;
+    let n = trial_count(args.which, args.quick, &plants);
     if let Some(dir) = &args.images {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -57,9 +60,9 @@ pub fn run(args: ScenesArgs) -> Result<()> {
         .into_par_iter()
         .map(|t| {
             if let Some(dir) = &args.images {
-                write_start_image(dir, args.which, t, args.seed, args.quick)?;
+                write_start_image(dir, args.which, t, args.seed, args.quick, &plants)?;
             }
-            let view = start_view(args.which, t, args.seed, args.quick);
+            let view = start_view(args.which, t, args.seed, args.quick, &plants);
             bar.inc(1);
             view
         })
@@ -92,13 +95,12 @@ pub fn run(args: ScenesArgs) -> Result<()> {
 
 /// View 0 of trial `t`: it does not depend on the planner or on what carries the camera, so the
 /// trial runs one scripted view on the free camera and keeps its first record.
-fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool) -> Result<StartView> {
-    let mut config = trial_config(kind, t, seed, quick);
+fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, plants: &NodePlants) -> Result<StartView> {
+    let mut config = trial_config(kind, t, seed, quick, plants);
     config.views = 1;
     config.robot = RobotConfig::free_camera();
     config.planner = PlannerKind::Scripted.name().to_string();
     let group = match &config.scene {
-        SceneSpec::Plant { preset, .. } => preset.clone(),
         other => other.short_name(),
     };
     let options = RunOptions {
@@ -119,8 +121,15 @@ fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool) -> Result<
 }
 
 /// Writes the colour image of trial `t`'s view 0 (rendered without noise) to `dir`.
-fn write_start_image(dir: &std::path::Path, kind: ExperimentKind, t: usize, seed: u64, quick: bool) -> Result<()> {
-    let config = trial_config(kind, t, seed, quick);
+fn write_start_image(
+    dir: &std::path::Path,
+    kind: ExperimentKind,
+    t: usize,
+    seed: u64,
+    quick: bool,
+    plants: &NodePlants,
+) -> Result<()> {
+    let config = trial_config(kind, t, seed, quick, plants);
     let truth = nbv_sim::scene::SceneTruth::build(&config)?;
     let frame = nbv_sim::sensor::render_frame(
         &truth.raycaster,

@@ -208,6 +208,11 @@ pub struct TrialConfig {
 }
 
 impl TrialConfig {
+    /// Where the default trial stands a plant's stem base, metres.
+    pub fn default_plant_base_m() -> Vector3<f64> {
+        Vector3::new(0.65, 0.0, 0.0)
+    }
+
     /// The embedded default: preset `stage4`, its middle node, 5 views, scripted planner.
     pub fn default_plant() -> Self {
         Self {
@@ -217,7 +222,7 @@ impl TrialConfig {
             scene: SceneSpec::Plant {
                 preset: "stage4".into(),
                 plant_seed: 0,
-                base_m: Vector3::new(0.65, 0.0, 0.0),
+                base_m: Self::default_plant_base_m(),
                 yaw_rad: 0.0,
                 target_node: "middle".into(),
             },

@@ -15,8 +15,8 @@
 //! centroid of the node's vertices. The plant stands with its stem base at the origin; it is
 //! placed and turned by the trial like a preset.
 //!
-//! Coordinates are read in the file's units (`m` or `mm`) with z or y up (glTF's own convention
-//! is y up); they become metres, z up. [`export_glb`] writes y up, metres, the junction as an
+//! Coordinates are read in the file's units (`m` or `mm`) with z or y up (by default each
+//! format's convention: y for glTF, z for OBJ and PLY); they become metres, z up. [`export_glb`] writes y up, metres, the junction as an
 //! extra, and vertices as `f32` — the presets' vertices are `f32` values, so a round trip is
 //! exact.
 
@@ -91,8 +91,10 @@ pub enum MeshUnits {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MeshUp {
-    /// z up (this project's frame).
+    /// Each format's own convention: y for glTF (its specification), z for OBJ and PLY.
     #[default]
+    Auto,
+    /// z up (this project's frame).
     Z,
     /// y up (glTF's convention): (x, y, z) in the file is (x, −z, y) here.
     Y,
@@ -116,7 +118,7 @@ impl MeshFrame {
             MeshUnits::Mm => 1e-3,
         };
         match self.up {
-            MeshUp::Z => Vector3::new(p[0], p[1], p[2]) * s,
+            MeshUp::Z | MeshUp::Auto => Vector3::new(p[0], p[1], p[2]) * s,
             MeshUp::Y => Vector3::new(p[0], -p[2], p[1]) * s,
         }
     }
@@ -155,8 +157,9 @@ fn parse_name(name: &str) -> Option<(PartKind, Option<u64>)> {
 /// Loads a plant from a mesh file (format by extension) with its node ground truth.
 pub fn load_plant(path: &Path, frame: MeshFrame) -> Result<PlantModel, PlantFileError> {
     let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    let resolved = |auto: MeshUp| MeshFrame { up: if frame.up == MeshUp::Auto { auto } else { frame.up }, ..frame };
     let objects = match ext.as_deref() {
-        Some("glb") | Some("gltf") => read_gltf(path, frame)?,
+        Some("glb") | Some("gltf") => read_gltf(path, resolved(MeshUp::Y))?,
         Some("obj") => read_obj(path, frame)?,
         Some("ply") => read_ply(path, frame)?,
         _ => return Err(PlantFileError::UnknownFormat(path.to_path_buf())),
