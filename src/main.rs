@@ -118,7 +118,7 @@ struct RunArgs {
     plant: String,
     /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset;
     /// see the README for how parts and nodes are named.
-    #[arg(long, value_name = "PATH")]
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["plant", "occluder"])]
     plant_mesh: Option<PathBuf>,
     /// Units of the mesh file's coordinates.
     #[arg(long, value_enum, default_value = "m")]
@@ -284,7 +284,12 @@ fn run(mut args: RunArgs) -> Result<()> {
             args.planner = c.planner.parse().map_err(|e: String| anyhow::anyhow!("{}: {e}", path.display()))?;
             c
         }
-        None => args.config(),
+        None => {
+            if args.plant_mesh.is_some() && args.scene != SceneKind::Plant {
+                anyhow::bail!("--plant-mesh needs --scene plant");
+            }
+            args.config()
+        }
     };
     let record = if args.no_record {
         RecordTarget::None
