@@ -100,9 +100,7 @@ fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, plants: &N
     config.views = 1;
     config.robot = RobotConfig::free_camera();
     config.planner = PlannerKind::Scripted.name().to_string();
-    let group = match &config.scene {
-        other => other.short_name(),
-    };
+    let group = config.scene.short_name();
     let options = RunOptions {
         planner: PlannerKind::Scripted,
         record: RecordTarget::None,

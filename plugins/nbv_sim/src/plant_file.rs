@@ -10,8 +10,8 @@
 //! PLY files carry the same per face, as the face properties `part_kind` (0 stem, 1 petiole,
 //! 2 leaflet, 3 peduncle, 4 fruit, 5 fruit node, 6 leaf node) and `node_id` (−1 for none).
 //!
-//! The junction of a node is `extras.junction_m` (`[x, y, z]`, in the file's units and axes) of
-//! its glTF node, else that node's origin; OBJ and PLY carry no origins, so there it is the
+//! The junction of a node is `extras.junction_m` (`[x, y, z]`, scene coordinates in the file's
+//! units and axes) of its glTF node, else that node's origin; OBJ and PLY carry no origins, so there it is the
 //! centroid of the node's vertices. The plant stands with its stem base at the origin; it is
 //! placed and turned by the trial like a preset.
 //!
@@ -135,16 +135,7 @@ struct RawObject {
 /// What a name says an object is: its kind and, for nodes, the node id in the file.
 fn parse_name(name: &str) -> Option<(PartKind, Option<u64>)> {
     let (head, tail) = name.split_once('.').map_or((name, None), |(h, t)| (h, Some(t)));
-    let kind = match head {
-        "stem" => PartKind::Stem,
-        "petiole" => PartKind::Petiole,
-        "leaflet" => PartKind::Leaflet,
-        "peduncle" => PartKind::Peduncle,
-        "fruit" => PartKind::Fruit,
-        "leaf_node" => PartKind::LeafNode,
-        "fruit_node" => PartKind::FruitNode,
-        _ => return None,
-    };
+    let kind = PLANT_PART_KINDS.into_iter().find(|k| part_name(*k) == head)?;
     if kind.node_class().is_some() {
         // A node's id is the number after the dot (a further `.suffix` is a copy's name).
         let id = tail?.split('.').next()?.parse().ok()?;
@@ -175,7 +166,7 @@ fn assemble(path: &Path, objects: Vec<RawObject>) -> Result<PlantModel, PlantFil
         problem,
     };
     let mut parts: Vec<PlantPart> = Vec::new();
-    // Node id in the file → (index into parts, class, junction, vertex sum and count).
+    // Node id in the file → (index of its part, the junction the file gives).
     let mut node_parts: BTreeMap<u64, (usize, Option<Vector3<f64>>)> = BTreeMap::new();
     for obj in objects {
         let (kind, node) = parse_name(&obj.name)
@@ -299,7 +290,7 @@ fn read_gltf(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileE
                     Some(i) => i.into_u32().collect(),
                     None => (0..positions.len() as u32).collect(),
                 };
-                if indices.len() % 3 != 0 {
+                if !indices.len().is_multiple_of(3) {
                     return Err(corrupt(format!("object {name:?}: index count is not a multiple of 3")));
                 }
                 data.vertices.extend(positions);
@@ -393,7 +384,6 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
     // Faces grouped by (kind, node id) in order of first appearance, re-indexed per object.
     let mut objects: Vec<(String, MeshData, BTreeMap<u32, u32>)> = Vec::new();
     let mut index_of: BTreeMap<(i64, i64), usize> = BTreeMap::new();
-    let kinds = PartKind::ALL;
     for (f, face) in ply.payload.get("face").ok_or_else(|| corrupt("no face element".into()))?.iter().enumerate() {
         let corners = face
             .get("vertex_indices")
@@ -403,7 +393,7 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         let kind =
             face.get("part_kind").and_then(scalar).ok_or_else(|| corrupt(format!("face {f} has no part_kind")))? as i64;
         let node = face.get("node_id").and_then(scalar).unwrap_or(-1.0) as i64;
-        let name = match kinds.get(kind as usize).filter(|k| k.segmentation_id() <= 7) {
+        let name = match usize::try_from(kind).ok().and_then(|k| PLANT_PART_KINDS.get(k)) {
             Some(k) if k.node_class().is_some() => format!("{}.{node}", part_name(*k)),
             Some(k) => part_name(*k).to_string(),
             None => format!("part_kind {kind}"),
@@ -428,6 +418,18 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
     }
     Ok(objects.into_iter().map(|(name, mesh, _)| RawObject { name, mesh, junction: None }).collect())
 }
+
+/// The kinds a plant file may hold, in `part_kind` order (the experiment's props are not plant
+/// parts).
+const PLANT_PART_KINDS: [PartKind; 7] = [
+    PartKind::Stem,
+    PartKind::Petiole,
+    PartKind::Leaflet,
+    PartKind::Peduncle,
+    PartKind::Fruit,
+    PartKind::FruitNode,
+    PartKind::LeafNode,
+];
 
 /// The convention's name of a part kind.
 fn part_name(kind: PartKind) -> &'static str {
