@@ -67,6 +67,11 @@ impl PartKind {
         PartKind::TargetObject,
     ];
 
+    /// True for the parts of a plant (false for the occlusion experiment's props).
+    pub fn is_plant_part(self) -> bool {
+        !matches!(self, PartKind::Occluder | PartKind::TargetObject)
+    }
+
     /// Segmentation class id (0 is reserved for "no surface").
     pub fn segmentation_id(self) -> u16 {
         PartKind::ALL.iter().position(|k| *k == self).unwrap() as u16 + 1

@@ -135,7 +135,7 @@ struct RawObject {
 /// What a name says an object is: its kind and, for nodes, the node id in the file.
 fn parse_name(name: &str) -> Option<(PartKind, Option<u64>)> {
     let (head, tail) = name.split_once('.').map_or((name, None), |(h, t)| (h, Some(t)));
-    let kind = PLANT_PART_KINDS.into_iter().find(|k| part_name(*k) == head)?;
+    let kind = PartKind::ALL.into_iter().filter(|k| k.is_plant_part()).find(|k| part_name(*k) == head)?;
     if kind.node_class().is_some() {
         // A node's id is the number after the dot (a further `.suffix` is a copy's name).
         let id = tail?.split('.').next()?.parse().ok()?;
@@ -393,7 +393,8 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         let kind =
             face.get("part_kind").and_then(scalar).ok_or_else(|| corrupt(format!("face {f} has no part_kind")))? as i64;
         let node = face.get("node_id").and_then(scalar).unwrap_or(-1.0) as i64;
-        let name = match usize::try_from(kind).ok().and_then(|k| PLANT_PART_KINDS.get(k)) {
+        // `part_kind` is the position in `PartKind::ALL`, whose plant parts come first.
+        let name = match usize::try_from(kind).ok().and_then(|k| PartKind::ALL.get(k)).filter(|k| k.is_plant_part()) {
             Some(k) if k.node_class().is_some() => format!("{}.{node}", part_name(*k)),
             Some(k) => part_name(*k).to_string(),
             None => format!("part_kind {kind}"),
@@ -418,18 +419,6 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
     }
     Ok(objects.into_iter().map(|(name, mesh, _)| RawObject { name, mesh, junction: None }).collect())
 }
-
-/// The kinds a plant file may hold, in `part_kind` order (the experiment's props are not plant
-/// parts).
-const PLANT_PART_KINDS: [PartKind; 7] = [
-    PartKind::Stem,
-    PartKind::Petiole,
-    PartKind::Leaflet,
-    PartKind::Peduncle,
-    PartKind::Fruit,
-    PartKind::FruitNode,
-    PartKind::LeafNode,
-];
 
 /// The convention's name of a part kind.
 fn part_name(kind: PartKind) -> &'static str {
