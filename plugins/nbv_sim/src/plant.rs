@@ -9,7 +9,7 @@
 //! - stem diameter 10–15 mm; internodes 5–10 cm (Heuvelink, *Tomatoes*, CABI 2005, ch. 3:
 //!   a new leaf every ~7 cm of stem in high-wire cultivation);
 //! - compound leaves 35–50 cm long with 5–9 primary leaflets (pairs plus a terminal one) of about
-//!   a third of the leaf's length and two intercalary leaflets between the pairs, 0.06–0.08 m² of
+//!   two fifths of the leaf's length and two intercalary leaflets between the pairs, 0.06–0.08 m² of
 //!   leaf per full-grown leaf, the leaf shortening towards the apex (see `LeafShape` for the
 //!   sources and the posture: old leaves arch over and hang in front of the nodes below);
 //! - a truss after every three leaves once the plant is old enough, 3–6 fruits of 4–7 cm diameter
@@ -349,7 +349,7 @@ const GOLDEN_ANGLE_RAD: f64 = 2.399_963_229_728_653;
 /// bare petiole.
 ///
 /// These shapes, not the sensor or the detector, set how much of a node's ROI view 0 sees
-/// (`nbv scenes nodes` measures it: about the paper's 45 %).
+/// (`nbv scenes nodes` measures it: 49.5 % over the node protocol's 288 start views; paper 45 %).
 struct LeafShape {
     /// Rachis length, metres.
     length_m: f64,
