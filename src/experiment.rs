@@ -107,9 +107,9 @@ impl NodePlants {
             .with_context(|| format!("cannot read the plant folder {}", dir.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| {
-                p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| ["glb", "gltf", "obj", "ply"].contains(&e.to_ascii_lowercase().as_str()))
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    nbv_sim::plant_file::PLANT_FILE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str())
+                })
             })
             .collect();
         paths.sort();

@@ -29,6 +29,9 @@ use thiserror::Error;
 
 use crate::plant::{MeshData, NodeTruth, PartKind, PlantModel, PlantPart};
 
+/// The file extensions [`load_plant`] reads (case-insensitive).
+pub const PLANT_FILE_EXTENSIONS: [&str; 4] = ["glb", "gltf", "obj", "ply"];
+
 /// Why a plant file cannot be used.
 #[derive(Debug, Error)]
 pub enum PlantFileError {
