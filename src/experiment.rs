@@ -288,7 +288,7 @@ fn done_keys(path: &Path) -> Result<HashSet<(String, usize, String, u64, bool)>>
 }
 
 /// Runs (the pending part of) an experiment, appending one line per finished trial.
-pub fn run(args: ExperimentArgs) -> Result<()> {
+pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let kind = args.which;
     let plants = NodePlants::from_args(&args.plants)?;
     if kind == ExperimentKind::Occlusion && args.plants.plants.is_some() {
@@ -399,7 +399,12 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     if !failures.is_empty() {
         bail!("{} trials failed", failures.len());
     }
-    Ok(())
+    let ran = next.load(Ordering::Relaxed).min(pending.len());
+    Ok(if stop.load(Ordering::Relaxed) && ran < pending.len() {
+        crate::Finished::Interrupted
+    } else {
+        crate::Finished::Completed
+    })
 }
 
 /// Runs one trial without recording.

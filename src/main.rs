@@ -158,7 +158,7 @@ struct RunArgs {
     #[arg(long, value_enum, default_value = "ascent")]
     gradient_optimizer: GradientOptimizerArg,
     /// GradientNBV's step size α in m² (ascent on log mean gain; paper: 0.065).
-    #[arg(long, default_value_t = 0.065)]
+    #[arg(long, default_value_t = 0.065, value_parser = parse_positive, allow_hyphen_values = true)]
     step_size: f64,
     /// Keep GradientNBV's α fixed (the paper's rule) instead of halving it each time the
     /// camera's step turns back.
@@ -184,6 +184,14 @@ struct RunArgs {
     /// "config"), or a bare configuration. Replays any recorded trial exactly.
     #[arg(long, value_name = "PATH.json")]
     config: Option<PathBuf>,
+}
+
+fn parse_positive(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("must be a positive finite number, got {v}"));
+    }
+    Ok(v)
 }
 
 fn parse_views(s: &str) -> Result<usize, String> {
@@ -273,11 +281,16 @@ fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
         .with_context(|| format!("{} is not JSON", path.display()))?;
     let inner =
         ["trial", "config"].iter().find_map(|k| value.get(k).filter(|v| v.is_object()).cloned()).unwrap_or(value);
-    serde_json::from_value(inner).with_context(|| format!("{} does not hold a trial configuration", path.display()))
+    // The error names the field's path, e.g. `robot.speed_fraction` or `viewz` (unknown field).
+    serde_path_to_error::deserialize(inner).map_err(|e| {
+        let at = e.path().to_string();
+        let at = if at == "." { String::new() } else { format!(" at {at}") };
+        anyhow::anyhow!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner())
+    })
 }
 
 /// Runs one trial and reports it.
-fn run(mut args: RunArgs) -> Result<()> {
+fn run(mut args: RunArgs) -> Result<Finished> {
     let config = match &args.config {
         Some(path) => {
             let c = load_config(path)?;
@@ -334,7 +347,7 @@ fn run(mut args: RunArgs) -> Result<()> {
         elapsed.as_secs_f64(),
         if result.completed { "" } else { " (stopped early)" }
     );
-    Ok(())
+    Ok(if result.completed { Finished::Completed } else { Finished::Interrupted })
 }
 
 /// Fails early when a file cannot be created (so a long run does not end in a write error).
@@ -354,19 +367,33 @@ fn check_writable(path: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
+/// How a command ended when it did not fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Finished {
+    /// It did all it was asked.
+    Completed,
+    /// Ctrl-C stopped it; what was done is written (exit status 130, as shells report SIGINT).
+    Interrupted,
+}
+
 fn main() {
     let cli = Cli::parse();
+    let done = |r: Result<()>| r.map(|()| Finished::Completed);
     let outcome = match cli.command {
         None => run(RunArgs::default()),
         Some(Command::Run(args)) => run(args),
-        Some(Command::Bench(args)) => bench::run(args),
+        Some(Command::Bench(args)) => done(bench::run(args)),
         Some(Command::Experiment(args)) => experiment::run(args),
-        Some(Command::Report(args)) => report::run(args),
-        Some(Command::Scenes(args)) => scenes::run(args),
-        Some(Command::Plant(args)) => plant::run(args),
+        Some(Command::Report(args)) => done(report::run(args)),
+        Some(Command::Scenes(args)) => done(scenes::run(args)),
+        Some(Command::Plant(args)) => done(plant::run(args)),
     };
-    if let Err(e) = outcome {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
+    match outcome {
+        Ok(Finished::Completed) => {}
+        Ok(Finished::Interrupted) => std::process::exit(130),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(1);
+        }
     }
 }

@@ -38,6 +38,17 @@ impl PlannerKind {
         }
     }
 
+    /// Checks a trial's `planner_params` for this planner: GradientNBV's are read and validated,
+    /// the other planners take none.
+    pub fn check_params(self, params: &serde_json::Value) -> Result<()> {
+        match self {
+            PlannerKind::Gradient => planner_gradient::GradientParams::from_config(params).map(|_| ()),
+            _ if params.is_null() => Ok(()),
+            other => Err(format!("planner_params: planner {} takes no parameters, got {params}", other.name())),
+        }
+        .map_err(anyhow::Error::msg)
+    }
+
     /// Adds the planner's plugin: the one line per planner.
     fn add_to(self, app: &mut App) {
         match self {
@@ -123,6 +134,7 @@ pub struct RunOptions {
 /// Validates the configuration, builds the scene and the app, and opens the recording: every
 /// error that bad input can cause happens here, before anything is written.
 pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> Result<PreparedTrial> {
+    options.planner.check_params(&config.planner_params).context("the trial configuration is not valid")?;
     let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
     let cfg = sim.config().clone();
     let arm = if cfg.robot.enabled {

@@ -146,11 +146,76 @@ fn ctrl_c_leaves_a_readable_recording() {
     let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
     assert!(status.success());
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Stopped early, everything written: exit status 130, so a script can tell.
+    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
     let paths = entity_paths(&rrd);
     assert!(paths.contains("/world/camera"));
     let m = metrics(&json);
     let n = m["views"].as_array().unwrap().len();
     assert!(n >= 1 && n < 201, "{n} views recorded");
     assert_eq!(m["completed"], false);
+}
+
+/// Runs `nbv args` and returns (exit code, the `error:` lines).
+fn errors_of(args: &[&str]) -> (Option<i32>, Vec<String>) {
+    let out = run(args);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    (out.status.code(), stderr.lines().filter(|l| l.starts_with("error:")).map(str::to_string).collect())
+}
+
+#[test]
+fn configuration_mistakes_are_errors_that_name_the_field() {
+    let dir = scratch_dir("config-mistakes");
+    let json = dir.join("trial.json");
+    let out = run(&["run", "--no-record", "--free-camera", "--views", "1", "--metrics", json.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let trial = metrics(&json)["trial"].clone();
+    let write = |name: &str, edit: &dyn Fn(&mut serde_json::Value)| {
+        let mut c = trial.clone();
+        edit(&mut c);
+        let p = dir.join(name);
+        std::fs::write(&p, serde_json::to_string(&c).unwrap()).unwrap();
+        p
+    };
+    let cases: Vec<(std::path::PathBuf, &str)> = vec![
+        (write("viewz.json", &|c| c["viewz"] = 7.into()), "at viewz: unknown field `viewz`"),
+        (write("robot.json", &|c| c["robot"]["speed_fractoin"] = 0.3.into()), "at robot.speed_fractoin: unknown field"),
+        (
+            write("step-sise.json", &|c| {
+                c["planner"] = "gradient".into();
+                c["planner_params"] = serde_json::json!({ "step_sise": 0.5 });
+            }),
+            "planner_params: unknown field `step_sise`",
+        ),
+        (
+            write("negative.json", &|c| {
+                c["planner"] = "gradient".into();
+                c["planner_params"] =
+                    serde_json::json!({ "optimizer": { "kind": "ascent", "step_size": -1.0 }, "max_step_m": 0.15 });
+            }),
+            "planner_params.optimizer.step_size: must be a positive finite number",
+        ),
+        (
+            write("sampling-params.json", &|c| {
+                c["planner"] = "sampling".into();
+                c["planner_params"] = serde_json::json!({ "candidates": 20 });
+            }),
+            "planner sampling takes no parameters",
+        ),
+    ];
+    for (path, needle) in cases {
+        let (code, errors) = errors_of(&["run", "--no-record", "--config", path.to_str().unwrap()]);
+        assert_eq!(code, Some(1), "{}", path.display());
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert!(errors[0].contains(needle), "{:?} does not say {needle:?}", errors[0]);
+    }
+    for bad in ["nan", "inf", "-0.1"] {
+        let (code, errors) = errors_of(&["run", "--planner", "gradient", "--no-record", "--step-size", bad]);
+        assert_ne!(code, Some(0), "--step-size {bad}");
+        assert!(errors.iter().any(|e| e.contains("must be a positive finite number")), "{errors:?}");
+    }
+    let (code, errors) =
+        errors_of(&["experiment", "nodes", "--jobs", "0", "--out", dir.join("x.jsonl").to_str().unwrap()]);
+    assert_eq!(code, Some(1));
+    assert!(errors[0].contains("--jobs must be at least 1"), "{errors:?}");
 }

@@ -22,6 +22,7 @@ use crate::CoreError;
 
 /// Pinhole intrinsics and depth range of an RGB-D camera (pixels and metres).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraIntrinsics {
     /// Image width in pixels.
     pub width: u32,

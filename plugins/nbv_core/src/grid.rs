@@ -192,6 +192,7 @@ impl Roi {
 
 /// Log-odds sensor model and clamping for occupancy and semantics.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FusionParams {
     /// P(occupied | hit). OctoMap default 0.7.
     pub prob_hit: f64,

@@ -120,6 +120,7 @@ pub enum Objective {
 
 /// Parameters of the ray-sampling utility.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct UtilityConfig {
     /// Near bound t_n in metres.
     pub near_m: f64,

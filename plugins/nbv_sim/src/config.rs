@@ -41,7 +41,7 @@ impl std::str::FromStr for OccluderSide {
 
 /// What the scene holds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SceneSpec {
     /// A procedural tomato plant.
     Plant {
@@ -97,7 +97,7 @@ impl SceneSpec {
 
 /// What carries the camera: the simulated arm (the paper's ABB IRB 1200) or nothing.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RobotConfig {
     /// Carry the camera on the arm (`true`) or move it freely from viewpoint to viewpoint.
     pub enabled: bool,
@@ -165,8 +165,10 @@ impl RobotConfig {
     }
 }
 
-/// Everything that defines one trial. Serialised verbatim into `--metrics` files.
+/// Everything that defines one trial. Serialised verbatim into `--metrics` files; reading one
+/// rejects unknown fields, so a misspelt key is an error rather than a silent default.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TrialConfig {
     /// Master seed of every random choice in the trial.
     pub seed: u64,

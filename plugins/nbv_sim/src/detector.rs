@@ -39,6 +39,7 @@ pub trait Detector: Send + Sync + 'static {
 
 /// Parameters of the simulated detector.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SimulatedDetectorParams {
     /// Minimum visible fraction of the node's unoccluded pixel area.
     pub min_visible_fraction: f64,

@@ -20,6 +20,7 @@ use crate::raycast::{PartInfo, SceneRaycaster};
 /// The defaults (0.5 mm + 1.5 mm/m² · z², so 0.7 mm at 0.35 m and 1.3 mm at 0.75 m) stay within
 /// the L515 data sheet's depth accuracy at these short ranges; set both to 0 for exact depth.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DepthNoise {
     /// σ at zero range, metres.
     pub sigma_at_zero_m: f64,

@@ -41,7 +41,7 @@ use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 
 /// How the gradient becomes a step.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Optimizer {
     /// Plain gradient ascent on the mean gain per ROI ray with step size α (m² per bit).
     Ascent {
@@ -61,6 +61,7 @@ pub enum Optimizer {
 
 /// GradientNBV parameters (read from the trial's `planner_params`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GradientParams {
     /// The optimiser.
     pub optimizer: Optimizer,
@@ -83,6 +84,36 @@ impl Default for GradientParams {
 }
 
 impl GradientParams {
+    /// Reads and checks a trial's `planner_params` (`null` = the defaults); the error names the
+    /// field (`planner_params.optimizer.step_size: must be a positive finite number, got NaN`).
+    pub fn from_config(value: &serde_json::Value) -> Result<Self, String> {
+        if value.is_null() {
+            return Ok(Self::default());
+        }
+        let params: GradientParams =
+            serde_json::from_value(value.clone()).map_err(|e| format!("planner_params: {e}"))?;
+        let positive = |name: &str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("planner_params.{name}: must be a positive finite number, got {x}"))
+            }
+        };
+        positive("max_step_m", params.max_step_m)?;
+        match params.optimizer {
+            Optimizer::Ascent { step_size } => positive("optimizer.step_size", step_size)?,
+            Optimizer::Adam { learning_rate, beta1, beta2 } => {
+                positive("optimizer.learning_rate", learning_rate)?;
+                for (name, b) in [("beta1", beta1), ("beta2", beta2)] {
+                    if !(0.0..1.0).contains(&b) {
+                        return Err(format!("planner_params.optimizer.{name}: must lie in [0, 1), got {b}"));
+                    }
+                }
+            }
+        }
+        Ok(params)
+    }
+
     /// Adam with the authors' learning rate.
     pub fn adam() -> Self {
         Self { optimizer: Optimizer::Adam { learning_rate: 0.03, beta1: 0.9, beta2: 0.999 }, ..Self::default() }
@@ -108,14 +139,8 @@ struct GradientState {
 impl Plugin for GradientPlannerPlugin {
     fn build(&self, app: &mut App) {
         let trial = &app.world().resource::<Trial>().0;
-        let params = if trial.planner_params.is_null() {
-            GradientParams::default()
-        } else {
-            serde_json::from_value(trial.planner_params.clone()).unwrap_or_else(|e| {
-                warn!("gradient planner: ignoring unreadable planner_params ({e}); using the defaults");
-                GradientParams::default()
-            })
-        };
+        // Checked when the trial is prepared; a plugin cannot return an error.
+        let params = GradientParams::from_config(&trial.planner_params).unwrap_or_else(|e| panic!("{e}"));
         app.insert_resource(GradientState {
             params,
             adam_m: [0.0; 6],
