@@ -350,6 +350,8 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     );
     let next = AtomicUsize::new(0);
     let failures = Mutex::new(Vec::new());
+    // Running mean of the last view's ROI coverage per planner, for the progress bar.
+    let coverage: Mutex<std::collections::BTreeMap<&'static str, (f64, usize)>> = Mutex::default();
     let stop = trial::stop_on_ctrl_c("finishing the running trials, then stopping (Ctrl-C again to abort)…");
     let started = std::time::Instant::now();
     // Each job runs its trials one after another inside its own one-thread rayon pool, with
@@ -358,8 +360,8 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..args.jobs.max(1) {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a trial thread")?;
-            let (next, pending, stop, file, failures, bar, plants) =
-                (&next, &pending, &stop, &file, &failures, &bar, &plants);
+            let (next, pending, stop, file, failures, bar, plants, coverage) =
+                (&next, &pending, &stop, &file, &failures, &bar, &plants, &coverage);
             scope.spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
@@ -376,7 +378,13 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
                                 .expect("lock")
                                 .push(format!("trial {t} {}: cannot write: {e}", planner.name()));
                         }
-                        bar.set_message(format!("trial {t} {} done", planner.name()));
+                        let mut means = coverage.lock().expect("coverage lock");
+                        let entry = means.entry(planner.name()).or_default();
+                        entry.0 += line.views.last().map_or(0.0, |v| v.roi_coverage);
+                        entry.1 += 1;
+                        let text: Vec<String> =
+                            means.iter().map(|(p, (sum, n))| format!("{p} {:.1}", sum / *n as f64)).collect();
+                        bar.set_message(format!("mean final coverage % · {}", text.join(" · ")));
                     }
                     Err(e) => failures.lock().expect("lock").push(format!("trial {t} {}: {e:#}", planner.name())),
                 }

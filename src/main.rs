@@ -341,12 +341,25 @@ fn run(mut args: RunArgs) -> Result<Finished> {
         RecordTarget::Connect(a) => println!("streamed to the Rerun viewer at {a}"),
         RecordTarget::None => {}
     }
-    println!(
-        "{} views in {:.2} s{}",
-        result.views.len(),
-        elapsed.as_secs_f64(),
-        if result.completed { "" } else { " (stopped early)" }
-    );
+    if let (Some(first), Some(last)) = (result.views.first(), result.views.last()) {
+        let found = result
+            .views
+            .iter()
+            .find(|v| v.target_detected)
+            .map_or("never".to_string(), |v| format!("at view {}", v.view));
+        println!(
+            "{} views in {:.2} s{}: ROI coverage {:.1} → {:.1} %, F1 {:.1} → {:.1} %, target detected {found}, camera path {:.2} m, {} utility calls",
+            result.views.len(),
+            elapsed.as_secs_f64(),
+            if result.completed { "" } else { " (stopped early)" },
+            first.roi_coverage,
+            last.roi_coverage,
+            first.f1,
+            last.f1,
+            last.trajectory_m,
+            last.utility_calls
+        );
+    }
     Ok(if result.completed { Finished::Completed } else { Finished::Interrupted })
 }
 
