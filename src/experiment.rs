@@ -47,7 +47,7 @@ pub struct ExperimentArgs {
     #[arg(value_enum)]
     pub which: ExperimentKind,
     /// A small representative subset (occlusion: one trial per side, 10 views; nodes: 3 plants ×
-    /// 3 targets × 2 rotations) that runs in a few minutes.
+    /// 3 targets × 2 rotations) that runs in about a minute.
     #[arg(long)]
     pub quick: bool,
     /// Planners to compare, comma-separated.

@@ -157,7 +157,7 @@ struct RunArgs {
     /// with learning rate 0.03 (authors' code).
     #[arg(long, value_enum, default_value = "ascent")]
     gradient_optimizer: GradientOptimizerArg,
-    /// GradientNBV's step size α in m² (ascent on log mean gain; paper: 0.065).
+    /// GradientNBV's step size α in m² (ascent on the mean gain per ROI ray; paper: 0.065).
     #[arg(long, default_value_t = 0.065, value_parser = parse_positive, allow_hyphen_values = true)]
     step_size: f64,
     /// Keep GradientNBV's α fixed (the paper's rule) instead of halving it each time the

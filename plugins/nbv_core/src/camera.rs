@@ -115,16 +115,6 @@ impl CameraIntrinsics {
         Some((self.fx * p_cam.x / p_cam.z + self.cx, self.fy * p_cam.y / p_cam.z + self.cy))
     }
 
-    /// Horizontal and vertical field of view in radians.
-    pub fn fov_rad(&self) -> (f64, f64) {
-        let w = self.width as f64;
-        let h = self.height as f64;
-        (
-            (self.cx / self.fx).atan() + ((w - self.cx) / self.fx).atan(),
-            (self.cy / self.fy).atan() + ((h - self.cy) / self.fy).atan(),
-        )
-    }
-
     /// Continuous pixel bounds (u0, u1, v0, v1) of the projection of the world box `[lo, hi]`
     /// seen from a camera at `origin` with world-to-camera rotation `world_to_camera`, or `None`
     /// when a corner lies within `min_depth_m` of the camera plane (the projection is unbounded).
@@ -155,11 +145,6 @@ impl CameraIntrinsics {
             v1 = v1.max(v);
         }
         Some((u0, u1, v0, v1))
-    }
-
-    /// Iterates all camera-frame pixel rays (z = 1) in row-major order.
-    pub fn pixel_rays(&self) -> impl Iterator<Item = Vector3<f64>> + '_ {
-        (0..self.height).flat_map(move |v| (0..self.width).map(move |u| self.pixel_ray(u as f64, v as f64)))
     }
 }
 
@@ -237,19 +222,9 @@ impl Viewpoint {
         (r, RotationJacobian { d_rotation })
     }
 
-    /// Transforms a camera-frame point to world coordinates.
-    pub fn camera_to_world(&self, p_cam: &Vector3<f64>) -> Vector3<f64> {
-        self.camera_m + self.rotation() * p_cam
-    }
-
     /// Transforms a world point into the camera frame.
     pub fn world_to_camera(&self, p_world: &Vector3<f64>) -> Vector3<f64> {
         self.rotation().transpose() * (p_world - self.camera_m)
-    }
-
-    /// Euclidean distance between the camera positions of two viewpoints, in metres.
-    pub fn camera_distance(&self, other: &Viewpoint) -> f64 {
-        (self.camera_m - other.camera_m).norm()
     }
 }
 

@@ -14,8 +14,8 @@
 //!   and a node measurement with score s < 1 loses the "greater probability wins" comparison.
 //!   Storing those constants would cost 31.5 MB and change nothing.
 //!
-//! The default grid is about 19.7 MB resident, and about 53 MB once a full 960 × 540 frame has
-//! been fused (the fusion keeps its per-pixel segment buffer) ([`VoxelGrid::resident_bytes`]).
+//! The default grid is about 19.7 MB resident, and about 34 MB once a full 960 × 540 frame has
+//! been fused (the fusion keeps its per-pixel buffers) ([`VoxelGrid::resident_bytes`]).
 //!
 //! # Semantic probability
 //! p_s(x) is the probability that voxel x belongs to class c_s(x) (−1 background, 0 fruit node,

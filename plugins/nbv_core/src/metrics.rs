@@ -102,11 +102,6 @@ pub fn node_detected(
     (track_mean_m - true_m).norm() <= radius_m && track_class == true_class
 }
 
-/// Total length of a polyline of camera positions, metres.
-pub fn trajectory_length_m(positions: &[Vector3<f64>]) -> f64 {
-    positions.windows(2).map(|w| (w[1] - w[0]).norm()).fold(0.0, |a, b| a + b)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,11 +117,5 @@ mod tests {
         let s = point_set_f1(&half, &a, 0.0015);
         assert_eq!(s.precision, 1.0);
         assert!((s.recall - 51.0 / 100.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn trajectory_sums_segments() {
-        let p = [Vector3::zeros(), Vector3::new(3.0, 4.0, 0.0), Vector3::new(3.0, 4.0, 1.0)];
-        assert_eq!(trajectory_length_m(&p), 6.0);
     }
 }

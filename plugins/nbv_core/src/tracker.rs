@@ -112,9 +112,6 @@ impl NodeTracker {
         &self.tracks
     }
 
-    /// Static-scene prediction: the state is unchanged (kept for the filter's structure).
-    pub fn predict(&mut self) {}
-
     /// Associates and fuses one frame of detections; returns the track id of each detection.
     pub fn update(&mut self, detections: &[Detection3d]) -> Result<Vec<u32>, CoreError> {
         for d in detections {

@@ -273,7 +273,6 @@ pub(crate) fn track(
     mut detections: ResMut<DetectionsThisView>,
     mut log: ResMut<TrialLog>,
 ) {
-    perception.tracker.predict();
     match perception.tracker.update(&detections.localized) {
         Ok(ids) => detections.track_ids = ids,
         Err(e) => log.warnings.push(format!("tracker: {e}")),
