@@ -105,9 +105,8 @@ impl WristIk {
                 return Err(unsupported(format!("no lateral offset; {name} is {:.4} m off the arm plane", p.y)));
             }
         }
-        if p2.x.abs() > 1e-9 || p2.y.abs() > 1e-9 {
-            // A shoulder offset a1 is supported by the plane solve below; a lateral one is not.
-        }
+        // A shoulder offset a1 (p2.x) is supported by the plane solve below; a lateral one was
+        // refused above.
         // Wrist: joint 4's and joint 6's x axes must pass through joint 5's origin.
         for (name, p) in [("joint 4", p4), ("joint 6", p6)] {
             if (p.y - w.y).abs() > 1e-9 || (p.z - w.z).abs() > 1e-9 {
