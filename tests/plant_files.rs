@@ -69,11 +69,9 @@ fn a_folder_of_plants_runs_the_node_protocol() {
 fn fails_with(path: &Path, extra: &[&str], needle: &str) {
     let mut args = vec!["run", "--plant-mesh", path.to_str().unwrap(), "--no-record", "--views", "1"];
     args.extend(extra);
-    let out = run(&args);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{}: {stderr}", path.display());
-    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
-    assert_eq!(errors.len(), 1, "{stderr}");
+    let (code, errors) = errors_of(&args);
+    assert_eq!(code, Some(1), "{}: {errors:?}", path.display());
+    assert_eq!(errors.len(), 1, "{errors:?}");
     assert!(errors[0].contains(needle), "{:?} does not say {needle:?}", errors[0]);
 }
 

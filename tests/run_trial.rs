@@ -156,13 +156,6 @@ fn ctrl_c_leaves_a_readable_recording() {
     assert_eq!(m["completed"], false);
 }
 
-/// Runs `nbv args` and returns (exit code, the `error:` lines).
-fn errors_of(args: &[&str]) -> (Option<i32>, Vec<String>) {
-    let out = run(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    (out.status.code(), stderr.lines().filter(|l| l.starts_with("error:")).map(str::to_string).collect())
-}
-
 #[test]
 fn configuration_mistakes_are_errors_that_name_the_field() {
     let dir = scratch_dir("config-mistakes");

@@ -24,6 +24,13 @@ pub fn run(args: &[&str]) -> Output {
     nbv().args(args).output().expect("nbv runs")
 }
 
+/// Runs `nbv` with `args`, returning its exit code and the `error:` lines it printed.
+pub fn errors_of(args: &[&str]) -> (Option<i32>, Vec<String>) {
+    let out = run(args);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    (out.status.code(), stderr.lines().filter(|l| l.starts_with("error:")).map(str::to_string).collect())
+}
+
 /// Entity paths present in an `.rrd` file (decoding it fully; fails on a corrupt file).
 pub fn entity_paths(path: &Path) -> BTreeSet<String> {
     rows_per_path(path).into_keys().collect()

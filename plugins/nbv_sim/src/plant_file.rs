@@ -266,9 +266,11 @@ fn read_gltf(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileE
     while let Some((node, parent)) = stack.pop() {
         let local = Matrix4::from_fn(|r, c| node.transform().matrix()[c][r] as f64);
         let world = if local == Matrix4::identity() { parent } else { parent * local };
+        // Untransformed nodes keep their coordinates bit for bit (the exact round trip).
+        let untransformed = world == Matrix4::identity();
         let apply = |p: [f32; 3]| {
             let p = [p[0] as f64, p[1] as f64, p[2] as f64];
-            if world == Matrix4::identity() {
+            if untransformed {
                 p
             } else {
                 let q = world * Vector4::new(p[0], p[1], p[2], 1.0);
