@@ -51,7 +51,7 @@ pub struct ExperimentArgs {
     #[arg(long)]
     pub quick: bool,
     /// Planners to compare, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "gradient,sampling,random")]
+    #[arg(long, value_delimiter = ',', default_value = "gradient,sampling,screened,random")]
     pub planners: Vec<PlannerKind>,
     /// Experiment seed: every trial's random choices derive from (experiment, trial, seed).
     #[arg(long, default_value_t = 0)]
@@ -65,8 +65,17 @@ pub struct ExperimentArgs {
     /// Trials run at the same time, each on one core (default: every core of this machine).
     #[arg(long, default_value_t = default_jobs())]
     pub jobs: usize,
+    /// Planner parameters as JSON, given to every planner of `--planners` (for ablations, with
+    /// one planner and its own `--out`), e.g. `--planners screened --planner-params
+    /// '{"candidates":16,"probes":2,"radius_m":0.1,"min_probe_angle_deg":0,"travel_weight_per_m":0}'`.
+    #[arg(long, value_name = "JSON", value_parser = parse_json)]
+    pub planner_params: Option<serde_json::Value>,
     #[command(flatten)]
     pub plants: PlantsArgs,
+}
+
+fn parse_json(s: &str) -> Result<serde_json::Value, String> {
+    serde_json::from_str(s).map_err(|e| format!("not JSON: {e}"))
 }
 
 /// Where the node experiment's plants come from (`--plants`, with the files' frame).
@@ -312,6 +321,10 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     if args.planners.is_empty() {
         bail!("no planner given");
     }
+    let params = args.planner_params.clone().unwrap_or(serde_json::Value::Null);
+    for p in &args.planners {
+        p.check_params(&params).with_context(|| format!("--planner-params for planner {}", p.name()))?;
+    }
     let done = done_keys(&out)?;
     let n = trial_count(kind, args.quick, &plants);
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
@@ -360,15 +373,15 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..args.jobs.max(1) {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a trial thread")?;
-            let (next, pending, stop, file, failures, bar, plants, coverage) =
-                (&next, &pending, &stop, &file, &failures, &bar, &plants, &coverage);
+            let (next, pending, stop, file, failures, bar, plants, coverage, params) =
+                (&next, &pending, &stop, &file, &failures, &bar, &plants, &coverage, &params);
             scope.spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(&(t, planner)) = pending.get(i) else { break };
-                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, plants)) {
+                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, plants, params)) {
                     Ok(line) => {
                         let json = serde_json::to_string(&line).expect("serialisable");
                         let mut f = file.lock().expect("results lock");
@@ -423,9 +436,11 @@ pub fn run_one(
     seed: u64,
     quick: bool,
     plants: &NodePlants,
+    planner_params: &serde_json::Value,
 ) -> Result<TrialLine> {
     let mut config = trial_config(kind, trial, seed, quick, plants);
     config.planner = planner.name().to_string();
+    config.planner_params = planner_params.clone();
     let options = RunOptions {
         planner,
         record: RecordTarget::None,

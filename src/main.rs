@@ -2,8 +2,9 @@
 
 mod bench;
 mod experiment;
+mod figures;
+mod paper;
 mod plant;
-mod plot;
 mod report;
 mod scenes;
 mod table;

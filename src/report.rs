@@ -1,4 +1,5 @@
-//! `nbv report`: merges results files (shards) into tables shaped like the paper's and plots.
+//! `nbv report`: merges results files (shards) into tables shaped like the paper's, set beside
+//! the paper's numbers, and figures.
 
 use std::collections::{BTreeMap, HashSet};
 use std::fmt::Write as _;
@@ -8,8 +9,13 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
+use nalgebra::Vector3;
+use plotters::style::RGBColor;
+
 use crate::experiment::TrialLine;
-use crate::plot::{line_chart, Series};
+use crate::figures::{
+    metric_figure, trajectory_figure, CameraPath, Curve, MetricFigure, SceneSketch, TrajectoryFigure,
+};
 
 /// Options of `nbv report`.
 #[derive(Args, Debug, Clone)]
@@ -17,9 +23,18 @@ pub struct ReportArgs {
     /// Results files (JSON lines from `nbv experiment`; shards are merged, duplicates dropped).
     #[arg(required = true)]
     pub results: Vec<PathBuf>,
-    /// Directory for the Markdown, CSV and PNG outputs.
+    /// Directory for the Markdown tables, the CSV and the figures (SVG and PNG).
     #[arg(long, default_value = "results/report")]
     pub out: PathBuf,
+    /// Also rewrite the generated result tables in this Markdown file (the blocks between
+    /// `<!-- nbv report: <experiment> begin -->` and `<!-- nbv report: <experiment> end -->`,
+    /// e.g. the README's), leaving everything else as it is.
+    #[arg(long, value_name = "FILE")]
+    pub readme: Option<PathBuf>,
+    /// Trial whose camera paths the trajectory figure shows (default: the first trial every
+    /// planner ran whose target was hidden in view 0).
+    #[arg(long, value_name = "N")]
+    pub trajectory_trial: Option<usize>,
 }
 
 /// Mean and standard error of a sample.
@@ -131,69 +146,96 @@ fn load(paths: &[PathBuf]) -> Result<Vec<TrialLine>> {
     Ok(out)
 }
 
-const PLANNER_ORDER: [&str; 4] = ["gradient", "sampling", "random", "scripted"];
-const COLORS: [[u8; 3]; 4] = [[31, 119, 180], [255, 127, 14], [120, 120, 120], [44, 160, 44]];
+/// The planners in report order: results-file name, display name, colour (one per planner in
+/// every table and figure).
+const PLANNERS: [(&str, &str, RGBColor); 5] = [
+    ("gradient", "GradientNBV", RGBColor(31, 119, 180)),
+    ("sampling", "SamplingNBV", RGBColor(255, 127, 14)),
+    ("screened", "ScreenedNBV", RGBColor(44, 160, 44)),
+    ("random", "Random", RGBColor(127, 127, 127)),
+    ("scripted", "Scripted sweep", RGBColor(148, 103, 189)),
+];
+
+fn planner_order(p: &str) -> usize {
+    PLANNERS.iter().position(|(k, _, _)| *k == p).unwrap_or(PLANNERS.len())
+}
 
 fn display_name(p: &str) -> &str {
-    match p {
-        "gradient" => "GradientNBV",
-        "sampling" => "SamplingNBV",
-        "random" => "Random",
-        other => other,
+    PLANNERS.iter().find(|(k, _, _)| *k == p).map_or(p, |(_, d, _)| d)
+}
+
+fn planner_color(p: &str) -> RGBColor {
+    PLANNERS.iter().find(|(k, _, _)| *k == p).map_or(RGBColor(0, 0, 0), |(_, _, c)| *c)
+}
+
+/// One experiment's trials grouped by planner, in report order.
+fn by_planner<'a>(experiment: &str, trials: &'a [TrialLine]) -> Vec<(&'a str, Vec<&'a TrialLine>)> {
+    let mut groups: BTreeMap<(usize, &str), Vec<&TrialLine>> = BTreeMap::new();
+    for t in trials.iter().filter(|t| t.experiment == experiment) {
+        groups.entry((planner_order(&t.planner), t.planner.as_str())).or_default().push(t);
     }
+    groups.into_iter().map(|((_, p), ts)| (p, ts)).collect()
 }
 
 /// Everything `nbv report` computes for one experiment.
 pub struct ExperimentReport {
-    /// Markdown tables.
+    /// Markdown tables (mean ± standard error, the paper's value beside ours).
     pub markdown: String,
-    /// CSV rows.
+    /// The compact table beside the paper's, for the README.
+    pub summary: String,
+    /// CSV rows (experiment, planner, metric, view, mean, se, n, paper).
     pub csv: String,
 }
 
-/// Builds the tables of one experiment.
-pub fn tables(experiment: &str, trials: &[TrialLine]) -> ExperimentReport {
-    let mut by_planner: BTreeMap<usize, (&str, Vec<&TrialLine>)> = BTreeMap::new();
-    for t in trials.iter().filter(|t| t.experiment == experiment) {
-        let order = PLANNER_ORDER.iter().position(|p| *p == t.planner).unwrap_or(PLANNER_ORDER.len());
-        by_planner.entry(order).or_insert((t.planner.as_str(), Vec::new())).1.push(t);
-    }
-    let max_view = trials.iter().filter(|t| t.experiment == experiment).map(|t| t.views.len()).max().unwrap_or(1) - 1;
-    let views: Vec<usize> = if experiment == "occlusion" {
+/// The metrics and views a table of `experiment` shows.
+fn table_layout(experiment: &str, max_view: usize) -> (Vec<&'static Metric>, Vec<usize>) {
+    if experiment == "occlusion" {
         let mut v: Vec<usize> = (0..=4).map(|i| i * max_view / 4).collect();
         v.dedup();
-        v
+        let m = METRICS.iter().filter(|m| ["roi_coverage", "utility_calls", "trajectory_m"].contains(&m.key)).collect();
+        (m, v)
     } else {
-        (0..=max_view).collect()
-    };
-    let metrics: Vec<&Metric> = if experiment == "occlusion" {
-        METRICS.iter().filter(|m| ["roi_coverage", "utility_calls", "trajectory_m"].contains(&m.key)).collect()
-    } else {
-        METRICS.iter().collect()
-    };
+        (METRICS.iter().collect(), (0..=max_view).collect())
+    }
+}
+
+/// A number with the metric's decimals.
+fn fmt(m: &Metric, x: f64) -> String {
+    format!("{:.*}", m.decimals, x)
+}
+
+/// Builds the tables of one experiment.
+pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport> {
+    let groups = by_planner(experiment, trials);
+    let max_view = groups.iter().flat_map(|(_, ts)| ts.iter().map(|t| t.views.len())).max().unwrap_or(1) - 1;
+    let (metrics, views) = table_layout(experiment, max_view);
     let mut md = String::new();
-    let counts: Vec<String> = by_planner.values().map(|(p, t)| format!("{} {}", display_name(p), t.len())).collect();
+    let counts: Vec<String> = groups.iter().map(|(p, t)| format!("{} {}", display_name(p), t.len())).collect();
     let _ = writeln!(md, "### Experiment `{experiment}` — trials per planner: {}\n", counts.join(", "));
-    if let Some((_, ts)) = by_planner.values().next() {
+    if let Some((_, ts)) = groups.first() {
         let occluded = ts.iter().filter(|t| t.initially_undetected).count();
         let _ = writeln!(md, "Target occluded and undetected in view 0: {occluded} of {} trials.\n", ts.len());
     }
-    let mut csv = String::from("experiment,planner,metric,view,mean,se,n\n");
-    for m in metrics {
+    if crate::paper::table(experiment).is_some() {
+        let _ = writeln!(md, "The paper's value (Burusa et al., ICRA 2024) in parentheses where it reports one.\n");
+    }
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    csv.write_record(["experiment", "planner", "metric", "view", "mean", "se", "n", "paper"])?;
+    for m in &metrics {
         let _ = writeln!(md, "**{}** (mean ± standard error; best in bold)\n", m.title);
         let _ = writeln!(md, "| # views | {} |", views.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(" | "));
         let _ = writeln!(md, "|---|{}", "---|".repeat(views.len()));
-        let stats: Vec<(&str, Vec<Stat>)> = by_planner
-            .values()
-            .map(|(p, ts)| (*p, views.iter().map(|&v| metric_stat(ts, m.key, v)).collect()))
-            .collect();
+        let stats: Vec<(&str, Vec<Stat>)> =
+            groups.iter().map(|(p, ts)| (*p, views.iter().map(|&v| metric_stat(ts, m.key, v)).collect())).collect();
         for (p, row) in &stats {
             let cells: Vec<String> = row
                 .iter()
                 .enumerate()
                 .map(|(c, s)| {
+                    let paper = crate::paper::value(experiment, m.key, p, views[c]);
+                    let paper = paper.map(|x| format!(" ({})", fmt(m, x))).unwrap_or_default();
                     if !s.mean.is_finite() {
-                        return "–".into();
+                        return format!("–{paper}");
                     }
                     let col: Vec<f64> = stats.iter().map(|(_, r)| r[c].mean).filter(|x| x.is_finite()).collect();
                     let best = if m.higher_is_better {
@@ -201,22 +243,111 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> ExperimentReport {
                     } else {
                         col.iter().cloned().fold(f64::MAX, f64::min)
                     };
-                    let text = format!("{:.*} ± {:.*}", m.decimals, s.mean, m.decimals, s.se);
+                    let text = format!("{} ± {}", fmt(m, s.mean), fmt(m, s.se));
                     if (s.mean - best).abs() < 1e-12 && col.len() > 1 {
-                        format!("**{text}**")
+                        format!("**{text}**{paper}")
                     } else {
-                        text
+                        format!("{text}{paper}")
                     }
                 })
                 .collect();
             let _ = writeln!(md, "| {} | {} |", display_name(p), cells.join(" | "));
             for (v, s) in views.iter().zip(row) {
-                let _ = writeln!(csv, "{experiment},{p},{},{v},{},{},{}", m.key, s.mean, s.se, s.n);
+                let paper = crate::paper::value(experiment, m.key, p, *v).map(|x| x.to_string()).unwrap_or_default();
+                csv.write_record([
+                    experiment,
+                    p,
+                    m.key,
+                    &v.to_string(),
+                    &s.mean.to_string(),
+                    &s.se.to_string(),
+                    &s.n.to_string(),
+                    &paper,
+                ])?;
             }
         }
         md.push('\n');
     }
-    ExperimentReport { markdown: md, csv }
+    let csv = String::from_utf8(csv.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?)?;
+    Ok(ExperimentReport { markdown: md, summary: summary(experiment, &groups, max_view), csv })
+}
+
+/// The README's compact table: selected views of each metric, ours with the paper's value in
+/// parentheses.
+fn summary(experiment: &str, groups: &[(&str, Vec<&TrialLine>)], max_view: usize) -> String {
+    let columns: Vec<(&str, usize)> = if experiment == "occlusion" {
+        let q = |k: usize| k * max_view / 4;
+        vec![
+            ("roi_coverage", 0),
+            ("roi_coverage", q(1)),
+            ("roi_coverage", q(2)),
+            ("roi_coverage", max_view),
+            ("utility_calls", max_view),
+            ("trajectory_m", q(1)),
+            ("trajectory_m", max_view),
+        ]
+    } else {
+        let last = max_view;
+        let mut c = vec![("roi_coverage", 0), ("roi_coverage", 1.min(last)), ("roi_coverage", 3.min(last))];
+        c.extend([("roi_coverage", last), ("f1", 0), ("f1", 1.min(last)), ("f1", last), ("utility_calls", last)]);
+        c.extend([
+            ("trajectory_m", 1.min(last)),
+            ("trajectory_m", last),
+            ("recall", 1.min(last)),
+            ("recall", 2.min(last)),
+        ]);
+        c.extend([("recall", last), ("sigma", 0), ("sigma", last)]);
+        c
+    };
+    let short = |key: &str| match key {
+        "roi_coverage" => "coverage %",
+        "f1" => "F1 %",
+        "utility_calls" => "calls",
+        "trajectory_m" => "trajectory m",
+        "recall" => "occl. recall %",
+        _ => "σ cm",
+    };
+    let mut md = String::new();
+    let mut last_key = "";
+    let heads: Vec<String> = columns
+        .iter()
+        .map(|(k, v)| {
+            let h = if *k == last_key { format!("@{v}") } else { format!("{} @{v}", short(k)) };
+            last_key = k;
+            h
+        })
+        .collect();
+    let n = groups.first().map_or(0, |(_, t)| t.len());
+    let _ = writeln!(md, "{n} trials per planner, {max_view} views; ours, the paper's in parentheses.\n");
+    let _ = writeln!(md, "| | {} |", heads.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(columns.len()));
+    for (p, ts) in groups {
+        let cells: Vec<String> = columns
+            .iter()
+            .map(|(k, v)| {
+                let m = METRICS.iter().find(|m| m.key == *k).expect("a known metric");
+                let s = metric_stat(ts, k, *v);
+                let ours = if s.mean.is_finite() { fmt(m, s.mean) } else { "–".into() };
+                let paper = crate::paper::value(experiment, k, p, *v).map_or_else(
+                    || if crate::paper::has_planner(experiment, p) { " (–)".into() } else { String::new() },
+                    |x| format!(" ({})", fmt(m, x)),
+                );
+                format!("{ours}{paper}")
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", display_name(p), cells.join(" | "));
+    }
+    md
+}
+
+/// Replaces the generated block of `experiment` in a Markdown text; an error names the missing
+/// marker.
+pub fn replace_block(text: &str, experiment: &str, block: &str) -> Result<String> {
+    let begin = format!("<!-- nbv report: {experiment} begin -->");
+    let end = format!("<!-- nbv report: {experiment} end -->");
+    let b = text.find(&begin).with_context(|| format!("no `{begin}` marker"))?;
+    let e = text[b..].find(&end).map(|i| b + i).with_context(|| format!("no `{end}` marker after `{begin}`"))?;
+    Ok(format!("{}{begin}\n{block}{}", &text[..b], &text[e..]))
 }
 
 /// Runs `nbv report`.
@@ -226,80 +357,120 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let mut experiments: Vec<&str> = trials.iter().map(|t| t.experiment.as_str()).collect();
     experiments.sort();
     experiments.dedup();
+    let mut readme = match &args.readme {
+        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?),
+        None => None,
+    };
     for exp in experiments {
-        let r = tables(exp, &trials);
+        let r = tables(exp, &trials)?;
         println!("{}", r.markdown);
         std::fs::write(args.out.join(format!("{exp}.md")), &r.markdown)?;
         std::fs::write(args.out.join(format!("{exp}.csv")), &r.csv)?;
-        plots(exp, &trials, &args.out)?;
-        println!("wrote {}/{exp}.md, .csv and PNG plots", args.out.display());
+        let figures = figures(exp, &trials, &args.out, args.trajectory_trial)?;
+        println!("wrote {}/{exp}.md, {exp}.csv and {} figures (SVG and PNG)", args.out.display(), figures);
+        if let Some(text) = readme.as_mut() {
+            *text = replace_block(text, exp, &r.summary).with_context(|| {
+                format!("{} has no generated block for `{exp}`", args.readme.as_ref().unwrap().display())
+            })?;
+        }
+    }
+    if let (Some(path), Some(text)) = (&args.readme, readme) {
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("rewrote the generated tables in {}", path.display());
     }
     Ok(())
 }
 
-/// Coverage, F1 and recall against views with 95 % bands, and one trajectory per planner.
-fn plots(experiment: &str, trials: &[TrialLine], out: &std::path::Path) -> Result<()> {
-    let mut by_planner: BTreeMap<usize, (&str, Vec<&TrialLine>)> = BTreeMap::new();
-    for t in trials.iter().filter(|t| t.experiment == experiment) {
-        let order = PLANNER_ORDER.iter().position(|p| *p == t.planner).unwrap_or(PLANNER_ORDER.len());
-        by_planner.entry(order).or_insert((t.planner.as_str(), Vec::new())).1.push(t);
+/// The metric figures of an experiment: key, title, value axis label, clamp to 0–100.
+fn figure_metrics(experiment: &str) -> Vec<(&'static str, &'static str, &'static str, bool)> {
+    let mut m = vec![("roi_coverage", "ROI coverage", "ROI coverage (%)", true)];
+    if experiment != "occlusion" {
+        m.extend([
+            ("f1", "F1-score of 3D node reconstruction", "F1-score (%)", true),
+            ("recall", "Recall of occluded node detection", "Recall (%)", true),
+            ("sigma", "σ of the 3D node position", "σ (cm)", false),
+        ]);
     }
-    let max_view = by_planner.values().flat_map(|(_, ts)| ts.iter().map(|t| t.views.len())).max().unwrap_or(1) - 1;
-    for (key, title, ylabel) in [
-        ("roi_coverage", "ROI COVERAGE", "%"),
-        ("f1", "F1 OF NODE RECONSTRUCTION", "%"),
-        ("recall", "OCCLUDED NODE RECALL", "%"),
-    ] {
-        let series: Vec<Series> = by_planner
+    m.push(("trajectory_m", "Trajectory distance", "Distance (m)", false));
+    m
+}
+
+/// Draws every figure of one experiment; returns how many it wrote.
+fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial: Option<usize>) -> Result<usize> {
+    let groups = by_planner(experiment, trials);
+    let max_view = groups.iter().flat_map(|(_, ts)| ts.iter().map(|t| t.views.len())).max().unwrap_or(1) - 1;
+    let mut written = 0;
+    for (key, title, y_label, percent) in figure_metrics(experiment) {
+        let curves: Vec<Curve> = groups
             .iter()
-            .map(|(order, (p, ts))| {
-                let stats: Vec<Stat> = (0..=max_view).map(|v| metric_stat(ts, key, v)).collect();
-                let y: Vec<f64> = stats.iter().map(|s| if s.mean.is_finite() { s.mean } else { 0.0 }).collect();
-                let se: Vec<f64> = stats.iter().map(|s| if s.se.is_finite() { s.se } else { 0.0 }).collect();
-                Series {
+            .map(|(p, ts)| {
+                let stats: Vec<(f64, Stat)> = (0..=max_view)
+                    .map(|v| (v as f64, metric_stat(ts, key, v)))
+                    .filter(|(_, s)| s.mean.is_finite())
+                    .collect();
+                Curve {
                     label: display_name(p).to_string(),
-                    color: COLORS[(*order).min(3)],
-                    x: (0..=max_view).map(|v| v as f64).collect(),
-                    // 95 % normal-approximation band, clipped to the 0–100 % a percentage can take.
-                    band: Some((
-                        y.iter().zip(&se).map(|(m, s)| (m - 1.96 * s).max(0.0)).collect(),
-                        y.iter().zip(&se).map(|(m, s)| (m + 1.96 * s).min(100.0)).collect(),
-                    )),
-                    y,
+                    color: planner_color(p),
+                    x: stats.iter().map(|(x, _)| *x).collect(),
+                    mean: stats.iter().map(|(_, s)| s.mean).collect(),
+                    // 95 % normal-approximation band of the mean.
+                    band: stats.iter().map(|(_, s)| (s.mean - 1.96 * s.se, s.mean + 1.96 * s.se)).collect(),
                 }
             })
             .collect();
-        line_chart(
-            &out.join(format!("{experiment}-{key}.png")),
-            &format!("{title} ({experiment})"),
-            "VIEWS",
-            ylabel,
-            &series,
-            true,
-        )?;
+        let n = groups.first().map_or(0, |(_, t)| t.len());
+        let fig = MetricFigure {
+            title: format!("{title} ({experiment}, {n} trials)"),
+            y_label: y_label.to_string(),
+            curves,
+            clamp: percent.then_some((0.0, 100.0)),
+        };
+        metric_figure(&out.join(format!("{experiment}-{key}")), &fig)?;
+        written += 1;
     }
-    // Camera trajectories (y–z, as seen from the robot) of the lowest-numbered trial.
-    let series: Vec<Series> = by_planner
-        .iter()
-        .filter_map(|(order, (p, ts))| {
-            let t = ts.iter().min_by_key(|t| t.trial)?;
-            Some(Series {
-                label: format!("{} (TRIAL {})", display_name(p), t.trial),
-                color: COLORS[(*order).min(3)],
-                x: t.views.iter().map(|v| v.camera_m[1]).collect(),
-                y: t.views.iter().map(|v| v.camera_m[2]).collect(),
-                band: None,
+    // The chosen trial: the same scene for every planner.
+    let ran_by_all = |i: usize| groups.iter().all(|(_, ts)| ts.iter().any(|t| t.trial == i));
+    let first = groups.first().map(|(_, ts)| ts.as_slice()).unwrap_or(&[]);
+    let chosen = match trial {
+        Some(i) if ran_by_all(i) => Some(i),
+        Some(i) => bail!("trial {i} of `{experiment}` was not run by every planner in these results"),
+        None => {
+            let mut ids: Vec<&TrialLine> = first.iter().copied().filter(|t| ran_by_all(t.trial)).collect();
+            ids.sort_by_key(|t| (!t.initially_undetected, t.trial));
+            ids.first().map(|t| t.trial)
+        }
+    };
+    let Some(chosen) = chosen else { return Ok(written) };
+    let lines: Vec<&TrialLine> =
+        groups.iter().filter_map(|(_, ts)| ts.iter().copied().find(|t| t.trial == chosen)).collect();
+    let config = &lines[0].config;
+    let scene = match nbv_sim::scene::SceneTruth::build(config) {
+        Ok(truth) => SceneSketch {
+            triangles: truth
+                .parts
+                .iter()
+                .flat_map(|p| p.mesh.triangles.iter().map(|t| t.map(|i| p.mesh.vertices[i as usize])))
+                .collect(),
+            roi_centre_m: truth.roi.centre_m,
+            roi_edge_m: truth.roi.edge_m,
+            target_m: truth.target.position_m,
+        },
+        Err(e) => bail!("cannot rebuild the scene of trial {chosen} for the trajectory figure: {e}"),
+    };
+    let fig = TrajectoryFigure {
+        title: format!("Camera trajectories, {experiment} trial {chosen} ({})", config.scene.short_name()),
+        scene,
+        paths: lines
+            .iter()
+            .map(|t| CameraPath {
+                label: display_name(&t.planner).to_string(),
+                color: planner_color(&t.planner),
+                points: t.views.iter().map(|v| Vector3::from(v.camera_m)).collect(),
             })
-        })
-        .collect();
-    line_chart(
-        &out.join(format!("{experiment}-trajectories.png")),
-        &format!("CAMERA TRAJECTORIES ({experiment})"),
-        "Y (M)",
-        "Z (M)",
-        &series,
-        true,
-    )
+            .collect(),
+    };
+    trajectory_figure(&out.join(format!("{experiment}-trajectories")), &fig)?;
+    Ok(written + 1)
 }
 
 #[cfg(test)]
@@ -312,5 +483,15 @@ mod tests {
         assert_eq!(s.mean, 2.5);
         assert!((s.se - (1.6666666666666667f64 / 4.0).sqrt()).abs() < 1e-12);
         assert!(Stat::of(&[]).mean.is_nan());
+    }
+
+    #[test]
+    fn a_generated_block_is_replaced_and_the_rest_kept() {
+        let text = "a\n<!-- nbv report: nodes begin -->\nold\n<!-- nbv report: nodes end -->\nb\n";
+        let new = replace_block(text, "nodes", "| new |\n").unwrap();
+        assert_eq!(new, "a\n<!-- nbv report: nodes begin -->\n| new |\n<!-- nbv report: nodes end -->\nb\n");
+        assert_eq!(replace_block(&new, "nodes", "| new |\n").unwrap(), new, "idempotent");
+        let missing = replace_block(text, "occlusion", "x").unwrap_err().to_string();
+        assert!(missing.contains("<!-- nbv report: occlusion begin -->"), "{missing}");
     }
 }

@@ -23,6 +23,8 @@ pub enum PlannerKind {
     Sampling,
     /// Random: one local candidate, no utility call.
     Random,
+    /// ScreenedNBV: 16 local candidates ranked by the exact gradient, the best two checked by value; 3 utility calls per view.
+    Screened,
     /// A fixed sweep across the camera region, looking at the ROI (no utility calls).
     Scripted,
 }
@@ -34,15 +36,17 @@ impl PlannerKind {
             PlannerKind::Gradient => "gradient",
             PlannerKind::Sampling => "sampling",
             PlannerKind::Random => "random",
+            PlannerKind::Screened => "screened",
             PlannerKind::Scripted => "scripted",
         }
     }
 
-    /// Checks a trial's `planner_params` for this planner: GradientNBV's are read and validated,
-    /// the other planners take none.
+    /// Checks a trial's `planner_params` for this planner: GradientNBV's and ScreenedNBV's are
+    /// read and validated, the other planners take none.
     pub fn check_params(self, params: &serde_json::Value) -> Result<()> {
         match self {
             PlannerKind::Gradient => planner_gradient::GradientParams::from_config(params).map(|_| ()),
+            PlannerKind::Screened => planner_screened::ScreenedParams::from_config(params).map(|_| ()),
             _ if params.is_null() => Ok(()),
             other => Err(format!("planner_params: planner {} takes no parameters, got {params}", other.name())),
         }
@@ -55,6 +59,7 @@ impl PlannerKind {
             PlannerKind::Gradient => app.add_plugins(planner_gradient::GradientPlannerPlugin),
             PlannerKind::Sampling => app.add_plugins(planner_sampling::SamplingPlannerPlugin),
             PlannerKind::Random => app.add_plugins(planner_random::RandomPlannerPlugin),
+            PlannerKind::Screened => app.add_plugins(planner_screened::ScreenedPlannerPlugin),
             PlannerKind::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
         };
     }

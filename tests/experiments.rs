@@ -26,7 +26,7 @@ fn quick_node_experiment_shows_the_papers_claims() {
     let out = dir.join("nodes.jsonl");
     let run_out = run(&["experiment", "nodes", "--quick", "--out", out.to_str().unwrap()]);
     assert!(run_out.status.success(), "{}", String::from_utf8_lossy(&run_out.stderr));
-    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 54, "18 trials × 3 planners");
+    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 72, "18 trials × 4 planners");
     let last = 5;
     let cov = means(&out, "roi_coverage", last);
     let f1 = means(&out, "f1", last);
@@ -48,14 +48,79 @@ fn quick_node_experiment_shows_the_papers_claims() {
     assert!(traj[g] < 1.1 * traj[s] && traj[g] < 0.5, "trajectory {traj:?}");
 
     let report_dir = dir.join("report");
-    let rep = run(&["report", out.to_str().unwrap(), "--out", report_dir.to_str().unwrap()]);
+    let readme = dir.join("README.md");
+    std::fs::write(
+        &readme,
+        "# Title\n\n<!-- nbv report: nodes begin -->\nold table\n<!-- nbv report: nodes end -->\n\nkept\n",
+    )
+    .unwrap();
+    let rep = run(&[
+        "report",
+        out.to_str().unwrap(),
+        "--out",
+        report_dir.to_str().unwrap(),
+        "--readme",
+        readme.to_str().unwrap(),
+    ]);
     assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
     let md = std::fs::read_to_string(report_dir.join("nodes.md")).unwrap();
     assert!(md.contains("ROI coverage") && md.contains("GradientNBV") && md.contains("**"), "{md}");
-    for png in ["nodes-roi_coverage.png", "nodes-f1.png", "nodes-recall.png", "nodes-trajectories.png"] {
-        let bytes = std::fs::read(report_dir.join(png)).unwrap();
-        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png} is a PNG");
+    // The paper's Table II value sits beside ours (SamplingNBV's coverage after 5 views: 86.1).
+    assert!(md.contains("(86.1)"), "{md}");
+    let csv = std::fs::read_to_string(report_dir.join("nodes.csv")).unwrap();
+    assert!(csv.starts_with("experiment,planner,metric,view,mean,se,n,paper\n"), "{csv}");
+    // The README's generated block is replaced, the rest of the file kept.
+    let text = std::fs::read_to_string(&readme).unwrap();
+    assert!(!text.contains("old table") && text.contains("kept") && text.contains("| SamplingNBV |"), "{text}");
+    for figure in ["roi_coverage", "f1", "recall", "sigma", "trajectory_m", "trajectories"] {
+        let svg = std::fs::read_to_string(report_dir.join(format!("nodes-{figure}.svg"))).unwrap();
+        let doc = roxmltree::Document::parse(&svg).unwrap_or_else(|e| panic!("nodes-{figure}.svg is not XML: {e}"));
+        let texts: Vec<String> = doc
+            .descendants()
+            .filter(|n| n.has_tag_name("text"))
+            .filter_map(|n| n.text())
+            .map(|t| t.trim().to_string())
+            .collect();
+        // Real text in mixed case: the axis label and the planners' names in the legend.
+        let axis = if figure == "trajectories" { "x (m)" } else { "Views" };
+        assert!(texts.iter().any(|t| t == axis), "{figure}: no axis label {axis:?} in {texts:?}");
+        assert!(texts.iter().any(|t| t == "SamplingNBV"), "{figure}: no legend in {texts:?}");
+        let bytes = std::fs::read(report_dir.join(format!("nodes-{figure}.png"))).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "nodes-{figure}.png is a PNG");
     }
+}
+
+/// The per-view records of every trial in a results file, by trial index.
+fn views_by_trial(path: &std::path::Path) -> std::collections::BTreeMap<u64, serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|t| (t["trial"].as_u64().unwrap(), t["views"].clone()))
+        .collect()
+}
+
+#[test]
+fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
+    let dir = scratch_dir("exp-screened");
+    let sweep = |name: &str, jobs: &str, seed: &str| {
+        let out = dir.join(name);
+        let args = ["experiment", "nodes", "--quick", "--planners", "screened", "--jobs", jobs, "--seed", seed];
+        let r = run(&[&args[..], &["--out", out.to_str().unwrap()]].concat());
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        views_by_trial(&out)
+    };
+    let one_core = sweep("a.jsonl", "1", "0");
+    assert_eq!(one_core.len(), 18);
+    for (trial, views) in &one_core {
+        for (k, v) in views.as_array().unwrap().iter().enumerate() {
+            // One gradient and two value-only evaluations per planned view, never more.
+            assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "trial {trial} view {k}");
+        }
+    }
+    // Same seed, same numbers, on one core or two; another seed, other numbers.
+    assert_eq!(sweep("b.jsonl", "2", "0"), one_core, "seed 0 on two cores");
+    assert_ne!(sweep("c.jsonl", "2", "1"), one_core, "seed 1");
 }
 
 #[test]

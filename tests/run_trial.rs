@@ -37,6 +37,12 @@ fn a_run_writes_a_readable_recording_with_the_documented_paths() {
     ] {
         assert!(paths.contains(p), "{p} missing from {paths:?}");
     }
+    // The layout the viewer opens on: a viewport, the 3D world, four camera images and three
+    // metric time series, activated as the recording's default.
+    let (layout, activated) = blueprint_of(&rrd);
+    assert!(layout.contains("/viewport"), "a blueprint viewport in {layout:?}");
+    assert_eq!(layout.iter().filter(|p| p.starts_with("/view/")).count(), 8, "8 views in {layout:?}");
+    assert!(activated, "the blueprint is activated as the default layout");
     if rerun_cli_available() {
         let v = std::process::Command::new("rerun").args(["rrd", "verify", rrd.to_str().unwrap()]).output().unwrap();
         assert!(v.status.success(), "rerun rrd verify: {}", String::from_utf8_lossy(&v.stderr));

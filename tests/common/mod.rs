@@ -59,3 +59,23 @@ pub fn rows_per_path(path: &Path) -> std::collections::BTreeMap<String, usize> {
     }
     out
 }
+
+/// The blueprint a recording carries: the entity paths of its blueprint store, and whether an
+/// activation command makes it the active and default layout.
+pub fn blueprint_of(path: &Path) -> (BTreeSet<String>, bool) {
+    let file = std::io::BufReader::new(std::fs::File::open(path).expect("recording exists"));
+    let (mut paths, mut activated) = (BTreeSet::new(), false);
+    for msg in re_log_encoding::rrd::DecoderApp::decode_lazy(file) {
+        match msg.expect("the recording decodes") {
+            re_log_types::LogMsg::ArrowMsg(store, arrow) if store.is_blueprint() => {
+                let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).expect("a valid chunk");
+                paths.insert(chunk.entity_path().to_string());
+            }
+            re_log_types::LogMsg::BlueprintActivationCommand(cmd) => {
+                activated |= cmd.make_active && cmd.make_default;
+            }
+            _ => {}
+        }
+    }
+    (paths, activated)
+}

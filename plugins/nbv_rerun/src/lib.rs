@@ -27,6 +27,10 @@
 //! | `world/planner/gradient` | ∂I_s/∂p_c as an arrow from the camera | when a planner gives one |
 //! | `world/planner/candidates` | candidate camera positions, as arrows to their targets | when a planner samples |
 //! | `metrics/<name>` | per-view scalars: `roi_coverage`, `f1`, `utility`, `utility_calls`, `trajectory_m` | every view |
+//!
+//! Every recording carries [`default_blueprint`], the layout the viewer opens on: the 3D world
+//! on the left; the camera's RGB, depth, segmentation and gain images and the per-view metrics
+//! on the right.
 
 use bevy::prelude::*;
 use rerun::RecordingStream;
@@ -99,8 +103,48 @@ pub struct RerunRecorderPlugin {
     pub log_images: bool,
 }
 
+/// The viewer layout sent with every recording: the 3D world (plant, arm, map, ROI, trajectory,
+/// tracks, planner arrows) beside the camera's four images and the per-view metrics as time
+/// series (percentages, utility in bits, trajectory in metres).
+pub fn default_blueprint() -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{Blueprint, Grid, Horizontal, Spatial2DView, Spatial3DView, TimeSeriesView, Vertical};
+    let image = |name: &str, path: &str| {
+        Spatial2DView::new(name).with_origin(paths::IMAGE).with_contents([format!("{path}/**")])
+    };
+    let series = |name: &str, metrics: &[&str]| {
+        TimeSeriesView::new(name)
+            .with_origin(paths::METRICS)
+            .with_contents(metrics.iter().map(|m| format!("{}/{m}", paths::METRICS)))
+    };
+    Blueprint::new(
+        Horizontal::new([
+            Spatial3DView::new("World").with_origin(paths::WORLD).into(),
+            Vertical::new([
+                Grid::new([
+                    image("RGB", paths::RGB).into(),
+                    image("Depth (m)", paths::DEPTH).into(),
+                    image("Segmentation", paths::SEGMENTATION).into(),
+                    image("Expected gain (bits per ray)", paths::GAIN).into(),
+                ])
+                .into(),
+                Horizontal::new([
+                    series("Coverage and F1 (%)", &["roi_coverage", "f1"]).into(),
+                    series("Utility I_s (bits)", &["utility"]).into(),
+                    series("Trajectory (m)", &["trajectory_m"]).into(),
+                ])
+                .into(),
+            ])
+            .with_row_shares([3.0, 1.0])
+            .into(),
+        ])
+        .with_column_shares([3.0, 2.0]),
+    )
+}
+
 impl Plugin for RerunRecorderPlugin {
     fn build(&self, app: &mut App) {
+        let activation = rerun::blueprint::BlueprintActivation { make_active: true, make_default: true };
+        warn_on_err("blueprint", default_blueprint().send(&self.stream, activation));
         app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
             .add_systems(Startup, (log_static_scene, log_arm_geometry))
             .add_systems(Update, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));

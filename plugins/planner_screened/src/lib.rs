@@ -1,0 +1,276 @@
+//! # planner_screened
+//!
+//! ScreenedNBV: SamplingNBV's quality at close to GradientNBV's cost. SamplingNBV (paper §V)
+//! evaluates I_s at N_c = 10 random local candidates and takes the best; GradientNBV (§IV-D)
+//! evaluates I_s and its exact gradient once and steps uphill. ScreenedNBV uses the gradient to
+//! decide which candidates are worth evaluating, then lets the utility decide between them:
+//!
+//! 1. **Gradient** (1 call): I_s(ξ₀) and g = ∂I_s/∂ξ at the current view ξ₀ = (p_c, p_t), with
+//!    p_t on the tracked target (§IV-E), exactly as GradientNBV.
+//! 2. **Candidates** (free): M local candidates ξ_i = Π(ξ₀ + (u_i, w_i)) with u_i, w_i uniform in
+//!    balls of radius r around p_c and p_t, projected onto p_c ∈ V^C, p_t ∈ ROI — SamplingNBV's
+//!    candidates, more of them.
+//! 3. **Screening** (free): each candidate's first-order predicted gain
+//!    ΔÎ_i = g · (ξ_i − ξ₀), a dot product in ℝ⁶. Ranked by ΔÎ_i, the probes are chosen
+//!    greedily: the best candidate the arm can reach, then the best reachable one whose camera
+//!    displacement points at least θ_min away from the first's (falling back to the next best
+//!    when none does). At 0.1 m the first-order model is often wrong — leaves open and close
+//!    lines of sight — so two probes in different directions make the check below informative
+//!    where two neighbouring ones would agree.
+//! 4. **Check** (K = 2 value-only calls): I_s(ξ_j) at each probe; the next view is
+//!    argmax_j I_s(ξ_j) · exp(−λ ‖p_c,j − p_c,0‖), the classical gain-per-cost trade of
+//!    receding-horizon NBV planners, λ in 1/m (λ = 0: the best probe by gain alone).
+//!
+//! So a view costs 1 + K = 3 utility evaluations, counted through
+//! [`PlannerOutput::evaluate`] and [`PlannerOutput::evaluate_value`]. Every probe was accepted
+//! by the motion check before it was evaluated, so no evaluation is spent on a view the arm
+//! cannot take and the proposal is never refused; the refusals of that screening are counted as
+//! motion failures like any other planner's.
+//!
+//! When the gradient vanishes (nothing left to gain nearby, or a non-finite value) every ΔÎ_i
+//! is 0 and the ranking keeps the draw order: the probes are then random local candidates, and
+//! the planner is SamplingNBV with K candidates.
+
+use bevy::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use nbv_core::camera::Viewpoint;
+use nbv_sim::planner::{
+    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, Reachability, ViewConstraints,
+};
+use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+
+/// ScreenedNBV parameters (read from the trial's `planner_params`; `null` = the defaults).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScreenedParams {
+    /// M: candidates drawn and screened per view (free: no utility call).
+    pub candidates: usize,
+    /// K: candidates checked by a value-only utility call per view.
+    pub probes: usize,
+    /// r: sampling radius around the current p_c and p_t, metres (SamplingNBV: 0.1).
+    pub radius_m: f64,
+    /// θ_min: least angle between the camera displacements of two probes, degrees.
+    pub min_probe_angle_deg: f64,
+    /// λ: weight of the camera's travel in the final choice, 1/m (0: gain alone).
+    pub travel_weight_per_m: f64,
+    /// Keep the current view when its own I_s (known from the gradient call) beats every probe.
+    #[serde(default)]
+    pub stay_when_best: bool,
+}
+
+impl Default for ScreenedParams {
+    fn default() -> Self {
+        Self {
+            candidates: 16,
+            probes: 2,
+            radius_m: 0.1,
+            min_probe_angle_deg: 60.0,
+            travel_weight_per_m: 0.0,
+            stay_when_best: false,
+        }
+    }
+}
+
+impl ScreenedParams {
+    /// Reads and checks a trial's `planner_params`; the error names the field.
+    pub fn from_config(value: &serde_json::Value) -> Result<Self, String> {
+        if value.is_null() {
+            return Ok(Self::default());
+        }
+        let p: ScreenedParams = serde_json::from_value(value.clone()).map_err(|e| format!("planner_params: {e}"))?;
+        if p.probes == 0 || p.probes > p.candidates {
+            return Err(format!(
+                "planner_params.probes: must lie in 1..=candidates ({}), got {}",
+                p.candidates, p.probes
+            ));
+        }
+        if !(p.radius_m.is_finite() && p.radius_m > 0.0) {
+            return Err(format!("planner_params.radius_m: must be a positive finite number, got {}", p.radius_m));
+        }
+        if !(0.0..=180.0).contains(&p.min_probe_angle_deg) {
+            return Err(format!(
+                "planner_params.min_probe_angle_deg: must lie in [0, 180], got {}",
+                p.min_probe_angle_deg
+            ));
+        }
+        if !(p.travel_weight_per_m.is_finite() && p.travel_weight_per_m >= 0.0) {
+            return Err(format!(
+                "planner_params.travel_weight_per_m: must be a finite number ≥ 0, got {}",
+                p.travel_weight_per_m
+            ));
+        }
+        Ok(p)
+    }
+}
+
+/// Adds ScreenedNBV.
+#[derive(Default)]
+pub struct ScreenedPlannerPlugin;
+
+#[derive(Resource)]
+struct ScreenedState {
+    params: ScreenedParams,
+    rng: ChaCha8Rng,
+}
+
+impl Plugin for ScreenedPlannerPlugin {
+    fn build(&self, app: &mut App) {
+        let trial = &app.world().resource::<Trial>().0;
+        // Checked when the trial is prepared; a plugin cannot return an error.
+        let params = ScreenedParams::from_config(&trial.planner_params).unwrap_or_else(|e| panic!("{e}"));
+        let rng = planner_rng(trial.seed, 0x5343_524E);
+        app.insert_resource(ScreenedState { params, rng })
+            .add_systems(Update, plan_screened.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    }
+}
+
+/// First-order predicted gain g · (ξ − ξ₀), bits.
+fn predicted_gain(gradient: &[f64; 6], from: &Viewpoint, to: &Viewpoint) -> f64 {
+    let (a, b) = (from.to_array(), to.to_array());
+    (0..6).map(|k| gradient[k] * (b[k] - a[k])).sum()
+}
+
+/// Picks up to `k` probes from candidates ranked best first: greedily the best that `accept`s,
+/// each further one pointing its camera at least `min_angle_rad` away from every probe taken
+/// (the next best when none does).
+fn pick_probes(
+    ranked: &[Viewpoint],
+    from: &Viewpoint,
+    k: usize,
+    min_angle_rad: f64,
+    mut accept: impl FnMut(&Viewpoint) -> bool,
+) -> Vec<Viewpoint> {
+    let cos_max = min_angle_rad.cos();
+    let apart = |a: &Viewpoint, b: &Viewpoint| {
+        let (da, db) = (a.camera_m - from.camera_m, b.camera_m - from.camera_m);
+        let n = da.norm() * db.norm();
+        n == 0.0 || da.dot(&db) <= cos_max * n
+    };
+    let mut probes: Vec<Viewpoint> = Vec::new();
+    let mut refused = vec![false; ranked.len()];
+    while probes.len() < k {
+        // The best untried candidate apart from every probe, else the best untried one.
+        let untried = |i: &usize| !refused[*i] && !probes.contains(&ranked[*i]);
+        let next = (0..ranked.len())
+            .filter(untried)
+            .find(|i| probes.iter().all(|p| apart(p, &ranked[*i])))
+            .or_else(|| (0..ranked.len()).find(untried));
+        let Some(i) = next else { break };
+        if accept(&ranked[i]) {
+            probes.push(ranked[i]);
+        } else {
+            refused[i] = true;
+        }
+    }
+    probes
+}
+
+fn plan_screened(
+    trial: Res<Trial>,
+    view: Res<CurrentView>,
+    perception: Res<Perception>,
+    constraints: Res<ViewConstraints>,
+    reach: Res<Reachability>,
+    mut state: ResMut<ScreenedState>,
+    mut out: ResMut<PlannerOutput>,
+) {
+    let cfg = &trial.0;
+    let params = state.params;
+    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let mut stay_gain = None;
+    let gradient = match out.evaluate(&perception.grid, &cfg.camera, &current, &cfg.utility) {
+        Ok(u) => {
+            stay_gain = Some(u.gain_bits);
+            out.current_utility = Some(u.gain_bits);
+            out.gradient = Some(u.gradient);
+            if u.gradient.iter().all(|g| g.is_finite()) {
+                u.gradient
+            } else {
+                [0.0; 6]
+            }
+        }
+        Err(e) => {
+            warn!("screened: utility failed at {current:?}: {e}");
+            [0.0; 6]
+        }
+    };
+    let mut drawn: Vec<(Viewpoint, f64)> = (0..params.candidates)
+        .map(|_| {
+            let c = draw_candidate(&mut state.rng, &current, &constraints, params.radius_m);
+            (c, predicted_gain(&gradient, &current, &c))
+        })
+        .collect();
+    // Best predicted first; the sort is stable, so ties keep the draw order (deterministic).
+    drawn.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let ranked: Vec<Viewpoint> = drawn.into_iter().map(|(c, _)| c).collect();
+    let probes = pick_probes(&ranked, &current, params.probes, params.min_probe_angle_deg.to_radians(), |c| {
+        out.reachable(&reach, c)
+    });
+    let mut best: Option<(Viewpoint, f64)> = None;
+    for p in probes {
+        let gain = match out.evaluate_value(&perception.grid, &cfg.camera, &p, &cfg.utility) {
+            Ok(u) => u.gain_bits,
+            Err(e) => {
+                warn!("screened: probe {p:?} could not be evaluated: {e}");
+                continue;
+            }
+        };
+        out.candidates.push((p, gain));
+        let score = gain * (-params.travel_weight_per_m * (p.camera_m - current.camera_m).norm()).exp();
+        if best.is_none_or(|(_, s)| score > s) {
+            best = Some((p, score));
+        }
+    }
+    if let (true, Some(stay), Some((_, s))) = (params.stay_when_best, stay_gain, best) {
+        if stay >= s {
+            best = Some((current, stay));
+        }
+    }
+    out.proposal = best.map(|(p, _)| p);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    fn at(x: f64, y: f64) -> Viewpoint {
+        Viewpoint::new(Vector3::new(x, y, 0.0), Vector3::new(1.0, 0.0, 0.0))
+    }
+
+    #[test]
+    fn probes_are_the_best_then_the_best_in_another_direction() {
+        let from = at(0.0, 0.0);
+        // Ranked: two along +x, then one along +y, then one along −x.
+        let ranked = [at(0.1, 0.0), at(0.09, 0.01), at(0.0, 0.1), at(-0.1, 0.0)];
+        let p = pick_probes(&ranked, &from, 2, 60f64.to_radians(), |_| true);
+        assert_eq!(p, vec![ranked[0], ranked[2]], "the near-duplicate of the first is skipped");
+        // A refused candidate is passed over.
+        let p = pick_probes(&ranked, &from, 2, 60f64.to_radians(), |c| *c != ranked[2]);
+        assert_eq!(p, vec![ranked[0], ranked[3]]);
+        // With no candidate far enough apart, the next best is taken.
+        let p = pick_probes(&ranked[..2], &from, 2, 60f64.to_radians(), |_| true);
+        assert_eq!(p, vec![ranked[0], ranked[1]]);
+        // Nothing reachable: no probe, no proposal.
+        assert!(pick_probes(&ranked, &from, 2, 1.0, |_| false).is_empty());
+    }
+
+    #[test]
+    fn the_prediction_is_the_gradient_times_the_step() {
+        let g = [1.0, 2.0, 0.0, 0.0, 0.0, -1.0];
+        let from = Viewpoint::new(Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0));
+        let to = Viewpoint::new(Vector3::new(0.1, 0.1, 0.0), Vector3::new(1.0, 0.0, 0.2));
+        assert!((predicted_gain(&g, &from, &to) - (0.1 + 0.2 - 0.2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn parameters_are_checked_by_name() {
+        assert_eq!(ScreenedParams::from_config(&serde_json::Value::Null).unwrap(), ScreenedParams::default());
+        let bad = serde_json::json!({"candidates": 4, "probes": 5, "radius_m": 0.1, "min_probe_angle_deg": 60.0, "travel_weight_per_m": 0.0});
+        assert!(ScreenedParams::from_config(&bad).unwrap_err().contains("planner_params.probes"));
+        let typo = serde_json::json!({"candidate": 4});
+        assert!(ScreenedParams::from_config(&typo).unwrap_err().contains("candidate"));
+    }
+}
