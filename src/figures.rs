@@ -135,6 +135,16 @@ fn decimals(step: f64) -> usize {
     (0..6).find(|d| ((step * 10f64.powi(*d as i32)).round() - step * 10f64.powi(*d as i32)).abs() < 1e-9).unwrap_or(6)
 }
 
+/// A tick label with `dec` decimals; values that round to zero print as "0", never "-0.0".
+fn tick_label(v: f64, dec: usize) -> String {
+    let text = format!("{v:.dec$}");
+    if text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        format!("{:.dec$}", 0.0)
+    } else {
+        text
+    }
+}
+
 /// The value range: the data's, widened to whole tick steps, inside `clamp`.
 fn value_range(fig: &MetricFigure) -> (f64, f64, f64) {
     let vals = fig.curves.iter().flat_map(|c| c.band.iter().flat_map(|(l, h)| [*l, *h]).chain(c.mean.iter().copied()));
@@ -201,7 +211,7 @@ fn draw_metric<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &MetricFi
         .x_labels((x_max / x_step) as usize + 1)
         .y_labels(((hi - lo) / step).round() as usize + 1)
         .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.y_dec$}"))
+        .y_label_formatter(&|y| tick_label(*y, y_dec))
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 15))
         .bold_line_style(RGBColor(220, 220, 220))
@@ -317,8 +327,8 @@ fn draw_trajectories<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Tr
             .y_desc(b_name)
             .x_labels((span / step) as usize + 1)
             .y_labels((span / step) as usize + 1)
-            .x_label_formatter(&|v| format!("{v:.dec$}"))
-            .y_label_formatter(&|v| format!("{v:.dec$}"))
+            .x_label_formatter(&|v| tick_label(*v, dec))
+            .y_label_formatter(&|v| tick_label(*v, dec))
             .label_style((FONT, 13))
             .axis_desc_style((FONT, 14))
             .bold_line_style(RGBColor(228, 228, 228))
@@ -364,7 +374,7 @@ fn draw_trajectories<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Tr
     draw_legend(
         &legend,
         &entries,
-        "Black ring: view 0\nTriangle: last view\nRed square: ROI\nRed cross: true target\nGreen: plant (projected)",
+        "Black ring: view 0\nTriangle: last view\nRed square: ROI\nRed cross: true target\nGreen: plant or props,\nprojected",
     )
 }
 
@@ -380,6 +390,8 @@ mod tests {
         assert_eq!(decimals(20.0), 0);
         assert_eq!(decimals(0.25), 2);
         assert_eq!(decimals(0.1), 1);
+        assert_eq!(tick_label(-0.0000001, 1), "0.0");
+        assert_eq!(tick_label(-0.2, 1), "-0.2");
     }
 
     #[test]

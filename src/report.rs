@@ -419,8 +419,16 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
             })
             .collect();
         let n = groups.first().map_or(0, |(_, t)| t.len());
+        let sample = match key {
+            "recall" => {
+                let hidden = groups.first().map_or(0, |(_, t)| t.iter().filter(|t| t.initially_undetected).count());
+                format!("{hidden} of {n} trials with the target hidden in view 0")
+            }
+            "sigma" => format!("{n} trials, those with a track"),
+            _ => format!("{n} trials"),
+        };
         let fig = MetricFigure {
-            title: format!("{title} ({experiment}, {n} trials)"),
+            title: format!("{title} ({experiment}, {sample})"),
             y_label: y_label.to_string(),
             curves,
             clamp: percent.then_some((0.0, 100.0)),

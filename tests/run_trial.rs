@@ -41,7 +41,8 @@ fn a_run_writes_a_readable_recording_with_the_documented_paths() {
     // metric time series, activated as the recording's default.
     let (layout, activated) = blueprint_of(&rrd);
     assert!(layout.contains("/viewport"), "a blueprint viewport in {layout:?}");
-    assert_eq!(layout.iter().filter(|p| p.starts_with("/view/")).count(), 8, "8 views in {layout:?}");
+    let views = layout.iter().filter(|p| p.strip_prefix("/view/").is_some_and(|id| !id.contains('/'))).count();
+    assert_eq!(views, 8, "8 views in {layout:?}");
     assert!(activated, "the blueprint is activated as the default layout");
     if rerun_cli_available() {
         let v = std::process::Command::new("rerun").args(["rrd", "verify", rrd.to_str().unwrap()]).output().unwrap();

@@ -44,6 +44,7 @@ pub mod frame;
 pub mod fusion;
 pub mod grid;
 pub mod metrics;
+pub mod motion;
 pub mod synthetic;
 pub mod tracker;
 pub mod utility;

@@ -5,7 +5,7 @@ use std::sync::Mutex;
 
 use nalgebra::Isometry3;
 
-use nbv_sim::planner::MotionFailure;
+use nbv_core::motion::MotionFailure;
 
 use crate::collision::{ArmCollision, Contact};
 use crate::ik::{nearest_turns, WristIk};

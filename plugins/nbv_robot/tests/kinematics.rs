@@ -8,11 +8,11 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use nbv_core::motion::MotionFailure;
 use nbv_robot::collision::{ArmCollision, Contact};
 use nbv_robot::ik::WristIk;
 use nbv_robot::model::{ArmModel, Joints};
 use nbv_robot::motion::{ArmPlanner, MotionSettings};
-use nbv_sim::planner::MotionFailure;
 
 fn tool0(m: &ArmModel, q: &Joints) -> Isometry3<f64> {
     m.link_poses(q)[m.link_index("tool0").unwrap()]

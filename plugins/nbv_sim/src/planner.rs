@@ -100,19 +100,7 @@ impl ViewConstraints {
 /// Most proposals a planner tries per view before it keeps the current viewpoint.
 pub const MAX_MOTION_TRIES: usize = 5;
 
-/// Why the camera cannot move to a viewpoint.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum MotionFailure {
-    /// No joint configuration within the limits puts the camera there.
-    #[error("unreachable: {0}")]
-    Unreachable(String),
-    /// Every way there collides (with the scene, the floor or the arm itself).
-    #[error("in collision: {0}")]
-    Collision(String),
-    /// The request itself is malformed (NaN, outside the constraints).
-    #[error("invalid: {0}")]
-    Invalid(String),
-}
+pub use nbv_core::motion::MotionFailure;
 
 /// Answers whether the camera can move from where it is to a viewpoint.
 pub trait MotionCheck: Send + Sync + 'static {

@@ -21,6 +21,11 @@
 //!    argmax_j I_s(ξ_j) · exp(−λ ‖p_c,j − p_c,0‖), the classical gain-per-cost trade of
 //!    receding-horizon NBV planners, λ in 1/m (λ = 0: the best probe by gain alone).
 //!
+//! 5. **Staying** (`stay_when_best`, optional): the current view is a candidate too, with the
+//!    I_s(ξ₀) the gradient call already gave and no travel: when it beats every probe's score the
+//!    camera stays. Once the ROI is explored the probes' gains are as small as the current view's
+//!    and the camera stops wandering.
+//!
 //! So a view costs 1 + K = 3 utility evaluations, counted through
 //! [`PlannerOutput::evaluate`] and [`PlannerOutput::evaluate_value`]. Every probe was accepted
 //! by the motion check before it was evaluated, so no evaluation is spent on a view the arm
