@@ -15,7 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use nbv_sim::config::{OccluderSide, SceneSpec, TrialConfig};
+use nbv_sim::config::{OccluderSide, SceneSpec, TargetNode, TrialConfig};
 use nbv_sim::ViewRecord;
 
 use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
@@ -131,7 +131,7 @@ impl NodePlants {
             let mut model = nbv_sim::plant_file::load_plant(path, frame)?;
             model.place(&TrialConfig::default_plant_base_m(), 0.0);
             let band = nbv_sim::scene::TARGET_HEIGHT_BAND_M;
-            model.select_node("bottom", band.0, band.1).with_context(|| format!("{}", path.display()))?;
+            model.select_node(TargetNode::Bottom, band.0, band.1).with_context(|| format!("{}", path.display()))?;
         }
         Ok(NodePlants::Files { paths, frame })
     }
@@ -199,10 +199,13 @@ pub struct TrialLine {
 
 impl TrialLine {
     /// Identity of a trial across runs and shards.
-    pub fn key(&self) -> (String, usize, String, u64, bool) {
+    pub fn key(&self) -> TrialKey {
         (self.experiment.clone(), self.trial, self.planner.clone(), self.seed, self.quick)
     }
 }
+
+/// Identity of a trial: experiment, trial index, planner, seed, quick.
+pub type TrialKey = (String, usize, String, u64, bool);
 
 /// Deterministic per-trial random stream.
 fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
@@ -245,7 +248,7 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, 
             let mut c = TrialConfig::default_plant();
             let base_m = Vector3::new(0.65, u(0.10), u(0.10));
             let yaw_rad = (rotation as f64 * 30.0).to_radians();
-            let target_node = ["bottom", "middle", "top"][target].to_string();
+            let target_node = [TargetNode::Bottom, TargetNode::Middle, TargetNode::Top][target];
             c.scene = match plants {
                 NodePlants::Presets => SceneSpec::Plant {
                     preset: nbv_sim::plant::PRESETS[plant].name.to_string(),
@@ -281,7 +284,7 @@ pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> us
 }
 
 /// Reads the keys of trials already in a results file (a torn last line is ignored).
-fn done_keys(path: &Path) -> Result<HashSet<(String, usize, String, u64, bool)>> {
+fn done_keys(path: &Path) -> Result<HashSet<TrialKey>> {
     let mut keys = HashSet::new();
     if !path.exists() {
         return Ok(keys);

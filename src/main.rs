@@ -129,7 +129,7 @@ struct RunArgs {
     mesh_up: MeshUpArg,
     /// Target node: bottom, middle, top (among nodes 0.55–1.45 m high) or a node index.
     #[arg(long, default_value = "middle")]
-    target_node: String,
+    target_node: nbv_sim::config::TargetNode,
     /// Side of the target the box occluder covers (occlusion scene).
     #[arg(long, value_enum, default_value = "left")]
     occluder: OccluderArg,
@@ -224,14 +224,14 @@ impl RunArgs {
                 if let SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node } = &mut c.scene {
                     *preset = self.plant.clone();
                     *plant_seed = self.seed;
-                    *target_node = self.target_node.clone();
+                    *target_node = self.target_node;
                     if let Some(path) = &self.plant_mesh {
                         c.scene = SceneSpec::PlantMesh {
                             path: path.display().to_string(),
                             frame: mesh_frame(self.mesh_units, self.mesh_up),
                             base_m: *base_m,
                             yaw_rad: *yaw_rad,
-                            target_node: self.target_node.clone(),
+                            target_node: self.target_node,
                         };
                     }
                 }

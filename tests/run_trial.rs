@@ -159,7 +159,7 @@ fn ctrl_c_leaves_a_readable_recording() {
     assert!(paths.contains("/world/camera"));
     let m = metrics(&json);
     let n = m["views"].as_array().unwrap().len();
-    assert!(n >= 1 && n < 201, "{n} views recorded");
+    assert!((1..201).contains(&n), "{n} views recorded");
     assert_eq!(m["completed"], false);
 }
 
@@ -201,6 +201,18 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
                 c["planner_params"] = serde_json::json!({ "candidates": 20 });
             }),
             "planner sampling takes no parameters",
+        ),
+        (
+            write("target-node.json", &|c| c["scene"]["target_node"] = "midle".into()),
+            "at scene: target node \"midle\" is not bottom, middle, top or a node index",
+        ),
+        (
+            write("screened-params.json", &|c| {
+                c["planner"] = "screened".into();
+                c["planner_params"] = serde_json::json!({ "candidates": 16, "probes": 0, "radius_m": 0.1,
+                    "min_probe_angle_deg": 60.0, "travel_weight_per_m": 0.0 });
+            }),
+            "planner_params.probes: must lie in 1..=candidates",
         ),
     ];
     for (path, needle) in cases {

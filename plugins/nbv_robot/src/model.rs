@@ -316,10 +316,8 @@ impl ArmModel {
         // Remap link indices so the root is 0 and every link comes after its parent.
         let mut new_index = vec![usize::MAX; links.len()];
         new_index[root] = 0;
-        let mut next = 1;
-        for ji in &order {
+        for (next, ji) in (1..).zip(&order) {
             new_index[raw_joints[*ji].2] = next;
-            next += 1;
         }
         let mut new_links = vec![links[root].clone(); links.len()];
         for (old, l) in links.iter().enumerate() {

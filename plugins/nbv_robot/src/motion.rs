@@ -51,6 +51,9 @@ impl JointPath {
     }
 }
 
+/// The last plan: start joints, goal pose key (translation + quaternion), and its result.
+type CachedPlan = (Joints, [f64; 7], Result<JointPath, MotionFailure>);
+
 /// Plans arm motions to camera poses in the world.
 pub struct ArmPlanner {
     /// The kinematic model.
@@ -61,7 +64,7 @@ pub struct ArmPlanner {
     pub base: Isometry3<f64>,
     /// Motion settings.
     pub settings: MotionSettings,
-    cache: Mutex<Option<(Joints, [f64; 7], Result<JointPath, MotionFailure>)>>,
+    cache: Mutex<Option<CachedPlan>>,
 }
 
 fn pose_key(p: &Isometry3<f64>) -> [f64; 7] {

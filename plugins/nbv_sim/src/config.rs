@@ -39,6 +39,61 @@ impl std::str::FromStr for OccluderSide {
     }
 }
 
+/// Which node of a plant is the target: the lowest, middle or highest of the nodes inside the
+/// arm's height band, or a node by index. Written as `"bottom"`, `"middle"`, `"top"` or the
+/// index as a string (`"7"`), in configuration files and on the command line alike.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum TargetNode {
+    /// The lowest node in the height band.
+    Bottom,
+    /// The middle one (of an even count, the upper of the two middle nodes).
+    Middle,
+    /// The highest node in the height band.
+    Top,
+    /// Node `i` of the plant, wherever it is.
+    Index(usize),
+}
+
+impl std::str::FromStr for TargetNode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "bottom" => Ok(Self::Bottom),
+            "middle" => Ok(Self::Middle),
+            "top" => Ok(Self::Top),
+            other => other
+                .parse::<usize>()
+                .map(Self::Index)
+                .map_err(|_| format!("target node {other:?} is not bottom, middle, top or a node index")),
+        }
+    }
+}
+
+impl std::fmt::Display for TargetNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Bottom => f.write_str("bottom"),
+            Self::Middle => f.write_str("middle"),
+            Self::Top => f.write_str("top"),
+            Self::Index(i) => write!(f, "{i}"),
+        }
+    }
+}
+
+impl TryFrom<String> for TargetNode {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
+    }
+}
+
+impl From<TargetNode> for String {
+    fn from(t: TargetNode) -> String {
+        t.to_string()
+    }
+}
+
 /// What the scene holds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
@@ -53,8 +108,8 @@ pub enum SceneSpec {
         base_m: Vector3<f64>,
         /// Rotation of the plant about its stem, radians.
         yaw_rad: f64,
-        /// Target node: `bottom`, `middle`, `top` or a node index.
-        target_node: String,
+        /// The target node.
+        target_node: TargetNode,
     },
     /// A plant read from a mesh file (see [`crate::plant_file`] for the naming convention).
     PlantMesh {
@@ -67,8 +122,8 @@ pub enum SceneSpec {
         base_m: Vector3<f64>,
         /// Rotation of the plant about its stem, radians.
         yaw_rad: f64,
-        /// Target node: `bottom`, `middle`, `top` or a node index.
-        target_node: String,
+        /// The target node.
+        target_node: TargetNode,
     },
     /// The occlusion experiment: a single target object and an optional box occluder.
     Occlusion {
@@ -226,7 +281,7 @@ impl TrialConfig {
                 plant_seed: 0,
                 base_m: Self::default_plant_base_m(),
                 yaw_rad: 0.0,
-                target_node: "middle".into(),
+                target_node: TargetNode::Middle,
             },
             camera: CameraIntrinsics::realsense_l515(),
             depth_noise: DepthNoise::default(),
@@ -294,5 +349,26 @@ impl TrialConfig {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn target_nodes_read_and_write_as_the_strings_users_type() {
+        for (text, node) in [
+            ("bottom", TargetNode::Bottom),
+            ("middle", TargetNode::Middle),
+            ("top", TargetNode::Top),
+            ("7", TargetNode::Index(7)),
+        ] {
+            assert_eq!(text.parse::<TargetNode>().unwrap(), node);
+            assert_eq!(serde_json::to_value(node).unwrap(), serde_json::json!(text));
+            assert_eq!(serde_json::from_value::<TargetNode>(serde_json::json!(text)).unwrap(), node);
+        }
+        let typo = serde_json::from_value::<TargetNode>(serde_json::json!("midle")).unwrap_err().to_string();
+        assert!(typo.contains("\"midle\" is not bottom, middle, top or a node index"), "{typo}");
     }
 }

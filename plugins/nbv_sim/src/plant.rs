@@ -28,6 +28,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::config::TargetNode;
 use crate::SimError;
 
 /// What a plant part (or scene prop) is.
@@ -569,33 +570,32 @@ impl PlantModel {
 
     /// The node at the bottom, middle or top of the plant among those with `min_height_m` ≤ z ≤
     /// `max_height_m`, or by index.
-    pub fn select_node(&self, which: &str, min_height_m: f64, max_height_m: f64) -> Result<&NodeTruth, SimError> {
-        if let Ok(i) = which.parse::<usize>() {
-            return self.nodes.get(i).ok_or_else(|| {
-                SimError::InvalidTarget(format!("node {i} does not exist (plant has {} nodes)", self.nodes.len()))
-            });
-        }
-        let mut eligible: Vec<&NodeTruth> =
-            self.nodes.iter().filter(|n| n.position_m.z >= min_height_m && n.position_m.z <= max_height_m).collect();
-        // Bottom to top (a preset's nodes already are; a mesh file's are in id order).
-        eligible.sort_by(|a, b| a.position_m.z.total_cmp(&b.position_m.z));
-        if eligible.is_empty() {
-            return Err(SimError::InvalidTarget(format!(
-                "no node lies within the reachable height band {min_height_m}–{max_height_m} m (for a mesh \
-                 file: are --mesh-units and --mesh-up right?)"
-            )));
-        }
-        let idx = match which {
-            "bottom" => 0,
-            "middle" => eligible.len() / 2,
-            "top" => eligible.len() - 1,
-            other => {
+    pub fn select_node(&self, which: TargetNode, min_height_m: f64, max_height_m: f64) -> Result<&NodeTruth, SimError> {
+        // The `pick`-th of the band's `n` nodes, counted bottom to top.
+        let from_band = |pick: fn(usize) -> usize| {
+            let mut eligible: Vec<&NodeTruth> = self
+                .nodes
+                .iter()
+                .filter(|n| n.position_m.z >= min_height_m && n.position_m.z <= max_height_m)
+                .collect();
+            // Bottom to top (a preset's nodes already are; a mesh file's are in id order).
+            eligible.sort_by(|a, b| a.position_m.z.total_cmp(&b.position_m.z));
+            if eligible.is_empty() {
                 return Err(SimError::InvalidTarget(format!(
-                    "target node {other:?} is not bottom, middle, top or a node index"
-                )))
+                    "no node lies within the reachable height band {min_height_m}–{max_height_m} m (for a \
+                     mesh file: are --mesh-units and --mesh-up right?)"
+                )));
             }
+            Ok(eligible[pick(eligible.len())])
         };
-        Ok(eligible[idx])
+        match which {
+            TargetNode::Index(i) => self.nodes.get(i).ok_or_else(|| {
+                SimError::InvalidTarget(format!("node {i} does not exist (plant has {} nodes)", self.nodes.len()))
+            }),
+            TargetNode::Bottom => from_band(|_| 0),
+            TargetNode::Middle => from_band(|n| n / 2),
+            TargetNode::Top => from_band(|n| n - 1),
+        }
     }
 }
 

@@ -63,13 +63,13 @@ impl SceneTruth {
             SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node } => {
                 let p = crate::plant::preset(preset)?;
                 let model = PlantModel::generate(&p, *plant_seed, base_m, *yaw_rad);
-                let target = model.select_node(target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
+                let target = model.select_node(*target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
                 (model.parts, model.nodes, target)
             }
             SceneSpec::PlantMesh { path, frame, base_m, yaw_rad, target_node } => {
                 let mut model = crate::plant_file::load_plant(std::path::Path::new(path), *frame)?;
                 model.place(base_m, *yaw_rad);
-                let target = model.select_node(target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
+                let target = model.select_node(*target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
                 (model.parts, model.nodes, target)
             }
             SceneSpec::Occlusion { target_m, occluder } => occlusion_scene(target_m, *occluder),

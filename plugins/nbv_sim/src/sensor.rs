@@ -108,6 +108,9 @@ pub fn render_frame_by_rays(
 
 /// Surfaces are looked for up to twice the maximum range, so that a surface just beyond it reads
 /// as "no return" rather than as whatever lies behind.
+/// One rendered image row: colour, depth (m), segmentation id and scene part per pixel.
+type ImageRow = (Vec<[u8; 3]>, Vec<f32>, Vec<u16>, Vec<u32>);
+
 fn max_ray_m(intrinsics: &CameraIntrinsics) -> f64 {
     intrinsics.max_depth_m * 2.0
 }
@@ -136,7 +139,7 @@ fn shade(
     let h = intrinsics.height as usize;
     let rot = pose.rotation.to_rotation_matrix().into_inner();
     let light = Vector3::new(0.3, 0.4, 1.0).normalize();
-    let rows: Vec<(Vec<[u8; 3]>, Vec<f32>, Vec<u16>, Vec<u32>)> = (0..h)
+    let rows: Vec<ImageRow> = (0..h)
         .into_par_iter()
         .map(|v| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (v as u64).wrapping_mul(0xA24B_AED4_963E_E407));

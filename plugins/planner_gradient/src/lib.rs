@@ -178,8 +178,8 @@ fn cap_step(step: &mut [f64; 6], max_m: f64) {
     for part in [0usize, 3] {
         let n = (step[part].powi(2) + step[part + 1].powi(2) + step[part + 2].powi(2)).sqrt();
         if n > max_m {
-            for k in part..part + 3 {
-                step[k] *= max_m / n;
+            for x in &mut step[part..part + 3] {
+                *x *= max_m / n;
             }
         }
     }

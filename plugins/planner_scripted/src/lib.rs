@@ -26,7 +26,7 @@ pub fn sweep_view(constraints: &ViewConstraints, k: usize, n: usize) -> Viewpoin
     let (lo, hi) = (constraints.camera_min_m, constraints.camera_max_m);
     let s = if n > 1 { k as f64 / (n - 1) as f64 } else { 0.5 };
     let y = lo.y + (hi.y - lo.y) * s;
-    let z = if k % 2 == 0 { lo.z + 0.25 * (hi.z - lo.z) } else { lo.z + 0.75 * (hi.z - lo.z) };
+    let z = if k.is_multiple_of(2) { lo.z + 0.25 * (hi.z - lo.z) } else { lo.z + 0.75 * (hi.z - lo.z) };
     let x = 0.5 * (lo.x + hi.x);
     Viewpoint::new(Vector3::new(x, y, z), constraints.roi.centre_m)
 }
