@@ -46,6 +46,12 @@ fn quick_node_experiment_shows_the_papers_claims() {
     assert_eq!(calls[g], 5.0);
     assert_eq!(calls[s], 50.0);
     assert!(traj[g] < 1.1 * traj[s] && traj[g] < 0.5, "trajectory {traj:?}");
+    // ScreenedNBV explores and reconstructs as SamplingNBV does (the same 5-point tolerance as
+    // above: about two standard errors on 18 trials), better than Random, with 3 calls per view.
+    let c = "screened";
+    assert!((cov[c] - cov[s]).abs() < 5.0 && cov[c] > cov[r], "coverage {cov:?}");
+    assert!((f1[c] - f1[s]).abs() < 5.0 && f1[c] > f1[r], "F1 {f1:?}");
+    assert_eq!(calls[c], 15.0);
 
     let report_dir = dir.join("report");
     let readme = dir.join("README.md");
