@@ -25,6 +25,8 @@ pub struct DetectorInput<'a> {
     pub intrinsics: &'a CameraIntrinsics,
     /// Scene geometry (ground truth; a learned detector ignores it).
     pub scene: &'a SceneRaycaster,
+    /// Every node's true visibility in the frame ([`node_visibility`]; ground truth).
+    pub visibility: &'a [NodeVisibility],
     /// Index of the frame in the trial (for seeding).
     pub frame_index: u64,
 }
@@ -197,7 +199,7 @@ impl Detector for SimulatedDetector {
         let (w, h) = (k.width as usize, k.height as usize);
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ input.frame_index.wrapping_mul(0x2545_F491_4F6C_DD1D));
         let mut out = Vec::new();
-        for vis in node_visibility(frame, k, input.scene) {
+        for vis in input.visibility {
             if vis.visible_pixels < p.min_pixels || vis.fraction() < p.min_visible_fraction {
                 continue;
             }

@@ -12,7 +12,7 @@ use nbv_core::tracker::{Detection3d, NodeTracker};
 use nbv_core::utility::{evaluate_utility_value_with_image, GainImage, Utility};
 
 use crate::config::TrialConfig;
-use crate::detector::{node_visibility, DetectorInput};
+use crate::detector::{node_visibility, DetectorInput, NodeVisibility};
 use crate::planner::{target_track, PlannerOutput, Reachability, ViewConstraints};
 use crate::scene::{SceneTruth, F1_CUBE_EDGE_M};
 use crate::sensor::{render_frame, RgbdFrame};
@@ -89,6 +89,11 @@ pub struct Perception {
     /// The node tracker.
     pub tracker: NodeTracker,
 }
+
+/// Every node's true visibility in this view's frame (pixels seen and unoccluded), measured once
+/// and shared by the simulated detector and the evaluation.
+#[derive(Resource, Default, Debug, Clone)]
+pub struct NodeVisibilityThisView(pub Vec<NodeVisibility>);
 
 /// I_s of the view taken (evaluated on the map before its frame was fused) and its gain image.
 #[derive(Resource, Default)]
@@ -204,19 +209,43 @@ pub(crate) fn sense(trial: Res<Trial>, truth: Res<SceneTruth>, view: Res<Current
     ));
 }
 
-pub(crate) fn detect(
+/// Measures every node's visibility in the frame just sensed.
+pub(crate) fn measure_visibility(
     trial: Res<Trial>,
     truth: Res<SceneTruth>,
-    view: Res<CurrentView>,
     frame: Res<SensorFrame>,
+    mut visibility: ResMut<NodeVisibilityThisView>,
+) {
+    visibility.0 = frame.0.as_ref().map_or_else(Vec::new, |f| node_visibility(f, &trial.0.camera, &truth.raycaster));
+}
+
+/// What a detector looks at in a view: the trial, the scene, the view, its frame and the nodes'
+/// visibility in it.
+#[derive(bevy::ecs::system::SystemParam)]
+pub(crate) struct SensedView<'w> {
+    trial: Res<'w, Trial>,
+    truth: Res<'w, SceneTruth>,
+    view: Res<'w, CurrentView>,
+    frame: Res<'w, SensorFrame>,
+    visibility: Res<'w, NodeVisibilityThisView>,
+}
+
+pub(crate) fn detect(
+    sensed: SensedView,
     mut detector: ResMut<ActiveDetector>,
     mut out: ResMut<DetectionsThisView>,
     mut log: ResMut<TrialLog>,
 ) {
+    let SensedView { trial, truth, view, frame, visibility } = sensed;
     let Some(frame) = frame.0.as_ref() else { return };
     let cfg = &trial.0;
-    let input =
-        DetectorInput { frame, intrinsics: &cfg.camera, scene: &truth.raycaster, frame_index: view.index as u64 };
+    let input = DetectorInput {
+        frame,
+        intrinsics: &cfg.camera,
+        scene: &truth.raycaster,
+        visibility: &visibility.0,
+        frame_index: view.index as u64,
+    };
     let masks = match detector.0.detect(&input) {
         Ok(m) => m,
         Err(e) => {
@@ -233,18 +262,22 @@ pub(crate) fn detect(
     *out = DetectionsThisView { masks, localized, track_ids: Vec::new() };
 }
 
-pub(crate) fn fuse(
+/// The planners' counters as they stand when this view is taken (its record's totals).
+pub(crate) fn snapshot_counters(mut log: ResMut<TrialLog>) {
+    log.calls_before_tick = log.utility_calls;
+    log.failures_before_tick = log.motion_failures;
+}
+
+/// I_s of the view being taken, on the map before its frame is fused: for the record and the
+/// gain image (not a planner call, so not counted).
+pub(crate) fn score_view(
     trial: Res<Trial>,
     view: Res<CurrentView>,
-    frame: Res<SensorFrame>,
-    detections: Res<DetectionsThisView>,
-    mut perception: ResMut<Perception>,
+    perception: Res<Perception>,
     mut utility: ResMut<ViewUtility>,
     mut log: ResMut<TrialLog>,
 ) {
-    let Some(frame) = frame.0.as_ref() else { return };
     let cfg = &trial.0;
-    // I_s of the view about to be observed, for the record (not a planner call).
     *utility = match evaluate_utility_value_with_image(&perception.grid, &cfg.camera, &view.view, &cfg.utility) {
         Ok((u, img)) => ViewUtility { utility: Some(u), gain_image: Some(img) },
         Err(e) => {
@@ -254,6 +287,18 @@ pub(crate) fn fuse(
             ViewUtility::default()
         }
     };
+}
+
+pub(crate) fn fuse(
+    trial: Res<Trial>,
+    view: Res<CurrentView>,
+    frame: Res<SensorFrame>,
+    detections: Res<DetectionsThisView>,
+    mut perception: ResMut<Perception>,
+    mut log: ResMut<TrialLog>,
+) {
+    let Some(frame) = frame.0.as_ref() else { return };
+    let cfg = &trial.0;
     let labels = label_image(cfg.camera.pixel_count(), &detections.masks);
     let started = std::time::Instant::now();
     match fuse_depth(&mut perception.grid, &cfg.camera, &frame.pose, &frame.depth, Some(&labels)) {
@@ -264,8 +309,6 @@ pub(crate) fn fuse(
             log.warnings.push(msg);
         }
     }
-    log.calls_before_tick = log.utility_calls;
-    log.failures_before_tick = log.motion_failures;
 }
 
 pub(crate) fn track(
@@ -341,7 +384,7 @@ pub(crate) fn evaluate(
     truth: Res<SceneTruth>,
     view: Res<CurrentView>,
     perception: Res<Perception>,
-    frame: Res<SensorFrame>,
+    visibility: Res<NodeVisibilityThisView>,
     detections: Res<DetectionsThisView>,
     utility: Res<ViewUtility>,
     mut log: ResMut<TrialLog>,
@@ -365,16 +408,7 @@ pub(crate) fn evaluate(
         perception.tracker.tracks().iter().any(|t| {
             node_detected(&t.mean_m, t.class(), &truth.target.position_m, truth.target.class, DETECTION_RADIUS_M)
         });
-    let visible = frame
-        .0
-        .as_ref()
-        .map(|f| {
-            node_visibility(f, &cfg.camera, &truth.raycaster)
-                .into_iter()
-                .find(|v| v.node == truth.target.id)
-                .map_or(0.0, |v| v.fraction())
-        })
-        .unwrap_or(0.0);
+    let visible = visibility.0.iter().find(|v| v.node == truth.target.id).map_or(0.0, |v| v.fraction());
     let record = ViewRecord {
         view: k,
         roi_coverage: 100.0 * perception.grid.roi_coverage(),
