@@ -177,6 +177,11 @@ fn by_planner<'a>(experiment: &str, trials: &'a [TrialLine]) -> Vec<(&'a str, Ve
     groups.into_iter().map(|((_, p), ts)| (p, ts)).collect()
 }
 
+/// The last view index any trial of the groups reached.
+fn last_view(groups: &[(&str, Vec<&TrialLine>)]) -> usize {
+    groups.iter().flat_map(|(_, ts)| ts.iter().map(|t| t.views.len())).max().unwrap_or(1) - 1
+}
+
 /// Everything `nbv report` computes for one experiment.
 pub struct ExperimentReport {
     /// Markdown tables (mean ± standard error, the paper's value beside ours).
@@ -207,7 +212,7 @@ fn fmt(m: &Metric, x: f64) -> String {
 /// Builds the tables of one experiment.
 pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport> {
     let groups = by_planner(experiment, trials);
-    let max_view = groups.iter().flat_map(|(_, ts)| ts.iter().map(|t| t.views.len())).max().unwrap_or(1) - 1;
+    let max_view = last_view(&groups);
     let (metrics, views) = table_layout(experiment, max_view);
     let mut md = String::new();
     let counts: Vec<String> = groups.iter().map(|(p, t)| format!("{} {}", display_name(p), t.len())).collect();
@@ -398,7 +403,7 @@ fn figure_metrics(experiment: &str) -> Vec<(&'static str, &'static str, &'static
 /// Draws every figure of one experiment; returns how many it wrote.
 fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial: Option<usize>) -> Result<usize> {
     let groups = by_planner(experiment, trials);
-    let max_view = groups.iter().flat_map(|(_, ts)| ts.iter().map(|t| t.views.len())).max().unwrap_or(1) - 1;
+    let max_view = last_view(&groups);
     let mut written = 0;
     for (key, title, y_label, percent) in figure_metrics(experiment) {
         let curves: Vec<Curve> = groups
