@@ -53,15 +53,21 @@ impl PlannerKind {
         .map_err(anyhow::Error::msg)
     }
 
-    /// Adds the planner's plugin: the one line per planner.
-    fn add_to(self, app: &mut App) {
+    /// Adds the planner's plugin with its parameters read from `params`: the one line per
+    /// planner.
+    fn add_to(self, app: &mut App, params: &serde_json::Value) -> Result<()> {
         match self {
-            PlannerKind::Gradient => app.add_plugins(planner_gradient::GradientPlannerPlugin),
+            PlannerKind::Gradient => app.add_plugins(planner_gradient::GradientPlannerPlugin {
+                params: planner_gradient::GradientParams::from_config(params).map_err(anyhow::Error::msg)?,
+            }),
             PlannerKind::Sampling => app.add_plugins(planner_sampling::SamplingPlannerPlugin),
             PlannerKind::Random => app.add_plugins(planner_random::RandomPlannerPlugin),
-            PlannerKind::Screened => app.add_plugins(planner_screened::ScreenedPlannerPlugin),
+            PlannerKind::Screened => app.add_plugins(planner_screened::ScreenedPlannerPlugin {
+                params: planner_screened::ScreenedParams::from_config(params).map_err(anyhow::Error::msg)?,
+            }),
             PlannerKind::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
         };
+        Ok(())
     }
 }
 
@@ -158,7 +164,7 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     if let Some(arm) = arm {
         app.add_plugins(arm);
     }
-    options.planner.add_to(&mut app);
+    options.planner.add_to(&mut app, &cfg.planner_params)?;
     if let Some(stream) = &recording {
         app.add_plugins(RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images });
     }

@@ -120,9 +120,12 @@ impl GradientParams {
     }
 }
 
-/// Adds GradientNBV.
+/// Adds GradientNBV with its parameters (checked ones: [`GradientParams::from_config`]).
 #[derive(Default)]
-pub struct GradientPlannerPlugin;
+pub struct GradientPlannerPlugin {
+    /// The planner's parameters.
+    pub params: GradientParams,
+}
 
 #[derive(Resource)]
 struct GradientState {
@@ -138,11 +141,8 @@ struct GradientState {
 
 impl Plugin for GradientPlannerPlugin {
     fn build(&self, app: &mut App) {
-        let trial = &app.world().resource::<Trial>().0;
-        // Checked when the trial is prepared; a plugin cannot return an error.
-        let params = GradientParams::from_config(&trial.planner_params).unwrap_or_else(|e| panic!("{e}"));
         app.insert_resource(GradientState {
-            params,
+            params: self.params,
             adam_m: [0.0; 6],
             adam_v: [0.0; 6],
             adam_t: 0,

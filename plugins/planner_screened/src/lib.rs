@@ -110,9 +110,12 @@ impl ScreenedParams {
     }
 }
 
-/// Adds ScreenedNBV.
+/// Adds ScreenedNBV with its parameters (checked ones: [`ScreenedParams::from_config`]).
 #[derive(Default)]
-pub struct ScreenedPlannerPlugin;
+pub struct ScreenedPlannerPlugin {
+    /// The planner's parameters.
+    pub params: ScreenedParams,
+}
 
 #[derive(Resource)]
 struct ScreenedState {
@@ -122,11 +125,9 @@ struct ScreenedState {
 
 impl Plugin for ScreenedPlannerPlugin {
     fn build(&self, app: &mut App) {
-        let trial = &app.world().resource::<Trial>().0;
-        // Checked when the trial is prepared; a plugin cannot return an error.
-        let params = ScreenedParams::from_config(&trial.planner_params).unwrap_or_else(|e| panic!("{e}"));
-        let rng = planner_rng(trial.seed, 0x5343_524E);
-        app.insert_resource(ScreenedState { params, rng })
+        let seed = app.world().resource::<Trial>().0.seed;
+        let rng = planner_rng(seed, 0x5343_524E);
+        app.insert_resource(ScreenedState { params: self.params, rng })
             .add_systems(Update, plan_screened.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
