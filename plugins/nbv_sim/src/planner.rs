@@ -26,7 +26,7 @@ use std::sync::Arc;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::{CurrentView, Trial};
+use crate::{CurrentView, Perception, Trial};
 
 /// Half-extents of the camera region V^C around the start camera (authors' code: ±0.20 m in x,
 /// ±0.10 m in y, ±0.15 m in z).
@@ -203,6 +203,23 @@ impl PlannerOutput {
             }
         }
     }
+}
+
+/// What every planner reads: the trial, the current view, the map and tracks, the constraints
+/// and the carrier's answer to "can the camera go there?". Planner systems take it as one
+/// parameter and add their own state and [`PlannerOutput`].
+#[derive(bevy::ecs::system::SystemParam)]
+pub struct PlannerInputs<'w> {
+    /// The trial's configuration.
+    pub trial: Res<'w, Trial>,
+    /// The view just taken.
+    pub view: Res<'w, CurrentView>,
+    /// Voxel grid and node tracker.
+    pub perception: Res<'w, Perception>,
+    /// V^C and the ROI.
+    pub constraints: Res<'w, ViewConstraints>,
+    /// The carrier's motion check.
+    pub reach: Res<'w, Reachability>,
 }
 
 /// Run condition: true on every tick except the last view's (nothing left to plan).

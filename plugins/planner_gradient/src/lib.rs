@@ -34,10 +34,8 @@ use serde::{Deserialize, Serialize};
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::{Objective, UtilityConfig};
-use nbv_sim::planner::{
-    anchored_view, planning_needed, PlannerOutput, Reachability, ViewConstraints, MAX_MOTION_TRIES,
-};
-use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+use nbv_sim::planner::{anchored_view, planning_needed, PlannerInputs, PlannerOutput, MAX_MOTION_TRIES};
+use nbv_sim::{NbvSet, PlannerSystems};
 
 /// How the gradient becomes a step.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -185,15 +183,8 @@ fn cap_step(step: &mut [f64; 6], max_m: f64) {
     }
 }
 
-fn plan_gradient(
-    trial: Res<Trial>,
-    view: Res<CurrentView>,
-    perception: Res<Perception>,
-    constraints: Res<ViewConstraints>,
-    reach: Res<Reachability>,
-    mut state: ResMut<GradientState>,
-    mut out: ResMut<PlannerOutput>,
-) {
+fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut out: ResMut<PlannerOutput>) {
+    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     let objective = match state.params.optimizer {

@@ -8,10 +8,9 @@ use bevy::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
 use nbv_sim::planner::{
-    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, Reachability, ViewConstraints,
-    MAX_MOTION_TRIES,
+    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, MAX_MOTION_TRIES,
 };
-use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+use nbv_sim::{NbvSet, PlannerSystems, Trial};
 
 /// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
 pub const RADIUS_M: f64 = 0.1;
@@ -31,14 +30,8 @@ impl Plugin for RandomPlannerPlugin {
     }
 }
 
-fn plan_random(
-    view: Res<CurrentView>,
-    perception: Res<Perception>,
-    constraints: Res<ViewConstraints>,
-    reach: Res<Reachability>,
-    mut state: ResMut<RandomState>,
-    mut out: ResMut<PlannerOutput>,
-) {
+fn plan_random(inputs: PlannerInputs, mut state: ResMut<RandomState>, mut out: ResMut<PlannerOutput>) {
+    let PlannerInputs { view, perception, constraints, reach, .. } = inputs;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     for _ in 0..MAX_MOTION_TRIES {
         let candidate = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);

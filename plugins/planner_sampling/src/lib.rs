@@ -8,10 +8,8 @@
 use bevy::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
-use nbv_sim::planner::{
-    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, Reachability, ViewConstraints,
-};
-use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput};
+use nbv_sim::{NbvSet, PlannerSystems, Trial};
 
 /// Candidates per view (paper: 10).
 pub const CANDIDATES: usize = 10;
@@ -32,15 +30,8 @@ impl Plugin for SamplingPlannerPlugin {
     }
 }
 
-fn plan_sampling(
-    trial: Res<Trial>,
-    view: Res<CurrentView>,
-    perception: Res<Perception>,
-    constraints: Res<ViewConstraints>,
-    reach: Res<Reachability>,
-    mut state: ResMut<SamplingState>,
-    mut out: ResMut<PlannerOutput>,
-) {
+fn plan_sampling(inputs: PlannerInputs, mut state: ResMut<SamplingState>, mut out: ResMut<PlannerOutput>) {
+    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     for _ in 0..CANDIDATES {

@@ -41,10 +41,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use nbv_core::camera::Viewpoint;
-use nbv_sim::planner::{
-    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerOutput, Reachability, ViewConstraints,
-};
-use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput};
+use nbv_sim::{NbvSet, PlannerSystems, Trial};
 
 /// ScreenedNBV parameters (read from the trial's `planner_params`; `null` = the defaults).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -173,15 +171,8 @@ fn pick_probes(
     probes
 }
 
-fn plan_screened(
-    trial: Res<Trial>,
-    view: Res<CurrentView>,
-    perception: Res<Perception>,
-    constraints: Res<ViewConstraints>,
-    reach: Res<Reachability>,
-    mut state: ResMut<ScreenedState>,
-    mut out: ResMut<PlannerOutput>,
-) {
+fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut out: ResMut<PlannerOutput>) {
+    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let params = state.params;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);

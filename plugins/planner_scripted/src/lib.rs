@@ -8,8 +8,8 @@ use bevy::prelude::*;
 use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
-use nbv_sim::planner::{planning_needed, PlannerOutput, Reachability, ViewConstraints};
-use nbv_sim::{CurrentView, NbvSet, PlannerSystems, Trial};
+use nbv_sim::planner::{planning_needed, PlannerInputs, PlannerOutput, ViewConstraints};
+use nbv_sim::{NbvSet, PlannerSystems};
 
 /// Adds the scripted planner to [`NbvSet::Plan`].
 pub struct ScriptedPlannerPlugin;
@@ -31,13 +31,8 @@ pub fn sweep_view(constraints: &ViewConstraints, k: usize, n: usize) -> Viewpoin
     Viewpoint::new(Vector3::new(x, y, z), constraints.roi.centre_m)
 }
 
-fn plan_scripted(
-    trial: Res<Trial>,
-    view: Res<CurrentView>,
-    constraints: Res<ViewConstraints>,
-    reach: Res<Reachability>,
-    mut out: ResMut<PlannerOutput>,
-) {
+fn plan_scripted(inputs: PlannerInputs, mut out: ResMut<PlannerOutput>) {
+    let PlannerInputs { trial, view, constraints, reach, .. } = inputs;
     // A sweep point the arm cannot take is skipped (the camera stays for that view).
     let next = sweep_view(&constraints, view.index, trial.0.views);
     out.proposal = out.reachable(&reach, &next).then_some(next);
