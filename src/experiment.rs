@@ -15,7 +15,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use nbv_sim::config::{OccluderSide, SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::config::{
+    OccluderSide, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M, MAX_OCCLUSION_TARGET_RADIUS_M,
+};
 use nbv_sim::ViewRecord;
 
 use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
@@ -56,7 +58,7 @@ pub struct ExperimentArgs {
     /// Experiment seed: every trial's random choices derive from (experiment, trial, seed).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Results file (JSON lines, appended; default results/<experiment>[-quick].jsonl).
+    /// Results file (JSON lines, appended; default results/<experiment>[-<plant folder>][-target<R>mm][-quick].jsonl).
     #[arg(long, value_name = "PATH")]
     pub out: Option<PathBuf>,
     /// Run only shard K of N (1-based), e.g. `--shard 3/8`, to split a sweep across machines.
@@ -71,16 +73,17 @@ pub struct ExperimentArgs {
     #[arg(long, value_name = "JSON", value_parser = parse_json)]
     pub planner_params: Option<serde_json::Value>,
     #[command(flatten)]
-    pub plants: PlantsArgs,
+    pub scenes: SceneArgs,
 }
 
 fn parse_json(s: &str) -> Result<serde_json::Value, String> {
     serde_json::from_str(s).map_err(|e| format!("not JSON: {e}"))
 }
 
-/// Where the node experiment's plants come from (`--plants`, with the files' frame).
+/// What the experiments' scenes are made of: the node experiment's plants (`--plants`, with the
+/// files' frame) and the occlusion experiment's target size.
 #[derive(Args, Debug, Clone)]
-pub struct PlantsArgs {
+pub struct SceneArgs {
     /// Run the node protocol (3 nodes × 12 rotations per plant) on every mesh file in this
     /// folder (.glb, .gltf, .obj, .ply, in name order) instead of the eight presets.
     #[arg(long, value_name = "DIR")]
@@ -91,6 +94,42 @@ pub struct PlantsArgs {
     /// Up axis of the files (auto: y for glTF, z for OBJ and PLY).
     #[arg(long, value_enum, default_value = "auto")]
     pub mesh_up: crate::MeshUpArg,
+    /// Radius of the occlusion experiment's target sphere, metres (at most 0.085, where it would
+    /// touch the box). The default half-fills the 6 cm ROI; 0.035 fills it, which hides most of
+    /// the ROI at view 0 and leaves its inside unobservable from every view.
+    #[arg(long, value_name = "M", default_value_t = DEFAULT_OCCLUSION_TARGET_RADIUS_M, value_parser = parse_target_radius)]
+    pub target_radius_m: f64,
+}
+
+/// Parses `--target-radius-m`: metres in (0, [`MAX_OCCLUSION_TARGET_RADIUS_M`]].
+pub fn parse_target_radius(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(v > 0.0 && v <= MAX_OCCLUSION_TARGET_RADIUS_M) {
+        return Err(format!("must be in (0, {MAX_OCCLUSION_TARGET_RADIUS_M}] m, got {v}"));
+    }
+    Ok(v)
+}
+
+/// The scenes an experiment's trials are built from.
+#[derive(Clone, Debug)]
+pub struct Scenes {
+    /// The node experiment's plants.
+    pub plants: NodePlants,
+    /// The occlusion experiment's target radius, metres.
+    pub occlusion_target_radius_m: f64,
+}
+
+impl Default for Scenes {
+    fn default() -> Self {
+        Self { plants: NodePlants::Presets, occlusion_target_radius_m: DEFAULT_OCCLUSION_TARGET_RADIUS_M }
+    }
+}
+
+impl Scenes {
+    /// The scenes `args` describe; mesh plants are read and checked here.
+    pub fn from_args(args: &SceneArgs) -> Result<Self> {
+        Ok(Self { plants: NodePlants::from_args(args)?, occlusion_target_radius_m: args.target_radius_m })
+    }
 }
 
 /// The node experiment's plants.
@@ -110,7 +149,7 @@ pub enum NodePlants {
 
 impl NodePlants {
     /// The plants `args` name: the presets, or every mesh file in `--plants`.
-    pub fn from_args(args: &PlantsArgs) -> Result<Self> {
+    pub fn from_args(args: &SceneArgs) -> Result<Self> {
         let Some(dir) = &args.plants else { return Ok(NodePlants::Presets) };
         let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
             .with_context(|| format!("cannot read the plant folder {}", dir.display()))?
@@ -219,7 +258,8 @@ fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
 }
 
 /// The scene and start of trial `trial` (identical for every planner).
-pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, plants: &NodePlants) -> TrialConfig {
+pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, scenes: &Scenes) -> TrialConfig {
+    let plants = &scenes.plants;
     let mut rng = trial_rng(kind, trial, seed);
     let mut u = |a: f64| rng.random_range(-a..=a);
     match kind {
@@ -230,7 +270,11 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, 
                 [OccluderSide::Left, OccluderSide::Right, OccluderSide::Top, OccluderSide::Bottom][trial / per_side];
             let target = Vector3::new(0.65, u(0.15), 1.0 + u(0.15));
             let mut c = TrialConfig::occlusion(Some(side));
-            c.scene = SceneSpec::Occlusion { target_m: target, occluder: Some(side) };
+            c.scene = SceneSpec::Occlusion {
+                target_m: target,
+                target_radius_m: scenes.occlusion_target_radius_m,
+                occluder: Some(side),
+            };
             c.views = if quick { 10 } else { 20 };
             // Random initial ξ: p_c inside the camera region around the nominal start,
             // p_t anywhere in the ROI.
@@ -302,19 +346,25 @@ fn done_keys(path: &Path) -> Result<HashSet<TrialKey>> {
 /// Runs (the pending part of) an experiment, appending one line per finished trial.
 pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let kind = args.which;
-    let plants = NodePlants::from_args(&args.plants)?;
-    if kind == ExperimentKind::Occlusion && args.plants.plants.is_some() {
+    let scenes = Scenes::from_args(&args.scenes)?;
+    let plants = &scenes.plants;
+    if kind == ExperimentKind::Occlusion && args.scenes.plants.is_some() {
         bail!("--plants is for the node experiment; the occlusion experiment has no plant");
     }
     if args.jobs == 0 {
         bail!("--jobs must be at least 1");
     }
-    let folder = args.plants.plants.as_ref().and_then(|d| d.file_name()).map(|n| format!("-{}", n.to_string_lossy()));
+    let folder = args.scenes.plants.as_ref().and_then(|d| d.file_name()).map(|n| format!("-{}", n.to_string_lossy()));
+    // A non-default occlusion target gets its own file, so resuming never mixes the two scenes.
+    let target = (kind == ExperimentKind::Occlusion
+        && scenes.occlusion_target_radius_m != DEFAULT_OCCLUSION_TARGET_RADIUS_M)
+        .then(|| format!("-target{}mm", (scenes.occlusion_target_radius_m * 1000.0).round()));
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!(
-            "{}{}{}.jsonl",
+            "{}{}{}{}.jsonl",
             kind.name(),
             folder.unwrap_or_default(),
+            target.unwrap_or_default(),
             if args.quick { "-quick" } else { "" }
         ))
     });
@@ -329,7 +379,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         p.check_params(&params).with_context(|| format!("--planner-params for planner {}", p.name()))?;
     }
     let done = done_keys(&out)?;
-    let n = trial_count(kind, args.quick, &plants);
+    let n = trial_count(kind, args.quick, plants);
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
     let all: Vec<(usize, PlannerKind)> = (0..n).flat_map(|t| args.planners.iter().map(move |p| (t, *p))).collect();
     let pending: Vec<(usize, PlannerKind)> = all
@@ -376,15 +426,15 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..args.jobs.max(1) {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a trial thread")?;
-            let (next, pending, stop, file, failures, bar, plants, coverage, params) =
-                (&next, &pending, &stop, &file, &failures, &bar, &plants, &coverage, &params);
+            let (next, pending, stop, file, failures, bar, scenes, coverage, params) =
+                (&next, &pending, &stop, &file, &failures, &bar, &scenes, &coverage, &params);
             scope.spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(&(t, planner)) = pending.get(i) else { break };
-                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, plants, params)) {
+                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, scenes, params)) {
                     Ok(line) => {
                         let json = serde_json::to_string(&line).expect("serialisable");
                         let mut f = file.lock().expect("results lock");
@@ -438,10 +488,10 @@ pub fn run_one(
     planner: PlannerKind,
     seed: u64,
     quick: bool,
-    plants: &NodePlants,
+    scenes: &Scenes,
     planner_params: &serde_json::Value,
 ) -> Result<TrialLine> {
-    let mut config = trial_config(kind, trial, seed, quick, plants);
+    let mut config = trial_config(kind, trial, seed, quick, scenes);
     config.planner = planner.name().to_string();
     config.planner_params = planner_params.clone();
     let options = RunOptions {
@@ -478,7 +528,7 @@ mod reach_tests {
         for kind in [ExperimentKind::Occlusion, ExperimentKind::Nodes] {
             let mut unreachable = Vec::new();
             for t in 0..trial_count(kind, false, &NodePlants::Presets) {
-                let cfg = trial_config(kind, t, 0, false, &NodePlants::Presets);
+                let cfg = trial_config(kind, t, 0, false, &Scenes::default());
                 let sim = nbv_sim::NbvSimPlugin::new(cfg.clone()).unwrap();
                 if let Err(e) = sim.with_scene(|s| nbv_robot::ArmPlugin::new(&cfg.robot, s)) {
                     unreachable.push(format!("{kind:?} trial {t}: {e}"));

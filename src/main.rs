@@ -133,6 +133,10 @@ struct RunArgs {
     /// Side of the target the box occluder covers (occlusion scene).
     #[arg(long, value_enum, default_value = "left")]
     occluder: OccluderArg,
+    /// Radius of the occlusion scene's target sphere, metres (default half-fills the 6 cm ROI).
+    #[arg(long, value_name = "M", default_value_t = nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
+          value_parser = experiment::parse_target_radius, conflicts_with = "plant_mesh")]
+    target_radius_m: f64,
     /// Seed of every random choice (plant growth, depth noise, detector, planner).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -246,6 +250,9 @@ impl RunArgs {
                     OccluderArg::None => None,
                 };
                 let mut c = TrialConfig::occlusion(side);
+                if let SceneSpec::Occlusion { target_radius_m, .. } = &mut c.scene {
+                    *target_radius_m = self.target_radius_m;
+                }
                 c.start_camera_offset_m = Vector3::new(-0.35, 0.0, 0.0);
                 c
             }

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use nbv_sim::config::RobotConfig;
 
-use crate::experiment::{trial_config, trial_count, ExperimentKind, NodePlants, PlantsArgs};
+use crate::experiment::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
 use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
 
 /// Options of `nbv scenes`.
@@ -33,7 +33,7 @@ pub struct ScenesArgs {
     #[arg(long, value_name = "DIR")]
     pub images: Option<std::path::PathBuf>,
     #[command(flatten)]
-    pub plants: PlantsArgs,
+    pub scenes: SceneArgs,
 }
 
 /// View 0 of one trial.
@@ -46,8 +46,8 @@ struct StartView {
 
 /// Runs view 0 of every trial and prints one Markdown line per scene group and a total.
 pub fn run(args: ScenesArgs) -> Result<()> {
-    let plants = NodePlants::from_args(&args.plants)?;
-    let n = trial_count(args.which, args.quick, &plants);
+    let scenes = Scenes::from_args(&args.scenes)?;
+    let n = trial_count(args.which, args.quick, &scenes.plants);
     if let Some(dir) = &args.images {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -60,9 +60,9 @@ pub fn run(args: ScenesArgs) -> Result<()> {
         .into_par_iter()
         .map(|t| {
             if let Some(dir) = &args.images {
-                write_start_image(dir, args.which, t, args.seed, args.quick, &plants)?;
+                write_start_image(dir, args.which, t, args.seed, args.quick, &scenes)?;
             }
-            let view = start_view(args.which, t, args.seed, args.quick, &plants);
+            let view = start_view(args.which, t, args.seed, args.quick, &scenes);
             bar.inc(1);
             view
         })
@@ -95,8 +95,8 @@ pub fn run(args: ScenesArgs) -> Result<()> {
 
 /// View 0 of trial `t`: it does not depend on the planner or on what carries the camera, so the
 /// trial runs one scripted view on the free camera and keeps its first record.
-fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, plants: &NodePlants) -> Result<StartView> {
-    let mut config = trial_config(kind, t, seed, quick, plants);
+fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, scenes: &Scenes) -> Result<StartView> {
+    let mut config = trial_config(kind, t, seed, quick, scenes);
     config.views = 1;
     config.robot = RobotConfig::free_camera();
     config.planner = PlannerKind::Scripted.name().to_string();
@@ -125,9 +125,9 @@ fn write_start_image(
     t: usize,
     seed: u64,
     quick: bool,
-    plants: &NodePlants,
+    scenes: &Scenes,
 ) -> Result<()> {
-    let config = trial_config(kind, t, seed, quick, plants);
+    let config = trial_config(kind, t, seed, quick, scenes);
     let truth = nbv_sim::scene::SceneTruth::build(&config)?;
     let frame = nbv_sim::sensor::render_frame(
         &truth.raycaster,

@@ -145,6 +145,30 @@ fn quick_occlusion_experiment_explores_the_occluded_side() {
     assert_eq!(calls[g] * 10.0, calls[s]);
 }
 
+/// The "**all**" row's view-0 ROI coverage (%) of `nbv scenes occlusion --quick` with `extra`.
+fn start_coverage(extra: &[&str]) -> f64 {
+    let mut args = vec!["scenes", "occlusion", "--quick"];
+    args.extend_from_slice(extra);
+    let out = run(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8_lossy(&out.stdout).into_owned();
+    let all = table.lines().find(|l| l.starts_with("| **all**")).unwrap_or_else(|| panic!("{table}"));
+    all.split('|').nth(3).unwrap().trim().parse().unwrap()
+}
+
+#[test]
+fn a_target_that_fills_the_roi_hides_it_at_view_0() {
+    // The default 3 cm sphere: the box hides half, the free space in front of the other half is
+    // seen. A 7 cm sphere holds 83 % of the 6 cm ROI, so view 0 falls to the paper's 7–13 %.
+    let default = start_coverage(&[]);
+    let filled = start_coverage(&["--target-radius-m", "0.035"]);
+    assert!((35.0..55.0).contains(&default), "{default}");
+    assert!((7.0..13.0).contains(&filled), "{filled}");
+    let out = run(&["scenes", "occlusion", "--quick", "--target-radius-m", "0.09"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--target-radius-m"));
+}
+
 #[test]
 fn sweeps_resume_and_shard_without_losing_or_repeating_trials() {
     let dir = scratch_dir("exp-shards");

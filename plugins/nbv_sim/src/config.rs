@@ -129,9 +129,24 @@ pub enum SceneSpec {
     Occlusion {
         /// Centre of the target object in metres.
         target_m: Vector3<f64>,
+        /// Radius of the target sphere in metres: 0.015 by default (half the ROI's edge); from
+        /// about 0.035 on it fills the 6 cm ROI as an object larger than the ROI does.
+        #[serde(default = "default_occlusion_target_radius_m")]
+        target_radius_m: f64,
         /// Side the box covers; `None` for no box.
         occluder: Option<OccluderSide>,
     },
+}
+
+/// The occlusion target's default radius, metres.
+pub const DEFAULT_OCCLUSION_TARGET_RADIUS_M: f64 = 0.015;
+
+/// The largest occlusion target radius, metres: the box's front face is 0.10 m in front of the
+/// target's centre and 0.03 m thick, so a larger sphere would reach into it.
+pub const MAX_OCCLUSION_TARGET_RADIUS_M: f64 = 0.085;
+
+fn default_occlusion_target_radius_m() -> f64 {
+    DEFAULT_OCCLUSION_TARGET_RADIUS_M
 }
 
 impl SceneSpec {
@@ -302,7 +317,11 @@ impl TrialConfig {
     /// The occlusion scene with the box on `side`.
     pub fn occlusion(side: Option<OccluderSide>) -> Self {
         Self {
-            scene: SceneSpec::Occlusion { target_m: Vector3::new(0.65, 0.0, 1.0), occluder: side },
+            scene: SceneSpec::Occlusion {
+                target_m: Vector3::new(0.65, 0.0, 1.0),
+                target_radius_m: DEFAULT_OCCLUSION_TARGET_RADIUS_M,
+                occluder: side,
+            },
             ..Self::default_plant()
         }
     }
@@ -342,9 +361,14 @@ impl TrialConfig {
                     return Err(SimError::InvalidConfig("plant placement must be finite".into()));
                 }
             }
-            SceneSpec::Occlusion { target_m, .. } => {
+            SceneSpec::Occlusion { target_m, target_radius_m, .. } => {
                 if !finite(target_m) {
                     return Err(SimError::InvalidConfig("target position must be finite".into()));
+                }
+                if !(*target_radius_m > 0.0 && *target_radius_m <= MAX_OCCLUSION_TARGET_RADIUS_M) {
+                    return Err(SimError::InvalidConfig(format!(
+                        "scene.target_radius_m: must be in (0, {MAX_OCCLUSION_TARGET_RADIUS_M}] m, got {target_radius_m}"
+                    )));
                 }
             }
         }
@@ -355,6 +379,29 @@ impl TrialConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn occlusion_target_radius_defaults_and_is_checked() {
+        // Files written before the radius existed read with the default.
+        let spec: SceneSpec =
+            serde_json::from_str(r#"{"kind": "occlusion", "target_m": [0.65, 0.0, 1.0], "occluder": "left"}"#).unwrap();
+        assert!(
+            matches!(spec, SceneSpec::Occlusion { target_radius_m, .. } if target_radius_m == DEFAULT_OCCLUSION_TARGET_RADIUS_M)
+        );
+        let with_radius = |r: f64| {
+            let mut c = TrialConfig::occlusion(Some(OccluderSide::Left));
+            if let SceneSpec::Occlusion { target_radius_m, .. } = &mut c.scene {
+                *target_radius_m = r;
+            }
+            c.validate()
+        };
+        assert!(with_radius(0.035).is_ok());
+        assert!(with_radius(MAX_OCCLUSION_TARGET_RADIUS_M).is_ok());
+        for bad in [0.0, -0.01, f64::NAN, f64::INFINITY, MAX_OCCLUSION_TARGET_RADIUS_M + 1e-3] {
+            let err = with_radius(bad).unwrap_err().to_string();
+            assert!(err.contains("scene.target_radius_m"), "{bad}: {err}");
+        }
+    }
 
     #[test]
     fn target_nodes_read_and_write_as_the_strings_users_type() {

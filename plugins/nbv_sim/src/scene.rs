@@ -72,7 +72,9 @@ impl SceneTruth {
                 let target = model.select_node(*target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
                 (model.parts, model.nodes, target)
             }
-            SceneSpec::Occlusion { target_m, occluder } => occlusion_scene(target_m, *occluder),
+            SceneSpec::Occlusion { target_m, target_radius_m, occluder } => {
+                occlusion_scene(target_m, *target_radius_m, *occluder)
+            }
         };
         let roi = Roi { centre_m: target.position_m + config.roi_offset_m, edge_m: config.roi_edge_m };
         if !roi.contains(&target.position_m) {
@@ -102,15 +104,19 @@ impl SceneTruth {
     }
 }
 
-/// The occlusion experiment's props: a 3 cm target sphere and a 0.30 × 0.03 × 0.30 m plate
-/// 0.10 m in front of it (towards −x, the robot), whose inner edge passes through the target's
-/// centre on the chosen side, so it hides that half of the target from the start view.
-fn occlusion_scene(target_m: &Vector3<f64>, side: Option<OccluderSide>) -> (Vec<PlantPart>, Vec<NodeTruth>, NodeTruth) {
+/// The occlusion experiment's props: a target sphere of `radius_m` and a 0.30 × 0.03 × 0.30 m
+/// plate 0.10 m in front of it (towards −x, the robot), whose inner edge passes through the
+/// target's centre on the chosen side, so it hides that half of the target from the start view.
+fn occlusion_scene(
+    target_m: &Vector3<f64>,
+    radius_m: f64,
+    side: Option<OccluderSide>,
+) -> (Vec<PlantPart>, Vec<NodeTruth>, NodeTruth) {
     let mut parts = vec![PlantPart {
         id: 0,
         kind: PartKind::TargetObject,
         node: Some(0),
-        mesh: MeshData::sphere(target_m, 0.015, 10, 16),
+        mesh: MeshData::sphere(target_m, radius_m, 10, 16),
     }];
     if let Some(side) = side {
         let (dy, dz, size) = match side {
