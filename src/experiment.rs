@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use nbv_sim::config::{
-    OccluderSide, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M, MAX_OCCLUSION_TARGET_RADIUS_M,
+    OccluderSide, PlannerConfig, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M, MAX_OCCLUSION_TARGET_RADIUS_M,
 };
 use nbv_sim::ViewRecord;
 
@@ -375,14 +375,16 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         bail!("no planner given");
     }
     let params = args.planner_params.clone().unwrap_or(serde_json::Value::Null);
-    for p in &args.planners {
-        p.check_params(&params).with_context(|| format!("--planner-params for planner {}", p.name()))?;
-    }
+    let configured: Vec<PlannerConfig> = args
+        .planners
+        .iter()
+        .map(|p| PlannerConfig::with_params(p.name(), &params).map_err(|e| anyhow::anyhow!("--planner-params: {e}")))
+        .collect::<Result<_>>()?;
     let done = done_keys(&out)?;
     let n = trial_count(kind, args.quick, plants);
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
-    let all: Vec<(usize, PlannerKind)> = (0..n).flat_map(|t| args.planners.iter().map(move |p| (t, *p))).collect();
-    let pending: Vec<(usize, PlannerKind)> = all
+    let all: Vec<(usize, &PlannerConfig)> = (0..n).flat_map(|t| configured.iter().map(move |p| (t, p))).collect();
+    let pending: Vec<(usize, &PlannerConfig)> = all
         .iter()
         .enumerate()
         .filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1))
@@ -426,15 +428,15 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..args.jobs.max(1) {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a trial thread")?;
-            let (next, pending, stop, file, failures, bar, scenes, coverage, params) =
-                (&next, &pending, &stop, &file, &failures, &bar, &scenes, &coverage, &params);
+            let (next, pending, stop, file, failures, bar, scenes, coverage) =
+                (&next, &pending, &stop, &file, &failures, &bar, &scenes, &coverage);
             scope.spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(&(t, planner)) = pending.get(i) else { break };
-                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, scenes, params)) {
+                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, scenes)) {
                     Ok(line) => {
                         let json = serde_json::to_string(&line).expect("serialisable");
                         let mut f = file.lock().expect("results lock");
@@ -485,17 +487,14 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
 pub fn run_one(
     kind: ExperimentKind,
     trial: usize,
-    planner: PlannerKind,
+    planner: &PlannerConfig,
     seed: u64,
     quick: bool,
     scenes: &Scenes,
-    planner_params: &serde_json::Value,
 ) -> Result<TrialLine> {
     let mut config = trial_config(kind, trial, seed, quick, scenes);
-    config.planner = planner.name().to_string();
-    config.planner_params = planner_params.clone();
+    config.planner = planner.clone();
     let options = RunOptions {
-        planner,
         record: RecordTarget::None,
         log_images: false,
         with_logging: false,

@@ -16,7 +16,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
 
-use nbv_sim::config::{OccluderSide, SceneSpec, TrialConfig};
+use nbv_sim::config::{OccluderSide, PlannerConfig, SceneSpec, TrialConfig};
 use trial::{PlannerKind, RecordTarget, RunOptions};
 
 /// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
@@ -264,18 +264,17 @@ impl RunArgs {
         }
         cfg.robot.urdf = self.urdf.as_ref().map(|p| p.display().to_string());
         cfg.robot.leaves_are_obstacles = self.leaves_are_obstacles;
-        cfg.planner = self.planner.name().to_string();
-        if self.planner == PlannerKind::Gradient {
-            let params = match self.gradient_optimizer {
+        cfg.planner = match self.planner {
+            PlannerKind::Gradient => PlannerConfig::Gradient(match self.gradient_optimizer {
                 GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
                     optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
                     settle: !self.fixed_step,
                     ..Default::default()
                 },
                 GradientOptimizerArg::Adam => planner_gradient::GradientParams::adam(),
-            };
-            cfg.planner_params = serde_json::to_value(params).expect("serialisable");
-        }
+            }),
+            other => other.with_defaults(),
+        };
         cfg
     }
 }
@@ -298,12 +297,10 @@ fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
 }
 
 /// Runs one trial and reports it.
-fn run(mut args: RunArgs) -> Result<Finished> {
+fn run(args: RunArgs) -> Result<Finished> {
     let config = match &args.config {
         Some(path) => {
-            let c = load_config(path)?;
-            args.planner = c.planner.parse().map_err(|e: String| anyhow::anyhow!("{}: {e}", path.display()))?;
-            c
+            load_config(path)?
         }
         None => {
             if args.plant_mesh.is_some() && args.scene != SceneKind::Plant {
@@ -325,7 +322,6 @@ fn run(mut args: RunArgs) -> Result<Finished> {
     // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
     let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
     let options = RunOptions {
-        planner: args.planner,
         record: record.clone(),
         log_images: !args.no_images,
         with_logging: true,

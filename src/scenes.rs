@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use nbv_sim::config::RobotConfig;
 
 use crate::experiment::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
-use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Options of `nbv scenes`.
 #[derive(Args, Debug, Clone)]
@@ -99,10 +99,9 @@ fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, scenes: &S
     let mut config = trial_config(kind, t, seed, quick, scenes);
     config.views = 1;
     config.robot = RobotConfig::free_camera();
-    config.planner = PlannerKind::Scripted.name().to_string();
+    config.planner = nbv_sim::config::PlannerConfig::Scripted;
     let group = config.scene.short_name();
     let options = RunOptions {
-        planner: PlannerKind::Scripted,
         record: RecordTarget::None,
         log_images: false,
         with_logging: false,

@@ -11,7 +11,7 @@ use bevy::prelude::*;
 
 use nbv_rerun::RerunRecorderPlugin;
 use nbv_robot::ArmPlugin;
-use nbv_sim::config::TrialConfig;
+use nbv_sim::config::{PlannerConfig, TrialConfig};
 use nbv_sim::{NbvSimPlugin, StopSignal, TrialOutput, TrialResult};
 
 /// The planners the app can run (`--planner`).
@@ -41,34 +41,22 @@ impl PlannerKind {
         }
     }
 
-    /// Checks a trial's `planner_params` for this planner: GradientNBV's and ScreenedNBV's are
-    /// read and validated, the other planners take none.
-    pub fn check_params(self, params: &serde_json::Value) -> Result<()> {
-        match self {
-            PlannerKind::Gradient => planner_gradient::GradientParams::from_config(params).map(|_| ()),
-            PlannerKind::Screened => planner_screened::ScreenedParams::from_config(params).map(|_| ()),
-            _ if params.is_null() => Ok(()),
-            other => Err(format!("planner_params: planner {} takes no parameters, got {params}", other.name())),
-        }
-        .map_err(anyhow::Error::msg)
+    /// This planner with its default parameters.
+    pub fn with_defaults(self) -> PlannerConfig {
+        PlannerConfig::with_defaults(self.name()).expect("every PlannerKind names a planner")
     }
+}
 
-    /// Adds the planner's plugin with its parameters read from `params`: the one line per
-    /// planner.
-    fn add_to(self, app: &mut App, params: &serde_json::Value) -> Result<()> {
-        match self {
-            PlannerKind::Gradient => app.add_plugins(planner_gradient::GradientPlannerPlugin {
-                params: planner_gradient::GradientParams::from_config(params).map_err(anyhow::Error::msg)?,
-            }),
-            PlannerKind::Sampling => app.add_plugins(planner_sampling::SamplingPlannerPlugin),
-            PlannerKind::Random => app.add_plugins(planner_random::RandomPlannerPlugin),
-            PlannerKind::Screened => app.add_plugins(planner_screened::ScreenedPlannerPlugin {
-                params: planner_screened::ScreenedParams::from_config(params).map_err(anyhow::Error::msg)?,
-            }),
-            PlannerKind::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
-        };
-        Ok(())
-    }
+/// Adds the configured planner's plugin, its parameters in the plugin struct: the one line per
+/// planner.
+fn add_planner(app: &mut App, planner: &PlannerConfig) {
+    match planner {
+        PlannerConfig::Gradient(params) => app.add_plugins(planner_gradient::GradientPlannerPlugin { params: *params }),
+        PlannerConfig::Sampling => app.add_plugins(planner_sampling::SamplingPlannerPlugin),
+        PlannerConfig::Random => app.add_plugins(planner_random::RandomPlannerPlugin),
+        PlannerConfig::Screened(params) => app.add_plugins(planner_screened::ScreenedPlannerPlugin { params: *params }),
+        PlannerConfig::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
+    };
 }
 
 impl std::str::FromStr for PlannerKind {
@@ -128,8 +116,6 @@ pub struct PreparedTrial {
 /// Options of one run.
 #[derive(Clone, Debug)]
 pub struct RunOptions {
-    /// The planner.
-    pub planner: PlannerKind,
     /// Recording destination.
     pub record: RecordTarget,
     /// Log images and the voxel map (large) besides poses and metrics.
@@ -145,7 +131,6 @@ pub struct RunOptions {
 /// Validates the configuration, builds the scene and the app, and opens the recording: every
 /// error that bad input can cause happens here, before anything is written.
 pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> Result<PreparedTrial> {
-    options.planner.check_params(&config.planner_params).context("the trial configuration is not valid")?;
     let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
     let cfg = sim.config().clone();
     let arm = if cfg.robot.enabled {
@@ -153,7 +138,7 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     } else {
         None
     };
-    let name = format!("{}-{}-seed{}", cfg.scene.short_name(), cfg.planner, cfg.seed);
+    let name = format!("{}-{}-seed{}", cfg.scene.short_name(), cfg.planner.name(), cfg.seed);
     let recording = open_recording(&options.record, &name)?;
     let mut app = App::new();
     app.add_plugins(MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::ZERO)));
@@ -164,7 +149,7 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     if let Some(arm) = arm {
         app.add_plugins(arm);
     }
-    options.planner.add_to(&mut app, &cfg.planner_params)?;
+    add_planner(&mut app, &cfg.planner);
     if let Some(stream) = &recording {
         app.add_plugins(RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images });
     }
@@ -211,5 +196,5 @@ pub fn stop_on_ctrl_c(message: &'static str) -> Arc<AtomicBool> {
 
 /// The default recording path `recordings/<scene>-<planner>-seed<N>.rrd`.
 pub fn default_record_path(config: &TrialConfig) -> PathBuf {
-    Path::new("recordings").join(format!("{}-{}-seed{}.rrd", config.scene.short_name(), config.planner, config.seed))
+    Path::new("recordings").join(format!("{}-{}-seed{}.rrd", config.scene.short_name(), config.planner.name(), config.seed))
 }

@@ -181,38 +181,31 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
         (write("viewz.json", &|c| c["viewz"] = 7.into()), "at viewz: unknown field `viewz`"),
         (write("robot.json", &|c| c["robot"]["speed_fractoin"] = 0.3.into()), "at robot.speed_fractoin: unknown field"),
         (
-            write("step-sise.json", &|c| {
-                c["planner"] = "gradient".into();
-                c["planner_params"] = serde_json::json!({ "step_sise": 0.5 });
-            }),
-            "planner_params: unknown field `step_sise`",
+            write("step-sise.json", &|c| c["planner"] = serde_json::json!({ "gradient": { "step_sise": 0.5 } })),
+            "at planner.gradient.step_sise: unknown field `step_sise`",
         ),
         (
             write("negative.json", &|c| {
-                c["planner"] = "gradient".into();
-                c["planner_params"] =
-                    serde_json::json!({ "optimizer": { "kind": "ascent", "step_size": -1.0 }, "max_step_m": 0.15 });
+                c["planner"] = serde_json::json!({ "gradient": { "optimizer": { "kind": "ascent", "step_size": -1.0 } } })
             }),
-            "planner_params.optimizer.step_size: must be a positive finite number",
+            "planner.gradient.optimizer.step_size: must be a positive finite number, got -1",
         ),
         (
-            write("sampling-params.json", &|c| {
-                c["planner"] = "sampling".into();
-                c["planner_params"] = serde_json::json!({ "candidates": 20 });
-            }),
+            write("sampling-params.json", &|c| c["planner"] = serde_json::json!({ "sampling": { "candidates": 20 } })),
             "planner sampling takes no parameters",
+        ),
+        (write("planner-name.json", &|c| c["planner"] = "gradiant".into()), "unknown planner \"gradiant\""),
+        (
+            write("old-params.json", &|c| c["planner_params"] = serde_json::Value::Null),
+            "at planner_params: unknown field `planner_params`",
         ),
         (
             write("target-node.json", &|c| c["scene"]["target_node"] = "midle".into()),
             "at scene: target node \"midle\" is not bottom, middle, top or a node index",
         ),
         (
-            write("screened-params.json", &|c| {
-                c["planner"] = "screened".into();
-                c["planner_params"] = serde_json::json!({ "candidates": 16, "probes": 0, "radius_m": 0.1,
-                    "min_probe_angle_deg": 60.0, "travel_weight_per_m": 0.0 });
-            }),
-            "planner_params.probes: must lie in 1..=candidates",
+            write("screened-params.json", &|c| c["planner"] = serde_json::json!({ "screened": { "probes": 0 } })),
+            "planner.screened.probes: must lie in 1..=candidates (16), got 0",
         ),
     ];
     for (path, needle) in cases {

@@ -7,6 +7,7 @@ use nbv_core::camera::CameraIntrinsics;
 use nbv_core::grid::FusionParams;
 use nbv_core::utility::UtilityConfig;
 
+pub use crate::planner_config::PlannerConfig;
 use crate::detector::SimulatedDetectorParams;
 use crate::sensor::DepthNoise;
 use crate::SimError;
@@ -244,8 +245,9 @@ pub struct TrialConfig {
     pub seed: u64,
     /// Planned views after the predefined view 0 (the trial records views 0 ..= views).
     pub views: usize,
-    /// Planner name (as chosen with `--planner`).
-    pub planner: String,
+    /// The planner and its parameters: `"sampling"`, or `{"gradient": {…}}` (see
+    /// [`PlannerConfig`]).
+    pub planner: PlannerConfig,
     /// The scene.
     pub scene: SceneSpec,
     /// Camera intrinsics and depth range.
@@ -271,9 +273,6 @@ pub struct TrialConfig {
     /// Start target p_t relative to the ROI centre, metres (clamped into the ROI).
     #[serde(default)]
     pub start_target_offset_m: Vector3<f64>,
-    /// Planner-specific parameters (each planner documents its own; `null` = its defaults).
-    #[serde(default)]
-    pub planner_params: serde_json::Value,
     /// What carries the camera.
     #[serde(default)]
     pub robot: RobotConfig,
@@ -290,7 +289,7 @@ impl TrialConfig {
         Self {
             seed: 0,
             views: 5,
-            planner: "scripted".into(),
+            planner: PlannerConfig::Scripted,
             scene: SceneSpec::Plant {
                 preset: "stage4".into(),
                 plant_seed: 0,
@@ -309,7 +308,6 @@ impl TrialConfig {
             utility: UtilityConfig::default(),
             start_camera_offset_m: Vector3::new(-0.35, 0.0, 0.0),
             start_target_offset_m: Vector3::zeros(),
-            planner_params: serde_json::Value::Null,
             robot: RobotConfig::default(),
         }
     }
@@ -331,6 +329,7 @@ impl TrialConfig {
         if self.views == 0 {
             return Err(SimError::InvalidConfig("views must be at least 1".into()));
         }
+        self.planner.validate().map_err(SimError::InvalidConfig)?;
         self.camera.validate().map_err(|e| SimError::InvalidConfig(format!("camera: {e}")))?;
         self.fusion.validate().map_err(|e| SimError::InvalidConfig(format!("fusion: {e}")))?;
         self.utility.validate().map_err(|e| SimError::InvalidConfig(format!("utility: {e}")))?;

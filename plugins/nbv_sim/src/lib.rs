@@ -21,6 +21,7 @@ pub mod convert;
 pub mod detector;
 mod pipeline;
 pub mod planner;
+pub mod planner_config;
 pub mod plant;
 pub mod plant_file;
 pub mod raster;

@@ -352,7 +352,7 @@ pub(crate) fn act(
                 let msg = format!(
                     "view {}: planner {} proposed a viewpoint it cannot take: {e}",
                     view.index + 1,
-                    trial.0.planner
+                    trial.0.planner.name()
                 );
                 warn!("{msg}");
                 log.warnings.push(msg);

@@ -30,95 +30,15 @@
 //! tried again, up to [`MAX_MOTION_TRIES`] times; then the camera stays for this view.
 
 use bevy::prelude::*;
-use serde::{Deserialize, Serialize};
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::{Objective, UtilityConfig};
 use nbv_sim::planner::{anchored_view, planning_needed, PlannerInputs, PlannerOutput, MAX_MOTION_TRIES};
 use nbv_sim::{NbvSet, PlannerSystems};
 
-/// How the gradient becomes a step.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum Optimizer {
-    /// Plain gradient ascent on the mean gain per ROI ray with step size α (m² per bit).
-    Ascent {
-        /// α (paper: 0.065).
-        step_size: f64,
-    },
-    /// Adam on −log(mean gain).
-    Adam {
-        /// Learning rate (authors' code: 0.03).
-        learning_rate: f64,
-        /// First-moment decay.
-        beta1: f64,
-        /// Second-moment decay.
-        beta2: f64,
-    },
-}
+pub use nbv_sim::planner_config::{GradientParams, Optimizer};
 
-/// GradientNBV parameters (read from the trial's `planner_params`).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GradientParams {
-    /// The optimiser.
-    pub optimizer: Optimizer,
-    /// Largest move of p_c, and of p_t, in one view, metres.
-    pub max_step_m: f64,
-    /// Halve the ascent's step size whenever the camera's step turns back (see the crate docs);
-    /// `false` keeps the paper's fixed α.
-    #[serde(default = "settle_by_default")]
-    pub settle: bool,
-}
-
-fn settle_by_default() -> bool {
-    true
-}
-
-impl Default for GradientParams {
-    fn default() -> Self {
-        Self { optimizer: Optimizer::Ascent { step_size: 0.065 }, max_step_m: 0.15, settle: true }
-    }
-}
-
-impl GradientParams {
-    /// Reads and checks a trial's `planner_params` (`null` = the defaults); the error names the
-    /// field (`planner_params.optimizer.step_size: must be a positive finite number, got NaN`).
-    pub fn from_config(value: &serde_json::Value) -> Result<Self, String> {
-        if value.is_null() {
-            return Ok(Self::default());
-        }
-        let params: GradientParams =
-            serde_json::from_value(value.clone()).map_err(|e| format!("planner_params: {e}"))?;
-        let positive = |name: &str, x: f64| {
-            if x.is_finite() && x > 0.0 {
-                Ok(())
-            } else {
-                Err(format!("planner_params.{name}: must be a positive finite number, got {x}"))
-            }
-        };
-        positive("max_step_m", params.max_step_m)?;
-        match params.optimizer {
-            Optimizer::Ascent { step_size } => positive("optimizer.step_size", step_size)?,
-            Optimizer::Adam { learning_rate, beta1, beta2 } => {
-                positive("optimizer.learning_rate", learning_rate)?;
-                for (name, b) in [("beta1", beta1), ("beta2", beta2)] {
-                    if !(0.0..1.0).contains(&b) {
-                        return Err(format!("planner_params.optimizer.{name}: must lie in [0, 1), got {b}"));
-                    }
-                }
-            }
-        }
-        Ok(params)
-    }
-
-    /// Adam with the authors' learning rate.
-    pub fn adam() -> Self {
-        Self { optimizer: Optimizer::Adam { learning_rate: 0.03, beta1: 0.9, beta2: 0.999 }, ..Self::default() }
-    }
-}
-
-/// Adds GradientNBV with its parameters (checked ones: [`GradientParams::from_config`]).
+/// Adds GradientNBV with its parameters (checked ones: [`GradientParams::validate`]).
 #[derive(Default)]
 pub struct GradientPlannerPlugin {
     /// The planner's parameters.
@@ -291,16 +211,5 @@ mod tests {
         let mut left = [0.05, -0.01, 0.0, 0.0, 0.0, 0.0];
         settle(&mut state, &mut left, pinned);
         assert_eq!(left[1], -0.005, "a reversal of the step actually taken halves it");
-        // Old parameter files without `settle` read as settling.
-        let old: GradientParams =
-            serde_json::from_str(r#"{"optimizer":{"kind":"ascent","step_size":0.065},"max_step_m":0.15}"#).unwrap();
-        assert!(old.settle);
-    }
-
-    #[test]
-    fn params_round_trip_through_json() {
-        let p = GradientParams::adam();
-        let v = serde_json::to_value(p).unwrap();
-        assert_eq!(serde_json::from_value::<GradientParams>(v).unwrap(), p);
     }
 }

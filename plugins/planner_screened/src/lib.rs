@@ -38,77 +38,14 @@
 
 use bevy::prelude::*;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use nbv_core::camera::Viewpoint;
 use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput};
 use nbv_sim::{NbvSet, PlannerSystems, Trial};
 
-/// ScreenedNBV parameters (read from the trial's `planner_params`; `null` = the defaults).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScreenedParams {
-    /// M: candidates drawn and screened per view (free: no utility call).
-    pub candidates: usize,
-    /// K: candidates checked by a value-only utility call per view.
-    pub probes: usize,
-    /// r: sampling radius around the current p_c and p_t, metres (SamplingNBV: 0.1).
-    pub radius_m: f64,
-    /// θ_min: least angle between the camera displacements of two probes, degrees.
-    pub min_probe_angle_deg: f64,
-    /// λ: weight of the camera's travel in the final choice, 1/m (0: gain alone).
-    pub travel_weight_per_m: f64,
-    /// Keep the current view when its own I_s (known from the gradient call) beats every probe.
-    #[serde(default)]
-    pub stay_when_best: bool,
-}
+pub use nbv_sim::planner_config::ScreenedParams;
 
-impl Default for ScreenedParams {
-    fn default() -> Self {
-        Self {
-            candidates: 16,
-            probes: 2,
-            radius_m: 0.1,
-            min_probe_angle_deg: 60.0,
-            travel_weight_per_m: 0.0,
-            stay_when_best: false,
-        }
-    }
-}
-
-impl ScreenedParams {
-    /// Reads and checks a trial's `planner_params`; the error names the field.
-    pub fn from_config(value: &serde_json::Value) -> Result<Self, String> {
-        if value.is_null() {
-            return Ok(Self::default());
-        }
-        let p: ScreenedParams = serde_json::from_value(value.clone()).map_err(|e| format!("planner_params: {e}"))?;
-        if p.probes == 0 || p.probes > p.candidates {
-            return Err(format!(
-                "planner_params.probes: must lie in 1..=candidates ({}), got {}",
-                p.candidates, p.probes
-            ));
-        }
-        if !(p.radius_m.is_finite() && p.radius_m > 0.0) {
-            return Err(format!("planner_params.radius_m: must be a positive finite number, got {}", p.radius_m));
-        }
-        if !(0.0..=180.0).contains(&p.min_probe_angle_deg) {
-            return Err(format!(
-                "planner_params.min_probe_angle_deg: must lie in [0, 180], got {}",
-                p.min_probe_angle_deg
-            ));
-        }
-        if !(p.travel_weight_per_m.is_finite() && p.travel_weight_per_m >= 0.0) {
-            return Err(format!(
-                "planner_params.travel_weight_per_m: must be a finite number ≥ 0, got {}",
-                p.travel_weight_per_m
-            ));
-        }
-        Ok(p)
-    }
-}
-
-/// Adds ScreenedNBV with its parameters (checked ones: [`ScreenedParams::from_config`]).
+/// Adds ScreenedNBV with its parameters (checked ones: [`ScreenedParams::validate`]).
 #[derive(Default)]
 pub struct ScreenedPlannerPlugin {
     /// The planner's parameters.
@@ -264,10 +201,8 @@ mod tests {
 
     #[test]
     fn parameters_are_checked_by_name() {
-        assert_eq!(ScreenedParams::from_config(&serde_json::Value::Null).unwrap(), ScreenedParams::default());
-        let bad = serde_json::json!({"candidates": 4, "probes": 5, "radius_m": 0.1, "min_probe_angle_deg": 60.0, "travel_weight_per_m": 0.0});
-        assert!(ScreenedParams::from_config(&bad).unwrap_err().contains("planner_params.probes"));
-        let typo = serde_json::json!({"candidate": 4});
-        assert!(ScreenedParams::from_config(&typo).unwrap_err().contains("candidate"));
+        assert!(ScreenedParams::default().validate().is_ok());
+        let bad = ScreenedParams { candidates: 4, probes: 5, ..ScreenedParams::default() };
+        assert!(bad.validate().unwrap_err().starts_with("probes:"));
     }
 }

@@ -1,0 +1,317 @@
+//! The planner a trial runs, with its parameters: one typed value in the trial configuration.
+//!
+//! A trial file writes it as the planner's name, `"planner": "sampling"`, or as a one-key map
+//! from the name to the planner's parameters, `"planner": {"gradient": {"max_step_m": 0.1}}`.
+//! A name alone, and any field a map leaves out, take the planner's defaults; an unknown field
+//! is an error, and [`PlannerConfig::validate`] names the offending field's path
+//! (`planner.gradient.optimizer.step_size: must be a positive finite number, got NaN`).
+//!
+//! The parameter types live here, beside the trial configuration they are part of, rather than
+//! in the planner crates, because those crates depend on this one; each planner plugin takes its
+//! own parameters in its plugin struct.
+
+use std::fmt;
+
+use serde::de::{self, MapAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize};
+
+/// A planner and its parameters.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlannerConfig {
+    /// GradientNBV (paper §IV-D): ascent on the exact utility gradient, one call per view.
+    Gradient(GradientParams),
+    /// SamplingNBV (paper §V): the best of 10 local candidates, 10 calls per view.
+    Sampling,
+    /// Random: one local candidate, no utility call.
+    Random,
+    /// ScreenedNBV: candidates ranked by the exact gradient, the best few checked by value.
+    Screened(ScreenedParams),
+    /// A fixed sweep across the camera region, looking at the ROI (no utility call).
+    Scripted,
+}
+
+impl PlannerConfig {
+    /// Every planner's name, as trial files and `--planner` write it.
+    pub const NAMES: [&'static str; 5] = ["gradient", "sampling", "random", "screened", "scripted"];
+
+    /// The planner's name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            PlannerConfig::Gradient(_) => "gradient",
+            PlannerConfig::Sampling => "sampling",
+            PlannerConfig::Random => "random",
+            PlannerConfig::Screened(_) => "screened",
+            PlannerConfig::Scripted => "scripted",
+        }
+    }
+
+    /// The planner called `name` with its default parameters.
+    pub fn with_defaults(name: &str) -> Result<Self, String> {
+        Ok(match name {
+            "gradient" => PlannerConfig::Gradient(GradientParams::default()),
+            "sampling" => PlannerConfig::Sampling,
+            "random" => PlannerConfig::Random,
+            "screened" => PlannerConfig::Screened(ScreenedParams::default()),
+            "scripted" => PlannerConfig::Scripted,
+            other => return Err(format!("unknown planner {other:?} (expected one of {})", Self::NAMES.join(", "))),
+        })
+    }
+
+    /// The planner called `name` with `params` as written in a trial file (`null` = defaults);
+    /// the result is validated.
+    pub fn with_params(name: &str, params: &serde_json::Value) -> Result<Self, String> {
+        let config = if params.is_null() {
+            Self::with_defaults(name)?
+        } else {
+            let mut map = serde_json::Map::new();
+            map.insert(name.to_string(), params.clone());
+            serde_path_to_error::deserialize(serde_json::Value::Object(map)).map_err(|e| {
+                let at = e.path().to_string();
+                let at = if at == "." { String::new() } else { format!(".{at}") };
+                format!("planner{at}: {}", e.inner())
+            })?
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks every parameter; the error names the field (`planner.screened.probes: …`).
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            PlannerConfig::Gradient(p) => p.validate().map_err(|e| format!("planner.gradient.{e}")),
+            PlannerConfig::Screened(p) => p.validate().map_err(|e| format!("planner.screened.{e}")),
+            PlannerConfig::Sampling | PlannerConfig::Random | PlannerConfig::Scripted => Ok(()),
+        }
+    }
+}
+
+impl Default for PlannerConfig {
+    /// The embedded default trial's fixed sweep.
+    fn default() -> Self {
+        PlannerConfig::Scripted
+    }
+}
+
+impl<'de> Deserialize<'de> for PlannerConfig {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct PlannerVisitor;
+
+        impl<'de> Visitor<'de> for PlannerVisitor {
+            type Value = PlannerConfig;
+
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                write!(f, "a planner name ({}) or a one-key map from it to its parameters", PlannerConfig::NAMES.join(", "))
+            }
+
+            fn visit_str<E: de::Error>(self, name: &str) -> Result<PlannerConfig, E> {
+                PlannerConfig::with_defaults(name).map_err(E::custom)
+            }
+
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<PlannerConfig, A::Error> {
+                let Some(name) = map.next_key::<String>()? else {
+                    return Err(de::Error::custom("a planner map needs one key, the planner's name"));
+                };
+                // The parameters are read as the variant's own type, so a misspelt field is
+                // reported at its path (`planner.gradient.step_sise`).
+                let config = match name.as_str() {
+                    "gradient" => PlannerConfig::Gradient(map.next_value()?),
+                    "screened" => PlannerConfig::Screened(map.next_value()?),
+                    "sampling" | "random" | "scripted" => {
+                        let params: serde_json::Value = map.next_value()?;
+                        let empty = params.is_null() || params.as_object().is_some_and(|m| m.is_empty());
+                        if !empty {
+                            return Err(de::Error::custom(format!("planner {name} takes no parameters, got {params}")));
+                        }
+                        PlannerConfig::with_defaults(&name).map_err(de::Error::custom)?
+                    }
+                    other => return Err(de::Error::unknown_variant(other, &PlannerConfig::NAMES)),
+                };
+                if let Some(extra) = map.next_key::<String>()? {
+                    return Err(de::Error::custom(format!("a planner map has one key; {extra:?} is a second")));
+                }
+                Ok(config)
+            }
+        }
+
+        deserializer.deserialize_any(PlannerVisitor)
+    }
+}
+
+/// How GradientNBV turns the gradient into a step.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Optimizer {
+    /// Plain gradient ascent on the mean gain per ROI ray with step size α (m² per bit).
+    Ascent {
+        /// α (paper: 0.065).
+        step_size: f64,
+    },
+    /// Adam on −log(mean gain).
+    Adam {
+        /// Learning rate (authors' code: 0.03).
+        learning_rate: f64,
+        /// First-moment decay.
+        beta1: f64,
+        /// Second-moment decay.
+        beta2: f64,
+    },
+}
+
+/// GradientNBV's parameters (see the `planner_gradient` crate).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GradientParams {
+    /// The optimiser.
+    pub optimizer: Optimizer,
+    /// Largest move of p_c, and of p_t, in one view, metres.
+    pub max_step_m: f64,
+    /// Halve the ascent's step size whenever the camera's step turns back; `false` keeps the
+    /// paper's fixed α.
+    pub settle: bool,
+}
+
+impl Default for GradientParams {
+    fn default() -> Self {
+        Self { optimizer: Optimizer::Ascent { step_size: 0.065 }, max_step_m: 0.15, settle: true }
+    }
+}
+
+impl GradientParams {
+    /// Adam with the authors' learning rate.
+    pub fn adam() -> Self {
+        Self { optimizer: Optimizer::Adam { learning_rate: 0.03, beta1: 0.9, beta2: 0.999 }, ..Self::default() }
+    }
+
+    /// Checks every value; the error starts with the field's path inside the parameters.
+    pub fn validate(&self) -> Result<(), String> {
+        positive("max_step_m", self.max_step_m)?;
+        match self.optimizer {
+            Optimizer::Ascent { step_size } => positive("optimizer.step_size", step_size),
+            Optimizer::Adam { learning_rate, beta1, beta2 } => {
+                positive("optimizer.learning_rate", learning_rate)?;
+                for (name, b) in [("beta1", beta1), ("beta2", beta2)] {
+                    if !(0.0..1.0).contains(&b) {
+                        return Err(format!("optimizer.{name}: must lie in [0, 1), got {b}"));
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// ScreenedNBV's parameters (see the `planner_screened` crate).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScreenedParams {
+    /// M: candidates drawn and screened per view (free: no utility call).
+    pub candidates: usize,
+    /// K: candidates checked by a value-only utility call per view.
+    pub probes: usize,
+    /// r: sampling radius around the current p_c and p_t, metres (SamplingNBV: 0.1).
+    pub radius_m: f64,
+    /// θ_min: least angle between the camera displacements of two probes, degrees.
+    pub min_probe_angle_deg: f64,
+    /// λ: weight of the camera's travel in the final choice, 1/m (0: gain alone).
+    pub travel_weight_per_m: f64,
+    /// Keep the current view when its own I_s (known from the gradient call) beats every probe.
+    pub stay_when_best: bool,
+}
+
+impl Default for ScreenedParams {
+    fn default() -> Self {
+        Self {
+            candidates: 16,
+            probes: 2,
+            radius_m: 0.1,
+            min_probe_angle_deg: 60.0,
+            travel_weight_per_m: 0.0,
+            stay_when_best: false,
+        }
+    }
+}
+
+impl ScreenedParams {
+    /// Checks every value; the error starts with the field's path inside the parameters.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.probes == 0 || self.probes > self.candidates {
+            return Err(format!("probes: must lie in 1..=candidates ({}), got {}", self.candidates, self.probes));
+        }
+        positive("radius_m", self.radius_m)?;
+        if !(0.0..=180.0).contains(&self.min_probe_angle_deg) {
+            return Err(format!("min_probe_angle_deg: must lie in [0, 180], got {}", self.min_probe_angle_deg));
+        }
+        if !(self.travel_weight_per_m.is_finite() && self.travel_weight_per_m >= 0.0) {
+            return Err(format!("travel_weight_per_m: must be a finite number ≥ 0, got {}", self.travel_weight_per_m));
+        }
+        Ok(())
+    }
+}
+
+fn positive(name: &str, x: f64) -> Result<(), String> {
+    if x.is_finite() && x > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("{name}: must be a positive finite number, got {x}"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(json: &str) -> Result<PlannerConfig, String> {
+        let mut de = serde_json::Deserializer::from_str(json);
+        serde_path_to_error::deserialize(&mut de).map_err(|e| format!("{}: {}", e.path(), e.inner()))
+    }
+
+    #[test]
+    fn a_name_or_a_map_of_parameters() {
+        assert_eq!(read(r#""sampling""#).unwrap(), PlannerConfig::Sampling);
+        assert_eq!(read(r#""gradient""#).unwrap(), PlannerConfig::Gradient(GradientParams::default()));
+        assert_eq!(
+            read(r#"{"gradient": {"max_step_m": 0.1}}"#).unwrap(),
+            PlannerConfig::Gradient(GradientParams { max_step_m: 0.1, ..GradientParams::default() })
+        );
+        assert_eq!(read(r#"{"random": {}}"#).unwrap(), PlannerConfig::Random);
+        // Parameters written before `settle` existed read as settling.
+        let old = read(r#"{"gradient": {"optimizer": {"kind": "ascent", "step_size": 0.065}, "max_step_m": 0.15}}"#);
+        assert_eq!(old.unwrap(), PlannerConfig::Gradient(GradientParams::default()));
+        for p in [
+            PlannerConfig::Gradient(GradientParams::adam()),
+            PlannerConfig::Screened(ScreenedParams { stay_when_best: true, ..ScreenedParams::default() }),
+            PlannerConfig::Scripted,
+        ] {
+            assert_eq!(read(&serde_json::to_string(&p).unwrap()).unwrap(), p, "round trip");
+        }
+    }
+
+    #[test]
+    fn mistakes_name_the_field() {
+        let typo = read(r#"{"gradient": {"step_sise": 0.5}}"#).unwrap_err();
+        assert!(typo.starts_with("gradient.step_sise: unknown field `step_sise`"), "{typo}");
+        assert!(read(r#""gradiant""#).unwrap_err().contains("unknown planner \"gradiant\""));
+        assert!(read(r#"{"sampling": {"candidates": 20}}"#).unwrap_err().contains("takes no parameters"));
+        assert!(read(r#"{"gradient": {}, "random": {}}"#).unwrap_err().contains("second"));
+        let nan = PlannerConfig::Gradient(GradientParams {
+            optimizer: Optimizer::Ascent { step_size: f64::NAN },
+            ..GradientParams::default()
+        });
+        assert_eq!(
+            nan.validate().unwrap_err(),
+            "planner.gradient.optimizer.step_size: must be a positive finite number, got NaN"
+        );
+        let probes = PlannerConfig::with_params("screened", &serde_json::json!({"probes": 0})).unwrap_err();
+        assert!(probes.starts_with("planner.screened.probes: must lie in 1..=candidates"), "{probes}");
+        let adam = PlannerConfig::with_params(
+            "gradient",
+            &serde_json::json!({"optimizer": {"kind": "adam", "learning_rate": 0.03, "beta1": 1.0, "beta2": 0.9}}),
+        )
+        .unwrap_err();
+        assert!(adam.starts_with("planner.gradient.optimizer.beta1"), "{adam}");
+        let nested = PlannerConfig::with_params("gradient", &serde_json::json!({"optimizer": {"kind": "ascent"}}))
+            .unwrap_err();
+        assert!(nested.starts_with("planner.gradient.optimizer: missing field `step_size`"), "{nested}");
+    }
+}
