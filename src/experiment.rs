@@ -16,7 +16,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use nbv_sim::config::{
-    OccluderSide, PlannerConfig, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M, MAX_OCCLUSION_TARGET_RADIUS_M,
+    OccluderSide, PlannerConfig, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M,
+    MAX_OCCLUSION_TARGET_RADIUS_M,
 };
 use nbv_sim::ViewRecord;
 
@@ -494,12 +495,8 @@ pub fn run_one(
 ) -> Result<TrialLine> {
     let mut config = trial_config(kind, trial, seed, quick, scenes);
     config.planner = planner.clone();
-    let options = RunOptions {
-        record: RecordTarget::None,
-        log_images: false,
-        with_logging: false,
-        single_threaded: true,
-    };
+    let options =
+        RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
     let started = std::time::Instant::now();
     let result = trial::prepare(config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
     Ok(TrialLine {

@@ -299,9 +299,7 @@ fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
 /// Runs one trial and reports it.
 fn run(args: RunArgs) -> Result<Finished> {
     let config = match &args.config {
-        Some(path) => {
-            load_config(path)?
-        }
+        Some(path) => load_config(path)?,
         None => {
             if args.plant_mesh.is_some() && args.scene != SceneKind::Plant {
                 anyhow::bail!("--plant-mesh needs --scene plant");
@@ -321,12 +319,8 @@ fn run(args: RunArgs) -> Result<Finished> {
     }
     // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
     let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
-    let options = RunOptions {
-        record: record.clone(),
-        log_images: !args.no_images,
-        with_logging: true,
-        single_threaded: false,
-    };
+    let options =
+        RunOptions { record: record.clone(), log_images: !args.no_images, with_logging: true, single_threaded: false };
     let started = std::time::Instant::now();
     let prepared = trial::prepare(config, &options, stop)?;
     let result = prepared.run()?;

@@ -101,12 +101,8 @@ fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, scenes: &S
     config.robot = RobotConfig::free_camera();
     config.planner = nbv_sim::config::PlannerConfig::Scripted;
     let group = config.scene.short_name();
-    let options = RunOptions {
-        record: RecordTarget::None,
-        log_images: false,
-        with_logging: false,
-        single_threaded: true,
-    };
+    let options =
+        RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
     let result = trial::prepare(config, &options, Arc::new(AtomicBool::new(false)))?.run()?;
     let v0 = result.views.first().with_context(|| format!("trial {t} recorded no view"))?;
     Ok(StartView {

@@ -196,5 +196,10 @@ pub fn stop_on_ctrl_c(message: &'static str) -> Arc<AtomicBool> {
 
 /// The default recording path `recordings/<scene>-<planner>-seed<N>.rrd`.
 pub fn default_record_path(config: &TrialConfig) -> PathBuf {
-    Path::new("recordings").join(format!("{}-{}-seed{}.rrd", config.scene.short_name(), config.planner.name(), config.seed))
+    Path::new("recordings").join(format!(
+        "{}-{}-seed{}.rrd",
+        config.scene.short_name(),
+        config.planner.name(),
+        config.seed
+    ))
 }

@@ -186,7 +186,8 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
         ),
         (
             write("negative.json", &|c| {
-                c["planner"] = serde_json::json!({ "gradient": { "optimizer": { "kind": "ascent", "step_size": -1.0 } } })
+                c["planner"] =
+                    serde_json::json!({ "gradient": { "optimizer": { "kind": "ascent", "step_size": -1.0 } } })
             }),
             "planner.gradient.optimizer.step_size: must be a positive finite number, got -1",
         ),

@@ -47,7 +47,7 @@ fn bench_tracking(c: &mut Criterion) {
             position_m: Vector3::new(0.0, 0.03 * i as f64, 1.0),
             variance_along_view_m2: 1e-4,
             view_dir: Vector3::x(),
-            class: (i % 2) as i8,
+            class: nbv_core::class::NodeClass::ALL[i % 2],
             score: 0.9,
         })
         .collect();

@@ -4,15 +4,15 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::CameraIntrinsics;
+use crate::class::NodeClass;
 use crate::frame::{DepthImage, PixelLabel};
-use crate::grid::CLASS_BACKGROUND;
 use crate::tracker::Detection3d;
 
 /// One detected node instance, as a learned instance-segmentation model reports it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct InstanceMask {
-    /// Detected class (0 fruit node, 1 leaf node).
-    pub class: i8,
+    /// Detected class.
+    pub class: NodeClass,
     /// Confidence in [0, 1].
     pub score: f32,
     /// Row-major pixel indices covered by the mask.
@@ -26,8 +26,8 @@ pub fn label_image(pixel_count: usize, masks: &[InstanceMask]) -> Vec<PixelLabel
     for m in masks {
         for &p in &m.pixels {
             let l = &mut labels[p as usize];
-            if l.class == CLASS_BACKGROUND || m.score > l.score {
-                *l = PixelLabel { class: m.class, score: m.score };
+            if l.class.is_none() || m.score > l.score {
+                *l = PixelLabel { class: Some(m.class), score: m.score };
             }
         }
     }
@@ -90,11 +90,11 @@ mod tests {
                 pixels.push(p);
             }
         }
-        let mask = InstanceMask { class: 1, score: 0.9, pixels };
+        let mask = InstanceMask { class: NodeClass::Leaf, score: 0.9, pixels };
         let d = localize_mask(&mask, &depth, &k, &vp.pose(), 5).unwrap();
         assert!((d.position_m.x - 0.4).abs() < 1e-6);
         assert!(d.variance_along_view_m2 < 1e-6);
         let labels = label_image(k.pixel_count(), &[mask]);
-        assert_eq!(labels.iter().filter(|l| l.class == 1).count(), 100);
+        assert_eq!(labels.iter().filter(|l| l.class == Some(NodeClass::Leaf)).count(), 100);
     }
 }

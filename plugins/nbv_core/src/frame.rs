@@ -32,13 +32,13 @@ impl DepthImage {
 /// The semantic label of one pixel as fused into the grid.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PixelLabel {
-    /// Class (−1 background, 0 fruit node, 1 leaf node).
-    pub class: i8,
+    /// Class (`None`: background).
+    pub class: Option<crate::class::NodeClass>,
     /// Probability of that class (the detector's score).
     pub score: f32,
 }
 
 impl PixelLabel {
     /// A background pixel.
-    pub const BACKGROUND: PixelLabel = PixelLabel { class: crate::grid::CLASS_BACKGROUND, score: 0.0 };
+    pub const BACKGROUND: PixelLabel = PixelLabel { class: None, score: 0.0 };
 }

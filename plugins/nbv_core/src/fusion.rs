@@ -18,8 +18,9 @@ use nalgebra::{Isometry3, Vector3};
 use rayon::prelude::*;
 
 use crate::camera::CameraIntrinsics;
+use crate::class::NodeClass;
 use crate::frame::{DepthImage, PixelLabel};
-use crate::grid::{GridSpec, VoxelGrid, CLASS_BACKGROUND};
+use crate::grid::{GridSpec, VoxelGrid};
 use crate::CoreError;
 
 /// Per-frame hit and miss marks, one bit per voxel each.
@@ -346,13 +347,11 @@ pub fn fuse_depth_with(
     }
 
     // Node-labelled hits in the ROI (the only voxels whose semantics can change, see grid docs).
-    let mut best: Vec<Option<(f32, i8)>> = vec![None; roi_box.len()];
+    let mut best: Vec<Option<(f32, NodeClass)>> = vec![None; roi_box.len()];
     if let Some(labels) = labels {
         // Labels first: most pixels are background, and their segments need not be recomputed.
         for (p, l) in labels.iter().enumerate() {
-            if l.class == CLASS_BACKGROUND {
-                continue;
-            }
+            let Some(class) = l.class else { continue };
             let Some(seg) = rays.segment(p % w, p / w, p) else { continue };
             if !seg.is_hit {
                 continue;
@@ -361,14 +360,14 @@ pub fn fuse_depth_with(
             if !roi_box.contains(vox) {
                 continue;
             }
-            // Highest score wins, ties to the lower class id (order-free).
+            // Highest score wins, ties to the fruit node (order-free).
             let li = roi_box.local_index(vox);
             let better = match best[li] {
                 None => true,
-                Some((s, c)) => l.score > s || (l.score == s && l.class < c),
+                Some((s, c)) => l.score > s || (l.score == s && class < c),
             };
             if better {
-                best[li] = Some((l.score, l.class));
+                best[li] = Some((l.score, class));
             }
         }
     }
@@ -394,8 +393,8 @@ pub fn fuse_depth_with(
     grid.apply_semantic(|v| {
         let l = roi_box.local_index(v);
         match best[l] {
-            Some((score, class)) => Some((class, score as f64)),
-            None if flags[l].0 || flags[l].1 => Some((CLASS_BACKGROUND, background)),
+            Some((score, class)) => Some((Some(class), score as f64)),
+            None if flags[l].0 || flags[l].1 => Some((None, background)),
             None => None,
         }
     });
@@ -926,7 +925,10 @@ mod tests {
             *d = if rng.random_bool(0.1) { 0.0 } else { rng.random_range(0.15..0.3) };
         }
         let labels: Vec<PixelLabel> = (0..k.pixel_count())
-            .map(|_| PixelLabel { class: rng.random_range(-1..2), score: rng.random_range(0.5..0.99) })
+            .map(|_| PixelLabel {
+                class: [None, Some(NodeClass::Fruit), Some(NodeClass::Leaf)][rng.random_range(0..3)],
+                score: rng.random_range(0.5..0.99),
+            })
             .collect();
         let vp = crate::camera::Viewpoint::new(Vector3::new(-0.2, 0.01, 0.02), Vector3::zeros());
         let run = |threads: usize| {
@@ -935,7 +937,7 @@ mod tests {
                 let mut g = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
                 fuse_depth(&mut g, &k, &vp.pose(), &depth, Some(&labels)).unwrap();
                 let occ: Vec<i16> = g.occupancy_raw().to_vec();
-                let sem: Vec<(i8, u64)> = g
+                let sem: Vec<(Option<NodeClass>, u64)> = g
                     .roi_box()
                     .iter()
                     .map(|v| {

@@ -27,17 +27,11 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::class::NodeClass;
 use crate::CoreError;
 
 /// Fixed-point steps per unit of occupancy log-odds (±8 representable, clamps are within ±3.5).
 pub const LOGODDS_SCALE: f64 = 4096.0;
-
-/// Semantic class of background (not a node).
-pub const CLASS_BACKGROUND: i8 = -1;
-/// Semantic class of a fruit node (peduncle meets stem).
-pub const CLASS_FRUIT_NODE: i8 = 0;
-/// Semantic class of a leaf node (petiole meets stem).
-pub const CLASS_LEAF_NODE: i8 = 1;
 
 /// Geometry of the grid: its lower corner, extent and voxel edge (metres).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -265,8 +259,8 @@ pub fn quantize_logodds(p: f64) -> i16 {
 /// Semantic state of one ROI voxel.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SemanticVoxel {
-    /// Class c_s (−1 background, 0 fruit node, 1 leaf node).
-    pub class: i8,
+    /// Class c_s (`None`: background).
+    pub class: Option<NodeClass>,
     /// Log-odds of p_s.
     pub logodds: f32,
 }
@@ -306,7 +300,7 @@ impl VoxelGrid {
         }
         let n = spec.voxel_count();
         let roi_box = roi_voxel_box(&spec, &roi);
-        let semantic = vec![SemanticVoxel { class: CLASS_BACKGROUND, logodds: 0.0 }; roi_box.len()];
+        let semantic = vec![SemanticVoxel { class: None, logodds: 0.0 }; roi_box.len()];
         let occupancy_lut = (0..=u16::MAX).map(|bits| sigmoid(bits as i16 as f64 / LOGODDS_SCALE)).collect();
         Ok(Self {
             spec,
@@ -390,12 +384,12 @@ impl VoxelGrid {
 
     /// Semantic class c_s and probability p_s of voxel (i, j, k).
     #[inline]
-    pub fn semantic(&self, v: [usize; 3]) -> (i8, f64) {
+    pub fn semantic(&self, v: [usize; 3]) -> (Option<NodeClass>, f64) {
         if self.roi_box.contains(v) {
             let l = self.roi_box.local_index(v);
             (self.semantic[l].class, self.semantic_prob[self.padded_index(v)])
         } else {
-            (CLASS_BACKGROUND, 1.0)
+            (None, 1.0)
         }
     }
 
@@ -457,7 +451,7 @@ impl VoxelGrid {
     }
 
     /// Iterates (voxel, p_o, c_s) of every voxel with p_o > `threshold`.
-    pub fn occupied_voxels(&self, threshold: f64) -> impl Iterator<Item = ([usize; 3], f64, i8)> + '_ {
+    pub fn occupied_voxels(&self, threshold: f64) -> impl Iterator<Item = ([usize; 3], f64, Option<NodeClass>)> + '_ {
         let q = quantize_logodds(threshold.clamp(1e-6, 1.0 - 1e-6));
         self.occupancy.iter().enumerate().filter(move |(_, &l)| l > q).map(move |(idx, &l)| {
             let v = self.spec.unlinear(idx);
@@ -515,7 +509,10 @@ impl VoxelGrid {
     /// class equals c_s, p_s gets a clamped log-odds update with the measured probability; when
     /// it differs, the measured class replaces c_s only if its probability is strictly greater
     /// than the current p_s (a tie keeps the current label).
-    pub(crate) fn apply_semantic(&mut self, mut measurement: impl FnMut([usize; 3]) -> Option<(i8, f64)>) {
+    pub(crate) fn apply_semantic(
+        &mut self,
+        mut measurement: impl FnMut([usize; 3]) -> Option<(Option<NodeClass>, f64)>,
+    ) {
         let clamp = self.params.semantic_clamp_logodds;
         let b = self.roi_box;
         for v in b.iter() {
@@ -585,8 +582,8 @@ mod tests {
         let g = small_grid();
         assert_eq!(g.roi_box().dims(), [30, 30, 30], "6 cm ROI at 2 mm is 30 voxels a side");
         assert_eq!(g.occupancy_prob([0, 0, 0]), 0.5);
-        assert_eq!(g.semantic([0, 0, 0]), (CLASS_BACKGROUND, 1.0));
-        assert_eq!(g.semantic([25, 25, 25]), (CLASS_BACKGROUND, 0.5));
+        assert_eq!(g.semantic([0, 0, 0]), (None, 1.0));
+        assert_eq!(g.semantic([25, 25, 25]), (None, 0.5));
         assert!(g.is_roi([25, 25, 25]) && !g.is_roi([0, 0, 0]));
         assert_eq!(g.roi_coverage(), 0.0);
     }
@@ -607,17 +604,17 @@ mod tests {
     fn semantic_rule_keeps_the_more_probable_label() {
         let mut g = small_grid();
         let v = [25, 25, 25];
-        g.apply_semantic(|x| (x == v).then_some((CLASS_FRUIT_NODE, 0.9)));
-        assert_eq!(g.semantic(v).0, CLASS_FRUIT_NODE);
+        g.apply_semantic(|x| (x == v).then_some((Some(NodeClass::Fruit), 0.9)));
+        assert_eq!(g.semantic(v).0, Some(NodeClass::Fruit));
         assert!((g.semantic(v).1 - 0.9).abs() < 1e-6);
         // A weaker contradicting label loses; a matching one reinforces.
-        g.apply_semantic(|x| (x == v).then_some((CLASS_LEAF_NODE, 0.8)));
-        assert_eq!(g.semantic(v).0, CLASS_FRUIT_NODE);
-        g.apply_semantic(|x| (x == v).then_some((CLASS_FRUIT_NODE, 0.9)));
+        g.apply_semantic(|x| (x == v).then_some((Some(NodeClass::Leaf), 0.8)));
+        assert_eq!(g.semantic(v).0, Some(NodeClass::Fruit));
+        g.apply_semantic(|x| (x == v).then_some((Some(NodeClass::Fruit), 0.9)));
         assert!(g.semantic(v).1 > 0.98);
         // Probabilities never leave (0, 1).
         for _ in 0..100 {
-            g.apply_semantic(|x| (x == v).then_some((CLASS_FRUIT_NODE, 0.999)));
+            g.apply_semantic(|x| (x == v).then_some((Some(NodeClass::Fruit), 0.999)));
         }
         let p = g.semantic(v).1;
         assert!(p > 0.0 && p < 1.0, "p_s = {p}");

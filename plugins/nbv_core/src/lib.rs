@@ -38,6 +38,7 @@
 //! ```
 
 pub mod camera;
+pub mod class;
 pub mod detection;
 mod error;
 pub mod frame;
@@ -54,12 +55,11 @@ pub use error::CoreError;
 /// The types most users need.
 pub mod prelude {
     pub use crate::camera::{CameraIntrinsics, Viewpoint};
+    pub use crate::class::NodeClass;
     pub use crate::detection::{label_image, localize_mask, InstanceMask};
     pub use crate::frame::{DepthImage, PixelLabel};
     pub use crate::fusion::{fuse_depth, FusionStats};
-    pub use crate::grid::{
-        FusionParams, GridSpec, Roi, VoxelGrid, CLASS_BACKGROUND, CLASS_FRUIT_NODE, CLASS_LEAF_NODE,
-    };
+    pub use crate::grid::{FusionParams, GridSpec, Roi, VoxelGrid};
     pub use crate::metrics::{reconstruction_f1, F1Score};
     pub use crate::tracker::{Detection3d, NodeTracker, Track, TrackerParams};
     pub use crate::utility::{

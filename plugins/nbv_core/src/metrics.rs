@@ -94,9 +94,9 @@ pub fn reconstruction_f1(
 /// (paper: 2 cm).
 pub fn node_detected(
     track_mean_m: &Vector3<f64>,
-    track_class: i8,
+    track_class: crate::class::NodeClass,
     true_m: &Vector3<f64>,
-    true_class: i8,
+    true_class: crate::class::NodeClass,
     radius_m: f64,
 ) -> bool {
     (track_mean_m - true_m).norm() <= radius_m && track_class == true_class

@@ -16,6 +16,7 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::class::NodeClass;
 use crate::CoreError;
 
 /// A detected node in 3D, as estimated from its mask and the depth image.
@@ -27,8 +28,8 @@ pub struct Detection3d {
     pub variance_along_view_m2: f64,
     /// Unit viewing direction from the camera to the node.
     pub view_dir: Vector3<f64>,
-    /// Detected class (0 fruit node, 1 leaf node).
-    pub class: i8,
+    /// Detected class.
+    pub class: NodeClass,
     /// Detector confidence in [0, 1].
     pub score: f64,
 }
@@ -72,19 +73,19 @@ pub struct Track {
     pub mean_m: Vector3<f64>,
     /// Covariance Σ in m².
     pub covariance: Matrix3<f64>,
-    /// Votes per class (index 0 fruit node, 1 leaf node).
+    /// Votes per class, indexed by [`NodeClass::index`].
     pub votes: [u32; 2],
     /// Number of associated detections.
     pub updates: u32,
 }
 
 impl Track {
-    /// Majority-vote class (ties go to the fruit node, class 0).
-    pub fn class(&self) -> i8 {
-        if self.votes[1] > self.votes[0] {
-            1
+    /// Majority-vote class (ties go to the fruit node).
+    pub fn class(&self) -> NodeClass {
+        if self.votes[NodeClass::Leaf.index()] > self.votes[NodeClass::Fruit.index()] {
+            NodeClass::Leaf
         } else {
-            0
+            NodeClass::Fruit
         }
     }
 
@@ -147,7 +148,7 @@ impl NodeTracker {
         }
         let mut ids = Vec::with_capacity(detections.len());
         for (di, d) in detections.iter().enumerate() {
-            let vote = usize::from(d.class == 1);
+            let vote = d.class.index();
             match assigned[di] {
                 Some(ti) => {
                     let t = &mut self.tracks[ti];
@@ -189,7 +190,7 @@ impl NodeTracker {
 mod tests {
     use super::*;
 
-    fn det(p: [f64; 3], class: i8) -> Detection3d {
+    fn det(p: [f64; 3], class: NodeClass) -> Detection3d {
         Detection3d {
             position_m: Vector3::from(p),
             variance_along_view_m2: 1e-4,
@@ -202,21 +203,21 @@ mod tests {
     #[test]
     fn repeated_detections_shrink_sigma_and_vote_the_label() {
         let mut t = NodeTracker::new(TrackerParams::default());
-        t.update(&[det([0.0, 0.0, 0.0], 0)]).unwrap();
+        t.update(&[det([0.0, 0.0, 0.0], NodeClass::Fruit)]).unwrap();
         let s0 = t.tracks()[0].sigma_m();
-        t.update(&[det([0.002, 0.0, 0.0], 1)]).unwrap();
-        t.update(&[det([0.001, 0.0, 0.0], 1)]).unwrap();
+        t.update(&[det([0.002, 0.0, 0.0], NodeClass::Leaf)]).unwrap();
+        t.update(&[det([0.001, 0.0, 0.0], NodeClass::Leaf)]).unwrap();
         assert_eq!(t.tracks().len(), 1);
         assert!(t.tracks()[0].sigma_m() < s0);
-        assert_eq!(t.tracks()[0].class(), 1);
+        assert_eq!(t.tracks()[0].class(), NodeClass::Leaf);
         assert!((t.tracks()[0].mean_m.x - 0.001).abs() < 1e-3);
     }
 
     #[test]
     fn distant_detections_start_new_tracks() {
         let mut t = NodeTracker::new(TrackerParams::default());
-        t.update(&[det([0.0, 0.0, 0.0], 0), det([0.0, 0.1, 0.0], 1)]).unwrap();
-        t.update(&[det([0.0, 0.0, 0.04], 0)]).unwrap();
+        t.update(&[det([0.0, 0.0, 0.0], NodeClass::Fruit), det([0.0, 0.1, 0.0], NodeClass::Leaf)]).unwrap();
+        t.update(&[det([0.0, 0.0, 0.04], NodeClass::Fruit)]).unwrap();
         assert_eq!(t.tracks().len(), 3);
         assert_eq!(t.nearest(&Vector3::new(0.0, 0.09, 0.0), 0.02).unwrap().id, 1);
         assert!(t.nearest(&Vector3::new(0.5, 0.0, 0.0), 0.02).is_none());
@@ -225,8 +226,9 @@ mod tests {
     #[test]
     fn one_detection_per_track_per_frame() {
         let mut t = NodeTracker::new(TrackerParams::default());
-        t.update(&[det([0.0, 0.0, 0.0], 0)]).unwrap();
-        let ids = t.update(&[det([0.001, 0.0, 0.0], 0), det([0.0015, 0.0, 0.0], 0)]).unwrap();
+        t.update(&[det([0.0, 0.0, 0.0], NodeClass::Fruit)]).unwrap();
+        let ids =
+            t.update(&[det([0.001, 0.0, 0.0], NodeClass::Fruit), det([0.0015, 0.0, 0.0], NodeClass::Fruit)]).unwrap();
         assert_eq!(ids, vec![0, 1]);
     }
 }

@@ -36,6 +36,7 @@ use bevy::prelude::*;
 use rerun::RecordingStream;
 
 use nbv_core::camera::CameraIntrinsics;
+use nbv_core::class::NodeClass;
 use nbv_robot::model::Geometry;
 use nbv_robot::{Arm, ArmState};
 use nbv_sim::planner::PlannerOutput;
@@ -151,6 +152,15 @@ impl Plugin for RerunRecorderPlugin {
     }
 }
 
+/// Colour of a node class as the parts are coloured; grey for background voxels.
+fn class_colour(class: Option<NodeClass>) -> rerun::Color {
+    match class {
+        Some(NodeClass::Fruit) => rgba(PartKind::FruitNode.color()),
+        Some(NodeClass::Leaf) => rgba(PartKind::LeafNode.color()),
+        None => rerun::Color::from_rgb(120, 120, 120),
+    }
+}
+
 fn rgba(c: [u8; 3]) -> rerun::Color {
     rerun::Color::from_rgb(c[0], c[1], c[2])
 }
@@ -213,16 +223,13 @@ fn log_static_scene(rec: Res<Recorder>, truth: Res<SceneTruth>, trial: Res<Trial
         ),
     );
     let nodes = &truth.nodes;
-    let class_color = |c: i8| if c == 0 { rgba(PartKind::FruitNode.color()) } else { rgba(PartKind::LeafNode.color()) };
     warn_on_err(
         "nodes",
         s.log_static(
             paths::GT_NODES,
             &rerun::Points3D::new(nodes.iter().map(|n| v3(&n.position_m)))
-                .with_colors(nodes.iter().map(|n| class_color(n.class)))
-                .with_labels(
-                    nodes.iter().map(|n| format!("node {} ({})", n.id, if n.class == 0 { "fruit" } else { "leaf" })),
-                )
+                .with_colors(nodes.iter().map(|n| class_colour(Some(n.class))))
+                .with_labels(nodes.iter().map(|n| format!("node {} ({})", n.id, n.class.label())))
                 .with_radii([0.004f32]),
         ),
     );
@@ -393,10 +400,7 @@ fn log_tick(
         s.log(
             paths::DETECTIONS,
             &rerun::Points3D::new(d.iter().map(|x| v3(&x.position_m)))
-                .with_labels(
-                    d.iter()
-                        .map(|x| format!("{} {:.2}", if x.class == 0 { "fruit node" } else { "leaf node" }, x.score)),
-                )
+                .with_labels(d.iter().map(|x| format!("{} {:.2}", x.class.label(), x.score)))
                 .with_radii([0.005f32]),
         ),
     );
@@ -426,25 +430,18 @@ fn log_tick(
                 let q = nalgebra::UnitQuaternion::from_matrix(&m);
                 rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
             }))
-            .with_labels(
-                tracks.iter().map(|t| format!("track {} ({})", t.id, if t.class() == 0 { "fruit" } else { "leaf" })),
-            ),
+            .with_labels(tracks.iter().map(|t| format!("track {} ({})", t.id, t.class().label()))),
         ),
     );
     if rec.log_images {
-        let occupied: Vec<([usize; 3], f64, i8)> = perception.grid.occupied_voxels(0.5).collect();
+        let occupied: Vec<_> = perception.grid.occupied_voxels(0.5).collect();
         let spec = perception.grid.spec();
-        let colour = |c: i8| match c {
-            0 => rgba(PartKind::FruitNode.color()),
-            1 => rgba(PartKind::LeafNode.color()),
-            _ => rerun::Color::from_rgb(120, 120, 120),
-        };
         warn_on_err(
             "voxels",
             s.log(
                 paths::OCCUPIED,
                 &rerun::Points3D::new(occupied.iter().map(|(v, _, _)| v3(&spec.centre_of(*v))))
-                    .with_colors(occupied.iter().map(|(_, _, c)| colour(*c)))
+                    .with_colors(occupied.iter().map(|(_, _, c)| class_colour(*c)))
                     .with_radii([spec.resolution_m as f32 * 0.5]),
             ),
         );

@@ -7,8 +7,8 @@ use nbv_core::camera::CameraIntrinsics;
 use nbv_core::grid::FusionParams;
 use nbv_core::utility::UtilityConfig;
 
-pub use crate::planner_config::PlannerConfig;
 use crate::detector::SimulatedDetectorParams;
+pub use crate::planner_config::PlannerConfig;
 use crate::sensor::DepthNoise;
 use crate::SimError;
 

@@ -11,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use nbv_core::camera::CameraIntrinsics;
+use nbv_core::class::NodeClass;
 use nbv_core::detection::InstanceMask;
 
 use crate::raycast::SceneRaycaster;
@@ -213,7 +214,7 @@ impl Detector for SimulatedDetector {
                 .iter()
                 .find(|pi| pi.node == Some(vis.node))
                 .and_then(|pi| pi.kind.node_class())
-                .unwrap_or(0);
+                .unwrap_or(NodeClass::Fruit);
             // Only pixels of the node and their neighbours can be kept or sit on its border: scan
             // the node's bounding box grown by one pixel (row-major, as over the whole image, so
             // the random draws are the same).
@@ -244,7 +245,7 @@ impl Detector for SimulatedDetector {
             let confused = rng.random_bool(p.class_confusion);
             let noise: f64 = rng.random_range(-1.0..1.0) * p.score_noise * 1.7;
             let score = (0.6 + 0.35 * vis.fraction() + noise).clamp(0.05, 0.99);
-            out.push(InstanceMask { class: if confused { 1 - class } else { class }, score: score as f32, pixels });
+            out.push(InstanceMask { class: if confused { class.other() } else { class }, score: score as f32, pixels });
         }
         Ok(out)
     }

@@ -101,7 +101,11 @@ impl<'de> Deserialize<'de> for PlannerConfig {
             type Value = PlannerConfig;
 
             fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-                write!(f, "a planner name ({}) or a one-key map from it to its parameters", PlannerConfig::NAMES.join(", "))
+                write!(
+                    f,
+                    "a planner name ({}) or a one-key map from it to its parameters",
+                    PlannerConfig::NAMES.join(", ")
+                )
             }
 
             fn visit_str<E: de::Error>(self, name: &str) -> Result<PlannerConfig, E> {
@@ -310,8 +314,8 @@ mod tests {
         )
         .unwrap_err();
         assert!(adam.starts_with("planner.gradient.optimizer.beta1"), "{adam}");
-        let nested = PlannerConfig::with_params("gradient", &serde_json::json!({"optimizer": {"kind": "ascent"}}))
-            .unwrap_err();
+        let nested =
+            PlannerConfig::with_params("gradient", &serde_json::json!({"optimizer": {"kind": "ascent"}})).unwrap_err();
         assert!(nested.starts_with("planner.gradient.optimizer: missing field `step_size`"), "{nested}");
     }
 }

@@ -28,6 +28,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use nbv_core::class::NodeClass;
+
 use crate::config::TargetNode;
 use crate::SimError;
 
@@ -108,11 +110,12 @@ impl PartKind {
         }
     }
 
-    /// Detector class of a node part (0 fruit node, 1 leaf node); `None` for other parts.
-    pub fn node_class(self) -> Option<i8> {
+    /// Detector class of a node part; `None` for other parts. The occlusion experiment's target
+    /// object counts as a fruit node.
+    pub fn node_class(self) -> Option<NodeClass> {
         match self {
-            PartKind::FruitNode | PartKind::TargetObject => Some(nbv_core::grid::CLASS_FRUIT_NODE),
-            PartKind::LeafNode => Some(nbv_core::grid::CLASS_LEAF_NODE),
+            PartKind::FruitNode | PartKind::TargetObject => Some(NodeClass::Fruit),
+            PartKind::LeafNode => Some(NodeClass::Leaf),
             _ => None,
         }
     }
@@ -273,8 +276,8 @@ pub struct PlantPart {
 pub struct NodeTruth {
     /// Node id (index in the model's node list, bottom to top).
     pub id: u32,
-    /// Class: 0 fruit node, 1 leaf node.
-    pub class: i8,
+    /// Its class.
+    pub class: NodeClass,
     /// Junction point on the stem axis, metres.
     pub position_m: Vector3<f64>,
     /// Start of the petiole/peduncle (equals `position_m`: the junction).
@@ -466,7 +469,8 @@ impl PlantModel {
             let azimuth = phase + i as f64 * GOLDEN_ANGLE_RAD + rng.random_range(-20f64..20.0).to_radians();
             let is_truss = i >= first_truss && (i - first_truss) % 3 == 0;
             let node_id = nodes.len() as u32;
-            let (kind, class) = if is_truss { (PartKind::FruitNode, 0) } else { (PartKind::LeafNode, 1) };
+            let (kind, class) =
+                if is_truss { (PartKind::FruitNode, NodeClass::Fruit) } else { (PartKind::LeafNode, NodeClass::Leaf) };
             let horiz = Vector3::new(azimuth.cos(), azimuth.sin(), 0.0);
             let local_r = stem_radius * (1.0 - 0.4 * p.z / z.max(1e-3));
             // The node collar.
@@ -739,7 +743,7 @@ mod tests {
                     part.mesh.vertices.iter().map(|v| (v - n.position_m).norm()).fold(f64::INFINITY, f64::min);
                 assert!(nearest < 0.02, "node {} collar is {nearest} m away", n.id);
             }
-            let truss = m.nodes.iter().filter(|n| n.class == 0).count();
+            let truss = m.nodes.iter().filter(|n| n.class == NodeClass::Fruit).count();
             assert_eq!(truss > 0, p.stage >= 2, "{}", p.name);
         }
     }
@@ -769,7 +773,7 @@ mod tests {
             for seed in 0..4 {
                 let m = PlantModel::generate(&p, seed, &Vector3::zeros(), 0.0);
                 area += m.parts.iter().filter(|p| p.kind == PartKind::Leaflet).map(|p| p.mesh.area_m2()).sum::<f64>();
-                leaves += m.nodes.iter().filter(|n| n.class == nbv_core::grid::CLASS_LEAF_NODE).count();
+                leaves += m.nodes.iter().filter(|n| n.class == NodeClass::Leaf).count();
             }
             let per_leaf = area / leaves as f64;
             assert!((0.055..=0.09).contains(&per_leaf), "{name}: {per_leaf:.4} m² per leaf");

@@ -6,6 +6,7 @@ use bevy_rapier3d::prelude::Collider;
 use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
+use nbv_core::class::NodeClass;
 use nbv_core::grid::{GridSpec, Roi};
 
 use crate::config::{OccluderSide, SceneSpec, TrialConfig};
@@ -128,7 +129,13 @@ fn occlusion_scene(
         let centre = target_m + Vector3::new(-0.10, dy, dz);
         parts.push(PlantPart { id: 1, kind: PartKind::Occluder, node: None, mesh: MeshData::cuboid(&centre, &size) });
     }
-    let node = NodeTruth { id: 0, class: 0, position_m: *target_m, branch_start_m: *target_m, part_ids: vec![0] };
+    let node = NodeTruth {
+        id: 0,
+        class: NodeClass::Fruit,
+        position_m: *target_m,
+        branch_start_m: *target_m,
+        part_ids: vec![0],
+    };
     (parts, vec![node.clone()], node)
 }
 
@@ -148,8 +155,8 @@ pub struct ScenePart {
 pub struct NodeMarker {
     /// Node id.
     pub id: u32,
-    /// Class (0 fruit node, 1 leaf node).
-    pub class: i8,
+    /// Its class.
+    pub class: NodeClass,
     /// True for the trial's target node.
     pub is_target: bool,
 }

@@ -26,8 +26,8 @@ fn the_readme_example_loads_with_its_nodes() {
     let kinds: Vec<PartKind> = m.parts.iter().map(|p| p.kind).collect();
     assert_eq!(kinds, [PartKind::Stem, PartKind::LeafNode, PartKind::Leaflet, PartKind::FruitNode, PartKind::Fruit]);
     assert_eq!(m.nodes.len(), 2);
-    assert_eq!(m.nodes[0].class, 1, "leaf node");
-    assert_eq!(m.nodes[1].class, 0, "fruit node");
+    assert_eq!(m.nodes[0].class, nbv_core::class::NodeClass::Leaf);
+    assert_eq!(m.nodes[1].class, nbv_core::class::NodeClass::Fruit);
     // OBJ has no origins: the junction is the centroid of the node's box.
     assert!((m.nodes[0].position_m - Vector3::new(0.0, 0.0, 0.8)).norm() < 1e-6, "{:?}", m.nodes[0].position_m);
     assert!((m.nodes[1].position_m - Vector3::new(0.0, 0.0, 1.0)).norm() < 1e-6);
