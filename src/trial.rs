@@ -3,16 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use bevy::app::ScheduleRunnerPlugin;
 use bevy::prelude::*;
 
 use nbv_rerun::RerunRecorderPlugin;
 use nbv_robot::ArmPlugin;
 use nbv_sim::config::{PlannerConfig, TrialConfig};
-use nbv_sim::{NbvSimPlugin, StopSignal, TrialOutput, TrialResult};
+use nbv_sim::{NbvSimPlugin, StopSignal, TrialResult};
 
 /// The planners the app can run (`--planner`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum)]
@@ -109,7 +107,6 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
 /// A ready-to-run trial.
 pub struct PreparedTrial {
     app: App,
-    output: TrialOutput,
     recording: Option<rerun::RecordingStream>,
 }
 
@@ -134,14 +131,14 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
     let cfg = sim.config().clone();
     let arm = if cfg.robot.enabled {
-        Some(sim.with_scene(|scene| ArmPlugin::new(&cfg.robot, scene)).context("cannot set up the arm")?)
+        Some(ArmPlugin::new(&cfg.robot, sim.scene()).context("cannot set up the arm")?)
     } else {
         None
     };
     let name = format!("{}-{}-seed{}", cfg.scene.short_name(), cfg.planner.name(), cfg.seed);
     let recording = open_recording(&options.record, &name)?;
     let mut app = App::new();
-    app.add_plugins(MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::ZERO)));
+    app.add_plugins(MinimalPlugins);
     if options.with_logging {
         app.add_plugins(bevy::log::LogPlugin::default());
     }
@@ -160,14 +157,13 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
             schedule.set_executor(bevy::ecs::schedule::SingleThreadedExecutor::new());
         }
     }
-    let output = app.world().resource::<TrialOutput>().clone();
-    Ok(PreparedTrial { app, output, recording })
+    Ok(PreparedTrial { app, recording })
 }
 
 impl PreparedTrial {
     /// Runs the trial to its last view (or until stopped) and flushes the recording.
     pub fn run(mut self) -> Result<TrialResult> {
-        let exit = self.app.run();
+        let (exit, result) = nbv_sim::run_trial(&mut self.app);
         if let Some(rec) = self.recording.take() {
             rec.flush_blocking().context("flushing the recording")?;
             drop(rec);
@@ -175,7 +171,6 @@ impl PreparedTrial {
         if let AppExit::Error(code) = exit {
             bail!("the simulation exited with error code {code}");
         }
-        let result = self.output.0.lock().expect("trial output lock").take();
         result.context("the trial ended without a result")
     }
 }

@@ -41,7 +41,7 @@ use nbv_robot::model::Geometry;
 use nbv_robot::{Arm, ArmState};
 use nbv_sim::planner::PlannerOutput;
 use nbv_sim::plant::PartKind;
-use nbv_sim::scene::SceneTruth;
+use nbv_sim::scene::Scene;
 use nbv_sim::{DetectionsThisView, NbvSet, Perception, SensorFrame, Trial, TrialLog, ViewUtility};
 
 /// Entity paths written by the recorder (documented in the README).
@@ -192,7 +192,7 @@ fn pinhole(k: &CameraIntrinsics) -> rerun::Pinhole {
         .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
 }
 
-fn log_static_scene(rec: Res<Recorder>, truth: Res<SceneTruth>, trial: Res<Trial>) {
+fn log_static_scene(rec: Res<Recorder>, truth: Res<Scene>, trial: Res<Trial>) {
     let s = &rec.stream;
     warn_on_err("world", s.log_static(paths::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
     for kind in PartKind::ALL {

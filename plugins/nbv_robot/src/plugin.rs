@@ -1,7 +1,7 @@
 //! The arm in the Bevy world.
 
 use std::path::Path;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use bevy::prelude::*;
 use bevy_rapier3d::prelude::Collider;
@@ -65,8 +65,12 @@ pub struct ArmPlugin {
     planner: Arc<ArmPlanner>,
     start: Joints,
     tick_s: f64,
-    warnings: Mutex<Vec<String>>,
+    warnings: Vec<String>,
 }
+
+/// Warnings found while setting the arm up, for the trial log.
+#[derive(Resource)]
+struct ArmSetupWarnings(Vec<String>);
 
 struct ArmReach {
     planner: Arc<ArmPlanner>,
@@ -116,7 +120,7 @@ impl ArmPlugin {
                 sols[0]
             }
         };
-        Ok(Self { planner: Arc::new(planner), start, tick_s: robot.tick_s, warnings: Mutex::new(warnings) })
+        Ok(Self { planner: Arc::new(planner), start, tick_s: robot.tick_s, warnings })
     }
 
     /// The start joints, radians.
@@ -140,20 +144,22 @@ impl Plugin for ArmPlugin {
             link_poses: planner.link_poses_world(&self.start),
             tick_s: self.tick_s,
         };
-        let warnings = std::mem::take(&mut *self.warnings.lock().expect("warnings"));
-        if let Some(mut log) = app.world_mut().get_resource_mut::<TrialLog>() {
-            log.warnings.extend(warnings);
-        }
         app.insert_resource(CameraCarrier::Arm)
+            .insert_resource(ArmSetupWarnings(self.warnings.clone()))
             .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
             .insert_resource(Arm(planner))
             .insert_resource(state)
-            .add_systems(Startup, spawn_links)
+            .add_systems(Startup, (spawn_links, log_setup_warnings))
             .add_systems(
                 Update,
                 (drive_arm, update_links, update_reachability).chain().in_set(NbvSet::Move).in_set(CarrierSystems),
             );
     }
+}
+
+/// Hands the set-up warnings to the trial log once, whichever plugin was added first.
+fn log_setup_warnings(mut warnings: ResMut<ArmSetupWarnings>, mut log: ResMut<TrialLog>) {
+    log.warnings.append(&mut warnings.0);
 }
 
 fn spawn_links(mut commands: Commands, arm: Res<Arm>, state: Res<ArmState>) {

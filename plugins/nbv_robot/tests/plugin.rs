@@ -10,7 +10,7 @@ use nbv_robot::{Arm, ArmLink, ArmPlugin, ArmState};
 use nbv_sim::config::TrialConfig;
 use nbv_sim::convert::to_isometry;
 use nbv_sim::planner::{planning_needed, PlannerOutput, Reachability};
-use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialOutput, ViewTick};
+use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialResult, ViewTick};
 
 /// Slides the camera 3 cm along +y per view, looking at the same point.
 fn slide(view: Res<CurrentView>, reach: Res<Reachability>, mut out: ResMut<PlannerOutput>) {
@@ -24,14 +24,13 @@ fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
     let mut cfg = TrialConfig::default_plant();
     cfg.views = 3;
     let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
-    let arm = sim.with_scene(|s| ArmPlugin::new(&cfg.robot, s)).unwrap();
+    let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
     let mut app = App::new();
     app.add_plugins(MinimalPlugins).add_plugins(sim).add_plugins(arm);
     app.add_systems(Update, slide.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
-    let output = app.world().resource::<TrialOutput>().clone();
 
     let (mut ticks, mut moving_ticks, mut view_ticks) = (0, 0, 0);
-    while output.0.lock().unwrap().is_none() {
+    while !app.world().contains_resource::<TrialResult>() {
         app.update();
         ticks += 1;
         assert!(ticks < 500, "the trial ends");
@@ -60,7 +59,7 @@ fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
             assert!(cam.rotation.angle_to(&view.pose().rotation) < 1e-6);
         }
     }
-    let result = output.0.lock().unwrap().take().unwrap();
+    let result = app.world_mut().remove_resource::<TrialResult>().unwrap();
     assert!(result.completed);
     assert_eq!(result.views.len(), 4);
     assert_eq!(view_ticks, 4, "one view tick per view");

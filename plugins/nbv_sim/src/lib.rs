@@ -11,7 +11,7 @@
 //! shows the arm moving between views. With the free camera every other tick is a view tick.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use bevy::prelude::*;
 use thiserror::Error;
@@ -37,7 +37,7 @@ pub use pipeline::{
 use config::TrialConfig;
 use detector::{Detector, SimulatedDetector};
 use planner::{PlannerOutput, Reachability, ViewConstraints};
-use scene::SceneTruth;
+use scene::{Scene, SceneTruth};
 
 /// Errors of the simulation crate.
 #[derive(Debug, Error)]
@@ -104,16 +104,29 @@ impl StopSignal {
     }
 }
 
-/// Where the finished trial's result is handed out of the app (the schedule runner consumes it).
-#[derive(Resource, Clone, Default)]
-pub struct TrialOutput(pub Arc<Mutex<Option<TrialResult>>>);
+/// Drives `app` tick by tick (`app.update()`) until the trial ends, then takes its
+/// [`TrialResult`] from the world. The app stays alive, so its world can still be read.
+pub fn run_trial(app: &mut App) -> (AppExit, Option<TrialResult>) {
+    while app.plugins_state() == bevy::app::PluginsState::Adding {
+        bevy::tasks::tick_global_task_pools_on_main_thread();
+    }
+    app.finish();
+    app.cleanup();
+    let exit = loop {
+        app.update();
+        if let Some(exit) = app.should_exit() {
+            break exit;
+        }
+    };
+    (exit, app.world_mut().remove_resource::<TrialResult>())
+}
 
 /// The simulation: scene, sensor, detector, perception, motion and evaluation for one trial.
 ///
 /// Add exactly one planner plugin besides it (it fills [`NbvSet::Plan`]).
 pub struct NbvSimPlugin {
     config: TrialConfig,
-    truth: Mutex<Option<SceneTruth>>,
+    scene: Arc<SceneTruth>,
 }
 
 impl NbvSimPlugin {
@@ -122,7 +135,7 @@ impl NbvSimPlugin {
     pub fn new(config: TrialConfig) -> Result<Self, SimError> {
         config.validate()?;
         let truth = SceneTruth::build(&config)?;
-        Ok(Self { config, truth: Mutex::new(Some(truth)) })
+        Ok(Self { config, scene: Arc::new(truth) })
     }
 
     /// The validated configuration.
@@ -130,18 +143,17 @@ impl NbvSimPlugin {
         &self.config
     }
 
-    /// Gives `f` the scene built for the trial (before the plugin is added), so that other
-    /// plugins can be set up from it (the arm's collision world, for one).
-    pub fn with_scene<R>(&self, f: impl FnOnce(&SceneTruth) -> R) -> R {
-        let guard = self.truth.lock().expect("scene lock");
-        f(guard.as_ref().expect("the scene is available until the plugin is added"))
+    /// The scene built for the trial, so that other plugins can be set up from it (the arm's
+    /// collision world, for one).
+    pub fn scene(&self) -> &SceneTruth {
+        &self.scene
     }
 }
 
 impl Plugin for NbvSimPlugin {
     fn build(&self, app: &mut App) {
         let cfg = self.config.clone();
-        let truth = self.truth.lock().expect("scene lock").take().expect("NbvSimPlugin is added once");
+        let truth = Scene(self.scene.clone());
         let grid = nbv_core::grid::VoxelGrid::new(truth.grid, truth.roi, cfg.fusion).expect("valid grid");
         let constraints = ViewConstraints::around_start(&truth.start_view, &truth.grid, truth.roi);
         let detector = SimulatedDetector::new(cfg.detector, cfg.seed ^ 0xDE7E).expect("validated detector");
@@ -172,7 +184,6 @@ impl Plugin for NbvSimPlugin {
         .insert_resource(truth)
         .insert_resource(Trial(cfg))
         .init_resource::<StopSignal>()
-        .init_resource::<TrialOutput>()
         .init_resource::<SensorFrame>()
         .init_resource::<DetectionsThisView>()
         .init_resource::<ViewUtility>()

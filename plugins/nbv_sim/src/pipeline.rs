@@ -14,9 +14,9 @@ use nbv_core::utility::{evaluate_utility_value_with_image, GainImage, Utility};
 use crate::config::TrialConfig;
 use crate::detector::{node_visibility, DetectorInput, NodeVisibility};
 use crate::planner::{target_track, PlannerOutput, Reachability, ViewConstraints};
-use crate::scene::{SceneTruth, F1_CUBE_EDGE_M};
+use crate::scene::{Scene, F1_CUBE_EDGE_M};
 use crate::sensor::{render_frame, RgbdFrame};
-use crate::{ActiveDetector, StopSignal, Trial, TrialOutput};
+use crate::{ActiveDetector, StopSignal, Trial};
 
 /// Minimum masked pixels with depth to localise a detection.
 const MIN_LOCALIZE_POINTS: usize = 20;
@@ -161,8 +161,9 @@ pub struct TrialLog {
     failures_before_tick: u32,
 }
 
-/// A finished (or stopped) trial.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+/// A finished (or stopped) trial: inserted as a resource when the trial ends, for whoever drives
+/// the app to take from the world ([`crate::run_trial`]).
+#[derive(Resource, Clone, Debug, Serialize, Deserialize)]
 pub struct TrialResult {
     /// The configuration, seed included.
     pub trial: TrialConfig,
@@ -179,26 +180,24 @@ pub(crate) fn stop_on_signal(
     stop: Res<StopSignal>,
     log: Res<TrialLog>,
     trial: Res<Trial>,
-    output: Res<TrialOutput>,
+    mut commands: Commands,
     mut exit: MessageWriter<AppExit>,
 ) {
     if stop.requested() {
-        publish(&trial.0, &log, &output, false);
+        commands.insert_resource(result_of(&trial.0, &log, false));
         exit.write(AppExit::Success);
     }
 }
 
-fn publish(trial: &TrialConfig, log: &TrialLog, output: &TrialOutput, completed: bool) {
-    let result =
-        TrialResult { trial: trial.clone(), views: log.records.clone(), warnings: log.warnings.clone(), completed };
-    *output.0.lock().expect("trial output lock") = Some(result);
+fn result_of(trial: &TrialConfig, log: &TrialLog, completed: bool) -> TrialResult {
+    TrialResult { trial: trial.clone(), views: log.records.clone(), warnings: log.warnings.clone(), completed }
 }
 
 fn frame_seed(seed: u64, view: usize, stream: u64) -> u64 {
     seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (view as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ stream
 }
 
-pub(crate) fn sense(trial: Res<Trial>, truth: Res<SceneTruth>, view: Res<CurrentView>, mut frame: ResMut<SensorFrame>) {
+pub(crate) fn sense(trial: Res<Trial>, truth: Res<Scene>, view: Res<CurrentView>, mut frame: ResMut<SensorFrame>) {
     let cfg = &trial.0;
     frame.0 = Some(render_frame(
         &truth.raycaster,
@@ -212,7 +211,7 @@ pub(crate) fn sense(trial: Res<Trial>, truth: Res<SceneTruth>, view: Res<Current
 /// Measures every node's visibility in the frame just sensed.
 pub(crate) fn measure_visibility(
     trial: Res<Trial>,
-    truth: Res<SceneTruth>,
+    truth: Res<Scene>,
     frame: Res<SensorFrame>,
     mut visibility: ResMut<NodeVisibilityThisView>,
 ) {
@@ -224,7 +223,7 @@ pub(crate) fn measure_visibility(
 #[derive(bevy::ecs::system::SystemParam)]
 pub(crate) struct SensedView<'w> {
     trial: Res<'w, Trial>,
-    truth: Res<'w, SceneTruth>,
+    truth: Res<'w, Scene>,
     view: Res<'w, CurrentView>,
     frame: Res<'w, SensorFrame>,
     visibility: Res<'w, NodeVisibilityThisView>,
@@ -381,14 +380,14 @@ pub(crate) fn decide_view_tick(goal: Res<MotionGoal>, mut tick: ResMut<ViewTick>
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn evaluate(
     trial: Res<Trial>,
-    truth: Res<SceneTruth>,
+    truth: Res<Scene>,
     view: Res<CurrentView>,
     perception: Res<Perception>,
     visibility: Res<NodeVisibilityThisView>,
     detections: Res<DetectionsThisView>,
     utility: Res<ViewUtility>,
     mut log: ResMut<TrialLog>,
-    output: Res<TrialOutput>,
+    mut commands: Commands,
     mut exit: MessageWriter<AppExit>,
 ) {
     let cfg = &trial.0;
@@ -429,7 +428,7 @@ pub(crate) fn evaluate(
     debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
     log.records.push(record);
     if k >= cfg.views {
-        publish(cfg, &log, &output, true);
+        commands.insert_resource(result_of(cfg, &log, true));
         exit.write(AppExit::Success);
     }
 }

@@ -22,8 +22,7 @@ pub const GT_DENSITY_PER_M2: f64 = 1.0e6;
 /// Edge of the evaluation cube around the true node (paper: 6 cm).
 pub const F1_CUBE_EDGE_M: f64 = 0.06;
 
-/// Ground truth and geometry of the scene, shared by every system (a resource).
-#[derive(Resource)]
+/// Ground truth and geometry of the scene.
 pub struct SceneTruth {
     /// All parts with world meshes.
     pub parts: Vec<PlantPart>,
@@ -42,6 +41,11 @@ pub struct SceneTruth {
     /// The predefined view 0.
     pub start_view: Viewpoint,
 }
+
+/// The trial's scene, shared by every system that needs its truth or geometry (a resource;
+/// field access reaches through to [`SceneTruth`]).
+#[derive(Resource, Clone, Deref)]
+pub struct Scene(pub std::sync::Arc<SceneTruth>);
 
 impl SceneTruth {
     /// The parts of the kinds `include` accepts as one triangle mesh, for collision checks;
@@ -162,7 +166,7 @@ pub struct NodeMarker {
 }
 
 /// Spawns one entity per part (with a trimesh collider) and per node.
-pub fn spawn_scene(mut commands: Commands, truth: Res<SceneTruth>) {
+pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
     for part in &truth.parts {
         let vertices: Vec<Vec3> = part.mesh.vertices.iter().map(to_vec3).collect();
         let collider = match Collider::trimesh(vertices, part.mesh.triangles.clone()) {

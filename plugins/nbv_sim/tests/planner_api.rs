@@ -1,16 +1,13 @@
 //! The planner API from a plugin author's point of view: a custom planner in a few lines, and
 //! what happens when a planner misbehaves.
 
-use std::time::Duration;
-
-use bevy::app::ScheduleRunnerPlugin;
 use bevy::prelude::*;
 use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
 use nbv_sim::config::TrialConfig;
 use nbv_sim::planner::{planning_needed, PlannerOutput};
-use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialOutput, TrialResult};
+use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialResult};
 
 /// The README's smallest planner: slide the camera 2 cm along +y every view.
 struct SlidePlanner;
@@ -35,13 +32,8 @@ fn small_trial(views: usize) -> TrialConfig {
 
 fn run_with(planner: impl Plugin, cfg: TrialConfig) -> TrialResult {
     let mut app = App::new();
-    app.add_plugins(MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::ZERO)))
-        .add_plugins(NbvSimPlugin::new(cfg).unwrap())
-        .add_plugins(planner);
-    let output = app.world().resource::<TrialOutput>().clone();
-    app.run();
-    let result = output.0.lock().unwrap().take().expect("a result");
-    result
+    app.add_plugins(MinimalPlugins).add_plugins(NbvSimPlugin::new(cfg).unwrap()).add_plugins(planner);
+    nbv_sim::run_trial(&mut app).1.expect("a result")
 }
 
 #[test]
