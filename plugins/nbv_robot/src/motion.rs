@@ -1,8 +1,6 @@
 //! Moving the camera with the arm: IK to the nearest valid solution, a joint-space path within
 //! the velocity limits, and a collision check along it.
 
-use std::sync::Mutex;
-
 use nalgebra::Isometry3;
 
 use nbv_core::motion::MotionFailure;
@@ -51,9 +49,6 @@ impl JointPath {
     }
 }
 
-/// The last plan: start joints, goal pose key (translation + quaternion), and its result.
-type CachedPlan = (Joints, [f64; 7], Result<JointPath, MotionFailure>);
-
 /// Plans arm motions to camera poses in the world.
 pub struct ArmPlanner {
     /// The kinematic model.
@@ -64,7 +59,6 @@ pub struct ArmPlanner {
     pub base: Isometry3<f64>,
     /// Motion settings.
     pub settings: MotionSettings,
-    cache: Mutex<Option<CachedPlan>>,
 }
 
 fn pose_key(p: &Isometry3<f64>) -> [f64; 7] {
@@ -82,7 +76,7 @@ impl ArmPlanner {
         settings: MotionSettings,
     ) -> Result<Self, crate::RobotError> {
         let ik = WristIk::new(&model)?;
-        Ok(Self { model, ik, collision, base, settings, cache: Mutex::new(None) })
+        Ok(Self { model, ik, collision, base, settings })
     }
 
     /// Camera optical frame in the world at joints `q`.
@@ -161,18 +155,6 @@ impl ArmPlanner {
     /// Plans the motion from `current` to the world camera pose: the nearest IK solution whose
     /// path is collision-free (the others are tried in order of distance).
     pub fn plan(&self, current: &Joints, camera_world: &Isometry3<f64>) -> Result<JointPath, MotionFailure> {
-        let key = pose_key(camera_world);
-        if let Some((q, k, r)) = self.cache.lock().expect("motion cache").as_ref() {
-            if q == current && *k == key {
-                return r.clone();
-            }
-        }
-        let result = self.plan_uncached(current, camera_world);
-        *self.cache.lock().expect("motion cache") = Some((*current, key, result.clone()));
-        result
-    }
-
-    fn plan_uncached(&self, current: &Joints, camera_world: &Isometry3<f64>) -> Result<JointPath, MotionFailure> {
         let sols = self.solutions(current, camera_world)?;
         let mut first_contact = None;
         for goal in sols {

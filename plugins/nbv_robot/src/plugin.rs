@@ -13,7 +13,7 @@ use nbv_sim::convert::to_transform;
 use nbv_sim::planner::{MotionCheck, MotionFailure, Reachability};
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::SceneTruth;
-use nbv_sim::{arrive, CameraCarrier, CarrierSystems, CurrentView, MotionGoal, NbvSet, TrialLog};
+use nbv_sim::{CameraCarrier, CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, TrialLog};
 
 use crate::collision::{link_shape, ArmCollision};
 use crate::model::{ArmModel, Joints, DOF};
@@ -172,30 +172,25 @@ fn spawn_links(mut commands: Commands, arm: Res<Arm>, state: Res<ArmState>) {
     }
 }
 
-/// Starts, advances and finishes moves towards the goal `act` set.
+/// Starts a move on each request (or refuses it: the camera then stays), advances the active
+/// move and reports the arrival.
 fn drive_arm(
     arm: Res<Arm>,
     mut state: ResMut<ArmState>,
-    mut goal: ResMut<MotionGoal>,
-    mut view: ResMut<CurrentView>,
-    mut log: ResMut<TrialLog>,
+    mut requests: MessageReader<MoveRequested>,
+    mut arrivals: MessageWriter<MoveArrived>,
+    mut refusals: MessageWriter<MoveRefused>,
 ) {
-    if state.active.is_none() {
-        let Some(g) = goal.0 else { return };
-        match arm.0.plan(&state.joints, &g.pose()) {
-            Ok(path) => state.active = Some(ActiveMove { path, elapsed_s: 0.0, goal: g }),
+    for r in requests.read() {
+        match arm.0.plan(&state.joints, &r.goal.pose()) {
+            Ok(path) => state.active = Some(ActiveMove { path, elapsed_s: 0.0, goal: r.goal }),
             Err(e) => {
-                // `act` checked the goal, so this only happens if a check and the plan disagree;
-                // never freeze: stay and count it.
-                let msg = format!("view {}: the arm cannot move to the goal: {e}", view.index + 1);
-                warn!("{msg}");
-                log.warnings.push(msg);
-                log.motion_failures += 1;
-                let here = view.view;
-                arrive(&mut view, &mut goal, &mut log, here, 0.0);
-                return;
+                refusals.write(MoveRefused { reason: e.to_string() });
             }
         }
+    }
+    if state.active.is_none() {
+        return;
     }
     let tick = state.tick_s;
     state.time_s += tick;
@@ -207,7 +202,7 @@ fn drive_arm(
     state.joints = q;
     if done {
         state.active = None;
-        arrive(&mut view, &mut goal, &mut log, reached, path_m);
+        arrivals.write(MoveArrived { reached, path_m });
     }
 }
 

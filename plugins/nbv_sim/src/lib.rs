@@ -30,8 +30,8 @@ pub mod scene;
 pub mod sensor;
 
 pub use pipeline::{
-    arrive, view_tick, CameraCarrier, CurrentView, DetectionsThisView, MotionGoal, Perception, SensorFrame, TrialLog,
-    TrialResult, ViewRecord, ViewTick, ViewUtility,
+    view_tick, CameraCarrier, CurrentView, DetectionsThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
+    Perception, SensorFrame, TrialLog, TrialResult, ViewRecord, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
@@ -190,7 +190,10 @@ impl Plugin for NbvSimPlugin {
         .init_resource::<pipeline::NodeVisibilityThisView>()
         .init_resource::<PlannerOutput>()
         .init_resource::<TrialLog>()
-        .init_resource::<MotionGoal>()
+        .init_resource::<MoveInFlight>()
+        .add_message::<MoveRequested>()
+        .add_message::<MoveArrived>()
+        .add_message::<MoveRefused>()
         .insert_resource(ViewTick(true))
         .init_resource::<CameraCarrier>()
         .init_resource::<Reachability>()
@@ -209,7 +212,10 @@ impl Plugin for NbvSimPlugin {
                 .in_set(CarrierSystems)
                 .run_if(resource_equals(CameraCarrier::Free)),
         )
-        .add_systems(Update, pipeline::decide_view_tick.in_set(NbvSet::Move).after(CarrierSystems))
+        .add_systems(
+            Update,
+            (pipeline::complete_move, pipeline::decide_view_tick).chain().in_set(NbvSet::Move).after(CarrierSystems),
+        )
         .add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
     }
 }

@@ -13,7 +13,7 @@ use nbv_core::utility::{evaluate_utility_value_with_image, GainImage, Utility};
 
 use crate::config::TrialConfig;
 use crate::detector::{node_visibility, DetectorInput, NodeVisibility};
-use crate::planner::{target_track, PlannerOutput, Reachability, ViewConstraints};
+use crate::planner::{target_track, PlannerOutput, ViewConstraints};
 use crate::scene::{Scene, F1_CUBE_EDGE_M};
 use crate::sensor::{render_frame, RgbdFrame};
 use crate::{ActiveDetector, StopSignal, Trial};
@@ -32,9 +32,34 @@ pub struct CurrentView {
     pub index: usize,
 }
 
-/// Where the camera is heading: set by `act`, cleared by the camera's carrier on arrival.
+/// `act` asks the camera's carrier to take the camera to the next view (a message; exactly one
+/// per planned view, the current view itself when the camera is to stay).
+#[derive(Message, Debug, Clone, Copy)]
+pub struct MoveRequested {
+    /// The viewpoint to reach.
+    pub goal: Viewpoint,
+}
+
+/// The carrier has brought the camera to the requested view.
+#[derive(Message, Debug, Clone, Copy)]
+pub struct MoveArrived {
+    /// The viewpoint reached.
+    pub reached: Viewpoint,
+    /// Length of the camera's path, metres.
+    pub path_m: f64,
+}
+
+/// The carrier cannot take the camera to the requested view; the camera stays where it is.
+#[derive(Message, Debug, Clone)]
+pub struct MoveRefused {
+    /// Why (out of reach, a collision on the way, …).
+    pub reason: String,
+}
+
+/// True from a [`MoveRequested`] until its [`MoveArrived`] or [`MoveRefused`] is applied: no view
+/// is taken while the camera moves (owned by the sim's motion systems).
 #[derive(Resource, Default, Debug, Clone, Copy)]
-pub struct MotionGoal(pub Option<Viewpoint>);
+pub struct MoveInFlight(pub bool);
 
 /// True on ticks where a view is taken (the camera is at rest); decided at the end of
 /// [`crate::NbvSet::Move`] and constant for the rest of the tick.
@@ -48,22 +73,14 @@ pub enum CameraCarrier {
     /// The camera moves straight to the next viewpoint in one tick.
     #[default]
     Free,
-    /// A robot plugin moves the camera and clears [`MotionGoal`] when it arrives.
+    /// A robot plugin moves the camera, answering each [`MoveRequested`] with a [`MoveArrived`]
+    /// or a [`MoveRefused`].
     Arm,
 }
 
 /// Run condition: a view is taken this tick.
 pub fn view_tick(tick: Res<ViewTick>) -> bool {
     tick.0
-}
-
-/// Completes a move: the camera is at `reached` (view index advances) after travelling
-/// `path_m` metres. Carriers call it when they arrive.
-pub fn arrive(view: &mut CurrentView, goal: &mut MotionGoal, log: &mut TrialLog, reached: Viewpoint, path_m: f64) {
-    view.view = reached;
-    view.index += 1;
-    goal.0 = None;
-    log.camera_path_m += path_m;
 }
 
 /// The frame rendered this tick.
@@ -325,15 +342,15 @@ pub(crate) fn clear_planner_output(mut out: ResMut<PlannerOutput>) {
     *out = PlannerOutput::default();
 }
 
-/// Sends the camera towards the planner's proposal after checking it against the constraints
-/// and the motion check; a bad proposal is reported, counted, and the camera stays.
+/// Asks the camera's carrier for the planner's proposal after checking it against the
+/// constraints; a proposal outside them is reported, counted, and the camera stays.
 pub(crate) fn act(
     trial: Res<Trial>,
     constraints: Res<ViewConstraints>,
-    reach: Res<Reachability>,
     planner: Res<PlannerOutput>,
     view: Res<CurrentView>,
-    mut goal: ResMut<MotionGoal>,
+    mut requests: MessageWriter<MoveRequested>,
+    mut in_flight: ResMut<MoveInFlight>,
     mut log: ResMut<TrialLog>,
 ) {
     log.utility_calls += planner.utility_calls;
@@ -341,11 +358,10 @@ pub(crate) fn act(
     if view.index >= trial.0.views {
         return;
     }
+    // The planner should have asked the constraints and the carrier already; a refusal here is
+    // its mistake, counted once. The carrier's own answer comes back as a message.
     let next = match planner.proposal {
-        Some(p) => match constraints.check(&p).map_err(|e| e.to_string()).and_then(|()| {
-            // The planner should have asked already; a refusal here is its mistake, counted once.
-            reach.0.check(&p).map_err(|e| e.to_string())
-        }) {
+        Some(p) => match constraints.check(&p).map_err(|e| e.to_string()) {
             Ok(()) => p,
             Err(e) => {
                 let msg = format!(
@@ -361,20 +377,56 @@ pub(crate) fn act(
         },
         None => view.view,
     };
-    goal.0 = Some(next);
+    requests.write(MoveRequested { goal: next });
+    in_flight.0 = true;
+}
+
+/// Applies the carrier's answer: the camera is at the reached view (the view index advances)
+/// after travelling its path, or, refused, stays where it is (the index advances too: the view
+/// is taken again) and the refusal is counted.
+pub(crate) fn complete_move(
+    trial: Res<Trial>,
+    mut arrivals: MessageReader<MoveArrived>,
+    mut refusals: MessageReader<MoveRefused>,
+    mut view: ResMut<CurrentView>,
+    mut in_flight: ResMut<MoveInFlight>,
+    mut log: ResMut<TrialLog>,
+) {
+    for a in arrivals.read() {
+        view.view = a.reached;
+        view.index += 1;
+        log.camera_path_m += a.path_m;
+        in_flight.0 = false;
+    }
+    for r in refusals.read() {
+        let msg = format!(
+            "view {}: planner {} proposed a viewpoint it cannot take: {}",
+            view.index + 1,
+            trial.0.planner.name(),
+            r.reason
+        );
+        warn!("{msg}");
+        log.warnings.push(msg);
+        log.motion_failures += 1;
+        view.index += 1;
+        in_flight.0 = false;
+    }
 }
 
 /// The free camera's move: straight to the goal in one tick.
-pub(crate) fn teleport_camera(mut view: ResMut<CurrentView>, mut goal: ResMut<MotionGoal>, mut log: ResMut<TrialLog>) {
-    if let Some(g) = goal.0 {
-        let path = (g.camera_m - view.view.camera_m).norm();
-        arrive(&mut view, &mut goal, &mut log, g, path);
+pub(crate) fn teleport_camera(
+    view: Res<CurrentView>,
+    mut requests: MessageReader<MoveRequested>,
+    mut arrivals: MessageWriter<MoveArrived>,
+) {
+    for r in requests.read() {
+        arrivals.write(MoveArrived { reached: r.goal, path_m: (r.goal.camera_m - view.view.camera_m).norm() });
     }
 }
 
 /// Decides whether this tick takes a view (the camera is at rest).
-pub(crate) fn decide_view_tick(goal: Res<MotionGoal>, mut tick: ResMut<ViewTick>) {
-    tick.0 = goal.0.is_none();
+pub(crate) fn decide_view_tick(in_flight: Res<MoveInFlight>, mut tick: ResMut<ViewTick>) {
+    tick.0 = !in_flight.0;
 }
 
 #[allow(clippy::too_many_arguments)]
