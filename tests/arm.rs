@@ -42,14 +42,19 @@ fn the_arm_moves_over_several_ticks_and_is_recorded() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("camera on the arm"));
     let rows = rows_per_path(&rrd);
-    for link in ["pedestal", "base_link", "link_1", "link_2", "link_3", "link_4", "link_5", "link_6", "camera_link"] {
-        assert!(rows.contains_key(&format!("/world/robot/{link}")), "{link} pose missing: {rows:?}");
+    // The links are nested as the URDF's tree, each pose relative to its parent link.
+    let chain = ["pedestal", "base_link", "link_1", "link_2", "link_3", "link_4", "link_5", "link_6"];
+    let link_4 = format!("/world/robot/{}", chain[..6].join("/"));
+    for depth in 1..=chain.len() {
+        let path = format!("/world/robot/{}", chain[..depth].join("/"));
+        assert!(rows.contains_key(&path), "{path} pose missing: {rows:?}");
     }
-    assert!(rows.contains_key("/world/robot/link_4/geometry/0"), "link geometry missing");
+    assert!(rows.keys().any(|p| p.starts_with("/world/robot/pedestal/") && p.ends_with("/camera_link")), "{rows:?}");
+    assert!(rows.contains_key(&format!("{link_4}/geometry/0")), "link geometry missing: {rows:?}");
     // One camera pose per view, but the arm's pose on every tick: more ticks than views.
     let views = rows["/world/camera"];
     assert_eq!(views, 4, "views 0..=3");
-    assert!(rows["/world/robot/link_4"] > views + 2, "arm logged on {} ticks only", rows["/world/robot/link_4"]);
+    assert!(rows[&link_4] > views + 2, "arm logged on {} ticks only", rows[&link_4]);
 
     let m = metrics(&json);
     assert_eq!(m["trial"]["robot"]["enabled"], true);

@@ -12,8 +12,8 @@
 //! | `world/roi` | the ROI cube | static |
 //! | `world/ground_truth/nodes` | true node positions, labelled, class-coloured | static |
 //! | `world/ground_truth/target` | the true target node | static |
-//! | `world/robot/<link>` | each arm link's pose (Transform3D) | every tick |
-//! | `world/robot/<link>/geometry` | the link's primitives (boxes, cylinders, spheres, capsules) | static |
+//! | `world/robot/<root>/…/<link>` | each arm link's pose in its parent link's frame (Transform3D), nested as the URDF's tree | every tick |
+//! | `world/robot/<root>/…/<link>/geometry` | the link's primitives (boxes, cylinders, spheres, capsules) | static |
 //! | `world/camera` | camera pose (Transform3D) | every view |
 //! | `world/camera/image` | Pinhole (L515 intrinsics, RDF optical frame) | static |
 //! | `world/camera/image/rgb` | colour image | every view |
@@ -32,13 +32,15 @@
 //! on the left; the camera's RGB, depth, segmentation and gain images and the per-view metrics
 //! on the right.
 
+use std::collections::HashMap;
+
 use bevy::prelude::*;
 use rerun::RecordingStream;
 
 use nbv_core::camera::CameraIntrinsics;
 use nbv_core::class::NodeClass;
 use nbv_robot::model::Geometry;
-use nbv_robot::{Arm, ArmState};
+use nbv_robot::{Arm, ArmLink, ArmState};
 use nbv_sim::planner::PlannerOutput;
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::Scene;
@@ -147,7 +149,7 @@ impl Plugin for RerunRecorderPlugin {
         let activation = rerun::blueprint::BlueprintActivation { make_active: true, make_default: true };
         warn_on_err("blueprint", default_blueprint().send(&self.stream, activation));
         app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
-            .add_systems(Startup, (log_static_scene, log_arm_geometry))
+            .add_systems(Startup, log_static_scene)
             .add_systems(Update, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));
     }
 }
@@ -251,12 +253,32 @@ fn quat(q: &nalgebra::UnitQuaternion<f64>) -> rerun::Quaternion {
     rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
 }
 
-/// The arm's link primitives, static, in each link's frame.
-fn log_arm_geometry(rec: Res<Recorder>, arm: Option<Res<Arm>>) {
-    let Some(arm) = arm else { return };
+/// Entity path of every arm link, `world/robot/<root>/…/<link>`, from the links' `ChildOf`
+/// hierarchy.
+fn link_paths(links: &Query<(Entity, &ArmLink, &Name, &Transform, Option<&ChildOf>)>) -> HashMap<Entity, String> {
+    let parent: HashMap<Entity, (Option<Entity>, &str)> =
+        links.iter().map(|(e, _, name, _, child_of)| (e, (child_of.map(|c| c.parent()), name.as_str()))).collect();
+    parent
+        .keys()
+        .map(|&e| {
+            let mut names = Vec::new();
+            let mut at = Some(e);
+            while let Some((up, name)) = at.and_then(|a| parent.get(&a)) {
+                names.push(*name);
+                at = *up;
+            }
+            names.reverse();
+            (e, format!("{}/{}", paths::ROBOT, names.join("/")))
+        })
+        .collect()
+}
+
+/// The arm's link primitives, static, in each link's frame at the link's path.
+fn log_arm_geometry(rec: &Recorder, arm: &Arm, links: &[(usize, &String)]) {
     let colour = rerun::Color::from_rgb(235, 110, 20);
-    for link in &arm.0.model.links {
-        let path = format!("{}/{}/geometry", paths::ROBOT, link.name);
+    for &(index, link_path) in links {
+        let link = &arm.0.model.links[index];
+        let path = format!("{link_path}/geometry");
         for (i, p) in link.visuals.iter().enumerate() {
             let (c, q) = (v3(&p.origin.translation.vector), quat(&p.origin.rotation));
             let path = format!("{path}/{i}");
@@ -306,8 +328,15 @@ fn s_log(rec: &Recorder, path: &str, a: &impl rerun::AsComponents) -> rerun::Rec
     rec.stream.log_static(path, a)
 }
 
-/// The tick's timelines and every arm link's pose (runs every tick).
-fn log_arm(mut rec: ResMut<Recorder>, log: Res<TrialLog>, arm: Option<Res<Arm>>, state: Option<Res<ArmState>>) {
+/// The tick's timelines and every arm link entity's pose in its parent's frame (every tick;
+/// the links' geometry on the first).
+fn log_arm(
+    mut rec: ResMut<Recorder>,
+    log: Res<TrialLog>,
+    arm: Option<Res<Arm>>,
+    state: Option<Res<ArmState>>,
+    links: Query<(Entity, &ArmLink, &Name, &Transform, Option<&ChildOf>)>,
+) {
     let tick = rec.tick;
     rec.tick += 1;
     let s = &rec.stream;
@@ -315,15 +344,24 @@ fn log_arm(mut rec: ResMut<Recorder>, log: Res<TrialLog>, arm: Option<Res<Arm>>,
     s.set_time_sequence("view", log.records.len().saturating_sub(1) as i64);
     let (Some(arm), Some(state)) = (arm, state) else { return };
     s.set_duration_secs("sim_time", state.time_s);
-    for (link, pose) in arm.0.model.links.iter().zip(&state.link_poses) {
+    let paths = link_paths(&links);
+    if tick == 0 {
+        let geometry: Vec<(usize, &String)> = links.iter().map(|(e, link, ..)| (link.index, &paths[&e])).collect();
+        log_arm_geometry(&rec, &arm, &geometry);
+    }
+    for (e, _, _, t, _) in &links {
         warn_on_err(
             "arm link",
-            s.log(
-                format!("{}/{}", paths::ROBOT, link.name),
-                &rerun::Transform3D::from_translation_rotation(v3(&pose.translation.vector), quat(&pose.rotation)),
+            rec.stream.log(
+                paths[&e].as_str(),
+                &rerun::Transform3D::from_translation_rotation(t.translation.to_array(), quat_f32(&t.rotation)),
             ),
         );
     }
+}
+
+fn quat_f32(q: &Quat) -> rerun::Quaternion {
+    rerun::Quaternion::from_xyzw([q.x, q.y, q.z, q.w])
 }
 
 /// The view's images, detections, map, tracks, planner output and metrics (view ticks only).

@@ -379,6 +379,29 @@ impl ArmModel {
         poses
     }
 
+    /// Parent link of every link (model order; `None` for the root).
+    pub fn parents(&self) -> Vec<Option<usize>> {
+        let mut parents = vec![None; self.links.len()];
+        for j in &self.joints {
+            parents[j.child] = Some(j.parent);
+        }
+        parents
+    }
+
+    /// Pose of every link in its parent link's frame at joints `q` (the root's is the identity):
+    /// the link-to-link transforms of the kinematic tree.
+    pub fn local_poses(&self, q: &Joints) -> Vec<Isometry3<f64>> {
+        let mut poses = vec![Isometry3::identity(); self.links.len()];
+        for j in &self.joints {
+            let mut p = j.origin;
+            if let JointMotion::Revolute { axis, index } = j.motion {
+                p *= UnitQuaternion::from_axis_angle(&axis, q[index]);
+            }
+            poses[j.child] = p;
+        }
+        poses
+    }
+
     /// Pose of the camera's optical frame in the root frame.
     pub fn camera_pose(&self, q: &Joints) -> Isometry3<f64> {
         self.link_poses(q)[self.camera_link]
@@ -388,6 +411,24 @@ impl ArmModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn local_poses_compose_to_the_world_poses() {
+        let m = ArmModel::irb1200();
+        let q = [0.3, -0.4, 0.5, 1.0, -0.7, 2.0];
+        let (local, world, parents) = (m.local_poses(&q), m.link_poses(&q), m.parents());
+        assert_eq!(parents.iter().filter(|p| p.is_none()).count(), 1, "one root");
+        for l in 0..m.links.len() {
+            let mut p = local[l];
+            let mut at = parents[l];
+            while let Some(up) = at {
+                p = local[up] * p;
+                at = parents[up];
+            }
+            assert!((p.translation.vector - world[l].translation.vector).norm() < 1e-12, "{}", m.links[l].name);
+            assert!(p.rotation.angle_to(&world[l].rotation) < 1e-12);
+        }
+    }
 
     #[test]
     fn embedded_urdf_loads_with_six_joints_and_a_camera() {

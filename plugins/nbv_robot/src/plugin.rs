@@ -38,7 +38,8 @@ pub struct ActiveMove {
     pub goal: Viewpoint,
 }
 
-/// The arm's state: joints, the move in progress, and every link's world pose.
+/// The arm's state: joints and the move in progress. The links' poses live on the link
+/// entities ([`ArmLink`]).
 #[derive(Resource, Clone, Debug)]
 pub struct ArmState {
     /// Current joints, radians.
@@ -47,13 +48,13 @@ pub struct ArmState {
     pub active: Option<ActiveMove>,
     /// Simulated time, seconds.
     pub time_s: f64,
-    /// World pose of every link (model order), from forward kinematics of `joints`.
-    pub link_poses: Vec<Isometry3<f64>>,
     /// Simulated time per tick, seconds.
     pub tick_s: f64,
 }
 
-/// Marks a link entity; `index` is the link's index in the model.
+/// A link entity; `index` is the link's index in the model. The links form the URDF's
+/// transform hierarchy: each is a child (`ChildOf`) of its parent link, its `Transform` the
+/// pose in the parent's frame; the root's is the arm's base in the world.
 #[derive(Component, Clone, Copy, Debug)]
 pub struct ArmLink {
     /// Index into [`ArmModel::links`].
@@ -137,13 +138,7 @@ impl ArmPlugin {
 impl Plugin for ArmPlugin {
     fn build(&self, app: &mut App) {
         let planner = self.planner.clone();
-        let state = ArmState {
-            joints: self.start,
-            active: None,
-            time_s: 0.0,
-            link_poses: planner.link_poses_world(&self.start),
-            tick_s: self.tick_s,
-        };
+        let state = ArmState { joints: self.start, active: None, time_s: 0.0, tick_s: self.tick_s };
         app.insert_resource(CameraCarrier::Arm)
             .insert_resource(ArmSetupWarnings(self.warnings.clone()))
             .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
@@ -163,13 +158,36 @@ fn log_setup_warnings(mut warnings: ResMut<ArmSetupWarnings>, mut log: ResMut<Tr
 }
 
 fn spawn_links(mut commands: Commands, arm: Res<Arm>, state: Res<ArmState>) {
-    for (i, link) in arm.0.model.links.iter().enumerate() {
-        let mut e =
-            commands.spawn((Name::new(link.name.clone()), ArmLink { index: i }, to_transform(&state.link_poses[i])));
-        if let Some(shape) = link_shape(&link.collisions, 0.0) {
-            e.insert(Collider::from(shape));
+    let model = &arm.0.model;
+    let poses = link_transforms(&arm.0, &state.joints);
+    let entities: Vec<Entity> = model
+        .links
+        .iter()
+        .enumerate()
+        .map(|(i, link)| {
+            let mut e = commands.spawn((Name::new(link.name.clone()), ArmLink { index: i }, to_transform(&poses[i])));
+            if let Some(shape) = link_shape(&link.collisions, 0.0) {
+                e.insert(Collider::from(shape));
+            }
+            e.id()
+        })
+        .collect();
+    for (child, parent) in model.parents().into_iter().enumerate() {
+        if let Some(parent) = parent {
+            commands.entity(entities[child]).insert(ChildOf(entities[parent]));
         }
     }
+}
+
+/// Each link's pose in its parent's frame at `joints`; the root's is the base in the world.
+fn link_transforms(arm: &ArmPlanner, joints: &Joints) -> Vec<Isometry3<f64>> {
+    let mut poses = arm.model.local_poses(joints);
+    for (pose, parent) in poses.iter_mut().zip(arm.model.parents()) {
+        if parent.is_none() {
+            *pose = arm.base * *pose;
+        }
+    }
+    poses
 }
 
 /// Starts a move on each request (or refuses it: the camera then stays), advances the active
@@ -206,13 +224,12 @@ fn drive_arm(
     }
 }
 
-/// Forward kinematics of the joint state onto the link entities.
-fn update_links(arm: Res<Arm>, mut state: ResMut<ArmState>, mut links: Query<(&ArmLink, &mut Transform)>) {
-    let poses = arm.0.link_poses_world(&state.joints);
+/// The joint state onto the link entities (each link's pose relative to its parent).
+fn update_links(arm: Res<Arm>, state: Res<ArmState>, mut links: Query<(&ArmLink, &mut Transform)>) {
+    let poses = link_transforms(&arm.0, &state.joints);
     for (link, mut t) in &mut links {
         *t = to_transform(&poses[link.index]);
     }
-    state.link_poses = poses;
 }
 
 /// Hands the planners a motion check from the current joints.

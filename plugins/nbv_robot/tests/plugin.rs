@@ -3,7 +3,7 @@
 
 use bevy::prelude::*;
 use bevy_rapier3d::prelude::Collider;
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Vector3};
 
 use nbv_core::camera::Viewpoint;
 use nbv_robot::{Arm, ArmLink, ArmPlugin, ArmState};
@@ -38,15 +38,26 @@ fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
         let state = world.resource::<ArmState>().clone();
         let planner = world.resource::<Arm>().0.clone();
         let fk = planner.link_poses_world(&state.joints);
-        let mut links = world.query::<(&ArmLink, &Transform, Option<&Collider>)>();
+        let mut links = world.query::<(Entity, &ArmLink, &Transform, Option<&ChildOf>, Option<&Collider>)>();
+        let local: std::collections::HashMap<Entity, (Isometry3<f64>, Option<Entity>)> =
+            links.iter(world).map(|(e, _, t, up, _)| (e, (to_isometry(t), up.map(|c| c.parent())))).collect();
         let mut with_collider = 0;
-        for (link, t, collider) in links.iter(world) {
-            let p = to_isometry(t);
+        let mut roots = 0;
+        for (e, link, _, up, collider) in links.iter(world) {
+            // The world pose composes the local poses up the ChildOf hierarchy.
+            let (mut p, mut at) = local[&e];
+            while let Some(parent) = at {
+                let (pp, next) = local[&parent];
+                p = pp * p;
+                at = next;
+            }
             assert!((p.translation.vector - fk[link.index].translation.vector).norm() < 1e-5);
             assert!(p.rotation.angle_to(&fk[link.index].rotation) < 1e-5);
             with_collider += collider.is_some() as usize;
+            roots += up.is_none() as usize;
         }
         assert_eq!(with_collider, 9, "every link with geometry has a collider");
+        assert_eq!(roots, 1, "the links form one tree");
         if state.active.is_some() {
             moving_ticks += 1;
         }
