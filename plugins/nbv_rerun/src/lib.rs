@@ -44,7 +44,9 @@ use nbv_robot::{Arm, ArmLink, ArmState};
 use nbv_sim::planner::PlannerOutput;
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::Scene;
-use nbv_sim::{DetectionsThisView, NbvSet, Perception, SensorFrame, Trial, TrialLog, ViewUtility};
+use nbv_sim::{
+    DetectionsThisView, NbvSet, Perception, SensorCamera, SensorFrame, TrackedNode, Trial, TrialLog, ViewUtility,
+};
 
 /// Entity paths written by the recorder (documented in the README).
 pub mod paths {
@@ -375,23 +377,23 @@ fn log_tick(
     utility: Res<ViewUtility>,
     planner: Res<PlannerOutput>,
     log: Res<TrialLog>,
+    camera: Query<&Transform, With<SensorCamera>>,
+    tracked: Query<&TrackedNode>,
 ) {
     let s = &rec.stream;
     let k = log.records.len().saturating_sub(1);
     let cam = &trial.0.camera;
     let wh = [cam.width, cam.height];
-    if let Some(f) = frame.0.as_ref() {
-        let q = f.pose.rotation;
+    for t in &camera {
         warn_on_err(
             "camera",
             s.log(
                 paths::CAMERA,
-                &rerun::Transform3D::from_translation_rotation(
-                    v3(&f.pose.translation.vector),
-                    rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
-                ),
+                &rerun::Transform3D::from_translation_rotation(t.translation.to_array(), quat_f32(&t.rotation)),
             ),
         );
+    }
+    if let Some(f) = frame.0.as_ref() {
         if rec.log_images {
             let rgb: Vec<u8> = f.color.iter().flatten().copied().collect();
             warn_on_err("rgb", s.log(paths::RGB, &rerun::Image::from_rgb24(rgb, wh)));
@@ -446,7 +448,8 @@ fn log_tick(
     if traj.len() >= 2 {
         warn_on_err("trajectory", s.log(paths::TRAJECTORY, &rerun::LineStrips3D::new([traj])));
     }
-    let tracks = perception.tracker.tracks();
+    let mut tracks: Vec<&nbv_core::tracker::Track> = tracked.iter().map(|n| &n.0).collect();
+    tracks.sort_by_key(|t| t.id);
     warn_on_err(
         "tracks",
         s.log(

@@ -31,7 +31,7 @@ pub mod sensor;
 
 pub use pipeline::{
     view_tick, CameraCarrier, CurrentView, DetectionsThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
-    Perception, SensorFrame, TrialLog, TrialResult, ViewRecord, ViewTick, ViewUtility,
+    Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, ViewRecord, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
@@ -197,12 +197,12 @@ impl Plugin for NbvSimPlugin {
         .insert_resource(ViewTick(true))
         .init_resource::<CameraCarrier>()
         .init_resource::<Reachability>()
-        .add_systems(Startup, scene::spawn_scene)
+        .add_systems(Startup, (scene::spawn_scene, pipeline::spawn_camera))
         .add_systems(First, pipeline::stop_on_signal)
         .add_systems(Update, (pipeline::snapshot_counters, pipeline::sense).in_set(NbvSet::Sense))
         .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))
         .add_systems(Update, (pipeline::score_view, pipeline::fuse).chain().in_set(NbvSet::Fuse))
-        .add_systems(Update, pipeline::track.in_set(NbvSet::Track))
+        .add_systems(Update, (pipeline::track, pipeline::sync_tracked_nodes).chain().in_set(NbvSet::Track))
         .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(PlannerSystems))
         .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
         .add_systems(
@@ -214,7 +214,10 @@ impl Plugin for NbvSimPlugin {
         )
         .add_systems(
             Update,
-            (pipeline::complete_move, pipeline::decide_view_tick).chain().in_set(NbvSet::Move).after(CarrierSystems),
+            (pipeline::complete_move, pipeline::place_camera, pipeline::decide_view_tick)
+                .chain()
+                .in_set(NbvSet::Move)
+                .after(CarrierSystems),
         )
         .add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
     }

@@ -338,6 +338,59 @@ pub(crate) fn track(
     }
 }
 
+/// A tracked node: an entity per track of the node tracker, spawned when the track starts and
+/// updated with it every view (the track's state as of this view).
+#[derive(Component, Debug, Clone)]
+pub struct TrackedNode(pub nbv_core::tracker::Track);
+
+/// Mirrors the tracker's tracks onto [`TrackedNode`] entities: spawns new ones, updates the
+/// others, despawns those the tracker no longer has.
+pub(crate) fn sync_tracked_nodes(
+    perception: Res<Perception>,
+    mut commands: Commands,
+    mut nodes: Query<(Entity, &mut TrackedNode)>,
+) {
+    let tracks = perception.tracker.tracks();
+    let mut seen = vec![false; tracks.len()];
+    for (entity, mut node) in &mut nodes {
+        match tracks.iter().position(|t| t.id == node.0.id) {
+            Some(i) => {
+                node.0 = tracks[i].clone();
+                seen[i] = true;
+            }
+            None => commands.entity(entity).despawn(),
+        }
+    }
+    for (track, _) in tracks.iter().zip(&seen).filter(|(_, seen)| !**seen) {
+        commands.spawn((Name::new(format!("track {}", track.id)), TrackedNode(track.clone())));
+    }
+}
+
+/// The RGB-D camera: an entity whose `Transform` is the optical frame's pose (x right, y down,
+/// z forward) at the current view, and whose intrinsics are the trial's.
+#[derive(Component, Debug, Clone, Copy)]
+pub struct SensorCamera {
+    /// Pinhole intrinsics and depth range.
+    pub intrinsics: nbv_core::camera::CameraIntrinsics,
+}
+
+pub(crate) fn spawn_camera(mut commands: Commands, trial: Res<Trial>, view: Res<CurrentView>) {
+    commands.spawn((
+        Name::new("camera"),
+        SensorCamera { intrinsics: trial.0.camera },
+        crate::convert::to_transform(&view.view.pose()),
+    ));
+}
+
+/// Puts the camera entity at the current view once a move completes.
+pub(crate) fn place_camera(view: Res<CurrentView>, mut camera: Query<&mut Transform, With<SensorCamera>>) {
+    if view.is_changed() {
+        for mut t in &mut camera {
+            *t = crate::convert::to_transform(&view.view.pose());
+        }
+    }
+}
+
 pub(crate) fn clear_planner_output(mut out: ResMut<PlannerOutput>) {
     *out = PlannerOutput::default();
 }

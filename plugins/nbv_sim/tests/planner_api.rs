@@ -78,3 +78,28 @@ fn nan_and_out_of_bounds_proposals_are_caught_and_the_trial_goes_on() {
     // The camera never moved.
     assert!(result.views.iter().all(|v| v.trajectory_m == 0.0));
 }
+
+#[test]
+fn tracked_nodes_and_the_camera_are_entities_of_the_world() {
+    let mut cfg = TrialConfig::default_plant();
+    cfg.camera = cfg.camera.downscaled(2);
+    cfg.views = 3;
+    cfg.robot = nbv_sim::config::RobotConfig::free_camera();
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins).add_plugins(NbvSimPlugin::new(cfg).unwrap()).add_plugins(SlidePlanner);
+    let result = nbv_sim::run_trial(&mut app).1.expect("a result");
+    let world = app.world_mut();
+    let mut ids: Vec<u32> = world.query::<&nbv_sim::TrackedNode>().iter(world).map(|n| n.0.id).collect();
+    ids.sort_unstable();
+    let tracker: Vec<u32> = world.resource::<nbv_sim::Perception>().tracker.tracks().iter().map(|t| t.id).collect();
+    assert!(!tracker.is_empty(), "the plant's nodes are tracked");
+    assert_eq!(ids, tracker, "one entity per track");
+    let cameras: Vec<Transform> =
+        world.query_filtered::<&Transform, With<nbv_sim::SensorCamera>>().iter(world).copied().collect();
+    assert_eq!(cameras.len(), 1);
+    let last = result.views.last().unwrap().camera_m;
+    assert!(
+        (cameras[0].translation.as_dvec3().to_array().iter().zip(last).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max))
+            < 1e-5
+    );
+}
