@@ -45,16 +45,38 @@ impl PlannerKind {
     }
 }
 
-/// Adds the configured planner's plugin, its parameters in the plugin struct: the one line per
-/// planner.
-fn add_planner(app: &mut App, planner: &PlannerConfig) {
-    match planner {
-        PlannerConfig::Gradient(params) => app.add_plugins(planner_gradient::GradientPlannerPlugin { params: *params }),
-        PlannerConfig::Sampling => app.add_plugins(planner_sampling::SamplingPlannerPlugin),
-        PlannerConfig::Random => app.add_plugins(planner_random::RandomPlannerPlugin),
-        PlannerConfig::Screened(params) => app.add_plugins(planner_screened::ScreenedPlannerPlugin { params: *params }),
-        PlannerConfig::Scripted => app.add_plugins(planner_scripted::ScriptedPlannerPlugin),
-    };
+/// One trial's simulation as a plugin group: the sim, the arm when it carries the camera, the
+/// configured planner and, when recording, the Rerun recorder.
+pub struct TrialPlugins {
+    /// Scene, sensor, detector, perception, motion and evaluation.
+    pub sim: NbvSimPlugin,
+    /// The arm carrying the camera (`None`: the free camera).
+    pub arm: Option<ArmPlugin>,
+    /// The planner and its parameters.
+    pub planner: PlannerConfig,
+    /// The recorder, when the run is recorded.
+    pub recorder: Option<RerunRecorderPlugin>,
+}
+
+impl PluginGroup for TrialPlugins {
+    fn build(self) -> bevy::app::PluginGroupBuilder {
+        let mut group = bevy::app::PluginGroupBuilder::start::<Self>().add(self.sim);
+        if let Some(arm) = self.arm {
+            group = group.add(arm);
+        }
+        // The planner's plugin, its parameters in the plugin struct: the one line per planner.
+        group = match self.planner {
+            PlannerConfig::Gradient(params) => group.add(planner_gradient::GradientPlannerPlugin { params }),
+            PlannerConfig::Sampling => group.add(planner_sampling::SamplingPlannerPlugin),
+            PlannerConfig::Random => group.add(planner_random::RandomPlannerPlugin),
+            PlannerConfig::Screened(params) => group.add(planner_screened::ScreenedPlannerPlugin { params }),
+            PlannerConfig::Scripted => group.add(planner_scripted::ScriptedPlannerPlugin),
+        };
+        if let Some(recorder) = self.recorder {
+            group = group.add(recorder);
+        }
+        group
+    }
 }
 
 impl std::str::FromStr for PlannerKind {
@@ -142,14 +164,14 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     if options.with_logging {
         app.add_plugins(bevy::log::LogPlugin::default());
     }
-    app.add_plugins(sim);
-    if let Some(arm) = arm {
-        app.add_plugins(arm);
-    }
-    add_planner(&mut app, &cfg.planner);
-    if let Some(stream) = &recording {
-        app.add_plugins(RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images });
-    }
+    app.add_plugins(TrialPlugins {
+        sim,
+        arm,
+        planner: cfg.planner.clone(),
+        recorder: recording
+            .as_ref()
+            .map(|stream| RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images }),
+    });
     app.insert_resource(StopSignal(stop));
     if options.single_threaded {
         let mut schedules = app.world_mut().resource_mut::<Schedules>();
