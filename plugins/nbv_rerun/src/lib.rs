@@ -286,7 +286,7 @@ fn log_arm_geometry(rec: &Recorder, arm: &Arm, links: &[(usize, &String)]) {
             let path = format!("{path}/{i}");
             let r = match p.geometry {
                 Geometry::Box { size_m } => s_log(
-                    &rec,
+                    rec,
                     &path,
                     &rerun::Boxes3D::from_centers_and_half_sizes(
                         [c],
@@ -296,7 +296,7 @@ fn log_arm_geometry(rec: &Recorder, arm: &Arm, links: &[(usize, &String)]) {
                     .with_colors([colour]),
                 ),
                 Geometry::Cylinder { radius_m, length_m } => s_log(
-                    &rec,
+                    rec,
                     &path,
                     &rerun::Cylinders3D::from_lengths_and_radii([length_m as f32], [radius_m as f32])
                         .with_centers([c])
@@ -304,7 +304,7 @@ fn log_arm_geometry(rec: &Recorder, arm: &Arm, links: &[(usize, &String)]) {
                         .with_colors([colour]),
                 ),
                 Geometry::Sphere { radius_m } => s_log(
-                    &rec,
+                    rec,
                     &path,
                     &rerun::Ellipsoids3D::from_centers_and_radii([c], [radius_m as f32]).with_colors([colour]),
                 ),
@@ -312,7 +312,7 @@ fn log_arm_geometry(rec: &Recorder, arm: &Arm, links: &[(usize, &String)]) {
                     // Rerun's capsules start at their origin; URDF's are centred on it.
                     let start = p.origin * nalgebra::Point3::new(0.0, 0.0, -length_m / 2.0);
                     s_log(
-                        &rec,
+                        rec,
                         &path,
                         &rerun::Capsules3D::from_lengths_and_radii([length_m as f32], [radius_m as f32])
                             .with_translations([v3(&start.coords)])

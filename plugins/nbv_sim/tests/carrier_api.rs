@@ -34,7 +34,7 @@ fn carry(
 ) {
     for r in requests.read() {
         carrier.requests += 1;
-        if carrier.requests % 2 == 0 {
+        if carrier.requests.is_multiple_of(2) {
             refusals.write(MoveRefused { reason: "out of reach".into() });
         } else {
             carrier.moving = Some((r.goal, 0));
