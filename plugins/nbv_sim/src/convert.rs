@@ -1,4 +1,5 @@
-//! The one place where glam (Bevy, parry) and nalgebra (the core) types are converted.
+//! Where glam (Bevy) and nalgebra (the core) types are converted for the Bevy plugins (the pure
+//! arm crate converts its own to parry's).
 
 use bevy::math::{Quat, Vec3};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -39,11 +40,6 @@ pub fn to_transform(iso: &Isometry3<f64>) -> bevy::transform::components::Transf
 /// Bevy transform (scale ignored) → nalgebra isometry.
 pub fn to_isometry(t: &bevy::transform::components::Transform) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(to_vector3(t.translation)), to_unit_quaternion(t.rotation))
-}
-
-/// nalgebra isometry → parry pose (collision queries).
-pub fn to_parry_pose(iso: &Isometry3<f64>) -> bevy_rapier3d::parry::math::Pose {
-    bevy_rapier3d::parry::math::Pose::from_parts(to_vec3(&iso.translation.vector), to_quat(&iso.rotation))
 }
 
 #[cfg(test)]

@@ -2,17 +2,17 @@
 
 use std::f64::consts::{FRAC_PI_2, TAU};
 
-use bevy_rapier3d::parry::math::Vector as PVec;
-use bevy_rapier3d::parry::shape::TriMesh;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use parry3d::math::Vector as PVec;
+use parry3d::shape::TriMesh;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use nbv_arm::collision::{ArmCollision, Contact};
+use nbv_arm::ik::WristIk;
+use nbv_arm::model::{ArmModel, Joints};
+use nbv_arm::motion::{ArmPlanner, MotionSettings};
 use nbv_core::motion::MotionFailure;
-use nbv_robot::collision::{ArmCollision, Contact};
-use nbv_robot::ik::WristIk;
-use nbv_robot::model::{ArmModel, Joints};
-use nbv_robot::motion::{ArmPlanner, MotionSettings};
 
 fn tool0(m: &ArmModel, q: &Joints) -> Isometry3<f64> {
     m.link_poses(q)[m.link_index("tool0").unwrap()]

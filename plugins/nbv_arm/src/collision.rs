@@ -7,14 +7,27 @@
 //! zero joints (primitive shapes overlap at the joints by construction — the same rule as
 //! MoveIt's "adjacent" and "default" disabled pairs).
 
-use bevy_rapier3d::parry::math::Vector as PVec;
-use bevy_rapier3d::parry::query::intersection_test;
-use bevy_rapier3d::parry::shape::{SharedShape, TriMesh};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
-
-use nbv_sim::convert::{to_parry_pose, to_quat, to_vec3};
+use parry3d::math::{Pose, Rotation, Vector as PVec};
+use parry3d::query::intersection_test;
+use parry3d::shape::{SharedShape, TriMesh};
 
 use crate::model::{ArmModel, Geometry, Joints, PlacedGeometry};
+
+/// nalgebra f64 vector → parry's f32 vector.
+fn to_vec3(v: &Vector3<f64>) -> PVec {
+    PVec::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+/// nalgebra f64 rotation → parry's f32 rotation.
+fn to_quat(q: &UnitQuaternion<f64>) -> Rotation {
+    Rotation::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32)
+}
+
+/// nalgebra isometry → parry pose (the collision queries' frame).
+fn to_parry_pose(iso: &Isometry3<f64>) -> Pose {
+    Pose::from_parts(to_vec3(&iso.translation.vector), to_quat(&iso.rotation))
+}
 
 /// What a configuration collides with.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -73,10 +86,7 @@ pub fn link_shape(parts: &[PlacedGeometry], inflate_m: f64) -> Option<SharedShap
         .map(|p| {
             let pose = primitive_pose(p);
             (
-                bevy_rapier3d::parry::math::Pose::from_parts(
-                    to_vec3(&pose.translation.vector),
-                    to_quat(&pose.rotation),
-                ),
+                Pose::from_parts(to_vec3(&pose.translation.vector), to_quat(&pose.rotation)),
                 primitive_shape(&p.geometry, inflate_m),
             )
         })
@@ -188,13 +198,8 @@ impl ArmCollision {
                 // Cheap reject first; the exact test only when the box reaches the floor.
                 if aabb.mins.z < 0.0 {
                     let floor = SharedShape::halfspace(PVec::Z);
-                    let below = intersection_test(
-                        &bevy_rapier3d::parry::math::Pose::from_translation(PVec::ZERO),
-                        &*floor,
-                        &world,
-                        &*s.inflated,
-                    )
-                    .unwrap_or(true);
+                    let below = intersection_test(&Pose::from_translation(PVec::ZERO), &*floor, &world, &*s.inflated)
+                        .unwrap_or(true);
                     // parry's half-space is the solid below its plane (outward normal +z).
                     if below {
                         return Some(Contact::Floor(self.names[s.link].clone()));
@@ -202,13 +207,8 @@ impl ArmCollision {
                 }
             }
             if let Some(scene) = &self.scene {
-                let hit = intersection_test(
-                    &bevy_rapier3d::parry::math::Pose::from_translation(PVec::ZERO),
-                    scene,
-                    &world,
-                    &*s.inflated,
-                )
-                .unwrap_or(true);
+                let hit =
+                    intersection_test(&Pose::from_translation(PVec::ZERO), scene, &world, &*s.inflated).unwrap_or(true);
                 if hit {
                     return Some(Contact::Scene(self.names[s.link].clone()));
                 }
