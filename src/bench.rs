@@ -87,24 +87,30 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let probe = Viewpoint::new(Vector3::new(-0.33, 0.1, 1.05), scene.roi.centre_m);
     let cfg = UtilityConfig::default();
     let mut pruned = None;
-    let utility_ms =
-        median_ms(args.repeat, || pruned = Some(evaluate_utility(&grid, &camera, &probe, &cfg).expect("utility")));
+    let utility_ms = median_ms(args.repeat, || {
+        pruned = Some(UtilityRequest::new(&grid, &camera, &probe, &cfg).evaluate().expect("utility").utility)
+    });
     let pruned = pruned.expect("ran");
     let utility_scalar_ms = median_ms(args.repeat, || {
-        evaluate_utility_with_backend(&grid, &camera, &probe, &cfg, true, Backend::Scalar).expect("utility");
+        UtilityRequest::new(&grid, &camera, &probe, &cfg)
+            .with_backend(Backend::Scalar)
+            .evaluate()
+            .expect("utility")
+            .utility;
     });
     let utility_value_ms = median_ms(args.repeat, || {
-        evaluate_utility_value(&grid, &camera, &probe, &cfg).expect("utility");
+        UtilityRequest::new(&grid, &camera, &probe, &cfg).value_only().evaluate().expect("utility").utility;
     });
     let dense_cfg = UtilityConfig { prune: false, ..cfg };
     let mut dense = None;
-    let utility_dense_ms =
-        median_ms(1, || dense = Some(evaluate_utility(&grid, &camera, &probe, &dense_cfg).expect("utility")));
+    let utility_dense_ms = median_ms(1, || {
+        dense = Some(UtilityRequest::new(&grid, &camera, &probe, &dense_cfg).evaluate().expect("utility").utility)
+    });
     let dense = dense.expect("ran");
     let strided_cfg = UtilityConfig { stride: 8, ..cfg };
     let mut strided = None;
     let utility_stride8_ms = median_ms(args.repeat, || {
-        strided = Some(evaluate_utility(&grid, &camera, &probe, &strided_cfg).expect("utility"))
+        strided = Some(UtilityRequest::new(&grid, &camera, &probe, &strided_cfg).evaluate().expect("utility").utility)
     });
     let strided = strided.expect("ran");
     let dot: f64 = (0..6).map(|k| pruned.gradient[k] * dense.gradient[k]).sum();

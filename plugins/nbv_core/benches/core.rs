@@ -27,17 +27,23 @@ fn bench_utility(c: &mut Criterion) {
     let view = Viewpoint::new(Vector3::new(-0.33, 0.1, 1.05), scene.roi.centre_m);
     let cfg = UtilityConfig::default();
     c.bench_function("utility+gradient 960x540x128", |b| {
-        b.iter(|| evaluate_utility(&grid, &camera, &view, &cfg).unwrap())
+        b.iter(|| UtilityRequest::new(&grid, &camera, &view, &cfg).evaluate().map(|e| e.utility).unwrap())
     });
     // Each ray marcher this CPU runs, so their speed-up can be read off one report.
     for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512].into_iter().filter(|b| b.is_available()) {
         c.bench_function(&format!("utility+gradient 960x540x128 {}", backend.name()), |b| {
-            b.iter(|| evaluate_utility_with_backend(&grid, &camera, &view, &cfg, true, backend).unwrap())
+            b.iter(|| {
+                UtilityRequest::new(&grid, &camera, &view, &cfg)
+                    .with_backend(backend)
+                    .evaluate()
+                    .map(|e| e.utility)
+                    .unwrap()
+            })
         });
     }
     let strided = UtilityConfig { stride: 8, ..cfg };
     c.bench_function("utility+gradient stride 8", |b| {
-        b.iter(|| evaluate_utility(&grid, &camera, &view, &strided).unwrap())
+        b.iter(|| UtilityRequest::new(&grid, &camera, &view, &strided).evaluate().map(|e| e.utility).unwrap())
     });
 }
 

@@ -27,7 +27,7 @@
 //! fuse_depth(&mut grid, &camera, &view.pose(), &depth, None).unwrap();
 //!
 //! // Utility and its exact gradient, then one gradient-ascent step ξ ← ξ + α ∂I_s/∂ξ.
-//! let u = evaluate_utility(&grid, &camera, &view, &UtilityConfig::default()).unwrap();
+//! let u = UtilityRequest::new(&grid, &camera, &view, &UtilityConfig::default()).evaluate().unwrap().utility;
 //! let alpha = 0.065 / u.gradient_norm().max(1e-12);
 //! let mut xi = view.to_array();
 //! for k in 0..6 {
@@ -63,8 +63,8 @@ pub mod prelude {
     pub use crate::metrics::{reconstruction_f1, F1Score};
     pub use crate::tracker::{Detection3d, NodeTracker, Track, TrackerParams};
     pub use crate::utility::{
-        evaluate_utility, evaluate_utility_value, evaluate_utility_value_with_image, evaluate_utility_with_backend,
-        evaluate_utility_with_image, Backend, GainImage, Objective, Opacity, Utility, UtilityConfig,
+        evaluate_utility, Backend, GainImage, Objective, Opacity, Utility, UtilityConfig, UtilityEvaluation,
+        UtilityRequest,
     };
     pub use crate::CoreError;
 }

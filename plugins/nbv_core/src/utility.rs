@@ -579,62 +579,76 @@ fn march<const GRAD: bool>(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &
     out
 }
 
-/// Evaluates the utility of `viewpoint` and its gradient.
-pub fn evaluate_utility(
-    grid: &VoxelGrid,
-    intrinsics: &CameraIntrinsics,
-    viewpoint: &Viewpoint,
-    config: &UtilityConfig,
-) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false, true, Backend::detect()).map(|(u, _)| u)
+/// One utility evaluation: what to evaluate and what to compute besides the value.
+///
+/// `UtilityRequest::new(&grid, &camera, &view, &config)` asks for I_s and its gradient; drop the
+/// gradient with [`value_only`](Self::value_only) (the same value bit for bit, at a fraction of
+/// the cost), add the per-ray gain image with [`with_gain_image`](Self::with_gain_image), pick a
+/// ray marcher with [`with_backend`](Self::with_backend) (default: [`Backend::detect`]).
+#[derive(Clone, Copy)]
+pub struct UtilityRequest<'a> {
+    /// The map.
+    pub grid: &'a VoxelGrid,
+    /// The camera.
+    pub intrinsics: &'a CameraIntrinsics,
+    /// The viewpoint ξ = (p_c, p_t).
+    pub viewpoint: &'a Viewpoint,
+    /// Sampling, opacity and objective.
+    pub config: &'a UtilityConfig,
+    /// Also compute ∂I_s/∂ξ (else the gradient is zeros).
+    pub gradient: bool,
+    /// Also return the per-ray gain image.
+    pub gain_image: bool,
+    /// The ray marcher.
+    pub backend: Backend,
 }
 
-/// Evaluates only the utility's value, without the gradient (returned as zeros): all that a
-/// planner ranking candidates, or a per-view record, needs. The value is the same as
-/// [`evaluate_utility`]'s bit for bit, at a fraction of the cost (no tangents are carried).
-pub fn evaluate_utility_value(
-    grid: &VoxelGrid,
-    intrinsics: &CameraIntrinsics,
-    viewpoint: &Viewpoint,
-    config: &UtilityConfig,
-) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false, false, Backend::detect()).map(|(u, _)| u)
+impl<'a> UtilityRequest<'a> {
+    /// The utility of `viewpoint` and its gradient, with this CPU's fastest ray marcher.
+    pub fn new(
+        grid: &'a VoxelGrid,
+        intrinsics: &'a CameraIntrinsics,
+        viewpoint: &'a Viewpoint,
+        config: &'a UtilityConfig,
+    ) -> Self {
+        Self { grid, intrinsics, viewpoint, config, gradient: true, gain_image: false, backend: Backend::detect() }
+    }
+
+    /// Without the gradient: all a planner ranking candidates, or a per-view record, needs.
+    pub fn value_only(self) -> Self {
+        Self { gradient: false, ..self }
+    }
+
+    /// Also the per-ray gain image.
+    pub fn with_gain_image(self) -> Self {
+        Self { gain_image: true, ..self }
+    }
+
+    /// With a chosen ray marcher, for comparing them (an error if this CPU cannot run it).
+    pub fn with_backend(self, backend: Backend) -> Self {
+        Self { backend, ..self }
+    }
+
+    /// Evaluates the request ([`evaluate_utility`]).
+    pub fn evaluate(&self) -> Result<UtilityEvaluation, CoreError> {
+        evaluate_utility(self)
+    }
 }
 
-/// [`evaluate_utility_value`] with the per-ray gain image.
-pub fn evaluate_utility_value_with_image(
-    grid: &VoxelGrid,
-    intrinsics: &CameraIntrinsics,
-    viewpoint: &Viewpoint,
-    config: &UtilityConfig,
-) -> Result<(Utility, GainImage), CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, true, false, Backend::detect())
-        .map(|(u, img)| (u, img.expect("image requested")))
+/// The result of a [`UtilityRequest`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct UtilityEvaluation {
+    /// Value, gain and (when asked for) gradient.
+    pub utility: Utility,
+    /// The per-ray gain image, when asked for.
+    pub gain_image: Option<GainImage>,
 }
 
-/// Evaluates the utility and also returns the per-ray gain image.
-pub fn evaluate_utility_with_image(
-    grid: &VoxelGrid,
-    intrinsics: &CameraIntrinsics,
-    viewpoint: &Viewpoint,
-    config: &UtilityConfig,
-) -> Result<(Utility, GainImage), CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, true, true, Backend::detect())
-        .map(|(u, img)| (u, img.expect("image requested")))
-}
-
-/// [`evaluate_utility`] (or, with `want_gradient` false, [`evaluate_utility_value`]) with a chosen
-/// ray marcher, for comparing them; an error if this CPU cannot run it. The other entry points
-/// use [`Backend::detect`].
-pub fn evaluate_utility_with_backend(
-    grid: &VoxelGrid,
-    intrinsics: &CameraIntrinsics,
-    viewpoint: &Viewpoint,
-    config: &UtilityConfig,
-    want_gradient: bool,
-    backend: Backend,
-) -> Result<Utility, CoreError> {
-    evaluate(grid, intrinsics, viewpoint, config, false, want_gradient, backend).map(|(u, _)| u)
+/// Evaluates the utility of a viewpoint as `request` asks: the one entry point.
+pub fn evaluate_utility(request: &UtilityRequest) -> Result<UtilityEvaluation, CoreError> {
+    let r = request;
+    evaluate(r.grid, r.intrinsics, r.viewpoint, r.config, r.gain_image, r.gradient, r.backend)
+        .map(|(utility, gain_image)| UtilityEvaluation { utility, gain_image })
 }
 
 fn evaluate(
@@ -861,7 +875,7 @@ mod tests {
         let (grid, k, vp) = scene();
         for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
             let cfg = UtilityConfig { opacity, transmittance_cutoff: 0.0, ..Default::default() };
-            let u = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
+            let u = UtilityRequest::new(&grid, &k, &vp, &cfg).evaluate().map(|e| e.utility).unwrap();
             assert!(u.value > 0.0);
             // Trilinear interpolation has kinks at voxel faces; a step far below the voxel size
             // (2 mm) keeps almost every sample on one side of them, and f64 keeps rounding small.
@@ -870,9 +884,17 @@ mod tests {
                 .map(|c| {
                     let mut a = vp.to_array();
                     a[c] += h;
-                    let up = evaluate_utility(&grid, &k, &Viewpoint::from_array(a), &cfg).unwrap().value;
+                    let up = UtilityRequest::new(&grid, &k, &Viewpoint::from_array(a), &cfg)
+                        .evaluate()
+                        .map(|e| e.utility)
+                        .unwrap()
+                        .value;
                     a[c] -= 2.0 * h;
-                    let um = evaluate_utility(&grid, &k, &Viewpoint::from_array(a), &cfg).unwrap().value;
+                    let um = UtilityRequest::new(&grid, &k, &Viewpoint::from_array(a), &cfg)
+                        .evaluate()
+                        .map(|e| e.utility)
+                        .unwrap()
+                        .value;
                     (up - um) / (2.0 * h)
                 })
                 .collect();
@@ -886,8 +908,8 @@ mod tests {
     fn pruned_matches_dense() {
         let (grid, k, vp) = scene();
         let cfg = UtilityConfig::default();
-        let p = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
-        let d = evaluate_utility(&grid, &k, &vp, &dense(&cfg)).unwrap();
+        let p = UtilityRequest::new(&grid, &k, &vp, &cfg).evaluate().map(|e| e.utility).unwrap();
+        let d = UtilityRequest::new(&grid, &k, &vp, &dense(&cfg)).evaluate().map(|e| e.utility).unwrap();
         assert!(((p.value - d.value) / d.value).abs() < 1e-3, "{} vs {}", p.value, d.value);
         let dot: f64 = (0..6).map(|c| p.gradient[c] * d.gradient[c]).sum();
         assert!(dot / (p.gradient_norm() * d.gradient_norm()) > 0.999);
@@ -899,16 +921,28 @@ mod tests {
         let (grid, k, vp) = scene();
         for objective in [Objective::Sum, Objective::Mean, Objective::LogMean] {
             let cfg = UtilityConfig { objective, ..Default::default() };
-            let full = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
-            let (value, image) = evaluate_utility_value_with_image(&grid, &k, &vp, &cfg).unwrap();
+            let full = UtilityRequest::new(&grid, &k, &vp, &cfg).evaluate().map(|e| e.utility).unwrap();
+            let (value, image) = UtilityRequest::new(&grid, &k, &vp, &cfg)
+                .value_only()
+                .with_gain_image()
+                .evaluate()
+                .map(|e| (e.utility, e.gain_image.expect("requested")))
+                .unwrap();
             assert!(full.gradient_norm() > 0.0);
             assert_eq!(value.value.to_bits(), full.value.to_bits(), "{objective:?}");
             assert_eq!(value.gain_bits.to_bits(), full.gain_bits.to_bits());
             assert_eq!(value.gradient, [0.0; 6]);
             assert_eq!((value.rays_marched, value.samples), (full.rays_marched, full.samples));
-            let (_, full_image) = evaluate_utility_with_image(&grid, &k, &vp, &cfg).unwrap();
+            let (_, full_image) = UtilityRequest::new(&grid, &k, &vp, &cfg)
+                .with_gain_image()
+                .evaluate()
+                .map(|e| (e.utility, e.gain_image.expect("requested")))
+                .unwrap();
             assert_eq!(image, full_image);
-            assert_eq!(evaluate_utility_value(&grid, &k, &vp, &cfg).unwrap(), value);
+            assert_eq!(
+                UtilityRequest::new(&grid, &k, &vp, &cfg).value_only().evaluate().map(|e| e.utility).unwrap(),
+                value
+            );
         }
     }
 
@@ -969,9 +1003,9 @@ mod tests {
     #[test]
     fn log_mean_objective_is_log_of_mean_gain() {
         let (grid, k, vp) = scene();
-        let sum = evaluate_utility(&grid, &k, &vp, &UtilityConfig::default()).unwrap();
+        let sum = UtilityRequest::new(&grid, &k, &vp, &UtilityConfig::default()).evaluate().map(|e| e.utility).unwrap();
         let cfg = UtilityConfig { objective: Objective::LogMean, ..Default::default() };
-        let lm = evaluate_utility(&grid, &k, &vp, &cfg).unwrap();
+        let lm = UtilityRequest::new(&grid, &k, &vp, &cfg).evaluate().map(|e| e.utility).unwrap();
         assert!((lm.value - (sum.gain_bits / sum.rays as f64).ln()).abs() < 1e-9);
         for c in 0..6 {
             assert!((lm.gradient[c] - sum.gradient[c] / sum.gain_bits).abs() < 1e-9);
@@ -981,7 +1015,11 @@ mod tests {
     #[test]
     fn gain_image_sums_to_the_utility() {
         let (grid, k, vp) = scene();
-        let (u, img) = evaluate_utility_with_image(&grid, &k, &vp, &UtilityConfig::default()).unwrap();
+        let (u, img) = UtilityRequest::new(&grid, &k, &vp, &UtilityConfig::default())
+            .with_gain_image()
+            .evaluate()
+            .map(|e| (e.utility, e.gain_image.expect("requested")))
+            .unwrap();
         assert_eq!(img.gain_bits.len(), (img.width * img.height) as usize);
         let s: f64 = img.gain_bits.iter().map(|g| *g as f64).sum();
         assert!((s - u.gain_bits).abs() / u.gain_bits < 1e-5);
@@ -991,7 +1029,7 @@ mod tests {
     fn looking_away_from_the_roi_gains_nothing() {
         let (grid, k, _) = scene();
         let away = Viewpoint::new(Vector3::new(-0.31, 0.0, 0.0), Vector3::new(-0.5, 0.0, 0.0));
-        let u = evaluate_utility(&grid, &k, &away, &UtilityConfig::default()).unwrap();
+        let u = UtilityRequest::new(&grid, &k, &away, &UtilityConfig::default()).evaluate().map(|e| e.utility).unwrap();
         assert_eq!(u.gain_bits, 0.0);
         assert_eq!(u.rays_marched, 0);
     }

@@ -9,7 +9,7 @@ use nbv_core::fusion::fuse_depth;
 use nbv_core::grid::VoxelGrid;
 use nbv_core::metrics::{node_detected, reconstruction_f1};
 use nbv_core::tracker::{Detection3d, NodeTracker};
-use nbv_core::utility::{evaluate_utility_value_with_image, GainImage, Utility};
+use nbv_core::utility::{GainImage, Utility, UtilityRequest};
 
 use crate::config::TrialConfig;
 use crate::detector::{node_visibility, DetectorInput, NodeVisibility};
@@ -294,8 +294,9 @@ pub(crate) fn score_view(
     mut log: ResMut<TrialLog>,
 ) {
     let cfg = &trial.0;
-    *utility = match evaluate_utility_value_with_image(&perception.grid, &cfg.camera, &view.view, &cfg.utility) {
-        Ok((u, img)) => ViewUtility { utility: Some(u), gain_image: Some(img) },
+    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility);
+    *utility = match request.value_only().with_gain_image().evaluate() {
+        Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image },
         Err(e) => {
             let msg = format!("view {}: utility failed: {e}", view.index);
             warn!("{msg}");

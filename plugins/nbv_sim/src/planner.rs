@@ -18,7 +18,7 @@ use nalgebra::Vector3;
 use nbv_core::camera::{CameraIntrinsics, Viewpoint};
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::tracker::{NodeTracker, Track};
-use nbv_core::utility::{evaluate_utility, evaluate_utility_value, Utility, UtilityConfig};
+use nbv_core::utility::{Utility, UtilityConfig, UtilityRequest};
 use nbv_core::CoreError;
 
 use std::sync::Arc;
@@ -155,11 +155,13 @@ impl PlannerOutput {
         view: &Viewpoint,
         config: &UtilityConfig,
     ) -> Result<Utility, CoreError> {
-        self.counted("utility + gradient", view, || evaluate_utility(grid, camera, view, config))
+        self.counted("utility + gradient", view, || {
+            UtilityRequest::new(grid, camera, view, config).evaluate().map(|e| e.utility)
+        })
     }
 
     /// Evaluates only the utility's value at `view` (no gradient, same value; see
-    /// [`nbv_core::utility::evaluate_utility_value`]) and counts the call.
+    /// [`UtilityRequest::value_only`]) and counts the call.
     pub fn evaluate_value(
         &mut self,
         grid: &VoxelGrid,
@@ -167,7 +169,9 @@ impl PlannerOutput {
         view: &Viewpoint,
         config: &UtilityConfig,
     ) -> Result<Utility, CoreError> {
-        self.counted("utility value", view, || evaluate_utility_value(grid, camera, view, config))
+        self.counted("utility value", view, || {
+            UtilityRequest::new(grid, camera, view, config).value_only().evaluate().map(|e| e.utility)
+        })
     }
 
     /// Counts one utility call and logs its cost.
