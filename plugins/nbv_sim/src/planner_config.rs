@@ -221,6 +221,10 @@ pub struct ScreenedParams {
     pub travel_weight_per_m: f64,
     /// Keep the current view when its own I_s (known from the gradient call) beats every probe.
     pub stay_when_best: bool,
+    /// Make GradientNBV's own step (α = 0.065 on the mean gain per ROI ray, capped at r) the
+    /// first probe, so the value check chooses between the gradient's short step and the best
+    /// screened candidate in another direction.
+    pub gradient_probe: bool,
 }
 
 impl Default for ScreenedParams {
@@ -232,6 +236,7 @@ impl Default for ScreenedParams {
             min_probe_angle_deg: 60.0,
             travel_weight_per_m: 0.0,
             stay_when_best: false,
+            gradient_probe: false,
         }
     }
 }

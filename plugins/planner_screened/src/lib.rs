@@ -26,6 +26,11 @@
 //!    camera stays. Once the ROI is explored the probes' gains are as small as the current view's
 //!    and the camera stops wandering.
 //!
+//! 6. **Gradient probe** (`gradient_probe`, optional): GradientNBV's own step,
+//!    Π(ξ₀ + α g / N_ROI) with the paper's α = 0.065 and each part capped at r, is ranked first,
+//!    so the probes are the gradient's short step and the best screened candidate in another
+//!    direction. It keeps GradientNBV's path length and recovers part of SamplingNBV's coverage.
+//!
 //! So a view costs 1 + K = 3 utility evaluations, counted through
 //! [`PlannerOutput::evaluate`] and [`PlannerOutput::evaluate_value`]. Every probe was accepted
 //! by the motion check before it was evaluated, so no evaluation is spent on a view the arm
@@ -108,15 +113,40 @@ fn pick_probes(
     probes
 }
 
+/// GradientNBV's ascent step from `current`: ξ + α ∂I_s/∂ξ / N_ROI with the paper's α = 0.065,
+/// each of the camera and target parts capped at `max_m`, projected onto the constraints.
+fn gradient_step(
+    current: &Viewpoint,
+    gradient: &[f64; 6],
+    roi_rays: usize,
+    max_m: f64,
+    constraints: &nbv_sim::planner::ViewConstraints,
+) -> Viewpoint {
+    const STEP_SIZE: f64 = 0.065;
+    let mut step: [f64; 6] = std::array::from_fn(|k| STEP_SIZE * gradient[k] / roi_rays as f64);
+    for part in [0usize, 3] {
+        let n = (step[part].powi(2) + step[part + 1].powi(2) + step[part + 2].powi(2)).sqrt();
+        if n > max_m {
+            for x in &mut step[part..part + 3] {
+                *x *= max_m / n;
+            }
+        }
+    }
+    let xi = current.to_array();
+    constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + step[k])))
+}
+
 fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut out: ResMut<PlannerOutput>) {
     let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let params = state.params;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     let mut stay_gain = None;
+    let mut roi_rays = 0;
     let gradient = match out.evaluate(&perception.grid, &cfg.camera, &current, &cfg.utility) {
         Ok(u) => {
             stay_gain = Some(u.gain_bits);
+            roi_rays = u.roi_rays;
             out.current_utility = Some(u.gain_bits);
             out.gradient = Some(u.gradient);
             if u.gradient.iter().all(|g| g.is_finite()) {
@@ -138,7 +168,10 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
         .collect();
     // Best predicted first; the sort is stable, so ties keep the draw order (deterministic).
     drawn.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let ranked: Vec<Viewpoint> = drawn.into_iter().map(|(c, _)| c).collect();
+    let mut ranked: Vec<Viewpoint> = drawn.into_iter().map(|(c, _)| c).collect();
+    if params.gradient_probe && roi_rays > 0 && gradient.iter().any(|g| *g != 0.0) {
+        ranked.insert(0, gradient_step(&current, &gradient, roi_rays, params.radius_m, &constraints));
+    }
     let probes = pick_probes(&ranked, &current, params.probes, params.min_probe_angle_deg.to_radians(), |c| {
         out.reachable(&reach, c)
     });
