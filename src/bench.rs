@@ -92,14 +92,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
     });
     let pruned = pruned.expect("ran");
     let utility_scalar_ms = median_ms(args.repeat, || {
-        UtilityRequest::new(&grid, &camera, &probe, &cfg)
-            .with_backend(Backend::Scalar)
-            .evaluate()
-            .expect("utility")
-            .utility;
+        UtilityRequest::new(&grid, &camera, &probe, &cfg).with_backend(Backend::Scalar).evaluate().expect("utility");
     });
     let utility_value_ms = median_ms(args.repeat, || {
-        UtilityRequest::new(&grid, &camera, &probe, &cfg).value_only().evaluate().expect("utility").utility;
+        UtilityRequest::new(&grid, &camera, &probe, &cfg).value_only().evaluate().expect("utility");
     });
     let dense_cfg = UtilityConfig { prune: false, ..cfg };
     let mut dense = None;

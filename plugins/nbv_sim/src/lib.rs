@@ -1,7 +1,8 @@
 //! # nbv_sim
 //!
-//! Bevy plugins of the gradient-nbv simulation: the tomato-plant scene, the RGB-D sensor, the
-//! node detector, perception (fusion and tracking), evaluation, and the planner API.
+//! Bevy plugins of the gradient-nbv simulation: they run the pure scene, sensor and detector of
+//! `nbv_scene` (re-exported here) and the perception of `nbv_core` (fusion and tracking) as
+//! systems, evaluate each view, and offer the planner and camera-carrier APIs.
 //!
 //! Every tick runs the system sets of [`NbvSet`] in this fixed order:
 //! move → sense → detect → fuse → track → plan → act → evaluate → record.
@@ -14,20 +15,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use bevy::prelude::*;
-use thiserror::Error;
 
-pub mod config;
 pub mod convert;
-pub mod detector;
 mod pipeline;
 pub mod planner;
-pub mod planner_config;
-pub mod plant;
-pub mod plant_file;
-pub mod raster;
-pub mod raycast;
 pub mod scene;
-pub mod sensor;
+
+pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, SimError};
 
 pub use pipeline::{
     view_tick, CameraCarrier, CurrentView, DetectionsThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
@@ -38,29 +32,6 @@ use config::TrialConfig;
 use detector::{Detector, SimulatedDetector};
 use planner::{PlannerOutput, Reachability, ViewConstraints};
 use scene::{Scene, SceneTruth};
-
-/// Errors of the simulation crate.
-#[derive(Debug, Error)]
-pub enum SimError {
-    /// A configuration value is invalid.
-    #[error("invalid configuration: {0}")]
-    InvalidConfig(String),
-    /// An unknown plant preset was requested.
-    #[error("unknown plant preset {0}")]
-    UnknownPreset(String),
-    /// The requested target node does not exist.
-    #[error("invalid target node: {0}")]
-    InvalidTarget(String),
-    /// A plant file cannot be used.
-    #[error(transparent)]
-    PlantFile(#[from] plant_file::PlantFileError),
-    /// Scene geometry could not be built.
-    #[error("scene geometry: {0}")]
-    Geometry(String),
-    /// A core computation failed.
-    #[error(transparent)]
-    Core(#[from] nbv_core::CoreError),
-}
 
 /// The per-tick stages, run in this order every tick; `Sense` to `Evaluate` only on view ticks.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]

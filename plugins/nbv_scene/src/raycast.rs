@@ -1,4 +1,4 @@
-//! The scene's geometry as one ray-castable BVH (parry, via bevy_rapier3d), and its triangles
+//! The scene's geometry as one ray-castable BVH (parry), and its triangles
 //! for the depth buffer.
 //!
 //! The sensor renders by depth-buffering [`SceneRaycaster::triangles`]; the BVH answers the
@@ -6,14 +6,18 @@
 //! triangle mesh holding every static part is far cheaper per ray than the collider broad phase,
 //! and gives the triangle index, from which the part (and so the instance and class) follows.
 
-use bevy_rapier3d::parry::math::Vector as PVec;
-use bevy_rapier3d::parry::query::{Ray, RayCast};
-use bevy_rapier3d::parry::shape::{FeatureId, TriMesh};
 use nalgebra::Vector3;
+use parry3d::math::Vector as PVec;
+use parry3d::query::{Ray, RayCast};
+use parry3d::shape::{FeatureId, TriMesh};
 
-use crate::convert::to_vec3;
 use crate::plant::{MeshData, PartKind};
 use crate::SimError;
+
+/// nalgebra f64 vector → parry's f32 vector.
+fn to_vec3(v: &Vector3<f64>) -> PVec {
+    PVec::new(v.x as f32, v.y as f32, v.z as f32)
+}
 
 /// One part as the ray caster knows it.
 #[derive(Clone, Debug, PartialEq)]

@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
-use nbv_sim::plant::{preset, PartKind, PlantModel};
-use nbv_sim::plant_file::{export_glb, load_plant, MeshFrame, MeshUnits, MeshUp, PlantFileError};
+use nbv_scene::plant::{preset, PartKind, PlantModel};
+use nbv_scene::plant_file::{export_glb, load_plant, MeshFrame, MeshUnits, MeshUp, PlantFileError};
 
 fn example_obj() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/plants/example.obj")
