@@ -238,6 +238,16 @@ pub struct TrialLine {
 }
 
 impl TrialLine {
+    /// Parses a results line, upgrading a configuration written by an earlier version
+    /// ([`nbv_sim::planner_config::upgrade_legacy_planner`]).
+    pub fn parse(line: &str) -> serde_json::Result<Self> {
+        let mut value: serde_json::Value = serde_json::from_str(line)?;
+        if let Some(config) = value.get_mut("config") {
+            nbv_sim::planner_config::upgrade_legacy_planner(config);
+        }
+        serde_json::from_value(value)
+    }
+
     /// Identity of a trial across runs and shards.
     pub fn key(&self) -> TrialKey {
         (self.experiment.clone(), self.trial, self.planner.clone(), self.seed, self.quick)
@@ -337,7 +347,7 @@ fn done_keys(path: &Path) -> Result<HashSet<TrialKey>> {
     let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     for line in BufReader::new(f).lines() {
         let line = line?;
-        if let Ok(t) = serde_json::from_str::<TrialLine>(&line) {
+        if let Ok(t) = TrialLine::parse(&line) {
             keys.insert(t.key());
         }
     }

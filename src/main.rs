@@ -286,8 +286,9 @@ fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
     let value: serde_json::Value = serde_json::from_str(&text)
         .or_else(|_| serde_json::from_str(text.lines().next().unwrap_or("")))
         .with_context(|| format!("{} is not JSON", path.display()))?;
-    let inner =
+    let mut inner =
         ["trial", "config"].iter().find_map(|k| value.get(k).filter(|v| v.is_object()).cloned()).unwrap_or(value);
+    nbv_sim::planner_config::upgrade_legacy_planner(&mut inner);
     // The error names the field's path, e.g. `robot.speed_fraction` or `viewz` (unknown field).
     serde_path_to_error::deserialize(inner).map_err(|e| {
         let at = e.path().to_string();

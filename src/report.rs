@@ -130,7 +130,7 @@ fn load(paths: &[PathBuf]) -> Result<Vec<TrialLine>> {
             if line.trim().is_empty() {
                 continue;
             }
-            match serde_json::from_str::<TrialLine>(&line) {
+            match TrialLine::parse(&line) {
                 Ok(t) => {
                     if seen.insert(t.key()) {
                         out.push(t);

@@ -247,4 +247,27 @@ fn a_results_line_replays_bit_for_bit() {
     for (k, (x, y)) in a.iter().zip(b).enumerate() {
         assert_eq!(x, y, "view {k} differs");
     }
+    // A line as versions before the typed planner wrote it (`"planner": "gradient"` with its
+    // parameters in `planner_params`) still replays, and `nbv report` still reads it.
+    let mut legacy = line.clone();
+    let (name, params) =
+        legacy["config"]["planner"].as_object().unwrap().iter().next().map(|(k, v)| (k.clone(), v.clone())).unwrap();
+    legacy["config"]["planner"] = name.into();
+    legacy["config"]["planner_params"] = params;
+    let legacy_path = dir.join("legacy.jsonl");
+    std::fs::write(&legacy_path, serde_json::to_string(&legacy).unwrap() + "\n").unwrap();
+    let legacy_metrics = dir.join("legacy-m.json");
+    let out = run(&[
+        "run",
+        "--config",
+        legacy_path.to_str().unwrap(),
+        "--no-record",
+        "--metrics",
+        legacy_metrics.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(metrics(&legacy_metrics)["views"], line["views"], "the legacy line replays bit for bit");
+    let out = run(&["report", legacy_path.to_str().unwrap(), "--out", dir.join("report").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("unreadable"), "{}", String::from_utf8_lossy(&out.stderr));
 }

@@ -86,6 +86,23 @@ impl PlannerConfig {
     }
 }
 
+/// Rewrites a trial configuration (JSON) written before the planner carried its parameters,
+/// `"planner": "gradient", "planner_params": {…}`, into today's `"planner": {"gradient": {…}}`
+/// (a bare name when there were no parameters), so older results files and `--config` files
+/// still read and replay. Returns whether anything changed; today's form is left alone.
+pub fn upgrade_legacy_planner(config: &mut serde_json::Value) -> bool {
+    let Some(map) = config.as_object_mut() else { return false };
+    let (Some(serde_json::Value::String(name)), true) =
+        (map.get("planner").cloned(), map.contains_key("planner_params"))
+    else {
+        return false;
+    };
+    let params = map.remove("planner_params").unwrap_or(serde_json::Value::Null);
+    let planner = if params.is_null() { serde_json::Value::String(name) } else { serde_json::json!({ name: params }) };
+    map.insert("planner".into(), planner);
+    true
+}
+
 impl Default for PlannerConfig {
     /// The embedded default trial's fixed sweep.
     fn default() -> Self {
@@ -294,6 +311,18 @@ mod tests {
         ] {
             assert_eq!(read(&serde_json::to_string(&p).unwrap()).unwrap(), p, "round trip");
         }
+    }
+
+    #[test]
+    fn legacy_planner_fields_are_upgraded() {
+        let mut old = serde_json::json!({"views": 5, "planner": "gradient", "planner_params": {"max_step_m": 0.1}});
+        assert!(upgrade_legacy_planner(&mut old));
+        assert_eq!(old, serde_json::json!({"views": 5, "planner": {"gradient": {"max_step_m": 0.1}}}));
+        let mut bare = serde_json::json!({"planner": "sampling", "planner_params": null});
+        assert!(upgrade_legacy_planner(&mut bare));
+        assert_eq!(bare, serde_json::json!({"planner": "sampling"}));
+        let mut today = serde_json::json!({"planner": {"gradient": {}}, "planner_params": 1});
+        assert!(!upgrade_legacy_planner(&mut today), "today's form, even with a stray key, is left to the parser");
     }
 
     #[test]
