@@ -197,7 +197,12 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
         ),
         (write("planner-name.json", &|c| c["planner"] = "gradiant".into()), "unknown planner \"gradiant\""),
         (
-            write("old-params.json", &|c| c["planner_params"] = serde_json::Value::Null),
+            // The legacy `planner_params` key is upgraded only beside a bare planner name, as
+            // older versions wrote it; beside today's form it is a mistake.
+            write("stray-params.json", &|c| {
+                c["planner"] = serde_json::json!({ "gradient": {} });
+                c["planner_params"] = serde_json::json!({ "max_step_m": 0.1 });
+            }),
             "at planner_params: unknown field `planner_params`",
         ),
         (
