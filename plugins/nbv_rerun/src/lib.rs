@@ -43,7 +43,7 @@ use nbv_robot::model::Geometry;
 use nbv_robot::{Arm, ArmLink, ArmState};
 use nbv_sim::planner::PlannerOutput;
 use nbv_sim::plant::PartKind;
-use nbv_sim::scene::Scene;
+use nbv_sim::scene::{NodeMarker, Scene, ScenePart};
 use nbv_sim::{
     DetectionsThisView, NbvSet, Perception, SensorCamera, SensorFrame, TrackedNode, Trial, TrialLog, ViewUtility,
 };
@@ -151,7 +151,7 @@ impl Plugin for RerunRecorderPlugin {
         let activation = rerun::blueprint::BlueprintActivation { make_active: true, make_default: true };
         warn_on_err("blueprint", default_blueprint().send(&self.stream, activation));
         app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
-            .add_systems(Startup, log_static_scene)
+            .add_systems(PostStartup, log_static_scene)
             .add_systems(Update, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));
     }
 }
@@ -196,13 +196,23 @@ fn pinhole(k: &CameraIntrinsics) -> rerun::Pinhole {
         .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
 }
 
-fn log_static_scene(rec: Res<Recorder>, truth: Res<Scene>, trial: Res<Trial>) {
+/// The scene's part and node entities (with the meshes they index), the ROI and the camera
+/// model, once (after Startup has spawned the entities).
+fn log_static_scene(
+    rec: Res<Recorder>,
+    truth: Res<Scene>,
+    trial: Res<Trial>,
+    parts: Query<&ScenePart>,
+    nodes: Query<(&NodeMarker, &Transform)>,
+) {
     let s = &rec.stream;
     warn_on_err("world", s.log_static(paths::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
+    let mut parts: Vec<&ScenePart> = parts.iter().collect();
+    parts.sort_by_key(|p| p.index);
     for kind in PartKind::ALL {
         let mut positions = Vec::new();
         let mut triangles = Vec::new();
-        for part in truth.parts.iter().filter(|p| p.kind == kind) {
+        for part in parts.iter().filter(|p| p.kind == kind).map(|p| &truth.parts[p.index as usize]) {
             let base = positions.len() as u32;
             positions.extend(part.mesh.vertices.iter().map(v3));
             triangles.extend(part.mesh.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
@@ -226,23 +236,25 @@ fn log_static_scene(rec: Res<Recorder>, truth: Res<Scene>, trial: Res<Trial>) {
                 .with_labels(["ROI"]),
         ),
     );
-    let nodes = &truth.nodes;
+    let mut nodes: Vec<(&NodeMarker, &Transform)> = nodes.iter().collect();
+    nodes.sort_by_key(|(n, _)| n.id);
     warn_on_err(
         "nodes",
         s.log_static(
             paths::GT_NODES,
-            &rerun::Points3D::new(nodes.iter().map(|n| v3(&n.position_m)))
-                .with_colors(nodes.iter().map(|n| class_colour(Some(n.class))))
-                .with_labels(nodes.iter().map(|n| format!("node {} ({})", n.id, n.class.label())))
+            &rerun::Points3D::new(nodes.iter().map(|(_, t)| t.translation.to_array()))
+                .with_colors(nodes.iter().map(|(n, _)| class_colour(Some(n.class))))
+                .with_labels(nodes.iter().map(|(n, _)| format!("node {} ({})", n.id, n.class.label())))
                 .with_radii([0.004f32]),
         ),
     );
+    let targets: Vec<_> = nodes.iter().filter(|(n, _)| n.is_target).collect();
     warn_on_err(
         "target",
         s.log_static(
             paths::GT_TARGET,
-            &rerun::Points3D::new([v3(&truth.target.position_m)])
-                .with_labels([format!("target node {}", truth.target.id)])
+            &rerun::Points3D::new(targets.iter().map(|(_, t)| t.translation.to_array()))
+                .with_labels(targets.iter().map(|(n, _)| format!("target node {}", n.id)))
                 .with_radii([0.006f32])
                 .with_colors([rerun::Color::from_rgb(255, 0, 255)]),
         ),

@@ -39,23 +39,21 @@ pub struct NodeMarker {
     pub is_target: bool,
 }
 
-/// Spawns one entity per part (with a trimesh collider) and per node.
+/// Spawns one entity per part (with a trimesh collider when its mesh makes one) and per node.
 pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
-    for part in &truth.parts {
-        let vertices: Vec<Vec3> = part.mesh.vertices.iter().map(to_vec3).collect();
-        let collider = match Collider::trimesh(vertices, part.mesh.triangles.clone()) {
-            Ok(c) => c,
-            Err(e) => {
-                warn!("part {} ({}) has no valid collider: {e:?}", part.id, part.kind.label());
-                continue;
-            }
-        };
-        commands.spawn((
+    for (index, part) in truth.parts.iter().enumerate() {
+        let mut e = commands.spawn((
             Name::new(format!("{} {}", part.kind.label(), part.id)),
-            ScenePart { index: part.id, kind: part.kind, node: part.node },
-            collider,
+            ScenePart { index: index as u32, kind: part.kind, node: part.node },
             Transform::IDENTITY,
         ));
+        let vertices: Vec<Vec3> = part.mesh.vertices.iter().map(to_vec3).collect();
+        match Collider::trimesh(vertices, part.mesh.triangles.clone()) {
+            Ok(c) => {
+                e.insert(c);
+            }
+            Err(err) => warn!("part {} ({}) has no valid collider: {err:?}", part.id, part.kind.label()),
+        }
     }
     for n in &truth.nodes {
         commands.spawn((

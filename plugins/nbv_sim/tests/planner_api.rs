@@ -94,6 +94,15 @@ fn tracked_nodes_and_the_camera_are_entities_of_the_world() {
     let tracker: Vec<u32> = world.resource::<nbv_sim::Perception>().tracker.tracks().iter().map(|t| t.id).collect();
     assert!(!tracker.is_empty(), "the plant's nodes are tracked");
     assert_eq!(ids, tracker, "one entity per track");
+    let truth = world.resource::<nbv_sim::scene::Scene>().clone();
+    assert_eq!(
+        world.query::<&nbv_sim::scene::ScenePart>().iter(world).count(),
+        truth.parts.len(),
+        "one entity per part"
+    );
+    let targets: Vec<u32> =
+        world.query::<&nbv_sim::scene::NodeMarker>().iter(world).filter(|n| n.is_target).map(|n| n.id).collect();
+    assert_eq!(targets, vec![truth.target.id]);
     let cameras: Vec<Transform> =
         world.query_filtered::<&Transform, With<nbv_sim::SensorCamera>>().iter(world).copied().collect();
     assert_eq!(cameras.len(), 1);
