@@ -178,6 +178,16 @@ pub struct TrialLog {
     failures_before_tick: u32,
 }
 
+impl TrialLog {
+    /// Records a refused move to view `view`: a warning naming the planner, and a motion failure.
+    fn refused(&mut self, view: usize, planner: &str, reason: &dyn std::fmt::Display) {
+        let msg = format!("view {view}: planner {planner} proposed a viewpoint it cannot take: {reason}");
+        warn!("{msg}");
+        self.warnings.push(msg);
+        self.motion_failures += 1;
+    }
+}
+
 /// A finished (or stopped) trial: inserted as a resource when the trial ends, for whoever drives
 /// the app to take from the world ([`crate::run_trial`]).
 #[derive(Resource, Clone, Debug, Serialize, Deserialize)]
@@ -415,17 +425,10 @@ pub(crate) fn act(
     // The planner should have asked the constraints and the carrier already; a refusal here is
     // its mistake, counted once. The carrier's own answer comes back as a message.
     let next = match planner.proposal {
-        Some(p) => match constraints.check(&p).map_err(|e| e.to_string()) {
+        Some(p) => match constraints.check(&p) {
             Ok(()) => p,
             Err(e) => {
-                let msg = format!(
-                    "view {}: planner {} proposed a viewpoint it cannot take: {e}",
-                    view.index + 1,
-                    trial.0.planner.name()
-                );
-                warn!("{msg}");
-                log.warnings.push(msg);
-                log.motion_failures += 1;
+                log.refused(view.index + 1, trial.0.planner.name(), &e);
                 view.view
             }
         },
@@ -453,15 +456,7 @@ pub(crate) fn complete_move(
         in_flight.0 = false;
     }
     for r in refusals.read() {
-        let msg = format!(
-            "view {}: planner {} proposed a viewpoint it cannot take: {}",
-            view.index + 1,
-            trial.0.planner.name(),
-            r.reason
-        );
-        warn!("{msg}");
-        log.warnings.push(msg);
-        log.motion_failures += 1;
+        log.refused(view.index + 1, trial.0.planner.name(), &r.reason);
         view.index += 1;
         in_flight.0 = false;
     }
