@@ -260,12 +260,10 @@ pub type TrialKey = (String, usize, String, u64, bool);
 /// Deterministic per-trial random stream.
 fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
     let tag = match kind {
-        ExperimentKind::Occlusion => 0x4F43_434Cu64,
-        ExperimentKind::Nodes => 0x4E4F_4445u64,
+        ExperimentKind::Occlusion => nbv_core::seed::OCCLUSION_EXPERIMENT,
+        ExperimentKind::Nodes => nbv_core::seed::NODES_EXPERIMENT,
     };
-    ChaCha8Rng::seed_from_u64(
-        seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ tag ^ (trial as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9),
-    )
+    ChaCha8Rng::seed_from_u64(nbv_core::seed::experiment_trial(seed, tag, trial as u64))
 }
 
 /// The scene and start of trial `trial` (identical for every planner).
@@ -291,7 +289,7 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, 
             // p_t anywhere in the ROI.
             c.start_camera_offset_m = Vector3::new(-0.35 + u(0.05), u(0.08), u(0.10));
             c.start_target_offset_m = Vector3::new(u(0.03), u(0.03), u(0.03));
-            c.seed = seed ^ (trial as u64) << 20;
+            c.seed = nbv_core::seed::trial(seed, trial as u64);
             c
         }
         ExperimentKind::Nodes => {
@@ -322,7 +320,7 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, 
             };
             c.views = 5;
             c.roi_offset_m = Vector3::new(u(0.03), u(0.03), u(0.03));
-            c.seed = seed ^ (trial as u64) << 20;
+            c.seed = nbv_core::seed::trial(seed, trial as u64);
             c
         }
     }

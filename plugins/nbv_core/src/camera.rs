@@ -128,12 +128,7 @@ impl CameraIntrinsics {
         min_depth_m: f64,
     ) -> Option<(f64, f64, f64, f64)> {
         let (mut u0, mut u1, mut v0, mut v1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-        for n in 0..8 {
-            let corner = Vector3::new(
-                if n & 1 == 0 { lo.x } else { hi.x },
-                if n & 2 == 0 { lo.y } else { hi.y },
-                if n & 4 == 0 { lo.z } else { hi.z },
-            );
+        for corner in crate::geometry::box_corners(lo, hi) {
             let pc = world_to_camera * (corner - origin);
             if pc.z <= min_depth_m {
                 return None;

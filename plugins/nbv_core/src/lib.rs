@@ -6,9 +6,11 @@
 //! - [`camera`]: the pinhole RGB-D model and the look-at viewpoint ξ = {p_c, p_t};
 //! - [`grid`]: the 4D voxel grid (occupancy, class, semantic probability, ROI);
 //! - [`fusion`]: exact 3D-DDA fusion of depth + semantic frames;
+//! - [`geometry`]: box corners, ray–box clipping and libm-free roundings shared by the above;
 //! - [`utility`]: differentiable ray sampling of the semantic information gain and its gradient;
 //! - [`tracker`]: Kalman-filter node tracking with majority-vote labels;
-//! - [`metrics`]: ROI coverage, reconstruction F1, detection and trajectory metrics.
+//! - [`metrics`]: ROI coverage, reconstruction F1, detection and trajectory metrics;
+//! - [`seed`]: how every random stream's seed derives from the experiment seed.
 //!
 //! ## Example: fuse a frame, evaluate the utility, take a gradient step
 //! ```
@@ -43,9 +45,11 @@ pub mod detection;
 mod error;
 pub mod frame;
 pub mod fusion;
+pub mod geometry;
 pub mod grid;
 pub mod metrics;
 pub mod motion;
+pub mod seed;
 pub mod synthetic;
 pub mod tracker;
 pub mod utility;

@@ -37,6 +37,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{CameraIntrinsics, Viewpoint};
+use crate::geometry::{floor_i64, line_box_interval};
 use crate::grid::VoxelGrid;
 use crate::CoreError;
 
@@ -344,11 +345,7 @@ impl<'a> Sampler<'a> {
         let mut f = [0.0; 3];
         for k in 0..3 {
             let g = (x[k] - self.min[k]) * self.inv_res - 0.5;
-            // floor() is a libm call on baseline x86-64; truncation plus a correction is not.
-            let mut fl = g as i64;
-            if (fl as f64) > g {
-                fl -= 1;
-            }
+            let fl = floor_i64(g);
             i0[k] = fl;
             f[k] = g - fl as f64;
         }
@@ -459,29 +456,9 @@ impl Memo {
 }
 
 /// Entry and exit distances of a ray into an axis-aligned box, or `None` if it misses.
-/// `inv_d` is d's componentwise inverse, computed once per ray for its several boxes.
 #[inline]
-fn slab_inv(
-    o: &Vector3<f64>,
-    d: &Vector3<f64>,
-    inv_d: &Vector3<f64>,
-    lo: &Vector3<f64>,
-    hi: &Vector3<f64>,
-) -> Option<(f64, f64)> {
-    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
-    for k in 0..3 {
-        if d[k].abs() < 1e-15 {
-            if o[k] < lo[k] || o[k] > hi[k] {
-                return None;
-            }
-        } else {
-            let a = (lo[k] - o[k]) * inv_d[k];
-            let b = (hi[k] - o[k]) * inv_d[k];
-            t0 = t0.max(a.min(b));
-            t1 = t1.min(a.max(b));
-        }
-    }
-    (t0 <= t1).then_some((t0, t1))
+fn ray_box(o: &Vector3<f64>, inv_d: &[f64; 3], lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<(f64, f64)> {
+    line_box_interval(o, inv_d, lo, hi).filter(|(t0, t1)| t0 <= t1)
 }
 
 /// Result of marching one ray: gain, tangent (a, b) and samples evaluated.
@@ -516,12 +493,12 @@ fn sample_range(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<
         return Some((0, setup.n - 1));
     }
     let far = setup.near + setup.dt * (setup.n - 1) as f64;
-    let inv_d = d.map(|x| 1.0 / x);
-    let (ti0, ti1) = slab_inv(o, d, &inv_d, &setup.info_lo, &setup.info_hi)?;
+    let inv_d = [1.0 / d.x, 1.0 / d.y, 1.0 / d.z];
+    let (ti0, ti1) = ray_box(o, &inv_d, &setup.info_lo, &setup.info_hi)?;
     if ti1 < setup.near || ti0 > far {
         return None;
     }
-    let tg0 = slab_inv(o, d, &inv_d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
+    let tg0 = ray_box(o, &inv_d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
     let i_start = (((tg0.max(setup.near) - setup.near) / setup.dt).floor().max(0.0)) as usize;
     let i_end = (((ti1.min(far) - setup.near) / setup.dt).ceil() as usize).min(setup.n - 1);
     Some((i_start, i_end))

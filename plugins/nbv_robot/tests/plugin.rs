@@ -13,7 +13,7 @@ use nbv_sim::planner::{planning_needed, PlannerOutput, Reachability};
 use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialResult, ViewTick};
 
 /// Slides the camera 3 cm along +y per view, looking at the same point.
-fn slide(view: Res<CurrentView>, reach: Res<Reachability>, mut out: ResMut<PlannerOutput>) {
+fn slide(view: Single<&CurrentView>, reach: Res<Reachability>, mut out: ResMut<PlannerOutput>) {
     let v = view.view;
     let next = Viewpoint::new(v.camera_m + Vector3::new(0.0, 0.03, 0.0), v.target_m);
     out.proposal = out.reachable(&reach, &next).then_some(next);
@@ -64,7 +64,7 @@ fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
         if world.resource::<ViewTick>().0 {
             view_ticks += 1;
             // At a view the camera frame of the arm is the view's camera pose.
-            let view = world.resource::<CurrentView>().view;
+            let view = world.query::<&CurrentView>().single(world).unwrap().view;
             let cam = planner.camera_pose(&state.joints);
             assert!((cam.translation.vector - view.camera_m).norm() < 1e-6);
             assert!(cam.rotation.angle_to(&view.pose().rotation) < 1e-6);

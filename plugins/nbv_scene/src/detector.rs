@@ -198,7 +198,7 @@ impl Detector for SimulatedDetector {
         let frame = input.frame;
         let k = input.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
-        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ input.frame_index.wrapping_mul(0x2545_F491_4F6C_DD1D));
+        let mut rng = ChaCha8Rng::seed_from_u64(nbv_core::seed::detector_frame(self.seed, input.frame_index));
         let mut out = Vec::new();
         for vis in input.visibility {
             if vis.visible_pixels < p.min_pixels || vis.fraction() < p.min_visible_fraction {

@@ -212,13 +212,8 @@ impl MeshData {
     pub fn cuboid(centre: &Vector3<f64>, size: &Vector3<f64>) -> MeshData {
         let mut m = MeshData::default();
         let h = size / 2.0;
-        for k in 0..8 {
-            let s = Vector3::new(
-                if k & 1 == 0 { -1.0 } else { 1.0 },
-                if k & 2 == 0 { -1.0 } else { 1.0 },
-                if k & 4 == 0 { -1.0 } else { 1.0 },
-            );
-            m.add_vertex(centre + h.component_mul(&s));
+        for corner in nbv_core::geometry::box_corners(&(centre - h), &(centre + h)) {
+            m.add_vertex(corner);
         }
         let faces = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
         for f in faces {
@@ -423,7 +418,7 @@ impl LeafShape {
 impl PlantModel {
     /// Grows the plant of `preset` from `seed`, its stem base at `base_m`, turned by `yaw_rad`.
     pub fn generate(preset: &PlantPreset, seed: u64, base_m: &Vector3<f64>, yaw_rad: f64) -> PlantModel {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (preset.stage as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = ChaCha8Rng::seed_from_u64(nbv_core::seed::plant(seed, preset.stage as u64));
         let stage = preset.stage as f64;
         let node_count = 6 + 2 * preset.stage as usize;
         let stem_radius = 0.005 + 0.0025 * (stage - 1.0) / 7.0;

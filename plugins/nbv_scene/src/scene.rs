@@ -93,7 +93,7 @@ impl SceneTruth {
             &(target.position_m - h),
             &(target.position_m + h),
             GT_DENSITY_PER_M2,
-            config.seed ^ 0x6774,
+            nbv_core::seed::ground_truth_points(config.seed),
         );
         let raycaster = SceneRaycaster::new(parts.iter().map(|p| (p.kind, p.node, &p.mesh)))?;
         Ok(Self { parts, nodes, target, target_gt_points, raycaster, roi, grid, start_view })

@@ -142,7 +142,7 @@ fn shade(
     let rows: Vec<ImageRow> = (0..h)
         .into_par_iter()
         .map(|v| {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (v as u64).wrapping_mul(0xA24B_AED4_963E_E407));
+            let mut rng = ChaCha8Rng::seed_from_u64(nbv_core::seed::depth_noise_row(seed, v as u64));
             let mut color = vec![[0u8; 3]; w];
             let mut depth = vec![0f32; w];
             let mut seg = vec![0u16; w];

@@ -127,7 +127,9 @@ impl Plugin for NbvSimPlugin {
         let truth = Scene(self.scene.clone());
         let grid = nbv_core::grid::VoxelGrid::new(truth.grid, truth.roi, cfg.fusion).expect("valid grid");
         let constraints = ViewConstraints::around_start(&truth.start_view, &truth.grid, truth.roi);
-        let detector = SimulatedDetector::new(cfg.detector, cfg.seed ^ 0xDE7E).expect("validated detector");
+        let detector =
+            SimulatedDetector::new(cfg.detector, nbv_core::seed::detector(cfg.seed)).expect("validated detector");
+        app.world_mut().spawn(pipeline::camera_at_start(cfg.camera, truth.start_view));
         app.configure_sets(
             Update,
             (
@@ -148,7 +150,6 @@ impl Plugin for NbvSimPlugin {
             (NbvSet::Sense, NbvSet::Detect, NbvSet::Fuse, NbvSet::Track, NbvSet::Plan, NbvSet::Act, NbvSet::Evaluate)
                 .run_if(view_tick),
         )
-        .insert_resource(CurrentView { view: truth.start_view, index: 0 })
         .insert_resource(constraints)
         .insert_resource(Perception { grid, tracker: nbv_core::tracker::NodeTracker::new(Default::default()) })
         .insert_resource(ActiveDetector(Box::new(detector)))
@@ -168,7 +169,7 @@ impl Plugin for NbvSimPlugin {
         .insert_resource(ViewTick(true))
         .init_resource::<CameraCarrier>()
         .init_resource::<Reachability>()
-        .add_systems(Startup, (scene::spawn_scene, pipeline::spawn_camera))
+        .add_systems(Startup, scene::spawn_scene)
         .add_systems(First, pipeline::stop_on_signal)
         .add_systems(Update, (pipeline::snapshot_counters, pipeline::sense).in_set(NbvSet::Sense))
         .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))

@@ -23,8 +23,9 @@ const MIN_LOCALIZE_POINTS: usize = 20;
 /// A target counts as detected within this distance of the truth (paper: 2 cm).
 const DETECTION_RADIUS_M: f64 = 0.02;
 
-/// The view being sensed this tick: ξ_k and k.
-#[derive(Resource, Clone, Copy, Debug)]
+/// The camera's view, ξ_k and k: a component of the one [`SensorCamera`] entity, whose
+/// `Transform` follows it. Systems read it with `Single<&CurrentView>`.
+#[derive(Component, Clone, Copy, Debug)]
 pub struct CurrentView {
     /// The viewpoint ξ_k.
     pub view: Viewpoint,
@@ -220,18 +221,14 @@ fn result_of(trial: &TrialConfig, log: &TrialLog, completed: bool) -> TrialResul
     TrialResult { trial: trial.clone(), views: log.records.clone(), warnings: log.warnings.clone(), completed }
 }
 
-fn frame_seed(seed: u64, view: usize, stream: u64) -> u64 {
-    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (view as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ stream
-}
-
-pub(crate) fn sense(trial: Res<Trial>, truth: Res<Scene>, view: Res<CurrentView>, mut frame: ResMut<SensorFrame>) {
+pub(crate) fn sense(trial: Res<Trial>, truth: Res<Scene>, view: Single<&CurrentView>, mut frame: ResMut<SensorFrame>) {
     let cfg = &trial.0;
     frame.0 = Some(render_frame(
         &truth.raycaster,
         &cfg.camera,
         &view.view.pose(),
         &cfg.depth_noise,
-        frame_seed(cfg.seed, view.index, 1),
+        nbv_core::seed::depth_noise_frame(cfg.seed, view.index as u64),
     ));
 }
 
@@ -248,10 +245,10 @@ pub(crate) fn measure_visibility(
 /// What a detector looks at in a view: the trial, the scene, the view, its frame and the nodes'
 /// visibility in it.
 #[derive(bevy::ecs::system::SystemParam)]
-pub(crate) struct SensedView<'w> {
+pub(crate) struct SensedView<'w, 's> {
     trial: Res<'w, Trial>,
     truth: Res<'w, Scene>,
-    view: Res<'w, CurrentView>,
+    view: Single<'w, 's, &'static CurrentView>,
     frame: Res<'w, SensorFrame>,
     visibility: Res<'w, NodeVisibilityThisView>,
 }
@@ -298,7 +295,7 @@ pub(crate) fn snapshot_counters(mut log: ResMut<TrialLog>) {
 /// gain image (not a planner call, so not counted).
 pub(crate) fn score_view(
     trial: Res<Trial>,
-    view: Res<CurrentView>,
+    view: Single<&CurrentView>,
     perception: Res<Perception>,
     mut utility: ResMut<ViewUtility>,
     mut log: ResMut<TrialLog>,
@@ -318,7 +315,7 @@ pub(crate) fn score_view(
 
 pub(crate) fn fuse(
     trial: Res<Trial>,
-    view: Res<CurrentView>,
+    view: Single<&CurrentView>,
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
     mut perception: ResMut<Perception>,
@@ -385,20 +382,20 @@ pub struct SensorCamera {
     pub intrinsics: nbv_core::camera::CameraIntrinsics,
 }
 
-pub(crate) fn spawn_camera(mut commands: Commands, trial: Res<Trial>, view: Res<CurrentView>) {
-    commands.spawn((
+/// The camera entity at the start view: the sensor, its view and its pose.
+pub(crate) fn camera_at_start(intrinsics: nbv_core::camera::CameraIntrinsics, start: Viewpoint) -> impl Bundle {
+    (
         Name::new("camera"),
-        SensorCamera { intrinsics: trial.0.camera },
-        crate::convert::to_transform(&view.view.pose()),
-    ));
+        SensorCamera { intrinsics },
+        CurrentView { view: start, index: 0 },
+        crate::convert::to_transform(&start.pose()),
+    )
 }
 
-/// Puts the camera entity at the current view once a move completes.
-pub(crate) fn place_camera(view: Res<CurrentView>, mut camera: Query<&mut Transform, With<SensorCamera>>) {
-    if view.is_changed() {
-        for mut t in &mut camera {
-            *t = crate::convert::to_transform(&view.view.pose());
-        }
+/// Puts the camera entity's `Transform` at its view once a move completes.
+pub(crate) fn place_camera(mut camera: Query<(&CurrentView, &mut Transform), Changed<CurrentView>>) {
+    for (view, mut t) in &mut camera {
+        *t = crate::convert::to_transform(&view.view.pose());
     }
 }
 
@@ -412,7 +409,7 @@ pub(crate) fn act(
     trial: Res<Trial>,
     constraints: Res<ViewConstraints>,
     planner: Res<PlannerOutput>,
-    view: Res<CurrentView>,
+    view: Single<&CurrentView>,
     mut requests: MessageWriter<MoveRequested>,
     mut in_flight: ResMut<MoveInFlight>,
     mut log: ResMut<TrialLog>,
@@ -445,7 +442,7 @@ pub(crate) fn complete_move(
     trial: Res<Trial>,
     mut arrivals: MessageReader<MoveArrived>,
     mut refusals: MessageReader<MoveRefused>,
-    mut view: ResMut<CurrentView>,
+    mut view: Single<&mut CurrentView>,
     mut in_flight: ResMut<MoveInFlight>,
     mut log: ResMut<TrialLog>,
 ) {
@@ -464,7 +461,7 @@ pub(crate) fn complete_move(
 
 /// The free camera's move: straight to the goal in one tick.
 pub(crate) fn teleport_camera(
-    view: Res<CurrentView>,
+    view: Single<&CurrentView>,
     mut requests: MessageReader<MoveRequested>,
     mut arrivals: MessageWriter<MoveArrived>,
 ) {
@@ -482,7 +479,7 @@ pub(crate) fn decide_view_tick(in_flight: Res<MoveInFlight>, mut tick: ResMut<Vi
 pub(crate) fn evaluate(
     trial: Res<Trial>,
     truth: Res<Scene>,
-    view: Res<CurrentView>,
+    view: Single<&CurrentView>,
     perception: Res<Perception>,
     visibility: Res<NodeVisibilityThisView>,
     detections: Res<DetectionsThisView>,

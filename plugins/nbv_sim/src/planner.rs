@@ -2,7 +2,7 @@
 //!
 //! A planner is a Bevy plugin that adds its systems to [`crate::NbvSet::Plan`] with the run
 //! condition [`planning_needed`]. It reads [`crate::Perception`] (voxel grid and tracker),
-//! [`crate::CurrentView`] and [`ViewConstraints`], and writes its proposal for the next view into
+//! the camera entity's [`crate::CurrentView`] and [`ViewConstraints`], and writes its proposal for the next view into
 //! [`PlannerOutput`]. Utility evaluations go through [`PlannerOutput::evaluate`] so they are
 //! counted (the paper's "ray-tracing calls").
 //!
@@ -213,11 +213,11 @@ impl PlannerOutput {
 /// and the carrier's answer to "can the camera go there?". Planner systems take it as one
 /// parameter and add their own state and [`PlannerOutput`].
 #[derive(bevy::ecs::system::SystemParam)]
-pub struct PlannerInputs<'w> {
+pub struct PlannerInputs<'w, 's> {
     /// The trial's configuration.
     pub trial: Res<'w, Trial>,
-    /// The view just taken.
-    pub view: Res<'w, CurrentView>,
+    /// The view just taken (the camera entity's).
+    pub view: Single<'w, 's, &'static CurrentView>,
     /// Voxel grid and node tracker.
     pub perception: Res<'w, Perception>,
     /// V^C and the ROI.
@@ -227,7 +227,7 @@ pub struct PlannerInputs<'w> {
 }
 
 /// Run condition: true on every tick except the last view's (nothing left to plan).
-pub fn planning_needed(view: Res<CurrentView>, trial: Res<Trial>) -> bool {
+pub fn planning_needed(view: Single<&CurrentView>, trial: Res<Trial>) -> bool {
     view.index < trial.0.views
 }
 
@@ -236,10 +236,10 @@ pub fn target_track<'a>(tracker: &'a NodeTracker, roi: &Roi) -> Option<&'a Track
     tracker.nearest(&roi.centre_m, roi.edge_m * 0.5 * 3f64.sqrt()).filter(|t| roi.contains(&t.mean_m))
 }
 
-/// A planner's own random stream, seeded from the trial seed and a per-planner constant, so
-/// planners never share (and perturb) each other's draws.
-pub fn planner_rng(trial_seed: u64, stream: u64) -> ChaCha8Rng {
-    ChaCha8Rng::seed_from_u64(trial_seed.wrapping_mul(0xD134_2543_DE82_EF95) ^ stream)
+/// A planner's own random stream, seeded from the trial seed and the planner's tag
+/// ([`nbv_core::seed::planner`]), so planners never share (and perturb) each other's draws.
+pub fn planner_rng(trial_seed: u64, planner_tag: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(nbv_core::seed::planner(trial_seed, planner_tag))
 }
 
 /// A point drawn uniformly from the ball of `radius_m` around `centre`.

@@ -13,7 +13,7 @@ use nbv_sim::{
     PlannerSystems, TrialResult, ViewTick,
 };
 
-fn slide(view: Res<CurrentView>, mut out: ResMut<PlannerOutput>) {
+fn slide(view: Single<&CurrentView>, mut out: ResMut<PlannerOutput>) {
     let v = view.view;
     out.proposal = Some(Viewpoint::new(v.camera_m + Vector3::new(0.0, 0.02, 0.0), v.target_m));
 }
@@ -26,7 +26,7 @@ struct SlowCarrier {
 }
 
 fn carry(
-    view: Res<CurrentView>,
+    view: Single<&CurrentView>,
     mut carrier: ResMut<SlowCarrier>,
     mut requests: MessageReader<MoveRequested>,
     mut arrivals: MessageWriter<MoveArrived>,

@@ -18,7 +18,7 @@ impl Plugin for SlidePlanner {
     }
 }
 
-fn slide(view: Res<CurrentView>, mut out: ResMut<PlannerOutput>) {
+fn slide(view: Single<&CurrentView>, mut out: ResMut<PlannerOutput>) {
     let v = view.view;
     out.proposal = Some(Viewpoint::new(v.camera_m + Vector3::new(0.0, 0.02, 0.0), v.target_m));
 }
@@ -57,7 +57,7 @@ impl Plugin for BadPlanner {
     }
 }
 
-fn bad(view: Res<CurrentView>, mut out: ResMut<PlannerOutput>) {
+fn bad(view: Single<&CurrentView>, mut out: ResMut<PlannerOutput>) {
     let v = view.view;
     out.proposal = match view.index {
         0 => Some(Viewpoint::new(Vector3::new(f64::NAN, 0.0, 1.0), v.target_m)),

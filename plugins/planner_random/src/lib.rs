@@ -25,7 +25,7 @@ struct RandomState(ChaCha8Rng);
 impl Plugin for RandomPlannerPlugin {
     fn build(&self, app: &mut App) {
         let seed = app.world().resource::<Trial>().0.seed;
-        app.insert_resource(RandomState(planner_rng(seed, 0x52414E44)))
+        app.insert_resource(RandomState(planner_rng(seed, nbv_core::seed::RANDOM_PLANNER)))
             .add_systems(Update, plan_random.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }

@@ -25,7 +25,7 @@ struct SamplingState(ChaCha8Rng);
 impl Plugin for SamplingPlannerPlugin {
     fn build(&self, app: &mut App) {
         let seed = app.world().resource::<Trial>().0.seed;
-        app.insert_resource(SamplingState(planner_rng(seed, 0x53414D50)))
+        app.insert_resource(SamplingState(planner_rng(seed, nbv_core::seed::SAMPLING_PLANNER)))
             .add_systems(Update, plan_sampling.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }

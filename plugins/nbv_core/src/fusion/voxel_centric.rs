@@ -1,0 +1,419 @@
+//! Voxel-centric marking of crossed voxels: the default [`super::FusionMethod::VoxelCentric`].
+//!
+//! A pinhole ray crosses a convex cell only if its pixel lies inside the cell's projection, so
+//! each voxel only needs the pixels in the bounding rectangle of its projected corners. Boxes of
+//! 16³ voxels, and then the octants of undecided boxes down to 4³, are decided whole when they
+//! can be: skipped when they project outside the image or lie farther from the camera than every
+//! segment in their rectangle reaches (per-8 × 8-pixel-tile bounds on the segment lengths),
+//! marked when every segment there reaches past them. Inside an undecided 4³ box, each voxel
+//! first tries the pixel nearest to its centre's projection (usually enough), then the rest of
+//! its rectangle. Every decision uses the exact segment–cube predicate of the ray walk, or a
+//! bound that implies it, so the marked set is the same as [`super::dda::walk_rays`]'s.
+//!
+//! Voxels within a few millimetres of the camera project to huge, badly bounded rectangles; they
+//! are found by walking the first part of every ray instead ([`walk_near_parts`]).
+//!
+//! On the bench frame (`nbv bench`) the octant split took the instructions per frame from 0.97 G
+//! to 0.73 G: a surface cuts a 16³ box, but most of its octants lie wholly in front or behind.
+
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+
+use super::dda::traverse_segment;
+use super::marks::FrameMarks;
+use super::rays::FrameRays;
+use crate::camera::CameraIntrinsics;
+use crate::geometry::{box_corners, ceil_non_negative, clamp_finite, floor_at_most, line_box_interval};
+use crate::grid::GridSpec;
+
+/// Voxels nearer than this to the camera (metres) are found by walking rays, farther ones
+/// voxel-centrically (see [`near_walk_m`]). Kept small because every pixel's ray pays for the
+/// walk whenever the camera is this close to the grid, as it is at the edge of the occlusion
+/// experiment's camera region: 5 mm instead of 60 mm cut fusion there from about 115 to 65 ms
+/// per frame.
+const NEAR_WALK_M: f64 = 0.005;
+
+/// Pixel tiles over which segment-length bounds are kept (pixels per side).
+const TILE: usize = 8;
+/// Edge of the boxes the grid is first cut into (voxels).
+const BLOCK: usize = 16;
+/// Edge of the boxes tested voxel by voxel (voxels).
+const LEAF: usize = 4;
+
+/// Relative slack that makes a bound on an `f32`-rounded segment length hold for the exact
+/// `f64` length (rounding to the nearest `f32` moves a value by at most 2⁻²⁴ of it).
+const F32_LENGTH_SLACK: f64 = 1.0 / (1u64 << 22) as f64;
+
+/// A lower bound (metres) on the segment length stored as `l` in [`FrameMarks`]' lengths.
+#[inline(always)]
+fn length_at_least(l: f32) -> f64 {
+    l as f64 * (1.0 - F32_LENGTH_SLACK)
+}
+
+/// An upper bound (metres) on the segment length stored as `l` in [`FrameMarks`]' lengths.
+#[inline(always)]
+fn length_at_most(l: f32) -> f64 {
+    l as f64 * (1.0 + F32_LENGTH_SLACK)
+}
+
+/// The exact predicate of the ray walk — does the segment from `o` (parameter 0 to 1) cross the
+/// cube `[lo, hi]` with positive length? — with a precomputed inverse direction (no divisions).
+#[inline]
+fn segment_crosses(o: &Vector3<f64>, inv_d: &[f64; 3], lo: &Vector3<f64>, hi: &Vector3<f64>) -> bool {
+    let Some((t0, t1)) = line_box_interval(o, inv_d, lo, hi) else { return false };
+    let t0 = if 0.0 > t0 { 0.0 } else { t0 };
+    let t1 = if 1.0 < t1 { 1.0 } else { t1 };
+    t0 < t1
+}
+
+/// Longest pixel ray of unit depth (an image corner): distance per metre of depth.
+fn max_ray_norm(k: &CameraIntrinsics) -> f64 {
+    let (w, h) = (k.width as f64, k.height as f64);
+    [(0.0, 0.0), (w - 1.0, 0.0), (0.0, h - 1.0), (w - 1.0, h - 1.0)]
+        .iter()
+        .map(|&(u, v)| k.pixel_ray(u, v).norm())
+        .fold(1.0, f64::max)
+}
+
+/// Distance from the camera (metres) within which voxels are found by walking rays: at least
+/// [`NEAR_WALK_M`], and beyond 2ρ·|ray|max (ρ the voxel's half diagonal; 4.5 mm for the L515 at
+/// 2 mm), so that every voxel touching the camera plane, whose pixel rectangle is huge and badly
+/// bounded, is walked rather than tested voxel-centrically.
+fn near_walk_m(spec: &GridSpec, k: &CameraIntrinsics) -> f64 {
+    let half_diag = 0.5 * 3f64.sqrt() * spec.resolution_m;
+    NEAR_WALK_M.max(2.0 * half_diag * max_ray_norm(k) * (1.0 + 1e-6))
+}
+
+/// Walks the first `near_m` (plus a voxel diagonal) of every segment, marking crossed
+/// voxels as missed. Every voxel nearer than `near_m` that a full segment crosses, it
+/// crosses within that length; every voxel the truncated walk visits, the full segment crosses.
+/// (The measured end voxels are hit anyway, and hits win.) Costs nothing when the camera is
+/// farther than that from the grid.
+fn walk_near_parts(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks, near_m: f64) {
+    let origin = &rays.origin;
+    let limit = near_m + 2.0 * 3f64.sqrt() * spec.resolution_m;
+    let near_lo = spec.min_m - Vector3::repeat(limit);
+    let near_hi = spec.max_m() + Vector3::repeat(limit);
+    if !(0..3).all(|k| origin[k] > near_lo[k] && origin[k] < near_hi[k]) {
+        return;
+    }
+    rays.for_each(|seg| {
+        let len = (seg.end - origin).norm();
+        let end = if len > limit { origin + (seg.end - origin) * (limit / len) } else { seg.end };
+        traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
+    });
+}
+
+/// Marks as missed every voxel that one of the frame's segments crosses (the voxels nearer than
+/// the near-walk distance by walking, the rest voxel-centrically). `inv_d` and `lengths` are the
+/// segments' inverse directions and `f32` lengths per pixel (−∞ without a segment).
+pub(super) fn mark_crossed_voxels(
+    spec: &GridSpec,
+    rays: &FrameRays,
+    inv_d: &[[f64; 3]],
+    lengths: &[f32],
+    marks: &FrameMarks,
+) {
+    let near_m = near_walk_m(spec, rays.intrinsics);
+    walk_near_parts(spec, rays, marks, near_m);
+    let pass = VoxelPass::new(spec, rays, inv_d, lengths, marks, near_m);
+    // Blocks of BLOCK³ voxels; an undecided box is split into its eight octants, each decided
+    // whole if it can be (a surface usually cuts only some of them), down to boxes of
+    // LEAF³ voxels, which go voxel by voxel.
+    let nb = spec.dims.map(|d| d.div_ceil(BLOCK));
+    (0..nb[0] * nb[1] * nb[2]).into_par_iter().for_each(|b| {
+        let bi = [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])];
+        let vlo = bi.map(|x| x * BLOCK);
+        let vhi = [0, 1, 2].map(|a| ((bi[a] + 1) * BLOCK).min(spec.dims[a]));
+        // Depth-first, so at most 7 pending octants per level.
+        let mut pending = vec![(vlo, vhi, BLOCK)];
+        while let Some((vlo, vhi, size)) = pending.pop() {
+            if !pass.undecided(vlo, vhi) {
+                continue;
+            }
+            if size <= LEAF {
+                pass.each_voxel(vlo, vhi);
+                continue;
+            }
+            let half = size / 2;
+            let mid = [0, 1, 2].map(|a| (vlo[a] + half).min(vhi[a]));
+            for octant in 0..8 {
+                let olo = [0, 1, 2].map(|a| if octant >> a & 1 == 0 { vlo[a] } else { mid[a] });
+                let ohi = [0, 1, 2].map(|a| if octant >> a & 1 == 0 { mid[a] } else { vhi[a] });
+                if (0..3).all(|a| olo[a] < ohi[a]) {
+                    pending.push((olo, ohi, half));
+                }
+            }
+        }
+    });
+}
+
+/// An inclusive rectangle of pixel indices `(u0, u1, v0, v1)`.
+type PixelRect = (usize, usize, usize, usize);
+
+/// What the voxel tests of one frame share: the camera, the segments and their per-tile bounds.
+struct VoxelPass<'a> {
+    spec: &'a GridSpec,
+    k: &'a CameraIntrinsics,
+    /// World-to-camera rotation.
+    rt: Matrix3<f64>,
+    /// Camera centre (metres, world).
+    origin: Vector3<f64>,
+    inv_d: &'a [[f64; 3]],
+    lengths: &'a [f32],
+    marks: &'a FrameMarks,
+    /// Voxels nearer than this (metres) are [`walk_near_parts`]'s.
+    near_m: f64,
+    /// Image size (pixels).
+    w: usize,
+    h: usize,
+    /// Tiles per image row.
+    tw: usize,
+    /// Bounds (metres) on the shortest and longest segment per pixel tile; pixels without a
+    /// segment have length −∞, so every test against them fails.
+    tile_range: Vec<(f64, f64)>,
+    /// Beyond this depth the ray through the nearest pixel centre may miss a voxel's inscribed
+    /// ball: it passes within z·(√2/2)/f of the voxel centre, which must stay below res/2.
+    sure_depth: f64,
+    /// Camera-frame offsets of one voxel step along each grid axis (incremental projection).
+    ax: Vector3<f64>,
+    ay: Vector3<f64>,
+    az: Vector3<f64>,
+    /// A voxel's half diagonal ρ (metres).
+    half_diag: f64,
+    /// Camera-frame half extents of a voxel's bounding box (≤ ρ on each axis), padded for
+    /// rounding: every point of a voxel lies within pc ± ext.
+    ext: Vector3<f64>,
+}
+
+impl<'a> VoxelPass<'a> {
+    fn new(
+        spec: &'a GridSpec,
+        rays: &FrameRays<'a>,
+        inv_d: &'a [[f64; 3]],
+        lengths: &'a [f32],
+        marks: &'a FrameMarks,
+        near_m: f64,
+    ) -> Self {
+        let k = rays.intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let tile_range: Vec<(f64, f64)> = (0..tw * th)
+            .into_par_iter()
+            .map(|t| {
+                let (tx, ty) = (t % tw, t / tw);
+                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                for v in ty * TILE..((ty + 1) * TILE).min(h) {
+                    for &l in &lengths[v * w + tx * TILE..v * w + ((tx + 1) * TILE).min(w)] {
+                        lo = lo.min(l);
+                        hi = hi.max(l);
+                    }
+                }
+                (length_at_least(lo), length_at_most(hi))
+            })
+            .collect();
+        let f_min = k.fx.min(k.fy);
+        let res = spec.resolution_m;
+        let sure_depth = res * f_min / std::f64::consts::SQRT_2 * (1.0 - 1e-9);
+        let rt = rays.rot.transpose();
+        let (ax, ay, az) =
+            (rt * Vector3::new(res, 0.0, 0.0), rt * Vector3::new(0.0, res, 0.0), rt * Vector3::new(0.0, 0.0, res));
+        let half_diag = 0.5 * 3f64.sqrt() * res;
+        let ext = (ax.abs() + ay.abs() + az.abs()) * (0.5 * (1.0 + 1e-9));
+        Self {
+            spec,
+            k,
+            rt,
+            origin: rays.origin,
+            inv_d,
+            lengths,
+            marks,
+            near_m,
+            w,
+            h,
+            tw,
+            tile_range,
+            sure_depth,
+            ax,
+            ay,
+            az,
+            half_diag,
+            ext,
+        }
+    }
+
+    /// Bounds on the shortest and longest segment among the pixels of a rectangle (by tiles).
+    fn rect_range(&self, (u0, u1, v0, v1): PixelRect) -> (f64, f64) {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for ty in v0 / TILE..=v1 / TILE {
+            for tx in u0 / TILE..=u1 / TILE {
+                let (a, b) = self.tile_range[ty * self.tw + tx];
+                lo = lo.min(a);
+                hi = hi.max(b);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Pixel rectangle (inclusive, clipped) of pixel centres inside the projection of a world
+    /// box; the whole image when the box reaches behind the camera plane.
+    fn rect_of(&self, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<PixelRect> {
+        let (w, h) = (self.w, self.h);
+        let Some((u0, u1, v0, v1)) = self.k.project_box(&self.rt, &self.origin, lo, hi, 1e-9) else {
+            return Some((0, w - 1, 0, h - 1));
+        };
+        let (a, b) = (u0.ceil().max(0.0), u1.floor().min(w as f64 - 1.0));
+        let (c, d) = (v0.ceil().max(0.0), v1.floor().min(h as f64 - 1.0));
+        (a <= b && c <= d).then_some((a as usize, b as usize, c as usize, d as usize))
+    }
+
+    /// The box lies nearer than `sure_depth` and projects at least a pixel inside the image.
+    fn box_inside(&self, lo: &Vector3<f64>, hi: &Vector3<f64>) -> bool {
+        let near = box_corners(lo, hi).iter().all(|c| (self.rt * (c - self.origin)).z < self.sure_depth);
+        let (w, h) = (self.w as f64, self.h as f64);
+        near && self
+            .k
+            .project_box(&self.rt, &self.origin, lo, hi, 1e-6)
+            .is_some_and(|(u0, u1, v0, v1)| u0 >= 1.0 && v0 >= 1.0 && u1 <= w - 2.0 && v1 <= h - 2.0)
+    }
+
+    /// Decides a whole box of voxels `[vlo, vhi)` when it can: nothing in it is crossed, or
+    /// everything is (then marks it). Returns true when the box is undecided.
+    fn undecided(&self, vlo: [usize; 3], vhi: [usize; 3]) -> bool {
+        let (spec, origin, res) = (self.spec, &self.origin, self.spec.resolution_m);
+        let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
+        let bhi = spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
+        let Some(rect) = self.rect_of(&blo, &bhi) else { return false };
+        let closest = Vector3::from_fn(|a, _| origin[a].clamp(blo[a], bhi[a]));
+        let (shortest, longest) = self.rect_range(rect);
+        if (closest - origin).norm() >= longest {
+            return false;
+        }
+        // Whole-box acceptance: every voxel's nearest-pixel ray passes through its inscribed
+        // ball (all of the box is nearer than `sure_depth` and projects well inside the
+        // image) and every segment in the rectangle reaches past the box's farthest point.
+        let farthest =
+            Vector3::from_fn(
+                |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
+            );
+        if (farthest - origin).norm() < self.near_m {
+            return false;
+        }
+        if (farthest - origin).norm() < shortest && self.box_inside(&blo, &bhi) {
+            for vk in vlo[2]..vhi[2] {
+                for vj in vlo[1]..vhi[1] {
+                    let first = spec.linear(vlo[0], vj, vk);
+                    self.marks.set_run(first, vhi[0] - vlo[0]);
+                }
+            }
+            return false;
+        }
+        true
+    }
+
+    /// Tests and marks every voxel of the box `[vlo, vhi)`, one at a time.
+    fn each_voxel(&self, vlo: [usize; 3], vhi: [usize; 3]) {
+        let (spec, res) = (self.spec, self.spec.resolution_m);
+        let origin = &self.origin;
+        let first_centre = spec.centre_of(vlo);
+        let pc_first = self.rt * (first_centre - origin);
+        for vk in vlo[2]..vhi[2] {
+            for vj in vlo[1]..vhi[1] {
+                let mut pc = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
+                let mut lo = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
+                // Voxels along x are consecutive in the grid's linear order.
+                let first = spec.linear(vlo[0], vj, vk);
+                for idx in first..first + (vhi[0] - vlo[0]) {
+                    let hi = lo + Vector3::repeat(res);
+                    let closest = Vector3::new(
+                        clamp_finite(origin.x, lo.x, hi.x),
+                        clamp_finite(origin.y, lo.y, hi.y),
+                        clamp_finite(origin.z, lo.z, hi.z),
+                    );
+                    let reach = (closest - origin).norm();
+                    // Nearer than `near_m`: done by `walk_near_parts`.
+                    if reach >= self.near_m && self.voxel_crossed(&pc, &lo, &hi, reach) {
+                        FrameMarks::set(&self.marks.miss, idx);
+                    }
+                    pc += self.ax;
+                    lo.x += res;
+                }
+            }
+        }
+    }
+
+    /// Does a segment cross the voxel `[lo, hi]`, whose centre is at `pc` in the camera frame
+    /// and whose nearest point is `reach` metres from the camera?
+    #[inline(always)]
+    fn voxel_crossed(&self, pc: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>, reach: f64) -> bool {
+        let (k, w, h) = (self.k, self.w, self.h);
+        let (lengths, inv_d, origin) = (self.lengths, self.inv_d, &self.origin);
+        let (half_diag, ext, res) = (self.half_diag, &self.ext, self.spec.resolution_m);
+        // A segment shorter than the distance to the cube cannot cross it (pixels without one
+        // have length −∞); the compact length array says so first.
+        let crosses = |p: usize| length_at_most(lengths[p]) > reach && segment_crosses(origin, &inv_d[p], lo, hi);
+        if pc.z <= half_diag.max(ext.z) {
+            // The cube touches the camera plane. Rays only reach its part with depth ≤ 2ρ, at
+            // most 2ρ·|ray|max from the camera, nearer than `near_m` ≤ `reach`: nothing
+            // crosses it.
+            return false;
+        }
+        let inv_z = 1.0 / pc.z;
+        let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
+        // The pixel nearest to the projected centre first: usually enough.
+        let (un, vn) = (uc + 0.5, vc + 0.5);
+        if !(un >= 0.0 && vn >= 0.0 && un < w as f64 && vn < h as f64) {
+            // Centre outside the image: if the cube overlaps the image at all, the border pixel
+            // nearest to the centre is the likeliest to see it.
+            let p = (vn.clamp(0.0, h as f64 - 1.0) as i64 as usize) * w + un.clamp(0.0, w as f64 - 1.0) as i64 as usize;
+            if crosses(p) {
+                return true;
+            }
+        } else {
+            // Truncation is ⌊·⌋ here (both are ≥ 0), without a libm call.
+            let (ui, vi) = (un as i64 as usize, vn as i64 as usize);
+            let p = vi * w + ui;
+            // Sufficient: the ray passes strictly inside the voxel's inscribed ball and the
+            // segment reaches the ball's centre plane.
+            let (du, dv) = ((ui as f64 - uc) / k.fx, (vi as f64 - vc) / k.fy);
+            let off = pc.z * (du * du + dv * dv).sqrt();
+            let dist = pc.norm();
+            if off < 0.5 * res * (1.0 - 1e-9) && length_at_least(lengths[p]) > dist {
+                return true;
+            }
+            if crosses(p) {
+                return true;
+            }
+        }
+        // Otherwise every pixel within the projection of the voxel's camera-frame bounding box
+        // (z > 0 on all of it): x/z is monotonic in x and in z, so its extremes are at the box's
+        // corners, picked by the sign of x (and likewise for y). Half a pixel-millionth of slack
+        // for rounding.
+        let (iz_near, iz_far) = (1.0 / (pc.z - ext.z), 1.0 / (pc.z + ext.z));
+        let extreme = |lo: f64, hi: f64| {
+            (lo * if lo >= 0.0 { iz_far } else { iz_near }, hi * if hi >= 0.0 { iz_near } else { iz_far })
+        };
+        let (xl, xh) = extreme(pc.x - ext.x, pc.x + ext.x);
+        let (yl, yh) = extreme(pc.y - ext.y, pc.y + ext.y);
+        let (a, b) =
+            (ceil_non_negative(k.fx * xl + k.cx - 1e-6), floor_at_most(k.fx * xh + k.cx + 1e-6, w as f64 - 1.0));
+        let (c, d) =
+            (ceil_non_negative(k.fy * yl + k.cy - 1e-6), floor_at_most(k.fy * yh + k.cy + 1e-6, h as f64 - 1.0));
+        if a > b || c > d {
+            return false;
+        }
+        let (mut a, mut b, mut c, mut d) = (a as i64 as usize, b as i64 as usize, c as i64 as usize, d as i64 as usize);
+        if (b - a + 1) * (d - c + 1) > 64 {
+            // Seen at a grazing angle the box bound is loose: use the corners.
+            let Some(r) = self.rect_of(lo, hi) else { return false };
+            (a, b, c, d) = (r.0.max(a), r.1.min(b), r.2.max(c), r.3.min(d));
+            if a > b || c > d {
+                return false;
+            }
+        }
+        if reach >= self.rect_range((a, b, c, d)).1 {
+            return false;
+        }
+        (c..=d).any(|v| (a..=b).any(|u| crosses(v * w + u)))
+    }
+}
