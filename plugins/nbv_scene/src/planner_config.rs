@@ -242,6 +242,10 @@ pub struct ScreenedParams {
     /// first probe, so the value check chooses between the gradient's short step and the best
     /// screened candidate in another direction.
     pub gradient_probe: bool,
+    /// Rank candidates by a quadratic model g·δ − ½ κ I_s(ξ₀) ‖δ‖² instead of the first-order
+    /// g·δ, with the relative curvature κ (1/m²) learned during the trial from how far the
+    /// probes' measured gains fell short of their first-order predictions.
+    pub curvature_model: bool,
 }
 
 impl Default for ScreenedParams {
@@ -254,6 +258,7 @@ impl Default for ScreenedParams {
             travel_weight_per_m: 0.0,
             stay_when_best: false,
             gradient_probe: false,
+            curvature_model: false,
         }
     }
 }

@@ -31,6 +31,14 @@
 //!    so the probes are the gradient's short step and the best screened candidate in another
 //!    direction. It keeps GradientNBV's path length and recovers part of SamplingNBV's coverage.
 //!
+//! 7. **Curvature model** (`curvature_model`, optional): the first-order prediction always
+//!    favours the candidates farthest along g, at the edge of the ball. With it, candidates are
+//!    ranked by the quadratic model ΔÎ_i = g·δ_i − ½ κ I_s(ξ₀) ‖δ_i‖², δ_i = ξ_i − ξ₀, whose
+//!    maximum along g lies at ‖δ‖ = ‖g‖ / (κ I_s(ξ₀)). The relative curvature κ (1/m²) costs
+//!    no call: every probe j already gives I_s(ξ₀), g and I_s(ξ_j), the three numbers that fix
+//!    one quadratic along δ_j, κ_j = 2 (g·δ_j − (I_s(ξ_j) − I_s(ξ₀))) / (I_s(ξ₀) ‖δ_j‖²); κ is
+//!    the mean over the trial's probes so far (clamped at 0), used from the second view on.
+//!
 //! So a view costs 1 + K = 3 utility evaluations, counted through
 //! [`PlannerOutput::evaluate`] and [`PlannerOutput::evaluate_value`]. Every probe was accepted
 //! by the motion check before it was evaluated, so no evaluation is spent on a view the arm
@@ -61,13 +69,41 @@ pub struct ScreenedPlannerPlugin {
 struct ScreenedState {
     params: ScreenedParams,
     rng: ChaCha8Rng,
+    curvature: CurvatureEstimate,
+}
+
+/// The relative curvature κ of I_s along probe steps, learned from the probes of past views:
+/// each probe j measures κ_j = 2 (g·δ_j − (I_s(ξ_j) − I_s(ξ₀))) / (I_s(ξ₀) ‖δ_j‖²), 1/m², the
+/// curvature of the one quadratic through I_s(ξ₀), the gradient and I_s(ξ_j) along δ_j, scaled
+/// by the view's own gain so that views with little left to gain count alike; κ is their mean.
+#[derive(Default, Clone, Copy, Debug)]
+struct CurvatureEstimate {
+    sum: f64,
+    count: usize,
+}
+
+impl CurvatureEstimate {
+    /// Adds one probe's measurement (ignored when it is not finite).
+    fn observe(&mut self, predicted_bits: f64, measured_bits: f64, current_bits: f64, step_sq_m2: f64) {
+        let kappa = 2.0 * (predicted_bits - measured_bits) / (current_bits * step_sq_m2);
+        if kappa.is_finite() {
+            self.sum += kappa;
+            self.count += 1;
+        }
+    }
+
+    /// κ, 1/m², clamped at 0 (a gain that rises faster than linearly gives no penalty); `None`
+    /// before the first probe.
+    fn kappa_per_m2(&self) -> Option<f64> {
+        (self.count > 0).then(|| (self.sum / self.count as f64).max(0.0))
+    }
 }
 
 impl Plugin for ScreenedPlannerPlugin {
     fn build(&self, app: &mut App) {
         let seed = app.world().resource::<Trial>().0.seed;
-        let rng = planner_rng(seed, 0x5343_524E);
-        app.insert_resource(ScreenedState { params: self.params, rng })
+        let rng = planner_rng(seed, nbv_core::seed::SCREENED_PLANNER);
+        app.insert_resource(ScreenedState { params: self.params, rng, curvature: CurvatureEstimate::default() })
             .add_systems(Update, plan_screened.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
@@ -76,6 +112,12 @@ impl Plugin for ScreenedPlannerPlugin {
 fn predicted_gain(gradient: &[f64; 6], from: &Viewpoint, to: &Viewpoint) -> f64 {
     let (a, b) = (from.to_array(), to.to_array());
     (0..6).map(|k| gradient[k] * (b[k] - a[k])).sum()
+}
+
+/// ‖ξ − ξ₀‖², m².
+fn step_sq(from: &Viewpoint, to: &Viewpoint) -> f64 {
+    let (a, b) = (from.to_array(), to.to_array());
+    (0..6).map(|k| (b[k] - a[k]).powi(2)).sum()
 }
 
 /// Picks up to `k` probes from candidates ranked best first: greedily the best that `accept`s,
@@ -160,10 +202,16 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
             [0.0; 6]
         }
     };
+    // The quadratic penalty ½ κ I_s(ξ₀) ‖δ‖² in bits/m², once a curvature has been measured.
+    let penalty = match (params.curvature_model, state.curvature.kappa_per_m2(), stay_gain) {
+        (true, Some(kappa), Some(i0)) if i0.is_finite() && i0 > 0.0 => 0.5 * kappa * i0,
+        _ => 0.0,
+    };
     let mut drawn: Vec<(Viewpoint, f64)> = (0..params.candidates)
         .map(|_| {
             let c = draw_candidate(&mut state.rng, &current, &constraints, params.radius_m);
-            (c, predicted_gain(&gradient, &current, &c))
+            let prediction = predicted_gain(&gradient, &current, &c);
+            (c, if penalty > 0.0 { prediction - penalty * step_sq(&current, &c) } else { prediction })
         })
         .collect();
     // Best predicted first; the sort is stable, so ties keep the draw order (deterministic).
@@ -185,6 +233,9 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
             }
         };
         out.candidates.push((p, gain));
+        if let Some(i0) = stay_gain.filter(|i| i.is_finite() && *i > 0.0) {
+            state.curvature.observe(predicted_gain(&gradient, &current, &p), gain - i0, i0, step_sq(&current, &p));
+        }
         let score = gain * (-params.travel_weight_per_m * (p.camera_m - current.camera_m).norm()).exp();
         if best.is_none_or(|(_, s)| score > s) {
             best = Some((p, score));
