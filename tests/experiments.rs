@@ -109,13 +109,14 @@ fn views_by_trial(path: &std::path::Path) -> std::collections::BTreeMap<u64, ser
 #[test]
 fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     let dir = scratch_dir("exp-screened");
-    let sweep = |name: &str, jobs: &str, seed: &str| {
+    let sweep_with = |name: &str, jobs: &str, seed: &str, params: &str| {
         let out = dir.join(name);
         let args = ["experiment", "nodes", "--quick", "--planners", "screened", "--jobs", jobs, "--seed", seed];
-        let r = run(&[&args[..], &["--out", out.to_str().unwrap()]].concat());
+        let r = run(&[&args[..], &["--planner-params", params, "--out", out.to_str().unwrap()]].concat());
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
         views_by_trial(&out)
     };
+    let sweep = |name: &str, jobs: &str, seed: &str| sweep_with(name, jobs, seed, "{}");
     let one_core = sweep("a.jsonl", "1", "0");
     assert_eq!(one_core.len(), 18);
     for (trial, views) in &one_core {
@@ -127,6 +128,19 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     // Same seed, same numbers, on one core or two; another seed, other numbers.
     assert_eq!(sweep("b.jsonl", "2", "0"), one_core, "seed 0 on two cores");
     assert_ne!(sweep("c.jsonl", "2", "1"), one_core, "seed 1");
+    // The quadratic model costs no call and shortens the path: the learned trust length keeps
+    // candidates off the sampling ball's edge (on the 18 quick trials 0.31 m against 0.40 m).
+    let curved = sweep_with("d.jsonl", "2", "0", r#"{"curvature_model": true}"#);
+    let path = |trials: &std::collections::BTreeMap<u64, serde_json::Value>| {
+        trials.values().map(|v| v.as_array().unwrap().last().unwrap()["trajectory_m"].as_f64().unwrap()).sum::<f64>()
+            / trials.len() as f64
+    };
+    for (trial, views) in &curved {
+        for (k, v) in views.as_array().unwrap().iter().enumerate() {
+            assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "curvature model, trial {trial} view {k}");
+        }
+    }
+    assert!(path(&curved) < 0.9 * path(&one_core), "{} m vs {} m", path(&curved), path(&one_core));
 }
 
 #[test]

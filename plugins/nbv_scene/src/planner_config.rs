@@ -242,9 +242,9 @@ pub struct ScreenedParams {
     /// first probe, so the value check chooses between the gradient's short step and the best
     /// screened candidate in another direction.
     pub gradient_probe: bool,
-    /// Rank candidates by a quadratic model g·δ − ½ κ I_s(ξ₀) ‖δ‖² instead of the first-order
-    /// g·δ, with the relative curvature κ (1/m²) learned during the trial from how far the
-    /// probes' measured gains fell short of their first-order predictions.
+    /// Rank candidates by a quadratic model g·δ − ½ (‖g‖ / L) ‖δ‖² instead of the first-order
+    /// g·δ, with the trust length L (metres) learned during the trial from where the quadratic
+    /// through each past probe's gains peaked.
     pub curvature_model: bool,
 }
 

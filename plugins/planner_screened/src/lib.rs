@@ -33,11 +33,14 @@
 //!
 //! 7. **Curvature model** (`curvature_model`, optional): the first-order prediction always
 //!    favours the candidates farthest along g, at the edge of the ball. With it, candidates are
-//!    ranked by the quadratic model ΔÎ_i = g·δ_i − ½ κ I_s(ξ₀) ‖δ_i‖², δ_i = ξ_i − ξ₀, whose
-//!    maximum along g lies at ‖δ‖ = ‖g‖ / (κ I_s(ξ₀)). The relative curvature κ (1/m²) costs
-//!    no call: every probe j already gives I_s(ξ₀), g and I_s(ξ_j), the three numbers that fix
-//!    one quadratic along δ_j, κ_j = 2 (g·δ_j − (I_s(ξ_j) − I_s(ξ₀))) / (I_s(ξ₀) ‖δ_j‖²); κ is
-//!    the mean over the trial's probes so far (clamped at 0), used from the second view on.
+//!    ranked by the quadratic model ΔÎ_i = g·δ_i − ½ (‖g‖ / L) ‖δ_i‖², δ_i = ξ_i − ξ₀, whose
+//!    maximum along g lies at ‖δ‖ = L, a trust length learned at no extra call: every probe j
+//!    already gives I_s(ξ₀), the slope a_j = g·δ_j / ‖δ_j‖ and I_s(ξ_j), the three numbers that
+//!    fix one quadratic along δ_j, with curvature κ_j = 2 (g·δ_j − (I_s(ξ_j) − I_s(ξ₀))) / ‖δ_j‖²
+//!    and peak t*_j = a_j / κ_j; L is the median of the trial's t*_j so far (+∞ where the gain
+//!    rose at least linearly), used from the second view on. A length carries over between views
+//!    whose gains differ by orders of magnitude; a curvature scaled by I_s(ξ₀) did not (the
+//!    start view's I_s is a twentieth of the later views', so its κ over-penalised every step).
 //!
 //! So a view costs 1 + K = 3 utility evaluations, counted through
 //! [`PlannerOutput::evaluate`] and [`PlannerOutput::evaluate_value`]. Every probe was accepted
@@ -69,33 +72,43 @@ pub struct ScreenedPlannerPlugin {
 struct ScreenedState {
     params: ScreenedParams,
     rng: ChaCha8Rng,
-    curvature: CurvatureEstimate,
+    trust: TrustLength,
 }
 
-/// The relative curvature κ of I_s along probe steps, learned from the probes of past views:
-/// each probe j measures κ_j = 2 (g·δ_j − (I_s(ξ_j) − I_s(ξ₀))) / (I_s(ξ₀) ‖δ_j‖²), 1/m², the
-/// curvature of the one quadratic through I_s(ξ₀), the gradient and I_s(ξ_j) along δ_j, scaled
-/// by the view's own gain so that views with little left to gain count alike; κ is their mean.
-#[derive(Default, Clone, Copy, Debug)]
-struct CurvatureEstimate {
-    sum: f64,
-    count: usize,
+/// The trust length L of the first-order model, learned from the probes of past views. Probe j,
+/// a step δ_j of length d_j, gives three numbers along its line: I_s(ξ₀), the slope
+/// a_j = g·δ_j / d_j and I_s(ξ_j). The one quadratic through them, I_s(ξ₀) + a t − ½ κ_j t² with
+/// κ_j = 2 (a_j d_j − (I_s(ξ_j) − I_s(ξ₀))) / d_j², peaks at t*_j = a_j / κ_j: how far the
+/// gain kept rising along that line. L is the median of the t*_j (+∞ for a probe whose gain rose
+/// at least linearly), in metres, so it carries over between views whose gains differ by orders
+/// of magnitude, and one wild probe does not move it.
+#[derive(Default, Clone, Debug)]
+struct TrustLength {
+    peaks_m: Vec<f64>,
 }
 
-impl CurvatureEstimate {
-    /// Adds one probe's measurement (ignored when it is not finite).
-    fn observe(&mut self, predicted_bits: f64, measured_bits: f64, current_bits: f64, step_sq_m2: f64) {
-        let kappa = 2.0 * (predicted_bits - measured_bits) / (current_bits * step_sq_m2);
-        if kappa.is_finite() {
-            self.sum += kappa;
-            self.count += 1;
+impl TrustLength {
+    /// Adds probe j: its first-order prediction and measured change of I_s (bits) over a step
+    /// of `step_m`. Probes that point downhill (a_j ≤ 0) say nothing about how far uphill goes.
+    fn observe(&mut self, predicted_bits: f64, measured_bits: f64, step_m: f64) {
+        if !(predicted_bits > 0.0 && measured_bits.is_finite() && step_m > 0.0) {
+            return;
         }
+        let slope = predicted_bits / step_m;
+        let kappa = 2.0 * (predicted_bits - measured_bits) / (step_m * step_m);
+        self.peaks_m.push(if kappa > 0.0 { slope / kappa } else { f64::INFINITY });
     }
 
-    /// κ, 1/m², clamped at 0 (a gain that rises faster than linearly gives no penalty); `None`
-    /// before the first probe.
-    fn kappa_per_m2(&self) -> Option<f64> {
-        (self.count > 0).then(|| (self.sum / self.count as f64).max(0.0))
+    /// L, metres (+∞: the first-order model held along most probes); `None` before a probe.
+    fn median_m(&self) -> Option<f64> {
+        let mut v = self.peaks_m.clone();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        match n {
+            0 => None,
+            _ if n % 2 == 1 => Some(v[n / 2]),
+            _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
+        }
     }
 }
 
@@ -103,7 +116,7 @@ impl Plugin for ScreenedPlannerPlugin {
     fn build(&self, app: &mut App) {
         let seed = app.world().resource::<Trial>().0.seed;
         let rng = planner_rng(seed, nbv_core::seed::SCREENED_PLANNER);
-        app.insert_resource(ScreenedState { params: self.params, rng, curvature: CurvatureEstimate::default() })
+        app.insert_resource(ScreenedState { params: self.params, rng, trust: TrustLength::default() })
             .add_systems(Update, plan_screened.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
@@ -202,9 +215,11 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
             [0.0; 6]
         }
     };
-    // The quadratic penalty ½ κ I_s(ξ₀) ‖δ‖² in bits/m², once a curvature has been measured.
-    let penalty = match (params.curvature_model, state.curvature.kappa_per_m2(), stay_gain) {
-        (true, Some(kappa), Some(i0)) if i0.is_finite() && i0 > 0.0 => 0.5 * kappa * i0,
+    // The quadratic model's penalty ½ (‖g‖ / L) ‖δ‖², whose maximum along g lies at ‖δ‖ = L,
+    // once a trust length has been measured (bits/m²).
+    let g_norm = gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
+    let penalty = match (params.curvature_model, state.trust.median_m()) {
+        (true, Some(l)) if l.is_finite() && l > 0.0 => 0.5 * g_norm / l,
         _ => 0.0,
     };
     let mut drawn: Vec<(Viewpoint, f64)> = (0..params.candidates)
@@ -233,8 +248,8 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
             }
         };
         out.candidates.push((p, gain));
-        if let Some(i0) = stay_gain.filter(|i| i.is_finite() && *i > 0.0) {
-            state.curvature.observe(predicted_gain(&gradient, &current, &p), gain - i0, i0, step_sq(&current, &p));
+        if let Some(i0) = stay_gain.filter(|i| i.is_finite()) {
+            state.trust.observe(predicted_gain(&gradient, &current, &p), gain - i0, step_sq(&current, &p).sqrt());
         }
         let score = gain * (-params.travel_weight_per_m * (p.camera_m - current.camera_m).norm()).exp();
         if best.is_none_or(|(_, s)| score > s) {
@@ -281,6 +296,23 @@ mod tests {
         let from = Viewpoint::new(Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0));
         let to = Viewpoint::new(Vector3::new(0.1, 0.1, 0.0), Vector3::new(1.0, 0.0, 0.2));
         assert!((predicted_gain(&g, &from, &to) - (0.1 + 0.2 - 0.2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_trust_length_is_where_the_fitted_quadratic_peaks() {
+        let mut t = TrustLength::default();
+        assert_eq!(t.median_m(), None);
+        // I(s) = 300 s − ½ 6000 s² peaks at s = 0.05 m; probed 0.1 m out.
+        let (a, kappa, d) = (300.0, 6000.0, 0.1);
+        t.observe(a * d, a * d - 0.5 * kappa * d * d, d);
+        assert!((t.median_m().unwrap() - 0.05).abs() < 1e-12);
+        // A downhill probe says nothing; one whose gain beat the linear prediction peaks beyond.
+        t.observe(-1.0, -5.0, 0.1);
+        t.observe(10.0, 12.0, 0.1);
+        assert_eq!(t.peaks_m.len(), 2);
+        // The median of {0.05, ∞, 0.02}: one wild probe does not move it far.
+        t.observe(a * d, a * d - 0.5 * 15000.0 * d * d, d);
+        assert!((t.median_m().unwrap() - 0.05).abs() < 1e-12);
     }
 
     #[test]
