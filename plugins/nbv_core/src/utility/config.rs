@@ -1,0 +1,146 @@
+//! What a utility evaluation is asked to compute: the objective, the opacity, the ray budget
+//! and the ray marcher.
+
+use serde::{Deserialize, Serialize};
+
+use crate::CoreError;
+
+/// Which ray marcher evaluates the utility: all give the same samples and equations, the SIMD
+/// ones agree with each other bit for bit and with the scalar one to the last bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// One ray at a time (the reference; always available).
+    Scalar,
+    /// Four rays per instruction (x86-64 with AVX2).
+    Avx2,
+    /// Eight rays per instruction (x86-64 with AVX-512F).
+    Avx512,
+}
+
+impl Backend {
+    /// The widest marcher this CPU can run.
+    pub fn detect() -> Self {
+        [Backend::Avx512, Backend::Avx2].into_iter().find(|b| b.is_available()).unwrap_or(Backend::Scalar)
+    }
+
+    /// Whether this CPU can run it.
+    pub fn is_available(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        return match self {
+            Backend::Scalar => true,
+            Backend::Avx2 => super::simd::avx2::available(),
+            Backend::Avx512 => super::simd::avx512::available(),
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        return self == Backend::Scalar;
+    }
+
+    /// Rays marched per call (1 for the scalar marcher).
+    pub fn lanes(self) -> usize {
+        match self {
+            Backend::Scalar => 1,
+            Backend::Avx2 => 4,
+            Backend::Avx512 => 8,
+        }
+    }
+
+    /// A short lower-case name (`scalar`, `avx2`, `avx512`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Scalar => "scalar",
+            Backend::Avx2 => "avx2",
+            Backend::Avx512 => "avx512",
+        }
+    }
+}
+
+/// How occupancy becomes opacity along a ray.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Opacity {
+    /// α = p_o, as written in the paper.
+    Raw,
+    /// A steep sigmoid of p_o, as in the authors' released code, rescaled so that α(0) = 0,
+    /// α(0.5) = 0.5 and α(1) = 1: α = (σ(k(p_o − ½)) − σ(−k/2)) / (σ(k/2) − σ(−k/2)).
+    Sigmoid {
+        /// Steepness k.
+        steepness: f64,
+    },
+}
+
+/// The quantity the planner maximises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// I_s(ξ): the summed gain in bits (paper Eq. 8).
+    Sum,
+    /// I_s(ξ) / number of rays: the mean gain per ray in bits, independent of image size.
+    Mean,
+    /// log(mean gain per ray), as in the authors' released code.
+    LogMean,
+}
+
+/// Parameters of the ray-sampling utility.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UtilityConfig {
+    /// Near bound t_n in metres.
+    pub near_m: f64,
+    /// Far bound t_f in metres.
+    pub far_m: f64,
+    /// Samples per ray N_r.
+    pub samples_per_ray: usize,
+    /// Cast one ray per `stride × stride` pixel block (1 = every pixel, the paper's setting).
+    pub stride: u32,
+    /// Occupancy → opacity mapping.
+    pub opacity: Opacity,
+    /// What is returned as `value` and differentiated.
+    pub objective: Objective,
+    /// Skip work that provably adds nothing (see module docs).
+    pub prune: bool,
+    /// With `prune`, stop a ray once its transmittance falls below this.
+    pub transmittance_cutoff: f64,
+}
+
+impl Default for UtilityConfig {
+    /// The default is the sigmoid opacity with k = 20: with α = p_o, free space that OctoMap
+    /// clamps at p_o = 0.12 absorbs 12 % per sample, so 5 cm of already-observed air in front of
+    /// the ROI hides it; the sigmoid makes observed free space nearly transparent (α(0.12) ≈ 6e-4)
+    /// while unknown space still occludes (α(0.5) = 0.5). The objective is the paper's sum.
+    fn default() -> Self {
+        Self {
+            near_m: 0.10,
+            far_m: 0.75,
+            samples_per_ray: 128,
+            stride: 1,
+            opacity: Opacity::Sigmoid { steepness: 20.0 },
+            objective: Objective::Sum,
+            prune: true,
+            transmittance_cutoff: 1e-6,
+        }
+    }
+}
+
+impl UtilityConfig {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), CoreError> {
+        if !(self.near_m > 0.0 && self.far_m > self.near_m && self.far_m.is_finite()) {
+            return Err(CoreError::InvalidConfig(format!(
+                "utility needs 0 < near < far, got {}..{} m",
+                self.near_m, self.far_m
+            )));
+        }
+        if self.samples_per_ray < 2 || self.stride == 0 {
+            return Err(CoreError::InvalidConfig("utility needs ≥ 2 samples per ray and stride ≥ 1".into()));
+        }
+        if let Opacity::Sigmoid { steepness } = self.opacity {
+            if !(steepness > 0.0 && steepness.is_finite()) {
+                return Err(CoreError::InvalidConfig("sigmoid steepness must be > 0".into()));
+            }
+        }
+        if !(0.0..1.0).contains(&self.transmittance_cutoff) {
+            return Err(CoreError::InvalidConfig("transmittance cutoff must lie in [0, 1)".into()));
+        }
+        Ok(())
+    }
+}
