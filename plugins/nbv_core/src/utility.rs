@@ -98,10 +98,9 @@ mod tests {
     use super::*;
     use crate::camera::{CameraIntrinsics, Viewpoint};
     use crate::frame::DepthImage;
-    use crate::grid::VoxelGrid;
-    use nalgebra::Vector3;
     use crate::fusion::fuse_depth;
-    use crate::grid::{FusionParams, GridSpec, Roi};
+    use crate::grid::{FusionParams, GridSpec, Roi, VoxelGrid};
+    use nalgebra::Vector3;
 
     /// A small grid with a partially observed ROI and clutter in front of it.
     fn scene() -> (VoxelGrid, CameraIntrinsics, Viewpoint) {

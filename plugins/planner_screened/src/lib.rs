@@ -248,7 +248,7 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
             }
         };
         out.candidates.push((p, gain));
-        if let Some(i0) = stay_gain.filter(|i| i.is_finite()) {
+        if let Some(i0) = stay_gain.filter(|i| params.curvature_model && i.is_finite()) {
             state.trust.observe(predicted_gain(&gradient, &current, &p), gain - i0, step_sq(&current, &p).sqrt());
         }
         let score = gain * (-params.travel_weight_per_m * (p.camera_m - current.camera_m).norm()).exp();
