@@ -450,6 +450,19 @@ impl VoxelGrid {
         centre_box(&self.spec, min_m, max_m)
     }
 
+    /// Whether the segment from `from_m` to `to_m` crosses a voxel outside the ROI with
+    /// p_o > `threshold` before it reaches the ROI: a line of sight into the ROI that a surface
+    /// already in the map cuts off (voxels inside the ROI are what is to be seen, not occluders).
+    pub fn blocked_before_roi(&self, from_m: &Vector3<f64>, to_m: &Vector3<f64>, threshold: f64) -> bool {
+        let q = quantize_logodds(threshold.clamp(1e-6, 1.0 - 1e-6));
+        let (mut blocked, mut in_roi) = (false, false);
+        crate::fusion::traverse_segment(&self.spec, from_m, to_m, |idx, _| {
+            in_roi = in_roi || self.roi_box.contains(self.spec.unlinear(idx));
+            blocked = blocked || (!in_roi && self.occupancy[idx] > q);
+        });
+        blocked
+    }
+
     /// Iterates (voxel, p_o, c_s) of every voxel with p_o > `threshold`.
     pub fn occupied_voxels(&self, threshold: f64) -> impl Iterator<Item = ([usize; 3], f64, Option<NodeClass>)> + '_ {
         let q = quantize_logodds(threshold.clamp(1e-6, 1.0 - 1e-6));
@@ -575,6 +588,25 @@ mod tests {
     fn small_grid() -> VoxelGrid {
         let spec = GridSpec::centred(Vector3::zeros(), Vector3::new(0.1, 0.1, 0.1), 0.002).unwrap();
         VoxelGrid::new(spec, Roi { centre_m: Vector3::zeros(), edge_m: 0.06 }, FusionParams::default()).unwrap()
+    }
+
+    #[test]
+    fn a_line_of_sight_is_blocked_only_by_occupied_voxels_before_the_roi() {
+        let mut g = small_grid();
+        let (from, to) = (Vector3::new(-0.049, 0.001, 0.001), Vector3::new(0.001, 0.001, 0.001));
+        assert!(!g.blocked_before_roi(&from, &to, 0.5), "unknown space (p_o = 0.5) does not block");
+        // An occupied voxel inside the ROI, on the line: still clear.
+        let inside = g.spec.linear(20, 25, 25);
+        g.occupancy[inside] = quantize_logodds(0.9);
+        assert!(!g.blocked_before_roi(&from, &to, 0.5));
+        // One in front of the ROI, on the line: blocked; off the line: clear.
+        let front = g.spec.voxel_of(&Vector3::new(-0.04, 0.001, 0.001)).unwrap();
+        let beside = g.spec.voxel_of(&Vector3::new(-0.04, 0.02, 0.001)).unwrap();
+        g.occupancy[g.spec.linear(beside[0], beside[1], beside[2])] = quantize_logodds(0.9);
+        assert!(!g.blocked_before_roi(&from, &to, 0.5));
+        g.occupancy[g.spec.linear(front[0], front[1], front[2])] = quantize_logodds(0.9);
+        assert!(g.blocked_before_roi(&from, &to, 0.5));
+        assert!(!g.blocked_before_roi(&from, &to, 0.95), "below the threshold it does not count");
     }
 
     #[test]

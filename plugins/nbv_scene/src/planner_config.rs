@@ -246,6 +246,20 @@ pub struct ScreenedParams {
     /// g·δ, with the trust length L (metres) learned during the trial from where the quadratic
     /// through each past probe's gains peaked.
     pub curvature_model: bool,
+    /// Shorten the chosen probe's step to where the quadratic through I_s(ξ₀), the gradient's
+    /// slope along the step and the probe's I_s peaks, when that lies inside the step (at most
+    /// halving it): a line search on the numbers the three calls already gave.
+    pub line_search: bool,
+    /// Rank candidates whose line of sight from p_c to p_t is cut off before the ROI by a voxel
+    /// the map holds occupied (p_o > ½) after every clear one: one ray per candidate through
+    /// the map, no utility call.
+    pub occlusion_screen: bool,
+    /// Add to each candidate's prediction the change of I_s(ξ₀) with the solid angle the ROI
+    /// fills, I_s(ξ₀) ((r₀ / r_i)² − 1), r the camera's distance to the current target p_t.
+    pub range_model: bool,
+    /// Rank candidates by the predicted slope g·δ / ‖δ‖ (bits per metre of ξ) instead of the
+    /// predicted gain g·δ: the gradient says which way, not how far.
+    pub rank_by_slope: bool,
 }
 
 impl Default for ScreenedParams {
@@ -259,6 +273,10 @@ impl Default for ScreenedParams {
             stay_when_best: false,
             gradient_probe: false,
             curvature_model: false,
+            line_search: false,
+            occlusion_screen: false,
+            range_model: false,
+            rank_by_slope: false,
         }
     }
 }

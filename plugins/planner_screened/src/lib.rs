@@ -42,6 +42,28 @@
 //!    whose gains differ by orders of magnitude; a curvature scaled by I_s(ξ₀) did not (the
 //!    start view's I_s is a twentieth of the later views', so its κ over-penalised every step).
 //!
+//! 8. **Slope ranking** (`rank_by_slope`, optional): candidates are ranked by the predicted
+//!    slope g·δ_i / ‖δ_i‖ instead of the predicted gain g·δ_i. A gradient says which way I_s
+//!    rises, not how far it keeps rising, and g·δ_i always prefers the longest steps; ranked by
+//!    slope, the best direction wins at whatever length it was drawn.
+//!
+//! 9. **Occlusion screen** (`occlusion_screen`, optional): candidates whose line of sight from
+//!    p_c to p_t crosses a voxel outside the ROI that the map holds occupied (p_o > ½) are ranked
+//!    after every clear one, each group in its own order. One DDA walk per candidate through the
+//!    map, no utility call: a leaf already mapped in front of the target is a step change of
+//!    I_s that no gradient at ξ₀ sees.
+//!
+//! 10. **Range model** (`range_model`, optional): the ray-sum I_s grows with the solid angle the
+//!     ROI fills, ∝ 1/r² for a camera at distance r from the target, a change that reaches the
+//!     first-order model only through the rays at the ROI's silhouette. With it the prediction is
+//!     g·δ_i + I_s(ξ₀) ((r₀ / r_i)² − 1), r the camera's distance to the current p_t.
+//!
+//! 11. **Line search** (`line_search`, optional): along the chosen probe's step δ_w the three
+//!     numbers I_s(ξ₀), the slope g·δ_w and I_s(ξ_w) fix one quadratic q(s) = p s − c s² on
+//!     s ∈ [0, 1], p = g·δ_w, c = p − (I_s(ξ_w) − I_s(ξ₀)); when it peaks inside the step,
+//!     s* = p / 2c < 1, the camera goes to ξ₀ + max(s*, ½) δ_w instead, a view that is not
+//!     evaluated (no extra call).
+//!
 //! So a view costs 1 + K = 3 utility evaluations, counted through
 //! [`PlannerOutput::evaluate`] and [`PlannerOutput::evaluate_value`]. Every probe was accepted
 //! by the motion check before it was evaluated, so no evaluation is spent on a view the arm
@@ -127,6 +149,17 @@ fn predicted_gain(gradient: &[f64; 6], from: &Viewpoint, to: &Viewpoint) -> f64 
     (0..6).map(|k| gradient[k] * (b[k] - a[k])).sum()
 }
 
+/// (r₀ / r)²: how much larger a solid angle the region around the current target p_t fills
+/// from `to`'s camera than from `from`'s, r the camera's distance to `from`'s p_t.
+fn solid_angle_ratio(from: &Viewpoint, to: &Viewpoint) -> f64 {
+    let (r0, r) = ((from.target_m - from.camera_m).norm(), (from.target_m - to.camera_m).norm());
+    if r > 0.0 {
+        (r0 / r).powi(2)
+    } else {
+        1.0
+    }
+}
+
 /// ‖ξ − ξ₀‖², m².
 fn step_sq(from: &Viewpoint, to: &Viewpoint) -> f64 {
     let (a, b) = (from.to_array(), to.to_array());
@@ -191,6 +224,26 @@ fn gradient_step(
     constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + step[k])))
 }
 
+/// Where, as a fraction of a step, the quadratic through I_s(ξ₀) (the origin), the first-order
+/// prediction `predicted_bits` and the measured change `measured_bits` at the step's end peaks,
+/// when it peaks inside the step; clamped to at least ½, a backtracking line search's first
+/// halving, because a step shorter still sees what the current view saw. `None`: keep the step.
+fn peak_fraction(predicted_bits: f64, measured_bits: f64) -> Option<f64> {
+    // Along the step, s ∈ [0, 1]: q(s) = predicted s − c s², with q(1) = measured.
+    let c = predicted_bits - measured_bits;
+    if !(predicted_bits > 0.0 && c > 0.0 && measured_bits.is_finite()) {
+        return None;
+    }
+    let peak = predicted_bits / (2.0 * c);
+    (peak < 1.0).then(|| peak.max(0.5))
+}
+
+/// ξ₀ + f (ξ − ξ₀), projected onto the constraints.
+fn blend(from: &Viewpoint, to: &Viewpoint, f: f64, constraints: &nbv_sim::planner::ViewConstraints) -> Viewpoint {
+    let (a, b) = (from.to_array(), to.to_array());
+    constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| a[k] + f * (b[k] - a[k]))))
+}
+
 fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut out: ResMut<PlannerOutput>) {
     let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
@@ -225,12 +278,27 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
     let mut drawn: Vec<(Viewpoint, f64)> = (0..params.candidates)
         .map(|_| {
             let c = draw_candidate(&mut state.rng, &current, &constraints, params.radius_m);
-            let prediction = predicted_gain(&gradient, &current, &c);
-            (c, if penalty > 0.0 { prediction - penalty * step_sq(&current, &c) } else { prediction })
+            let mut prediction = predicted_gain(&gradient, &current, &c);
+            if let (true, Some(i0)) = (params.range_model, stay_gain.filter(|i| i.is_finite())) {
+                prediction += i0 * (solid_angle_ratio(&current, &c) - 1.0);
+            }
+            let length = step_sq(&current, &c).sqrt();
+            let score = if params.rank_by_slope && length > 0.0 {
+                prediction / length
+            } else if penalty > 0.0 {
+                prediction - penalty * length * length
+            } else {
+                prediction
+            };
+            (c, score)
         })
         .collect();
     // Best predicted first; the sort is stable, so ties keep the draw order (deterministic).
     drawn.sort_by(|a, b| b.1.total_cmp(&a.1));
+    if params.occlusion_screen {
+        // Clear lines of sight first, each group still best predicted first (stable).
+        drawn.sort_by_cached_key(|(c, _)| perception.grid.blocked_before_roi(&c.camera_m, &c.target_m, 0.5));
+    }
     let mut ranked: Vec<Viewpoint> = drawn.into_iter().map(|(c, _)| c).collect();
     if params.gradient_probe && roi_rays > 0 && gradient.iter().any(|g| *g != 0.0) {
         ranked.insert(0, gradient_step(&current, &gradient, roi_rays, params.radius_m, &constraints));
@@ -238,7 +306,10 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
     let probes = pick_probes(&ranked, &current, params.probes, params.min_probe_angle_deg.to_radians(), |c| {
         out.reachable(&reach, c)
     });
+    // The winning probe with its score and its first-order prediction and measured change of
+    // I_s (bits).
     let mut best: Option<(Viewpoint, f64)> = None;
+    let mut best_fit: Option<(f64, f64)> = None;
     for p in probes {
         let gain = match out.evaluate_value(&perception.grid, &cfg.camera, &p, &cfg.utility) {
             Ok(u) => u.gain_bits,
@@ -254,6 +325,14 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
         let score = gain * (-params.travel_weight_per_m * (p.camera_m - current.camera_m).norm()).exp();
         if best.is_none_or(|(_, s)| score > s) {
             best = Some((p, score));
+            best_fit =
+                stay_gain.filter(|i| i.is_finite()).map(|i0| (predicted_gain(&gradient, &current, &p), gain - i0));
+        }
+    }
+    if let (true, Some((p, s)), Some((predicted, measured))) = (params.line_search, best, best_fit) {
+        let shorter = peak_fraction(predicted, measured).map(|f| blend(&current, &p, f, &constraints));
+        if let Some(q) = shorter.filter(|q| out.reachable(&reach, q)) {
+            best = Some((q, s));
         }
     }
     if let (true, Some(stay), Some((_, s))) = (params.stay_when_best, stay_gain, best) {
@@ -313,6 +392,31 @@ mod tests {
         // The median of {0.05, ∞, 0.02}: one wild probe does not move it far.
         t.observe(a * d, a * d - 0.5 * 15000.0 * d * d, d);
         assert!((t.median_m().unwrap() - 0.05).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_line_search_stops_where_the_fitted_quadratic_peaks() {
+        // q(s) = 10 s − 8 s²: predicted 10, measured 2 at the step's end; peaks at s = 5/8.
+        assert!((peak_fraction(10.0, 2.0).unwrap() - 0.625).abs() < 1e-12);
+        // The gain kept rising (peak beyond the step), or rose faster than predicted: keep it.
+        assert_eq!(peak_fraction(10.0, 6.0), None);
+        assert_eq!(peak_fraction(10.0, 12.0), None);
+        // Downhill by the gradient: nothing to fit.
+        assert_eq!(peak_fraction(-1.0, -3.0), None);
+        // A probe far worse than the current view still keeps half the step.
+        assert_eq!(peak_fraction(10.0, -50.0), Some(0.5));
+    }
+
+    #[test]
+    fn the_solid_angle_ratio_grows_as_the_camera_nears_the_current_target() {
+        let from = Viewpoint::new(Vector3::zeros(), Vector3::new(0.3, 0.0, 0.0));
+        // Half the distance: four times the solid angle; the candidate's own p_t does not count.
+        let nearer = Viewpoint::new(Vector3::new(0.15, 0.0, 0.0), Vector3::new(0.3, 0.1, 0.0));
+        assert!((solid_angle_ratio(&from, &nearer) - 4.0).abs() < 1e-12);
+        // Sideways on the sphere around p_t: unchanged.
+        let (c, s) = (0.3 * 0.5f64.cos(), 0.3 * 0.5f64.sin());
+        let around = Viewpoint::new(Vector3::new(0.3 - c, s, 0.0), from.target_m);
+        assert!((solid_angle_ratio(&from, &around) - 1.0).abs() < 1e-12);
     }
 
     #[test]
