@@ -84,6 +84,107 @@ pub struct TrajectoryFigure {
     pub paths: Vec<CameraPath>,
 }
 
+/// One planner variant in the trade-off figure: its path and its coverage with a 95 % interval.
+pub struct TradeoffPoint {
+    /// Short mark drawn beside the point and repeated in the legend ("1", "2", …).
+    pub mark: String,
+    /// Legend text.
+    pub label: String,
+    /// Colour (the planner's).
+    pub color: RGBColor,
+    /// Mean trajectory length, metres.
+    pub x: f64,
+    /// Mean ROI coverage, per cent.
+    pub y: f64,
+    /// Half-width of the 95 % confidence interval of `y`.
+    pub y_half_width: f64,
+}
+
+/// Coverage against path length after the last view, one point per planner variant.
+pub struct TradeoffFigure {
+    /// Title above the plot.
+    pub title: String,
+    /// The points.
+    pub points: Vec<TradeoffPoint>,
+    /// The region a planner is asked to reach: path ≤ .0 metres and coverage ≥ .1 per cent,
+    /// shaded.
+    pub target: Option<(f64, f64)>,
+    /// Note under the legend.
+    pub note: String,
+}
+
+/// Draws a trade-off figure to `<stem>.svg` and `<stem>.png`.
+pub fn tradeoff_figure(stem: &Path, fig: &TradeoffFigure) -> Result<()> {
+    write_both(stem, (1000, 520), |a| draw_tradeoff(a, fig), |a| draw_tradeoff(a, fig))
+}
+
+fn draw_tradeoff<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &TradeoffFigure) -> Result<()> {
+    const LEGEND: u32 = 400;
+    root.fill(&WHITE).map_err(err)?;
+    let (w, _) = root.dim_in_pixel();
+    let (plot, legend) = root.split_horizontally(w - LEGEND);
+    let fold = |f: fn(f64, f64) -> f64, init: f64, v: &mut dyn Iterator<Item = f64>| v.fold(init, f);
+    let xs = || fig.points.iter().map(|p| p.x).chain(fig.target.map(|t| t.0));
+    let ys =
+        || fig.points.iter().flat_map(|p| [p.y - p.y_half_width, p.y + p.y_half_width]).chain(fig.target.map(|t| t.1));
+    let (x_lo, x_hi) = (fold(f64::min, f64::MAX, &mut xs()), fold(f64::max, f64::MIN, &mut xs()));
+    let (y_lo, y_hi) = (fold(f64::min, f64::MAX, &mut ys()), fold(f64::max, f64::MIN, &mut ys()));
+    let (x_lo, x_hi, y_lo, y_hi) =
+        if x_lo <= x_hi && y_lo <= y_hi { (x_lo, x_hi, y_lo, y_hi) } else { (0.0, 1.0, 0.0, 1.0) };
+    let x_step = tick_step((x_hi - x_lo).max(1e-3), 6.0);
+    let y_step = tick_step((y_hi - y_lo).max(1e-3), 6.0);
+    let (x_lo, x_hi) = ((x_lo / x_step).floor() * x_step, (x_hi / x_step).ceil() * x_step);
+    let (y_lo, y_hi) = ((y_lo / y_step).floor() * y_step, (y_hi / y_step).ceil() * y_step);
+    let mut chart = ChartBuilder::on(&plot)
+        .caption(&fig.title, (FONT, 19))
+        .margin(12)
+        .x_label_area_size(46)
+        .y_label_area_size(62)
+        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+        .map_err(err)?;
+    let (x_dec, y_dec) = (decimals(x_step), decimals(y_step));
+    chart
+        .configure_mesh()
+        .x_desc("Trajectory distance after the last view (m)")
+        .y_desc("ROI coverage after the last view (%)")
+        .x_labels(((x_hi - x_lo) / x_step).round() as usize + 1)
+        .y_labels(((y_hi - y_lo) / y_step).round() as usize + 1)
+        .x_label_formatter(&|x| tick_label(*x, x_dec))
+        .y_label_formatter(&|y| tick_label(*y, y_dec))
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 15))
+        .bold_line_style(RGBColor(220, 220, 220))
+        .max_light_lines(0)
+        .draw()
+        .map_err(err)?;
+    if let Some((x_max, y_min)) = fig.target {
+        let shade = RGBColor(44, 160, 44).mix(0.10).filled();
+        chart.draw_series(std::iter::once(Rectangle::new([(x_lo, y_min), (x_max, y_hi)], shade))).map_err(err)?;
+    }
+    for p in &fig.points {
+        let bar = vec![(p.x, p.y - p.y_half_width), (p.x, p.y + p.y_half_width)];
+        chart.draw_series(LineSeries::new(bar, p.color.stroke_width(2))).map_err(err)?;
+        chart.draw_series(std::iter::once(Circle::new((p.x, p.y), 5, p.color.filled()))).map_err(err)?;
+    }
+    let mark_style = TextStyle::from((FONT, 14).into_font()).color(&BLACK);
+    for p in &fig.points {
+        let (px, py) = chart.backend_coord(&(p.x, p.y));
+        plot.draw(&Text::new(p.mark.clone(), (px + 7, py - 16), mark_style.clone())).map_err(err)?;
+    }
+    let style = TextStyle::from((FONT, 13).into_font()).color(&BLACK);
+    for (i, p) in fig.points.iter().enumerate() {
+        let y = 40 + 22 * i as i32;
+        legend.draw(&Circle::new((12, y), 5, p.color.filled())).map_err(err)?;
+        legend.draw(&Text::new(format!("{}  {}", p.mark, p.label), (24, y - 8), style.clone())).map_err(err)?;
+    }
+    let small = TextStyle::from((FONT, 12).into_font()).color(&RGBColor(90, 90, 90));
+    for (k, line) in fig.note.lines().enumerate() {
+        let y = 50 + 22 * fig.points.len() as i32 + 16 * k as i32;
+        legend.draw(&Text::new(line.to_string(), (6, y), small.clone())).map_err(err)?;
+    }
+    Ok(())
+}
+
 /// Writes `<stem>.svg` and `<stem>.png` with the figure drawn by `draw`.
 fn write_both(
     stem: &Path,

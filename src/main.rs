@@ -1,5 +1,6 @@
 //! `nbv`: headless gradient-based next-best-view planning for tomato-plant nodes.
 
+mod ablation;
 mod bench;
 mod experiment;
 mod figures;
@@ -40,6 +41,9 @@ enum Command {
     Experiment(experiment::ExperimentArgs),
     /// Merge results files into tables (Markdown, CSV) and PNG plots.
     Report(report::ReportArgs),
+    /// One row per planner variant (planner + the parameters it ran with) of both experiments,
+    /// beside SamplingNBV on the same trials, and the coverage-against-path figure.
+    Ablation(ablation::AblationArgs),
     /// Plant presets as files: `nbv plant export --plant stage4 --out plant.glb`.
     Plant(plant::PlantArgs),
     /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
@@ -397,6 +401,7 @@ fn main() {
         Some(Command::Bench(args)) => done(bench::run(args)),
         Some(Command::Experiment(args)) => experiment::run(args),
         Some(Command::Report(args)) => done(report::run(args)),
+        Some(Command::Ablation(args)) => done(ablation::run(args)),
         Some(Command::Scenes(args)) => done(scenes::run(args)),
         Some(Command::Plant(args)) => done(plant::run(args)),
     };

@@ -85,7 +85,7 @@ const METRICS: [Metric; 6] = [
 ];
 
 /// Per-view statistic of `metric` over the trials of one planner.
-fn metric_stat(trials: &[&TrialLine], metric: &str, view: usize) -> Stat {
+pub(crate) fn metric_stat(trials: &[&TrialLine], metric: &str, view: usize) -> Stat {
     match metric {
         "recall" => {
             // Among trials whose target was undetected at view 0: detected by view `view`.
@@ -120,7 +120,15 @@ fn metric_stat(trials: &[&TrialLine], metric: &str, view: usize) -> Stat {
 }
 
 /// Reads and de-duplicates trial lines from all files.
-fn load(paths: &[PathBuf]) -> Result<Vec<TrialLine>> {
+pub(crate) fn load(paths: &[PathBuf]) -> Result<Vec<TrialLine>> {
+    load_keyed(paths, TrialLine::key)
+}
+
+/// Reads trial lines from all files, keeping the first of those with the same `key`.
+pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
+    paths: &[PathBuf],
+    key: impl Fn(&TrialLine) -> K,
+) -> Result<Vec<TrialLine>> {
     let mut seen = HashSet::new();
     let mut out = Vec::new();
     for p in paths {
@@ -132,7 +140,7 @@ fn load(paths: &[PathBuf]) -> Result<Vec<TrialLine>> {
             }
             match TrialLine::parse(&line) {
                 Ok(t) => {
-                    if seen.insert(t.key()) {
+                    if seen.insert(key(&t)) {
                         out.push(t);
                     }
                 }
@@ -156,15 +164,15 @@ const PLANNERS: [(&str, &str, RGBColor); 5] = [
     ("scripted", "Scripted sweep", RGBColor(148, 103, 189)),
 ];
 
-fn planner_order(p: &str) -> usize {
+pub(crate) fn planner_order(p: &str) -> usize {
     PLANNERS.iter().position(|(k, _, _)| *k == p).unwrap_or(PLANNERS.len())
 }
 
-fn display_name(p: &str) -> &str {
+pub(crate) fn display_name(p: &str) -> &str {
     PLANNERS.iter().find(|(k, _, _)| *k == p).map_or(p, |(_, d, _)| d)
 }
 
-fn planner_color(p: &str) -> RGBColor {
+pub(crate) fn planner_color(p: &str) -> RGBColor {
     PLANNERS.iter().find(|(k, _, _)| *k == p).map_or(RGBColor(0, 0, 0), |(_, _, c)| *c)
 }
 

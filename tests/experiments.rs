@@ -141,6 +141,29 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
         }
     }
     assert!(path(&curved) < 0.9 * path(&one_core), "{} m vs {} m", path(&curved), path(&one_core));
+    // The other screening options cost no call either; the line search's shortened step is not
+    // evaluated.
+    let options = r#"{"rank_by_slope": true, "occlusion_screen": true, "range_model": true, "line_search": true}"#;
+    for (trial, views) in &sweep_with("e.jsonl", "2", "0", options) {
+        for (k, v) in views.as_array().unwrap().iter().enumerate() {
+            assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "{options}, trial {trial} view {k}");
+        }
+    }
+    // `nbv ablation` keeps each set of parameters as its own row, named by what it changed.
+    let files = ["a.jsonl", "d.jsonl", "e.jsonl"].map(|f| dir.join(f).to_str().unwrap().to_string());
+    let rep = dir.join("ablation");
+    let mut args = vec!["ablation"];
+    args.extend(files.iter().map(String::as_str));
+    args.extend(["--out", rep.to_str().unwrap()]);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let md = std::fs::read_to_string(rep.join("ablation.md")).unwrap();
+    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ScreenedNBV")).collect();
+    assert_eq!(rows.len(), 3, "{md}");
+    assert!(rows[0].starts_with("| ScreenedNBV |") && rows[1].contains("`curvature_model: true`"), "{md}");
+    assert!(rows[2].contains("line_search: true") && rows[2].contains("rank_by_slope: true"), "{md}");
+    let svg = std::fs::read_to_string(rep.join("nodes-tradeoff.svg")).unwrap();
+    assert!(svg.contains("Trajectory distance after the last view (m)"), "no axis label in the trade-off figure");
 }
 
 #[test]

@@ -1,0 +1,253 @@
+//! `nbv ablation`: one row per planner variant (a planner with the parameters its trials ran
+//! with) from results files of both experiments, each set beside SamplingNBV on the same node
+//! trials, and the figure of coverage against path length that the variants trace.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use nbv_sim::planner_config::PlannerConfig;
+
+use crate::experiment::TrialLine;
+use crate::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
+use crate::report::{display_name, load_keyed, metric_stat, planner_color, planner_order, replace_block, Stat};
+
+/// Options of `nbv ablation`.
+#[derive(Args, Debug, Clone)]
+pub struct AblationArgs {
+    /// Results files of `nbv experiment nodes` and `occlusion`, any mix: every planner with every
+    /// set of parameters found is one row (shards are merged, duplicates dropped). SamplingNBV
+    /// and GradientNBV with their defaults must be among the node trials for the comparison
+    /// columns and the target region.
+    #[arg(required = true)]
+    pub results: Vec<PathBuf>,
+    /// Directory for `ablation.md` and the figure `nodes-tradeoff.svg` / `.png`.
+    #[arg(long, default_value = "results/report")]
+    pub out: PathBuf,
+    /// Also rewrite the table between `<!-- nbv report: ablation begin -->` and
+    /// `<!-- nbv report: ablation end -->` in this Markdown file.
+    #[arg(long, value_name = "FILE")]
+    pub readme: Option<PathBuf>,
+}
+
+/// A planner with the parameters it ran with: its name and the parameters that differ from its
+/// defaults, as `field: value` (empty for the defaults).
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+struct Variant {
+    planner: String,
+    changed: String,
+}
+
+impl Variant {
+    fn of(t: &TrialLine) -> Variant {
+        Variant { planner: t.planner.clone(), changed: changed_params(&t.config.planner) }
+    }
+
+    fn label(&self) -> String {
+        if self.changed.is_empty() {
+            display_name(&self.planner).to_string()
+        } else {
+            format!("{} `{}`", display_name(&self.planner), self.changed)
+        }
+    }
+}
+
+/// The parameters of `config` that differ from its planner's defaults, `field: value, …` in
+/// field order; empty when there are none.
+fn changed_params(config: &PlannerConfig) -> String {
+    let Ok(default) = PlannerConfig::with_defaults(config.name()) else { return String::new() };
+    let (Ok(ran), Ok(default)) = (serde_json::to_value(config), serde_json::to_value(default)) else {
+        return String::new();
+    };
+    let params = |v: &serde_json::Value| v.as_object().and_then(|m| m.values().next()).cloned();
+    let (Some(serde_json::Value::Object(ran)), Some(serde_json::Value::Object(default))) =
+        (params(&ran), params(&default))
+    else {
+        return String::new();
+    };
+    ran.iter()
+        .filter(|(k, v)| default.get(*k) != Some(*v))
+        .map(|(k, v)| format!("{k}: {v}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The trials of one experiment, grouped by variant, in row order: by planner, each planner's
+/// defaults first, then its variants in the order the results files first name them.
+fn by_variant<'a>(trials: &'a [TrialLine], experiment: &str) -> Vec<(Variant, Vec<&'a TrialLine>)> {
+    let mut first_seen: BTreeMap<Variant, usize> = BTreeMap::new();
+    let mut groups: BTreeMap<Variant, Vec<&TrialLine>> = BTreeMap::new();
+    for (i, t) in trials.iter().enumerate().filter(|(_, t)| t.experiment == experiment) {
+        let v = Variant::of(t);
+        first_seen.entry(v.clone()).or_insert(i);
+        groups.entry(v).or_default().push(t);
+    }
+    let mut rows: Vec<(Variant, Vec<&TrialLine>)> = groups.into_iter().collect();
+    rows.sort_by_key(|(v, _)| (planner_order(&v.planner), !v.changed.is_empty(), first_seen[v]));
+    rows
+}
+
+/// The paired difference of ROI coverage, `trials` minus `reference` on the trials both ran, at
+/// its lowest over views 1…`last`: (view, mean difference in points, its standard error).
+fn worst_paired_coverage(trials: &[&TrialLine], reference: &[&TrialLine], last: usize) -> Option<(usize, Stat)> {
+    let reference: BTreeMap<usize, &TrialLine> = reference.iter().map(|t| (t.trial, *t)).collect();
+    let pairs: Vec<(&TrialLine, &TrialLine)> =
+        trials.iter().filter_map(|t| reference.get(&t.trial).map(|r| (*t, *r))).collect();
+    (1..=last)
+        .filter_map(|k| {
+            let d: Vec<f64> = pairs
+                .iter()
+                .filter_map(|(a, b)| Some(a.views.get(k)?.roi_coverage - b.views.get(k)?.roi_coverage))
+                .collect();
+            (!d.is_empty()).then(|| (k, Stat::of(&d)))
+        })
+        .min_by(|a, b| a.1.mean.total_cmp(&b.1.mean))
+}
+
+/// The trials of `planner` with its default parameters.
+fn defaults_of<'a>(rows: &[(Variant, Vec<&'a TrialLine>)], planner: &str) -> Option<Vec<&'a TrialLine>> {
+    rows.iter().find(|(v, _)| v.planner == planner && v.changed.is_empty()).map(|(_, t)| t.clone())
+}
+
+/// The last view index any of the trials reached.
+fn last_view(trials: &[&TrialLine]) -> usize {
+    trials.iter().map(|t| t.views.len()).max().unwrap_or(1).saturating_sub(1)
+}
+
+/// The ablation table (Markdown) and the trade-off figure's points.
+fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
+    let nodes = by_variant(trials, "nodes");
+    let occlusion = by_variant(trials, "occlusion");
+    let sampling = defaults_of(&nodes, "sampling");
+    let gradient = defaults_of(&nodes, "gradient");
+    let mut variants: Vec<Variant> = nodes.iter().map(|(v, _)| v.clone()).collect();
+    for (v, _) in &occlusion {
+        if !variants.contains(v) {
+            variants.push(v.clone());
+        }
+    }
+    let all_nodes: Vec<&TrialLine> = nodes.iter().flat_map(|(_, t)| t.iter().copied()).collect();
+    let all_occlusion: Vec<&TrialLine> = occlusion.iter().flat_map(|(_, t)| t.iter().copied()).collect();
+    let (ln, lo) = (last_view(&all_nodes), last_view(&all_occlusion));
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "Node experiment: {ln} views; occlusion experiment: {} trials per row, {lo} views. \
+         Δ: the lowest over views 1–{ln} of the mean paired difference in ROI coverage from SamplingNBV \
+         on the same node trials (± its standard error).\n",
+        occlusion.first().map_or(0, |(_, t)| t.len()),
+    );
+    let _ = writeln!(
+        md,
+        "| variant | trials | coverage % @1 | @3 | @{ln} | F1 % @{ln} | occl. recall % @2 | @{ln} | calls / view | trajectory m @{ln} | Δ coverage vs SamplingNBV (view) | occlusion: coverage % @{lo} | trajectory m @{lo} |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let cell = |ts: Option<&Vec<&TrialLine>>, metric: &str, view: usize, decimals: usize| -> String {
+        ts.map(|ts| metric_stat(ts, metric, view))
+            .filter(|s| s.mean.is_finite())
+            .map_or(String::new(), |s| format!("{:.*}", decimals, s.mean))
+    };
+    let mut points = Vec::new();
+    for v in &variants {
+        let n = nodes.iter().find(|(w, _)| w == v).map(|(_, t)| t);
+        let o = occlusion.iter().find(|(w, _)| w == v).map(|(_, t)| t);
+        let calls = n.map(|ts| metric_stat(ts, "utility_calls", ln)).filter(|s| s.mean.is_finite());
+        let delta = match (n, &sampling) {
+            (Some(ts), Some(s)) if !(v.planner == "sampling" && v.changed.is_empty()) => {
+                worst_paired_coverage(ts, s, ln)
+                    .map_or(String::new(), |(k, d)| format!("{:+.1} ± {:.1} (@{k})", d.mean, d.se))
+            }
+            _ => String::new(),
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            v.label(),
+            n.map_or(String::new(), |ts| ts.len().to_string()),
+            cell(n, "roi_coverage", 1, 1),
+            cell(n, "roi_coverage", 3.min(ln), 1),
+            cell(n, "roi_coverage", ln, 1),
+            cell(n, "f1", ln, 1),
+            cell(n, "recall", 2.min(ln), 1),
+            cell(n, "recall", ln, 1),
+            calls.map_or(String::new(), |s| format!("{:.1}", s.mean / ln.max(1) as f64)),
+            cell(n, "trajectory_m", ln, 3),
+            delta,
+            cell(o, "roi_coverage", lo, 1),
+            cell(o, "trajectory_m", lo, 2),
+        );
+        if let Some(ts) = n {
+            let (path, coverage) = (metric_stat(ts, "trajectory_m", ln), metric_stat(ts, "roi_coverage", ln));
+            if path.mean.is_finite() && coverage.mean.is_finite() {
+                points.push(TradeoffPoint {
+                    mark: (points.len() + 1).to_string(),
+                    label: v.label().replace('`', ""),
+                    color: planner_color(&v.planner),
+                    x: path.mean,
+                    y: coverage.mean,
+                    y_half_width: 1.96 * coverage.se,
+                });
+            }
+        }
+    }
+    let target = match (&gradient, &sampling) {
+        (Some(g), Some(s)) => {
+            Some((1.1 * metric_stat(g, "trajectory_m", ln).mean, metric_stat(s, "roi_coverage", ln).mean - 0.5))
+        }
+        _ => None,
+    };
+    let sizes: Vec<usize> = nodes.iter().map(|(_, t)| t.len()).collect();
+    let (fewest, most) = (sizes.iter().min().copied().unwrap_or(0), sizes.iter().max().copied().unwrap_or(0));
+    let per_point = if fewest == most { fewest.to_string() } else { format!("{fewest}–{most}") };
+    let figure = (!points.is_empty()).then(|| TradeoffFigure {
+        title: format!("Coverage against path after {ln} views (node experiment, {per_point} trials per point)"),
+        points,
+        target,
+        note: "Bars: 95 % confidence interval of the mean.\nShaded: path ≤ 1.1 × GradientNBV's and\ncoverage ≥ SamplingNBV's − 0.5 points."
+            .into(),
+    });
+    (md, figure)
+}
+
+/// Runs `nbv ablation`.
+pub fn run(args: AblationArgs) -> Result<()> {
+    // A trial is one row's when its planner ran with that row's parameters, so two variants of
+    // one planner on the same trial are both kept.
+    let trials = load_keyed(&args.results, |t| (t.key(), changed_params(&t.config.planner)))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let (md, figure) = ablation(&trials);
+    println!("{md}");
+    std::fs::write(args.out.join("ablation.md"), &md)?;
+    if let Some(fig) = figure {
+        tradeoff_figure(&args.out.join("nodes-tradeoff"), &fig)?;
+        println!("wrote {0}/ablation.md and {0}/nodes-tradeoff.svg / .png", args.out.display());
+    } else {
+        println!("wrote {}/ablation.md (no node trials, so no figure)", args.out.display());
+    }
+    if let Some(path) = &args.readme {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let text = replace_block(&text, "ablation", &md)
+            .with_context(|| format!("{} has no generated block for the ablation", path.display()))?;
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("rewrote the ablation table in {}", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nbv_sim::planner_config::{GradientParams, ScreenedParams};
+
+    #[test]
+    fn a_variant_names_only_the_parameters_it_changed() {
+        assert_eq!(changed_params(&PlannerConfig::Screened(ScreenedParams::default())), "");
+        assert_eq!(changed_params(&PlannerConfig::Sampling), "");
+        let slope = ScreenedParams { rank_by_slope: true, radius_m: 0.08, ..ScreenedParams::default() };
+        assert_eq!(changed_params(&PlannerConfig::Screened(slope)), "radius_m: 0.08, rank_by_slope: true");
+        assert_eq!(changed_params(&PlannerConfig::Gradient(GradientParams::default())), "");
+    }
+}
