@@ -129,6 +129,9 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
             variants.push(v.clone());
         }
     }
+    // A variant run in one experiment only keeps its place among its planner's rows.
+    let first_seen = |v: &Variant| trials.iter().position(|t| Variant::of(t) == *v).unwrap_or(usize::MAX);
+    variants.sort_by_cached_key(|v| (planner_order(&v.planner), !v.changed.is_empty(), first_seen(v)));
     let all_nodes: Vec<&TrialLine> = nodes.iter().flat_map(|(_, t)| t.iter().copied()).collect();
     let all_occlusion: Vec<&TrialLine> = occlusion.iter().flat_map(|(_, t)| t.iter().copied()).collect();
     let (ln, lo) = (last_view(&all_nodes), last_view(&all_occlusion));
@@ -203,7 +206,7 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
     let (fewest, most) = (sizes.iter().min().copied().unwrap_or(0), sizes.iter().max().copied().unwrap_or(0));
     let per_point = if fewest == most { fewest.to_string() } else { format!("{fewest}–{most}") };
     let figure = (!points.is_empty()).then(|| TradeoffFigure {
-        title: format!("Coverage against path after {ln} views (node experiment, {per_point} trials per point)"),
+        title: format!("After {ln} node views, {per_point} trials per point"),
         points,
         target,
         note: "Bars: 95 % confidence interval of the mean.\nShaded: path ≤ 1.1 × GradientNBV's and\ncoverage ≥ SamplingNBV's − 0.5 points."
