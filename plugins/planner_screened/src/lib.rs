@@ -319,14 +319,15 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
             }
         };
         out.candidates.push((p, gain));
-        if let Some(i0) = stay_gain.filter(|i| params.curvature_model && i.is_finite()) {
-            state.trust.observe(predicted_gain(&gradient, &current, &p), gain - i0, step_sq(&current, &p).sqrt());
+        // The probe's predicted and measured change of I_s from the current view (bits).
+        let fit = stay_gain.filter(|i| i.is_finite()).map(|i0| (predicted_gain(&gradient, &current, &p), gain - i0));
+        if let (true, Some((predicted, measured))) = (params.curvature_model, fit) {
+            state.trust.observe(predicted, measured, step_sq(&current, &p).sqrt());
         }
         let score = gain * (-params.travel_weight_per_m * (p.camera_m - current.camera_m).norm()).exp();
         if best.is_none_or(|(_, s)| score > s) {
             best = Some((p, score));
-            best_fit =
-                stay_gain.filter(|i| i.is_finite()).map(|i0| (predicted_gain(&gradient, &current, &p), gain - i0));
+            best_fit = fit;
         }
     }
     if let (true, Some((p, s)), Some((predicted, measured))) = (params.line_search, best, best_fit) {
