@@ -248,7 +248,7 @@ mod tests {
     #[test]
     fn a_variant_names_only_the_parameters_it_changed() {
         assert_eq!(changed_params(&PlannerConfig::Screened(ScreenedParams::default())), "");
-        assert_eq!(changed_params(&PlannerConfig::Sampling), "");
+        assert_eq!(changed_params(&PlannerConfig::Sampling(Default::default())), "");
         let slope = ScreenedParams { rank_by_slope: true, radius_m: 0.08, ..ScreenedParams::default() };
         assert_eq!(changed_params(&PlannerConfig::Screened(slope)), "radius_m: 0.08, rank_by_slope: true");
         assert_eq!(changed_params(&PlannerConfig::Gradient(GradientParams::default())), "");

@@ -18,6 +18,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
 
 use nbv_sim::config::{OccluderSide, PlannerConfig, SceneSpec, TrialConfig};
+use nbv_sim::planner_config::GainMeasure;
 use trial::{PlannerKind, RecordTarget, RunOptions};
 
 /// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
@@ -113,6 +114,24 @@ enum GradientOptimizerArg {
     Adam,
 }
 
+/// `--objective`: the gain measure a planner optimises.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum ObjectiveArg {
+    /// The paper's ray sum I_s.
+    RaySum,
+    /// The voxel gain G.
+    VoxelGain,
+}
+
+impl From<ObjectiveArg> for GainMeasure {
+    fn from(o: ObjectiveArg) -> Self {
+        match o {
+            ObjectiveArg::RaySum => GainMeasure::RaySum,
+            ObjectiveArg::VoxelGain => GainMeasure::VoxelGain,
+        }
+    }
+}
+
 #[derive(Args, Debug, Clone)]
 struct RunArgs {
     /// Scene to simulate.
@@ -173,6 +192,12 @@ struct RunArgs {
     /// camera's step turns back.
     #[arg(long)]
     fixed_step: bool,
+    /// What the planner's utility counts: ray_sum (the paper's I_s, a voxel once per ray and
+    /// sample through it) or voxel_gain (G, each ROI voxel's entropy once, weighted by the
+    /// chance the view observes it). Default: the planner's own (ScreenedNBV: voxel_gain,
+    /// GradientNBV and SamplingNBV: ray_sum). Only for planners that evaluate a utility.
+    #[arg(long, value_enum, value_name = "MEASURE", conflicts_with = "config")]
+    objective: Option<ObjectiveArg>,
     /// Write the per-view metrics and the full configuration as JSON.
     #[arg(long, value_name = "PATH.json")]
     metrics: Option<PathBuf>,
@@ -309,7 +334,16 @@ fn run(args: RunArgs) -> Result<Finished> {
             if args.plant_mesh.is_some() && args.scene != SceneKind::Plant {
                 anyhow::bail!("--plant-mesh needs --scene plant");
             }
-            args.config()
+            let mut config = args.config();
+            if let Some(objective) = args.objective {
+                match &mut config.planner {
+                    PlannerConfig::Gradient(p) => p.objective = objective.into(),
+                    PlannerConfig::Sampling(p) => p.objective = objective.into(),
+                    PlannerConfig::Screened(p) => p.objective = objective.into(),
+                    other => anyhow::bail!("--objective: planner {} evaluates no utility", other.name()),
+                }
+            }
+            config
         }
     };
     let record = if args.no_record {

@@ -67,7 +67,7 @@ impl PluginGroup for TrialPlugins {
         // The planner's plugin, its parameters in the plugin struct: the one line per planner.
         group = match self.planner {
             PlannerConfig::Gradient(params) => group.add(planner_gradient::GradientPlannerPlugin { params }),
-            PlannerConfig::Sampling => group.add(planner_sampling::SamplingPlannerPlugin),
+            PlannerConfig::Sampling(params) => group.add(planner_sampling::SamplingPlannerPlugin { params }),
             PlannerConfig::Random => group.add(planner_random::RandomPlannerPlugin),
             PlannerConfig::Screened(params) => group.add(planner_screened::ScreenedPlannerPlugin { params }),
             PlannerConfig::Scripted => group.add(planner_scripted::ScriptedPlannerPlugin),

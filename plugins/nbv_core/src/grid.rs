@@ -407,17 +407,10 @@ impl VoxelGrid {
         (&self.semantic_prob, self.semantic_pad_dims, lo)
     }
 
-    /// p_s of a voxel that may lie outside the grid (outside: certain background).
-    #[inline]
-    pub(crate) fn semantic_prob_at(&self, i: i64, j: i64, k: i64) -> f64 {
-        let b = &self.roi_box;
-        let d = self.semantic_pad_dims;
-        let (pi, pj, pk) = (i - b.lo[0] as i64 + 1, j - b.lo[1] as i64 + 1, k - b.lo[2] as i64 + 1);
-        if pi >= 0 && pj >= 0 && pk >= 0 && pi < d[0] as i64 && pj < d[1] as i64 && pk < d[2] as i64 {
-            self.semantic_prob[pi as usize + d[0] * (pj as usize + d[1] * pk as usize)]
-        } else {
-            1.0
-        }
+    /// Sets every voxel's occupancy to `p` (tests build maps with known free space with it).
+    #[cfg(test)]
+    pub(crate) fn fill_occupancy(&mut self, p: f64) {
+        self.occupancy.fill(quantize_logodds(p));
     }
 
     /// Raw fixed-point occupancy log-odds (x fastest), for samplers that need speed.

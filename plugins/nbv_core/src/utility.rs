@@ -25,12 +25,20 @@
 //! - a sample whose trilinear stencil lies entirely outside the grid has α = 0 and H = 0;
 //! - a sample whose stencil touches no ROI voxel has H = 0 (only ROI voxels carry entropy, see
 //!   [`crate::grid`]), so a ray stops at its exit from the ROI's stencil box, and a ray that
-//!   never enters it contributes exactly 0;
+//!   never enters it contributes exactly 0 (with a prior margin,
+//!   [`UtilityRequest::with_prior_margin`], the box grown by the margin takes the ROI's place);
 //! - a ray stops once T drops below `transmittance_cutoff`; what it skips is at most
 //!   `cutoff × remaining samples` bits per ray (0 disables this, making pruning bit-exact up to
 //!   summation order).
 //!
 //! The dense reference (`prune = false`) evaluates every sample of every ray.
+//!
+//! # The voxel gain
+//! Beside I_s, [`GainMeasure::VoxelGain`] evaluates G(ξ) = Σ_{v ∈ ROI} H(v)·(1 − exp(−S(v))),
+//! the expected entropy of the ROI voxels the view observes, each voxel counted once however
+//! many rays cross it (S(v) sums the rays' transmittance-weighted visits of v). Its equations,
+//! gradient and pruning are in the `voxel_gain` module; the request picks it with
+//! [`UtilityRequest::with_measure`].
 //!
 //! The modules, by concept: `config` (what is asked), `field` (the sampled fields: trilinear
 //! p_o and p_s, opacity, entropy), `ray` (one ray's march and its exact pruning), `simd` (the
@@ -43,10 +51,11 @@ mod config;
 mod evaluate;
 mod field;
 mod ray;
+mod voxel_gain;
 #[cfg(target_arch = "x86_64")]
 mod simd;
 
-pub use config::{Backend, Objective, Opacity, UtilityConfig};
+pub use config::{Backend, GainMeasure, Objective, Opacity, UtilityConfig};
 pub use evaluate::{evaluate_utility, UtilityEvaluation, UtilityRequest};
 // What the SIMD marcher shares with the scalar one.
 #[cfg(target_arch = "x86_64")]
@@ -204,11 +213,12 @@ mod tests {
     #[test]
     fn simd_marchers_match_the_scalar_one_and_each_other() {
         let (grid, k, vp) = scene();
+        let info = super::field::InfoField::new(&grid, 0);
         let views = [vp, Viewpoint::new(Vector3::new(0.05, -0.3, 0.1), Vector3::new(0.01, 0.0, -0.01))];
         for view in views {
             for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
                 let cfg = UtilityConfig { opacity, ..Default::default() };
-                let (scalar, scalar_img) = evaluate(&grid, &k, &view, &cfg, true, true, Backend::Scalar).unwrap();
+                let (scalar, scalar_img) = evaluate(&grid, &info, &k, &view, &cfg, true, true, Backend::Scalar).unwrap();
                 assert!(scalar.value > 0.0);
                 let mut simd_runs = Vec::new();
                 for backend in [Backend::Avx2, Backend::Avx512] {
@@ -216,7 +226,7 @@ mod tests {
                         eprintln!("no {} on this CPU: not compared", backend.name());
                         continue;
                     }
-                    let (simd, simd_img) = evaluate(&grid, &k, &view, &cfg, true, true, backend).unwrap();
+                    let (simd, simd_img) = evaluate(&grid, &info, &k, &view, &cfg, true, true, backend).unwrap();
                     assert!(
                         ((simd.value - scalar.value) / scalar.value).abs() < 1e-9,
                         "{}: {} vs {}",
@@ -287,5 +297,100 @@ mod tests {
         let u = UtilityRequest::new(&grid, &k, &away, &UtilityConfig::default()).evaluate().map(|e| e.utility).unwrap();
         assert_eq!(u.gain_bits, 0.0);
         assert_eq!(u.rays_marched, 0);
+    }
+
+    fn voxel_gain(grid: &VoxelGrid, k: &CameraIntrinsics, vp: &Viewpoint, cfg: &UtilityConfig) -> Utility {
+        UtilityRequest::new(grid, k, vp, cfg).with_measure(GainMeasure::VoxelGain).evaluate().unwrap().utility
+    }
+
+    #[test]
+    fn voxel_gain_gradient_matches_central_finite_differences() {
+        let (grid, k, vp) = scene();
+        for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
+            let cfg = UtilityConfig { opacity, transmittance_cutoff: 0.0, ..Default::default() };
+            let u = voxel_gain(&grid, &k, &vp, &cfg);
+            assert!(u.value > 0.0 && u.gradient_norm() > 0.0);
+            let h = 1e-8;
+            let fd: Vec<f64> = (0..6)
+                .map(|c| {
+                    let mut a = vp.to_array();
+                    a[c] += h;
+                    let up = voxel_gain(&grid, &k, &Viewpoint::from_array(a), &cfg).value;
+                    a[c] -= 2.0 * h;
+                    let um = voxel_gain(&grid, &k, &Viewpoint::from_array(a), &cfg).value;
+                    (up - um) / (2.0 * h)
+                })
+                .collect();
+            let norm = fd.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let err = (0..6).map(|c| (fd[c] - u.gradient[c]).powi(2)).sum::<f64>().sqrt();
+            assert!(err / norm < 1e-3, "{opacity:?}: analytic {:?} vs FD {fd:?}", u.gradient);
+        }
+    }
+
+    #[test]
+    fn voxel_gain_pruned_matches_dense_and_value_only_is_bit_identical() {
+        let (grid, k, vp) = scene();
+        let cfg = UtilityConfig::default();
+        let p = voxel_gain(&grid, &k, &vp, &cfg);
+        let d = voxel_gain(&grid, &k, &vp, &dense(&cfg));
+        assert!(((p.value - d.value) / d.value).abs() < 1e-6, "{} vs {}", p.value, d.value);
+        let dot: f64 = (0..6).map(|c| p.gradient[c] * d.gradient[c]).sum();
+        assert!(dot / (p.gradient_norm() * d.gradient_norm()) > 0.999_999);
+        assert!(p.samples * 4 < d.samples, "pruning should skip most samples: {} vs {}", p.samples, d.samples);
+        let request = UtilityRequest::new(&grid, &k, &vp, &cfg).with_measure(GainMeasure::VoxelGain);
+        let (value, image) = request
+            .value_only()
+            .with_gain_image()
+            .evaluate()
+            .map(|e| (e.utility, e.gain_image.expect("requested")))
+            .unwrap();
+        assert_eq!(value.value.to_bits(), p.value.to_bits());
+        assert_eq!(value.gradient, [0.0; 6]);
+        // Each ray's share of G: the shares add up to G.
+        let s: f64 = image.gain_bits.iter().map(|g| *g as f64).sum();
+        assert!((s - p.value).abs() / p.value < 1e-5, "{s} vs {}", p.value);
+    }
+
+    /// The ROI in known free space, seen whole from 0.2 m: every ROI voxel is crossed by many
+    /// clear rays. The voxels are the paper's 3 mm, so the samples (5.1 mm apart) fall on every
+    /// voxel's trilinear support (±3 mm along the ray); 2 mm voxels would leave whole layers
+    /// between two samples' shells unvisited.
+    fn clear_roi() -> (VoxelGrid, CameraIntrinsics, Viewpoint) {
+        let spec = GridSpec::centred(Vector3::zeros(), Vector3::new(0.12, 0.12, 0.12), 0.003).unwrap();
+        let roi = Roi { centre_m: Vector3::zeros(), edge_m: 0.06 };
+        let mut grid = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
+        grid.fill_occupancy(0.12);
+        let k = CameraIntrinsics::realsense_l515().downscaled(2);
+        (grid, k, Viewpoint::new(Vector3::new(-0.2, 0.0, 0.0), Vector3::zeros()))
+    }
+
+    #[test]
+    fn twice_the_rays_through_the_same_voxels_double_the_ray_sum_but_not_the_voxel_gain() {
+        let (grid, k, vp) = clear_roi();
+        // The same field of view with twice the columns: every voxel is crossed by twice the rays.
+        let wide = CameraIntrinsics { width: 2 * k.width, fx: 2.0 * k.fx, cx: 2.0 * k.cx + 0.5, ..k };
+        let cfg = UtilityConfig::default();
+        let (is1, is2) = (
+            UtilityRequest::new(&grid, &k, &vp, &cfg).evaluate().unwrap().utility,
+            UtilityRequest::new(&grid, &wide, &vp, &cfg).evaluate().unwrap().utility,
+        );
+        let ratio = is2.gain_bits / is1.gain_bits;
+        assert!((ratio - 2.0).abs() < 0.02, "I_s ratio {ratio}");
+        let (g1, g2) = (voxel_gain(&grid, &k, &vp, &cfg), voxel_gain(&grid, &wide, &vp, &cfg));
+        assert!(((g2.value - g1.value) / g1.value).abs() < 1e-3, "G {} vs {}", g1.value, g2.value);
+        // Saturated: every ROI voxel's full bit is counted, once.
+        let voxels = grid.roi_box().len() as f64;
+        assert!((g1.value - voxels).abs() / voxels < 1e-3, "G {} of {voxels} bits", g1.value);
+    }
+
+    #[test]
+    fn voxel_gain_is_bounded_by_the_roi_entropy_and_vanishes_looking_away() {
+        let (grid, k, vp) = scene();
+        let total: f64 = grid.roi_box().iter().map(|v| super::field::entropy_bits(grid.semantic(v).1).0).sum();
+        let u = voxel_gain(&grid, &k, &vp, &UtilityConfig::default());
+        assert!(u.value > 0.0 && u.value < total, "{} of {total}", u.value);
+        let away = Viewpoint::new(Vector3::new(-0.31, 0.0, 0.0), Vector3::new(-0.5, 0.0, 0.0));
+        let u = voxel_gain(&grid, &k, &away, &UtilityConfig::default());
+        assert_eq!((u.value, u.gradient, u.rays_marched), (0.0, [0.0; 6], 0));
     }
 }

@@ -15,6 +15,8 @@ use std::fmt;
 use serde::de::{self, MapAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
 
+pub use nbv_core::utility::GainMeasure;
+
 /// A planner and its parameters.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -22,7 +24,7 @@ pub enum PlannerConfig {
     /// GradientNBV (paper §IV-D): ascent on the exact utility gradient, one call per view.
     Gradient(GradientParams),
     /// SamplingNBV (paper §V): the best of 10 local candidates, 10 calls per view.
-    Sampling,
+    Sampling(SamplingParams),
     /// Random: one local candidate, no utility call.
     Random,
     /// ScreenedNBV: candidates ranked by the exact gradient, the best few checked by value.
@@ -39,7 +41,7 @@ impl PlannerConfig {
     pub fn name(&self) -> &'static str {
         match self {
             PlannerConfig::Gradient(_) => "gradient",
-            PlannerConfig::Sampling => "sampling",
+            PlannerConfig::Sampling(_) => "sampling",
             PlannerConfig::Random => "random",
             PlannerConfig::Screened(_) => "screened",
             PlannerConfig::Scripted => "scripted",
@@ -50,7 +52,7 @@ impl PlannerConfig {
     pub fn with_defaults(name: &str) -> Result<Self, String> {
         Ok(match name {
             "gradient" => PlannerConfig::Gradient(GradientParams::default()),
-            "sampling" => PlannerConfig::Sampling,
+            "sampling" => PlannerConfig::Sampling(SamplingParams::default()),
             "random" => PlannerConfig::Random,
             "screened" => PlannerConfig::Screened(ScreenedParams::default()),
             "scripted" => PlannerConfig::Scripted,
@@ -81,17 +83,27 @@ impl PlannerConfig {
         match self {
             PlannerConfig::Gradient(p) => p.validate().map_err(|e| format!("planner.gradient.{e}")),
             PlannerConfig::Screened(p) => p.validate().map_err(|e| format!("planner.screened.{e}")),
-            PlannerConfig::Sampling | PlannerConfig::Random | PlannerConfig::Scripted => Ok(()),
+            PlannerConfig::Sampling(_) | PlannerConfig::Random | PlannerConfig::Scripted => Ok(()),
         }
     }
 }
 
 /// Rewrites a trial configuration (JSON) written before the planner carried its parameters,
 /// `"planner": "gradient", "planner_params": {…}`, into today's `"planner": {"gradient": {…}}`
-/// (a bare name when there were no parameters), so older results files and `--config` files
-/// still read and replay. Returns whether anything changed; today's form is left alone.
+/// (a bare name when there were no parameters), and a ScreenedNBV map written before it took an
+/// `objective` into one with the ray sum it evaluated, so older results files and `--config`
+/// files still read and replay. Returns whether anything changed; today's form is left alone.
 pub fn upgrade_legacy_planner(config: &mut serde_json::Value) -> bool {
     let Some(map) = config.as_object_mut() else { return false };
+    // ScreenedNBV evaluated the ray sum before it took an `objective`; a parameter map written
+    // in full by such a version (every field, `rank_by_slope` the last one added) says so, while
+    // a hand-written partial map takes today's default.
+    if let Some(params) = map.get_mut("planner").and_then(|p| p.get_mut("screened")).and_then(|p| p.as_object_mut()) {
+        if params.contains_key("rank_by_slope") && !params.contains_key("objective") {
+            params.insert("objective".into(), serde_json::Value::String(GainMeasure::RaySum.name().into()));
+            return true;
+        }
+    }
     let (Some(serde_json::Value::String(name)), true) =
         (map.get("planner").cloned(), map.contains_key("planner_params"))
     else {
@@ -138,7 +150,8 @@ impl<'de> Deserialize<'de> for PlannerConfig {
                 let config = match name.as_str() {
                     "gradient" => PlannerConfig::Gradient(map.next_value()?),
                     "screened" => PlannerConfig::Screened(map.next_value()?),
-                    "sampling" | "random" | "scripted" => {
+                    "sampling" => PlannerConfig::Sampling(map.next_value()?),
+                    "random" | "scripted" => {
                         let params: serde_json::Value = map.next_value()?;
                         let empty = params.is_null() || params.as_object().is_some_and(|m| m.is_empty());
                         if !empty {
@@ -190,11 +203,23 @@ pub struct GradientParams {
     /// Halve the ascent's step size whenever the camera's step turns back; `false` keeps the
     /// paper's fixed α.
     pub settle: bool,
+    /// What the ascent climbs: the paper's ray sum I_s, or the voxel gain G.
+    pub objective: GainMeasure,
+    /// Put the p_s = 0.5 prior also on unobserved voxels up to this far around the ROI, metres
+    /// (the authors' released code: ±25 voxels, 0.075 m; 0: the ROI alone, as the paper writes),
+    /// so a wholly hidden ROI still leaves a gradient towards the unknown space around it.
+    pub prior_margin_m: f64,
 }
 
 impl Default for GradientParams {
     fn default() -> Self {
-        Self { optimizer: Optimizer::Ascent { step_size: 0.065 }, max_step_m: 0.15, settle: true }
+        Self {
+            optimizer: Optimizer::Ascent { step_size: 0.065 },
+            max_step_m: 0.15,
+            settle: true,
+            objective: GainMeasure::RaySum,
+            prior_margin_m: 0.0,
+        }
     }
 }
 
@@ -207,6 +232,9 @@ impl GradientParams {
     /// Checks every value; the error starts with the field's path inside the parameters.
     pub fn validate(&self) -> Result<(), String> {
         positive("max_step_m", self.max_step_m)?;
+        if !(self.prior_margin_m.is_finite() && self.prior_margin_m >= 0.0) {
+            return Err(format!("prior_margin_m: must be a finite number ≥ 0, got {}", self.prior_margin_m));
+        }
         match self.optimizer {
             Optimizer::Ascent { step_size } => positive("optimizer.step_size", step_size),
             Optimizer::Adam { learning_rate, beta1, beta2 } => {
@@ -220,6 +248,14 @@ impl GradientParams {
             }
         }
     }
+}
+
+/// SamplingNBV's parameters (see the `planner_sampling` crate).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SamplingParams {
+    /// What ranks the candidates: the paper's ray sum I_s (the default) or the voxel gain G.
+    pub objective: GainMeasure,
 }
 
 /// ScreenedNBV's parameters (see the `planner_screened` crate).
@@ -260,6 +296,9 @@ pub struct ScreenedParams {
     /// Rank candidates by the predicted slope g·δ / ‖δ‖ (bits per metre of ξ) instead of the
     /// predicted gain g·δ: the gradient says which way, not how far.
     pub rank_by_slope: bool,
+    /// What the gradient, the probes and the stay rule evaluate: the voxel gain G (the default)
+    /// or the paper's ray sum I_s.
+    pub objective: GainMeasure,
 }
 
 impl Default for ScreenedParams {
@@ -277,6 +316,7 @@ impl Default for ScreenedParams {
             occlusion_screen: false,
             range_model: false,
             rank_by_slope: false,
+            objective: GainMeasure::VoxelGain,
         }
     }
 }
@@ -317,7 +357,11 @@ mod tests {
 
     #[test]
     fn a_name_or_a_map_of_parameters() {
-        assert_eq!(read(r#""sampling""#).unwrap(), PlannerConfig::Sampling);
+        assert_eq!(read(r#""sampling""#).unwrap(), PlannerConfig::Sampling(SamplingParams::default()));
+        assert_eq!(
+            read(r#"{"sampling": {"objective": "voxel_gain"}}"#).unwrap(),
+            PlannerConfig::Sampling(SamplingParams { objective: GainMeasure::VoxelGain })
+        );
         assert_eq!(read(r#""gradient""#).unwrap(), PlannerConfig::Gradient(GradientParams::default()));
         assert_eq!(
             read(r#"{"gradient": {"max_step_m": 0.1}}"#).unwrap(),
@@ -346,6 +390,18 @@ mod tests {
         assert_eq!(bare, serde_json::json!({"planner": "sampling"}));
         let mut today = serde_json::json!({"planner": {"gradient": {}}, "planner_params": 1});
         assert!(!upgrade_legacy_planner(&mut today), "today's form, even with a stray key, is left to the parser");
+        // A ScreenedNBV map written in full before `objective` existed evaluated the ray sum.
+        let mut full = serde_json::to_value(ScreenedParams::default()).unwrap();
+        full.as_object_mut().unwrap().remove("objective");
+        let mut old_screened = serde_json::json!({"planner": {"screened": full}});
+        assert!(upgrade_legacy_planner(&mut old_screened));
+        let upgraded: PlannerConfig = serde_json::from_value(old_screened["planner"].clone()).unwrap();
+        assert_eq!(
+            upgraded,
+            PlannerConfig::Screened(ScreenedParams { objective: GainMeasure::RaySum, ..ScreenedParams::default() })
+        );
+        let mut partial = serde_json::json!({"planner": {"screened": {"probes": 3}}});
+        assert!(!upgrade_legacy_planner(&mut partial), "a hand-written partial map takes today's default");
     }
 
     #[test]
@@ -353,7 +409,9 @@ mod tests {
         let typo = read(r#"{"gradient": {"step_sise": 0.5}}"#).unwrap_err();
         assert!(typo.starts_with("gradient.step_sise: unknown field `step_sise`"), "{typo}");
         assert!(read(r#""gradiant""#).unwrap_err().contains("unknown planner \"gradiant\""));
-        assert!(read(r#"{"sampling": {"candidates": 20}}"#).unwrap_err().contains("takes no parameters"));
+        assert!(read(r#"{"random": {"candidates": 20}}"#).unwrap_err().contains("takes no parameters"));
+        let objective = read(r#"{"sampling": {"objective": "voxel_gian"}}"#).unwrap_err();
+        assert!(objective.starts_with("sampling.objective: unknown variant `voxel_gian`"), "{objective}");
         assert!(read(r#"{"gradient": {}, "random": {}}"#).unwrap_err().contains("second"));
         let nan = PlannerConfig::Gradient(GradientParams {
             optimizer: Optimizer::Ascent { step_size: f64::NAN },

@@ -159,6 +159,7 @@ impl Plugin for NbvSimPlugin {
         .init_resource::<SensorFrame>()
         .init_resource::<DetectionsThisView>()
         .init_resource::<ViewUtility>()
+        .init_resource::<planner::ScoredMeasure>()
         .init_resource::<pipeline::NodeVisibilityThisView>()
         .init_resource::<PlannerOutput>()
         .init_resource::<TrialLog>()

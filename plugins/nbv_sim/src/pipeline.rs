@@ -13,7 +13,7 @@ use nbv_core::utility::{GainImage, Utility, UtilityRequest};
 
 use crate::config::TrialConfig;
 use crate::detector::{node_visibility, DetectorInput, NodeVisibility};
-use crate::planner::{target_track, PlannerOutput, ViewConstraints};
+use crate::planner::{target_track, PlannerOutput, ScoredMeasure, ViewConstraints};
 use crate::scene::{Scene, F1_CUBE_EDGE_M};
 use crate::sensor::{render_frame, RgbdFrame};
 use crate::{ActiveDetector, StopSignal, Trial};
@@ -113,7 +113,8 @@ pub struct Perception {
 #[derive(Resource, Default, Debug, Clone)]
 pub struct NodeVisibilityThisView(pub Vec<NodeVisibility>);
 
-/// I_s of the view taken (evaluated on the map before its frame was fused) and its gain image.
+/// The utility of the view taken in the planner's measure (I_s or G, evaluated on the map
+/// before its frame was fused) and its gain image.
 #[derive(Resource, Default)]
 pub struct ViewUtility {
     /// The utility's value, when evaluated (its `gradient` is not computed: zeros).
@@ -291,17 +292,20 @@ pub(crate) fn snapshot_counters(mut log: ResMut<TrialLog>) {
     log.failures_before_tick = log.motion_failures;
 }
 
-/// I_s of the view being taken, on the map before its frame is fused: for the record and the
-/// gain image (not a planner call, so not counted).
+/// The utility of the view being taken, in the planner's measure ([`ScoredMeasure`]), on the
+/// map before its frame is fused: for the record and the gain image (not a planner call, so
+/// not counted).
 pub(crate) fn score_view(
     trial: Res<Trial>,
     view: Single<&CurrentView>,
     perception: Res<Perception>,
+    measure: Res<ScoredMeasure>,
     mut utility: ResMut<ViewUtility>,
     mut log: ResMut<TrialLog>,
 ) {
     let cfg = &trial.0;
-    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility);
+    let request =
+        UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility).with_measure(measure.0);
     *utility = match request.value_only().with_gain_image().evaluate() {
         Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image },
         Err(e) => {

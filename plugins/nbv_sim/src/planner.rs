@@ -18,7 +18,7 @@ use nalgebra::Vector3;
 use nbv_core::camera::{CameraIntrinsics, Viewpoint};
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::tracker::{NodeTracker, Track};
-use nbv_core::utility::{Utility, UtilityConfig, UtilityRequest};
+use nbv_core::utility::{GainMeasure, Utility, UtilityConfig, UtilityRequest};
 use nbv_core::CoreError;
 
 use std::sync::Arc;
@@ -127,6 +127,12 @@ impl Default for Reachability {
     }
 }
 
+/// The gain measure the trial's planner optimises (a planner plugin inserts it; default: the
+/// paper's ray sum). Each view's recorded utility and gain image are scored with it, so the
+/// recording shows what the planner saw.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ScoredMeasure(pub GainMeasure);
+
 /// What the planner proposes this tick, and what it did to get there.
 #[derive(Resource, Default, Debug, Clone)]
 pub struct PlannerOutput {
@@ -147,6 +153,18 @@ pub struct PlannerOutput {
 }
 
 impl PlannerOutput {
+    /// Evaluates what `request` asks (value or value and gradient, ray sum or voxel gain) and
+    /// counts the call.
+    pub fn evaluate_with(&mut self, request: UtilityRequest) -> Result<Utility, CoreError> {
+        let what = match (request.gradient, request.measure) {
+            (true, GainMeasure::RaySum) => "utility + gradient",
+            (false, GainMeasure::RaySum) => "utility value",
+            (true, GainMeasure::VoxelGain) => "voxel gain + gradient",
+            (false, GainMeasure::VoxelGain) => "voxel gain value",
+        };
+        self.counted(what, request.viewpoint, || request.evaluate().map(|e| e.utility))
+    }
+
     /// Evaluates the utility and its gradient at `view` and counts the call.
     pub fn evaluate(
         &mut self,

@@ -17,6 +17,11 @@
 //! Adam on −log(mean gain) with learning rate 0.03 (the authors' released code) is an option;
 //! Adam normalises its steps, so they do not shrink with the gain.
 //!
+//! With `objective: voxel_gain` the ascent climbs the voxel gain G (each ROI voxel counted
+//! once) instead of I_s, as f = G · N_s / |ROI| with N_s = edge / Δt the samples a ray takes
+//! across the ROI: on a clear ROI seen face on every ROI ray's I_s is N_s·H and every voxel's
+//! G is H, so the two f agree there and α = 0.065 means the same step.
+//!
 //! # Settling
 //! With a fixed α the camera keeps oscillating once the visible ROI is explored: the remaining
 //! gain (partly observed voxels at the ROI's boundary) keeps a gradient whose direction flips
@@ -25,6 +30,13 @@
 //! actually taken, after projection onto the constraints), so the ascent settles where
 //! the paper's does; `settle: false` is the paper's fixed α.
 //!
+//! # A hidden ROI
+//! The paper's prior (p_s = 0.5) sits on the ROI alone, so when the start view sees none of the
+//! ROI (a leaf or the occluder in front of all of it) I_s and its gradient are exactly 0 and the
+//! camera never moves. `prior_margin_m` puts the prior also on the unobserved voxels around the
+//! ROI, as the authors' released code does (±25 voxels): the unknown space next to the ROI then
+//! pulls the camera round the occluder. The default keeps the paper's prior.
+//!
 //! # Motion failures
 //! When the arm cannot take the new viewpoint (out of reach, colliding), the step is halved and
 //! tried again, up to [`MAX_MOTION_TRIES`] times; then the camera stays for this view.
@@ -32,8 +44,8 @@
 use bevy::prelude::*;
 
 use nbv_core::camera::Viewpoint;
-use nbv_core::utility::{Objective, UtilityConfig};
-use nbv_sim::planner::{anchored_view, planning_needed, PlannerInputs, PlannerOutput, MAX_MOTION_TRIES};
+use nbv_core::utility::{GainMeasure, Objective, UtilityConfig, UtilityRequest};
+use nbv_sim::planner::{anchored_view, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure, MAX_MOTION_TRIES};
 use nbv_sim::{NbvSet, PlannerSystems};
 
 pub use nbv_sim::planner_config::{GradientParams, Optimizer};
@@ -67,6 +79,7 @@ impl Plugin for GradientPlannerPlugin {
             last_camera_step: None,
             step_scale: 1.0,
         })
+        .insert_resource(ScoredMeasure(self.params.objective))
         .add_systems(Update, plan_gradient.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
@@ -112,7 +125,9 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
         Optimizer::Adam { .. } => Objective::LogMean,
     };
     let utility_cfg = UtilityConfig { objective, ..cfg.utility };
-    let u = match out.evaluate(&perception.grid, &cfg.camera, &current, &utility_cfg) {
+    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &current, &utility_cfg);
+    let request = request.with_measure(state.params.objective).with_prior_margin(state.params.prior_margin_m);
+    let u = match out.evaluate_with(request) {
         Ok(u) => u,
         Err(e) => {
             warn!("gradient: utility failed at {current:?}: {e}");
@@ -133,9 +148,18 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
         let params = state.params;
         match params.optimizer {
             Optimizer::Ascent { step_size } => {
-                // Mean gain per ROI ray: I_s over the rays that can see the ROI (held fixed
-                // for the step).
-                let per_ray = 1.0 / u.roi_rays.max(1) as f64;
+                let per_ray = match state.params.objective {
+                    // Mean gain per ROI ray: I_s over the rays that can see the ROI (held fixed
+                    // for the step).
+                    GainMeasure::RaySum => 1.0 / u.roi_rays.max(1) as f64,
+                    // G per ROI voxel times the samples a ray takes across the ROI: equal to
+                    // I_s per ROI ray on a clear ROI seen face on, so α keeps its meaning.
+                    GainMeasure::VoxelGain => {
+                        let grid = &perception.grid;
+                        let samples_across = grid.roi().edge_m / cfg.utility.sample_spacing_m();
+                        samples_across / grid.roi_box().len().max(1) as f64
+                    }
+                };
                 for k in 0..6 {
                     step[k] = step_size * g[k] * per_ray;
                 }

@@ -2,30 +2,45 @@
 //!
 //! SamplingNBV (paper §V): N_c = 10 local candidates, p_c and p_t each uniform within 0.1 m of the
 //! current ones and projected onto the constraints; I_s is evaluated for each (N_c utility calls
-//! per view) and the best one is taken. When the arm cannot take it (unreachable or colliding),
+//! per view) and the best one is taken. With `objective: voxel_gain` the candidates are ranked
+//! by the voxel gain G instead (an ablation: does the objective alone change SamplingNBV?). When the arm cannot take it (unreachable or colliding),
 //! the next best is tried, down the ranking; when none can be taken the camera stays.
 
 use bevy::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
-use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput};
+use nbv_core::utility::UtilityRequest;
+use nbv_sim::planner::{
+    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure,
+};
 use nbv_sim::{NbvSet, PlannerSystems, Trial};
+
+pub use nbv_sim::planner_config::{GainMeasure, SamplingParams};
 
 /// Candidates per view (paper: 10).
 pub const CANDIDATES: usize = 10;
 /// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
 pub const RADIUS_M: f64 = 0.1;
 
-/// Adds SamplingNBV.
-pub struct SamplingPlannerPlugin;
+/// Adds SamplingNBV with its parameters.
+#[derive(Default)]
+pub struct SamplingPlannerPlugin {
+    /// The planner's parameters.
+    pub params: SamplingParams,
+}
 
 #[derive(Resource)]
-struct SamplingState(ChaCha8Rng);
+struct SamplingState {
+    params: SamplingParams,
+    rng: ChaCha8Rng,
+}
 
 impl Plugin for SamplingPlannerPlugin {
     fn build(&self, app: &mut App) {
         let seed = app.world().resource::<Trial>().0.seed;
-        app.insert_resource(SamplingState(planner_rng(seed, nbv_core::seed::SAMPLING_PLANNER)))
+        let rng = planner_rng(seed, nbv_core::seed::SAMPLING_PLANNER);
+        app.insert_resource(SamplingState { params: self.params, rng })
+            .insert_resource(ScoredMeasure(self.params.objective))
             .add_systems(Update, plan_sampling.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
@@ -35,8 +50,9 @@ fn plan_sampling(inputs: PlannerInputs, mut state: ResMut<SamplingState>, mut ou
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     for _ in 0..CANDIDATES {
-        let c = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
-        let gain = match out.evaluate_value(&perception.grid, &cfg.camera, &c, &cfg.utility) {
+        let c = draw_candidate(&mut state.rng, &current, &constraints, RADIUS_M);
+        let request = UtilityRequest::new(&perception.grid, &cfg.camera, &c, &cfg.utility).value_only();
+        let gain = match out.evaluate_with(request.with_measure(state.params.objective)) {
             Ok(u) => u.gain_bits,
             Err(e) => {
                 warn!("sampling: candidate {c:?} could not be evaluated: {e}");

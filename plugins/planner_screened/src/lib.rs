@@ -70,15 +70,29 @@
 //! cannot take and the proposal is never refused; the refusals of that screening are counted as
 //! motion failures like any other planner's.
 //!
-//! When the gradient vanishes (nothing left to gain nearby, or a non-finite value) every ΔÎ_i
-//! is 0 and the ranking keeps the draw order: the probes are then random local candidates, and
-//! the planner is SamplingNBV with K candidates.
+//! # The objective
+//! Every call above evaluates the planner's `objective`: by default the voxel gain G, which
+//! counts each ROI voxel's entropy once by the probability that the view observes it (see
+//! `nbv_core::utility`), or the paper's ray sum I_s (`objective: ray_sum`), which counts a voxel
+//! again for every ray and sample through it. The experiments score coverage, a count of
+//! voxels; G is that count's expectation, weighted by entropy.
+//!
+//! # When the gain vanishes
+//! When the gradient vanishes (nothing left to gain nearby, a wholly hidden ROI, or a
+//! non-finite value) every ΔÎ_i is 0 and the ranking keeps the draw order: the probes are then
+//! random local candidates, and the planner is SamplingNBV with K candidates. When every probe
+//! gains nothing too, the first probe (a random local candidate) is taken: the camera keeps
+//! moving through its region until some view sees the ROI again, where GradientNBV, whose step
+//! is zero with its gradient, would stay where it is.
 
 use bevy::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
 use nbv_core::camera::Viewpoint;
-use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput};
+use nbv_core::utility::UtilityRequest;
+use nbv_sim::planner::{
+    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure,
+};
 use nbv_sim::{NbvSet, PlannerSystems, Trial};
 
 pub use nbv_sim::planner_config::ScreenedParams;
@@ -139,6 +153,7 @@ impl Plugin for ScreenedPlannerPlugin {
         let seed = app.world().resource::<Trial>().0.seed;
         let rng = planner_rng(seed, nbv_core::seed::SCREENED_PLANNER);
         app.insert_resource(ScreenedState { params: self.params, rng, trust: TrustLength::default() })
+            .insert_resource(ScoredMeasure(self.params.objective))
             .add_systems(Update, plan_screened.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
@@ -251,7 +266,9 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     let mut stay_gain = None;
     let mut roi_rays = 0;
-    let gradient = match out.evaluate(&perception.grid, &cfg.camera, &current, &cfg.utility) {
+    let (grid, objective) = (&perception.grid, params.objective);
+    let request = UtilityRequest::new(grid, &cfg.camera, &current, &cfg.utility).with_measure(objective);
+    let gradient = match out.evaluate_with(request) {
         Ok(u) => {
             stay_gain = Some(u.gain_bits);
             roi_rays = u.roi_rays;
@@ -311,7 +328,8 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
     let mut best: Option<(Viewpoint, f64)> = None;
     let mut best_fit: Option<(f64, f64)> = None;
     for p in probes {
-        let gain = match out.evaluate_value(&perception.grid, &cfg.camera, &p, &cfg.utility) {
+        let request = UtilityRequest::new(grid, &cfg.camera, &p, &cfg.utility).with_measure(objective);
+        let gain = match out.evaluate_with(request.value_only()) {
             Ok(u) => u.gain_bits,
             Err(e) => {
                 warn!("screened: probe {p:?} could not be evaluated: {e}");

@@ -80,6 +80,28 @@ pub enum Objective {
     LogMean,
 }
 
+/// What a view's utility counts: the paper's ray sum I_s, or the voxel gain G that counts each
+/// ROI voxel once (see the `voxel_gain` module).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GainMeasure {
+    /// I_s(ξ) = Σ_r Σ_i T·H (paper Eq. 8): a voxel counts once per sample of every ray through it.
+    #[default]
+    RaySum,
+    /// G(ξ) = Σ_v H(v)·(1 − exp(−S(v))): the expected entropy of the ROI voxels the view observes.
+    VoxelGain,
+}
+
+impl GainMeasure {
+    /// The name configuration files use (`ray_sum`, `voxel_gain`).
+    pub fn name(self) -> &'static str {
+        match self {
+            GainMeasure::RaySum => "ray_sum",
+            GainMeasure::VoxelGain => "voxel_gain",
+        }
+    }
+}
+
 /// Parameters of the ray-sampling utility.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -122,6 +144,11 @@ impl Default for UtilityConfig {
 }
 
 impl UtilityConfig {
+    /// Δt: the distance between neighbouring samples of a ray, metres.
+    pub fn sample_spacing_m(&self) -> f64 {
+        (self.far_m - self.near_m) / (self.samples_per_ray - 1) as f64
+    }
+
     /// Checks ranges.
     pub fn validate(&self) -> Result<(), CoreError> {
         if !(self.near_m > 0.0 && self.far_m > self.near_m && self.far_m.is_finite()) {

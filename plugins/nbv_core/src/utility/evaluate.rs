@@ -4,11 +4,11 @@
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
-use super::config::{Backend, Objective, UtilityConfig};
-use super::field::{OpacityFn, Sampler};
+use super::config::{Backend, GainMeasure, Objective, UtilityConfig};
+use super::field::{InfoField, OpacityFn, Sampler};
 use super::ray::{march, RayResult, RaySetup};
 use super::{GainImage, Utility};
-use crate::camera::{CameraIntrinsics, Viewpoint};
+use crate::camera::{CameraIntrinsics, RotationJacobian, Viewpoint};
 use crate::grid::VoxelGrid;
 use crate::CoreError;
 
@@ -32,8 +32,13 @@ pub struct UtilityRequest<'a> {
     pub gradient: bool,
     /// Also return the per-ray gain image.
     pub gain_image: bool,
-    /// The ray marcher.
+    /// The ray marcher (the voxel gain has only the scalar one).
     pub backend: Backend,
+    /// What is counted: the ray sum I_s or the voxel gain G.
+    pub measure: GainMeasure,
+    /// Width of the prior margin around the ROI, metres: unobserved voxels that close to the
+    /// ROI carry the prior p_s = 0.5 too (0: the ROI alone, the paper's prior).
+    pub prior_margin_m: f64,
 }
 
 impl<'a> UtilityRequest<'a> {
@@ -44,7 +49,17 @@ impl<'a> UtilityRequest<'a> {
         viewpoint: &'a Viewpoint,
         config: &'a UtilityConfig,
     ) -> Self {
-        Self { grid, intrinsics, viewpoint, config, gradient: true, gain_image: false, backend: Backend::detect() }
+        Self {
+            grid,
+            intrinsics,
+            viewpoint,
+            config,
+            gradient: true,
+            gain_image: false,
+            backend: Backend::detect(),
+            measure: GainMeasure::RaySum,
+            prior_margin_m: 0.0,
+        }
     }
 
     /// Without the gradient: all a planner ranking candidates, or a per-view record, needs.
@@ -60,6 +75,16 @@ impl<'a> UtilityRequest<'a> {
     /// With a chosen ray marcher, for comparing them (an error if this CPU cannot run it).
     pub fn with_backend(self, backend: Backend) -> Self {
         Self { backend, ..self }
+    }
+
+    /// Counting `measure` instead of the ray sum.
+    pub fn with_measure(self, measure: GainMeasure) -> Self {
+        Self { measure, ..self }
+    }
+
+    /// With the p_s = 0.5 prior on unobserved voxels up to `margin_m` metres around the ROI.
+    pub fn with_prior_margin(self, margin_m: f64) -> Self {
+        Self { prior_margin_m: margin_m, ..self }
     }
 
     /// Evaluates the request ([`evaluate_utility`]).
@@ -80,12 +105,126 @@ pub struct UtilityEvaluation {
 /// Evaluates the utility of a viewpoint as `request` asks: the one entry point.
 pub fn evaluate_utility(request: &UtilityRequest) -> Result<UtilityEvaluation, CoreError> {
     let r = request;
-    evaluate(r.grid, r.intrinsics, r.viewpoint, r.config, r.gain_image, r.gradient, r.backend)
-        .map(|(utility, gain_image)| UtilityEvaluation { utility, gain_image })
+    if !(r.prior_margin_m.is_finite() && r.prior_margin_m >= 0.0) {
+        return Err(CoreError::InvalidConfig(format!("prior margin must be ≥ 0 m, got {}", r.prior_margin_m)));
+    }
+    let margin = (r.prior_margin_m / r.grid.spec().resolution_m).round() as usize;
+    let info = InfoField::new(r.grid, margin);
+    match r.measure {
+        GainMeasure::RaySum => {
+            evaluate(r.grid, &info, r.intrinsics, r.viewpoint, r.config, r.gain_image, r.gradient, r.backend)
+        }
+        GainMeasure::VoxelGain => super::voxel_gain::evaluate_voxel_gain(
+            r.grid,
+            &info,
+            r.intrinsics,
+            r.viewpoint,
+            r.config,
+            r.gain_image,
+            r.gradient,
+        ),
+    }
+    .map(|(utility, gain_image)| UtilityEvaluation { utility, gain_image })
 }
 
+/// What every ray of one view shares: the march set-up, the camera's rotation and its Jacobian,
+/// the ray grid (one ray per `stride × stride` pixels) and, with pruning, the rows and columns
+/// that can reach the ROI's stencil box.
+pub(super) struct ViewRays<'a> {
+    pub(super) setup: RaySetup,
+    pub(super) rot: Matrix3<f64>,
+    pub(super) jac: RotationJacobian,
+    pub(super) origin: Vector3<f64>,
+    pub(super) intrinsics: &'a CameraIntrinsics,
+    /// Pixels per ray along each image axis.
+    pub(super) stride: u32,
+    pub(super) cols: u32,
+    pub(super) rows: u32,
+    /// Pixel offset of a ray inside its `stride × stride` block.
+    pub(super) offset: f64,
+    pub(super) row_range: std::ops::Range<u32>,
+    pub(super) col_range: std::ops::Range<u32>,
+}
+
+impl<'a> ViewRays<'a> {
+    /// Checks the request and lays out the rays of `viewpoint`.
+    pub(super) fn new(
+        grid: &VoxelGrid,
+        info: &InfoField,
+        intrinsics: &'a CameraIntrinsics,
+        viewpoint: &Viewpoint,
+        config: &UtilityConfig,
+    ) -> Result<Self, CoreError> {
+        config.validate()?;
+        viewpoint.validate()?;
+        let spec = grid.spec();
+        let res = spec.resolution_m;
+        let corner = |i: i64, k: usize| spec.min_m[k] + i as f64 * res;
+        let setup = RaySetup {
+            near: config.near_m,
+            dt: config.sample_spacing_m(),
+            n: config.samples_per_ray,
+            opacity: OpacityFn::new(config.opacity),
+            prune: config.prune,
+            cutoff: config.transmittance_cutoff,
+            grid_lo: spec.min_m - Vector3::repeat(0.5 * res + 1e-9),
+            grid_hi: spec.max_m() + Vector3::repeat(0.5 * res + 1e-9),
+            info_lo: Vector3::from_fn(|k, _| corner(info.lo[k], k) - 0.5 * res - 1e-9),
+            info_hi: Vector3::from_fn(|k, _| corner(info.hi[k], k) + 0.5 * res + 1e-9),
+        };
+        let (rot, jac) = viewpoint.rotation_with_jacobian();
+        let origin = viewpoint.camera_m;
+        let s = config.stride;
+        let cols = intrinsics.width.div_ceil(s);
+        let rows = intrinsics.height.div_ceil(s);
+        let offset = (s - 1) as f64 / 2.0;
+        // Rays outside the image rectangle that bounds the projection of the ROI's stencil box
+        // cannot enter it (the box is convex), so with pruning only that rectangle is marched.
+        let (row_range, col_range) = if config.prune {
+            match intrinsics.project_box(&rot.transpose(), &origin, &setup.info_lo, &setup.info_hi, 1e-6) {
+                Some((u0, u1, v0, v1)) => {
+                    let (u0, u1, v0, v1) = (u0 - 1.0, u1 + 1.0, v0 - 1.0, v1 + 1.0);
+                    let to_idx = |x: f64, n: u32| ((x - offset) / s as f64).clamp(0.0, n as f64);
+                    (
+                        to_idx(v0, rows).floor() as u32..to_idx(v1, rows).ceil().min(rows as f64) as u32 + 1,
+                        to_idx(u0, cols).floor() as u32..to_idx(u1, cols).ceil().min(cols as f64) as u32 + 1,
+                    )
+                }
+                None => (0..rows, 0..cols),
+            }
+        } else {
+            (0..rows, 0..cols)
+        };
+        let row_range = row_range.start..row_range.end.min(rows);
+        let col_range = col_range.start..col_range.end.min(cols);
+        Ok(Self { setup, rot, jac, origin, intrinsics, stride: s, cols, rows, offset, row_range, col_range })
+    }
+
+    /// The unit direction, in the camera frame, of the ray at grid row `r`, column `c`.
+    #[inline]
+    pub(super) fn camera_ray(&self, r: u32, c: u32) -> Vector3<f64> {
+        let (s, k) = (self.stride, self.intrinsics);
+        let v = (r * s) as f64 + self.offset;
+        let u = (c * s) as f64 + self.offset;
+        k.pixel_ray(u.min(k.width as f64 - 1.0), v.min(k.height as f64 - 1.0)).normalize()
+    }
+
+    /// Rays in the whole image at this stride.
+    pub(super) fn ray_count(&self) -> usize {
+        (self.rows * self.cols) as usize
+    }
+
+    /// Rays inside the rectangle bounding the ROI's projection (see [`Utility::roi_rays`]).
+    pub(super) fn roi_rays(&self) -> usize {
+        let (r, c) = (&self.row_range, &self.col_range);
+        (r.end.saturating_sub(r.start) * c.end.saturating_sub(c.start)) as usize
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 pub(super) fn evaluate(
     grid: &VoxelGrid,
+    info: &InfoField,
     intrinsics: &CameraIntrinsics,
     viewpoint: &Viewpoint,
     config: &UtilityConfig,
@@ -93,25 +232,8 @@ pub(super) fn evaluate(
     want_gradient: bool,
     backend: Backend,
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
-    config.validate()?;
-    viewpoint.validate()?;
-    let spec = grid.spec();
-    let res = spec.resolution_m;
-    let rb = grid.roi_box();
-    let corner = |i: usize, k: usize| spec.min_m[k] + i as f64 * res;
-    let setup = RaySetup {
-        near: config.near_m,
-        dt: (config.far_m - config.near_m) / (config.samples_per_ray - 1) as f64,
-        n: config.samples_per_ray,
-        opacity: OpacityFn::new(config.opacity),
-        prune: config.prune,
-        cutoff: config.transmittance_cutoff,
-        grid_lo: spec.min_m - Vector3::repeat(0.5 * res + 1e-9),
-        grid_hi: spec.max_m() + Vector3::repeat(0.5 * res + 1e-9),
-        info_lo: Vector3::from_fn(|k, _| corner(rb.lo[k], k) - 0.5 * res - 1e-9),
-        info_hi: Vector3::from_fn(|k, _| corner(rb.hi[k], k) + 0.5 * res + 1e-9),
-    };
-    let sampler = Sampler::new(grid);
+    let view = ViewRays::new(grid, info, intrinsics, viewpoint, config)?;
+    let sampler = Sampler::new(grid, info);
     if !backend.is_available() {
         return Err(CoreError::InvalidInput(format!("this CPU cannot run the {} ray marcher", backend.name())));
     }
@@ -119,31 +241,7 @@ pub(super) fn evaluate(
     let backend = if config.prune { backend } else { Backend::Scalar };
     #[cfg(not(target_arch = "x86_64"))]
     let _ = backend; // only the scalar marcher exists there
-    let (rot, jac) = viewpoint.rotation_with_jacobian();
-    let origin = viewpoint.camera_m;
-    let s = config.stride;
-    let cols = intrinsics.width.div_ceil(s);
-    let rows = intrinsics.height.div_ceil(s);
-    let offset = (s - 1) as f64 / 2.0;
-    // Rays outside the image rectangle that bounds the projection of the ROI's stencil box
-    // cannot enter it (the box is convex), so with pruning only that rectangle is marched.
-    let (row_range, col_range) = if config.prune {
-        match intrinsics.project_box(&rot.transpose(), &origin, &setup.info_lo, &setup.info_hi, 1e-6) {
-            Some((u0, u1, v0, v1)) => {
-                let (u0, u1, v0, v1) = (u0 - 1.0, u1 + 1.0, v0 - 1.0, v1 + 1.0);
-                let to_idx = |x: f64, n: u32| ((x - offset) / s as f64).clamp(0.0, n as f64);
-                (
-                    to_idx(v0, rows).floor() as u32..to_idx(v1, rows).ceil().min(rows as f64) as u32 + 1,
-                    to_idx(u0, cols).floor() as u32..to_idx(u1, cols).ceil().min(cols as f64) as u32 + 1,
-                )
-            }
-            None => (0..rows, 0..cols),
-        }
-    } else {
-        (0..rows, 0..cols)
-    };
-    let row_range = row_range.start..row_range.end.min(rows);
-    let col_range = col_range.start..col_range.end.min(cols);
+    let ViewRays { ref setup, rot, ref jac, origin, stride: s, cols, rows, ref row_range, ref col_range, .. } = view;
 
     struct Row {
         gain: f64,
@@ -174,13 +272,7 @@ pub(super) fn evaluate(
             if !row_range.contains(&r) {
                 return row;
             }
-            let v = (r * s) as f64 + offset;
-            let camera_ray = |c: u32| {
-                let u = (c * s) as f64 + offset;
-                intrinsics
-                    .pixel_ray(u.min(intrinsics.width as f64 - 1.0), v.min(intrinsics.height as f64 - 1.0))
-                    .normalize()
-            };
+            let camera_ray = |c: u32| view.camera_ray(r, c);
             // Rays are added in column order on either path, so the sum does not depend on it.
             let add = |row: &mut Row, c: u32, dc: &Vector3<f64>, ray: &RayResult| {
                 if ray.samples > 0 {
@@ -198,7 +290,7 @@ pub(super) fn evaluate(
             };
             #[cfg(target_arch = "x86_64")]
             if backend != Backend::Scalar {
-                let args = super::simd::MarchArgs { sampler: &sampler, setup: &setup, origin };
+                let args = super::simd::MarchArgs { sampler: &sampler, setup, origin };
                 let n = backend.lanes() as u32;
                 let (mut dc, mut d) = ([Vector3::zeros(); 8], [Vector3::zeros(); 8]);
                 let mut rays: [RayResult; 8] = std::array::from_fn(|_| RayResult::default());
@@ -233,9 +325,9 @@ pub(super) fn evaluate(
                 let dc = camera_ray(c);
                 let d = rot * dc;
                 let ray = if want_gradient {
-                    march::<true>(&sampler, &setup, &origin, &d)
+                    march::<true>(&sampler, setup, &origin, &d)
                 } else {
-                    march::<false>(&sampler, &setup, &origin, &d)
+                    march::<false>(&sampler, setup, &origin, &d)
                 };
                 add(&mut row, c, &dc, &ray);
             }
@@ -256,7 +348,7 @@ pub(super) fn evaluate(
         marched += row.marched;
         samples += row.samples;
     }
-    let rays = (rows * cols) as usize;
+    let rays = view.ray_count();
     let gain_bits = gain * scale;
     let grad_sum = grad.map(|g| g * scale);
     let (value, gradient) = match config.objective {
@@ -272,7 +364,6 @@ pub(super) fn evaluate(
         height: rows,
         gain_bits: per_row.into_iter().flat_map(|r| r.image).collect(),
     });
-    let roi_rays =
-        (row_range.end.saturating_sub(row_range.start) * col_range.end.saturating_sub(col_range.start)) as usize;
+    let roi_rays = view.roi_rays();
     Ok((Utility { value, gain_bits, gradient, rays, rays_marched: marched, roi_rays, samples }, image))
 }

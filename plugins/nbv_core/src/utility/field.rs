@@ -64,7 +64,7 @@ impl OpacityFn {
 pub(super) struct Sampler<'a> {
     pub(super) occ: &'a [i16],
     pub(super) lut: &'a [f64],
-    pub(super) grid: &'a VoxelGrid,
+    pub(super) info: &'a InfoField<'a>,
     pub(super) dims: [i64; 3],
     pub(super) min: Vector3<f64>,
     pub(super) inv_res: f64,
@@ -103,23 +103,93 @@ pub(super) fn trilinear(c: &[f64; 8], f: &[f64; 3], inv_res: f64) -> Interp {
     Interp { value: lerp(c0, c1, fz), grad: Vector3::new(dx, dy, dz) * inv_res }
 }
 
-impl<'a> Sampler<'a> {
-    pub(super) fn new(grid: &'a VoxelGrid) -> Self {
-        let spec = grid.spec();
+/// The semantic probability the utility reads: the grid's ROI box or, with a prior margin, the
+/// box grown by that many voxels on every side (the authors' released code puts the p_s = 0.5
+/// prior on a box of ±25 voxels around the target). Outside the ROI the map only ever measures
+/// background, so a margin voxel carries the prior's full bit (p_s = 0.5) until it is
+/// observed and none after (p_s = 1). With no margin the grid's own array is read.
+pub(super) struct InfoField<'a> {
+    /// p_s over the box with a one-voxel border of 1.0 (certain background), x fastest.
+    pub(super) padded: std::borrow::Cow<'a, [f64]>,
+    /// Dimensions of `padded`.
+    pub(super) dims: [usize; 3],
+    /// Grid index of `padded`'s first element (the box's lower corner − 1).
+    pub(super) padded_lo: [i64; 3],
+    /// The box (voxels that may carry entropy): inclusive lower, exclusive upper index.
+    pub(super) lo: [i64; 3],
+    pub(super) hi: [i64; 3],
+}
+
+impl<'a> InfoField<'a> {
+    /// The ROI box grown by `margin` voxels (clipped to the grid).
+    pub(super) fn new(grid: &'a VoxelGrid, margin: usize) -> Self {
         let b = grid.roi_box();
-        let (sem, sem_dims, sem_lo) = grid.padded_semantic();
+        if margin == 0 {
+            let (sem, dims, padded_lo) = grid.padded_semantic();
+            return Self {
+                padded: std::borrow::Cow::Borrowed(sem),
+                dims,
+                padded_lo,
+                lo: b.lo.map(|v| v as i64),
+                hi: b.hi.map(|v| v as i64),
+            };
+        }
+        let n = grid.spec().dims;
+        let lo: [usize; 3] = std::array::from_fn(|k| b.lo[k].saturating_sub(margin));
+        let hi: [usize; 3] = std::array::from_fn(|k| (b.hi[k] + margin).min(n[k]));
+        let dims: [usize; 3] = std::array::from_fn(|k| hi[k] - lo[k] + 2);
+        let mut padded = vec![1.0; dims[0] * dims[1] * dims[2]];
+        for z in lo[2]..hi[2] {
+            for y in lo[1]..hi[1] {
+                for x in lo[0]..hi[0] {
+                    let v = [x, y, z];
+                    let p = if b.contains(v) {
+                        grid.semantic(v).1
+                    } else if grid.is_observed(v) {
+                        1.0
+                    } else {
+                        0.5
+                    };
+                    padded[(x + 1 - lo[0]) + dims[0] * ((y + 1 - lo[1]) + dims[1] * (z + 1 - lo[2]))] = p;
+                }
+            }
+        }
         Self {
-            sem,
-            sem_dims,
-            sem_lo,
+            padded: std::borrow::Cow::Owned(padded),
+            dims,
+            padded_lo: lo.map(|v| v as i64 - 1),
+            lo: lo.map(|v| v as i64),
+            hi: hi.map(|v| v as i64),
+        }
+    }
+
+    /// p_s at grid voxel (i, j, k), 1.0 (certain background) outside the box.
+    #[inline]
+    pub(super) fn prob_at(&self, v: [i64; 3]) -> f64 {
+        let l: [i64; 3] = std::array::from_fn(|k| v[k] - self.padded_lo[k]);
+        if (0..3).all(|k| l[k] >= 0 && l[k] < self.dims[k] as i64) {
+            self.padded[l[0] as usize + self.dims[0] * (l[1] as usize + self.dims[1] * l[2] as usize)]
+        } else {
+            1.0
+        }
+    }
+}
+
+impl<'a> Sampler<'a> {
+    pub(super) fn new(grid: &'a VoxelGrid, info: &'a InfoField<'a>) -> Self {
+        let spec = grid.spec();
+        Self {
+            sem: &info.padded,
+            sem_dims: info.dims,
+            sem_lo: info.padded_lo,
+            info,
             occ: grid.occupancy_raw(),
             lut: grid.occupancy_lut(),
-            grid,
             dims: spec.dims.map(|d| d as i64),
             min: spec.min_m,
             inv_res: 1.0 / spec.resolution_m,
-            roi_lo: b.lo.map(|v| v as i64),
-            roi_hi: b.hi.map(|v| v as i64),
+            roi_lo: info.lo,
+            roi_hi: info.hi,
         }
     }
 
@@ -172,7 +242,8 @@ impl<'a> Sampler<'a> {
         (trilinear(&c, f, self.inv_res), None)
     }
 
-    /// True when the stencil at `i0` touches an ROI voxel (otherwise p_s ≡ 1 and H ≡ 0).
+    /// True when the stencil at `i0` touches a voxel of the info box (the ROI, or the ROI and
+    /// its prior margin; otherwise p_s ≡ 1 and H ≡ 0).
     #[inline]
     pub(super) fn stencil_touches_roi(&self, i0: &[i64; 3]) -> bool {
         (0..3).all(|k| i0[k] + 1 >= self.roi_lo[k] && i0[k] < self.roi_hi[k])
@@ -200,16 +271,12 @@ impl<'a> Sampler<'a> {
         trilinear(&c, f, self.inv_res)
     }
 
-    /// The same as [`Sampler::semantic`] with a bounds check per corner: the dense reference
-    /// uses it, so the pruned-versus-dense test also checks the padded fast path.
+    /// The same as [`Sampler::semantic`] with a bounds check per corner (no stencil test): the
+    /// dense reference uses it, so the pruned-versus-dense test also checks the fast path.
     pub(super) fn semantic_checked(&self, i0: &[i64; 3], f: &[f64; 3]) -> Interp {
         let mut c = [1.0f64; 8];
         for (n, ci) in c.iter_mut().enumerate() {
-            *ci = self.grid.semantic_prob_at(
-                i0[0] + (n & 1) as i64,
-                i0[1] + (n >> 1 & 1) as i64,
-                i0[2] + (n >> 2) as i64,
-            );
+            *ci = self.info.prob_at([i0[0] + (n & 1) as i64, i0[1] + (n >> 1 & 1) as i64, i0[2] + (n >> 2) as i64]);
         }
         if c.iter().all(|&v| v == c[0]) {
             return Interp { value: c[0], grad: Vector3::zeros() };

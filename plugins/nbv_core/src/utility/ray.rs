@@ -55,15 +55,61 @@ pub(super) fn sample_range(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>)
     Some((i_start, i_end))
 }
 
+/// The transmittance T along a ray and its tangent (a, b), advanced one sample at a time:
+/// T' = T·(1 − α(p_o)), dT' = dT·(1 − α) − T·α'·∇p_o·(E + tD). Both marchers (the ray sum and
+/// the voxel gain) share it, so they see the same T.
+pub(super) struct Transmittance {
+    /// T before the current sample.
+    pub(super) value: f64,
+    /// The E part of dT.
+    pub(super) a: Vector3<f64>,
+    /// The D part of dT.
+    pub(super) b: Vector3<f64>,
+    opacity_memo: Memo,
+}
+
+impl Transmittance {
+    /// T = 1 with a zero tangent: the ray leaves the camera.
+    pub(super) fn new() -> Self {
+        Self { value: 1.0, a: Vector3::zeros(), b: Vector3::zeros(), opacity_memo: Memo::new() }
+    }
+
+    /// Passes the sample at distance `t` whose stencil is `(i0, f)`: T (and with `GRAD` its
+    /// tangent) is multiplied through by the sample's transparency 1 − α.
+    #[inline(always)]
+    pub(super) fn absorb<const GRAD: bool>(
+        &mut self,
+        s: &Sampler,
+        setup: &RaySetup,
+        i0: &[i64; 3],
+        f: &[f64; 3],
+        t: f64,
+    ) {
+        let (po, uniform) = s.occupancy(i0, f);
+        let (alpha, dalpha) = match uniform {
+            // Identical corners: p_o is the table value and ∇p_o = 0, so only α is needed.
+            Some(raw) => self.opacity_memo.get(raw as u16 as u64, || setup.opacity.eval(po.value)),
+            None => setup.opacity.eval(po.value),
+        };
+        if GRAD {
+            self.a *= 1.0 - alpha;
+            self.b *= 1.0 - alpha;
+            if uniform.is_none() {
+                let g = po.grad * (self.value * dalpha);
+                self.a -= g;
+                self.b -= g * t;
+            }
+        }
+        self.value *= 1.0 - alpha;
+    }
+}
+
 /// Marches one ray; with `GRAD` false the tangents are skipped (left zero) and the gain is the
 /// same, bit for bit: the value's arithmetic does not depend on them.
 pub(super) fn march<const GRAD: bool>(s: &Sampler, setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> RayResult {
     let mut out = RayResult { gain: 0.0, a: Vector3::zeros(), b: Vector3::zeros(), samples: 0 };
     let Some((i_start, i_end)) = sample_range(setup, o, d) else { return out };
-    let mut t_trans = 1.0f64;
-    let mut dt_a = Vector3::zeros();
-    let mut dt_b = Vector3::zeros();
-    let mut opacity_memo = Memo::new();
+    let mut trans = Transmittance::new();
     let mut entropy_memo = Memo::new();
     for i in i_start..=i_end {
         let t = setup.near + setup.dt * i as f64;
@@ -73,34 +119,18 @@ pub(super) fn march<const GRAD: bool>(s: &Sampler, setup: &RaySetup, o: &Vector3
             let ps = if setup.prune { s.semantic(&i0, &f) } else { s.semantic_checked(&i0, &f) };
             let (h, dh) = entropy_memo.get(ps.value.to_bits(), || entropy_bits(ps.value));
             if h != 0.0 || dh != 0.0 {
-                out.gain += t_trans * h;
+                out.gain += trans.value * h;
                 if GRAD {
                     // d(T·H) = dT·H + T·H'·∇p_s·(E + tD)
-                    let g = ps.grad * (t_trans * dh);
-                    out.a += dt_a * h + g;
-                    out.b += dt_b * h + g * t;
+                    let g = ps.grad * (trans.value * dh);
+                    out.a += trans.a * h + g;
+                    out.b += trans.b * h + g * t;
                 }
             }
         }
-        let (po, uniform) = s.occupancy(&i0, &f);
-        let (alpha, dalpha) = match uniform {
-            // Identical corners: p_o is the table value and ∇p_o = 0, so only α is needed.
-            Some(raw) => opacity_memo.get(raw as u16 as u64, || setup.opacity.eval(po.value)),
-            None => setup.opacity.eval(po.value),
-        };
-        if GRAD {
-            // dT' = dT·(1 − α) − T·α'·∇p_o·(E + tD)
-            dt_a *= 1.0 - alpha;
-            dt_b *= 1.0 - alpha;
-            if uniform.is_none() {
-                let g = po.grad * (t_trans * dalpha);
-                dt_a -= g;
-                dt_b -= g * t;
-            }
-        }
-        t_trans *= 1.0 - alpha;
+        trans.absorb::<GRAD>(s, setup, &i0, &f, t);
         out.samples += 1;
-        if setup.prune && t_trans < setup.cutoff {
+        if setup.prune && trans.value < setup.cutoff {
             break;
         }
     }

@@ -1,0 +1,303 @@
+//! The voxel gain G(ξ): the expected entropy of the ROI voxels that view ξ observes, each voxel
+//! counted once however many rays cross it, with its exact gradient.
+//!
+//! # Why not the ray sum
+//! I_s sums T·H over every sample of every ray, so a voxel crossed by 20 rays counts 20 times
+//! and a view that brings the ROI closer (more rays through the same voxels) scores higher
+//! without seeing one voxel more. The experiments score ROI coverage, a count of voxels.
+//!
+//! # The equations
+//! Ray r visits ROI voxel v with the transmittance-weighted visit
+//!
+//! ```text
+//! o_r(v) = s² · (Δt / ρ) · Σ_i T_r(i) · w_i(v)
+//! ```
+//!
+//! where T_r(i) is the ray's transmittance before sample i (the same as I_s's), w_i(v) the
+//! trilinear weight of sample i on voxel v's centre, Δt the sample spacing, ρ the voxel edge and
+//! s the ray stride. Δt/ρ makes o a length in voxel edges (a clear ray straight through a voxel's
+//! centre gives o ≈ 1 at any N_r with Δt < 2ρ, so that some sample falls on every voxel's
+//! trilinear support; the defaults have Δt = 5.1 mm and ρ = 3 mm) and s² makes one ray stand
+//! for its s × s pixels. The
+//! probability that the view observes v is modelled as
+//!
+//! ```text
+//! P_ξ(v) = 1 − exp(−S(v)),   S(v) = Σ_r o_r(v),
+//! G(ξ)   = Σ_{v ∈ ROI} H(p_s(v)) · P_ξ(v)          (bits)
+//! ∂G/∂ξ  = Σ_v H(p_s(v)) · exp(−S(v)) · ∂S(v)/∂ξ
+//! ```
+//!
+//! The exponential is the Poisson form of 1 − Π_r (1 − o_r(v)): each ray's visit is an
+//! independent chance to observe v with rate o_r(v). It agrees with the product for small
+//! visits, stays a probability when a ray's visit exceeds 1 (a ray can run along a row of
+//! voxels and give one of them o > 1, where 1 − o would turn negative), and is additive in the
+//! rays, so the rays are marched independently and their visits summed. A voxel seen clearly
+//! by a handful of rays is saturated (P ≈ 1, no gradient): more rays through it add nothing.
+//! What moves G is the voxels at the edge of what is seen — behind partial occluders, at the
+//! frustum's border, deep in unknown space.
+//!
+//! # The gradient
+//! Forward mode along each ray as for I_s: the transmittance's tangent (a, b) (see
+//! [`super::ray::Transmittance`]) and ∂w/∂x = ∇w give ∂(T·w)/∂ξ = (dT·w + T·∇w·(E + tD)); the D
+//! part reaches ξ through the ray's ∂d/∂ξ_k = ∂R/∂ξ_k · d_c, applied per visit.
+//!
+//! The objective scales G as it scales I_s: `sum` is G, `mean` is G per ROI voxel (bits per
+//! voxel) and `log_mean` its logarithm.
+//!
+//! # Determinism and pruning
+//! Rays are grouped in fixed blocks of [`BLOCK_ROWS`] image rows; each block sums its visits in
+//! row, column and sample order, and the blocks are added in order, so the result does not
+//! depend on the thread count. Pruning is I_s's: only samples whose stencil touches the ROI visit
+//! it, and the transmittance cutoff ends a ray early.
+
+use nalgebra::Vector3;
+use rayon::prelude::*;
+
+use super::config::{Objective, UtilityConfig};
+use super::evaluate::ViewRays;
+use super::field::{entropy_bits, InfoField, Sampler};
+use super::ray::{sample_range, RaySetup, Transmittance};
+use super::{GainImage, Utility};
+use crate::camera::{CameraIntrinsics, Viewpoint};
+use crate::grid::VoxelGrid;
+use crate::CoreError;
+
+/// Image rows per accumulation block (fixed, so the summation order is too).
+pub(super) const BLOCK_ROWS: u32 = 16;
+
+/// The voxels that carry entropy as the voxel gain reads them (the ROI, or the ROI and its
+/// prior margin): their entropies and where they lie.
+struct RoiCells {
+    lo: [i64; 3],
+    dims: [i64; 3],
+    /// H(p_s(v)) in bits per voxel of the box (x fastest).
+    entropy: Vec<f64>,
+}
+
+impl RoiCells {
+    fn new(info: &InfoField) -> Self {
+        let (lo, hi) = (info.lo, info.hi);
+        let dims: [i64; 3] = std::array::from_fn(|k| hi[k] - lo[k]);
+        let mut entropy = Vec::with_capacity((dims[0] * dims[1] * dims[2]) as usize);
+        for z in lo[2]..hi[2] {
+            for y in lo[1]..hi[1] {
+                for x in lo[0]..hi[0] {
+                    entropy.push(entropy_bits(info.prob_at([x, y, z])).0);
+                }
+            }
+        }
+        Self { lo, dims, entropy }
+    }
+
+    /// The local index of grid voxel `v` when it is an ROI voxel with entropy.
+    #[inline(always)]
+    fn index(&self, v: [i64; 3]) -> Option<usize> {
+        let l = [v[0] - self.lo[0], v[1] - self.lo[1], v[2] - self.lo[2]];
+        if (0..3).any(|k| l[k] < 0 || l[k] >= self.dims[k]) {
+            return None;
+        }
+        let i = (l[0] + self.dims[0] * (l[1] + self.dims[1] * l[2])) as usize;
+        (self.entropy[i] > 0.0).then_some(i)
+    }
+}
+
+/// One visit of a ray to an ROI voxel: o_r(v) before the stride and length scaling, and its
+/// tangent (a, b) (∂/∂ξ = a·E + b·D).
+struct Visit {
+    cell: usize,
+    weight: f64,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+}
+
+/// Marches one ray and hands every visit to an ROI voxel to `visit`; returns the samples taken.
+fn march_visits<const GRAD: bool>(
+    s: &Sampler,
+    setup: &RaySetup,
+    cells: &RoiCells,
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    mut visit: impl FnMut(Visit),
+) -> u32 {
+    let Some((i_start, i_end)) = sample_range(setup, o, d) else { return 0 };
+    let mut trans = Transmittance::new();
+    let mut samples = 0;
+    for i in i_start..=i_end {
+        let t = setup.near + setup.dt * i as f64;
+        let x = o + d * t;
+        let (i0, f) = s.locate(&x);
+        if !setup.prune || s.stencil_touches_roi(&i0) {
+            for n in 0..8 {
+                let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
+                let Some(cell) = cells.index([i0[0] + bit[0] as i64, i0[1] + bit[1] as i64, i0[2] + bit[2] as i64])
+                else {
+                    continue;
+                };
+                // Trilinear weight of this corner and its gradient (per metre).
+                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { f[k] } else { 1.0 - f[k] });
+                let weight = w1[0] * w1[1] * w1[2];
+                let (mut a, mut b) = (Vector3::zeros(), Vector3::zeros());
+                if GRAD {
+                    let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
+                    let dw = Vector3::new(sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]);
+                    // d(T·w) = dT·w + T·∇w·(E + tD)
+                    let g = dw * trans.value;
+                    a = trans.a * weight + g;
+                    b = trans.b * weight + g * t;
+                }
+                visit(Visit { cell, weight: trans.value * weight, a, b });
+            }
+        }
+        trans.absorb::<GRAD>(s, setup, &i0, &f, t);
+        samples += 1;
+        if setup.prune && trans.value < setup.cutoff {
+            break;
+        }
+    }
+    samples
+}
+
+/// S(v) and ∂S(v)/∂ξ of one block of rows, or of the whole view.
+struct Visits {
+    s: Vec<f64>,
+    ds: Vec<[f64; 6]>,
+    marched: usize,
+    samples: u64,
+}
+
+impl Visits {
+    fn new(cells: usize, gradient: bool) -> Self {
+        Self { s: vec![0.0; cells], ds: if gradient { vec![[0.0; 6]; cells] } else { Vec::new() }, marched: 0, samples: 0 }
+    }
+
+    fn add(&mut self, other: &Visits) {
+        for (x, y) in self.s.iter_mut().zip(&other.s) {
+            *x += y;
+        }
+        for (x, y) in self.ds.iter_mut().zip(&other.ds) {
+            for k in 0..6 {
+                x[k] += y[k];
+            }
+        }
+        self.marched += other.marched;
+        self.samples += other.samples;
+    }
+}
+
+/// Evaluates G(ξ) (and with `want_gradient` its gradient, with `want_image` each ray's share).
+pub(super) fn evaluate_voxel_gain(
+    grid: &VoxelGrid,
+    info: &InfoField,
+    intrinsics: &CameraIntrinsics,
+    viewpoint: &Viewpoint,
+    config: &UtilityConfig,
+    want_image: bool,
+    want_gradient: bool,
+) -> Result<(Utility, Option<GainImage>), CoreError> {
+    let view = ViewRays::new(grid, info, intrinsics, viewpoint, config)?;
+    let sampler = Sampler::new(grid, info);
+    let cells = RoiCells::new(info);
+    // o is measured in voxel edges and stands for the ray's stride × stride pixels.
+    let scale = view.setup.dt / grid.spec().resolution_m * (view.stride as f64).powi(2);
+    let rows = view.row_range.clone();
+    let blocks = rows.len().div_ceil(BLOCK_ROWS as usize) as u32;
+    let ray_dirs = |r: u32, c: u32| {
+        let dc = view.camera_ray(r, c);
+        (dc, view.rot * dc)
+    };
+    let per_block: Vec<Visits> = (0..blocks)
+        .into_par_iter()
+        .map(|b| {
+            let mut acc = Visits::new(cells.entropy.len(), want_gradient);
+            let first = rows.start + b * BLOCK_ROWS;
+            for r in first..(first + BLOCK_ROWS).min(rows.end) {
+                for c in view.col_range.clone() {
+                    let (dc, d) = ray_dirs(r, c);
+                    let dd: [Vector3<f64>; 6] = std::array::from_fn(|k| view.jac.d_rotation[k] * dc);
+                    let add = |v: Visit| {
+                        acc.s[v.cell] += v.weight * scale;
+                        if want_gradient {
+                            let t = &mut acc.ds[v.cell];
+                            for k in 0..6 {
+                                let direct = if k < 3 { v.a[k] } else { 0.0 };
+                                t[k] += (direct + v.b.dot(&dd[k])) * scale;
+                            }
+                        }
+                    };
+                    let samples = if want_gradient {
+                        march_visits::<true>(&sampler, &view.setup, &cells, &view.origin, &d, add)
+                    } else {
+                        march_visits::<false>(&sampler, &view.setup, &cells, &view.origin, &d, add)
+                    };
+                    if samples > 0 {
+                        acc.marched += 1;
+                        acc.samples += samples as u64;
+                    }
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut total = Visits::new(cells.entropy.len(), want_gradient);
+    for block in &per_block {
+        total.add(block);
+    }
+    let mut gain = 0.0;
+    let mut gradient = [0.0; 6];
+    for (i, &h) in cells.entropy.iter().enumerate() {
+        let s = total.s[i];
+        if s == 0.0 {
+            continue;
+        }
+        let unseen = (-s).exp();
+        gain += h * (1.0 - unseen);
+        if want_gradient {
+            for (g, ds) in gradient.iter_mut().zip(&total.ds[i]) {
+                *g += h * unseen * ds;
+            }
+        }
+    }
+    let image = want_image.then(|| {
+        // Each ray's share of G: of every voxel it visits, the part of H·P in proportion to its
+        // visit, o_r(v) / S(v). The shares sum to G.
+        let per_row: Vec<Vec<f32>> = (0..view.rows)
+            .into_par_iter()
+            .map(|r| {
+                let mut row = vec![0.0f32; view.cols as usize];
+                if !rows.contains(&r) {
+                    return row;
+                }
+                for c in view.col_range.clone() {
+                    let (_, d) = ray_dirs(r, c);
+                    let mut share = 0.0;
+                    march_visits::<false>(&sampler, &view.setup, &cells, &view.origin, &d, |v| {
+                        let s = total.s[v.cell];
+                        share += cells.entropy[v.cell] * (1.0 - (-s).exp()) * v.weight * scale / s;
+                    });
+                    row[c as usize] = share as f32;
+                }
+                row
+            })
+            .collect();
+        GainImage { width: view.cols, height: view.rows, gain_bits: per_row.into_iter().flatten().collect() }
+    });
+    let voxels = cells.entropy.len().max(1) as f64;
+    let (value, value_gradient) = match config.objective {
+        Objective::Sum => (gain, gradient),
+        Objective::Mean => (gain / voxels, gradient.map(|g| g / voxels)),
+        Objective::LogMean => {
+            let g = gain.max(1e-300);
+            ((g / voxels).ln(), gradient.map(|x| x / g))
+        }
+    };
+    let utility = Utility {
+        value,
+        gain_bits: gain,
+        gradient: value_gradient,
+        rays: view.ray_count(),
+        rays_marched: total.marched,
+        roi_rays: view.roi_rays(),
+        samples: total.samples,
+    };
+    Ok((utility, image))
+}
