@@ -40,6 +40,14 @@ struct BenchReport {
     utility_stride8_ms: f64,
     /// Relative error of the stride-8 estimate against the dense value.
     utility_stride8_rel_err: f64,
+    /// Median time of the voxel gain G + gradient on the same view (scalar marcher), ms.
+    voxel_gain_ms: f64,
+    /// Median time of G's value alone, ms.
+    voxel_gain_value_ms: f64,
+    /// `voxel_gain_ms / utility_ms`: G + gradient against I_s + gradient on the same view.
+    voxel_gain_cost_ratio: f64,
+    /// |pruned − dense| / dense of G.
+    voxel_gain_rel_err: f64,
     /// Resident bytes of the default grid with its fusion scratch, after fusing a frame.
     grid_bytes: usize,
     /// Median time to render a 960 × 540 RGB-D frame of preset stage4 (depth buffer), ms.
@@ -110,6 +118,24 @@ pub fn run(args: BenchArgs) -> Result<()> {
     });
     let strided = strided.expect("ran");
     let dot: f64 = (0..6).map(|k| pruned.gradient[k] * dense.gradient[k]).sum();
+    fn voxel_gain<'a>(
+        grid: &'a VoxelGrid,
+        camera: &'a CameraIntrinsics,
+        probe: &'a Viewpoint,
+        cfg: &'a UtilityConfig,
+    ) -> UtilityRequest<'a> {
+        UtilityRequest::new(grid, camera, probe, cfg).with_measure(GainMeasure::VoxelGain)
+    }
+    let mut gain = None;
+    let voxel_gain_ms = median_ms(args.repeat, || {
+        gain = Some(voxel_gain(&grid, &camera, &probe, &cfg).evaluate().expect("voxel gain").utility)
+    });
+    let gain = gain.expect("ran");
+    let voxel_gain_value_ms = median_ms(args.repeat, || {
+        voxel_gain(&grid, &camera, &probe, &cfg).value_only().evaluate().expect("voxel gain");
+    });
+    let gain_dense =
+        voxel_gain(&grid, &camera, &probe, &dense_cfg).value_only().evaluate().expect("voxel gain").utility;
 
     let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
     let render_ms = median_ms(args.repeat, || {
@@ -136,6 +162,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         gradient_cosine: dot / (pruned.gradient_norm() * dense.gradient_norm()),
         utility_stride8_ms,
         utility_stride8_rel_err: ((strided.value - dense.value) / dense.value).abs(),
+        voxel_gain_ms,
+        voxel_gain_value_ms,
+        voxel_gain_cost_ratio: voxel_gain_ms / utility_ms,
+        voxel_gain_rel_err: ((gain.value - gain_dense.value) / gain_dense.value).abs(),
         grid_bytes,
         render_ms,
         render_by_rays_ms,

@@ -67,8 +67,8 @@ pub mod prelude {
     pub use crate::metrics::{reconstruction_f1, F1Score};
     pub use crate::tracker::{Detection3d, NodeTracker, Track, TrackerParams};
     pub use crate::utility::{
-        evaluate_utility, Backend, GainImage, Objective, Opacity, Utility, UtilityConfig, UtilityEvaluation,
-        UtilityRequest,
+        evaluate_utility, Backend, GainImage, GainMeasure, Objective, Opacity, Utility, UtilityConfig,
+        UtilityEvaluation, UtilityRequest,
     };
     pub use crate::CoreError;
 }

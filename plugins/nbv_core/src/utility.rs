@@ -51,9 +51,9 @@ mod config;
 mod evaluate;
 mod field;
 mod ray;
-mod voxel_gain;
 #[cfg(target_arch = "x86_64")]
 mod simd;
+mod voxel_gain;
 
 pub use config::{Backend, GainMeasure, Objective, Opacity, UtilityConfig};
 pub use evaluate::{evaluate_utility, UtilityEvaluation, UtilityRequest};
@@ -218,7 +218,8 @@ mod tests {
         for view in views {
             for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
                 let cfg = UtilityConfig { opacity, ..Default::default() };
-                let (scalar, scalar_img) = evaluate(&grid, &info, &k, &view, &cfg, true, true, Backend::Scalar).unwrap();
+                let (scalar, scalar_img) =
+                    evaluate(&grid, &info, &k, &view, &cfg, true, true, Backend::Scalar).unwrap();
                 assert!(scalar.value > 0.0);
                 let mut simd_runs = Vec::new();
                 for backend in [Backend::Avx2, Backend::Avx512] {
@@ -352,11 +353,10 @@ mod tests {
     }
 
     /// The ROI in known free space, seen whole from 0.2 m: every ROI voxel is crossed by many
-    /// clear rays. The voxels are the paper's 3 mm, so the samples (5.1 mm apart) fall on every
-    /// voxel's trilinear support (±3 mm along the ray); 2 mm voxels would leave whole layers
-    /// between two samples' shells unvisited.
+    /// clear rays. The voxels are the paper's 2 mm, less than half the sample spacing (5.1 mm):
+    /// without the visit points between samples whole voxel layers would go unvisited.
     fn clear_roi() -> (VoxelGrid, CameraIntrinsics, Viewpoint) {
-        let spec = GridSpec::centred(Vector3::zeros(), Vector3::new(0.12, 0.12, 0.12), 0.003).unwrap();
+        let spec = GridSpec::centred(Vector3::zeros(), Vector3::new(0.12, 0.12, 0.12), 0.002).unwrap();
         let roi = Roi { centre_m: Vector3::zeros(), edge_m: 0.06 };
         let mut grid = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
         grid.fill_occupancy(0.12);

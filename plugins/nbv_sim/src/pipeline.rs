@@ -304,8 +304,7 @@ pub(crate) fn score_view(
     mut log: ResMut<TrialLog>,
 ) {
     let cfg = &trial.0;
-    let request =
-        UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility).with_measure(measure.0);
+    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility).with_measure(measure.0);
     *utility = match request.value_only().with_gain_image().evaluate() {
         Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image },
         Err(e) => {

@@ -14,11 +14,10 @@
 //! ```
 //!
 //! where T_r(i) is the ray's transmittance before sample i (the same as I_s's), w_i(v) the
-//! trilinear weight of sample i on voxel v's centre, Δt the sample spacing, ρ the voxel edge and
-//! s the ray stride. Δt/ρ makes o a length in voxel edges (a clear ray straight through a voxel's
-//! centre gives o ≈ 1 at any N_r with Δt < 2ρ, so that some sample falls on every voxel's
-//! trilinear support; the defaults have Δt = 5.1 mm and ρ = 3 mm) and s² makes one ray stand
-//! for its s × s pixels. The
+//! trilinear weight on voxel v's centre of sample i's interval (the mean over m = ⌈Δt/ρ⌉ points
+//! spread evenly over [t_i − Δt/2, t_i + Δt/2), so that no voxel a ray passes falls between two
+//! samples), Δt the sample spacing, ρ the voxel edge and s the ray stride. Δt/ρ makes o a length in voxel edges (a clear ray straight through a voxel's
+//! centre gives o ≈ 1 at any N_r) and s² makes one ray stand for its s × s pixels. The
 //! probability that the view observes v is modelled as
 //!
 //! ```text
@@ -38,7 +37,8 @@
 //!
 //! # The gradient
 //! Forward mode along each ray as for I_s: the transmittance's tangent (a, b) (see
-//! [`super::ray::Transmittance`]) and ∂w/∂x = ∇w give ∂(T·w)/∂ξ = (dT·w + T·∇w·(E + tD)); the D
+//! [`super::ray::Transmittance`]) and ∂w/∂x = ∇w give ∂(T·w)/∂ξ = (dT·w + T·∇w·(E + t_j D)) at
+//! each visit point t_j; the D
 //! part reaches ξ through the ray's ∂d/∂ξ_k = ∂R/∂ξ_k · d_c, applied per visit.
 //!
 //! The objective scales G as it scales I_s: `sum` is G, `mean` is G per ROI voxel (bits per
@@ -111,10 +111,17 @@ struct Visit {
 }
 
 /// Marches one ray and hands every visit to an ROI voxel to `visit`; returns the samples taken.
+///
+/// Each sample i stands for its interval of the ray, [t_i − Δt/2, t_i + Δt/2): `sub` points
+/// spread evenly over it, each with weight 1/`sub` and the sample's transmittance, visit the
+/// voxels around them. With Δt/`sub` ≤ ρ every voxel a ray passes is visited, where the samples
+/// alone (Δt = 5.1 mm against the paper's ρ = 2 mm) would leave the voxel layers between two
+/// samples' shells unvisited by every ray of the view.
 fn march_visits<const GRAD: bool>(
     s: &Sampler,
     setup: &RaySetup,
     cells: &RoiCells,
+    sub: usize,
     o: &Vector3<f64>,
     d: &Vector3<f64>,
     mut visit: impl FnMut(Visit),
@@ -122,28 +129,35 @@ fn march_visits<const GRAD: bool>(
     let Some((i_start, i_end)) = sample_range(setup, o, d) else { return 0 };
     let mut trans = Transmittance::new();
     let mut samples = 0;
+    let sub_dt = setup.dt / sub as f64;
+    let sub_weight = 1.0 / sub as f64;
     for i in i_start..=i_end {
         let t = setup.near + setup.dt * i as f64;
         let x = o + d * t;
         let (i0, f) = s.locate(&x);
-        if !setup.prune || s.stencil_touches_roi(&i0) {
+        for j in 0..sub {
+            let tj = t + (j as f64 + 0.5 - 0.5 * sub as f64) * sub_dt;
+            let (j0, fj) = s.locate(&(o + d * tj));
+            if setup.prune && !s.stencil_touches_roi(&j0) {
+                continue;
+            }
             for n in 0..8 {
                 let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
-                let Some(cell) = cells.index([i0[0] + bit[0] as i64, i0[1] + bit[1] as i64, i0[2] + bit[2] as i64])
+                let Some(cell) = cells.index([j0[0] + bit[0] as i64, j0[1] + bit[1] as i64, j0[2] + bit[2] as i64])
                 else {
                     continue;
                 };
                 // Trilinear weight of this corner and its gradient (per metre).
-                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { f[k] } else { 1.0 - f[k] });
-                let weight = w1[0] * w1[1] * w1[2];
+                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { 1.0 - fj[k] });
+                let weight = w1[0] * w1[1] * w1[2] * sub_weight;
                 let (mut a, mut b) = (Vector3::zeros(), Vector3::zeros());
                 if GRAD {
                     let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
                     let dw = Vector3::new(sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]);
-                    // d(T·w) = dT·w + T·∇w·(E + tD)
-                    let g = dw * trans.value;
+                    // d(T·w) = dT·w + T·∇w·(E + t_j D)
+                    let g = dw * (trans.value * sub_weight);
                     a = trans.a * weight + g;
-                    b = trans.b * weight + g * t;
+                    b = trans.b * weight + g * tj;
                 }
                 visit(Visit { cell, weight: trans.value * weight, a, b });
             }
@@ -167,7 +181,12 @@ struct Visits {
 
 impl Visits {
     fn new(cells: usize, gradient: bool) -> Self {
-        Self { s: vec![0.0; cells], ds: if gradient { vec![[0.0; 6]; cells] } else { Vec::new() }, marched: 0, samples: 0 }
+        Self {
+            s: vec![0.0; cells],
+            ds: if gradient { vec![[0.0; 6]; cells] } else { Vec::new() },
+            marched: 0,
+            samples: 0,
+        }
     }
 
     fn add(&mut self, other: &Visits) {
@@ -199,6 +218,8 @@ pub(super) fn evaluate_voxel_gain(
     let cells = RoiCells::new(info);
     // o is measured in voxel edges and stands for the ray's stride × stride pixels.
     let scale = view.setup.dt / grid.spec().resolution_m * (view.stride as f64).powi(2);
+    // Visit points per sample: at most one voxel edge apart along the ray.
+    let sub = (view.setup.dt / grid.spec().resolution_m).ceil().max(1.0) as usize;
     let rows = view.row_range.clone();
     let blocks = rows.len().div_ceil(BLOCK_ROWS as usize) as u32;
     let ray_dirs = |r: u32, c: u32| {
@@ -225,9 +246,9 @@ pub(super) fn evaluate_voxel_gain(
                         }
                     };
                     let samples = if want_gradient {
-                        march_visits::<true>(&sampler, &view.setup, &cells, &view.origin, &d, add)
+                        march_visits::<true>(&sampler, &view.setup, &cells, sub, &view.origin, &d, add)
                     } else {
-                        march_visits::<false>(&sampler, &view.setup, &cells, &view.origin, &d, add)
+                        march_visits::<false>(&sampler, &view.setup, &cells, sub, &view.origin, &d, add)
                     };
                     if samples > 0 {
                         acc.marched += 1;
@@ -270,7 +291,7 @@ pub(super) fn evaluate_voxel_gain(
                 for c in view.col_range.clone() {
                     let (_, d) = ray_dirs(r, c);
                     let mut share = 0.0;
-                    march_visits::<false>(&sampler, &view.setup, &cells, &view.origin, &d, |v| {
+                    march_visits::<false>(&sampler, &view.setup, &cells, sub, &view.origin, &d, |v| {
                         let s = total.s[v.cell];
                         share += cells.entropy[v.cell] * (1.0 - (-s).exp()) * v.weight * scale / s;
                     });
