@@ -89,6 +89,21 @@ impl RoiCells {
         Self { lo, dims, entropy }
     }
 
+    /// The local indices of the eight stencil corners at base `v` (x fastest, as trilinear
+    /// corners are numbered), `None` for a corner outside the box or without entropy.
+    #[inline(always)]
+    fn stencil(&self, v: [i64; 3]) -> [Option<usize>; 8] {
+        let l = [v[0] - self.lo[0], v[1] - self.lo[1], v[2] - self.lo[2]];
+        if (0..3).all(|k| l[k] >= 0 && l[k] + 1 < self.dims[k]) {
+            // The whole stencil inside the box: fixed offsets from its base.
+            let (sy, sz) = (self.dims[0] as usize, (self.dims[0] * self.dims[1]) as usize);
+            let base = (l[0] + self.dims[0] * (l[1] + self.dims[1] * l[2])) as usize;
+            let offsets = [0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1];
+            return offsets.map(|o| (self.entropy[base + o] > 0.0).then_some(base + o));
+        }
+        std::array::from_fn(|n| self.index([v[0] + (n & 1) as i64, v[1] + (n >> 1 & 1) as i64, v[2] + (n >> 2) as i64]))
+    }
+
     /// The local index of grid voxel `v` when it is an ROI voxel with entropy.
     #[inline(always)]
     fn index(&self, v: [i64; 3]) -> Option<usize> {
@@ -101,22 +116,23 @@ impl RoiCells {
     }
 }
 
-/// One visit of a ray to an ROI voxel: o_r(v) before the stride and length scaling, and its
-/// tangent (a, b) (∂/∂ξ = a·E + b·D).
-struct Visit {
-    cell: usize,
-    weight: f64,
-    a: Vector3<f64>,
-    b: Vector3<f64>,
-}
+/// Tangents with respect to ξ = (p_c, p_t) as 6-vectors.
+type Tangent = [f64; 6];
 
-/// Marches one ray and hands every visit to an ROI voxel to `visit`; returns the samples taken.
+/// Marches one ray and hands every visit to an ROI voxel to `visit(cell, weight, tangent)`:
+/// the visit T·w/m (before the stride and length scaling) and, with `GRAD`, its tangent.
+/// `ray_jac[k][c]` is ∂d_k/∂ξ_c. Returns the samples taken.
 ///
-/// Each sample i stands for its interval of the ray, [t_i − Δt/2, t_i + Δt/2): `sub` points
-/// spread evenly over it, each with weight 1/`sub` and the sample's transmittance, visit the
-/// voxels around them. With Δt/`sub` ≤ ρ every voxel a ray passes is visited, where the samples
-/// alone (Δt = 5.1 mm against the paper's ρ = 2 mm) would leave the voxel layers between two
-/// samples' shells unvisited by every ray of the view.
+/// Each sample i stands for its interval of the ray, [t_i − Δt/2, t_i + Δt/2): `sub` = m points
+/// spread evenly over it, each with weight 1/m and the sample's transmittance, visit the voxels
+/// around them. With Δt/m ≤ ρ every voxel a ray passes is visited, where the samples alone
+/// (Δt = 5.1 mm against the paper's ρ = 2 mm) would leave the voxel layers between two samples'
+/// shells unvisited by every ray of the view.
+///
+/// With x_j = o + t_j d, ∂x_k/∂ξ = N_k(t_j) = e_k + t_j ∂d_k/∂ξ, the tangent of T·w/m is
+/// (w/m)·dT + (T/m)·Σ_k ∂w/∂x_k · N_k(t_j): dT once per sample, (T/m)·N_k once per visit point,
+/// and four multiply-adds per component per voxel.
+#[allow(clippy::too_many_arguments)]
 fn march_visits<const GRAD: bool>(
     s: &Sampler,
     setup: &RaySetup,
@@ -124,42 +140,59 @@ fn march_visits<const GRAD: bool>(
     sub: usize,
     o: &Vector3<f64>,
     d: &Vector3<f64>,
-    mut visit: impl FnMut(Visit),
+    ray_jac: &[Tangent; 3],
+    mut visit: impl FnMut(usize, f64, &Tangent),
 ) -> u32 {
     let Some((i_start, i_end)) = sample_range(setup, o, d) else { return 0 };
     let mut trans = Transmittance::new();
     let mut samples = 0;
     let sub_dt = setup.dt / sub as f64;
     let sub_weight = 1.0 / sub as f64;
+    let mut tangent = [0.0; 6];
     for i in i_start..=i_end {
         let t = setup.near + setup.dt * i as f64;
         let x = o + d * t;
         let (i0, f) = s.locate(&x);
+        // dT as a 6-vector: a·E + b·D.
+        let mut dt6 = [0.0; 6];
+        if GRAD {
+            for (c, v) in dt6.iter_mut().enumerate() {
+                let direct = if c < 3 { trans.a[c] } else { 0.0 };
+                *v = direct + trans.b.x * ray_jac[0][c] + trans.b.y * ray_jac[1][c] + trans.b.z * ray_jac[2][c];
+            }
+        }
+        let tw = trans.value * sub_weight;
         for j in 0..sub {
             let tj = t + (j as f64 + 0.5 - 0.5 * sub as f64) * sub_dt;
             let (j0, fj) = s.locate(&(o + d * tj));
             if setup.prune && !s.stencil_touches_roi(&j0) {
                 continue;
             }
-            for n in 0..8 {
+            // (T/m)·N_k(t_j) for the three axes.
+            let mut n6 = [[0.0; 6]; 3];
+            if GRAD {
+                for (k, row) in n6.iter_mut().enumerate() {
+                    for c in 0..6 {
+                        row[c] = tw * (tj * ray_jac[k][c] + if c == k { 1.0 } else { 0.0 });
+                    }
+                }
+            }
+            let w0 = [1.0 - fj[0], 1.0 - fj[1], 1.0 - fj[2]];
+            for (n, cell) in cells.stencil(j0).into_iter().enumerate() {
+                let Some(cell) = cell else { continue };
                 let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
-                let Some(cell) = cells.index([j0[0] + bit[0] as i64, j0[1] + bit[1] as i64, j0[2] + bit[2] as i64])
-                else {
-                    continue;
-                };
                 // Trilinear weight of this corner and its gradient (per metre).
-                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { 1.0 - fj[k] });
-                let weight = w1[0] * w1[1] * w1[2] * sub_weight;
-                let (mut a, mut b) = (Vector3::zeros(), Vector3::zeros());
+                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { w0[k] });
+                let weight = w1[0] * w1[1] * w1[2];
                 if GRAD {
                     let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
-                    let dw = Vector3::new(sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]);
-                    // d(T·w) = dT·w + T·∇w·(E + t_j D)
-                    let g = dw * (trans.value * sub_weight);
-                    a = trans.a * weight + g;
-                    b = trans.b * weight + g * tj;
+                    let dw = [sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]];
+                    let wm = weight * sub_weight;
+                    for c in 0..6 {
+                        tangent[c] = wm * dt6[c] + dw[0] * n6[0][c] + dw[1] * n6[1][c] + dw[2] * n6[2][c];
+                    }
                 }
-                visit(Visit { cell, weight: trans.value * weight, a, b });
+                visit(cell, tw * weight, &tangent);
             }
         }
         trans.absorb::<GRAD>(s, setup, &i0, &f, t);
@@ -169,6 +202,20 @@ fn march_visits<const GRAD: bool>(
         }
     }
     samples
+}
+
+/// ∂d_k/∂ξ_c of the ray with camera-frame direction `dc` (zeros without the gradient).
+fn ray_jacobian(view: &ViewRays, dc: &Vector3<f64>, gradient: bool) -> [Tangent; 3] {
+    let mut out = [[0.0; 6]; 3];
+    if gradient {
+        for c in 0..6 {
+            let dd = view.jac.d_rotation[c] * dc;
+            for k in 0..3 {
+                out[k][c] = dd[k];
+            }
+        }
+    }
+    out
 }
 
 /// S(v) and ∂S(v)/∂ξ of one block of rows, or of the whole view.
@@ -216,7 +263,6 @@ pub(super) fn evaluate_voxel_gain(
     let view = ViewRays::new(grid, info, intrinsics, viewpoint, config)?;
     let sampler = Sampler::new(grid, info);
     let cells = RoiCells::new(info);
-    // o is measured in voxel edges and stands for the ray's stride × stride pixels.
     let scale = view.setup.dt / grid.spec().resolution_m * (view.stride as f64).powi(2);
     // Visit points per sample: at most one voxel edge apart along the ray.
     let sub = (view.setup.dt / grid.spec().resolution_m).ceil().max(1.0) as usize;
@@ -234,21 +280,20 @@ pub(super) fn evaluate_voxel_gain(
             for r in first..(first + BLOCK_ROWS).min(rows.end) {
                 for c in view.col_range.clone() {
                     let (dc, d) = ray_dirs(r, c);
-                    let dd: [Vector3<f64>; 6] = std::array::from_fn(|k| view.jac.d_rotation[k] * dc);
-                    let add = |v: Visit| {
-                        acc.s[v.cell] += v.weight * scale;
+                    let ray_jac = ray_jacobian(&view, &dc, want_gradient);
+                    let add = |cell: usize, weight: f64, tangent: &Tangent| {
+                        acc.s[cell] += weight;
                         if want_gradient {
-                            let t = &mut acc.ds[v.cell];
-                            for k in 0..6 {
-                                let direct = if k < 3 { v.a[k] } else { 0.0 };
-                                t[k] += (direct + v.b.dot(&dd[k])) * scale;
+                            for (t, x) in acc.ds[cell].iter_mut().zip(tangent) {
+                                *t += x;
                             }
                         }
                     };
+                    let (setup, origin) = (&view.setup, &view.origin);
                     let samples = if want_gradient {
-                        march_visits::<true>(&sampler, &view.setup, &cells, sub, &view.origin, &d, add)
+                        march_visits::<true>(&sampler, setup, &cells, sub, origin, &d, &ray_jac, add)
                     } else {
-                        march_visits::<false>(&sampler, &view.setup, &cells, sub, &view.origin, &d, add)
+                        march_visits::<false>(&sampler, setup, &cells, sub, origin, &d, &ray_jac, add)
                     };
                     if samples > 0 {
                         acc.marched += 1;
@@ -262,6 +307,15 @@ pub(super) fn evaluate_voxel_gain(
     let mut total = Visits::new(cells.entropy.len(), want_gradient);
     for block in &per_block {
         total.add(block);
+    }
+    // o is measured in voxel edges and stands for the ray's stride × stride pixels.
+    for x in total.s.iter_mut() {
+        *x *= scale;
+    }
+    for t in total.ds.iter_mut() {
+        for x in t.iter_mut() {
+            *x *= scale;
+        }
     }
     let mut gain = 0.0;
     let mut gradient = [0.0; 6];
@@ -291,9 +345,10 @@ pub(super) fn evaluate_voxel_gain(
                 for c in view.col_range.clone() {
                     let (_, d) = ray_dirs(r, c);
                     let mut share = 0.0;
-                    march_visits::<false>(&sampler, &view.setup, &cells, sub, &view.origin, &d, |v| {
-                        let s = total.s[v.cell];
-                        share += cells.entropy[v.cell] * (1.0 - (-s).exp()) * v.weight * scale / s;
+                    let (setup, origin, no_jac) = (&view.setup, &view.origin, [[0.0; 6]; 3]);
+                    march_visits::<false>(&sampler, setup, &cells, sub, origin, &d, &no_jac, |cell, weight, _| {
+                        let s = total.s[cell];
+                        share += cells.entropy[cell] * (1.0 - (-s).exp()) * weight * scale / s;
                     });
                     row[c as usize] = share as f32;
                 }
