@@ -198,7 +198,7 @@ impl NodePlants {
 }
 
 /// One job per core.
-fn default_jobs() -> usize {
+pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 

@@ -2,6 +2,7 @@
 
 mod ablation;
 mod bench;
+mod diagnose;
 mod experiment;
 mod figures;
 mod paper;
@@ -47,6 +48,9 @@ enum Command {
     Ablation(ablation::AblationArgs),
     /// Plant presets as files: `nbv plant export --plant stage4 --out plant.glb`.
     Plant(plant::PlantArgs),
+    /// How well the ray sum I_s and the voxel gain G rank local candidates by what they really
+    /// gain (ROI coverage, target visibility) on copies of the map; counted in no results.
+    Diagnose(diagnose::DiagnoseArgs),
     /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
     /// per plant preset or occluder side, as a Markdown table.
     Scenes(scenes::ScenesArgs),
@@ -437,6 +441,7 @@ fn main() {
         Some(Command::Report(args)) => done(report::run(args)),
         Some(Command::Ablation(args)) => done(ablation::run(args)),
         Some(Command::Scenes(args)) => done(scenes::run(args)),
+        Some(Command::Diagnose(args)) => done(diagnose::run(args)),
         Some(Command::Plant(args)) => done(plant::run(args)),
     };
     match outcome {

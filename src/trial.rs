@@ -183,9 +183,21 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
 }
 
 impl PreparedTrial {
+    /// Adds plugins beside the trial's own (an instrument such as `nbv diagnose`'s).
+    pub fn add_plugins<M>(&mut self, plugins: impl bevy::app::Plugins<M>) {
+        self.app.add_plugins(plugins);
+    }
+
     /// Runs the trial to its last view (or until stopped) and flushes the recording.
-    pub fn run(mut self) -> Result<TrialResult> {
+    pub fn run(self) -> Result<TrialResult> {
+        self.run_then(|_| ()).map(|(result, ())| result)
+    }
+
+    /// Runs the trial like [`run`](Self::run), then hands its world to `take` (to read what an
+    /// added plugin collected).
+    pub fn run_then<T>(mut self, take: impl FnOnce(&mut World) -> T) -> Result<(TrialResult, T)> {
         let (exit, result) = nbv_sim::run_trial(&mut self.app);
+        let taken = take(self.app.world_mut());
         if let Some(rec) = self.recording.take() {
             rec.flush_blocking().context("flushing the recording")?;
             drop(rec);
@@ -193,7 +205,7 @@ impl PreparedTrial {
         if let AppExit::Error(code) = exit {
             bail!("the simulation exited with error code {code}");
         }
-        result.context("the trial ended without a result")
+        Ok((result.context("the trial ended without a result")?, taken))
     }
 }
 

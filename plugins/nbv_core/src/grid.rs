@@ -290,6 +290,30 @@ pub struct VoxelGrid {
     frames_fused: u64,
 }
 
+impl Clone for VoxelGrid {
+    /// The same map (occupancy, observed bits, semantics), with fresh fusion scratch buffers.
+    fn clone(&self) -> Self {
+        Self {
+            spec: self.spec,
+            roi: self.roi,
+            roi_box: self.roi_box,
+            params: self.params,
+            occupancy: self.occupancy.clone(),
+            observed: self.observed.clone(),
+            semantic: self.semantic.clone(),
+            semantic_prob: self.semantic_prob.clone(),
+            semantic_pad_dims: self.semantic_pad_dims,
+            occupancy_lut: self.occupancy_lut.clone(),
+            hit_q: self.hit_q,
+            miss_q: self.miss_q,
+            clamp_min_q: self.clamp_min_q,
+            clamp_max_q: self.clamp_max_q,
+            scratch: crate::fusion::FrameMarks::new(self.occupancy.len()),
+            frames_fused: self.frames_fused,
+        }
+    }
+}
+
 impl VoxelGrid {
     /// A grid initialised as in the paper: p_o = 0.5 everywhere, background outside the ROI,
     /// p_s = 0.5 inside it.

@@ -80,6 +80,9 @@ pub const SAMPLING_PLANNER: u64 = 0x5341_4D50;
 pub const RANDOM_PLANNER: u64 = 0x5241_4E44;
 /// ScreenedNBV's planner tag ("SCRN").
 pub const SCREENED_PLANNER: u64 = 0x5343_524E;
+/// Tag of `nbv diagnose`'s candidate draws (a stream of its own, so diagnosing a trial never
+/// changes what its planner draws).
+pub const DIAGNOSE_CANDIDATES: u64 = 0x4449_4147;
 
 /// The depth noise of the frame sensed at view `view` (0 = the start view).
 pub const fn depth_noise_frame(trial_seed: u64, view: u64) -> u64 {
