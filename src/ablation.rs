@@ -90,21 +90,92 @@ fn by_variant<'a>(trials: &'a [TrialLine], experiment: &str) -> Vec<(Variant, Ve
     rows
 }
 
-/// The paired difference of ROI coverage, `trials` minus `reference` on the trials both ran, at
-/// its lowest over views 1…`last`: (view, mean difference in points, its standard error).
-fn worst_paired_coverage(trials: &[&TrialLine], reference: &[&TrialLine], last: usize) -> Option<(usize, Stat)> {
-    let reference: BTreeMap<usize, &TrialLine> = reference.iter().map(|t| (t.trial, *t)).collect();
-    let pairs: Vec<(&TrialLine, &TrialLine)> =
-        trials.iter().filter_map(|t| reference.get(&t.trial).map(|r| (*t, *r))).collect();
-    (1..=last)
-        .filter_map(|k| {
-            let d: Vec<f64> = pairs
-                .iter()
-                .filter_map(|(a, b)| Some(a.views.get(k)?.roi_coverage - b.views.get(k)?.roi_coverage))
-                .collect();
-            (!d.is_empty()).then(|| (k, Stat::of(&d)))
+/// One trial's value of `metric` at `view`: ROI coverage, F1 (points) or, for a trial whose
+/// target was hidden at view 0, whether it is detected (100 or 0); `None` where it has none.
+fn trial_value(t: &TrialLine, metric: &str, view: usize) -> Option<f64> {
+    let v = t.views.get(view)?;
+    match metric {
+        "roi_coverage" => Some(v.roi_coverage),
+        "f1" => Some(v.f1),
+        "recall" => t.initially_undetected.then_some(if v.target_detected { 100.0 } else { 0.0 }),
+        _ => None,
+    }
+}
+
+/// The paired difference of `metric` at `view`, `trials` minus `reference`, over the trials
+/// both ran (the same experiment seed and trial index: the same scene and start).
+fn paired(trials: &[&TrialLine], reference: &[&TrialLine], metric: &str, view: usize) -> Option<Stat> {
+    let reference: BTreeMap<(u64, usize), &TrialLine> = reference.iter().map(|t| ((t.seed, t.trial), *t)).collect();
+    let d: Vec<f64> = trials
+        .iter()
+        .filter_map(|t| {
+            let r = reference.get(&(t.seed, t.trial))?;
+            Some(trial_value(t, metric, view)? - trial_value(r, metric, view)?)
         })
+        .collect();
+    (!d.is_empty()).then(|| Stat::of(&d))
+}
+
+/// The paired difference of ROI coverage from `reference` at its lowest over views 1…`last`:
+/// (view, mean difference in points with its standard error).
+fn worst_paired_coverage(trials: &[&TrialLine], reference: &[&TrialLine], last: usize) -> Option<(usize, Stat)> {
+    (1..=last)
+        .filter_map(|k| paired(trials, reference, "roi_coverage", k).map(|d| (k, d)))
         .min_by(|a, b| a.1.mean.total_cmp(&b.1.mean))
+}
+
+/// The paired differences every node-experiment target reads, one row per variant: coverage
+/// and F1 from SamplingNBV at every view, occluded-node recall from the better baseline at that
+/// view (views 2…), the calls per view and the path against GradientNBV's.
+fn paired_table(
+    nodes: &[(Variant, Vec<&TrialLine>)],
+    sampling: &[&TrialLine],
+    gradient: &[&TrialLine],
+    last: usize,
+) -> String {
+    let mut md = String::new();
+    let seeds: std::collections::BTreeSet<u64> = sampling.iter().map(|t| t.seed).collect();
+    let seeds: Vec<String> = seeds.iter().map(u64::to_string).collect();
+    let _ = writeln!(
+        md,
+        "Paired per-trial differences on the node experiment (experiment seeds {}; mean ± standard \
+         error in points): coverage and F1 from SamplingNBV, occluded-node recall from the better \
+         baseline at that view (GradientNBV or SamplingNBV, whichever has the higher mean); path: \
+         mean trajectory after view {last} over GradientNBV's.\n",
+        seeds.join(" and ")
+    );
+    let views: Vec<usize> = (1..=last).collect();
+    let head: Vec<String> = views
+        .iter()
+        .map(|k| format!("Δ coverage @{k}"))
+        .chain(views.iter().map(|k| format!("Δ F1 @{k}")))
+        .chain(views.iter().skip(1).map(|k| format!("Δ recall @{k}")))
+        .collect();
+    let _ = writeln!(md, "| variant | trials | {} | calls / view | path / GradientNBV's |", head.join(" | "));
+    let _ = writeln!(md, "|---|---|{}---|---|", "---|".repeat(head.len()));
+    let fmt = |d: Option<Stat>| d.map_or("–".to_string(), |d| format!("{:+.1} ± {:.1}", d.mean, d.se));
+    let gradient_path = metric_stat(gradient, "trajectory_m", last).mean;
+    for (v, ts) in nodes {
+        if v.planner == "sampling" && v.changed.is_empty() {
+            continue;
+        }
+        let mut cells: Vec<String> = Vec::new();
+        for metric in ["roi_coverage", "f1"] {
+            cells.extend(views.iter().map(|&k| fmt(paired(ts, sampling, metric, k))));
+        }
+        for &k in views.iter().skip(1) {
+            let better = if metric_stat(gradient, "recall", k).mean > metric_stat(sampling, "recall", k).mean {
+                gradient
+            } else {
+                sampling
+            };
+            cells.push(fmt(paired(ts, better, "recall", k)));
+        }
+        let calls = metric_stat(ts, "utility_calls", last).mean / last.max(1) as f64;
+        let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
+        let _ = writeln!(md, "| {} | {} | {} | {calls:.1} | {path:.2} |", v.label(), ts.len(), cells.join(" | "));
+    }
+    md
 }
 
 /// The trials of `planner` with its default parameters.
@@ -195,6 +266,10 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
                 });
             }
         }
+    }
+    if let (Some(s), Some(g)) = (&sampling, &gradient) {
+        let _ = writeln!(md);
+        md.push_str(&paired_table(&nodes, s, g, ln));
     }
     let target = match (&gradient, &sampling) {
         (Some(g), Some(s)) => {

@@ -225,7 +225,8 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     type Pick = fn(&Candidate) -> f64;
-    let measures: [(&str, Pick); 2] = [("I_s (ray sum)", |c| c.ray_sum_bits), ("G (voxel gain)", |c| c.voxel_gain_bits)];
+    let measures: [(&str, Pick); 2] =
+        [("I_s (ray sum)", |c| c.ray_sum_bits), ("G (voxel gain)", |c| c.voxel_gain_bits)];
     let gains: [(&str, Pick); 2] =
         [("ROI coverage gained", |c| c.coverage_gain_pts), ("target visible fraction", |c| c.target_visible)];
     let all: Vec<&Vec<Candidate>> = views.iter().flatten().filter(|v| v.len() >= 3).collect();
