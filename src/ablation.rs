@@ -31,6 +31,10 @@ pub struct AblationArgs {
     /// `<!-- nbv report: ablation end -->` in this Markdown file.
     #[arg(long, value_name = "FILE")]
     pub readme: Option<PathBuf>,
+    /// The name of the generated block `--readme` rewrites (`<!-- nbv report: NAME begin -->`),
+    /// so one README can hold several ablations.
+    #[arg(long, value_name = "NAME", default_value = "ablation")]
+    pub block: String,
 }
 
 /// A planner with the parameters it ran with: its name and the parameters that differ from its
@@ -307,10 +311,10 @@ pub fn run(args: AblationArgs) -> Result<()> {
     }
     if let Some(path) = &args.readme {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let text = replace_block(&text, "ablation", &md)
-            .with_context(|| format!("{} has no generated block for the ablation", path.display()))?;
+        let text = replace_block(&text, &args.block, &md)
+            .with_context(|| format!("{} has no generated block named {:?}", path.display(), args.block))?;
         std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
-        println!("rewrote the ablation table in {}", path.display());
+        println!("rewrote the {} block in {}", args.block, path.display());
     }
     Ok(())
 }

@@ -60,3 +60,48 @@ fn planners_are_deterministic_per_seed() {
     }
     assert_ne!(trial(&dir, "random", "3", "5", "top"), trial(&dir, "random", "3", "6", "top"));
 }
+
+/// One occlusion trial, run as `nbv experiment occlusion` runs it (trial `trial` of `seed`).
+fn experiment_trial(
+    dir: &std::path::Path,
+    seed: &str,
+    trial: usize,
+    planner: &str,
+    params: &str,
+) -> Vec<serde_json::Value> {
+    let out = dir.join(format!("{planner}-{seed}-{trial}-{}.jsonl", params.len()));
+    let shard = format!("{}/16", trial + 1);
+    let args = ["experiment", "occlusion", "--seed", seed, "--planners", planner, "--shard", &shard, "--jobs", "1"];
+    let r = run(&[&args[..], &["--planner-params", params, "--out", out.to_str().unwrap()]].concat());
+    assert!(r.status.success(), "{planner}: {}", String::from_utf8_lossy(&r.stderr));
+    let line: serde_json::Value =
+        serde_json::from_str(std::fs::read_to_string(&out).unwrap().lines().next().unwrap()).unwrap();
+    assert_eq!(line["trial"].as_u64().unwrap(), trial as u64);
+    line["views"].as_array().unwrap().clone()
+}
+
+#[test]
+fn a_wholly_hidden_roi_stalls_the_papers_gradient_nbv_but_not_the_wider_prior_or_screened_nbv() {
+    // Occlusion experiment seed 3, trial 10: the top occluder covers the whole ROI from the
+    // start view, so view 0 observes none of it and the paper's I_s (its prior on the ROI
+    // alone) is 0 with a zero gradient there.
+    let dir = scratch_dir("hidden-roi");
+    let paper = experiment_trial(&dir, "3", 10, "gradient", "{}");
+    let cov = |views: &[serde_json::Value]| col(views, "roi_coverage");
+    assert_eq!(cov(&paper)[0], 0.0, "the ROI is wholly hidden at view 0");
+    // GradientNBV as the paper writes it never moves: its step is zero with its gradient.
+    assert!(col(&paper, "trajectory_m")[20] < 1e-3, "path {:?}", col(&paper, "trajectory_m"));
+    assert_eq!(cov(&paper)[20], 0.0);
+    // The authors' wider prior (±25 voxels = 5 cm) leaves a gradient towards the unknown space
+    // around the ROI, and the camera comes round the occluder (measured: 81 % by view 5).
+    let wide = experiment_trial(&dir, "3", 10, "gradient", r#"{"prior_margin_m": 0.05}"#);
+    assert!(cov(&wide)[5] > 50.0 && cov(&wide)[20] > 80.0, "wider prior: {:?}", cov(&wide));
+    // ScreenedNBV on the voxel gain: with no gain and no gradient its probes are random local
+    // candidates, so the camera keeps moving until the ROI comes into view (measured: 89 % by
+    // view 5, as SamplingNBV's 92 %).
+    let screened = experiment_trial(&dir, "3", 10, "screened", "{}");
+    assert!(cov(&screened)[5] > 50.0 && cov(&screened)[20] > 80.0, "screened: {:?}", cov(&screened));
+    for (k, v) in screened.iter().enumerate() {
+        assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "three calls per view, view {k}");
+    }
+}
