@@ -168,16 +168,53 @@ fn paired_table(
             cells.extend(views.iter().map(|&k| fmt(paired(ts, sampling, metric, k))));
         }
         for &k in views.iter().skip(1) {
-            let better = if metric_stat(gradient, "recall", k).mean > metric_stat(sampling, "recall", k).mean {
-                gradient
+            let gradient_better = metric_stat(gradient, "recall", k).mean > metric_stat(sampling, "recall", k).mean;
+            let (better, name) = if gradient_better { (gradient, "gradient") } else { (sampling, "sampling") };
+            cells.push(if v.planner == name && v.changed.is_empty() {
+                "(the better)".to_string()
             } else {
-                sampling
-            };
-            cells.push(fmt(paired(ts, better, "recall", k)));
+                fmt(paired(ts, better, "recall", k))
+            });
         }
         let calls = metric_stat(ts, "utility_calls", last).mean / last.max(1) as f64;
         let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
         let _ = writeln!(md, "| {} | {} | {} | {calls:.1} | {path:.2} |", v.label(), ts.len(), cells.join(" | "));
+    }
+    md
+}
+
+/// The occlusion experiment's paired figures, one row per variant: ROI coverage from
+/// SamplingNBV at a few views and the path after the last view over GradientNBV's.
+fn occlusion_paired_table(
+    occlusion: &[(Variant, Vec<&TrialLine>)],
+    sampling: &[&TrialLine],
+    gradient: &[&TrialLine],
+    last: usize,
+) -> String {
+    let mut md = String::new();
+    let views: Vec<usize> = [5, 10, 20].into_iter().filter(|k| *k < last).chain([last]).collect();
+    let _ = writeln!(
+        md,
+        "Occlusion experiment, paired per-trial differences of ROI coverage from SamplingNBV (mean ± \
+         standard error in points) and the mean path after view {last} over GradientNBV's:\n"
+    );
+    let head: Vec<String> = views.iter().map(|k| format!("Δ coverage @{k}")).collect();
+    let _ = writeln!(md, "| variant | trials | {} | path / GradientNBV's |", head.join(" | "));
+    let _ = writeln!(md, "|---|---|{}---|", "---|".repeat(head.len()));
+    let gradient_path = metric_stat(gradient, "trajectory_m", last).mean;
+    for (v, ts) in occlusion {
+        if v.planner == "sampling" && v.changed.is_empty() {
+            continue;
+        }
+        let cells: Vec<String> = views
+            .iter()
+            .map(|&k| {
+                paired(ts, sampling, "roi_coverage", k)
+                    .map_or("–".into(), |d| format!("{:+.1} ± {:.1}", d.mean, d.se))
+            })
+            .collect();
+        let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
+        let _ = writeln!(md, "| {} | {} | {} | {path:.2} |", v.label(), ts.len(), cells.join(" | "));
     }
     md
 }
@@ -274,6 +311,10 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
     if let (Some(s), Some(g)) = (&sampling, &gradient) {
         let _ = writeln!(md);
         md.push_str(&paired_table(&nodes, s, g, ln));
+    }
+    if let (Some(s), Some(g)) = (defaults_of(&occlusion, "sampling"), defaults_of(&occlusion, "gradient")) {
+        let _ = writeln!(md);
+        md.push_str(&occlusion_paired_table(&occlusion, &s, &g, lo));
     }
     let target = match (&gradient, &sampling) {
         (Some(g), Some(s)) => {

@@ -206,7 +206,8 @@ pub struct GradientParams {
     /// What the ascent climbs: the paper's ray sum I_s, or the voxel gain G.
     pub objective: GainMeasure,
     /// Put the p_s = 0.5 prior also on unobserved voxels up to this far around the ROI, metres
-    /// (the authors' released code: ±25 voxels, 0.075 m; 0: the ROI alone, as the paper writes),
+    /// (the authors' released code: ±25 voxels, 0.05 m at the paper's 2 mm; 0: the ROI alone,
+    /// as the paper writes),
     /// so a wholly hidden ROI still leaves a gradient towards the unknown space around it.
     pub prior_margin_m: f64,
 }
