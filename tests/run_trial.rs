@@ -193,7 +193,15 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
         ),
         (
             write("sampling-params.json", &|c| c["planner"] = serde_json::json!({ "sampling": { "candidates": 20 } })),
-            "planner sampling takes no parameters",
+            "at planner.sampling.candidates: unknown field `candidates`, expected `objective`",
+        ),
+        (
+            write("random-params.json", &|c| c["planner"] = serde_json::json!({ "random": { "candidates": 20 } })),
+            "planner random takes no parameters",
+        ),
+        (
+            write("objective.json", &|c| c["planner"] = serde_json::json!({ "screened": { "objective": "voxel" } })),
+            "at planner.screened.objective: unknown variant `voxel`",
         ),
         (write("planner-name.json", &|c| c["planner"] = "gradiant".into()), "unknown planner \"gradiant\""),
         (
