@@ -118,8 +118,9 @@ enum GradientOptimizerArg {
     Adam,
 }
 
-/// `--objective`: the gain measure a planner optimises.
+/// `--objective`: the gain measure a planner optimises (written as in configuration files).
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+#[value(rename_all = "snake_case")]
 enum ObjectiveArg {
     /// The paper's ray sum I_s.
     RaySum,

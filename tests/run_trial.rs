@@ -117,6 +117,8 @@ fn bad_input_fails_clearly_and_writes_nothing() {
     assert_clean_failure(&["run", "--views", "0", "--record", r], "views must be at least 1", &dir);
     assert_clean_failure(&["run", "--views", "-3", "--record", r], "views must be at least 1", &dir);
     assert_clean_failure(&["run", "--target-node", "99", "--record", r], "does not exist", &dir);
+    let objective = ["run", "--planner", "random", "--objective", "voxel_gain", "--record", r];
+    assert_clean_failure(&objective, "--objective: planner random evaluates no utility", &dir);
     let blocker = std::env::temp_dir().join(format!("nbv-e2e-{}-blocker", std::process::id()));
     std::fs::write(&blocker, b"a file, not a directory").unwrap();
     let inside_file = blocker.join("x.rrd");
