@@ -130,6 +130,23 @@ mod tests {
         (grid, k, Viewpoint::new(Vector3::new(-0.31, 0.05, 0.03), Vector3::new(0.004, -0.003, 0.002)))
     }
 
+    /// ∂f/∂ξ by central differences. Trilinear interpolation has kinks at voxel faces; a step
+    /// far below the voxel size (2 mm) keeps almost every sample on one side of them, and f64
+    /// keeps rounding small.
+    fn central_differences(vp: &Viewpoint, f: impl Fn(&Viewpoint) -> f64) -> Vec<f64> {
+        let h = 1e-8;
+        (0..6)
+            .map(|c| {
+                let mut a = vp.to_array();
+                a[c] += h;
+                let up = f(&Viewpoint::from_array(a));
+                a[c] -= 2.0 * h;
+                let um = f(&Viewpoint::from_array(a));
+                (up - um) / (2.0 * h)
+            })
+            .collect()
+    }
+
     fn dense(c: &UtilityConfig) -> UtilityConfig {
         UtilityConfig { prune: false, ..*c }
     }
@@ -141,27 +158,9 @@ mod tests {
             let cfg = UtilityConfig { opacity, transmittance_cutoff: 0.0, ..Default::default() };
             let u = UtilityRequest::new(&grid, &k, &vp, &cfg).evaluate().map(|e| e.utility).unwrap();
             assert!(u.value > 0.0);
-            // Trilinear interpolation has kinks at voxel faces; a step far below the voxel size
-            // (2 mm) keeps almost every sample on one side of them, and f64 keeps rounding small.
-            let h = 1e-8;
-            let fd: Vec<f64> = (0..6)
-                .map(|c| {
-                    let mut a = vp.to_array();
-                    a[c] += h;
-                    let up = UtilityRequest::new(&grid, &k, &Viewpoint::from_array(a), &cfg)
-                        .evaluate()
-                        .map(|e| e.utility)
-                        .unwrap()
-                        .value;
-                    a[c] -= 2.0 * h;
-                    let um = UtilityRequest::new(&grid, &k, &Viewpoint::from_array(a), &cfg)
-                        .evaluate()
-                        .map(|e| e.utility)
-                        .unwrap()
-                        .value;
-                    (up - um) / (2.0 * h)
-                })
-                .collect();
+            let fd = central_differences(&vp, |v| {
+                UtilityRequest::new(&grid, &k, v, &cfg).evaluate().map(|e| e.utility).unwrap().value
+            });
             let norm = fd.iter().map(|x| x * x).sum::<f64>().sqrt();
             let err = (0..6).map(|c| (fd[c] - u.gradient[c]).powi(2)).sum::<f64>().sqrt();
             assert!(err / norm < 1e-3, "{opacity:?}: analytic {:?} vs FD {fd:?}", u.gradient);
@@ -311,17 +310,7 @@ mod tests {
             let cfg = UtilityConfig { opacity, transmittance_cutoff: 0.0, ..Default::default() };
             let u = voxel_gain(&grid, &k, &vp, &cfg);
             assert!(u.value > 0.0 && u.gradient_norm() > 0.0);
-            let h = 1e-8;
-            let fd: Vec<f64> = (0..6)
-                .map(|c| {
-                    let mut a = vp.to_array();
-                    a[c] += h;
-                    let up = voxel_gain(&grid, &k, &Viewpoint::from_array(a), &cfg).value;
-                    a[c] -= 2.0 * h;
-                    let um = voxel_gain(&grid, &k, &Viewpoint::from_array(a), &cfg).value;
-                    (up - um) / (2.0 * h)
-                })
-                .collect();
+            let fd = central_differences(&vp, |v| voxel_gain(&grid, &k, v, &cfg).value);
             let norm = fd.iter().map(|x| x * x).sum::<f64>().sqrt();
             let err = (0..6).map(|c| (fd[c] - u.gradient[c]).powi(2)).sum::<f64>().sqrt();
             assert!(err / norm < 1e-3, "{opacity:?}: analytic {:?} vs FD {fd:?}", u.gradient);

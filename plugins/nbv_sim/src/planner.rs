@@ -173,9 +173,7 @@ impl PlannerOutput {
         view: &Viewpoint,
         config: &UtilityConfig,
     ) -> Result<Utility, CoreError> {
-        self.counted("utility + gradient", view, || {
-            UtilityRequest::new(grid, camera, view, config).evaluate().map(|e| e.utility)
-        })
+        self.evaluate_with(UtilityRequest::new(grid, camera, view, config))
     }
 
     /// Evaluates only the utility's value at `view` (no gradient, same value; see
@@ -187,9 +185,7 @@ impl PlannerOutput {
         view: &Viewpoint,
         config: &UtilityConfig,
     ) -> Result<Utility, CoreError> {
-        self.counted("utility value", view, || {
-            UtilityRequest::new(grid, camera, view, config).value_only().evaluate().map(|e| e.utility)
-        })
+        self.evaluate_with(UtilityRequest::new(grid, camera, view, config).value_only())
     }
 
     /// Counts one utility call and logs its cost.
