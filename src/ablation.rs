@@ -303,7 +303,7 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
                     color: planner_color(&v.planner),
                     x: path.mean,
                     y: coverage.mean,
-                    y_half_width: 1.96 * coverage.se,
+                    y_half_width: coverage.ci95_half_width(),
                 });
             }
         }

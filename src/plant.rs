@@ -1,5 +1,6 @@
-//! `nbv plant export`: a preset written as a glTF file in the plant-file convention (see
-//! `nbv_sim::plant_file`), to inspect in any 3D tool or to start a lab's own plant from.
+//! `nbv plant export`: a preset written as a mesh file (glTF, OBJ or PLY) in the plant-file
+//! convention (see `nbv_sim::plant_file`), to inspect in any 3D tool or to start a lab's own
+//! plant from.
 
 use std::path::PathBuf;
 
@@ -18,8 +19,9 @@ pub struct PlantArgs {
 
 #[derive(Subcommand, Debug, Clone)]
 enum PlantCommand {
-    /// Write a preset as binary glTF (.glb, y up, metres): one named object per part, node
-    /// junctions as extras. `nbv run --plant-mesh FILE` runs it exactly as the preset.
+    /// Write a preset as a mesh file in the format --out names: binary glTF (.glb, y up), OBJ
+    /// (.obj, z up) or PLY (.ply, z up), metres, one named object per part with the node
+    /// junctions. `nbv run --plant-mesh FILE` runs any of them exactly as the preset.
     Export {
         /// Plant preset, stage1 … stage8.
         #[arg(long, default_value = "stage4")]
@@ -27,8 +29,8 @@ enum PlantCommand {
         /// Seed of the plant's growth (as `nbv run --seed`).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// The file to write (.glb).
-        #[arg(long, value_name = "PATH.glb")]
+        /// The file to write: .glb, .obj or .ply (other extensions are refused).
+        #[arg(long, value_name = "PATH")]
         out: PathBuf,
     },
 }
@@ -40,7 +42,7 @@ pub fn run(args: PlantArgs) -> Result<()> {
             let p = preset(&plant)?;
             // In its own frame: stem base at the origin, not turned (the trial places it).
             let model = PlantModel::generate(&p, seed, &Vector3::zeros(), 0.0);
-            nbv_sim::plant_file::export_glb(&model, &out).context("cannot export the plant")?;
+            nbv_sim::plant_file::export_plant(&model, &out).context("cannot export the plant")?;
             println!(
                 "{}: {} seed {seed}, {} parts, {} nodes, {} triangles",
                 out.display(),

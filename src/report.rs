@@ -59,6 +59,35 @@ impl Stat {
         let var = if n > 1 { v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
         Stat { mean, se: (var / n as f64).sqrt(), n }
     }
+
+    /// Half-width of the mean's 95 % confidence interval: Student's t for n − 1 degrees of
+    /// freedom times the standard error (NaN below two samples).
+    pub fn ci95_half_width(&self) -> f64 {
+        if self.n < 2 {
+            return f64::NAN;
+        }
+        student_t_975(self.n - 1) * self.se
+    }
+}
+
+/// The 0.975 quantile of Student's t with `df` degrees of freedom (`df` ≥ 1).
+///
+/// Tabulated to four significant digits up to 30 degrees of freedom; above, the Cornish–Fisher
+/// expansion around the normal quantile, whose error there is below 1e-4.
+pub fn student_t_975(df: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+    ];
+    assert!(df >= 1, "Student's t needs at least one degree of freedom");
+    if df <= TABLE.len() {
+        return TABLE[df - 1];
+    }
+    let (z, v) = (1.959_963_985_f64, df as f64);
+    let (z3, z5, z7) = (z * z * z, z.powi(5), z.powi(7));
+    z + (z3 + z) / (4.0 * v)
+        + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * v * v)
+        + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * v * v * v)
 }
 
 /// A metric of the tables: name, unit label, how to read it from a trial's view, and which way
@@ -426,8 +455,11 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
                     color: planner_color(p),
                     x: stats.iter().map(|(x, _)| *x).collect(),
                     mean: stats.iter().map(|(_, s)| s.mean).collect(),
-                    // 95 % normal-approximation band of the mean.
-                    band: stats.iter().map(|(_, s)| (s.mean - 1.96 * s.se, s.mean + 1.96 * s.se)).collect(),
+                    // 95 % confidence band of the mean (Student's t).
+                    band: stats
+                        .iter()
+                        .map(|(_, s)| (s.mean - s.ci95_half_width(), s.mean + s.ci95_half_width()))
+                        .collect(),
                 }
             })
             .collect();
@@ -504,6 +536,21 @@ mod tests {
         assert_eq!(s.mean, 2.5);
         assert!((s.se - (1.6666666666666667f64 / 4.0).sqrt()).abs() < 1e-12);
         assert!(Stat::of(&[]).mean.is_nan());
+    }
+
+    #[test]
+    fn confidence_bands_use_students_t() {
+        // Published quantiles t(0.975; df): 16 trials give 2.131, not the normal 1.96.
+        for (df, t) in [(1, 12.706), (15, 2.131), (31, 2.0395), (60, 2.0003), (120, 1.9799)] {
+            assert!((student_t_975(df) - t).abs() < 2e-4, "df {df}: {} against {t}", student_t_975(df));
+        }
+        // The expansion takes over from the table without a step, and tends to the normal.
+        assert!((student_t_975(31) - student_t_975(30)).abs() < 4e-3);
+        assert!((1..500).all(|df| student_t_975(df + 1) < student_t_975(df)));
+        assert!((student_t_975(100_000) - 1.959_964).abs() < 1e-4);
+        let s = Stat { mean: 0.0, se: 1.0, n: 16 };
+        assert_eq!(s.ci95_half_width(), 2.131);
+        assert!(Stat { mean: 0.0, se: 0.0, n: 1 }.ci95_half_width().is_nan());
     }
 
     #[test]

@@ -1,8 +1,10 @@
 //! Building and running one trial as a headless Bevy app.
 
+use std::net::{TcpStream, ToSocketAddrs};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use bevy::prelude::*;
@@ -118,6 +120,7 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
         }
         RecordTarget::Connect(addr) => {
             let url = if addr.contains("://") { addr.clone() } else { format!("rerun+http://{addr}/proxy") };
+            probe_viewer(&url)?;
             let stream = builder
                 .connect_grpc_opts(url.clone())
                 .with_context(|| format!("cannot connect to a Rerun viewer at {url}"))?;
@@ -126,10 +129,49 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
     }
 }
 
+/// How long `--connect` waits for a viewer to accept a connection before the run is refused.
+pub const VIEWER_PROBE_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// How long the end of a run waits for a streamed recording to reach its viewer.
+const VIEWER_FLUSH_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Fails unless something accepts a TCP connection at the viewer URL's host and port.
+///
+/// The Rerun SDK connects lazily and retries for ever, so without this a wrong address would run
+/// the whole trial before anything noticed; a refused or silent port now ends the run before it
+/// starts, within [`VIEWER_PROBE_TIMEOUT`] per resolved address.
+fn probe_viewer(url: &str) -> Result<()> {
+    let authority = url.split_once("://").map_or(url, |(_, rest)| rest);
+    let authority = authority.split('/').next().unwrap_or(authority);
+    // Rerun's gRPC port when the URL names none.
+    let host_port = if authority.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) {
+        authority.to_owned()
+    } else {
+        format!("{authority}:9876")
+    };
+    let addrs: Vec<_> = host_port
+        .to_socket_addrs()
+        .with_context(|| format!("cannot resolve the Rerun viewer address {host_port} (from {url})"))?
+        .collect();
+    let mut last_error = None;
+    for addr in addrs.iter().take(2) {
+        match TcpStream::connect_timeout(addr, VIEWER_PROBE_TIMEOUT) {
+            Ok(_) => return Ok(()),
+            Err(e) => last_error = Some(e),
+        }
+    }
+    match last_error {
+        Some(e) => bail!("no Rerun viewer answers at {url} ({e}); start one with `rerun`, or record to a file"),
+        None => bail!("the Rerun viewer address {host_port} resolves to nothing"),
+    }
+}
+
 /// A ready-to-run trial.
 pub struct PreparedTrial {
     app: App,
     recording: Option<rerun::RecordingStream>,
+    /// The recording streams to a viewer (whose loss is a warning) rather than to a file.
+    streamed: bool,
 }
 
 /// Options of one run.
@@ -162,7 +204,9 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     let mut app = App::new();
     app.add_plugins(MinimalPlugins);
     if options.with_logging {
-        app.add_plugins(bevy::log::LogPlugin::default());
+        // The gRPC client's own retry errors are reported once, as the run's warning.
+        let filter = format!("{},re_grpc_client=off", bevy::log::DEFAULT_FILTER);
+        app.add_plugins(bevy::log::LogPlugin { filter, ..Default::default() });
     }
     app.add_plugins(TrialPlugins {
         sim,
@@ -179,7 +223,7 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
             schedule.set_executor(bevy::ecs::schedule::SingleThreadedExecutor::new());
         }
     }
-    Ok(PreparedTrial { app, recording })
+    Ok(PreparedTrial { app, recording, streamed: matches!(options.record, RecordTarget::Connect(_)) })
 }
 
 impl PreparedTrial {
@@ -198,14 +242,24 @@ impl PreparedTrial {
     pub fn run_then<T>(mut self, take: impl FnOnce(&mut World) -> T) -> Result<(TrialResult, T)> {
         let (exit, result) = nbv_sim::run_trial(&mut self.app);
         let taken = take(self.app.world_mut());
+        let mut result = result.context("the trial ended without a result");
         if let Some(rec) = self.recording.take() {
-            rec.flush_blocking().context("flushing the recording")?;
+            if self.streamed {
+                // A viewer that went away mid-run loses only its stream: the run's results stand.
+                if let Err(e) = rec.flush_with_timeout(VIEWER_FLUSH_TIMEOUT) {
+                    if let Ok(r) = &mut result {
+                        r.warnings.push(format!("the viewer stopped answering, its recording is incomplete: {e}"));
+                    }
+                }
+            } else {
+                rec.flush_blocking().context("flushing the recording")?;
+            }
             drop(rec);
         }
         if let AppExit::Error(code) = exit {
             bail!("the simulation exited with error code {code}");
         }
-        Ok((result.context("the trial ended without a result")?, taken))
+        Ok((result?, taken))
     }
 }
 

@@ -13,24 +13,32 @@ fn example_obj() -> &'static str {
 }
 
 #[test]
-fn an_exported_preset_runs_exactly_like_the_preset() {
+fn an_exported_preset_runs_exactly_like_the_preset_in_every_written_format() {
     let dir = scratch_dir("plant-round-trip");
-    let glb = dir.join("plant.glb");
-    let out = run(&["plant", "export", "--plant", "stage4", "--seed", "2", "--out", glb.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let (from_mesh, from_preset) = (dir.join("mesh.json"), dir.join("preset.json"));
-    for (scene, metrics) in
-        [(vec!["--plant-mesh", glb.to_str().unwrap()], &from_mesh), (vec!["--plant", "stage4"], &from_preset)]
-    {
+    let run_views = |scene: &[&str], metrics_path: &Path| {
         let mut args = vec!["run", "--seed", "2", "--target-node", "middle", "--planner", "gradient", "--views", "3"];
         args.extend(scene);
-        args.extend(["--no-record", "--metrics", metrics.to_str().unwrap()]);
+        args.extend(["--no-record", "--metrics", metrics_path.to_str().unwrap()]);
         let out = run(&args);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        metrics(metrics_path)["views"].clone()
+    };
+    let from_preset = run_views(&["--plant", "stage4"], &dir.join("preset.json"));
+    assert_eq!(from_preset.as_array().unwrap().len(), 4);
+    for ext in ["glb", "obj", "ply"] {
+        let file = dir.join(format!("plant.{ext}"));
+        let out = run(&["plant", "export", "--plant", "stage4", "--seed", "2", "--out", file.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let from_mesh = run_views(&["--plant-mesh", file.to_str().unwrap()], &dir.join(format!("{ext}.json")));
+        assert_eq!(from_mesh, from_preset, "{ext}: per-view results differ from the preset's");
     }
-    let (a, b) = (metrics(&from_mesh), metrics(&from_preset));
-    assert_eq!(a["views"].as_array().unwrap().len(), 4);
-    assert_eq!(a["views"], b["views"], "per-view results differ");
+    // Any other extension is refused with one error line, and nothing is written.
+    let stl = dir.join("plant.stl");
+    let (code, errors) = errors_of(&["plant", "export", "--out", stl.to_str().unwrap()]);
+    assert_eq!(code, Some(1));
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    assert!(errors[0].contains(".glb, .obj or .ply"), "{}", errors[0]);
+    assert!(!stl.exists());
 }
 
 #[test]

@@ -240,3 +240,53 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
     assert_eq!(code, Some(1));
     assert!(errors[0].contains("--jobs must be at least 1"), "{errors:?}");
 }
+
+/// A port nothing listens on: bound, then closed, so the OS refuses connections to it.
+fn closed_port() -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    listener.local_addr().unwrap().port()
+}
+
+#[test]
+fn a_viewer_address_nobody_answers_ends_the_run_at_once_with_one_error() {
+    let dir = scratch_dir("connect-closed");
+    let json = dir.join("m.json");
+    let addr = format!("127.0.0.1:{}", closed_port());
+    let started = std::time::Instant::now();
+    let out = run(&["run", "--views", "1", "--connect", &addr, "--metrics", json.to_str().unwrap()]);
+    // The probe waits at most 3 s per address; 10 s is the promise the README makes.
+    assert!(started.elapsed() < std::time::Duration::from_secs(10), "took {:?}", started.elapsed());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    let errors: Vec<_> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "one error line: {stderr}");
+    assert!(errors[0].contains(&addr), "the error names the address: {}", errors[0]);
+    assert!(!stderr.contains("ERROR"), "no log noise besides the error line: {stderr}");
+    assert!(!json.exists(), "no trial ran, so no metrics");
+}
+
+#[test]
+fn a_viewer_that_goes_away_mid_run_costs_the_stream_not_the_results() {
+    let dir = scratch_dir("connect-vanish");
+    let json = dir.join("m.json");
+    // Accepts the probe's connection, then closes: every later connection is refused, as when a
+    // viewer is shut while the trial runs.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let acceptor = std::thread::spawn(move || {
+        let (conn, _) = listener.accept().unwrap();
+        drop(conn);
+        drop(listener);
+    });
+    let out = run(&["run", "--views", "1", "--no-images", "--connect", &addr, "--metrics", json.to_str().unwrap()]);
+    acceptor.join().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the run stands: {stderr}");
+    assert!(
+        stderr.lines().any(|l| l.starts_with("warning:") && l.contains("viewer stopped answering")),
+        "one warning says the stream is incomplete: {stderr}"
+    );
+    let m = metrics(&json);
+    assert_eq!(m["views"].as_array().unwrap().len(), 2, "views 0 and 1 kept");
+    assert!(m["warnings"].as_array().unwrap().iter().any(|w| w.as_str().unwrap().contains("viewer")));
+}

@@ -10,15 +10,24 @@
 //! PLY files carry the same per face, as the face properties `part_kind` (0 stem, 1 petiole,
 //! 2 leaflet, 3 peduncle, 4 fruit, 5 fruit node, 6 leaf node) and `node_id` (−1 for none).
 //!
+//! PLY faces may also carry `part_id`, which keeps apart parts of one kind (each leaflet its own
+//! part, as in an OBJ file's objects).
+//!
 //! The junction of a node is `extras.junction_m` (`[x, y, z]`, scene coordinates in the file's
-//! units and axes) of its glTF node, else that node's origin; OBJ and PLY carry no origins, so there it is the
-//! centroid of the node's vertices. The plant stands with its stem base at the origin; it is
-//! placed and turned by the trial like a preset.
+//! units and axes) of its glTF node, else that node's origin. OBJ has no place for it but
+//! comments, so a line `# junction_m leaf_node.3 x y z` gives it there; PLY gives it as an
+//! element `junction` with properties `node_id`, `x`, `y`, `z`. Without them it is the centroid
+//! of the node's vertices. The plant stands with its stem base at the origin; it is placed and
+//! turned by the trial like a preset.
 //!
 //! Coordinates are read in the file's units (`m` or `mm`) with z or y up (by default each
-//! format's convention: y for glTF, z for OBJ and PLY); they become metres, z up. [`export_glb`] writes y up, metres, the junction as an
-//! extra, and vertices as `f32` — the presets' vertices are `f32` values, so a round trip is
-//! exact.
+//! format's convention: y for glTF, z for OBJ and PLY); they become metres, z up.
+//!
+//! [`export_plant`] writes the format its path's extension names, in that format's convention
+//! (glTF y up, OBJ and PLY z up), metres, with the junctions, and vertices as `f32`. The presets'
+//! vertices are `f32` values and junctions are written as `f64`, so reading the file back gives
+//! the same plant bit for bit; OBJ and PLY readers number each part's vertices in the order its
+//! triangles first use them, so those writers do too.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -31,6 +40,9 @@ use crate::plant::{MeshData, NodeTruth, PartKind, PlantModel, PlantPart};
 
 /// The file extensions [`load_plant`] reads (case-insensitive).
 pub const PLANT_FILE_EXTENSIONS: [&str; 4] = ["glb", "gltf", "obj", "ply"];
+
+/// The file extensions [`export_plant`] writes (case-insensitive).
+pub const PLANT_EXPORT_EXTENSIONS: [&str; 3] = ["glb", "obj", "ply"];
 
 /// Why a plant file cannot be used.
 #[derive(Debug, Error)]
@@ -46,6 +58,9 @@ pub enum PlantFileError {
     /// The extension is not one of the supported formats.
     #[error("{0}: unknown mesh format (expected .glb, .gltf, .obj or .ply)")]
     UnknownFormat(PathBuf),
+    /// The extension names no format that [`export_plant`] writes.
+    #[error("{0}: cannot write this format (export writes .glb, .obj or .ply)")]
+    UnwritableFormat(PathBuf),
     /// The file does not parse as its format.
     #[error("{path}: not a valid {format} file: {detail}")]
     Corrupt {
@@ -329,21 +344,34 @@ fn read_obj(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         return Err(PlantFileError::Io { path: path.to_path_buf(), source: std::io::ErrorKind::NotFound.into() });
     }
     let options = tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() };
-    let (models, _) = tobj::load_obj(path, &options).map_err(|e| PlantFileError::Corrupt {
-        path: path.to_path_buf(),
-        format: "OBJ",
-        detail: e.to_string(),
-    })?;
+    let corrupt = |detail: String| PlantFileError::Corrupt { path: path.to_path_buf(), format: "OBJ", detail };
+    let (models, _) = tobj::load_obj(path, &options).map_err(|e| corrupt(e.to_string()))?;
+    // tobj skips comments, so the junction lines are read from the text here.
+    let text = std::fs::read_to_string(path).map_err(io_error(path))?;
+    let mut junctions: BTreeMap<String, Vector3<f64>> = BTreeMap::new();
+    for (line_number, line) in text.lines().enumerate() {
+        let Some(rest) = line.trim_start().strip_prefix('#').map(str::trim_start) else { continue };
+        let Some(rest) = rest.strip_prefix(OBJ_JUNCTION_TAG) else { continue };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let bad = || corrupt(format!("line {}: expected `# {OBJ_JUNCTION_TAG} <node object> x y z`", line_number + 1));
+        let [name, x, y, z] = fields[..] else { return Err(bad()) };
+        let coordinate = |v: &str| v.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(bad);
+        junctions.insert(name.to_string(), frame.to_world([coordinate(x)?, coordinate(y)?, coordinate(z)?]));
+    }
     Ok(models
         .into_iter()
         .map(|m| {
             let vertices =
                 m.mesh.positions.chunks(3).map(|p| frame.to_world([p[0] as f64, p[1] as f64, p[2] as f64])).collect();
             let triangles = m.mesh.indices.chunks(3).map(|t| [t[0], t[1], t[2]]).collect();
-            RawObject { name: m.name, mesh: MeshData { vertices, triangles }, junction: None }
+            let junction = junctions.get(&m.name).copied();
+            RawObject { name: m.name, mesh: MeshData { vertices, triangles }, junction }
         })
         .collect())
 }
+
+/// The comment tag of an OBJ node's junction line.
+const OBJ_JUNCTION_TAG: &str = "junction_m";
 
 fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileError> {
     use ply_rs_bw::ply::Property;
@@ -387,8 +415,9 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         })
         .collect::<Result<_, PlantFileError>>()?;
     // Faces grouped by (kind, node id) in order of first appearance, re-indexed per object.
-    let mut objects: Vec<(String, MeshData, BTreeMap<u32, u32>)> = Vec::new();
-    let mut index_of: BTreeMap<(i64, i64), usize> = BTreeMap::new();
+    // Each object: its name, mesh, file vertex → object vertex, and node id (−1 for none).
+    let mut objects: Vec<(String, MeshData, BTreeMap<u32, u32>, i64)> = Vec::new();
+    let mut index_of: BTreeMap<(i64, i64, i64), usize> = BTreeMap::new();
     for (f, face) in ply.payload.get("face").ok_or_else(|| corrupt("no face element".into()))?.iter().enumerate() {
         let corners = face
             .get("vertex_indices")
@@ -398,17 +427,18 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         let kind =
             face.get("part_kind").and_then(scalar).ok_or_else(|| corrupt(format!("face {f} has no part_kind")))? as i64;
         let node = face.get("node_id").and_then(scalar).unwrap_or(-1.0) as i64;
+        let part = face.get("part_id").and_then(scalar).unwrap_or(-1.0) as i64;
         // `part_kind` is the position in `PartKind::ALL`, whose plant parts come first.
         let name = match usize::try_from(kind).ok().and_then(|k| PartKind::ALL.get(k)).filter(|k| k.is_plant_part()) {
             Some(k) if k.node_class().is_some() => format!("{}.{node}", part_name(*k)),
             Some(k) => part_name(*k).to_string(),
             None => format!("part_kind {kind}"),
         };
-        let slot = *index_of.entry((kind, node)).or_insert_with(|| {
-            objects.push((name, MeshData::default(), BTreeMap::new()));
+        let slot = *index_of.entry((kind, node, part)).or_insert_with(|| {
+            objects.push((name, MeshData::default(), BTreeMap::new(), node));
             objects.len() - 1
         });
-        let (_, mesh, remap) = &mut objects[slot];
+        let (_, mesh, remap, _) = &mut objects[slot];
         let mut local = Vec::with_capacity(corners.len());
         for &c in &corners {
             let v = *vertices.get(c as usize).ok_or_else(|| corrupt(format!("face {f} refers to vertex {c}")))?;
@@ -422,7 +452,15 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
             mesh.triangles.push([local[0], local[k], local[k + 1]]);
         }
     }
-    Ok(objects.into_iter().map(|(name, mesh, _)| RawObject { name, mesh, junction: None }).collect())
+    let mut junctions: BTreeMap<i64, Vector3<f64>> = BTreeMap::new();
+    for (j, element) in ply.payload.get("junction").map_or(&[][..], |v| v.as_slice()).iter().enumerate() {
+        let c = |k: &str| element.get(k).and_then(scalar).ok_or_else(|| corrupt(format!("junction {j} has no {k}")));
+        junctions.insert(c("node_id")? as i64, frame.to_world([c("x")?, c("y")?, c("z")?]));
+    }
+    Ok(objects
+        .into_iter()
+        .map(|(name, mesh, _, node)| RawObject { name, mesh, junction: junctions.get(&node).copied() })
+        .collect())
 }
 
 /// The convention's name of a part kind.
@@ -561,4 +599,145 @@ pub fn export_glb(model: &PlantModel, path: &Path) -> Result<(), PlantFileError>
         format: "glTF",
         detail: e.to_string(),
     })
+}
+
+/// Writes `model` in the format `path`'s extension names (`.glb`, `.obj` or `.ply`, any case);
+/// any other extension is refused before anything is written.
+pub fn export_plant(model: &PlantModel, path: &Path) -> Result<(), PlantFileError> {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("glb") => export_glb(model, path),
+        Some("obj") => export_obj(model, path),
+        Some("ply") => export_ply(model, path),
+        _ => Err(PlantFileError::UnwritableFormat(path.to_path_buf())),
+    }
+}
+
+/// A part's vertices in the order its triangles first use them, and its triangles renumbered
+/// to match: the order the OBJ and PLY readers give back.
+fn first_use_order(mesh: &MeshData) -> (Vec<u32>, Vec<[u32; 3]>) {
+    let mut new_index = vec![u32::MAX; mesh.vertices.len()];
+    let mut order = Vec::with_capacity(mesh.vertices.len());
+    let triangles = mesh
+        .triangles
+        .iter()
+        .map(|t| {
+            t.map(|i| {
+                let slot = &mut new_index[i as usize];
+                if *slot == u32::MAX {
+                    *slot = order.len() as u32;
+                    order.push(i);
+                }
+                *slot
+            })
+        })
+        .collect();
+    (order, triangles)
+}
+
+/// The convention's object name of a part: its kind, and its node's id for node parts.
+fn object_name(model: &PlantModel, part: &PlantPart) -> String {
+    match part.node {
+        Some(n) => format!("{}.{}", part_name(part.kind), model.nodes[n as usize].id),
+        None => part_name(part.kind).to_string(),
+    }
+}
+
+/// Writes `model` as Wavefront OBJ (z up, metres): one `o` object per part in part order, node
+/// junctions as `# junction_m` comment lines.
+pub fn export_obj(model: &PlantModel, path: &Path) -> Result<(), PlantFileError> {
+    use std::fmt::Write as _;
+    let mut text = String::from("# A plant in gradient-nbv-rs's plant-file convention: z up, metres.\n");
+    // OBJ indices are 1-based and global over the file.
+    let mut base = 1usize;
+    for part in &model.parts {
+        let name = object_name(model, part);
+        if let Some(n) = part.node {
+            let j = model.nodes[n as usize].position_m;
+            let _ = writeln!(text, "# {OBJ_JUNCTION_TAG} {name} {} {} {}", j.x, j.y, j.z);
+        }
+        let _ = writeln!(text, "o {name}");
+        let (order, triangles) = first_use_order(&part.mesh);
+        for &i in &order {
+            let v = part.mesh.vertices[i as usize];
+            // `{}` of an f32 is its shortest exact decimal, so the reader gets the same bits.
+            let _ = writeln!(text, "v {} {} {}", v.x as f32, v.y as f32, v.z as f32);
+        }
+        for t in &triangles {
+            let _ = writeln!(text, "f {} {} {}", t[0] as usize + base, t[1] as usize + base, t[2] as usize + base);
+        }
+        base += order.len();
+    }
+    std::fs::write(path, text).map_err(io_error(path))
+}
+
+/// Writes `model` as binary little-endian PLY (z up, metres): faces with `part_kind`, `node_id`
+/// and `part_id`, node junctions as the `junction` element.
+pub fn export_ply(model: &PlantModel, path: &Path) -> Result<(), PlantFileError> {
+    use ply_rs_bw::ply::{
+        Addable, DefaultElement, ElementDef, Encoding, Ply, Property, PropertyDef, PropertyType, ScalarType,
+    };
+    let mut ply = Ply::<DefaultElement>::new();
+    ply.header.encoding = Encoding::BinaryLittleEndian;
+    ply.header.comments.push("A plant in gradient-nbv-rs's plant-file convention: z up, metres.".into());
+    let element = |name: &str, properties: &[(&str, PropertyType)]| {
+        let mut e = ElementDef::new(name.to_string());
+        for (p, t) in properties {
+            e.properties.add(PropertyDef::new(p.to_string(), t.clone()));
+        }
+        e
+    };
+    let float = PropertyType::Scalar(ScalarType::Float);
+    let double = PropertyType::Scalar(ScalarType::Double);
+    let int = PropertyType::Scalar(ScalarType::Int);
+    ply.header.elements.add(element("vertex", &[("x", float.clone()), ("y", float.clone()), ("z", float)]));
+    ply.header.elements.add(element(
+        "face",
+        &[
+            ("vertex_indices", PropertyType::List(ScalarType::UChar, ScalarType::UInt)),
+            ("part_kind", PropertyType::Scalar(ScalarType::UChar)),
+            ("node_id", int.clone()),
+            ("part_id", PropertyType::Scalar(ScalarType::UInt)),
+        ],
+    ));
+    ply.header.elements.add(element("junction", &[("node_id", int), ("x", double.clone()), ("y", double.clone()), ("z", double)]));
+    let (mut vertices, mut faces, mut junctions) = (Vec::new(), Vec::new(), Vec::new());
+    for part in &model.parts {
+        let kind = PartKind::ALL.iter().position(|k| *k == part.kind).expect("every kind is listed") as u8;
+        let node_id = part.node.map_or(-1, |n| model.nodes[n as usize].id as i32);
+        let (order, triangles) = first_use_order(&part.mesh);
+        let base = vertices.len() as u32;
+        for &i in &order {
+            let v = part.mesh.vertices[i as usize];
+            let mut e = DefaultElement::new();
+            e.insert("x".into(), Property::Float(v.x as f32));
+            e.insert("y".into(), Property::Float(v.y as f32));
+            e.insert("z".into(), Property::Float(v.z as f32));
+            vertices.push(e);
+        }
+        for t in &triangles {
+            let mut e = DefaultElement::new();
+            e.insert("vertex_indices".into(), Property::ListUInt(t.iter().map(|i| i + base).collect()));
+            e.insert("part_kind".into(), Property::UChar(kind));
+            e.insert("node_id".into(), Property::Int(node_id));
+            e.insert("part_id".into(), Property::UInt(part.id));
+            faces.push(e);
+        }
+        if let Some(n) = part.node {
+            let j = model.nodes[n as usize].position_m;
+            let mut e = DefaultElement::new();
+            e.insert("node_id".into(), Property::Int(node_id));
+            e.insert("x".into(), Property::Double(j.x));
+            e.insert("y".into(), Property::Double(j.y));
+            e.insert("z".into(), Property::Double(j.z));
+            junctions.push(e);
+        }
+    }
+    ply.payload.insert("vertex".into(), vertices);
+    ply.payload.insert("face".into(), faces);
+    ply.payload.insert("junction".into(), junctions);
+    let file = std::fs::File::create(path).map_err(io_error(path))?;
+    let mut out = std::io::BufWriter::new(file);
+    ply_rs_bw::writer::Writer::new().write_ply(&mut out, &mut ply).map_err(io_error(path))?;
+    use std::io::Write as _;
+    out.flush().map_err(io_error(path))
 }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
 use nbv_scene::plant::{preset, PartKind, PlantModel};
-use nbv_scene::plant_file::{export_glb, load_plant, MeshFrame, MeshUnits, MeshUp, PlantFileError};
+use nbv_scene::plant_file::{export_glb, export_plant, load_plant, MeshFrame, MeshUnits, MeshUp, PlantFileError};
 
 fn example_obj() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/plants/example.obj")
@@ -79,6 +79,46 @@ fn presets_round_trip_through_glb_exactly() {
         let in_place = PlantModel::generate(&p, seed, &base, yaw);
         assert_eq!(placed.parts, in_place.parts, "{name}: placed parts");
         assert_eq!(placed.nodes, in_place.nodes, "{name}: placed nodes");
+    }
+}
+
+/// Each part's triangles as corner coordinates: the geometry, whatever the vertex numbering.
+fn corner_coordinates(model: &PlantModel) -> Vec<(u32, Option<u32>, Vec<[Vector3<f64>; 3]>)> {
+    model
+        .parts
+        .iter()
+        .map(|p| (p.id, p.node, p.mesh.triangles.iter().map(|t| t.map(|i| p.mesh.vertices[i as usize])).collect()))
+        .collect()
+}
+
+#[test]
+fn presets_round_trip_through_obj_and_ply_exactly() {
+    for (name, seed) in [("stage2", 0), ("stage5", 3), ("stage8", 1)] {
+        let grown = PlantModel::generate(&preset(name).unwrap(), seed, &Vector3::zeros(), 0.0);
+        for ext in ["obj", "ply", "OBJ"] {
+            let path = scratch(&format!("{name}-{seed}.{ext}"));
+            export_plant(&grown, &path).unwrap();
+            let read = load_plant(&path, Z_UP).unwrap();
+            assert_eq!(read.nodes, grown.nodes, "{name}.{ext}: nodes, junctions bit for bit");
+            let kinds = |m: &PlantModel| m.parts.iter().map(|p| p.kind).collect::<Vec<_>>();
+            assert_eq!(kinds(&read), kinds(&grown), "{name}.{ext}: one part per part, in order");
+            assert_eq!(corner_coordinates(&read), corner_coordinates(&grown), "{name}.{ext}: geometry");
+            // Written again, the file read back is the same file: the writer is stable.
+            let again = scratch(&format!("{name}-{seed}-again.{ext}"));
+            export_plant(&read, &again).unwrap();
+            assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(&path).unwrap(), "{name}.{ext}: stable");
+        }
+    }
+}
+
+#[test]
+fn export_refuses_a_format_it_does_not_write() {
+    let grown = PlantModel::generate(&preset("stage2").unwrap(), 0, &Vector3::zeros(), 0.0);
+    for ext in ["stl", "gltf", "txt"] {
+        let path = scratch(&format!("refused.{ext}"));
+        let err = export_plant(&grown, &path).unwrap_err();
+        assert!(matches!(err, PlantFileError::UnwritableFormat(_)), "{ext}: {err}");
+        assert!(!path.exists(), "{ext}: nothing written");
     }
 }
 
