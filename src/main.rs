@@ -2,6 +2,7 @@
 
 mod ablation;
 mod bench;
+mod compare;
 mod diagnose;
 mod experiment;
 mod figures;
@@ -24,8 +25,8 @@ use trial::{PlannerKind, RecordTarget, RunOptions};
 
 /// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
 /// tomato-plant nodes (GradientNBV, ICRA 2024). With no subcommand, runs `nbv run` with its
-/// defaults: preset stage4, its middle node, 5 views, scripted planner, recorded to
-/// recordings/stage4-scripted-seed0.rrd.
+/// defaults: preset stage2, its middle node (hidden from view 0), 5 views, the ScreenedNBV
+/// planner, recorded to recordings/stage2-screened-seed0.rrd.
 #[derive(Parser, Debug)]
 #[command(name = "nbv", version, about, long_about = None)]
 struct Cli {
@@ -37,6 +38,9 @@ struct Cli {
 enum Command {
     /// Run one trial, print its per-view table and record it to Rerun.
     Run(RunArgs),
+    /// Run several planners (by default the four of the experiments) on one and the same
+    /// trial and print them side by side; records nothing.
+    Compare(compare::CompareArgs),
     /// Measure fusion, utility + gradient and rendering on this machine; prints one JSON line.
     Bench(bench::BenchArgs),
     /// Run the paper's occlusion (Table I) or node (Table II) experiment as a resumable batch.
@@ -137,13 +141,14 @@ impl From<ObjectiveArg> for GainMeasure {
     }
 }
 
+/// The scene and the trial's course: what `nbv run` and `nbv compare` share.
 #[derive(Args, Debug, Clone)]
-struct RunArgs {
+struct TrialArgs {
     /// Scene to simulate.
     #[arg(long, value_enum, default_value = "plant")]
     scene: SceneKind,
     /// Plant preset, stage1 (young) … stage8 (dense canopy).
-    #[arg(long, default_value = "stage4")]
+    #[arg(long, default_value = DEFAULT_PLANT)]
     plant: String,
     /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset;
     /// see the README for how parts and nodes are named.
@@ -171,8 +176,31 @@ struct RunArgs {
     /// Number of planned views after the predefined view 0.
     #[arg(long, default_value_t = 5, value_parser = parse_views, allow_hyphen_values = true)]
     views: usize,
-    /// Planner: gradient (GradientNBV), sampling (SamplingNBV), random, or scripted (fixed sweep).
-    #[arg(long, value_enum, default_value = "scripted")]
+    /// Move the camera freely instead of carrying it on the ABB IRB 1200 (no reach limits,
+    /// no collisions, straight-line trajectories).
+    #[arg(long)]
+    free_camera: bool,
+    /// URDF of the arm carrying the camera (default: the embedded IRB 1200 with an L515,
+    /// assets/abb_irb1200_5_09.urdf). It needs a link named camera_optical_frame.
+    #[arg(long, value_name = "PATH.urdf", conflicts_with = "free_camera")]
+    urdf: Option<PathBuf>,
+    /// Treat leaves as obstacles for the arm (by default it may brush through leaves, but never
+    /// through the stem, trusses, fruits or props).
+    #[arg(long, conflicts_with = "free_camera")]
+    leaves_are_obstacles: bool,
+}
+
+/// The embedded default trial's plant: on it, with its middle node and seed 0, the target is
+/// hidden from view 0, so the first run shows a planner finding it.
+const DEFAULT_PLANT: &str = "stage2";
+
+#[derive(Args, Debug, Clone)]
+struct RunArgs {
+    #[command(flatten)]
+    trial: TrialArgs,
+    /// Planner: screened (ScreenedNBV, this project's), gradient (GradientNBV), sampling
+    /// (SamplingNBV), random, or scripted (a fixed sweep).
+    #[arg(long, value_enum, default_value = "screened")]
     planner: PlannerKind,
     /// Recording file (default recordings/<scene>-<planner>-seed<N>.rrd).
     #[arg(long, value_name = "PATH", conflicts_with_all = ["no_record", "connect"])]
@@ -181,6 +209,7 @@ struct RunArgs {
     #[arg(long)]
     no_record: bool,
     /// Stream to a running Rerun viewer instead of a file (host:port or a rerun+http:// URL).
+    /// If nothing accepts a connection there within 3 s, the run ends before it starts.
     #[arg(long, value_name = "ADDR", conflicts_with = "no_record")]
     connect: Option<String>,
     /// Record only poses, detections and metrics (no images or voxels): small files.
@@ -206,18 +235,6 @@ struct RunArgs {
     /// Write the per-view metrics and the full configuration as JSON.
     #[arg(long, value_name = "PATH.json")]
     metrics: Option<PathBuf>,
-    /// Move the camera freely instead of carrying it on the ABB IRB 1200 (no reach limits,
-    /// no collisions, straight-line trajectories).
-    #[arg(long)]
-    free_camera: bool,
-    /// URDF of the arm carrying the camera (default: the embedded IRB 1200 with an L515,
-    /// assets/abb_irb1200_5_09.urdf). It needs a link named camera_optical_frame.
-    #[arg(long, value_name = "PATH.urdf", conflicts_with = "free_camera")]
-    urdf: Option<PathBuf>,
-    /// Treat leaves as obstacles for the arm (by default it may brush through leaves, but never
-    /// through the stem, trusses, fruits or props).
-    #[arg(long, conflicts_with = "free_camera")]
-    leaves_are_obstacles: bool,
     /// Run the trial configuration in this JSON file instead of building one from the options
     /// above: a `--metrics` file (its "trial"), a line of an experiment's results (its
     /// "config"), or a bare configuration. Replays any recorded trial exactly.
@@ -254,8 +271,9 @@ impl Default for RunArgs {
     }
 }
 
-impl RunArgs {
-    fn config(&self) -> TrialConfig {
+impl TrialArgs {
+    /// The trial these options describe, run by `planner`.
+    fn config(&self, planner: PlannerConfig) -> TrialConfig {
         let mut cfg = match self.scene {
             SceneKind::Plant => {
                 let mut c = TrialConfig::default_plant();
@@ -298,7 +316,15 @@ impl RunArgs {
         }
         cfg.robot.urdf = self.urdf.as_ref().map(|p| p.display().to_string());
         cfg.robot.leaves_are_obstacles = self.leaves_are_obstacles;
-        cfg.planner = match self.planner {
+        cfg.planner = planner;
+        cfg
+    }
+}
+
+impl RunArgs {
+    /// The trial to run, with the planner and its options.
+    fn config(&self) -> TrialConfig {
+        let planner = match self.planner {
             PlannerKind::Gradient => PlannerConfig::Gradient(match self.gradient_optimizer {
                 GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
                     optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
@@ -309,7 +335,7 @@ impl RunArgs {
             }),
             other => other.with_defaults(),
         };
-        cfg
+        self.trial.config(planner)
     }
 }
 
@@ -336,7 +362,7 @@ fn run(args: RunArgs) -> Result<Finished> {
     let config = match &args.config {
         Some(path) => load_config(path)?,
         None => {
-            if args.plant_mesh.is_some() && args.scene != SceneKind::Plant {
+            if args.trial.plant_mesh.is_some() && args.trial.scene != SceneKind::Plant {
                 anyhow::bail!("--plant-mesh needs --scene plant");
             }
             let mut config = args.config();
@@ -402,6 +428,10 @@ fn run(args: RunArgs) -> Result<Finished> {
             last.utility_calls
         );
     }
+    match &args.config {
+        Some(path) => println!("compare the planners on this trial: nbv compare --config {}", path.display()),
+        None => println!("compare the planners on this trial: {}", compare::command_for(&args.trial)),
+    }
     Ok(if result.completed { Finished::Completed } else { Finished::Interrupted })
 }
 
@@ -437,6 +467,7 @@ fn main() {
     let outcome = match cli.command {
         None => run(RunArgs::default()),
         Some(Command::Run(args)) => run(args),
+        Some(Command::Compare(args)) => compare::run(args),
         Some(Command::Bench(args)) => done(bench::run(args)),
         Some(Command::Experiment(args)) => experiment::run(args),
         Some(Command::Report(args)) => done(report::run(args)),

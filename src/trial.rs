@@ -133,7 +133,7 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
 pub const VIEWER_PROBE_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// How long the end of a run waits for a streamed recording to reach its viewer.
-const VIEWER_FLUSH_TIMEOUT: Duration = Duration::from_secs(5);
+const VIEWER_FLUSH_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// Fails unless something accepts a TCP connection at the viewer URL's host and port.
 ///
@@ -244,23 +244,32 @@ impl PreparedTrial {
         let taken = take(self.app.world_mut());
         let mut result = result.context("the trial ended without a result");
         if let Some(rec) = self.recording.take() {
-            if self.streamed {
-                // A viewer that went away mid-run loses only its stream: the run's results stand.
-                if let Err(e) = rec.flush_with_timeout(VIEWER_FLUSH_TIMEOUT) {
-                    if let Ok(r) = &mut result {
-                        r.warnings.push(format!("the viewer stopped answering, its recording is incomplete: {e}"));
-                    }
-                }
-            } else {
+            if !self.streamed {
                 rec.flush_blocking().context("flushing the recording")?;
+            } else if let Err(e) = rec.flush_with_timeout(VIEWER_FLUSH_TIMEOUT) {
+                // A viewer that went away mid-run loses only its stream: the run's results stand.
+                if let Ok(r) = &mut result {
+                    r.warnings.push(format!("the viewer stopped answering, its recording is incomplete: {e}"));
+                }
+                // The SDK's sink thread can stay blocked on a full channel to a viewer that never
+                // comes back, and dropping the last stream handle joins that thread: it would hang
+                // for ever. The stream and the app holding its clones are leaked instead (the
+                // threads end with the process).
+                std::mem::forget(rec);
+                std::mem::forget(self);
+                return finish(exit, result, taken);
             }
-            drop(rec);
         }
-        if let AppExit::Error(code) = exit {
-            bail!("the simulation exited with error code {code}");
-        }
-        Ok((result?, taken))
+        finish(exit, result, taken)
     }
+}
+
+/// The outcome of a run whose recording is dealt with.
+fn finish<T>(exit: AppExit, result: Result<TrialResult>, taken: T) -> Result<(TrialResult, T)> {
+    if let AppExit::Error(code) = exit {
+        bail!("the simulation exited with error code {code}");
+    }
+    Ok((result?, taken))
 }
 
 /// Installs the Ctrl-C handler: the first press sets the returned flag (the caller finishes its

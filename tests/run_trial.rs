@@ -34,6 +34,7 @@ fn a_run_writes_a_readable_recording_with_the_documented_paths() {
         "/world/map/occupied",
         "/metrics/roi_coverage",
         "/metrics/f1",
+        "/metrics/gain_image_scale_bits",
     ] {
         assert!(paths.contains(p), "{p} missing from {paths:?}");
     }
@@ -289,4 +290,34 @@ fn a_viewer_that_goes_away_mid_run_costs_the_stream_not_the_results() {
     let m = metrics(&json);
     assert_eq!(m["views"].as_array().unwrap().len(), 2, "views 0 and 1 kept");
     assert!(m["warnings"].as_array().unwrap().iter().any(|w| w.as_str().unwrap().contains("viewer")));
+}
+
+#[test]
+fn the_default_trial_shows_a_planner_finding_a_hidden_target() {
+    let dir = scratch_dir("default-trial");
+    let json = dir.join("m.json");
+    let out = run(&["run", "--no-record", "--metrics", json.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m = metrics(&json);
+    assert_eq!(m["trial"]["planner"].as_object().map(|p| p.contains_key("screened")), Some(true), "{}", m["trial"]);
+    let views = m["views"].as_array().unwrap();
+    assert_eq!(views[0]["target_detected"], false, "the target starts hidden");
+    assert!(views.iter().any(|v| v["target_detected"] == true), "and is found");
+    assert!(views.last().unwrap()["utility_calls"].as_u64().unwrap() > 0, "by evaluating the utility");
+    // The table is followed by the command that compares the planners on this trial, and that
+    // command runs.
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout.lines().find_map(|l| l.strip_prefix("compare the planners on this trial: ")).expect("hint");
+    let mut words: Vec<&str> = line.split(' ').skip(1).collect();
+    // The same trial, shortened to one view and two cheap planners.
+    let views = words.iter().position(|w| *w == "--views").expect("the hint names the views");
+    words[views + 1] = "1";
+    words.extend(["--planners", "random,scripted"]);
+    let out = run(&words);
+    assert!(out.status.success(), "{line}: {}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("stage2 · seed 0 · 1 views"), "{table}");
+    for name in ["Random", "Scripted sweep"] {
+        assert_eq!(table.lines().filter(|l| l.starts_with(name)).count(), 1, "{name} row in {table}");
+    }
 }

@@ -10,7 +10,7 @@
 //! | `world` | view coordinates (right-handed, z up) | static |
 //! | `world/scene/<kind>` | plant parts and props as meshes, one per part kind, coloured by kind | static |
 //! | `world/roi` | the ROI cube | static |
-//! | `world/ground_truth/nodes` | true node positions, labelled, class-coloured | static |
+//! | `world/ground_truth/nodes` | true node positions, class-coloured; names on hover (labels hidden, so they do not pile up over the stem) | static |
 //! | `world/ground_truth/target` | the true target node | static |
 //! | `world/robot/<root>/…/<link>` | each arm link's pose in its parent link's frame (Transform3D), nested as the URDF's tree | every tick |
 //! | `world/robot/<root>/…/<link>/geometry` | the link's primitives (boxes, cylinders, spheres, capsules) | static |
@@ -19,14 +19,15 @@
 //! | `world/camera/image/rgb` | colour image | every view |
 //! | `world/camera/image/depth` | depth image, metres (meter = 1) | every view |
 //! | `world/camera/image/segmentation` | part-class segmentation (AnnotationContext names classes) | every view |
-//! | `world/camera/image/gain` | per-ray expected gain of the view, bits | every view |
-//! | `world/detections` | detected nodes (3D estimates) with class and score | every view |
+//! | `world/camera/image/gain` | per-ray expected gain of the view, colour-mapped (viridis; black: no gain, yellow: at or above the view's 99th percentile) | every view |
+//! | `world/detections` | detected nodes (3D estimates) with class and score (on hover) | every view |
 //! | `world/trajectory` | camera positions so far (line strip) | every view |
 //! | `world/map/occupied` | occupied voxels (p_o > 0.5) in the grid, coloured by class | every view |
 //! | `world/tracks` | tracked nodes with their 1σ covariance ellipsoids | every view |
 //! | `world/planner/gradient` | ∂I_s/∂p_c as an arrow from the camera | when a planner gives one |
 //! | `world/planner/candidates` | candidate camera positions, as arrows to their targets | when a planner samples |
 //! | `metrics/<name>` | per-view scalars: `roi_coverage`, `f1`, `utility`, `utility_calls`, `trajectory_m` | every view |
+//! | `metrics/gain_image_scale_bits` | the gain per ray that the gain image's yellow stands for | every view with a gain image |
 //!
 //! Every recording carries [`default_blueprint`], the layout the viewer opens on: the 3D world
 //! on the left; the camera's RGB, depth, segmentation and gain images and the per-view metrics
@@ -88,6 +89,51 @@ pub mod paths {
     pub const CANDIDATES: &str = "world/planner/candidates";
     /// Per-view metric scalars.
     pub const METRICS: &str = "metrics";
+    /// The gain image's colour scale: the gain per ray (bits) shown as the top of the map.
+    pub const GAIN_SCALE: &str = "metrics/gain_image_scale_bits";
+}
+
+/// Viridis at nine evenly spaced stops (matplotlib's table, sampled), sRGB.
+const VIRIDIS: [[u8; 3]; 9] = [
+    [68, 1, 84],
+    [71, 44, 122],
+    [59, 81, 139],
+    [44, 113, 142],
+    [33, 144, 141],
+    [39, 173, 129],
+    [92, 200, 99],
+    [170, 220, 50],
+    [253, 231, 37],
+];
+
+/// The gain image as RGB, with its scale in bits per ray.
+///
+/// Each view is scaled by its own 99th percentile of the positive gains: the gain shrinks by
+/// orders of magnitude as the ROI is seen, and one fixed range (the viewer's own) shows the late
+/// views black. Exactly zero (no information along the ray) is black, below the map's darkest
+/// colour.
+pub fn gain_colours(gain_bits: &[f32]) -> (Vec<u8>, f32) {
+    let mut positive: Vec<f32> = gain_bits.iter().copied().filter(|g| *g > 0.0 && g.is_finite()).collect();
+    let scale = if positive.is_empty() {
+        0.0
+    } else {
+        let k = ((positive.len() - 1) as f64 * 0.99).round() as usize;
+        *positive.select_nth_unstable_by(k, f32::total_cmp).1
+    };
+    let colours = gain_bits
+        .iter()
+        .flat_map(|&g| {
+            if !(g > 0.0 && scale > 0.0) {
+                return [0, 0, 0];
+            }
+            let x = (g / scale).clamp(0.0, 1.0) * (VIRIDIS.len() - 1) as f32;
+            let i = (x as usize).min(VIRIDIS.len() - 2);
+            let t = x - i as f32;
+            let (a, b) = (VIRIDIS[i], VIRIDIS[i + 1]);
+            [0, 1, 2].map(|c| (a[c] as f32 + t * (b[c] as f32 - a[c] as f32)).round() as u8)
+        })
+        .collect();
+    (colours, scale)
 }
 
 /// The recording stream used by the recorder (clone it to flush after the app ends).
@@ -129,7 +175,7 @@ pub fn default_blueprint() -> rerun::blueprint::Blueprint {
                     image("RGB", paths::RGB).into(),
                     image("Depth (m)", paths::DEPTH).into(),
                     image("Segmentation", paths::SEGMENTATION).into(),
-                    image("Expected gain (bits per ray)", paths::GAIN).into(),
+                    image("Expected gain (per view's scale)", paths::GAIN).into(),
                 ])
                 .into(),
                 Horizontal::new([
@@ -245,6 +291,7 @@ fn log_static_scene(
             &rerun::Points3D::new(nodes.iter().map(|(_, t)| t.translation.to_array()))
                 .with_colors(nodes.iter().map(|(n, _)| class_colour(Some(n.class))))
                 .with_labels(nodes.iter().map(|(n, _)| format!("node {} ({})", n.id, n.class.label())))
+                .with_show_labels(false)
                 .with_radii([0.004f32]),
         ),
     );
@@ -432,19 +479,9 @@ fn log_tick(
         }
     }
     if let (true, Some(img)) = (rec.log_images, utility.gain_image.as_ref()) {
-        let bytes: Vec<u8> = img.gain_bits.iter().flat_map(|g| g.to_le_bytes()).collect();
-        warn_on_err(
-            "gain",
-            s.log(
-                paths::GAIN,
-                &rerun::Image::from_color_model_and_bytes(
-                    bytes,
-                    [img.width, img.height],
-                    rerun::datatypes::ColorModel::L,
-                    rerun::datatypes::ChannelDatatype::F32,
-                ),
-            ),
-        );
+        let (rgb, scale) = gain_colours(&img.gain_bits);
+        warn_on_err("gain", s.log(paths::GAIN, &rerun::Image::from_rgb24(rgb, [img.width, img.height])));
+        warn_on_err("gain scale", s.log(paths::GAIN_SCALE, &rerun::Scalars::single(scale as f64)));
     }
     let d = &detections.localized;
     warn_on_err(
@@ -453,6 +490,7 @@ fn log_tick(
             paths::DETECTIONS,
             &rerun::Points3D::new(d.iter().map(|x| v3(&x.position_m)))
                 .with_labels(d.iter().map(|x| format!("{} {:.2}", x.class.label(), x.score)))
+                .with_show_labels(false)
                 .with_radii([0.005f32]),
         ),
     );
@@ -541,4 +579,27 @@ fn log_tick(
 
 fn view_before_move(log: &TrialLog, k: usize) -> [f32; 3] {
     log.trajectory.get(k).map(|v| v3(&v.camera_m)).unwrap_or([0.0; 3])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gain_image_shows_structure_at_any_magnitude() {
+        // The same pattern at 1000 bits and at 0.001 bits per ray gives the same colours.
+        let pattern: Vec<f32> = (0..200).map(|i| (i % 50) as f32).collect();
+        let (early, early_scale) = gain_colours(&pattern.iter().map(|g| g * 1000.0).collect::<Vec<_>>());
+        let (late, late_scale) = gain_colours(&pattern.iter().map(|g| g * 0.001).collect::<Vec<_>>());
+        assert_eq!(early, late);
+        assert!((early_scale / late_scale - 1e6).abs() < 1.0, "{early_scale} {late_scale}");
+        // Zero is black, the top of the scale yellow, and values in between are told apart.
+        assert_eq!(early[0..3], [0, 0, 0]);
+        assert_eq!(early[49 * 3..50 * 3], VIRIDIS[8]);
+        let distinct: std::collections::BTreeSet<_> = early.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+        assert!(distinct.len() >= 45, "{} distinct colours for 50 levels", distinct.len());
+        // An image without gain is black, with a zero scale.
+        let (none, scale) = gain_colours(&[0.0; 12]);
+        assert!(none.iter().all(|&c| c == 0) && scale == 0.0);
+    }
 }

@@ -1,0 +1,186 @@
+//! `nbv compare`: several planners on one and the same trial, side by side.
+//!
+//! Every planner runs the trial its options (or `--config`) describe, with its default
+//! parameters and nothing recorded; the table gives what `nbv run` reports at its last view.
+//! One trial shows how the planners behave, not which is better: the experiments measure that.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use nbv_sim::TrialResult;
+
+use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use crate::{Finished, TrialArgs};
+
+/// Options of `nbv compare`.
+#[derive(Args, Debug, Clone)]
+pub struct CompareArgs {
+    #[command(flatten)]
+    trial: TrialArgs,
+    /// The planners to run, comma-separated, in the table's order.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "screened,gradient,sampling,random")]
+    planners: Vec<PlannerKind>,
+    /// Compare on the trial of this JSON file (a `--metrics` file, a results line or a bare
+    /// configuration) instead of the options above; each planner replaces the file's.
+    #[arg(long, value_name = "PATH.json")]
+    config: Option<PathBuf>,
+    /// Also write the table between the `<!-- nbv report: compare begin/end -->` markers of
+    /// this Markdown file (the README's first-run table).
+    #[arg(long, value_name = "PATH.md")]
+    readme: Option<PathBuf>,
+}
+
+/// Runs `nbv compare`.
+pub fn run(args: CompareArgs) -> Result<Finished> {
+    let base = match &args.config {
+        Some(path) => crate::load_config(path)?,
+        None => args.trial.config(PlannerKind::Scripted.with_defaults()),
+    };
+    let stop = trial::stop_on_ctrl_c("stopping after this trial (Ctrl-C again to abort)…");
+    let mut rows = Vec::new();
+    for (i, planner) in args.planners.iter().enumerate() {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let mut config = base.clone();
+        config.planner = planner.with_defaults();
+        let options =
+            RunOptions { record: RecordTarget::None, log_images: false, with_logging: i == 0, single_threaded: false };
+        eprintln!("[{}/{}] {} …", i + 1, args.planners.len(), crate::report::display_name(planner.name()));
+        let started = std::time::Instant::now();
+        let result = trial::prepare(config, &options, stop.clone())?.run()?;
+        rows.push((result, started.elapsed().as_secs_f64()));
+    }
+    let table = comparison_table(&rows);
+    println!("{table}");
+    println!("One trial: `nbv experiment nodes` compares the planners over 288 trials, with standard errors.");
+    if let Some(path) = &args.readme {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let text = crate::report::replace_block(&text, "compare", &format!("```text\n{table}```\n"))
+            .with_context(|| format!("in {}", path.display()))?;
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("rewrote the compare block of {}", path.display());
+    }
+    Ok(if rows.len() == args.planners.len() { Finished::Completed } else { Finished::Interrupted })
+}
+
+/// The table: one row per planner, first and last view.
+fn comparison_table(rows: &[(TrialResult, f64)]) -> String {
+    let mut out = String::new();
+    if let Some((first, _)) = rows.first() {
+        let t = &first.trial;
+        out.push_str(&format!(
+            "{} · seed {} · {} views after view 0 · camera {}\n",
+            t.scene.short_name(),
+            t.seed,
+            t.views,
+            if t.robot.enabled { "on the arm" } else { "free" }
+        ));
+    }
+    out.push_str("planner       coverage %      F1 %           target found  path_m  calls  wall_s\n");
+    for (result, seconds) in rows {
+        let (Some(first), Some(last)) = (result.views.first(), result.views.last()) else { continue };
+        let found = match result.views.iter().find(|v| v.target_detected) {
+            Some(v) if v.view == 0 => "in view 0".to_string(),
+            Some(v) => format!("at view {}", v.view),
+            None => "never".to_string(),
+        };
+        out.push_str(&format!(
+            "{:<12}  {:>5.1} → {:>5.1}   {:>5.1} → {:>5.1}   {:>12}  {:>6.2}  {:>5}  {:>6.1}{}\n",
+            crate::report::display_name(result.trial.planner.name()),
+            first.roi_coverage,
+            last.roi_coverage,
+            first.f1,
+            last.f1,
+            found,
+            last.trajectory_m,
+            last.utility_calls,
+            seconds,
+            if result.completed { "" } else { "  (stopped early)" }
+        ));
+    }
+    out
+}
+
+/// The `nbv compare` command that runs the planners on the trial these options describe.
+pub fn command_for(args: &TrialArgs) -> String {
+    let defaults = crate::RunArgs::default().trial;
+    let mut words = vec!["nbv".to_string(), "compare".to_string()];
+    let mut push = |flag: &str, value: Option<String>| {
+        words.push(format!("--{flag}"));
+        words.extend(value);
+    };
+    match args.scene {
+        crate::SceneKind::Plant => match &args.plant_mesh {
+            Some(path) => {
+                push("plant-mesh", Some(path.display().to_string()));
+                if args.mesh_units != defaults.mesh_units {
+                    push("mesh-units", Some("mm".into()));
+                }
+                if args.mesh_up != defaults.mesh_up {
+                    push("mesh-up", Some(format!("{:?}", args.mesh_up).to_ascii_lowercase()));
+                }
+            }
+            None => push("plant", Some(args.plant.clone())),
+        },
+        crate::SceneKind::Occlusion => {
+            push("scene", Some("occlusion".into()));
+            push("occluder", Some(format!("{:?}", args.occluder).to_ascii_lowercase()));
+            if args.target_radius_m != defaults.target_radius_m {
+                push("target-radius-m", Some(args.target_radius_m.to_string()));
+            }
+        }
+    }
+    if args.scene == crate::SceneKind::Plant {
+        push("target-node", Some(args.target_node.to_string()));
+    }
+    push("seed", Some(args.seed.to_string()));
+    push("views", Some(args.views.to_string()));
+    if args.free_camera {
+        push("free-camera", None);
+    }
+    if let Some(urdf) = &args.urdf {
+        push("urdf", Some(urdf.display().to_string()));
+    }
+    if args.leaves_are_obstacles {
+        push("leaves-are-obstacles", None);
+    }
+    words.join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Parsed {
+        #[command(flatten)]
+        args: CompareArgs,
+    }
+
+    #[test]
+    fn the_suggested_command_describes_the_same_trial() {
+        for argv in [
+            vec!["nbv"],
+            vec!["nbv", "--plant", "stage7", "--target-node", "top", "--seed", "3", "--views", "2", "--free-camera"],
+            vec!["nbv", "--scene", "occlusion", "--occluder", "bottom", "--target-radius-m", "0.02"],
+            vec!["nbv", "--plant-mesh", "p.obj", "--mesh-units", "mm", "--mesh-up", "y", "--target-node", "2"],
+        ] {
+            let given = Parsed::parse_from(&argv).args.trial;
+            let command = command_for(&given);
+            let words: Vec<&str> = std::iter::once("nbv").chain(command.split(' ').skip(2)).collect();
+            let again = Parsed::parse_from(&words).args.trial;
+            let planner = PlannerKind::Random.with_defaults();
+            assert_eq!(
+                serde_json::to_value(again.config(planner.clone())).unwrap(),
+                serde_json::to_value(given.config(planner)).unwrap(),
+                "{argv:?} → {command}"
+            );
+        }
+    }
+}
