@@ -237,12 +237,24 @@ fn sweeps_resume_and_shard_without_losing_or_repeating_trials() {
     assert!(msg.contains("2 to run"), "{msg}");
     let readable = lines(&full).iter().filter(|l| serde_json::from_str::<serde_json::Value>(l).is_ok()).count();
     assert_eq!(readable, 4, "every trial once, the torn line left aside");
-    // Merging the shards gives the same numbers as the single file.
-    let rep_dir = dir.join("rep");
-    let out = run(&["report", a.to_str().unwrap(), b.to_str().unwrap(), "--out", rep_dir.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let md = std::fs::read_to_string(rep_dir.join("occlusion.md")).unwrap();
-    assert!(md.contains("Random 4"), "{md}");
+    // Merging the shards gives the same numbers as the single file: every table cell and CSV
+    // row, not only the trial count.
+    let report = |files: &[&std::path::Path], name: &str| {
+        let rep_dir = dir.join(name);
+        let mut args = vec!["report"];
+        args.extend(files.iter().map(|f| f.to_str().unwrap()));
+        args.extend(["--out", rep_dir.to_str().unwrap()]);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let read = |f: &str| std::fs::read_to_string(rep_dir.join(f)).unwrap();
+        (read("occlusion.md"), read("occlusion.csv"))
+    };
+    let (merged_md, merged_csv) = report(&[&a, &b], "rep-merged");
+    let (single_md, single_csv) = report(&[&full], "rep-single");
+    assert!(merged_md.contains("Random 4"), "{merged_md}");
+    assert!(merged_csv.lines().count() > 10, "{merged_csv}");
+    assert_eq!(merged_csv, single_csv, "the CSV of the merged shards and of the single file");
+    assert_eq!(merged_md, single_md, "the tables of the merged shards and of the single file");
 }
 
 #[test]

@@ -250,3 +250,116 @@ impl Detector for SimulatedDetector {
         Ok(out)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::plant::{MeshData, PartKind};
+
+    /// Image size of the test frames.
+    const W: usize = 40;
+    const H: usize = 30;
+
+    /// A scene of one leaf node (part 0) and one fruit node (part 1), and a frame in which the
+    /// leaf node covers a `side` × `side` square of pixels at (5, 5).
+    fn leaf_node_in_view(side: usize) -> (SceneRaycaster, RgbdFrame, CameraIntrinsics) {
+        let cube = MeshData::cuboid(&Vector3::zeros(), &Vector3::repeat(0.01));
+        let scene =
+            SceneRaycaster::new([(PartKind::LeafNode, Some(0), &cube), (PartKind::FruitNode, Some(1), &cube)]).unwrap();
+        let mut part = vec![NO_PART; W * H];
+        for v in 5..5 + side {
+            for u in 5..5 + side {
+                part[v * W + u] = 0;
+            }
+        }
+        let frame = RgbdFrame {
+            color: vec![[0; 3]; W * H],
+            depth: nbv_core::frame::DepthImage { width: W as u32, height: H as u32, depth_m: vec![0.5; W * H] },
+            segmentation: vec![0; W * H],
+            part,
+            pose: Isometry3::identity(),
+        };
+        let intrinsics = CameraIntrinsics { width: W as u32, height: H as u32, ..CameraIntrinsics::default() };
+        (scene, frame, intrinsics)
+    }
+
+    /// What the detector reports of node 0 seen with `visible` of its `unoccluded` pixels.
+    fn detect(params: SimulatedDetectorParams, side: usize, unoccluded: usize, frame_index: u64) -> Vec<InstanceMask> {
+        let (scene, frame, intrinsics) = leaf_node_in_view(side);
+        let visibility = [NodeVisibility { node: 0, visible_pixels: side * side, unoccluded_pixels: unoccluded }];
+        let input = DetectorInput {
+            frame: &frame,
+            intrinsics: &intrinsics,
+            scene: &scene,
+            visibility: &visibility,
+            frame_index,
+        };
+        SimulatedDetector::new(params, 7).unwrap().detect(&input).unwrap()
+    }
+
+    #[test]
+    fn a_node_is_detected_only_when_enough_of_it_is_visible() {
+        let p = SimulatedDetectorParams::default();
+        // 100 visible pixels: 40 % of 250 is the threshold.
+        assert_eq!(detect(p, 10, 250, 0).len(), 1, "exactly the minimum fraction");
+        assert!(detect(p, 10, 251, 0).is_empty(), "just below it");
+        assert_eq!(detect(p, 10, 100, 0).len(), 1, "wholly visible");
+    }
+
+    #[test]
+    fn a_node_needs_the_minimum_number_of_pixels() {
+        let p = SimulatedDetectorParams { min_pixels: 81, ..Default::default() };
+        assert!(detect(p, 9, 81, 0).len() == 1, "81 pixels, wholly visible");
+        assert!(detect(SimulatedDetectorParams { min_pixels: 82, ..p }, 9, 81, 0).is_empty(), "81 < 82");
+    }
+
+    #[test]
+    fn masks_keep_the_interior_and_only_blur_the_border() {
+        let p = SimulatedDetectorParams { edge_drop_prob: 1.0, edge_grow_prob: 0.0, ..Default::default() };
+        let masks = detect(p, 10, 100, 0);
+        // Every border pixel dropped, every interior one kept: the inner 8 × 8.
+        assert_eq!(masks[0].pixels.len(), 64);
+        assert!(masks[0]
+            .pixels
+            .iter()
+            .all(|&px| (6..14).contains(&(px as usize % W)) && (6..14).contains(&(px as usize / W))));
+        let grow = SimulatedDetectorParams { edge_drop_prob: 0.0, edge_grow_prob: 1.0, ..Default::default() };
+        assert_eq!(detect(grow, 10, 100, 0)[0].pixels.len(), 100 + 4 * 10, "the ring of 4-neighbours added");
+    }
+
+    #[test]
+    fn the_class_is_confused_at_the_configured_rate() {
+        let p = SimulatedDetectorParams { class_confusion: 0.05, ..Default::default() };
+        let n = 4000;
+        let confused = (0..n).filter(|&f| detect(p, 10, 100, f)[0].class != NodeClass::Leaf).count() as f64 / n as f64;
+        // Binomial standard error sqrt(0.05 · 0.95 / 4000) = 0.0034: within 3.5 of them.
+        assert!((confused - 0.05).abs() < 0.012, "confusion rate {confused}");
+        let never = SimulatedDetectorParams { class_confusion: 0.0, ..p };
+        assert!((0..200).all(|f| detect(never, 10, 100, f)[0].class == NodeClass::Leaf));
+    }
+
+    #[test]
+    fn the_score_rises_with_visibility_and_its_noise_has_the_configured_spread() {
+        let p = SimulatedDetectorParams::default();
+        let scores = |unoccluded: usize| -> Vec<f64> {
+            (0..2000).map(|f| detect(p, 10, unoccluded, f)[0].score as f64).collect()
+        };
+        let stats = |s: &[f64]| {
+            let mean = s.iter().sum::<f64>() / s.len() as f64;
+            (mean, (s.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (s.len() - 1) as f64).sqrt())
+        };
+        let (full, half) = (scores(100), scores(200));
+        let ((m_full, sd_full), (m_half, _)) = (stats(&full), stats(&half));
+        // Mean 0.6 + 0.35 · visible fraction; standard errors of these means are below 0.001.
+        assert!((m_full - 0.95).abs() < 0.003, "{m_full}");
+        assert!((m_half - 0.775).abs() < 0.003, "{m_half}");
+        // The noise is uniform on ±1.7 score_noise, so its standard deviation is 1.7 / √3 ≈ 0.98
+        // score_noise (within 5 %).
+        assert!((sd_full / p.score_noise - 1.7 / 3f64.sqrt()).abs() < 0.05, "sd {sd_full}");
+        assert!(full.iter().all(|s| (s - 0.95).abs() <= 1.7 * p.score_noise + 1e-6));
+        let quiet = SimulatedDetectorParams { score_noise: 0.0, ..p };
+        assert!((0..50).all(|f| (detect(quiet, 10, 100, f)[0].score - 0.95).abs() < 1e-6));
+    }
+}

@@ -702,8 +702,16 @@ mod tests {
         let a = PlantModel::generate(&p, 3, &Vector3::new(0.5, 0.0, 0.0), 0.3);
         let b = PlantModel::generate(&p, 3, &Vector3::new(0.5, 0.0, 0.0), 0.3);
         assert_eq!(a, b);
+        // Another seed grows another plant of the same preset: most nodes sit elsewhere (by more
+        // than a millimetre) and the leaves differ, while the preset's structure stays.
         let c = PlantModel::generate(&p, 4, &Vector3::new(0.5, 0.0, 0.0), 0.3);
-        assert_ne!(a.nodes[0].position_m, c.nodes[3].position_m);
+        let moved = a.nodes.iter().zip(&c.nodes).filter(|(x, y)| (x.position_m - y.position_m).norm() > 1e-3).count();
+        assert!(moved * 2 > a.nodes.len().min(c.nodes.len()), "{moved} of {} nodes moved", a.nodes.len());
+        let leaflets = |m: &PlantModel| -> Vec<Vector3<f64>> {
+            m.parts.iter().filter(|p| p.kind == PartKind::Leaflet).flat_map(|p| p.mesh.vertices.clone()).collect()
+        };
+        assert_ne!(leaflets(&a), leaflets(&c), "the leaves differ");
+        assert!(c.nodes.len().abs_diff(a.nodes.len()) <= 2, "{} against {} nodes", c.nodes.len(), a.nodes.len());
     }
 
     #[test]

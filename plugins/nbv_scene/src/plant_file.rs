@@ -699,7 +699,9 @@ pub fn export_ply(model: &PlantModel, path: &Path) -> Result<(), PlantFileError>
             ("part_id", PropertyType::Scalar(ScalarType::UInt)),
         ],
     ));
-    ply.header.elements.add(element("junction", &[("node_id", int), ("x", double.clone()), ("y", double.clone()), ("z", double)]));
+    ply.header
+        .elements
+        .add(element("junction", &[("node_id", int), ("x", double.clone()), ("y", double.clone()), ("z", double)]));
     let (mut vertices, mut faces, mut junctions) = (Vec::new(), Vec::new(), Vec::new());
     for part in &model.parts {
         let kind = PartKind::ALL.iter().position(|k| *k == part.kind).expect("every kind is listed") as u8;
