@@ -1,0 +1,485 @@
+//! The `nbv` command line: its options, `nbv run`, and the dispatch to every subcommand.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use nalgebra::Vector3;
+
+use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use crate::{ablation, bench, compare, diagnose, experiment, plant, report, scenes, table};
+use nbv_sim::config::{OccluderSide, PlannerConfig, SceneSpec, TrialConfig};
+use nbv_sim::planner_config::GainMeasure;
+
+/// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
+/// tomato-plant nodes (GradientNBV, ICRA 2024). With no subcommand, runs `nbv run` with its
+/// defaults: preset stage2, its middle node (hidden from view 0), 5 views, the ScreenedNBV
+/// planner, recorded to recordings/stage2-screened-seed0.rrd.
+#[derive(Parser, Debug)]
+#[command(name = "nbv", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run one trial, print its per-view table and record it to Rerun.
+    Run(RunArgs),
+    /// Run several planners (by default the four of the experiments) on one and the same
+    /// trial and print them side by side; records nothing.
+    Compare(compare::CompareArgs),
+    /// Measure fusion, utility + gradient and rendering on this machine; prints one JSON line.
+    Bench(bench::BenchArgs),
+    /// Run the paper's occlusion (Table I) or node (Table II) experiment as a resumable batch.
+    Experiment(experiment::ExperimentArgs),
+    /// Merge results files into tables (Markdown, CSV) and PNG plots.
+    Report(report::ReportArgs),
+    /// One row per planner variant (planner + the parameters it ran with) of both experiments,
+    /// beside SamplingNBV on the same trials, and the coverage-against-path figure.
+    Ablation(ablation::AblationArgs),
+    /// Plant presets as files: `nbv plant export --plant stage4 --out plant.glb`.
+    Plant(plant::PlantArgs),
+    /// How well the ray sum I_s and the voxel gain G rank local candidates by what they really
+    /// gain (ROI coverage, target visibility) on copies of the map; counted in no results.
+    Diagnose(diagnose::DiagnoseArgs),
+    /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
+    /// per plant preset or occluder side, as a Markdown table.
+    Scenes(scenes::ScenesArgs),
+}
+
+/// `--scene`: which kind of scene a trial simulates.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SceneKind {
+    /// A procedural tomato plant (see --plant and --target-node).
+    Plant,
+    /// The occlusion experiment: one target object and a box occluder (see --occluder).
+    Occlusion,
+}
+
+/// `--occluder`: the side of the target the occlusion scene's box covers.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OccluderArg {
+    /// Left of the target, seen from the start view.
+    Left,
+    /// Right of it.
+    Right,
+    /// Above it.
+    Top,
+    /// Below it.
+    Bottom,
+    /// No occluder.
+    None,
+}
+
+/// Units of a mesh file (`--mesh-units`).
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeshUnitsArg {
+    /// Metres.
+    M,
+    /// Millimetres.
+    Mm,
+}
+
+/// Up axis of a mesh file (`--mesh-up`).
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeshUpArg {
+    /// The format's convention: y for glTF, z for OBJ and PLY.
+    Auto,
+    /// z up.
+    Z,
+    /// y up.
+    Y,
+}
+
+/// The mesh frame the two options describe.
+pub fn mesh_frame(units: MeshUnitsArg, up: MeshUpArg) -> nbv_sim::plant_file::MeshFrame {
+    use nbv_sim::plant_file::{MeshFrame, MeshUnits, MeshUp};
+    MeshFrame {
+        units: match units {
+            MeshUnitsArg::M => MeshUnits::M,
+            MeshUnitsArg::Mm => MeshUnits::Mm,
+        },
+        up: match up {
+            MeshUpArg::Auto => MeshUp::Auto,
+            MeshUpArg::Z => MeshUp::Z,
+            MeshUpArg::Y => MeshUp::Y,
+        },
+    }
+}
+
+/// `--gradient-optimizer`: GradientNBV's optimiser.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GradientOptimizerArg {
+    /// ξ ← ξ + α ∂f/∂ξ.
+    Ascent,
+    /// Adam, lr 0.03.
+    Adam,
+}
+
+/// `--objective`: the gain measure a planner optimises (written as in configuration files).
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+#[value(rename_all = "snake_case")]
+pub enum ObjectiveArg {
+    /// The paper's ray sum I_s.
+    RaySum,
+    /// The voxel gain G.
+    VoxelGain,
+}
+
+impl From<ObjectiveArg> for GainMeasure {
+    fn from(o: ObjectiveArg) -> Self {
+        match o {
+            ObjectiveArg::RaySum => GainMeasure::RaySum,
+            ObjectiveArg::VoxelGain => GainMeasure::VoxelGain,
+        }
+    }
+}
+
+/// The scene and the trial's course: what `nbv run` and `nbv compare` share.
+#[derive(Args, Debug, Clone)]
+pub struct TrialArgs {
+    /// Scene to simulate.
+    #[arg(long, value_enum, default_value = "plant")]
+    pub scene: SceneKind,
+    /// Plant preset, stage1 (young) … stage8 (dense canopy).
+    #[arg(long, default_value = DEFAULT_PLANT)]
+    pub plant: String,
+    /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset;
+    /// see the README for how parts and nodes are named.
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["plant", "occluder"])]
+    pub plant_mesh: Option<PathBuf>,
+    /// Units of the mesh file's coordinates.
+    #[arg(long, value_enum, default_value = "m")]
+    pub mesh_units: MeshUnitsArg,
+    /// Up axis of the mesh file (auto: y for glTF, as its specification says; z for OBJ, PLY).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub mesh_up: MeshUpArg,
+    /// Target node: bottom, middle, top (among nodes 0.55–1.45 m high) or a node index.
+    #[arg(long, default_value = "middle")]
+    pub target_node: nbv_sim::config::TargetNode,
+    /// Side of the target the box occluder covers (occlusion scene).
+    #[arg(long, value_enum, default_value = "left")]
+    pub occluder: OccluderArg,
+    /// Radius of the occlusion scene's target sphere, metres (default half-fills the 6 cm ROI).
+    #[arg(long, value_name = "M", default_value_t = nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
+          value_parser = experiment::parse_target_radius, conflicts_with = "plant_mesh")]
+    pub target_radius_m: f64,
+    /// Seed of every random choice (plant growth, depth noise, detector, planner).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Number of planned views after the predefined view 0.
+    #[arg(long, default_value_t = 5, value_parser = parse_views, allow_hyphen_values = true)]
+    pub views: usize,
+    /// Move the camera freely instead of carrying it on the ABB IRB 1200 (no reach limits,
+    /// no collisions, straight-line trajectories).
+    #[arg(long)]
+    pub free_camera: bool,
+    /// URDF of the arm carrying the camera (default: the embedded IRB 1200 with an L515,
+    /// assets/abb_irb1200_5_09.urdf). It needs a link named camera_optical_frame.
+    #[arg(long, value_name = "PATH.urdf", conflicts_with = "free_camera")]
+    pub urdf: Option<PathBuf>,
+    /// Treat leaves as obstacles for the arm (by default it may brush through leaves, but never
+    /// through the stem, trusses, fruits or props).
+    #[arg(long, conflicts_with = "free_camera")]
+    pub leaves_are_obstacles: bool,
+}
+
+/// The embedded default trial's plant: on it, with its middle node and seed 0, the target is
+/// hidden from view 0, so the first run shows a planner finding it.
+const DEFAULT_PLANT: &str = "stage2";
+
+/// Options of `nbv run`.
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub trial: TrialArgs,
+    /// Planner: screened (ScreenedNBV, this project's), gradient (GradientNBV), sampling
+    /// (SamplingNBV), random, or scripted (a fixed sweep).
+    #[arg(long, value_enum, default_value = "screened")]
+    planner: PlannerKind,
+    /// Recording file (default recordings/<scene>-<planner>-seed<N>.rrd).
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["no_record", "connect"])]
+    record: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long)]
+    no_record: bool,
+    /// Stream to a running Rerun viewer instead of a file (host:port or a rerun+http:// URL).
+    /// If nothing accepts a connection there within 3 s, the run ends before it starts.
+    #[arg(long, value_name = "ADDR", conflicts_with = "no_record")]
+    connect: Option<String>,
+    /// Record only poses, detections and metrics (no images or voxels): small files.
+    #[arg(long)]
+    no_images: bool,
+    /// GradientNBV's optimiser: plain ascent (paper, α = --step-size) or Adam on −log(mean gain)
+    /// with learning rate 0.03 (authors' code).
+    #[arg(long, value_enum, default_value = "ascent")]
+    gradient_optimizer: GradientOptimizerArg,
+    /// GradientNBV's step size α in m² (ascent on the mean gain per ROI ray; paper: 0.065).
+    #[arg(long, default_value_t = 0.065, value_parser = parse_positive, allow_hyphen_values = true)]
+    step_size: f64,
+    /// Keep GradientNBV's α fixed (the paper's rule) instead of halving it each time the
+    /// camera's step turns back.
+    #[arg(long)]
+    fixed_step: bool,
+    /// What the planner's utility counts: ray_sum (the paper's I_s, a voxel once per ray and
+    /// sample through it) or voxel_gain (G, each ROI voxel's entropy once, weighted by the
+    /// chance the view observes it). Default: the planner's own (ScreenedNBV: voxel_gain,
+    /// GradientNBV and SamplingNBV: ray_sum). Only for planners that evaluate a utility.
+    #[arg(long, value_enum, value_name = "MEASURE", conflicts_with = "config")]
+    objective: Option<ObjectiveArg>,
+    /// Write the per-view metrics and the full configuration as JSON.
+    #[arg(long, value_name = "PATH.json")]
+    metrics: Option<PathBuf>,
+    /// Run the trial configuration in this JSON file instead of building one from the options
+    /// above: a `--metrics` file (its "trial"), a line of an experiment's results (its
+    /// "config"), or a bare configuration. Replays any recorded trial exactly.
+    #[arg(long, value_name = "PATH.json")]
+    config: Option<PathBuf>,
+}
+
+fn parse_positive(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("must be a positive finite number, got {v}"));
+    }
+    Ok(v)
+}
+
+fn parse_views(s: &str) -> Result<usize, String> {
+    let v: i64 = s.parse().map_err(|_| format!("{s:?} is not a whole number"))?;
+    if v <= 0 {
+        return Err(format!("views must be at least 1, got {v}"));
+    }
+    Ok(v as usize)
+}
+
+/// `RunArgs` alone, to get its defaults from clap itself (one source of truth).
+#[derive(Parser)]
+struct RunDefaults {
+    #[command(flatten)]
+    args: RunArgs,
+}
+
+impl Default for RunArgs {
+    fn default() -> Self {
+        RunDefaults::parse_from(["nbv"]).args
+    }
+}
+
+impl TrialArgs {
+    /// The trial these options describe, run by `planner`.
+    pub fn config(&self, planner: PlannerConfig) -> TrialConfig {
+        let mut cfg = match self.scene {
+            SceneKind::Plant => {
+                let mut c = TrialConfig::default_plant();
+                if let SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node } = &mut c.scene {
+                    *preset = self.plant.clone();
+                    *plant_seed = self.seed;
+                    *target_node = self.target_node;
+                    if let Some(path) = &self.plant_mesh {
+                        c.scene = SceneSpec::PlantMesh {
+                            path: path.display().to_string(),
+                            frame: mesh_frame(self.mesh_units, self.mesh_up),
+                            base_m: *base_m,
+                            yaw_rad: *yaw_rad,
+                            target_node: self.target_node,
+                        };
+                    }
+                }
+                c
+            }
+            SceneKind::Occlusion => {
+                let side = match self.occluder {
+                    OccluderArg::Left => Some(OccluderSide::Left),
+                    OccluderArg::Right => Some(OccluderSide::Right),
+                    OccluderArg::Top => Some(OccluderSide::Top),
+                    OccluderArg::Bottom => Some(OccluderSide::Bottom),
+                    OccluderArg::None => None,
+                };
+                let mut c = TrialConfig::occlusion(side);
+                if let SceneSpec::Occlusion { target_radius_m, .. } = &mut c.scene {
+                    *target_radius_m = self.target_radius_m;
+                }
+                c.start_camera_offset_m = Vector3::new(-0.35, 0.0, 0.0);
+                c
+            }
+        };
+        cfg.seed = self.seed;
+        cfg.views = self.views;
+        if self.free_camera {
+            cfg.robot = nbv_sim::config::RobotConfig::free_camera();
+        }
+        cfg.robot.urdf = self.urdf.as_ref().map(|p| p.display().to_string());
+        cfg.robot.leaves_are_obstacles = self.leaves_are_obstacles;
+        cfg.planner = planner;
+        cfg
+    }
+}
+
+impl RunArgs {
+    /// The trial to run, with the planner and its options.
+    fn config(&self) -> TrialConfig {
+        let planner = match self.planner {
+            PlannerKind::Gradient => PlannerConfig::Gradient(match self.gradient_optimizer {
+                GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
+                    optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
+                    settle: !self.fixed_step,
+                    ..Default::default()
+                },
+                GradientOptimizerArg::Adam => planner_gradient::GradientParams::adam(),
+            }),
+            other => other.with_defaults(),
+        };
+        self.trial.config(planner)
+    }
+}
+
+/// Reads a trial configuration from a metrics file, a results line or a bare configuration.
+pub fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    // A whole JSON document, or else the first line of a JSON-lines results file.
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .or_else(|_| serde_json::from_str(text.lines().next().unwrap_or("")))
+        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let mut inner =
+        ["trial", "config"].iter().find_map(|k| value.get(k).filter(|v| v.is_object()).cloned()).unwrap_or(value);
+    nbv_sim::planner_config::upgrade_legacy_planner(&mut inner);
+    // The error names the field's path, e.g. `robot.speed_fraction` or `viewz` (unknown field).
+    serde_path_to_error::deserialize(inner).map_err(|e| {
+        let at = e.path().to_string();
+        let at = if at == "." { String::new() } else { format!(" at {at}") };
+        anyhow::anyhow!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner())
+    })
+}
+
+/// Runs one trial and reports it.
+fn run(args: RunArgs) -> Result<Finished> {
+    let config = match &args.config {
+        Some(path) => load_config(path)?,
+        None => {
+            if args.trial.plant_mesh.is_some() && args.trial.scene != SceneKind::Plant {
+                anyhow::bail!("--plant-mesh needs --scene plant");
+            }
+            let mut config = args.config();
+            if let Some(objective) = args.objective {
+                match &mut config.planner {
+                    PlannerConfig::Gradient(p) => p.objective = objective.into(),
+                    PlannerConfig::Sampling(p) => p.objective = objective.into(),
+                    PlannerConfig::Screened(p) => p.objective = objective.into(),
+                    other => anyhow::bail!("--objective: planner {} evaluates no utility", other.name()),
+                }
+            }
+            config
+        }
+    };
+    let record = if args.no_record {
+        RecordTarget::None
+    } else if let Some(addr) = &args.connect {
+        RecordTarget::Connect(addr.clone())
+    } else {
+        RecordTarget::File(args.record.clone().unwrap_or_else(|| trial::default_record_path(&config)))
+    };
+    if let Some(path) = &args.metrics {
+        check_writable(path)?;
+    }
+    // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
+    let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
+    let options =
+        RunOptions { record: record.clone(), log_images: !args.no_images, with_logging: true, single_threaded: false };
+    let started = std::time::Instant::now();
+    let prepared = trial::prepare(config, &options, stop)?;
+    let result = prepared.run()?;
+    let elapsed = started.elapsed();
+    println!("{}", table::per_view_table(&result));
+    for w in &result.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(path) = &args.metrics {
+        let json = serde_json::to_string_pretty(&result).context("serialising metrics")?;
+        std::fs::write(path, json).with_context(|| format!("cannot write metrics to {}", path.display()))?;
+        println!("metrics: {}", path.display());
+    }
+    match &record {
+        RecordTarget::File(p) => println!("recording: {}  (open with: rerun {})", p.display(), p.display()),
+        RecordTarget::Connect(a) => println!("streamed to the Rerun viewer at {a}"),
+        RecordTarget::None => {}
+    }
+    if let (Some(first), Some(last)) = (result.views.first(), result.views.last()) {
+        let found = result
+            .views
+            .iter()
+            .find(|v| v.target_detected)
+            .map_or("never".to_string(), |v| format!("at view {}", v.view));
+        println!(
+            "{} views in {:.2} s{}: ROI coverage {:.1} → {:.1} %, F1 {:.1} → {:.1} %, target detected {found}, camera path {:.2} m, {} utility calls",
+            result.views.len(),
+            elapsed.as_secs_f64(),
+            if result.completed { "" } else { " (stopped early)" },
+            first.roi_coverage,
+            last.roi_coverage,
+            first.f1,
+            last.f1,
+            last.trajectory_m,
+            last.utility_calls
+        );
+    }
+    match &args.config {
+        Some(path) => println!("compare the planners on this trial: nbv compare --config {}", path.display()),
+        None => println!("compare the planners on this trial: {}", compare::command_for(&args.trial)),
+    }
+    Ok(if result.completed { Finished::Completed } else { Finished::Interrupted })
+}
+
+/// Fails early when a file cannot be created (so a long run does not end in a write error).
+fn check_writable(path: &std::path::Path) -> Result<()> {
+    if path.is_dir() {
+        anyhow::bail!("cannot write {}: it is a directory", path.display());
+    }
+    let existed = path.exists();
+    std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    if !existed {
+        let _ = std::fs::remove_file(path);
+    }
+    Ok(())
+}
+
+/// How a command ended when it did not fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Finished {
+    /// It did all it was asked.
+    Completed,
+    /// Ctrl-C stopped it; what was done is written (exit status 130, as shells report SIGINT).
+    Interrupted,
+}
+
+/// Parses the command line, runs the command, and exits: 0 when done, 130 when Ctrl-C stopped
+/// it (what was done is written), 1 with one `error:` line on failure.
+pub fn main() {
+    let cli = Cli::parse();
+    let done = |r: Result<()>| r.map(|()| Finished::Completed);
+    let outcome = match cli.command {
+        None => run(RunArgs::default()),
+        Some(Command::Run(args)) => run(args),
+        Some(Command::Compare(args)) => compare::run(args),
+        Some(Command::Bench(args)) => done(bench::run(args)),
+        Some(Command::Experiment(args)) => experiment::run(args),
+        Some(Command::Report(args)) => done(report::run(args)),
+        Some(Command::Ablation(args)) => done(ablation::run(args)),
+        Some(Command::Scenes(args)) => done(scenes::run(args)),
+        Some(Command::Diagnose(args)) => done(diagnose::run(args)),
+        Some(Command::Plant(args)) => done(plant::run(args)),
+    };
+    match outcome {
+        Ok(Finished::Completed) => {}
+        Ok(Finished::Interrupted) => std::process::exit(130),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}
