@@ -203,7 +203,7 @@ fn drive_arm(
         match arm.0.plan(&state.joints, &r.goal.pose()) {
             Ok(path) => state.active = Some(ActiveMove { path, elapsed_s: 0.0, goal: r.goal }),
             Err(e) => {
-                refusals.write(MoveRefused { reason: e.to_string() });
+                refusals.write(MoveRefused { reason: e });
             }
         }
     }

@@ -10,7 +10,7 @@ use nbv_core::utility::UtilityConfig;
 use crate::detector::SimulatedDetectorParams;
 pub use crate::planner_config::PlannerConfig;
 use crate::sensor::DepthNoise;
-use crate::SimError;
+use crate::{ConfigError, SimError};
 
 /// Which side of the target the occlusion experiment's box covers, as seen from the robot
 /// (looking along +x: left is +y, top is +z).
@@ -35,7 +35,10 @@ impl std::str::FromStr for OccluderSide {
             "right" => Ok(Self::Right),
             "top" => Ok(Self::Top),
             "bottom" => Ok(Self::Bottom),
-            other => Err(SimError::InvalidConfig(format!("occluder side {other:?} is not left, right, top or bottom"))),
+            other => Err(SimError::InvalidConfig(ConfigError::new(
+                "scene.occluder",
+                format!("{other:?} is not left, right, top or bottom"),
+            ))),
         }
     }
 }
@@ -217,20 +220,23 @@ impl RobotConfig {
         Self { enabled: false, ..Self::default() }
     }
 
-    /// Checks every value; the error names the offending field.
-    pub fn validate(&self) -> Result<(), SimError> {
-        let bad = |m: &str| Err(SimError::InvalidConfig(format!("robot: {m}")));
-        if !self.base_m.iter().all(|x| x.is_finite()) || !self.base_yaw_rad.is_finite() {
-            return bad("base_m and base_yaw_rad must be finite");
+    /// Checks every value; the error names the offending field inside the robot's section.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &str, problem: &str| Err(ConfigError::new(field, problem));
+        if !self.base_m.iter().all(|x| x.is_finite()) {
+            return bad("base_m", "must be finite");
+        }
+        if !self.base_yaw_rad.is_finite() {
+            return bad("base_yaw_rad", "must be finite");
         }
         if !(self.speed_fraction > 0.0 && self.speed_fraction <= 1.0) {
-            return bad("speed_fraction must be in (0, 1]");
+            return bad("speed_fraction", "must be in (0, 1]");
         }
         if !(self.tick_s > 0.0 && self.tick_s.is_finite()) {
-            return bad("tick_s must be positive");
+            return bad("tick_s", "must be a positive finite number");
         }
         if !(self.clearance_m >= 0.0 && self.clearance_m.is_finite()) {
-            return bad("clearance_m must be non-negative");
+            return bad("clearance_m", "must be a finite number ≥ 0");
         }
         Ok(())
     }
@@ -324,50 +330,77 @@ impl TrialConfig {
         }
     }
 
-    /// Checks every value; the error names the offending field.
+    /// Checks every value; the error names the offending field's path.
     pub fn validate(&self) -> Result<(), SimError> {
+        self.check().map_err(SimError::InvalidConfig)
+    }
+
+    fn check(&self) -> Result<(), ConfigError> {
+        let bad = |field: &str, problem: &str| Err(ConfigError::new(field, problem));
         if self.views == 0 {
-            return Err(SimError::InvalidConfig("views must be at least 1".into()));
+            return bad("views", "must be at least 1");
         }
-        self.planner.validate().map_err(SimError::InvalidConfig)?;
-        self.camera.validate().map_err(|e| SimError::InvalidConfig(format!("camera: {e}")))?;
-        self.fusion.validate().map_err(|e| SimError::InvalidConfig(format!("fusion: {e}")))?;
-        self.utility.validate().map_err(|e| SimError::InvalidConfig(format!("utility: {e}")))?;
-        self.detector.validate()?;
-        self.robot.validate()?;
-        if !(self.depth_noise.sigma_at_zero_m >= 0.0 && self.depth_noise.sigma_per_m2 >= 0.0) {
-            return Err(SimError::InvalidConfig("depth noise must be non-negative".into()));
+        self.planner.validate()?;
+        let core =
+            |field: &str, r: Result<(), nbv_core::CoreError>| r.map_err(|e| ConfigError::new(field, e.to_string()));
+        core("camera", self.camera.validate())?;
+        core("fusion", self.fusion.validate())?;
+        core("utility", self.utility.validate())?;
+        self.detector.validate().map_err(|e| e.within("detector"))?;
+        self.robot.validate().map_err(|e| e.within("robot"))?;
+        for (field, x) in
+            [("sigma_at_zero_m", self.depth_noise.sigma_at_zero_m), ("sigma_per_m2", self.depth_noise.sigma_per_m2)]
+        {
+            if !(x >= 0.0 && x.is_finite()) {
+                return Err(ConfigError::new(
+                    format!("depth_noise.{field}"),
+                    format!("must be a finite number ≥ 0, got {x}"),
+                ));
+            }
         }
-        if !(self.grid_resolution_m > 0.0 && self.grid_size_m.iter().all(|s| *s > 0.0 && s.is_finite())) {
-            return Err(SimError::InvalidConfig("grid size and resolution must be positive".into()));
+        if !(self.grid_resolution_m > 0.0 && self.grid_resolution_m.is_finite()) {
+            return bad("grid_resolution_m", "must be a positive finite number");
+        }
+        if !self.grid_size_m.iter().all(|s| *s > 0.0 && s.is_finite()) {
+            return bad("grid_size_m", "every edge must be a positive finite number");
         }
         if !(self.roi_edge_m > 0.0 && self.roi_edge_m.is_finite()) {
-            return Err(SimError::InvalidConfig("roi_edge_m must be positive".into()));
+            return bad("roi_edge_m", "must be a positive finite number");
         }
         let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
-        if !finite(&self.roi_offset_m) || !finite(&self.start_camera_offset_m) || !finite(&self.start_target_offset_m) {
-            return Err(SimError::InvalidConfig("offsets must be finite".into()));
+        for (field, v) in [
+            ("roi_offset_m", &self.roi_offset_m),
+            ("start_camera_offset_m", &self.start_camera_offset_m),
+            ("start_target_offset_m", &self.start_target_offset_m),
+        ] {
+            if !finite(v) {
+                return bad(field, "must be finite");
+            }
         }
+        let placement = |base_m: &Vector3<f64>, yaw_rad: f64| {
+            if !finite(base_m) {
+                bad("scene.base_m", "must be finite")
+            } else if !yaw_rad.is_finite() {
+                bad("scene.yaw_rad", "must be finite")
+            } else {
+                Ok(())
+            }
+        };
         match &self.scene {
             SceneSpec::Plant { preset, base_m, yaw_rad, .. } => {
-                crate::plant::preset(preset)?;
-                if !finite(base_m) || !yaw_rad.is_finite() {
-                    return Err(SimError::InvalidConfig("plant placement must be finite".into()));
-                }
+                crate::plant::preset(preset).map_err(|e| ConfigError::new("scene.preset", e.to_string()))?;
+                placement(base_m, *yaw_rad)?;
             }
-            SceneSpec::PlantMesh { base_m, yaw_rad, .. } => {
-                if !finite(base_m) || !yaw_rad.is_finite() {
-                    return Err(SimError::InvalidConfig("plant placement must be finite".into()));
-                }
-            }
+            SceneSpec::PlantMesh { base_m, yaw_rad, .. } => placement(base_m, *yaw_rad)?,
             SceneSpec::Occlusion { target_m, target_radius_m, .. } => {
                 if !finite(target_m) {
-                    return Err(SimError::InvalidConfig("target position must be finite".into()));
+                    return bad("scene.target_m", "must be finite");
                 }
                 if !(*target_radius_m > 0.0 && *target_radius_m <= MAX_OCCLUSION_TARGET_RADIUS_M) {
-                    return Err(SimError::InvalidConfig(format!(
-                        "scene.target_radius_m: must be in (0, {MAX_OCCLUSION_TARGET_RADIUS_M}] m, got {target_radius_m}"
-                    )));
+                    return Err(ConfigError::new(
+                        "scene.target_radius_m",
+                        format!("must be in (0, {MAX_OCCLUSION_TARGET_RADIUS_M}] m, got {target_radius_m}"),
+                    ));
                 }
             }
         }
@@ -399,6 +432,48 @@ mod tests {
         for bad in [0.0, -0.01, f64::NAN, f64::INFINITY, MAX_OCCLUSION_TARGET_RADIUS_M + 1e-3] {
             let err = with_radius(bad).unwrap_err().to_string();
             assert!(err.contains("scene.target_radius_m"), "{bad}: {err}");
+        }
+    }
+
+    #[test]
+    fn every_invalid_value_is_named_by_its_field_path() {
+        type Mutation = fn(&mut TrialConfig);
+        let cases: [(&str, Mutation); 13] = [
+            ("views", |c| c.views = 0),
+            ("robot.speed_fraction", |c| c.robot.speed_fraction = 2.0),
+            ("robot.base_yaw_rad", |c| c.robot.base_yaw_rad = f64::NAN),
+            ("detector.class_confusion", |c| c.detector.class_confusion = 1.5),
+            ("detector.score_noise", |c| c.detector.score_noise = -0.1),
+            ("depth_noise.sigma_per_m2", |c| c.depth_noise.sigma_per_m2 = -1.0),
+            ("grid_size_m", |c| c.grid_size_m[1] = 0.0),
+            ("roi_offset_m", |c| c.roi_offset_m.x = f64::INFINITY),
+            ("start_target_offset_m", |c| c.start_target_offset_m.z = f64::NAN),
+            ("camera", |c| c.camera.fx = -1.0),
+            ("planner.gradient.max_step_m", |c| {
+                c.planner = PlannerConfig::Gradient(crate::planner_config::GradientParams {
+                    max_step_m: 0.0,
+                    ..Default::default()
+                })
+            }),
+            ("scene.base_m", |c| {
+                if let SceneSpec::Plant { base_m, .. } = &mut c.scene {
+                    base_m.y = f64::NAN;
+                }
+            }),
+            ("scene.preset", |c| {
+                if let SceneSpec::Plant { preset, .. } = &mut c.scene {
+                    *preset = "stage9".into();
+                }
+            }),
+        ];
+        assert!(TrialConfig::default_plant().validate().is_ok());
+        for (field, mutate) in cases {
+            let mut c = TrialConfig::default_plant();
+            mutate(&mut c);
+            let err = c.validate().unwrap_err();
+            let SimError::InvalidConfig(e) = &err else { panic!("{field}: {err}") };
+            assert_eq!(e.field, field, "{err}");
+            assert!(err.to_string().starts_with(&format!("invalid configuration: {field}: ")), "{err}");
         }
     }
 

@@ -16,7 +16,7 @@ use nbv_core::detection::InstanceMask;
 
 use crate::raycast::SceneRaycaster;
 use crate::sensor::{RgbdFrame, NO_PART};
-use crate::SimError;
+use crate::{ConfigError, SimError};
 
 /// Everything a detector may look at for one frame.
 pub struct DetectorInput<'a> {
@@ -72,16 +72,23 @@ impl Default for SimulatedDetectorParams {
 }
 
 impl SimulatedDetectorParams {
-    /// Checks ranges.
-    pub fn validate(&self) -> Result<(), SimError> {
-        let unit = |p: f64| (0.0..=1.0).contains(&p);
-        if !(unit(self.min_visible_fraction)
-            && unit(self.class_confusion)
-            && unit(self.edge_drop_prob)
-            && unit(self.edge_grow_prob)
-            && self.score_noise >= 0.0)
-        {
-            return Err(SimError::InvalidConfig("detector probabilities must lie in [0, 1]".into()));
+    /// Checks ranges; the error names the field inside the detector's section.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (field, p) in [
+            ("min_visible_fraction", self.min_visible_fraction),
+            ("class_confusion", self.class_confusion),
+            ("edge_drop_prob", self.edge_drop_prob),
+            ("edge_grow_prob", self.edge_grow_prob),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(ConfigError::new(field, format!("must lie in [0, 1], got {p}")));
+            }
+        }
+        if !(self.score_noise >= 0.0 && self.score_noise.is_finite()) {
+            return Err(ConfigError::new(
+                "score_noise",
+                format!("must be a finite number ≥ 0, got {}", self.score_noise),
+            ));
         }
         Ok(())
     }
@@ -183,7 +190,7 @@ pub struct SimulatedDetector {
 impl SimulatedDetector {
     /// A detector with `params`, seeded by `seed`.
     pub fn new(params: SimulatedDetectorParams, seed: u64) -> Result<Self, SimError> {
-        params.validate()?;
+        params.validate().map_err(|e| e.within("detector"))?;
         Ok(Self { params, seed })
     }
 }

@@ -19,12 +19,35 @@ pub mod sensor;
 
 use thiserror::Error;
 
+/// A configuration value that fails its check, named by its field path in the trial
+/// configuration (`robot.speed_fraction`, `planner.screened.probes`).
+#[derive(Clone, Debug, PartialEq, Eq, Error)]
+#[error("{field}: {problem}")]
+pub struct ConfigError {
+    /// The field's path, dot-separated, as in the configuration file.
+    pub field: String,
+    /// What is wrong with its value.
+    pub problem: String,
+}
+
+impl ConfigError {
+    /// `field` fails with `problem`.
+    pub fn new(field: impl Into<String>, problem: impl Into<String>) -> Self {
+        Self { field: field.into(), problem: problem.into() }
+    }
+
+    /// The same error, its field nested inside `parent` (`probes` → `planner.screened.probes`).
+    pub fn within(self, parent: &str) -> Self {
+        Self { field: format!("{parent}.{}", self.field), problem: self.problem }
+    }
+}
+
 /// Errors of the scene, its configuration and the simulation.
 #[derive(Debug, Error)]
 pub enum SimError {
     /// A configuration value is invalid.
     #[error("invalid configuration: {0}")]
-    InvalidConfig(String),
+    InvalidConfig(#[from] ConfigError),
     /// An unknown plant preset was requested.
     #[error("unknown plant preset {0}")]
     UnknownPreset(String),

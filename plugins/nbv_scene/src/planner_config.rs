@@ -15,6 +15,8 @@ use std::fmt;
 use serde::de::{self, MapAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
 
+use crate::ConfigError;
+
 pub use nbv_core::utility::GainMeasure;
 
 /// A planner and its parameters.
@@ -49,20 +51,25 @@ impl PlannerConfig {
     }
 
     /// The planner called `name` with its default parameters.
-    pub fn with_defaults(name: &str) -> Result<Self, String> {
+    pub fn with_defaults(name: &str) -> Result<Self, ConfigError> {
         Ok(match name {
             "gradient" => PlannerConfig::Gradient(GradientParams::default()),
             "sampling" => PlannerConfig::Sampling(SamplingParams::default()),
             "random" => PlannerConfig::Random,
             "screened" => PlannerConfig::Screened(ScreenedParams::default()),
             "scripted" => PlannerConfig::Scripted,
-            other => return Err(format!("unknown planner {other:?} (expected one of {})", Self::NAMES.join(", "))),
+            other => {
+                return Err(ConfigError::new(
+                    "planner",
+                    format!("unknown planner {other:?} (expected one of {})", Self::NAMES.join(", ")),
+                ))
+            }
         })
     }
 
     /// The planner called `name` with `params` as written in a trial file (`null` = defaults);
     /// the result is validated.
-    pub fn with_params(name: &str, params: &serde_json::Value) -> Result<Self, String> {
+    pub fn with_params(name: &str, params: &serde_json::Value) -> Result<Self, ConfigError> {
         let config = if params.is_null() {
             Self::with_defaults(name)?
         } else {
@@ -71,7 +78,7 @@ impl PlannerConfig {
             serde_path_to_error::deserialize(serde_json::Value::Object(map)).map_err(|e| {
                 let at = e.path().to_string();
                 let at = if at == "." { String::new() } else { format!(".{at}") };
-                format!("planner{at}: {}", e.inner())
+                ConfigError::new(format!("planner{at}"), e.inner().to_string())
             })?
         };
         config.validate()?;
@@ -79,10 +86,10 @@ impl PlannerConfig {
     }
 
     /// Checks every parameter; the error names the field (`planner.screened.probes: …`).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         match self {
-            PlannerConfig::Gradient(p) => p.validate().map_err(|e| format!("planner.gradient.{e}")),
-            PlannerConfig::Screened(p) => p.validate().map_err(|e| format!("planner.screened.{e}")),
+            PlannerConfig::Gradient(p) => p.validate().map_err(|e| e.within("planner.gradient")),
+            PlannerConfig::Screened(p) => p.validate().map_err(|e| e.within("planner.screened")),
             PlannerConfig::Sampling(_) | PlannerConfig::Random | PlannerConfig::Scripted => Ok(()),
         }
     }
@@ -230,11 +237,14 @@ impl GradientParams {
         Self { optimizer: Optimizer::Adam { learning_rate: 0.03, beta1: 0.9, beta2: 0.999 }, ..Self::default() }
     }
 
-    /// Checks every value; the error starts with the field's path inside the parameters.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks every value; the error names the field's path inside the parameters.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         positive("max_step_m", self.max_step_m)?;
         if !(self.prior_margin_m.is_finite() && self.prior_margin_m >= 0.0) {
-            return Err(format!("prior_margin_m: must be a finite number ≥ 0, got {}", self.prior_margin_m));
+            return Err(ConfigError::new(
+                "prior_margin_m",
+                format!("must be a finite number ≥ 0, got {}", self.prior_margin_m),
+            ));
         }
         match self.optimizer {
             Optimizer::Ascent { step_size } => positive("optimizer.step_size", step_size),
@@ -242,7 +252,10 @@ impl GradientParams {
                 positive("optimizer.learning_rate", learning_rate)?;
                 for (name, b) in [("beta1", beta1), ("beta2", beta2)] {
                     if !(0.0..1.0).contains(&b) {
-                        return Err(format!("optimizer.{name}: must lie in [0, 1), got {b}"));
+                        return Err(ConfigError::new(
+                            format!("optimizer.{name}"),
+                            format!("must lie in [0, 1), got {b}"),
+                        ));
                     }
                 }
                 Ok(())
@@ -323,27 +336,36 @@ impl Default for ScreenedParams {
 }
 
 impl ScreenedParams {
-    /// Checks every value; the error starts with the field's path inside the parameters.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks every value; the error names the field's path inside the parameters.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if self.probes == 0 || self.probes > self.candidates {
-            return Err(format!("probes: must lie in 1..=candidates ({}), got {}", self.candidates, self.probes));
+            return Err(ConfigError::new(
+                "probes",
+                format!("must lie in 1..=candidates ({}), got {}", self.candidates, self.probes),
+            ));
         }
         positive("radius_m", self.radius_m)?;
         if !(0.0..=180.0).contains(&self.min_probe_angle_deg) {
-            return Err(format!("min_probe_angle_deg: must lie in [0, 180], got {}", self.min_probe_angle_deg));
+            return Err(ConfigError::new(
+                "min_probe_angle_deg",
+                format!("must lie in [0, 180], got {}", self.min_probe_angle_deg),
+            ));
         }
         if !(self.travel_weight_per_m.is_finite() && self.travel_weight_per_m >= 0.0) {
-            return Err(format!("travel_weight_per_m: must be a finite number ≥ 0, got {}", self.travel_weight_per_m));
+            return Err(ConfigError::new(
+                "travel_weight_per_m",
+                format!("must be a finite number ≥ 0, got {}", self.travel_weight_per_m),
+            ));
         }
         Ok(())
     }
 }
 
-fn positive(name: &str, x: f64) -> Result<(), String> {
+fn positive(field: &str, x: f64) -> Result<(), ConfigError> {
     if x.is_finite() && x > 0.0 {
         Ok(())
     } else {
-        Err(format!("{name}: must be a positive finite number, got {x}"))
+        Err(ConfigError::new(field, format!("must be a positive finite number, got {x}")))
     }
 }
 
@@ -419,19 +441,19 @@ mod tests {
             ..GradientParams::default()
         });
         assert_eq!(
-            nan.validate().unwrap_err(),
+            nan.validate().unwrap_err().to_string(),
             "planner.gradient.optimizer.step_size: must be a positive finite number, got NaN"
         );
-        let probes = PlannerConfig::with_params("screened", &serde_json::json!({"probes": 0})).unwrap_err();
+        let probes = PlannerConfig::with_params("screened", &serde_json::json!({"probes": 0})).unwrap_err().to_string();
         assert!(probes.starts_with("planner.screened.probes: must lie in 1..=candidates"), "{probes}");
         let adam = PlannerConfig::with_params(
             "gradient",
             &serde_json::json!({"optimizer": {"kind": "adam", "learning_rate": 0.03, "beta1": 1.0, "beta2": 0.9}}),
         )
         .unwrap_err();
-        assert!(adam.starts_with("planner.gradient.optimizer.beta1"), "{adam}");
+        assert_eq!(adam.field, "planner.gradient.optimizer.beta1", "{adam}");
         let nested =
             PlannerConfig::with_params("gradient", &serde_json::json!({"optimizer": {"kind": "ascent"}})).unwrap_err();
-        assert!(nested.starts_with("planner.gradient.optimizer: missing field `step_size`"), "{nested}");
+        assert!(nested.to_string().starts_with("planner.gradient.optimizer: missing field `step_size`"), "{nested}");
     }
 }

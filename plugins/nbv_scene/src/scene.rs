@@ -9,7 +9,7 @@ use nbv_core::grid::{GridSpec, Roi};
 use crate::config::{OccluderSide, SceneSpec, TrialConfig};
 use crate::plant::{sample_surface_points, MeshData, NodeTruth, PartKind, PlantModel, PlantPart};
 use crate::raycast::SceneRaycaster;
-use crate::SimError;
+use crate::{ConfigError, SimError};
 
 /// Nodes are chosen as targets only between these heights (m), so the arm can reach them.
 pub const TARGET_HEIGHT_BAND_M: (f64, f64) = (0.55, 1.45);
@@ -74,18 +74,20 @@ impl SceneTruth {
         };
         let roi = Roi { centre_m: target.position_m + config.roi_offset_m, edge_m: config.roi_edge_m };
         if !roi.contains(&target.position_m) {
-            return Err(SimError::InvalidConfig("the ROI offset puts the true target outside the ROI".into()));
+            return Err(ConfigError::new("roi_offset_m", "puts the true target outside the ROI").into());
         }
         let grid = GridSpec::centred(roi.centre_m, Vector3::from(config.grid_size_m), config.grid_resolution_m)
-            .map_err(|e| SimError::InvalidConfig(e.to_string()))?;
+            .map_err(|e| ConfigError::new("grid_size_m", e.to_string()))?;
         let start_view = Viewpoint::new(
             roi.centre_m + config.start_camera_offset_m,
             roi.clamp(&(roi.centre_m + config.start_target_offset_m)),
         );
         if grid.voxel_of(&start_view.camera_m).is_some() {
-            return Err(SimError::InvalidConfig(
-                "the start camera lies inside the voxel grid (V^C and V^T must not overlap)".into(),
-            ));
+            return Err(ConfigError::new(
+                "start_camera_offset_m",
+                "puts the start camera inside the voxel grid (V^C and V^T must not overlap)",
+            )
+            .into());
         }
         let h = Vector3::repeat(F1_CUBE_EDGE_M / 2.0);
         let target_gt_points = sample_surface_points(

@@ -53,8 +53,8 @@ pub struct MoveArrived {
 /// The carrier cannot take the camera to the requested view; the camera stays where it is.
 #[derive(Message, Debug, Clone)]
 pub struct MoveRefused {
-    /// Why (out of reach, a collision on the way, …).
-    pub reason: String,
+    /// Why: out of reach, a collision on the way, or a malformed request.
+    pub reason: crate::planner::MotionFailure,
 }
 
 /// True from a [`MoveRequested`] until its [`MoveArrived`] or [`MoveRefused`] is applied: no view

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
 use nbv_sim::config::TrialConfig;
-use nbv_sim::planner::{planning_needed, PlannerOutput};
+use nbv_sim::planner::{planning_needed, MotionFailure, PlannerOutput};
 use nbv_sim::{
     CameraCarrier, CarrierSystems, CurrentView, MoveArrived, MoveRefused, MoveRequested, NbvSet, NbvSimPlugin,
     PlannerSystems, TrialResult, ViewTick,
@@ -35,7 +35,7 @@ fn carry(
     for r in requests.read() {
         carrier.requests += 1;
         if carrier.requests.is_multiple_of(2) {
-            refusals.write(MoveRefused { reason: "out of reach".into() });
+            refusals.write(MoveRefused { reason: MotionFailure::Unreachable("out of reach".into()) });
         } else {
             carrier.moving = Some((r.goal, 0));
         }

@@ -442,6 +442,6 @@ mod tests {
     fn parameters_are_checked_by_name() {
         assert!(ScreenedParams::default().validate().is_ok());
         let bad = ScreenedParams { candidates: 4, probes: 5, ..ScreenedParams::default() };
-        assert!(bad.validate().unwrap_err().starts_with("probes:"));
+        assert!(bad.validate().unwrap_err().to_string().starts_with("probes:"));
     }
 }
