@@ -82,8 +82,11 @@ fn presets_round_trip_through_glb_exactly() {
     }
 }
 
+/// One part's id, node and triangles as corner coordinates.
+type PartCorners = (u32, Option<u32>, Vec<[Vector3<f64>; 3]>);
+
 /// Each part's triangles as corner coordinates: the geometry, whatever the vertex numbering.
-fn corner_coordinates(model: &PlantModel) -> Vec<(u32, Option<u32>, Vec<[Vector3<f64>; 3]>)> {
+fn corner_coordinates(model: &PlantModel) -> Vec<PartCorners> {
     model
         .parts
         .iter()

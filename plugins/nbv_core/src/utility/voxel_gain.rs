@@ -208,10 +208,10 @@ fn march_visits<const GRAD: bool>(
 fn ray_jacobian(view: &ViewRays, dc: &Vector3<f64>, gradient: bool) -> [Tangent; 3] {
     let mut out = [[0.0; 6]; 3];
     if gradient {
-        for c in 0..6 {
-            let dd = view.jac.d_rotation[c] * dc;
-            for k in 0..3 {
-                out[k][c] = dd[k];
+        for (c, d_rotation) in view.jac.d_rotation.iter().enumerate() {
+            let dd = d_rotation * dc;
+            for (k, row) in out.iter_mut().enumerate() {
+                row[c] = dd[k];
             }
         }
     }
