@@ -16,6 +16,15 @@ pub struct BenchArgs {
     /// Repetitions per measurement (the median is reported).
     #[arg(long, default_value_t = 7)]
     pub repeat: usize,
+    /// Instead of the kernels, where whole trials spend their time: a GradientNBV and a
+    /// SamplingNBV trial (stage6, its middle node, seed 0, 5 views) on one core, as a sweep runs
+    /// them, each as a table of pipeline stages, with this CPU and its render_by_rays_ms.
+    #[arg(long)]
+    pub trials: bool,
+    /// With --trials, also write the tables between the `<!-- nbv report: stage-profile
+    /// begin/end -->` markers of this Markdown file (the README's).
+    #[arg(long, value_name = "PATH.md", requires = "trials")]
+    pub readme: Option<std::path::PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -76,6 +85,9 @@ fn median_ms(repeat: usize, mut f: impl FnMut()) -> f64 {
 
 /// Runs the measurements and prints the JSON line.
 pub fn run(args: BenchArgs) -> Result<()> {
+    if args.trials {
+        return profile_trials(&args);
+    }
     let scene = SyntheticScene::cluttered_roi();
     let camera = CameraIntrinsics::realsense_l515();
     let view = scene.arc_views(1, 0.0)[0];
@@ -174,5 +186,64 @@ pub fn run(args: BenchArgs) -> Result<()> {
         threads: rayon::current_num_threads(),
     };
     println!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}
+
+/// The CPU's model name, as the kernel reports it.
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|text| {
+            text.lines()
+                .find_map(|l| l.strip_prefix("model name").map(|v| v.trim_start_matches([' ', '\t', ':']).to_string()))
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
+/// `nbv bench --trials`: the per-stage profiles of a GradientNBV and a SamplingNBV trial.
+fn profile_trials(args: &BenchArgs) -> Result<()> {
+    use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+    let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
+    let camera = CameraIntrinsics::realsense_l515();
+    let render_by_rays_ms = median_ms(args.repeat.min(3), || {
+        nbv_sim::sensor::render_frame_by_rays(
+            &truth.raycaster,
+            &camera,
+            &truth.start_view.pose(),
+            &Default::default(),
+            1,
+        );
+    });
+    let mut text = format!(
+        "{} ({} SIMD marcher), render_by_rays_ms {render_by_rays_ms:.0}\n\n",
+        cpu_model(),
+        Backend::detect().name()
+    );
+    let options =
+        RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
+    for planner in [PlannerKind::Gradient, PlannerKind::Sampling] {
+        let mut config = nbv_sim::config::TrialConfig::default_plant();
+        if let nbv_sim::config::SceneSpec::Plant { preset, .. } = &mut config.scene {
+            *preset = "stage6".into();
+        }
+        config.planner = planner.with_defaults();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (result, set_up, profile) = trial::run_profiled(config, &options, stop)?;
+        text.push_str(&format!(
+            "{} on {}:\n{}\n",
+            crate::report::display_name(planner.name()),
+            result.trial.scene.short_name(),
+            crate::table::stage_profile_table(set_up, &profile, result.views.len())
+        ));
+    }
+    print!("{text}");
+    if let Some(path) = &args.readme {
+        use anyhow::Context;
+        let readme = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let readme = crate::report::replace_block(&readme, "stage-profile", &format!("```text\n{text}```\n"))
+            .with_context(|| format!("in {}", path.display()))?;
+        std::fs::write(path, readme).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("rewrote the stage-profile block of {}", path.display());
+    }
     Ok(())
 }

@@ -230,7 +230,12 @@ pub struct RunArgs {
     objective: Option<ObjectiveArg>,
     /// Write the per-view metrics and the full configuration as JSON.
     #[arg(long, value_name = "PATH.json")]
-    metrics: Option<PathBuf>,
+    pub metrics: Option<PathBuf>,
+    /// Also print where the trial's time went, per pipeline stage (render, detect, score, fuse,
+    /// plan, …). The trial then runs on one core, as the experiment sweeps run each trial, so
+    /// each stage's wall time is its CPU time; the numbers are the same as without it.
+    #[arg(long)]
+    pub profile: bool,
     /// Run the trial configuration in this JSON file instead of building one from the options
     /// above: a `--metrics` file (its "trial"), a line of an experiment's results (its
     /// "config"), or a bare configuration. Replays any recorded trial exactly.
@@ -385,13 +390,24 @@ fn run(args: RunArgs) -> Result<Finished> {
     }
     // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
     let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
-    let options =
-        RunOptions { record: record.clone(), log_images: !args.no_images, with_logging: true, single_threaded: false };
+    let options = RunOptions {
+        record: record.clone(),
+        log_images: !args.no_images,
+        with_logging: true,
+        single_threaded: args.profile,
+    };
     let started = std::time::Instant::now();
-    let prepared = trial::prepare(config, &options, stop)?;
-    let result = prepared.run()?;
+    let (result, profile) = if args.profile {
+        let (result, set_up, profile) = trial::run_profiled(config, &options, stop)?;
+        (result, Some((set_up, profile)))
+    } else {
+        (trial::prepare(config, &options, stop)?.run()?, None)
+    };
     let elapsed = started.elapsed();
     println!("{}", table::per_view_table(&result));
+    if let Some((set_up, profile)) = &profile {
+        println!("{}", table::stage_profile_table(*set_up, profile, result.views.len()));
+    }
     for w in &result.warnings {
         eprintln!("warning: {w}");
     }

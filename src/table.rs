@@ -31,3 +31,26 @@ pub fn per_view_table(result: &TrialResult) -> String {
     }
     out
 }
+
+/// The per-stage profile printed by `nbv run --profile`: each stage's time, its share of the
+/// trial and its time per view taken. `set_up` is the trial's preparation before the app runs
+/// (growing the plant, building the scene, the arm and the plugins).
+pub fn stage_profile_table(
+    set_up: std::time::Duration,
+    profile: &nbv_sim::profile::StageProfile,
+    views: usize,
+) -> String {
+    let total = set_up + profile.sum();
+    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+    let share = |d: std::time::Duration| 100.0 * d.as_secs_f64() / total.as_secs_f64().max(1e-12);
+    let mut out = format!("stage            total_ms  share%  per_view_ms   ({views} views, one core)\n");
+    let mut row = |name: &str, d: std::time::Duration| {
+        out.push_str(&format!("{name:<15} {:>9.1} {:>7.1} {:>12.1}\n", ms(d), share(d), ms(d) / views.max(1) as f64));
+    };
+    row("set-up", set_up);
+    for (stage, d) in profile.stages() {
+        row(stage.name(), d);
+    }
+    row("total", total);
+    out
+}

@@ -264,6 +264,28 @@ impl PreparedTrial {
     }
 }
 
+/// Runs a trial on one core, as the experiment sweeps run each trial (the single-threaded
+/// executor and a one-thread rayon pool), with [`StageProfilePlugin`] timing its stages.
+/// Returns the result, the time `prepare` took, and the profile.
+///
+/// [`StageProfilePlugin`]: nbv_sim::profile::StageProfilePlugin
+pub fn run_profiled(
+    config: TrialConfig,
+    options: &RunOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<(TrialResult, Duration, nbv_sim::profile::StageProfile)> {
+    let options = RunOptions { single_threaded: true, ..options.clone() };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start the trial's thread")?;
+    pool.install(|| {
+        let started = std::time::Instant::now();
+        let mut prepared = prepare(config, &options, stop)?;
+        let set_up = started.elapsed();
+        prepared.add_plugins(nbv_sim::profile::StageProfilePlugin);
+        let (result, profile) = prepared.run_then(|world| world.remove_resource::<nbv_sim::profile::StageProfile>())?;
+        Ok((result, set_up, profile.context("the profile was not kept")?))
+    })
+}
+
 /// The outcome of a run whose recording is dealt with.
 fn finish<T>(exit: AppExit, result: Result<TrialResult>, taken: T) -> Result<(TrialResult, T)> {
     if let AppExit::Error(code) = exit {

@@ -321,3 +321,29 @@ fn the_default_trial_shows_a_planner_finding_a_hidden_target() {
         assert_eq!(table.lines().filter(|l| l.starts_with(name)).count(), 1, "{name} row in {table}");
     }
 }
+
+#[test]
+fn a_profiled_run_lists_every_stage_and_computes_the_same_numbers() {
+    let dir = scratch_dir("profile");
+    let (profiled, plain) = (dir.join("p.json"), dir.join("n.json"));
+    let args = ["run", "--views", "1", "--planner", "gradient", "--no-record", "--metrics"];
+    let out = run(&[&args[..], &[profiled.to_str().unwrap(), "--profile"]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for stage in ["set-up", "start-up", "move", "sense", "visibility", "detect", "score", "fuse", "plan", "evaluate"] {
+        assert!(stdout.lines().any(|l| l.starts_with(stage)), "{stage} row in {stdout}");
+    }
+    // The shares add up to the total's 100 % (rounded to one decimal each).
+    let shares: Vec<f64> = stdout
+        .lines()
+        .skip_while(|l| !l.starts_with("stage "))
+        .skip(1)
+        .take_while(|l| !l.starts_with("total"))
+        .map(|l| l.split_whitespace().rev().nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(shares.len(), 14, "{stdout}");
+    assert!((shares.iter().sum::<f64>() - 100.0).abs() < 0.1 * shares.len() as f64, "{shares:?}");
+    let out = run(&[&args[..], &[plain.to_str().unwrap()]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(metrics(&profiled)["views"], metrics(&plain)["views"], "profiling changes no result");
+}

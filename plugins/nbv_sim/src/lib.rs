@@ -19,6 +19,7 @@ use bevy::prelude::*;
 pub mod convert;
 mod pipeline;
 pub mod planner;
+pub mod profile;
 pub mod scene;
 
 pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, SimError};
