@@ -65,3 +65,21 @@ fn a_plugin_of_another_crate_runs_beside_the_trial() {
     assert_eq!(result.views.len(), 3);
     assert_eq!(seen, vec![0, 1, 2], "the instrument saw every view the trial recorded");
 }
+
+#[test]
+fn a_planner_plugin_may_come_before_the_sim() {
+    // The planners seed their streams from the trial when the app runs, not when they are
+    // built, so the order of the plugins does not matter.
+    let mut config = small_trial();
+    config.planner = PlannerKind::Sampling.with_defaults();
+    config.robot = nbv_sim::config::RobotConfig::free_camera();
+    let expected = trial::prepare(config.clone(), &options(), Arc::new(AtomicBool::new(false))).unwrap().run().unwrap();
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins);
+    let nbv_sim::config::PlannerConfig::Sampling(params) = config.planner else { unreachable!() };
+    app.add_plugins(planner_sampling::SamplingPlannerPlugin { params });
+    app.add_plugins(nbv_sim::NbvSimPlugin::new(config).unwrap());
+    let (_, result) = nbv_sim::run_trial(&mut app);
+    let result = result.expect("the trial ends with a result");
+    assert_eq!(serde_json::to_value(&result.views).unwrap(), serde_json::to_value(&expected.views).unwrap());
+}

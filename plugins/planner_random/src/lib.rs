@@ -24,10 +24,15 @@ struct RandomState(ChaCha8Rng);
 
 impl Plugin for RandomPlannerPlugin {
     fn build(&self, app: &mut App) {
-        let seed = app.world().resource::<Trial>().0.seed;
-        app.insert_resource(RandomState(planner_rng(seed, nbv_core::seed::RANDOM_PLANNER)))
+        app.add_systems(Startup, seed_random)
             .add_systems(Update, plan_random.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
+}
+
+/// Seeds the planner's stream from the trial's seed, once the app runs (so the plugin may be
+/// added before or after the sim's).
+fn seed_random(trial: Res<Trial>, mut commands: Commands) {
+    commands.insert_resource(RandomState(planner_rng(trial.0.seed, nbv_core::seed::RANDOM_PLANNER)));
 }
 
 fn plan_random(inputs: PlannerInputs, mut state: ResMut<RandomState>, mut out: ResMut<PlannerOutput>) {

@@ -37,10 +37,15 @@ struct SamplingState {
 
 impl Plugin for SamplingPlannerPlugin {
     fn build(&self, app: &mut App) {
-        let seed = app.world().resource::<Trial>().0.seed;
-        let rng = planner_rng(seed, nbv_core::seed::SAMPLING_PLANNER);
-        app.insert_resource(SamplingState { params: self.params, rng })
-            .insert_resource(ScoredMeasure(self.params.objective))
+        let params = self.params;
+        // The stream is seeded from the trial once the app runs, so the plugin may be added
+        // before or after the sim's.
+        let seed_state = move |trial: Res<Trial>, mut commands: Commands| {
+            let rng = planner_rng(trial.0.seed, nbv_core::seed::SAMPLING_PLANNER);
+            commands.insert_resource(SamplingState { params, rng });
+        };
+        app.insert_resource(ScoredMeasure(self.params.objective))
+            .add_systems(Startup, seed_state)
             .add_systems(Update, plan_sampling.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }

@@ -150,10 +150,15 @@ impl TrustLength {
 
 impl Plugin for ScreenedPlannerPlugin {
     fn build(&self, app: &mut App) {
-        let seed = app.world().resource::<Trial>().0.seed;
-        let rng = planner_rng(seed, nbv_core::seed::SCREENED_PLANNER);
-        app.insert_resource(ScreenedState { params: self.params, rng, trust: TrustLength::default() })
-            .insert_resource(ScoredMeasure(self.params.objective))
+        let params = self.params;
+        // The stream is seeded from the trial once the app runs, so the plugin may be added
+        // before or after the sim's.
+        let seed_state = move |trial: Res<Trial>, mut commands: Commands| {
+            let rng = planner_rng(trial.0.seed, nbv_core::seed::SCREENED_PLANNER);
+            commands.insert_resource(ScreenedState { params, rng, trust: TrustLength::default() });
+        };
+        app.insert_resource(ScoredMeasure(self.params.objective))
+            .add_systems(Startup, seed_state)
             .add_systems(Update, plan_screened.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
