@@ -63,9 +63,11 @@ pub struct TrialPlugins {
 impl PluginGroup for TrialPlugins {
     fn build(self) -> bevy::app::PluginGroupBuilder {
         let mut group = bevy::app::PluginGroupBuilder::start::<Self>().add(self.sim);
-        if let Some(arm) = self.arm {
-            group = group.add(arm);
-        }
+        // The camera's carrier: the arm, or the free camera.
+        group = match self.arm {
+            Some(arm) => group.add(arm),
+            None => group.add(nbv_sim::FreeCameraPlugin),
+        };
         // The planner's plugin, its parameters in the plugin struct: the one line per planner.
         group = match self.planner {
             PlannerConfig::Gradient(params) => group.add(planner_gradient::GradientPlannerPlugin { params }),

@@ -78,7 +78,7 @@ fn a_planner_plugin_may_come_before_the_sim() {
     app.add_plugins(MinimalPlugins);
     let nbv_sim::config::PlannerConfig::Sampling(params) = config.planner else { unreachable!() };
     app.add_plugins(planner_sampling::SamplingPlannerPlugin { params });
-    app.add_plugins(nbv_sim::NbvSimPlugin::new(config).unwrap());
+    app.add_plugins((nbv_sim::NbvSimPlugin::new(config).unwrap(), nbv_sim::FreeCameraPlugin));
     let (_, result) = nbv_sim::run_trial(&mut app);
     let result = result.expect("the trial ends with a result");
     assert_eq!(serde_json::to_value(&result.views).unwrap(), serde_json::to_value(&expected.views).unwrap());

@@ -13,7 +13,7 @@ use nbv_sim::convert::to_transform;
 use nbv_sim::planner::{MotionCheck, MotionFailure, Reachability};
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::SceneTruth;
-use nbv_sim::{CameraCarrier, CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, TrialLog};
+use nbv_sim::{CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, TrialLog};
 
 use crate::collision::{link_shape, ArmCollision};
 use crate::model::{ArmModel, Joints, DOF};
@@ -139,8 +139,7 @@ impl Plugin for ArmPlugin {
     fn build(&self, app: &mut App) {
         let planner = self.planner.clone();
         let state = ArmState { joints: self.start, active: None, time_s: 0.0, tick_s: self.tick_s };
-        app.insert_resource(CameraCarrier::Arm)
-            .insert_resource(ArmSetupWarnings(self.warnings.clone()))
+        app.insert_resource(ArmSetupWarnings(self.warnings.clone()))
             .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
             .insert_resource(Arm(planner))
             .insert_resource(state)

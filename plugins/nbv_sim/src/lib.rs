@@ -25,8 +25,8 @@ pub mod scene;
 pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, SimError};
 
 pub use pipeline::{
-    view_tick, CameraCarrier, CurrentView, DetectionsThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
-    Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, ViewRecord, ViewTick, ViewUtility,
+    view_tick, CurrentView, DetectionsThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested, Perception,
+    SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, ViewRecord, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
@@ -93,9 +93,22 @@ pub fn run_trial(app: &mut App) -> (AppExit, Option<TrialResult>) {
     (exit, app.world_mut().remove_resource::<TrialResult>())
 }
 
+/// The free camera as the camera's carrier: it jumps straight to each requested viewpoint in
+/// one tick (no reach limits, no collisions). Add it, or a robot's carrier plugin that answers
+/// [`MoveRequested`] with [`MoveArrived`] or [`MoveRefused`] (as `nbv_robot::ArmPlugin` does),
+/// beside [`NbvSimPlugin`]: exactly one carrier per trial.
+pub struct FreeCameraPlugin;
+
+impl Plugin for FreeCameraPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(Update, pipeline::teleport_camera.in_set(NbvSet::Move).in_set(CarrierSystems));
+    }
+}
+
 /// The simulation: scene, sensor, detector, perception, motion and evaluation for one trial.
 ///
-/// Add exactly one planner plugin besides it (it fills [`NbvSet::Plan`]).
+/// Add exactly one planner plugin and one carrier ([`FreeCameraPlugin`] or a robot's) besides
+/// it: the planner fills [`NbvSet::Plan`], the carrier moves the camera in [`CarrierSystems`].
 pub struct NbvSimPlugin {
     config: TrialConfig,
     scene: Arc<SceneTruth>,
@@ -169,7 +182,6 @@ impl Plugin for NbvSimPlugin {
         .add_message::<MoveArrived>()
         .add_message::<MoveRefused>()
         .insert_resource(ViewTick(true))
-        .init_resource::<CameraCarrier>()
         .init_resource::<Reachability>()
         .add_systems(Startup, scene::spawn_scene)
         .add_systems(First, pipeline::stop_on_signal)
@@ -179,13 +191,6 @@ impl Plugin for NbvSimPlugin {
         .add_systems(Update, (pipeline::track, pipeline::sync_tracked_nodes).chain().in_set(NbvSet::Track))
         .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(PlannerSystems))
         .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
-        .add_systems(
-            Update,
-            pipeline::teleport_camera
-                .in_set(NbvSet::Move)
-                .in_set(CarrierSystems)
-                .run_if(resource_equals(CameraCarrier::Free)),
-        )
         .add_systems(
             Update,
             (pipeline::complete_move, pipeline::place_camera, pipeline::decide_view_tick)

@@ -67,18 +67,6 @@ pub struct MoveInFlight(pub bool);
 #[derive(Resource, Default, Debug, Clone, Copy)]
 pub struct ViewTick(pub bool);
 
-/// What carries the camera. The free camera jumps to each viewpoint; the arm moves it over
-/// several ticks.
-#[derive(Resource, Default, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CameraCarrier {
-    /// The camera moves straight to the next viewpoint in one tick.
-    #[default]
-    Free,
-    /// A robot plugin moves the camera, answering each [`MoveRequested`] with a [`MoveArrived`]
-    /// or a [`MoveRefused`].
-    Arm,
-}
-
 /// Run condition: a view is taken this tick.
 pub fn view_tick(tick: Res<ViewTick>) -> bool {
     tick.0

@@ -9,8 +9,8 @@ use nbv_core::camera::Viewpoint;
 use nbv_sim::config::TrialConfig;
 use nbv_sim::planner::{planning_needed, MotionFailure, PlannerOutput};
 use nbv_sim::{
-    CameraCarrier, CarrierSystems, CurrentView, MoveArrived, MoveRefused, MoveRequested, NbvSet, NbvSimPlugin,
-    PlannerSystems, TrialResult, ViewTick,
+    CarrierSystems, CurrentView, MoveArrived, MoveRefused, MoveRequested, NbvSet, NbvSimPlugin, PlannerSystems,
+    TrialResult, ViewTick,
 };
 
 fn slide(view: Single<&CurrentView>, mut out: ResMut<PlannerOutput>) {
@@ -62,8 +62,8 @@ fn small_trial(views: usize) -> TrialConfig {
 fn a_carrier_answers_requests_with_arrivals_and_refusals() {
     let mut app = App::new();
     app.add_plugins(MinimalPlugins).add_plugins(NbvSimPlugin::new(small_trial(4)).unwrap());
-    app.insert_resource(CameraCarrier::Arm)
-        .init_resource::<SlowCarrier>()
+    // This test's carrier is the only one: no FreeCameraPlugin.
+    app.init_resource::<SlowCarrier>()
         .add_systems(Update, carry.in_set(NbvSet::Move).in_set(CarrierSystems))
         .add_systems(Update, slide.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     let mut view_ticks = 0;

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use nbv_core::camera::Viewpoint;
 use nbv_sim::config::TrialConfig;
 use nbv_sim::planner::{planning_needed, PlannerOutput};
-use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialResult};
+use nbv_sim::{CurrentView, FreeCameraPlugin, NbvSet, NbvSimPlugin, PlannerSystems, TrialResult};
 
 /// The README's smallest planner: slide the camera 2 cm along +y every view.
 struct SlidePlanner;
@@ -32,7 +32,9 @@ fn small_trial(views: usize) -> TrialConfig {
 
 fn run_with(planner: impl Plugin, cfg: TrialConfig) -> TrialResult {
     let mut app = App::new();
-    app.add_plugins(MinimalPlugins).add_plugins(NbvSimPlugin::new(cfg).unwrap()).add_plugins(planner);
+    app.add_plugins(MinimalPlugins)
+        .add_plugins((NbvSimPlugin::new(cfg).unwrap(), FreeCameraPlugin))
+        .add_plugins(planner);
     nbv_sim::run_trial(&mut app).1.expect("a result")
 }
 
@@ -86,7 +88,9 @@ fn tracked_nodes_and_the_camera_are_entities_of_the_world() {
     cfg.views = 3;
     cfg.robot = nbv_sim::config::RobotConfig::free_camera();
     let mut app = App::new();
-    app.add_plugins(MinimalPlugins).add_plugins(NbvSimPlugin::new(cfg).unwrap()).add_plugins(SlidePlanner);
+    app.add_plugins(MinimalPlugins)
+        .add_plugins((NbvSimPlugin::new(cfg).unwrap(), FreeCameraPlugin))
+        .add_plugins(SlidePlanner);
     let result = nbv_sim::run_trial(&mut app).1.expect("a result");
     let world = app.world_mut();
     let mut ids: Vec<u32> = world.query::<&nbv_sim::TrackedNode>().iter(world).map(|n| n.0.id).collect();
