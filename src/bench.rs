@@ -224,7 +224,7 @@ fn profile_trials(args: &BenchArgs) -> Result<()> {
     for planner in [PlannerKind::Gradient, PlannerKind::Sampling] {
         let mut config = nbv_sim::config::TrialConfig::default_plant();
         if let nbv_sim::config::SceneSpec::Plant { preset, .. } = &mut config.scene {
-            *preset = "stage6".into();
+            *preset = nbv_sim::plant::PresetName::Stage6;
         }
         config.planner = planner.with_defaults();
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));

@@ -144,7 +144,7 @@ pub struct TrialArgs {
     pub scene: SceneKind,
     /// Plant preset, stage1 (young) … stage8 (dense canopy).
     #[arg(long, default_value = DEFAULT_PLANT)]
-    pub plant: String,
+    pub plant: nbv_sim::plant::PresetName,
     /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset;
     /// see the README for how parts and nodes are named.
     #[arg(long, value_name = "PATH", conflicts_with_all = ["plant", "occluder"])]
@@ -279,7 +279,7 @@ impl TrialArgs {
             SceneKind::Plant => {
                 let mut c = TrialConfig::default_plant();
                 if let SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node } = &mut c.scene {
-                    *preset = self.plant.clone();
+                    *preset = self.plant;
                     *plant_seed = self.seed;
                     *target_node = self.target_node;
                     if let Some(path) = &self.plant_mesh {

@@ -124,7 +124,7 @@ pub fn command_for(args: &TrialArgs) -> String {
                     push("mesh-up", Some(format!("{:?}", args.mesh_up).to_ascii_lowercase()));
                 }
             }
-            None => push("plant", Some(args.plant.clone())),
+            None => push("plant", Some(args.plant.to_string())),
         },
         crate::SceneKind::Occlusion => {
             push("scene", Some("occlusion".into()));

@@ -304,7 +304,7 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, 
             let target_node = [TargetNode::Bottom, TargetNode::Middle, TargetNode::Top][target];
             c.scene = match plants {
                 NodePlants::Presets => SceneSpec::Plant {
-                    preset: nbv_sim::plant::PRESETS[plant].name.to_string(),
+                    preset: nbv_sim::plant::PresetName::ALL[plant],
                     plant_seed: seed,
                     base_m,
                     yaw_rad,

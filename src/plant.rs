@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use nalgebra::Vector3;
 
-use nbv_sim::plant::{preset, PlantModel};
+use nbv_sim::plant::PlantModel;
 
 /// Options of `nbv plant`.
 #[derive(Args, Debug, Clone)]
@@ -25,7 +25,7 @@ enum PlantCommand {
     Export {
         /// Plant preset, stage1 … stage8.
         #[arg(long, default_value = "stage4")]
-        plant: String,
+        plant: nbv_sim::plant::PresetName,
         /// Seed of the plant's growth (as `nbv run --seed`).
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -39,7 +39,7 @@ enum PlantCommand {
 pub fn run(args: PlantArgs) -> Result<()> {
     match args.command {
         PlantCommand::Export { plant, seed, out } => {
-            let p = preset(&plant)?;
+            let p = plant.preset();
             // In its own frame: stem base at the origin, not turned (the trial places it).
             let model = PlantModel::generate(&p, seed, &Vector3::zeros(), 0.0);
             nbv_sim::plant_file::export_plant(&model, &out).context("cannot export the plant")?;

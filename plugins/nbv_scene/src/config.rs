@@ -9,6 +9,7 @@ use nbv_core::utility::UtilityConfig;
 
 use crate::detector::SimulatedDetectorParams;
 pub use crate::planner_config::PlannerConfig;
+use crate::plant::PresetName;
 use crate::sensor::DepthNoise;
 use crate::{ConfigError, SimError};
 
@@ -104,8 +105,8 @@ impl From<TargetNode> for String {
 pub enum SceneSpec {
     /// A procedural tomato plant.
     Plant {
-        /// Preset name (`stage1` … `stage8`).
-        preset: String,
+        /// The preset (`stage1` … `stage8`).
+        preset: PresetName,
         /// Seed of the plant's growth.
         plant_seed: u64,
         /// Stem base position in metres.
@@ -157,7 +158,7 @@ impl SceneSpec {
     /// Short name used in file names (`stage4`, `occlusion-left`).
     pub fn short_name(&self) -> String {
         match self {
-            SceneSpec::Plant { preset, .. } => preset.clone(),
+            SceneSpec::Plant { preset, .. } => preset.to_string(),
             SceneSpec::PlantMesh { path, .. } => std::path::Path::new(path)
                 .file_stem()
                 .map_or_else(|| "plant".to_string(), |s| s.to_string_lossy().into_owned()),
@@ -297,7 +298,7 @@ impl TrialConfig {
             views: 5,
             planner: PlannerConfig::Scripted,
             scene: SceneSpec::Plant {
-                preset: "stage4".into(),
+                preset: PresetName::Stage4,
                 plant_seed: 0,
                 base_m: Self::default_plant_base_m(),
                 yaw_rad: 0.0,
@@ -387,11 +388,9 @@ impl TrialConfig {
             }
         };
         match &self.scene {
-            SceneSpec::Plant { preset, base_m, yaw_rad, .. } => {
-                crate::plant::preset(preset).map_err(|e| ConfigError::new("scene.preset", e.to_string()))?;
-                placement(base_m, *yaw_rad)?;
+            SceneSpec::Plant { base_m, yaw_rad, .. } | SceneSpec::PlantMesh { base_m, yaw_rad, .. } => {
+                placement(base_m, *yaw_rad)?
             }
-            SceneSpec::PlantMesh { base_m, yaw_rad, .. } => placement(base_m, *yaw_rad)?,
             SceneSpec::Occlusion { target_m, target_radius_m, .. } => {
                 if !finite(target_m) {
                     return bad("scene.target_m", "must be finite");
@@ -438,7 +437,7 @@ mod tests {
     #[test]
     fn every_invalid_value_is_named_by_its_field_path() {
         type Mutation = fn(&mut TrialConfig);
-        let cases: [(&str, Mutation); 13] = [
+        let cases: [(&str, Mutation); 12] = [
             ("views", |c| c.views = 0),
             ("robot.speed_fraction", |c| c.robot.speed_fraction = 2.0),
             ("robot.base_yaw_rad", |c| c.robot.base_yaw_rad = f64::NAN),
@@ -458,11 +457,6 @@ mod tests {
             ("scene.base_m", |c| {
                 if let SceneSpec::Plant { base_m, .. } = &mut c.scene {
                     base_m.y = f64::NAN;
-                }
-            }),
-            ("scene.preset", |c| {
-                if let SceneSpec::Plant { preset, .. } = &mut c.scene {
-                    *preset = "stage9".into();
                 }
             }),
         ];

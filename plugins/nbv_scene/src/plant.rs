@@ -304,14 +304,74 @@ pub const PRESETS: [PlantPreset; 8] = [
     PlantPreset { name: "stage8", stage: 8, description: "22 nodes, 5 trusses, dense canopy" },
 ];
 
-/// Looks a preset up by name.
+/// Which preset: the typed name that configurations, the CLI and the experiments use, written
+/// `stage1` … `stage8`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PresetName {
+    /// Growth stage 1, the youngest plant.
+    Stage1,
+    /// Growth stage 2.
+    Stage2,
+    /// Growth stage 3.
+    Stage3,
+    /// Growth stage 4.
+    Stage4,
+    /// Growth stage 5.
+    Stage5,
+    /// Growth stage 6.
+    Stage6,
+    /// Growth stage 7.
+    Stage7,
+    /// Growth stage 8, the densest canopy.
+    Stage8,
+}
+
+impl PresetName {
+    /// Every preset, youngest first (the order of [`PRESETS`]).
+    pub const ALL: [PresetName; 8] = [
+        PresetName::Stage1,
+        PresetName::Stage2,
+        PresetName::Stage3,
+        PresetName::Stage4,
+        PresetName::Stage5,
+        PresetName::Stage6,
+        PresetName::Stage7,
+        PresetName::Stage8,
+    ];
+
+    /// The preset this names.
+    pub fn preset(self) -> PlantPreset {
+        PRESETS[Self::ALL.iter().position(|p| *p == self).expect("every name is listed")]
+    }
+
+    /// The name as written (`stage4`).
+    pub fn name(self) -> &'static str {
+        self.preset().name
+    }
+}
+
+impl std::fmt::Display for PresetName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for PresetName {
+    type Err = SimError;
+    fn from_str(name: &str) -> Result<Self, SimError> {
+        Self::ALL.into_iter().find(|p| p.name() == name).ok_or_else(|| {
+            SimError::UnknownPreset(format!(
+                "{name:?} (known: {})",
+                PRESETS.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
+            ))
+        })
+    }
+}
+
+/// Looks a preset up by its written name.
 pub fn preset(name: &str) -> Result<PlantPreset, SimError> {
-    PRESETS.iter().copied().find(|p| p.name == name).ok_or_else(|| {
-        SimError::UnknownPreset(format!(
-            "{name:?} (known: {})",
-            PRESETS.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
-        ))
-    })
+    name.parse::<PresetName>().map(PresetName::preset)
 }
 
 /// A generated plant with its ground truth.

@@ -57,7 +57,7 @@ impl SceneTruth {
     pub fn build(config: &TrialConfig) -> Result<Self, SimError> {
         let (parts, nodes, target) = match &config.scene {
             SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node } => {
-                let p = crate::plant::preset(preset)?;
+                let p = preset.preset();
                 let model = PlantModel::generate(&p, *plant_seed, base_m, *yaw_rad);
                 let target = model.select_node(*target_node, TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1)?.clone();
                 (model.parts, model.nodes, target)
