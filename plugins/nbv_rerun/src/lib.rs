@@ -266,7 +266,7 @@ fn log_static_scene(
         if triangles.is_empty() {
             continue;
         }
-        let label = kind.label().replace(' ', "_");
+        let label = kind.name();
         let mesh = rerun::Mesh3D::new(positions)
             .with_triangle_indices(triangles)
             .with_albedo_factor(rerun::Rgba32::from_rgb(kind.color()[0], kind.color()[1], kind.color()[2]));

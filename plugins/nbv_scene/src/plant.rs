@@ -80,18 +80,29 @@ impl PartKind {
         PartKind::ALL.iter().position(|k| *k == self).unwrap() as u16 + 1
     }
 
-    /// Human-readable label.
+    /// The written name: objects in plant files (`leaf_node.3`) and the recording's entity
+    /// paths (`world/scene/leaf_node`).
+    pub fn name(self) -> &'static str {
+        self.names().0
+    }
+
+    /// Human-readable label (`leaf node`).
     pub fn label(self) -> &'static str {
+        self.names().1
+    }
+
+    /// The kind's written name and label: the one table of them.
+    fn names(self) -> (&'static str, &'static str) {
         match self {
-            PartKind::Stem => "stem",
-            PartKind::Petiole => "petiole",
-            PartKind::Leaflet => "leaflet",
-            PartKind::Peduncle => "peduncle",
-            PartKind::Fruit => "fruit",
-            PartKind::FruitNode => "fruit node",
-            PartKind::LeafNode => "leaf node",
-            PartKind::Occluder => "occluder",
-            PartKind::TargetObject => "target object",
+            PartKind::Stem => ("stem", "stem"),
+            PartKind::Petiole => ("petiole", "petiole"),
+            PartKind::Leaflet => ("leaflet", "leaflet"),
+            PartKind::Peduncle => ("peduncle", "peduncle"),
+            PartKind::Fruit => ("fruit", "fruit"),
+            PartKind::FruitNode => ("fruit_node", "fruit node"),
+            PartKind::LeafNode => ("leaf_node", "leaf node"),
+            PartKind::Occluder => ("occluder", "occluder"),
+            PartKind::TargetObject => ("target_object", "target object"),
         }
     }
 

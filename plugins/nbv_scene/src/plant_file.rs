@@ -153,7 +153,7 @@ struct RawObject {
 /// What a name says an object is: its kind and, for nodes, the node id in the file.
 fn parse_name(name: &str) -> Option<(PartKind, Option<u64>)> {
     let (head, tail) = name.split_once('.').map_or((name, None), |(h, t)| (h, Some(t)));
-    let kind = PartKind::ALL.into_iter().filter(|k| k.is_plant_part()).find(|k| part_name(*k) == head)?;
+    let kind = PartKind::ALL.into_iter().filter(|k| k.is_plant_part()).find(|k| k.name() == head)?;
     if kind.node_class().is_some() {
         // A node's id is the number after the dot (a further `.suffix` is a copy's name).
         let id = tail?.split('.').next()?.parse().ok()?;
@@ -430,8 +430,8 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         let part = face.get("part_id").and_then(scalar).unwrap_or(-1.0) as i64;
         // `part_kind` is the position in `PartKind::ALL`, whose plant parts come first.
         let name = match usize::try_from(kind).ok().and_then(|k| PartKind::ALL.get(k)).filter(|k| k.is_plant_part()) {
-            Some(k) if k.node_class().is_some() => format!("{}.{node}", part_name(*k)),
-            Some(k) => part_name(*k).to_string(),
+            Some(k) if k.node_class().is_some() => format!("{}.{node}", k.name()),
+            Some(k) => k.name().to_string(),
             None => format!("part_kind {kind}"),
         };
         let slot = *index_of.entry((kind, node, part)).or_insert_with(|| {
@@ -461,21 +461,6 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         .into_iter()
         .map(|(name, mesh, _, node)| RawObject { name, mesh, junction: junctions.get(&node).copied() })
         .collect())
-}
-
-/// The convention's name of a part kind.
-fn part_name(kind: PartKind) -> &'static str {
-    match kind {
-        PartKind::Stem => "stem",
-        PartKind::Petiole => "petiole",
-        PartKind::Leaflet => "leaflet",
-        PartKind::Peduncle => "peduncle",
-        PartKind::Fruit => "fruit",
-        PartKind::FruitNode => "fruit_node",
-        PartKind::LeafNode => "leaf_node",
-        PartKind::Occluder => "occluder",
-        PartKind::TargetObject => "target_object",
-    }
 }
 
 /// Writes `model` as binary glTF (y up, metres): one named glTF node per part in part order,
@@ -573,11 +558,11 @@ pub fn export_glb(model: &PlantModel, path: &Path) -> Result<(), PlantFileError>
                 let j = node.position_m;
                 let raw = serde_json::json!({ "junction_m": [j.x, j.z, -j.y] }).to_string();
                 (
-                    format!("{}.{}", part_name(part.kind), node.id),
+                    format!("{}.{}", part.kind.name(), node.id),
                     Some(serde_json::value::RawValue::from_string(raw).expect("valid JSON")),
                 )
             }
-            None => (part_name(part.kind).to_string(), None),
+            None => (part.kind.name().to_string(), None),
         };
         scene_nodes.push(root.push(json::Node { mesh: Some(mesh), name: Some(name), extras, ..Default::default() }));
     }
@@ -637,8 +622,8 @@ fn first_use_order(mesh: &MeshData) -> (Vec<u32>, Vec<[u32; 3]>) {
 /// The convention's object name of a part: its kind, and its node's id for node parts.
 fn object_name(model: &PlantModel, part: &PlantPart) -> String {
     match part.node {
-        Some(n) => format!("{}.{}", part_name(part.kind), model.nodes[n as usize].id),
-        None => part_name(part.kind).to_string(),
+        Some(n) => format!("{}.{}", part.kind.name(), model.nodes[n as usize].id),
+        None => part.kind.name().to_string(),
     }
 }
 
