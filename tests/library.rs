@@ -49,9 +49,14 @@ fn a_trial_run_in_process_gives_the_binarys_numbers() {
 #[derive(Resource, Default)]
 struct ViewsSeen(Vec<usize>);
 
-fn note_view(view: Single<&CurrentView, Changed<CurrentView>>, mut seen: ResMut<ViewsSeen>) {
+fn note_view(
+    view: Single<&CurrentView, Changed<CurrentView>>,
+    mut seen: ResMut<ViewsSeen>,
+    mut warnings: MessageWriter<nbv_sim::TrialWarning>,
+) {
     if seen.0.last() != Some(&view.index) {
         seen.0.push(view.index);
+        warnings.write(nbv_sim::TrialWarning(format!("instrument saw view {}", view.index)));
     }
 }
 
@@ -59,11 +64,14 @@ fn note_view(view: Single<&CurrentView, Changed<CurrentView>>, mut seen: ResMut<
 fn a_plugin_of_another_crate_runs_beside_the_trial() {
     let mut prepared = trial::prepare(small_trial(), &options(), Arc::new(AtomicBool::new(false))).unwrap();
     prepared.add_plugins(|app: &mut App| {
-        app.init_resource::<ViewsSeen>().add_systems(Update, note_view.after(NbvSet::Plan));
+        app.init_resource::<ViewsSeen>().add_systems(Update, note_view.after(NbvSet::Plan).before(NbvSet::Act));
     });
     let (result, seen) = prepared.run_then(|world| std::mem::take(&mut world.resource_mut::<ViewsSeen>().0)).unwrap();
     assert_eq!(result.views.len(), 3);
     assert_eq!(seen, vec![0, 1, 2], "the instrument saw every view the trial recorded");
+    // Its warnings reach the trial's result, in order, through the one collecting system.
+    let ours: Vec<&String> = result.warnings.iter().filter(|w| w.starts_with("instrument")).collect();
+    assert_eq!(ours, ["instrument saw view 0", "instrument saw view 1", "instrument saw view 2"]);
 }
 
 #[test]

@@ -13,7 +13,7 @@ use nbv_sim::convert::to_transform;
 use nbv_sim::planner::{MotionCheck, MotionFailure, Reachability};
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::SceneTruth;
-use nbv_sim::{CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, TrialLog};
+use nbv_sim::{CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, TrialWarning};
 
 use crate::collision::{link_shape, ArmCollision};
 use crate::model::{ArmModel, Joints, DOF};
@@ -152,8 +152,8 @@ impl Plugin for ArmPlugin {
 }
 
 /// Hands the set-up warnings to the trial log once, whichever plugin was added first.
-fn log_setup_warnings(mut warnings: ResMut<ArmSetupWarnings>, mut log: ResMut<TrialLog>) {
-    log.warnings.append(&mut warnings.0);
+fn log_setup_warnings(mut setup: ResMut<ArmSetupWarnings>, mut warnings: MessageWriter<TrialWarning>) {
+    warnings.write_batch(setup.0.drain(..).map(TrialWarning));
 }
 
 fn spawn_links(mut commands: Commands, arm: Res<Arm>, state: Res<ArmState>) {

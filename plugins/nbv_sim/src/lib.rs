@@ -26,7 +26,7 @@ pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster,
 
 pub use pipeline::{
     view_tick, CurrentView, DetectionsThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested, Perception,
-    SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, ViewRecord, ViewTick, ViewUtility,
+    SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
@@ -181,6 +181,7 @@ impl Plugin for NbvSimPlugin {
         .add_message::<MoveRequested>()
         .add_message::<MoveArrived>()
         .add_message::<MoveRefused>()
+        .add_message::<TrialWarning>()
         .insert_resource(ViewTick(true))
         .init_resource::<Reachability>()
         .add_systems(Startup, scene::spawn_scene)
@@ -198,6 +199,7 @@ impl Plugin for NbvSimPlugin {
                 .in_set(NbvSet::Move)
                 .after(CarrierSystems),
         )
+        .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate))
         .add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
     }
 }

@@ -169,12 +169,26 @@ pub struct TrialLog {
 }
 
 impl TrialLog {
-    /// Records a refused move to view `view`: a warning naming the planner, and a motion failure.
-    fn refused(&mut self, view: usize, planner: &str, reason: &dyn std::fmt::Display) {
-        let msg = format!("view {view}: planner {planner} proposed a viewpoint it cannot take: {reason}");
-        warn!("{msg}");
-        self.warnings.push(msg);
+    /// Counts a refused move to view `view` and returns the warning that names the planner.
+    fn refused(&mut self, view: usize, planner: &str, reason: &dyn std::fmt::Display) -> TrialWarning {
         self.motion_failures += 1;
+        TrialWarning(format!("view {view}: planner {planner} proposed a viewpoint it cannot take: {reason}"))
+    }
+}
+
+/// A problem worth telling the user, from any stage or plugin. One system adds them to
+/// [`TrialLog::warnings`], in the order they were written; it runs every tick after
+/// [`NbvSet::Act`](crate::NbvSet::Act), so write warnings in or before that set (in the
+/// trial's last tick, one written later would miss the result).
+#[derive(Message, Debug, Clone, PartialEq, Eq)]
+pub struct TrialWarning(pub String);
+
+/// Logs every [`TrialWarning`] and keeps it in the trial's log (runs every tick, before the
+/// view is evaluated, so a view's warnings are in the result it ends).
+pub(crate) fn collect_warnings(mut warnings: MessageReader<TrialWarning>, mut log: ResMut<TrialLog>) {
+    for TrialWarning(msg) in warnings.read() {
+        warn!("{msg}");
+        log.warnings.push(msg.clone());
     }
 }
 
@@ -246,7 +260,7 @@ pub(crate) fn detect(
     sensed: SensedView,
     mut detector: ResMut<ActiveDetector>,
     mut out: ResMut<DetectionsThisView>,
-    mut log: ResMut<TrialLog>,
+    mut warnings: MessageWriter<TrialWarning>,
 ) {
     let SensedView { trial, truth, view, frame, visibility } = sensed;
     let Some(frame) = frame.0.as_ref() else { return };
@@ -261,9 +275,7 @@ pub(crate) fn detect(
     let masks = match detector.0.detect(&input) {
         Ok(m) => m,
         Err(e) => {
-            let msg = format!("view {}: detector {} failed: {e}", view.index, detector.0.name());
-            warn!("{msg}");
-            log.warnings.push(msg);
+            warnings.write(TrialWarning(format!("view {}: detector {} failed: {e}", view.index, detector.0.name())));
             Vec::new()
         }
     };
@@ -289,16 +301,14 @@ pub(crate) fn score_view(
     perception: Res<Perception>,
     measure: Res<ScoredMeasure>,
     mut utility: ResMut<ViewUtility>,
-    mut log: ResMut<TrialLog>,
+    mut warnings: MessageWriter<TrialWarning>,
 ) {
     let cfg = &trial.0;
     let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility).with_measure(measure.0);
     *utility = match request.value_only().with_gain_image().evaluate() {
         Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image },
         Err(e) => {
-            let msg = format!("view {}: utility failed: {e}", view.index);
-            warn!("{msg}");
-            log.warnings.push(msg);
+            warnings.write(TrialWarning(format!("view {}: utility failed: {e}", view.index)));
             ViewUtility::default()
         }
     };
@@ -310,7 +320,7 @@ pub(crate) fn fuse(
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
     mut perception: ResMut<Perception>,
-    mut log: ResMut<TrialLog>,
+    mut warnings: MessageWriter<TrialWarning>,
 ) {
     let Some(frame) = frame.0.as_ref() else { return };
     let cfg = &trial.0;
@@ -319,9 +329,7 @@ pub(crate) fn fuse(
     match fuse_depth(&mut perception.grid, &cfg.camera, &frame.pose, &frame.depth, Some(&labels)) {
         Ok(stats) => debug!("view {}: fused in {:.1} ms: {stats:?}", view.index, started.elapsed().as_secs_f64() * 1e3),
         Err(e) => {
-            let msg = format!("view {}: fusion failed: {e}", view.index);
-            warn!("{msg}");
-            log.warnings.push(msg);
+            warnings.write(TrialWarning(format!("view {}: fusion failed: {e}", view.index)));
         }
     }
 }
@@ -329,11 +337,13 @@ pub(crate) fn fuse(
 pub(crate) fn track(
     mut perception: ResMut<Perception>,
     mut detections: ResMut<DetectionsThisView>,
-    mut log: ResMut<TrialLog>,
+    mut warnings: MessageWriter<TrialWarning>,
 ) {
     match perception.tracker.update(&detections.localized) {
         Ok(ids) => detections.track_ids = ids,
-        Err(e) => log.warnings.push(format!("tracker: {e}")),
+        Err(e) => {
+            warnings.write(TrialWarning(format!("tracker: {e}")));
+        }
     }
 }
 
@@ -394,6 +404,15 @@ pub(crate) fn clear_planner_output(mut out: ResMut<PlannerOutput>) {
     *out = PlannerOutput::default();
 }
 
+/// What `act` sends: the move request to the carrier (and the flag that one is in flight), and
+/// a warning when the proposal breaks the constraints.
+#[derive(bevy::ecs::system::SystemParam)]
+pub(crate) struct ActOutputs<'w> {
+    requests: MessageWriter<'w, MoveRequested>,
+    in_flight: ResMut<'w, MoveInFlight>,
+    warnings: MessageWriter<'w, TrialWarning>,
+}
+
 /// Asks the camera's carrier for the planner's proposal after checking it against the
 /// constraints; a proposal outside them is reported, counted, and the camera stays.
 pub(crate) fn act(
@@ -401,9 +420,8 @@ pub(crate) fn act(
     constraints: Res<ViewConstraints>,
     planner: Res<PlannerOutput>,
     view: Single<&CurrentView>,
-    mut requests: MessageWriter<MoveRequested>,
-    mut in_flight: ResMut<MoveInFlight>,
     mut log: ResMut<TrialLog>,
+    mut out: ActOutputs,
 ) {
     log.utility_calls += planner.utility_calls;
     log.motion_failures += planner.motion_failures;
@@ -416,14 +434,14 @@ pub(crate) fn act(
         Some(p) => match constraints.check(&p) {
             Ok(()) => p,
             Err(e) => {
-                log.refused(view.index + 1, trial.0.planner.name(), &e);
+                out.warnings.write(log.refused(view.index + 1, trial.0.planner.name(), &e));
                 view.view
             }
         },
         None => view.view,
     };
-    requests.write(MoveRequested { goal: next });
-    in_flight.0 = true;
+    out.requests.write(MoveRequested { goal: next });
+    out.in_flight.0 = true;
 }
 
 /// Applies the carrier's answer: the camera is at the reached view (the view index advances)
@@ -436,6 +454,7 @@ pub(crate) fn complete_move(
     mut view: Single<&mut CurrentView>,
     mut in_flight: ResMut<MoveInFlight>,
     mut log: ResMut<TrialLog>,
+    mut warnings: MessageWriter<TrialWarning>,
 ) {
     for a in arrivals.read() {
         view.view = a.reached;
@@ -444,7 +463,7 @@ pub(crate) fn complete_move(
         in_flight.0 = false;
     }
     for r in refusals.read() {
-        log.refused(view.index + 1, trial.0.planner.name(), &r.reason);
+        warnings.write(log.refused(view.index + 1, trial.0.planner.name(), &r.reason));
         view.index += 1;
         in_flight.0 = false;
     }
