@@ -153,7 +153,10 @@ pub(crate) fn load(paths: &[PathBuf]) -> Result<Vec<TrialLine>> {
     load_keyed(paths, TrialLine::key)
 }
 
-/// Reads trial lines from all files, keeping the first of those with the same `key`.
+/// Reads trial lines from all files, keeping the first of those with the same `key`, in trial
+/// order (experiment, seed, subset, trial, planner): whatever order shards finished and files
+/// were given in, every mean is summed in the same order, so merged shards report the same
+/// bits as one file.
 pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     paths: &[PathBuf],
     key: impl Fn(&TrialLine) -> K,
@@ -180,6 +183,16 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     if out.is_empty() {
         bail!("no trials in the given results files");
     }
+    // Stable, so lines with equal positions (variants of one planner) keep their file order.
+    out.sort_by(|a, b| {
+        (a.experiment.as_str(), a.seed, a.quick, a.trial, a.planner.as_str()).cmp(&(
+            b.experiment.as_str(),
+            b.seed,
+            b.quick,
+            b.trial,
+            b.planner.as_str(),
+        ))
+    });
     Ok(out)
 }
 
