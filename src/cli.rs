@@ -29,7 +29,8 @@ enum Command {
     /// Run several planners (by default the four of the experiments) on one and the same
     /// trial and print them side by side; records nothing.
     Compare(compare::CompareArgs),
-    /// Measure fusion, utility + gradient and rendering on this machine; prints one JSON line.
+    /// Measure fusion, utility + gradient and rendering on this machine as one JSON line, or
+    /// (--trials) where whole trials spend their time, per pipeline stage.
     Bench(bench::BenchArgs),
     /// Run the paper's occlusion (Table I) or node (Table II) experiment as a resumable batch.
     Experiment(experiment::ExperimentArgs),
