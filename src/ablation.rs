@@ -13,7 +13,7 @@ use nbv_sim::planner_config::PlannerConfig;
 
 use crate::experiment::TrialLine;
 use crate::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
-use crate::report::{display_name, load_keyed, metric_stat, planner_color, planner_order, replace_block, Stat};
+use crate::report::{display_name, load_keyed, metric_stat, planner_color, planner_order, Stat};
 
 /// Options of `nbv ablation`.
 #[derive(Args, Debug, Clone)]
@@ -351,11 +351,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
         println!("wrote {}/ablation.md (no node trials, so no figure)", args.out.display());
     }
     if let Some(path) = &args.readme {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let text = replace_block(&text, &args.block, &md)
-            .with_context(|| format!("{} has no generated block named {:?}", path.display(), args.block))?;
-        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
-        println!("rewrote the {} block in {}", args.block, path.display());
+        crate::report::rewrite_readme_block(path, &args.block, &md)?;
     }
     Ok(())
 }

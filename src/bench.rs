@@ -153,15 +153,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let render_ms = median_ms(args.repeat, || {
         nbv_sim::sensor::render_frame(&truth.raycaster, &camera, &truth.start_view.pose(), &Default::default(), 1);
     });
-    let render_by_rays_ms = median_ms(args.repeat.min(3), || {
-        nbv_sim::sensor::render_frame_by_rays(
-            &truth.raycaster,
-            &camera,
-            &truth.start_view.pose(),
-            &Default::default(),
-            1,
-        );
-    });
+    let render_by_rays_ms = render_by_rays_ms(&truth, &camera, args.repeat);
 
     let report = BenchReport {
         fuse_ms,
@@ -189,6 +181,20 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// Median time to render the default trial's view 0 by casting every pixel's ray through the
+/// BVH (at most 3 runs): the host-load indicator reported beside every timing, ms.
+fn render_by_rays_ms(truth: &nbv_sim::scene::SceneTruth, camera: &CameraIntrinsics, repeat: usize) -> f64 {
+    median_ms(repeat.min(3), || {
+        nbv_sim::sensor::render_frame_by_rays(
+            &truth.raycaster,
+            camera,
+            &truth.start_view.pose(),
+            &Default::default(),
+            1,
+        );
+    })
+}
+
 /// The CPU's model name, as the kernel reports it.
 fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
@@ -204,16 +210,7 @@ fn cpu_model() -> String {
 fn profile_trials(args: &BenchArgs) -> Result<()> {
     use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
     let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
-    let camera = CameraIntrinsics::realsense_l515();
-    let render_by_rays_ms = median_ms(args.repeat.min(3), || {
-        nbv_sim::sensor::render_frame_by_rays(
-            &truth.raycaster,
-            &camera,
-            &truth.start_view.pose(),
-            &Default::default(),
-            1,
-        );
-    });
+    let render_by_rays_ms = render_by_rays_ms(&truth, &CameraIntrinsics::realsense_l515(), args.repeat);
     let mut text = format!(
         "{} ({} SIMD marcher), render_by_rays_ms {render_by_rays_ms:.0}\n\n",
         cpu_model(),
@@ -238,12 +235,7 @@ fn profile_trials(args: &BenchArgs) -> Result<()> {
     }
     print!("{text}");
     if let Some(path) = &args.readme {
-        use anyhow::Context;
-        let readme = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let readme = crate::report::replace_block(&readme, "stage-profile", &format!("```text\n{text}```\n"))
-            .with_context(|| format!("in {}", path.display()))?;
-        std::fs::write(path, readme).with_context(|| format!("cannot write {}", path.display()))?;
-        println!("rewrote the stage-profile block of {}", path.display());
+        crate::report::rewrite_readme_block(path, "stage-profile", &format!("```text\n{text}```\n"))?;
     }
     Ok(())
 }

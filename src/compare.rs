@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
 
 use nbv_sim::TrialResult;
@@ -58,11 +58,7 @@ pub fn run(args: CompareArgs) -> Result<Finished> {
     println!("{table}");
     println!("One trial: `nbv experiment nodes` compares the planners over 288 trials, with standard errors.");
     if let Some(path) = &args.readme {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let text = crate::report::replace_block(&text, "compare", &format!("```text\n{table}```\n"))
-            .with_context(|| format!("in {}", path.display()))?;
-        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
-        println!("rewrote the compare block of {}", path.display());
+        crate::report::rewrite_readme_block(path, "compare", &format!("```text\n{table}```\n"))?;
     }
     Ok(if rows.len() == args.planners.len() { Finished::Completed } else { Finished::Interrupted })
 }

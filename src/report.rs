@@ -405,6 +405,17 @@ pub fn replace_block(text: &str, experiment: &str, block: &str) -> Result<String
     Ok(format!("{}{begin}\n{block}{}", &text[..b], &text[e..]))
 }
 
+/// Rewrites the generated block `name` of the Markdown file at `path` with `block` (the
+/// `--readme` of the commands that write one block).
+pub fn rewrite_readme_block(path: &std::path::Path, name: &str, block: &str) -> Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = replace_block(&text, name, block)
+        .with_context(|| format!("{} has no generated block named {name:?}", path.display()))?;
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    println!("rewrote the {name} block in {}", path.display());
+    Ok(())
+}
+
 /// Runs `nbv report`.
 pub fn run(args: ReportArgs) -> Result<()> {
     let trials = load(&args.results)?;

@@ -353,7 +353,8 @@ impl PresetName {
 
     /// The preset this names.
     pub fn preset(self) -> PlantPreset {
-        PRESETS[Self::ALL.iter().position(|p| *p == self).expect("every name is listed")]
+        // Declared in the order of PRESETS.
+        PRESETS[self as usize]
     }
 
     /// The name as written (`stage4`).
@@ -783,6 +784,15 @@ mod tests {
         };
         assert_ne!(leaflets(&a), leaflets(&c), "the leaves differ");
         assert!(c.nodes.len().abs_diff(a.nodes.len()) <= 2, "{} against {} nodes", c.nodes.len(), a.nodes.len());
+    }
+
+    #[test]
+    fn preset_names_index_the_presets_in_order() {
+        for (i, name) in PresetName::ALL.into_iter().enumerate() {
+            assert_eq!(name as usize, i);
+            assert_eq!(name.name(), PRESETS[i].name);
+            assert_eq!(name.name().parse::<PresetName>().unwrap(), name);
+        }
     }
 
     #[test]

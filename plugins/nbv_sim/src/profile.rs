@@ -51,7 +51,8 @@ pub enum Stage {
 }
 
 impl Stage {
-    /// Every stage, in the order the table lists them.
+    /// Every stage, in the order the table lists them (their declaration order, so a stage's
+    /// discriminant is its index here).
     pub const ALL: [Stage; 13] = [
         Stage::StartUp,
         Stage::Move,
@@ -108,7 +109,7 @@ impl Default for StageProfile {
 impl StageProfile {
     /// Time spent in `stage` so far.
     pub fn total(&self, stage: Stage) -> Duration {
-        self.totals[Stage::ALL.iter().position(|s| *s == stage).expect("listed")]
+        self.totals[stage as usize]
     }
 
     /// Every stage with its time, in table order.
@@ -123,8 +124,7 @@ impl StageProfile {
 
     fn charge(&mut self, stage: Stage) {
         let now = Instant::now();
-        let i = Stage::ALL.iter().position(|s| *s == stage).expect("listed");
-        self.totals[i] += now - self.last;
+        self.totals[stage as usize] += now - self.last;
         self.last = now;
     }
 }
