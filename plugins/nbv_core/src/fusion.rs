@@ -23,6 +23,16 @@ mod rays;
 mod voxel_centric;
 
 pub use dda::traverse_segment;
+
+/// Whether this CPU runs the fusion loops compiled for AVX2 (the same bits either way).
+#[cfg(target_arch = "x86_64")]
+fn use_avx2() -> bool {
+    #[cfg(test)]
+    if tests::SCALAR_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+        return false;
+    }
+    std::is_x86_feature_detected!("avx2")
+}
 pub(crate) use marks::FrameMarks;
 
 use nalgebra::Isometry3;
@@ -103,39 +113,44 @@ pub fn fuse_depth_with(
 
     let rays = FrameRays { intrinsics, depth, rot, origin, free_space_on_no_return: params.free_space_on_no_return };
     // Per pixel, what the voxel tests need: the segment's inverse direction and its length as
-    // `f32`; and, for the voxel-centric method, its hit voxel. One pass, row by row.
+    // `f32`; and, for the voxel-centric method, its hit voxel. One pass, row by row, each row
+    // in a branch-free loop (`FrameRays::fill_row`) and then its hits.
     let mut inv_d = std::mem::take(&mut grid.scratch.inv_d);
     inv_d.resize(depth.depth_m.len(), [0.0; 3]);
     let mut lengths = std::mem::take(&mut grid.scratch.lengths);
     lengths.resize(depth.depth_m.len(), 0.0);
     let marks = &grid.scratch;
     let mark_hits = method == FusionMethod::VoxelCentric;
+    // Each pixel column's unit-depth ray x, as `pixel_ray` computes it (one division per column).
+    let ray_x: Vec<f64> = (0..w).map(|u| intrinsics.pixel_ray(u as f64, 0.0).x).collect();
+    let dims = spec.dims.map(|d| d as f64);
     let (valid_pixels, free_rays) = inv_d
         .par_chunks_mut(w)
         .zip(lengths.par_chunks_mut(w))
         .enumerate()
-        .map(|(v, (inv_row, len_row))| {
-            let mut counts = (0, 0);
-            for u in 0..w {
-                let Some(s) = rays.segment(u, v, v * w + u) else {
-                    len_row[u] = f32::NEG_INFINITY;
-                    continue;
-                };
-                let d = s.end - origin;
-                inv_row[u] = [1.0 / d.x, 1.0 / d.y, 1.0 / d.z];
-                len_row[u] = d.norm() as f32;
-                if s.is_hit {
-                    // The voxel holding the measured point.
-                    if let Some(v) = mark_hits.then(|| spec.voxel_of(&s.end)).flatten() {
-                        FrameMarks::set(&marks.hit, spec.linear(v[0], v[1], v[2]));
+        .map_init(
+            || (vec![[0.0; 3]; w], vec![rays::SegmentKind::None; w]),
+            |(end_grid, kind), (v, (inv_row, len_row))| {
+                let row = rays::RowSegments { inv_d: inv_row, lengths: len_row, end_grid, kind };
+                rays.fill_row(v, &ray_x, &spec.min_m, spec.resolution_m, row);
+                let mut counts = (0, 0);
+                for (g, &kind) in end_grid.iter().zip(kind.iter()) {
+                    match kind {
+                        rays::SegmentKind::Hit => {
+                            counts.0 += 1;
+                            // The voxel holding the measured point (`GridSpec::voxel_of`'s test).
+                            if mark_hits && (0..3).all(|a| g[a] >= 0.0 && g[a] < dims[a]) {
+                                let idx = spec.linear(g[0] as usize, g[1] as usize, g[2] as usize);
+                                FrameMarks::set(&marks.hit, idx);
+                            }
+                        }
+                        rays::SegmentKind::Free => counts.1 += 1,
+                        rays::SegmentKind::None => {}
                     }
-                    counts.0 += 1;
-                } else {
-                    counts.1 += 1;
                 }
-            }
-            counts
-        })
+                counts
+            },
+        )
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     let mut stats = FusionStats { valid_pixels, free_rays, ..Default::default() };
 
@@ -202,6 +217,10 @@ pub fn fuse_depth_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Set by [`scalar_and_avx2_fusion_agree_exactly`]: the fusion loops take their baseline
+    /// x86-64 copies.
+    pub(super) static SCALAR_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
     use crate::grid::{FusionParams, GridSpec, Roi};
     use nalgebra::Vector3;
     use rand::{Rng, SeedableRng};
@@ -364,5 +383,27 @@ mod tests {
             assert_eq!(sa, sb, "case {case}");
             assert!(a.occupied_voxels(0.0).eq(b.occupied_voxels(0.0)), "case {case}: the grids differ");
         }
+    }
+
+    #[test]
+    fn scalar_and_avx2_fusion_agree_exactly() {
+        // The loops compiled for AVX2 and their baseline copies run the same IEEE operations.
+        let scene = crate::synthetic::SyntheticScene::cluttered_roi();
+        let k = CameraIntrinsics::realsense_l515();
+        let fuse_all = |scalar: bool| {
+            SCALAR_ONLY.store(scalar, std::sync::atomic::Ordering::Relaxed);
+            let mut g = scene.paper_grid();
+            let stats: Vec<FusionStats> = scene
+                .arc_views(3, 1.2)
+                .iter()
+                .map(|v| fuse_depth(&mut g, &k, &v.pose(), &scene.render_depth(&k, v), None).unwrap())
+                .collect();
+            (stats, g.occupancy_raw().to_vec())
+        };
+        let (scalar, simd) = (fuse_all(true), fuse_all(false));
+        SCALAR_ONLY.store(false, std::sync::atomic::Ordering::Relaxed);
+        assert!(scalar.0[0].voxels_missed > 100_000, "{:?}", scalar.0);
+        assert_eq!(scalar.0, simd.0);
+        assert!(scalar.1 == simd.1, "the grids differ");
     }
 }

@@ -5,9 +5,11 @@
 //! 16³ voxels, and then the octants of undecided boxes down to 4³, are decided whole when they
 //! can be: skipped when they project outside the image or lie farther from the camera than every
 //! segment in their rectangle reaches (per-8 × 8-pixel-tile bounds on the segment lengths),
-//! marked when every segment there reaches past them. Inside an undecided 4³ box, each voxel
-//! first tries the pixel nearest to its centre's projection (usually enough), then the rest of
-//! its rectangle. Every decision uses the exact segment–cube predicate of the ray walk, or a
+//! marked when every segment there reaches past them. Inside an undecided 4³ box, each run of
+//! four voxels along x is first screened together ([`VoxelPass::screen_run`]: the pixel nearest
+//! to each centre's projection, which usually decides a voxel in front of the surface, and the
+//! length bounds of the pixel tiles at its rectangle's corners, which usually decide one behind
+//! it); the few left go through the full test, which searches the rest of the rectangle. Every decision uses the exact segment–cube predicate of the ray walk, or a
 //! bound that implies it, so the marked set is the same as [`super::dda::walk_rays`]'s.
 //!
 //! Voxels within a few millimetres of the camera project to huge, badly bounded rectangles; they
@@ -146,6 +148,48 @@ pub(super) fn mark_crossed_voxels(
             }
         }
     });
+}
+
+/// What [`VoxelPass::screen_run`] decided about one voxel.
+#[derive(Clone, Copy)]
+enum Screen {
+    Crossed,
+    NotCrossed,
+    /// Left to the full test, [`VoxelPass::voxel_crossed`].
+    Undecided,
+}
+
+/// A run of [`LEAF`] voxels along x: per voxel its centre in the camera frame, its minimum
+/// corner and the distance from the camera to its nearest point, computed by the same
+/// operations, in the same order, as one voxel after another (so the exact test sees the same
+/// cubes whichever way a voxel is decided).
+struct RunVoxels {
+    pc: [Vector3<f64>; LEAF],
+    lo: [Vector3<f64>; LEAF],
+    reach: [f64; LEAF],
+}
+
+impl RunVoxels {
+    #[inline(always)]
+    fn new(pass: &VoxelPass, pc0: Vector3<f64>, lo0: Vector3<f64>) -> Self {
+        let (res, origin) = (pass.spec.resolution_m, &pass.origin);
+        let (mut pc, mut lo) = ([pc0; LEAF], [lo0; LEAF]);
+        for i in 1..LEAF {
+            pc[i] = pc[i - 1] + pass.ax;
+            lo[i] = lo[i - 1];
+            lo[i].x += res;
+        }
+        let reach = std::array::from_fn(|i| {
+            let (lo, hi) = (lo[i], lo[i] + Vector3::repeat(res));
+            let closest = Vector3::new(
+                clamp_finite(origin.x, lo.x, hi.x),
+                clamp_finite(origin.y, lo.y, hi.y),
+                clamp_finite(origin.z, lo.z, hi.z),
+            );
+            (closest - origin).norm()
+        });
+        Self { pc, lo, reach }
+    }
 }
 
 /// An inclusive rectangle of pixel indices `(u0, u1, v0, v1)`.
@@ -311,35 +355,117 @@ impl<'a> VoxelPass<'a> {
         true
     }
 
-    /// Tests and marks every voxel of the box `[vlo, vhi)`, one at a time.
+    /// Tests and marks every voxel of the box `[vlo, vhi)` (at most [`LEAF`] voxels along x).
     fn each_voxel(&self, vlo: [usize; 3], vhi: [usize; 3]) {
+        #[cfg(target_arch = "x86_64")]
+        if super::use_avx2() {
+            // SAFETY: the CPU has AVX2, checked just above.
+            unsafe { self.each_voxel_avx2(vlo, vhi) };
+            return;
+        }
+        self.each_voxel_body(vlo, vhi);
+    }
+
+    /// [`Self::each_voxel`] compiled for AVX2: the run screen below vectorises four voxels
+    /// at a time. The same IEEE operations (no FMA), so the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn each_voxel_avx2(&self, vlo: [usize; 3], vhi: [usize; 3]) {
+        self.each_voxel_body(vlo, vhi);
+    }
+
+    #[inline(always)]
+    fn each_voxel_body(&self, vlo: [usize; 3], vhi: [usize; 3]) {
         let (spec, res) = (self.spec, self.spec.resolution_m);
-        let origin = &self.origin;
         let first_centre = spec.centre_of(vlo);
-        let pc_first = self.rt * (first_centre - origin);
+        let pc_first = self.rt * (first_centre - self.origin);
+        let run = vhi[0] - vlo[0];
         for vk in vlo[2]..vhi[2] {
             for vj in vlo[1]..vhi[1] {
-                let mut pc = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
-                let mut lo = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
+                let pc0 = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
+                let lo0 = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
                 // Voxels along x are consecutive in the grid's linear order.
                 let first = spec.linear(vlo[0], vj, vk);
-                for idx in first..first + (vhi[0] - vlo[0]) {
-                    let hi = lo + Vector3::repeat(res);
-                    let closest = Vector3::new(
-                        clamp_finite(origin.x, lo.x, hi.x),
-                        clamp_finite(origin.y, lo.y, hi.y),
-                        clamp_finite(origin.z, lo.z, hi.z),
-                    );
-                    let reach = (closest - origin).norm();
-                    // Nearer than `near_m`: done by `walk_near_parts`.
-                    if reach >= self.near_m && self.voxel_crossed(&pc, &lo, &hi, reach) {
+                let run_voxels = RunVoxels::new(self, pc0, lo0);
+                let decided = self.screen_run(&run_voxels);
+                for (i, idx) in (first..first + run).enumerate() {
+                    let crossed = match decided[i] {
+                        Screen::Crossed => true,
+                        Screen::NotCrossed => false,
+                        Screen::Undecided => {
+                            let (pc, lo, reach) = (run_voxels.pc[i], run_voxels.lo[i], run_voxels.reach[i]);
+                            self.voxel_crossed(&pc, &lo, &(lo + Vector3::repeat(res)), reach)
+                        }
+                    };
+                    if crossed {
                         FrameMarks::set(&self.marks.miss, idx);
                     }
-                    pc += self.ax;
-                    lo.x += res;
                 }
             }
         }
+    }
+
+    /// Decides what it can of a run of [`LEAF`] voxels along x with bounds that imply the exact
+    /// test: crossed when the ray through the pixel nearest to a voxel's centre passes inside
+    /// its inscribed ball and its segment reaches the centre; not crossed when the voxel is
+    /// [`walk_near_parts`]'s, touches the camera plane, projects outside the image, or lies
+    /// farther than every segment of the (at most 2 × 2) pixel tiles its rectangle touches
+    /// reaches. Lanes past the grid's end are computed and ignored.
+    #[inline(always)]
+    fn screen_run(&self, run: &RunVoxels) -> [Screen; LEAF] {
+        std::array::from_fn(|i| self.screen_voxel(&run.pc[i], run.reach[i]))
+    }
+
+    /// [`Self::screen_run`] for one voxel, centred at `pc` in the camera frame, `reach` metres
+    /// from the camera at its nearest point.
+    #[inline(always)]
+    fn screen_voxel(&self, pc: &Vector3<f64>, reach: f64) -> Screen {
+        let (k, w, h) = (self.k, self.w as f64, self.h as f64);
+        let (res, ext, half_diag) = (self.spec.resolution_m, &self.ext, self.half_diag);
+        let (inv_fx, inv_fy) = (1.0 / k.fx, 1.0 / k.fy);
+        // The inscribed-ball test of `voxel_crossed`, with a little more slack and as squares
+        // (these roundings differ from its by a few ulps).
+        let ball2 = (0.5 * res * (1.0 - 2e-9)).powi(2);
+        if reach < self.near_m || pc.z <= half_diag.max(ext.z) {
+            return Screen::NotCrossed;
+        }
+        let inv_z = 1.0 / pc.z;
+        let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
+        let (un, vn) = (uc + 0.5, vc + 0.5);
+        if un >= 0.0 && vn >= 0.0 && un < w && vn < h {
+            let (ui, vi) = (un as i64 as usize, vn as i64 as usize);
+            let (du, dv) = ((ui as f64 - uc) * inv_fx, (vi as f64 - vc) * inv_fy);
+            let off2 = pc.z * pc.z * (du * du + dv * dv);
+            let l = length_at_least(self.lengths[vi * self.w + ui]);
+            if off2 < ball2 && l > 0.0 && l * l > pc.norm_squared() * (1.0 + 1e-12) {
+                return Screen::Crossed;
+            }
+        }
+        // The rectangle `voxel_crossed` searches (before its corner refinement, which only
+        // shrinks it), bounded by the pixel tiles at its four corners when it spans at most
+        // two tiles each way.
+        let (iz_near, iz_far) = (1.0 / (pc.z - ext.z), 1.0 / (pc.z + ext.z));
+        let extreme = |lo: f64, hi: f64| {
+            (lo * if lo >= 0.0 { iz_far } else { iz_near }, hi * if hi >= 0.0 { iz_near } else { iz_far })
+        };
+        let (xl, xh) = extreme(pc.x - ext.x, pc.x + ext.x);
+        let (yl, yh) = extreme(pc.y - ext.y, pc.y + ext.y);
+        let (a, b) = (ceil_non_negative(k.fx * xl + k.cx - 1e-6), floor_at_most(k.fx * xh + k.cx + 1e-6, w - 1.0));
+        let (c, d) = (ceil_non_negative(k.fy * yl + k.cy - 1e-6), floor_at_most(k.fy * yh + k.cy + 1e-6, h - 1.0));
+        if a > b || c > d {
+            return Screen::NotCrossed;
+        }
+        let (tx0, tx1) = (a as i64 as usize / TILE, b as i64 as usize / TILE);
+        let (ty0, ty1) = (c as i64 as usize / TILE, d as i64 as usize / TILE);
+        if tx1 - tx0 <= 1 && ty1 - ty0 <= 1 {
+            let longest_at = |tx: usize, ty: usize| self.tile_range[ty * self.tw + tx].1;
+            let longest =
+                longest_at(tx0, ty0).max(longest_at(tx1, ty0)).max(longest_at(tx0, ty1)).max(longest_at(tx1, ty1));
+            if reach >= longest {
+                return Screen::NotCrossed;
+            }
+        }
+        Screen::Undecided
     }
 
     /// Does a segment cross the voxel `[lo, hi]`, whose centre is at `pc` in the camera frame
@@ -414,6 +540,26 @@ impl<'a> VoxelPass<'a> {
         if reach >= self.rect_range((a, b, c, d)).1 {
             return false;
         }
-        (c..=d).any(|v| (a..=b).any(|u| crosses(v * w + u)))
+        // Every pixel `crosses` can accept has an f32 length of at least `floor32` (the bound
+        // `length_at_most` undoes, less a margin for the cast's rounding): a compare the rows'
+        // scan can vectorise, leaving the exact test to the few long enough.
+        let floor32 = (reach / (1.0 + F32_LENGTH_SLACK) * (1.0 - 1e-6)) as f32;
+        (c..=d).any(|v| {
+            let row = &lengths[v * w + a..=v * w + b];
+            row.chunks(8).enumerate().any(|(ci, chunk)| {
+                let mut long = 0u32;
+                for (j, &l) in chunk.iter().enumerate() {
+                    long |= u32::from(l >= floor32) << j;
+                }
+                while long != 0 {
+                    let j = long.trailing_zeros() as usize;
+                    long &= long - 1;
+                    if crosses(v * w + a + ci * 8 + j) {
+                        return true;
+                    }
+                }
+                false
+            })
+        })
     }
 }
