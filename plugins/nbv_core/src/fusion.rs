@@ -132,7 +132,7 @@ pub fn fuse_depth_with(
             || (vec![[0.0; 3]; w], vec![rays::SegmentKind::None; w]),
             |(end_grid, kind), (v, (inv_row, len_row))| {
                 let row = rays::RowSegments { inv_d: inv_row, lengths: len_row, end_grid, kind };
-                rays.fill_row(v, &ray_x, &spec.min_m, spec.resolution_m, row);
+                rays.fill_row(v, &ray_x, &spec, row);
                 let mut counts = (0, 0);
                 for (g, &kind) in end_grid.iter().zip(kind.iter()) {
                     match kind {

@@ -5,6 +5,7 @@ use rayon::prelude::*;
 
 use crate::camera::CameraIntrinsics;
 use crate::frame::DepthImage;
+use crate::grid::GridSpec;
 
 /// One pixel's segment: from the camera to its measured point, or to the maximum range.
 #[derive(Clone, Copy)]
@@ -85,50 +86,29 @@ pub(super) enum SegmentKind {
 
 impl FrameRays<'_> {
     /// Fills row `v` of the per-pixel segment data, the same bits as [`Self::segment`] gives.
-    /// `ray_x[u]` is the x of pixel column u's unit-depth ray (`pixel_ray(u, ·).x`) and
-    /// `grid_min_m`, `resolution_m` place the end points in grid coordinates.
+    /// `ray_x[u]` is the x of pixel column u's unit-depth ray (`pixel_ray(u, ·).x`); `grid`
+    /// places the end points in grid coordinates.
     ///
     /// The loop has no branches, so the compiler vectorises it; on x86-64 with AVX2 it runs a
     /// copy compiled for AVX2 (the same IEEE operations, so the same bits: no FMA is enabled).
-    pub(super) fn fill_row(
-        &self,
-        v: usize,
-        ray_x: &[f64],
-        grid_min_m: &Vector3<f64>,
-        resolution_m: f64,
-        out: RowSegments<'_>,
-    ) {
+    pub(super) fn fill_row(&self, v: usize, ray_x: &[f64], grid: &GridSpec, out: RowSegments<'_>) {
         #[cfg(target_arch = "x86_64")]
         if super::use_avx2() {
             // SAFETY: the CPU has AVX2, checked just above.
-            unsafe { self.fill_row_avx2(v, ray_x, grid_min_m, resolution_m, out) };
+            unsafe { self.fill_row_avx2(v, ray_x, grid, out) };
             return;
         }
-        self.fill_row_body(v, ray_x, grid_min_m, resolution_m, out);
+        self.fill_row_body(v, ray_x, grid, out);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn fill_row_avx2(
-        &self,
-        v: usize,
-        ray_x: &[f64],
-        grid_min_m: &Vector3<f64>,
-        resolution_m: f64,
-        out: RowSegments<'_>,
-    ) {
-        self.fill_row_body(v, ray_x, grid_min_m, resolution_m, out);
+    fn fill_row_avx2(&self, v: usize, ray_x: &[f64], grid: &GridSpec, out: RowSegments<'_>) {
+        self.fill_row_body(v, ray_x, grid, out);
     }
 
     #[inline(always)]
-    fn fill_row_body(
-        &self,
-        v: usize,
-        ray_x: &[f64],
-        grid_min_m: &Vector3<f64>,
-        resolution_m: f64,
-        out: RowSegments<'_>,
-    ) {
+    fn fill_row_body(&self, v: usize, ray_x: &[f64], grid: &GridSpec, out: RowSegments<'_>) {
         let k = self.intrinsics;
         let w = self.depth.width as usize;
         let depth = &self.depth.depth_m[v * w..(v + 1) * w];
@@ -150,9 +130,9 @@ impl FrameRays<'_> {
             let len = d.norm() as f32;
             out.lengths[u] = if valid { len } else { f32::NEG_INFINITY };
             out.end_grid[u] = [
-                (end.x - grid_min_m.x) / resolution_m,
-                (end.y - grid_min_m.y) / resolution_m,
-                (end.z - grid_min_m.z) / resolution_m,
+                (end.x - grid.min_m.x) / grid.resolution_m,
+                (end.y - grid.min_m.y) / grid.resolution_m,
+                (end.z - grid.min_m.z) / grid.resolution_m,
             ];
             out.kind[u] = if !valid {
                 SegmentKind::None

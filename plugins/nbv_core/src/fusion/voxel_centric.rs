@@ -228,6 +228,11 @@ struct VoxelPass<'a> {
     /// Camera-frame half extents of a voxel's bounding box (≤ ρ on each axis), padded for
     /// rounding: every point of a voxel lies within pc ± ext.
     ext: Vector3<f64>,
+    /// 1 / fx and 1 / fy (pixels⁻¹), for the screen's nearest-pixel offsets.
+    inv_focal: (f64, f64),
+    /// The screen's inscribed-ball test: `voxel_crossed`'s radius with a little more slack,
+    /// squared (m²), as the screen compares squares whose roundings differ by a few ulps.
+    screen_ball2: f64,
 }
 
 impl<'a> VoxelPass<'a> {
@@ -283,6 +288,8 @@ impl<'a> VoxelPass<'a> {
             az,
             half_diag,
             ext,
+            inv_focal: (1.0 / k.fx, 1.0 / k.fy),
+            screen_ball2: (0.5 * res * (1.0 - 2e-9)).powi(2),
         }
     }
 
@@ -421,11 +428,8 @@ impl<'a> VoxelPass<'a> {
     #[inline(always)]
     fn screen_voxel(&self, pc: &Vector3<f64>, reach: f64) -> Screen {
         let (k, w, h) = (self.k, self.w as f64, self.h as f64);
-        let (res, ext, half_diag) = (self.spec.resolution_m, &self.ext, self.half_diag);
-        let (inv_fx, inv_fy) = (1.0 / k.fx, 1.0 / k.fy);
-        // The inscribed-ball test of `voxel_crossed`, with a little more slack and as squares
-        // (these roundings differ from its by a few ulps).
-        let ball2 = (0.5 * res * (1.0 - 2e-9)).powi(2);
+        let (ext, half_diag) = (&self.ext, self.half_diag);
+        let (inv_fx, inv_fy) = self.inv_focal;
         if reach < self.near_m || pc.z <= half_diag.max(ext.z) {
             return Screen::NotCrossed;
         }
@@ -437,7 +441,7 @@ impl<'a> VoxelPass<'a> {
             let (du, dv) = ((ui as f64 - uc) * inv_fx, (vi as f64 - vc) * inv_fy);
             let off2 = pc.z * pc.z * (du * du + dv * dv);
             let l = length_at_least(self.lengths[vi * self.w + ui]);
-            if off2 < ball2 && l > 0.0 && l * l > pc.norm_squared() * (1.0 + 1e-12) {
+            if off2 < self.screen_ball2 && l > 0.0 && l * l > pc.norm_squared() * (1.0 + 1e-12) {
                 return Screen::Crossed;
             }
         }
