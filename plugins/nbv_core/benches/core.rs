@@ -41,6 +41,26 @@ fn bench_utility(c: &mut Criterion) {
             })
         });
     }
+    // The voxel gain G on the same view, with its gradient and value only.
+    c.bench_function("voxel_gain+gradient 960x540x128", |b| {
+        b.iter(|| {
+            UtilityRequest::new(&grid, &camera, &view, &cfg)
+                .with_measure(GainMeasure::VoxelGain)
+                .evaluate()
+                .map(|e| e.utility)
+                .unwrap()
+        })
+    });
+    c.bench_function("voxel_gain value 960x540x128", |b| {
+        b.iter(|| {
+            UtilityRequest::new(&grid, &camera, &view, &cfg)
+                .with_measure(GainMeasure::VoxelGain)
+                .value_only()
+                .evaluate()
+                .map(|e| e.utility)
+                .unwrap()
+        })
+    });
     let strided = UtilityConfig { stride: 8, ..cfg };
     c.bench_function("utility+gradient stride 8", |b| {
         b.iter(|| UtilityRequest::new(&grid, &camera, &view, &strided).evaluate().map(|e| e.utility).unwrap())

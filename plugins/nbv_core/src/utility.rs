@@ -341,6 +341,28 @@ mod tests {
         assert!((s - p.value).abs() / p.value < 1e-5, "{s} vs {}", p.value);
     }
 
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn voxel_gain_avx2_and_baseline_loops_agree_exactly() {
+        use std::sync::atomic::Ordering;
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let (grid, k, vp) = scene();
+        let cfg = UtilityConfig::default();
+        let run = || (voxel_gain(&grid, &k, &vp, &cfg), voxel_gain(&grid, &k, &vp, &UtilityConfig { stride: 3, ..cfg }));
+        let wide = run();
+        voxel_gain::SCALAR_ONLY.store(true, Ordering::Relaxed);
+        let baseline = run();
+        voxel_gain::SCALAR_ONLY.store(false, Ordering::Relaxed);
+        for (a, b) in [(&wide.0, &baseline.0), (&wide.1, &baseline.1)] {
+            assert!(a.value > 0.0);
+            assert_eq!(a.value.to_bits(), b.value.to_bits());
+            assert_eq!(a.gradient.map(f64::to_bits), b.gradient.map(f64::to_bits));
+            assert_eq!((a.samples, a.rays_marched), (b.samples, b.rays_marched));
+        }
+    }
+
     /// The ROI in known free space, seen whole from 0.2 m: every ROI voxel is crossed by many
     /// clear rays. The voxels are the paper's 2 mm, less than half the sample spacing (5.1 mm):
     /// without the visit points between samples whole voxel layers would go unvisited.

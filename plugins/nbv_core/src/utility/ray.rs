@@ -40,8 +40,25 @@ pub(super) struct RaySetup {
 /// entry to the ROI's exit (`None` when the ray misses the ROI's stencil box).
 #[inline]
 pub(super) fn sample_range(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<(usize, usize)> {
+    sample_span(setup, o, d).map(|span| (span.start, span.end))
+}
+
+/// The samples of a ray that can matter, and where it crosses the ROI's stencil box.
+pub(super) struct SampleSpan {
+    /// First sample marched.
+    pub(super) start: usize,
+    /// Last sample marched (inclusive).
+    pub(super) end: usize,
+    /// The ray's distances (m) of entry and exit of the stencil box, (−∞, ∞) without pruning:
+    /// a point of the ray outside them has no stencil corner in the box.
+    pub(super) info_t: (f64, f64),
+}
+
+/// [`sample_range`] with the ray's interval in the stencil box.
+#[inline]
+pub(super) fn sample_span(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<SampleSpan> {
     if !setup.prune {
-        return Some((0, setup.n - 1));
+        return Some(SampleSpan { start: 0, end: setup.n - 1, info_t: (f64::NEG_INFINITY, f64::INFINITY) });
     }
     let far = setup.near + setup.dt * (setup.n - 1) as f64;
     let inv_d = [1.0 / d.x, 1.0 / d.y, 1.0 / d.z];
@@ -50,9 +67,9 @@ pub(super) fn sample_range(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>)
         return None;
     }
     let tg0 = ray_box(o, &inv_d, &setup.grid_lo, &setup.grid_hi).map_or(ti0, |(a, _)| a);
-    let i_start = (((tg0.max(setup.near) - setup.near) / setup.dt).floor().max(0.0)) as usize;
-    let i_end = (((ti1.min(far) - setup.near) / setup.dt).ceil() as usize).min(setup.n - 1);
-    Some((i_start, i_end))
+    let start = (((tg0.max(setup.near) - setup.near) / setup.dt).floor().max(0.0)) as usize;
+    let end = (((ti1.min(far) - setup.near) / setup.dt).ceil() as usize).min(setup.n - 1);
+    Some(SampleSpan { start, end, info_t: (ti0, ti1) })
 }
 
 /// The transmittance T along a ray and its tangent (a, b), advanced one sample at a time:

@@ -56,7 +56,7 @@ use rayon::prelude::*;
 use super::config::{Objective, UtilityConfig};
 use super::evaluate::ViewRays;
 use super::field::{entropy_bits, InfoField, Sampler};
-use super::ray::{sample_range, RaySetup, Transmittance};
+use super::ray::{sample_span, RaySetup, Transmittance};
 use super::{GainImage, Utility};
 use crate::camera::{CameraIntrinsics, Viewpoint};
 use crate::grid::VoxelGrid;
@@ -98,8 +98,11 @@ impl RoiCells {
             // The whole stencil inside the box: fixed offsets from its base.
             let (sy, sz) = (self.dims[0] as usize, (self.dims[0] * self.dims[1]) as usize);
             let base = (l[0] + self.dims[0] * (l[1] + self.dims[1] * l[2])) as usize;
-            let offsets = [0, 1, sy, sy + 1, sz, sz + 1, sz + sy, sz + sy + 1];
-            return offsets.map(|o| (self.entropy[base + o] > 0.0).then_some(base + o));
+            // One bounds check for the whole stencil, then plain loads (written out: an array
+            // `map` here is left out of line).
+            let h = &self.entropy[base..=base + sz + sy + 1];
+            let at = |o: usize| if h[o] > 0.0 { Some(base + o) } else { None };
+            return [at(0), at(1), at(sy), at(sy + 1), at(sz), at(sz + 1), at(sz + sy), at(sz + sy + 1)];
         }
         std::array::from_fn(|n| self.index([v[0] + (n & 1) as i64, v[1] + (n >> 1 & 1) as i64, v[2] + (n >> 2) as i64]))
     }
@@ -133,6 +136,7 @@ type Tangent = [f64; 6];
 /// (w/m)·dT + (T/m)·Σ_k ∂w/∂x_k · N_k(t_j): dT once per sample, (T/m)·N_k once per visit point,
 /// and four multiply-adds per component per voxel.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn march_visits<const GRAD: bool>(
     s: &Sampler,
     setup: &RaySetup,
@@ -143,56 +147,64 @@ fn march_visits<const GRAD: bool>(
     ray_jac: &[Tangent; 3],
     mut visit: impl FnMut(usize, f64, &Tangent),
 ) -> u32 {
-    let Some((i_start, i_end)) = sample_range(setup, o, d) else { return 0 };
+    let Some(span) = sample_span(setup, o, d) else { return 0 };
+    // Samples before the ROI's stencil box only carry the transmittance: none of their visit
+    // points (all within ±Δt/2 of the sample) can have a stencil corner in the box, so their
+    // visits are skipped whole instead of located and pruned one by one.
+    let (info_t0, info_t1) = span.info_t;
+    let half_dt = 0.5 * setup.dt;
     let mut trans = Transmittance::new();
     let mut samples = 0;
     let sub_dt = setup.dt / sub as f64;
     let sub_weight = 1.0 / sub as f64;
     let mut tangent = [0.0; 6];
-    for i in i_start..=i_end {
+    for i in span.start..=span.end {
         let t = setup.near + setup.dt * i as f64;
         let x = o + d * t;
         let (i0, f) = s.locate(&x);
-        // dT as a 6-vector: a·E + b·D.
-        let mut dt6 = [0.0; 6];
-        if GRAD {
-            for (c, v) in dt6.iter_mut().enumerate() {
-                let direct = if c < 3 { trans.a[c] } else { 0.0 };
-                *v = direct + trans.b.x * ray_jac[0][c] + trans.b.y * ray_jac[1][c] + trans.b.z * ray_jac[2][c];
-            }
-        }
-        let tw = trans.value * sub_weight;
-        for j in 0..sub {
-            let tj = t + (j as f64 + 0.5 - 0.5 * sub as f64) * sub_dt;
-            let (j0, fj) = s.locate(&(o + d * tj));
-            if setup.prune && !s.stencil_touches_roi(&j0) {
-                continue;
-            }
-            // (T/m)·N_k(t_j) for the three axes.
-            let mut n6 = [[0.0; 6]; 3];
+        // Written so that a NaN bound visits (the per-point test then decides).
+        if !(t + half_dt < info_t0 || t - half_dt > info_t1) {
+            // dT as a 6-vector: a·E + b·D.
+            let mut dt6 = [0.0; 6];
             if GRAD {
-                for (k, row) in n6.iter_mut().enumerate() {
-                    for c in 0..6 {
-                        row[c] = tw * (tj * ray_jac[k][c] + if c == k { 1.0 } else { 0.0 });
-                    }
+                for (c, v) in dt6.iter_mut().enumerate() {
+                    let direct = if c < 3 { trans.a[c] } else { 0.0 };
+                    *v = direct + trans.b.x * ray_jac[0][c] + trans.b.y * ray_jac[1][c] + trans.b.z * ray_jac[2][c];
                 }
             }
-            let w0 = [1.0 - fj[0], 1.0 - fj[1], 1.0 - fj[2]];
-            for (n, cell) in cells.stencil(j0).into_iter().enumerate() {
-                let Some(cell) = cell else { continue };
-                let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
-                // Trilinear weight of this corner and its gradient (per metre).
-                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { w0[k] });
-                let weight = w1[0] * w1[1] * w1[2];
+            let tw = trans.value * sub_weight;
+            for j in 0..sub {
+                let tj = t + (j as f64 + 0.5 - 0.5 * sub as f64) * sub_dt;
+                let (j0, fj) = s.locate(&(o + d * tj));
+                if setup.prune && !s.stencil_touches_roi(&j0) {
+                    continue;
+                }
+                // (T/m)·N_k(t_j) for the three axes.
+                let mut n6 = [[0.0; 6]; 3];
                 if GRAD {
-                    let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
-                    let dw = [sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]];
-                    let wm = weight * sub_weight;
-                    for c in 0..6 {
-                        tangent[c] = wm * dt6[c] + dw[0] * n6[0][c] + dw[1] * n6[1][c] + dw[2] * n6[2][c];
+                    for (k, row) in n6.iter_mut().enumerate() {
+                        for c in 0..6 {
+                            row[c] = tw * (tj * ray_jac[k][c] + if c == k { 1.0 } else { 0.0 });
+                        }
                     }
                 }
-                visit(cell, tw * weight, &tangent);
+                let w0 = [1.0 - fj[0], 1.0 - fj[1], 1.0 - fj[2]];
+                for (n, cell) in cells.stencil(j0).into_iter().enumerate() {
+                    let Some(cell) = cell else { continue };
+                    let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
+                    // Trilinear weight of this corner and its gradient (per metre).
+                    let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { w0[k] });
+                    let weight = w1[0] * w1[1] * w1[2];
+                    if GRAD {
+                        let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
+                        let dw = [sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]];
+                        let wm = weight * sub_weight;
+                        for c in 0..6 {
+                            tangent[c] = wm * dt6[c] + dw[0] * n6[0][c] + dw[1] * n6[1][c] + dw[2] * n6[2][c];
+                        }
+                    }
+                    visit(cell, tw * weight, &tangent);
+                }
             }
         }
         trans.absorb::<GRAD>(s, setup, &i0, &f, t);
@@ -250,6 +262,98 @@ impl Visits {
     }
 }
 
+/// Image rows `first..end` of one accumulation block.
+#[derive(Clone, Copy)]
+struct BlockRows {
+    first: u32,
+    end: u32,
+}
+
+/// The visits of one block of rows, by the loop compiled for AVX2 where the CPU has it. Both
+/// copies run the same IEEE operations in the same order (no FMA is enabled), so they give the
+/// same bits; the wider registers only let the compiler pack the tangents' six lanes.
+fn march_block(
+    view: &ViewRays,
+    sampler: &Sampler,
+    cells: &RoiCells,
+    sub: usize,
+    block: BlockRows,
+    gradient: bool,
+) -> Visits {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2() {
+        // SAFETY: the CPU supports AVX2, checked at run time just above.
+        return unsafe { march_block_avx2(view, sampler, cells, sub, block, gradient) };
+    }
+    march_block_body(view, sampler, cells, sub, block, gradient)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn march_block_avx2(
+    view: &ViewRays,
+    sampler: &Sampler,
+    cells: &RoiCells,
+    sub: usize,
+    block: BlockRows,
+    gradient: bool,
+) -> Visits {
+    march_block_body(view, sampler, cells, sub, block, gradient)
+}
+
+/// Whether this CPU runs the voxel-gain loop compiled for AVX2 (the same bits either way).
+#[cfg(target_arch = "x86_64")]
+fn use_avx2() -> bool {
+    #[cfg(test)]
+    if SCALAR_ONLY.load(std::sync::atomic::Ordering::Relaxed) {
+        return false;
+    }
+    std::is_x86_feature_detected!("avx2")
+}
+
+/// Set by a test to run the baseline loop on an AVX2 CPU.
+#[cfg(test)]
+pub(super) static SCALAR_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Rows in row, column and sample order (the fixed summation order within a block).
+#[inline(always)]
+fn march_block_body(
+    view: &ViewRays,
+    sampler: &Sampler,
+    cells: &RoiCells,
+    sub: usize,
+    block: BlockRows,
+    gradient: bool,
+) -> Visits {
+    let mut acc = Visits::new(cells.entropy.len(), gradient);
+    for r in block.first..block.end {
+        for c in view.col_range.clone() {
+            let dc = view.camera_ray(r, c);
+            let d = view.rot * dc;
+            let ray_jac = ray_jacobian(view, &dc, gradient);
+            let add = |cell: usize, weight: f64, tangent: &Tangent| {
+                acc.s[cell] += weight;
+                if gradient {
+                    for (t, x) in acc.ds[cell].iter_mut().zip(tangent) {
+                        *t += x;
+                    }
+                }
+            };
+            let (setup, origin) = (&view.setup, &view.origin);
+            let samples = if gradient {
+                march_visits::<true>(sampler, setup, cells, sub, origin, &d, &ray_jac, add)
+            } else {
+                march_visits::<false>(sampler, setup, cells, sub, origin, &d, &ray_jac, add)
+            };
+            if samples > 0 {
+                acc.marched += 1;
+                acc.samples += samples as u64;
+            }
+        }
+    }
+    acc
+}
+
 /// Evaluates G(ξ) (and with `want_gradient` its gradient, with `want_image` each ray's share).
 pub(super) fn evaluate_voxel_gain(
     grid: &VoxelGrid,
@@ -275,33 +379,9 @@ pub(super) fn evaluate_voxel_gain(
     let per_block: Vec<Visits> = (0..blocks)
         .into_par_iter()
         .map(|b| {
-            let mut acc = Visits::new(cells.entropy.len(), want_gradient);
             let first = rows.start + b * BLOCK_ROWS;
-            for r in first..(first + BLOCK_ROWS).min(rows.end) {
-                for c in view.col_range.clone() {
-                    let (dc, d) = ray_dirs(r, c);
-                    let ray_jac = ray_jacobian(&view, &dc, want_gradient);
-                    let add = |cell: usize, weight: f64, tangent: &Tangent| {
-                        acc.s[cell] += weight;
-                        if want_gradient {
-                            for (t, x) in acc.ds[cell].iter_mut().zip(tangent) {
-                                *t += x;
-                            }
-                        }
-                    };
-                    let (setup, origin) = (&view.setup, &view.origin);
-                    let samples = if want_gradient {
-                        march_visits::<true>(&sampler, setup, &cells, sub, origin, &d, &ray_jac, add)
-                    } else {
-                        march_visits::<false>(&sampler, setup, &cells, sub, origin, &d, &ray_jac, add)
-                    };
-                    if samples > 0 {
-                        acc.marched += 1;
-                        acc.samples += samples as u64;
-                    }
-                }
-            }
-            acc
+            let block = BlockRows { first, end: (first + BLOCK_ROWS).min(rows.end) };
+            march_block(&view, &sampler, &cells, sub, block, want_gradient)
         })
         .collect();
     let mut total = Visits::new(cells.entropy.len(), want_gradient);
