@@ -31,6 +31,10 @@ pub struct BenchArgs {
 struct BenchReport {
     /// Median time to fuse one 960 × 540 frame into the 150 × 150 × 350 grid, ms.
     fuse_ms: f64,
+    /// Median over repeats of the mean time per view to fuse, in order into a fresh grid, the
+    /// frames of a GradientNBV trial (stage6, its middle node, seed 0, 5 views; as
+    /// `--trials` runs it), rendered with the trial's depth noise, ms.
+    fuse_trial_view_ms: f64,
     /// Median time of utility + gradient, 960 × 540 rays × 128 samples, pruned, ms.
     utility_ms: f64,
     /// The ray marcher this CPU runs (`avx512`, `avx2` or `scalar`), see `Backend`.
@@ -154,9 +158,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
         nbv_sim::sensor::render_frame(&truth.raycaster, &camera, &truth.start_view.pose(), &Default::default(), 1);
     });
     let render_by_rays_ms = render_by_rays_ms(&truth, &camera, args.repeat);
+    let fuse_trial_view_ms = fuse_trial_view_ms(args.repeat)?;
 
     let report = BenchReport {
         fuse_ms,
+        fuse_trial_view_ms,
         utility_backend: Backend::detect().name(),
         utility_scalar_ms,
         utility_ms,
@@ -195,6 +201,50 @@ fn render_by_rays_ms(truth: &nbv_sim::scene::SceneTruth, camera: &CameraIntrinsi
     })
 }
 
+/// The trial `--trials` profiles first: GradientNBV on stage6's middle node, seed 0.
+fn profiled_trial(planner: crate::trial::PlannerKind) -> nbv_sim::config::TrialConfig {
+    let mut config = nbv_sim::config::TrialConfig::default_plant();
+    if let nbv_sim::config::SceneSpec::Plant { preset, .. } = &mut config.scene {
+        *preset = nbv_sim::plant::PresetName::Stage6;
+    }
+    config.planner = planner.with_defaults();
+    config
+}
+
+/// Mean time per view to fuse a real trial's frames: the views a GradientNBV trial took, each
+/// rendered with the trial's depth noise and fused in order into a fresh grid of the trial's
+/// geometry (median over `repeat` passes), ms. These frames, at the arm's distance from the
+/// leaves, cost fusion more than the synthetic frame of `fuse_ms`.
+fn fuse_trial_view_ms(repeat: usize) -> Result<f64> {
+    use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+    let config = profiled_trial(PlannerKind::Gradient);
+    let options =
+        RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: false };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let result = trial::prepare(config.clone(), &options, stop)?.run()?;
+    let truth = nbv_sim::scene::SceneTruth::build(&config)?;
+    let frames: Vec<_> = result
+        .views
+        .iter()
+        .map(|v| {
+            let pose = Viewpoint::new(Vector3::from(v.camera_m), Vector3::from(v.target_m)).pose();
+            let frame = nbv_sim::sensor::render_frame(&truth.raycaster, &config.camera, &pose, &config.depth_noise, 1);
+            (pose, frame)
+        })
+        .collect();
+    let mut result = Ok(());
+    let ms = median_ms(repeat, || {
+        let mut grid = VoxelGrid::new(truth.grid, truth.roi, config.fusion).expect("the trial's grid is valid");
+        for (pose, frame) in &frames {
+            if let Err(e) = fuse_depth(&mut grid, &config.camera, pose, &frame.depth, None) {
+                result = Err(e);
+            }
+        }
+    });
+    result?;
+    Ok(ms / frames.len().max(1) as f64)
+}
+
 /// The CPU's model name, as the kernel reports it.
 fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
@@ -219,11 +269,7 @@ fn profile_trials(args: &BenchArgs) -> Result<()> {
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
     for planner in [PlannerKind::Gradient, PlannerKind::Sampling] {
-        let mut config = nbv_sim::config::TrialConfig::default_plant();
-        if let nbv_sim::config::SceneSpec::Plant { preset, .. } = &mut config.scene {
-            *preset = nbv_sim::plant::PresetName::Stage6;
-        }
-        config.planner = planner.with_defaults();
+        let config = profiled_trial(planner);
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (result, set_up, profile) = trial::run_profiled(config, &options, stop)?;
         text.push_str(&format!(

@@ -192,6 +192,73 @@ impl RunVoxels {
     }
 }
 
+/// Per-tile bounds on the segment lengths, `(shortest, longest)`, with a 2-D sparse table over
+/// them: the bounds of any rectangle of tiles take four lookups, however large it is. (Boxes near
+/// the camera, as a trial's views at the arm's distance have, project over thousands of tiles;
+/// scanning them was four tenths of such a frame's fusion.) A min or max is exact, so the
+/// bounds are the same numbers as a scan over the rectangle's tiles would give.
+struct TileBounds {
+    /// Tiles per image row and column.
+    tw: usize,
+    th: usize,
+    /// Levels along x: `table` holds, at level (kx, ky), the bounds over the 2^kx × 2^ky tiles
+    /// from each tile (entries whose span leaves the image are unused).
+    levels_x: usize,
+    table: Vec<(f64, f64)>,
+}
+
+impl TileBounds {
+    fn new(per_tile: Vec<(f64, f64)>, tw: usize, th: usize) -> Self {
+        let levels = |n: usize| (usize::BITS - n.max(1).leading_zeros()) as usize;
+        let (levels_x, levels_y) = (levels(tw), levels(th));
+        let n = tw * th;
+        let mut table = vec![(f64::INFINITY, f64::NEG_INFINITY); n * levels_x * levels_y];
+        table[..n].copy_from_slice(&per_tile);
+        let both = |(a, b): (f64, f64), (c, d): (f64, f64)| (a.min(c), b.max(d));
+        for ky in 0..levels_y {
+            for kx in 0..levels_x {
+                if kx == 0 && ky == 0 {
+                    continue;
+                }
+                let at = (ky * levels_x + kx) * n;
+                // From the level one step smaller along x (or, on the first column, along y).
+                let (from, step, along_x) = if kx > 0 {
+                    ((ky * levels_x + kx - 1) * n, 1usize << (kx - 1), true)
+                } else {
+                    (((ky - 1) * levels_x) * n, 1usize << (ky - 1), false)
+                };
+                let (span_x, span_y) = (1usize << kx, 1usize << ky);
+                for ty in 0..=th - span_y {
+                    for tx in 0..=tw - span_x {
+                        let i = ty * tw + tx;
+                        let j = if along_x { i + step } else { i + step * tw };
+                        table[at + i] = both(table[from + i], table[from + j]);
+                    }
+                }
+            }
+        }
+        Self { tw, th, levels_x, table }
+    }
+
+    /// The bounds of tile `(tx, ty)`.
+    #[inline(always)]
+    fn tile(&self, tx: usize, ty: usize) -> (f64, f64) {
+        self.table[ty * self.tw + tx]
+    }
+
+    /// The bounds over tiles `tx0..=tx1` × `ty0..=ty1`: four overlapping power-of-two spans.
+    #[inline]
+    fn range(&self, (tx0, tx1): (usize, usize), (ty0, ty1): (usize, usize)) -> (f64, f64) {
+        let log2 = |n: usize| (usize::BITS - 1 - n.leading_zeros()) as usize;
+        let (kx, ky) = (log2(tx1 - tx0 + 1), log2(ty1 - ty0 + 1));
+        let level = &self.table[(ky * self.levels_x + kx) * self.tw * self.th..];
+        let (x1, y1) = (tx1 + 1 - (1 << kx), ty1 + 1 - (1 << ky));
+        let at = |tx: usize, ty: usize| level[ty * self.tw + tx];
+        let (a, b, c, d) = (at(tx0, ty0), at(x1, ty0), at(tx0, y1), at(x1, y1));
+        (a.0.min(b.0).min(c.0).min(d.0), a.1.max(b.1).max(c.1).max(d.1))
+    }
+}
+
 /// An inclusive rectangle of pixel indices `(u0, u1, v0, v1)`.
 type PixelRect = (usize, usize, usize, usize);
 
@@ -211,11 +278,9 @@ struct VoxelPass<'a> {
     /// Image size (pixels).
     w: usize,
     h: usize,
-    /// Tiles per image row.
-    tw: usize,
     /// Bounds (metres) on the shortest and longest segment per pixel tile; pixels without a
     /// segment have length −∞, so every test against them fails.
-    tile_range: Vec<(f64, f64)>,
+    tile_range: TileBounds,
     /// Beyond this depth the ray through the nearest pixel centre may miss a voxel's inscribed
     /// ball: it passes within z·(√2/2)/f of the voxel centre, which must stay below res/2.
     sure_depth: f64,
@@ -247,7 +312,7 @@ impl<'a> VoxelPass<'a> {
         let k = rays.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
         let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
-        let tile_range: Vec<(f64, f64)> = (0..tw * th)
+        let per_tile: Vec<(f64, f64)> = (0..tw * th)
             .into_par_iter()
             .map(|t| {
                 let (tx, ty) = (t % tw, t / tw);
@@ -261,6 +326,7 @@ impl<'a> VoxelPass<'a> {
                 (length_at_least(lo), length_at_most(hi))
             })
             .collect();
+        let tile_range = TileBounds::new(per_tile, tw, th);
         let f_min = k.fx.min(k.fy);
         let res = spec.resolution_m;
         let sure_depth = res * f_min / std::f64::consts::SQRT_2 * (1.0 - 1e-9);
@@ -280,7 +346,6 @@ impl<'a> VoxelPass<'a> {
             near_m,
             w,
             h,
-            tw,
             tile_range,
             sure_depth,
             ax,
@@ -295,15 +360,7 @@ impl<'a> VoxelPass<'a> {
 
     /// Bounds on the shortest and longest segment among the pixels of a rectangle (by tiles).
     fn rect_range(&self, (u0, u1, v0, v1): PixelRect) -> (f64, f64) {
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for ty in v0 / TILE..=v1 / TILE {
-            for tx in u0 / TILE..=u1 / TILE {
-                let (a, b) = self.tile_range[ty * self.tw + tx];
-                lo = lo.min(a);
-                hi = hi.max(b);
-            }
-        }
-        (lo, hi)
+        self.tile_range.range((u0 / TILE, u1 / TILE), (v0 / TILE, v1 / TILE))
     }
 
     /// Pixel rectangle (inclusive, clipped) of pixel centres inside the projection of a world
@@ -462,7 +519,7 @@ impl<'a> VoxelPass<'a> {
         let (tx0, tx1) = (a as i64 as usize / TILE, b as i64 as usize / TILE);
         let (ty0, ty1) = (c as i64 as usize / TILE, d as i64 as usize / TILE);
         if tx1 - tx0 <= 1 && ty1 - ty0 <= 1 {
-            let longest_at = |tx: usize, ty: usize| self.tile_range[ty * self.tw + tx].1;
+            let longest_at = |tx: usize, ty: usize| self.tile_range.tile(tx, ty).1;
             let longest =
                 longest_at(tx0, ty0).max(longest_at(tx1, ty0)).max(longest_at(tx0, ty1)).max(longest_at(tx1, ty1));
             if reach >= longest {
@@ -565,5 +622,46 @@ impl<'a> VoxelPass<'a> {
                 false
             })
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+
+    use super::TileBounds;
+
+    #[test]
+    fn tile_bounds_of_every_rectangle_equal_a_scan_of_its_tiles() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for (tw, th) in [(1, 1), (5, 3), (17, 9), (120, 68)] {
+            // Lengths as fusion stores them: positive, or −∞ for a tile without segments.
+            let per_tile: Vec<(f64, f64)> = (0..tw * th)
+                .map(|_| {
+                    if rng.random_bool(0.1) {
+                        (f64::NEG_INFINITY, f64::NEG_INFINITY)
+                    } else {
+                        let (a, b) = (rng.random_range(0.1..0.8), rng.random_range(0.1..0.8));
+                        (f64::min(a, b), f64::max(a, b))
+                    }
+                })
+                .collect();
+            let bounds = TileBounds::new(per_tile.clone(), tw, th);
+            for _ in 0..2000 {
+                let (x0, x1) = (rng.random_range(0..tw), rng.random_range(0..tw));
+                let (y0, y1) = (rng.random_range(0..th), rng.random_range(0..th));
+                let (x0, x1, y0, y1) = (x0.min(x1), x0.max(x1), y0.min(y1), y0.max(y1));
+                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+                for ty in y0..=y1 {
+                    for tx in x0..=x1 {
+                        lo = lo.min(per_tile[ty * tw + tx].0);
+                        hi = hi.max(per_tile[ty * tw + tx].1);
+                    }
+                }
+                let got = bounds.range((x0, x1), (y0, y1));
+                assert_eq!((got.0.to_bits(), got.1.to_bits()), (lo.to_bits(), hi.to_bits()), "{tw}x{th} {x0}..={x1} {y0}..={y1}");
+                assert_eq!(bounds.tile(x0, y0), per_tile[y0 * tw + x0]);
+            }
+        }
     }
 }
