@@ -21,9 +21,10 @@ pub struct BenchArgs {
     /// them, each as a table of pipeline stages, with this CPU and its render_by_rays_ms.
     #[arg(long)]
     pub trials: bool,
-    /// With --trials, also write the tables between the `<!-- nbv report: stage-profile
-    /// begin/end -->` markers of this Markdown file (the README's).
-    #[arg(long, value_name = "PATH.md", requires = "trials")]
+    /// Also write the figures, as a table naming this CPU and its SIMD width, between the
+    /// `<!-- nbv report: bench begin/end -->` markers of this Markdown file (the README's); with
+    /// --trials, the stage tables between the `stage-profile` markers.
+    #[arg(long, value_name = "PATH.md")]
     pub readme: Option<std::path::PathBuf>,
 }
 
@@ -53,7 +54,7 @@ struct BenchReport {
     utility_stride8_ms: f64,
     /// Relative error of the stride-8 estimate against the dense value.
     utility_stride8_rel_err: f64,
-    /// Median time of the voxel gain G + gradient on the same view (scalar marcher), ms.
+    /// Median time of the voxel gain G + gradient on the same view, ms.
     voxel_gain_ms: f64,
     /// Median time of G's value alone, ms.
     voxel_gain_value_ms: f64,
@@ -184,7 +185,76 @@ pub fn run(args: BenchArgs) -> Result<()> {
         threads: rayon::current_num_threads(),
     };
     println!("{}", serde_json::to_string(&report)?);
+    if let Some(path) = &args.readme {
+        crate::report::rewrite_readme_block(path, "bench", &report.markdown(args.repeat))?;
+    }
     Ok(())
+}
+
+/// The widest SIMD this CPU offers the kernels: the utility's marcher uses AVX-512 or AVX2,
+/// fusion's and the voxel gain's loops AVX2.
+fn simd_width() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f") {
+            return "AVX-512";
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            return "AVX2 (no AVX-512)";
+        }
+    }
+    "no AVX2"
+}
+
+impl BenchReport {
+    /// The figures as the README's performance table, naming the CPU, its SIMD width and the
+    /// host-load indicator.
+    fn markdown(&self, repeat: usize) -> String {
+        let fusion_loops = if simd_width() == "no AVX2" { "baseline loops" } else { "AVX2 loops" };
+        let marcher = format!("{} marcher", self.utility_backend);
+        let rows: Vec<(String, String, String)> = vec![
+            ("fuse a 960 × 540 frame into the 150 × 150 × 350 grid (synthetic bench frame)".into(), ms(self.fuse_ms), fusion_loops.into()),
+            ("fuse a trial's frames (GradientNBV on stage6, 5 views, in order), per view".into(), ms(self.fuse_trial_view_ms), fusion_loops.into()),
+            ("ray sum I_s + exact gradient, 960 × 540 rays × 128 samples, pruned".into(), ms(self.utility_ms), marcher.clone()),
+            ("I_s value only".into(), ms(self.utility_value_ms), marcher),
+            ("I_s + gradient, one ray at a time (reference marcher)".into(), ms(self.utility_scalar_ms), "scalar".into()),
+            ("I_s dense (unpruned) reference".into(), ms(self.utility_dense_ms), "scalar".into()),
+            ("voxel gain G + exact gradient, same view".into(), ms(self.voxel_gain_ms), fusion_loops.into()),
+            ("G value only".into(), ms(self.voxel_gain_value_ms), fusion_loops.into()),
+            ("render a 960 × 540 RGB-D frame (stage4, depth buffer)".into(), ms(self.render_ms), "–".into()),
+            ("the same frame by casting every pixel's ray (`render_by_rays_ms`)".into(), ms(self.render_by_rays_ms), "–".into()),
+        ];
+        let mut text = format!(
+            "{} ({}), {} threads, median of {repeat} runs; `render_by_rays_ms` {:.0} is the host-load indicator\n\n",
+            cpu_model(),
+            simd_width(),
+            self.threads,
+            self.render_by_rays_ms
+        );
+        text.push_str("| what | ms | code path |\n|---|---:|---|\n");
+        for (what, value, path) in rows {
+            text.push_str(&format!("| {what} | {value} | {path} |\n"));
+        }
+        text.push_str(&format!(
+            "\nG + gradient costs {:.1}× I_s + gradient on the same view. Pruned against dense: I_s within {:.1e} \
+             (gradient cosine {:.11}), G within {:.1e}. The grid with its fusion buffers holds {:.1} MB after a frame.\n",
+            self.voxel_gain_cost_ratio,
+            self.utility_rel_err,
+            self.gradient_cosine,
+            self.voxel_gain_rel_err,
+            self.grid_bytes as f64 / 1e6
+        ));
+        text
+    }
+}
+
+/// A time in the table: three significant figures, at least one decimal below 100 ms.
+fn ms(x: f64) -> String {
+    if x >= 100.0 {
+        format!("{x:.0}")
+    } else {
+        format!("{x:.1}")
+    }
 }
 
 /// Median time to render the default trial's view 0 by casting every pixel's ray through the

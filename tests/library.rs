@@ -91,3 +91,24 @@ fn a_planner_plugin_may_come_before_the_sim() {
     let result = result.expect("the trial ends with a result");
     assert_eq!(serde_json::to_value(&result.views).unwrap(), serde_json::to_value(&expected.views).unwrap());
 }
+
+#[test]
+fn a_trial_that_shows_no_images_computes_no_gain_image() {
+    // The gain image costs the voxel gain a second march per view; only the recorder with
+    // images asks for it, and a trial without one scores the same value without it.
+    let mut config = small_trial();
+    config.planner = PlannerKind::Screened.with_defaults();
+    let prepared = trial::prepare(config, &options(), Arc::new(AtomicBool::new(false))).unwrap();
+    let (result, (wanted, image, utility)) = prepared
+        .run_then(|world| {
+            let scored = world.resource::<nbv_sim::ViewUtility>();
+            (
+                world.resource::<nbv_sim::GainImageWanted>().0,
+                scored.gain_image.is_some(),
+                scored.utility.as_ref().map(|u| u.value),
+            )
+        })
+        .unwrap();
+    assert!(!wanted && !image);
+    assert_eq!(utility.map(f64::to_bits), result.views.last().map(|v| v.utility.to_bits()));
+}

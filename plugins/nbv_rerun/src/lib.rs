@@ -196,6 +196,9 @@ impl Plugin for RerunRecorderPlugin {
     fn build(&self, app: &mut App) {
         let activation = rerun::blueprint::BlueprintActivation { make_active: true, make_default: true };
         warn_on_err("blueprint", default_blueprint().send(&self.stream, activation));
+        if self.log_images {
+            app.insert_resource(nbv_sim::GainImageWanted(true));
+        }
         app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
             .add_systems(PostStartup, log_static_scene)
             .add_systems(Update, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));

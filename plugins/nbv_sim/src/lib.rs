@@ -25,7 +25,7 @@ pub mod scene;
 pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, SimError};
 
 pub use pipeline::{
-    view_tick, CurrentView, DetectionsThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested, Perception,
+    view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested, Perception,
     SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewTick, ViewUtility,
 };
 
@@ -173,6 +173,7 @@ impl Plugin for NbvSimPlugin {
         .init_resource::<SensorFrame>()
         .init_resource::<DetectionsThisView>()
         .init_resource::<ViewUtility>()
+        .init_resource::<GainImageWanted>()
         .init_resource::<planner::ScoredMeasure>()
         .init_resource::<pipeline::NodeVisibilityThisView>()
         .init_resource::<PlannerOutput>()

@@ -101,8 +101,14 @@ pub struct Perception {
 #[derive(Resource, Default, Debug, Clone)]
 pub struct NodeVisibilityThisView(pub Vec<NodeVisibility>);
 
+/// Whether [`ViewUtility`] carries the view's gain image. Computing it costs the voxel gain a
+/// second march of every ray, so it is off unless something shows it: the Rerun recorder
+/// turns it on when it logs images.
+#[derive(Resource, Default, Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GainImageWanted(pub bool);
+
 /// The utility of the view taken in the planner's measure (I_s or G, evaluated on the map
-/// before its frame was fused) and its gain image.
+/// before its frame was fused) and, when [`GainImageWanted`], its gain image.
 #[derive(Resource, Default)]
 pub struct ViewUtility {
     /// The utility's value, when evaluated (its `gradient` is not computed: zeros).
@@ -300,12 +306,16 @@ pub(crate) fn score_view(
     view: Single<&CurrentView>,
     perception: Res<Perception>,
     measure: Res<ScoredMeasure>,
+    image_wanted: Res<GainImageWanted>,
     mut utility: ResMut<ViewUtility>,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
     let cfg = &trial.0;
-    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility).with_measure(measure.0);
-    *utility = match request.value_only().with_gain_image().evaluate() {
+    let request =
+        UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility).with_measure(measure.0).value_only();
+    // The value is the same bits with or without the image (the image is a pass of its own).
+    let request = if image_wanted.0 { request.with_gain_image() } else { request };
+    *utility = match request.evaluate() {
         Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image },
         Err(e) => {
             warnings.write(TrialWarning(format!("view {}: utility failed: {e}", view.index)));
