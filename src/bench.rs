@@ -213,16 +213,36 @@ impl BenchReport {
         let fusion_loops = if simd_width() == "no AVX2" { "baseline loops" } else { "AVX2 loops" };
         let marcher = format!("{} marcher", self.utility_backend);
         let rows: Vec<(String, String, String)> = vec![
-            ("fuse a 960 × 540 frame into the 150 × 150 × 350 grid (synthetic bench frame)".into(), ms(self.fuse_ms), fusion_loops.into()),
-            ("fuse a trial's frames (GradientNBV on stage6, 5 views, in order), per view".into(), ms(self.fuse_trial_view_ms), fusion_loops.into()),
-            ("ray sum I_s + exact gradient, 960 × 540 rays × 128 samples, pruned".into(), ms(self.utility_ms), marcher.clone()),
+            (
+                "fuse a 960 × 540 frame into the 150 × 150 × 350 grid (synthetic bench frame)".into(),
+                ms(self.fuse_ms),
+                fusion_loops.into(),
+            ),
+            (
+                "fuse a trial's frames (GradientNBV on stage6, 5 views, in order), per view".into(),
+                ms(self.fuse_trial_view_ms),
+                fusion_loops.into(),
+            ),
+            (
+                "ray sum I_s + exact gradient, 960 × 540 rays × 128 samples, pruned".into(),
+                ms(self.utility_ms),
+                marcher.clone(),
+            ),
             ("I_s value only".into(), ms(self.utility_value_ms), marcher),
-            ("I_s + gradient, one ray at a time (reference marcher)".into(), ms(self.utility_scalar_ms), "scalar".into()),
+            (
+                "I_s + gradient, one ray at a time (reference marcher)".into(),
+                ms(self.utility_scalar_ms),
+                "scalar".into(),
+            ),
             ("I_s dense (unpruned) reference".into(), ms(self.utility_dense_ms), "scalar".into()),
             ("voxel gain G + exact gradient, same view".into(), ms(self.voxel_gain_ms), fusion_loops.into()),
             ("G value only".into(), ms(self.voxel_gain_value_ms), fusion_loops.into()),
             ("render a 960 × 540 RGB-D frame (stage4, depth buffer)".into(), ms(self.render_ms), "–".into()),
-            ("the same frame by casting every pixel's ray (`render_by_rays_ms`)".into(), ms(self.render_by_rays_ms), "–".into()),
+            (
+                "the same frame by casting every pixel's ray (`render_by_rays_ms`)".into(),
+                ms(self.render_by_rays_ms),
+                "–".into(),
+            ),
         ];
         let mut text = format!(
             "{} ({}), {} threads, median of {repeat} runs; `render_by_rays_ms` {:.0} is the host-load indicator\n\n",

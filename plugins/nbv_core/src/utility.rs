@@ -350,7 +350,8 @@ mod tests {
         }
         let (grid, k, vp) = scene();
         let cfg = UtilityConfig::default();
-        let run = || (voxel_gain(&grid, &k, &vp, &cfg), voxel_gain(&grid, &k, &vp, &UtilityConfig { stride: 3, ..cfg }));
+        let run =
+            || (voxel_gain(&grid, &k, &vp, &cfg), voxel_gain(&grid, &k, &vp, &UtilityConfig { stride: 3, ..cfg }));
         let wide = run();
         voxel_gain::SCALAR_ONLY.store(true, Ordering::Relaxed);
         let baseline = run();

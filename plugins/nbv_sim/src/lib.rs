@@ -25,8 +25,9 @@ pub mod scene;
 pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, SimError};
 
 pub use pipeline::{
-    view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested, Perception,
-    SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewTick, ViewUtility,
+    view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
+    Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewTick,
+    ViewUtility,
 };
 
 use config::TrialConfig;

@@ -311,8 +311,9 @@ pub(crate) fn score_view(
     mut warnings: MessageWriter<TrialWarning>,
 ) {
     let cfg = &trial.0;
-    let request =
-        UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility).with_measure(measure.0).value_only();
+    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility)
+        .with_measure(measure.0)
+        .value_only();
     // The value is the same bits with or without the image (the image is a pass of its own).
     let request = if image_wanted.0 { request.with_gain_image() } else { request };
     *utility = match request.evaluate() {

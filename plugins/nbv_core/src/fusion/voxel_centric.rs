@@ -659,7 +659,11 @@ mod tests {
                     }
                 }
                 let got = bounds.range((x0, x1), (y0, y1));
-                assert_eq!((got.0.to_bits(), got.1.to_bits()), (lo.to_bits(), hi.to_bits()), "{tw}x{th} {x0}..={x1} {y0}..={y1}");
+                assert_eq!(
+                    (got.0.to_bits(), got.1.to_bits()),
+                    (lo.to_bits(), hi.to_bits()),
+                    "{tw}x{th} {x0}..={x1} {y0}..={y1}"
+                );
                 assert_eq!(bounds.tile(x0, y0), per_tile[y0 * tw + x0]);
             }
         }
