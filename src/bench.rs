@@ -16,9 +16,9 @@ pub struct BenchArgs {
     /// Repetitions per measurement (the median is reported).
     #[arg(long, default_value_t = 7)]
     pub repeat: usize,
-    /// Instead of the kernels, where whole trials spend their time: a GradientNBV and a
-    /// SamplingNBV trial (stage6, its middle node, seed 0, 5 views) on one core, as a sweep runs
-    /// them, each as a table of pipeline stages, with this CPU and its render_by_rays_ms.
+    /// Instead of the kernels, where whole trials spend their time: a GradientNBV, a SamplingNBV
+    /// and a ScreenedNBV trial (stage6, its middle node, seed 0, 5 views) on one core, as a sweep
+    /// runs them, each as a table of pipeline stages, with this CPU and its render_by_rays_ms.
     #[arg(long)]
     pub trials: bool,
     /// Also write the figures, as a table naming this CPU and its SIMD width, between the
@@ -219,7 +219,7 @@ impl BenchReport {
                 fusion_loops.into(),
             ),
             (
-                "fuse a trial's frames (GradientNBV on stage6, 5 views, in order), per view".into(),
+                "fuse a trial's frames (a GradientNBV trial on stage6, in order), per view".into(),
                 ms(self.fuse_trial_view_ms),
                 fusion_loops.into(),
             ),
@@ -245,7 +245,7 @@ impl BenchReport {
             ),
         ];
         let mut text = format!(
-            "{} ({}), {} threads, median of {repeat} runs; `render_by_rays_ms` {:.0} is the host-load indicator\n\n",
+            "{}, {}, {} threads, median of {repeat} runs; `render_by_rays_ms` {:.0} is the host-load indicator\n\n",
             cpu_model(),
             simd_width(),
             self.threads,
@@ -346,7 +346,8 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown CPU".into())
 }
 
-/// `nbv bench --trials`: the per-stage profiles of a GradientNBV and a SamplingNBV trial.
+/// `nbv bench --trials`: the per-stage profiles of a GradientNBV, a SamplingNBV and a ScreenedNBV
+/// (the default planner's) trial.
 fn profile_trials(args: &BenchArgs) -> Result<()> {
     use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
     let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
@@ -358,7 +359,7 @@ fn profile_trials(args: &BenchArgs) -> Result<()> {
     );
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
-    for planner in [PlannerKind::Gradient, PlannerKind::Sampling] {
+    for planner in [PlannerKind::Gradient, PlannerKind::Sampling, PlannerKind::Screened] {
         let config = profiled_trial(planner);
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (result, set_up, profile) = trial::run_profiled(config, &options, stop)?;
