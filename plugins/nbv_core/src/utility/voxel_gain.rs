@@ -148,9 +148,10 @@ fn march_visits<const GRAD: bool>(
     mut visit: impl FnMut(usize, f64, &Tangent),
 ) -> u32 {
     let Some(span) = sample_span(setup, o, d) else { return 0 };
-    // Samples before the ROI's stencil box only carry the transmittance: none of their visit
-    // points (all within ±Δt/2 of the sample) can have a stencil corner in the box, so their
-    // visits are skipped whole instead of located and pruned one by one.
+    // Samples outside the ROI's stencil box (the ray's way in from the grid's entry) only carry
+    // the transmittance: none of their visit points (all within ±Δt/2 of the sample) can have
+    // a stencil corner in the box, so their visits are skipped whole instead of located and
+    // pruned one by one.
     let (info_t0, info_t1) = span.info_t;
     let half_dt = 0.5 * setup.dt;
     let mut trans = Transmittance::new();
