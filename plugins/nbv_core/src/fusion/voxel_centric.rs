@@ -8,7 +8,7 @@
 //! marked when every segment there reaches past them. Inside an undecided 4³ box, each run of
 //! four voxels along x is first screened together ([`VoxelPass::screen_run`]: the pixel nearest
 //! to each centre's projection, which usually decides a voxel in front of the surface, and the
-//! length bounds of the pixel tiles at its rectangle's corners, which usually decide one behind
+//! length bounds of the pixel tiles its rectangle covers, which usually decide one behind
 //! it); the few left go through the full test, which searches the rest of the rectangle. Every decision uses the exact segment–cube predicate of the ray walk, or a
 //! bound that implies it, so the marked set is the same as [`super::dda::walk_rays`]'s.
 //!
@@ -240,12 +240,6 @@ impl TileBounds {
         Self { tw, th, levels_x, table }
     }
 
-    /// The bounds of tile `(tx, ty)`.
-    #[inline(always)]
-    fn tile(&self, tx: usize, ty: usize) -> (f64, f64) {
-        self.table[ty * self.tw + tx]
-    }
-
     /// The bounds over tiles `tx0..=tx1` × `ty0..=ty1`: four overlapping power-of-two spans.
     #[inline]
     fn range(&self, (tx0, tx1): (usize, usize), (ty0, ty1): (usize, usize)) -> (f64, f64) {
@@ -473,8 +467,7 @@ impl<'a> VoxelPass<'a> {
     /// test: crossed when the ray through the pixel nearest to a voxel's centre passes inside
     /// its inscribed ball and its segment reaches the centre; not crossed when the voxel is
     /// [`walk_near_parts`]'s, touches the camera plane, projects outside the image, or lies
-    /// farther than every segment of the (at most 2 × 2) pixel tiles its rectangle touches
-    /// reaches. Lanes past the grid's end are computed and ignored.
+    /// farther than every segment of the pixel tiles its rectangle touches reaches. Lanes past the grid's end are computed and ignored.
     #[inline(always)]
     fn screen_run(&self, run: &RunVoxels) -> [Screen; LEAF] {
         std::array::from_fn(|i| self.screen_voxel(&run.pc[i], run.reach[i]))
@@ -518,13 +511,8 @@ impl<'a> VoxelPass<'a> {
         }
         let (tx0, tx1) = (a as i64 as usize / TILE, b as i64 as usize / TILE);
         let (ty0, ty1) = (c as i64 as usize / TILE, d as i64 as usize / TILE);
-        if tx1 - tx0 <= 1 && ty1 - ty0 <= 1 {
-            let longest_at = |tx: usize, ty: usize| self.tile_range.tile(tx, ty).1;
-            let longest =
-                longest_at(tx0, ty0).max(longest_at(tx1, ty0)).max(longest_at(tx0, ty1)).max(longest_at(tx1, ty1));
-            if reach >= longest {
-                return Screen::NotCrossed;
-            }
+        if reach >= self.tile_range.range((tx0, tx1), (ty0, ty1)).1 {
+            return Screen::NotCrossed;
         }
         Screen::Undecided
     }
@@ -664,7 +652,7 @@ mod tests {
                     (lo.to_bits(), hi.to_bits()),
                     "{tw}x{th} {x0}..={x1} {y0}..={y1}"
                 );
-                assert_eq!(bounds.tile(x0, y0), per_tile[y0 * tw + x0]);
+                assert_eq!(bounds.range((x0, x0), (y0, y0)), per_tile[y0 * tw + x0]);
             }
         }
     }
