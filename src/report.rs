@@ -453,7 +453,7 @@ fn figure_metrics(experiment: &str) -> Vec<(&'static str, &'static str, &'static
     if experiment != "occlusion" {
         m.extend([
             ("f1", "F1-score of 3D node reconstruction", "F1-score (%)", true),
-            ("recall", "Recall of occluded node detection", "Recall (%)", true),
+            ("recall", "Occluded-node recall", "Recall (%)", true),
             ("sigma", "σ of the 3D node position", "σ (cm)", false),
         ]);
     }
@@ -491,7 +491,8 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
         let sample = match key {
             "recall" => {
                 let hidden = groups.first().map_or(0, |(_, t)| t.iter().filter(|t| t.initially_undetected).count());
-                format!("{hidden} of {n} trials with the target hidden in view 0")
+                // Short enough for the caption to fit above the plot.
+                format!("{hidden} of {n} trials hidden at view 0")
             }
             "sigma" => format!("{n} trials, those with a track"),
             _ => format!("{n} trials"),
