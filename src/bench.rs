@@ -191,26 +191,33 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// Whether this CPU has AVX2, the width fusion's and the voxel gain's loops are compiled for.
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// The widest SIMD this CPU offers the kernels: the utility's marcher uses AVX-512 or AVX2,
 /// fusion's and the voxel gain's loops AVX2.
 fn simd_width() -> &'static str {
     #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx512f") {
-            return "AVX-512";
-        }
-        if std::is_x86_feature_detected!("avx2") {
-            return "AVX2 (no AVX-512)";
-        }
+    if std::is_x86_feature_detected!("avx512f") {
+        return "AVX-512";
     }
-    "no AVX2"
+    if has_avx2() {
+        "AVX2 (no AVX-512)"
+    } else {
+        "no AVX2"
+    }
 }
 
 impl BenchReport {
     /// The figures as the README's performance table, naming the CPU, its SIMD width and the
     /// host-load indicator.
     fn markdown(&self, repeat: usize) -> String {
-        let fusion_loops = if simd_width() == "no AVX2" { "baseline loops" } else { "AVX2 loops" };
+        let fusion_loops = if has_avx2() { "AVX2 loops" } else { "baseline loops" };
         let marcher = format!("{} marcher", self.utility_backend);
         let rows: Vec<(String, String, String)> = vec![
             (

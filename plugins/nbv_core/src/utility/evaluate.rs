@@ -209,6 +209,14 @@ impl<'a> ViewRays<'a> {
         k.pixel_ray(u.min(k.width as f64 - 1.0), v.min(k.height as f64 - 1.0)).normalize()
     }
 
+    /// The ray at grid row `r`, column `c`: its unit direction in the camera frame and in the
+    /// world.
+    #[inline]
+    pub(super) fn ray_directions(&self, r: u32, c: u32) -> (Vector3<f64>, Vector3<f64>) {
+        let dc = self.camera_ray(r, c);
+        (dc, self.rot * dc)
+    }
+
     /// Rays in the whole image at this stride.
     pub(super) fn ray_count(&self) -> usize {
         (self.rows * self.cols) as usize

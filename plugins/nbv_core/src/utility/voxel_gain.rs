@@ -270,36 +270,67 @@ struct BlockRows {
     end: u32,
 }
 
-/// The visits of one block of rows, by the loop compiled for AVX2 where the CPU has it. Both
-/// copies run the same IEEE operations in the same order (no FMA is enabled), so they give the
-/// same bits; the wider registers only let the compiler pack the tangents' six lanes.
-fn march_block(
-    view: &ViewRays,
-    sampler: &Sampler,
-    cells: &RoiCells,
+/// What every block's march shares: the view's rays, the fields, the ROI's cells and the
+/// visit points per sample.
+struct BlockMarch<'a> {
+    view: &'a ViewRays<'a>,
+    sampler: &'a Sampler<'a>,
+    cells: &'a RoiCells,
     sub: usize,
-    block: BlockRows,
     gradient: bool,
-) -> Visits {
-    #[cfg(target_arch = "x86_64")]
-    if use_avx2() {
-        // SAFETY: the CPU supports AVX2, checked at run time just above.
-        return unsafe { march_block_avx2(view, sampler, cells, sub, block, gradient) };
-    }
-    march_block_body(view, sampler, cells, sub, block, gradient)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn march_block_avx2(
-    view: &ViewRays,
-    sampler: &Sampler,
-    cells: &RoiCells,
-    sub: usize,
-    block: BlockRows,
-    gradient: bool,
-) -> Visits {
-    march_block_body(view, sampler, cells, sub, block, gradient)
+impl BlockMarch<'_> {
+    /// The visits of one block of rows, by the loop compiled for AVX2 where the CPU has it.
+    /// Both copies run the same IEEE operations in the same order (no FMA is enabled), so they
+    /// give the same bits; the wider registers only let the compiler pack the tangents' six
+    /// lanes.
+    fn visits(&self, block: BlockRows) -> Visits {
+        #[cfg(target_arch = "x86_64")]
+        if use_avx2() {
+            // SAFETY: the CPU supports AVX2, checked at run time just above.
+            return unsafe { self.visits_avx2(block) };
+        }
+        self.visits_body(block)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn visits_avx2(&self, block: BlockRows) -> Visits {
+        self.visits_body(block)
+    }
+
+    /// Rows in row, column and sample order (the fixed summation order within a block).
+    #[inline(always)]
+    fn visits_body(&self, block: BlockRows) -> Visits {
+        let (view, cells, gradient) = (self.view, self.cells, self.gradient);
+        let mut acc = Visits::new(cells.entropy.len(), gradient);
+        for r in block.first..block.end {
+            for c in view.col_range.clone() {
+                let (dc, d) = view.ray_directions(r, c);
+                let ray_jac = ray_jacobian(view, &dc, gradient);
+                let add = |cell: usize, weight: f64, tangent: &Tangent| {
+                    acc.s[cell] += weight;
+                    if gradient {
+                        for (t, x) in acc.ds[cell].iter_mut().zip(tangent) {
+                            *t += x;
+                        }
+                    }
+                };
+                let (s, setup, origin, sub) = (self.sampler, &view.setup, &view.origin, self.sub);
+                let samples = if gradient {
+                    march_visits::<true>(s, setup, cells, sub, origin, &d, &ray_jac, add)
+                } else {
+                    march_visits::<false>(s, setup, cells, sub, origin, &d, &ray_jac, add)
+                };
+                if samples > 0 {
+                    acc.marched += 1;
+                    acc.samples += samples as u64;
+                }
+            }
+        }
+        acc
+    }
 }
 
 /// Whether this CPU runs the voxel-gain loop compiled for AVX2 (the same bits either way).
@@ -315,45 +346,6 @@ fn use_avx2() -> bool {
 /// Set by a test to run the baseline loop on an AVX2 CPU.
 #[cfg(test)]
 pub(super) static SCALAR_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Rows in row, column and sample order (the fixed summation order within a block).
-#[inline(always)]
-fn march_block_body(
-    view: &ViewRays,
-    sampler: &Sampler,
-    cells: &RoiCells,
-    sub: usize,
-    block: BlockRows,
-    gradient: bool,
-) -> Visits {
-    let mut acc = Visits::new(cells.entropy.len(), gradient);
-    for r in block.first..block.end {
-        for c in view.col_range.clone() {
-            let dc = view.camera_ray(r, c);
-            let d = view.rot * dc;
-            let ray_jac = ray_jacobian(view, &dc, gradient);
-            let add = |cell: usize, weight: f64, tangent: &Tangent| {
-                acc.s[cell] += weight;
-                if gradient {
-                    for (t, x) in acc.ds[cell].iter_mut().zip(tangent) {
-                        *t += x;
-                    }
-                }
-            };
-            let (setup, origin) = (&view.setup, &view.origin);
-            let samples = if gradient {
-                march_visits::<true>(sampler, setup, cells, sub, origin, &d, &ray_jac, add)
-            } else {
-                march_visits::<false>(sampler, setup, cells, sub, origin, &d, &ray_jac, add)
-            };
-            if samples > 0 {
-                acc.marched += 1;
-                acc.samples += samples as u64;
-            }
-        }
-    }
-    acc
-}
 
 /// Evaluates G(ξ) (and with `want_gradient` its gradient, with `want_image` each ray's share).
 pub(super) fn evaluate_voxel_gain(
@@ -373,16 +365,12 @@ pub(super) fn evaluate_voxel_gain(
     let sub = (view.setup.dt / grid.spec().resolution_m).ceil().max(1.0) as usize;
     let rows = view.row_range.clone();
     let blocks = rows.len().div_ceil(BLOCK_ROWS as usize) as u32;
-    let ray_dirs = |r: u32, c: u32| {
-        let dc = view.camera_ray(r, c);
-        (dc, view.rot * dc)
-    };
+    let march = BlockMarch { view: &view, sampler: &sampler, cells: &cells, sub, gradient: want_gradient };
     let per_block: Vec<Visits> = (0..blocks)
         .into_par_iter()
         .map(|b| {
             let first = rows.start + b * BLOCK_ROWS;
-            let block = BlockRows { first, end: (first + BLOCK_ROWS).min(rows.end) };
-            march_block(&view, &sampler, &cells, sub, block, want_gradient)
+            march.visits(BlockRows { first, end: (first + BLOCK_ROWS).min(rows.end) })
         })
         .collect();
     let mut total = Visits::new(cells.entropy.len(), want_gradient);
@@ -424,7 +412,7 @@ pub(super) fn evaluate_voxel_gain(
                     return row;
                 }
                 for c in view.col_range.clone() {
-                    let (_, d) = ray_dirs(r, c);
+                    let (_, d) = view.ray_directions(r, c);
                     let mut share = 0.0;
                     let (setup, origin, no_jac) = (&view.setup, &view.origin, [[0.0; 6]; 3]);
                     march_visits::<false>(&sampler, setup, &cells, sub, origin, &d, &no_jac, |cell, weight, _| {
