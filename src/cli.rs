@@ -44,6 +44,10 @@ enum Command {
     /// How well the ray sum I_s and the voxel gain G rank local candidates by what they really
     /// gain (ROI coverage, target visibility) on copies of the map; counted in no results.
     Diagnose(diagnose::DiagnoseArgs),
+    /// Scan a whole plant: a global sweep finds the nodes, then a local planner takes
+    /// next-best views of each tracked node in turn, on the same map; prints every node found
+    /// or missed against the plant's truth and records the scan.
+    Scan(crate::scan::ScanArgs),
     /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
     /// per plant preset or occluder side, as a Markdown table.
     Scenes(scenes::ScenesArgs),
@@ -449,7 +453,7 @@ fn run(args: RunArgs) -> Result<Finished> {
 }
 
 /// Fails early when a file cannot be created (so a long run does not end in a write error).
-fn check_writable(path: &std::path::Path) -> Result<()> {
+pub(crate) fn check_writable(path: &std::path::Path) -> Result<()> {
     if path.is_dir() {
         anyhow::bail!("cannot write {}: it is a directory", path.display());
     }
@@ -490,6 +494,7 @@ pub fn main() {
         Some(Command::Scenes(args)) => done(scenes::run(args)),
         Some(Command::Diagnose(args)) => done(diagnose::run(args)),
         Some(Command::Plant(args)) => done(plant::run(args)),
+        Some(Command::Scan(args)) => crate::scan::run(args),
     };
     match outcome {
         Ok(Finished::Completed) => {}

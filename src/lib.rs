@@ -26,6 +26,7 @@ pub mod figures;
 pub mod paper;
 pub mod plant;
 pub mod report;
+pub mod scan;
 pub mod scenes;
 pub mod table;
 pub mod trial;

@@ -68,18 +68,22 @@ impl PluginGroup for TrialPlugins {
             Some(arm) => group.add(arm),
             None => group.add(nbv_sim::FreeCameraPlugin),
         };
-        // The planner's plugin, its parameters in the plugin struct: the one line per planner.
-        group = match self.planner {
-            PlannerConfig::Gradient(params) => group.add(planner_gradient::GradientPlannerPlugin { params }),
-            PlannerConfig::Sampling(params) => group.add(planner_sampling::SamplingPlannerPlugin { params }),
-            PlannerConfig::Random => group.add(planner_random::RandomPlannerPlugin),
-            PlannerConfig::Screened(params) => group.add(planner_screened::ScreenedPlannerPlugin { params }),
-            PlannerConfig::Scripted => group.add(planner_scripted::ScriptedPlannerPlugin),
-        };
+        group = add_planner(group, self.planner);
         if let Some(recorder) = self.recorder {
             group = group.add(recorder);
         }
         group
+    }
+}
+
+/// Adds the planner's plugin, its parameters in the plugin struct: the one line per planner.
+pub fn add_planner(group: bevy::app::PluginGroupBuilder, planner: PlannerConfig) -> bevy::app::PluginGroupBuilder {
+    match planner {
+        PlannerConfig::Gradient(params) => group.add(planner_gradient::GradientPlannerPlugin { params }),
+        PlannerConfig::Sampling(params) => group.add(planner_sampling::SamplingPlannerPlugin { params }),
+        PlannerConfig::Random => group.add(planner_random::RandomPlannerPlugin),
+        PlannerConfig::Screened(params) => group.add(planner_screened::ScreenedPlannerPlugin { params }),
+        PlannerConfig::Scripted => group.add(planner_scripted::ScriptedPlannerPlugin),
     }
 }
 

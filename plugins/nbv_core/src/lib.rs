@@ -10,6 +10,7 @@
 //! - [`utility`]: differentiable ray sampling of the semantic information gain and its gradient;
 //! - [`tracker`]: Kalman-filter node tracking with majority-vote labels;
 //! - [`metrics`]: ROI coverage, reconstruction F1, detection and trajectory metrics;
+//! - [`scan`]: a whole-plant scan's frame log, global sweep and node queue;
 //! - [`seed`]: how every random stream's seed derives from the experiment seed.
 //!
 //! ## Example: fuse a frame, evaluate the utility, take a gradient step
@@ -49,6 +50,7 @@ pub mod geometry;
 pub mod grid;
 pub mod metrics;
 pub mod motion;
+pub mod scan;
 pub mod seed;
 pub mod synthetic;
 pub mod tracker;

@@ -102,6 +102,47 @@ pub fn node_detected(
     (track_mean_m - true_m).norm() <= radius_m && track_class == true_class
 }
 
+/// How well one true node was found by a scan's tracks.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NodeMatch {
+    /// Distance from the node to the nearest track of its class, metres (`None`: no such track).
+    pub error_m: Option<f64>,
+    /// A track of its class lies within the detection radius ([`node_detected`]).
+    pub found: bool,
+}
+
+/// Matches `nodes` (true position and class) against `tracks`: for each node, its nearest track
+/// of the same class and whether that one lies within `radius_m`.
+pub fn match_nodes(
+    nodes: &[(Vector3<f64>, crate::class::NodeClass)],
+    tracks: &[crate::tracker::Track],
+    radius_m: f64,
+) -> Vec<NodeMatch> {
+    nodes
+        .iter()
+        .map(|(p, class)| {
+            let error_m = tracks
+                .iter()
+                .filter(|t| t.class() == *class)
+                .map(|t| (t.mean_m - p).norm())
+                .min_by(f64::total_cmp);
+            NodeMatch { error_m, found: error_m.is_some_and(|e| e <= radius_m) }
+        })
+        .collect()
+}
+
+/// Tracks that are no node of the plant: no node of the track's class lies within `radius_m`.
+pub fn false_tracks(
+    nodes: &[(Vector3<f64>, crate::class::NodeClass)],
+    tracks: &[crate::tracker::Track],
+    radius_m: f64,
+) -> usize {
+    tracks
+        .iter()
+        .filter(|t| !nodes.iter().any(|(p, c)| node_detected(&t.mean_m, t.class(), p, *c, radius_m)))
+        .count()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -117,5 +158,27 @@ mod tests {
         let s = point_set_f1(&half, &a, 0.0015);
         assert_eq!(s.precision, 1.0);
         assert!((s.recall - 51.0 / 100.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nodes_match_the_nearest_track_of_their_class() {
+        use crate::class::NodeClass::{Fruit, Leaf};
+        let track = |id: u32, x: f64, leaf: bool| crate::tracker::Track {
+            id,
+            mean_m: Vector3::new(x, 0.0, 0.0),
+            covariance: nalgebra::Matrix3::identity() * 1e-6,
+            votes: if leaf { [0, 3] } else { [3, 0] },
+            updates: 3,
+        };
+        let nodes = [(Vector3::zeros(), Leaf), (Vector3::new(0.5, 0.0, 0.0), Fruit), (Vector3::new(1.0, 0.0, 0.0), Leaf)];
+        // A leaf track 1 cm from node 0, a fruit track 3 cm from node 1, a leaf track far away.
+        let tracks = [track(0, 0.01, true), track(1, 0.53, false), track(2, 3.0, true)];
+        assert_eq!(Leaf.index(), 1, "votes are indexed by class");
+        let m = match_nodes(&nodes, &tracks, 0.02);
+        assert!(m[0].found && (m[0].error_m.unwrap() - 0.01).abs() < 1e-12);
+        assert!(!m[1].found && (m[1].error_m.unwrap() - 0.03).abs() < 1e-12);
+        assert!(!m[2].found && (m[2].error_m.unwrap() - 0.99).abs() < 1e-12);
+        assert_eq!(false_tracks(&nodes, &tracks, 0.02), 2);
+        assert!(match_nodes(&nodes, &[], 0.02).iter().all(|m| m.error_m.is_none() && !m.found));
     }
 }

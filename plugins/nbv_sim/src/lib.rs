@@ -22,10 +22,10 @@ pub mod planner;
 pub mod profile;
 pub mod scene;
 
-pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, SimError};
+pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, ConfigError, SimError};
 
 pub use pipeline::{
-    view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
+    view_tick, CurrentView, DetectionsThisView, GainImageWanted, NodeVisibilityThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
     Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewTick,
     ViewUtility,
 };
@@ -113,6 +113,7 @@ impl Plugin for FreeCameraPlugin {
 pub struct NbvSimPlugin {
     config: TrialConfig,
     scene: Arc<SceneTruth>,
+    trial_evaluation: bool,
 }
 
 impl NbvSimPlugin {
@@ -121,7 +122,22 @@ impl NbvSimPlugin {
     pub fn new(config: TrialConfig) -> Result<Self, SimError> {
         config.validate()?;
         let truth = SceneTruth::build(&config)?;
-        Ok(Self { config, scene: Arc::new(truth) })
+        Ok(Self { config, scene: Arc::new(truth), trial_evaluation: true })
+    }
+
+    /// Like [`new`](Self::new) on a scene built (and possibly changed) by the caller: a
+    /// whole-plant scan replaces the trial's ROI, grid and start view with its own.
+    pub fn with_scene(config: TrialConfig, scene: SceneTruth) -> Result<Self, SimError> {
+        config.validate()?;
+        Ok(Self { config, scene: Arc::new(scene), trial_evaluation: true })
+    }
+
+    /// Leaves out the trial's evaluation (per-view metrics around the one target, and the end
+    /// of the run after `views` views): a supervisor plugin (the scan's) evaluates and ends
+    /// the run instead, and keeps [`TrialLog::records`] for the recorder.
+    pub fn without_trial_evaluation(mut self) -> Self {
+        self.trial_evaluation = false;
+        self
     }
 
     /// The validated configuration.
@@ -178,6 +194,8 @@ impl Plugin for NbvSimPlugin {
         .init_resource::<planner::ScoredMeasure>()
         .init_resource::<pipeline::NodeVisibilityThisView>()
         .init_resource::<PlannerOutput>()
+        .init_resource::<planner::PlannerSuspended>()
+        .add_message::<planner::RoiChanged>()
         .init_resource::<TrialLog>()
         .init_resource::<MoveInFlight>()
         .add_message::<MoveRequested>()
@@ -192,7 +210,8 @@ impl Plugin for NbvSimPlugin {
         .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))
         .add_systems(Update, (pipeline::score_view, pipeline::fuse).chain().in_set(NbvSet::Fuse))
         .add_systems(Update, (pipeline::track, pipeline::sync_tracked_nodes).chain().in_set(NbvSet::Track))
-        .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(PlannerSystems))
+        .configure_sets(Update, SupervisorSystems.in_set(NbvSet::Plan).before(PlannerSystems))
+        .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(SupervisorSystems))
         .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
         .add_systems(
             Update,
@@ -201,8 +220,10 @@ impl Plugin for NbvSimPlugin {
                 .in_set(NbvSet::Move)
                 .after(CarrierSystems),
         )
-        .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate))
-        .add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
+        .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate));
+        if self.trial_evaluation {
+            app.add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
+        }
     }
 }
 
@@ -210,6 +231,12 @@ impl Plugin for NbvSimPlugin {
 /// tick is decided.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct CarrierSystems;
+
+/// A supervisor's systems go in this set (inside [`NbvSet::Plan`], after the planner output is
+/// reset and before [`PlannerSystems`]): a whole-plant scan there picks the next node, swaps the
+/// ROI and, on the views it plans itself, proposes and sets [`planner::PlannerSuspended`].
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SupervisorSystems;
 
 /// Planner systems go in this set (inside [`NbvSet::Plan`]) so they run after the output reset.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]

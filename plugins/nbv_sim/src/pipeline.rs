@@ -175,6 +175,21 @@ pub struct TrialLog {
 }
 
 impl TrialLog {
+    /// Utility calls made before this tick's planning (a view record's total).
+    pub fn calls_before_tick(&self) -> u64 {
+        self.calls_before_tick
+    }
+
+    /// Refused proposals before this tick's planning (a view record's total).
+    pub fn failures_before_tick(&self) -> u32 {
+        self.failures_before_tick
+    }
+
+    /// The trial's result as logged so far.
+    pub fn result(&self, trial: &TrialConfig, completed: bool) -> TrialResult {
+        result_of(trial, self, completed)
+    }
+
     /// Counts a refused move to view `view` and returns the warning that names the planner.
     fn refused(&mut self, view: usize, planner: &str, reason: &dyn std::fmt::Display) -> TrialWarning {
         self.motion_failures += 1;

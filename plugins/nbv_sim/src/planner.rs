@@ -240,9 +240,24 @@ pub struct PlannerInputs<'w, 's> {
     pub reach: Res<'w, Reachability>,
 }
 
-/// Run condition: true on every tick except the last view's (nothing left to plan).
-pub fn planning_needed(view: Single<&CurrentView>, trial: Res<Trial>) -> bool {
-    view.index < trial.0.views
+/// True while a supervisor (a whole-plant scan between its nodes) chooses the next view itself:
+/// the planner systems do not run ([`planning_needed`] is false). The supervisor sets it in
+/// [`crate::SupervisorSystems`] every view tick; a trial never sets it.
+#[derive(Resource, Default, Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlannerSuspended(pub bool);
+
+/// The ROI (and with it the grid and [`ViewConstraints`]) changed before this tick's planning:
+/// planners drop the state they keep for one ROI (a step size, a momentum).
+#[derive(Message, Debug, Clone, Copy)]
+pub struct RoiChanged {
+    /// The new ROI.
+    pub roi: Roi,
+}
+
+/// Run condition: true on every tick except the last view's (nothing left to plan) and those a
+/// supervisor plans ([`PlannerSuspended`]).
+pub fn planning_needed(view: Single<&CurrentView>, trial: Res<Trial>, suspended: Res<PlannerSuspended>) -> bool {
+    view.index < trial.0.views && !suspended.0
 }
 
 /// The tracker's track of the target: the one nearest the ROI centre and inside the ROI.

@@ -45,7 +45,9 @@ use bevy::prelude::*;
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::{GainMeasure, Objective, UtilityConfig, UtilityRequest};
-use nbv_sim::planner::{anchored_view, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure, MAX_MOTION_TRIES};
+use nbv_sim::planner::{
+    anchored_view, planning_needed, PlannerInputs, PlannerOutput, RoiChanged, ScoredMeasure, MAX_MOTION_TRIES,
+};
 use nbv_sim::{NbvSet, PlannerSystems};
 
 pub use nbv_sim::planner_config::{GradientParams, Optimizer};
@@ -69,18 +71,32 @@ struct GradientState {
     step_scale: f64,
 }
 
+impl GradientState {
+    /// The state at the start of a trial, or of a new ROI.
+    fn fresh(params: GradientParams) -> Self {
+        Self { params, adam_m: [0.0; 6], adam_v: [0.0; 6], adam_t: 0, last_camera_step: None, step_scale: 1.0 }
+    }
+}
+
 impl Plugin for GradientPlannerPlugin {
     fn build(&self, app: &mut App) {
-        app.insert_resource(GradientState {
-            params: self.params,
-            adam_m: [0.0; 6],
-            adam_v: [0.0; 6],
-            adam_t: 0,
-            last_camera_step: None,
-            step_scale: 1.0,
-        })
-        .insert_resource(ScoredMeasure(self.params.objective))
-        .add_systems(Update, plan_gradient.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+        app.insert_resource(GradientState::fresh(self.params))
+            .insert_resource(ScoredMeasure(self.params.objective))
+            .add_systems(
+                Update,
+                (reset_on_new_roi, plan_gradient.run_if(planning_needed))
+                    .chain()
+                    .in_set(NbvSet::Plan)
+                    .in_set(PlannerSystems),
+            );
+    }
+}
+
+/// A new ROI (a scan's next node) starts the ascent afresh: the settled step scale and Adam's
+/// moments belong to the last ROI's landscape.
+fn reset_on_new_roi(mut changes: MessageReader<RoiChanged>, mut state: ResMut<GradientState>) {
+    if changes.read().last().is_some() {
+        *state = GradientState::fresh(state.params);
     }
 }
 
@@ -207,14 +223,7 @@ mod tests {
 
     #[test]
     fn reversals_halve_the_step_and_forward_steps_keep_it() {
-        let mut state = GradientState {
-            params: GradientParams::default(),
-            adam_m: [0.0; 6],
-            adam_v: [0.0; 6],
-            adam_t: 0,
-            last_camera_step: None,
-            step_scale: 1.0,
-        };
+        let mut state = GradientState::fresh(GradientParams::default());
         let free = |s: &[f64; 6]| [s[0], s[1], s[2]];
         let mut forward = [0.02, 0.0, 0.0, 0.01, 0.0, 0.0];
         settle(&mut state, &mut forward, free);

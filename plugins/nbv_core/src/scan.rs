@@ -1,0 +1,280 @@
+//! A whole-plant scan's pure parts: the frame log that builds any ROI's fine grid exactly from
+//! every frame taken so far, the global sweep over the plant, and the local phase's node queue.
+//!
+//! # Why a frame log and one fine grid per ROI
+//! The region a robot can see from the aisle is about 0.6 × 0.6 m across and 0.9 m high. At the
+//! paper's 2 mm that is 40 M voxels, and the semantic channel (class and p_s), which the fine
+//! grid keeps only inside its ROI box, would have to cover all of it. Instead the scan keeps a
+//! coarse map of the whole region for the global phase and, for each node it visits, builds the
+//! paper's grid (0.3 × 0.3 × 0.7 m at 2 mm around a 6 cm ROI) by fusing every logged frame into
+//! it in the order they were taken. Fusion is a pure function of the frames and their order, so
+//! that grid is bit for bit the one a trial would hold had it had that ROI from the first view:
+//! the fusion stays exact and the utility and its gradient are the paper's, unchanged. The cost
+//! is one re-fusion of the log per node, and about 2 MB of depth per logged frame.
+
+use nalgebra::{Isometry3, Vector3};
+
+use crate::camera::{CameraIntrinsics, Viewpoint};
+use crate::frame::{DepthImage, PixelLabel};
+use crate::fusion::fuse_depth;
+use crate::grid::VoxelGrid;
+use crate::tracker::Track;
+use crate::CoreError;
+
+/// One frame as fused: the camera pose, the depth and the node-labelled pixels.
+#[derive(Clone, Debug)]
+pub struct LoggedFrame {
+    /// Camera-to-world pose of the frame.
+    pub pose: Isometry3<f64>,
+    /// The depth image, metres.
+    pub depth: DepthImage,
+    /// Pixels with a node label, as (pixel index, label); every other pixel is background.
+    pub labels: Vec<(u32, PixelLabel)>,
+}
+
+/// Every frame of a scan, in the order it was fused.
+#[derive(Clone, Debug)]
+pub struct FrameLog {
+    intrinsics: CameraIntrinsics,
+    frames: Vec<LoggedFrame>,
+}
+
+impl FrameLog {
+    /// An empty log for frames of a camera with `intrinsics`.
+    pub fn new(intrinsics: CameraIntrinsics) -> Self {
+        Self { intrinsics, frames: Vec::new() }
+    }
+
+    /// Appends a frame; `labels` has one entry per pixel (as [`fuse_depth`] takes them).
+    pub fn push(&mut self, pose: Isometry3<f64>, depth: DepthImage, labels: &[PixelLabel]) -> Result<(), CoreError> {
+        if depth.width != self.intrinsics.width || depth.height != self.intrinsics.height {
+            return Err(CoreError::InvalidInput(format!(
+                "logged depth is {}×{} but the camera is {}×{}",
+                depth.width, depth.height, self.intrinsics.width, self.intrinsics.height
+            )));
+        }
+        if labels.len() != depth.depth_m.len() {
+            return Err(CoreError::InvalidInput("label image size differs from the depth image".into()));
+        }
+        let labels =
+            labels.iter().enumerate().filter(|(_, l)| l.class.is_some()).map(|(i, l)| (i as u32, *l)).collect();
+        self.frames.push(LoggedFrame { pose, depth, labels });
+        Ok(())
+    }
+
+    /// The logged frames, oldest first.
+    pub fn frames(&self) -> &[LoggedFrame] {
+        &self.frames
+    }
+
+    /// Number of frames logged.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// True before the first frame.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Bytes held by the log.
+    pub fn bytes(&self) -> usize {
+        self.frames
+            .iter()
+            .map(|f| f.depth.depth_m.len() * 4 + f.labels.len() * std::mem::size_of::<(u32, PixelLabel)>())
+            .sum()
+    }
+
+    /// Fuses every logged frame, oldest first, into `grid` (with their labels).
+    pub fn replay_into(&self, grid: &mut VoxelGrid) -> Result<(), CoreError> {
+        let mut labels = vec![PixelLabel::BACKGROUND; self.intrinsics.pixel_count()];
+        for f in &self.frames {
+            for &(i, l) in &f.labels {
+                labels[i as usize] = l;
+            }
+            fuse_depth(grid, &self.intrinsics, &f.pose, &f.depth, Some(&labels))?;
+            for &(i, _) in &f.labels {
+                labels[i as usize] = PixelLabel::BACKGROUND;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The region a scan maps: an axis-aligned box in front of and around the stem, metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScanRegion {
+    /// Lower corner, metres.
+    pub min_m: Vector3<f64>,
+    /// Upper corner, metres.
+    pub max_m: Vector3<f64>,
+}
+
+impl ScanRegion {
+    /// True when `p` lies inside the box (faces included).
+    pub fn contains(&self, p: &Vector3<f64>) -> bool {
+        (0..3).all(|k| p[k] >= self.min_m[k] && p[k] <= self.max_m[k])
+    }
+
+    /// Centre of the box.
+    pub fn centre_m(&self) -> Vector3<f64> {
+        (self.min_m + self.max_m) / 2.0
+    }
+
+    /// Edge lengths, metres.
+    pub fn size_m(&self) -> Vector3<f64> {
+        self.max_m - self.min_m
+    }
+}
+
+/// `count` views of the region's y–z face from `standoff_m` in front of the plane x =
+/// `plane_x_m`, each looking straight along +x, on a boustrophedon from the bottom row up.
+///
+/// Rows are spaced so that the views' footprints keep the camera's aspect: with `r` rows of
+/// about `count / r` views, r = round(√(count · H / (W · a))), where W × H is the region's y–z
+/// face and a the image's height-to-width field-of-view ratio. Rows hold ⌊count / r⌋ or one
+/// more view, evenly spaced across the face.
+pub fn sweep_views(
+    region: &ScanRegion,
+    plane_x_m: f64,
+    standoff_m: f64,
+    count: usize,
+    intrinsics: &CameraIntrinsics,
+) -> Vec<Viewpoint> {
+    if count == 0 {
+        return Vec::new();
+    }
+    let size = region.size_m();
+    let aspect = (intrinsics.height as f64 / intrinsics.fy) / (intrinsics.width as f64 / intrinsics.fx);
+    let rows = ((count as f64 * size.z / (size.y * aspect)).sqrt().round() as usize).clamp(1, count);
+    let mut views = Vec::with_capacity(count);
+    for r in 0..rows {
+        // The first `count % rows` rows take one extra view.
+        let in_row = count / rows + usize::from(r < count % rows);
+        let z = region.min_m.z + (r as f64 + 0.5) * size.z / rows as f64;
+        for c in 0..in_row {
+            let c = if r % 2 == 0 { c } else { in_row - 1 - c };
+            let y = region.min_m.y + (c as f64 + 0.5) * size.y / in_row as f64;
+            let target = Vector3::new(plane_x_m, y, z);
+            views.push(Viewpoint::new(target - Vector3::new(standoff_m, 0.0, 0.0), target));
+        }
+    }
+    views
+}
+
+/// The next node of the local phase: of the tracks inside `region` that lie farther than
+/// `visited_radius_m` from every ROI already visited, the one whose start camera (its mean plus
+/// `start_offset_m`) is nearest the camera at `camera_m` (nearest neighbour keeps the arm's path
+/// short); ties go to the older track.
+pub fn next_node<'a>(
+    tracks: &'a [Track],
+    visited_m: &[Vector3<f64>],
+    visited_radius_m: f64,
+    region: &ScanRegion,
+    camera_m: &Vector3<f64>,
+    start_offset_m: &Vector3<f64>,
+) -> Option<&'a Track> {
+    tracks
+        .iter()
+        .filter(|t| region.contains(&t.mean_m))
+        .filter(|t| visited_m.iter().all(|v| (v - t.mean_m).norm() > visited_radius_m))
+        .min_by(|a, b| {
+            let d = |t: &Track| (t.mean_m + start_offset_m - camera_m).norm();
+            d(a).total_cmp(&d(b)).then(a.id.cmp(&b.id))
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::{FusionParams, GridSpec, Roi};
+    use nalgebra::Matrix3;
+
+    fn region() -> ScanRegion {
+        ScanRegion { min_m: Vector3::new(0.35, -0.3, 0.55), max_m: Vector3::new(0.95, 0.3, 1.45) }
+    }
+
+    #[test]
+    fn sweeps_have_the_count_asked_and_cover_the_face() {
+        let k = CameraIntrinsics::realsense_l515();
+        for count in [1, 2, 5, 8, 9, 13, 24] {
+            let v = sweep_views(&region(), 0.65, 0.45, count, &k);
+            assert_eq!(v.len(), count);
+            for view in &v {
+                assert!((view.target_m.x - 0.65).abs() < 1e-12 && (view.camera_m.x - 0.20).abs() < 1e-12);
+                assert!(region().contains(&Vector3::new(0.65, view.target_m.y, view.target_m.z)));
+            }
+        }
+        // More views spread over more rows; the face's middle is the lone view's target.
+        let one = sweep_views(&region(), 0.65, 0.45, 1, &k);
+        assert!((one[0].target_m.y).abs() < 1e-12 && (one[0].target_m.z - 1.0).abs() < 1e-12);
+        let rows = |n: usize| {
+            let mut z: Vec<i64> =
+                sweep_views(&region(), 0.65, 0.45, n, &k).iter().map(|v| (v.target_m.z * 1e6) as i64).collect();
+            z.dedup();
+            z.len()
+        };
+        assert!(rows(24) > rows(8) && rows(8) >= rows(2));
+    }
+
+    fn track(id: u32, at: Vector3<f64>) -> Track {
+        Track { id, mean_m: at, covariance: Matrix3::identity() * 1e-6, votes: [1, 0], updates: 1 }
+    }
+
+    #[test]
+    fn the_queue_takes_the_nearest_unvisited_node_in_the_region() {
+        let tracks = [
+            track(0, Vector3::new(0.65, 0.0, 1.0)),
+            track(1, Vector3::new(0.65, 0.1, 0.8)),
+            track(2, Vector3::new(0.65, 0.0, 2.0)), // above the region
+            track(3, Vector3::new(0.65, 0.1, 0.81)),
+        ];
+        let offset = Vector3::new(-0.35, 0.0, 0.0);
+        let cam = Vector3::new(0.3, 0.1, 0.8);
+        let next = next_node(&tracks, &[], 0.03, &region(), &cam, &offset).unwrap();
+        assert_eq!(next.id, 1);
+        // Visiting node 1 also covers track 3, 1 cm away.
+        let next = next_node(&tracks, &[tracks[1].mean_m], 0.03, &region(), &cam, &offset).unwrap();
+        assert_eq!(next.id, 0);
+        assert!(next_node(&tracks, &[tracks[1].mean_m, tracks[0].mean_m], 0.03, &region(), &cam, &offset).is_none());
+    }
+
+    #[test]
+    fn replaying_the_log_gives_the_grid_fused_frame_by_frame() {
+        let k = CameraIntrinsics::realsense_l515().downscaled(16);
+        let roi = Roi { centre_m: Vector3::new(0.0, 0.0, 1.0), edge_m: 0.04 };
+        let spec = GridSpec::centred(roi.centre_m, Vector3::new(0.1, 0.1, 0.1), 0.004).unwrap();
+        let mut live = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
+        let mut log = FrameLog::new(k);
+        for (i, y) in [-0.05, 0.0, 0.04].into_iter().enumerate() {
+            let view = Viewpoint::new(Vector3::new(-0.3, y, 1.0), roi.centre_m);
+            let mut depth = DepthImage::new(k.width, k.height);
+            depth.depth_m.iter_mut().enumerate().for_each(|(p, d)| *d = 0.29 + 0.0001 * (p % 7) as f32);
+            let labels: Vec<PixelLabel> = (0..k.pixel_count())
+                .map(|p| {
+                    if (p + i) % 5 == 0 {
+                        PixelLabel { class: Some(crate::class::NodeClass::Leaf), score: 0.8 }
+                    } else {
+                        PixelLabel::BACKGROUND
+                    }
+                })
+                .collect();
+            fuse_depth(&mut live, &k, &view.pose(), &depth, Some(&labels)).unwrap();
+            log.push(view.pose(), depth, &labels).unwrap();
+        }
+        let mut replayed = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
+        log.replay_into(&mut replayed).unwrap();
+        assert_eq!(replayed.occupancy_raw(), live.occupancy_raw());
+        for v in roi_voxels(&live) {
+            let (a, b) = (live.semantic(v), replayed.semantic(v));
+            assert_eq!((a.0, a.1.to_bits()), (b.0, b.1.to_bits()));
+        }
+        assert!(live.roi_coverage() > 0.0);
+        assert_eq!(log.len(), 3);
+        assert!(log.bytes() >= 3 * k.pixel_count() * 4);
+    }
+
+    fn roi_voxels(g: &VoxelGrid) -> Vec<[usize; 3]> {
+        g.roi_box().iter().collect()
+    }
+}

@@ -1,0 +1,731 @@
+//! # nbv_scan
+//!
+//! A whole-plant scan as a Bevy plugin: a global phase maps the reachable plant and detects
+//! candidate nodes, then a local phase places a 6 cm ROI on each tracked node in turn and lets
+//! any planner plugin take next-best views of it, on the same map, until the view budget ends.
+//!
+//! - **Global phase.** A fixed sweep ([`nbv_core::scan::sweep_views`]) of the region in front
+//!   of and around the stem that the arm reaches, fused into a coarse map of that region.
+//! - **Local phase.** The next node is the unvisited track whose start camera is nearest the
+//!   camera ([`nbv_core::scan::next_node`]). Its ROI is centred on the track, the paper's fine
+//!   grid is built around it from every frame taken so far ([`nbv_core::scan::FrameLog`]: the
+//!   same bits as a trial that had this ROI from its first view), the camera is brought to the
+//!   node's start view (the trial's `start_camera_offset_m` from the track) and the planner
+//!   plugin plans [`ScanSettings::local_views`] views, or fewer once the track's σ is at or below
+//!   [`ScanSettings::local_sigma_m`]. Tracks that appear meanwhile join the queue.
+//! - The scan ends at the budget (the trial's `views`) or when no node is left.
+//!
+//! The plugin is the supervisor of [`nbv_sim`]'s loop: it plans in [`SupervisorSystems`] and
+//! suspends the planner plugin ([`PlannerSuspended`]) on the views it takes itself, evaluates
+//! each view against the plant's ground truth, and ends the run. Add it beside
+//! [`nbv_sim::NbvSimPlugin`] built with [`prepare_scan`]'s scene and without the trial's
+//! evaluation; the planner plugin is optional (without one the scan is the sweep alone).
+
+use bevy::prelude::*;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use nbv_core::camera::Viewpoint;
+use nbv_core::class::NodeClass;
+use nbv_core::detection::label_image;
+use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
+use nbv_core::metrics::{false_tracks, match_nodes};
+use nbv_core::scan::{next_node, sweep_views, FrameLog, ScanRegion};
+use nbv_sim::config::{SceneSpec, TrialConfig};
+use nbv_sim::planner::{target_track, PlannerOutput, PlannerSuspended, Reachability, RoiChanged, ViewConstraints};
+use nbv_sim::scene::{Scene, SceneTruth, TARGET_HEIGHT_BAND_M};
+use nbv_sim::{
+    CurrentView, DetectionsThisView, NbvSet, NodeVisibilityThisView, Perception, SensorFrame, SimError,
+    SupervisorSystems, Trial, TrialLog, TrialWarning, ViewRecord, ViewUtility,
+};
+
+/// A node counts as localised within this distance of the truth, with its class (as in trials).
+pub const DETECTION_RADIUS_M: f64 = 0.02;
+
+/// How a scan runs (`nbv scan`'s options; the budget and the rest are the trial's).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScanSettings {
+    /// Views of the global sweep; view 0 is its first.
+    pub sweep_views: usize,
+    /// Distance of the sweep's cameras in front of the stem, metres.
+    pub sweep_standoff_m: f64,
+    /// Half-width of the mapped region around the stem along x and y, metres; its height is the
+    /// arm's band [`TARGET_HEIGHT_BAND_M`].
+    pub region_half_width_m: f64,
+    /// Views a planner plans for each node after the view that brings the camera to it
+    /// (0: no local phase, the sweep alone).
+    pub local_views: usize,
+    /// A node's local phase ends early once its track's σ is at or below this, metres.
+    pub local_sigma_m: f64,
+    /// Voxel edge of the coarse map of the whole region that the global phase fuses, metres.
+    pub global_resolution_m: f64,
+}
+
+impl Default for ScanSettings {
+    fn default() -> Self {
+        Self {
+            sweep_views: 8,
+            sweep_standoff_m: 0.45,
+            region_half_width_m: 0.3,
+            local_views: 3,
+            local_sigma_m: 0.0025,
+            global_resolution_m: 0.006,
+        }
+    }
+}
+
+impl ScanSettings {
+    /// Checks every value; the error names the field.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |field: &str, problem: &str| Err(nbv_sim::ConfigError::new(format!("scan.{field}"), problem).into());
+        if self.sweep_views == 0 {
+            return bad("sweep_views", "must be at least 1 (view 0 is the sweep's first)");
+        }
+        let positive = |x: f64| x > 0.0 && x.is_finite();
+        if !positive(self.sweep_standoff_m) {
+            return bad("sweep_standoff_m", "must be a positive finite distance");
+        }
+        if !positive(self.region_half_width_m) {
+            return bad("region_half_width_m", "must be a positive finite distance");
+        }
+        if !(self.local_sigma_m >= 0.0 && self.local_sigma_m.is_finite()) {
+            return bad("local_sigma_m", "must be a finite distance ≥ 0");
+        }
+        if !positive(self.global_resolution_m) {
+            return bad("global_resolution_m", "must be a positive finite distance");
+        }
+        Ok(())
+    }
+}
+
+/// The mapped region around a stem whose base is at `base_m`.
+pub fn scan_region(base_m: &Vector3<f64>, half_width_m: f64) -> ScanRegion {
+    ScanRegion {
+        min_m: Vector3::new(base_m.x - half_width_m, base_m.y - half_width_m, TARGET_HEIGHT_BAND_M.0),
+        max_m: Vector3::new(base_m.x + half_width_m, base_m.y + half_width_m, TARGET_HEIGHT_BAND_M.1),
+    }
+}
+
+/// Builds the scan's scene and its plugin from a trial configuration of a plant (procedural or
+/// from a file): the scene's grid becomes the coarse map of the whole region (its ROI the region,
+/// so that its coverage is the region's), and its start view the sweep's first.
+pub fn prepare_scan(config: &TrialConfig, settings: ScanSettings) -> Result<(SceneTruth, ScanPlugin), SimError> {
+    settings.validate()?;
+    config.validate()?;
+    let base_m = match &config.scene {
+        SceneSpec::Plant { base_m, .. } | SceneSpec::PlantMesh { base_m, .. } => *base_m,
+        SceneSpec::Occlusion { .. } => {
+            return Err(nbv_sim::ConfigError::new("scene", "a scan needs a plant, not the occlusion scene").into())
+        }
+    };
+    let region = scan_region(&base_m, settings.region_half_width_m);
+    let sweep = sweep_views(&region, base_m.x, settings.sweep_standoff_m, settings.sweep_views, &config.camera);
+    let mut scene = SceneTruth::build(config)?;
+    let size = region.size_m();
+    scene.grid = GridSpec::centred(region.centre_m(), size, settings.global_resolution_m)
+        .map_err(|e| nbv_sim::ConfigError::new("scan.global_resolution_m", e.to_string()))?;
+    scene.roi = Roi { centre_m: region.centre_m(), edge_m: size.max() };
+    scene.start_view = sweep[0];
+    if scene.grid.voxel_of(&sweep[0].camera_m).is_some() {
+        return Err(nbv_sim::ConfigError::new("scan.sweep_standoff_m", "puts the sweep's cameras inside the region").into());
+    }
+    Ok((scene, ScanPlugin { settings, region, sweep }))
+}
+
+/// The scan's supervisor, evaluation and recording (see the crate docs). Build it with
+/// [`prepare_scan`].
+pub struct ScanPlugin {
+    settings: ScanSettings,
+    region: ScanRegion,
+    sweep: Vec<Viewpoint>,
+}
+
+impl ScanPlugin {
+    /// The settings the scan runs with.
+    pub fn settings(&self) -> &ScanSettings {
+        &self.settings
+    }
+
+    /// The mapped region.
+    pub fn region(&self) -> &ScanRegion {
+        &self.region
+    }
+}
+
+impl Plugin for ScanPlugin {
+    fn build(&self, app: &mut App) {
+        app.insert_resource(ScanState {
+            settings: self.settings,
+            region: self.region,
+            sweep: self.sweep.clone(),
+            next_sweep: 1,
+            frames: None,
+            visited_m: Vec::new(),
+            current: None,
+            visits: Vec::new(),
+            global_map: None,
+            finished: false,
+            replay_s: 0.0,
+        })
+        .init_resource::<ScanLog>()
+        .add_systems(Startup, (reachable_nodes, sweep_constraints))
+        .add_systems(Update, log_frame.in_set(NbvSet::Track))
+        .add_systems(Update, supervise.in_set(SupervisorSystems))
+        .add_systems(Update, evaluate_scan.in_set(NbvSet::Evaluate))
+        .add_systems(
+            Update,
+            record_scan.in_set(NbvSet::Record).run_if(nbv_sim::view_tick).run_if(resource_exists::<nbv_rerun::Recorder>),
+        );
+    }
+}
+
+/// Why a node's local phase ended.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VisitEnd {
+    /// Its track's σ reached [`ScanSettings::local_sigma_m`].
+    Sigma,
+    /// It had its [`ScanSettings::local_views`].
+    Views,
+    /// The scan's view budget ran out.
+    Budget,
+    /// The arm cannot take its start view (the reason); no view was taken.
+    Unreachable(String),
+}
+
+/// One node of the local phase.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeVisit {
+    /// The track the ROI was placed on.
+    pub track: u32,
+    /// The track's class when it was chosen.
+    pub class: NodeClass,
+    /// ROI centre (the track's mean when chosen), metres.
+    pub roi_centre_m: [f64; 3],
+    /// Index of the view that brought the camera to it.
+    pub first_view: usize,
+    /// Views taken with this ROI (the start view included).
+    pub views: usize,
+    /// The track's σ when the visit ended, metres.
+    pub sigma_m: Option<f64>,
+    /// Why it ended.
+    pub end: VisitEnd,
+}
+
+/// The scan's state (owned by its supervisor).
+#[derive(Resource)]
+pub struct ScanState {
+    settings: ScanSettings,
+    region: ScanRegion,
+    sweep: Vec<Viewpoint>,
+    next_sweep: usize,
+    frames: Option<FrameLog>,
+    visited_m: Vec<Vector3<f64>>,
+    current: Option<NodeVisit>,
+    visits: Vec<NodeVisit>,
+    global_map: Option<VoxelGrid>,
+    finished: bool,
+    replay_s: f64,
+}
+
+impl ScanState {
+    /// Every frame taken so far.
+    pub fn frames(&self) -> Option<&FrameLog> {
+        self.frames.as_ref()
+    }
+
+    /// The nodes visited so far (the current one last, still open).
+    pub fn visits(&self) -> impl Iterator<Item = &NodeVisit> {
+        self.visits.iter().chain(self.current.as_ref())
+    }
+
+    /// The coarse map of the region, as the global phase left it (`None` while it is still the
+    /// active grid).
+    pub fn global_map(&self) -> Option<&VoxelGrid> {
+        self.global_map.as_ref()
+    }
+
+    /// Seconds spent re-fusing the frame log into the nodes' fine grids.
+    pub fn replay_s(&self) -> f64 {
+        self.replay_s
+    }
+}
+
+/// Where the scan is at a view.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "phase")]
+pub enum ScanPhase {
+    /// A view of the global sweep.
+    Sweep,
+    /// A view of one node's local phase (the ROI on this track).
+    Node {
+        /// The track.
+        track: u32,
+    },
+}
+
+/// Metrics of one view of a scan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScanViewRecord {
+    /// View index.
+    pub view: usize,
+    /// What the view was for.
+    pub phase: ScanPhase,
+    /// Tracks so far.
+    pub tracks: usize,
+    /// Reachable nodes localised within [`DETECTION_RADIUS_M`] with their class so far.
+    pub found: usize,
+    /// Camera path so far, metres.
+    pub path_m: f64,
+    /// Utility evaluations so far.
+    pub utility_calls: u64,
+    /// Coverage of the active grid's ROI in % (the region in the sweep, the node's cube after).
+    pub roi_coverage: f64,
+    /// Camera position, metres.
+    pub camera_m: [f64; 3],
+}
+
+/// The ground truth a scan is judged on, and its per-view log (the evaluation's).
+#[derive(Resource, Default, Debug, Clone)]
+pub struct ScanLog {
+    /// The reachable nodes: node ids of the plant whose junction lies in the mapped region (its
+    /// height is the arm's band).
+    pub reachable: Vec<u32>,
+    /// One record per view.
+    pub views: Vec<ScanViewRecord>,
+    /// Largest visible fraction of each reachable node over the views taken (ground truth).
+    pub best_visible: Vec<f64>,
+    /// The view at which each reachable node was first localised, if it was.
+    pub first_found: Vec<Option<usize>>,
+}
+
+/// Decides which nodes count: those the arm can view at all, taken as those in its region.
+fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, mut log: ResMut<ScanLog>) {
+    log.reachable = truth.nodes.iter().filter(|n| state.region.contains(&n.position_m)).map(|n| n.id).collect();
+    log.best_visible = vec![0.0; log.reachable.len()];
+    log.first_found = vec![None; log.reachable.len()];
+}
+
+/// During the sweep, V^C is the box of the sweep's cameras and the "ROI" the region's cube (the
+/// coarse map's), so that every sweep view passes the sim's constraint check.
+fn sweep_constraints(state: Res<ScanState>, perception: Res<Perception>, mut constraints: ResMut<ViewConstraints>) {
+    let cameras = state.sweep.iter().map(|v| v.camera_m);
+    let lo = cameras.clone().fold(Vector3::repeat(f64::INFINITY), |a, c| a.inf(&c));
+    let hi = cameras.fold(Vector3::repeat(f64::NEG_INFINITY), |a, c| a.sup(&c));
+    *constraints = ViewConstraints { camera_min_m: lo, camera_max_m: hi, roi: *perception.grid.roi() };
+}
+
+/// Keeps every fused frame (after fusion) for the nodes' fine grids.
+fn log_frame(
+    trial: Res<Trial>,
+    frame: Res<SensorFrame>,
+    detections: Res<DetectionsThisView>,
+    mut state: ResMut<ScanState>,
+    mut warnings: MessageWriter<TrialWarning>,
+) {
+    let Some(f) = frame.0.as_ref() else { return };
+    let camera = trial.0.camera;
+    let labels = label_image(camera.pixel_count(), &detections.masks);
+    let log = state.frames.get_or_insert_with(|| FrameLog::new(camera));
+    if let Err(e) = log.push(f.pose, f.depth.clone(), &labels) {
+        warnings.write(TrialWarning(format!("scan: frame not logged: {e}")));
+    }
+}
+
+/// What the supervisor changes when it moves to a node: the map, the constraints, the planner's
+/// turn and output.
+#[derive(bevy::ecs::system::SystemParam)]
+struct SupervisorOutputs<'w> {
+    perception: ResMut<'w, Perception>,
+    constraints: ResMut<'w, ViewConstraints>,
+    out: ResMut<'w, PlannerOutput>,
+    suspended: ResMut<'w, PlannerSuspended>,
+    roi_changed: MessageWriter<'w, RoiChanged>,
+    warnings: MessageWriter<'w, TrialWarning>,
+}
+
+/// Plans the views the scan takes itself (the sweep, each node's start view) and hands the rest
+/// to the planner plugin.
+fn supervise(
+    trial: Res<Trial>,
+    view: Single<&CurrentView>,
+    reach: Res<Reachability>,
+    mut state: ResMut<ScanState>,
+    mut outputs: SupervisorOutputs,
+) {
+    let cfg = &trial.0;
+    outputs.suspended.0 = true;
+    if view.index >= cfg.views || state.finished {
+        return;
+    }
+    while state.next_sweep < state.sweep.len() {
+        let v = state.sweep[state.next_sweep];
+        state.next_sweep += 1;
+        // A sweep view the arm cannot take is skipped (counted as a motion failure).
+        if outputs.out.reachable(&reach, &v) {
+            outputs.out.proposal = Some(v);
+            return;
+        }
+    }
+    if state.settings.local_views == 0 {
+        state.finished = true;
+        return;
+    }
+    let sigma_of = |perception: &Perception| {
+        let roi = *perception.grid.roi();
+        target_track(&perception.tracker, &roi).map(|t| t.sigma_m())
+    };
+    if let Some(mut visit) = state.current.take() {
+        visit.views = view.index + 1 - visit.first_view;
+        visit.sigma_m = sigma_of(&outputs.perception);
+        let sharp = visit.sigma_m.is_some_and(|s| s <= state.settings.local_sigma_m);
+        if !sharp && visit.views <= state.settings.local_views {
+            state.current = Some(visit);
+            outputs.suspended.0 = false;
+            return;
+        }
+        visit.end = if sharp { VisitEnd::Sigma } else { VisitEnd::Views };
+        state.visits.push(visit);
+    }
+    let offset = cfg.start_camera_offset_m;
+    let visited_radius = cfg.roi_edge_m / 2.0;
+    loop {
+        let Some(track) = next_node(
+            outputs.perception.tracker.tracks(),
+            &state.visited_m,
+            visited_radius,
+            &state.region,
+            &view.view.camera_m,
+            &offset,
+        )
+        .cloned() else {
+            state.finished = true;
+            return;
+        };
+        state.visited_m.push(track.mean_m);
+        let roi = Roi { centre_m: track.mean_m, edge_m: cfg.roi_edge_m };
+        let start = Viewpoint::new(track.mean_m + offset, track.mean_m);
+        let mut visit = NodeVisit {
+            track: track.id,
+            class: track.class(),
+            roi_centre_m: track.mean_m.into(),
+            first_view: view.index + 1,
+            views: 0,
+            sigma_m: Some(track.sigma_m()),
+            end: VisitEnd::Views,
+        };
+        let spec = match GridSpec::centred(roi.centre_m, Vector3::from(cfg.grid_size_m), cfg.grid_resolution_m) {
+            Ok(s) if s.voxel_of(&start.camera_m).is_none() => s,
+            Ok(_) => {
+                visit.end = VisitEnd::Unreachable("its start camera lies inside its grid".into());
+                state.visits.push(visit);
+                continue;
+            }
+            Err(e) => {
+                visit.end = VisitEnd::Unreachable(e.to_string());
+                state.visits.push(visit);
+                continue;
+            }
+        };
+        if !outputs.out.reachable(&reach, &start) {
+            let why = outputs.out.last_motion_failure.as_ref().map_or_else(String::new, |f| f.to_string());
+            visit.end = VisitEnd::Unreachable(why);
+            state.visits.push(visit);
+            continue;
+        }
+        let started = std::time::Instant::now();
+        let mut grid = match VoxelGrid::new(spec, roi, cfg.fusion) {
+            Ok(g) => g,
+            Err(e) => {
+                outputs.warnings.write(TrialWarning(format!("scan: no grid for track {}: {e}", track.id)));
+                continue;
+            }
+        };
+        if let Some(log) = &state.frames {
+            if let Err(e) = log.replay_into(&mut grid) {
+                outputs.warnings.write(TrialWarning(format!("scan: replay for track {} failed: {e}", track.id)));
+            }
+        }
+        state.replay_s += started.elapsed().as_secs_f64();
+        let previous = std::mem::replace(&mut outputs.perception.grid, grid);
+        if state.global_map.is_none() {
+            state.global_map = Some(previous);
+        }
+        *outputs.constraints = ViewConstraints::around_start(&start, &spec, roi);
+        outputs.roi_changed.write(RoiChanged { roi });
+        outputs.out.proposal = Some(start);
+        state.current = Some(visit);
+        return;
+    }
+}
+
+/// What the scan's evaluation reads besides the map.
+#[derive(bevy::ecs::system::SystemParam)]
+struct EvaluatedView<'w, 's> {
+    trial: Res<'w, Trial>,
+    truth: Res<'w, Scene>,
+    view: Single<'w, 's, &'static CurrentView>,
+    perception: Res<'w, Perception>,
+    visibility: Res<'w, NodeVisibilityThisView>,
+    detections: Res<'w, DetectionsThisView>,
+    utility: Res<'w, ViewUtility>,
+}
+
+/// Scores the view against the plant's reachable nodes, keeps the trial log the recorder reads,
+/// and ends the run at the budget or when no node is left.
+fn evaluate_scan(
+    seen: EvaluatedView,
+    mut state: ResMut<ScanState>,
+    mut scan_log: ResMut<ScanLog>,
+    mut log: ResMut<TrialLog>,
+    mut commands: Commands,
+    mut exit: MessageWriter<AppExit>,
+) {
+    let EvaluatedView { trial, truth, view, perception, visibility, detections, utility } = seen;
+    let cfg = &trial.0;
+    let k = view.index;
+    log.trajectory.push(view.view);
+    let nodes: Vec<(Vector3<f64>, NodeClass)> = scan_log
+        .reachable
+        .iter()
+        .map(|&id| {
+            let n = &truth.nodes[id as usize];
+            (n.position_m, n.class)
+        })
+        .collect();
+    let matched = match_nodes(&nodes, perception.tracker.tracks(), DETECTION_RADIUS_M);
+    let found = matched.iter().filter(|m| m.found).count();
+    for (first, m) in scan_log.first_found.iter_mut().zip(&matched) {
+        if m.found && first.is_none() {
+            *first = Some(k);
+        }
+    }
+    let reachable = scan_log.reachable.clone();
+    for (best, id) in scan_log.best_visible.iter_mut().zip(&reachable) {
+        if let Some(v) = visibility.0.iter().find(|v| v.node == *id) {
+            *best = best.max(v.fraction());
+        }
+    }
+    let phase = state.current.as_ref().map_or(ScanPhase::Sweep, |v| ScanPhase::Node { track: v.track });
+    let roi = *perception.grid.roi();
+    let track = target_track(&perception.tracker, &roi);
+    scan_log.views.push(ScanViewRecord {
+        view: k,
+        phase,
+        tracks: perception.tracker.tracks().len(),
+        found,
+        path_m: log.camera_path_m,
+        utility_calls: log.calls_before_tick(),
+        roi_coverage: 100.0 * perception.grid.roi_coverage(),
+        camera_m: view.view.camera_m.into(),
+    });
+    // The trial log's record, for the recorder: its target is the active ROI's track.
+    let record = ViewRecord {
+        view: k,
+        roi_coverage: 100.0 * perception.grid.roi_coverage(),
+        f1: f64::NAN,
+        precision: f64::NAN,
+        recall: f64::NAN,
+        utility_calls: log.calls_before_tick(),
+        trajectory_m: log.camera_path_m,
+        target_detected: track.is_some(),
+        target_sigma_m: track.map(|t| t.sigma_m()),
+        utility: utility.utility.map_or(f64::NAN, |u| u.gain_bits),
+        camera_m: view.view.camera_m.into(),
+        target_m: view.view.target_m.into(),
+        detections: detections.localized.len(),
+        target_visible_fraction: f64::NAN,
+        motion_failures: log.failures_before_tick(),
+    };
+    log.records.push(record);
+    if k >= cfg.views || state.finished {
+        if let Some(mut visit) = state.current.take() {
+            visit.views = k + 1 - visit.first_view;
+            visit.sigma_m = track.map(|t| t.sigma_m());
+            visit.end = VisitEnd::Budget;
+            state.visits.push(visit);
+        }
+        commands.insert_resource(log.result(cfg, true));
+        exit.write(AppExit::Success);
+    }
+}
+
+/// Entity paths the scan adds to a recording.
+pub mod paths {
+    /// The active node's ROI cube (cleared during the sweep).
+    pub const ROI: &str = "world/scan/roi";
+    /// Tracks still queued for a visit.
+    pub const QUEUE: &str = "world/scan/queue";
+    /// ROI centres already visited.
+    pub const VISITED: &str = "world/scan/visited";
+}
+
+/// Logs the active ROI, the queue and the visited nodes at each view.
+fn record_scan(rec: Res<nbv_rerun::Recorder>, state: Res<ScanState>, perception: Res<Perception>, log: Res<TrialLog>) {
+    let s = &rec.stream;
+    s.set_time_sequence("view", log.records.len().saturating_sub(1) as i64);
+    let warn = |what: &str, r: rerun::RecordingStreamResult<()>| {
+        if let Err(e) = r {
+            warn!("scan recording: {what}: {e}");
+        }
+    };
+    let f = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+    match &state.current {
+        Some(_) => {
+            let roi = perception.grid.roi();
+            let h = roi.edge_m as f32 / 2.0;
+            warn(
+                "roi",
+                s.log(
+                    paths::ROI,
+                    &rerun::Boxes3D::from_centers_and_half_sizes([f(&roi.centre_m)], [[h, h, h]])
+                        .with_colors([rerun::Color::from_rgb(255, 120, 0)]),
+                ),
+            );
+        }
+        None => warn("roi", s.log(paths::ROI, &rerun::Clear::flat())),
+    }
+    let radius = perception.grid.roi().edge_m.min(0.06) / 2.0;
+    let queued: Vec<_> = perception
+        .tracker
+        .tracks()
+        .iter()
+        .filter(|t| state.region.contains(&t.mean_m))
+        .filter(|t| state.visited_m.iter().all(|v| (v - t.mean_m).norm() > radius))
+        .collect();
+    warn(
+        "queue",
+        s.log(
+            paths::QUEUE,
+            &rerun::Points3D::new(queued.iter().map(|t| f(&t.mean_m)))
+                .with_labels(queued.iter().map(|t| format!("queued: track {}", t.id)))
+                .with_colors([rerun::Color::from_rgb(255, 255, 255)])
+                .with_radii([0.008f32]),
+        ),
+    );
+    warn(
+        "visited",
+        s.log(
+            paths::VISITED,
+            &rerun::Points3D::new(state.visited_m.iter().map(f))
+                .with_colors([rerun::Color::from_rgb(255, 120, 0)])
+                .with_radii([0.006f32]),
+        ),
+    );
+}
+
+/// One reachable node of the plant, judged at the scan's end.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeReport {
+    /// Node id in the plant.
+    pub node: u32,
+    /// Its class.
+    pub class: NodeClass,
+    /// Height of its junction, metres.
+    pub height_m: f64,
+    /// Localised within [`DETECTION_RADIUS_M`] with its class.
+    pub found: bool,
+    /// Distance to the nearest track of its class, metres.
+    pub error_m: Option<f64>,
+    /// Coverage of its 6 cm cube in % (every frame fused into the cube's own 2 mm grid).
+    pub coverage: f64,
+    /// Largest visible fraction of the node over the views taken (ground truth).
+    pub best_visible: f64,
+    /// View at which it was first found, if it was.
+    pub found_at_view: Option<usize>,
+}
+
+/// A whole scan, judged against the plant's ground truth.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ScanReport {
+    /// The settings.
+    pub settings: ScanSettings,
+    /// Every reachable node.
+    pub nodes: Vec<NodeReport>,
+    /// Tracks at the end.
+    pub tracks: usize,
+    /// Tracks that are no node of the plant (no node of their class within 2 cm).
+    pub false_tracks: usize,
+    /// The local phase's visits, in order.
+    pub visits: Vec<NodeVisit>,
+    /// Per-view metrics.
+    pub views: Vec<ScanViewRecord>,
+    /// Bytes of depth and labels kept in the frame log.
+    pub frame_log_bytes: usize,
+    /// Seconds spent re-fusing the log into the nodes' fine grids (inside the scan's time).
+    pub replay_s: f64,
+}
+
+impl ScanReport {
+    /// Builds the report from a scan's world once it has ended: matches the tracks to the
+    /// plant's nodes and fuses every frame into each reachable node's cube for its coverage.
+    pub fn from_world(world: &World) -> Option<Self> {
+        let truth = world.get_resource::<Scene>()?;
+        let state = world.get_resource::<ScanState>()?;
+        let scan_log = world.get_resource::<ScanLog>()?;
+        let perception = world.get_resource::<Perception>()?;
+        let trial = world.get_resource::<Trial>()?;
+        let tracks = perception.tracker.tracks();
+        let all: Vec<(Vector3<f64>, NodeClass)> = truth.nodes.iter().map(|n| (n.position_m, n.class)).collect();
+        let reachable: Vec<&nbv_sim::plant::NodeTruth> =
+            scan_log.reachable.iter().map(|&id| &truth.nodes[id as usize]).collect();
+        let matched = match_nodes(
+            &reachable.iter().map(|n| (n.position_m, n.class)).collect::<Vec<_>>(),
+            tracks,
+            DETECTION_RADIUS_M,
+        );
+        let coverage = cube_coverage(state.frames(), &reachable, &trial.0);
+        let nodes = reachable
+            .iter()
+            .zip(&matched)
+            .zip(&coverage)
+            .zip(&scan_log.best_visible)
+            .enumerate()
+            .map(|(i, (((n, m), c), b))| NodeReport {
+                node: n.id,
+                class: n.class,
+                height_m: n.position_m.z,
+                found: m.found,
+                error_m: m.error_m,
+                coverage: *c,
+                best_visible: *b,
+                found_at_view: scan_log.first_found[i],
+            })
+            .collect();
+        Some(Self {
+            settings: state.settings,
+            nodes,
+            tracks: tracks.len(),
+            false_tracks: false_tracks(&all, tracks, DETECTION_RADIUS_M),
+            visits: state.visits().cloned().collect(),
+            views: scan_log.views.clone(),
+            frame_log_bytes: state.frames().map_or(0, |f| f.bytes()),
+            replay_s: state.replay_s(),
+        })
+    }
+}
+
+/// Coverage (%) of each node's 6 cm cube: every logged frame fused, in order, into a grid that is
+/// just the cube at the trial's resolution (the same voxels and observed bits as the cube of a
+/// trial's grid centred on the node: the voxel boundaries coincide and a voxel's observation
+/// depends only on the rays that cross it).
+fn cube_coverage(frames: Option<&FrameLog>, nodes: &[&nbv_sim::plant::NodeTruth], cfg: &TrialConfig) -> Vec<f64> {
+    use rayon::prelude::*;
+    let edge = nbv_sim::scene::F1_CUBE_EDGE_M;
+    nodes
+        .par_iter()
+        .map(|n| {
+            let Some(frames) = frames else { return 0.0 };
+            let roi = Roi { centre_m: n.position_m, edge_m: edge };
+            let Ok(spec) = GridSpec::centred(n.position_m, Vector3::repeat(edge), cfg.grid_resolution_m) else {
+                return f64::NAN;
+            };
+            let Ok(mut grid) = VoxelGrid::new(spec, roi, cfg.fusion) else { return f64::NAN };
+            match frames.replay_into(&mut grid) {
+                Ok(()) => 100.0 * grid.roi_coverage(),
+                Err(_) => f64::NAN,
+            }
+        })
+        .collect()
+}

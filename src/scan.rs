@@ -1,0 +1,348 @@
+//! `nbv scan`: one plant, one arm at the aisle, every node: a global sweep that finds the nodes,
+//! then local next-best-view per tracked node on the same map ([`nbv_scan`]).
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use bevy::prelude::*;
+use clap::Args;
+
+use nbv_core::class::NodeClass;
+use nbv_rerun::RerunRecorderPlugin;
+use nbv_robot::ArmPlugin;
+use nbv_scan::{prepare_scan, ScanPlugin, ScanReport, ScanSettings, VisitEnd};
+use nbv_sim::config::{PlannerConfig, SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::{NbvSimPlugin, StopSignal};
+
+use crate::cli::{mesh_frame, Finished, MeshUnitsArg, MeshUpArg};
+use crate::trial::{self, add_planner, PlannerKind, RecordTarget};
+
+/// Options of `nbv scan`.
+#[derive(Args, Debug, Clone)]
+pub struct ScanArgs {
+    /// Plant preset, stage1 (young) … stage8 (dense canopy).
+    #[arg(long, default_value = "stage6")]
+    pub plant: nbv_sim::plant::PresetName,
+    /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset.
+    #[arg(long, value_name = "PATH", conflicts_with = "plant")]
+    pub plant_mesh: Option<PathBuf>,
+    /// Units of the mesh file's coordinates.
+    #[arg(long, value_enum, default_value = "m")]
+    pub mesh_units: MeshUnitsArg,
+    /// Up axis of the mesh file (auto: y for glTF, z for OBJ and PLY).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub mesh_up: MeshUpArg,
+    /// Rotation of the plant about its stem, degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub rotation_deg: f64,
+    /// Seed of every random choice (plant growth, depth noise, detector, planner).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The scan's view budget: views after view 0 (the sweep's first), sweep and local together.
+    #[arg(long, default_value_t = 31)]
+    pub views: usize,
+    /// Views of the global sweep (view 0 included).
+    #[arg(long, default_value_t = ScanSettings::default().sweep_views)]
+    pub sweep_views: usize,
+    /// The planner of the local phase, run on each tracked node in turn.
+    #[arg(long, value_enum, default_value = "screened", conflicts_with = "sweep_only")]
+    pub local_planner: PlannerKind,
+    /// No local phase: the sweep alone (give it the whole budget with --sweep-views).
+    #[arg(long)]
+    pub sweep_only: bool,
+    /// Views the local planner plans per node, after the view that brings the camera to it.
+    #[arg(long, default_value_t = ScanSettings::default().local_views)]
+    pub local_views: usize,
+    /// A node's local phase ends early once its track's σ is at or below this, metres.
+    #[arg(long, default_value_t = ScanSettings::default().local_sigma_m)]
+    pub local_sigma_m: f64,
+    /// Move the camera freely instead of carrying it on the ABB IRB 1200.
+    #[arg(long)]
+    pub free_camera: bool,
+    /// Recording file (default recordings/scan-<plant>-<planner>-seed<N>.rrd).
+    #[arg(long, value_name = "PATH", conflicts_with = "no_record")]
+    pub record: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long)]
+    pub no_record: bool,
+    /// Record only poses, detections, tracks and the queue (no images or voxels).
+    #[arg(long)]
+    pub no_images: bool,
+    /// Write the scan's report (every node, visit and view) as JSON.
+    #[arg(long, value_name = "PATH.json")]
+    pub out: Option<PathBuf>,
+}
+
+impl ScanArgs {
+    /// The trial configuration (plant, sensor, arm, budget, local planner) and the scan's settings.
+    pub fn config(&self) -> (TrialConfig, ScanSettings) {
+        let mut cfg = TrialConfig::default_plant();
+        let yaw_rad = self.rotation_deg.to_radians();
+        cfg.scene = match &self.plant_mesh {
+            Some(path) => SceneSpec::PlantMesh {
+                path: path.display().to_string(),
+                frame: mesh_frame(self.mesh_units, self.mesh_up),
+                base_m: TrialConfig::default_plant_base_m(),
+                yaw_rad,
+                target_node: TargetNode::Middle,
+            },
+            None => SceneSpec::Plant {
+                preset: self.plant,
+                plant_seed: self.seed,
+                base_m: TrialConfig::default_plant_base_m(),
+                yaw_rad,
+                target_node: TargetNode::Middle,
+            },
+        };
+        cfg.seed = self.seed;
+        cfg.views = self.views;
+        cfg.planner = self.local_planner.with_defaults();
+        if self.free_camera {
+            cfg.robot = nbv_sim::config::RobotConfig::free_camera();
+        }
+        let settings = ScanSettings {
+            sweep_views: self.sweep_views,
+            local_views: if self.sweep_only { 0 } else { self.local_views },
+            local_sigma_m: self.local_sigma_m,
+            ..ScanSettings::default()
+        };
+        (cfg, settings)
+    }
+}
+
+/// A finished scan: its report and what it cost.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct ScanOutcome {
+    /// The trial configuration the scan ran with (plant, sensor, arm, budget, local planner).
+    pub trial: TrialConfig,
+    /// Nodes, visits and views, judged against the plant's truth.
+    pub report: ScanReport,
+    /// Wall time of the scan itself (set-up and evaluation excluded), seconds.
+    pub scan_s: f64,
+    /// Wall time of building the scene, the arm and the app, seconds.
+    pub set_up_s: f64,
+    /// Wall time of the evaluation after the scan (the nodes' cube coverage), seconds.
+    pub evaluate_s: f64,
+    /// Warnings raised during the scan.
+    pub warnings: Vec<String>,
+    /// False when the scan was stopped before its end.
+    pub completed: bool,
+}
+
+/// Builds and runs one scan; `local` is `None` for the sweep alone.
+pub fn run_scan(
+    config: TrialConfig,
+    settings: ScanSettings,
+    local: Option<PlannerConfig>,
+    record: &RecordTarget,
+    log_images: bool,
+    stop: Arc<AtomicBool>,
+) -> Result<ScanOutcome> {
+    let started = Instant::now();
+    let (scene, scan): (_, ScanPlugin) = prepare_scan(&config, settings).context("the scan is not valid")?;
+    let sim = NbvSimPlugin::with_scene(config.clone(), scene)
+        .context("the scan's trial configuration is not valid")?
+        .without_trial_evaluation();
+    let arm = if config.robot.enabled {
+        Some(ArmPlugin::new(&config.robot, sim.scene()).context("cannot set up the arm")?)
+    } else {
+        None
+    };
+    let name = format!("scan-{}-seed{}", config.scene.short_name(), config.seed);
+    let recording = trial::open_recording(record, &name)?;
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins);
+    let mut group = bevy::app::PluginGroupBuilder::start::<ScanGroup>().add(sim);
+    group = match arm {
+        Some(arm) => group.add(arm),
+        None => group.add(nbv_sim::FreeCameraPlugin),
+    };
+    if let Some(planner) = local {
+        group = add_planner(group, planner);
+    }
+    group = group.add(scan);
+    if let Some(stream) = &recording {
+        group = group.add(RerunRecorderPlugin { stream: stream.clone(), log_images });
+    }
+    app.add_plugins(ScanGroup(group));
+    app.insert_resource(StopSignal(stop));
+    let set_up_s = started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let (exit, result) = nbv_sim::run_trial(&mut app);
+    let scan_s = started.elapsed().as_secs_f64();
+    if let AppExit::Error(code) = exit {
+        anyhow::bail!("the simulation exited with error code {code}");
+    }
+    let result = result.context("the scan ended without a result")?;
+    let started = Instant::now();
+    let report = ScanReport::from_world(app.world()).context("the scan left no state to report")?;
+    let evaluate_s = started.elapsed().as_secs_f64();
+    if let Some(rec) = recording {
+        rec.flush_blocking().context("flushing the recording")?;
+    }
+    Ok(ScanOutcome {
+        trial: config,
+        report,
+        scan_s,
+        set_up_s,
+        evaluate_s,
+        warnings: result.warnings,
+        completed: result.completed,
+    })
+}
+
+/// The scan's plugins as one group (built by [`run_scan`]).
+struct ScanGroup(bevy::app::PluginGroupBuilder);
+
+impl PluginGroup for ScanGroup {
+    fn build(self) -> bevy::app::PluginGroupBuilder {
+        self.0
+    }
+}
+
+/// Peak resident memory of this process so far, bytes (Linux; `None` elsewhere).
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Share (%) of `nodes` found, and how many there are.
+fn share(nodes: &[&nbv_scan::NodeReport]) -> (f64, usize) {
+    let found = nodes.iter().filter(|n| n.found).count();
+    (if nodes.is_empty() { f64::NAN } else { 100.0 * found as f64 / nodes.len() as f64 }, nodes.len())
+}
+
+/// The mean and 90th percentile (nearest rank) of `x`.
+fn mean_p90(mut x: Vec<f64>) -> (f64, f64) {
+    if x.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    x.sort_by(f64::total_cmp);
+    let mean = x.iter().sum::<f64>() / x.len() as f64;
+    let rank = ((0.9 * x.len() as f64).ceil() as usize).clamp(1, x.len());
+    (mean, x[rank - 1])
+}
+
+/// The scan's summary: one line per reachable node, one per visit, and the totals.
+pub fn summary(outcome: &ScanOutcome) -> String {
+    use std::fmt::Write;
+    let r = &outcome.report;
+    let mut s = String::new();
+    let _ = writeln!(s, "| node | class | height m | found | error mm | cube coverage % | best visible % | found at view |");
+    let _ = writeln!(s, "|---:|---|---:|---|---:|---:|---:|---:|");
+    for n in &r.nodes {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.3} | {} | {} | {:.1} | {:.0} | {} |",
+            n.node,
+            n.class.label(),
+            n.height_m,
+            if n.found { "yes" } else { "no" },
+            n.error_m.map_or("–".into(), |e| format!("{:.1}", e * 1e3)),
+            n.coverage,
+            100.0 * n.best_visible,
+            n.found_at_view.map_or("–".into(), |v| v.to_string()),
+        );
+    }
+    if !r.visits.is_empty() {
+        let _ = writeln!(s, "\n| visit | track | class | first view | views | σ mm at end | ended |");
+        let _ = writeln!(s, "|---:|---:|---|---:|---:|---:|---|");
+        for (i, v) in r.visits.iter().enumerate() {
+            let end = match &v.end {
+                VisitEnd::Sigma => "σ reached".to_string(),
+                VisitEnd::Views => "its views".to_string(),
+                VisitEnd::Budget => "budget".to_string(),
+                VisitEnd::Unreachable(why) => format!("unreachable: {why}"),
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {end} |",
+                i + 1,
+                v.track,
+                v.class.label(),
+                v.first_view,
+                v.views,
+                v.sigma_m.map_or("–".into(), |x| format!("{:.1}", x * 1e3)),
+            );
+        }
+    }
+    let nodes: Vec<&nbv_scan::NodeReport> = r.nodes.iter().collect();
+    let of = |c: NodeClass| nodes.iter().copied().filter(|n| n.class == c).collect::<Vec<_>>();
+    let (all, n_all) = share(&nodes);
+    let (leaf, n_leaf) = share(&of(NodeClass::Leaf));
+    let (fruit, n_fruit) = share(&of(NodeClass::Fruit));
+    let (err_mean, err_p90) = mean_p90(r.nodes.iter().filter(|n| n.found).filter_map(|n| n.error_m).collect());
+    let coverage = r.nodes.iter().map(|n| n.coverage).sum::<f64>() / r.nodes.len().max(1) as f64;
+    let last = r.views.last();
+    let _ = writeln!(
+        s,
+        "\nreachable nodes localised within 2 cm: {all:.1} % of {n_all} (leaf {leaf:.1} % of {n_leaf}, fruit {fruit:.1} % of {n_fruit}); \
+         error of those {:.1} mm mean, {:.1} mm P90; {} tracks, {} false; mean cube coverage {coverage:.1} %",
+        err_mean * 1e3,
+        err_p90 * 1e3,
+        r.tracks,
+        r.false_tracks,
+    );
+    if let Some(last) = last {
+        let _ = writeln!(
+            s,
+            "{} views ({} sweep), camera path {:.2} m, {} utility calls; scan {:.1} s (re-fusing the log for {} nodes: {:.1} s), set-up {:.1} s, evaluation {:.1} s; frame log {:.0} MB",
+            r.views.len(),
+            r.views.iter().filter(|v| v.phase == nbv_scan::ScanPhase::Sweep).count(),
+            last.path_m,
+            last.utility_calls,
+            outcome.scan_s,
+            r.visits.iter().filter(|v| !matches!(v.end, VisitEnd::Unreachable(_))).count(),
+            r.replay_s,
+            outcome.set_up_s,
+            outcome.evaluate_s,
+            r.frame_log_bytes as f64 / 1e6,
+        );
+    }
+    let curve: Vec<String> = r.views.iter().map(|v| v.found.to_string()).collect();
+    let _ = writeln!(s, "found after each view: {}", curve.join(" "));
+    s
+}
+
+/// Runs `nbv scan` and prints its summary.
+pub fn run(args: ScanArgs) -> Result<Finished> {
+    let (config, settings) = args.config();
+    let local = (!args.sweep_only).then(|| config.planner.clone());
+    let record = if args.no_record {
+        RecordTarget::None
+    } else {
+        let name = format!(
+            "scan-{}-{}-seed{}.rrd",
+            config.scene.short_name(),
+            local.as_ref().map_or("sweep", |p| p.name()),
+            config.seed
+        );
+        RecordTarget::File(args.record.clone().unwrap_or_else(|| std::path::Path::new("recordings").join(name)))
+    };
+    if let Some(path) = &args.out {
+        crate::cli::check_writable(path)?;
+    }
+    let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
+    let outcome = run_scan(config, settings, local, &record, !args.no_images, stop)?;
+    println!("{}", summary(&outcome));
+    for w in &outcome.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(rss) = peak_rss_bytes() {
+        println!("peak RSS {:.0} MB", rss as f64 / 1e6);
+    }
+    if let Some(path) = &args.out {
+        let json = serde_json::to_string_pretty(&outcome).context("serialising the scan report")?;
+        std::fs::write(path, json).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("report: {}", path.display());
+    }
+    if let RecordTarget::File(p) = &record {
+        println!("recording: {}  (open with: rerun {})", p.display(), p.display());
+    }
+    Ok(if outcome.completed { Finished::Completed } else { Finished::Interrupted })
+}
