@@ -59,6 +59,10 @@ pub struct ScanArgs {
     /// A node's local phase ends early once its track's σ is at or below this, metres.
     #[arg(long, default_value_t = ScanSettings::default().local_sigma_m)]
     pub local_sigma_m: f64,
+    /// Visit only tracked nodes, not the stem's gaps (where the tracked nodes' spacing says an
+    /// untracked node should be) once every track is visited.
+    #[arg(long)]
+    pub no_stem_gaps: bool,
     /// Move the camera freely instead of carrying it on the ABB IRB 1200.
     #[arg(long)]
     pub free_camera: bool,
@@ -71,6 +75,11 @@ pub struct ScanArgs {
     /// Record only poses, detections, tracks and the queue (no images or voxels).
     #[arg(long)]
     pub no_images: bool,
+    /// Also print where the scan's time went, per pipeline stage (the supervisor's re-fusion of
+    /// the frame log for each node is charged to "plan"). The scan then runs on one core, as
+    /// experiments run each scan; the numbers are the same without it.
+    #[arg(long)]
+    pub profile: bool,
     /// Write the scan's report (every node, visit and view) as JSON.
     #[arg(long, value_name = "PATH.json")]
     pub out: Option<PathBuf>,
@@ -107,6 +116,7 @@ impl ScanArgs {
             sweep_views: self.sweep_views,
             local_views: if self.sweep_only { 0 } else { self.local_views },
             local_sigma_m: self.local_sigma_m,
+            stem_gaps: !self.no_stem_gaps,
             ..ScanSettings::default()
         };
         (cfg, settings)
@@ -132,15 +142,44 @@ pub struct ScanOutcome {
     pub completed: bool,
 }
 
-/// Builds and runs one scan; `local` is `None` for the sweep alone.
+/// How one scan runs besides its configuration.
+#[derive(Clone, Debug)]
+pub struct ScanRunOptions {
+    /// Where the recording goes.
+    pub record: RecordTarget,
+    /// Log images and voxels besides poses, tracks and the queue.
+    pub log_images: bool,
+    /// Time the pipeline's stages ([`nbv_sim::profile::StageProfilePlugin`]).
+    pub profile: bool,
+    /// Run every system and the fusion on the calling thread (as experiments run each scan, and
+    /// as the profile's per-stage times are one core's).
+    pub single_threaded: bool,
+}
+
+/// Builds and runs one scan; `local` is `None` for the sweep alone. With `options.profile`, the
+/// stage profile comes back too.
 pub fn run_scan(
     config: TrialConfig,
     settings: ScanSettings,
     local: Option<PlannerConfig>,
-    record: &RecordTarget,
-    log_images: bool,
+    options: &ScanRunOptions,
     stop: Arc<AtomicBool>,
-) -> Result<ScanOutcome> {
+) -> Result<(ScanOutcome, Option<nbv_sim::profile::StageProfile>)> {
+    if options.single_threaded {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start the scan's thread")?;
+        return pool.install(|| scan_on_this_thread(config, settings, local, options, stop));
+    }
+    scan_on_this_thread(config, settings, local, options, stop)
+}
+
+fn scan_on_this_thread(
+    config: TrialConfig,
+    settings: ScanSettings,
+    local: Option<PlannerConfig>,
+    options: &ScanRunOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<(ScanOutcome, Option<nbv_sim::profile::StageProfile>)> {
+    let (record, log_images) = (&options.record, options.log_images);
     let started = Instant::now();
     let (scene, scan): (_, ScanPlugin) = prepare_scan(&config, settings).context("the scan is not valid")?;
     let sim = NbvSimPlugin::with_scene(config.clone(), scene)
@@ -168,6 +207,15 @@ pub fn run_scan(
         group = group.add(RerunRecorderPlugin { stream: stream.clone(), log_images });
     }
     app.add_plugins(ScanGroup(group));
+    if options.profile {
+        app.add_plugins(nbv_sim::profile::StageProfilePlugin);
+    }
+    if options.single_threaded {
+        let mut schedules = app.world_mut().resource_mut::<Schedules>();
+        for (_, schedule) in schedules.iter_mut() {
+            schedule.set_executor(bevy::ecs::schedule::SingleThreadedExecutor::new());
+        }
+    }
     app.insert_resource(StopSignal(stop));
     let set_up_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
@@ -183,7 +231,8 @@ pub fn run_scan(
     if let Some(rec) = recording {
         rec.flush_blocking().context("flushing the recording")?;
     }
-    Ok(ScanOutcome {
+    let profile = app.world_mut().remove_resource::<nbv_sim::profile::StageProfile>();
+    let outcome = ScanOutcome {
         trial: config,
         report,
         scan_s,
@@ -191,7 +240,8 @@ pub fn run_scan(
         evaluate_s,
         warnings: result.warnings,
         completed: result.completed,
-    })
+    };
+    Ok((outcome, profile))
 }
 
 /// The scan's plugins as one group (built by [`run_scan`]).
@@ -253,6 +303,10 @@ pub fn summary(outcome: &ScanOutcome) -> String {
         let _ = writeln!(s, "\n| visit | track | class | first view | views | σ mm at end | ended |");
         let _ = writeln!(s, "|---:|---:|---|---:|---:|---:|---|");
         for (i, v) in r.visits.iter().enumerate() {
+            let (track, class) = match (v.track, v.class) {
+                (Some(t), Some(c)) => (t.to_string(), c.label().to_string()),
+                _ => ("stem gap".to_string(), "–".to_string()),
+            };
             let end = match &v.end {
                 VisitEnd::Sigma => "σ reached".to_string(),
                 VisitEnd::Views => "its views".to_string(),
@@ -261,10 +315,8 @@ pub fn summary(outcome: &ScanOutcome) -> String {
             };
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {end} |",
+                "| {} | {track} | {class} | {} | {} | {} | {end} |",
                 i + 1,
-                v.track,
-                v.class.label(),
                 v.first_view,
                 v.views,
                 v.sigma_m.map_or("–".into(), |x| format!("{:.1}", x * 1e3)),
@@ -328,8 +380,18 @@ pub fn run(args: ScanArgs) -> Result<Finished> {
         crate::cli::check_writable(path)?;
     }
     let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
-    let outcome = run_scan(config, settings, local, &record, !args.no_images, stop)?;
+    let options = ScanRunOptions {
+        record: record.clone(),
+        log_images: !args.no_images,
+        profile: args.profile,
+        single_threaded: args.profile,
+    };
+    let (outcome, profile) = run_scan(config, settings, local, &options, stop)?;
     println!("{}", summary(&outcome));
+    if let Some(profile) = &profile {
+        let set_up = std::time::Duration::from_secs_f64(outcome.set_up_s);
+        println!("{}", crate::table::stage_profile_table(set_up, profile, outcome.report.views.len()));
+    }
     for w in &outcome.warnings {
         eprintln!("warning: {w}");
     }

@@ -184,6 +184,46 @@ pub fn next_node<'a>(
         })
 }
 
+/// Where untracked nodes may hide: points on the stem in the gaps between tracked nodes.
+///
+/// A tomato plant grows a node every internode along its stem, and every node's junction lies
+/// on the stem axis. `nodes_m` are the tracked nodes (inside the band); their median spacing in
+/// height (the lower median), clamped to `spacing_bounds_m`, is the internode length s. A gap of height g between
+/// two neighbours holds round(g / s) − 1 evenly spaced points, and below the lowest and above
+/// the highest node the points go on at s apart while they stay in `band_m`. Each point's x and
+/// y are interpolated between its two neighbours (the nearest one's beyond the ends), so a
+/// leaning stem is followed. No nodes, no points: without a track the stem is not known.
+pub fn stem_gaps(nodes_m: &[Vector3<f64>], band_m: (f64, f64), spacing_bounds_m: (f64, f64)) -> Vec<Vector3<f64>> {
+    let mut sorted: Vec<Vector3<f64>> = nodes_m.to_vec();
+    sorted.sort_by(|a, b| a.z.total_cmp(&b.z));
+    let (Some(lowest), Some(highest)) = (sorted.first().copied(), sorted.last().copied()) else {
+        return Vec::new();
+    };
+    let mut steps: Vec<f64> = sorted.windows(2).map(|w| w[1].z - w[0].z).filter(|d| *d > 1e-9).collect();
+    steps.sort_by(f64::total_cmp);
+    let spacing = steps.get(steps.len().saturating_sub(1) / 2).copied().unwrap_or(spacing_bounds_m.1);
+    let spacing = spacing.clamp(spacing_bounds_m.0, spacing_bounds_m.1);
+    let mut points = Vec::new();
+    let mut z = lowest.z - spacing;
+    while z >= band_m.0 {
+        points.push(Vector3::new(lowest.x, lowest.y, z));
+        z -= spacing;
+    }
+    for w in sorted.windows(2) {
+        let gap = w[1].z - w[0].z;
+        let n = (gap / spacing).round() as usize;
+        for i in 1..n {
+            points.push(w[0] + (w[1] - w[0]) * (i as f64 / n as f64));
+        }
+    }
+    let mut z = highest.z + spacing;
+    while z <= band_m.1 {
+        points.push(Vector3::new(highest.x, highest.y, z));
+        z += spacing;
+    }
+    points
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -215,6 +255,26 @@ mod tests {
             z.len()
         };
         assert!(rows(24) > rows(8) && rows(8) >= rows(2));
+    }
+
+    #[test]
+    fn gaps_fall_between_nodes_an_internode_apart() {
+        let at = |z: f64| Vector3::new(0.65, 0.01, z);
+        // Nodes every 7 cm with the one at 0.84 missing, in a band from 0.55 to 1.0.
+        let nodes = [at(0.63), at(0.70), at(0.77), at(0.91), at(0.98)];
+        let gaps = stem_gaps(&nodes, (0.58, 1.0), (0.04, 0.15));
+        assert_eq!(gaps.len(), 1, "{gaps:?}");
+        assert!((gaps[0].z - 0.84).abs() < 1e-9 && (gaps[0].y - 0.01).abs() < 1e-12);
+        // The band below the lowest node holds one more internode; above the highest, none.
+        let gaps = stem_gaps(&nodes, (0.55, 1.0), (0.04, 0.15));
+        assert_eq!(gaps.len(), 2);
+        assert!(gaps.iter().any(|g| (g.z - 0.56).abs() < 1e-9));
+        // A leaning stem: the gap's point lies on the line between its neighbours.
+        let lean = [Vector3::new(0.60, 0.0, 0.6), Vector3::new(0.66, 0.0, 0.8), Vector3::new(0.69, 0.0, 0.9)];
+        let gaps = stem_gaps(&lean, (0.6, 0.9), (0.04, 0.15));
+        assert_eq!(gaps.len(), 1);
+        assert!((gaps[0].x - 0.63).abs() < 1e-9 && (gaps[0].z - 0.7).abs() < 1e-9);
+        assert!(stem_gaps(&[], (0.5, 1.5), (0.04, 0.15)).is_empty());
     }
 
     fn track(id: u32, at: Vector3<f64>) -> Track {

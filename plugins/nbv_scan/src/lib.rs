@@ -12,7 +12,10 @@
 //!   same bits as a trial that had this ROI from its first view), the camera is brought to the
 //!   node's start view (the trial's `start_camera_offset_m` from the track) and the planner
 //!   plugin plans [`ScanSettings::local_views`] views, or fewer once the track's σ is at or below
-//!   [`ScanSettings::local_sigma_m`]. Tracks that appear meanwhile join the queue.
+//!   [`ScanSettings::local_sigma_m`]; a track already that sharp is not visited. Tracks that
+//!   appear meanwhile join the queue. Once no track is left, the stem's gaps are visited: the
+//!   points where the tracked nodes' spacing says an untracked node should be
+//!   ([`nbv_core::scan::stem_gaps`]), each as an ROI with no track yet.
 //! - The scan ends at the budget (the trial's `views`) or when no node is left.
 //!
 //! The plugin is the supervisor of [`nbv_sim`]'s loop: it plans in [`SupervisorSystems`] and
@@ -30,17 +33,21 @@ use nbv_core::class::NodeClass;
 use nbv_core::detection::label_image;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::metrics::{false_tracks, match_nodes};
-use nbv_core::scan::{next_node, sweep_views, FrameLog, ScanRegion};
+use nbv_core::scan::{next_node, stem_gaps, sweep_views, FrameLog, ScanRegion};
 use nbv_sim::config::{SceneSpec, TrialConfig};
 use nbv_sim::planner::{target_track, PlannerOutput, PlannerSuspended, Reachability, RoiChanged, ViewConstraints};
 use nbv_sim::scene::{Scene, SceneTruth, TARGET_HEIGHT_BAND_M};
 use nbv_sim::{
     CurrentView, DetectionsThisView, NbvSet, NodeVisibilityThisView, Perception, SensorFrame, SimError,
-    SupervisorSystems, Trial, TrialLog, TrialWarning, ViewRecord, ViewUtility,
+    SupervisorSystems, Trial, TrialLog, TrialWarning, ViewRecord, ViewScoring, ViewUtility,
 };
 
 /// A node counts as localised within this distance of the truth, with its class (as in trials).
 pub const DETECTION_RADIUS_M: f64 = 0.02;
+
+/// Bounds of the internode length that [`nbv_core::scan::stem_gaps`] estimates from the tracks,
+/// metres: tomato internodes are some 5–10 cm long; one wrong track must not make it absurd.
+pub const STEM_SPACING_BOUNDS_M: (f64, f64) = (0.04, 0.12);
 
 /// How a scan runs (`nbv scan`'s options; the budget and the rest are the trial's).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -56,10 +63,15 @@ pub struct ScanSettings {
     /// Views a planner plans for each node after the view that brings the camera to it
     /// (0: no local phase, the sweep alone).
     pub local_views: usize,
-    /// A node's local phase ends early once its track's σ is at or below this, metres.
+    /// A node's local phase ends early once its track's σ is at or below this, metres (default a
+    /// quarter of the 2 cm detection radius: the track then lies within 2 cm of its mean with
+    /// near certainty, so more views of it cannot make it count more).
     pub local_sigma_m: f64,
     /// Voxel edge of the coarse map of the whole region that the global phase fuses, metres.
     pub global_resolution_m: f64,
+    /// Once every track is visited, visit the stem's gaps: where the tracked nodes' spacing says
+    /// an untracked node should be ([`nbv_core::scan::stem_gaps`]).
+    pub stem_gaps: bool,
 }
 
 impl Default for ScanSettings {
@@ -69,8 +81,9 @@ impl Default for ScanSettings {
             sweep_standoff_m: 0.45,
             region_half_width_m: 0.3,
             local_views: 3,
-            local_sigma_m: 0.0025,
+            local_sigma_m: DETECTION_RADIUS_M / 4.0,
             global_resolution_m: 0.006,
+            stem_gaps: true,
         }
     }
 }
@@ -130,7 +143,7 @@ pub fn prepare_scan(config: &TrialConfig, settings: ScanSettings) -> Result<(Sce
     if scene.grid.voxel_of(&sweep[0].camera_m).is_some() {
         return Err(nbv_sim::ConfigError::new("scan.sweep_standoff_m", "puts the sweep's cameras inside the region").into());
     }
-    Ok((scene, ScanPlugin { settings, region, sweep }))
+    Ok((scene, ScanPlugin { settings, region, sweep, plane_x_m: base_m.x }))
 }
 
 /// The scan's supervisor, evaluation and recording (see the crate docs). Build it with
@@ -139,6 +152,7 @@ pub struct ScanPlugin {
     settings: ScanSettings,
     region: ScanRegion,
     sweep: Vec<Viewpoint>,
+    plane_x_m: f64,
 }
 
 impl ScanPlugin {
@@ -167,8 +181,13 @@ impl Plugin for ScanPlugin {
             global_map: None,
             finished: false,
             replay_s: 0.0,
+            plane_x_m: self.plane_x_m,
+            resweep_done: false,
         })
         .init_resource::<ScanLog>()
+        // The sweep's views are scored by no planner, and on the region-wide map a score would
+        // cost more than the view.
+        .insert_resource(ViewScoring(false))
         .add_systems(Startup, (reachable_nodes, sweep_constraints))
         .add_systems(Update, log_frame.in_set(NbvSet::Track))
         .add_systems(Update, supervise.in_set(SupervisorSystems))
@@ -194,14 +213,14 @@ pub enum VisitEnd {
     Unreachable(String),
 }
 
-/// One node of the local phase.
+/// One node (or stem gap) of the local phase.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NodeVisit {
-    /// The track the ROI was placed on.
-    pub track: u32,
+    /// The track the ROI was placed on (`None`: a stem gap, where no node is tracked yet).
+    pub track: Option<u32>,
     /// The track's class when it was chosen.
-    pub class: NodeClass,
-    /// ROI centre (the track's mean when chosen), metres.
+    pub class: Option<NodeClass>,
+    /// ROI centre (the track's mean, or the gap's point, when chosen), metres.
     pub roi_centre_m: [f64; 3],
     /// Index of the view that brought the camera to it.
     pub first_view: usize,
@@ -227,6 +246,10 @@ pub struct ScanState {
     global_map: Option<VoxelGrid>,
     finished: bool,
     replay_s: f64,
+    /// x of the stem plane the sweeps face, metres.
+    plane_x_m: f64,
+    /// The rest of the budget went to a second sweep.
+    resweep_done: bool,
 }
 
 impl ScanState {
@@ -259,10 +282,12 @@ pub enum ScanPhase {
     /// A view of the global sweep.
     Sweep,
     /// A view of one node's local phase (the ROI on this track).
-    Node {
+    Track {
         /// The track.
         track: u32,
     },
+    /// A view of a stem gap's local phase (the ROI where a node should be).
+    StemGap,
 }
 
 /// Metrics of one view of a scan.
@@ -310,10 +335,15 @@ fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, mut log: ResMut<Sca
 /// During the sweep, V^C is the box of the sweep's cameras and the "ROI" the region's cube (the
 /// coarse map's), so that every sweep view passes the sim's constraint check.
 fn sweep_constraints(state: Res<ScanState>, perception: Res<Perception>, mut constraints: ResMut<ViewConstraints>) {
-    let cameras = state.sweep.iter().map(|v| v.camera_m);
+    *constraints = sweep_region_constraints(&state.sweep, perception.grid.roi());
+}
+
+/// V^C as the box of the sweep's cameras, the region's cube as the ROI.
+fn sweep_region_constraints(sweep: &[Viewpoint], region_roi: &Roi) -> ViewConstraints {
+    let cameras = sweep.iter().map(|v| v.camera_m);
     let lo = cameras.clone().fold(Vector3::repeat(f64::INFINITY), |a, c| a.inf(&c));
     let hi = cameras.fold(Vector3::repeat(f64::NEG_INFINITY), |a, c| a.sup(&c));
-    *constraints = ViewConstraints { camera_min_m: lo, camera_max_m: hi, roi: *perception.grid.roi() };
+    ViewConstraints { camera_min_m: lo, camera_max_m: hi, roi: *region_roi }
 }
 
 /// Keeps every fused frame (after fusion) for the nodes' fine grids.
@@ -341,6 +371,7 @@ struct SupervisorOutputs<'w> {
     constraints: ResMut<'w, ViewConstraints>,
     out: ResMut<'w, PlannerOutput>,
     suspended: ResMut<'w, PlannerSuspended>,
+    scoring: ResMut<'w, ViewScoring>,
     roi_changed: MessageWriter<'w, RoiChanged>,
     warnings: MessageWriter<'w, TrialWarning>,
 }
@@ -349,6 +380,7 @@ struct SupervisorOutputs<'w> {
 /// to the planner plugin.
 fn supervise(
     trial: Res<Trial>,
+    truth: Res<Scene>,
     view: Single<&CurrentView>,
     reach: Res<Reachability>,
     mut state: ResMut<ScanState>,
@@ -359,19 +391,70 @@ fn supervise(
     if view.index >= cfg.views || state.finished {
         return;
     }
+    loop {
+        if propose_sweep(&mut state, &reach, &mut outputs.out) {
+            return;
+        }
+        if state.settings.local_views == 0 {
+            state.finished = true;
+            return;
+        }
+        if visit_next(cfg, &view, &reach, &mut state, &mut outputs) {
+            return;
+        }
+        // Nothing left to visit: the rest of the budget goes to a sweep, on the region's coarse
+        // map rebuilt from every frame (once; the views the sweep's own tracks would want are
+        // past the budget by then).
+        let remaining = cfg.views - view.index;
+        if state.resweep_done || remaining == 0 {
+            state.finished = true;
+            return;
+        }
+        state.resweep_done = true;
+        state.sweep = sweep_views(&state.region, state.plane_x_m, state.settings.sweep_standoff_m, remaining, &cfg.camera);
+        state.next_sweep = 0;
+        let mut map = match VoxelGrid::new(truth.grid, truth.roi, cfg.fusion) {
+            Ok(m) => m,
+            Err(e) => {
+                outputs.warnings.write(TrialWarning(format!("scan: no coarse map: {e}")));
+                state.finished = true;
+                return;
+            }
+        };
+        if let Some(log) = &state.frames {
+            if let Err(e) = log.replay_into(&mut map) {
+                outputs.warnings.write(TrialWarning(format!("scan: replay into the coarse map failed: {e}")));
+            }
+        }
+        outputs.perception.grid = map;
+        outputs.scoring.0 = false;
+        *outputs.constraints = sweep_region_constraints(&state.sweep, &truth.roi);
+    }
+}
+
+/// Proposes the sweep's next view the arm can take; false when the sweep is over.
+fn propose_sweep(state: &mut ScanState, reach: &Reachability, out: &mut PlannerOutput) -> bool {
     while state.next_sweep < state.sweep.len() {
         let v = state.sweep[state.next_sweep];
         state.next_sweep += 1;
         // A sweep view the arm cannot take is skipped (counted as a motion failure).
-        if outputs.out.reachable(&reach, &v) {
-            outputs.out.proposal = Some(v);
-            return;
+        if out.reachable(reach, &v) {
+            out.proposal = Some(v);
+            return true;
         }
     }
-    if state.settings.local_views == 0 {
-        state.finished = true;
-        return;
-    }
+    false
+}
+
+/// Goes on with the current node, or moves to the next one (its ROI, fine grid, constraints and
+/// start view); false when nothing is left to visit.
+fn visit_next(
+    cfg: &TrialConfig,
+    view: &CurrentView,
+    reach: &Reachability,
+    state: &mut ScanState,
+    outputs: &mut SupervisorOutputs,
+) -> bool {
     let sigma_of = |perception: &Perception| {
         let roi = *perception.grid.roi();
         target_track(&perception.tracker, &roi).map(|t| t.sigma_m())
@@ -383,7 +466,7 @@ fn supervise(
         if !sharp && visit.views <= state.settings.local_views {
             state.current = Some(visit);
             outputs.suspended.0 = false;
-            return;
+            return true;
         }
         visit.end = if sharp { VisitEnd::Sigma } else { VisitEnd::Views };
         state.visits.push(visit);
@@ -391,28 +474,40 @@ fn supervise(
     let offset = cfg.start_camera_offset_m;
     let visited_radius = cfg.roi_edge_m / 2.0;
     loop {
-        let Some(track) = next_node(
-            outputs.perception.tracker.tracks(),
-            &state.visited_m,
-            visited_radius,
-            &state.region,
-            &view.view.camera_m,
-            &offset,
-        )
-        .cloned() else {
-            state.finished = true;
-            return;
+        let tracks = outputs.perception.tracker.tracks();
+        // A track already as sharp as a visit would make it needs no visit.
+        let unsettled: Vec<_> = tracks.iter().filter(|t| t.sigma_m() > state.settings.local_sigma_m).cloned().collect();
+        let next = next_node(&unsettled, &state.visited_m, visited_radius, &state.region, &view.view.camera_m, &offset)
+            .map(|t| (t.mean_m, Some((t.id, t.class(), t.sigma_m()))));
+        let next = next.or_else(|| {
+            if !state.settings.stem_gaps {
+                return None;
+            }
+            let nodes: Vec<Vector3<f64>> =
+                tracks.iter().map(|t| t.mean_m).filter(|m| state.region.contains(m)).collect();
+            let band = (state.region.min_m.z, state.region.max_m.z);
+            stem_gaps(&nodes, band, STEM_SPACING_BOUNDS_M)
+                .into_iter()
+                .filter(|g| state.visited_m.iter().all(|v| (v - g).norm() > visited_radius))
+                .min_by(|a, b| {
+                    let d = |g: &Vector3<f64>| (g + offset - view.view.camera_m).norm();
+                    d(a).total_cmp(&d(b))
+                })
+                .map(|g| (g, None))
+        });
+        let Some((centre_m, track)) = next else {
+            return false;
         };
-        state.visited_m.push(track.mean_m);
-        let roi = Roi { centre_m: track.mean_m, edge_m: cfg.roi_edge_m };
-        let start = Viewpoint::new(track.mean_m + offset, track.mean_m);
+        state.visited_m.push(centre_m);
+        let roi = Roi { centre_m, edge_m: cfg.roi_edge_m };
+        let start = Viewpoint::new(centre_m + offset, centre_m);
         let mut visit = NodeVisit {
-            track: track.id,
-            class: track.class(),
-            roi_centre_m: track.mean_m.into(),
+            track: track.map(|t| t.0),
+            class: track.map(|t| t.1),
+            roi_centre_m: centre_m.into(),
             first_view: view.index + 1,
             views: 0,
-            sigma_m: Some(track.sigma_m()),
+            sigma_m: track.map(|t| t.2),
             end: VisitEnd::Views,
         };
         let spec = match GridSpec::centred(roi.centre_m, Vector3::from(cfg.grid_size_m), cfg.grid_resolution_m) {
@@ -428,7 +523,7 @@ fn supervise(
                 continue;
             }
         };
-        if !outputs.out.reachable(&reach, &start) {
+        if !outputs.out.reachable(reach, &start) {
             let why = outputs.out.last_motion_failure.as_ref().map_or_else(String::new, |f| f.to_string());
             visit.end = VisitEnd::Unreachable(why);
             state.visits.push(visit);
@@ -438,13 +533,13 @@ fn supervise(
         let mut grid = match VoxelGrid::new(spec, roi, cfg.fusion) {
             Ok(g) => g,
             Err(e) => {
-                outputs.warnings.write(TrialWarning(format!("scan: no grid for track {}: {e}", track.id)));
+                outputs.warnings.write(TrialWarning(format!("scan: no grid at {centre_m:?}: {e}")));
                 continue;
             }
         };
         if let Some(log) = &state.frames {
             if let Err(e) = log.replay_into(&mut grid) {
-                outputs.warnings.write(TrialWarning(format!("scan: replay for track {} failed: {e}", track.id)));
+                outputs.warnings.write(TrialWarning(format!("scan: replay at {centre_m:?} failed: {e}")));
             }
         }
         state.replay_s += started.elapsed().as_secs_f64();
@@ -454,9 +549,10 @@ fn supervise(
         }
         *outputs.constraints = ViewConstraints::around_start(&start, &spec, roi);
         outputs.roi_changed.write(RoiChanged { roi });
+        outputs.scoring.0 = true;
         outputs.out.proposal = Some(start);
         state.current = Some(visit);
-        return;
+        return true;
     }
 }
 
@@ -507,7 +603,11 @@ fn evaluate_scan(
             *best = best.max(v.fraction());
         }
     }
-    let phase = state.current.as_ref().map_or(ScanPhase::Sweep, |v| ScanPhase::Node { track: v.track });
+    let phase = match state.current.as_ref().map(|v| v.track) {
+        None => ScanPhase::Sweep,
+        Some(Some(track)) => ScanPhase::Track { track },
+        Some(None) => ScanPhase::StemGap,
+    };
     let roi = *perception.grid.roi();
     let track = target_track(&perception.tracker, &roi);
     scan_log.views.push(ScanViewRecord {

@@ -26,8 +26,8 @@ pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster,
 
 pub use pipeline::{
     view_tick, CurrentView, DetectionsThisView, GainImageWanted, NodeVisibilityThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
-    Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewTick,
-    ViewUtility,
+    Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewScoring,
+    ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
@@ -191,6 +191,7 @@ impl Plugin for NbvSimPlugin {
         .init_resource::<DetectionsThisView>()
         .init_resource::<ViewUtility>()
         .init_resource::<GainImageWanted>()
+        .init_resource::<ViewScoring>()
         .init_resource::<planner::ScoredMeasure>()
         .init_resource::<pipeline::NodeVisibilityThisView>()
         .init_resource::<PlannerOutput>()

@@ -107,6 +107,18 @@ pub struct NodeVisibilityThisView(pub Vec<NodeVisibility>);
 #[derive(Resource, Default, Clone, Copy, Debug, PartialEq, Eq)]
 pub struct GainImageWanted(pub bool);
 
+/// Whether each view's utility is scored ([`ViewUtility`]); a supervisor turns it off for views
+/// no planner chose, on maps where it would cost more than the view (a scan's sweep, whose
+/// "ROI" is the whole region).
+#[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ViewScoring(pub bool);
+
+impl Default for ViewScoring {
+    fn default() -> Self {
+        Self(true)
+    }
+}
+
 /// The utility of the view taken in the planner's measure (I_s or G, evaluated on the map
 /// before its frame was fused) and, when [`GainImageWanted`], its gain image.
 #[derive(Resource, Default)]
@@ -322,9 +334,14 @@ pub(crate) fn score_view(
     perception: Res<Perception>,
     measure: Res<ScoredMeasure>,
     image_wanted: Res<GainImageWanted>,
+    scoring: Res<ViewScoring>,
     mut utility: ResMut<ViewUtility>,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
+    if !scoring.0 {
+        *utility = ViewUtility::default();
+        return;
+    }
     let cfg = &trial.0;
     let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility)
         .with_measure(measure.0)
