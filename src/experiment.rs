@@ -1,15 +1,13 @@
 //! `nbv experiment`: the paper's two experiments as resumable, shardable batches of trials.
 
 use std::collections::HashSet;
-use std::fs::OpenOptions;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -43,12 +41,36 @@ impl ExperimentKind {
     }
 }
 
+/// Which batch `nbv experiment` runs: one of the paper's two experiments, or the whole-plant
+/// scans.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExperimentChoice {
+    /// Paper §VI-C, Table I: a target object behind a box on one of four sides; 20 views.
+    Occlusion,
+    /// Paper §VI-D, Table II: 8 plants × 3 target nodes × 12 rotations; 5 views.
+    Nodes,
+    /// Whole-plant scans (`nbv scan`): 8 plants × 6 rotations, the sweep alone against sweep +
+    /// each local planner at one view budget.
+    Plants,
+}
+
+impl ExperimentChoice {
+    /// The paper's experiment, or `None` for the plant scans.
+    pub fn trials(self) -> Option<ExperimentKind> {
+        match self {
+            ExperimentChoice::Occlusion => Some(ExperimentKind::Occlusion),
+            ExperimentChoice::Nodes => Some(ExperimentKind::Nodes),
+            ExperimentChoice::Plants => None,
+        }
+    }
+}
+
 /// Options of `nbv experiment`.
 #[derive(Args, Debug, Clone)]
 pub struct ExperimentArgs {
     /// The experiment to run.
     #[arg(value_enum)]
-    pub which: ExperimentKind,
+    pub which: ExperimentChoice,
     /// A small representative subset (occlusion: one trial per side, 10 views; nodes: 3 plants ×
     /// 3 targets × 2 rotations) that runs in about a minute.
     #[arg(long)]
@@ -177,7 +199,7 @@ impl NodePlants {
     }
 
     /// How many plants.
-    fn count(&self) -> usize {
+    pub(crate) fn count(&self) -> usize {
         match self {
             NodePlants::Presets => nbv_sim::plant::PRESETS.len(),
             NodePlants::Files { paths, .. } => paths.len(),
@@ -185,7 +207,7 @@ impl NodePlants {
     }
 
     /// Plants of the `--quick` subset (indices): three spread over the stages or files.
-    fn quick(&self) -> Vec<usize> {
+    pub(crate) fn quick(&self) -> Vec<usize> {
         match self {
             NodePlants::Presets => vec![1, 4, 7],
             NodePlants::Files { paths, .. } => {
@@ -354,7 +376,7 @@ fn done_keys(path: &Path) -> Result<HashSet<TrialKey>> {
 
 /// Runs (the pending part of) an experiment, appending one line per finished trial.
 pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
-    let kind = args.which;
+    let Some(kind) = args.which.trials() else { return crate::plant_scans::run(&args) };
     let scenes = Scenes::from_args(&args.scenes)?;
     let plants = &scenes.plants;
     if kind == ExperimentKind::Occlusion && args.scenes.plants.is_some() {
@@ -410,86 +432,24 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         out.display(),
         pending.len()
     );
-    let mut handle = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&out)
-        .with_context(|| format!("cannot write {}", out.display()))?;
-    // A sweep killed mid-write leaves a torn last line: start the next record on a new line.
-    if std::fs::read(&out).map(|b| b.last().is_some_and(|c| *c != b'\n')).unwrap_or(false) {
-        writeln!(handle).with_context(|| format!("cannot write {}", out.display()))?;
-    }
-    let file = Mutex::new(handle);
-    let bar = ProgressBar::new(pending.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} trials · ETA {eta} · {msg}")
-            .expect("valid template"),
-    );
-    let next = AtomicUsize::new(0);
-    let failures = Mutex::new(Vec::new());
     // Running mean of the last view's ROI coverage per planner, for the progress bar.
-    let coverage: Mutex<std::collections::BTreeMap<&'static str, (f64, usize)>> = Mutex::default();
-    let stop = trial::stop_on_ctrl_c("finishing the running trials, then stopping (Ctrl-C again to abort)…");
-    let started = std::time::Instant::now();
-    // Each job runs its trials one after another inside its own one-thread rayon pool, with
-    // Bevy's systems on that same thread: the sweep's parallelism is across trials, so no core
-    // waits on another one's hand-off (with shared pools the two cores were ~88 % busy).
-    std::thread::scope(|scope| -> Result<()> {
-        for _ in 0..args.jobs.max(1) {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a trial thread")?;
-            let (next, pending, stop, file, failures, bar, scenes, coverage) =
-                (&next, &pending, &stop, &file, &failures, &bar, &scenes, &coverage);
-            scope.spawn(move || loop {
-                if stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(t, planner)) = pending.get(i) else { break };
-                match pool.install(|| run_one(kind, t, planner, args.seed, args.quick, scenes)) {
-                    Ok(line) => {
-                        let json = serde_json::to_string(&line).expect("serialisable");
-                        let mut f = file.lock().expect("results lock");
-                        if let Err(e) = writeln!(f, "{json}").and_then(|_| f.flush()) {
-                            failures
-                                .lock()
-                                .expect("lock")
-                                .push(format!("trial {t} {}: cannot write: {e}", planner.name()));
-                        }
-                        let mut means = coverage.lock().expect("coverage lock");
-                        let entry = means.entry(planner.name()).or_default();
-                        entry.0 += line.views.last().map_or(0.0, |v| v.roi_coverage);
-                        entry.1 += 1;
-                        let text: Vec<String> =
-                            means.iter().map(|(p, (sum, n))| format!("{p} {:.1}", sum / *n as f64)).collect();
-                        bar.set_message(format!("mean final coverage % · {}", text.join(" · ")));
-                    }
-                    Err(e) => failures.lock().expect("lock").push(format!("trial {t} {}: {e:#}", planner.name())),
-                }
-                bar.inc(1);
-            });
-        }
-        Ok(())
-    })?;
-    bar.finish_and_clear();
-    let failures = failures.into_inner().expect("lock");
-    eprintln!(
-        "ran {} trials in {:.1} s; results in {}",
-        next.load(Ordering::Relaxed).min(pending.len()),
-        started.elapsed().as_secs_f64(),
-        out.display()
-    );
-    for f in &failures {
-        eprintln!("error: {f}");
-    }
-    if !failures.is_empty() {
-        bail!("{} trials failed", failures.len());
-    }
-    let ran = next.load(Ordering::Relaxed).min(pending.len());
-    Ok(if stop.load(Ordering::Relaxed) && ran < pending.len() {
-        crate::Finished::Interrupted
-    } else {
-        crate::Finished::Completed
-    })
+    let coverage: Mutex<std::collections::BTreeMap<String, (f64, usize)>> = Mutex::default();
+    crate::batch::run_batch(
+        &pending,
+        args.jobs,
+        &out,
+        "trials",
+        |&(t, planner)| run_one(kind, t, planner, args.seed, args.quick, &scenes),
+        |&(t, planner)| format!("trial {t} {}", planner.name()),
+        |line: &TrialLine| {
+            let mut means = coverage.lock().expect("coverage lock");
+            let entry = means.entry(line.planner.clone()).or_default();
+            entry.0 += line.views.last().map_or(0.0, |v| v.roi_coverage);
+            entry.1 += 1;
+            let text: Vec<String> = means.iter().map(|(p, (sum, n))| format!("{p} {:.1}", sum / *n as f64)).collect();
+            format!("mean final coverage % · {}", text.join(" · "))
+        },
+    )
 }
 
 /// Runs one trial without recording.

@@ -17,6 +17,7 @@
 //! ```
 
 pub mod ablation;
+pub mod batch;
 pub mod bench;
 pub mod cli;
 pub mod compare;
@@ -25,6 +26,7 @@ pub mod experiment;
 pub mod figures;
 pub mod paper;
 pub mod plant;
+pub mod plant_scans;
 pub mod report;
 pub mod scan;
 pub mod scenes;

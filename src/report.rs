@@ -418,6 +418,21 @@ pub fn rewrite_readme_block(path: &std::path::Path, name: &str, block: &str) -> 
 
 /// Runs `nbv report`.
 pub fn run(args: ReportArgs) -> Result<()> {
+    // Plant scan files have their own table and figure.
+    let (scans, results): (Vec<PathBuf>, Vec<PathBuf>) =
+        args.results.iter().cloned().partition(|p| crate::plant_scans::is_scan_file(p));
+    if !scans.is_empty() {
+        let markdown = crate::plant_scans::report(&scans, &args.out)?;
+        println!("{markdown}");
+        println!("wrote {}/plants.md and the plants-found figure (SVG and PNG)", args.out.display());
+        if let Some(path) = &args.readme {
+            rewrite_readme_block(path, "plants", &markdown)?;
+        }
+        if results.is_empty() {
+            return Ok(());
+        }
+    }
+    let args = ReportArgs { results, ..args };
     let trials = load(&args.results)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut experiments: Vec<&str> = trials.iter().map(|t| t.experiment.as_str()).collect();

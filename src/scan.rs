@@ -57,8 +57,11 @@ pub struct ScanArgs {
     #[arg(long, default_value_t = ScanSettings::default().local_views)]
     pub local_views: usize,
     /// A node's local phase ends early once its track's σ is at or below this, metres.
-    #[arg(long, default_value_t = ScanSettings::default().local_sigma_m)]
+    #[arg(long, default_value_t = ScanSettings::default().local_sigma_m, allow_hyphen_values = true)]
     pub local_sigma_m: f64,
+    /// Half-extents of each node's camera region V^C (x, y, z) around its start view, metres.
+    #[arg(long, value_name = "X,Y,Z", default_value_t = Xyz(nbv_sim::planner::CAMERA_REGION_HALF_M))]
+    pub local_camera_half_m: Xyz,
     /// Visit only tracked nodes, not the stem's gaps (where the tracked nodes' spacing says an
     /// untracked node should be) once every track is visited.
     #[arg(long)]
@@ -83,6 +86,30 @@ pub struct ScanArgs {
     /// Write the scan's report (every node, visit and view) as JSON.
     #[arg(long, value_name = "PATH.json")]
     pub out: Option<PathBuf>,
+}
+
+/// Three distances written `x,y,z` (metres) on the command line.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Xyz(pub [f64; 3]);
+
+impl std::fmt::Display for Xyz {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{},{},{}", self.0[0], self.0[1], self.0[2])
+    }
+}
+
+impl std::str::FromStr for Xyz {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} is not a number")))
+            .collect::<Result<_, _>>()?;
+        match v[..] {
+            [x, y, z] => Ok(Xyz([x, y, z])),
+            _ => Err(format!("{s:?} is not three numbers x,y,z")),
+        }
+    }
 }
 
 impl ScanArgs {
@@ -117,6 +144,7 @@ impl ScanArgs {
             local_views: if self.sweep_only { 0 } else { self.local_views },
             local_sigma_m: self.local_sigma_m,
             stem_gaps: !self.no_stem_gaps,
+            local_camera_half_m: self.local_camera_half_m.0,
             ..ScanSettings::default()
         };
         (cfg, settings)

@@ -56,6 +56,9 @@ pub const fn experiment_trial(experiment_seed: u64, experiment_tag: u64, trial: 
 pub const OCCLUSION_EXPERIMENT: u64 = 0x4F43_434C;
 /// Tag of the node experiment's trial streams ("NODE").
 pub const NODES_EXPERIMENT: u64 = 0x4E4F_4445;
+/// Tag of the whole-plant scan experiment's streams ("PLNT"): a scan's seed is
+/// `experiment_trial(seed, PLANTS_EXPERIMENT, scan)`.
+pub const PLANTS_EXPERIMENT: u64 = 0x504C_4E54;
 
 /// The trial seed of trial `trial`: every stream inside the trial derives from it. The trial
 /// index goes to bits 20 and up, so trials below 2⁴⁴ of one experiment seed never share one.

@@ -69,6 +69,9 @@ pub struct ScanSettings {
     pub local_sigma_m: f64,
     /// Voxel edge of the coarse map of the whole region that the global phase fuses, metres.
     pub global_resolution_m: f64,
+    /// Half-extents of a node's camera region V^C around its start view, metres (default the
+    /// trial's, [`nbv_sim::planner::CAMERA_REGION_HALF_M`]).
+    pub local_camera_half_m: [f64; 3],
     /// Once every track is visited, visit the stem's gaps: where the tracked nodes' spacing says
     /// an untracked node should be ([`nbv_core::scan::stem_gaps`]).
     pub stem_gaps: bool,
@@ -84,6 +87,7 @@ impl Default for ScanSettings {
             local_sigma_m: DETECTION_RADIUS_M / 4.0,
             global_resolution_m: 0.006,
             stem_gaps: true,
+            local_camera_half_m: nbv_sim::planner::CAMERA_REGION_HALF_M,
         }
     }
 }
@@ -107,6 +111,9 @@ impl ScanSettings {
         }
         if !positive(self.global_resolution_m) {
             return bad("global_resolution_m", "must be a positive finite distance");
+        }
+        if !self.local_camera_half_m.iter().all(|h| *h >= 0.0 && h.is_finite()) {
+            return bad("local_camera_half_m", "every half-extent must be a finite distance ≥ 0");
         }
         Ok(())
     }
@@ -183,6 +190,7 @@ impl Plugin for ScanPlugin {
             replay_s: 0.0,
             plane_x_m: self.plane_x_m,
             resweep_done: false,
+            phase_of_view: ScanPhase::Sweep,
         })
         .init_resource::<ScanLog>()
         // The sweep's views are scored by no planner, and on the region-wide map a score would
@@ -250,9 +258,20 @@ pub struct ScanState {
     plane_x_m: f64,
     /// The rest of the budget went to a second sweep.
     resweep_done: bool,
+    /// The phase of the view being taken (set before the supervisor plans the next one).
+    phase_of_view: ScanPhase,
 }
 
 impl ScanState {
+    /// The phase the next view is taken in, as the state stands.
+    fn phase(&self) -> ScanPhase {
+        match self.current.as_ref().map(|v| v.track) {
+            None => ScanPhase::Sweep,
+            Some(Some(track)) => ScanPhase::Track { track },
+            Some(None) => ScanPhase::StemGap,
+        }
+    }
+
     /// Every frame taken so far.
     pub fn frames(&self) -> Option<&FrameLog> {
         self.frames.as_ref()
@@ -387,6 +406,8 @@ fn supervise(
     mut outputs: SupervisorOutputs,
 ) {
     let cfg = &trial.0;
+    // The view just taken belongs to the phase that chose it, before this tick changes it.
+    state.phase_of_view = state.phase();
     outputs.suspended.0 = true;
     if view.index >= cfg.views || state.finished {
         return;
@@ -547,7 +568,8 @@ fn visit_next(
         if state.global_map.is_none() {
             state.global_map = Some(previous);
         }
-        *outputs.constraints = ViewConstraints::around_start(&start, &spec, roi);
+        let half = Vector3::from(state.settings.local_camera_half_m);
+        *outputs.constraints = ViewConstraints::around_start_within(&start, &spec, roi, half);
         outputs.roi_changed.write(RoiChanged { roi });
         outputs.scoring.0 = true;
         outputs.out.proposal = Some(start);
@@ -603,11 +625,7 @@ fn evaluate_scan(
             *best = best.max(v.fraction());
         }
     }
-    let phase = match state.current.as_ref().map(|v| v.track) {
-        None => ScanPhase::Sweep,
-        Some(Some(track)) => ScanPhase::Track { track },
-        Some(None) => ScanPhase::StemGap,
-    };
+    let phase = state.phase_of_view;
     let roi = *perception.grid.roi();
     let track = target_track(&perception.tracker, &roi);
     scan_log.views.push(ScanViewRecord {

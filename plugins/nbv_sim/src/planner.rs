@@ -49,7 +49,13 @@ impl ViewConstraints {
     /// V^C as the box [`CAMERA_REGION_HALF_M`] around `start`, shrunk along each axis where it
     /// would reach into the grid box `grid` so that V^C ∩ V^T = ∅ with a [`REGION_GAP_M`] gap.
     pub fn around_start(start: &Viewpoint, grid: &GridSpec, roi: Roi) -> Self {
-        let half = Vector3::from(CAMERA_REGION_HALF_M);
+        Self::around_start_within(start, grid, roi, Vector3::from(CAMERA_REGION_HALF_M))
+    }
+
+    /// [`around_start`](Self::around_start) with V^C's half-extents `half_m` (metres) instead
+    /// of [`CAMERA_REGION_HALF_M`].
+    pub fn around_start_within(start: &Viewpoint, grid: &GridSpec, roi: Roi, half_m: Vector3<f64>) -> Self {
+        let half = half_m;
         let mut lo = start.camera_m - half;
         let mut hi = start.camera_m + half;
         let (gmin, gmax) = (grid.min_m, grid.max_m());

@@ -1,0 +1,98 @@
+//! Running a batch of independent jobs (trials, scans) on every core, one JSON line appended to
+//! a results file per finished job, so a stopped or failed batch resumes where it was.
+
+use std::fs::OpenOptions;
+use std::io::Write;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use crate::trial;
+
+/// Runs `run` on every job of `pending`, `jobs` at a time, each inside its own one-thread rayon
+/// pool, appending each result to `out` as one JSON line the moment it is done. `what` names
+/// the jobs in messages ("trials"), `describe` one job in an error, and `progress` gives the
+/// progress bar's message after each result.
+///
+/// Each job runs on one core with Bevy's systems on that same thread: the batch's parallelism
+/// is across jobs, so no core waits on another one's hand-off (with shared pools the two cores
+/// were ~88 % busy). A first Ctrl-C lets the running jobs finish and stops.
+pub fn run_batch<J: Sync, L: Serialize + Send>(
+    pending: &[J],
+    jobs: usize,
+    out: &Path,
+    what: &str,
+    run: impl Fn(&J) -> Result<L> + Sync,
+    describe: impl Fn(&J) -> String + Sync,
+    progress: impl Fn(&L) -> String + Sync,
+) -> Result<crate::Finished> {
+    if jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let mut handle =
+        OpenOptions::new().create(true).append(true).open(out).with_context(|| format!("cannot write {}", out.display()))?;
+    // A batch killed mid-write leaves a torn last line: start the next record on a new line.
+    if std::fs::read(out).map(|b| b.last().is_some_and(|c| *c != b'\n')).unwrap_or(false) {
+        writeln!(handle).with_context(|| format!("cannot write {}", out.display()))?;
+    }
+    let file = Mutex::new(handle);
+    let bar = ProgressBar::new(pending.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(&format!("{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} · ETA {{eta}} · {{msg}}"))
+            .expect("valid template"),
+    );
+    let next = AtomicUsize::new(0);
+    let failures = Mutex::new(Vec::new());
+    let stop = trial::stop_on_ctrl_c("finishing the running jobs, then stopping (Ctrl-C again to abort)…");
+    let started = std::time::Instant::now();
+    std::thread::scope(|scope| -> Result<()> {
+        for _ in 0..jobs {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a job thread")?;
+            let (next, stop, file, failures, bar, run, describe, progress) =
+                (&next, &stop, &file, &failures, &bar, &run, &describe, &progress);
+            scope.spawn(move || loop {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(job) = pending.get(i) else { break };
+                match pool.install(|| run(job)) {
+                    Ok(line) => {
+                        let json = serde_json::to_string(&line).expect("serialisable");
+                        let mut f = file.lock().expect("results lock");
+                        if let Err(e) = writeln!(f, "{json}").and_then(|_| f.flush()) {
+                            failures.lock().expect("lock").push(format!("{}: cannot write: {e}", describe(job)));
+                        }
+                        drop(f);
+                        bar.set_message(progress(&line));
+                    }
+                    Err(e) => failures.lock().expect("lock").push(format!("{}: {e:#}", describe(job))),
+                }
+                bar.inc(1);
+            });
+        }
+        Ok(())
+    })?;
+    bar.finish_and_clear();
+    let failures = failures.into_inner().expect("lock");
+    let ran = next.load(Ordering::Relaxed).min(pending.len());
+    eprintln!("ran {ran} {what} in {:.1} s; results in {}", started.elapsed().as_secs_f64(), out.display());
+    for f in &failures {
+        eprintln!("error: {f}");
+    }
+    if !failures.is_empty() {
+        bail!("{} {what} failed", failures.len());
+    }
+    Ok(if stop.load(Ordering::Relaxed) && ran < pending.len() {
+        crate::Finished::Interrupted
+    } else {
+        crate::Finished::Completed
+    })
+}

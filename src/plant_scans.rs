@@ -1,0 +1,425 @@
+//! `nbv experiment plants`: whole-plant scans ([`nbv_scan`]) of every plant in six rotations,
+//! the sweep alone against the sweep followed by each local planner, at one view budget; and
+//! their table and figure for `nbv report`.
+//!
+//! # Protocol
+//! Scan `s` of a plant set is plant `s / 6` (a preset, grown with the experiment seed, or a file
+//! of `--plants`) turned by `(s mod 6) · 60°` about its stem, at the default base (0.65 m in
+//! front of the arm's pedestal). Its simulation seed is
+//! `experiment_trial(seed, PLANTS_EXPERIMENT, s)`, the same for every arm. Every arm has
+//! [`BUDGET_VIEWS`] views after view 0: the sweep arm sweeps with all of them, the local arms
+//! sweep [`LOCAL_SWEEP_VIEWS`] and give the rest to their planner (and, once nothing is left to
+//! visit, to a second sweep). `--quick` scans three plants (stage2, stage5, stage8) unturned.
+
+use std::collections::{BTreeMap, HashSet};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use nbv_scan::ScanSettings;
+use nbv_sim::config::{PlannerConfig, SceneSpec, TargetNode, TrialConfig};
+
+use crate::experiment::{ExperimentArgs, NodePlants, Scenes};
+use crate::report::Stat;
+use crate::scan::{run_scan, ScanOutcome, ScanRunOptions};
+use crate::trial::RecordTarget;
+
+/// Rotations of each plant about its stem (60° apart).
+pub const ROTATIONS: usize = 6;
+/// Views after view 0 that every arm has.
+pub const BUDGET_VIEWS: usize = 31;
+/// Views of the sweep before a local planner takes over.
+pub const LOCAL_SWEEP_VIEWS: usize = 8;
+/// The sweep arm's name in results files.
+pub const SWEEP_ARM: &str = "sweep";
+
+/// One finished scan: a line of the results file.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ScanLine {
+    /// Always "plants".
+    pub experiment: String,
+    /// Scan index within the plant set (the same plant, rotation and seed for every arm).
+    pub scan: usize,
+    /// "sweep", or the local planner's name.
+    pub arm: String,
+    /// Experiment seed.
+    pub seed: u64,
+    /// True when this scan belongs to the `--quick` subset run.
+    pub quick: bool,
+    /// Wall time of the scan, set-up and evaluation included, seconds.
+    pub elapsed_s: f64,
+    /// The scan's configuration, report and costs.
+    pub outcome: ScanOutcome,
+}
+
+/// Identity of a scan across runs and shards: scan, arm, seed, quick.
+type ScanKey = (usize, String, u64, bool);
+
+impl ScanLine {
+    fn key(&self) -> ScanKey {
+        (self.scan, self.arm.clone(), self.seed, self.quick)
+    }
+}
+
+/// Number of scans per arm.
+pub fn scan_count(quick: bool, plants: &NodePlants) -> usize {
+    if quick {
+        plants.quick().len()
+    } else {
+        plants.count() * ROTATIONS
+    }
+}
+
+/// The plant, rotation and seeds of scan `scan` (identical for every arm); the budget is set,
+/// the planner is not.
+pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants) -> TrialConfig {
+    let (plant, rotation) = if quick { (plants.quick()[scan], 0) } else { (scan / ROTATIONS, scan % ROTATIONS) };
+    let base_m = TrialConfig::default_plant_base_m();
+    let yaw_rad = (rotation as f64 * 360.0 / ROTATIONS as f64).to_radians();
+    let mut c = TrialConfig::default_plant();
+    c.scene = match plants {
+        NodePlants::Presets => SceneSpec::Plant {
+            preset: nbv_sim::plant::PresetName::ALL[plant],
+            plant_seed: seed,
+            base_m,
+            yaw_rad,
+            target_node: TargetNode::Middle,
+        },
+        NodePlants::Files { paths, frame } => SceneSpec::PlantMesh {
+            path: paths[plant].display().to_string(),
+            frame: *frame,
+            base_m,
+            yaw_rad,
+            target_node: TargetNode::Middle,
+        },
+    };
+    c.views = BUDGET_VIEWS;
+    c.seed = nbv_core::seed::experiment_trial(seed, nbv_core::seed::PLANTS_EXPERIMENT, scan as u64);
+    c
+}
+
+/// One arm: the sweep alone, or sweep + a local planner.
+#[derive(Clone, Debug)]
+enum Arm {
+    Sweep,
+    Local(PlannerConfig),
+}
+
+impl Arm {
+    fn name(&self) -> &str {
+        match self {
+            Arm::Sweep => SWEEP_ARM,
+            Arm::Local(p) => p.name(),
+        }
+    }
+
+    fn settings(&self) -> ScanSettings {
+        match self {
+            Arm::Sweep => ScanSettings { sweep_views: BUDGET_VIEWS + 1, local_views: 0, ..ScanSettings::default() },
+            Arm::Local(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS, ..ScanSettings::default() },
+        }
+    }
+}
+
+/// Runs one scan of the experiment without recording.
+fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes) -> Result<ScanLine> {
+    let mut config = scan_config(scan, seed, quick, &scenes.plants);
+    let local = match arm {
+        Arm::Sweep => None,
+        Arm::Local(p) => {
+            config.planner = p.clone();
+            Some(p.clone())
+        }
+    };
+    let options = ScanRunOptions { record: RecordTarget::None, log_images: false, profile: false, single_threaded: true };
+    let started = std::time::Instant::now();
+    let (outcome, _) = run_scan(config, arm.settings(), local, &options, Arc::new(AtomicBool::new(false)))?;
+    Ok(ScanLine {
+        experiment: "plants".into(),
+        scan,
+        arm: arm.name().to_string(),
+        seed,
+        quick,
+        elapsed_s: started.elapsed().as_secs_f64(),
+        outcome,
+    })
+}
+
+/// Reads the keys of scans already in a results file (a torn last line is ignored).
+fn done_keys(path: &Path) -> Result<HashSet<ScanKey>> {
+    let mut keys = HashSet::new();
+    if !path.exists() {
+        return Ok(keys);
+    }
+    let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    for line in BufReader::new(f).lines() {
+        if let Ok(l) = serde_json::from_str::<ScanLine>(&line?) {
+            keys.insert(l.key());
+        }
+    }
+    Ok(keys)
+}
+
+/// Runs (the pending part of) the plant scans, appending one line per finished scan.
+pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
+    if args.planner_params.is_some() {
+        bail!("--planner-params is for the paper's experiments; the plant scans run each planner's defaults");
+    }
+    let scenes = Scenes::from_args(&args.scenes)?;
+    let folder = args.scenes.plants.as_ref().and_then(|d| d.file_name()).map(|n| format!("-{}", n.to_string_lossy()));
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("results").join(format!(
+            "plants{}{}.jsonl",
+            folder.unwrap_or_default(),
+            if args.quick { "-quick" } else { "" }
+        ))
+    });
+    let arms: Vec<Arm> =
+        std::iter::once(Arm::Sweep).chain(args.planners.iter().map(|p| Arm::Local(p.with_defaults()))).collect();
+    let done = done_keys(&out)?;
+    let n = scan_count(args.quick, &scenes.plants);
+    // Scan-major order, so an interrupted batch has comparable scans for every arm.
+    let all: Vec<(usize, &Arm)> = (0..n).flat_map(|s| arms.iter().map(move |a| (s, a))).collect();
+    let in_shard: Vec<(usize, &Arm)> = all
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1))
+        .map(|(_, x)| *x)
+        .collect();
+    let pending: Vec<(usize, &Arm)> = in_shard
+        .iter()
+        .copied()
+        .filter(|(s, a)| !done.contains(&(*s, a.name().to_string(), args.seed, args.quick)))
+        .collect();
+    eprintln!(
+        "plant scans{}: {} scans in this shard, {} already in {}, {} to run",
+        if args.quick { " (quick)" } else { "" },
+        in_shard.len(),
+        in_shard.len() - pending.len(),
+        out.display(),
+        pending.len()
+    );
+    // Running share of the reachable nodes found per arm, for the progress bar.
+    let found: std::sync::Mutex<BTreeMap<String, (f64, usize)>> = Default::default();
+    crate::batch::run_batch(
+        &pending,
+        args.jobs,
+        &out,
+        "scans",
+        |&(s, arm)| run_one(s, arm, args.seed, args.quick, &scenes),
+        |&(s, arm)| format!("scan {s} {}", arm.name()),
+        |line: &ScanLine| {
+            let mut means = found.lock().expect("progress lock");
+            let entry = means.entry(line.arm.clone()).or_default();
+            entry.0 += found_share(line);
+            entry.1 += 1;
+            let text: Vec<String> = means.iter().map(|(a, (sum, n))| format!("{a} {:.1}", sum / *n as f64)).collect();
+            format!("nodes found % · {}", text.join(" · "))
+        },
+    )
+}
+
+/// Share (%) of the scan's reachable nodes localised within 2 cm.
+fn found_share(line: &ScanLine) -> f64 {
+    let nodes = &line.outcome.report.nodes;
+    100.0 * nodes.iter().filter(|n| n.found).count() as f64 / nodes.len().max(1) as f64
+}
+
+/// True when the file's first line is a plant scan (so `nbv report` reads it here).
+pub fn is_scan_file(path: &Path) -> bool {
+    let Ok(f) = std::fs::File::open(path) else { return false };
+    let mut first = String::new();
+    if BufReader::new(f).read_line(&mut first).is_err() {
+        return false;
+    }
+    serde_json::from_str::<serde_json::Value>(&first)
+        .ok()
+        .and_then(|v| v.get("experiment").and_then(|e| e.as_str()).map(|e| e == "plants"))
+        .unwrap_or(false)
+}
+
+/// Reads scan lines from every file, keeping the first of each key, in (seed, quick, scan, arm)
+/// order.
+pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
+    let mut seen = HashSet::new();
+    let mut lines = Vec::new();
+    for path in paths {
+        let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+        for (i, line) in BufReader::new(f).lines().enumerate() {
+            let line = line?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            match serde_json::from_str::<ScanLine>(&line) {
+                Ok(l) => {
+                    if seen.insert(l.key()) {
+                        lines.push(l);
+                    }
+                }
+                Err(e) => eprintln!("warning: {}:{}: skipped a line that is not a scan: {e}", path.display(), i + 1),
+            }
+        }
+    }
+    lines.sort_by(|a, b| (a.seed, a.quick, a.scan, &a.arm).cmp(&(b.seed, b.quick, b.scan, &b.arm)));
+    Ok(lines)
+}
+
+/// The arms in table order: the sweep first, then the planners as the experiments list them.
+fn arm_order(lines: &[ScanLine]) -> Vec<String> {
+    let mut arms: Vec<String> = lines.iter().map(|l| l.arm.clone()).collect();
+    arms.sort_by_key(|a| (a != SWEEP_ARM, crate::report::planner_order(a), a.clone()));
+    arms.dedup();
+    arms
+}
+
+/// An arm as tables and legends name it: "sweep alone" or "sweep + <planner>".
+fn arm_label(arm: &str) -> String {
+    if arm == SWEEP_ARM {
+        "sweep alone".into()
+    } else {
+        format!("sweep + {}", crate::report::display_name(arm))
+    }
+}
+
+/// The scan's identity for pairing arms: (seed, quick, scan).
+fn pair_key(l: &ScanLine) -> (u64, bool, usize) {
+    (l.seed, l.quick, l.scan)
+}
+
+/// The mean and 90th percentile (nearest rank) of `x`.
+fn mean_p90(mut x: Vec<f64>) -> (f64, f64) {
+    if x.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    x.sort_by(f64::total_cmp);
+    let rank = ((0.9 * x.len() as f64).ceil() as usize).clamp(1, x.len());
+    (x.iter().sum::<f64>() / x.len() as f64, x[rank - 1])
+}
+
+/// The plant scans' table (Markdown) and what `--readme` puts in its block.
+pub fn table(lines: &[ScanLine]) -> String {
+    use std::fmt::Write;
+    let arms = arm_order(lines);
+    let sweep: BTreeMap<_, f64> =
+        lines.iter().filter(|l| l.arm == SWEEP_ARM).map(|l| (pair_key(l), found_share(l))).collect();
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "| arm | scans | nodes found % | vs sweep (paired) | leaf nodes % | fruit nodes % | error mm mean / P90 | false tracks | cube coverage % | views | path m | utility calls | scan s |"
+    );
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for arm in &arms {
+        let of: Vec<&ScanLine> = lines.iter().filter(|l| &l.arm == arm).collect();
+        let stat = |f: &dyn Fn(&ScanLine) -> f64| Stat::of(&of.iter().map(|l| f(l)).collect::<Vec<_>>());
+        let pm = |x: Stat, d: usize| format!("{:.d$} ± {:.d$}", x.mean, x.se);
+        let class_share = |class: nbv_core::class::NodeClass| {
+            let nodes: Vec<_> = of.iter().flat_map(|l| &l.outcome.report.nodes).filter(|n| n.class == class).collect();
+            let found = nodes.iter().filter(|n| n.found).count();
+            format!("{:.1} ({found}/{})", 100.0 * found as f64 / nodes.len().max(1) as f64, nodes.len())
+        };
+        let paired: Vec<f64> =
+            of.iter().filter_map(|l| sweep.get(&pair_key(l)).map(|base| found_share(l) - base)).collect();
+        let vs = if arm == SWEEP_ARM || paired.is_empty() {
+            "–".to_string()
+        } else {
+            let d = Stat::of(&paired);
+            format!("{:+.1} ± {:.1} (n {})", d.mean, d.se, d.n)
+        };
+        let (err_mean, err_p90) = mean_p90(
+            of.iter().flat_map(|l| &l.outcome.report.nodes).filter(|n| n.found).filter_map(|n| n.error_m).collect(),
+        );
+        let last = |l: &ScanLine, f: fn(&nbv_scan::ScanViewRecord) -> f64| l.outcome.report.views.last().map_or(f64::NAN, f);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {vs} | {} | {} | {:.1} / {:.1} | {} | {} | {} | {} | {} | {} |",
+            arm_label(arm),
+            of.len(),
+            pm(stat(&found_share), 1),
+            class_share(nbv_core::class::NodeClass::Leaf),
+            class_share(nbv_core::class::NodeClass::Fruit),
+            err_mean * 1e3,
+            err_p90 * 1e3,
+            pm(stat(&|l| l.outcome.report.false_tracks as f64), 2),
+            pm(
+                stat(&|l| {
+                    let n = &l.outcome.report.nodes;
+                    n.iter().map(|x| x.coverage).sum::<f64>() / n.len().max(1) as f64
+                }),
+                1
+            ),
+            pm(stat(&|l| l.outcome.report.views.len() as f64), 1),
+            pm(stat(&|l| last(l, |v| v.path_m)), 2),
+            pm(stat(&|l| last(l, |v| v.utility_calls as f64)), 0),
+            pm(stat(&|l| l.outcome.scan_s), 1),
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nMean ± standard error over scans; \"vs sweep\" is the mean of the per-scan differences in nodes found against the sweep alone on the same plant, rotation and seed. Leaf and fruit shares pool the nodes of all scans; the error is that of the nodes found."
+    );
+    s
+}
+
+/// The found-against-views figure: per arm, the share of reachable nodes found after each view
+/// with its 95 % band over scans.
+pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
+    let arms = arm_order(lines);
+    let max_views = lines.iter().map(|l| l.outcome.report.views.len()).max().unwrap_or(0);
+    let curves = arms
+        .iter()
+        .map(|arm| {
+            let of: Vec<&ScanLine> = lines.iter().filter(|l| &l.arm == arm).collect();
+            let mut mean = Vec::new();
+            let mut band = Vec::new();
+            for k in 0..max_views {
+                // A scan that ended early keeps its last count.
+                let at: Vec<f64> = of
+                    .iter()
+                    .map(|l| {
+                        let r = &l.outcome.report;
+                        let found = r.views.get(k).or(r.views.last()).map_or(0, |v| v.found);
+                        100.0 * found as f64 / r.nodes.len().max(1) as f64
+                    })
+                    .collect();
+                let st = Stat::of(&at);
+                let h = st.ci95_half_width();
+                let h = if h.is_finite() { h } else { 0.0 };
+                mean.push(st.mean);
+                band.push((st.mean - h, st.mean + h));
+            }
+            crate::figures::Curve {
+                label: format!("{} (n {})", arm_label(arm), of.len()),
+                color: crate::report::planner_color(arm),
+                x: (0..max_views).map(|k| k as f64).collect(),
+                mean,
+                band,
+            }
+        })
+        .collect();
+    crate::figures::metric_figure(
+        stem,
+        &crate::figures::MetricFigure {
+            title: "Reachable nodes localised within 2 cm (mean, 95 % band over scans)".into(),
+            y_label: "nodes found (%)".into(),
+            curves,
+            clamp: Some((0.0, 100.0)),
+        },
+    )
+}
+
+/// `nbv report` for plant scan files: the table (Markdown) and the figure.
+pub fn report(paths: &[PathBuf], out: &Path) -> Result<String> {
+    let lines = load(paths)?;
+    if lines.is_empty() {
+        bail!("no plant scans in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    let markdown = table(&lines);
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::write(out.join("plants.md"), &markdown)?;
+    found_figure(&lines, &out.join("plants-found"))?;
+    Ok(markdown)
+}

@@ -1,0 +1,138 @@
+//! End-to-end tests of `nbv scan` and `nbv experiment plants` on the real binary.
+
+mod common;
+
+use common::{entity_paths, errors_of, run, scratch_dir};
+
+fn report(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("report written")).expect("valid JSON")
+}
+
+/// A small scan (young plant, 4 sweep views, 1 local view per node, 10 views in all) does
+/// every phase: it sweeps, visits nodes with the local planner on their own ROI, uses its whole
+/// budget, finds nodes, and records the queue and the ROI.
+#[test]
+fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
+    let dir = scratch_dir("scan");
+    let (rrd, json) = (dir.join("scan.rrd"), dir.join("scan.json"));
+    let out = run(&[
+        "scan",
+        "--plant",
+        "stage2",
+        "--views",
+        "9",
+        "--sweep-views",
+        "4",
+        "--local-views",
+        "1",
+        "--local-planner",
+        "screened",
+        "--no-images",
+        "--record",
+        rrd.to_str().unwrap(),
+        "--out",
+        json.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("reachable nodes localised within 2 cm"), "{stdout}");
+    let r = report(&json);
+    let views = r["report"]["views"].as_array().unwrap();
+    // The budget is used to the end: views 0 ..= 9.
+    assert_eq!(views.len(), 10);
+    let phases: Vec<&str> = views.iter().map(|v| v["phase"]["phase"].as_str().unwrap()).collect();
+    assert!(phases[..4].iter().all(|p| *p == "sweep"), "{phases:?}");
+    assert!(phases[4..].iter().any(|p| *p == "track" || *p == "stem_gap"), "a local phase ran: {phases:?}");
+    let visits = r["report"]["visits"].as_array().unwrap();
+    assert!(
+        visits.iter().any(|v| v["views"].as_u64().unwrap() >= 1 && v["end"].is_string()),
+        "a node was visited: {visits:?}"
+    );
+    // Each visit's views fit its local budget: the start view plus one planned view.
+    assert!(visits.iter().all(|v| v["views"].as_u64().unwrap() <= 2), "{visits:?}");
+    // stage2 is a young plant whose nodes the sweep alone finds (87–100 % on seeds 0 and 1).
+    let nodes = r["report"]["nodes"].as_array().unwrap();
+    assert!(!nodes.is_empty());
+    let found: Vec<_> = nodes.iter().filter(|n| n["found"].as_bool().unwrap()).collect();
+    assert!(found.len() * 2 >= nodes.len(), "at least half the reachable nodes found: {nodes:?}");
+    for n in &found {
+        assert!(n["error_m"].as_f64().unwrap() <= 0.02 && n["found_at_view"].as_u64().unwrap() <= 9, "{n}");
+    }
+    // The scan found them with its local planner's utility calls and no false track piling up.
+    assert!(views.last().unwrap()["utility_calls"].as_u64().unwrap() > 0);
+    let paths = entity_paths(&rrd);
+    for p in ["/world/scan/roi", "/world/scan/queue", "/world/scan/visited", "/world/tracks", "/world/camera"] {
+        assert!(paths.contains(p), "{p} missing from {paths:?}");
+    }
+}
+
+/// The same scan twice gives the same report, bit for bit (timings aside).
+#[test]
+fn the_same_scan_gives_the_same_report() {
+    let dir = scratch_dir("scan-repeat");
+    let scan = |name: &str| {
+        let json = dir.join(name);
+        let out = run(&[
+            "scan",
+            "--plant",
+            "stage1",
+            "--views",
+            "5",
+            "--sweep-views",
+            "3",
+            "--local-views",
+            "1",
+            "--no-record",
+            "--out",
+            json.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let mut r = report(&json);
+        for k in ["scan_s", "set_up_s", "evaluate_s"] {
+            r.as_object_mut().unwrap().remove(k);
+        }
+        r["report"].as_object_mut().unwrap().remove("replay_s");
+        r
+    };
+    assert_eq!(scan("a.json"), scan("b.json"));
+}
+
+#[test]
+fn bad_scan_settings_fail_with_one_error_naming_the_field() {
+    for (args, field) in [
+        (vec!["scan", "--sweep-views", "0", "--no-record"], "scan.sweep_views"),
+        (vec!["scan", "--local-sigma-m", "-1", "--no-record"], "scan.local_sigma_m"),
+        (vec!["scan", "--local-camera-half-m", "0.2,-0.1,0.1", "--no-record"], "scan.local_camera_half_m"),
+    ] {
+        let (code, errors) = errors_of(&args);
+        assert_eq!(code, Some(1), "{args:?}");
+        assert_eq!(errors.len(), 1, "{args:?}: {errors:?}");
+        assert!(errors[0].contains(field), "{args:?}: {errors:?}");
+    }
+    let (code, errors) = errors_of(&["scan", "--local-camera-half-m", "0.2,0.1", "--no-record"]);
+    assert_eq!(code, Some(2), "clap rejects two numbers");
+    assert!(errors.iter().any(|e| e.contains("three numbers")), "{errors:?}");
+}
+
+/// The quick plant-scan experiment runs both arms on the same scans, resumes without redoing
+/// them, and reports a table with the paired difference and the found-against-views figure.
+#[test]
+fn the_plant_scan_experiment_runs_resumes_and_reports() {
+    let dir = scratch_dir("plants");
+    let results = dir.join("plants.jsonl");
+    let args = ["experiment", "plants", "--quick", "--planners", "random", "--out", results.to_str().unwrap()];
+    let out = run(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let lines = std::fs::read_to_string(&results).unwrap();
+    assert_eq!(lines.lines().count(), 6, "3 plants × 2 arms");
+    let again = run(&args);
+    assert!(String::from_utf8_lossy(&again.stderr).contains("6 already in"), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(std::fs::read_to_string(&results).unwrap(), lines, "nothing re-run");
+    let report_dir = dir.join("report");
+    let out = run(&["report", results.to_str().unwrap(), "--out", report_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = std::fs::read_to_string(report_dir.join("plants.md")).unwrap();
+    assert!(table.contains("| sweep alone | 3 |"), "{table}");
+    assert!(table.contains("| sweep + Random | 3 |") && table.contains("(n 3)"), "{table}");
+    assert!(report_dir.join("plants-found.svg").exists() && report_dir.join("plants-found.png").exists());
+}
