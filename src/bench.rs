@@ -72,8 +72,42 @@ struct BenchReport {
     utility_rays_marched: usize,
     /// Samples evaluated by the pruned evaluation.
     utility_samples: u64,
+    /// Wall time of the default `nbv scan` (stage6, seed 0, 32 views, ScreenedNBV, recording
+    /// off) on one core, seconds.
+    scan_s: f64,
+    /// Peak resident memory of that scan, MB: the process's peak, reset before it runs (Linux;
+    /// `null` where the peak cannot be read or reset).
+    scan_peak_rss_mb: Option<f64>,
     /// Threads used (rayon).
     threads: usize,
+}
+
+/// Runs the default `nbv scan` on one core, recording off: its wall time (seconds) and the
+/// process's peak resident memory during it (MB), which is reset first through
+/// `/proc/self/clear_refs` so that it is the scan's.
+fn bench_scan() -> Result<(f64, Option<f64>)> {
+    use clap::Parser;
+    #[derive(Parser)]
+    struct Defaults {
+        #[command(flatten)]
+        args: crate::scan::ScanArgs,
+    }
+    let args = Defaults::parse_from(["nbv"]).args;
+    let (config, settings) = args.config();
+    let local = Some(config.planner.clone());
+    let peak_reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
+    let options = crate::scan::ScanRunOptions {
+        record: crate::trial::RecordTarget::None,
+        log_images: false,
+        profile: false,
+        single_threaded: true,
+    };
+    let started = Instant::now();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    crate::scan::run_scan(config, settings, local, &options, stop)?;
+    let scan_s = started.elapsed().as_secs_f64();
+    let rss = crate::scan::peak_rss_bytes().filter(|_| peak_reset).map(|b| b as f64 / 1e6);
+    Ok((scan_s, rss))
 }
 
 fn median_ms(repeat: usize, mut f: impl FnMut()) -> f64 {
@@ -93,6 +127,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if args.trials {
         return profile_trials(&args);
     }
+    // First, so that the process's peak memory is the scan's.
+    let (scan_s, scan_peak_rss_mb) = bench_scan()?;
     let scene = SyntheticScene::cluttered_roi();
     let camera = CameraIntrinsics::realsense_l515();
     let view = scene.arc_views(1, 0.0)[0];
@@ -182,6 +218,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
         render_by_rays_ms,
         utility_rays_marched: pruned.rays_marched,
         utility_samples: pruned.samples,
+        scan_s,
+        scan_peak_rss_mb,
         threads: rayon::current_num_threads(),
     };
     println!("{}", serde_json::to_string(&report)?);
@@ -262,6 +300,11 @@ impl BenchReport {
         for (what, value, path) in rows {
             text.push_str(&format!("| {what} | {value} | {path} |\n"));
         }
+        text.push_str(&format!(
+            "\nThe default `nbv scan` (stage6, 32 views, ScreenedNBV, recording off) takes {:.1} s on one core, peak RSS {}.\n",
+            self.scan_s,
+            self.scan_peak_rss_mb.map_or("not measured".to_string(), |mb| format!("{mb:.0} MB"))
+        ));
         text.push_str(&format!(
             "\nG + gradient costs {:.1}× I_s + gradient on the same view. Pruned against dense: I_s within {:.1e} \
              (gradient cosine {:.11}), G within {:.1e}. The grid with its fusion buffers holds {:.1} MB after a frame.\n",

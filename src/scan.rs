@@ -59,8 +59,9 @@ pub struct ScanArgs {
     /// A node's local phase ends early once its track's σ is at or below this, metres.
     #[arg(long, default_value_t = ScanSettings::default().local_sigma_m, allow_hyphen_values = true)]
     pub local_sigma_m: f64,
-    /// Half-extents of each node's camera region V^C (x, y, z) around its start view, metres.
-    #[arg(long, value_name = "X,Y,Z", default_value_t = Xyz(nbv_sim::planner::CAMERA_REGION_HALF_M))]
+    /// Half-extents of each node's camera region V^C (x, y, z) around its start view, metres
+    /// (the trials' 0.2,0.1,0.15 widened in y to the mapped region's half-width).
+    #[arg(long, value_name = "X,Y,Z", default_value_t = Xyz(nbv_scan::DEFAULT_LOCAL_CAMERA_HALF_M))]
     pub local_camera_half_m: Xyz,
     /// Visit only tracked nodes, not the stem's gaps (where the tracked nodes' spacing says an
     /// untracked node should be) once every track is visited.

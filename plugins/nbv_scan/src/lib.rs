@@ -16,7 +16,13 @@
 //!   appear meanwhile join the queue. Once no track is left, the stem's gaps are visited: the
 //!   points where the tracked nodes' spacing says an untracked node should be
 //!   ([`nbv_core::scan::stem_gaps`]), each as an ROI with no track yet.
-//! - The scan ends at the budget (the trial's `views`) or when no node is left.
+//! - **The rest of the budget.** Once nothing is left to visit, the remaining views go to a second
+//!   sweep of the region (on the coarse map rebuilt from the log), so every arm of an
+//!   experiment uses its whole budget. The scan ends at the budget (the trial's `views`).
+//!
+//! Which nodes count: a node is *reachable* when its junction lies in the mapped region, whose
+//! height is the band the arm reaches ([`TARGET_HEIGHT_BAND_M`], the trials' target band); it
+//! is *found* when a track of its class lies within [`DETECTION_RADIUS_M`] at the scan's end.
 //!
 //! The plugin is the supervisor of [`nbv_sim`]'s loop: it plans in [`SupervisorSystems`] and
 //! suspends the planner plugin ([`PlannerSuspended`]) on the views it takes itself, evaluates
@@ -49,6 +55,9 @@ pub const DETECTION_RADIUS_M: f64 = 0.02;
 /// metres: tomato internodes are some 5–10 cm long; one wrong track must not make it absurd.
 pub const STEM_SPACING_BOUNDS_M: (f64, f64) = (0.04, 0.12);
 
+/// The default [`ScanSettings::local_camera_half_m`], metres.
+pub const DEFAULT_LOCAL_CAMERA_HALF_M: [f64; 3] = [0.20, 0.30, 0.15];
+
 /// How a scan runs (`nbv scan`'s options; the budget and the rest are the trial's).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -69,8 +78,13 @@ pub struct ScanSettings {
     pub local_sigma_m: f64,
     /// Voxel edge of the coarse map of the whole region that the global phase fuses, metres.
     pub global_resolution_m: f64,
-    /// Half-extents of a node's camera region V^C around its start view, metres (default the
-    /// trial's, [`nbv_sim::planner::CAMERA_REGION_HALF_M`]).
+    /// Half-extents of a node's camera region V^C around its start view, metres. The default is
+    /// the trial's ([`nbv_sim::planner::CAMERA_REGION_HALF_M`]) widened in y to the mapped
+    /// region's half-width: a node the sweep missed is hidden from the front, and the trial's
+    /// ±0.10 m turn the camera at most 16° around it (±0.30 m: 40°). Measured on experiment
+    /// seeds 5 and 6 (16 scans, not the reported seeds 0 and 1): +3.0 ± 1.9 points of the
+    /// nodes found against the trial's region; ±0.40 m in y and ±0.20 m in z gave +0.6 ± 0.6
+    /// more.
     pub local_camera_half_m: [f64; 3],
     /// Once every track is visited, visit the stem's gaps: where the tracked nodes' spacing says
     /// an untracked node should be ([`nbv_core::scan::stem_gaps`]).
@@ -87,7 +101,7 @@ impl Default for ScanSettings {
             local_sigma_m: DETECTION_RADIUS_M / 4.0,
             global_resolution_m: 0.006,
             stem_gaps: true,
-            local_camera_half_m: nbv_sim::planner::CAMERA_REGION_HALF_M,
+            local_camera_half_m: DEFAULT_LOCAL_CAMERA_HALF_M,
         }
     }
 }
