@@ -36,8 +36,11 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    let mut handle =
-        OpenOptions::new().create(true).append(true).open(out).with_context(|| format!("cannot write {}", out.display()))?;
+    let mut handle = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(out)
+        .with_context(|| format!("cannot write {}", out.display()))?;
     // A batch killed mid-write leaves a torn last line: start the next record on a new line.
     if std::fs::read(out).map(|b| b.last().is_some_and(|c| *c != b'\n')).unwrap_or(false) {
         writeln!(handle).with_context(|| format!("cannot write {}", out.display()))?;
@@ -45,8 +48,10 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     let file = Mutex::new(handle);
     let bar = ProgressBar::new(pending.len() as u64);
     bar.set_style(
-        ProgressStyle::with_template(&format!("{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} · ETA {{eta}} · {{msg}}"))
-            .expect("valid template"),
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} · ETA {{eta}} · {{msg}}"
+        ))
+        .expect("valid template"),
     );
     let next = AtomicUsize::new(0);
     let failures = Mutex::new(Vec::new());

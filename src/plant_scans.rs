@@ -135,7 +135,8 @@ fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes) -> R
             Some(p.clone())
         }
     };
-    let options = ScanRunOptions { record: RecordTarget::None, log_images: false, profile: false, single_threaded: true };
+    let options =
+        ScanRunOptions { record: RecordTarget::None, log_images: false, profile: false, single_threaded: true };
     let started = std::time::Instant::now();
     let (outcome, _) = run_scan(config, arm.settings(), local, &options, Arc::new(AtomicBool::new(false)))?;
     Ok(ScanLine {
@@ -332,7 +333,8 @@ pub fn table(lines: &[ScanLine]) -> String {
         let (err_mean, err_p90) = mean_p90(
             of.iter().flat_map(|l| &l.outcome.report.nodes).filter(|n| n.found).filter_map(|n| n.error_m).collect(),
         );
-        let last = |l: &ScanLine, f: fn(&nbv_scan::ScanViewRecord) -> f64| l.outcome.report.views.last().map_or(f64::NAN, f);
+        let last =
+            |l: &ScanLine, f: fn(&nbv_scan::ScanViewRecord) -> f64| l.outcome.report.views.last().map_or(f64::NAN, f);
         let _ = writeln!(
             s,
             "| {} | {} | {} | {vs} | {} | {} | {:.1} / {:.1} | {} | {} | {} | {} | {} | {} |",

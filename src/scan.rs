@@ -312,7 +312,10 @@ pub fn summary(outcome: &ScanOutcome) -> String {
     use std::fmt::Write;
     let r = &outcome.report;
     let mut s = String::new();
-    let _ = writeln!(s, "| node | class | height m | found | error mm | cube coverage % | best visible % | found at view |");
+    let _ = writeln!(
+        s,
+        "| node | class | height m | found | error mm | cube coverage % | best visible % | found at view |"
+    );
     let _ = writeln!(s, "|---:|---|---:|---|---:|---:|---:|---:|");
     for n in &r.nodes {
         let _ = writeln!(

@@ -126,7 +126,11 @@ fn the_plant_scan_experiment_runs_resumes_and_reports() {
     let lines = std::fs::read_to_string(&results).unwrap();
     assert_eq!(lines.lines().count(), 6, "3 plants × 2 arms");
     let again = run(&args);
-    assert!(String::from_utf8_lossy(&again.stderr).contains("6 already in"), "{}", String::from_utf8_lossy(&again.stderr));
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("6 already in"),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
     assert_eq!(std::fs::read_to_string(&results).unwrap(), lines, "nothing re-run");
     let report_dir = dir.join("report");
     let out = run(&["report", results.to_str().unwrap(), "--out", report_dir.to_str().unwrap()]);

@@ -121,11 +121,8 @@ pub fn match_nodes(
     nodes
         .iter()
         .map(|(p, class)| {
-            let error_m = tracks
-                .iter()
-                .filter(|t| t.class() == *class)
-                .map(|t| (t.mean_m - p).norm())
-                .min_by(f64::total_cmp);
+            let error_m =
+                tracks.iter().filter(|t| t.class() == *class).map(|t| (t.mean_m - p).norm()).min_by(f64::total_cmp);
             NodeMatch { error_m, found: error_m.is_some_and(|e| e <= radius_m) }
         })
         .collect()
@@ -137,10 +134,7 @@ pub fn false_tracks(
     tracks: &[crate::tracker::Track],
     radius_m: f64,
 ) -> usize {
-    tracks
-        .iter()
-        .filter(|t| !nodes.iter().any(|(p, c)| node_detected(&t.mean_m, t.class(), p, *c, radius_m)))
-        .count()
+    tracks.iter().filter(|t| !nodes.iter().any(|(p, c)| node_detected(&t.mean_m, t.class(), p, *c, radius_m))).count()
 }
 
 #[cfg(test)]
@@ -170,7 +164,8 @@ mod tests {
             votes: if leaf { [0, 3] } else { [3, 0] },
             updates: 3,
         };
-        let nodes = [(Vector3::zeros(), Leaf), (Vector3::new(0.5, 0.0, 0.0), Fruit), (Vector3::new(1.0, 0.0, 0.0), Leaf)];
+        let nodes =
+            [(Vector3::zeros(), Leaf), (Vector3::new(0.5, 0.0, 0.0), Fruit), (Vector3::new(1.0, 0.0, 0.0), Leaf)];
         // A leaf track 1 cm from node 0, a fruit track 3 cm from node 1, a leaf track far away.
         let tracks = [track(0, 0.01, true), track(1, 0.53, false), track(2, 3.0, true)];
         assert_eq!(Leaf.index(), 1, "votes are indexed by class");

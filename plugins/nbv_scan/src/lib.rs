@@ -162,7 +162,9 @@ pub fn prepare_scan(config: &TrialConfig, settings: ScanSettings) -> Result<(Sce
     scene.roi = Roi { centre_m: region.centre_m(), edge_m: size.max() };
     scene.start_view = sweep[0];
     if scene.grid.voxel_of(&sweep[0].camera_m).is_some() {
-        return Err(nbv_sim::ConfigError::new("scan.sweep_standoff_m", "puts the sweep's cameras inside the region").into());
+        return Err(
+            nbv_sim::ConfigError::new("scan.sweep_standoff_m", "puts the sweep's cameras inside the region").into()
+        );
     }
     Ok((scene, ScanPlugin { settings, region, sweep, plane_x_m: base_m.x }))
 }
@@ -216,7 +218,10 @@ impl Plugin for ScanPlugin {
         .add_systems(Update, evaluate_scan.in_set(NbvSet::Evaluate))
         .add_systems(
             Update,
-            record_scan.in_set(NbvSet::Record).run_if(nbv_sim::view_tick).run_if(resource_exists::<nbv_rerun::Recorder>),
+            record_scan
+                .in_set(NbvSet::Record)
+                .run_if(nbv_sim::view_tick)
+                .run_if(resource_exists::<nbv_rerun::Recorder>),
         );
     }
 }
@@ -446,7 +451,8 @@ fn supervise(
             return;
         }
         state.resweep_done = true;
-        state.sweep = sweep_views(&state.region, state.plane_x_m, state.settings.sweep_standoff_m, remaining, &cfg.camera);
+        state.sweep =
+            sweep_views(&state.region, state.plane_x_m, state.settings.sweep_standoff_m, remaining, &cfg.camera);
         state.next_sweep = 0;
         let mut map = match VoxelGrid::new(truth.grid, truth.roi, cfg.fusion) {
             Ok(m) => m,

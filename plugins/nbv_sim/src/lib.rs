@@ -22,12 +22,14 @@ pub mod planner;
 pub mod profile;
 pub mod scene;
 
-pub use nbv_scene::{config, detector, planner_config, plant, plant_file, raster, raycast, sensor, ConfigError, SimError};
+pub use nbv_scene::{
+    config, detector, planner_config, plant, plant_file, raster, raycast, sensor, ConfigError, SimError,
+};
 
 pub use pipeline::{
-    view_tick, CurrentView, DetectionsThisView, GainImageWanted, NodeVisibilityThisView, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
-    Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewScoring,
-    ViewTick, ViewUtility,
+    view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
+    NodeVisibilityThisView, Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning,
+    ViewRecord, ViewScoring, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;

@@ -328,16 +328,23 @@ pub(crate) fn snapshot_counters(mut log: ResMut<TrialLog>) {
 /// The utility of the view being taken, in the planner's measure ([`ScoredMeasure`]), on the
 /// map before its frame is fused: for the record and the gain image (not a planner call, so
 /// not counted).
+/// How views are scored: whether at all, in which measure, with or without the gain image.
+#[derive(bevy::ecs::system::SystemParam)]
+pub(crate) struct ScoringChoice<'w> {
+    scoring: Res<'w, ViewScoring>,
+    measure: Res<'w, ScoredMeasure>,
+    image_wanted: Res<'w, GainImageWanted>,
+}
+
 pub(crate) fn score_view(
     trial: Res<Trial>,
     view: Single<&CurrentView>,
     perception: Res<Perception>,
-    measure: Res<ScoredMeasure>,
-    image_wanted: Res<GainImageWanted>,
-    scoring: Res<ViewScoring>,
+    choice: ScoringChoice,
     mut utility: ResMut<ViewUtility>,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
+    let ScoringChoice { scoring, measure, image_wanted } = choice;
     if !scoring.0 {
         *utility = ViewUtility::default();
         return;
