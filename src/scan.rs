@@ -41,13 +41,16 @@ pub struct ScanArgs {
     /// Seed of every random choice (plant growth, depth noise, detector, planner).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// The scan's view budget: views after view 0 (the sweep's first), sweep and local together.
+    /// The scan's view budget: views after view 0 (the sweep's first), sweep and local together;
+    /// what the nodes leave goes to a second sweep, so the scan always takes them all.
     #[arg(long, default_value_t = 31)]
     pub views: usize,
-    /// Views of the global sweep (view 0 included).
+    /// Views of the global sweep (view 0 included): 0.45 m in front of the stem, rows from the
+    /// bottom of the arm's band (0.55 m) to its top (1.45 m), 0.6 m wide.
     #[arg(long, default_value_t = ScanSettings::default().sweep_views)]
     pub sweep_views: usize,
-    /// The planner of the local phase, run on each tracked node in turn.
+    /// The planner of the local phase, run on each tracked node (and stem gap) in turn on its own
+    /// 6 cm ROI.
     #[arg(long, value_enum, default_value = "screened", conflicts_with = "sweep_only")]
     pub local_planner: PlannerKind,
     /// No local phase: the sweep alone (give it the whole budget with --sweep-views).
@@ -56,7 +59,8 @@ pub struct ScanArgs {
     /// Views the local planner plans per node, after the view that brings the camera to it.
     #[arg(long, default_value_t = ScanSettings::default().local_views)]
     pub local_views: usize,
-    /// A node's local phase ends early once its track's σ is at or below this, metres.
+    /// A node's local phase ends early once its track's σ is at or below this, metres; a track
+    /// already that sharp gets no visit (default: a quarter of the 2 cm detection radius).
     #[arg(long, default_value_t = ScanSettings::default().local_sigma_m, allow_hyphen_values = true)]
     pub local_sigma_m: f64,
     /// Half-extents of each node's camera region V^C (x, y, z) around its start view, metres

@@ -97,6 +97,46 @@ fn the_same_scan_gives_the_same_report() {
     assert_eq!(scan("a.json"), scan("b.json"));
 }
 
+/// The smallest plant file: a stem with a leaf node at 0.80 m and a fruit node at 1.00 m, both in
+/// plain view. Both are reachable, both are found within 2 cm with their class, no track is
+/// false, and their cubes are mostly seen.
+#[test]
+fn a_hand_built_plant_scores_as_known() {
+    let dir = scratch_dir("scan-example");
+    let json = dir.join("scan.json");
+    let plant = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/plants/example.obj");
+    let out = run(&[
+        "scan",
+        "--plant-mesh",
+        plant,
+        "--views",
+        "5",
+        "--sweep-views",
+        "3",
+        "--local-views",
+        "1",
+        "--no-record",
+        "--out",
+        json.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r = report(&json);
+    let nodes = r["report"]["nodes"].as_array().unwrap();
+    let ids: Vec<u64> = nodes.iter().map(|n| n["node"].as_u64().unwrap()).collect();
+    assert_eq!(ids, [0, 1], "{nodes:?}");
+    assert_eq!(nodes[0]["class"], "leaf");
+    assert_eq!(nodes[1]["class"], "fruit");
+    for n in nodes {
+        assert!(n["found"].as_bool().unwrap(), "{n}");
+        // The detector localises the visible face of the 24 mm node cube: within 2 cm.
+        assert!(n["error_m"].as_f64().unwrap() <= 0.02, "{n}");
+        assert!(n["coverage"].as_f64().unwrap() > 50.0, "{n}");
+        assert_eq!(n["best_visible"].as_f64().unwrap(), 1.0, "in plain view: {n}");
+    }
+    assert_eq!(r["report"]["false_tracks"], 0);
+    assert_eq!(r["report"]["tracks"], 2);
+}
+
 #[test]
 fn bad_scan_settings_fail_with_one_error_naming_the_field() {
     for (args, field) in [

@@ -296,7 +296,12 @@ mod tests {
         // Visiting node 1 also covers track 3, 1 cm away.
         let next = next_node(&tracks, &[tracks[1].mean_m], 0.03, &region(), &cam, &offset).unwrap();
         assert_eq!(next.id, 0);
-        assert!(next_node(&tracks, &[tracks[1].mean_m, tracks[0].mean_m], 0.03, &region(), &cam, &offset).is_none());
+        let visited = [tracks[1].mean_m, tracks[0].mean_m];
+        assert!(next_node(&tracks, &visited, 0.03, &region(), &cam, &offset).is_none());
+        // A node found late, during the visits, joins the queue and is visited next.
+        let mut later = tracks.to_vec();
+        later.push(track(4, Vector3::new(0.65, -0.05, 1.3)));
+        assert_eq!(next_node(&later, &visited, 0.03, &region(), &cam, &offset).unwrap().id, 4);
     }
 
     #[test]

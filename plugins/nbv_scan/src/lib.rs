@@ -363,9 +363,15 @@ pub struct ScanLog {
     pub first_found: Vec<Option<usize>>,
 }
 
-/// Decides which nodes count: those the arm can view at all, taken as those in its region.
+/// The nodes a scan is judged on: those the arm can view at all, taken as those whose junction
+/// lies in the mapped region (whose height is the arm's band).
+pub fn reachable_node_ids(nodes: &[nbv_sim::plant::NodeTruth], region: &ScanRegion) -> Vec<u32> {
+    nodes.iter().filter(|n| region.contains(&n.position_m)).map(|n| n.id).collect()
+}
+
+/// Decides which nodes count ([`reachable_node_ids`]).
 fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, mut log: ResMut<ScanLog>) {
-    log.reachable = truth.nodes.iter().filter(|n| state.region.contains(&n.position_m)).map(|n| n.id).collect();
+    log.reachable = reachable_node_ids(&truth.nodes, &state.region);
     log.best_visible = vec![0.0; log.reachable.len()];
     log.first_found = vec![None; log.reachable.len()];
 }
@@ -866,4 +872,56 @@ fn cube_coverage(frames: Option<&FrameLog>, nodes: &[&nbv_sim::plant::NodeTruth]
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn node(id: u32, at: Vector3<f64>) -> nbv_sim::plant::NodeTruth {
+        nbv_sim::plant::NodeTruth { id, class: NodeClass::Leaf, position_m: at, branch_start_m: at, part_ids: vec![] }
+    }
+
+    #[test]
+    fn reachable_nodes_are_those_in_the_arms_band_around_the_stem() {
+        let base = Vector3::new(0.65, 0.0, 0.0);
+        let region = scan_region(&base, 0.3);
+        let (lo, hi) = TARGET_HEIGHT_BAND_M;
+        let nodes = [
+            node(0, Vector3::new(0.65, 0.0, lo - 0.01)), // below the band
+            node(1, Vector3::new(0.65, 0.0, lo)),        // on its lower edge
+            node(2, Vector3::new(0.66, 0.02, 1.0)),
+            node(3, Vector3::new(0.65, 0.0, hi)),        // on its upper edge
+            node(4, Vector3::new(0.65, 0.0, hi + 0.01)), // above it
+            node(5, Vector3::new(0.65, 0.31, 1.0)),      // beside the region
+            node(6, Vector3::new(0.34, 0.0, 1.0)),       // in front of it
+        ];
+        assert_eq!(reachable_node_ids(&nodes, &region), vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn settings_are_checked_field_by_field() {
+        assert!(ScanSettings::default().validate().is_ok());
+        type Mutation = fn(&mut ScanSettings);
+        let cases: [(&str, Mutation); 5] = [
+            ("scan.sweep_views", |s| s.sweep_views = 0),
+            ("scan.sweep_standoff_m", |s| s.sweep_standoff_m = f64::NAN),
+            ("scan.region_half_width_m", |s| s.region_half_width_m = 0.0),
+            ("scan.local_sigma_m", |s| s.local_sigma_m = -0.001),
+            ("scan.local_camera_half_m", |s| s.local_camera_half_m[2] = f64::INFINITY),
+        ];
+        for (field, mutate) in cases {
+            let mut s = ScanSettings::default();
+            mutate(&mut s);
+            let err = s.validate().unwrap_err().to_string();
+            assert!(err.contains(field), "{field}: {err}");
+        }
+    }
+
+    #[test]
+    fn a_scan_needs_a_plant() {
+        let config = TrialConfig::occlusion(None);
+        let err = prepare_scan(&config, ScanSettings::default()).err().expect("refused").to_string();
+        assert!(err.contains("scene") && err.contains("plant"), "{err}");
+    }
 }
