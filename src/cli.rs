@@ -256,7 +256,7 @@ fn parse_positive(s: &str) -> Result<f64, String> {
     Ok(v)
 }
 
-fn parse_views(s: &str) -> Result<usize, String> {
+pub(crate) fn parse_views(s: &str) -> Result<usize, String> {
     let v: i64 = s.parse().map_err(|_| format!("{s:?} is not a whole number"))?;
     if v <= 0 {
         return Err(format!("views must be at least 1, got {v}"));

@@ -95,6 +95,10 @@ pub struct ExperimentArgs {
     /// '{"candidates":16,"probes":2,"radius_m":0.1,"min_probe_angle_deg":0,"travel_weight_per_m":0}'`.
     #[arg(long, value_name = "JSON", value_parser = parse_json)]
     pub planner_params: Option<serde_json::Value>,
+    /// The plant scans' view budget, views after view 0 in every arm (default 31). Another
+    /// budget goes to its own results file, `plants-views<N>.jsonl`.
+    #[arg(long, value_name = "N", value_parser = crate::cli::parse_views, allow_hyphen_values = true)]
+    pub scan_views: Option<usize>,
     #[command(flatten)]
     pub scenes: SceneArgs,
 }
@@ -377,6 +381,9 @@ fn done_keys(path: &Path) -> Result<HashSet<TrialKey>> {
 /// Runs (the pending part of) an experiment, appending one line per finished trial.
 pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let Some(kind) = args.which.trials() else { return crate::plant_scans::run(&args) };
+    if args.scan_views.is_some() {
+        bail!("--scan-views is the plant scans' budget; the paper's experiments have their own");
+    }
     let scenes = Scenes::from_args(&args.scenes)?;
     let plants = &scenes.plants;
     if kind == ExperimentKind::Occlusion && args.scenes.plants.is_some() {

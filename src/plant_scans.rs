@@ -30,7 +30,7 @@ use crate::trial::RecordTarget;
 
 /// Rotations of each plant about its stem (60° apart).
 pub const ROTATIONS: usize = 6;
-/// Views after view 0 that every arm has.
+/// Views after view 0 that every arm has, unless `--scan-views` says otherwise.
 pub const BUDGET_VIEWS: usize = 31;
 /// Views of the sweep before a local planner takes over.
 pub const LOCAL_SWEEP_VIEWS: usize = 8;
@@ -56,12 +56,17 @@ pub struct ScanLine {
     pub outcome: ScanOutcome,
 }
 
-/// Identity of a scan across runs and shards: scan, arm, seed, quick.
-type ScanKey = (usize, String, u64, bool);
+/// Identity of a scan across runs and shards: scan, arm, seed, quick, budget.
+type ScanKey = (usize, String, u64, bool, usize);
 
 impl ScanLine {
     fn key(&self) -> ScanKey {
-        (self.scan, self.arm.clone(), self.seed, self.quick)
+        (self.scan, self.arm.clone(), self.seed, self.quick, self.budget())
+    }
+
+    /// The scan's view budget (views after view 0).
+    pub fn budget(&self) -> usize {
+        self.outcome.trial.views
     }
 }
 
@@ -76,7 +81,7 @@ pub fn scan_count(quick: bool, plants: &NodePlants) -> usize {
 
 /// The plant, rotation and seeds of scan `scan` (identical for every arm); the budget is set,
 /// the planner is not.
-pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants) -> TrialConfig {
+pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants, budget: usize) -> TrialConfig {
     let (plant, rotation) = if quick { (plants.quick()[scan], 0) } else { (scan / ROTATIONS, scan % ROTATIONS) };
     let base_m = TrialConfig::default_plant_base_m();
     let yaw_rad = (rotation as f64 * 360.0 / ROTATIONS as f64).to_radians();
@@ -97,7 +102,7 @@ pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants) -> 
             target_node: TargetNode::Middle,
         },
     };
-    c.views = BUDGET_VIEWS;
+    c.views = budget;
     c.seed = nbv_core::seed::experiment_trial(seed, nbv_core::seed::PLANTS_EXPERIMENT, scan as u64);
     c
 }
@@ -117,17 +122,17 @@ impl Arm {
         }
     }
 
-    fn settings(&self) -> ScanSettings {
+    fn settings(&self, budget: usize) -> ScanSettings {
         match self {
-            Arm::Sweep => ScanSettings { sweep_views: BUDGET_VIEWS + 1, local_views: 0, ..ScanSettings::default() },
-            Arm::Local(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS, ..ScanSettings::default() },
+            Arm::Sweep => ScanSettings { sweep_views: budget + 1, local_views: 0, ..ScanSettings::default() },
+            Arm::Local(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), ..ScanSettings::default() },
         }
     }
 }
 
 /// Runs one scan of the experiment without recording.
-fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes) -> Result<ScanLine> {
-    let mut config = scan_config(scan, seed, quick, &scenes.plants);
+fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes, budget: usize) -> Result<ScanLine> {
+    let mut config = scan_config(scan, seed, quick, &scenes.plants, budget);
     let local = match arm {
         Arm::Sweep => None,
         Arm::Local(p) => {
@@ -138,7 +143,7 @@ fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes) -> R
     let options =
         ScanRunOptions { record: RecordTarget::None, log_images: false, profile: false, single_threaded: true };
     let started = std::time::Instant::now();
-    let (outcome, _) = run_scan(config, arm.settings(), local, &options, Arc::new(AtomicBool::new(false)))?;
+    let (outcome, _) = run_scan(config, arm.settings(budget), local, &options, Arc::new(AtomicBool::new(false)))?;
     Ok(ScanLine {
         experiment: "plants".into(),
         scan,
@@ -171,11 +176,13 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         bail!("--planner-params is for the paper's experiments; the plant scans run each planner's defaults");
     }
     let scenes = Scenes::from_args(&args.scenes)?;
+    let budget = args.scan_views.unwrap_or(BUDGET_VIEWS);
     let folder = args.scenes.plants.as_ref().and_then(|d| d.file_name()).map(|n| format!("-{}", n.to_string_lossy()));
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!(
-            "plants{}{}.jsonl",
+            "plants{}{}{}.jsonl",
             folder.unwrap_or_default(),
+            if budget == BUDGET_VIEWS { String::new() } else { format!("-views{budget}") },
             if args.quick { "-quick" } else { "" }
         ))
     });
@@ -194,7 +201,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     let pending: Vec<(usize, &Arm)> = in_shard
         .iter()
         .copied()
-        .filter(|(s, a)| !done.contains(&(*s, a.name().to_string(), args.seed, args.quick)))
+        .filter(|(s, a)| !done.contains(&(*s, a.name().to_string(), args.seed, args.quick, budget)))
         .collect();
     eprintln!(
         "plant scans{}: {} scans in this shard, {} already in {}, {} to run",
@@ -211,7 +218,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         args.jobs,
         &out,
         "scans",
-        |&(s, arm)| run_one(s, arm, args.seed, args.quick, &scenes),
+        |&(s, arm)| run_one(s, arm, args.seed, args.quick, &scenes, budget),
         |&(s, arm)| format!("scan {s} {}", arm.name()),
         |line: &ScanLine| {
             let mut means = found.lock().expect("progress lock");
@@ -265,7 +272,9 @@ pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
             }
         }
     }
-    lines.sort_by(|a, b| (a.seed, a.quick, a.scan, &a.arm).cmp(&(b.seed, b.quick, b.scan, &b.arm)));
+    lines.sort_by(|a, b| {
+        (a.budget(), a.seed, a.quick, a.scan, &a.arm).cmp(&(b.budget(), b.seed, b.quick, b.scan, &b.arm))
+    });
     Ok(lines)
 }
 
@@ -277,12 +286,21 @@ fn arm_order(lines: &[ScanLine]) -> Vec<String> {
     arms
 }
 
-/// An arm as tables and legends name it: "sweep alone" or "sweep + <planner>".
+/// An arm as tables name it: "sweep alone" or "sweep + <planner>".
 fn arm_label(arm: &str) -> String {
     if arm == SWEEP_ARM {
         "sweep alone".into()
     } else {
         format!("sweep + {}", crate::report::display_name(arm))
+    }
+}
+
+/// An arm as the figure's legend names it (short: the legend is narrow).
+fn arm_legend(arm: &str) -> String {
+    if arm == SWEEP_ARM {
+        "sweep alone".into()
+    } else {
+        format!("+ {}", crate::report::display_name(arm))
     }
 }
 
@@ -394,7 +412,7 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
                 band.push((st.mean - h, st.mean + h));
             }
             crate::figures::Curve {
-                label: format!("{} (n {})", arm_label(arm), of.len()),
+                label: arm_legend(arm),
                 color: crate::report::planner_color(arm),
                 x: (0..max_views).map(|k| k as f64).collect(),
                 mean,
@@ -405,7 +423,11 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
     crate::figures::metric_figure(
         stem,
         &crate::figures::MetricFigure {
-            title: "Reachable nodes localised within 2 cm (mean, 95 % band over scans)".into(),
+            title: format!(
+                "Nodes found within 2 cm ({} scans per arm, {} views after view 0)",
+                lines.iter().filter(|l| l.arm == SWEEP_ARM).count(),
+                lines.first().map_or(0, |l| l.budget())
+            ),
             y_label: "nodes found (%)".into(),
             curves,
             clamp: Some((0.0, 100.0)),
@@ -413,15 +435,34 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
     )
 }
 
-/// `nbv report` for plant scan files: the table (Markdown) and the figure.
-pub fn report(paths: &[PathBuf], out: &Path) -> Result<String> {
+/// The name of a budget's table, figure and README block: `plants` for the default budget,
+/// `plants-views<N>` for another.
+pub fn budget_name(budget: usize) -> String {
+    if budget == BUDGET_VIEWS {
+        "plants".into()
+    } else {
+        format!("plants-views{budget}")
+    }
+}
+
+/// `nbv report` for plant scan files: per budget, the table (`<name>.md`) and the figure
+/// (`<name>-found.svg`, `.png`). Returns each budget's name and table.
+pub fn report(paths: &[PathBuf], out: &Path) -> Result<Vec<(String, String)>> {
     let lines = load(paths)?;
     if lines.is_empty() {
         bail!("no plant scans in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
-    let markdown = table(&lines);
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    std::fs::write(out.join("plants.md"), &markdown)?;
-    found_figure(&lines, &out.join("plants-found"))?;
-    Ok(markdown)
+    let mut budgets: Vec<usize> = lines.iter().map(ScanLine::budget).collect();
+    budgets.dedup();
+    let mut tables = Vec::new();
+    for budget in budgets {
+        let of: Vec<ScanLine> = lines.iter().filter(|l| l.budget() == budget).cloned().collect();
+        let name = budget_name(budget);
+        let markdown = table(&of);
+        std::fs::write(out.join(format!("{name}.md")), &markdown)?;
+        found_figure(&of, &out.join(format!("{name}-found")))?;
+        tables.push((name, markdown));
+    }
+    Ok(tables)
 }

@@ -422,11 +422,12 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let (scans, results): (Vec<PathBuf>, Vec<PathBuf>) =
         args.results.iter().cloned().partition(|p| crate::plant_scans::is_scan_file(p));
     if !scans.is_empty() {
-        let markdown = crate::plant_scans::report(&scans, &args.out)?;
-        println!("{markdown}");
-        println!("wrote {}/plants.md and the plants-found figure (SVG and PNG)", args.out.display());
-        if let Some(path) = &args.readme {
-            rewrite_readme_block(path, "plants", &markdown)?;
+        for (name, markdown) in crate::plant_scans::report(&scans, &args.out)? {
+            println!("{markdown}");
+            println!("wrote {}/{name}.md and the {name}-found figure (SVG and PNG)", args.out.display());
+            if let Some(path) = &args.readme {
+                rewrite_readme_block(path, &name, &markdown)?;
+            }
         }
         if results.is_empty() {
             return Ok(());
