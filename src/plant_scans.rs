@@ -309,16 +309,6 @@ fn pair_key(l: &ScanLine) -> (u64, bool, usize) {
     (l.seed, l.quick, l.scan)
 }
 
-/// The mean and 90th percentile (nearest rank) of `x`.
-fn mean_p90(mut x: Vec<f64>) -> (f64, f64) {
-    if x.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    x.sort_by(f64::total_cmp);
-    let rank = ((0.9 * x.len() as f64).ceil() as usize).clamp(1, x.len());
-    (x.iter().sum::<f64>() / x.len() as f64, x[rank - 1])
-}
-
 /// The plant scans' table (Markdown) and what `--readme` puts in its block.
 pub fn table(lines: &[ScanLine]) -> String {
     use std::fmt::Write;
@@ -348,7 +338,7 @@ pub fn table(lines: &[ScanLine]) -> String {
             let d = Stat::of(&paired);
             format!("{:+.1} ± {:.1} (n {})", d.mean, d.se, d.n)
         };
-        let (err_mean, err_p90) = mean_p90(
+        let (err_mean, err_p90) = crate::scan::mean_p90(
             of.iter().flat_map(|l| &l.outcome.report.nodes).filter(|n| n.found).filter_map(|n| n.error_m).collect(),
         );
         let last =

@@ -699,14 +699,20 @@ fn evaluate_scan(
 pub mod paths {
     /// The active node's ROI cube (cleared during the sweep).
     pub const ROI: &str = "world/scan/roi";
-    /// Tracks still queued for a visit.
+    /// Tracks still queued for a visit (in the region, unvisited, σ above the settled bound).
     pub const QUEUE: &str = "world/scan/queue";
     /// ROI centres already visited.
     pub const VISITED: &str = "world/scan/visited";
 }
 
 /// Logs the active ROI, the queue and the visited nodes at each view.
-fn record_scan(rec: Res<nbv_rerun::Recorder>, state: Res<ScanState>, perception: Res<Perception>, log: Res<TrialLog>) {
+fn record_scan(
+    rec: Res<nbv_rerun::Recorder>,
+    trial: Res<Trial>,
+    state: Res<ScanState>,
+    perception: Res<Perception>,
+    log: Res<TrialLog>,
+) {
     let s = &rec.stream;
     s.set_time_sequence("view", log.records.len().saturating_sub(1) as i64);
     let warn = |what: &str, r: rerun::RecordingStreamResult<()>| {
@@ -730,12 +736,13 @@ fn record_scan(rec: Res<nbv_rerun::Recorder>, state: Res<ScanState>, perception:
         }
         None => warn("roi", s.log(paths::ROI, &rerun::Clear::flat())),
     }
-    let radius = perception.grid.roi().edge_m.min(0.06) / 2.0;
+    // The supervisor's rule: a track within half an ROI edge of a visited centre is covered.
+    let radius = trial.0.roi_edge_m / 2.0;
     let queued: Vec<_> = perception
         .tracker
         .tracks()
         .iter()
-        .filter(|t| state.region.contains(&t.mean_m))
+        .filter(|t| state.region.contains(&t.mean_m) && t.sigma_m() > state.settings.local_sigma_m)
         .filter(|t| state.visited_m.iter().all(|v| (v - t.mean_m).norm() > radius))
         .collect();
     warn(
