@@ -1,9 +1,10 @@
 //! Running a batch of independent jobs (trials, scans) on every core, one JSON line appended to
 //! a results file per finished job, so a stopped or failed batch resumes where it was.
 
+use std::collections::HashSet;
 use std::fs::OpenOptions;
-use std::io::Write;
-use std::path::Path;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
@@ -100,4 +101,50 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     } else {
         crate::Finished::Completed
     })
+}
+
+/// The keys of the jobs already in the results file `path` (none when it does not exist): each
+/// line's key, as `key_of` reads it; a line it cannot read (a torn last line) is skipped.
+pub fn done_keys<K: std::hash::Hash + Eq>(path: &Path, key_of: impl Fn(&str) -> Option<K>) -> Result<HashSet<K>> {
+    let mut keys = HashSet::new();
+    if !path.exists() {
+        return Ok(keys);
+    }
+    let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    for line in BufReader::new(f).lines() {
+        if let Some(k) = key_of(&line?) {
+            keys.insert(k);
+        }
+    }
+    Ok(keys)
+}
+
+/// Reads the result lines of every file in `paths`, in order, keeping the first of those with
+/// the same `key`; blank lines are skipped, and a line `parse` cannot read is skipped with a
+/// warning naming its file and line.
+pub fn read_lines<L, K: std::hash::Hash + Eq, E: std::fmt::Display>(
+    paths: &[PathBuf],
+    parse: impl Fn(&str) -> Result<L, E>,
+    key: impl Fn(&L) -> K,
+) -> Result<Vec<L>> {
+    let mut seen = HashSet::new();
+    let mut out = Vec::new();
+    for p in paths {
+        let f = std::fs::File::open(p).with_context(|| format!("cannot read {}", p.display()))?;
+        for (i, line) in BufReader::new(f).lines().enumerate() {
+            let line = line?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            match parse(&line) {
+                Ok(l) => {
+                    if seen.insert(key(&l)) {
+                        out.push(l);
+                    }
+                }
+                Err(e) => eprintln!("warning: {}:{}: skipping an unreadable line ({e})", p.display(), i + 1),
+            }
+        }
+    }
+    Ok(out)
 }

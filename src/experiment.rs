@@ -1,8 +1,6 @@
 //! `nbv experiment`: the paper's two experiments as resumable, shardable batches of trials.
 
-use std::collections::HashSet;
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
@@ -362,22 +360,6 @@ pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> us
     }
 }
 
-/// Reads the keys of trials already in a results file (a torn last line is ignored).
-fn done_keys(path: &Path) -> Result<HashSet<TrialKey>> {
-    let mut keys = HashSet::new();
-    if !path.exists() {
-        return Ok(keys);
-    }
-    let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    for line in BufReader::new(f).lines() {
-        let line = line?;
-        if let Ok(t) = TrialLine::parse(&line) {
-            keys.insert(t.key());
-        }
-    }
-    Ok(keys)
-}
-
 /// Runs (the pending part of) an experiment, appending one line per finished trial.
 pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let Some(kind) = args.which.trials() else { return crate::plant_scans::run(&args) };
@@ -418,7 +400,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         .iter()
         .map(|p| PlannerConfig::with_params(p.name(), &params).map_err(|e| anyhow::anyhow!("--planner-params: {e}")))
         .collect::<Result<_>>()?;
-    let done = done_keys(&out)?;
+    let done = crate::batch::done_keys(&out, |line| TrialLine::parse(line).ok().map(|t| t.key()))?;
     let n = trial_count(kind, args.quick, plants);
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
     let all: Vec<(usize, &PlannerConfig)> = (0..n).flat_map(|t| configured.iter().map(move |p| (t, p))).collect();

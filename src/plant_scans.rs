@@ -11,7 +11,7 @@
 //! sweep [`LOCAL_SWEEP_VIEWS`] and give the rest to their planner (and, once nothing is left to
 //! visit, to a second sweep). `--quick` scans three plants (stage2, stage5, stage8) unturned.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -155,21 +155,6 @@ fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes, budg
     })
 }
 
-/// Reads the keys of scans already in a results file (a torn last line is ignored).
-fn done_keys(path: &Path) -> Result<HashSet<ScanKey>> {
-    let mut keys = HashSet::new();
-    if !path.exists() {
-        return Ok(keys);
-    }
-    let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    for line in BufReader::new(f).lines() {
-        if let Ok(l) = serde_json::from_str::<ScanLine>(&line?) {
-            keys.insert(l.key());
-        }
-    }
-    Ok(keys)
-}
-
 /// Runs (the pending part of) the plant scans, appending one line per finished scan.
 pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     if args.planner_params.is_some() {
@@ -188,7 +173,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     });
     let arms: Vec<Arm> =
         std::iter::once(Arm::Sweep).chain(args.planners.iter().map(|p| Arm::Local(p.with_defaults()))).collect();
-    let done = done_keys(&out)?;
+    let done = crate::batch::done_keys(&out, |line| serde_json::from_str::<ScanLine>(line).ok().map(|l| l.key()))?;
     let n = scan_count(args.quick, &scenes.plants);
     // Scan-major order, so an interrupted batch has comparable scans for every arm.
     let all: Vec<(usize, &Arm)> = (0..n).flat_map(|s| arms.iter().map(move |a| (s, a))).collect();
@@ -253,25 +238,7 @@ pub fn is_scan_file(path: &Path) -> bool {
 /// Reads scan lines from every file, keeping the first of each key, in (seed, quick, scan, arm)
 /// order.
 pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
-    let mut seen = HashSet::new();
-    let mut lines = Vec::new();
-    for path in paths {
-        let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-        for (i, line) in BufReader::new(f).lines().enumerate() {
-            let line = line?;
-            if line.trim().is_empty() {
-                continue;
-            }
-            match serde_json::from_str::<ScanLine>(&line) {
-                Ok(l) => {
-                    if seen.insert(l.key()) {
-                        lines.push(l);
-                    }
-                }
-                Err(e) => eprintln!("warning: {}:{}: skipped a line that is not a scan: {e}", path.display(), i + 1),
-            }
-        }
-    }
+    let mut lines = crate::batch::read_lines(paths, |l| serde_json::from_str::<ScanLine>(l), ScanLine::key)?;
     lines.sort_by(|a, b| {
         (a.budget(), a.seed, a.quick, a.scan, &a.arm).cmp(&(b.budget(), b.seed, b.quick, b.scan, &b.arm))
     });

@@ -1,9 +1,8 @@
 //! `nbv report`: merges results files (shards) into tables shaped like the paper's, set beside
 //! the paper's numbers, and figures.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
@@ -161,25 +160,7 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     paths: &[PathBuf],
     key: impl Fn(&TrialLine) -> K,
 ) -> Result<Vec<TrialLine>> {
-    let mut seen = HashSet::new();
-    let mut out = Vec::new();
-    for p in paths {
-        let f = std::fs::File::open(p).with_context(|| format!("cannot read {}", p.display()))?;
-        for (i, line) in BufReader::new(f).lines().enumerate() {
-            let line = line?;
-            if line.trim().is_empty() {
-                continue;
-            }
-            match TrialLine::parse(&line) {
-                Ok(t) => {
-                    if seen.insert(key(&t)) {
-                        out.push(t);
-                    }
-                }
-                Err(e) => eprintln!("warning: {}:{}: skipping an unreadable line ({e})", p.display(), i + 1),
-            }
-        }
-    }
+    let mut out = crate::batch::read_lines(paths, TrialLine::parse, key)?;
     if out.is_empty() {
         bail!("no trials in the given results files");
     }
