@@ -9,11 +9,12 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 
-use nbv_sim::planner_config::PlannerConfig;
+use nbv_sim::config::PlannerSpec;
 
 use crate::experiment::TrialLine;
 use crate::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
-use crate::report::{display_name, load_keyed, metric_stat, planner_color, planner_order, Stat};
+use crate::planners::{colour as planner_color, display_name, order as planner_order};
+use crate::report::{load_keyed, metric_stat, Stat};
 
 /// Options of `nbv ablation`.
 #[derive(Args, Debug, Clone)]
@@ -59,16 +60,13 @@ impl Variant {
     }
 }
 
-/// The parameters of `config` that differ from its planner's defaults, `field: value, …` in
-/// field order; empty when there are none.
-fn changed_params(config: &PlannerConfig) -> String {
-    let Ok(default) = PlannerConfig::with_defaults(config.name()) else { return String::new() };
-    let (Ok(ran), Ok(default)) = (serde_json::to_value(config), serde_json::to_value(default)) else {
-        return String::new();
-    };
-    let params = |v: &serde_json::Value| v.as_object().and_then(|m| m.values().next()).cloned();
-    let (Some(serde_json::Value::Object(ran)), Some(serde_json::Value::Object(default))) =
-        (params(&ran), params(&default))
+/// The parameters of `spec` that differ from its planner's defaults, `field: value, …` in
+/// field order; empty when there are none (or the planner is not registered). The spec is read
+/// through the registry first, so an older file's parameters are upgraded as a run reads them.
+fn changed_params(spec: &PlannerSpec) -> String {
+    let registry = crate::planners::registry();
+    let (Ok(ran), Ok(default)) = (registry.resolve(spec), registry.defaults(&spec.name)) else { return String::new() };
+    let (serde_json::Value::Object(ran), serde_json::Value::Object(default)) = (ran.spec().params, default.spec().params)
     else {
         return String::new();
     };
@@ -359,14 +357,18 @@ pub fn run(args: AblationArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nbv_sim::planner_config::{GradientParams, ScreenedParams};
+    use crate::planners::default_spec;
 
     #[test]
     fn a_variant_names_only_the_parameters_it_changed() {
-        assert_eq!(changed_params(&PlannerConfig::Screened(ScreenedParams::default())), "");
-        assert_eq!(changed_params(&PlannerConfig::Sampling(Default::default())), "");
-        let slope = ScreenedParams { rank_by_slope: true, radius_m: 0.08, ..ScreenedParams::default() };
-        assert_eq!(changed_params(&PlannerConfig::Screened(slope)), "radius_m: 0.08, rank_by_slope: true");
-        assert_eq!(changed_params(&PlannerConfig::Gradient(GradientParams::default())), "");
+        for name in ["screened", "sampling", "gradient", "random"] {
+            assert_eq!(changed_params(&default_spec(name)), "", "{name}");
+        }
+        let slope = PlannerSpec::with_params("screened", serde_json::json!({"rank_by_slope": true, "radius_m": 0.08}));
+        assert_eq!(changed_params(&slope), "radius_m: 0.08, rank_by_slope: true");
+        // A full map written before ScreenedNBV took an objective ran the ray sum.
+        let mut old = default_spec("screened");
+        old.params.as_object_mut().unwrap().remove("objective");
+        assert_eq!(changed_params(&old), "objective: \"ray_sum\"");
     }
 }

@@ -94,7 +94,7 @@ fn bench_scan() -> Result<(f64, Option<f64>)> {
     }
     let args = Defaults::parse_from(["nbv"]).args;
     let (config, settings) = args.config();
-    let local = Some(config.planner.clone());
+    let local = Some(crate::planners::defaults(&config.planner.name));
     let peak_reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
     let options = crate::scan::ScanRunOptions {
         record: crate::trial::RecordTarget::None,
@@ -342,12 +342,12 @@ fn render_by_rays_ms(truth: &nbv_sim::scene::SceneTruth, camera: &CameraIntrinsi
 }
 
 /// The trial `--trials` profiles first: GradientNBV on stage6's middle node, seed 0.
-fn profiled_trial(planner: crate::trial::PlannerKind) -> nbv_sim::config::TrialConfig {
+fn profiled_trial(planner: &str) -> nbv_sim::config::TrialConfig {
     let mut config = nbv_sim::config::TrialConfig::default_plant();
     if let nbv_sim::config::SceneSpec::Plant { preset, .. } = &mut config.scene {
         *preset = nbv_sim::plant::PresetName::Stage6;
     }
-    config.planner = planner.with_defaults();
+    config.planner = crate::planners::default_spec(planner);
     config
 }
 
@@ -356,8 +356,8 @@ fn profiled_trial(planner: crate::trial::PlannerKind) -> nbv_sim::config::TrialC
 /// geometry (median over `repeat` passes), ms. These frames, at the arm's distance from the
 /// leaves, cost fusion more than the synthetic frame of `fuse_ms`.
 fn fuse_trial_view_ms(repeat: usize) -> Result<f64> {
-    use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
-    let config = profiled_trial(PlannerKind::Gradient);
+    use crate::trial::{self, RecordTarget, RunOptions};
+    let config = profiled_trial("gradient");
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: false };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -399,7 +399,7 @@ fn cpu_model() -> String {
 /// `nbv bench --trials`: the per-stage profiles of a GradientNBV, a SamplingNBV and a ScreenedNBV
 /// (the default planner's) trial.
 fn profile_trials(args: &BenchArgs) -> Result<()> {
-    use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+    use crate::trial::{self, RecordTarget, RunOptions};
     let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
     let render_by_rays_ms = render_by_rays_ms(&truth, &CameraIntrinsics::realsense_l515(), args.repeat);
     let mut text = format!(
@@ -409,13 +409,13 @@ fn profile_trials(args: &BenchArgs) -> Result<()> {
     );
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
-    for planner in [PlannerKind::Gradient, PlannerKind::Sampling, PlannerKind::Screened] {
+    for planner in ["gradient", "sampling", "screened"] {
         let config = profiled_trial(planner);
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (result, set_up, profile) = trial::run_profiled(config, &options, stop)?;
         text.push_str(&format!(
             "{} on {}:\n{}\n",
-            crate::report::display_name(planner.name()),
+            crate::planners::display_name(planner),
             result.trial.scene.short_name(),
             crate::table::stage_profile_table(set_up, &profile, result.views.len())
         ));

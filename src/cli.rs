@@ -6,10 +6,11 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
 
-use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use crate::planners;
+use crate::trial::{self, RecordTarget, RunOptions};
 use crate::{ablation, bench, compare, diagnose, experiment, plant, report, scenes, table};
-use nbv_sim::config::{OccluderSide, PlannerConfig, SceneSpec, TrialConfig};
-use nbv_sim::planner_config::GainMeasure;
+use nbv_sim::config::{OccluderSide, PlannerSpec, SceneSpec, TrialConfig};
+use nbv_core::utility::GainMeasure;
 
 /// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
 /// tomato-plant nodes (GradientNBV, ICRA 2024). With no subcommand, runs `nbv run` with its
@@ -199,10 +200,9 @@ const DEFAULT_PLANT: &str = "stage2";
 pub struct RunArgs {
     #[command(flatten)]
     pub trial: TrialArgs,
-    /// Planner: screened (ScreenedNBV, this project's), gradient (GradientNBV), sampling
-    /// (SamplingNBV), random, or scripted (a fixed sweep).
-    #[arg(long, value_enum, default_value = "screened")]
-    planner: PlannerKind,
+    /// Planner (ScreenedNBV is this project's; GradientNBV and SamplingNBV the paper's).
+    #[arg(long, value_parser = planners::name_parser(), default_value = "screened")]
+    planner: String,
     /// Recording file (default recordings/<scene>-<planner>-seed<N>.rrd).
     #[arg(long, value_name = "PATH", conflicts_with_all = ["no_record", "connect"])]
     record: Option<PathBuf>,
@@ -279,7 +279,7 @@ impl Default for RunArgs {
 
 impl TrialArgs {
     /// The trial these options describe, run by `planner`.
-    pub fn config(&self, planner: PlannerConfig) -> TrialConfig {
+    pub fn config(&self, planner: PlannerSpec) -> TrialConfig {
         let mut cfg = match self.scene {
             SceneKind::Plant => {
                 let mut c = TrialConfig::default_plant();
@@ -330,16 +330,20 @@ impl TrialArgs {
 impl RunArgs {
     /// The trial to run, with the planner and its options.
     fn config(&self) -> TrialConfig {
-        let planner = match self.planner {
-            PlannerKind::Gradient => PlannerConfig::Gradient(match self.gradient_optimizer {
+        use nbv_sim::registry::Planner;
+        let planner = if self.planner == planner_gradient::GradientNbv::NAME {
+            let params = match self.gradient_optimizer {
                 GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
                     optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
                     settle: !self.fixed_step,
                     ..Default::default()
                 },
                 GradientOptimizerArg::Adam => planner_gradient::GradientParams::adam(),
-            }),
-            other => other.with_defaults(),
+            };
+            let params = serde_json::to_value(params).expect("GradientNBV's parameters serialise");
+            PlannerSpec::with_params(planner_gradient::GradientNbv::NAME, params)
+        } else {
+            planners::default_spec(&self.planner)
         };
         self.trial.config(planner)
     }
@@ -354,13 +358,19 @@ pub fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
         .with_context(|| format!("{} is not JSON", path.display()))?;
     let mut inner =
         ["trial", "config"].iter().find_map(|k| value.get(k).filter(|v| v.is_object()).cloned()).unwrap_or(value);
-    nbv_sim::planner_config::upgrade_legacy_planner(&mut inner);
+    nbv_sim::planner_spec::upgrade_legacy_planner(&mut inner);
     // The error names the field's path, e.g. `robot.speed_fraction` or `viewz` (unknown field).
-    serde_path_to_error::deserialize(inner).map_err(|e| {
+    let mut config: TrialConfig = serde_path_to_error::deserialize(inner).map_err(|e| {
         let at = e.path().to_string();
         let at = if at == "." { String::new() } else { format!(" at {at}") };
         anyhow::anyhow!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner())
-    })
+    })?;
+    // The planner's parameters are read by the planner itself, named the same way.
+    let planner = planners::registry().resolve(&config.planner).map_err(|e| {
+        anyhow::anyhow!("{} is not a valid trial configuration at {}: {}", path.display(), e.field, e.problem)
+    })?;
+    config.planner = planner.spec();
+    Ok(config)
 }
 
 /// Runs one trial and reports it.
@@ -373,11 +383,10 @@ fn run(args: RunArgs) -> Result<Finished> {
             }
             let mut config = args.config();
             if let Some(objective) = args.objective {
-                match &mut config.planner {
-                    PlannerConfig::Gradient(p) => p.objective = objective.into(),
-                    PlannerConfig::Sampling(p) => p.objective = objective.into(),
-                    PlannerConfig::Screened(p) => p.objective = objective.into(),
-                    other => anyhow::bail!("--objective: planner {} evaluates no utility", other.name()),
+                // Every planner that evaluates a utility has an `objective` parameter.
+                match config.planner.params.get_mut("objective") {
+                    Some(field) => *field = GainMeasure::from(objective).name().into(),
+                    None => anyhow::bail!("--objective: planner {} evaluates no utility", config.planner.name),
                 }
             }
             config

@@ -12,7 +12,8 @@ use clap::Args;
 
 use nbv_sim::TrialResult;
 
-use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use crate::planners;
+use crate::trial::{self, RecordTarget, RunOptions};
 use crate::{Finished, TrialArgs};
 
 /// Options of `nbv compare`.
@@ -21,8 +22,8 @@ pub struct CompareArgs {
     #[command(flatten)]
     trial: TrialArgs,
     /// The planners to run, comma-separated, in the table's order.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "screened,gradient,sampling,random")]
-    planners: Vec<PlannerKind>,
+    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = "screened,gradient,sampling,random")]
+    planners: Vec<String>,
     /// Compare on the trial of this JSON file (a `--metrics` file, a results line or a bare
     /// configuration) instead of the options above; each planner replaces the file's.
     #[arg(long, value_name = "PATH.json")]
@@ -37,7 +38,7 @@ pub struct CompareArgs {
 pub fn run(args: CompareArgs) -> Result<Finished> {
     let base = match &args.config {
         Some(path) => crate::load_config(path)?,
-        None => args.trial.config(PlannerKind::Scripted.with_defaults()),
+        None => args.trial.config(planners::default_spec("scripted")),
     };
     let stop = trial::stop_on_ctrl_c("stopping after this trial (Ctrl-C again to abort)…");
     let mut rows = Vec::new();
@@ -46,10 +47,10 @@ pub fn run(args: CompareArgs) -> Result<Finished> {
             break;
         }
         let mut config = base.clone();
-        config.planner = planner.with_defaults();
+        config.planner = planners::default_spec(planner);
         let options =
             RunOptions { record: RecordTarget::None, log_images: false, with_logging: i == 0, single_threaded: false };
-        eprintln!("[{}/{}] {} …", i + 1, args.planners.len(), crate::report::display_name(planner.name()));
+        eprintln!("[{}/{}] {} …", i + 1, args.planners.len(), planners::display_name(planner));
         let started = std::time::Instant::now();
         let result = trial::prepare(config, &options, stop.clone())?.run()?;
         rows.push((result, started.elapsed().as_secs_f64()));
@@ -86,7 +87,7 @@ fn comparison_table(rows: &[(TrialResult, f64)]) -> String {
         };
         out.push_str(&format!(
             "{:<12}  {:>5.1} → {:>5.1}   {:>5.1} → {:>5.1}   {:>12}  {:>6.2}  {:>5}  {:>6.1}{}\n",
-            crate::report::display_name(result.trial.planner.name()),
+            planners::display_name(&result.trial.planner.name),
             first.roi_coverage,
             last.roi_coverage,
             first.f1,
@@ -171,7 +172,7 @@ mod tests {
             let command = command_for(&given);
             let words: Vec<&str> = std::iter::once("nbv").chain(command.split(' ').skip(2)).collect();
             let again = Parsed::parse_from(&words).args.trial;
-            let planner = PlannerKind::Random.with_defaults();
+            let planner = planners::default_spec("random");
             assert_eq!(
                 serde_json::to_value(again.config(planner.clone())).unwrap(),
                 serde_json::to_value(given.config(planner)).unwrap(),

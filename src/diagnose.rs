@@ -30,7 +30,7 @@ use nbv_sim::sensor::render_frame;
 use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 
 use crate::experiment::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
-use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Options of `nbv diagnose`.
 #[derive(Args, Debug, Clone)]
@@ -45,8 +45,8 @@ pub struct DiagnoseArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// The planner whose trajectory is followed.
-    #[arg(long, value_enum, default_value = "sampling")]
-    pub planner: PlannerKind,
+    #[arg(long, value_parser = crate::planners::name_parser(), default_value = "sampling")]
+    pub planner: String,
     /// Candidates scored and taken per view (K ≥ 3).
     #[arg(long, default_value_t = 10)]
     pub candidates: usize,
@@ -207,7 +207,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
             .into_par_iter()
             .map(|t| -> Result<Vec<Vec<Candidate>>> {
                 let mut config = trial_config(args.which, t, args.seed, args.quick, &scenes);
-                config.planner = args.planner.with_defaults();
+                config.planner = crate::planners::default_spec(&args.planner);
                 let options = RunOptions {
                     record: RecordTarget::None,
                     log_images: false,
@@ -237,7 +237,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
         if args.quick { " (quick)" } else { "" },
         all.len(),
         args.candidates,
-        args.planner.name()
+        args.planner
     );
     println!();
     println!("| measure | gain | Spearman ρ (mean ± SE over views) | views with a ρ |");

@@ -12,12 +12,13 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use nbv_sim::config::{
-    OccluderSide, PlannerConfig, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M,
+    OccluderSide, PlannerSpec, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M,
     MAX_OCCLUSION_TARGET_RADIUS_M,
 };
 use nbv_sim::ViewRecord;
 
-use crate::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use crate::planners;
+use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Which experiment.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -74,8 +75,8 @@ pub struct ExperimentArgs {
     #[arg(long)]
     pub quick: bool,
     /// Planners to compare, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "gradient,sampling,screened,random")]
-    pub planners: Vec<PlannerKind>,
+    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = "gradient,sampling,screened,random")]
+    pub planners: Vec<String>,
     /// Experiment seed: every trial's random choices derive from (experiment, trial, seed).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -263,11 +264,12 @@ pub struct TrialLine {
 
 impl TrialLine {
     /// Parses a results line, upgrading a configuration written by an earlier version
-    /// ([`nbv_sim::planner_config::upgrade_legacy_planner`]).
+    /// ([`nbv_sim::planner_spec::upgrade_legacy_planner`]); the planner's own parameters are
+    /// upgraded when the registry reads them.
     pub fn parse(line: &str) -> serde_json::Result<Self> {
         let mut value: serde_json::Value = serde_json::from_str(line)?;
         if let Some(config) = value.get_mut("config") {
-            nbv_sim::planner_config::upgrade_legacy_planner(config);
+            nbv_sim::planner_spec::upgrade_legacy_planner(config);
         }
         serde_json::from_value(value)
     }
@@ -395,21 +397,24 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         bail!("no planner given");
     }
     let params = args.planner_params.clone().unwrap_or(serde_json::Value::Null);
-    let configured: Vec<PlannerConfig> = args
+    let configured: Vec<PlannerSpec> = args
         .planners
         .iter()
-        .map(|p| PlannerConfig::with_params(p.name(), &params).map_err(|e| anyhow::anyhow!("--planner-params: {e}")))
+        .map(|p| {
+            let spec = PlannerSpec::with_params(p.as_str(), params.clone());
+            planners::registry().resolve(&spec).map(|c| c.spec()).map_err(|e| anyhow::anyhow!("--planner-params: {e}"))
+        })
         .collect::<Result<_>>()?;
     let done = crate::batch::done_keys(&out, |line| TrialLine::parse(line).ok().map(|t| t.key()))?;
     let n = trial_count(kind, args.quick, plants);
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
-    let all: Vec<(usize, &PlannerConfig)> = (0..n).flat_map(|t| configured.iter().map(move |p| (t, p))).collect();
-    let pending: Vec<(usize, &PlannerConfig)> = all
+    let all: Vec<(usize, &PlannerSpec)> = (0..n).flat_map(|t| configured.iter().map(move |p| (t, p))).collect();
+    let pending: Vec<(usize, &PlannerSpec)> = all
         .iter()
         .enumerate()
         .filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1))
         .map(|(_, x)| *x)
-        .filter(|(t, p)| !done.contains(&(kind.name().to_string(), *t, p.name().to_string(), args.seed, args.quick)))
+        .filter(|(t, p)| !done.contains(&(kind.name().to_string(), *t, p.name.clone(), args.seed, args.quick)))
         .collect();
     let total_in_shard = all.iter().enumerate().filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1)).count();
     eprintln!(
@@ -429,7 +434,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         &out,
         "trials",
         |&(t, planner)| run_one(kind, t, planner, args.seed, args.quick, &scenes),
-        |&(t, planner)| format!("trial {t} {}", planner.name()),
+        |&(t, planner)| format!("trial {t} {}", planner.name),
         |line: &TrialLine| {
             let mut means = coverage.lock().expect("coverage lock");
             let entry = means.entry(line.planner.clone()).or_default();
@@ -445,7 +450,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
 pub fn run_one(
     kind: ExperimentKind,
     trial: usize,
-    planner: &PlannerConfig,
+    planner: &PlannerSpec,
     seed: u64,
     quick: bool,
     scenes: &Scenes,
@@ -459,7 +464,7 @@ pub fn run_one(
     Ok(TrialLine {
         experiment: kind.name().to_string(),
         trial,
-        planner: planner.name().to_string(),
+        planner: planner.name.clone(),
         seed,
         quick,
         initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),

@@ -27,6 +27,7 @@ pub mod figures;
 pub mod paper;
 pub mod plant;
 pub mod plant_scans;
+pub mod planners;
 pub mod report;
 pub mod scan;
 pub mod scenes;

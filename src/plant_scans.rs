@@ -21,7 +21,8 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use nbv_scan::ScanSettings;
-use nbv_sim::config::{PlannerConfig, SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::config::{SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::registry::PlannerChoice;
 
 use crate::experiment::{ExperimentArgs, NodePlants, Scenes};
 use crate::report::Stat;
@@ -111,7 +112,7 @@ pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants, bud
 #[derive(Clone, Debug)]
 enum Arm {
     Sweep,
-    Local(PlannerConfig),
+    Local(PlannerChoice),
 }
 
 impl Arm {
@@ -136,7 +137,7 @@ fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes, budg
     let local = match arm {
         Arm::Sweep => None,
         Arm::Local(p) => {
-            config.planner = p.clone();
+            config.planner = p.spec();
             Some(p.clone())
         }
     };
@@ -172,7 +173,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         ))
     });
     let arms: Vec<Arm> =
-        std::iter::once(Arm::Sweep).chain(args.planners.iter().map(|p| Arm::Local(p.with_defaults()))).collect();
+        std::iter::once(Arm::Sweep).chain(args.planners.iter().map(|p| Arm::Local(crate::planners::defaults(p)))).collect();
     let done = crate::batch::done_keys(&out, |line| serde_json::from_str::<ScanLine>(line).ok().map(|l| l.key()))?;
     let n = scan_count(args.quick, &scenes.plants);
     // Scan-major order, so an interrupted batch has comparable scans for every arm.
@@ -248,7 +249,7 @@ pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
 /// The arms in table order: the sweep first, then the planners as the experiments list them.
 fn arm_order(lines: &[ScanLine]) -> Vec<String> {
     let mut arms: Vec<String> = lines.iter().map(|l| l.arm.clone()).collect();
-    arms.sort_by_key(|a| (a != SWEEP_ARM, crate::report::planner_order(a), a.clone()));
+    arms.sort_by_key(|a| (a != SWEEP_ARM, crate::planners::order(a), a.clone()));
     arms.dedup();
     arms
 }
@@ -258,7 +259,7 @@ fn arm_label(arm: &str) -> String {
     if arm == SWEEP_ARM {
         "sweep alone".into()
     } else {
-        format!("sweep + {}", crate::report::display_name(arm))
+        format!("sweep + {}", crate::planners::display_name(arm))
     }
 }
 
@@ -267,7 +268,7 @@ fn arm_legend(arm: &str) -> String {
     if arm == SWEEP_ARM {
         "sweep alone".into()
     } else {
-        format!("+ {}", crate::report::display_name(arm))
+        format!("+ {}", crate::planners::display_name(arm))
     }
 }
 
@@ -370,7 +371,7 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
             }
             crate::figures::Curve {
                 label: arm_legend(arm),
-                color: crate::report::planner_color(arm),
+                color: crate::planners::colour(arm),
                 x: (0..max_views).map(|k| k as f64).collect(),
                 mean,
                 band,

@@ -9,7 +9,8 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use nalgebra::Vector3;
-use plotters::style::RGBColor;
+
+pub(crate) use crate::planners::{colour as planner_color, display_name, order as planner_order};
 
 use crate::experiment::TrialLine;
 use crate::figures::{
@@ -177,27 +178,6 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     Ok(out)
 }
 
-/// The planners in report order: results-file name, display name, colour (one per planner in
-/// every table and figure).
-const PLANNERS: [(&str, &str, RGBColor); 5] = [
-    ("gradient", "GradientNBV", RGBColor(31, 119, 180)),
-    ("sampling", "SamplingNBV", RGBColor(255, 127, 14)),
-    ("screened", "ScreenedNBV", RGBColor(44, 160, 44)),
-    ("random", "Random", RGBColor(127, 127, 127)),
-    ("scripted", "Scripted sweep", RGBColor(148, 103, 189)),
-];
-
-pub(crate) fn planner_order(p: &str) -> usize {
-    PLANNERS.iter().position(|(k, _, _)| *k == p).unwrap_or(PLANNERS.len())
-}
-
-pub(crate) fn display_name(p: &str) -> &str {
-    PLANNERS.iter().find(|(k, _, _)| *k == p).map_or(p, |(_, d, _)| d)
-}
-
-pub(crate) fn planner_color(p: &str) -> RGBColor {
-    PLANNERS.iter().find(|(k, _, _)| *k == p).map_or(RGBColor(0, 0, 0), |(_, _, c)| *c)
-}
 
 /// One experiment's trials grouped by planner, in report order.
 fn by_planner<'a>(experiment: &str, trials: &'a [TrialLine]) -> Vec<(&'a str, Vec<&'a TrialLine>)> {

@@ -14,11 +14,13 @@ use nbv_core::class::NodeClass;
 use nbv_rerun::RerunRecorderPlugin;
 use nbv_robot::ArmPlugin;
 use nbv_scan::{prepare_scan, ScanPlugin, ScanReport, ScanSettings, VisitEnd};
-use nbv_sim::config::{PlannerConfig, SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::config::{SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::registry::PlannerChoice;
 use nbv_sim::{NbvSimPlugin, StopSignal};
 
 use crate::cli::{mesh_frame, Finished, MeshUnitsArg, MeshUpArg};
-use crate::trial::{self, add_planner, PlannerKind, RecordTarget};
+use crate::planners;
+use crate::trial::{self, RecordTarget};
 
 /// Options of `nbv scan`.
 #[derive(Args, Debug, Clone)]
@@ -51,8 +53,8 @@ pub struct ScanArgs {
     pub sweep_views: usize,
     /// The planner of the local phase, run on each tracked node (and stem gap) in turn on its own
     /// 6 cm ROI.
-    #[arg(long, value_enum, default_value = "screened", conflicts_with = "sweep_only")]
-    pub local_planner: PlannerKind,
+    #[arg(long, value_parser = planners::name_parser(), default_value = "screened", conflicts_with = "sweep_only")]
+    pub local_planner: String,
     /// No local phase: the sweep alone (give it the whole budget with --sweep-views).
     #[arg(long)]
     pub sweep_only: bool,
@@ -140,7 +142,7 @@ impl ScanArgs {
         };
         cfg.seed = self.seed;
         cfg.views = self.views;
-        cfg.planner = self.local_planner.with_defaults();
+        cfg.planner = planners::default_spec(&self.local_planner);
         if self.free_camera {
             cfg.robot = nbv_sim::config::RobotConfig::free_camera();
         }
@@ -194,7 +196,7 @@ pub struct ScanRunOptions {
 pub fn run_scan(
     config: TrialConfig,
     settings: ScanSettings,
-    local: Option<PlannerConfig>,
+    local: Option<PlannerChoice>,
     options: &ScanRunOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<(ScanOutcome, Option<nbv_sim::profile::StageProfile>)> {
@@ -208,7 +210,7 @@ pub fn run_scan(
 fn scan_on_this_thread(
     config: TrialConfig,
     settings: ScanSettings,
-    local: Option<PlannerConfig>,
+    local: Option<PlannerChoice>,
     options: &ScanRunOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<(ScanOutcome, Option<nbv_sim::profile::StageProfile>)> {
@@ -233,7 +235,7 @@ fn scan_on_this_thread(
         None => group.add(nbv_sim::FreeCameraPlugin),
     };
     if let Some(planner) = local {
-        group = add_planner(group, planner);
+        group = planner.add_to(group);
     }
     group = group.add(scan);
     if let Some(stream) = &recording {
@@ -400,7 +402,7 @@ pub fn summary(outcome: &ScanOutcome) -> String {
 /// Runs `nbv scan` and prints its summary.
 pub fn run(args: ScanArgs) -> Result<Finished> {
     let (config, settings) = args.config();
-    let local = (!args.sweep_only).then(|| config.planner.clone());
+    let local = (!args.sweep_only).then(|| planners::defaults(&config.planner.name));
     let record = if args.no_record {
         RecordTarget::None
     } else {

@@ -99,7 +99,7 @@ fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, scenes: &S
     let mut config = trial_config(kind, t, seed, quick, scenes);
     config.views = 1;
     config.robot = RobotConfig::free_camera();
-    config.planner = nbv_sim::config::PlannerConfig::Scripted;
+    config.planner = crate::planners::default_spec("scripted");
     let group = config.scene.short_name();
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };

@@ -8,7 +8,7 @@ pub fn per_view_table(result: &TrialResult) -> String {
     out.push_str(&format!(
         "{} · planner {} · seed {} · camera {}\n",
         result.trial.scene.short_name(),
-        result.trial.planner.name(),
+        result.trial.planner.name,
         result.trial.seed,
         if result.trial.robot.enabled { "on the arm" } else { "free" }
     ));

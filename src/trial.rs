@@ -11,41 +11,9 @@ use bevy::prelude::*;
 
 use nbv_rerun::RerunRecorderPlugin;
 use nbv_robot::ArmPlugin;
-use nbv_sim::config::{PlannerConfig, TrialConfig};
+use nbv_sim::config::TrialConfig;
+use nbv_sim::registry::{PlannerChoice, PlannerRegistry};
 use nbv_sim::{NbvSimPlugin, StopSignal, TrialResult};
-
-/// The planners the app can run (`--planner`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum)]
-pub enum PlannerKind {
-    /// GradientNBV: gradient ascent on the utility, one utility call per view.
-    Gradient,
-    /// SamplingNBV: best of 10 local candidates, 10 utility calls per view.
-    Sampling,
-    /// Random: one local candidate, no utility call.
-    Random,
-    /// ScreenedNBV: 16 local candidates ranked by the exact gradient, the best two checked by value; 3 utility calls per view.
-    Screened,
-    /// A fixed sweep across the camera region, looking at the ROI (no utility calls).
-    Scripted,
-}
-
-impl PlannerKind {
-    /// Name used in file names and logs.
-    pub fn name(self) -> &'static str {
-        match self {
-            PlannerKind::Gradient => "gradient",
-            PlannerKind::Sampling => "sampling",
-            PlannerKind::Random => "random",
-            PlannerKind::Screened => "screened",
-            PlannerKind::Scripted => "scripted",
-        }
-    }
-
-    /// This planner with its default parameters.
-    pub fn with_defaults(self) -> PlannerConfig {
-        PlannerConfig::with_defaults(self.name()).expect("every PlannerKind names a planner")
-    }
-}
 
 /// One trial's simulation as a plugin group: the sim, the arm when it carries the camera, the
 /// configured planner and, when recording, the Rerun recorder.
@@ -55,7 +23,7 @@ pub struct TrialPlugins {
     /// The arm carrying the camera (`None`: the free camera).
     pub arm: Option<ArmPlugin>,
     /// The planner and its parameters.
-    pub planner: PlannerConfig,
+    pub planner: PlannerChoice,
     /// The recorder, when the run is recorded.
     pub recorder: Option<RerunRecorderPlugin>,
 }
@@ -68,7 +36,7 @@ impl PluginGroup for TrialPlugins {
             Some(arm) => group.add(arm),
             None => group.add(nbv_sim::FreeCameraPlugin),
         };
-        group = add_planner(group, self.planner);
+        group = self.planner.add_to(group);
         if let Some(recorder) = self.recorder {
             group = group.add(recorder);
         }
@@ -76,22 +44,15 @@ impl PluginGroup for TrialPlugins {
     }
 }
 
-/// Adds the planner's plugin, its parameters in the plugin struct: the one line per planner.
-pub fn add_planner(group: bevy::app::PluginGroupBuilder, planner: PlannerConfig) -> bevy::app::PluginGroupBuilder {
-    match planner {
-        PlannerConfig::Gradient(params) => group.add(planner_gradient::GradientPlannerPlugin { params }),
-        PlannerConfig::Sampling(params) => group.add(planner_sampling::SamplingPlannerPlugin { params }),
-        PlannerConfig::Random => group.add(planner_random::RandomPlannerPlugin),
-        PlannerConfig::Screened(params) => group.add(planner_screened::ScreenedPlannerPlugin { params }),
-        PlannerConfig::Scripted => group.add(planner_scripted::ScriptedPlannerPlugin),
-    }
-}
-
-impl std::str::FromStr for PlannerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        <Self as clap::ValueEnum>::from_str(s, false).map_err(|_| format!("unknown planner {s:?}"))
-    }
+/// Reads the configuration's planner through `planners` and writes its spec back in full, so
+/// the result records every parameter the trial ran with.
+pub fn resolve_planner(planners: &PlannerRegistry, config: &mut TrialConfig) -> Result<PlannerChoice> {
+    let planner = planners
+        .resolve(&config.planner)
+        .map_err(nbv_sim::SimError::from)
+        .context("the trial configuration is not valid")?;
+    config.planner = planner.spec();
+    Ok(planner)
 }
 
 /// Where the recording goes.
@@ -196,8 +157,20 @@ pub struct RunOptions {
 }
 
 /// Validates the configuration, builds the scene and the app, and opens the recording: every
-/// error that bad input can cause happens here, before anything is written.
+/// error that bad input can cause happens here, before anything is written. The planner is
+/// one of the app's ([`crate::planners::registry`]).
 pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> Result<PreparedTrial> {
+    prepare_with(crate::planners::registry(), config, options, stop)
+}
+
+/// [`prepare`] with the planners of `planners`, e.g. the app's plus one of another crate.
+pub fn prepare_with(
+    planners: &PlannerRegistry,
+    mut config: TrialConfig,
+    options: &RunOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<PreparedTrial> {
+    let planner = resolve_planner(planners, &mut config)?;
     let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
     let cfg = sim.config().clone();
     let arm = if cfg.robot.enabled {
@@ -205,7 +178,7 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     } else {
         None
     };
-    let name = format!("{}-{}-seed{}", cfg.scene.short_name(), cfg.planner.name(), cfg.seed);
+    let name = format!("{}-{}-seed{}", cfg.scene.short_name(), cfg.planner.name, cfg.seed);
     let recording = open_recording(&options.record, &name)?;
     let mut app = App::new();
     app.add_plugins(MinimalPlugins);
@@ -217,7 +190,7 @@ pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>)
     app.add_plugins(TrialPlugins {
         sim,
         arm,
-        planner: cfg.planner.clone(),
+        planner,
         recorder: recording
             .as_ref()
             .map(|stream| RerunRecorderPlugin { stream: stream.clone(), log_images: options.log_images }),
@@ -319,7 +292,7 @@ pub fn default_record_path(config: &TrialConfig) -> PathBuf {
     Path::new("recordings").join(format!(
         "{}-{}-seed{}.rrd",
         config.scene.short_name(),
-        config.planner.name(),
+        config.planner.name,
         config.seed
     ))
 }

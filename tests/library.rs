@@ -1,11 +1,13 @@
 //! The app as a library, in-process: a trial prepared through `nbv_lab` gives the binary's
-//! numbers bit for bit, and another crate can add its own systems beside the trial's plugins.
+//! numbers bit for bit, another crate can add its own systems beside the trial's plugins, and
+//! a planner of another crate runs through the registry as the app's own do.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use bevy::prelude::*;
-use nbv_lab::trial::{self, PlannerKind, RecordTarget, RunOptions};
+use nbv_lab::planners::default_spec;
+use nbv_lab::trial::{self, RecordTarget, RunOptions};
 use nbv_sim::config::TrialConfig;
 use nbv_sim::{CurrentView, NbvSet};
 
@@ -14,7 +16,7 @@ mod common;
 fn small_trial() -> TrialConfig {
     let mut config = TrialConfig::default_plant();
     config.views = 2;
-    config.planner = PlannerKind::Gradient.with_defaults();
+    config.planner = default_spec("gradient");
     config
 }
 
@@ -79,13 +81,12 @@ fn a_planner_plugin_may_come_before_the_sim() {
     // The planners seed their streams from the trial when the app runs, not when they are
     // built, so the order of the plugins does not matter.
     let mut config = small_trial();
-    config.planner = PlannerKind::Sampling.with_defaults();
+    config.planner = default_spec("sampling");
     config.robot = nbv_sim::config::RobotConfig::free_camera();
     let expected = trial::prepare(config.clone(), &options(), Arc::new(AtomicBool::new(false))).unwrap().run().unwrap();
     let mut app = App::new();
     app.add_plugins(MinimalPlugins);
-    let nbv_sim::config::PlannerConfig::Sampling(params) = config.planner else { unreachable!() };
-    app.add_plugins(planner_sampling::SamplingPlannerPlugin { params });
+    nbv_lab::planners::registry().resolve(&config.planner).unwrap().add_to_app(&mut app);
     app.add_plugins((nbv_sim::NbvSimPlugin::new(config).unwrap(), nbv_sim::FreeCameraPlugin));
     let (_, result) = nbv_sim::run_trial(&mut app);
     let result = result.expect("the trial ends with a result");
@@ -97,7 +98,7 @@ fn a_trial_that_shows_no_images_computes_no_gain_image() {
     // The gain image costs the voxel gain a second march per view; only the recorder with
     // images asks for it, and a trial without one scores the same value without it.
     let mut config = small_trial();
-    config.planner = PlannerKind::Screened.with_defaults();
+    config.planner = default_spec("screened");
     let prepared = trial::prepare(config, &options(), Arc::new(AtomicBool::new(false))).unwrap();
     let (result, (wanted, image, utility)) = prepared
         .run_then(|world| {
@@ -111,4 +112,90 @@ fn a_trial_that_shows_no_images_computes_no_gain_image() {
         .unwrap();
     assert!(!wanted && !image);
     assert_eq!(utility.map(f64::to_bits), result.views.last().map(|v| v.utility.to_bits()));
+}
+
+/// A planner written in this test crate, as a user's own crate would: it moves the camera
+/// `step_m` straight towards the ROI centre each view, without a utility call.
+struct Approach;
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct ApproachParams {
+    /// How far the camera moves towards the ROI per view, metres.
+    step_m: f64,
+}
+
+impl Default for ApproachParams {
+    fn default() -> Self {
+        Self { step_m: 0.01 }
+    }
+}
+
+impl nbv_sim::registry::Planner for Approach {
+    const NAME: &'static str = "approach";
+    const DISPLAY_NAME: &'static str = "Approach";
+    const SUMMARY: &'static str = "Approach: straight towards the ROI, no utility call";
+    const SEED_TAG: Option<u64> = None;
+    type Params = ApproachParams;
+    type Plugin = ApproachPlugin;
+
+    fn plugin(params: ApproachParams) -> ApproachPlugin {
+        ApproachPlugin(params)
+    }
+
+    fn validate(params: &ApproachParams) -> Result<(), nbv_sim::ConfigError> {
+        nbv_sim::ConfigError::require_positive("step_m", params.step_m)
+    }
+}
+
+#[derive(Resource, Clone)]
+struct ApproachPlugin(ApproachParams);
+
+impl Plugin for ApproachPlugin {
+    fn build(&self, app: &mut App) {
+        app.insert_resource(self.clone()).add_systems(
+            Update,
+            plan_approach.in_set(NbvSet::Plan).in_set(nbv_sim::PlannerSystems).run_if(nbv_sim::planner::planning_needed),
+        );
+    }
+}
+
+fn plan_approach(
+    inputs: nbv_sim::planner::PlannerInputs,
+    params: Res<ApproachPlugin>,
+    mut out: ResMut<nbv_sim::planner::PlannerOutput>,
+) {
+    let current = inputs.view.view;
+    let centre = inputs.constraints.roi.centre_m;
+    let towards = (centre - current.camera_m).normalize() * params.0.step_m;
+    let next = inputs.constraints.project(&nbv_core::camera::Viewpoint::new(current.camera_m + towards, centre));
+    out.proposal = out.reachable(&inputs.reach, &next).then_some(next);
+}
+
+#[test]
+fn a_planner_of_another_crate_runs_through_the_registry() {
+    let planners = nbv_lab::planners::builtin().with::<Approach>();
+    assert_eq!(planners.names().last(), Some(&"approach"));
+    let mut config = small_trial();
+    config.robot = nbv_sim::config::RobotConfig::free_camera();
+    config.planner = nbv_sim::config::PlannerSpec::with_params("approach", serde_json::json!({"step_m": 0.02}));
+    let stop = || Arc::new(AtomicBool::new(false));
+    let result = trial::prepare_with(&planners, config.clone(), &options(), stop()).unwrap().run().unwrap();
+    assert_eq!(result.views.len(), 3);
+    let centre = nalgebra::Vector3::from(result.views[0].target_m);
+    let distances: Vec<f64> =
+        result.views.iter().map(|v| (nalgebra::Vector3::from(v.camera_m) - centre).norm()).collect();
+    for pair in distances.windows(2) {
+        assert!((pair[0] - pair[1] - 0.02).abs() < 1e-9, "each view is 2 cm closer: {distances:?}");
+    }
+    assert_eq!(result.views.last().unwrap().utility_calls, 0);
+    // The result records the planner as the registry read it.
+    assert_eq!(serde_json::to_value(&result.trial.planner).unwrap(), serde_json::json!({"approach": {"step_m": 0.02}}));
+    // Its parameters are checked like the app's own planners', the field named.
+    config.planner = nbv_sim::config::PlannerSpec::with_params("approach", serde_json::json!({"step_m": 0.0}));
+    let err = trial::prepare_with(&planners, config.clone(), &options(), stop()).err().unwrap();
+    assert!(format!("{err:#}").contains("planner.approach.step_m: must be a positive finite number, got 0"), "{err:#}");
+    // The app's own registry does not know it.
+    let err = trial::prepare(config, &options(), stop()).err().unwrap();
+    assert!(format!("{err:#}").contains("unknown planner \"approach\""), "{err:#}");
 }

@@ -200,7 +200,7 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
         ),
         (
             write("random-params.json", &|c| c["planner"] = serde_json::json!({ "random": { "candidates": 20 } })),
-            "planner random takes no parameters",
+            "at planner.random.candidates: unknown field `candidates`, there are no fields",
         ),
         (
             write("objective.json", &|c| c["planner"] = serde_json::json!({ "screened": { "objective": "voxel" } })),

@@ -72,17 +72,12 @@ pub const fn plant(plant_seed: u64, stage: u64) -> u64 {
 }
 
 /// A planner's own candidate stream, so planners never share (and perturb) each other's draws;
-/// `planner_tag` is the planner's constant (e.g. [`SAMPLING_PLANNER`]).
+/// `planner_tag` is the planner's constant, which its crate owns (SamplingNBV's is "SAMP",
+/// `0x5341_4D50`); [`first_shared_seed`] checks a set of tags against the scheme.
 pub const fn planner(trial_seed: u64, planner_tag: u64) -> u64 {
     mix(&[(trial_seed, LCG_MULTIPLIER), (planner_tag, 1)])
 }
 
-/// SamplingNBV's planner tag ("SAMP").
-pub const SAMPLING_PLANNER: u64 = 0x5341_4D50;
-/// The random planner's tag ("RAND").
-pub const RANDOM_PLANNER: u64 = 0x5241_4E44;
-/// ScreenedNBV's planner tag ("SCRN").
-pub const SCREENED_PLANNER: u64 = 0x5343_524E;
 /// Tag of `nbv diagnose`'s candidate draws (a stream of its own, so diagnosing a trial never
 /// changes what its planner draws).
 pub const DIAGNOSE_CANDIDATES: u64 = 0x4449_4147;
@@ -113,10 +108,57 @@ pub const fn ground_truth_points(trial_seed: u64) -> u64 {
     mix(&[(trial_seed, 1), (0x6774, 1)])
 }
 
+/// The first seed two streams of one experiment seed share, named, or `None`: every seed a full
+/// run of both experiments draws from with these planner tags (besides [`DIAGNOSE_CANDIDATES`]),
+/// over `trials` trials of 21 frames each (the occlusion experiment's 20 views after the
+/// start), the L515's 540 noise rows per frame, one detector stream per frame, the ground
+/// truth's and the plants'. A shared seed would make two streams draw the same numbers.
+pub fn first_shared_seed(experiment_seed: u64, trials: u64, planner_tags: &[(&str, u64)]) -> Option<String> {
+    let mut seen: std::collections::HashMap<u64, String> =
+        std::collections::HashMap::with_capacity(trials as usize * 11_400 + 16);
+    let mut add = |seed: u64, what: String| -> Option<String> {
+        seen.insert(seed, what.clone()).map(|first| format!("seed {seed:#x} of {what} is also that of {first}"))
+    };
+    for stage in 1..=8 {
+        if let Some(clash) = add(plant(experiment_seed, stage), format!("plant stage {stage}")) {
+            return Some(clash);
+        }
+    }
+    let diagnose = [("diagnose", DIAGNOSE_CANDIDATES)];
+    for t in 0..trials {
+        for (name, tag) in [("occlusion", OCCLUSION_EXPERIMENT), ("nodes", NODES_EXPERIMENT), ("plants", PLANTS_EXPERIMENT)] {
+            if let Some(clash) = add(experiment_trial(experiment_seed, tag, t), format!("{name} trial {t} placement")) {
+                return Some(clash);
+            }
+        }
+        let ts = trial(experiment_seed, t);
+        for (name, tag) in planner_tags.iter().chain(diagnose.iter()) {
+            if let Some(clash) = add(planner(ts, *tag), format!("trial {t} {name} planner")) {
+                return Some(clash);
+            }
+        }
+        if let Some(clash) = add(ground_truth_points(ts), format!("trial {t} ground truth")) {
+            return Some(clash);
+        }
+        let det = detector(ts);
+        for view in 0..21u64 {
+            if let Some(clash) = add(detector_frame(det, view), format!("trial {t} detector frame {view}")) {
+                return Some(clash);
+            }
+            let frame = depth_noise_frame(ts, view);
+            for row in 0..540u64 {
+                if let Some(clash) = add(depth_noise_row(frame, row), format!("trial {t} view {view} row {row}")) {
+                    return Some(clash);
+                }
+            }
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::collections::HashMap;
 
     #[test]
     fn every_multiplier_is_odd_so_each_term_is_a_bijection() {
@@ -125,44 +167,17 @@ mod tests {
         }
     }
 
-    /// Every seed a full run of both experiments draws from, for experiment seeds 0 and 1 (each
-    /// experiment uses one of them): 288 trials, 21 frames each (the occlusion experiment's
-    /// 20 views after the start), the L515's 540 noise rows per frame, one detector stream per
-    /// frame, the planners', the ground truth's and the plants'. A repeated seed would make two
-    /// streams draw the same numbers.
+    /// The scheme's guarantee over two experiment seeds, with four-letter planner tags like
+    /// the planner crates' ("SAMP", "RAND", "SCRN"); the app's registry test checks its own.
     #[test]
     fn no_two_streams_of_an_experiment_share_a_seed() {
+        let tags = [("sampling", 0x5341_4D50), ("random", 0x5241_4E44), ("screened", 0x5343_524E)];
         for experiment_seed in [0u64, 1] {
-            let mut seen: HashMap<u64, String> = HashMap::with_capacity(3_400_000);
-            let mut add = |seed: u64, what: String| {
-                if let Some(first) = seen.insert(seed, what.clone()) {
-                    panic!("seed {seed:#x} of {what} is also that of {first} (experiment seed {experiment_seed})");
-                }
-            };
-            for stage in 1..=8 {
-                add(plant(experiment_seed, stage), format!("plant stage {stage}"));
-            }
-            for t in 0..288u64 {
-                for (name, tag) in [("occlusion", OCCLUSION_EXPERIMENT), ("nodes", NODES_EXPERIMENT)] {
-                    add(experiment_trial(experiment_seed, tag, t), format!("{name} trial {t} placement"));
-                }
-                let ts = trial(experiment_seed, t);
-                for (name, tag) in
-                    [("sampling", SAMPLING_PLANNER), ("random", RANDOM_PLANNER), ("screened", SCREENED_PLANNER)]
-                {
-                    add(planner(ts, tag), format!("trial {t} {name} planner"));
-                }
-                add(ground_truth_points(ts), format!("trial {t} ground truth"));
-                let det = detector(ts);
-                for view in 0..21u64 {
-                    add(detector_frame(det, view), format!("trial {t} detector frame {view}"));
-                    let frame = depth_noise_frame(ts, view);
-                    for row in 0..540u64 {
-                        add(depth_noise_row(frame, row), format!("trial {t} view {view} row {row}"));
-                    }
-                }
-            }
+            assert_eq!(first_shared_seed(experiment_seed, 288, &tags), None, "experiment seed {experiment_seed}");
         }
+        // The check does find a clash: two planners with one tag.
+        let clash = first_shared_seed(0, 1, &[("a", 5), ("b", 5)]).expect("a shared tag is found");
+        assert!(clash.contains("b planner") && clash.contains("a planner"), "{clash}");
     }
 
     #[test]

@@ -8,7 +8,7 @@ use nbv_core::grid::FusionParams;
 use nbv_core::utility::UtilityConfig;
 
 use crate::detector::SimulatedDetectorParams;
-pub use crate::planner_config::PlannerConfig;
+pub use crate::planner_spec::PlannerSpec;
 use crate::plant::PresetName;
 use crate::sensor::DepthNoise;
 use crate::{ConfigError, SimError};
@@ -253,8 +253,8 @@ pub struct TrialConfig {
     /// Planned views after the predefined view 0 (the trial records views 0 ..= views).
     pub views: usize,
     /// The planner and its parameters: `"sampling"`, or `{"gradient": {…}}` (see
-    /// [`PlannerConfig`]).
-    pub planner: PlannerConfig,
+    /// [`PlannerSpec`]; the app's planner registry checks them at load).
+    pub planner: PlannerSpec,
     /// The scene.
     pub scene: SceneSpec,
     /// Camera intrinsics and depth range.
@@ -296,7 +296,7 @@ impl TrialConfig {
         Self {
             seed: 0,
             views: 5,
-            planner: PlannerConfig::Scripted,
+            planner: PlannerSpec::named("scripted"),
             scene: SceneSpec::Plant {
                 preset: PresetName::Stage4,
                 plant_seed: 0,
@@ -341,7 +341,6 @@ impl TrialConfig {
         if self.views == 0 {
             return bad("views", "must be at least 1");
         }
-        self.planner.validate()?;
         let core =
             |field: &str, r: Result<(), nbv_core::CoreError>| r.map_err(|e| ConfigError::new(field, e.to_string()));
         core("camera", self.camera.validate())?;
@@ -437,7 +436,7 @@ mod tests {
     #[test]
     fn every_invalid_value_is_named_by_its_field_path() {
         type Mutation = fn(&mut TrialConfig);
-        let cases: [(&str, Mutation); 12] = [
+        let cases: [(&str, Mutation); 11] = [
             ("views", |c| c.views = 0),
             ("robot.speed_fraction", |c| c.robot.speed_fraction = 2.0),
             ("robot.base_yaw_rad", |c| c.robot.base_yaw_rad = f64::NAN),
@@ -448,12 +447,6 @@ mod tests {
             ("roi_offset_m", |c| c.roi_offset_m.x = f64::INFINITY),
             ("start_target_offset_m", |c| c.start_target_offset_m.z = f64::NAN),
             ("camera", |c| c.camera.fx = -1.0),
-            ("planner.gradient.max_step_m", |c| {
-                c.planner = PlannerConfig::Gradient(crate::planner_config::GradientParams {
-                    max_step_m: 0.0,
-                    ..Default::default()
-                })
-            }),
             ("scene.base_m", |c| {
                 if let SceneSpec::Plant { base_m, .. } = &mut c.scene {
                     base_m.y = f64::NAN;

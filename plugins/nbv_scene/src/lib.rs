@@ -4,12 +4,12 @@
 //! mesh files ([`plant`], [`plant_file`]), the occlusion experiment's props and the trial's
 //! ground truth ([`scene`]), a ray-castable BVH and a depth-buffer rasteriser ([`raycast`],
 //! [`raster`]), the RGB-D sensor ([`sensor`]), the node detector ([`detector`]) and the typed
-//! trial configuration ([`config`], [`planner_config`]). The `nbv_sim` crate runs them as Bevy
+//! trial configuration ([`config`], [`planner_spec`]). The `nbv_sim` crate runs them as Bevy
 //! systems.
 
 pub mod config;
 pub mod detector;
-pub mod planner_config;
+pub mod planner_spec;
 pub mod plant;
 pub mod plant_file;
 pub mod raster;
@@ -39,6 +39,24 @@ impl ConfigError {
     /// The same error, its field nested inside `parent` (`probes` → `planner.screened.probes`).
     pub fn within(self, parent: &str) -> Self {
         Self { field: format!("{parent}.{}", self.field), problem: self.problem }
+    }
+
+    /// `Ok` when `x` is a positive finite number, else the error naming `field`.
+    pub fn require_positive(field: &str, x: f64) -> Result<(), Self> {
+        if x.is_finite() && x > 0.0 {
+            Ok(())
+        } else {
+            Err(Self::new(field, format!("must be a positive finite number, got {x}")))
+        }
+    }
+
+    /// `Ok` when `x` is a finite number ≥ 0, else the error naming `field`.
+    pub fn require_non_negative(field: &str, x: f64) -> Result<(), Self> {
+        if x.is_finite() && x >= 0.0 {
+            Ok(())
+        } else {
+            Err(Self::new(field, format!("must be a finite number ≥ 0, got {x}")))
+        }
     }
 }
 

@@ -20,10 +20,11 @@ pub mod convert;
 mod pipeline;
 pub mod planner;
 pub mod profile;
+pub mod registry;
 pub mod scene;
 
 pub use nbv_scene::{
-    config, detector, planner_config, plant, plant_file, raster, raycast, sensor, ConfigError, SimError,
+    config, detector, planner_spec, plant, plant_file, raster, raycast, sensor, ConfigError, SimError,
 };
 
 pub use pipeline::{

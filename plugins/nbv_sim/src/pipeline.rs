@@ -484,7 +484,7 @@ pub(crate) fn act(
         Some(p) => match constraints.check(&p) {
             Ok(()) => p,
             Err(e) => {
-                out.warnings.write(log.refused(view.index + 1, trial.0.planner.name(), &e));
+                out.warnings.write(log.refused(view.index + 1, &trial.0.planner.name, &e));
                 view.view
             }
         },
@@ -513,7 +513,7 @@ pub(crate) fn complete_move(
         in_flight.0 = false;
     }
     for r in refusals.read() {
-        warnings.write(log.refused(view.index + 1, trial.0.planner.name(), &r.reason));
+        warnings.write(log.refused(view.index + 1, &trial.0.planner.name, &r.reason));
         view.index += 1;
         in_flight.0 = false;
     }

@@ -23,6 +23,22 @@ fn slide(view: Single<&CurrentView>, mut out: ResMut<PlannerOutput>) {
     out.proposal = Some(Viewpoint::new(v.camera_m + Vector3::new(0.0, 0.02, 0.0), v.target_m));
 }
 
+/// The README's registration of it: the one impl a planner crate writes.
+struct Slide;
+
+impl nbv_sim::registry::Planner for Slide {
+    const NAME: &'static str = "slide";
+    const DISPLAY_NAME: &'static str = "Slide";
+    const SUMMARY: &'static str = "Slide: 2 cm along +y per view, no utility call";
+    const SEED_TAG: Option<u64> = None;
+    type Params = nbv_sim::registry::NoParams;
+    type Plugin = SlidePlanner;
+
+    fn plugin(_: nbv_sim::registry::NoParams) -> SlidePlanner {
+        SlidePlanner
+    }
+}
+
 fn small_trial(views: usize) -> TrialConfig {
     let mut cfg = TrialConfig::occlusion(Some(nbv_sim::config::OccluderSide::Top));
     cfg.camera = cfg.camera.downscaled(4);
@@ -48,6 +64,21 @@ fn a_custom_planner_plugin_drives_the_loop() {
         assert!((v.trajectory_m - 0.02 * k as f64).abs() < 1e-9, "{k}: {}", v.trajectory_m);
     }
     assert!(result.warnings.is_empty(), "{:?}", result.warnings);
+}
+
+#[test]
+fn a_registered_planner_adds_its_plugin_from_the_trial_configuration() {
+    let registry = nbv_sim::registry::PlannerRegistry::new().with::<Slide>();
+    let mut cfg = small_trial(2);
+    cfg.planner = nbv_sim::config::PlannerSpec::named("slide");
+    let choice = registry.resolve(&cfg.planner).unwrap();
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins).add_plugins((NbvSimPlugin::new(cfg).unwrap(), FreeCameraPlugin));
+    choice.add_to_app(&mut app);
+    let result = nbv_sim::run_trial(&mut app).1.expect("a result");
+    assert!((result.views[2].trajectory_m - 0.04).abs() < 1e-9, "{}", result.views[2].trajectory_m);
+    let err = registry.resolve(&nbv_sim::config::PlannerSpec::with_params("slide", serde_json::json!({"dy": 1})));
+    assert_eq!(err.unwrap_err().field, "planner.slide.dy");
 }
 
 /// Proposes NaN, then a camera inside the plant, then nothing.

@@ -48,9 +48,31 @@ use nbv_core::utility::{GainMeasure, Objective, UtilityConfig, UtilityRequest};
 use nbv_sim::planner::{
     anchored_view, planning_needed, PlannerInputs, PlannerOutput, RoiChanged, ScoredMeasure, MAX_MOTION_TRIES,
 };
-use nbv_sim::{NbvSet, PlannerSystems};
+use nbv_sim::registry::Planner;
+use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
 
-pub use nbv_sim::planner_config::{GradientParams, Optimizer};
+mod params;
+pub use params::{GradientParams, Optimizer};
+
+/// GradientNBV as the app registers it (`"planner": {"gradient": {…}}`).
+pub struct GradientNbv;
+
+impl Planner for GradientNbv {
+    const NAME: &'static str = "gradient";
+    const DISPLAY_NAME: &'static str = "GradientNBV";
+    const SUMMARY: &'static str = "GradientNBV: gradient ascent on the utility, one utility call per view";
+    const SEED_TAG: Option<u64> = None;
+    type Params = GradientParams;
+    type Plugin = GradientPlannerPlugin;
+
+    fn plugin(params: GradientParams) -> GradientPlannerPlugin {
+        GradientPlannerPlugin { params }
+    }
+
+    fn validate(params: &GradientParams) -> Result<(), ConfigError> {
+        params.validate()
+    }
+}
 
 /// Adds GradientNBV with its parameters (checked ones: [`GradientParams::validate`]).
 #[derive(Default)]

@@ -10,10 +10,30 @@ use rand_chacha::ChaCha8Rng;
 use nbv_sim::planner::{
     anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, MAX_MOTION_TRIES,
 };
+use nbv_sim::registry::{NoParams, Planner};
 use nbv_sim::{NbvSet, PlannerSystems, Trial};
 
 /// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
 pub const RADIUS_M: f64 = 0.1;
+
+/// Tag of the random planner's stream ("RAND").
+pub const SEED_TAG: u64 = 0x5241_4E44;
+
+/// The Random baseline as the app registers it (`"planner": "random"`).
+pub struct RandomPlanner;
+
+impl Planner for RandomPlanner {
+    const NAME: &'static str = "random";
+    const DISPLAY_NAME: &'static str = "Random";
+    const SUMMARY: &'static str = "Random: one local candidate, no utility call";
+    const SEED_TAG: Option<u64> = Some(SEED_TAG);
+    type Params = NoParams;
+    type Plugin = RandomPlannerPlugin;
+
+    fn plugin(_: NoParams) -> RandomPlannerPlugin {
+        RandomPlannerPlugin
+    }
+}
 
 /// Adds the random planner.
 pub struct RandomPlannerPlugin;
@@ -32,7 +52,7 @@ impl Plugin for RandomPlannerPlugin {
 /// Seeds the planner's stream from the trial's seed, once the app runs (so the plugin may be
 /// added before or after the sim's).
 fn seed_random(trial: Res<Trial>, mut commands: Commands) {
-    commands.insert_resource(RandomState(planner_rng(trial.0.seed, nbv_core::seed::RANDOM_PLANNER)));
+    commands.insert_resource(RandomState(planner_rng(trial.0.seed, SEED_TAG)));
 }
 
 fn plan_random(inputs: PlannerInputs, mut state: ResMut<RandomState>, mut out: ResMut<PlannerOutput>) {

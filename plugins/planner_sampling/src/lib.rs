@@ -13,9 +13,31 @@ use nbv_core::utility::UtilityRequest;
 use nbv_sim::planner::{
     anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure,
 };
+use nbv_sim::registry::Planner;
 use nbv_sim::{NbvSet, PlannerSystems, Trial};
 
-pub use nbv_sim::planner_config::{GainMeasure, SamplingParams};
+mod params;
+pub use nbv_core::utility::GainMeasure;
+pub use params::SamplingParams;
+
+/// Tag of SamplingNBV's random stream ("SAMP").
+pub const SEED_TAG: u64 = 0x5341_4D50;
+
+/// SamplingNBV as the app registers it (`"planner": {"sampling": {…}}`).
+pub struct SamplingNbv;
+
+impl Planner for SamplingNbv {
+    const NAME: &'static str = "sampling";
+    const DISPLAY_NAME: &'static str = "SamplingNBV";
+    const SUMMARY: &'static str = "SamplingNBV: best of 10 local candidates, 10 utility calls per view";
+    const SEED_TAG: Option<u64> = Some(SEED_TAG);
+    type Params = SamplingParams;
+    type Plugin = SamplingPlannerPlugin;
+
+    fn plugin(params: SamplingParams) -> SamplingPlannerPlugin {
+        SamplingPlannerPlugin { params }
+    }
+}
 
 /// Candidates per view (paper: 10).
 pub const CANDIDATES: usize = 10;
@@ -41,7 +63,7 @@ impl Plugin for SamplingPlannerPlugin {
         // The stream is seeded from the trial once the app runs, so the plugin may be added
         // before or after the sim's.
         let seed_state = move |trial: Res<Trial>, mut commands: Commands| {
-            let rng = planner_rng(trial.0.seed, nbv_core::seed::SAMPLING_PLANNER);
+            let rng = planner_rng(trial.0.seed, SEED_TAG);
             commands.insert_resource(SamplingState { params, rng });
         };
         app.insert_resource(ScoredMeasure(self.params.objective))

@@ -93,9 +93,51 @@ use nbv_core::utility::UtilityRequest;
 use nbv_sim::planner::{
     anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure,
 };
-use nbv_sim::{NbvSet, PlannerSystems, Trial};
+use nbv_sim::registry::Planner;
+use nbv_sim::{ConfigError, NbvSet, PlannerSystems, Trial};
 
-pub use nbv_sim::planner_config::ScreenedParams;
+mod params;
+pub use params::ScreenedParams;
+
+/// Tag of ScreenedNBV's random stream ("SCRN").
+pub const SEED_TAG: u64 = 0x5343_524E;
+
+/// ScreenedNBV as the app registers it (`"planner": {"screened": {…}}`).
+pub struct ScreenedNbv;
+
+impl Planner for ScreenedNbv {
+    const NAME: &'static str = "screened";
+    const DISPLAY_NAME: &'static str = "ScreenedNBV";
+    const SUMMARY: &'static str =
+        "ScreenedNBV: 16 local candidates ranked by the exact gradient, the best two checked by value; 3 utility calls per view";
+    const SEED_TAG: Option<u64> = Some(SEED_TAG);
+    type Params = ScreenedParams;
+    type Plugin = ScreenedPlannerPlugin;
+
+    fn plugin(params: ScreenedParams) -> ScreenedPlannerPlugin {
+        ScreenedPlannerPlugin { params }
+    }
+
+    fn validate(params: &ScreenedParams) -> Result<(), ConfigError> {
+        params.validate()
+    }
+
+    /// ScreenedNBV evaluated the ray sum before it took an `objective`; a parameter map written
+    /// in full by such a version (every field but `objective`) says so, while a hand-written
+    /// partial map takes today's default.
+    fn upgrade(params: &mut serde_json::Value) {
+        let defaults = serde_json::to_value(ScreenedParams::default()).expect("the parameters serialise");
+        let written_in_full_before_objective = |map: &serde_json::Map<String, serde_json::Value>| {
+            !map.contains_key("objective")
+                && defaults.as_object().is_some_and(|d| d.keys().all(|k| k == "objective" || map.contains_key(k)))
+        };
+        if let Some(map) = params.as_object_mut() {
+            if written_in_full_before_objective(map) {
+                map.insert("objective".into(), serde_json::Value::String(nbv_core::utility::GainMeasure::RaySum.name().into()));
+            }
+        }
+    }
+}
 
 /// Adds ScreenedNBV with its parameters (checked ones: [`ScreenedParams::validate`]).
 #[derive(Default)]
@@ -154,7 +196,7 @@ impl Plugin for ScreenedPlannerPlugin {
         // The stream is seeded from the trial once the app runs, so the plugin may be added
         // before or after the sim's.
         let seed_state = move |trial: Res<Trial>, mut commands: Commands| {
-            let rng = planner_rng(trial.0.seed, nbv_core::seed::SCREENED_PLANNER);
+            let rng = planner_rng(trial.0.seed, SEED_TAG);
             commands.insert_resource(ScreenedState { params, rng, trust: TrustLength::default() });
         };
         app.insert_resource(ScoredMeasure(self.params.objective))

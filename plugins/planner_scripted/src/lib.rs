@@ -9,7 +9,24 @@ use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
 use nbv_sim::planner::{planning_needed, PlannerInputs, PlannerOutput, ViewConstraints};
+use nbv_sim::registry::{NoParams, Planner};
 use nbv_sim::{NbvSet, PlannerSystems};
+
+/// The scripted sweep as the app registers it (`"planner": "scripted"`).
+pub struct ScriptedPlanner;
+
+impl Planner for ScriptedPlanner {
+    const NAME: &'static str = "scripted";
+    const DISPLAY_NAME: &'static str = "Scripted sweep";
+    const SUMMARY: &'static str = "A fixed sweep across the camera region, looking at the ROI (no utility calls)";
+    const SEED_TAG: Option<u64> = None;
+    type Params = NoParams;
+    type Plugin = ScriptedPlannerPlugin;
+
+    fn plugin(_: NoParams) -> ScriptedPlannerPlugin {
+        ScriptedPlannerPlugin
+    }
+}
 
 /// Adds the scripted planner to [`NbvSet::Plan`].
 pub struct ScriptedPlannerPlugin;

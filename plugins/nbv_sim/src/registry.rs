@@ -1,0 +1,369 @@
+//! Planners as the app registers them: each planner crate implements [`Planner`] once (its name,
+//! its typed parameters with their defaults and checks, its random stream's tag and its
+//! plugin), and a [`PlannerRegistry`] is the one list of planners that the configuration, the
+//! command line, the experiments and the report read.
+//!
+//! A trial configuration names its planner with a [`PlannerSpec`] (name and parameters as
+//! written); [`PlannerRegistry::resolve`] reads the parameters into the planner's own type,
+//! rejecting unknown fields, checks them, and returns a [`PlannerChoice`]: the planner with its
+//! parameters, which writes the spec back with every field and adds the planner's plugin.
+
+use std::fmt;
+use std::sync::Arc;
+
+use bevy::app::PluginGroupBuilder;
+use bevy::prelude::*;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::config::PlannerSpec;
+use crate::ConfigError;
+
+/// One planner: implemented once by its crate, registered by one line in the app.
+pub trait Planner: Send + Sync + 'static {
+    /// The name trial files, `--planner` and results files use (`gradient`).
+    const NAME: &'static str;
+    /// The name tables and figures print (`GradientNBV`).
+    const DISPLAY_NAME: &'static str;
+    /// One line for `--help`: what the planner does and its utility calls per view.
+    const SUMMARY: &'static str;
+    /// Tag of the planner's random stream ([`crate::planner::planner_rng`]); `None` when it
+    /// draws nothing.
+    const SEED_TAG: Option<u64>;
+    /// The planner's parameters; its `Default` is the planner's default, and it should reject
+    /// unknown fields (`#[serde(deny_unknown_fields)]`) so a typo is an error.
+    type Params: Clone + fmt::Debug + PartialEq + Default + Serialize + DeserializeOwned + Send + Sync + 'static;
+    /// The planner's plugin, running it with `params`.
+    type Plugin: Plugin;
+
+    /// The plugin that runs the planner with `params`.
+    fn plugin(params: Self::Params) -> Self::Plugin;
+
+    /// Checks `params`; the error names the field's path inside the parameters (`probes`).
+    fn validate(_params: &Self::Params) -> Result<(), ConfigError> {
+        Ok(())
+    }
+
+    /// Rewrites a parameter map written by an older version into today's form before it is
+    /// read (e.g. a field that was added with another default); `params` is never `Null`.
+    fn upgrade(_params: &mut serde_json::Value) {}
+}
+
+/// The parameters of a planner that takes none: written as the planner's bare name.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoParams {}
+
+/// A registered planner with its parameter type erased.
+trait RegisteredPlanner: Send + Sync {
+    fn name(&self) -> &'static str;
+    fn display_name(&self) -> &'static str;
+    fn summary(&self) -> &'static str;
+    fn seed_tag(&self) -> Option<u64>;
+    fn resolve(&self, params: &serde_json::Value) -> Result<PlannerChoice, ConfigError>;
+}
+
+struct Registered<P>(std::marker::PhantomData<fn() -> P>);
+
+impl<P: Planner> RegisteredPlanner for Registered<P> {
+    fn name(&self) -> &'static str {
+        P::NAME
+    }
+
+    fn display_name(&self) -> &'static str {
+        P::DISPLAY_NAME
+    }
+
+    fn summary(&self) -> &'static str {
+        P::SUMMARY
+    }
+
+    fn seed_tag(&self) -> Option<u64> {
+        P::SEED_TAG
+    }
+
+    fn resolve(&self, params: &serde_json::Value) -> Result<PlannerChoice, ConfigError> {
+        let at = |path: String| if path == "." { format!("planner.{}", P::NAME) } else { format!("planner.{}.{path}", P::NAME) };
+        let params: P::Params = if params.is_null() {
+            P::Params::default()
+        } else {
+            let mut params = params.clone();
+            P::upgrade(&mut params);
+            serde_path_to_error::deserialize(params).map_err(|e| ConfigError::new(at(e.path().to_string()), e.inner().to_string()))?
+        };
+        P::validate(&params).map_err(|e| e.within(&format!("planner.{}", P::NAME)))?;
+        Ok(PlannerChoice(Arc::new(Configured::<P> { params })))
+    }
+}
+
+/// A planner with its checked parameters, type erased.
+trait ConfiguredPlanner: Send + Sync {
+    fn name(&self) -> &'static str;
+    fn spec(&self) -> PlannerSpec;
+    fn add_to(&self, group: PluginGroupBuilder) -> PluginGroupBuilder;
+    fn add_to_app(&self, app: &mut App);
+    fn display_name(&self) -> &'static str;
+}
+
+struct Configured<P: Planner> {
+    params: P::Params,
+}
+
+impl<P: Planner> ConfiguredPlanner for Configured<P> {
+    fn name(&self) -> &'static str {
+        P::NAME
+    }
+
+    fn spec(&self) -> PlannerSpec {
+        let params = serde_json::to_value(&self.params).expect("planner parameters serialise to JSON");
+        // A planner without parameters is written as its bare name.
+        let params = if params.as_object().is_some_and(|m| m.is_empty()) { serde_json::Value::Null } else { params };
+        PlannerSpec { name: P::NAME.to_string(), params }
+    }
+
+    fn add_to(&self, group: PluginGroupBuilder) -> PluginGroupBuilder {
+        group.add(P::plugin(self.params.clone()))
+    }
+
+    fn add_to_app(&self, app: &mut App) {
+        app.add_plugins(P::plugin(self.params.clone()));
+    }
+
+    fn display_name(&self) -> &'static str {
+        P::DISPLAY_NAME
+    }
+}
+
+/// A planner with its parameters, read and checked by a registry: what a trial runs.
+#[derive(Clone)]
+pub struct PlannerChoice(Arc<dyn ConfiguredPlanner>);
+
+impl PlannerChoice {
+    /// The planner's name.
+    pub fn name(&self) -> &'static str {
+        self.0.name()
+    }
+
+    /// The name tables print.
+    pub fn display_name(&self) -> &'static str {
+        self.0.display_name()
+    }
+
+    /// The spec with every parameter written out (a bare name for a planner without any), as
+    /// results files record it.
+    pub fn spec(&self) -> PlannerSpec {
+        self.0.spec()
+    }
+
+    /// Adds the planner's plugin, with its parameters, to a plugin group.
+    pub fn add_to(&self, group: PluginGroupBuilder) -> PluginGroupBuilder {
+        self.0.add_to(group)
+    }
+
+    /// Adds the planner's plugin, with its parameters, to an app.
+    pub fn add_to_app(&self, app: &mut App) {
+        self.0.add_to_app(app)
+    }
+}
+
+impl fmt::Debug for PlannerChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "PlannerChoice({})", serde_json::to_string(&self.spec()).unwrap_or_default())
+    }
+}
+
+impl PartialEq for PlannerChoice {
+    fn eq(&self, other: &Self) -> bool {
+        self.spec() == other.spec()
+    }
+}
+
+/// One planner's entry as the command line and the report list it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PlannerInfo {
+    /// Its name ([`Planner::NAME`]).
+    pub name: &'static str,
+    /// Its printed name ([`Planner::DISPLAY_NAME`]).
+    pub display_name: &'static str,
+    /// Its one-line summary ([`Planner::SUMMARY`]).
+    pub summary: &'static str,
+    /// Its random stream's tag ([`Planner::SEED_TAG`]).
+    pub seed_tag: Option<u64>,
+}
+
+/// The planners an app can run, in the order tables and figures list them.
+#[derive(Default)]
+pub struct PlannerRegistry {
+    planners: Vec<Box<dyn RegisteredPlanner>>,
+}
+
+impl PlannerRegistry {
+    /// An empty registry.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The registry with planner `P` added after the others.
+    ///
+    /// # Panics
+    /// When a planner of the same name, or one drawing from the same seed tag, is registered
+    /// already: two planners would read each other's files, or share a random stream.
+    pub fn with<P: Planner>(mut self) -> Self {
+        for other in self.info() {
+            assert_ne!(other.name, P::NAME, "planner {} is registered twice", P::NAME);
+            if let (Some(a), Some(b)) = (other.seed_tag, P::SEED_TAG) {
+                assert_ne!(a, b, "planners {} and {} share seed tag {a:#x}", other.name, P::NAME);
+            }
+        }
+        self.planners.push(Box::new(Registered::<P>(std::marker::PhantomData)));
+        self
+    }
+
+    /// Every planner's entry, in registration order.
+    pub fn info(&self) -> impl Iterator<Item = PlannerInfo> + '_ {
+        self.planners.iter().map(|p| PlannerInfo {
+            name: p.name(),
+            display_name: p.display_name(),
+            summary: p.summary(),
+            seed_tag: p.seed_tag(),
+        })
+    }
+
+    /// Every planner's name, in registration order.
+    pub fn names(&self) -> Vec<&'static str> {
+        self.planners.iter().map(|p| p.name()).collect()
+    }
+
+    /// The entry of the planner called `name`.
+    pub fn get(&self, name: &str) -> Option<PlannerInfo> {
+        self.info().find(|p| p.name == name)
+    }
+
+    /// The position of the planner called `name` in the registry (tables' order).
+    pub fn position(&self, name: &str) -> Option<usize> {
+        self.planners.iter().position(|p| p.name() == name)
+    }
+
+    /// Reads and checks a spec's parameters into the planner's own type. The error names the
+    /// field (`planner.screened.probes: must lie in 1..=candidates (16), got 0`), or the
+    /// planners there are when the name is unknown.
+    pub fn resolve(&self, spec: &PlannerSpec) -> Result<PlannerChoice, ConfigError> {
+        let planner = self.planners.iter().find(|p| p.name() == spec.name).ok_or_else(|| {
+            ConfigError::new(
+                "planner",
+                format!("unknown planner {:?} (expected one of {})", spec.name, self.names().join(", ")),
+            )
+        })?;
+        planner.resolve(&spec.params)
+    }
+
+    /// The planner called `name` with its defaults.
+    pub fn defaults(&self, name: &str) -> Result<PlannerChoice, ConfigError> {
+        self.resolve(&PlannerSpec::named(name))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A planner with parameters, for the registry's own tests.
+    struct Stepper;
+
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct StepperParams {
+        step_m: f64,
+        objective: String,
+    }
+
+    impl Default for StepperParams {
+        fn default() -> Self {
+            Self { step_m: 0.1, objective: "ray_sum".into() }
+        }
+    }
+
+    struct Nothing;
+
+    impl Plugin for Nothing {
+        fn build(&self, _: &mut App) {}
+    }
+
+    impl Planner for Stepper {
+        const NAME: &'static str = "stepper";
+        const DISPLAY_NAME: &'static str = "Stepper";
+        const SUMMARY: &'static str = "steps";
+        const SEED_TAG: Option<u64> = Some(7);
+        type Params = StepperParams;
+        type Plugin = Nothing;
+
+        fn plugin(_: StepperParams) -> Nothing {
+            Nothing
+        }
+
+        fn validate(params: &StepperParams) -> Result<(), ConfigError> {
+            ConfigError::require_positive("step_m", params.step_m)
+        }
+
+        fn upgrade(params: &mut serde_json::Value) {
+            if let Some(map) = params.as_object_mut() {
+                map.entry("objective").or_insert_with(|| "voxel_gain".into());
+            }
+        }
+    }
+
+    struct Idle;
+
+    impl Planner for Idle {
+        const NAME: &'static str = "idle";
+        const DISPLAY_NAME: &'static str = "Idle";
+        const SUMMARY: &'static str = "stays";
+        const SEED_TAG: Option<u64> = None;
+        type Params = NoParams;
+        type Plugin = Nothing;
+
+        fn plugin(_: NoParams) -> Nothing {
+            Nothing
+        }
+    }
+
+    fn registry() -> PlannerRegistry {
+        PlannerRegistry::new().with::<Stepper>().with::<Idle>()
+    }
+
+    #[test]
+    fn a_spec_resolves_to_typed_parameters_written_back_in_full() {
+        let r = registry();
+        assert_eq!(r.names(), ["stepper", "idle"]);
+        let choice = r.resolve(&PlannerSpec::with_params("stepper", serde_json::json!({"step_m": 0.2}))).unwrap();
+        // The upgrade ran before reading, and the written spec holds every field.
+        assert_eq!(choice.spec().params, serde_json::json!({"step_m": 0.2, "objective": "voxel_gain"}));
+        assert_eq!(r.defaults("stepper").unwrap().spec().params, serde_json::json!({"step_m": 0.1, "objective": "ray_sum"}));
+        // A planner without parameters reads `{}` or nothing and writes its bare name.
+        let idle = r.resolve(&PlannerSpec::with_params("idle", serde_json::json!({}))).unwrap();
+        assert_eq!(idle.spec(), PlannerSpec::named("idle"));
+        assert_eq!(idle, r.defaults("idle").unwrap());
+    }
+
+    #[test]
+    fn mistakes_name_the_field() {
+        let r = registry();
+        let typo = r.resolve(&PlannerSpec::with_params("stepper", serde_json::json!({"step_mm": 1}))).unwrap_err();
+        assert_eq!(typo.field, "planner.stepper.step_mm", "{typo}");
+        assert!(typo.problem.starts_with("unknown field `step_mm`"), "{typo}");
+        let bad = r.resolve(&PlannerSpec::with_params("stepper", serde_json::json!({"step_m": -1.0}))).unwrap_err();
+        assert_eq!(bad.to_string(), "planner.stepper.step_m: must be a positive finite number, got -1");
+        let kind = r.resolve(&PlannerSpec::with_params("stepper", serde_json::json!(3))).unwrap_err();
+        assert_eq!(kind.field, "planner.stepper", "{kind}");
+        let unknown = r.defaults("stpper").unwrap_err();
+        assert_eq!(unknown.to_string(), "planner: unknown planner \"stpper\" (expected one of stepper, idle)");
+        let idle = r.resolve(&PlannerSpec::with_params("idle", serde_json::json!({"x": 1}))).unwrap_err();
+        assert_eq!(idle.field, "planner.idle.x", "{idle}");
+    }
+
+    #[test]
+    #[should_panic(expected = "registered twice")]
+    fn a_name_registers_once() {
+        let _ = registry().with::<Idle>();
+    }
+}

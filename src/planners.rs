@@ -1,0 +1,146 @@
+//! The planners this app runs, in the order its tables and figures list them: the one list that
+//! trial files, `--planner`, the experiments and the report read. A new planner is its own
+//! crate implementing [`nbv_sim::registry::Planner`], plus one line in [`builtin`].
+
+use std::sync::OnceLock;
+
+use nbv_sim::config::PlannerSpec;
+use nbv_sim::registry::{PlannerChoice, PlannerRegistry};
+use plotters::style::RGBColor;
+
+/// The planners of this repository.
+pub fn builtin() -> PlannerRegistry {
+    PlannerRegistry::new()
+        .with::<planner_gradient::GradientNbv>()
+        .with::<planner_sampling::SamplingNbv>()
+        .with::<planner_screened::ScreenedNbv>()
+        .with::<planner_random::RandomPlanner>()
+        .with::<planner_scripted::ScriptedPlanner>()
+}
+
+/// The app's registry ([`builtin`]), built once.
+pub fn registry() -> &'static PlannerRegistry {
+    static REGISTRY: OnceLock<PlannerRegistry> = OnceLock::new();
+    REGISTRY.get_or_init(builtin)
+}
+
+/// The registered planner called `name` with its defaults, written out in full.
+///
+/// # Panics
+/// When no planner has that name: for names the command line has already checked.
+pub fn default_spec(name: &str) -> PlannerSpec {
+    registry().defaults(name).unwrap_or_else(|e| panic!("{e}")).spec()
+}
+
+/// The registered planner called `name` with its defaults.
+///
+/// # Panics
+/// When no planner has that name: for names the command line has already checked.
+pub fn defaults(name: &str) -> PlannerChoice {
+    registry().defaults(name).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// `--planner`'s values: the registered names, each with its summary in `--help`.
+pub fn name_parser() -> clap::builder::PossibleValuesParser {
+    clap::builder::PossibleValuesParser::new(
+        registry().info().map(|p| clap::builder::PossibleValue::new(p.name).help(p.summary)),
+    )
+}
+
+/// The planner's position in tables and figures (unregistered names after every registered one).
+pub fn order(name: &str) -> usize {
+    registry().position(name).unwrap_or(usize::MAX)
+}
+
+/// The name tables print (the name itself for an unregistered planner).
+pub fn display_name(name: &str) -> &str {
+    registry().get(name).map_or(name, |p| p.display_name)
+}
+
+/// The planner's colour in figures: the registry's position in a fixed palette, so a planner
+/// keeps its colour in every figure.
+pub fn colour(name: &str) -> RGBColor {
+    // Tableau-10, reordered so the paper's baselines and ScreenedNBV take its first three.
+    const PALETTE: [RGBColor; 10] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(127, 127, 127),
+        RGBColor(148, 103, 189),
+        RGBColor(214, 39, 40),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
+    ];
+    registry().position(name).map_or(RGBColor(0, 0, 0), |i| PALETTE[i % PALETTE.len()])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_planner_reads_its_own_defaults_back_and_no_two_share_a_stream() {
+        let r = registry();
+        assert_eq!(r.names(), ["gradient", "sampling", "screened", "random", "scripted"]);
+        for name in r.names() {
+            let spec = default_spec(name);
+            let text = serde_json::to_string(&spec).unwrap();
+            let read: PlannerSpec = serde_json::from_str(&text).unwrap();
+            assert_eq!(r.resolve(&read).unwrap().spec(), spec, "{name}: {text}");
+        }
+        let tags: Vec<(&str, u64)> = r.info().filter_map(|p| p.seed_tag.map(|t| (p.name, t))).collect();
+        assert_eq!(tags.len(), 3, "sampling, screened and random draw candidates");
+        for experiment_seed in [0, 1] {
+            assert_eq!(nbv_core::seed::first_shared_seed(experiment_seed, 288, &tags), None);
+        }
+    }
+
+    #[test]
+    fn results_files_keep_their_planner_form() {
+        // A planner without parameters is its bare name, one with parameters a map of them all.
+        assert_eq!(serde_json::to_string(&default_spec("random")).unwrap(), r#""random""#);
+        assert_eq!(serde_json::to_string(&default_spec("sampling")).unwrap(), r#"{"sampling":{"objective":"ray_sum"}}"#);
+        assert!(serde_json::to_value(default_spec("gradient")).unwrap()["gradient"]["optimizer"]["step_size"]
+            .as_f64()
+            .is_some_and(|a| a == 0.065));
+    }
+
+    #[test]
+    fn an_older_screened_map_reads_as_the_ray_sum_it_evaluated() {
+        let mut full = serde_json::to_value(planner_screened::ScreenedParams::default()).unwrap();
+        full.as_object_mut().unwrap().remove("objective");
+        let old = registry().resolve(&PlannerSpec::with_params("screened", full)).unwrap();
+        assert_eq!(old.spec().params["objective"], "ray_sum");
+        let partial = registry().resolve(&PlannerSpec::with_params("screened", serde_json::json!({"probes": 3}))).unwrap();
+        assert_eq!(partial.spec().params["objective"], "voxel_gain", "a hand-written partial map takes today's default");
+    }
+
+    #[test]
+    fn mistakes_in_a_planner_name_its_field() {
+        let r = registry();
+        let resolve = |name: &str, params: serde_json::Value| r.resolve(&PlannerSpec::with_params(name, params));
+        let typo = resolve("gradient", serde_json::json!({"step_sise": 0.5})).unwrap_err();
+        assert!(typo.to_string().starts_with("planner.gradient.step_sise: unknown field `step_sise`"), "{typo}");
+        let negative = resolve("gradient", serde_json::json!({"optimizer": {"kind": "ascent", "step_size": -1.0}}));
+        assert_eq!(
+            negative.unwrap_err().to_string(),
+            "planner.gradient.optimizer.step_size: must be a positive finite number, got -1"
+        );
+        let probes = resolve("screened", serde_json::json!({"probes": 0})).unwrap_err().to_string();
+        assert!(probes.starts_with("planner.screened.probes: must lie in 1..=candidates"), "{probes}");
+        let adam = resolve(
+            "gradient",
+            serde_json::json!({"optimizer": {"kind": "adam", "learning_rate": 0.03, "beta1": 1.0, "beta2": 0.9}}),
+        )
+        .unwrap_err();
+        assert_eq!(adam.field, "planner.gradient.optimizer.beta1", "{adam}");
+        let nested = resolve("gradient", serde_json::json!({"optimizer": {"kind": "ascent"}})).unwrap_err();
+        assert!(nested.to_string().starts_with("planner.gradient.optimizer: missing field `step_size`"), "{nested}");
+        let objective = resolve("sampling", serde_json::json!({"objective": "voxel_gian"})).unwrap_err();
+        assert!(objective.to_string().starts_with("planner.sampling.objective: unknown variant `voxel_gian`"), "{objective}");
+        assert_eq!(resolve("random", serde_json::json!({"candidates": 20})).unwrap_err().field, "planner.random.candidates");
+        assert!(r.defaults("gradiant").unwrap_err().to_string().contains("unknown planner \"gradiant\""));
+    }
+}
