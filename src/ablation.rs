@@ -92,13 +92,15 @@ fn by_variant<'a>(trials: &'a [TrialLine], experiment: &str) -> Vec<(Variant, Ve
     rows
 }
 
-/// One trial's value of `metric` at `view`: ROI coverage, F1 (points) or, for a trial whose
-/// target was hidden at view 0, whether it is detected (100 or 0); `None` where it has none.
+/// One trial's value of `metric` at `view`: ROI coverage, F1 (points), the camera's path so far
+/// (m) or, for a trial whose target was hidden at view 0, whether it is detected (100 or 0);
+/// `None` where it has none.
 fn trial_value(t: &TrialLine, metric: &str, view: usize) -> Option<f64> {
     let v = t.views.get(view)?;
     match metric {
         "roi_coverage" => Some(v.roi_coverage),
         "f1" => Some(v.f1),
+        "trajectory_m" => Some(v.trajectory_m),
         "recall" => t.initially_undetected.then_some(if v.target_detected { 100.0 } else { 0.0 }),
         _ => None,
     }
@@ -107,16 +109,33 @@ fn trial_value(t: &TrialLine, metric: &str, view: usize) -> Option<f64> {
 /// The paired difference of `metric` at `view`, `trials` minus `reference`, over the trials
 /// both ran (the same experiment seed and trial index: the same scene and start).
 fn paired(trials: &[&TrialLine], reference: &[&TrialLine], metric: &str, view: usize) -> Option<Stat> {
+    paired_against(trials, reference, metric, view, 1.0)
+}
+
+/// The paired difference of `metric` at `view`, `trials` minus `factor` × `reference`: what a
+/// target "at most `factor` × the reference's" reads (≤ 0 holds).
+fn paired_against(
+    trials: &[&TrialLine],
+    reference: &[&TrialLine],
+    metric: &str,
+    view: usize,
+    factor: f64,
+) -> Option<Stat> {
     let reference: BTreeMap<(u64, usize), &TrialLine> = reference.iter().map(|t| ((t.seed, t.trial), *t)).collect();
     let d: Vec<f64> = trials
         .iter()
         .filter_map(|t| {
             let r = reference.get(&(t.seed, t.trial))?;
-            Some(trial_value(t, metric, view)? - trial_value(r, metric, view)?)
+            Some(trial_value(t, metric, view)? - factor * trial_value(r, metric, view)?)
         })
         .collect();
     (!d.is_empty()).then(|| Stat::of(&d))
 }
+
+/// Node path target: at most this many times GradientNBV's.
+const NODE_PATH_FACTOR: f64 = 1.1;
+/// Occlusion path target: at most this many times GradientNBV's.
+const OCCLUSION_PATH_FACTOR: f64 = 1.5;
 
 /// The paired difference of ROI coverage from `reference` at its lowest over views 1…`last`:
 /// (view, mean difference in points with its standard error).
@@ -143,7 +162,9 @@ fn paired_table(
         "Paired per-trial differences on the node experiment (experiment seeds {}; mean ± standard \
          error in points): coverage and F1 from SamplingNBV, occluded-node recall from the better \
          baseline at that view (GradientNBV or SamplingNBV, whichever has the higher mean); path: \
-         mean trajectory after view {last} over GradientNBV's.\n",
+         mean trajectory after view {last} over GradientNBV's, and the paired path minus \
+         {NODE_PATH_FACTOR} × GradientNBV's in mm (the path target holds when it is at most one \
+         standard error above 0).\n",
         seeds.join(" and ")
     );
     let views: Vec<usize> = (1..=last).collect();
@@ -153,9 +174,15 @@ fn paired_table(
         .chain(views.iter().map(|k| format!("Δ F1 @{k}")))
         .chain(views.iter().skip(1).map(|k| format!("Δ recall @{k}")))
         .collect();
-    let _ = writeln!(md, "| variant | trials | {} | calls / view | path / GradientNBV's |", head.join(" | "));
-    let _ = writeln!(md, "|---|---|{}---|---|", "---|".repeat(head.len()));
-    let fmt = |d: Option<Stat>| d.map_or("–".to_string(), |d| format!("{:+.1} ± {:.1}", d.mean, d.se));
+    let _ = writeln!(
+        md,
+        "| variant | trials | {} | calls / view | path / GradientNBV's | path − {NODE_PATH_FACTOR} × GradientNBV's, mm |",
+        head.join(" | ")
+    );
+    let _ = writeln!(md, "|---|---|{}---|---|---|", "---|".repeat(head.len()));
+    let mm = |d: Option<Stat>| d.map_or("–".to_string(), |d| format!("{:+.1} ± {:.1}", 1e3 * d.mean, 1e3 * d.se));
+    // Two decimals: the one-SE rule is decided in the second.
+    let fmt = |d: Option<Stat>| d.map_or("–".to_string(), |d| format!("{:+.2} ± {:.2}", d.mean, d.se));
     let gradient_path = metric_stat(gradient, "trajectory_m", last).mean;
     for (v, ts) in nodes {
         if v.planner == "sampling" && v.changed.is_empty() {
@@ -176,7 +203,14 @@ fn paired_table(
         }
         let calls = metric_stat(ts, "utility_calls", last).mean / last.max(1) as f64;
         let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
-        let _ = writeln!(md, "| {} | {} | {} | {calls:.1} | {path:.2} |", v.label(), ts.len(), cells.join(" | "));
+        let against = mm(paired_against(ts, gradient, "trajectory_m", last, NODE_PATH_FACTOR));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {calls:.1} | {path:.3} | {against} |",
+            v.label(),
+            ts.len(),
+            cells.join(" | ")
+        );
     }
     md
 }
@@ -194,11 +228,16 @@ fn occlusion_paired_table(
     let _ = writeln!(
         md,
         "Occlusion experiment, paired per-trial differences of ROI coverage from SamplingNBV (mean ± \
-         standard error in points) and the mean path after view {last} over GradientNBV's:\n"
+         standard error in points), the mean path after view {last} over GradientNBV's and the \
+         paired path minus {OCCLUSION_PATH_FACTOR} × GradientNBV's in m:\n"
     );
     let head: Vec<String> = views.iter().map(|k| format!("Δ coverage @{k}")).collect();
-    let _ = writeln!(md, "| variant | trials | {} | path / GradientNBV's |", head.join(" | "));
-    let _ = writeln!(md, "|---|---|{}---|", "---|".repeat(head.len()));
+    let _ = writeln!(
+        md,
+        "| variant | trials | {} | path / GradientNBV's | path − {OCCLUSION_PATH_FACTOR} × GradientNBV's, m |",
+        head.join(" | ")
+    );
+    let _ = writeln!(md, "|---|---|{}---|---|", "---|".repeat(head.len()));
     let gradient_path = metric_stat(gradient, "trajectory_m", last).mean;
     for (v, ts) in occlusion {
         if v.planner == "sampling" && v.changed.is_empty() {
@@ -212,7 +251,9 @@ fn occlusion_paired_table(
             })
             .collect();
         let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
-        let _ = writeln!(md, "| {} | {} | {} | {path:.2} |", v.label(), ts.len(), cells.join(" | "));
+        let against = paired_against(ts, gradient, "trajectory_m", last, OCCLUSION_PATH_FACTOR)
+            .map_or("–".to_string(), |d| format!("{:+.2} ± {:.2}", d.mean, d.se));
+        let _ = writeln!(md, "| {} | {} | {} | {path:.2} | {against} |", v.label(), ts.len(), cells.join(" | "));
     }
     md
 }

@@ -98,6 +98,10 @@ pub struct ExperimentArgs {
     /// budget goes to its own results file, `plants-views<N>.jsonl`.
     #[arg(long, value_name = "N", value_parser = crate::cli::parse_views, allow_hyphen_values = true)]
     pub scan_views: Option<usize>,
+    /// The plant scans' global phases, comma-separated: sweep (the fixed sweep), nbv (global
+    /// next-best views). Each runs alone with the whole budget and before each local planner.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "sweep")]
+    pub global: Vec<crate::scan::GlobalArg>,
     #[command(flatten)]
     pub scenes: SceneArgs,
 }
@@ -367,6 +371,9 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let Some(kind) = args.which.trials() else { return crate::plant_scans::run(&args) };
     if args.scan_views.is_some() {
         bail!("--scan-views is the plant scans' budget; the paper's experiments have their own");
+    }
+    if args.global != [crate::scan::GlobalArg::Sweep] {
+        bail!("--global is the plant scans' global phase; the paper's experiments have none");
     }
     let scenes = Scenes::from_args(&args.scenes)?;
     let plants = &scenes.plants;

@@ -1,6 +1,7 @@
 //! `nbv experiment plants`: whole-plant scans ([`nbv_scan`]) of every plant in six rotations,
 //! the sweep alone against the sweep followed by each local planner, at one view budget; and
-//! their table and figure for `nbv report`.
+//! their table and figure for `nbv report`. With `--global nbv` the same arms run with global
+//! next-best views in place of the sweep.
 //!
 //! # Protocol
 //! Scan `s` of a plant set is plant `s / 6` (a preset, grown with the experiment seed, or a file
@@ -26,7 +27,7 @@ use nbv_sim::registry::PlannerChoice;
 
 use crate::experiment::{ExperimentArgs, NodePlants, Scenes};
 use crate::report::Stat;
-use crate::scan::{run_scan, ScanOutcome, ScanRunOptions};
+use crate::scan::{run_scan, GlobalArg, ScanOutcome, ScanRunOptions};
 use crate::trial::RecordTarget;
 
 /// Rotations of each plant about its stem (60° apart).
@@ -37,6 +38,10 @@ pub const BUDGET_VIEWS: usize = 31;
 pub const LOCAL_SWEEP_VIEWS: usize = 8;
 /// The sweep arm's name in results files.
 pub const SWEEP_ARM: &str = "sweep";
+/// The global phases other than the sweep as arm names in results files (alone, and the prefix
+/// of their local arms' names, `nbv+screened`), with their table labels.
+const GLOBAL_ARMS: [(GlobalArg, &str, &str); 2] =
+    [(GlobalArg::Nbv, "nbv", "global NBV"), (GlobalArg::NbvRaySum, "nbv_ray_sum", "global NBV on I_s")];
 
 /// One finished scan: a line of the results file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -45,7 +50,8 @@ pub struct ScanLine {
     pub experiment: String,
     /// Scan index within the plant set (the same plant, rotation and seed for every arm).
     pub scan: usize,
-    /// "sweep", or the local planner's name.
+    /// "sweep", or the local planner's name, after the sweep; "nbv", or "nbv+" and the local
+    /// planner's name, after global next-best views.
     pub arm: String,
     /// Experiment seed.
     pub seed: u64,
@@ -108,39 +114,63 @@ pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants, bud
     c
 }
 
-/// One arm: the sweep alone, or sweep + a local planner.
+/// One arm: a global phase (the sweep or global next-best views), alone or followed by a local
+/// planner.
 #[derive(Clone, Debug)]
-enum Arm {
-    Sweep,
-    Local(PlannerChoice),
+struct Arm {
+    global: GlobalArg,
+    local: Option<PlannerChoice>,
+    name: String,
 }
 
 impl Arm {
+    fn new(global: GlobalArg, local: Option<PlannerChoice>) -> Self {
+        let prefix = GLOBAL_ARMS.iter().find(|(g, ..)| *g == global).map(|(_, name, _)| *name);
+        let name = match (prefix, &local) {
+            (None, None) => SWEEP_ARM.to_string(),
+            (None, Some(p)) => p.name().to_string(),
+            (Some(g), None) => g.to_string(),
+            (Some(g), Some(p)) => format!("{g}+{}", p.name()),
+        };
+        Self { global, local, name }
+    }
+
     fn name(&self) -> &str {
-        match self {
-            Arm::Sweep => SWEEP_ARM,
-            Arm::Local(p) => p.name(),
-        }
+        &self.name
     }
 
     fn settings(&self, budget: usize) -> ScanSettings {
-        match self {
-            Arm::Sweep => ScanSettings { sweep_views: budget + 1, local_views: 0, ..ScanSettings::default() },
-            Arm::Local(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), ..ScanSettings::default() },
+        let global = self.global.phase();
+        match self.local {
+            None => ScanSettings { sweep_views: budget + 1, local_views: 0, global, ..ScanSettings::default() },
+            Some(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), global, ..ScanSettings::default() },
         }
+    }
+}
+
+/// An arm's name split into its global phase (its position in [`GLOBAL_ARMS`], `None` for the
+/// sweep) and its local planner (`None`: the global phase alone).
+fn arm_parts(arm: &str) -> (Option<usize>, Option<&str>) {
+    if arm == SWEEP_ARM {
+        return (None, None);
+    }
+    let (global, local) = match arm.split_once('+') {
+        Some((g, p)) => (g, Some(p)),
+        None => (arm, None),
+    };
+    match GLOBAL_ARMS.iter().position(|(_, name, _)| *name == global) {
+        Some(g) => (Some(g), local),
+        None => (None, Some(arm)),
     }
 }
 
 /// Runs one scan of the experiment without recording.
 fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes, budget: usize) -> Result<ScanLine> {
     let mut config = scan_config(scan, seed, quick, &scenes.plants, budget);
-    let local = match arm {
-        Arm::Sweep => None,
-        Arm::Local(p) => {
-            config.planner = p.spec();
-            Some(p.clone())
-        }
-    };
+    if let Some(p) = &arm.local {
+        config.planner = p.spec();
+    }
+    let local = arm.local.clone();
     let options =
         ScanRunOptions { record: RecordTarget::None, log_images: false, profile: false, single_threaded: true };
     let started = std::time::Instant::now();
@@ -172,8 +202,14 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
             if args.quick { "-quick" } else { "" }
         ))
     });
-    let arms: Vec<Arm> =
-        std::iter::once(Arm::Sweep).chain(args.planners.iter().map(|p| Arm::Local(crate::planners::defaults(p)))).collect();
+    let arms: Vec<Arm> = args
+        .global
+        .iter()
+        .flat_map(|&g| {
+            std::iter::once(Arm::new(g, None))
+                .chain(args.planners.iter().map(move |p| Arm::new(g, Some(crate::planners::defaults(p)))))
+        })
+        .collect();
     let done = crate::batch::done_keys(&out, |line| serde_json::from_str::<ScanLine>(line).ok().map(|l| l.key()))?;
     let n = scan_count(args.quick, &scenes.plants);
     // Scan-major order, so an interrupted batch has comparable scans for every arm.
@@ -246,29 +282,49 @@ pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
     Ok(lines)
 }
 
-/// The arms in table order: the sweep first, then the planners as the experiments list them.
+/// The arms in table order: the sweep alone, then after the sweep the planners as the
+/// experiments list them; then the same after global next-best views.
 fn arm_order(lines: &[ScanLine]) -> Vec<String> {
     let mut arms: Vec<String> = lines.iter().map(|l| l.arm.clone()).collect();
-    arms.sort_by_key(|a| (a != SWEEP_ARM, crate::planners::order(a), a.clone()));
+    arms.sort_by_key(|a| {
+        let (global, local) = arm_parts(a);
+        (global, local.is_some(), local.map_or(0, crate::planners::order), a.clone())
+    });
     arms.dedup();
     arms
 }
 
-/// An arm as tables name it: "sweep alone" or "sweep + <planner>".
+/// An arm as tables name it: "sweep alone", "sweep + <planner>", "global NBV alone", "global
+/// NBV + <planner>".
 fn arm_label(arm: &str) -> String {
-    if arm == SWEEP_ARM {
-        "sweep alone".into()
-    } else {
-        format!("sweep + {}", crate::planners::display_name(arm))
+    let (global, local) = arm_parts(arm);
+    let global = global.map_or("sweep", |g| GLOBAL_ARMS[g].2);
+    match local {
+        None => format!("{global} alone"),
+        Some(p) => format!("{global} + {}", crate::planners::display_name(p)),
     }
 }
 
 /// An arm as the figure's legend names it (short: the legend is narrow).
 fn arm_legend(arm: &str) -> String {
-    if arm == SWEEP_ARM {
-        "sweep alone".into()
-    } else {
-        format!("+ {}", crate::planners::display_name(arm))
+    match arm_parts(arm) {
+        (None, None) => "sweep alone".into(),
+        (None, Some(p)) => format!("+ {}", crate::planners::display_name(p)),
+        (Some(g), None) => format!("{} alone", GLOBAL_ARMS[g].1),
+        (Some(g), Some(p)) => format!("{} + {}", GLOBAL_ARMS[g].1, crate::planners::display_name(p)),
+    }
+}
+
+/// An arm's colour in figures: its planner's (black for the sweep alone), darker after global
+/// next-best views (red for them alone).
+fn arm_colour(arm: &str) -> plotters::style::RGBColor {
+    use plotters::style::RGBColor;
+    let darker = |RGBColor(r, g, b): RGBColor| RGBColor((r as f64 * 0.55) as u8, (g as f64 * 0.55) as u8, (b as f64 * 0.55) as u8);
+    match arm_parts(arm) {
+        (None, None) => RGBColor(0, 0, 0),
+        (None, Some(p)) => crate::planners::colour(p),
+        (Some(g), None) => [RGBColor(214, 39, 40), RGBColor(140, 86, 75)][g % 2],
+        (Some(_), Some(p)) => darker(crate::planners::colour(p)),
     }
 }
 
@@ -371,7 +427,7 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
             }
             crate::figures::Curve {
                 label: arm_legend(arm),
-                color: crate::planners::colour(arm),
+                color: arm_colour(arm),
                 x: (0..max_views).map(|k| k as f64).collect(),
                 mean,
                 band,

@@ -51,11 +51,16 @@ pub struct ScanArgs {
     /// bottom of the arm's band (0.55 m) to its top (1.45 m), 0.6 m wide.
     #[arg(long, default_value_t = ScanSettings::default().sweep_views)]
     pub sweep_views: usize,
+    /// How the global phase picks its views after view 0: sweep (a fixed boustrophedon), or nbv
+    /// (global next-best views: the candidate of greatest voxel gain over the whole region, of
+    /// 12 points on the stem's plane, each seen straight and turned by ±30°).
+    #[arg(long, value_enum, default_value = "sweep")]
+    pub global: GlobalArg,
     /// The planner of the local phase, run on each tracked node (and stem gap) in turn on its own
     /// 6 cm ROI.
     #[arg(long, value_parser = planners::name_parser(), default_value = "screened", conflicts_with = "sweep_only")]
     pub local_planner: String,
-    /// No local phase: the sweep alone (give it the whole budget with --sweep-views).
+    /// No local phase: the global phase alone (give it the whole budget with --sweep-views).
     #[arg(long)]
     pub sweep_only: bool,
     /// Views the local planner plans per node, after the view that brings the camera to it.
@@ -93,6 +98,36 @@ pub struct ScanArgs {
     /// Write the scan's report (every node, visit and view) as JSON.
     #[arg(long, value_name = "PATH.json")]
     pub out: Option<PathBuf>,
+}
+
+/// `--global`: how a scan's global phase picks its views.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum GlobalArg {
+    /// The fixed sweep.
+    Sweep,
+    /// Global next-best views ([`nbv_scan::GlobalPhase::NEXT_BEST_VIEW`]).
+    Nbv,
+    /// Global next-best views ranked by the paper's ray sum I_s instead of G.
+    NbvRaySum,
+}
+
+impl GlobalArg {
+    /// The global phase it names, with its defaults.
+    pub fn phase(self) -> nbv_scan::GlobalPhase {
+        match self {
+            GlobalArg::Sweep => nbv_scan::GlobalPhase::Sweep,
+            GlobalArg::Nbv => nbv_scan::GlobalPhase::NEXT_BEST_VIEW,
+            GlobalArg::NbvRaySum => match nbv_scan::GlobalPhase::NEXT_BEST_VIEW {
+                nbv_scan::GlobalPhase::NextBestView { targets, yaw_deg, stride, .. } => nbv_scan::GlobalPhase::NextBestView {
+                    targets,
+                    yaw_deg,
+                    stride,
+                    measure: nbv_core::utility::GainMeasure::RaySum,
+                },
+                other => other,
+            },
+        }
+    }
 }
 
 /// Three distances written `x,y,z` (metres) on the command line.
@@ -148,6 +183,7 @@ impl ScanArgs {
         }
         let settings = ScanSettings {
             sweep_views: self.sweep_views,
+            global: self.global.phase(),
             local_views: if self.sweep_only { 0 } else { self.local_views },
             local_sigma_m: self.local_sigma_m,
             stem_gaps: !self.no_stem_gaps,

@@ -162,6 +162,32 @@ pub fn sweep_views(
     views
 }
 
+/// The candidate views of a global next-best-view step: for each of the `targets` points of
+/// [`sweep_views`]'s lattice on the plane x = `plane_x_m`, the camera `standoff_m` from the point
+/// looking at it straight along +x and turned about the vertical through the point by ±`yaw_deg`
+/// (so a node behind a leaf can be seen past its edge), in the lattice's order, straight view
+/// first. With `yaw_deg` = 0 only the straight views are returned.
+pub fn global_candidates(
+    region: &ScanRegion,
+    plane_x_m: f64,
+    standoff_m: f64,
+    targets: usize,
+    yaw_deg: f64,
+    intrinsics: &CameraIntrinsics,
+) -> Vec<Viewpoint> {
+    let yaws: Vec<f64> = if yaw_deg == 0.0 { vec![0.0] } else { vec![0.0, yaw_deg, -yaw_deg] };
+    sweep_views(region, plane_x_m, standoff_m, targets, intrinsics)
+        .into_iter()
+        .flat_map(|straight| {
+            yaws.iter().map(move |yaw| {
+                let (s, c) = yaw.to_radians().sin_cos();
+                let target = straight.target_m;
+                Viewpoint::new(target - Vector3::new(c * standoff_m, s * standoff_m, 0.0), target)
+            })
+        })
+        .collect()
+}
+
 /// The next node of the local phase: of the tracks inside `region` that lie farther than
 /// `visited_radius_m` from every ROI already visited, the one whose start camera (its mean plus
 /// `start_offset_m`) is nearest the camera at `camera_m` (nearest neighbour keeps the arm's path
@@ -227,6 +253,25 @@ pub fn stem_gaps(nodes_m: &[Vector3<f64>], band_m: (f64, f64), spacing_bounds_m:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn global_candidates_turn_each_lattice_view_about_its_point() {
+        let region = ScanRegion { min_m: Vector3::new(0.35, -0.3, 0.55), max_m: Vector3::new(0.95, 0.3, 1.45) };
+        let camera = CameraIntrinsics::realsense_l515();
+        let straight = sweep_views(&region, 0.65, 0.45, 6, &camera);
+        assert_eq!(global_candidates(&region, 0.65, 0.45, 6, 0.0, &camera), straight);
+        let turned = global_candidates(&region, 0.65, 0.45, 6, 30.0, &camera);
+        assert_eq!(turned.len(), 18);
+        for (k, v) in turned.iter().enumerate() {
+            let s = &straight[k / 3];
+            assert_eq!(v.target_m, s.target_m, "every candidate looks at its lattice point");
+            assert!(((v.camera_m - v.target_m).norm() - 0.45).abs() < 1e-12, "at the standoff");
+            let along = (v.target_m - v.camera_m).normalize();
+            let yaw = along.y.atan2(along.x).to_degrees();
+            assert!((yaw - [0.0, 30.0, -30.0][k % 3]).abs() < 1e-9, "{k}: {yaw}");
+            assert_eq!(v.camera_m.z, s.camera_m.z, "turned about the vertical");
+        }
+    }
     use crate::grid::{FusionParams, GridSpec, Roi};
     use nalgebra::Matrix3;
 

@@ -4,8 +4,13 @@
 //! candidate nodes, then a local phase places a 6 cm ROI on each tracked node in turn and lets
 //! any planner plugin take next-best views of it, on the same map, until the view budget ends.
 //!
-//! - **Global phase.** A fixed sweep ([`nbv_core::scan::sweep_views`]) of the region in front
-//!   of and around the stem that the arm reaches, fused into a coarse map of that region.
+//! - **Global phase.** [`ScanSettings::sweep_views`] views of the region in front of and around
+//!   the stem that the arm reaches, fused into a coarse map of that region: a fixed sweep
+//!   ([`nbv_core::scan::sweep_views`], the baseline), or global next-best views
+//!   ([`GlobalPhase::NextBestView`]): from the sweep's first view, each next view is the
+//!   candidate ([`nbv_core::scan::global_candidates`]) of greatest voxel gain G on the coarse
+//!   map, whose ROI is the whole region, so the p_s = 0.5 prior lies on every voxel of the
+//!   reachable plant rather than on one node (the paper's utility with no ROI prior).
 //! - **Local phase.** The next node is the unvisited track whose start camera is nearest the
 //!   camera ([`nbv_core::scan::next_node`]). Its ROI is centred on the track, the paper's fine
 //!   grid is built around it from every frame taken so far ([`nbv_core::scan::FrameLog`]: the
@@ -39,7 +44,8 @@ use nbv_core::class::NodeClass;
 use nbv_core::detection::label_image;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::metrics::{false_tracks, match_nodes};
-use nbv_core::scan::{next_node, stem_gaps, sweep_views, FrameLog, ScanRegion};
+use nbv_core::scan::{global_candidates, next_node, stem_gaps, sweep_views, FrameLog, ScanRegion};
+use nbv_core::utility::{GainMeasure, UtilityRequest};
 use nbv_sim::config::{SceneSpec, TrialConfig};
 use nbv_sim::planner::{target_track, PlannerOutput, PlannerSuspended, Reachability, RoiChanged, ViewConstraints};
 use nbv_sim::scene::{Scene, SceneTruth, TARGET_HEIGHT_BAND_M};
@@ -58,12 +64,56 @@ pub const STEM_SPACING_BOUNDS_M: (f64, f64) = (0.04, 0.12);
 /// The default [`ScanSettings::local_camera_half_m`], metres.
 pub const DEFAULT_LOCAL_CAMERA_HALF_M: [f64; 3] = [0.20, 0.30, 0.15];
 
+/// How the global phase chooses its views.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum GlobalPhase {
+    /// A fixed boustrophedon sweep of the region's face ([`nbv_core::scan::sweep_views`]).
+    #[default]
+    Sweep,
+    /// Next-best views on the coarse map of the region: view 0 is the sweep's first, and each
+    /// next one the reachable candidate of greatest voxel gain G over the whole region
+    /// (value-only calls, one per candidate, counted as the scan's utility calls).
+    NextBestView {
+        /// Lattice points on the stem's plane the candidates look at
+        /// ([`nbv_core::scan::global_candidates`]).
+        targets: usize,
+        /// The candidates' turn about the vertical through their point, ± degrees (0: straight
+        /// views only).
+        yaw_deg: f64,
+        /// The utility is scored with one ray per `stride × stride` pixel block: ranking views
+        /// of a 0.6 m region needs far fewer rays than a 6 cm ROI's fine gradient.
+        stride: u32,
+        /// What ranks the candidates: the voxel gain G, or the paper's ray sum I_s.
+        measure: GainMeasure,
+    },
+}
+
+impl GlobalPhase {
+    /// Global next-best views with the defaults: 12 lattice points, each seen straight and turned
+    /// by ±30° (36 candidates), scored with one ray per 16 × 16 pixels (2040 rays of the L515's
+    /// 960 × 540, a ray per 1.4 cm at the stem: the coarse map's voxels are 6 mm).
+    pub const NEXT_BEST_VIEW: Self =
+        GlobalPhase::NextBestView { targets: 12, yaw_deg: 30.0, stride: 16, measure: GainMeasure::VoxelGain };
+
+    /// The name results and tables use: `sweep` or `nbv`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            GlobalPhase::Sweep => "sweep",
+            GlobalPhase::NextBestView { .. } => "nbv",
+        }
+    }
+}
+
 /// How a scan runs (`nbv scan`'s options; the budget and the rest are the trial's).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScanSettings {
-    /// Views of the global sweep; view 0 is its first.
+    /// Views of the global phase; view 0 is the sweep's first.
     pub sweep_views: usize,
+    /// How the global phase chooses its views after view 0 (and the views left once nothing is
+    /// left to visit).
+    pub global: GlobalPhase,
     /// Distance of the sweep's cameras in front of the stem, metres.
     pub sweep_standoff_m: f64,
     /// Half-width of the mapped region around the stem along x and y, metres; its height is the
@@ -95,6 +145,7 @@ impl Default for ScanSettings {
     fn default() -> Self {
         Self {
             sweep_views: 8,
+            global: GlobalPhase::Sweep,
             sweep_standoff_m: 0.45,
             region_half_width_m: 0.3,
             local_views: 3,
@@ -129,6 +180,17 @@ impl ScanSettings {
         if !self.local_camera_half_m.iter().all(|h| *h >= 0.0 && h.is_finite()) {
             return bad("local_camera_half_m", "every half-extent must be a finite distance ≥ 0");
         }
+        if let GlobalPhase::NextBestView { targets, yaw_deg, stride, .. } = self.global {
+            if targets == 0 {
+                return bad("global.targets", "must be at least 1");
+            }
+            if !(0.0..90.0).contains(&yaw_deg) {
+                return bad("global.yaw_deg", "must lie in [0, 90)");
+            }
+            if stride == 0 {
+                return bad("global.stride", "must be at least 1");
+            }
+        }
         Ok(())
     }
 }
@@ -154,19 +216,27 @@ pub fn prepare_scan(config: &TrialConfig, settings: ScanSettings) -> Result<(Sce
         }
     };
     let region = scan_region(&base_m, settings.region_half_width_m);
-    let sweep = sweep_views(&region, base_m.x, settings.sweep_standoff_m, settings.sweep_views, &config.camera);
+    let mut sweep = sweep_views(&region, base_m.x, settings.sweep_standoff_m, settings.sweep_views, &config.camera);
+    let candidates = match settings.global {
+        GlobalPhase::Sweep => Vec::new(),
+        GlobalPhase::NextBestView { targets, yaw_deg, .. } => {
+            // The global views after the first are chosen while the scan runs.
+            sweep.truncate(1);
+            global_candidates(&region, base_m.x, settings.sweep_standoff_m, targets, yaw_deg, &config.camera)
+        }
+    };
     let mut scene = SceneTruth::build(config)?;
     let size = region.size_m();
     scene.grid = GridSpec::centred(region.centre_m(), size, settings.global_resolution_m)
         .map_err(|e| nbv_sim::ConfigError::new("scan.global_resolution_m", e.to_string()))?;
     scene.roi = Roi { centre_m: region.centre_m(), edge_m: size.max() };
     scene.start_view = sweep[0];
-    if scene.grid.voxel_of(&sweep[0].camera_m).is_some() {
+    if sweep.iter().chain(&candidates).any(|v| scene.grid.voxel_of(&v.camera_m).is_some()) {
         return Err(
-            nbv_sim::ConfigError::new("scan.sweep_standoff_m", "puts the sweep's cameras inside the region").into()
+            nbv_sim::ConfigError::new("scan.sweep_standoff_m", "puts the global phase's cameras inside the region").into()
         );
     }
-    Ok((scene, ScanPlugin { settings, region, sweep, plane_x_m: base_m.x }))
+    Ok((scene, ScanPlugin { settings, region, sweep, candidates, plane_x_m: base_m.x }))
 }
 
 /// The scan's supervisor, evaluation and recording (see the crate docs). Build it with
@@ -175,6 +245,7 @@ pub struct ScanPlugin {
     settings: ScanSettings,
     region: ScanRegion,
     sweep: Vec<Viewpoint>,
+    candidates: Vec<Viewpoint>,
     plane_x_m: f64,
 }
 
@@ -197,6 +268,8 @@ impl Plugin for ScanPlugin {
             region: self.region,
             sweep: self.sweep.clone(),
             next_sweep: 1,
+            candidates: self.candidates.clone(),
+            global_left: if self.candidates.is_empty() { 0 } else { self.settings.sweep_views - 1 },
             frames: None,
             visited_m: Vec::new(),
             current: None,
@@ -266,6 +339,10 @@ pub struct ScanState {
     region: ScanRegion,
     sweep: Vec<Viewpoint>,
     next_sweep: usize,
+    /// The global next-best view's candidates (empty with the sweep).
+    candidates: Vec<Viewpoint>,
+    /// Global next-best views still to take.
+    global_left: usize,
     frames: Option<FrameLog>,
     visited_m: Vec<Vector3<f64>>,
     current: Option<NodeVisit>,
@@ -317,7 +394,7 @@ impl ScanState {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "phase")]
 pub enum ScanPhase {
-    /// A view of the global sweep.
+    /// A view of the global phase (the sweep, or a global next-best view).
     Sweep,
     /// A view of one node's local phase (the ROI on this track).
     Track {
@@ -379,12 +456,13 @@ fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, mut log: ResMut<Sca
 /// During the sweep, V^C is the box of the sweep's cameras and the "ROI" the region's cube (the
 /// coarse map's), so that every sweep view passes the sim's constraint check.
 fn sweep_constraints(state: Res<ScanState>, perception: Res<Perception>, mut constraints: ResMut<ViewConstraints>) {
-    *constraints = sweep_region_constraints(&state.sweep, perception.grid.roi());
+    *constraints = sweep_region_constraints(&state.sweep, &state.candidates, perception.grid.roi());
 }
 
-/// V^C as the box of the sweep's cameras, the region's cube as the ROI.
-fn sweep_region_constraints(sweep: &[Viewpoint], region_roi: &Roi) -> ViewConstraints {
-    let cameras = sweep.iter().map(|v| v.camera_m);
+/// V^C as the box of the global phase's cameras (the sweep's and the candidates'), the region's
+/// cube as the ROI.
+fn sweep_region_constraints(sweep: &[Viewpoint], candidates: &[Viewpoint], region_roi: &Roi) -> ViewConstraints {
+    let cameras = sweep.iter().chain(candidates).map(|v| v.camera_m);
     let lo = cameras.clone().fold(Vector3::repeat(f64::INFINITY), |a, c| a.inf(&c));
     let hi = cameras.fold(Vector3::repeat(f64::NEG_INFINITY), |a, c| a.sup(&c));
     ViewConstraints { camera_min_m: lo, camera_max_m: hi, roi: *region_roi }
@@ -441,6 +519,9 @@ fn supervise(
         if propose_sweep(&mut state, &reach, &mut outputs.out) {
             return;
         }
+        if propose_global_nbv(cfg, &mut state, &outputs.perception.grid, &reach, &mut outputs.out) {
+            return;
+        }
         if state.settings.local_views == 0 {
             state.finished = true;
             return;
@@ -457,8 +538,13 @@ fn supervise(
             return;
         }
         state.resweep_done = true;
-        state.sweep =
-            sweep_views(&state.region, state.plane_x_m, state.settings.sweep_standoff_m, remaining, &cfg.camera);
+        if state.candidates.is_empty() {
+            state.sweep =
+                sweep_views(&state.region, state.plane_x_m, state.settings.sweep_standoff_m, remaining, &cfg.camera);
+        } else {
+            state.sweep.clear();
+            state.global_left = remaining;
+        }
         state.next_sweep = 0;
         let mut map = match VoxelGrid::new(truth.grid, truth.roi, cfg.fusion) {
             Ok(m) => m,
@@ -475,8 +561,44 @@ fn supervise(
         }
         outputs.perception.grid = map;
         outputs.scoring.0 = false;
-        *outputs.constraints = sweep_region_constraints(&state.sweep, &truth.roi);
+        *outputs.constraints = sweep_region_constraints(&state.sweep, &state.candidates, &truth.roi);
     }
+}
+
+/// Proposes the global next-best view: the candidate of greatest voxel gain G on the coarse map
+/// (ties to the earlier candidate) that the arm can take, tried in order of G; false when no
+/// global view is left to take.
+fn propose_global_nbv(
+    cfg: &TrialConfig,
+    state: &mut ScanState,
+    map: &VoxelGrid,
+    reach: &Reachability,
+    out: &mut PlannerOutput,
+) -> bool {
+    let GlobalPhase::NextBestView { stride, measure, .. } = state.settings.global else { return false };
+    let utility = nbv_core::utility::UtilityConfig { stride, ..cfg.utility };
+    while state.global_left > 0 {
+        state.global_left -= 1;
+        let mut scored: Vec<(f64, usize)> = Vec::with_capacity(state.candidates.len());
+        for (i, c) in state.candidates.iter().enumerate() {
+            let request = UtilityRequest::new(map, &cfg.camera, c, &utility).value_only().with_measure(measure);
+            // A candidate whose utility cannot be evaluated is not taken.
+            let gain = out.evaluate_with(request).map_or(f64::NAN, |u| u.value);
+            out.candidates.push((*c, gain));
+            if gain.is_finite() {
+                scored.push((gain, i));
+            }
+        }
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        for (_, i) in scored {
+            let v = state.candidates[i];
+            if out.reachable(reach, &v) {
+                out.proposal = Some(v);
+                return true;
+            }
+        }
+    }
+    false
 }
 
 /// Proposes the sweep's next view the arm can take; false when the sweep is over.
