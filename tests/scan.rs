@@ -66,6 +66,50 @@ fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
     }
 }
 
+/// Global next-best views: after the sweep's first view, each global view is the reachable
+/// candidate of greatest gain, scored by one value call per candidate (36: 12 lattice points,
+/// straight and turned by ±30°), and the views differ from the fixed sweep's.
+#[test]
+fn a_global_next_best_view_scores_every_candidate_and_takes_the_best() {
+    let dir = scratch_dir("scan-nbv");
+    let scan = |global: &str| {
+        let json = dir.join(format!("{global}.json"));
+        let out = run(&[
+            "scan",
+            "--plant",
+            "stage2",
+            "--views",
+            "3",
+            "--sweep-views",
+            "4",
+            "--sweep-only",
+            "--global",
+            global,
+            "--no-record",
+            "--out",
+            json.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        report(&json)
+    };
+    let nbv = scan("nbv-ray-sum");
+    let views = nbv["report"]["views"].as_array().unwrap();
+    assert_eq!(views.len(), 4);
+    let calls: Vec<u64> = views.iter().map(|v| v["utility_calls"].as_u64().unwrap()).collect();
+    assert_eq!(calls, [0, 36, 72, 108], "one call per candidate and global view");
+    assert_eq!(nbv["report"]["settings"]["global"]["kind"], "next_best_view");
+    let sweep = scan("sweep");
+    let camera = |r: &serde_json::Value, k: usize| r["report"]["views"][k]["camera_m"].clone();
+    assert_eq!(camera(&nbv, 0), camera(&sweep, 0), "both start at the sweep's first view");
+    assert!((1..4).any(|k| camera(&nbv, k) != camera(&sweep, k)), "the views are chosen, not swept");
+    // Every global view lies at the standoff from a point of the stem's plane (x = 0.65 m).
+    for k in 1..4 {
+        let c = camera(&nbv, k);
+        let x = c[0].as_f64().unwrap();
+        assert!(x < 0.65 - 0.3 && x > 0.65 - 0.46, "view {k} at {c}");
+    }
+}
+
 /// The same scan twice gives the same report, bit for bit (timings aside).
 #[test]
 fn the_same_scan_gives_the_same_report() {

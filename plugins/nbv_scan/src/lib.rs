@@ -1032,6 +1032,23 @@ mod tests {
     fn settings_are_checked_field_by_field() {
         assert!(ScanSettings::default().validate().is_ok());
         type Mutation = fn(&mut ScanSettings);
+        let nbv = |targets, yaw_deg, stride| GlobalPhase::NextBestView {
+            targets,
+            yaw_deg,
+            stride,
+            measure: GainMeasure::VoxelGain,
+        };
+        assert!(ScanSettings { global: GlobalPhase::NEXT_BEST_VIEW, ..ScanSettings::default() }.validate().is_ok());
+        let global: [(&str, GlobalPhase); 4] = [
+            ("scan.global.targets", nbv(0, 30.0, 16)),
+            ("scan.global.yaw_deg", nbv(12, 90.0, 16)),
+            ("scan.global.yaw_deg", nbv(12, f64::NAN, 16)),
+            ("scan.global.stride", nbv(12, 30.0, 0)),
+        ];
+        for (field, g) in global {
+            let err = ScanSettings { global: g, ..ScanSettings::default() }.validate().unwrap_err().to_string();
+            assert!(err.contains(field), "{field}: {err}");
+        }
         let cases: [(&str, Mutation); 5] = [
             ("scan.sweep_views", |s| s.sweep_views = 0),
             ("scan.sweep_standoff_m", |s| s.sweep_standoff_m = f64::NAN),

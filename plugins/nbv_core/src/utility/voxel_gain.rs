@@ -70,23 +70,43 @@ pub(super) const BLOCK_ROWS: u32 = 16;
 struct RoiCells {
     lo: [i64; 3],
     dims: [i64; 3],
-    /// H(p_s(v)) in bits per voxel of the box (x fastest).
-    entropy: Vec<f64>,
+    /// p_s(v) per voxel of the box (x fastest). The entropy H(p_s) is taken only for the voxels
+    /// a view visits: over a large ROI (a scan's whole region, 1.5 M voxels) taking it for every
+    /// voxel on every call would cost more than the rays.
+    prob: Vec<f64>,
+}
+
+/// True when H(p) > 0, exactly as [`entropy_bits`] gives it: p in (0, 1) (H is then at least
+/// the smallest subnormal's share, never rounded to 0; NaN has none).
+#[inline(always)]
+fn has_entropy(p: f64) -> bool {
+    p > 0.0 && p < 1.0
 }
 
 impl RoiCells {
     fn new(info: &InfoField) -> Self {
         let (lo, hi) = (info.lo, info.hi);
         let dims: [i64; 3] = std::array::from_fn(|k| hi[k] - lo[k]);
-        let mut entropy = Vec::with_capacity((dims[0] * dims[1] * dims[2]) as usize);
+        let mut prob = Vec::with_capacity((dims[0] * dims[1] * dims[2]) as usize);
         for z in lo[2]..hi[2] {
             for y in lo[1]..hi[1] {
                 for x in lo[0]..hi[0] {
-                    entropy.push(entropy_bits(info.prob_at([x, y, z])).0);
+                    prob.push(info.prob_at([x, y, z]));
                 }
             }
         }
-        Self { lo, dims, entropy }
+        Self { lo, dims, prob }
+    }
+
+    /// Voxels of the box.
+    fn len(&self) -> usize {
+        self.prob.len()
+    }
+
+    /// H(p_s) of cell `i`, bits.
+    #[inline(always)]
+    fn entropy(&self, i: usize) -> f64 {
+        entropy_bits(self.prob[i]).0
     }
 
     /// The local indices of the eight stencil corners at base `v` (x fastest, as trilinear
@@ -100,8 +120,8 @@ impl RoiCells {
             let base = (l[0] + self.dims[0] * (l[1] + self.dims[1] * l[2])) as usize;
             // One bounds check for the whole stencil, then plain loads (written out: an array
             // `map` here is left out of line).
-            let h = &self.entropy[base..=base + sz + sy + 1];
-            let at = |o: usize| if h[o] > 0.0 { Some(base + o) } else { None };
+            let p = &self.prob[base..=base + sz + sy + 1];
+            let at = |o: usize| if has_entropy(p[o]) { Some(base + o) } else { None };
             return [at(0), at(1), at(sy), at(sy + 1), at(sz), at(sz + 1), at(sz + sy), at(sz + sy + 1)];
         }
         std::array::from_fn(|n| self.index([v[0] + (n & 1) as i64, v[1] + (n >> 1 & 1) as i64, v[2] + (n >> 2) as i64]))
@@ -115,7 +135,7 @@ impl RoiCells {
             return None;
         }
         let i = (l[0] + self.dims[0] * (l[1] + self.dims[1] * l[2])) as usize;
-        (self.entropy[i] > 0.0).then_some(i)
+        has_entropy(self.prob[i]).then_some(i)
     }
 }
 
@@ -231,7 +251,7 @@ fn ray_jacobian(view: &ViewRays, dc: &Vector3<f64>, gradient: bool) -> [Tangent;
     out
 }
 
-/// S(v) and ∂S(v)/∂ξ of one block of rows, or of the whole view.
+/// S(v) and ∂S(v)/∂ξ of the whole view.
 struct Visits {
     s: Vec<f64>,
     ds: Vec<[f64; 6]>,
@@ -249,18 +269,48 @@ impl Visits {
         }
     }
 
-    fn add(&mut self, other: &Visits) {
-        for (x, y) in self.s.iter_mut().zip(&other.s) {
-            *x += y;
-        }
-        for (x, y) in self.ds.iter_mut().zip(&other.ds) {
-            for k in 0..6 {
-                x[k] += y[k];
+    /// Adds one block's sums. Each cell gets its blocks' sums in block order, as a dense sum
+    /// over every block would; the cells a block does not visit would add +0, which changes no
+    /// sum (S ≥ 0, and a +0 added to a tangent's −0 only turns it into the +0 that the final
+    /// gradient sum, starting at +0, reads the same).
+    fn add(&mut self, block: &BlockVisits) {
+        for (k, &cell) in block.cells.iter().enumerate() {
+            self.s[cell as usize] += block.s[k];
+            if let Some(ds) = block.ds.get(k) {
+                for (x, y) in self.ds[cell as usize].iter_mut().zip(ds) {
+                    *x += y;
+                }
             }
         }
-        self.marched += other.marched;
-        self.samples += other.samples;
+        self.marched += block.marched;
+        self.samples += block.samples;
     }
+}
+
+/// The sums of one block of rows, for the cells it visits only (in first-visit order).
+struct BlockVisits {
+    cells: Vec<u32>,
+    s: Vec<f64>,
+    ds: Vec<[f64; 6]>,
+    marched: usize,
+    samples: u64,
+}
+
+/// A thread's dense scratch for one block's sums, kept between calls so that a large ROI's
+/// arrays are not allocated and zeroed for every block of every call; the cells a block
+/// touched are cleared after it.
+#[derive(Default)]
+struct BlockScratch {
+    s: Vec<f64>,
+    ds: Vec<[f64; 6]>,
+    /// Per cell, the block (numbered per thread) that last touched it.
+    stamp: Vec<u64>,
+    touched: Vec<u32>,
+    block: u64,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<BlockScratch> = std::cell::RefCell::new(BlockScratch::default());
 }
 
 /// Image rows `first..end` of one accumulation block.
@@ -285,51 +335,86 @@ impl BlockMarch<'_> {
     /// Both copies run the same IEEE operations in the same order (no FMA is enabled), so they
     /// give the same bits; the wider registers only let the compiler pack the tangents' six
     /// lanes.
-    fn visits(&self, block: BlockRows) -> Visits {
-        #[cfg(target_arch = "x86_64")]
-        if use_avx2() {
-            // SAFETY: the CPU supports AVX2, checked at run time just above.
-            return unsafe { self.visits_avx2(block) };
-        }
-        self.visits_body(block)
+    fn visits(&self, block: BlockRows) -> BlockVisits {
+        SCRATCH.with_borrow_mut(|scratch| {
+            #[cfg(target_arch = "x86_64")]
+            if use_avx2() {
+                // SAFETY: the CPU supports AVX2, checked at run time just above.
+                return unsafe { self.visits_avx2(block, scratch) };
+            }
+            self.visits_body(block, scratch)
+        })
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn visits_avx2(&self, block: BlockRows) -> Visits {
-        self.visits_body(block)
+    fn visits_avx2(&self, block: BlockRows, scratch: &mut BlockScratch) -> BlockVisits {
+        self.visits_body(block, scratch)
     }
 
-    /// Rows in row, column and sample order (the fixed summation order within a block).
+    /// Rows in row, column and sample order (the fixed summation order within a block), summed
+    /// in the thread's scratch.
     #[inline(always)]
-    fn visits_body(&self, block: BlockRows) -> Visits {
+    fn visits_body(&self, block: BlockRows, scratch: &mut BlockScratch) -> BlockVisits {
         let (view, cells, gradient) = (self.view, self.cells, self.gradient);
-        let mut acc = Visits::new(cells.entropy.len(), gradient);
-        for r in block.first..block.end {
-            for c in view.col_range.clone() {
-                let (dc, d) = view.ray_directions(r, c);
-                let ray_jac = ray_jacobian(view, &dc, gradient);
-                let add = |cell: usize, weight: f64, tangent: &Tangent| {
-                    acc.s[cell] += weight;
-                    if gradient {
-                        for (t, x) in acc.ds[cell].iter_mut().zip(tangent) {
-                            *t += x;
+        let n = cells.len();
+        if scratch.s.len() < n {
+            scratch.s.resize(n, 0.0);
+            scratch.stamp.resize(n, 0);
+        }
+        if gradient && scratch.ds.len() < n {
+            scratch.ds.resize(n, [0.0; 6]);
+        }
+        scratch.block += 1;
+        scratch.touched.clear();
+        let (mut marched, mut total_samples) = (0, 0u64);
+        {
+            let BlockScratch { s: acc_s, ds: acc_ds, stamp, touched, block: this_block } = &mut *scratch;
+            let this_block = *this_block;
+            for r in block.first..block.end {
+                for c in view.col_range.clone() {
+                    let (dc, d) = view.ray_directions(r, c);
+                    let ray_jac = ray_jacobian(view, &dc, gradient);
+                    let add = |cell: usize, weight: f64, tangent: &Tangent| {
+                        if stamp[cell] != this_block {
+                            stamp[cell] = this_block;
+                            touched.push(cell as u32);
                         }
+                        acc_s[cell] += weight;
+                        if gradient {
+                            for (t, x) in acc_ds[cell].iter_mut().zip(tangent) {
+                                *t += x;
+                            }
+                        }
+                    };
+                    let (s, setup, origin, sub) = (self.sampler, &view.setup, &view.origin, self.sub);
+                    let samples = if gradient {
+                        march_visits::<true>(s, setup, cells, sub, origin, &d, &ray_jac, add)
+                    } else {
+                        march_visits::<false>(s, setup, cells, sub, origin, &d, &ray_jac, add)
+                    };
+                    if samples > 0 {
+                        marched += 1;
+                        total_samples += samples as u64;
                     }
-                };
-                let (s, setup, origin, sub) = (self.sampler, &view.setup, &view.origin, self.sub);
-                let samples = if gradient {
-                    march_visits::<true>(s, setup, cells, sub, origin, &d, &ray_jac, add)
-                } else {
-                    march_visits::<false>(s, setup, cells, sub, origin, &d, &ray_jac, add)
-                };
-                if samples > 0 {
-                    acc.marched += 1;
-                    acc.samples += samples as u64;
                 }
             }
         }
-        acc
+        let mut out = BlockVisits {
+            cells: scratch.touched.clone(),
+            s: Vec::with_capacity(scratch.touched.len()),
+            ds: Vec::with_capacity(if gradient { scratch.touched.len() } else { 0 }),
+            marched,
+            samples: total_samples,
+        };
+        for &cell in &scratch.touched {
+            let i = cell as usize;
+            out.s.push(std::mem::take(&mut scratch.s[i]));
+            if gradient {
+                out.ds.push(std::mem::take(&mut scratch.ds[i]));
+            }
+        }
+        out
     }
 }
 
@@ -366,14 +451,14 @@ pub(super) fn evaluate_voxel_gain(
     let rows = view.row_range.clone();
     let blocks = rows.len().div_ceil(BLOCK_ROWS as usize) as u32;
     let march = BlockMarch { view: &view, sampler: &sampler, cells: &cells, sub, gradient: want_gradient };
-    let per_block: Vec<Visits> = (0..blocks)
+    let per_block: Vec<BlockVisits> = (0..blocks)
         .into_par_iter()
         .map(|b| {
             let first = rows.start + b * BLOCK_ROWS;
             march.visits(BlockRows { first, end: (first + BLOCK_ROWS).min(rows.end) })
         })
         .collect();
-    let mut total = Visits::new(cells.entropy.len(), want_gradient);
+    let mut total = Visits::new(cells.len(), want_gradient);
     for block in &per_block {
         total.add(block);
     }
@@ -388,11 +473,11 @@ pub(super) fn evaluate_voxel_gain(
     }
     let mut gain = 0.0;
     let mut gradient = [0.0; 6];
-    for (i, &h) in cells.entropy.iter().enumerate() {
-        let s = total.s[i];
+    for (i, &s) in total.s.iter().enumerate() {
         if s == 0.0 {
             continue;
         }
+        let h = cells.entropy(i);
         let unseen = (-s).exp();
         gain += h * (1.0 - unseen);
         if want_gradient {
@@ -417,7 +502,7 @@ pub(super) fn evaluate_voxel_gain(
                     let (setup, origin, no_jac) = (&view.setup, &view.origin, [[0.0; 6]; 3]);
                     march_visits::<false>(&sampler, setup, &cells, sub, origin, &d, &no_jac, |cell, weight, _| {
                         let s = total.s[cell];
-                        share += cells.entropy[cell] * (1.0 - (-s).exp()) * weight * scale / s;
+                        share += cells.entropy(cell) * (1.0 - (-s).exp()) * weight * scale / s;
                     });
                     row[c as usize] = share as f32;
                 }
@@ -426,7 +511,7 @@ pub(super) fn evaluate_voxel_gain(
             .collect();
         GainImage { width: view.cols, height: view.rows, gain_bits: per_row.into_iter().flatten().collect() }
     });
-    let voxels = cells.entropy.len().max(1) as f64;
+    let voxels = cells.len().max(1) as f64;
     let (value, value_gradient) = match config.objective {
         Objective::Sum => (gain, gradient),
         Objective::Mean => (gain / voxels, gradient.map(|g| g / voxels)),
