@@ -99,7 +99,8 @@ pub struct ExperimentArgs {
     #[arg(long, value_name = "N", value_parser = crate::cli::parse_views, allow_hyphen_values = true)]
     pub scan_views: Option<usize>,
     /// The plant scans' global phases, comma-separated: sweep (the fixed sweep), nbv (global
-    /// next-best views). Each runs alone with the whole budget and before each local planner.
+    /// next-best views on the voxel gain), nbv-ray-sum (on the ray sum). Each runs alone with
+    /// the whole budget and before each local planner.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "sweep")]
     pub global: Vec<crate::scan::GlobalArg>,
     #[command(flatten)]

@@ -38,10 +38,12 @@ pub const BUDGET_VIEWS: usize = 31;
 pub const LOCAL_SWEEP_VIEWS: usize = 8;
 /// The sweep arm's name in results files.
 pub const SWEEP_ARM: &str = "sweep";
-/// The global phases other than the sweep as arm names in results files (alone, and the prefix
-/// of their local arms' names, `nbv+screened`), with their table labels.
-const GLOBAL_ARMS: [(GlobalArg, &str, &str); 2] =
-    [(GlobalArg::Nbv, "nbv", "global NBV"), (GlobalArg::NbvRaySum, "nbv_ray_sum", "global NBV on I_s")];
+/// The global phases other than the sweep: the arm name in results files (alone, and the prefix
+/// of their local arms' names, `nbv+screened`), the table's label and the figure legend's.
+const GLOBAL_ARMS: [(GlobalArg, &str, &str, &str); 2] = [
+    (GlobalArg::Nbv, "nbv", "global NBV on G", "G-NBV"),
+    (GlobalArg::NbvRaySum, "nbv_ray_sum", "global NBV on I_s", "I-NBV"),
+];
 
 /// One finished scan: a line of the results file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -125,7 +127,7 @@ struct Arm {
 
 impl Arm {
     fn new(global: GlobalArg, local: Option<PlannerChoice>) -> Self {
-        let prefix = GLOBAL_ARMS.iter().find(|(g, ..)| *g == global).map(|(_, name, _)| *name);
+        let prefix = GLOBAL_ARMS.iter().find(|(g, ..)| *g == global).map(|(_, name, ..)| *name);
         let name = match (prefix, &local) {
             (None, None) => SWEEP_ARM.to_string(),
             (None, Some(p)) => p.name().to_string(),
@@ -158,7 +160,7 @@ fn arm_parts(arm: &str) -> (Option<usize>, Option<&str>) {
         Some((g, p)) => (g, Some(p)),
         None => (arm, None),
     };
-    match GLOBAL_ARMS.iter().position(|(_, name, _)| *name == global) {
+    match GLOBAL_ARMS.iter().position(|(_, name, ..)| *name == global) {
         Some(g) => (Some(g), local),
         None => (None, Some(arm)),
     }
@@ -310,8 +312,8 @@ fn arm_legend(arm: &str) -> String {
     match arm_parts(arm) {
         (None, None) => "sweep alone".into(),
         (None, Some(p)) => format!("+ {}", crate::planners::display_name(p)),
-        (Some(g), None) => format!("{} alone", GLOBAL_ARMS[g].1),
-        (Some(g), Some(p)) => format!("{} + {}", GLOBAL_ARMS[g].1, crate::planners::display_name(p)),
+        (Some(g), None) => format!("{} alone", GLOBAL_ARMS[g].3),
+        (Some(g), Some(p)) => format!("{} + {}", GLOBAL_ARMS[g].3, crate::planners::display_name(p)),
     }
 }
 

@@ -53,7 +53,8 @@ pub struct ScanArgs {
     pub sweep_views: usize,
     /// How the global phase picks its views after view 0: sweep (a fixed boustrophedon), or nbv
     /// (global next-best views: the candidate of greatest voxel gain over the whole region, of
-    /// 12 points on the stem's plane, each seen straight and turned by ±30°).
+    /// 12 points on the stem's plane, each seen straight and turned by ±30°), or nbv-ray-sum
+    /// (the same, ranked by the paper's ray sum I_s, several times cheaper on the region).
     #[arg(long, value_enum, default_value = "sweep")]
     pub global: GlobalArg,
     /// The planner of the local phase, run on each tracked node (and stem gap) in turn on its own
@@ -105,7 +106,7 @@ pub struct ScanArgs {
 pub enum GlobalArg {
     /// The fixed sweep.
     Sweep,
-    /// Global next-best views ([`nbv_scan::GlobalPhase::NEXT_BEST_VIEW`]).
+    /// Global next-best views: of 36 candidates, the one of greatest voxel gain G.
     Nbv,
     /// Global next-best views ranked by the paper's ray sum I_s instead of G.
     NbvRaySum,
