@@ -318,7 +318,7 @@ fn arm_legend(arm: &str) -> String {
 }
 
 /// An arm's colour in figures: its planner's (black for the sweep alone), darker after global
-/// next-best views (red for them alone).
+/// next-best views on G and lighter after those on I_s (red and brown for them alone).
 fn arm_colour(arm: &str) -> plotters::style::RGBColor {
     use plotters::style::RGBColor;
     let darker = |RGBColor(r, g, b): RGBColor| RGBColor((r as f64 * 0.55) as u8, (g as f64 * 0.55) as u8, (b as f64 * 0.55) as u8);
@@ -326,7 +326,12 @@ fn arm_colour(arm: &str) -> plotters::style::RGBColor {
         (None, None) => RGBColor(0, 0, 0),
         (None, Some(p)) => crate::planners::colour(p),
         (Some(g), None) => [RGBColor(214, 39, 40), RGBColor(140, 86, 75)][g % 2],
-        (Some(_), Some(p)) => darker(crate::planners::colour(p)),
+        (Some(0), Some(p)) => darker(crate::planners::colour(p)),
+        // Another global phase's local arms: the planner's colour halfway to white.
+        (Some(_), Some(p)) => {
+            let RGBColor(r, g, b) = crate::planners::colour(p);
+            RGBColor(((r as u16 + 255) / 2) as u8, ((g as u16 + 255) / 2) as u8, ((b as u16 + 255) / 2) as u8)
+        }
     }
 }
 
