@@ -66,7 +66,8 @@ impl Variant {
 fn changed_params(spec: &PlannerSpec) -> String {
     let registry = crate::planners::registry();
     let (Ok(ran), Ok(default)) = (registry.resolve(spec), registry.defaults(&spec.name)) else { return String::new() };
-    let (serde_json::Value::Object(ran), serde_json::Value::Object(default)) = (ran.spec().params, default.spec().params)
+    let (serde_json::Value::Object(ran), serde_json::Value::Object(default)) =
+        (ran.spec().params, default.spec().params)
     else {
         return String::new();
     };

@@ -9,8 +9,8 @@ use nalgebra::Vector3;
 use crate::planners;
 use crate::trial::{self, RecordTarget, RunOptions};
 use crate::{ablation, bench, compare, diagnose, experiment, plant, report, scenes, table};
-use nbv_sim::config::{OccluderSide, PlannerSpec, SceneSpec, TrialConfig};
 use nbv_core::utility::GainMeasure;
+use nbv_sim::config::{OccluderSide, PlannerSpec, SceneSpec, TrialConfig};
 
 /// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
 /// tomato-plant nodes (GradientNBV, ICRA 2024). With no subcommand, runs `nbv run` with its

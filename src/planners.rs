@@ -101,7 +101,10 @@ mod tests {
     fn results_files_keep_their_planner_form() {
         // A planner without parameters is its bare name, one with parameters a map of them all.
         assert_eq!(serde_json::to_string(&default_spec("random")).unwrap(), r#""random""#);
-        assert_eq!(serde_json::to_string(&default_spec("sampling")).unwrap(), r#"{"sampling":{"objective":"ray_sum"}}"#);
+        assert_eq!(
+            serde_json::to_string(&default_spec("sampling")).unwrap(),
+            r#"{"sampling":{"objective":"ray_sum"}}"#
+        );
         assert!(serde_json::to_value(default_spec("gradient")).unwrap()["gradient"]["optimizer"]["step_size"]
             .as_f64()
             .is_some_and(|a| a == 0.065));
@@ -113,8 +116,13 @@ mod tests {
         full.as_object_mut().unwrap().remove("objective");
         let old = registry().resolve(&PlannerSpec::with_params("screened", full)).unwrap();
         assert_eq!(old.spec().params["objective"], "ray_sum");
-        let partial = registry().resolve(&PlannerSpec::with_params("screened", serde_json::json!({"probes": 3}))).unwrap();
-        assert_eq!(partial.spec().params["objective"], "voxel_gain", "a hand-written partial map takes today's default");
+        let partial =
+            registry().resolve(&PlannerSpec::with_params("screened", serde_json::json!({"probes": 3}))).unwrap();
+        assert_eq!(
+            partial.spec().params["objective"],
+            "voxel_gain",
+            "a hand-written partial map takes today's default"
+        );
     }
 
     #[test]
@@ -139,8 +147,14 @@ mod tests {
         let nested = resolve("gradient", serde_json::json!({"optimizer": {"kind": "ascent"}})).unwrap_err();
         assert!(nested.to_string().starts_with("planner.gradient.optimizer: missing field `step_size`"), "{nested}");
         let objective = resolve("sampling", serde_json::json!({"objective": "voxel_gian"})).unwrap_err();
-        assert!(objective.to_string().starts_with("planner.sampling.objective: unknown variant `voxel_gian`"), "{objective}");
-        assert_eq!(resolve("random", serde_json::json!({"candidates": 20})).unwrap_err().field, "planner.random.candidates");
+        assert!(
+            objective.to_string().starts_with("planner.sampling.objective: unknown variant `voxel_gian`"),
+            "{objective}"
+        );
+        assert_eq!(
+            resolve("random", serde_json::json!({"candidates": 20})).unwrap_err().field,
+            "planner.random.candidates"
+        );
         assert!(r.defaults("gradiant").unwrap_err().to_string().contains("unknown planner \"gradiant\""));
     }
 }

@@ -145,7 +145,9 @@ impl Arm {
         let global = self.global.phase();
         match self.local {
             None => ScanSettings { sweep_views: budget + 1, local_views: 0, global, ..ScanSettings::default() },
-            Some(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), global, ..ScanSettings::default() },
+            Some(_) => {
+                ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), global, ..ScanSettings::default() }
+            }
         }
     }
 }
@@ -321,7 +323,9 @@ fn arm_legend(arm: &str) -> String {
 /// next-best views on G and lighter after those on I_s (red and brown for them alone).
 fn arm_colour(arm: &str) -> plotters::style::RGBColor {
     use plotters::style::RGBColor;
-    let darker = |RGBColor(r, g, b): RGBColor| RGBColor((r as f64 * 0.55) as u8, (g as f64 * 0.55) as u8, (b as f64 * 0.55) as u8);
+    let darker = |RGBColor(r, g, b): RGBColor| {
+        RGBColor((r as f64 * 0.55) as u8, (g as f64 * 0.55) as u8, (b as f64 * 0.55) as u8)
+    };
     match arm_parts(arm) {
         (None, None) => RGBColor(0, 0, 0),
         (None, Some(p)) => crate::planners::colour(p),

@@ -178,7 +178,6 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     Ok(out)
 }
 
-
 /// One experiment's trials grouped by planner, in report order.
 fn by_planner<'a>(experiment: &str, trials: &'a [TrialLine]) -> Vec<(&'a str, Vec<&'a TrialLine>)> {
     let mut groups: BTreeMap<(usize, &str), Vec<&TrialLine>> = BTreeMap::new();

@@ -119,12 +119,14 @@ impl GlobalArg {
             GlobalArg::Sweep => nbv_scan::GlobalPhase::Sweep,
             GlobalArg::Nbv => nbv_scan::GlobalPhase::NEXT_BEST_VIEW,
             GlobalArg::NbvRaySum => match nbv_scan::GlobalPhase::NEXT_BEST_VIEW {
-                nbv_scan::GlobalPhase::NextBestView { targets, yaw_deg, stride, .. } => nbv_scan::GlobalPhase::NextBestView {
-                    targets,
-                    yaw_deg,
-                    stride,
-                    measure: nbv_core::utility::GainMeasure::RaySum,
-                },
+                nbv_scan::GlobalPhase::NextBestView { targets, yaw_deg, stride, .. } => {
+                    nbv_scan::GlobalPhase::NextBestView {
+                        targets,
+                        yaw_deg,
+                        stride,
+                        measure: nbv_core::utility::GainMeasure::RaySum,
+                    }
+                }
                 other => other,
             },
         }

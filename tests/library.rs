@@ -155,7 +155,10 @@ impl Plugin for ApproachPlugin {
     fn build(&self, app: &mut App) {
         app.insert_resource(self.clone()).add_systems(
             Update,
-            plan_approach.in_set(NbvSet::Plan).in_set(nbv_sim::PlannerSystems).run_if(nbv_sim::planner::planning_needed),
+            plan_approach
+                .in_set(NbvSet::Plan)
+                .in_set(nbv_sim::PlannerSystems)
+                .run_if(nbv_sim::planner::planning_needed),
         );
     }
 }

@@ -126,7 +126,9 @@ pub fn first_shared_seed(experiment_seed: u64, trials: u64, planner_tags: &[(&st
     }
     let diagnose = [("diagnose", DIAGNOSE_CANDIDATES)];
     for t in 0..trials {
-        for (name, tag) in [("occlusion", OCCLUSION_EXPERIMENT), ("nodes", NODES_EXPERIMENT), ("plants", PLANTS_EXPERIMENT)] {
+        for (name, tag) in
+            [("occlusion", OCCLUSION_EXPERIMENT), ("nodes", NODES_EXPERIMENT), ("plants", PLANTS_EXPERIMENT)]
+        {
             if let Some(clash) = add(experiment_trial(experiment_seed, tag, t), format!("{name} trial {t} placement")) {
                 return Some(clash);
             }

@@ -232,9 +232,11 @@ pub fn prepare_scan(config: &TrialConfig, settings: ScanSettings) -> Result<(Sce
     scene.roi = Roi { centre_m: region.centre_m(), edge_m: size.max() };
     scene.start_view = sweep[0];
     if sweep.iter().chain(&candidates).any(|v| scene.grid.voxel_of(&v.camera_m).is_some()) {
-        return Err(
-            nbv_sim::ConfigError::new("scan.sweep_standoff_m", "puts the global phase's cameras inside the region").into()
-        );
+        return Err(nbv_sim::ConfigError::new(
+            "scan.sweep_standoff_m",
+            "puts the global phase's cameras inside the region",
+        )
+        .into());
     }
     Ok((scene, ScanPlugin { settings, region, sweep, candidates, plane_x_m: base_m.x }))
 }

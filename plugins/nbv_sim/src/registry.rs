@@ -83,13 +83,20 @@ impl<P: Planner> RegisteredPlanner for Registered<P> {
     }
 
     fn resolve(&self, params: &serde_json::Value) -> Result<PlannerChoice, ConfigError> {
-        let at = |path: String| if path == "." { format!("planner.{}", P::NAME) } else { format!("planner.{}.{path}", P::NAME) };
+        let at = |path: String| {
+            if path == "." {
+                format!("planner.{}", P::NAME)
+            } else {
+                format!("planner.{}.{path}", P::NAME)
+            }
+        };
         let params: P::Params = if params.is_null() {
             P::Params::default()
         } else {
             let mut params = params.clone();
             P::upgrade(&mut params);
-            serde_path_to_error::deserialize(params).map_err(|e| ConfigError::new(at(e.path().to_string()), e.inner().to_string()))?
+            serde_path_to_error::deserialize(params)
+                .map_err(|e| ConfigError::new(at(e.path().to_string()), e.inner().to_string()))?
         };
         P::validate(&params).map_err(|e| e.within(&format!("planner.{}", P::NAME)))?;
         Ok(PlannerChoice(Arc::new(Configured::<P> { params })))
@@ -338,7 +345,10 @@ mod tests {
         let choice = r.resolve(&PlannerSpec::with_params("stepper", serde_json::json!({"step_m": 0.2}))).unwrap();
         // The upgrade ran before reading, and the written spec holds every field.
         assert_eq!(choice.spec().params, serde_json::json!({"step_m": 0.2, "objective": "voxel_gain"}));
-        assert_eq!(r.defaults("stepper").unwrap().spec().params, serde_json::json!({"step_m": 0.1, "objective": "ray_sum"}));
+        assert_eq!(
+            r.defaults("stepper").unwrap().spec().params,
+            serde_json::json!({"step_m": 0.1, "objective": "ray_sum"})
+        );
         // A planner without parameters reads `{}` or nothing and writes its bare name.
         let idle = r.resolve(&PlannerSpec::with_params("idle", serde_json::json!({}))).unwrap();
         assert_eq!(idle.spec(), PlannerSpec::named("idle"));

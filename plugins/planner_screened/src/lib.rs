@@ -133,7 +133,10 @@ impl Planner for ScreenedNbv {
         };
         if let Some(map) = params.as_object_mut() {
             if written_in_full_before_objective(map) {
-                map.insert("objective".into(), serde_json::Value::String(nbv_core::utility::GainMeasure::RaySum.name().into()));
+                map.insert(
+                    "objective".into(),
+                    serde_json::Value::String(nbv_core::utility::GainMeasure::RaySum.name().into()),
+                );
             }
         }
     }
