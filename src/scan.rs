@@ -11,6 +11,7 @@ use bevy::prelude::*;
 use clap::Args;
 
 use nbv_core::class::NodeClass;
+use nbv_core::utility::GainMeasure;
 use nbv_rerun::RerunRecorderPlugin;
 use nbv_robot::ArmPlugin;
 use nbv_scan::{prepare_scan, ScanPlugin, ScanReport, ScanSettings, VisitEnd};
@@ -117,18 +118,8 @@ impl GlobalArg {
     pub fn phase(self) -> nbv_scan::GlobalPhase {
         match self {
             GlobalArg::Sweep => nbv_scan::GlobalPhase::Sweep,
-            GlobalArg::Nbv => nbv_scan::GlobalPhase::NEXT_BEST_VIEW,
-            GlobalArg::NbvRaySum => match nbv_scan::GlobalPhase::NEXT_BEST_VIEW {
-                nbv_scan::GlobalPhase::NextBestView { targets, yaw_deg, stride, .. } => {
-                    nbv_scan::GlobalPhase::NextBestView {
-                        targets,
-                        yaw_deg,
-                        stride,
-                        measure: nbv_core::utility::GainMeasure::RaySum,
-                    }
-                }
-                other => other,
-            },
+            GlobalArg::Nbv => nbv_scan::GlobalPhase::next_best_view(GainMeasure::VoxelGain),
+            GlobalArg::NbvRaySum => nbv_scan::GlobalPhase::next_best_view(GainMeasure::RaySum),
         }
     }
 }

@@ -8,6 +8,16 @@ fn report(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).expect("report written")).expect("valid JSON")
 }
 
+/// Runs `nbv scan` with `args`, unrecorded, its report written to `json`, and reads the report.
+fn scan_report(json: &std::path::Path, args: &[&str]) -> serde_json::Value {
+    let mut argv = vec!["scan"];
+    argv.extend_from_slice(args);
+    argv.extend_from_slice(&["--no-record", "--out", json.to_str().unwrap()]);
+    let out = run(&argv);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    report(json)
+}
+
 /// A small scan (young plant, 4 sweep views, 1 local view per node, 10 views in all) does
 /// every phase: it sweeps, visits nodes with the local planner on their own ROI, uses its whole
 /// budget, finds nodes, and records the queue and the ROI.
@@ -73,24 +83,8 @@ fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
 fn a_global_next_best_view_scores_every_candidate_and_takes_the_best() {
     let dir = scratch_dir("scan-nbv");
     let scan = |global: &str| {
-        let json = dir.join(format!("{global}.json"));
-        let out = run(&[
-            "scan",
-            "--plant",
-            "stage2",
-            "--views",
-            "3",
-            "--sweep-views",
-            "4",
-            "--sweep-only",
-            "--global",
-            global,
-            "--no-record",
-            "--out",
-            json.to_str().unwrap(),
-        ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        report(&json)
+        let args = ["--plant", "stage2", "--views", "3", "--sweep-views", "4", "--sweep-only", "--global", global];
+        scan_report(&dir.join(format!("{global}.json")), &args)
     };
     let nbv = scan("nbv-ray-sum");
     let views = nbv["report"]["views"].as_array().unwrap();
@@ -115,23 +109,8 @@ fn a_global_next_best_view_scores_every_candidate_and_takes_the_best() {
 fn the_same_scan_gives_the_same_report() {
     let dir = scratch_dir("scan-repeat");
     let scan = |name: &str| {
-        let json = dir.join(name);
-        let out = run(&[
-            "scan",
-            "--plant",
-            "stage1",
-            "--views",
-            "5",
-            "--sweep-views",
-            "3",
-            "--local-views",
-            "1",
-            "--no-record",
-            "--out",
-            json.to_str().unwrap(),
-        ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let mut r = report(&json);
+        let args = ["--plant", "stage1", "--views", "5", "--sweep-views", "3", "--local-views", "1"];
+        let mut r = scan_report(&dir.join(name), &args);
         for k in ["scan_s", "set_up_s", "evaluate_s"] {
             r.as_object_mut().unwrap().remove(k);
         }
@@ -149,22 +128,7 @@ fn a_hand_built_plant_scores_as_known() {
     let dir = scratch_dir("scan-example");
     let json = dir.join("scan.json");
     let plant = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/plants/example.obj");
-    let out = run(&[
-        "scan",
-        "--plant-mesh",
-        plant,
-        "--views",
-        "5",
-        "--sweep-views",
-        "3",
-        "--local-views",
-        "1",
-        "--no-record",
-        "--out",
-        json.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let r = report(&json);
+    let r = scan_report(&json, &["--plant-mesh", plant, "--views", "5", "--sweep-views", "3", "--local-views", "1"]);
     let nodes = r["report"]["nodes"].as_array().unwrap();
     let ids: Vec<u64> = nodes.iter().map(|n| n["node"].as_u64().unwrap()).collect();
     assert_eq!(ids, [0, 1], "{nodes:?}");

@@ -90,18 +90,12 @@ pub enum GlobalPhase {
 }
 
 impl GlobalPhase {
-    /// Global next-best views with the defaults: 12 lattice points, each seen straight and turned
-    /// by ±30° (36 candidates), scored with one ray per 16 × 16 pixels (2040 rays of the L515's
-    /// 960 × 540, a ray per 1.4 cm at the stem: the coarse map's voxels are 6 mm).
-    pub const NEXT_BEST_VIEW: Self =
-        GlobalPhase::NextBestView { targets: 12, yaw_deg: 30.0, stride: 16, measure: GainMeasure::VoxelGain };
-
-    /// The name results and tables use: `sweep` or `nbv`.
-    pub fn name(&self) -> &'static str {
-        match self {
-            GlobalPhase::Sweep => "sweep",
-            GlobalPhase::NextBestView { .. } => "nbv",
-        }
+    /// Global next-best views with the defaults, ranked by `measure`: 12 lattice points, each
+    /// seen straight and turned by ±30° (36 candidates), scored with one ray per 16 × 16 pixels
+    /// (2040 rays of the L515's 960 × 540, a ray per 1.4 cm at the stem: the coarse map's voxels
+    /// are 6 mm).
+    pub const fn next_best_view(measure: GainMeasure) -> Self {
+        GlobalPhase::NextBestView { targets: 12, yaw_deg: 30.0, stride: 16, measure }
     }
 }
 
@@ -1040,7 +1034,12 @@ mod tests {
             stride,
             measure: GainMeasure::VoxelGain,
         };
-        assert!(ScanSettings { global: GlobalPhase::NEXT_BEST_VIEW, ..ScanSettings::default() }.validate().is_ok());
+        assert!(ScanSettings {
+            global: GlobalPhase::next_best_view(GainMeasure::VoxelGain),
+            ..ScanSettings::default()
+        }
+        .validate()
+        .is_ok());
         let global: [(&str, GlobalPhase); 4] = [
             ("scan.global.targets", nbv(0, 30.0, 16)),
             ("scan.global.yaw_deg", nbv(12, 90.0, 16)),

@@ -56,30 +56,15 @@ pub struct NoParams {}
 
 /// A registered planner with its parameter type erased.
 trait RegisteredPlanner: Send + Sync {
-    fn name(&self) -> &'static str;
-    fn display_name(&self) -> &'static str;
-    fn summary(&self) -> &'static str;
-    fn seed_tag(&self) -> Option<u64>;
+    fn info(&self) -> PlannerInfo;
     fn resolve(&self, params: &serde_json::Value) -> Result<PlannerChoice, ConfigError>;
 }
 
 struct Registered<P>(std::marker::PhantomData<fn() -> P>);
 
 impl<P: Planner> RegisteredPlanner for Registered<P> {
-    fn name(&self) -> &'static str {
-        P::NAME
-    }
-
-    fn display_name(&self) -> &'static str {
-        P::DISPLAY_NAME
-    }
-
-    fn summary(&self) -> &'static str {
-        P::SUMMARY
-    }
-
-    fn seed_tag(&self) -> Option<u64> {
-        P::SEED_TAG
+    fn info(&self) -> PlannerInfo {
+        PlannerInfo::of::<P>()
     }
 
     fn resolve(&self, params: &serde_json::Value) -> Result<PlannerChoice, ConfigError> {
@@ -105,11 +90,10 @@ impl<P: Planner> RegisteredPlanner for Registered<P> {
 
 /// A planner with its checked parameters, type erased.
 trait ConfiguredPlanner: Send + Sync {
-    fn name(&self) -> &'static str;
+    fn info(&self) -> PlannerInfo;
     fn spec(&self) -> PlannerSpec;
     fn add_to(&self, group: PluginGroupBuilder) -> PluginGroupBuilder;
     fn add_to_app(&self, app: &mut App);
-    fn display_name(&self) -> &'static str;
 }
 
 struct Configured<P: Planner> {
@@ -117,8 +101,8 @@ struct Configured<P: Planner> {
 }
 
 impl<P: Planner> ConfiguredPlanner for Configured<P> {
-    fn name(&self) -> &'static str {
-        P::NAME
+    fn info(&self) -> PlannerInfo {
+        PlannerInfo::of::<P>()
     }
 
     fn spec(&self) -> PlannerSpec {
@@ -135,10 +119,6 @@ impl<P: Planner> ConfiguredPlanner for Configured<P> {
     fn add_to_app(&self, app: &mut App) {
         app.add_plugins(P::plugin(self.params.clone()));
     }
-
-    fn display_name(&self) -> &'static str {
-        P::DISPLAY_NAME
-    }
 }
 
 /// A planner with its parameters, read and checked by a registry: what a trial runs.
@@ -148,12 +128,12 @@ pub struct PlannerChoice(Arc<dyn ConfiguredPlanner>);
 impl PlannerChoice {
     /// The planner's name.
     pub fn name(&self) -> &'static str {
-        self.0.name()
+        self.0.info().name
     }
 
     /// The name tables print.
     pub fn display_name(&self) -> &'static str {
-        self.0.display_name()
+        self.0.info().display_name
     }
 
     /// The spec with every parameter written out (a bare name for a planner without any), as
@@ -198,6 +178,13 @@ pub struct PlannerInfo {
     pub seed_tag: Option<u64>,
 }
 
+impl PlannerInfo {
+    /// Planner `P`'s entry.
+    fn of<P: Planner>() -> Self {
+        Self { name: P::NAME, display_name: P::DISPLAY_NAME, summary: P::SUMMARY, seed_tag: P::SEED_TAG }
+    }
+}
+
 /// The planners an app can run, in the order tables and figures list them.
 #[derive(Default)]
 pub struct PlannerRegistry {
@@ -228,17 +215,12 @@ impl PlannerRegistry {
 
     /// Every planner's entry, in registration order.
     pub fn info(&self) -> impl Iterator<Item = PlannerInfo> + '_ {
-        self.planners.iter().map(|p| PlannerInfo {
-            name: p.name(),
-            display_name: p.display_name(),
-            summary: p.summary(),
-            seed_tag: p.seed_tag(),
-        })
+        self.planners.iter().map(|p| p.info())
     }
 
     /// Every planner's name, in registration order.
     pub fn names(&self) -> Vec<&'static str> {
-        self.planners.iter().map(|p| p.name()).collect()
+        self.info().map(|p| p.name).collect()
     }
 
     /// The entry of the planner called `name`.
@@ -248,14 +230,14 @@ impl PlannerRegistry {
 
     /// The position of the planner called `name` in the registry (tables' order).
     pub fn position(&self, name: &str) -> Option<usize> {
-        self.planners.iter().position(|p| p.name() == name)
+        self.info().position(|p| p.name == name)
     }
 
     /// Reads and checks a spec's parameters into the planner's own type. The error names the
     /// field (`planner.screened.probes: must lie in 1..=candidates (16), got 0`), or the
     /// planners there are when the name is unknown.
     pub fn resolve(&self, spec: &PlannerSpec) -> Result<PlannerChoice, ConfigError> {
-        let planner = self.planners.iter().find(|p| p.name() == spec.name).ok_or_else(|| {
+        let planner = self.planners.iter().find(|p| p.info().name == spec.name).ok_or_else(|| {
             ConfigError::new(
                 "planner",
                 format!("unknown planner {:?} (expected one of {})", spec.name, self.names().join(", ")),
