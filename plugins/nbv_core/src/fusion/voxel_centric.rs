@@ -130,11 +130,9 @@ pub(super) fn mark_crossed_voxels(
         // Depth-first, so at most 7 pending octants per level.
         let mut pending = vec![(vlo, vhi, BLOCK)];
         while let Some((vlo, vhi, size)) = pending.pop() {
-            if !pass.undecided(vlo, vhi) {
-                continue;
-            }
+            let Some(rect) = pass.undecided(vlo, vhi) else { continue };
             if size <= LEAF {
-                pass.each_voxel(vlo, vhi);
+                pass.each_voxel(vlo, vhi, rect);
                 continue;
             }
             let half = size / 2;
@@ -255,6 +253,50 @@ impl TileBounds {
 
 /// An inclusive rectangle of pixel indices `(u0, u1, v0, v1)`.
 type PixelRect = (usize, usize, usize, usize);
+
+/// Widest and tallest pixel rectangle (pixels) a [`CandidateMask`] holds: one `u64` per row.
+const MASK_EDGE: usize = 64;
+
+/// The pixels that can cross some voxel of one box: those inside the box's pixel rectangle
+/// (one pixel wider each way, for rounding) whose segment reaches the box's nearest point, as
+/// one bit per pixel. Built once per box with a vectorised compare, it replaces the voxels'
+/// per-tile bounds and row scans: a voxel only tests the set bits inside its own rectangle.
+struct CandidateMask {
+    /// The rectangle the bits cover.
+    rect: PixelRect,
+    /// Bit `u − u0` of row `v − v0`: pixel (u, v) is a candidate.
+    rows: [u64; MASK_EDGE],
+}
+
+impl CandidateMask {
+    /// The mask of the box `[vlo, vhi)` whose pixel rectangle is `rect`, or `None` when the
+    /// rectangle is too large for one.
+    #[inline(always)]
+    fn new(pass: &VoxelPass, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) -> Option<Self> {
+        let (u0, u1) = (rect.0.saturating_sub(1), (rect.1 + 1).min(pass.w - 1));
+        let (v0, v1) = (rect.2.saturating_sub(1), (rect.3 + 1).min(pass.h - 1));
+        if u1 - u0 >= MASK_EDGE || v1 - v0 >= MASK_EDGE {
+            return None;
+        }
+        let (spec, origin, res) = (pass.spec, &pass.origin, pass.spec.resolution_m);
+        let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
+        let bhi = spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
+        let closest = Vector3::new(
+            clamp_finite(origin.x, blo.x, bhi.x),
+            clamp_finite(origin.y, blo.y, bhi.y),
+            clamp_finite(origin.z, blo.z, bhi.z),
+        );
+        // Every voxel of the box is at least this far away, and a pixel whose f32 length is
+        // below `floor32` has `length_at_most` below it: no voxel of the box can accept it.
+        let floor32 = ((closest - origin).norm() / (1.0 + F32_LENGTH_SLACK) * (1.0 - 1e-6)) as f32;
+        let mut rows = [0u64; MASK_EDGE];
+        for (v, row) in (v0..=v1).zip(rows.iter_mut()) {
+            let lengths = &pass.lengths[v * pass.w + u0..=v * pass.w + u1];
+            *row = lengths.iter().enumerate().fold(0u64, |bits, (j, &l)| bits | u64::from(l >= floor32) << j);
+        }
+        Some(Self { rect: (u0, u1, v0, v1), rows })
+    }
+}
 
 /// What the voxel tests of one frame share: the camera, the segments and their per-tile bounds.
 struct VoxelPass<'a> {
@@ -380,16 +422,16 @@ impl<'a> VoxelPass<'a> {
     }
 
     /// Decides a whole box of voxels `[vlo, vhi)` when it can: nothing in it is crossed, or
-    /// everything is (then marks it). Returns true when the box is undecided.
-    fn undecided(&self, vlo: [usize; 3], vhi: [usize; 3]) -> bool {
+    /// everything is (then marks it). Returns the box's pixel rectangle when it is undecided.
+    fn undecided(&self, vlo: [usize; 3], vhi: [usize; 3]) -> Option<PixelRect> {
         let (spec, origin, res) = (self.spec, &self.origin, self.spec.resolution_m);
         let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
         let bhi = spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
-        let Some(rect) = self.rect_of(&blo, &bhi) else { return false };
+        let rect = self.rect_of(&blo, &bhi)?;
         let closest = Vector3::from_fn(|a, _| origin[a].clamp(blo[a], bhi[a]));
         let (shortest, longest) = self.rect_range(rect);
         if (closest - origin).norm() >= longest {
-            return false;
+            return None;
         }
         // Whole-box acceptance: every voxel's nearest-pixel ray passes through its inscribed
         // ball (all of the box is nearer than `sure_depth` and projects well inside the
@@ -399,7 +441,7 @@ impl<'a> VoxelPass<'a> {
                 |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
             );
         if (farthest - origin).norm() < self.near_m {
-            return false;
+            return None;
         }
         if (farthest - origin).norm() < shortest && self.box_inside(&blo, &bhi) {
             for vk in vlo[2]..vhi[2] {
@@ -408,32 +450,77 @@ impl<'a> VoxelPass<'a> {
                     self.marks.set_run(first, vhi[0] - vlo[0]);
                 }
             }
-            return false;
+            return None;
         }
-        true
+        Some(rect)
     }
 
-    /// Tests and marks every voxel of the box `[vlo, vhi)` (at most [`LEAF`] voxels along x).
-    fn each_voxel(&self, vlo: [usize; 3], vhi: [usize; 3]) {
+    /// Tests and marks every voxel of the box `[vlo, vhi)` (at most [`LEAF`] voxels along x),
+    /// whose pixel rectangle is `rect`.
+    fn each_voxel(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) {
         #[cfg(target_arch = "x86_64")]
         if super::use_avx2() {
             // SAFETY: the CPU has AVX2, checked just above.
-            unsafe { self.each_voxel_avx2(vlo, vhi) };
+            unsafe { self.each_voxel_avx2(vlo, vhi, rect) };
             return;
         }
-        self.each_voxel_body(vlo, vhi);
+        self.each_voxel_body(vlo, vhi, rect);
     }
 
-    /// [`Self::each_voxel`] compiled for AVX2: the run screen below vectorises four voxels
-    /// at a time. The same IEEE operations (no FMA), so the same bits.
+    /// [`Self::each_voxel`] compiled for AVX2: the candidate mask's compares and the run screen
+    /// below vectorise. The same IEEE operations (no FMA), so the same bits.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn each_voxel_avx2(&self, vlo: [usize; 3], vhi: [usize; 3]) {
-        self.each_voxel_body(vlo, vhi);
+    fn each_voxel_avx2(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) {
+        self.each_voxel_body(vlo, vhi, rect);
     }
 
     #[inline(always)]
-    fn each_voxel_body(&self, vlo: [usize; 3], vhi: [usize; 3]) {
+    fn each_voxel_body(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) {
+        match CandidateMask::new(self, vlo, vhi, rect) {
+            Some(mask) => self.each_voxel_masked(vlo, vhi, &mask),
+            None => self.each_voxel_searched(vlo, vhi),
+        }
+    }
+
+    /// [`Self::each_voxel_body`] for a box whose candidate pixels fit a [`CandidateMask`]: each
+    /// voxel the run screen leaves undecided is tested against the candidates inside its
+    /// pixel rectangle only.
+    #[inline(always)]
+    fn each_voxel_masked(&self, vlo: [usize; 3], vhi: [usize; 3], mask: &CandidateMask) {
+        let (spec, res) = (self.spec, self.spec.resolution_m);
+        let first_centre = spec.centre_of(vlo);
+        let pc_first = self.rt * (first_centre - self.origin);
+        let run = vhi[0] - vlo[0];
+        for vk in vlo[2]..vhi[2] {
+            for vj in vlo[1]..vhi[1] {
+                let pc0 = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
+                let lo0 = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
+                let first = spec.linear(vlo[0], vj, vk);
+                let run_voxels = RunVoxels::new(self, pc0, lo0);
+                let decided: [Screen; LEAF] =
+                    std::array::from_fn(|i| self.screen_nearest(&run_voxels.pc[i], run_voxels.reach[i]));
+                for (i, idx) in (first..first + run).enumerate() {
+                    let crossed = match decided[i] {
+                        Screen::Crossed => true,
+                        Screen::NotCrossed => false,
+                        Screen::Undecided => {
+                            let (pc, lo, reach) = (run_voxels.pc[i], run_voxels.lo[i], run_voxels.reach[i]);
+                            self.voxel_crossed_by_candidate(mask, &pc, &lo, &(lo + Vector3::repeat(res)), reach)
+                        }
+                    };
+                    if crossed {
+                        FrameMarks::set(&self.marks.miss, idx);
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`Self::each_voxel_body`] for a box too large on screen for a [`CandidateMask`]: the run
+    /// screen, then the full search of [`Self::voxel_crossed`].
+    #[inline(always)]
+    fn each_voxel_searched(&self, vlo: [usize; 3], vhi: [usize; 3]) {
         let (spec, res) = (self.spec, self.spec.resolution_m);
         let first_centre = spec.centre_of(vlo);
         let pc_first = self.rt * (first_centre - self.origin);
@@ -461,6 +548,80 @@ impl<'a> VoxelPass<'a> {
                 }
             }
         }
+    }
+
+    /// The first half of [`Self::screen_voxel`]: crossed when the ray through the pixel nearest
+    /// to the voxel's centre passes inside its inscribed ball and its segment reaches the centre;
+    /// not crossed when the voxel is [`walk_near_parts`]'s or touches the camera plane.
+    #[inline(always)]
+    fn screen_nearest(&self, pc: &Vector3<f64>, reach: f64) -> Screen {
+        let (k, w, h) = (self.k, self.w as f64, self.h as f64);
+        let (inv_fx, inv_fy) = self.inv_focal;
+        if reach < self.near_m || pc.z <= self.half_diag.max(self.ext.z) {
+            return Screen::NotCrossed;
+        }
+        let inv_z = 1.0 / pc.z;
+        let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
+        let (un, vn) = (uc + 0.5, vc + 0.5);
+        if un >= 0.0 && vn >= 0.0 && un < w && vn < h {
+            let (ui, vi) = (un as i64 as usize, vn as i64 as usize);
+            let (du, dv) = ((ui as f64 - uc) * inv_fx, (vi as f64 - vc) * inv_fy);
+            let off2 = pc.z * pc.z * (du * du + dv * dv);
+            let l = length_at_least(self.lengths[vi * self.w + ui]);
+            if off2 < self.screen_ball2 && l > 0.0 && l * l > pc.norm_squared() * (1.0 + 1e-12) {
+                return Screen::Crossed;
+            }
+        }
+        Screen::Undecided
+    }
+
+    /// Does a segment cross the voxel `[lo, hi]` (centre `pc` in the camera frame, nearest
+    /// point `reach` metres from the camera, not touching the camera plane)? Only the pixels of
+    /// `mask` inside the projection of the voxel's camera-frame bounding box can: a segment
+    /// that crosses the voxel reaches past its nearest point, and its ray's pixel centre lies in
+    /// the voxel's projection.
+    #[inline(always)]
+    fn voxel_crossed_by_candidate(
+        &self,
+        mask: &CandidateMask,
+        pc: &Vector3<f64>,
+        lo: &Vector3<f64>,
+        hi: &Vector3<f64>,
+        reach: f64,
+    ) -> bool {
+        let (k, w, h) = (self.k, self.w as f64, self.h as f64);
+        let ext = &self.ext;
+        let (iz_near, iz_far) = (1.0 / (pc.z - ext.z), 1.0 / (pc.z + ext.z));
+        let extreme = |lo: f64, hi: f64| {
+            (lo * if lo >= 0.0 { iz_far } else { iz_near }, hi * if hi >= 0.0 { iz_near } else { iz_far })
+        };
+        let (xl, xh) = extreme(pc.x - ext.x, pc.x + ext.x);
+        let (yl, yh) = extreme(pc.y - ext.y, pc.y + ext.y);
+        let (a, b) = (ceil_non_negative(k.fx * xl + k.cx - 1e-6), floor_at_most(k.fx * xh + k.cx + 1e-6, w - 1.0));
+        let (c, d) = (ceil_non_negative(k.fy * yl + k.cy - 1e-6), floor_at_most(k.fy * yh + k.cy + 1e-6, h - 1.0));
+        if a > b || c > d {
+            return false;
+        }
+        let (u0, u1, v0, v1) = mask.rect;
+        let (a, b) = ((a as i64 as usize).max(u0), (b as i64 as usize).min(u1));
+        let (c, d) = ((c as i64 as usize).max(v0), (d as i64 as usize).min(v1));
+        if a > b || c > d {
+            return false;
+        }
+        let span = b - a + 1;
+        let columns = if span == 64 { u64::MAX } else { (1u64 << span) - 1 };
+        let (lengths, inv_d, origin) = (self.lengths, self.inv_d, &self.origin);
+        for v in c..=d {
+            let mut bits = (mask.rows[v - v0] >> (a - u0)) & columns;
+            while bits != 0 {
+                let p = v * self.w + a + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if length_at_most(lengths[p]) > reach && segment_crosses(origin, &inv_d[p], lo, hi) {
+                    return true;
+                }
+            }
+        }
+        false
     }
 
     /// Decides what it can of a run of [`LEAF`] voxels along x with bounds that imply the exact
