@@ -123,16 +123,18 @@ pub(super) fn mark_crossed_voxels(
     // whole if it can be (a surface usually cuts only some of them), down to boxes of
     // LEAF³ voxels, which go voxel by voxel.
     let nb = spec.dims.map(|d| d.div_ceil(BLOCK));
-    (0..nb[0] * nb[1] * nb[2]).into_par_iter().for_each(|b| {
+    // Per worker: the pending boxes (depth-first, so at most 7 pending octants per level) and
+    // the candidate mask the leaves reuse.
+    let scratch = || (Vec::with_capacity(32), CandidateMask::default());
+    (0..nb[0] * nb[1] * nb[2]).into_par_iter().for_each_init(scratch, |(pending, mask), b| {
         let bi = [b % nb[0], (b / nb[0]) % nb[1], b / (nb[0] * nb[1])];
         let vlo = bi.map(|x| x * BLOCK);
         let vhi = [0, 1, 2].map(|a| ((bi[a] + 1) * BLOCK).min(spec.dims[a]));
-        // Depth-first, so at most 7 pending octants per level.
-        let mut pending = vec![(vlo, vhi, BLOCK)];
+        pending.push((vlo, vhi, BLOCK));
         while let Some((vlo, vhi, size)) = pending.pop() {
             let Some(rect) = pass.undecided(vlo, vhi) else { continue };
             if size <= LEAF {
-                pass.each_voxel(vlo, vhi, rect);
+                pass.each_voxel(vlo, vhi, rect, mask);
                 continue;
             }
             let half = size / 2;
@@ -187,6 +189,95 @@ impl RunVoxels {
             (closest - origin).norm()
         });
         Self { pc, lo, reach }
+    }
+}
+
+/// Per voxel of a [`RunVoxels`], the pixel rectangles [`VoxelPass::each_voxel_masked`] decides
+/// it from, clipped to the [`CandidateMask`]'s rectangle, as inclusive `[u_min, u_max, v_min,
+/// v_max]` (empty when a minimum exceeds its maximum): `bbox` holds the projection of the voxel's
+/// camera-frame bounding box, `square` the pixels whose rays pass inside its inscribed ball.
+/// Computed lane by lane without branches (`i32` pixel indices, so that the roundings
+/// vectorise), every rectangle errs on its safe side: `bbox` contains the projection, `square`
+/// lies inside the ball test.
+struct RunRects {
+    testable: [bool; LEAF],
+    bbox: [[i32; 4]; LEAF],
+    square: [[i32; 4]; LEAF],
+    /// The projected centres (pixels).
+    uc: [f64; LEAF],
+    vc: [f64; LEAF],
+}
+
+impl RunRects {
+    #[inline(always)]
+    fn new(pass: &VoxelPass, mask: &CandidateMask, voxels: &RunVoxels) -> Self {
+        let (k, ext) = (pass.k, &pass.ext);
+        let (u0, u1, v0, v1) = mask.rect;
+        let (u0, u1, v0, v1) = (u0 as f64, u1 as f64, v0 as f64, v1 as f64);
+        let plane = pass.half_diag.max(ext.z);
+        // ⌈x⌉ within [lo, hi + 1] and ⌊x⌋ within [lo − 1, hi]: the clamp first keeps the casts
+        // in range, and a clamp to integers commutes with the rounding.
+        let ceil = |x: f64, lo: f64, hi: f64| {
+            let x = clamp_to(x, lo, hi + 1.0);
+            // SAFETY: x is finite and within i32's range.
+            let t = unsafe { x.to_int_unchecked::<i32>() };
+            t + i32::from((t as f64) < x)
+        };
+        let floor = |x: f64, lo: f64, hi: f64| {
+            let x = clamp_to(x, lo - 1.0, hi);
+            // SAFETY: as above.
+            let t = unsafe { x.to_int_unchecked::<i32>() };
+            t - i32::from((t as f64) > x)
+        };
+        let mut out = Self {
+            testable: [false; LEAF],
+            bbox: [[0; 4]; LEAF],
+            square: [[0; 4]; LEAF],
+            uc: [0.0; LEAF],
+            vc: [0.0; LEAF],
+        };
+        for i in 0..LEAF {
+            let pc = &voxels.pc[i];
+            let testable = voxels.reach[i] >= pass.near_m && pc.z > plane;
+            // Lanes that are not tested still compute, on a harmless depth.
+            let z = if testable { pc.z } else { plane + 1.0 };
+            let (iz_near, iz_far, inv_z) = (1.0 / (z - ext.z), 1.0 / (z + ext.z), 1.0 / z);
+            // x/z is monotonic in x and in z over the bounding box (z > 0 on all of it), so its
+            // extremes are at the corners picked by the signs (likewise y).
+            let extreme = |lo: f64, hi: f64| {
+                (lo * if lo >= 0.0 { iz_far } else { iz_near }, hi * if hi >= 0.0 { iz_near } else { iz_far })
+            };
+            let (xl, xh) = extreme(pc.x - ext.x, pc.x + ext.x);
+            let (yl, yh) = extreme(pc.y - ext.y, pc.y + ext.y);
+            out.bbox[i] = [
+                ceil(k.fx * xl + k.cx - 1e-6, u0, u1),
+                floor(k.fx * xh + k.cx + 1e-6, u0, u1),
+                ceil(k.fy * yl + k.cy - 1e-6, v0, v1),
+                floor(k.fy * yh + k.cy + 1e-6, v0, v1),
+            ];
+            let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
+            // Pixels within (su, sv) of the projected centre pass, at the centre's depth,
+            // within `square_half_m`·√2 < the ball test's radius of it.
+            let (su, sv) = (k.fx * pass.square_half_m * inv_z, k.fy * pass.square_half_m * inv_z);
+            out.square[i] =
+                [ceil(uc - su, u0, u1), floor(uc + su, u0, u1), ceil(vc - sv, v0, v1), floor(vc + sv, v0, v1)];
+            out.testable[i] = testable;
+            out.uc[i] = uc;
+            out.vc[i] = vc;
+        }
+        out
+    }
+}
+
+/// `x` clamped to `[lo, hi]`, a NaN to `lo`: for finite bounds, always finite and within them
+/// (so a cast of it to an integer type that holds the bounds needs no saturating fix-ups).
+#[inline(always)]
+fn clamp_to(x: f64, lo: f64, hi: f64) -> f64 {
+    let x = if x >= lo { x } else { lo };
+    if x <= hi {
+        x
+    } else {
+        hi
     }
 }
 
@@ -257,26 +348,39 @@ type PixelRect = (usize, usize, usize, usize);
 /// Widest and tallest pixel rectangle (pixels) a [`CandidateMask`] holds: one `u64` per row.
 const MASK_EDGE: usize = 64;
 
-/// The pixels that can cross some voxel of one box: those inside the box's pixel rectangle
-/// (one pixel wider each way, for rounding) whose segment reaches the box's nearest point, as
-/// one bit per pixel. Built once per box with a vectorised compare, it replaces the voxels'
-/// per-tile bounds and row scans: a voxel only tests the set bits inside its own rectangle.
+/// The pixels that can cross some voxel of one box, as one bit per pixel of the box's pixel
+/// rectangle (one pixel wider each way, for rounding), and those whose segment passes the whole
+/// box. Built once per box with vectorised compares, it replaces the voxels' per-tile bounds and
+/// row scans: a voxel only looks at the bits inside its own rectangle.
 struct CandidateMask {
     /// The rectangle the bits cover.
     rect: PixelRect,
-    /// Bit `u − u0` of row `v − v0`: pixel (u, v) is a candidate.
-    rows: [u64; MASK_EDGE],
+    /// Bit `u − u0` of row `v − v0`: the segment of pixel (u, v) reaches the box's nearest point.
+    live: [u64; MASK_EDGE],
+    /// Likewise: the segment reaches past the box's farthest point.
+    through: [u64; MASK_EDGE],
+    /// Some pixel is live.
+    any_live: bool,
+    /// Every live pixel passes through (no segment ends within the box's distances), so a
+    /// voxel's nearest pixel says nothing that the through bits do not.
+    pure: bool,
+}
+
+impl Default for CandidateMask {
+    fn default() -> Self {
+        Self { rect: (0, 0, 0, 0), live: [0; MASK_EDGE], through: [0; MASK_EDGE], any_live: false, pure: true }
+    }
 }
 
 impl CandidateMask {
-    /// The mask of the box `[vlo, vhi)` whose pixel rectangle is `rect`, or `None` when the
-    /// rectangle is too large for one.
+    /// Makes this the mask of the box `[vlo, vhi)` whose pixel rectangle is `rect`; false
+    /// (and the mask unusable) when the rectangle is too large for one.
     #[inline(always)]
-    fn new(pass: &VoxelPass, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) -> Option<Self> {
+    fn fill<const AVX2: bool>(&mut self, pass: &VoxelPass, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) -> bool {
         let (u0, u1) = (rect.0.saturating_sub(1), (rect.1 + 1).min(pass.w - 1));
         let (v0, v1) = (rect.2.saturating_sub(1), (rect.3 + 1).min(pass.h - 1));
         if u1 - u0 >= MASK_EDGE || v1 - v0 >= MASK_EDGE {
-            return None;
+            return false;
         }
         let (spec, origin, res) = (pass.spec, &pass.origin, pass.spec.resolution_m);
         let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
@@ -286,16 +390,81 @@ impl CandidateMask {
             clamp_finite(origin.y, blo.y, bhi.y),
             clamp_finite(origin.z, blo.z, bhi.z),
         );
-        // Every voxel of the box is at least this far away, and a pixel whose f32 length is
+        let farthest =
+            Vector3::from_fn(
+                |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
+            );
+        // Every voxel of the box is at least `closest` away, and a pixel whose f32 length is
         // below `floor32` has `length_at_most` below it: no voxel of the box can accept it.
         let floor32 = ((closest - origin).norm() / (1.0 + F32_LENGTH_SLACK) * (1.0 - 1e-6)) as f32;
-        let mut rows = [0u64; MASK_EDGE];
-        for (v, row) in (v0..=v1).zip(rows.iter_mut()) {
-            let lengths = &pass.lengths[v * pass.w + u0..=v * pass.w + u1];
-            *row = lengths.iter().enumerate().fold(0u64, |bits, (j, &l)| bits | u64::from(l >= floor32) << j);
+        // A pixel whose f32 length is above `ceil32` has `length_at_least` beyond the box's
+        // farthest point (the cast rounds by at most 2⁻²⁴, well inside the 10⁻⁶ margin).
+        let ceil32 = ((farthest - origin).norm() / (1.0 - F32_LENGTH_SLACK) * (1.0 + 1e-6)) as f32;
+        let (mut any_live, mut pure) = (0u64, true);
+        for (i, v) in (v0..=v1).enumerate() {
+            let (start, n) = (v * pass.w + u0, u1 - u0 + 1);
+            let (l_bits, t_bits) = if AVX2 {
+                // SAFETY: AVX2 is only asked for where the CPU has it (`each_voxel_avx2`).
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    row_bits_avx2(pass.lengths, start, n, floor32, ceil32)
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                row_bits(&pass.lengths[start..start + n], floor32, ceil32)
+            } else {
+                row_bits(&pass.lengths[start..start + n], floor32, ceil32)
+            };
+            self.live[i] = l_bits;
+            self.through[i] = t_bits;
+            any_live |= l_bits;
+            pure &= l_bits == t_bits;
         }
-        Some(Self { rect: (u0, u1, v0, v1), rows })
+        (self.rect, self.any_live, self.pure) = ((u0, u1, v0, v1), any_live != 0, pure);
+        true
     }
+
+    /// Is a bit of `rows` set inside the pixel rectangle `(a, b, c, d)` (within `self.rect`)?
+    #[inline(always)]
+    fn any(&self, rows: &[u64; MASK_EDGE], (a, b, c, d): PixelRect) -> bool {
+        let (u0, _, v0, _) = self.rect;
+        let span = b - a + 1;
+        let columns = if span == 64 { u64::MAX } else { (1u64 << span) - 1 };
+        rows[c - v0..=d - v0].iter().any(|&r| (r >> (a - u0)) & columns != 0)
+    }
+}
+
+/// The bits of one row of a [`CandidateMask`]: `(l ≥ floor32, l > ceil32)` for each length.
+#[inline(always)]
+fn row_bits(lengths: &[f32], floor32: f32, ceil32: f32) -> (u64, u64) {
+    lengths.iter().enumerate().fold((0, 0), |(live, through), (j, &l)| {
+        (live | u64::from(l >= floor32) << j, through | u64::from(l > ceil32) << j)
+    })
+}
+
+/// [`row_bits`] of `lengths[start..start + n]` (n ≤ 64), eight lengths per compare, with AVX2;
+/// the same bits. A last group of fewer than eight still loads eight where `lengths` has them
+/// and drops the extra bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn row_bits_avx2(lengths: &[f32], start: usize, n: usize, floor32: f32, ceil32: f32) -> (u64, u64) {
+    use std::arch::x86_64::*;
+    let (lo, hi) = (_mm256_set1_ps(floor32), _mm256_set1_ps(ceil32));
+    let (mut live, mut through) = (0u64, 0u64);
+    let mut at = 0;
+    while at < n {
+        if start + at + 8 > lengths.len() {
+            let (l, t) = row_bits(&lengths[start + at..start + n], floor32, ceil32);
+            return (live | l << at, through | t << at);
+        }
+        // SAFETY: lengths[start + at..start + at + 8] is in bounds (just checked).
+        let l = unsafe { _mm256_loadu_ps(lengths.as_ptr().add(start + at)) };
+        live |= (_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(l, lo)) as u8 as u64) << at;
+        through |= (_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(l, hi)) as u8 as u64) << at;
+        at += 8;
+    }
+    let keep = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+    (live & keep, through & keep)
 }
 
 /// What the voxel tests of one frame share: the camera, the segments and their per-tile bounds.
@@ -334,6 +503,9 @@ struct VoxelPass<'a> {
     /// The screen's inscribed-ball test: `voxel_crossed`'s radius with a little more slack,
     /// squared (m²), as the screen compares squares whose roundings differ by a few ulps.
     screen_ball2: f64,
+    /// Half the side (metres, at a voxel centre's depth) of the square of pixel offsets whose
+    /// rays pass the ball test: its half diagonal is just inside the test's radius.
+    square_half_m: f64,
 }
 
 impl<'a> VoxelPass<'a> {
@@ -391,6 +563,7 @@ impl<'a> VoxelPass<'a> {
             ext,
             inv_focal: (1.0 / k.fx, 1.0 / k.fy),
             screen_ball2: (0.5 * res * (1.0 - 2e-9)).powi(2),
+            square_half_m: 0.5 * res * (1.0 - 1e-6) / std::f64::consts::SQRT_2,
         }
     }
 
@@ -457,37 +630,56 @@ impl<'a> VoxelPass<'a> {
 
     /// Tests and marks every voxel of the box `[vlo, vhi)` (at most [`LEAF`] voxels along x),
     /// whose pixel rectangle is `rect`.
-    fn each_voxel(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) {
+    fn each_voxel(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect, mask: &mut CandidateMask) {
         #[cfg(target_arch = "x86_64")]
         if super::use_avx2() {
             // SAFETY: the CPU has AVX2, checked just above.
-            unsafe { self.each_voxel_avx2(vlo, vhi, rect) };
+            unsafe { self.each_voxel_avx2(vlo, vhi, rect, mask) };
             return;
         }
-        self.each_voxel_body(vlo, vhi, rect);
+        self.each_voxel_body::<false>(vlo, vhi, rect, mask);
     }
 
     /// [`Self::each_voxel`] compiled for AVX2: the candidate mask's compares and the run screen
     /// below vectorise. The same IEEE operations (no FMA), so the same bits.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn each_voxel_avx2(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) {
-        self.each_voxel_body(vlo, vhi, rect);
+    fn each_voxel_avx2(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect, mask: &mut CandidateMask) {
+        self.each_voxel_body::<true>(vlo, vhi, rect, mask);
     }
 
     #[inline(always)]
-    fn each_voxel_body(&self, vlo: [usize; 3], vhi: [usize; 3], rect: PixelRect) {
-        match CandidateMask::new(self, vlo, vhi, rect) {
-            Some(mask) => self.each_voxel_masked(vlo, vhi, &mask),
-            None => self.each_voxel_searched(vlo, vhi),
+    fn each_voxel_body<const AVX2: bool>(
+        &self,
+        vlo: [usize; 3],
+        vhi: [usize; 3],
+        rect: PixelRect,
+        mask: &mut CandidateMask,
+    ) {
+        if mask.fill::<AVX2>(self, vlo, vhi, rect) {
+            self.each_voxel_masked(vlo, vhi, mask);
+        } else {
+            self.each_voxel_searched(vlo, vhi);
         }
     }
 
     /// [`Self::each_voxel_body`] for a box whose candidate pixels fit a [`CandidateMask`]: each
-    /// voxel the run screen leaves undecided is tested against the candidates inside its
-    /// pixel rectangle only.
+    /// voxel is decided from the bits inside its own pixel rectangles ([`RunRects`]), in this
+    /// order:
+    /// - not crossed when the voxel is [`walk_near_parts`]'s or touches the camera plane (as in
+    ///   [`Self::screen_voxel`]), or when no live pixel lies inside the projection of its
+    ///   camera-frame bounding box (a crossing ray's pixel centre lies in the voxel's projection);
+    /// - crossed when a through pixel lies in the square, around the projected centre, whose
+    ///   rays pass inside the voxel's inscribed ball (the screen's ball test, with its length
+    ///   test implied by passing the whole box);
+    /// - crossed when the nearest pixel passes the screen's ball test (only useful when some
+    ///   segment ends within the box);
+    /// - otherwise by the exact test of each live pixel in the rectangle.
     #[inline(always)]
     fn each_voxel_masked(&self, vlo: [usize; 3], vhi: [usize; 3], mask: &CandidateMask) {
+        if !mask.any_live {
+            return;
+        }
         let (spec, res) = (self.spec, self.spec.resolution_m);
         let first_centre = spec.centre_of(vlo);
         let pc_first = self.rt * (first_centre - self.origin);
@@ -497,24 +689,68 @@ impl<'a> VoxelPass<'a> {
                 let pc0 = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
                 let lo0 = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
                 let first = spec.linear(vlo[0], vj, vk);
-                let run_voxels = RunVoxels::new(self, pc0, lo0);
-                let decided: [Screen; LEAF] =
-                    std::array::from_fn(|i| self.screen_nearest(&run_voxels.pc[i], run_voxels.reach[i]));
+                let voxels = RunVoxels::new(self, pc0, lo0);
+                let rects = RunRects::new(self, mask, &voxels);
                 for (i, idx) in (first..first + run).enumerate() {
-                    let crossed = match decided[i] {
-                        Screen::Crossed => true,
-                        Screen::NotCrossed => false,
-                        Screen::Undecided => {
-                            let (pc, lo, reach) = (run_voxels.pc[i], run_voxels.lo[i], run_voxels.reach[i]);
-                            self.voxel_crossed_by_candidate(mask, &pc, &lo, &(lo + Vector3::repeat(res)), reach)
-                        }
-                    };
-                    if crossed {
+                    if self.voxel_crossed_in_mask(mask, &voxels, &rects, i) {
                         FrameMarks::set(&self.marks.miss, idx);
                     }
                 }
             }
         }
+    }
+
+    /// The decision of [`Self::each_voxel_masked`] for voxel `i` of a run.
+    #[inline(always)]
+    fn voxel_crossed_in_mask(&self, mask: &CandidateMask, voxels: &RunVoxels, rects: &RunRects, i: usize) -> bool {
+        let [a, b, c, d] = rects.bbox[i];
+        if !rects.testable[i] || a > b || c > d {
+            return false;
+        }
+        let bbox = (a as usize, b as usize, c as usize, d as usize);
+        if !mask.any(&mask.live, bbox) {
+            return false;
+        }
+        let [sa, sb, sc, sd] = rects.square[i];
+        if sa <= sb && sc <= sd && mask.any(&mask.through, (sa as usize, sb as usize, sc as usize, sd as usize)) {
+            return true;
+        }
+        let (pc, lo, reach) = (&voxels.pc[i], &voxels.lo[i], voxels.reach[i]);
+        if !mask.pure && self.nearest_pixel_crosses(pc, rects.uc[i], rects.vc[i]) {
+            return true;
+        }
+        let (lengths, inv_d, origin) = (self.lengths, self.inv_d, &self.origin);
+        let hi = lo + Vector3::repeat(self.spec.resolution_m);
+        let (u0, _, v0, _) = mask.rect;
+        let span = bbox.1 - bbox.0 + 1;
+        let columns = if span == 64 { u64::MAX } else { (1u64 << span) - 1 };
+        for v in bbox.2..=bbox.3 {
+            let mut bits = (mask.live[v - v0] >> (bbox.0 - u0)) & columns;
+            while bits != 0 {
+                let p = v * self.w + bbox.0 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if length_at_most(lengths[p]) > reach && segment_crosses(origin, &inv_d[p], lo, &hi) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    /// The screen's sufficient test on the pixel nearest to the voxel's projected centre
+    /// `(uc, vc)`: its ray passes inside the inscribed ball and its segment reaches the centre.
+    #[inline(always)]
+    fn nearest_pixel_crosses(&self, pc: &Vector3<f64>, uc: f64, vc: f64) -> bool {
+        let (un, vn) = (uc + 0.5, vc + 0.5);
+        if !(un >= 0.0 && vn >= 0.0 && un < self.w as f64 && vn < self.h as f64) {
+            return false;
+        }
+        let (inv_fx, inv_fy) = self.inv_focal;
+        let (ui, vi) = (un as i64 as usize, vn as i64 as usize);
+        let (du, dv) = ((ui as f64 - uc) * inv_fx, (vi as f64 - vc) * inv_fy);
+        let off2 = pc.z * pc.z * (du * du + dv * dv);
+        let l = length_at_least(self.lengths[vi * self.w + ui]);
+        off2 < self.screen_ball2 && l > 0.0 && l * l > pc.norm_squared() * (1.0 + 1e-12)
     }
 
     /// [`Self::each_voxel_body`] for a box too large on screen for a [`CandidateMask`]: the run
@@ -548,80 +784,6 @@ impl<'a> VoxelPass<'a> {
                 }
             }
         }
-    }
-
-    /// The first half of [`Self::screen_voxel`]: crossed when the ray through the pixel nearest
-    /// to the voxel's centre passes inside its inscribed ball and its segment reaches the centre;
-    /// not crossed when the voxel is [`walk_near_parts`]'s or touches the camera plane.
-    #[inline(always)]
-    fn screen_nearest(&self, pc: &Vector3<f64>, reach: f64) -> Screen {
-        let (k, w, h) = (self.k, self.w as f64, self.h as f64);
-        let (inv_fx, inv_fy) = self.inv_focal;
-        if reach < self.near_m || pc.z <= self.half_diag.max(self.ext.z) {
-            return Screen::NotCrossed;
-        }
-        let inv_z = 1.0 / pc.z;
-        let (uc, vc) = (k.fx * pc.x * inv_z + k.cx, k.fy * pc.y * inv_z + k.cy);
-        let (un, vn) = (uc + 0.5, vc + 0.5);
-        if un >= 0.0 && vn >= 0.0 && un < w && vn < h {
-            let (ui, vi) = (un as i64 as usize, vn as i64 as usize);
-            let (du, dv) = ((ui as f64 - uc) * inv_fx, (vi as f64 - vc) * inv_fy);
-            let off2 = pc.z * pc.z * (du * du + dv * dv);
-            let l = length_at_least(self.lengths[vi * self.w + ui]);
-            if off2 < self.screen_ball2 && l > 0.0 && l * l > pc.norm_squared() * (1.0 + 1e-12) {
-                return Screen::Crossed;
-            }
-        }
-        Screen::Undecided
-    }
-
-    /// Does a segment cross the voxel `[lo, hi]` (centre `pc` in the camera frame, nearest
-    /// point `reach` metres from the camera, not touching the camera plane)? Only the pixels of
-    /// `mask` inside the projection of the voxel's camera-frame bounding box can: a segment
-    /// that crosses the voxel reaches past its nearest point, and its ray's pixel centre lies in
-    /// the voxel's projection.
-    #[inline(always)]
-    fn voxel_crossed_by_candidate(
-        &self,
-        mask: &CandidateMask,
-        pc: &Vector3<f64>,
-        lo: &Vector3<f64>,
-        hi: &Vector3<f64>,
-        reach: f64,
-    ) -> bool {
-        let (k, w, h) = (self.k, self.w as f64, self.h as f64);
-        let ext = &self.ext;
-        let (iz_near, iz_far) = (1.0 / (pc.z - ext.z), 1.0 / (pc.z + ext.z));
-        let extreme = |lo: f64, hi: f64| {
-            (lo * if lo >= 0.0 { iz_far } else { iz_near }, hi * if hi >= 0.0 { iz_near } else { iz_far })
-        };
-        let (xl, xh) = extreme(pc.x - ext.x, pc.x + ext.x);
-        let (yl, yh) = extreme(pc.y - ext.y, pc.y + ext.y);
-        let (a, b) = (ceil_non_negative(k.fx * xl + k.cx - 1e-6), floor_at_most(k.fx * xh + k.cx + 1e-6, w - 1.0));
-        let (c, d) = (ceil_non_negative(k.fy * yl + k.cy - 1e-6), floor_at_most(k.fy * yh + k.cy + 1e-6, h - 1.0));
-        if a > b || c > d {
-            return false;
-        }
-        let (u0, u1, v0, v1) = mask.rect;
-        let (a, b) = ((a as i64 as usize).max(u0), (b as i64 as usize).min(u1));
-        let (c, d) = ((c as i64 as usize).max(v0), (d as i64 as usize).min(v1));
-        if a > b || c > d {
-            return false;
-        }
-        let span = b - a + 1;
-        let columns = if span == 64 { u64::MAX } else { (1u64 << span) - 1 };
-        let (lengths, inv_d, origin) = (self.lengths, self.inv_d, &self.origin);
-        for v in c..=d {
-            let mut bits = (mask.rows[v - v0] >> (a - u0)) & columns;
-            while bits != 0 {
-                let p = v * self.w + a + bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                if length_at_most(lengths[p]) > reach && segment_crosses(origin, &inv_d[p], lo, hi) {
-                    return true;
-                }
-            }
-        }
-        false
     }
 
     /// Decides what it can of a run of [`LEAF`] voxels along x with bounds that imply the exact
