@@ -364,11 +364,20 @@ struct CandidateMask {
     /// Every live pixel passes through (no segment ends within the box's distances), so a
     /// voxel's nearest pixel says nothing that the through bits do not.
     pure: bool,
+    /// Every pixel of the rectangle passes through.
+    all_through: bool,
 }
 
 impl Default for CandidateMask {
     fn default() -> Self {
-        Self { rect: (0, 0, 0, 0), live: [0; MASK_EDGE], through: [0; MASK_EDGE], any_live: false, pure: true }
+        Self {
+            rect: (0, 0, 0, 0),
+            live: [0; MASK_EDGE],
+            through: [0; MASK_EDGE],
+            any_live: false,
+            pure: true,
+            all_through: false,
+        }
     }
 }
 
@@ -401,8 +410,11 @@ impl CandidateMask {
         // farthest point (the cast rounds by at most 2⁻²⁴, well inside the 10⁻⁶ margin).
         let ceil32 = ((farthest - origin).norm() / (1.0 - F32_LENGTH_SLACK) * (1.0 + 1e-6)) as f32;
         let (mut any_live, mut pure) = (0u64, true);
+        let n = u1 - u0 + 1;
+        let full = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
+        let mut all_through = true;
         for (i, v) in (v0..=v1).enumerate() {
-            let (start, n) = (v * pass.w + u0, u1 - u0 + 1);
+            let start = v * pass.w + u0;
             let (l_bits, t_bits) = if AVX2 {
                 // SAFETY: AVX2 is only asked for where the CPU has it (`each_voxel_avx2`).
                 #[cfg(target_arch = "x86_64")]
@@ -418,8 +430,9 @@ impl CandidateMask {
             self.through[i] = t_bits;
             any_live |= l_bits;
             pure &= l_bits == t_bits;
+            all_through &= t_bits == full;
         }
-        (self.rect, self.any_live, self.pure) = ((u0, u1, v0, v1), any_live != 0, pure);
+        (self.rect, self.any_live, self.pure, self.all_through) = ((u0, u1, v0, v1), any_live != 0, pure, all_through);
         true
     }
 
@@ -617,15 +630,19 @@ impl<'a> VoxelPass<'a> {
             return None;
         }
         if (farthest - origin).norm() < shortest && self.box_inside(&blo, &bhi) {
-            for vk in vlo[2]..vhi[2] {
-                for vj in vlo[1]..vhi[1] {
-                    let first = spec.linear(vlo[0], vj, vk);
-                    self.marks.set_run(first, vhi[0] - vlo[0]);
-                }
-            }
+            self.mark_box(vlo, vhi);
             return None;
         }
         Some(rect)
+    }
+
+    /// Marks every voxel of the box `[vlo, vhi)` as missed.
+    fn mark_box(&self, vlo: [usize; 3], vhi: [usize; 3]) {
+        for vk in vlo[2]..vhi[2] {
+            for vj in vlo[1]..vhi[1] {
+                self.marks.set_run(self.spec.linear(vlo[0], vj, vk), vhi[0] - vlo[0]);
+            }
+        }
     }
 
     /// Tests and marks every voxel of the box `[vlo, vhi)` (at most [`LEAF`] voxels along x),
@@ -657,6 +674,18 @@ impl<'a> VoxelPass<'a> {
         mask: &mut CandidateMask,
     ) {
         if mask.fill::<AVX2>(self, vlo, vhi, rect) {
+            // The whole-box acceptance of `undecided`, now that the pixels are known one by one
+            // rather than by tiles: every voxel's nearest pixel (inside the rectangle, which the
+            // image does not clip) passes through the box.
+            if mask.all_through {
+                let res = self.spec.resolution_m;
+                let blo = self.spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
+                let bhi = self.spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
+                if self.box_inside(&blo, &bhi) {
+                    self.mark_box(vlo, vhi);
+                    return;
+                }
+            }
             self.each_voxel_masked(vlo, vhi, mask);
         } else {
             self.each_voxel_searched(vlo, vhi);
