@@ -281,11 +281,13 @@ fn clamp_to(x: f64, lo: f64, hi: f64) -> f64 {
     }
 }
 
-/// Per-tile bounds on the segment lengths, `(shortest, longest)`, with a 2-D sparse table over
-/// them: the bounds of any rectangle of tiles take four lookups, however large it is. (Boxes near
-/// the camera, as a trial's views at the arm's distance have, project over thousands of tiles;
-/// scanning them was four tenths of such a frame's fusion.) A min or max is exact, so the
-/// bounds are the same numbers as a scan over the rectangle's tiles would give.
+/// Per-tile bounds on the segment lengths, `(shortest, longest)` of the stored `f32` lengths,
+/// with a 2-D sparse table over them: the bounds of any rectangle of tiles take four lookups,
+/// however large it is. (Boxes near the camera, as a trial's views at the arm's distance have,
+/// project over thousands of tiles; scanning them was four tenths of such a frame's fusion.) A
+/// min or max is exact, so the bounds are the same numbers as a scan over the rectangle's tiles
+/// would give; and as [`length_at_least`] and [`length_at_most`] are monotonic, applying them to
+/// the table's bounds gives the same numbers as a table of their values.
 struct TileBounds {
     /// Tiles per image row and column.
     tw: usize,
@@ -293,37 +295,40 @@ struct TileBounds {
     /// Levels along x: `table` holds, at level (kx, ky), the bounds over the 2^kx × 2^ky tiles
     /// from each tile (entries whose span leaves the image are unused).
     levels_x: usize,
-    table: Vec<(f64, f64)>,
+    table: Vec<(f32, f32)>,
 }
 
 impl TileBounds {
-    fn new(per_tile: Vec<(f64, f64)>, tw: usize, th: usize) -> Self {
+    fn new(per_tile: Vec<(f32, f32)>, tw: usize, th: usize) -> Self {
         let levels = |n: usize| (usize::BITS - n.max(1).leading_zeros()) as usize;
         let (levels_x, levels_y) = (levels(tw), levels(th));
         let n = tw * th;
-        let mut table = vec![(f64::INFINITY, f64::NEG_INFINITY); n * levels_x * levels_y];
+        let mut table = vec![(f32::INFINITY, f32::NEG_INFINITY); n * levels_x * levels_y];
         table[..n].copy_from_slice(&per_tile);
-        let both = |(a, b): (f64, f64), (c, d): (f64, f64)| (a.min(c), b.max(d));
+        let both = |(a, b): (f32, f32), (c, d): (f32, f32)| (a.min(c), b.max(d));
         for ky in 0..levels_y {
             for kx in 0..levels_x {
                 if kx == 0 && ky == 0 {
                     continue;
                 }
                 let at = (ky * levels_x + kx) * n;
-                // From the level one step smaller along x (or, on the first column, along y).
+                // From the level one step smaller along x (or, on the first column, along y),
+                // which lies earlier in the table; rows of tiles in parallel.
                 let (from, step, along_x) = if kx > 0 {
                     ((ky * levels_x + kx - 1) * n, 1usize << (kx - 1), true)
                 } else {
                     (((ky - 1) * levels_x) * n, 1usize << (ky - 1), false)
                 };
                 let (span_x, span_y) = (1usize << kx, 1usize << ky);
-                for ty in 0..=th - span_y {
-                    for tx in 0..=tw - span_x {
+                let (before, level) = table.split_at_mut(at);
+                let source = &before[from..from + n];
+                level[..n].par_chunks_mut(tw).take(th + 1 - span_y).enumerate().for_each(|(ty, row)| {
+                    for (tx, entry) in row.iter_mut().enumerate().take(tw + 1 - span_x) {
                         let i = ty * tw + tx;
                         let j = if along_x { i + step } else { i + step * tw };
-                        table[at + i] = both(table[from + i], table[from + j]);
+                        *entry = both(source[i], source[j]);
                     }
-                }
+                });
             }
         }
         Self { tw, th, levels_x, table }
@@ -331,7 +336,7 @@ impl TileBounds {
 
     /// The bounds over tiles `tx0..=tx1` × `ty0..=ty1`: four overlapping power-of-two spans.
     #[inline]
-    fn range(&self, (tx0, tx1): (usize, usize), (ty0, ty1): (usize, usize)) -> (f64, f64) {
+    fn range(&self, (tx0, tx1): (usize, usize), (ty0, ty1): (usize, usize)) -> (f32, f32) {
         let log2 = |n: usize| (usize::BITS - 1 - n.leading_zeros()) as usize;
         let (kx, ky) = (log2(tx1 - tx0 + 1), log2(ty1 - ty0 + 1));
         let level = &self.table[(ky * self.levels_x + kx) * self.tw * self.th..];
@@ -533,7 +538,7 @@ impl<'a> VoxelPass<'a> {
         let k = rays.intrinsics;
         let (w, h) = (k.width as usize, k.height as usize);
         let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
-        let per_tile: Vec<(f64, f64)> = (0..tw * th)
+        let per_tile: Vec<(f32, f32)> = (0..tw * th)
             .into_par_iter()
             .map(|t| {
                 let (tx, ty) = (t % tw, t / tw);
@@ -544,7 +549,7 @@ impl<'a> VoxelPass<'a> {
                         hi = hi.max(l);
                     }
                 }
-                (length_at_least(lo), length_at_most(hi))
+                (lo, hi)
             })
             .collect();
         let tile_range = TileBounds::new(per_tile, tw, th);
@@ -582,7 +587,8 @@ impl<'a> VoxelPass<'a> {
 
     /// Bounds on the shortest and longest segment among the pixels of a rectangle (by tiles).
     fn rect_range(&self, (u0, u1, v0, v1): PixelRect) -> (f64, f64) {
-        self.tile_range.range((u0 / TILE, u1 / TILE), (v0 / TILE, v1 / TILE))
+        let (shortest, longest) = self.tile_range.range((u0 / TILE, u1 / TILE), (v0 / TILE, v1 / TILE));
+        (length_at_least(shortest), length_at_most(longest))
     }
 
     /// Pixel rectangle (inclusive, clipped) of pixel centres inside the projection of a world
@@ -863,7 +869,7 @@ impl<'a> VoxelPass<'a> {
         }
         let (tx0, tx1) = (a as i64 as usize / TILE, b as i64 as usize / TILE);
         let (ty0, ty1) = (c as i64 as usize / TILE, d as i64 as usize / TILE);
-        if reach >= self.tile_range.range((tx0, tx1), (ty0, ty1)).1 {
+        if reach >= length_at_most(self.tile_range.range((tx0, tx1), (ty0, ty1)).1) {
             return Screen::NotCrossed;
         }
         Screen::Undecided
@@ -976,13 +982,13 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         for (tw, th) in [(1, 1), (5, 3), (17, 9), (120, 68)] {
             // Lengths as fusion stores them: positive, or −∞ for a tile without segments.
-            let per_tile: Vec<(f64, f64)> = (0..tw * th)
+            let per_tile: Vec<(f32, f32)> = (0..tw * th)
                 .map(|_| {
                     if rng.random_bool(0.1) {
-                        (f64::NEG_INFINITY, f64::NEG_INFINITY)
+                        (f32::NEG_INFINITY, f32::NEG_INFINITY)
                     } else {
-                        let (a, b) = (rng.random_range(0.1..0.8), rng.random_range(0.1..0.8));
-                        (f64::min(a, b), f64::max(a, b))
+                        let (a, b): (f32, f32) = (rng.random_range(0.1..0.8), rng.random_range(0.1..0.8));
+                        (a.min(b), a.max(b))
                     }
                 })
                 .collect();
@@ -991,7 +997,7 @@ mod tests {
                 let (x0, x1) = (rng.random_range(0..tw), rng.random_range(0..tw));
                 let (y0, y1) = (rng.random_range(0..th), rng.random_range(0..th));
                 let (x0, x1, y0, y1) = (x0.min(x1), x0.max(x1), y0.min(y1), y0.max(y1));
-                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
                 for ty in y0..=y1 {
                     for tx in x0..=x1 {
                         lo = lo.min(per_tile[ty * tw + tx].0);
