@@ -4,6 +4,7 @@ use nalgebra::Vector3;
 
 use super::marks::FrameMarks;
 use super::rays::FrameRays;
+use crate::geometry::floor_i64;
 use crate::grid::GridSpec;
 
 ///
@@ -32,7 +33,8 @@ pub fn traverse_segment(spec: &GridSpec, from: &Vector3<f64>, to: &Vector3<f64>,
     let res = spec.resolution_m;
     let dims = [spec.dims[0] as i64, spec.dims[1] as i64, spec.dims[2] as i64];
     let cell = |t: f64, k: usize| -> i64 {
-        let g = ((from[k] + t * d[k] - spec.min_m[k]) / res).floor() as i64;
+        // ⌊·⌋ without the libm call `f64::floor` is on baseline x86-64 (the same integer).
+        let g = floor_i64((from[k] + t * d[k] - spec.min_m[k]) / res);
         g.clamp(0, dims[k] - 1)
     };
     let mut v = [cell(t0, 0), cell(t0, 1), cell(t0, 2)];

@@ -598,8 +598,10 @@ impl<'a> VoxelPass<'a> {
         let Some((u0, u1, v0, v1)) = self.k.project_box(&self.rt, &self.origin, lo, hi, 1e-9) else {
             return Some((0, w - 1, 0, h - 1));
         };
-        let (a, b) = (u0.ceil().max(0.0), u1.floor().min(w as f64 - 1.0));
-        let (c, d) = (v0.ceil().max(0.0), v1.floor().min(h as f64 - 1.0));
+        // max(⌈·⌉, 0) and min(⌊·⌋, edge) without libm (the same rectangle; an empty one stays
+        // empty).
+        let (a, b) = (ceil_non_negative(u0), floor_at_most(u1, w as f64 - 1.0));
+        let (c, d) = (ceil_non_negative(v0), floor_at_most(v1, h as f64 - 1.0));
         (a <= b && c <= d).then_some((a as usize, b as usize, c as usize, d as usize))
     }
 
