@@ -14,6 +14,12 @@ fn bench_fusion(c: &mut Criterion) {
     c.bench_function("fuse_depth 960x540 into 150x150x350", |b| {
         b.iter(|| fuse_depth(&mut grid, &camera, &view.pose(), &depth, None).unwrap())
     });
+    // From 12 cm, as a trial's views near the leaves: the clutter's silhouettes cover the image.
+    let near = Viewpoint::new(scene.roi.centre_m - Vector3::new(0.12, 0.0, 0.0), scene.roi.centre_m);
+    let near_depth = scene.render_depth(&camera, &near);
+    c.bench_function("fuse_depth 960x540 into 150x150x350 from 12 cm", |b| {
+        b.iter(|| fuse_depth(&mut grid, &camera, &near.pose(), &near_depth, None).unwrap())
+    });
 }
 
 fn bench_utility(c: &mut Criterion) {

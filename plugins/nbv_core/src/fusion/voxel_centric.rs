@@ -5,18 +5,29 @@
 //! 16³ voxels, and then the octants of undecided boxes down to 4³, are decided whole when they
 //! can be: skipped when they project outside the image or lie farther from the camera than every
 //! segment in their rectangle reaches (per-8 × 8-pixel-tile bounds on the segment lengths),
-//! marked when every segment there reaches past them. Inside an undecided 4³ box, each run of
-//! four voxels along x is first screened together ([`VoxelPass::screen_run`]: the pixel nearest
-//! to each centre's projection, which usually decides a voxel in front of the surface, and the
-//! length bounds of the pixel tiles its rectangle covers, which usually decide one behind
-//! it); the few left go through the full test, which searches the rest of the rectangle. Every decision uses the exact segment–cube predicate of the ray walk, or a
-//! bound that implies it, so the marked set is the same as [`super::dda::walk_rays`]'s.
+//! marked when every segment there reaches past them.
+//!
+//! An undecided 4³ box then builds a [`CandidateMask`] of its pixel rectangle, one bit per
+//! pixel: *live* where the pixel's segment reaches the box, *through* where it passes the box
+//! whole. (A plant's views are full of silhouettes: four in five undecided boxes lie between a
+//! leaf edge and what is behind it, with no segment ending inside them, so the per-tile bounds
+//! cannot decide them, but their pixels, one by one, mostly can.) Each voxel is then decided from
+//! the bits inside its own rectangles: not crossed when no live pixel lies in its projected
+//! bounding box; crossed when a through pixel lies in the square of pixels whose rays pass
+//! inside its inscribed ball; crossed when its nearest pixel passes that ball test; and only the
+//! rest by the exact test of each live pixel in its rectangle. A box whose every pixel passes
+//! through is marked whole. Boxes too large on screen for a mask (near the camera) take the
+//! older per-voxel screen ([`VoxelPass::screen_run`]) and full search. Every decision uses the
+//! exact segment–cube predicate of the ray walk, or a bound that implies it, so the marked set
+//! is the same as [`super::dda::walk_rays`]'s.
 //!
 //! Voxels within a few millimetres of the camera project to huge, badly bounded rectangles; they
 //! are found by walking the first part of every ray instead ([`walk_near_parts`]).
 //!
 //! On the bench frame (`nbv bench`) the octant split took the instructions per frame from 0.97 G
 //! to 0.73 G: a surface cuts a 16³ box, but most of its octants lie wholly in front or behind.
+//! On a Random trial's frames (stage6, one worker thread, callgrind) the candidate masks took
+//! fusion from 4.61 G to 2.11 G instructions.
 
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
