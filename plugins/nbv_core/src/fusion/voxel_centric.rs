@@ -728,6 +728,8 @@ impl<'a> VoxelPass<'a> {
         if !mask.any_live {
             return;
         }
+        // The run loop is written out here and in `each_voxel_searched`: shared through a
+        // closure it cost 18 % more instructions (callgrind, a Random stage6 trial).
         let (spec, res) = (self.spec, self.spec.resolution_m);
         let first_centre = spec.centre_of(vlo);
         let pc_first = self.rt * (first_centre - self.origin);
