@@ -407,24 +407,14 @@ impl CandidateMask {
         if u1 - u0 >= MASK_EDGE || v1 - v0 >= MASK_EDGE {
             return false;
         }
-        let (spec, origin, res) = (pass.spec, &pass.origin, pass.spec.resolution_m);
-        let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
-        let bhi = spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
-        let closest = Vector3::new(
-            clamp_finite(origin.x, blo.x, bhi.x),
-            clamp_finite(origin.y, blo.y, bhi.y),
-            clamp_finite(origin.z, blo.z, bhi.z),
-        );
-        let farthest =
-            Vector3::from_fn(
-                |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
-            );
-        // Every voxel of the box is at least `closest` away, and a pixel whose f32 length is
+        let (blo, bhi) = pass.box_m(vlo, vhi);
+        let (nearest, farthest) = pass.box_reach_m(&blo, &bhi);
+        // Every voxel of the box is at least `nearest` away, and a pixel whose f32 length is
         // below `floor32` has `length_at_most` below it: no voxel of the box can accept it.
-        let floor32 = ((closest - origin).norm() / (1.0 + F32_LENGTH_SLACK) * (1.0 - 1e-6)) as f32;
+        let floor32 = (nearest / (1.0 + F32_LENGTH_SLACK) * (1.0 - 1e-6)) as f32;
         // A pixel whose f32 length is above `ceil32` has `length_at_least` beyond the box's
         // farthest point (the cast rounds by at most 2⁻²⁴, well inside the 10⁻⁶ margin).
-        let ceil32 = ((farthest - origin).norm() / (1.0 - F32_LENGTH_SLACK) * (1.0 + 1e-6)) as f32;
+        let ceil32 = (farthest / (1.0 - F32_LENGTH_SLACK) * (1.0 + 1e-6)) as f32;
         let (mut any_live, mut pure) = (0u64, true);
         let n = u1 - u0 + 1;
         let full = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
@@ -629,30 +619,43 @@ impl<'a> VoxelPass<'a> {
     /// Decides a whole box of voxels `[vlo, vhi)` when it can: nothing in it is crossed, or
     /// everything is (then marks it). Returns the box's pixel rectangle when it is undecided.
     fn undecided(&self, vlo: [usize; 3], vhi: [usize; 3]) -> Option<PixelRect> {
-        let (spec, origin, res) = (self.spec, &self.origin, self.spec.resolution_m);
-        let blo = spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
-        let bhi = spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
+        let (blo, bhi) = self.box_m(vlo, vhi);
         let rect = self.rect_of(&blo, &bhi)?;
-        let closest = Vector3::from_fn(|a, _| origin[a].clamp(blo[a], bhi[a]));
+        let (nearest, farthest) = self.box_reach_m(&blo, &bhi);
         let (shortest, longest) = self.rect_range(rect);
-        if (closest - origin).norm() >= longest {
+        if nearest >= longest {
             return None;
         }
         // Whole-box acceptance: every voxel's nearest-pixel ray passes through its inscribed
         // ball (all of the box is nearer than `sure_depth` and projects well inside the
         // image) and every segment in the rectangle reaches past the box's farthest point.
-        let farthest =
-            Vector3::from_fn(
-                |a, _| if (origin[a] - blo[a]).abs() > (origin[a] - bhi[a]).abs() { blo[a] } else { bhi[a] },
-            );
-        if (farthest - origin).norm() < self.near_m {
+        if farthest < self.near_m {
             return None;
         }
-        if (farthest - origin).norm() < shortest && self.box_inside(&blo, &bhi) {
+        if farthest < shortest && self.box_inside(&blo, &bhi) {
             self.mark_box(vlo, vhi);
             return None;
         }
         Some(rect)
+    }
+
+    /// The world box `[lo, hi]` (metres) of the voxels `[vlo, vhi)`.
+    #[inline(always)]
+    fn box_m(&self, vlo: [usize; 3], vhi: [usize; 3]) -> (Vector3<f64>, Vector3<f64>) {
+        let (min, res) = (self.spec.min_m, self.spec.resolution_m);
+        let corner = |v: [usize; 3]| min + Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64) * res;
+        (corner(vlo), corner(vhi))
+    }
+
+    /// The distances (metres) from the camera to the nearest and the farthest point of the box
+    /// `[lo, hi]`.
+    #[inline(always)]
+    fn box_reach_m(&self, lo: &Vector3<f64>, hi: &Vector3<f64>) -> (f64, f64) {
+        let o = &self.origin;
+        let nearest =
+            Vector3::new(clamp_finite(o.x, lo.x, hi.x), clamp_finite(o.y, lo.y, hi.y), clamp_finite(o.z, lo.z, hi.z));
+        let farthest = Vector3::from_fn(|a, _| if (o[a] - lo[a]).abs() > (o[a] - hi[a]).abs() { lo[a] } else { hi[a] });
+        ((nearest - o).norm(), (farthest - o).norm())
     }
 
     /// Marks every voxel of the box `[vlo, vhi)` as missed.
@@ -697,9 +700,7 @@ impl<'a> VoxelPass<'a> {
             // rather than by tiles: every voxel's nearest pixel (inside the rectangle, which the
             // image does not clip) passes through the box.
             if mask.all_through {
-                let res = self.spec.resolution_m;
-                let blo = self.spec.min_m + Vector3::new(vlo[0] as f64, vlo[1] as f64, vlo[2] as f64) * res;
-                let bhi = self.spec.min_m + Vector3::new(vhi[0] as f64, vhi[1] as f64, vhi[2] as f64) * res;
+                let (blo, bhi) = self.box_m(vlo, vhi);
                 if self.box_inside(&blo, &bhi) {
                     self.mark_box(vlo, vhi);
                     return;
@@ -728,18 +729,13 @@ impl<'a> VoxelPass<'a> {
         if !mask.any_live {
             return;
         }
-        // The run loop is written out here and in `each_voxel_searched`: shared through a
-        // closure it cost 18 % more instructions (callgrind, a Random stage6 trial).
-        let (spec, res) = (self.spec, self.spec.resolution_m);
-        let first_centre = spec.centre_of(vlo);
-        let pc_first = self.rt * (first_centre - self.origin);
+        // The loops are written out here and in `each_voxel_searched`: shared through a closure
+        // they cost 18 % more instructions (callgrind, a Random stage6 trial).
+        let pc_first = self.rt * (self.spec.centre_of(vlo) - self.origin);
         let run = vhi[0] - vlo[0];
         for vk in vlo[2]..vhi[2] {
             for vj in vlo[1]..vhi[1] {
-                let pc0 = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
-                let lo0 = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
-                let first = spec.linear(vlo[0], vj, vk);
-                let voxels = RunVoxels::new(self, pc0, lo0);
+                let (first, voxels) = self.run_at(vlo, &pc_first, vj, vk);
                 let rects = RunRects::new(self, mask, &voxels);
                 for (i, idx) in (first..first + run).enumerate() {
                     if self.voxel_crossed_in_mask(mask, &voxels, &rects, i) {
@@ -803,21 +799,27 @@ impl<'a> VoxelPass<'a> {
         off2 < self.screen_ball2 && l > 0.0 && l * l > pc.norm_squared() * (1.0 + 1e-12)
     }
 
+    /// The run of voxels along x from voxel `(vlo[0], vj, vk)`, whose centre in the camera frame
+    /// `pc_first` is at voxel `vlo`: the linear index of its first voxel (voxels along x are
+    /// consecutive in the grid's linear order) and its [`RunVoxels`].
+    #[inline(always)]
+    fn run_at(&self, vlo: [usize; 3], pc_first: &Vector3<f64>, vj: usize, vk: usize) -> (usize, RunVoxels) {
+        let (spec, res) = (self.spec, self.spec.resolution_m);
+        let pc0 = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
+        let lo0 = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
+        (spec.linear(vlo[0], vj, vk), RunVoxels::new(self, pc0, lo0))
+    }
+
     /// [`Self::each_voxel_body`] for a box too large on screen for a [`CandidateMask`]: the run
     /// screen, then the full search of [`Self::voxel_crossed`].
     #[inline(always)]
     fn each_voxel_searched(&self, vlo: [usize; 3], vhi: [usize; 3]) {
-        let (spec, res) = (self.spec, self.spec.resolution_m);
-        let first_centre = spec.centre_of(vlo);
-        let pc_first = self.rt * (first_centre - self.origin);
+        let res = self.spec.resolution_m;
+        let pc_first = self.rt * (self.spec.centre_of(vlo) - self.origin);
         let run = vhi[0] - vlo[0];
         for vk in vlo[2]..vhi[2] {
             for vj in vlo[1]..vhi[1] {
-                let pc0 = pc_first + self.ay * (vj - vlo[1]) as f64 + self.az * (vk - vlo[2]) as f64;
-                let lo0 = spec.min_m + Vector3::new(vlo[0] as f64, vj as f64, vk as f64) * res;
-                // Voxels along x are consecutive in the grid's linear order.
-                let first = spec.linear(vlo[0], vj, vk);
-                let run_voxels = RunVoxels::new(self, pc0, lo0);
+                let (first, run_voxels) = self.run_at(vlo, &pc_first, vj, vk);
                 let decided = self.screen_run(&run_voxels);
                 for (i, idx) in (first..first + run).enumerate() {
                     let crossed = match decided[i] {
