@@ -353,14 +353,33 @@ impl RunArgs {
 pub fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     // A whole JSON document, or else the first line of a JSON-lines results file.
-    let value: serde_json::Value = serde_json::from_str(&text)
-        .or_else(|_| serde_json::from_str(text.lines().next().unwrap_or("")))
-        .with_context(|| format!("{} is not JSON", path.display()))?;
-    let mut inner =
-        ["trial", "config"].iter().find_map(|k| value.get(k).filter(|v| v.is_object()).cloned()).unwrap_or(value);
-    nbv_sim::planner_spec::upgrade_legacy_planner(&mut inner);
+    let document = if serde_json::from_str::<serde::de::IgnoredAny>(&text).is_ok() {
+        text.as_str()
+    } else {
+        text.lines().next().unwrap_or("")
+    };
+    let value: serde_json::Value =
+        serde_json::from_str(document).with_context(|| format!("{} is not JSON", path.display()))?;
+    let wrapper = ["trial", "config"].into_iter().find(|k| value.get(k).is_some_and(|v| v.is_object()));
+    let mut inner = wrapper.map_or_else(|| value.clone(), |k| value[k].clone());
+    // The configuration is read from its text, not from the parsed value, so that its objects
+    // keep the file's key order: a scene's `kind` comes first, and an error inside the scene
+    // then names its field (`scene.base_m`). A legacy planner is rewritten in the value first.
+    let read = if nbv_sim::planner_spec::upgrade_legacy_planner(&mut inner) {
+        serde_path_to_error::deserialize(inner)
+    } else {
+        let raw = match wrapper {
+            Some(key) => {
+                let parts: std::collections::HashMap<String, &serde_json::value::RawValue> =
+                    serde_json::from_str(document).with_context(|| format!("{} is not JSON", path.display()))?;
+                parts[key].get()
+            }
+            None => document,
+        };
+        serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(raw))
+    };
     // The error names the field's path, e.g. `robot.speed_fraction` or `viewz` (unknown field).
-    let mut config: TrialConfig = serde_path_to_error::deserialize(inner).map_err(|e| {
+    let mut config: TrialConfig = read.map_err(|e| {
         let at = e.path().to_string();
         let at = if at == "." { String::new() } else { format!(" at {at}") };
         anyhow::anyhow!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner())

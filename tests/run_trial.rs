@@ -218,7 +218,8 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
         ),
         (
             write("target-node.json", &|c| c["scene"]["target_node"] = "midle".into()),
-            "at scene: target node \"midle\" is not bottom, middle, top or a node index",
+            // Named however the file orders its keys: `scene.target_node: …` or `scene: target_node: …`.
+            "target_node: target node \"midle\" is not bottom, middle, top or a node index",
         ),
         (
             write("screened-params.json", &|c| c["planner"] = serde_json::json!({ "screened": { "probes": 0 } })),

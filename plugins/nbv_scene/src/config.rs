@@ -99,9 +99,10 @@ impl From<TargetNode> for String {
     }
 }
 
-/// What the scene holds.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+/// What the scene holds. Written with its `kind` as a field (`{"kind": "plant", …}`); read by
+/// [`scene_spec_serde`], so that an error inside names its field (`scene.base_m`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
 pub enum SceneSpec {
     /// A procedural tomato plant.
     Plant {
@@ -152,6 +153,130 @@ pub const MAX_OCCLUSION_TARGET_RADIUS_M: f64 = 0.085;
 
 fn default_occlusion_target_radius_m() -> f64 {
     DEFAULT_OCCLUSION_TARGET_RADIUS_M
+}
+
+/// Reading a [`SceneSpec`] without buffering it, so that errors keep their field path.
+///
+/// Serde's derive for an internally tagged enum reads the whole object into a buffer before it
+/// knows the variant, and an error inside the buffer is reported at the enum (`scene`). Here,
+/// when `kind` is the object's first key (as this crate writes it), the rest of the object is
+/// read straight into the variant's fields from the same map, so a tracking deserializer
+/// (`serde_path_to_error`) names `scene.base_m`. With `kind` elsewhere the object is buffered
+/// and the field's path is put into the message instead.
+mod scene_spec_serde {
+    use nalgebra::Vector3;
+    use serde::de::{self, Deserializer, MapAccess, Visitor};
+    use serde::Deserialize;
+
+    use super::{default_occlusion_target_radius_m, OccluderSide, SceneSpec, TargetNode};
+    use crate::plant::PresetName;
+
+    /// A scene's `kind`.
+    #[derive(Deserialize)]
+    #[serde(rename_all = "snake_case")]
+    enum Kind {
+        Plant,
+        PlantMesh,
+        Occlusion,
+    }
+
+    /// The fields of [`SceneSpec::Plant`].
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Plant {
+        preset: PresetName,
+        plant_seed: u64,
+        base_m: Vector3<f64>,
+        yaw_rad: f64,
+        target_node: TargetNode,
+    }
+
+    /// The fields of [`SceneSpec::PlantMesh`].
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct PlantMesh {
+        path: String,
+        #[serde(default)]
+        frame: crate::plant_file::MeshFrame,
+        base_m: Vector3<f64>,
+        yaw_rad: f64,
+        target_node: TargetNode,
+    }
+
+    /// The fields of [`SceneSpec::Occlusion`].
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Occlusion {
+        target_m: Vector3<f64>,
+        #[serde(default = "default_occlusion_target_radius_m")]
+        target_radius_m: f64,
+        occluder: Option<OccluderSide>,
+    }
+
+    impl Kind {
+        /// Reads the variant's fields from `fields` (the object without its `kind`).
+        fn read<'de, D: Deserializer<'de>>(self, fields: D) -> Result<SceneSpec, D::Error> {
+            Ok(match self {
+                Kind::Plant => {
+                    let Plant { preset, plant_seed, base_m, yaw_rad, target_node } = Plant::deserialize(fields)?;
+                    SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node }
+                }
+                Kind::PlantMesh => {
+                    let PlantMesh { path, frame, base_m, yaw_rad, target_node } = PlantMesh::deserialize(fields)?;
+                    SceneSpec::PlantMesh { path, frame, base_m, yaw_rad, target_node }
+                }
+                Kind::Occlusion => {
+                    let Occlusion { target_m, target_radius_m, occluder } = Occlusion::deserialize(fields)?;
+                    SceneSpec::Occlusion { target_m, target_radius_m, occluder }
+                }
+            })
+        }
+    }
+
+    struct SceneVisitor;
+
+    impl<'de> Visitor<'de> for SceneVisitor {
+        type Value = SceneSpec;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a scene: an object with a `kind` (plant, plant_mesh or occlusion) and its fields")
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<SceneSpec, A::Error> {
+            let Some(first) = map.next_key::<String>()? else {
+                return Err(de::Error::missing_field("kind"));
+            };
+            if first == "kind" {
+                let kind: Kind = map.next_value()?;
+                return kind.read(de::value::MapAccessDeserializer::new(map));
+            }
+            // `kind` comes later: buffer the object, then read it as above.
+            let mut object = serde_json::Map::new();
+            object.insert(first, map.next_value()?);
+            while let Some(key) = map.next_key::<String>()? {
+                if object.contains_key(&key) {
+                    return Err(de::Error::custom(format_args!("duplicate field `{key}`")));
+                }
+                let value = map.next_value()?;
+                object.insert(key, value);
+            }
+            let kind = object.remove("kind").ok_or_else(|| de::Error::missing_field("kind"))?;
+            let kind = Kind::deserialize(kind).map_err(|e| de::Error::custom(format_args!("kind: {e}")))?;
+            let mut track = serde_path_to_error::Track::new();
+            let fields = serde_path_to_error::Deserializer::new(serde_json::Value::Object(object), &mut track);
+            kind.read(fields).map_err(|e| de::Error::custom(format_args!("{}: {e}", track.path())))
+        }
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<SceneSpec, D::Error> {
+        d.deserialize_map(SceneVisitor)
+    }
+}
+
+impl<'de> Deserialize<'de> for SceneSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        scene_spec_serde::deserialize(d)
+    }
 }
 
 impl SceneSpec {
@@ -431,6 +556,68 @@ mod tests {
             let err = with_radius(bad).unwrap_err().to_string();
             assert!(err.contains("scene.target_radius_m"), "{bad}: {err}");
         }
+    }
+
+    /// Reads the default plant trial with `scene` (JSON text, in its key order) as its scene the
+    /// way `--config` reads a file, with the error's path.
+    fn read_with_scene(scene: &str) -> Result<TrialConfig, String> {
+        let mut config = serde_json::to_value(TrialConfig::default_plant()).unwrap();
+        config.as_object_mut().unwrap().remove("scene");
+        let mut text = config.to_string();
+        text.insert_str(1, &format!("\"scene\": {scene}, "));
+        serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(&text))
+            .map_err(|e| format!("at {}: {}", e.path(), e.inner()))
+    }
+
+    /// A scene object's text with `kind` first (as this crate writes it) or last.
+    fn scene_text(scene: &serde_json::Value, kind_first: bool) -> String {
+        let map = scene.as_object().unwrap();
+        let mut fields: Vec<String> =
+            map.iter().filter(|(k, _)| *k != "kind").map(|(k, v)| format!("{k:?}: {v}")).collect();
+        let kind = map.get("kind").map(|k| format!("\"kind\": {k}"));
+        match kind {
+            Some(k) if kind_first => fields.insert(0, k),
+            Some(k) => fields.push(k),
+            None => {}
+        }
+        format!("{{{}}}", fields.join(", "))
+    }
+
+    #[test]
+    fn an_error_inside_the_scene_names_its_field() {
+        let written = serde_json::to_string(&TrialConfig::default_plant()).unwrap();
+        assert!(written.contains("\"scene\":{\"kind\":\"plant\""), "kind is written first: {written}");
+        let plant = serde_json::to_value(TrialConfig::default_plant().scene).unwrap();
+        for kind_first in [true, false] {
+            let read = read_with_scene(&scene_text(&plant, kind_first)).unwrap();
+            assert_eq!(read, TrialConfig::default_plant(), "kind first: {kind_first}");
+        }
+        let occlusion = TrialConfig::occlusion(Some(OccluderSide::Top));
+        let text = serde_json::to_string(&occlusion).unwrap();
+        let read: TrialConfig = serde_json::from_str(&text).unwrap();
+        assert_eq!(read, occlusion);
+        type Change = fn(&mut serde_json::Value);
+        let cases: [(Change, &str); 7] = [
+            (|s| s["base_m"] = serde_json::json!([0.0, 0.0]), "at scene.base_m: invalid length 2"),
+            (|s| s["bse_m"] = serde_json::json!([0.0, 0.0, 0.0]), "at scene.bse_m: unknown field `bse_m`"),
+            (|s| s["preset"] = "stage9".into(), "at scene.preset: "),
+            (|s| s["target_node"] = "midle".into(), "at scene.target_node: target node \"midle\" is not"),
+            (|s| s["kind"] = "plants".into(), "at scene.kind: unknown variant `plants`"),
+            (|s| drop(s.as_object_mut().unwrap().remove("yaw_rad")), "at scene: missing field `yaw_rad`"),
+            (|s| *s = serde_json::json!({}), "at scene: missing field `kind`"),
+        ];
+        for (change, needle) in cases {
+            let mut scene = plant.clone();
+            change(&mut scene);
+            let err = read_with_scene(&scene_text(&scene, true)).unwrap_err();
+            assert!(err.contains(needle), "{err:?} does not say {needle:?}");
+        }
+        // With `kind` last (as a person may write it) the object is read whole, and the field
+        // is named inside the message.
+        let mut scene = plant.clone();
+        scene["base_m"] = "here".into();
+        let err = read_with_scene(&scene_text(&scene, false)).unwrap_err();
+        assert!(err.contains("at scene: base_m: invalid type"), "{err}");
     }
 
     #[test]
