@@ -12,9 +12,10 @@
 //! | `world/roi` | the ROI cube | static |
 //! | `world/ground_truth/nodes` | true node positions, class-coloured; names on hover (labels hidden, so they do not pile up over the stem) | static |
 //! | `world/ground_truth/target` | the true target node | static |
+//! | `world/robot` | the arm's base in the world (Transform3D) | static |
 //! | `world/robot/<root>/…/<link>` | each arm link's pose in its parent link's frame (Transform3D), nested as the URDF's tree | every tick |
 //! | `world/robot/<root>/…/<link>/geometry` | the link's primitives (boxes, cylinders, spheres, capsules) | static |
-//! | `world/camera` | camera pose (Transform3D) | every view |
+//! | `world/camera` | camera pose in the world (Transform3D, from its `GlobalTransform`: on the arm, the optical frame's) | every view |
 //! | `world/camera/image` | Pinhole (L515 intrinsics, RDF optical frame) | static |
 //! | `world/camera/image/rgb` | colour image | every view |
 //! | `world/camera/image/depth` | depth image, metres (meter = 1) | every view |
@@ -201,7 +202,7 @@ impl Plugin for RerunRecorderPlugin {
         }
         app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
             .add_systems(PostStartup, log_static_scene)
-            .add_systems(Update, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));
+            .add_systems(PostUpdate, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));
     }
 }
 
@@ -317,20 +318,19 @@ fn quat(q: &nalgebra::UnitQuaternion<f64>) -> rerun::Quaternion {
     rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
 }
 
-/// Entity path of every arm link, `world/robot/<root>/…/<link>`, from the links' `ChildOf`
-/// hierarchy.
-fn link_paths(links: &Query<(Entity, &ArmLink, &Name, &Transform, Option<&ChildOf>)>) -> HashMap<Entity, String> {
-    let parent: HashMap<Entity, (Option<Entity>, &str)> =
-        links.iter().map(|(e, _, name, _, child_of)| (e, (child_of.map(|c| c.parent()), name.as_str()))).collect();
-    parent
-        .keys()
-        .map(|&e| {
-            let mut names = Vec::new();
-            let mut at = Some(e);
-            while let Some((up, name)) = at.and_then(|a| parent.get(&a)) {
-                names.push(*name);
-                at = *up;
-            }
+/// Entity path of every arm link, `world/robot/<root>/…/<link>`: the names of the link and of
+/// its ancestor links (the arm's entity above the root link is `world/robot` itself).
+fn link_paths(
+    links: &Query<(Entity, &ArmLink, &Name, &Transform)>,
+    parents: &Query<&ChildOf>,
+) -> HashMap<Entity, String> {
+    links
+        .iter()
+        .map(|(e, ..)| {
+            let mut names: Vec<&str> = std::iter::once(e)
+                .chain(parents.iter_ancestors(e))
+                .map_while(|a| links.get(a).ok().map(|(_, _, name, _)| name.as_str()))
+                .collect();
             names.reverse();
             (e, format!("{}/{}", paths::ROBOT, names.join("/")))
         })
@@ -398,8 +398,9 @@ fn log_arm(
     mut rec: ResMut<Recorder>,
     log: Res<TrialLog>,
     arm: Option<Res<Arm>>,
-    state: Option<Res<ArmState>>,
-    links: Query<(Entity, &ArmLink, &Name, &Transform, Option<&ChildOf>)>,
+    state: Option<Single<(&ArmState, &Transform)>>,
+    links: Query<(Entity, &ArmLink, &Name, &Transform)>,
+    parents: Query<&ChildOf>,
 ) {
     let tick = rec.tick;
     rec.tick += 1;
@@ -407,13 +408,21 @@ fn log_arm(
     s.set_time_sequence("tick", tick);
     s.set_time_sequence("view", log.records.len().saturating_sub(1) as i64);
     let (Some(arm), Some(state)) = (arm, state) else { return };
+    let (state, base) = *state;
     s.set_duration_secs("sim_time", state.time_s);
-    let paths = link_paths(&links);
+    let paths = link_paths(&links, &parents);
     if tick == 0 {
+        warn_on_err(
+            "arm base",
+            s.log_static(
+                paths::ROBOT,
+                &rerun::Transform3D::from_translation_rotation(base.translation.to_array(), quat_f32(&base.rotation)),
+            ),
+        );
         let geometry: Vec<(usize, &String)> = links.iter().map(|(e, link, ..)| (link.index, &paths[&e])).collect();
         log_arm_geometry(&rec, &arm, &geometry);
     }
-    for (e, _, _, t, _) in &links {
+    for (e, _, _, t) in &links {
         warn_on_err(
             "arm link",
             rec.stream.log(
@@ -439,7 +448,7 @@ fn log_tick(
     utility: Res<ViewUtility>,
     planner: Res<PlannerOutput>,
     log: Res<TrialLog>,
-    camera: Query<&Transform, With<SensorCamera>>,
+    camera: Query<&GlobalTransform, With<SensorCamera>>,
     tracked: Query<&TrackedNode>,
 ) {
     let s = &rec.stream;
@@ -447,6 +456,7 @@ fn log_tick(
     let cam = &trial.0.camera;
     let wh = [cam.width, cam.height];
     for t in &camera {
+        let t = t.compute_transform();
         warn_on_err(
             "camera",
             s.log(

@@ -4,6 +4,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use bevy::prelude::*;
+use bevy_rapier3d::parry::bounding_volume::BoundingVolume;
 use bevy_rapier3d::prelude::Collider;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
@@ -12,8 +13,10 @@ use nbv_sim::config::RobotConfig;
 use nbv_sim::convert::to_transform;
 use nbv_sim::planner::{MotionCheck, MotionFailure, Reachability};
 use nbv_sim::plant::PartKind;
-use nbv_sim::scene::SceneTruth;
-use nbv_sim::{CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, TrialWarning};
+use nbv_sim::scene::{ScenePart, SceneTruth};
+use nbv_sim::{
+    CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, SceneContact, SensorCamera, TrialWarning,
+};
 
 use crate::collision::{link_shape, ArmCollision};
 use crate::model::{ArmModel, Joints, DOF};
@@ -38,9 +41,10 @@ pub struct ActiveMove {
     pub goal: Viewpoint,
 }
 
-/// The arm's state: joints and the move in progress. The links' poses live on the link
-/// entities ([`ArmLink`]).
-#[derive(Resource, Clone, Debug)]
+/// The arm's state: joints and the move in progress, a component of the arm's entity (the root
+/// of its links, whose `Transform` is the arm's base in the world). The links' poses follow
+/// from it on the link entities ([`ArmLink`]).
+#[derive(Component, Clone, Debug)]
 pub struct ArmState {
     /// Current joints, radians.
     pub joints: Joints,
@@ -54,7 +58,9 @@ pub struct ArmState {
 
 /// A link entity; `index` is the link's index in the model. The links form the URDF's
 /// transform hierarchy: each is a child (`ChildOf`) of its parent link, its `Transform` the
-/// pose in the parent's frame; the root's is the arm's base in the world.
+/// pose in the parent's frame; the root link is a child of the arm's entity ([`ArmState`]).
+/// The camera entity is a child of the optical frame's link, at its origin, so its
+/// `GlobalTransform` follows the arm between views too.
 #[derive(Component, Clone, Copy, Debug)]
 pub struct ArmLink {
     /// Index into [`ArmModel::links`].
@@ -142,11 +148,14 @@ impl Plugin for ArmPlugin {
         app.insert_resource(ArmSetupWarnings(self.warnings.clone()))
             .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
             .insert_resource(Arm(planner))
-            .insert_resource(state)
-            .add_systems(Startup, (spawn_links, log_setup_warnings))
+            .insert_resource(ArmAtStart(Some(state)))
+            .add_systems(Startup, (spawn_arm, log_setup_warnings))
             .add_systems(
                 Update,
-                (drive_arm, update_links, update_reachability).chain().in_set(NbvSet::Move).in_set(CarrierSystems),
+                (drive_arm, update_links, update_reachability, monitor_scene_contacts)
+                    .chain()
+                    .in_set(NbvSet::Move)
+                    .in_set(CarrierSystems),
             );
     }
 }
@@ -156,10 +165,23 @@ fn log_setup_warnings(mut setup: ResMut<ArmSetupWarnings>, mut warnings: Message
     warnings.write_batch(setup.0.drain(..).map(TrialWarning));
 }
 
-fn spawn_links(mut commands: Commands, arm: Res<Arm>, state: Res<ArmState>) {
+/// The arm's state at the start, until [`spawn_arm`] puts it on the arm's entity.
+#[derive(Resource)]
+struct ArmAtStart(Option<ArmState>);
+
+/// Spawns the arm's entity (its state, at the base), its links below it, and makes the camera
+/// a child of the optical frame's link.
+fn spawn_arm(
+    mut commands: Commands,
+    arm: Res<Arm>,
+    mut start: ResMut<ArmAtStart>,
+    camera: Single<Entity, With<SensorCamera>>,
+) {
+    let state = start.0.take().expect("the arm is spawned once");
     let model = &arm.0.model;
-    let poses = link_transforms(&arm.0, &state.joints);
-    let entities: Vec<Entity> = model
+    let poses = model.local_poses(&state.joints);
+    let root = commands.spawn((Name::new("arm"), to_transform(&arm.0.base), state)).id();
+    let links: Vec<Entity> = model
         .links
         .iter()
         .enumerate()
@@ -172,28 +194,17 @@ fn spawn_links(mut commands: Commands, arm: Res<Arm>, state: Res<ArmState>) {
         })
         .collect();
     for (child, parent) in model.parents().into_iter().enumerate() {
-        if let Some(parent) = parent {
-            commands.entity(entities[child]).insert(ChildOf(entities[parent]));
-        }
+        let parent = parent.map_or(root, |p| links[p]);
+        commands.entity(links[child]).insert(ChildOf(parent));
     }
-}
-
-/// Each link's pose in its parent's frame at `joints`; the root's is the base in the world.
-fn link_transforms(arm: &ArmPlanner, joints: &Joints) -> Vec<Isometry3<f64>> {
-    let mut poses = arm.model.local_poses(joints);
-    for (pose, parent) in poses.iter_mut().zip(arm.model.parents()) {
-        if parent.is_none() {
-            *pose = arm.base * *pose;
-        }
-    }
-    poses
+    commands.entity(*camera).insert((ChildOf(links[model.camera_link]), Transform::IDENTITY));
 }
 
 /// Starts a move on each request (or refuses it: the camera then stays), advances the active
 /// move and reports the arrival.
 fn drive_arm(
     arm: Res<Arm>,
-    mut state: ResMut<ArmState>,
+    mut state: Single<&mut ArmState>,
     mut requests: MessageReader<MoveRequested>,
     mut arrivals: MessageWriter<MoveArrived>,
     mut refusals: MessageWriter<MoveRefused>,
@@ -223,17 +234,73 @@ fn drive_arm(
     }
 }
 
-/// The joint state onto the link entities (each link's pose relative to its parent).
-fn update_links(arm: Res<Arm>, state: Res<ArmState>, mut links: Query<(&ArmLink, &mut Transform)>) {
-    let poses = link_transforms(&arm.0, &state.joints);
+/// The joint state onto the link entities (each link's pose relative to its parent), when it
+/// changed.
+fn update_links(arm: Res<Arm>, state: Single<Ref<ArmState>>, mut links: Query<(&ArmLink, &mut Transform)>) {
+    if !state.is_changed() {
+        return;
+    }
+    let poses = arm.0.model.local_poses(&state.joints);
     for (link, mut t) in &mut links {
         *t = to_transform(&poses[link.index]);
     }
 }
 
-/// Hands the planners a motion check from the current joints.
-fn update_reachability(arm: Res<Arm>, state: Res<ArmState>, mut reach: ResMut<Reachability>) {
+/// Hands the planners a motion check from the arm's joints, each time the arm is at rest (the
+/// check keeps the joints it starts from; the arm's entity stays their one home).
+fn update_reachability(arm: Res<Arm>, state: Single<&ArmState>, mut reach: ResMut<Reachability>) {
     if state.active.is_none() {
         *reach = Reachability(Arc::new(ArmReach { planner: arm.0.clone(), joints: state.joints }));
     }
+}
+
+/// Checks the arm against the scene whenever its joints change: every link entity's collider,
+/// at the link's pose, against every scene part entity's collider, exactly (no clearance).
+/// The arm's planner keeps its clearance from the obstacles it knows (by default every part
+/// but leaflets and petioles), so what this finds is mostly the arm brushing leaves; it is
+/// reported as a [`SceneContact`] for the trial's count.
+fn monitor_scene_contacts(
+    arm: Res<Arm>,
+    state: Single<Ref<ArmState>>,
+    links: Query<(&ArmLink, &Collider)>,
+    parts: Query<(Entity, &ScenePart, &Collider, &Transform)>,
+    mut bounds: Local<Vec<(u32, Entity, bevy_rapier3d::parry::bounding_volume::Aabb)>>,
+    mut contacts: MessageWriter<SceneContact>,
+) {
+    if !state.is_changed() {
+        return;
+    }
+    if bounds.is_empty() {
+        // The scene is static: each part's world box once.
+        *bounds = parts
+            .iter()
+            .map(|(e, part, collider, t)| (part.index, e, collider.raw.compute_aabb(&to_parry_pose(t))))
+            .collect();
+    }
+    let poses = arm.0.link_poses_world(&state.joints);
+    let mut touched: Vec<u32> = Vec::new();
+    for (link, collider) in &links {
+        let pose = to_parry_pose(&to_transform(&poses[link.index]));
+        let link_box = collider.raw.compute_aabb(&pose);
+        for (index, entity, part_box) in bounds.iter() {
+            if touched.contains(index) || !BoundingVolume::intersects(&link_box, part_box) {
+                continue;
+            }
+            let (_, _, part, t) = parts.get(*entity).expect("scene parts are never despawned");
+            let hit =
+                bevy_rapier3d::parry::query::intersection_test(&to_parry_pose(t), &*part.raw, &pose, &*collider.raw);
+            if hit.unwrap_or(true) {
+                touched.push(*index);
+            }
+        }
+    }
+    if !touched.is_empty() {
+        touched.sort_unstable();
+        contacts.write(SceneContact { parts: touched });
+    }
+}
+
+/// A Bevy transform as a parry pose (the same glam types; scale is not used).
+fn to_parry_pose(t: &Transform) -> bevy_rapier3d::parry::math::Pose {
+    bevy_rapier3d::parry::math::Pose::from_parts(t.translation, t.rotation)
 }

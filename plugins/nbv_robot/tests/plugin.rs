@@ -3,14 +3,14 @@
 
 use bevy::prelude::*;
 use bevy_rapier3d::prelude::Collider;
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
 use nbv_robot::{Arm, ArmLink, ArmPlugin, ArmState};
 use nbv_sim::config::TrialConfig;
 use nbv_sim::convert::to_isometry;
 use nbv_sim::planner::{planning_needed, PlannerOutput, Reachability};
-use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, TrialResult, ViewTick};
+use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, SensorCamera, TrialResult, ViewTick};
 
 /// Slides the camera 3 cm along +y per view, looking at the same point.
 fn slide(view: Single<&CurrentView>, reach: Res<Reachability>, mut out: ResMut<PlannerOutput>) {
@@ -35,29 +35,36 @@ fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
         ticks += 1;
         assert!(ticks < 500, "the trial ends");
         let world = app.world_mut();
-        let state = world.resource::<ArmState>().clone();
+        let state = world.query::<&ArmState>().single(world).unwrap().clone();
         let planner = world.resource::<Arm>().0.clone();
         let fk = planner.link_poses_world(&state.joints);
-        let mut links = world.query::<(Entity, &ArmLink, &Transform, Option<&ChildOf>, Option<&Collider>)>();
-        let local: std::collections::HashMap<Entity, (Isometry3<f64>, Option<Entity>)> =
-            links.iter(world).map(|(e, _, t, up, _)| (e, (to_isometry(t), up.map(|c| c.parent())))).collect();
+        let mut links = world.query::<(&ArmLink, &GlobalTransform, &ChildOf, Option<&Collider>)>();
+        let mut arm_query = world.query_filtered::<Entity, With<ArmState>>();
+        let arm = arm_query.single(world).unwrap();
+        let link_entities: Vec<Entity> = world.query_filtered::<Entity, With<ArmLink>>().iter(world).collect();
         let mut with_collider = 0;
-        let mut roots = 0;
-        for (e, link, _, up, collider) in links.iter(world) {
-            // The world pose composes the local poses up the ChildOf hierarchy.
-            let (mut p, mut at) = local[&e];
-            while let Some(parent) = at {
-                let (pp, next) = local[&parent];
-                p = pp * p;
-                at = next;
-            }
+        let mut under_arm = 0;
+        for (link, global, up, collider) in links.iter(world) {
+            // Bevy's propagation composes the local poses up the ChildOf hierarchy (f32).
+            let p = to_isometry(&global.compute_transform());
             assert!((p.translation.vector - fk[link.index].translation.vector).norm() < 1e-5);
             assert!(p.rotation.angle_to(&fk[link.index].rotation) < 1e-5);
             with_collider += collider.is_some() as usize;
-            roots += up.is_none() as usize;
+            under_arm += (up.parent() == arm) as usize;
+            assert!(up.parent() == arm || link_entities.contains(&up.parent()), "a link's parent is a link or the arm");
         }
         assert_eq!(with_collider, 9, "every link with geometry has a collider");
-        assert_eq!(roots, 1, "the links form one tree");
+        assert_eq!(under_arm, 1, "the links form one tree below the arm's entity");
+        // The camera rides on the optical frame: its world pose is that link's, at every tick.
+        let (camera_parent, camera_global) = world
+            .query_filtered::<(&ChildOf, &GlobalTransform), With<SensorCamera>>()
+            .single(world)
+            .map(|(c, g)| (c.parent(), to_isometry(&g.compute_transform())))
+            .unwrap();
+        let optical = world.get::<ArmLink>(camera_parent).expect("the camera's parent is a link").index;
+        assert_eq!(optical, planner.model.camera_link);
+        let cam = planner.camera_pose(&state.joints);
+        assert!((camera_global.translation.vector - cam.translation.vector).norm() < 1e-5);
         if state.active.is_some() {
             moving_ticks += 1;
         }
@@ -65,9 +72,10 @@ fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
             view_ticks += 1;
             // At a view the camera frame of the arm is the view's camera pose.
             let view = world.query::<&CurrentView>().single(world).unwrap().view;
-            let cam = planner.camera_pose(&state.joints);
             assert!((cam.translation.vector - view.camera_m).norm() < 1e-6);
             assert!(cam.rotation.angle_to(&view.pose().rotation) < 1e-6);
+            assert!((camera_global.translation.vector - view.camera_m).norm() < 1e-5);
+            assert!(camera_global.rotation.angle_to(&view.pose().rotation) < 1e-5);
         }
     }
     let result = app.world_mut().remove_resource::<TrialResult>().unwrap();
@@ -79,4 +87,33 @@ fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
     assert_eq!(result.views[3].motion_failures, 0);
     let y: Vec<f64> = result.views.iter().map(|v| v.camera_m[1]).collect();
     assert!((y[3] - y[0] - 0.09).abs() < 1e-9, "three 3 cm slides: {y:?}");
+}
+
+/// A part put where the arm's upper arm is touches it at every tick; the trial counts those
+/// ticks in its view records. The default scene is clear of the arm.
+#[test]
+fn ticks_in_which_the_arm_touches_a_scene_part_are_counted() {
+    let run = |with_part: bool| {
+        let mut cfg = TrialConfig::default_plant();
+        cfg.views = 2;
+        let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
+        let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
+        let elbow = arm.planner().link_poses_world(&arm.start_joints())[3].translation.vector;
+        let mut app = App::new();
+        app.add_plugins(MinimalPlugins).add_plugins(sim).add_plugins(arm);
+        app.add_systems(Update, slide.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+        if with_part {
+            app.world_mut().spawn((
+                nbv_sim::scene::ScenePart { index: 9999, kind: nbv_sim::plant::PartKind::Occluder, node: None },
+                Collider::ball(0.05),
+                Transform::from_xyz(elbow.x as f32, elbow.y as f32, elbow.z as f32),
+            ));
+        }
+        let result = nbv_sim::run_trial(&mut app).1.expect("a result");
+        result.views.iter().map(|v| v.scene_contact_ticks).collect::<Vec<u32>>()
+    };
+    assert!(run(false).iter().all(|&t| t == 0), "the default trial's arm touches nothing");
+    let touching = run(true);
+    assert!(touching[0] >= 1, "the start pose touches the part: {touching:?}");
+    assert!(touching.windows(2).all(|w| w[1] > w[0]), "and every move's ticks add to the count: {touching:?}");
 }

@@ -286,7 +286,7 @@ impl Plugin for ScanPlugin {
         .add_systems(Update, supervise.in_set(SupervisorSystems))
         .add_systems(Update, evaluate_scan.in_set(NbvSet::Evaluate))
         .add_systems(
-            Update,
+            PostUpdate,
             record_scan
                 .in_set(NbvSet::Record)
                 .run_if(nbv_sim::view_tick)
@@ -799,6 +799,7 @@ fn evaluate_scan(
         detections: detections.localized.len(),
         target_visible_fraction: f64::NAN,
         motion_failures: log.failures_before_tick(),
+        scene_contact_ticks: log.scene_contact_ticks,
     };
     log.records.push(record);
     if k >= cfg.views || state.finished {

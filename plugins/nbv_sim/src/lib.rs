@@ -10,6 +10,9 @@
 //! advances towards the goal `act` set. The sets from `Sense` to `Evaluate` run only on view
 //! ticks, when the camera is at rest ([`view_tick`]); `Record` runs every tick, so a replay
 //! shows the arm moving between views. With the free camera every other tick is a view tick.
+//! `Record` runs in `PostUpdate`, after Bevy's transform propagation, so recorders read every
+//! entity's `GlobalTransform` as of this tick (the plugin adds `TransformPlugin` when the app
+//! has none).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -29,8 +32,8 @@ pub use nbv_scene::{
 
 pub use pipeline::{
     view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
-    NodeVisibilityThisView, Perception, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult, TrialWarning,
-    ViewRecord, ViewScoring, ViewTick, ViewUtility,
+    NodeVisibilityThisView, Perception, SceneContact, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult,
+    TrialWarning, ViewRecord, ViewScoring, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
@@ -57,7 +60,7 @@ pub enum NbvSet {
     Act,
     /// Compute the view's metrics.
     Evaluate,
-    /// Stream the tick to recorders.
+    /// Stream the tick to recorders (in `PostUpdate`, after `TransformSystems::Propagate`).
     Record,
 }
 
@@ -100,12 +103,17 @@ pub fn run_trial(app: &mut App) -> (AppExit, Option<TrialResult>) {
 /// The free camera as the camera's carrier: it jumps straight to each requested viewpoint in
 /// one tick (no reach limits, no collisions). Add it, or a robot's carrier plugin that answers
 /// [`MoveRequested`] with [`MoveArrived`] or [`MoveRefused`] (as `nbv_robot::ArmPlugin` does),
-/// beside [`NbvSimPlugin`]: exactly one carrier per trial.
+/// beside [`NbvSimPlugin`]: exactly one carrier per trial. A carrier also places the camera
+/// entity ([`SensorCamera`]): the free camera writes its `Transform` at each view it reaches;
+/// the arm parents it to its optical frame, so it rides along between views.
 pub struct FreeCameraPlugin;
 
 impl Plugin for FreeCameraPlugin {
     fn build(&self, app: &mut App) {
-        app.add_systems(Update, pipeline::teleport_camera.in_set(NbvSet::Move).in_set(CarrierSystems));
+        // The free camera has no parent: its `Transform` is its pose in the world, put at each
+        // view it reaches (a robot's carrier parents the camera to its optical frame instead).
+        app.add_systems(Update, pipeline::teleport_camera.in_set(NbvSet::Move).in_set(CarrierSystems))
+            .add_systems(Update, pipeline::place_camera.in_set(NbvSet::Move).after(pipeline::complete_move));
     }
 }
 
@@ -164,6 +172,9 @@ impl Plugin for NbvSimPlugin {
         let detector =
             SimulatedDetector::new(cfg.detector, nbv_core::seed::detector(cfg.seed)).expect("validated detector");
         app.world_mut().spawn(pipeline::camera_at_start(cfg.camera, truth.start_view));
+        if !app.is_plugin_added::<TransformPlugin>() {
+            app.add_plugins(TransformPlugin);
+        }
         app.configure_sets(
             Update,
             (
@@ -175,10 +186,10 @@ impl Plugin for NbvSimPlugin {
                 NbvSet::Plan,
                 NbvSet::Act,
                 NbvSet::Evaluate,
-                NbvSet::Record,
             )
                 .chain(),
         )
+        .configure_sets(PostUpdate, NbvSet::Record.after(bevy::transform::TransformSystems::Propagate))
         .configure_sets(
             Update,
             (NbvSet::Sense, NbvSet::Detect, NbvSet::Fuse, NbvSet::Track, NbvSet::Plan, NbvSet::Act, NbvSet::Evaluate)
@@ -206,6 +217,7 @@ impl Plugin for NbvSimPlugin {
         .add_message::<MoveArrived>()
         .add_message::<MoveRefused>()
         .add_message::<TrialWarning>()
+        .add_message::<SceneContact>()
         .insert_resource(ViewTick(true))
         .init_resource::<Reachability>()
         .add_systems(Startup, scene::spawn_scene)
@@ -213,17 +225,15 @@ impl Plugin for NbvSimPlugin {
         .add_systems(Update, (pipeline::snapshot_counters, pipeline::sense).in_set(NbvSet::Sense))
         .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))
         .add_systems(Update, (pipeline::score_view, pipeline::fuse).chain().in_set(NbvSet::Fuse))
-        .add_systems(Update, (pipeline::track, pipeline::sync_tracked_nodes).chain().in_set(NbvSet::Track))
+        .add_systems(Update, pipeline::track.in_set(NbvSet::Track))
         .configure_sets(Update, SupervisorSystems.in_set(NbvSet::Plan).before(PlannerSystems))
         .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(SupervisorSystems))
         .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
         .add_systems(
             Update,
-            (pipeline::complete_move, pipeline::place_camera, pipeline::decide_view_tick)
-                .chain()
-                .in_set(NbvSet::Move)
-                .after(CarrierSystems),
+            (pipeline::complete_move, pipeline::decide_view_tick).chain().in_set(NbvSet::Move).after(CarrierSystems),
         )
+        .add_systems(Update, pipeline::count_scene_contacts.in_set(NbvSet::Move).after(CarrierSystems))
         .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate));
         if self.trial_evaluation {
             app.add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));

@@ -33,6 +33,21 @@ pub struct CurrentView {
     pub index: usize,
 }
 
+/// The camera's carrier touches scene parts this tick: the arm's links against the part
+/// entities' colliders (sent by the carrier, at most once per tick; the free camera never does).
+#[derive(Message, Debug, Clone, PartialEq, Eq)]
+pub struct SceneContact {
+    /// The touched parts' indices ([`crate::scene::ScenePart::index`]), ascending.
+    pub parts: Vec<u32>,
+}
+
+/// Counts the ticks in which the carrier touched the scene (one system owns the count).
+pub(crate) fn count_scene_contacts(mut contacts: MessageReader<SceneContact>, mut log: ResMut<TrialLog>) {
+    if contacts.read().count() > 0 {
+        log.scene_contact_ticks += 1;
+    }
+}
+
 /// `act` asks the camera's carrier to take the camera to the next view (a message; exactly one
 /// per planned view, the current view itself when the camera is to stay).
 #[derive(Message, Debug, Clone, Copy)]
@@ -162,6 +177,11 @@ pub struct ViewRecord {
     pub target_visible_fraction: f64,
     /// Proposals rejected so far (NaN, out of bounds, unreachable).
     pub motion_failures: u32,
+    /// Ticks so far in which the camera's carrier touched a scene part ([`SceneContact`]): the
+    /// arm brushing leaves, most often, which its planner does not avoid by default. 0 for
+    /// results written before it was counted.
+    #[serde(default)]
+    pub scene_contact_ticks: u32,
 }
 
 /// The trial's log so far.
@@ -178,6 +198,8 @@ pub struct TrialLog {
     pub utility_calls: u64,
     /// Rejected proposals so far.
     pub motion_failures: u32,
+    /// Ticks so far in which the carrier touched a scene part.
+    pub scene_contact_ticks: u32,
     /// Problems worth telling the user.
     pub warnings: Vec<String>,
     /// Utility calls made before this tick's planning (snapshot for the record).
@@ -384,9 +406,15 @@ pub(crate) fn fuse(
     }
 }
 
+/// Updates the node tracker with this view's detections and its tracks' entities: one
+/// [`TrackedNode`] per track, spawned when the track starts and set to its state every view.
+/// This system owns both; the tracker never ends a track, so neither ends an entity.
 pub(crate) fn track(
     mut perception: ResMut<Perception>,
     mut detections: ResMut<DetectionsThisView>,
+    mut track_entities: Local<Vec<Entity>>,
+    mut nodes: Query<&mut TrackedNode>,
+    mut commands: Commands,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
     match perception.tracker.update(&detections.localized) {
@@ -395,35 +423,23 @@ pub(crate) fn track(
             warnings.write(TrialWarning(format!("tracker: {e}")));
         }
     }
-}
-
-/// A tracked node: an entity per track of the node tracker, spawned when the track starts and
-/// updated with it every view (the track's state as of this view).
-#[derive(Component, Debug, Clone)]
-pub struct TrackedNode(pub nbv_core::tracker::Track);
-
-/// Mirrors the tracker's tracks onto [`TrackedNode`] entities: spawns new ones, updates the
-/// others, despawns those the tracker no longer has.
-pub(crate) fn sync_tracked_nodes(
-    perception: Res<Perception>,
-    mut commands: Commands,
-    mut nodes: Query<(Entity, &mut TrackedNode)>,
-) {
+    // The tracker keeps its tracks in the order they started, so track i is entity i.
     let tracks = perception.tracker.tracks();
-    let mut seen = vec![false; tracks.len()];
-    for (entity, mut node) in &mut nodes {
-        match tracks.iter().position(|t| t.id == node.0.id) {
-            Some(i) => {
-                node.0 = tracks[i].clone();
-                seen[i] = true;
-            }
-            None => commands.entity(entity).despawn(),
+    for (entity, track) in track_entities.iter().zip(tracks) {
+        if let Ok(mut node) = nodes.get_mut(*entity) {
+            node.0 = track.clone();
         }
     }
-    for (track, _) in tracks.iter().zip(&seen).filter(|(_, seen)| !**seen) {
-        commands.spawn((Name::new(format!("track {}", track.id)), TrackedNode(track.clone())));
+    for track in &tracks[track_entities.len()..] {
+        track_entities
+            .push(commands.spawn((Name::new(format!("track {}", track.id)), TrackedNode(track.clone()))).id());
     }
 }
+
+/// A tracked node: an entity per track of the node tracker, owned by the track stage, which
+/// spawns it when the track starts and sets it to the track's state every view.
+#[derive(Component, Debug, Clone)]
+pub struct TrackedNode(pub nbv_core::tracker::Track);
 
 /// The RGB-D camera: an entity whose `Transform` is the optical frame's pose (x right, y down,
 /// z forward) at the current view, and whose intrinsics are the trial's.
@@ -582,6 +598,7 @@ pub(crate) fn evaluate(
         detections: detections.localized.len(),
         target_visible_fraction: visible,
         motion_failures: log.failures_before_tick,
+        scene_contact_ticks: log.scene_contact_ticks,
     };
     debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
     log.records.push(record);

@@ -154,8 +154,9 @@ impl Plugin for StageProfilePlugin {
             .add_systems(Update, clock(Stage::Track).after(NbvSet::Track).before(NbvSet::Plan))
             .add_systems(Update, clock(Stage::Plan).after(NbvSet::Plan).before(NbvSet::Act))
             .add_systems(Update, clock(Stage::Act).after(NbvSet::Act).before(NbvSet::Evaluate))
-            .add_systems(Update, clock(Stage::Evaluate).after(NbvSet::Evaluate).before(NbvSet::Record))
-            .add_systems(Update, clock(Stage::Record).after(NbvSet::Record));
+            .add_systems(Update, clock(Stage::Evaluate).after(NbvSet::Evaluate))
+            // Record runs in PostUpdate; its time includes the transform propagation before it.
+            .add_systems(PostUpdate, clock(Stage::Record).after(NbvSet::Record));
     }
 }
 

@@ -124,11 +124,19 @@ fn tracked_nodes_and_the_camera_are_entities_of_the_world() {
         .add_plugins(SlidePlanner);
     let result = nbv_sim::run_trial(&mut app).1.expect("a result");
     let world = app.world_mut();
-    let mut ids: Vec<u32> = world.query::<&nbv_sim::TrackedNode>().iter(world).map(|n| n.0.id).collect();
-    ids.sort_unstable();
-    let tracker: Vec<u32> = world.resource::<nbv_sim::Perception>().tracker.tracks().iter().map(|t| t.id).collect();
+    let mut entities: Vec<nbv_core::tracker::Track> =
+        world.query::<&nbv_sim::TrackedNode>().iter(world).map(|n| n.0.clone()).collect();
+    entities.sort_unstable_by_key(|t| t.id);
+    let tracker = world.resource::<nbv_sim::Perception>().tracker.tracks().to_vec();
     assert!(!tracker.is_empty(), "the plant's nodes are tracked");
-    assert_eq!(ids, tracker, "one entity per track");
+    assert_eq!(entities.len(), tracker.len(), "one entity per track");
+    for (e, t) in entities.iter().zip(&tracker) {
+        assert_eq!(
+            (e.id, e.mean_m, e.covariance, e.votes, e.updates),
+            (t.id, t.mean_m, t.covariance, t.votes, t.updates),
+            "as of the last view"
+        );
+    }
     let truth = world.resource::<nbv_sim::scene::Scene>().clone();
     assert_eq!(
         world.query::<&nbv_sim::scene::ScenePart>().iter(world).count(),
@@ -138,12 +146,14 @@ fn tracked_nodes_and_the_camera_are_entities_of_the_world() {
     let targets: Vec<u32> =
         world.query::<&nbv_sim::scene::NodeMarker>().iter(world).filter(|n| n.is_target).map(|n| n.id).collect();
     assert_eq!(targets, vec![truth.target.id]);
-    let cameras: Vec<Transform> =
-        world.query_filtered::<&Transform, With<nbv_sim::SensorCamera>>().iter(world).copied().collect();
+    let cameras: Vec<(Transform, GlobalTransform)> = world
+        .query_filtered::<(&Transform, &GlobalTransform), With<nbv_sim::SensorCamera>>()
+        .iter(world)
+        .map(|(t, g)| (*t, *g))
+        .collect();
     assert_eq!(cameras.len(), 1);
     let last = result.views.last().unwrap().camera_m;
-    assert!(
-        (cameras[0].translation.as_dvec3().to_array().iter().zip(last).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max))
-            < 1e-5
-    );
+    let off = |p: Vec3| p.as_dvec3().to_array().iter().zip(last).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(off(cameras[0].0.translation) < 1e-5, "the free camera's Transform is its pose in the world");
+    assert!(off(cameras[0].1.translation()) < 1e-5, "and so is its propagated GlobalTransform");
 }
