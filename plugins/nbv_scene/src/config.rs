@@ -162,7 +162,9 @@ fn default_occlusion_target_radius_m() -> f64 {
 /// when `kind` is the object's first key (as this crate writes it), the rest of the object is
 /// read straight into the variant's fields from the same map, so a tracking deserializer
 /// (`serde_path_to_error`) names `scene.base_m`. With `kind` elsewhere the object is buffered
-/// and the field's path is put into the message instead.
+/// and the field's path is put into the message instead. The field structs below repeat the
+/// variants' fields (with their serde defaults); `Kind::read` moves each whole into its variant,
+/// so a field added to one and not the other does not compile.
 mod scene_spec_serde {
     use nalgebra::Vector3;
     use serde::de::{self, Deserializer, MapAccess, Visitor};
