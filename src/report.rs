@@ -99,7 +99,7 @@ struct Metric {
     decimals: usize,
 }
 
-const METRICS: [Metric; 6] = [
+const METRICS: [Metric; 7] = [
     Metric { key: "roi_coverage", title: "ROI coverage (%) ↑", higher_is_better: true, decimals: 1 },
     Metric { key: "f1", title: "F1-score of 3D node reconstruction (%) ↑", higher_is_better: true, decimals: 1 },
     Metric {
@@ -111,6 +111,12 @@ const METRICS: [Metric; 6] = [
     Metric { key: "trajectory_m", title: "Trajectory distance (m) ↓", higher_is_better: false, decimals: 2 },
     Metric { key: "recall", title: "Recall of occluded node detection (%) ↑", higher_is_better: true, decimals: 1 },
     Metric { key: "sigma", title: "σ of 3D node position (m × 10⁻²) ↓", higher_is_better: false, decimals: 2 },
+    Metric {
+        key: "scene_contact_ticks",
+        title: "Ticks in which the arm touches the plant, 50 ms each (results since it is counted) ↓",
+        higher_is_better: false,
+        decimals: 1,
+    },
 ];
 
 /// Per-view statistic of `metric` over the trials of one planner.
@@ -129,6 +135,11 @@ pub(crate) fn metric_stat(trials: &[&TrialLine], metric: &str, view: usize) -> S
         "sigma" => {
             let s: Vec<f64> =
                 trials.iter().filter_map(|t| t.views.get(view)?.target_sigma_m).map(|s| s * 100.0).collect();
+            Stat::of(&s)
+        }
+        "scene_contact_ticks" => {
+            let s: Vec<f64> =
+                trials.iter().filter_map(|t| t.views.get(view)?.scene_contact_ticks).map(f64::from).collect();
             Stat::of(&s)
         }
         _ => {

@@ -109,15 +109,22 @@ fn views_by_trial(path: &std::path::Path) -> std::collections::BTreeMap<u64, ser
 #[test]
 fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     let dir = scratch_dir("exp-screened");
-    let sweep_with = |name: &str, jobs: &str, seed: &str, params: &str| {
+    // A third of the 18 trials (shard 1/3: trials 0, 3, …, 15) where that is enough to show
+    // the property, so the test costs 54 trials rather than 90.
+    let sweep_in = |name: &str, jobs: &str, seed: &str, params: &str, shard: &[&str]| {
         let out = dir.join(name);
         let args = ["experiment", "nodes", "--quick", "--planners", "screened", "--jobs", jobs, "--seed", seed];
-        let r = run(&[&args[..], &["--planner-params", params, "--out", out.to_str().unwrap()]].concat());
+        let r = run(&[&args[..], shard, &["--planner-params", params, "--out", out.to_str().unwrap()]].concat());
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
         views_by_trial(&out)
     };
-    let sweep = |name: &str, jobs: &str, seed: &str| sweep_with(name, jobs, seed, "{}");
-    let one_core = sweep("a.jsonl", "1", "0");
+    let sweep_with = |name: &str, jobs: &str, seed: &str, params: &str| sweep_in(name, jobs, seed, params, &[]);
+    let third = |name: &str, jobs: &str, seed: &str, params: &str| {
+        let trials = sweep_in(name, jobs, seed, params, &["--shard", "1/3"]);
+        assert_eq!(trials.keys().copied().collect::<Vec<u64>>(), (0..18).step_by(3).collect::<Vec<u64>>());
+        trials
+    };
+    let one_core = sweep_with("a.jsonl", "1", "0", "{}");
     assert_eq!(one_core.len(), 18);
     for (trial, views) in &one_core {
         for (k, v) in views.as_array().unwrap().iter().enumerate() {
@@ -126,8 +133,10 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
         }
     }
     // Same seed, same numbers, on one core or two; another seed, other numbers.
-    assert_eq!(sweep("b.jsonl", "2", "0"), one_core, "seed 0 on two cores");
-    assert_ne!(sweep("c.jsonl", "2", "1"), one_core, "seed 1");
+    let one_core_third: std::collections::BTreeMap<u64, serde_json::Value> =
+        one_core.iter().filter(|(t, _)| *t % 3 == 0).map(|(t, v)| (*t, v.clone())).collect();
+    assert_eq!(third("b.jsonl", "2", "0", "{}"), one_core_third, "seed 0 on two cores");
+    assert_ne!(third("c.jsonl", "2", "1", "{}"), one_core_third, "seed 1");
     // The quadratic model costs no call and shortens the path: the learned trust length keeps
     // candidates off the sampling ball's edge (on the 18 quick trials 0.31 m against 0.40 m).
     let curved = sweep_with("d.jsonl", "2", "0", r#"{"curvature_model": true}"#);
@@ -144,7 +153,7 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     // The other screening options cost no call either; the line search's shortened step is not
     // evaluated.
     let options = r#"{"rank_by_slope": true, "occlusion_screen": true, "range_model": true, "line_search": true}"#;
-    for (trial, views) in &sweep_with("e.jsonl", "2", "0", options) {
+    for (trial, views) in &third("e.jsonl", "2", "0", options) {
         for (k, v) in views.as_array().unwrap().iter().enumerate() {
             assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "{options}, trial {trial} view {k}");
         }

@@ -110,7 +110,7 @@ fn ticks_in_which_the_arm_touches_a_scene_part_are_counted() {
             ));
         }
         let result = nbv_sim::run_trial(&mut app).1.expect("a result");
-        result.views.iter().map(|v| v.scene_contact_ticks).collect::<Vec<u32>>()
+        result.views.iter().map(|v| v.scene_contact_ticks.expect("counted")).collect::<Vec<u32>>()
     };
     assert!(run(false).iter().all(|&t| t == 0), "the default trial's arm touches nothing");
     let touching = run(true);

@@ -799,7 +799,7 @@ fn evaluate_scan(
         detections: detections.localized.len(),
         target_visible_fraction: f64::NAN,
         motion_failures: log.failures_before_tick(),
-        scene_contact_ticks: log.scene_contact_ticks,
+        scene_contact_ticks: Some(log.scene_contact_ticks),
     };
     log.records.push(record);
     if k >= cfg.views || state.finished {

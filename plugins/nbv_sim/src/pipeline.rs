@@ -178,10 +178,10 @@ pub struct ViewRecord {
     /// Proposals rejected so far (NaN, out of bounds, unreachable).
     pub motion_failures: u32,
     /// Ticks so far in which the camera's carrier touched a scene part ([`SceneContact`]): the
-    /// arm brushing leaves, most often, which its planner does not avoid by default. 0 for
+    /// arm brushing leaves, most often, which its planner does not avoid by default. `None` in
     /// results written before it was counted.
     #[serde(default)]
-    pub scene_contact_ticks: u32,
+    pub scene_contact_ticks: Option<u32>,
 }
 
 /// The trial's log so far.
@@ -598,7 +598,7 @@ pub(crate) fn evaluate(
         detections: detections.localized.len(),
         target_visible_fraction: visible,
         motion_failures: log.failures_before_tick,
-        scene_contact_ticks: log.scene_contact_ticks,
+        scene_contact_ticks: Some(log.scene_contact_ticks),
     };
     debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
     log.records.push(record);
