@@ -99,7 +99,7 @@ struct Metric {
     decimals: usize,
 }
 
-const METRICS: [Metric; 7] = [
+const METRICS: [Metric; 8] = [
     Metric { key: "roi_coverage", title: "ROI coverage (%) ↑", higher_is_better: true, decimals: 1 },
     Metric { key: "f1", title: "F1-score of 3D node reconstruction (%) ↑", higher_is_better: true, decimals: 1 },
     Metric {
@@ -114,6 +114,12 @@ const METRICS: [Metric; 7] = [
     Metric {
         key: "scene_contact_ticks",
         title: "Ticks in which the arm touches the plant, 50 ms each (results since it is counted) ↓",
+        higher_is_better: false,
+        decimals: 1,
+    },
+    Metric {
+        key: "scene_parts_touched",
+        title: "Plant parts the arm has touched, each once (results since it is counted) ↓",
         higher_is_better: false,
         decimals: 1,
     },
@@ -137,9 +143,19 @@ pub(crate) fn metric_stat(trials: &[&TrialLine], metric: &str, view: usize) -> S
                 trials.iter().filter_map(|t| t.views.get(view)?.target_sigma_m).map(|s| s * 100.0).collect();
             Stat::of(&s)
         }
-        "scene_contact_ticks" => {
-            let s: Vec<f64> =
-                trials.iter().filter_map(|t| t.views.get(view)?.scene_contact_ticks).map(f64::from).collect();
+        "scene_contact_ticks" | "scene_parts_touched" => {
+            let s: Vec<f64> = trials
+                .iter()
+                .filter_map(|t| {
+                    let v = t.views.get(view)?;
+                    if metric == "scene_contact_ticks" {
+                        v.scene_contact_ticks
+                    } else {
+                        v.scene_parts_touched
+                    }
+                })
+                .map(f64::from)
+                .collect();
             Stat::of(&s)
         }
         _ => {

@@ -148,8 +148,7 @@ impl Plugin for ArmPlugin {
         app.insert_resource(ArmSetupWarnings(self.warnings.clone()))
             .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
             .insert_resource(Arm(planner))
-            .insert_resource(ArmAtStart(Some(state)))
-            .add_systems(Startup, (spawn_arm, log_setup_warnings))
+            .add_systems(Startup, (spawn_arm(state), log_setup_warnings))
             .add_systems(
                 Update,
                 (drive_arm, update_links, update_reachability, monitor_scene_contacts)
@@ -165,19 +164,13 @@ fn log_setup_warnings(mut setup: ResMut<ArmSetupWarnings>, mut warnings: Message
     warnings.write_batch(setup.0.drain(..).map(TrialWarning));
 }
 
-/// The arm's state at the start, until [`spawn_arm`] puts it on the arm's entity.
-#[derive(Resource)]
-struct ArmAtStart(Option<ArmState>);
+/// The start-up system that spawns the arm's entity (with `state`, at the base), its links
+/// below it, and makes the camera a child of the optical frame's link.
+fn spawn_arm(state: ArmState) -> impl FnMut(Commands, Res<Arm>, Single<Entity, With<SensorCamera>>) {
+    move |commands, arm, camera| spawn_arm_entities(commands, &arm, *camera, state.clone())
+}
 
-/// Spawns the arm's entity (its state, at the base), its links below it, and makes the camera
-/// a child of the optical frame's link.
-fn spawn_arm(
-    mut commands: Commands,
-    arm: Res<Arm>,
-    mut start: ResMut<ArmAtStart>,
-    camera: Single<Entity, With<SensorCamera>>,
-) {
-    let state = start.0.take().expect("the arm is spawned once");
+fn spawn_arm_entities(mut commands: Commands, arm: &Arm, camera: Entity, state: ArmState) {
     let model = &arm.0.model;
     let poses = model.local_poses(&state.joints);
     let root = commands.spawn((Name::new("arm"), to_transform(&arm.0.base), state)).id();
@@ -197,7 +190,7 @@ fn spawn_arm(
         let parent = parent.map_or(root, |p| links[p]);
         commands.entity(links[child]).insert(ChildOf(parent));
     }
-    commands.entity(*camera).insert((ChildOf(links[model.camera_link]), Transform::IDENTITY));
+    commands.entity(camera).insert((ChildOf(links[model.camera_link]), Transform::IDENTITY));
 }
 
 /// Starts a move on each request (or refuses it: the camera then stays), advances the active

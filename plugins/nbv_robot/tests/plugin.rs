@@ -110,10 +110,13 @@ fn ticks_in_which_the_arm_touches_a_scene_part_are_counted() {
             ));
         }
         let result = nbv_sim::run_trial(&mut app).1.expect("a result");
-        result.views.iter().map(|v| v.scene_contact_ticks.expect("counted")).collect::<Vec<u32>>()
+        let parts: Vec<u32> = result.views.iter().map(|v| v.scene_parts_touched.expect("counted")).collect();
+        (result.views.iter().map(|v| v.scene_contact_ticks.expect("counted")).collect::<Vec<u32>>(), parts)
     };
-    assert!(run(false).iter().all(|&t| t == 0), "the default trial's arm touches nothing");
-    let touching = run(true);
+    let (clear, parts) = run(false);
+    assert!(clear.iter().chain(&parts).all(|&t| t == 0), "the default trial's arm touches nothing");
+    let (touching, parts) = run(true);
+    assert_eq!(parts, vec![1; touching.len()], "one part touched, counted once");
     assert!(touching[0] >= 1, "the start pose touches the part: {touching:?}");
     assert!(touching.windows(2).all(|w| w[1] > w[0]), "and every move's ticks add to the count: {touching:?}");
 }

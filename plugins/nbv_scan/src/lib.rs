@@ -800,6 +800,7 @@ fn evaluate_scan(
         target_visible_fraction: f64::NAN,
         motion_failures: log.failures_before_tick(),
         scene_contact_ticks: Some(log.scene_contact_ticks),
+        scene_parts_touched: Some(log.scene_parts_touched.len() as u32),
     };
     log.records.push(record);
     if k >= cfg.views || state.finished {

@@ -41,11 +41,15 @@ pub struct SceneContact {
     pub parts: Vec<u32>,
 }
 
-/// Counts the ticks in which the carrier touched the scene (one system owns the count).
+/// Counts the ticks in which the carrier touched the scene and the parts it touched (one system
+/// owns the counts).
 pub(crate) fn count_scene_contacts(mut contacts: MessageReader<SceneContact>, mut log: ResMut<TrialLog>) {
-    if contacts.read().count() > 0 {
-        log.scene_contact_ticks += 1;
+    let mut touched = false;
+    for contact in contacts.read() {
+        touched = true;
+        log.scene_parts_touched.extend(&contact.parts);
     }
+    log.scene_contact_ticks += touched as u32;
 }
 
 /// `act` asks the camera's carrier to take the camera to the next view (a message; exactly one
@@ -182,6 +186,10 @@ pub struct ViewRecord {
     /// results written before it was counted.
     #[serde(default)]
     pub scene_contact_ticks: Option<u32>,
+    /// Scene parts (leaflets, petioles, …) the carrier has touched so far, each counted once;
+    /// `None` in results written before it was counted.
+    #[serde(default)]
+    pub scene_parts_touched: Option<u32>,
 }
 
 /// The trial's log so far.
@@ -200,6 +208,8 @@ pub struct TrialLog {
     pub motion_failures: u32,
     /// Ticks so far in which the carrier touched a scene part.
     pub scene_contact_ticks: u32,
+    /// The scene parts touched so far (their indices).
+    pub scene_parts_touched: std::collections::BTreeSet<u32>,
     /// Problems worth telling the user.
     pub warnings: Vec<String>,
     /// Utility calls made before this tick's planning (snapshot for the record).
@@ -599,6 +609,7 @@ pub(crate) fn evaluate(
         target_visible_fraction: visible,
         motion_failures: log.failures_before_tick,
         scene_contact_ticks: Some(log.scene_contact_ticks),
+        scene_parts_touched: Some(log.scene_parts_touched.len() as u32),
     };
     debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
     log.records.push(record);
