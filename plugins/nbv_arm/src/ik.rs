@@ -20,6 +20,19 @@ use crate::RobotError;
 /// Tolerance of the FK check of each IK solution (metres and radians).
 pub const IK_TOLERANCE: f64 = 1e-7;
 
+/// No joint configuration puts the camera at the pose: its wrist centre lies outside the reach
+/// of the upper arm and forearm.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("the wrist centre would be {wrist_distance_m:.3} m from joint 2, outside the reach {min_m:.3}–{max_m:.3} m")]
+pub struct OutOfReach {
+    /// Distance of the wrist centre the pose asks for from joint 2, metres.
+    pub wrist_distance_m: f64,
+    /// The shortest wrist-centre distance the arm reaches, metres.
+    pub min_m: f64,
+    /// The longest, metres.
+    pub max_m: f64,
+}
+
 /// The arm's geometry as the closed-form solver needs it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct WristIk {
@@ -136,7 +149,12 @@ impl WristIk {
 
     /// Every joint vector (limits not applied) whose camera frame is at `camera` (root frame).
     /// `current` resolves singular choices (joint 1 over the wrist, joint 4 at joint 5 = 0).
-    pub fn solve(&self, model: &ArmModel, camera: &Isometry3<f64>, current: &Joints) -> Result<Vec<Joints>, String> {
+    pub fn solve(
+        &self,
+        model: &ArmModel,
+        camera: &Isometry3<f64>,
+        current: &Joints,
+    ) -> Result<Vec<Joints>, OutOfReach> {
         let wrist_root = camera.transform_point(&Point3::from(self.wrist_in_camera));
         let w = self.shoulder.inverse_transform_point(&wrist_root).coords;
         let rho = (w.x * w.x + w.y * w.y).sqrt();
@@ -176,11 +194,8 @@ impl WristIk {
             }
         }
         if out.is_empty() {
-            let (lo, hi) = self.wrist_reach_m();
-            return Err(format!(
-                "the wrist centre would be {:.3} m from joint 2, outside the reach {lo:.3}–{hi:.3} m",
-                (Vector2::new(rho, w.z) - self.joint2).norm()
-            ));
+            let (min_m, max_m) = self.wrist_reach_m();
+            return Err(OutOfReach { wrist_distance_m: (Vector2::new(rho, w.z) - self.joint2).norm(), min_m, max_m });
         }
         // Keep only solutions that forward kinematics confirms.
         out.retain(|q| {

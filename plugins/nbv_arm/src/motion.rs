@@ -106,7 +106,8 @@ impl ArmPlanner {
             return Err(MotionFailure::Invalid("the camera pose is not finite".into()));
         }
         let local = self.base.inverse() * camera_world;
-        let raw = self.ik.solve(&self.model, &local, current).map_err(MotionFailure::Unreachable)?;
+        let raw =
+            self.ik.solve(&self.model, &local, current).map_err(|miss| MotionFailure::Unreachable(miss.to_string()))?;
         let n_raw = raw.len();
         let mut sols: Vec<Joints> = raw.iter().filter_map(|q| nearest_turns(&self.model, q, current)).collect();
         if sols.is_empty() {

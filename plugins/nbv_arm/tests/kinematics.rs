@@ -129,6 +129,10 @@ fn unreachable_pose_is_reported_as_such() {
     }
     let nan = looking([f64::NAN, 0.0, 1.0], Vector3::x());
     assert!(matches!(p.plan(&[0.0; 6], &nan), Err(MotionFailure::Invalid(_))));
+    // The solver's own miss says how far outside the reach the wrist centre would be.
+    let m = ArmModel::irb1200();
+    let miss = WristIk::new(&m).unwrap().solve(&m, &far, &[0.0; 6]).unwrap_err();
+    assert!(miss.min_m < miss.max_m && miss.wrist_distance_m > miss.max_m, "{miss:?}");
 }
 
 /// A closed box as a triangle mesh (world coordinates).
