@@ -17,7 +17,10 @@ use crate::plant::PartKind;
 #[derive(Resource, Clone, Deref)]
 pub struct Scene(pub std::sync::Arc<SceneTruth>);
 
-/// A plant part or prop entity.
+/// A plant part or prop entity. Its geometry stays in the shared, immutable [`Scene`] (which the
+/// ray caster and sensor read without Bevy), and the entity refers to it by index, as a
+/// `Handle<Mesh>` refers into `Assets<Mesh>`: one copy of each mesh, and the entity carries what
+/// the world's systems query (its kind, node and collider).
 #[derive(Component, Debug, Clone, Copy)]
 pub struct ScenePart {
     /// Index into [`SceneTruth::parts`].
