@@ -103,7 +103,7 @@ mod tests {
         assert_eq!(serde_json::to_string(&default_spec("random")).unwrap(), r#""random""#);
         assert_eq!(
             serde_json::to_string(&default_spec("sampling")).unwrap(),
-            r#"{"sampling":{"objective":"ray_sum"}}"#
+            r#"{"sampling":{"objective":"ray_sum","candidates":10}}"#
         );
         assert!(serde_json::to_value(default_spec("gradient")).unwrap()["gradient"]["optimizer"]["step_size"]
             .as_f64()
@@ -155,6 +155,12 @@ mod tests {
             resolve("random", serde_json::json!({"candidates": 20})).unwrap_err().field,
             "planner.random.candidates"
         );
+        assert_eq!(
+            resolve("sampling", serde_json::json!({"candidates": 0})).unwrap_err().to_string(),
+            "planner.sampling.candidates: must be at least 1, got 0"
+        );
+        let three = resolve("sampling", serde_json::json!({"candidates": 3})).unwrap();
+        assert_eq!(three.spec().params["candidates"], 3);
         assert!(r.defaults("gradiant").unwrap_err().to_string().contains("unknown planner \"gradiant\""));
     }
 }

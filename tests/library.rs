@@ -202,3 +202,15 @@ fn a_planner_of_another_crate_runs_through_the_registry() {
     let err = trial::prepare(config, &options(), stop()).err().unwrap();
     assert!(format!("{err:#}").contains("unknown planner \"approach\""), "{err:#}");
 }
+
+#[test]
+fn sampling_nbv_spends_one_utility_call_per_candidate() {
+    for (params, per_view) in [(serde_json::json!({}), 10), (serde_json::json!({"candidates": 3}), 3)] {
+        let mut config = small_trial();
+        config.planner = nbv_sim::config::PlannerSpec::with_params("sampling", params.clone());
+        let result = trial::prepare(config, &options(), Arc::new(AtomicBool::new(false))).unwrap().run().unwrap();
+        // The record counts the calls so far.
+        let calls: Vec<u64> = result.views.windows(2).map(|w| w[1].utility_calls - w[0].utility_calls).collect();
+        assert_eq!(calls, [per_view; 2], "{params}: calls spent on views 1 and 2");
+    }
+}

@@ -1,6 +1,6 @@
 //! # planner_sampling
 //!
-//! SamplingNBV (paper §V): N_c = 10 local candidates, p_c and p_t each uniform within 0.1 m of the
+//! SamplingNBV (paper §V): N_c = 10 local candidates (`candidates`), p_c and p_t each uniform within 0.1 m of the
 //! current ones and projected onto the constraints; I_s is evaluated for each (N_c utility calls
 //! per view) and the best one is taken. With `objective: voxel_gain` the candidates are ranked
 //! by the voxel gain G instead (an ablation: does the objective alone change SamplingNBV?). When the arm cannot take it (unreachable or colliding),
@@ -37,9 +37,13 @@ impl Planner for SamplingNbv {
     fn plugin(params: SamplingParams) -> SamplingPlannerPlugin {
         SamplingPlannerPlugin { params }
     }
+
+    fn validate(params: &SamplingParams) -> Result<(), nbv_sim::ConfigError> {
+        params.validate()
+    }
 }
 
-/// Candidates per view (paper: 10).
+/// Candidates per view by default (paper: N_c = 10).
 pub const CANDIDATES: usize = 10;
 /// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
 pub const RADIUS_M: f64 = 0.1;
@@ -76,7 +80,7 @@ fn plan_sampling(inputs: PlannerInputs, mut state: ResMut<SamplingState>, mut ou
     let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
-    for _ in 0..CANDIDATES {
+    for _ in 0..state.params.candidates {
         let c = draw_candidate(&mut state.rng, &current, &constraints, RADIUS_M);
         let request = UtilityRequest::new(&perception.grid, &cfg.camera, &c, &cfg.utility).value_only();
         let gain = match out.evaluate_with(request.with_measure(state.params.objective)) {
