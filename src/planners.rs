@@ -103,7 +103,7 @@ mod tests {
         assert_eq!(serde_json::to_string(&default_spec("random")).unwrap(), r#""random""#);
         assert_eq!(
             serde_json::to_string(&default_spec("sampling")).unwrap(),
-            r#"{"sampling":{"objective":"ray_sum","candidates":10}}"#
+            r#"{"sampling":{"candidates":10,"objective":"ray_sum"}}"#
         );
         assert!(serde_json::to_value(default_spec("gradient")).unwrap()["gradient"]["optimizer"]["step_size"]
             .as_f64()

@@ -195,8 +195,8 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
             "planner.gradient.optimizer.step_size: must be a positive finite number, got -1",
         ),
         (
-            write("sampling-params.json", &|c| c["planner"] = serde_json::json!({ "sampling": { "candidates": 20 } })),
-            "at planner.sampling.candidates: unknown field `candidates`, expected `objective`",
+            write("sampling-params.json", &|c| c["planner"] = serde_json::json!({ "sampling": { "candidate": 20 } })),
+            "at planner.sampling.candidate: unknown field `candidate`, expected `objective` or `candidates`",
         ),
         (
             write("random-params.json", &|c| c["planner"] = serde_json::json!({ "random": { "candidates": 20 } })),
