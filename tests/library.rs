@@ -214,3 +214,57 @@ fn sampling_nbv_spends_one_utility_call_per_candidate() {
         assert_eq!(calls, [per_view; 2], "{params}: calls spent on views 1 and 2");
     }
 }
+
+/// Per view: the score's (value, gain) bits and whether it was the planner's evaluation, and a
+/// fresh evaluation of the same request on the same map.
+#[derive(Resource, Default)]
+struct ScoresSeen {
+    fresh: Vec<(u64, u64)>,
+    scored: Vec<((u64, u64), bool)>,
+}
+
+/// Before the frame is fused: the view's utility evaluated anew, as the score would.
+fn evaluate_view_afresh(
+    trial: Res<nbv_sim::Trial>,
+    view: Single<&CurrentView>,
+    perception: Res<nbv_sim::Perception>,
+    measure: Res<nbv_sim::planner::ScoredMeasure>,
+    mut seen: ResMut<ScoresSeen>,
+) {
+    let cfg = &trial.0;
+    let request = nbv_core::utility::UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility)
+        .with_measure(measure.0)
+        .value_only();
+    let u = request.evaluate().unwrap().utility;
+    seen.fresh.push((u.value.to_bits(), u.gain_bits.to_bits()));
+}
+
+fn note_score(scored: Res<nbv_sim::ViewUtility>, mut seen: ResMut<ScoresSeen>) {
+    let u = scored.utility.as_ref().expect("every view is scored");
+    seen.scored.push(((u.value.to_bits(), u.gain_bits.to_bits()), scored.from_planner));
+}
+
+#[test]
+fn a_view_the_planner_evaluated_is_scored_with_its_evaluation_bit_for_bit() {
+    // SamplingNBV proposes one of the candidates it evaluated, on the map the next view is
+    // scored on; GradientNBV evaluates only the view it stands at, never the next.
+    for (planner, reused) in [("sampling", [false, true, true]), ("gradient", [false; 3])] {
+        let mut config = small_trial();
+        config.planner = default_spec(planner);
+        let mut prepared = trial::prepare(config, &options(), Arc::new(AtomicBool::new(false))).unwrap();
+        prepared.add_plugins(|app: &mut App| {
+            app.init_resource::<ScoresSeen>()
+                .add_systems(Update, evaluate_view_afresh.in_set(NbvSet::Detect))
+                .add_systems(Update, note_score.in_set(NbvSet::Track));
+        });
+        let (result, seen) =
+            prepared.run_then(|world| std::mem::take(&mut *world.resource_mut::<ScoresSeen>())).unwrap();
+        let from_planner: Vec<bool> = seen.scored.iter().map(|s| s.1).collect();
+        assert_eq!(from_planner, reused, "{planner}: the scores taken from the planner's evaluations");
+        let scored: Vec<(u64, u64)> = seen.scored.iter().map(|s| s.0).collect();
+        assert_eq!(scored, seen.fresh, "{planner}: the scores are a fresh evaluation's bits");
+        assert!(scored.iter().any(|s| f64::from_bits(s.1) > 0.0), "{planner}: some view has a gain to compare");
+        let recorded: Vec<u64> = result.views.iter().map(|v| v.utility.to_bits()).collect();
+        assert_eq!(recorded, scored.iter().map(|s| s.1).collect::<Vec<_>>(), "{planner}: and they are recorded");
+    }
+}

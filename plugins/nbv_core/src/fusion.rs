@@ -262,6 +262,32 @@ mod tests {
     }
 
     #[test]
+    fn a_fused_frame_and_a_clone_are_other_map_versions() {
+        let spec = spec();
+        let roi = Roi { centre_m: Vector3::zeros(), edge_m: 0.02 };
+        let mut grid = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
+        let other = VoxelGrid::new(spec, roi, FusionParams::default()).unwrap();
+        // Two empty grids hold the same contents, but each changes on its own from here on.
+        assert_ne!(grid.version(), other.version());
+        let before = grid.version();
+        assert_eq!(grid.version(), before, "reading a grid does not change its version");
+        let k = CameraIntrinsics::realsense_l515().downscaled(40);
+        let pose = crate::camera::Viewpoint::new(Vector3::new(-0.2, 0.0, 0.0), Vector3::zeros()).pose();
+        let mut depth = DepthImage::new(k.width, k.height);
+        depth.depth_m.fill(0.211);
+        let copy = grid.clone();
+        assert_ne!(copy.version(), before, "a clone is changed apart from its original");
+        fuse_depth(&mut grid, &k, &pose, &depth, None).unwrap();
+        let after = grid.version();
+        assert_eq!(after.map, before.map);
+        assert!(after.revision > before.revision, "{before:?} -> {after:?}");
+        // A frame that fails validation changes nothing, version included.
+        let short = DepthImage::new(k.width, k.height - 1);
+        assert!(fuse_depth(&mut grid, &k, &pose, &short, None).is_err());
+        assert_eq!(grid.version(), after);
+    }
+
+    #[test]
     fn fusion_is_identical_on_one_or_many_threads() {
         let spec = spec();
         let roi = Roi { centre_m: Vector3::zeros(), edge_m: 0.02 };

@@ -265,6 +265,28 @@ pub struct SemanticVoxel {
     pub logodds: f32,
 }
 
+/// Which map a grid holds: equal versions mean equal contents, so a result computed on one
+/// (a utility evaluation, say) holds for the other.
+///
+/// Each grid (a new one, or a clone) gets its own `map` number, and every change to its
+/// contents (each stage of fusing a frame) counts one `revision`, so `(map, revision)` names
+/// them. The numbers come from a process-wide counter: they only tell maps apart within one
+/// run and are never part of a result.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct MapVersion {
+    /// The grid's number (fresh for every new grid and every clone).
+    pub map: u64,
+    /// Changes to its contents since.
+    pub revision: u64,
+}
+
+/// A number no other grid of this process has ([`MapVersion::map`]).
+fn fresh_map_number() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    NEXT.fetch_add(1, Ordering::Relaxed)
+}
+
 /// The voxel grid: occupancy everywhere, semantics and ROI inside the ROI box.
 pub struct VoxelGrid {
     spec: GridSpec,
@@ -288,6 +310,8 @@ pub struct VoxelGrid {
     clamp_max_q: i16,
     pub(crate) scratch: crate::fusion::FrameMarks,
     frames_fused: u64,
+    /// See [`MapVersion`].
+    version: MapVersion,
 }
 
 impl Clone for VoxelGrid {
@@ -310,6 +334,8 @@ impl Clone for VoxelGrid {
             clamp_max_q: self.clamp_max_q,
             scratch: crate::fusion::FrameMarks::new(self.occupancy.len()),
             frames_fused: self.frames_fused,
+            // The clone changes apart from the original from here on.
+            version: MapVersion { map: fresh_map_number(), revision: 0 },
         }
     }
 }
@@ -343,6 +369,7 @@ impl VoxelGrid {
             clamp_max_q: quantize_logodds(params.clamp_max),
             scratch: crate::fusion::FrameMarks::new(n),
             frames_fused: 0,
+            version: MapVersion { map: fresh_map_number(), revision: 0 },
         })
     }
 
@@ -369,6 +396,11 @@ impl VoxelGrid {
     /// Number of frames fused so far.
     pub fn frames_fused(&self) -> u64 {
         self.frames_fused
+    }
+
+    /// Which map this grid holds now (it changes with every fused frame).
+    pub fn version(&self) -> MapVersion {
+        self.version
     }
 
     /// Bytes held by the grid and its scratch buffers.
@@ -434,6 +466,7 @@ impl VoxelGrid {
     /// Sets every voxel's occupancy to `p` (tests build maps with known free space with it).
     #[cfg(test)]
     pub(crate) fn fill_occupancy(&mut self, p: f64) {
+        self.version.revision += 1;
         self.occupancy.fill(quantize_logodds(p));
     }
 
@@ -491,6 +524,7 @@ impl VoxelGrid {
 
     /// Applies this frame's hit/miss marks to occupancy and the observed bits.
     pub(crate) fn apply_occupancy_marks(&mut self) {
+        self.version.revision += 1;
         use rayon::prelude::*;
         const WORDS_PER_TASK: usize = 256;
         let (hit_q, miss_q, lo, hi) = (self.hit_q, self.miss_q, self.clamp_min_q, self.clamp_max_q);
@@ -543,6 +577,7 @@ impl VoxelGrid {
         &mut self,
         mut measurement: impl FnMut([usize; 3]) -> Option<(Option<NodeClass>, f64)>,
     ) {
+        self.version.revision += 1;
         let clamp = self.params.semantic_clamp_logodds;
         let b = self.roi_box;
         for v in b.iter() {

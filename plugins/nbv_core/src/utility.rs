@@ -56,7 +56,7 @@ mod simd;
 mod voxel_gain;
 
 pub use config::{Backend, GainMeasure, Objective, Opacity, UtilityConfig};
-pub use evaluate::{evaluate_utility, UtilityEvaluation, UtilityRequest};
+pub use evaluate::{evaluate_utility, RequestKey, UtilityEvaluation, UtilityRequest};
 // What the SIMD marcher shares with the scalar one.
 #[cfg(target_arch = "x86_64")]
 use field::{OpacityFn, Sampler, ENTROPY_EPS};
@@ -393,6 +393,32 @@ mod tests {
         // Saturated: every ROI voxel's full bit is counted, once.
         let voxels = grid.roi_box().len() as f64;
         assert!((g1.value - voxels).abs() / voxels < 1e-3, "G {} of {voxels} bits", g1.value);
+    }
+
+    #[test]
+    fn equal_requests_have_equal_keys_and_any_difference_another() {
+        let (grid, k, vp) = clear_roi();
+        let cfg = UtilityConfig::default();
+        let base = UtilityRequest::new(&grid, &k, &vp, &cfg).value_only();
+        assert_eq!(base.key(), UtilityRequest::new(&grid, &k, &vp, &cfg).value_only().key());
+        let nudged = Viewpoint::new(vp.camera_m + Vector3::new(1e-12, 0.0, 0.0), vp.target_m);
+        let signed = Viewpoint::new(vp.camera_m, Vector3::new(-0.0, 0.0, 0.0));
+        let other_cfg = UtilityConfig { samples_per_ray: cfg.samples_per_ray + 1, ..cfg };
+        let (copy, coarser) = (grid.clone(), k.downscaled(2));
+        let differing = [
+            UtilityRequest::new(&grid, &k, &vp, &cfg),
+            base.with_gain_image(),
+            base.with_measure(GainMeasure::VoxelGain),
+            base.with_prior_margin(0.01),
+            UtilityRequest::new(&grid, &k, &nudged, &cfg).value_only(),
+            UtilityRequest::new(&grid, &k, &signed, &cfg).value_only(),
+            UtilityRequest::new(&grid, &coarser, &vp, &cfg).value_only(),
+            UtilityRequest::new(&grid, &k, &vp, &other_cfg).value_only(),
+            UtilityRequest::new(&copy, &k, &vp, &cfg).value_only(),
+        ];
+        for (i, r) in differing.into_iter().enumerate() {
+            assert_ne!(r.key(), base.key(), "request {i}");
+        }
     }
 
     #[test]

@@ -146,6 +146,9 @@ pub struct ViewUtility {
     pub utility: Option<Utility>,
     /// Per-ray gain image.
     pub gain_image: Option<GainImage>,
+    /// The value is the planner's own evaluation of this view (see [`score_view`]), not a
+    /// second one.
+    pub from_planner: bool,
 }
 
 /// Metrics of one view (the `views` entries of `--metrics` files).
@@ -357,9 +360,6 @@ pub(crate) fn snapshot_counters(mut log: ResMut<TrialLog>) {
     log.failures_before_tick = log.motion_failures;
 }
 
-/// The utility of the view being taken, in the planner's measure ([`ScoredMeasure`]), on the
-/// map before its frame is fused: for the record and the gain image (not a planner call, so
-/// not counted).
 /// How views are scored: whether at all, in which measure, with or without the gain image.
 #[derive(bevy::ecs::system::SystemParam)]
 pub(crate) struct ScoringChoice<'w> {
@@ -368,11 +368,16 @@ pub(crate) struct ScoringChoice<'w> {
     image_wanted: Res<'w, GainImageWanted>,
 }
 
+/// The utility of the view being taken, in the planner's measure ([`ScoredMeasure`]), on the
+/// map before its frame is fused: for the record and the gain image (not a planner call, so
+/// not counted). Taken from the planner's evaluations of the last tick when one of them was
+/// this request ([`PlannerOutput::evaluated`]).
 pub(crate) fn score_view(
     trial: Res<Trial>,
     view: Single<&CurrentView>,
     perception: Res<Perception>,
     choice: ScoringChoice,
+    planner: Res<PlannerOutput>,
     mut utility: ResMut<ViewUtility>,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
@@ -387,8 +392,15 @@ pub(crate) fn score_view(
         .value_only();
     // The value is the same bits with or without the image (the image is a pass of its own).
     let request = if image_wanted.0 { request.with_gain_image() } else { request };
+    // A planner that ranked candidates by value has usually evaluated this very view on this
+    // very map (the carrier arrives at the proposal exactly, and nothing is fused between the
+    // plan and this score): its result is this one's, bit for bit.
+    if let Some(u) = planner.evaluated(&request.key()) {
+        *utility = ViewUtility { utility: Some(u.clone()), gain_image: None, from_planner: true };
+        return;
+    }
     *utility = match request.evaluate() {
-        Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image },
+        Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image, from_planner: false },
         Err(e) => {
             warnings.write(TrialWarning(format!("view {}: utility failed: {e}", view.index)));
             ViewUtility::default()

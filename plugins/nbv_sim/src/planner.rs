@@ -18,7 +18,7 @@ use nalgebra::Vector3;
 use nbv_core::camera::{CameraIntrinsics, Viewpoint};
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::tracker::{NodeTracker, Track};
-use nbv_core::utility::{GainMeasure, Utility, UtilityConfig, UtilityRequest};
+use nbv_core::utility::{GainMeasure, RequestKey, Utility, UtilityConfig, UtilityRequest};
 use nbv_core::CoreError;
 
 use std::sync::Arc;
@@ -156,6 +156,10 @@ pub struct PlannerOutput {
     pub motion_failures: u32,
     /// The last refusal's reason.
     pub last_motion_failure: Option<MotionFailure>,
+    /// Every evaluation made this tick (without a gain image) under its request's key: the
+    /// next view's score is one of them when the planner evaluated the view it proposed
+    /// (see [`PlannerOutput::evaluated`]).
+    pub evaluations: Vec<(RequestKey, Utility)>,
 }
 
 impl PlannerOutput {
@@ -168,7 +172,17 @@ impl PlannerOutput {
             (true, GainMeasure::VoxelGain) => "voxel gain + gradient",
             (false, GainMeasure::VoxelGain) => "voxel gain value",
         };
-        self.counted(what, request.viewpoint, || request.evaluate().map(|e| e.utility))
+        let u = self.counted(what, request.viewpoint, || request.evaluate().map(|e| e.utility))?;
+        if !request.gain_image {
+            self.evaluations.push((request.key(), u.clone()));
+        }
+        Ok(u)
+    }
+
+    /// The result of an evaluation made this tick whose request had this key: the same bits
+    /// as evaluating it again, as long as the map has not changed (the key holds its version).
+    pub fn evaluated(&self, key: &RequestKey) -> Option<&Utility> {
+        self.evaluations.iter().find(|(k, _)| k == key).map(|(_, u)| u)
     }
 
     /// Evaluates the utility and its gradient at `view` and counts the call.

@@ -9,7 +9,7 @@ use super::field::{InfoField, OpacityFn, Sampler};
 use super::ray::{march, RayResult, RaySetup};
 use super::{GainImage, Utility};
 use crate::camera::{CameraIntrinsics, RotationJacobian, Viewpoint};
-use crate::grid::VoxelGrid;
+use crate::grid::{MapVersion, VoxelGrid};
 use crate::CoreError;
 
 /// One utility evaluation: what to evaluate and what to compute besides the value.
@@ -91,6 +91,42 @@ impl<'a> UtilityRequest<'a> {
     pub fn evaluate(&self) -> Result<UtilityEvaluation, CoreError> {
         evaluate_utility(self)
     }
+
+    /// What decides this request's result: requests with equal keys evaluate to the same bits
+    /// (the evaluation is deterministic at any thread count), so a result can stand in for
+    /// another's.
+    pub fn key(&self) -> RequestKey {
+        let bits = |v: &nalgebra::Vector3<f64>| v.map(f64::to_bits);
+        RequestKey {
+            map: self.grid.version(),
+            intrinsics: *self.intrinsics,
+            camera_bits: bits(&self.viewpoint.camera_m).into(),
+            target_bits: bits(&self.viewpoint.target_m).into(),
+            config: *self.config,
+            gradient: self.gradient,
+            gain_image: self.gain_image,
+            backend: self.backend,
+            measure: self.measure,
+            prior_margin_bits: self.prior_margin_m.to_bits(),
+        }
+    }
+}
+
+/// Everything a [`UtilityRequest`]'s result depends on ([`UtilityRequest::key`]): the map's
+/// version and the request's fields, the viewpoint and the margin bit for bit (so that, say,
+/// −0.0 and +0.0 are different keys).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RequestKey {
+    map: MapVersion,
+    intrinsics: CameraIntrinsics,
+    camera_bits: [u64; 3],
+    target_bits: [u64; 3],
+    config: UtilityConfig,
+    gradient: bool,
+    gain_image: bool,
+    backend: Backend,
+    measure: GainMeasure,
+    prior_margin_bits: u64,
 }
 
 /// The result of a [`UtilityRequest`].
