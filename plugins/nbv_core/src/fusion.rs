@@ -331,9 +331,11 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         // Small images exercise the per-voxel search, the full-resolution one the whole-block
         // acceptance (its pixels are dense enough).
-        for case in 0..9 {
+        for case in 0..11 {
             // Cases 7 and 8: the camera 3 mm in front of the grid's face (the edge of a camera
             // region), in 5 mm voxels (where 2ρ·|ray|max, 11 mm, sets the near walk) and in 2 mm.
+            // Cases 9 and 10: 8 and 10 mm in front (the node experiment's gap), beyond the 5 mm
+            // of the near walk but within its 12 mm walked length: no walk, the same grid.
             let spec = if case == 7 {
                 GridSpec::centred(Vector3::zeros(), Vector3::new(0.1, 0.08, 0.12), 0.005).unwrap()
             } else {
@@ -352,6 +354,9 @@ mod tests {
             } else if case == 6 {
                 // Inside the grid: voxels all around and behind the camera.
                 crate::camera::Viewpoint::new(Vector3::new(-0.02, 0.01, -0.03), Vector3::new(0.05, 0.0, 0.02))
+            } else if case >= 9 {
+                let gap_m = if case == 9 { 0.008 } else { 0.010 };
+                crate::camera::Viewpoint::new(Vector3::new(-0.05 - gap_m, 0.01, 0.0), Vector3::new(0.05, -0.01, 0.01))
             } else if case >= 7 {
                 crate::camera::Viewpoint::new(Vector3::new(-0.053, 0.01, 0.0), Vector3::new(0.05, -0.01, 0.01))
             } else {

@@ -100,21 +100,31 @@ fn near_walk_m(spec: &GridSpec, k: &CameraIntrinsics) -> f64 {
 /// Walks the first `near_m` (plus a voxel diagonal) of every segment, marking crossed
 /// voxels as missed. Every voxel nearer than `near_m` that a full segment crosses, it
 /// crosses within that length; every voxel the truncated walk visits, the full segment crosses.
-/// (The measured end voxels are hit anyway, and hits win.) Costs nothing when the camera is
-/// farther than that from the grid.
+/// (The measured end voxels are hit anyway, and hits win.)
+///
+/// Nothing to do when the grid lies `near_m` or more from the camera: no voxel is then nearer,
+/// and every voxel the walk would visit is one the voxel-centric pass decides exactly anyway.
+/// (The node experiment keeps the camera 10 mm outside the grid, where walking all rays'
+/// first 12 mm cost a tenth of a GradientNBV trial for voxels already marked.)
 fn walk_near_parts(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks, near_m: f64) {
     let origin = &rays.origin;
-    let limit = near_m + 2.0 * 3f64.sqrt() * spec.resolution_m;
-    let near_lo = spec.min_m - Vector3::repeat(limit);
-    let near_hi = spec.max_m() + Vector3::repeat(limit);
-    if !(0..3).all(|k| origin[k] > near_lo[k] && origin[k] < near_hi[k]) {
+    // With a margin far above the roundings, so that every voxel's own distance (computed
+    // another way in the pass) is at least `near_m` too.
+    if grid_distance_m(spec, origin) >= near_m * (1.0 + 1e-6) {
         return;
     }
+    let limit = near_m + 2.0 * 3f64.sqrt() * spec.resolution_m;
     rays.for_each(|seg| {
         let len = (seg.end - origin).norm();
         let end = if len > limit { origin + (seg.end - origin) * (limit / len) } else { seg.end };
         traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
     });
+}
+
+/// Distance (metres) from `point` to the grid's box, 0 inside it.
+fn grid_distance_m(spec: &GridSpec, point: &Vector3<f64>) -> f64 {
+    let (lo, hi) = (spec.min_m, spec.max_m());
+    Vector3::from_fn(|k, _| (lo[k] - point[k]).max(point[k] - hi[k]).max(0.0)).norm()
 }
 
 /// Marks as missed every voxel that one of the frame's segments crosses (the voxels nearer than
