@@ -146,8 +146,8 @@ pub struct ViewUtility {
     pub utility: Option<Utility>,
     /// Per-ray gain image.
     pub gain_image: Option<GainImage>,
-    /// The value is the planner's own evaluation of this view (see [`score_view`]), not a
-    /// second one.
+    /// The value is the planner's own evaluation of this view, not a second one (see
+    /// [`PlannerOutput::evaluated`]).
     pub from_planner: bool,
 }
 
@@ -396,7 +396,7 @@ pub(crate) fn score_view(
     // very map (the carrier arrives at the proposal exactly, and nothing is fused between the
     // plan and this score): its result is this one's, bit for bit.
     if let Some(u) = planner.evaluated(&request.key()) {
-        *utility = ViewUtility { utility: Some(u.clone()), gain_image: None, from_planner: true };
+        *utility = ViewUtility { utility: Some(*u), gain_image: None, from_planner: true };
         return;
     }
     *utility = match request.evaluate() {

@@ -174,7 +174,7 @@ impl PlannerOutput {
         };
         let u = self.counted(what, request.viewpoint, || request.evaluate().map(|e| e.utility))?;
         if !request.gain_image {
-            self.evaluations.push((request.key(), u.clone()));
+            self.evaluations.push((request.key(), u));
         }
         Ok(u)
     }
