@@ -14,6 +14,9 @@ use parry3d::shape::{SharedShape, TriMesh};
 
 use crate::model::{ArmModel, Geometry, Joints, PlacedGeometry};
 
+/// A contact of the arm (its type lives with the carriers' answers, which report it).
+pub use nbv_core::motion::Contact;
+
 /// nalgebra f64 vector → parry's f32 vector.
 fn to_vec3(v: &Vector3<f64>) -> PVec {
     PVec::new(v.x as f32, v.y as f32, v.z as f32)
@@ -27,27 +30,6 @@ fn to_quat(q: &UnitQuaternion<f64>) -> Rotation {
 /// nalgebra isometry → parry pose (the collision queries' frame).
 fn to_parry_pose(iso: &Isometry3<f64>) -> Pose {
     Pose::from_parts(to_vec3(&iso.translation.vector), to_quat(&iso.rotation))
-}
-
-/// What a configuration collides with.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum Contact {
-    /// Two links of the arm touch.
-    SelfCollision(String, String),
-    /// A link is within the clearance of the floor (z = 0).
-    Floor(String),
-    /// A link is within the clearance of a scene part (plant, occluder, target).
-    Scene(String),
-}
-
-impl std::fmt::Display for Contact {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Contact::SelfCollision(a, b) => write!(f, "{a} collides with {b}"),
-            Contact::Floor(l) => write!(f, "{l} hits the floor"),
-            Contact::Scene(l) => write!(f, "{l} hits the scene"),
-        }
-    }
 }
 
 /// A parry shape for one primitive, grown by `inflate_m` on every side.

@@ -17,21 +17,11 @@ use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Vector2, Vector3};
 use crate::model::{ArmModel, JointMotion, Joints, DOF};
 use crate::RobotError;
 
+/// The solver's miss (its type lives with the carriers' answers, as its text is one of them).
+pub use nbv_core::motion::OutOfReach;
+
 /// Tolerance of the FK check of each IK solution (metres and radians).
 pub const IK_TOLERANCE: f64 = 1e-7;
-
-/// No joint configuration puts the camera at the pose: its wrist centre lies outside the reach
-/// of the upper arm and forearm.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-#[error("the wrist centre would be {wrist_distance_m:.3} m from joint 2, outside the reach {min_m:.3}–{max_m:.3} m")]
-pub struct OutOfReach {
-    /// Distance of the wrist centre the pose asks for from joint 2, metres.
-    pub wrist_distance_m: f64,
-    /// The shortest wrist-centre distance the arm reaches, metres.
-    pub min_m: f64,
-    /// The longest, metres.
-    pub max_m: f64,
-}
 
 /// The arm's geometry as the closed-form solver needs it.
 #[derive(Clone, Debug, PartialEq)]

@@ -3,7 +3,7 @@
 
 use nalgebra::Isometry3;
 
-use nbv_core::motion::MotionFailure;
+use nbv_core::motion::{InvalidMotion, MotionFailure, PathPoint, Unreachable};
 
 use crate::collision::{ArmCollision, Contact};
 use crate::ik::{nearest_turns, WristIk};
@@ -103,17 +103,15 @@ impl ArmPlanner {
     /// (by the time the move takes at full speed).
     pub fn solutions(&self, current: &Joints, camera_world: &Isometry3<f64>) -> Result<Vec<Joints>, MotionFailure> {
         if !pose_key(camera_world).iter().all(|x| x.is_finite()) {
-            return Err(MotionFailure::Invalid("the camera pose is not finite".into()));
+            return Err(MotionFailure::Invalid(InvalidMotion::NonFinitePose));
         }
         let local = self.base.inverse() * camera_world;
         let raw =
-            self.ik.solve(&self.model, &local, current).map_err(|miss| MotionFailure::Unreachable(miss.to_string()))?;
+            self.ik.solve(&self.model, &local, current).map_err(|miss| MotionFailure::Unreachable(miss.into()))?;
         let n_raw = raw.len();
         let mut sols: Vec<Joints> = raw.iter().filter_map(|q| nearest_turns(&self.model, q, current)).collect();
         if sols.is_empty() {
-            return Err(MotionFailure::Unreachable(format!(
-                "all {n_raw} inverse-kinematics solutions are outside the joint limits"
-            )));
+            return Err(MotionFailure::Unreachable(Unreachable::JointLimits { solutions: n_raw }));
         }
         let cost = |q: &Joints| self.move_time_s(current, q, 1.0);
         sols.sort_by(|a, b| cost(a).total_cmp(&cost(b)));
@@ -169,8 +167,7 @@ impl ArmPlanner {
                 }
             }
         }
-        let (c, at) = first_contact.expect("at least one solution was tried");
-        let place = if at >= 1.0 { "at the goal".to_string() } else { format!("{:.0} % of the way there", 100.0 * at) };
-        Err(MotionFailure::Collision(format!("{c} {place}")))
+        let (contact, at) = first_contact.expect("at least one solution was tried");
+        Err(MotionFailure::Collision { contact, at: PathPoint(at) })
     }
 }

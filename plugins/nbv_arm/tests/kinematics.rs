@@ -12,7 +12,7 @@ use nbv_arm::collision::{ArmCollision, Contact};
 use nbv_arm::ik::WristIk;
 use nbv_arm::model::{ArmModel, Joints};
 use nbv_arm::motion::{ArmPlanner, MotionSettings};
-use nbv_core::motion::MotionFailure;
+use nbv_core::motion::{InvalidMotion, MotionFailure, PathPoint, Unreachable};
 
 fn tool0(m: &ArmModel, q: &Joints) -> Isometry3<f64> {
     m.link_poses(q)[m.link_index("tool0").unwrap()]
@@ -124,11 +124,13 @@ fn unreachable_pose_is_reported_as_such() {
     let p = planner(None);
     let far = looking([1.5, 0.0, 1.0], Vector3::x());
     match p.plan(&[0.0; 6], &far) {
-        Err(MotionFailure::Unreachable(msg)) => assert!(msg.contains("reach"), "{msg}"),
-        other => panic!("expected unreachable, got {other:?}"),
+        Err(MotionFailure::Unreachable(Unreachable::OutOfReach(miss))) => {
+            assert!(miss.wrist_distance_m > miss.max_m, "{miss:?}")
+        }
+        other => panic!("expected out of reach, got {other:?}"),
     }
     let nan = looking([f64::NAN, 0.0, 1.0], Vector3::x());
-    assert!(matches!(p.plan(&[0.0; 6], &nan), Err(MotionFailure::Invalid(_))));
+    assert_eq!(p.plan(&[0.0; 6], &nan).err(), Some(MotionFailure::Invalid(InvalidMotion::NonFinitePose)));
     // The solver's own miss says how far outside the reach the wrist centre would be.
     let m = ArmModel::irb1200();
     let miss = WristIk::new(&m).unwrap().solve(&m, &far, &[0.0; 6]).unwrap_err();
@@ -174,7 +176,11 @@ fn colliding_configurations_and_goals_are_detected() {
     let inside = looking([0.60, 0.0, 1.20], Vector3::x());
     let start = [0.8, 0.3, 0.2, 0.0, -0.5, 0.0];
     assert!(p.contact(&start).is_none());
-    assert!(matches!(p.plan(&start, &inside), Err(MotionFailure::Collision(_))), "{:?}", p.plan(&start, &inside));
+    // The goal is checked first, so the contact is reported there.
+    match p.plan(&start, &inside) {
+        Err(MotionFailure::Collision { contact: Contact::Scene(_), at }) => assert_eq!(at, PathPoint(1.0)),
+        other => panic!("expected a contact with the scene at the goal, got {other:?}"),
+    }
     // A path from one side of the box to the other is refused although both ends are free.
     let a = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0];
     let b = [-0.5, 0.0, 0.0, 0.0, 0.0, 0.0];

@@ -11,7 +11,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use nbv_core::camera::Viewpoint;
 use nbv_sim::config::RobotConfig;
 use nbv_sim::convert::to_transform;
-use nbv_sim::planner::{MotionCheck, MotionFailure, Reachability};
+use nbv_sim::planner::{InvalidMotion, MotionCheck, MotionFailure, Reachability};
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::{ScenePart, SceneTruth};
 use nbv_sim::{
@@ -86,7 +86,7 @@ struct ArmReach {
 
 impl MotionCheck for ArmReach {
     fn check(&self, view: &Viewpoint) -> Result<(), MotionFailure> {
-        view.validate().map_err(|e| MotionFailure::Invalid(e.to_string()))?;
+        view.validate().map_err(|e| MotionFailure::Invalid(InvalidMotion::Viewpoint(e)))?;
         self.planner.plan(&self.joints, &view.pose()).map(|_| ())
     }
 }

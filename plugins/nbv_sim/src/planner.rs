@@ -106,7 +106,7 @@ impl ViewConstraints {
 /// Most proposals a planner tries per view before it keeps the current viewpoint.
 pub const MAX_MOTION_TRIES: usize = 5;
 
-pub use nbv_core::motion::MotionFailure;
+pub use nbv_core::motion::{Contact, InvalidMotion, MotionFailure, OutOfReach, PathPoint, Unreachable};
 
 /// Answers whether the camera can move from where it is to a viewpoint.
 pub trait MotionCheck: Send + Sync + 'static {
@@ -119,7 +119,7 @@ struct FreeCamera;
 
 impl MotionCheck for FreeCamera {
     fn check(&self, view: &Viewpoint) -> Result<(), MotionFailure> {
-        view.validate().map_err(|e| MotionFailure::Invalid(e.to_string()))
+        view.validate().map_err(|e| MotionFailure::Invalid(InvalidMotion::Viewpoint(e)))
     }
 }
 

@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 
 use nbv_core::camera::Viewpoint;
 use nbv_sim::config::TrialConfig;
-use nbv_sim::planner::{planning_needed, MotionFailure, PlannerOutput};
+use nbv_sim::planner::{planning_needed, MotionFailure, OutOfReach, PlannerOutput, Unreachable};
 use nbv_sim::{
     CarrierSystems, CurrentView, MoveArrived, MoveRefused, MoveRequested, NbvSet, NbvSimPlugin, PlannerSystems,
     TrialResult, ViewTick,
@@ -35,7 +35,8 @@ fn carry(
     for r in requests.read() {
         carrier.requests += 1;
         if carrier.requests.is_multiple_of(2) {
-            refusals.write(MoveRefused { reason: MotionFailure::Unreachable("out of reach".into()) });
+            let miss = OutOfReach { wrist_distance_m: 0.9, min_m: 0.2, max_m: 0.7 };
+            refusals.write(MoveRefused { reason: MotionFailure::Unreachable(Unreachable::OutOfReach(miss)) });
         } else {
             carrier.moving = Some((r.goal, 0));
         }
@@ -88,5 +89,5 @@ fn a_carrier_answers_requests_with_arrivals_and_refusals() {
     assert!((result.views[4].trajectory_m - 0.04).abs() < 1e-9);
     assert_eq!(result.views[4].motion_failures, 2);
     assert_eq!(result.warnings.len(), 2, "{:?}", result.warnings);
-    assert!(result.warnings[0].contains("out of reach"), "{:?}", result.warnings);
+    assert!(result.warnings[0].contains("outside the reach 0.200–0.700 m"), "{:?}", result.warnings);
 }
