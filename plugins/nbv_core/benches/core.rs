@@ -20,6 +20,14 @@ fn bench_fusion(c: &mut Criterion) {
     c.bench_function("fuse_depth 960x540 into 150x150x350 from 12 cm", |b| {
         b.iter(|| fuse_depth(&mut grid, &camera, &near.pose(), &near_depth, None).unwrap())
     });
+    // From 10 mm outside the grid's face, as the node experiment's camera region allows (16 cm
+    // from the ROI centre): nearer than the rays' walked first 12 mm, farther than the 5 mm
+    // that need the walk.
+    let face = Viewpoint::new(scene.roi.centre_m - Vector3::new(0.16, 0.0, 0.0), scene.roi.centre_m);
+    let face_depth = scene.render_depth(&camera, &face);
+    c.bench_function("fuse_depth 960x540 into 150x150x350 from 10 mm outside", |b| {
+        b.iter(|| fuse_depth(&mut grid, &camera, &face.pose(), &face_depth, None).unwrap())
+    });
 }
 
 fn bench_utility(c: &mut Criterion) {
