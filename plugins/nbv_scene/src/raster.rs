@@ -117,6 +117,65 @@ fn setup(
     Some(ScreenTriangle { index, u0, u1, v0, v1, edges, normal, n_dot_p0 })
 }
 
+/// Rows narrower than this (pixels) are scanned whole: bounding their span costs more than it
+/// saves.
+const MIN_SPAN_ROW_PX: u32 = 8;
+
+/// The pixels of one row of `t`'s bounding box that can pass the coverage test, whose edge
+/// functions along the row are s_i(x) = a_i·x + c_i (`edges`, as the test computes them):
+/// inclusive `(first, last)`, or `None` when none can. A superset of the pixels the test
+/// accepts: on a wrong side of an edge's root by more than its rounding (a relative 10⁻¹², far
+/// above the two roundings of a·x + c), a pixel's s_i has the wrong sign, and one pixel more is
+/// kept at each end. So scanning only these gives the same buffer as scanning the whole row.
+#[inline]
+fn row_pixels(t: &ScreenTriangle, edges: [(f64, f64); 3], xs: &[f64], k: &CameraIntrinsics) -> Option<(usize, usize)> {
+    let (u0, u1) = (t.u0 as usize, t.u1 as usize);
+    #[cfg(test)]
+    if tests::WHOLE_ROWS.load(std::sync::atomic::Ordering::Relaxed) {
+        return Some((u0, u1));
+    }
+    if t.u1 - t.u0 < MIN_SPAN_ROW_PX {
+        return Some((u0, u1));
+    }
+    let x_abs = xs[u0].abs().max(xs[u1].abs());
+    // x-intervals where every s_i ≥ 0 and where every s_i ≤ 0 (the test takes either sign).
+    let (mut pos, mut neg) = ((f64::NEG_INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::INFINITY));
+    for (a, c) in edges {
+        if !(a.is_finite() && c.is_finite()) {
+            return Some((u0, u1));
+        }
+        if a == 0.0 {
+            // s_i = c exactly along the row.
+            if c < 0.0 {
+                pos = (1.0, 0.0);
+            }
+            if c > 0.0 {
+                neg = (1.0, 0.0);
+            }
+            continue;
+        }
+        let root = -c / a;
+        let slack = 1e-12 * (a.abs() * x_abs + c.abs()) / a.abs() + 1e-12 * root.abs();
+        if a > 0.0 {
+            pos.0 = pos.0.max(root - slack);
+            neg.1 = neg.1.min(root + slack);
+        } else {
+            pos.1 = pos.1.min(root + slack);
+            neg.0 = neg.0.max(root - slack);
+        }
+    }
+    let spans = [pos, neg].into_iter().filter(|(lo, hi)| lo <= hi);
+    let (lo, hi) = spans.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (lo, hi)| (a.min(lo), b.max(hi)));
+    if lo > hi {
+        return None;
+    }
+    // Pixel u's x is (u − c_x)/f_x, non-decreasing in u; one pixel of margin each way.
+    let first = if lo == f64::NEG_INFINITY { u0 as f64 } else { (lo * k.fx + k.cx).floor() - 1.0 };
+    let last = if hi == f64::INFINITY { u1 as f64 } else { (hi * k.fx + k.cx).ceil() + 1.0 };
+    let (first, last) = (first.max(u0 as f64), last.min(u1 as f64));
+    (first <= last).then_some((first as usize, last as usize))
+}
+
 /// The nearest triangle along every pixel's ray from a camera at `pose` (camera-to-world,
 /// optical frame: x right, y down, z forward), up to `max_distance_m` along the ray; on all cores.
 pub fn rasterize(
@@ -160,7 +219,10 @@ pub fn rasterize(
                     let (c0, c1, c2) = (e0.y * y + e0.z, e1.y * y + e1.z, e2.y * y + e2.z);
                     let cn = t.normal.y * y + t.normal.z;
                     let row = (v - first_row) * w;
-                    for u in t.u0 as usize..=t.u1 as usize {
+                    let Some((ua, ub)) = row_pixels(t, [(e0.x, c0), (e1.x, c1), (e2.x, c2)], &xs, k) else {
+                        continue;
+                    };
+                    for u in ua..=ub {
                         let x = xs[u];
                         let (s0, s1, s2) = (e0.x * x + c0, e1.x * x + c1, e2.x * x + c2);
                         let inside = (s0 >= 0.0 && s1 >= 0.0 && s2 >= 0.0) || (s0 <= 0.0 && s1 <= 0.0 && s2 <= 0.0);
@@ -187,6 +249,52 @@ pub fn rasterize(
 mod tests {
     use super::*;
     use nbv_core::camera::Viewpoint;
+    use rand::{Rng, SeedableRng};
+
+    /// Set by [`scanning_only_the_row_spans_gives_the_whole_rows_buffer`]: rows are scanned
+    /// whole, as the reference.
+    pub(super) static WHOLE_ROWS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+    #[test]
+    fn scanning_only_the_row_spans_gives_the_whole_rows_buffer() {
+        // Triangles of every size and slant: slivers, large ones across the view, some through
+        // the camera plane or edge-on, from random poses.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let k = CameraIntrinsics::realsense_l515().downscaled(2);
+        for case in 0..6 {
+            let tris: Vec<[Vector3<f64>; 3]> = (0..400)
+                .map(|i| {
+                    let centre = Vector3::new(
+                        rng.random_range(-0.3..0.3),
+                        rng.random_range(-0.3..0.3),
+                        rng.random_range(-0.1..1.0),
+                    );
+                    let size = if i % 10 == 0 { 0.5 } else { rng.random_range(0.001..0.08) };
+                    let mut corner = || centre + Vector3::from_fn(|_, _| rng.random_range(-size..size));
+                    let (a, b) = (corner(), corner());
+                    // Every fifth a sliver: its third corner nearly on the line through the others.
+                    let c = if i % 5 == 1 { a + (b - a) * 0.37 + Vector3::repeat(1e-7) } else { corner() };
+                    [a, b, c]
+                })
+                .collect();
+            let pose = Viewpoint::new(
+                Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), -0.4 + 0.05 * case as f64),
+                Vector3::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), 0.5),
+            )
+            .pose();
+            WHOLE_ROWS.store(true, std::sync::atomic::Ordering::Relaxed);
+            let whole = rasterize(&tris, &k, &pose, 1.5);
+            WHOLE_ROWS.store(false, std::sync::atomic::Ordering::Relaxed);
+            let spans = rasterize(&tris, &k, &pose, 1.5);
+            let hit = whole.triangle.iter().filter(|&&t| t != NO_TRIANGLE).count();
+            assert!(hit > whole.triangle.len() / 4, "case {case}: the triangles cover the view ({hit} pixels)");
+            assert_eq!(spans.triangle, whole.triangle, "case {case}");
+            assert!(
+                spans.depth_z_m.iter().zip(&whole.depth_z_m).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "case {case}"
+            );
+        }
+    }
 
     fn square(z: f64, half: f64) -> [[Vector3<f64>; 3]; 2] {
         let (a, b, c, d) = (
