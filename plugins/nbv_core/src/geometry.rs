@@ -65,6 +65,14 @@ pub fn clamp_finite(x: f64, lo: f64, hi: f64) -> f64 {
     }
 }
 
+/// Distance (metres) from `p` to the box `[lo, hi]` (0 inside it): to its point nearest `p`.
+#[inline(always)]
+pub fn distance_to_box(p: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> f64 {
+    let nearest =
+        Vector3::new(clamp_finite(p.x, lo.x, hi.x), clamp_finite(p.y, lo.y, hi.y), clamp_finite(p.z, lo.z, hi.z));
+    (nearest - p).norm()
+}
+
 /// `⌊x⌋` as an integer, for `x` within `i64`'s range (a truncating cast, corrected below zero).
 #[inline(always)]
 pub fn floor_i64(x: f64) -> i64 {

@@ -36,7 +36,7 @@ use super::dda::traverse_segment;
 use super::marks::FrameMarks;
 use super::rays::FrameRays;
 use crate::camera::CameraIntrinsics;
-use crate::geometry::{box_corners, ceil_non_negative, clamp_finite, floor_at_most, line_box_interval};
+use crate::geometry::{box_corners, ceil_non_negative, distance_to_box, floor_at_most, line_box_interval};
 use crate::grid::GridSpec;
 
 /// Voxels nearer than this to the camera (metres) are found by walking rays, farther ones
@@ -110,7 +110,7 @@ fn walk_near_parts(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks, near_m
     let origin = &rays.origin;
     // With a margin far above the roundings, so that every voxel's own distance (computed
     // another way in the pass) is at least `near_m` too.
-    if grid_distance_m(spec, origin) >= near_m * (1.0 + 1e-6) {
+    if distance_to_box(origin, &spec.min_m, &spec.max_m()) >= near_m * (1.0 + 1e-6) {
         return;
     }
     let limit = near_m + 2.0 * 3f64.sqrt() * spec.resolution_m;
@@ -119,12 +119,6 @@ fn walk_near_parts(spec: &GridSpec, rays: &FrameRays, marks: &FrameMarks, near_m
         let end = if len > limit { origin + (seg.end - origin) * (limit / len) } else { seg.end };
         traverse_segment(spec, origin, &end, |idx, _| FrameMarks::set(&marks.miss, idx));
     });
-}
-
-/// Distance (metres) from `point` to the grid's box, 0 inside it.
-fn grid_distance_m(spec: &GridSpec, point: &Vector3<f64>) -> f64 {
-    let (lo, hi) = (spec.min_m, spec.max_m());
-    Vector3::from_fn(|k, _| (lo[k] - point[k]).max(point[k] - hi[k]).max(0.0)).norm()
 }
 
 /// Marks as missed every voxel that one of the frame's segments crosses (the voxels nearer than
@@ -200,15 +194,7 @@ impl RunVoxels {
             lo[i] = lo[i - 1];
             lo[i].x += res;
         }
-        let reach = std::array::from_fn(|i| {
-            let (lo, hi) = (lo[i], lo[i] + Vector3::repeat(res));
-            let closest = Vector3::new(
-                clamp_finite(origin.x, lo.x, hi.x),
-                clamp_finite(origin.y, lo.y, hi.y),
-                clamp_finite(origin.z, lo.z, hi.z),
-            );
-            (closest - origin).norm()
-        });
+        let reach = std::array::from_fn(|i| distance_to_box(origin, &lo[i], &(lo[i] + Vector3::repeat(res))));
         Self { pc, lo, reach }
     }
 }
@@ -662,10 +648,8 @@ impl<'a> VoxelPass<'a> {
     #[inline(always)]
     fn box_reach_m(&self, lo: &Vector3<f64>, hi: &Vector3<f64>) -> (f64, f64) {
         let o = &self.origin;
-        let nearest =
-            Vector3::new(clamp_finite(o.x, lo.x, hi.x), clamp_finite(o.y, lo.y, hi.y), clamp_finite(o.z, lo.z, hi.z));
         let farthest = Vector3::from_fn(|a, _| if (o[a] - lo[a]).abs() > (o[a] - hi[a]).abs() { lo[a] } else { hi[a] });
-        ((nearest - o).norm(), (farthest - o).norm())
+        (distance_to_box(o, lo, hi), (farthest - o).norm())
     }
 
     /// Marks every voxel of the box `[vlo, vhi)` as missed.
