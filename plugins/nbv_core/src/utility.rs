@@ -59,9 +59,9 @@ pub use config::{Backend, GainMeasure, Objective, Opacity, UtilityConfig};
 pub use evaluate::{evaluate_utility, RequestKey, UtilityEvaluation, UtilityRequest};
 // What the SIMD marcher shares with the scalar one.
 #[cfg(target_arch = "x86_64")]
-use field::{OpacityFn, Sampler, ENTROPY_EPS};
+use field::{Memo, OpacityFn, Sampler, ENTROPY_EPS};
 #[cfg(target_arch = "x86_64")]
-use ray::{sample_range, RayResult, RaySetup};
+use ray::{sample_range, RayResult, RaySetup, SampleSpan, TransmittanceRuns};
 
 /// The utility of one viewpoint and its gradient.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -341,26 +341,44 @@ mod tests {
         assert!((s - p.value).abs() / p.value < 1e-5, "{s} vs {}", p.value);
     }
 
+    /// Every marcher of the rays' transmittance (one ray at a time, four or eight lanes) and
+    /// both copies of the visit loop (baseline and AVX2) give the voxel gain the same bits.
     #[test]
     #[cfg(target_arch = "x86_64")]
-    fn voxel_gain_avx2_and_baseline_loops_agree_exactly() {
+    fn voxel_gain_backends_and_loops_agree_exactly() {
         use std::sync::atomic::Ordering;
-        if !std::is_x86_feature_detected!("avx2") {
-            return;
-        }
         let (grid, k, vp) = scene();
         let cfg = UtilityConfig::default();
-        let run =
-            || (voxel_gain(&grid, &k, &vp, &cfg), voxel_gain(&grid, &k, &vp, &UtilityConfig { stride: 3, ..cfg }));
-        let wide = run();
-        voxel_gain::SCALAR_ONLY.store(true, Ordering::Relaxed);
-        let baseline = run();
-        voxel_gain::SCALAR_ONLY.store(false, Ordering::Relaxed);
-        for (a, b) in [(&wide.0, &baseline.0), (&wide.1, &baseline.1)] {
-            assert!(a.value > 0.0);
-            assert_eq!(a.value.to_bits(), b.value.to_bits());
-            assert_eq!(a.gradient.map(f64::to_bits), b.gradient.map(f64::to_bits));
-            assert_eq!((a.samples, a.rays_marched), (b.samples, b.rays_marched));
+        let run = |backend: Backend, gradient: bool| {
+            [cfg, UtilityConfig { stride: 3, ..cfg }].map(|c| {
+                let request = UtilityRequest::new(&grid, &k, &vp, &c).with_measure(GainMeasure::VoxelGain);
+                let request = if gradient { request } else { request.value_only() };
+                request.with_backend(backend).evaluate().unwrap().utility
+            })
+        };
+        for gradient in [true, false] {
+            let reference = run(Backend::Scalar, gradient);
+            let mut compared = 0;
+            for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512] {
+                if !backend.is_available() {
+                    eprintln!("no {} on this CPU: not compared", backend.name());
+                    continue;
+                }
+                for baseline_loop in [false, true] {
+                    voxel_gain::SCALAR_ONLY.store(baseline_loop, Ordering::Relaxed);
+                    let got = run(backend, gradient);
+                    voxel_gain::SCALAR_ONLY.store(false, Ordering::Relaxed);
+                    for (a, b) in got.iter().zip(&reference) {
+                        assert!(a.value > 0.0);
+                        let what = format!("{} (baseline loop: {baseline_loop}, gradient: {gradient})", backend.name());
+                        assert_eq!(a.value.to_bits(), b.value.to_bits(), "{what}");
+                        assert_eq!(a.gradient.map(f64::to_bits), b.gradient.map(f64::to_bits), "{what}");
+                        assert_eq!((a.samples, a.rays_marched), (b.samples, b.rays_marched), "{what}");
+                    }
+                    compared += 1;
+                }
+            }
+            assert!(compared >= 2);
         }
     }
 

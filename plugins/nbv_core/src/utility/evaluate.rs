@@ -158,6 +158,7 @@ pub fn evaluate_utility(request: &UtilityRequest) -> Result<UtilityEvaluation, C
             r.config,
             r.gain_image,
             r.gradient,
+            r.backend,
         ),
     }
     .map(|(utility, gain_image)| UtilityEvaluation { utility, gain_image })

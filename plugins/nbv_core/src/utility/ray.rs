@@ -44,6 +44,7 @@ pub(super) fn sample_range(setup: &RaySetup, o: &Vector3<f64>, d: &Vector3<f64>)
 }
 
 /// The samples of a ray that can matter, and where it crosses the ROI's stencil box.
+#[derive(Clone, Copy)]
 pub(super) struct SampleSpan {
     /// First sample marched.
     pub(super) start: usize,
@@ -152,4 +153,145 @@ pub(super) fn march<const GRAD: bool>(s: &Sampler, setup: &RaySetup, o: &Vector3
         }
     }
     out
+}
+
+/// The transmittance of a group of neighbouring rays (one per lane) before each sample they
+/// march, from each ray's first sample until the cut-off ends it (the sample that crosses the
+/// cut-off included): what the voxel gain's visits read. Stored sample-major with one slot per
+/// lane, so the SIMD marcher writes a whole vector per sample; [`TransmittanceRuns::march`]
+/// fills it one ray at a time with the same bits.
+#[derive(Default)]
+pub(super) struct TransmittanceRuns {
+    /// Lanes per sample slot.
+    lanes: usize,
+    /// The group's first sample.
+    first: usize,
+    /// Per lane: its first sample and how many it marched.
+    start: [usize; 8],
+    count: [usize; 8],
+    /// T before each sample, at `(i − first) · lanes + lane`.
+    value: Vec<f64>,
+    /// The E part a of its tangent, per axis (with the gradient).
+    a: [Vec<f64>; 3],
+    /// The D part b of its tangent, per axis (with the gradient).
+    b: [Vec<f64>; 3],
+}
+
+/// One ray of a [`TransmittanceRuns`] group.
+#[derive(Clone, Copy)]
+pub(super) struct TransmittanceRun<'a> {
+    runs: &'a TransmittanceRuns,
+    lane: usize,
+}
+
+impl TransmittanceRun<'_> {
+    /// Samples marched.
+    #[inline(always)]
+    pub(super) fn len(&self) -> usize {
+        self.runs.count[self.lane]
+    }
+
+    #[inline(always)]
+    fn slot(&self, k: usize) -> usize {
+        (self.runs.start[self.lane] + k - self.runs.first) * self.runs.lanes + self.lane
+    }
+
+    /// T before the ray's `k`-th sample.
+    #[inline(always)]
+    pub(super) fn value(&self, k: usize) -> f64 {
+        self.runs.value[self.slot(k)]
+    }
+
+    /// The tangent (a, b) of T before the ray's `k`-th sample (recorded with the gradient only).
+    #[inline(always)]
+    pub(super) fn tangent(&self, k: usize) -> ([f64; 3], [f64; 3]) {
+        let i = self.slot(k);
+        let (a, b) = (&self.runs.a, &self.runs.b);
+        ([a[0][i], a[1][i], a[2][i]], [b[0][i], b[1][i], b[2][i]])
+    }
+}
+
+impl TransmittanceRuns {
+    /// Makes room for `lanes` rays whose samples lie in `first..=last`, every lane empty. Slots
+    /// are written before they are read, so the storage is only grown, never cleared.
+    pub(super) fn reset(&mut self, lanes: usize, first: usize, last: usize, gradient: bool) {
+        debug_assert!((1..=8).contains(&lanes));
+        self.lanes = lanes;
+        self.first = first;
+        self.count = [0; 8];
+        self.start = [first; 8];
+        let slots = (last + 1).saturating_sub(first) * lanes;
+        let grow = |v: &mut Vec<f64>| {
+            if v.len() < slots {
+                v.resize(slots, 0.0);
+            }
+        };
+        grow(&mut self.value);
+        if gradient {
+            self.a.iter_mut().chain(self.b.iter_mut()).for_each(grow);
+        }
+    }
+
+    /// Sets lane `lane`'s first sample and count (the SIMD marcher's result).
+    #[inline(always)]
+    pub(super) fn set_lane(&mut self, lane: usize, start: usize, count: usize) {
+        self.start[lane] = start;
+        self.count[lane] = count;
+    }
+
+    /// The storage of sample `i`'s slots: T, a and b, each `lanes` wide.
+    #[inline(always)]
+    pub(super) fn slots_mut(&mut self, i: usize) -> (&mut [f64], [&mut [f64]; 3], [&mut [f64]; 3]) {
+        let range = (i - self.first) * self.lanes..(i - self.first + 1) * self.lanes;
+        // Without the gradient the tangents' storage is empty: empty slots.
+        fn cut(v: &mut [f64], range: std::ops::Range<usize>) -> &mut [f64] {
+            v.get_mut(range).unwrap_or_default()
+        }
+        let [a0, a1, a2] = &mut self.a;
+        let [b0, b1, b2] = &mut self.b;
+        (
+            &mut self.value[range.clone()],
+            [cut(a0, range.clone()), cut(a1, range.clone()), cut(a2, range.clone())],
+            [cut(b0, range.clone()), cut(b1, range.clone()), cut(b2, range)],
+        )
+    }
+
+    /// Lane `lane`'s ray.
+    #[inline(always)]
+    pub(super) fn lane(&self, lane: usize) -> TransmittanceRun<'_> {
+        TransmittanceRun { runs: self, lane }
+    }
+
+    /// Marches the ray `o + t·d` over `span` one sample at a time with [`Transmittance`], as
+    /// the group's only lane.
+    pub(super) fn march<const GRAD: bool>(
+        &mut self,
+        s: &Sampler,
+        setup: &RaySetup,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+        span: &SampleSpan,
+    ) {
+        self.reset(1, span.start, span.end, GRAD);
+        let mut trans = Transmittance::new();
+        let mut count = 0;
+        for i in span.start..=span.end {
+            let k = i - span.start;
+            self.value[k] = trans.value;
+            if GRAD {
+                for axis in 0..3 {
+                    self.a[axis][k] = trans.a[axis];
+                    self.b[axis][k] = trans.b[axis];
+                }
+            }
+            count += 1;
+            let t = setup.near + setup.dt * i as f64;
+            let (i0, f) = s.locate(&(o + d * t));
+            trans.absorb::<GRAD>(s, setup, &i0, &f, t);
+            if setup.prune && trans.value < setup.cutoff {
+                break;
+            }
+        }
+        self.set_lane(0, span.start, count);
+    }
 }

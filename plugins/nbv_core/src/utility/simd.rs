@@ -16,7 +16,7 @@
 
 use nalgebra::Vector3;
 
-use super::{sample_range, OpacityFn, RayResult, RaySetup, Sampler, ENTROPY_EPS};
+use super::{sample_range, Memo, OpacityFn, RayResult, RaySetup, SampleSpan, Sampler, TransmittanceRuns, ENTROPY_EPS};
 
 /// Implements [`Lanes`] methods as one-line forwards to intrinsics, each with the backend's
 /// target feature (so it inlines into the marcher compiled for that feature).
@@ -545,6 +545,196 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
             r.a = Vector3::new(a[0].as_ref()[l], a[1].as_ref()[l], a[2].as_ref()[l]);
             r.b = Vector3::new(b[0].as_ref()[l], b[1].as_ref()[l], b[2].as_ref()[l]);
         }
+    }
+}
+
+/// Marches rays `d[..]` (at most `V::N`) over their `spans` for the transmittance alone, into
+/// `runs` (lane l for ray l): T (and with `GRAD` its tangent) before each sample, as
+/// [`TransmittanceRuns::march`] records it for each of them, bit for bit. Every lane runs the
+/// scalar [`super::Transmittance`]'s operations in its order; α itself is taken per lane by the
+/// scalar [`OpacityFn::eval`] (libm's `exp`, as the scalar marcher uses it; a per-lane memo
+/// for uniform stencils, as there), so only the locating, the stencil's gathers, the
+/// interpolation and the tangents' updates share instructions.
+#[inline(always)]
+unsafe fn march_transmittance<V: Lanes, const GRAD: bool>(
+    args: &MarchArgs,
+    d: &[Vector3<f64>],
+    spans: &[Option<SampleSpan>],
+    runs: &mut TransmittanceRuns,
+) {
+    let (s, setup, o) = (args.sampler, args.setup, &args.origin);
+    let lanes = d.len();
+    debug_assert!(lanes <= V::N && spans.len() >= lanes);
+    let mut start = V::IA::default();
+    let mut end = V::IA::default();
+    start.as_mut().fill(i64::MAX);
+    end.as_mut().fill(-1);
+    for (l, span) in spans.iter().take(lanes).enumerate() {
+        if let Some(span) = span {
+            start.as_mut()[l] = span.start as i64;
+            end.as_mut()[l] = span.end as i64;
+        }
+    }
+    let first = *start.as_ref().iter().min().unwrap();
+    let last = *end.as_ref().iter().max().unwrap();
+    if first > last {
+        runs.reset(V::N, 0, 0, GRAD);
+        return;
+    }
+    runs.reset(V::N, first as usize, last as usize, GRAD);
+    let startv = V::load_i(&start);
+    let endv = V::load_i(&end);
+    let (mut ax, mut ay, mut az) = (V::FA::default(), V::FA::default(), V::FA::default());
+    for (l, dl) in d.iter().enumerate() {
+        ax.as_mut()[l] = dl.x;
+        ay.as_mut()[l] = dl.y;
+        az.as_mut()[l] = dl.z;
+    }
+    let (dx, dy, dz) = (V::load(&ax), V::load(&ay), V::load(&az));
+    let (ox, oy, oz) = (V::splat(o.x), V::splat(o.y), V::splat(o.z));
+    let (mx, my, mz) = (V::splat(s.min.x), V::splat(s.min.y), V::splat(s.min.z));
+    let inv_res = V::splat(s.inv_res);
+    let one = V::splat(1.0);
+    let zero = V::splat(0.0);
+    let zero_i = V::splat_i(0);
+    let [nx, ny, nz] = s.dims;
+    let (sy, sz) = (nx, nx * ny);
+    let dims_m1 = [V::splat_i(nx - 1), V::splat_i(ny - 1), V::splat_i(nz - 1)];
+    let cutoff = V::splat(setup.cutoff);
+    let lut = s.lut.as_ptr();
+    let occ = s.occ.as_ptr();
+    let low16 = V::splat_i(0xFFFF);
+    let mut samples = zero_i;
+
+    let mut t_trans = one;
+    let mut dt_a = V3::<V>::zero();
+    let mut dt_b = V3::<V>::zero();
+    let mut alive = V::all_lanes();
+    let mut memo: [Memo; 8] = std::array::from_fn(|_| Memo::new());
+    let (mut alpha, mut dalpha) = (V::FA::default(), V::FA::default());
+    for i in first..=last {
+        let iv = V::splat_i(i);
+        let pending = V::andnot_m(V::gt_i(iv, endv), alive);
+        if V::bits(pending) == 0 {
+            break;
+        }
+        let active = V::andnot_m(V::gt_i(startv, iv), pending);
+        let active_bits = V::bits(active);
+        if active_bits == 0 {
+            continue;
+        }
+        // T before this sample, every lane's slot at once (the inactive lanes' are never read).
+        {
+            let (value, a, b) = runs.slots_mut(i as usize);
+            value.copy_from_slice(V::store(t_trans).as_ref());
+            if GRAD {
+                for (slot, v) in a.into_iter().zip(dt_a.store()).chain(b.into_iter().zip(dt_b.store())) {
+                    slot.copy_from_slice(v.as_ref());
+                }
+            }
+        }
+        samples = V::count(samples, active);
+        let t = setup.near + setup.dt * i as f64;
+        let tv = V::splat(t);
+        let (gx, gy, gz) = (
+            grid_coord::<V>(ox, dx, tv, mx, inv_res),
+            grid_coord::<V>(oy, dy, tv, my, inv_res),
+            grid_coord::<V>(oz, dz, tv, mz, inv_res),
+        );
+        let fl = [V::floor(gx), V::floor(gy), V::floor(gz)];
+        let f = [V::sub(gx, fl[0]), V::sub(gy, fl[1]), V::sub(gz, fl[2])];
+        let i0 = [V::integral_to_int(fl[0]), V::integral_to_int(fl[1]), V::integral_to_int(fl[2])];
+        let mut inside = active;
+        for k in 0..3 {
+            let neg = V::gt_i(zero_i, i0[k]);
+            let over = V::gt_i(V::add_i(i0[k], V::splat_i(1)), dims_m1[k]);
+            inside = V::andnot_m(V::or_m(neg, over), inside);
+        }
+        let base = V::add_i(i0[0], V::mul_lo32(V::splat_i(nx), V::add_i(i0[1], V::mul_lo32(V::splat_i(ny), i0[2]))));
+        let safe_base = V::select_i(inside, base, zero_i);
+        let mut pairs = [zero_i; 4];
+        for (row, off) in [0, sy, sz, sz + sy].into_iter().enumerate() {
+            pairs[row] = V::gather_u32_at_i16(occ, V::add_i(safe_base, V::splat_i(off)), inside);
+        }
+        let raw0 = V::and_i(pairs[0], low16);
+        // All eight corners equal (as `Sampler::occupancy` tests it): p_o is the table value and
+        // no gradient term is taken.
+        let uniform = V::and_m(
+            inside,
+            V::and_m(
+                V::and_m(V::eq_i(pairs[0], pairs[1]), V::eq_i(pairs[0], pairs[2])),
+                V::and_m(V::eq_i(pairs[0], pairs[3]), V::eq_i(raw0, V::shr16(pairs[0]))),
+            ),
+        );
+        let uniform_bits = V::bits(uniform);
+        let varied_bits = active_bits & !uniform_bits;
+        let mut po_grad = V3::<V>::zero();
+        let mut po = V::FA::default();
+        if varied_bits != 0 {
+            let mut c = [zero; 8];
+            for row in 0..4 {
+                let lo = V::and_i(pairs[row], low16);
+                let hi = V::and_i(V::shr16(pairs[row]), low16);
+                c[2 * row] = V::gather_f64(zero, lut, lo, inside);
+                c[2 * row + 1] = V::gather_f64(zero, lut, hi, inside);
+            }
+            let (p, g) = trilinear::<V>(&c, &f, inv_res);
+            po = V::store(p);
+            po_grad = g;
+            // Lanes whose stencil leaves the grid (only at its border): the scalar lookup.
+            let edge_bits = V::bits(V::andnot_m(inside, active));
+            if edge_bits != 0 {
+                let mut gs = po_grad.store();
+                let ia = [V::store_i(i0[0]), V::store_i(i0[1]), V::store_i(i0[2])];
+                let fa = [V::store(f[0]), V::store(f[1]), V::store(f[2])];
+                for l in 0..lanes {
+                    if edge_bits >> l & 1 == 1 {
+                        let (p, _) = s.occupancy(
+                            &[ia[0].as_ref()[l], ia[1].as_ref()[l], ia[2].as_ref()[l]],
+                            &[fa[0].as_ref()[l], fa[1].as_ref()[l], fa[2].as_ref()[l]],
+                        );
+                        po.as_mut()[l] = p.value;
+                        for (gk, pk) in gs.iter_mut().zip(p.grad.iter()) {
+                            gk.as_mut()[l] = *pk;
+                        }
+                    }
+                }
+                po_grad = V3::load(&gs);
+            }
+        }
+        let raw = V::store_i(raw0);
+        for (l, memo) in memo.iter_mut().enumerate().take(lanes) {
+            if uniform_bits >> l & 1 == 1 {
+                let r = raw.as_ref()[l] as u64;
+                let (a, _) = memo.get(r, || setup.opacity.eval(*lut.add(r as usize)));
+                alpha.as_mut()[l] = a;
+                dalpha.as_mut()[l] = 0.0;
+            } else if varied_bits >> l & 1 == 1 {
+                let (a, da) = setup.opacity.eval(po.as_ref()[l]);
+                alpha.as_mut()[l] = a;
+                dalpha.as_mut()[l] = da;
+            }
+        }
+        let keep = V::sub(one, V::load(&alpha));
+        if GRAD {
+            let (ua, ub) = (dt_a.scale(keep), dt_b.scale(keep));
+            let (mut na, mut nb) = (ua, ub);
+            if varied_bits != 0 {
+                let go = po_grad.scale(V::mul(t_trans, V::load(&dalpha)));
+                let varied = V::andnot_m(uniform, active);
+                na = V3::select(varied, ua.sub(go), ua);
+                nb = V3::select(varied, ub.sub(go.scale(tv)), ub);
+            }
+            dt_a = V3::select(active, na, dt_a);
+            dt_b = V3::select(active, nb, dt_b);
+        }
+        t_trans = V::select(active, V::mul(t_trans, keep), t_trans);
+        // A ray stops once its transmittance falls below the cut-off.
+        alive = V::andnot_m(V::and_m(active, V::lt(t_trans, cutoff)), alive);
+    }
+    let counts = V::store_i(samples);
+    for l in 0..lanes {
+        runs.set_lane(l, start.as_ref()[l].min(last) as usize, counts.as_ref()[l] as usize);
     }
 }
 

@@ -49,6 +49,12 @@
 //! row, column and sample order, and the blocks are added in order, so the result does not
 //! depend on the thread count. Pruning is I_s's: only samples whose stencil touches the ROI visit
 //! it, and the transmittance cutoff ends a ray early.
+//!
+//! # Two passes per ray
+//! A ray's transmittance does not depend on its visits, so each group of neighbouring rays in a
+//! row is marched first for T alone (and its tangent), several rays per instruction where the
+//! CPU allows (the request's [`Backend`]; α by the same scalar function, so the same bits as one
+//! ray at a time), and then each ray's visits are summed in turn, in the order above.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
@@ -56,7 +62,8 @@ use rayon::prelude::*;
 use super::config::{Objective, UtilityConfig};
 use super::evaluate::ViewRays;
 use super::field::{entropy_bits, InfoField, Sampler};
-use super::ray::{sample_span, RaySetup, Transmittance};
+use super::ray::{sample_span, RaySetup, SampleSpan, TransmittanceRun, TransmittanceRuns};
+use super::Backend;
 use super::{GainImage, Utility};
 use crate::camera::{CameraIntrinsics, Viewpoint};
 use crate::grid::VoxelGrid;
@@ -142,9 +149,9 @@ impl RoiCells {
 /// Tangents with respect to ξ = (p_c, p_t) as 6-vectors.
 type Tangent = [f64; 6];
 
-/// Marches one ray and hands every visit to an ROI voxel to `visit(cell, weight, tangent)`:
-/// the visit T·w/m (before the stride and length scaling) and, with `GRAD`, its tangent.
-/// `ray_jac[k][c]` is ∂d_k/∂ξ_c. Returns the samples taken.
+/// Hands every visit of one ray to an ROI voxel to `visit(cell, weight, tangent)`: the visit
+/// T·w/m (before the stride and length scaling) and, with `GRAD`, its tangent. `run` is the
+/// ray's transmittance before each sample of `span` it marched, `ray_jac[k][c]` is ∂d_k/∂ξ_c.
 ///
 /// Each sample i stands for its interval of the ray, [t_i − Δt/2, t_i + Δt/2): `sub` = m points
 /// spread evenly over it, each with weight 1/m and the sample's transmittance, visit the voxels
@@ -157,7 +164,7 @@ type Tangent = [f64; 6];
 /// and four multiply-adds per component per voxel.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn march_visits<const GRAD: bool>(
+fn visit_run<const GRAD: bool>(
     s: &Sampler,
     setup: &RaySetup,
     cells: &RoiCells,
@@ -165,76 +172,69 @@ fn march_visits<const GRAD: bool>(
     o: &Vector3<f64>,
     d: &Vector3<f64>,
     ray_jac: &[Tangent; 3],
+    span: &SampleSpan,
+    run: TransmittanceRun,
     mut visit: impl FnMut(usize, f64, &Tangent),
-) -> u32 {
-    let Some(span) = sample_span(setup, o, d) else { return 0 };
+) {
     // Samples outside the ROI's stencil box (the ray's way in from the grid's entry) only carry
     // the transmittance: none of their visit points (all within ±Δt/2 of the sample) can have
     // a stencil corner in the box, so their visits are skipped whole instead of located and
     // pruned one by one.
     let (info_t0, info_t1) = span.info_t;
     let half_dt = 0.5 * setup.dt;
-    let mut trans = Transmittance::new();
-    let mut samples = 0;
     let sub_dt = setup.dt / sub as f64;
     let sub_weight = 1.0 / sub as f64;
     let mut tangent = [0.0; 6];
-    for i in span.start..=span.end {
+    for (sample, i) in (span.start..span.start + run.len()).enumerate() {
         let t = setup.near + setup.dt * i as f64;
-        let x = o + d * t;
-        let (i0, f) = s.locate(&x);
         // Written so that a NaN bound visits (the per-point test then decides).
-        if !(t + half_dt < info_t0 || t - half_dt > info_t1) {
-            // dT as a 6-vector: a·E + b·D.
-            let mut dt6 = [0.0; 6];
-            if GRAD {
-                for (c, v) in dt6.iter_mut().enumerate() {
-                    let direct = if c < 3 { trans.a[c] } else { 0.0 };
-                    *v = direct + trans.b.x * ray_jac[0][c] + trans.b.y * ray_jac[1][c] + trans.b.z * ray_jac[2][c];
-                }
-            }
-            let tw = trans.value * sub_weight;
-            for j in 0..sub {
-                let tj = t + (j as f64 + 0.5 - 0.5 * sub as f64) * sub_dt;
-                let (j0, fj) = s.locate(&(o + d * tj));
-                if setup.prune && !s.stencil_touches_roi(&j0) {
-                    continue;
-                }
-                // (T/m)·N_k(t_j) for the three axes.
-                let mut n6 = [[0.0; 6]; 3];
-                if GRAD {
-                    for (k, row) in n6.iter_mut().enumerate() {
-                        for c in 0..6 {
-                            row[c] = tw * (tj * ray_jac[k][c] + if c == k { 1.0 } else { 0.0 });
-                        }
-                    }
-                }
-                let w0 = [1.0 - fj[0], 1.0 - fj[1], 1.0 - fj[2]];
-                for (n, cell) in cells.stencil(j0).into_iter().enumerate() {
-                    let Some(cell) = cell else { continue };
-                    let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
-                    // Trilinear weight of this corner and its gradient (per metre).
-                    let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { w0[k] });
-                    let weight = w1[0] * w1[1] * w1[2];
-                    if GRAD {
-                        let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
-                        let dw = [sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]];
-                        let wm = weight * sub_weight;
-                        for c in 0..6 {
-                            tangent[c] = wm * dt6[c] + dw[0] * n6[0][c] + dw[1] * n6[1][c] + dw[2] * n6[2][c];
-                        }
-                    }
-                    visit(cell, tw * weight, &tangent);
-                }
+        if t + half_dt < info_t0 || t - half_dt > info_t1 {
+            continue;
+        }
+        // dT as a 6-vector: a·E + b·D.
+        let mut dt6 = [0.0; 6];
+        if GRAD {
+            let (a, b) = run.tangent(sample);
+            for (c, v) in dt6.iter_mut().enumerate() {
+                let direct = if c < 3 { a[c] } else { 0.0 };
+                *v = direct + b[0] * ray_jac[0][c] + b[1] * ray_jac[1][c] + b[2] * ray_jac[2][c];
             }
         }
-        trans.absorb::<GRAD>(s, setup, &i0, &f, t);
-        samples += 1;
-        if setup.prune && trans.value < setup.cutoff {
-            break;
+        let tw = run.value(sample) * sub_weight;
+        for j in 0..sub {
+            let tj = t + (j as f64 + 0.5 - 0.5 * sub as f64) * sub_dt;
+            let (j0, fj) = s.locate(&(o + d * tj));
+            if setup.prune && !s.stencil_touches_roi(&j0) {
+                continue;
+            }
+            // (T/m)·N_k(t_j) for the three axes.
+            let mut n6 = [[0.0; 6]; 3];
+            if GRAD {
+                for (k, row) in n6.iter_mut().enumerate() {
+                    for c in 0..6 {
+                        row[c] = tw * (tj * ray_jac[k][c] + if c == k { 1.0 } else { 0.0 });
+                    }
+                }
+            }
+            let w0 = [1.0 - fj[0], 1.0 - fj[1], 1.0 - fj[2]];
+            for (n, cell) in cells.stencil(j0).into_iter().enumerate() {
+                let Some(cell) = cell else { continue };
+                let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
+                // Trilinear weight of this corner and its gradient (per metre).
+                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { w0[k] });
+                let weight = w1[0] * w1[1] * w1[2];
+                if GRAD {
+                    let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
+                    let dw = [sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]];
+                    let wm = weight * sub_weight;
+                    for c in 0..6 {
+                        tangent[c] = wm * dt6[c] + dw[0] * n6[0][c] + dw[1] * n6[1][c] + dw[2] * n6[2][c];
+                    }
+                }
+                visit(cell, tw * weight, &tangent);
+            }
         }
     }
-    samples
 }
 
 /// ∂d_k/∂ξ_c of the ray with camera-frame direction `dc` (zeros without the gradient).
@@ -307,6 +307,8 @@ struct BlockScratch {
     stamp: Vec<u64>,
     touched: Vec<u32>,
     block: u64,
+    /// The transmittance of the rays of the group being marched.
+    runs: TransmittanceRuns,
 }
 
 thread_local! {
@@ -328,9 +330,54 @@ struct BlockMarch<'a> {
     cells: &'a RoiCells,
     sub: usize,
     gradient: bool,
+    /// The marcher of the rays' transmittance (several rays per instruction, the same bits).
+    backend: Backend,
+}
+
+/// One ray of a group: its direction, ∂d/∂ξ and the samples that can matter.
+struct RayLane {
+    d: Vector3<f64>,
+    ray_jac: [Tangent; 3],
+    span: Option<SampleSpan>,
 }
 
 impl BlockMarch<'_> {
+    /// The transmittance before each sample of every ray of `rays` (at most the backend's
+    /// lanes), into `runs` (lane l for ray l): by the backend's lanes, or of the one ray.
+    #[inline(always)]
+    fn march_transmittance(&self, rays: &[RayLane], runs: &mut TransmittanceRuns) {
+        let (s, setup, origin) = (self.sampler, &self.view.setup, &self.view.origin);
+        #[cfg(target_arch = "x86_64")]
+        if self.backend != Backend::Scalar {
+            let args = super::simd::MarchArgs { sampler: s, setup, origin: *origin };
+            let d: [Vector3<f64>; 8] = std::array::from_fn(|l| rays.get(l).map_or(Vector3::zeros(), |r| r.d));
+            let spans: [Option<SampleSpan>; 8] = std::array::from_fn(|l| rays.get(l).and_then(|r| r.span));
+            let n = rays.len();
+            // SAFETY: the backend is available (the request checked it).
+            unsafe {
+                match (self.backend, self.gradient) {
+                    (Backend::Avx512, true) => {
+                        super::simd::avx512::march_transmittance::<true>(&args, &d[..n], &spans[..n], runs)
+                    }
+                    (Backend::Avx512, false) => {
+                        super::simd::avx512::march_transmittance::<false>(&args, &d[..n], &spans[..n], runs)
+                    }
+                    (_, true) => super::simd::avx2::march_transmittance::<true>(&args, &d[..n], &spans[..n], runs),
+                    (_, false) => super::simd::avx2::march_transmittance::<false>(&args, &d[..n], &spans[..n], runs),
+                }
+            }
+            return;
+        }
+        debug_assert!(rays.len() <= 1);
+        if let Some(RayLane { d, span: Some(span), .. }) = rays.first() {
+            if self.gradient {
+                runs.march::<true>(s, setup, origin, d, span);
+            } else {
+                runs.march::<false>(s, setup, origin, d, span);
+            }
+        }
+    }
+
     /// The visits of one block of rows, by the loop compiled for AVX2 where the CPU has it.
     /// Both copies run the same IEEE operations in the same order (no FMA is enabled), so they
     /// give the same bits; the wider registers only let the compiler pack the tangents' six
@@ -369,33 +416,51 @@ impl BlockMarch<'_> {
         scratch.touched.clear();
         let (mut marched, mut total_samples) = (0, 0u64);
         {
-            let BlockScratch { s: acc_s, ds: acc_ds, stamp, touched, block: this_block } = &mut *scratch;
+            let BlockScratch { s: acc_s, ds: acc_ds, stamp, touched, block: this_block, runs } = &mut *scratch;
             let this_block = *this_block;
+            let mut add = |cell: usize, weight: f64, tangent: &Tangent| {
+                if stamp[cell] != this_block {
+                    stamp[cell] = this_block;
+                    touched.push(cell as u32);
+                }
+                acc_s[cell] += weight;
+                if gradient {
+                    for (t, x) in acc_ds[cell].iter_mut().zip(tangent) {
+                        *t += x;
+                    }
+                }
+            };
+            let (s, setup, origin, sub) = (self.sampler, &view.setup, &view.origin, self.sub);
+            let lanes = self.backend.lanes();
+            let mut rays: Vec<RayLane> = Vec::with_capacity(lanes);
             for r in block.first..block.end {
-                for c in view.col_range.clone() {
-                    let (dc, d) = view.ray_directions(r, c);
-                    let ray_jac = ray_jacobian(view, &dc, gradient);
-                    let add = |cell: usize, weight: f64, tangent: &Tangent| {
-                        if stamp[cell] != this_block {
-                            stamp[cell] = this_block;
-                            touched.push(cell as u32);
-                        }
-                        acc_s[cell] += weight;
+                let mut c = view.col_range.start;
+                while c < view.col_range.end {
+                    // A group of neighbouring rays: their transmittance marched together, then
+                    // their visits one ray after the other (the summation order stays the rays').
+                    rays.clear();
+                    for c in c..(c + lanes as u32).min(view.col_range.end) {
+                        let (dc, d) = view.ray_directions(r, c);
+                        rays.push(RayLane {
+                            d,
+                            ray_jac: ray_jacobian(view, &dc, gradient),
+                            span: sample_span(setup, origin, &d),
+                        });
+                    }
+                    c += rays.len() as u32;
+                    self.march_transmittance(&rays, runs);
+                    for (l, ray) in rays.iter().enumerate() {
+                        let Some(span) = &ray.span else { continue };
+                        let run = runs.lane(l);
                         if gradient {
-                            for (t, x) in acc_ds[cell].iter_mut().zip(tangent) {
-                                *t += x;
-                            }
+                            visit_run::<true>(s, setup, cells, sub, origin, &ray.d, &ray.ray_jac, span, run, &mut add);
+                        } else {
+                            visit_run::<false>(s, setup, cells, sub, origin, &ray.d, &ray.ray_jac, span, run, &mut add);
                         }
-                    };
-                    let (s, setup, origin, sub) = (self.sampler, &view.setup, &view.origin, self.sub);
-                    let samples = if gradient {
-                        march_visits::<true>(s, setup, cells, sub, origin, &d, &ray_jac, add)
-                    } else {
-                        march_visits::<false>(s, setup, cells, sub, origin, &d, &ray_jac, add)
-                    };
-                    if samples > 0 {
-                        marched += 1;
-                        total_samples += samples as u64;
+                        if run.len() > 0 {
+                            marched += 1;
+                            total_samples += run.len() as u64;
+                        }
                     }
                 }
             }
@@ -432,7 +497,9 @@ fn use_avx2() -> bool {
 #[cfg(test)]
 pub(super) static SCALAR_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
-/// Evaluates G(ξ) (and with `want_gradient` its gradient, with `want_image` each ray's share).
+/// Evaluates G(ξ) (and with `want_gradient` its gradient, with `want_image` each ray's share),
+/// the rays' transmittance by `backend`'s marcher.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn evaluate_voxel_gain(
     grid: &VoxelGrid,
     info: &InfoField,
@@ -441,8 +508,14 @@ pub(super) fn evaluate_voxel_gain(
     config: &UtilityConfig,
     want_image: bool,
     want_gradient: bool,
+    backend: Backend,
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
     let view = ViewRays::new(grid, info, intrinsics, viewpoint, config)?;
+    if !backend.is_available() {
+        return Err(CoreError::InvalidInput(format!("this CPU cannot run the {} ray marcher", backend.name())));
+    }
+    // The dense reference marches one ray at a time (the lanes assume pruning's cut-off).
+    let backend = if config.prune { backend } else { Backend::Scalar };
     let sampler = Sampler::new(grid, info);
     let cells = RoiCells::new(info);
     let scale = view.setup.dt / grid.spec().resolution_m * (view.stride as f64).powi(2);
@@ -450,7 +523,7 @@ pub(super) fn evaluate_voxel_gain(
     let sub = (view.setup.dt / grid.spec().resolution_m).ceil().max(1.0) as usize;
     let rows = view.row_range.clone();
     let blocks = rows.len().div_ceil(BLOCK_ROWS as usize) as u32;
-    let march = BlockMarch { view: &view, sampler: &sampler, cells: &cells, sub, gradient: want_gradient };
+    let march = BlockMarch { view: &view, sampler: &sampler, cells: &cells, sub, gradient: want_gradient, backend };
     let per_block: Vec<BlockVisits> = (0..blocks)
         .into_par_iter()
         .map(|b| {
@@ -496,14 +569,30 @@ pub(super) fn evaluate_voxel_gain(
                 if !rows.contains(&r) {
                     return row;
                 }
+                let mut runs = TransmittanceRuns::default();
                 for c in view.col_range.clone() {
                     let (_, d) = view.ray_directions(r, c);
                     let mut share = 0.0;
                     let (setup, origin, no_jac) = (&view.setup, &view.origin, [[0.0; 6]; 3]);
-                    march_visits::<false>(&sampler, setup, &cells, sub, origin, &d, &no_jac, |cell, weight, _| {
-                        let s = total.s[cell];
-                        share += cells.entropy(cell) * (1.0 - (-s).exp()) * weight * scale / s;
-                    });
+                    if let Some(span) = sample_span(setup, origin, &d) {
+                        runs.march::<false>(&sampler, setup, origin, &d, &span);
+                        let run = runs.lane(0);
+                        visit_run::<false>(
+                            &sampler,
+                            setup,
+                            &cells,
+                            sub,
+                            origin,
+                            &d,
+                            &no_jac,
+                            &span,
+                            run,
+                            |cell, weight, _| {
+                                let s = total.s[cell];
+                                share += cells.entropy(cell) * (1.0 - (-s).exp()) * weight * scale / s;
+                            },
+                        );
+                    }
                     row[c as usize] = share as f32;
                 }
                 row

@@ -96,6 +96,20 @@ pub(in crate::utility) unsafe fn march<const GRAD: bool>(
     super::march::<Avx2, GRAD>(args, d, out)
 }
 
+/// [`super::march_transmittance`] with four lanes.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[target_feature(enable = "avx2")]
+pub(in crate::utility) unsafe fn march_transmittance<const GRAD: bool>(
+    args: &super::MarchArgs,
+    d: &[nalgebra::Vector3<f64>],
+    spans: &[Option<crate::utility::SampleSpan>],
+    runs: &mut crate::utility::TransmittanceRuns,
+) {
+    super::march_transmittance::<Avx2, GRAD>(args, d, spans, runs)
+}
+
 /// True when this CPU can run [`march`].
 pub(in crate::utility) fn available() -> bool {
     is_x86_feature_detected!("avx2")

@@ -73,6 +73,20 @@ impl Lanes for Avx512 {
     }
 }
 
+/// [`super::march_transmittance`] with eight lanes.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(in crate::utility) unsafe fn march_transmittance<const GRAD: bool>(
+    args: &super::MarchArgs,
+    d: &[nalgebra::Vector3<f64>],
+    spans: &[Option<crate::utility::SampleSpan>],
+    runs: &mut crate::utility::TransmittanceRuns,
+) {
+    super::march_transmittance::<Avx512, GRAD>(args, d, spans, runs)
+}
+
 /// True when this CPU can run [`march`].
 pub(in crate::utility) fn available() -> bool {
     is_x86_feature_detected!("avx512f")
