@@ -257,6 +257,9 @@ impl BenchReport {
     fn markdown(&self, repeat: usize) -> String {
         let fusion_loops = if has_avx2() { "AVX2 loops" } else { "baseline loops" };
         let marcher = format!("{} marcher", self.utility_backend);
+        // The voxel gain marches its rays' transmittance by the same backend, then sums each
+        // ray's visits in the loops compiled for AVX2.
+        let gain_path = format!("{} transmittance, {fusion_loops}", self.utility_backend);
         let rows: Vec<(String, String, String)> = vec![
             (
                 "fuse a 960 × 540 frame into the 150 × 150 × 350 grid (synthetic bench frame)".into(),
@@ -280,8 +283,8 @@ impl BenchReport {
                 "scalar".into(),
             ),
             ("I_s dense (unpruned) reference".into(), ms(self.utility_dense_ms), "scalar".into()),
-            ("voxel gain G + exact gradient, same view".into(), ms(self.voxel_gain_ms), fusion_loops.into()),
-            ("G value only".into(), ms(self.voxel_gain_value_ms), fusion_loops.into()),
+            ("voxel gain G + exact gradient, same view".into(), ms(self.voxel_gain_ms), gain_path.clone()),
+            ("G value only".into(), ms(self.voxel_gain_value_ms), gain_path),
             ("render a 960 × 540 RGB-D frame (stage4, depth buffer)".into(), ms(self.render_ms), "–".into()),
             (
                 "the same frame by casting every pixel's ray (`render_by_rays_ms`)".into(),
