@@ -75,6 +75,22 @@ fn bench_utility(c: &mut Criterion) {
                 .unwrap()
         })
     });
+    // G with each marcher of the rays' transmittance this CPU runs (its visits are summed one
+    // ray at a time by every one of them).
+    for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512].into_iter().filter(|b| b.is_available()) {
+        for gradient in [true, false] {
+            let what = if gradient { "voxel_gain+gradient" } else { "voxel_gain value" };
+            c.bench_function(&format!("{what} 960x540x128 {}", backend.name()), |b| {
+                b.iter(|| {
+                    let request = UtilityRequest::new(&grid, &camera, &view, &cfg)
+                        .with_measure(GainMeasure::VoxelGain)
+                        .with_backend(backend);
+                    let request = if gradient { request } else { request.value_only() };
+                    request.evaluate().map(|e| e.utility).unwrap()
+                })
+            });
+        }
+    }
     let strided = UtilityConfig { stride: 8, ..cfg };
     c.bench_function("utility+gradient stride 8", |b| {
         b.iter(|| UtilityRequest::new(&grid, &camera, &view, &strided).evaluate().map(|e| e.utility).unwrap())
