@@ -304,6 +304,132 @@ unsafe fn opacity<V: Lanes>(po: V::F, raw: bool, k: f64, s0: f64, inv_span: f64)
     (V::min(V::max(a, zero), one), da)
 }
 
+/// Where the lanes' sample points at distance `t` lie, exactly as `Sampler::locate` puts them.
+struct Located<V: Lanes> {
+    /// Fractions within the stencil, per axis.
+    f: [V::F; 3],
+    /// Base corners as 64-bit integers (|g| is far below 2^31 for any sensible grid).
+    i0: [V::I; 3],
+    /// The active lanes whose whole stencil lies inside the grid (0 ≤ i0 and i0 + 1 ≤ n − 1).
+    inside: V::M,
+}
+
+/// The points o + d·t of the lanes' rays (`d` per axis), for the `active` lanes.
+#[inline(always)]
+unsafe fn locate<V: Lanes>(s: &Sampler, o: &Vector3<f64>, d: &[V::F; 3], t: f64, active: V::M) -> Located<V> {
+    let (tv, inv_res) = (V::splat(t), V::splat(s.inv_res));
+    // Written out: a closure here would not inherit the caller's target features.
+    let g = [
+        grid_coord::<V>(V::splat(o.x), d[0], tv, V::splat(s.min.x), inv_res),
+        grid_coord::<V>(V::splat(o.y), d[1], tv, V::splat(s.min.y), inv_res),
+        grid_coord::<V>(V::splat(o.z), d[2], tv, V::splat(s.min.z), inv_res),
+    ];
+    let fl = [V::floor(g[0]), V::floor(g[1]), V::floor(g[2])];
+    let f = [V::sub(g[0], fl[0]), V::sub(g[1], fl[1]), V::sub(g[2], fl[2])];
+    let i0 = [V::integral_to_int(fl[0]), V::integral_to_int(fl[1]), V::integral_to_int(fl[2])];
+    let zero_i = V::splat_i(0);
+    let mut inside = active;
+    for (&i, n) in i0.iter().zip(s.dims) {
+        let neg = V::gt_i(zero_i, i);
+        let over = V::gt_i(V::add_i(i, V::splat_i(1)), V::splat_i(n - 1));
+        inside = V::andnot_m(V::or_m(neg, over), inside);
+    }
+    Located { f, i0, inside }
+}
+
+/// The raw occupancy of the lanes' stencils as four x-adjacent pairs of corners (read where
+/// the stencil is inside the grid), the first corner's raw value, and the lanes whose eight
+/// corners are equal (as `Sampler::occupancy` tests it; not yet masked with `inside`).
+struct RawStencil<V: Lanes> {
+    pairs: [V::I; 4],
+    raw0: V::I,
+    uniform: V::M,
+}
+
+#[inline(always)]
+unsafe fn raw_stencil<V: Lanes>(s: &Sampler, at: &Located<V>) -> RawStencil<V> {
+    let [nx, ny, _] = s.dims;
+    let (sy, sz) = (nx, nx * ny);
+    let zero_i = V::splat_i(0);
+    let i0 = &at.i0;
+    let base = V::add_i(i0[0], V::mul_lo32(V::splat_i(nx), V::add_i(i0[1], V::mul_lo32(V::splat_i(ny), i0[2]))));
+    let safe_base = V::select_i(at.inside, base, zero_i);
+    let mut pairs = [zero_i; 4];
+    for (row, off) in [0, sy, sz, sz + sy].into_iter().enumerate() {
+        // The two i16 of x-adjacent corners at byte offset 2·idx, read as one u32 (both lie
+        // inside the array: the stencil is inside the grid).
+        pairs[row] = V::gather_u32_at_i16(s.occ.as_ptr(), V::add_i(safe_base, V::splat_i(off)), at.inside);
+    }
+    let raw0 = V::and_i(pairs[0], V::splat_i(0xFFFF));
+    let uniform = V::and_m(
+        V::and_m(V::eq_i(pairs[0], pairs[1]), V::eq_i(pairs[0], pairs[2])),
+        V::and_m(V::eq_i(pairs[0], pairs[3]), V::eq_i(raw0, V::shr16(pairs[0]))),
+    );
+    RawStencil { pairs, raw0, uniform }
+}
+
+/// Interpolated occupancy and its gradient (per metre) in the `active` lanes: the table's eight
+/// corners, trilinear, and for the lanes whose stencil leaves the grid (only at its border) the
+/// scalar lookup.
+#[inline(always)]
+unsafe fn occupancy<V: Lanes>(s: &Sampler, at: &Located<V>, raw: &RawStencil<V>, active: V::M) -> (V::F, V3<V>) {
+    let (zero, low16, lut) = (V::splat(0.0), V::splat_i(0xFFFF), s.lut.as_ptr());
+    let mut c = [zero; 8];
+    for row in 0..4 {
+        let lo = V::and_i(raw.pairs[row], low16);
+        let hi = V::and_i(V::shr16(raw.pairs[row]), low16);
+        c[2 * row] = V::gather_f64(zero, lut, lo, at.inside);
+        c[2 * row + 1] = V::gather_f64(zero, lut, hi, at.inside);
+    }
+    let (mut po, mut po_grad) = trilinear::<V>(&c, &at.f, V::splat(s.inv_res));
+    let edge_bits = V::bits(V::andnot_m(at.inside, active));
+    if edge_bits != 0 {
+        let mut v = V::store(po);
+        let mut g = po_grad.store();
+        let ia = [V::store_i(at.i0[0]), V::store_i(at.i0[1]), V::store_i(at.i0[2])];
+        let fa = [V::store(at.f[0]), V::store(at.f[1]), V::store(at.f[2])];
+        for l in 0..V::N {
+            if edge_bits >> l & 1 == 1 {
+                let (p, _) = s.occupancy(
+                    &[ia[0].as_ref()[l], ia[1].as_ref()[l], ia[2].as_ref()[l]],
+                    &[fa[0].as_ref()[l], fa[1].as_ref()[l], fa[2].as_ref()[l]],
+                );
+                v.as_mut()[l] = p.value;
+                for (gk, pk) in g.iter_mut().zip(p.grad.iter()) {
+                    gk.as_mut()[l] = *pk;
+                }
+            }
+        }
+        po = V::load(&v);
+        po_grad = V3::load(&g);
+    }
+    (po, po_grad)
+}
+
+/// The lanes at sample `i`: `None` once no lane is still marching (every one past its last
+/// sample or stopped), else those whose span holds `i` (possibly none).
+#[inline(always)]
+unsafe fn lanes_at<V: Lanes>(i: i64, start: V::I, end: V::I, alive: V::M) -> Option<V::M> {
+    let iv = V::splat_i(i);
+    let pending = V::andnot_m(V::gt_i(iv, end), alive);
+    if V::bits(pending) == 0 {
+        return None;
+    }
+    Some(V::andnot_m(V::gt_i(start, iv), pending))
+}
+
+/// The lanes' directions `d[..]` (at most `V::N`) per axis, zero in the lanes beyond them.
+#[inline(always)]
+unsafe fn directions<V: Lanes>(d: &[Vector3<f64>]) -> [V::F; 3] {
+    let mut a = [V::FA::default(); 3];
+    for (l, dl) in d.iter().enumerate() {
+        for k in 0..3 {
+            a[k].as_mut()[l] = dl[k];
+        }
+    }
+    [V::load(&a[0]), V::load(&a[1]), V::load(&a[2])]
+}
+
 /// Marches rays `d[..]` (at most `V::N`) from the common origin into `out[..d.len()]`, as
 /// [`super::march`] does each of them (up to the last bits, see the module docs).
 #[inline(always)]
@@ -331,23 +457,12 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
     }
     let startv = V::load_i(&start);
     let endv = V::load_i(&end);
-    let (mut ax, mut ay, mut az) = (V::FA::default(), V::FA::default(), V::FA::default());
-    for (l, dl) in d.iter().enumerate() {
-        ax.as_mut()[l] = dl.x;
-        ay.as_mut()[l] = dl.y;
-        az.as_mut()[l] = dl.z;
-    }
-    let (dx, dy, dz) = (V::load(&ax), V::load(&ay), V::load(&az));
-    let (ox, oy, oz) = (V::splat(o.x), V::splat(o.y), V::splat(o.z));
-    let (mx, my, mz) = (V::splat(s.min.x), V::splat(s.min.y), V::splat(s.min.z));
+    let dirs = directions::<V>(d);
     let inv_res = V::splat(s.inv_res);
     let half = V::splat(0.5);
     let one = V::splat(1.0);
     let zero = V::splat(0.0);
     let zero_i = V::splat_i(0);
-    let [nx, ny, nz] = s.dims;
-    let (sy, sz) = (nx, nx * ny);
-    let dims_m1 = [V::splat_i(nx - 1), V::splat_i(ny - 1), V::splat_i(nz - 1)];
     let roi_lo = [V::splat_i(s.roi_lo[0] - 1), V::splat_i(s.roi_lo[1] - 1), V::splat_i(s.roi_lo[2] - 1)];
     let roi_hi = [V::splat_i(s.roi_hi[0]), V::splat_i(s.roi_hi[1]), V::splat_i(s.roi_hi[2])];
     let sem_lo = [V::splat_i(s.sem_lo[0]), V::splat_i(s.sem_lo[1]), V::splat_i(s.sem_lo[2])];
@@ -355,7 +470,6 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
     let sem_offs = [0, 1, sem_sy, sem_sy + 1, sem_sz, sem_sz + 1, sem_sz + sem_sy, sem_sz + sem_sy + 1];
     let cutoff = V::splat(setup.cutoff);
     let lut = s.lut.as_ptr();
-    let occ = s.occ.as_ptr();
     let sem = s.sem.as_ptr();
     let (k_sig, s0, inv_span, raw_opacity) = match setup.opacity {
         OpacityFn::Raw => (0.0, 0.0, 1.0, true),
@@ -378,53 +492,19 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
     let mut memo_ps = V::splat(f64::NAN);
     let (mut memo_h, mut memo_dh) = (zero, zero);
     for i in first..=last {
-        let iv = V::splat_i(i);
-        // Lanes still marching (alive, not past their last sample), and those at this sample.
-        let pending = V::andnot_m(V::gt_i(iv, endv), alive);
-        if V::bits(pending) == 0 {
-            break;
-        }
-        let active = V::andnot_m(V::gt_i(startv, iv), pending);
+        let Some(active) = lanes_at::<V>(i, startv, endv, alive) else { break };
         if V::bits(active) == 0 {
             continue;
         }
         let t = setup.near + setup.dt * i as f64;
         let tv = V::splat(t);
-        // x = o + d·t, base corner and fractions exactly as `Sampler::locate`.
-        let (gx, gy, gz) = (
-            grid_coord::<V>(ox, dx, tv, mx, inv_res),
-            grid_coord::<V>(oy, dy, tv, my, inv_res),
-            grid_coord::<V>(oz, dz, tv, mz, inv_res),
-        );
-        let fl = [V::floor(gx), V::floor(gy), V::floor(gz)];
-        let f = [V::sub(gx, fl[0]), V::sub(gy, fl[1]), V::sub(gz, fl[2])];
-        // Base corners as 64-bit integers (|g| is far below 2^31 for any sensible grid).
-        let i0 = [V::integral_to_int(fl[0]), V::integral_to_int(fl[1]), V::integral_to_int(fl[2])];
-        // Stencil fully inside the grid: 0 ≤ i0 and i0 + 1 ≤ n − 1.
-        let mut inside = active;
-        for k in 0..3 {
-            let neg = V::gt_i(zero_i, i0[k]);
-            let over = V::gt_i(V::add_i(i0[k], V::splat_i(1)), dims_m1[k]);
-            inside = V::andnot_m(V::or_m(neg, over), inside);
-        }
-
+        let at = locate::<V>(s, o, &dirs, t, active);
+        let (f, i0, inside) = (at.f, at.i0, at.inside);
         // Occupancy corners: four gathers of x-adjacent pairs, then eight table gathers.
-        let base = V::add_i(i0[0], V::mul_lo32(V::splat_i(nx), V::add_i(i0[1], V::mul_lo32(V::splat_i(ny), i0[2]))));
-        let safe_base = V::select_i(inside, base, zero_i);
-        let mut pairs = [zero_i; 4];
-        for (row, off) in [0, sy, sz, sz + sy].into_iter().enumerate() {
-            // The two i16 of x-adjacent corners at byte offset 2·idx, read as one u32 (both lie
-            // inside the array: the stencil is inside the grid).
-            pairs[row] = V::gather_u32_at_i16(occ, V::add_i(safe_base, V::splat_i(off)), inside);
-        }
-        let low16 = V::splat_i(0xFFFF);
-        let raw0 = V::and_i(pairs[0], low16);
+        let raw = raw_stencil::<V>(s, &at);
+        let raw0 = raw.raw0;
         // All eight corners equal: p_o is the table value, ∇p_o = 0.
-        let uniform = V::and_m(
-            V::and_m(V::eq_i(pairs[0], pairs[1]), V::eq_i(pairs[0], pairs[2])),
-            V::and_m(V::eq_i(pairs[0], pairs[3]), V::eq_i(raw0, V::shr16(pairs[0]))),
-        );
-        let all_uniform = V::bits(V::andnot_m(V::and_m(uniform, inside), active)) == 0;
+        let all_uniform = V::bits(V::andnot_m(V::and_m(raw.uniform, inside), active)) == 0;
         let (po_grad, alpha, dalpha, grad_free) = if all_uniform {
             // Uniform stencils in every marching lane: α depends on the raw value alone, and
             // runs of samples repeat it, so each lane remembers its last (raw value, α).
@@ -437,36 +517,7 @@ unsafe fn march<V: Lanes, const GRAD: bool>(args: &MarchArgs, d: &[Vector3<f64>]
             }
             (V3::<V>::zero(), memo_alpha, zero, true)
         } else {
-            let mut c = [zero; 8];
-            for row in 0..4 {
-                let lo = V::and_i(pairs[row], low16);
-                let hi = V::and_i(V::shr16(pairs[row]), low16);
-                c[2 * row] = V::gather_f64(zero, lut, lo, inside);
-                c[2 * row + 1] = V::gather_f64(zero, lut, hi, inside);
-            }
-            let (mut po, mut po_grad) = trilinear::<V>(&c, &f, inv_res);
-            // Lanes whose stencil leaves the grid (only at its border): the scalar lookup.
-            let edge_bits = V::bits(V::andnot_m(inside, active));
-            if edge_bits != 0 {
-                let mut v = V::store(po);
-                let mut g = po_grad.store();
-                let ia = [V::store_i(i0[0]), V::store_i(i0[1]), V::store_i(i0[2])];
-                let fa = [V::store(f[0]), V::store(f[1]), V::store(f[2])];
-                for l in 0..V::N {
-                    if edge_bits >> l & 1 == 1 {
-                        let (p, _) = s.occupancy(
-                            &[ia[0].as_ref()[l], ia[1].as_ref()[l], ia[2].as_ref()[l]],
-                            &[fa[0].as_ref()[l], fa[1].as_ref()[l], fa[2].as_ref()[l]],
-                        );
-                        v.as_mut()[l] = p.value;
-                        for (gk, pk) in g.iter_mut().zip(p.grad.iter()) {
-                            gk.as_mut()[l] = *pk;
-                        }
-                    }
-                }
-                po = V::load(&v);
-                po_grad = V3::load(&g);
-            }
+            let (po, po_grad) = occupancy::<V>(s, &at, &raw, active);
             let (a, da) = opacity::<V>(po, raw_opacity, k_sig, s0, inv_span);
             (po_grad, a, da, false)
         };
@@ -584,26 +635,11 @@ unsafe fn march_transmittance<V: Lanes, const GRAD: bool>(
     runs.reset(V::N, first as usize, last as usize, GRAD);
     let startv = V::load_i(&start);
     let endv = V::load_i(&end);
-    let (mut ax, mut ay, mut az) = (V::FA::default(), V::FA::default(), V::FA::default());
-    for (l, dl) in d.iter().enumerate() {
-        ax.as_mut()[l] = dl.x;
-        ay.as_mut()[l] = dl.y;
-        az.as_mut()[l] = dl.z;
-    }
-    let (dx, dy, dz) = (V::load(&ax), V::load(&ay), V::load(&az));
-    let (ox, oy, oz) = (V::splat(o.x), V::splat(o.y), V::splat(o.z));
-    let (mx, my, mz) = (V::splat(s.min.x), V::splat(s.min.y), V::splat(s.min.z));
-    let inv_res = V::splat(s.inv_res);
+    let dirs = directions::<V>(d);
     let one = V::splat(1.0);
-    let zero = V::splat(0.0);
     let zero_i = V::splat_i(0);
-    let [nx, ny, nz] = s.dims;
-    let (sy, sz) = (nx, nx * ny);
-    let dims_m1 = [V::splat_i(nx - 1), V::splat_i(ny - 1), V::splat_i(nz - 1)];
     let cutoff = V::splat(setup.cutoff);
     let lut = s.lut.as_ptr();
-    let occ = s.occ.as_ptr();
-    let low16 = V::splat_i(0xFFFF);
     let mut samples = zero_i;
 
     let mut t_trans = one;
@@ -613,12 +649,7 @@ unsafe fn march_transmittance<V: Lanes, const GRAD: bool>(
     let mut memo: [Memo; 8] = std::array::from_fn(|_| Memo::new());
     let (mut alpha, mut dalpha) = (V::FA::default(), V::FA::default());
     for i in first..=last {
-        let iv = V::splat_i(i);
-        let pending = V::andnot_m(V::gt_i(iv, endv), alive);
-        if V::bits(pending) == 0 {
-            break;
-        }
-        let active = V::andnot_m(V::gt_i(startv, iv), pending);
+        let Some(active) = lanes_at::<V>(i, startv, endv, alive) else { break };
         let active_bits = V::bits(active);
         if active_bits == 0 {
             continue;
@@ -636,73 +667,20 @@ unsafe fn march_transmittance<V: Lanes, const GRAD: bool>(
         samples = V::count(samples, active);
         let t = setup.near + setup.dt * i as f64;
         let tv = V::splat(t);
-        let (gx, gy, gz) = (
-            grid_coord::<V>(ox, dx, tv, mx, inv_res),
-            grid_coord::<V>(oy, dy, tv, my, inv_res),
-            grid_coord::<V>(oz, dz, tv, mz, inv_res),
-        );
-        let fl = [V::floor(gx), V::floor(gy), V::floor(gz)];
-        let f = [V::sub(gx, fl[0]), V::sub(gy, fl[1]), V::sub(gz, fl[2])];
-        let i0 = [V::integral_to_int(fl[0]), V::integral_to_int(fl[1]), V::integral_to_int(fl[2])];
-        let mut inside = active;
-        for k in 0..3 {
-            let neg = V::gt_i(zero_i, i0[k]);
-            let over = V::gt_i(V::add_i(i0[k], V::splat_i(1)), dims_m1[k]);
-            inside = V::andnot_m(V::or_m(neg, over), inside);
-        }
-        let base = V::add_i(i0[0], V::mul_lo32(V::splat_i(nx), V::add_i(i0[1], V::mul_lo32(V::splat_i(ny), i0[2]))));
-        let safe_base = V::select_i(inside, base, zero_i);
-        let mut pairs = [zero_i; 4];
-        for (row, off) in [0, sy, sz, sz + sy].into_iter().enumerate() {
-            pairs[row] = V::gather_u32_at_i16(occ, V::add_i(safe_base, V::splat_i(off)), inside);
-        }
-        let raw0 = V::and_i(pairs[0], low16);
+        let at = locate::<V>(s, o, &dirs, t, active);
+        let stencil = raw_stencil::<V>(s, &at);
         // All eight corners equal (as `Sampler::occupancy` tests it): p_o is the table value and
         // no gradient term is taken.
-        let uniform = V::and_m(
-            inside,
-            V::and_m(
-                V::and_m(V::eq_i(pairs[0], pairs[1]), V::eq_i(pairs[0], pairs[2])),
-                V::and_m(V::eq_i(pairs[0], pairs[3]), V::eq_i(raw0, V::shr16(pairs[0]))),
-            ),
-        );
+        let uniform = V::and_m(at.inside, stencil.uniform);
         let uniform_bits = V::bits(uniform);
         let varied_bits = active_bits & !uniform_bits;
-        let mut po_grad = V3::<V>::zero();
-        let mut po = V::FA::default();
+        let (mut po, mut po_grad) = (V::FA::default(), V3::<V>::zero());
         if varied_bits != 0 {
-            let mut c = [zero; 8];
-            for row in 0..4 {
-                let lo = V::and_i(pairs[row], low16);
-                let hi = V::and_i(V::shr16(pairs[row]), low16);
-                c[2 * row] = V::gather_f64(zero, lut, lo, inside);
-                c[2 * row + 1] = V::gather_f64(zero, lut, hi, inside);
-            }
-            let (p, g) = trilinear::<V>(&c, &f, inv_res);
+            let (p, g) = occupancy::<V>(s, &at, &stencil, active);
             po = V::store(p);
             po_grad = g;
-            // Lanes whose stencil leaves the grid (only at its border): the scalar lookup.
-            let edge_bits = V::bits(V::andnot_m(inside, active));
-            if edge_bits != 0 {
-                let mut gs = po_grad.store();
-                let ia = [V::store_i(i0[0]), V::store_i(i0[1]), V::store_i(i0[2])];
-                let fa = [V::store(f[0]), V::store(f[1]), V::store(f[2])];
-                for l in 0..lanes {
-                    if edge_bits >> l & 1 == 1 {
-                        let (p, _) = s.occupancy(
-                            &[ia[0].as_ref()[l], ia[1].as_ref()[l], ia[2].as_ref()[l]],
-                            &[fa[0].as_ref()[l], fa[1].as_ref()[l], fa[2].as_ref()[l]],
-                        );
-                        po.as_mut()[l] = p.value;
-                        for (gk, pk) in gs.iter_mut().zip(p.grad.iter()) {
-                            gk.as_mut()[l] = *pk;
-                        }
-                    }
-                }
-                po_grad = V3::load(&gs);
-            }
         }
-        let raw = V::store_i(raw0);
+        let raw = V::store_i(stencil.raw0);
         for (l, memo) in memo.iter_mut().enumerate().take(lanes) {
             if uniform_bits >> l & 1 == 1 {
                 let r = raw.as_ref()[l] as u64;
