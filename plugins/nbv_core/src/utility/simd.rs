@@ -1,4 +1,6 @@
-//! The ray march of [`super::march`] for several neighbouring rays at once (SIMD lanes).
+//! The ray march of [`super::march`] for several neighbouring rays at once (SIMD lanes), and the
+//! transmittance-only march the voxel gain's visits read ([`march_transmittance`], the same bits
+//! as the scalar [`TransmittanceRuns::march`]).
 //!
 //! One generic marcher, [`march`], over a small lane vocabulary ([`Lanes`]), compiled twice:
 //! four lanes with AVX2 ([`avx2`]) and eight with AVX-512F ([`avx512`]), picked at run time
