@@ -138,6 +138,15 @@ pub struct UtilityEvaluation {
     pub gain_image: Option<GainImage>,
 }
 
+/// The marcher an evaluation runs: `backend` when this CPU has it, and one ray at a time for the
+/// dense reference (several rays per instruction assume pruning's cut-off).
+pub(super) fn marcher(backend: Backend, config: &UtilityConfig) -> Result<Backend, CoreError> {
+    if !backend.is_available() {
+        return Err(CoreError::InvalidInput(format!("this CPU cannot run the {} ray marcher", backend.name())));
+    }
+    Ok(if config.prune { backend } else { Backend::Scalar })
+}
+
 /// Evaluates the utility of a viewpoint as `request` asks: the one entry point.
 pub fn evaluate_utility(request: &UtilityRequest) -> Result<UtilityEvaluation, CoreError> {
     let r = request;
@@ -279,11 +288,7 @@ pub(super) fn evaluate(
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
     let view = ViewRays::new(grid, info, intrinsics, viewpoint, config)?;
     let sampler = Sampler::new(grid, info);
-    if !backend.is_available() {
-        return Err(CoreError::InvalidInput(format!("this CPU cannot run the {} ray marcher", backend.name())));
-    }
-    // Several rays per instruction where the CPU allows; the dense reference stays scalar.
-    let backend = if config.prune { backend } else { Backend::Scalar };
+    let backend = marcher(backend, config)?;
     #[cfg(not(target_arch = "x86_64"))]
     let _ = backend; // only the scalar marcher exists there
     let ViewRays { ref setup, rot, ref jac, origin, stride: s, cols, rows, ref row_range, ref col_range, .. } = view;

@@ -60,7 +60,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::config::{Objective, UtilityConfig};
-use super::evaluate::ViewRays;
+use super::evaluate::{marcher, ViewRays};
 use super::field::{entropy_bits, InfoField, Sampler};
 use super::ray::{sample_span, RaySetup, SampleSpan, TransmittanceRun, TransmittanceRuns};
 use super::Backend;
@@ -511,11 +511,7 @@ pub(super) fn evaluate_voxel_gain(
     backend: Backend,
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
     let view = ViewRays::new(grid, info, intrinsics, viewpoint, config)?;
-    if !backend.is_available() {
-        return Err(CoreError::InvalidInput(format!("this CPU cannot run the {} ray marcher", backend.name())));
-    }
-    // The dense reference marches one ray at a time (the lanes assume pruning's cut-off).
-    let backend = if config.prune { backend } else { Backend::Scalar };
+    let backend = marcher(backend, config)?;
     let sampler = Sampler::new(grid, info);
     let cells = RoiCells::new(info);
     let scale = view.setup.dt / grid.spec().resolution_m * (view.stride as f64).powi(2);
