@@ -406,7 +406,46 @@ pub fn table(lines: &[ScanLine]) -> String {
         s,
         "\nMean ± standard error over scans; \"vs sweep\" is the mean of the per-scan differences in nodes found against the sweep alone on the same plant, rotation and seed. Leaf and fruit shares pool the nodes of all scans; the error is that of the nodes found."
     );
+    if let Some(line) = viewable_line(lines) {
+        let _ = writeln!(s, "\n{line}");
+    }
     s
+}
+
+/// What the arm could view, over the distinct scans of `lines` (every arm scans the same plant
+/// from the same start): the reachable nodes it can view, and those outside the region it could
+/// view though no arm maps or counts them. `None` when a report predates the check.
+fn viewable_line(lines: &[ScanLine]) -> Option<String> {
+    let mut scans: BTreeMap<(u64, bool, usize), &nbv_scan::ScanReport> = BTreeMap::new();
+    for l in lines {
+        scans.entry(pair_key(l)).or_insert(&l.outcome.report);
+    }
+    let (mut region, mut viewable) = (0, 0);
+    let mut outside = nbv_scan::OutsideRegion::default();
+    for r in scans.values() {
+        let o = r.outside_region?;
+        for n in &r.nodes {
+            region += 1;
+            viewable += usize::from(n.viewable?);
+        }
+        for (sum, part) in
+            [(&mut outside.below, o.below), (&mut outside.above, o.above), (&mut outside.beside, o.beside)]
+        {
+            sum.nodes += part.nodes;
+            sum.viewable += part.viewable;
+        }
+    }
+    Some(format!(
+        "The arm can view {viewable} of the {region} reachable nodes of these {} scans (a collision-free path from its start to one of 30 probes looking at the node: {} m away, turned by up to 40° about the vertical and tilted by up to 20°). Outside the region, which no arm maps or counts, it could view {} of the {} nodes below the band, {} of the {} above it and {} of the {} beside it.",
+        scans.len(),
+        nbv_scan::VIEW_PROBE_STANDOFFS_M.map(|d| d.to_string()).join(" or "),
+        outside.below.viewable,
+        outside.below.nodes,
+        outside.above.viewable,
+        outside.above.nodes,
+        outside.beside.viewable,
+        outside.beside.nodes,
+    ))
 }
 
 /// The found-against-views figure: per arm, the share of reachable nodes found after each view

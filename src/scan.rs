@@ -350,16 +350,21 @@ pub fn summary(outcome: &ScanOutcome) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "| node | class | height m | found | error mm | cube coverage % | best visible % | found at view |"
+        "| node | class | height m | arm can view | found | error mm | cube coverage % | best visible % | found at view |"
     );
-    let _ = writeln!(s, "|---:|---|---:|---|---:|---:|---:|---:|");
+    let _ = writeln!(s, "|---:|---|---:|---|---|---:|---:|---:|---:|");
     for n in &r.nodes {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.3} | {} | {} | {:.1} | {:.0} | {} |",
+            "| {} | {} | {:.3} | {} | {} | {} | {:.1} | {:.0} | {} |",
             n.node,
             n.class.label(),
             n.height_m,
+            match n.viewable {
+                Some(true) => "yes",
+                Some(false) => "no",
+                None => "–",
+            },
             if n.found { "yes" } else { "no" },
             n.error_m.map_or("–".into(), |e| format!("{:.1}", e * 1e3)),
             n.coverage,
@@ -408,6 +413,21 @@ pub fn summary(outcome: &ScanOutcome) -> String {
         r.tracks,
         r.false_tracks,
     );
+    let viewable: Vec<&nbv_scan::NodeReport> = r.nodes.iter().filter(|n| n.viewable == Some(true)).collect();
+    if r.nodes.iter().all(|n| n.viewable.is_some()) {
+        let (found, n_viewable) = share(&viewable);
+        let _ = writeln!(
+            s,
+            "the arm can view {n_viewable} of the {n_all} (a collision-free path from its start to a probe looking at the node); {found:.1} % of those localised",
+        );
+        if let Some(o) = r.outside_region {
+            let _ = writeln!(
+                s,
+                "not counted, outside the region: {} nodes below it, {} above, {} beside; of those the arm could view {}, {} and {}",
+                o.below.nodes, o.above.nodes, o.beside.nodes, o.below.viewable, o.above.viewable, o.beside.viewable
+            );
+        }
+    }
     if let Some(last) = last {
         let _ = writeln!(
             s,

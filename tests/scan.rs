@@ -46,6 +46,7 @@ fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("reachable nodes localised within 2 cm"), "{stdout}");
+    assert!(stdout.contains("the arm can view") && stdout.contains("not counted, outside the region"), "{stdout}");
     let r = report(&json);
     let views = r["report"]["views"].as_array().unwrap();
     // The budget is used to the end: views 0 ..= 9.
@@ -65,6 +66,11 @@ fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
     assert!(!nodes.is_empty());
     let found: Vec<_> = nodes.iter().filter(|n| n["found"].as_bool().unwrap()).collect();
     assert!(found.len() * 2 >= nodes.len(), "at least half the reachable nodes found: {nodes:?}");
+    // The arm reaches a view of every node in its band (996 of 996 over the plant experiment's
+    // 96 scans), by inverse kinematics and a collision-free path from its start.
+    assert!(nodes.iter().all(|n| n["viewable"] == true), "{nodes:?}");
+    let outside = &r["report"]["outside_region"];
+    assert!(outside["below"]["viewable"].as_u64() <= outside["below"]["nodes"].as_u64(), "{outside}");
     for n in &found {
         assert!(n["error_m"].as_f64().unwrap() <= 0.02 && n["found_at_view"].as_u64().unwrap() <= 9, "{n}");
     }

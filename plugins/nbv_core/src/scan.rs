@@ -188,6 +188,31 @@ pub fn global_candidates(
         .collect()
 }
 
+/// Views that look at `point` from each of `standoffs_m` (metres) along each direction turned from
+/// +x (the aisle's view of the stem) by each of `yaws_deg` about the vertical and then each of
+/// `pitches_deg` up (a positive pitch puts the camera below the point, looking up), in that
+/// nesting order: the poses a whole-plant scan tries when it asks whether the arm can view a node
+/// at all.
+pub fn viewing_probes(
+    point: &Vector3<f64>,
+    standoffs_m: &[f64],
+    yaws_deg: &[f64],
+    pitches_deg: &[f64],
+) -> Vec<Viewpoint> {
+    let mut views = Vec::with_capacity(standoffs_m.len() * yaws_deg.len() * pitches_deg.len());
+    for &standoff in standoffs_m {
+        for yaw in yaws_deg {
+            let (sy, cy) = yaw.to_radians().sin_cos();
+            for pitch in pitches_deg {
+                let (sp, cp) = pitch.to_radians().sin_cos();
+                let along = Vector3::new(cp * cy, cp * sy, sp);
+                views.push(Viewpoint::new(point - along * standoff, *point));
+            }
+        }
+    }
+    views
+}
+
 /// The next node of the local phase: of the tracks inside `region` that lie farther than
 /// `visited_radius_m` from every ROI already visited, the one whose start camera (its mean plus
 /// `start_offset_m`) is nearest the camera at `camera_m` (nearest neighbour keeps the arm's path
@@ -272,6 +297,27 @@ mod tests {
             assert_eq!(v.camera_m.z, s.camera_m.z, "turned about the vertical");
         }
     }
+    #[test]
+    fn viewing_probes_look_at_the_point_from_each_standoff_and_turn() {
+        let p = Vector3::new(0.65, 0.05, 1.2);
+        let probes = viewing_probes(&p, &[0.35, 0.45], &[0.0, 40.0], &[0.0, 20.0, -20.0]);
+        assert_eq!(probes.len(), 12);
+        let straight = &probes[0];
+        assert!((straight.camera_m - Vector3::new(0.30, 0.05, 1.2)).norm() < 1e-12, "{straight:?}");
+        for (k, v) in probes.iter().enumerate() {
+            assert_eq!(v.target_m, p);
+            let standoff = [0.35, 0.45][k / 6];
+            assert!(((v.camera_m - p).norm() - standoff).abs() < 1e-12);
+            let along = (p - v.camera_m) / standoff;
+            let yaw = along.y.atan2(along.x).to_degrees();
+            let pitch = along.z.asin().to_degrees();
+            assert!((yaw - [0.0, 40.0][k / 3 % 2]).abs() < 1e-9, "{k}: yaw {yaw}");
+            assert!((pitch - [0.0, 20.0, -20.0][k % 3]).abs() < 1e-9, "{k}: pitch {pitch}");
+        }
+        // A positive pitch looks up at the point from below.
+        assert!(probes[1].camera_m.z < p.z && probes[2].camera_m.z > p.z);
+    }
+
     use crate::grid::{FusionParams, GridSpec, Roi};
     use nalgebra::Matrix3;
 

@@ -28,6 +28,9 @@
 //! Which nodes count: a node is *reachable* when its junction lies in the mapped region, whose
 //! height is the band the arm reaches ([`TARGET_HEIGHT_BAND_M`], the trials' target band); it
 //! is *found* when a track of its class lies within [`DETECTION_RADIUS_M`] at the scan's end.
+//! Each node is also checked for whether the arm can view it at all ([`arm_can_view`]: a
+//! collision-free path from the start to one of a fixed set of probe views looking at it), and
+//! the report counts the plant's nodes outside the region that the arm could view all the same.
 //!
 //! The plugin is the supervisor of [`nbv_sim`]'s loop: it plans in [`SupervisorSystems`] and
 //! suspends the planner plugin ([`PlannerSuspended`]) on the views it takes itself, evaluates
@@ -44,7 +47,7 @@ use nbv_core::class::NodeClass;
 use nbv_core::detection::label_image;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::metrics::{false_tracks, match_nodes};
-use nbv_core::scan::{global_candidates, next_node, stem_gaps, sweep_views, FrameLog, ScanRegion};
+use nbv_core::scan::{global_candidates, next_node, stem_gaps, sweep_views, viewing_probes, FrameLog, ScanRegion};
 use nbv_core::utility::{GainMeasure, UtilityRequest};
 use nbv_sim::config::{SceneSpec, TrialConfig};
 use nbv_sim::planner::{target_track, PlannerOutput, PlannerSuspended, Reachability, RoiChanged, ViewConstraints};
@@ -60,6 +63,16 @@ pub const DETECTION_RADIUS_M: f64 = 0.02;
 /// Bounds of the internode length that [`nbv_core::scan::stem_gaps`] estimates from the tracks,
 /// metres: tomato internodes are some 5–10 cm long; one wrong track must not make it absurd.
 pub const STEM_SPACING_BOUNDS_M: (f64, f64) = (0.04, 0.12);
+
+/// The poses a scan tries when it asks whether the arm can view a node at all
+/// ([`nbv_core::scan::viewing_probes`]): from a visit's start distance and the sweep's (metres),
+/// straight and turned by up to the 40° a visit's views turn about the vertical, level and
+/// 20° up or down.
+pub const VIEW_PROBE_STANDOFFS_M: [f64; 2] = [0.35, 0.45];
+/// See [`VIEW_PROBE_STANDOFFS_M`], degrees.
+pub const VIEW_PROBE_YAWS_DEG: [f64; 5] = [0.0, 20.0, -20.0, 40.0, -40.0];
+/// See [`VIEW_PROBE_STANDOFFS_M`], degrees.
+pub const VIEW_PROBE_PITCHES_DEG: [f64; 3] = [0.0, 20.0, -20.0];
 
 /// The default [`ScanSettings::local_camera_half_m`], metres.
 pub const DEFAULT_LOCAL_CAMERA_HALF_M: [f64; 3] = [0.20, 0.30, 0.15];
@@ -434,6 +447,10 @@ pub struct ScanLog {
     pub best_visible: Vec<f64>,
     /// The view at which each reachable node was first localised, if it was.
     pub first_found: Vec<Option<usize>>,
+    /// Whether the camera's carrier can view each reachable node at all ([`arm_can_view`]).
+    pub viewable: Vec<bool>,
+    /// The plant's nodes outside the region, and how many of those the carrier could view.
+    pub outside: OutsideRegion,
 }
 
 /// The nodes a scan is judged on: those the arm can view at all, taken as those whose junction
@@ -442,11 +459,35 @@ pub fn reachable_node_ids(nodes: &[nbv_sim::plant::NodeTruth], region: &ScanRegi
     nodes.iter().filter(|n| region.contains(&n.position_m)).map(|n| n.id).collect()
 }
 
-/// Decides which nodes count ([`reachable_node_ids`]).
-fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, mut log: ResMut<ScanLog>) {
+/// Decides which nodes count ([`reachable_node_ids`]) and which of them the carrier can view
+/// ([`arm_can_view`], from the start configuration).
+fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, reach: Res<Reachability>, mut log: ResMut<ScanLog>) {
     log.reachable = reachable_node_ids(&truth.nodes, &state.region);
     log.best_visible = vec![0.0; log.reachable.len()];
     log.first_found = vec![None; log.reachable.len()];
+    log.viewable = log.reachable.iter().map(|&id| arm_can_view(&reach, &truth.nodes[id as usize].position_m)).collect();
+    let mut outside = OutsideRegion::default();
+    for n in truth.nodes.iter().filter(|n| !state.region.contains(&n.position_m)) {
+        let count = match n.position_m.z {
+            z if z < state.region.min_m.z => &mut outside.below,
+            z if z > state.region.max_m.z => &mut outside.above,
+            _ => &mut outside.beside,
+        };
+        count.nodes += 1;
+        count.viewable += usize::from(arm_can_view(&reach, &n.position_m));
+    }
+    log.outside = outside;
+}
+
+/// True when the carrier can bring the camera, from where it stands, to one of the
+/// [`VIEW_PROBE_STANDOFFS_M`] probes looking at `point`: the arm reaches it (inverse kinematics)
+/// along a path free of collisions with the plant, whatever the leaves in between hide. A node
+/// no probe reaches is one no view of the scan could take, so the scan's share of found nodes is
+/// also given over the viewable ones.
+pub fn arm_can_view(reach: &Reachability, point: &Vector3<f64>) -> bool {
+    viewing_probes(point, &VIEW_PROBE_STANDOFFS_M, &VIEW_PROBE_YAWS_DEG, &VIEW_PROBE_PITCHES_DEG)
+        .iter()
+        .any(|v| reach.0.check(v).is_ok())
 }
 
 /// During the sweep, V^C is the box of the sweep's cameras and the "ROI" the region's cube (the
@@ -905,6 +946,10 @@ pub struct NodeReport {
     pub best_visible: f64,
     /// View at which it was first found, if it was.
     pub found_at_view: Option<usize>,
+    /// Whether the arm can view it at all ([`arm_can_view`]; absent in reports written before
+    /// the check).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub viewable: Option<bool>,
 }
 
 /// A whole scan, judged against the plant's ground truth.
@@ -926,6 +971,31 @@ pub struct ScanReport {
     pub frame_log_bytes: usize,
     /// Seconds spent re-fusing the log into the nodes' fine grids (inside the scan's time).
     pub replay_s: f64,
+    /// The plant's nodes outside the region (not counted), and how many of them the arm could
+    /// view all the same ([`arm_can_view`]; absent in reports written before the check).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outside_region: Option<OutsideRegion>,
+}
+
+/// The nodes a scan does not count ([`ScanReport::outside_region`]): those whose junction lies
+/// below the region's band, above it, or beside the region within the band.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct OutsideRegion {
+    /// Below the band.
+    pub below: NodeCount,
+    /// Above the band.
+    pub above: NodeCount,
+    /// Within the band, outside the region's x–y extent.
+    pub beside: NodeCount,
+}
+
+/// Some nodes, and how many of them the arm could view ([`arm_can_view`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct NodeCount {
+    /// Nodes.
+    pub nodes: usize,
+    /// Of those, the ones the arm could view.
+    pub viewable: usize,
 }
 
 impl ScanReport {
@@ -962,6 +1032,7 @@ impl ScanReport {
                 coverage: *c,
                 best_visible: *b,
                 found_at_view: scan_log.first_found[i],
+                viewable: scan_log.viewable.get(i).copied(),
             })
             .collect();
         Some(Self {
@@ -973,6 +1044,7 @@ impl ScanReport {
             views: scan_log.views.clone(),
             frame_log_bytes: state.frames().map_or(0, |f| f.bytes()),
             replay_s: state.replay_s(),
+            outside_region: Some(scan_log.outside),
         })
     }
 }
@@ -1004,6 +1076,35 @@ fn cube_coverage(frames: Option<&FrameLog>, nodes: &[&nbv_sim::plant::NodeTruth]
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A carrier that can put the camera anywhere below `max_z_m`.
+    struct BelowCeiling {
+        max_z_m: f64,
+    }
+
+    impl nbv_sim::planner::MotionCheck for BelowCeiling {
+        fn check(&self, view: &Viewpoint) -> Result<(), nbv_sim::planner::MotionFailure> {
+            if view.camera_m.z < self.max_z_m {
+                Ok(())
+            } else {
+                Err(nbv_sim::planner::MotionFailure::Unreachable(nbv_core::motion::Unreachable::JointLimits {
+                    solutions: 0,
+                }))
+            }
+        }
+    }
+
+    #[test]
+    fn a_node_is_viewable_when_some_probe_is_reachable_tilted_ones_included() {
+        let reach = Reachability(std::sync::Arc::new(BelowCeiling { max_z_m: 1.5 }));
+        let at = |z: f64| Vector3::new(0.65, 0.0, z);
+        assert!(arm_can_view(&reach, &at(1.2)), "level probes reach it");
+        // Level probes are at 1.6 m, above the ceiling; the one tilted up from 0.45 m below,
+        // at 1.6 − 0.45 · sin 20° = 1.446 m, is under it.
+        assert!(arm_can_view(&reach, &at(1.6)));
+        // Every probe of a node at 1.7 m is at least 1.7 − 0.154 = 1.546 m high.
+        assert!(!arm_can_view(&reach, &at(1.7)));
+    }
 
     fn node(id: u32, at: Vector3<f64>) -> nbv_sim::plant::NodeTruth {
         nbv_sim::plant::NodeTruth { id, class: NodeClass::Leaf, position_m: at, branch_start_m: at, part_ids: vec![] }
