@@ -98,6 +98,11 @@ pub struct ExperimentArgs {
     /// budget goes to its own results file, `plants-views<N>.jsonl`.
     #[arg(long, value_name = "N", value_parser = crate::cli::parse_views, allow_hyphen_values = true)]
     pub scan_views: Option<usize>,
+    /// The plant scans' mapped region, its lowest and highest point in metres above the floor
+    /// (default the trials' target band, 0.55,1.45). Another region goes to its own results
+    /// file, `plants-height<LOW>-<HIGH>mm.jsonl` (millimetres), and its own table.
+    #[arg(long, value_name = "LOW,HIGH")]
+    pub scan_region_height_m: Option<crate::scan::Numbers<2>>,
     /// The plant scans' global phases, comma-separated: sweep (the fixed sweep), nbv (global
     /// next-best views on the voxel gain), nbv-ray-sum (on the ray sum). Each runs alone with
     /// the whole budget and before each local planner.
@@ -372,6 +377,9 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let Some(kind) = args.which.trials() else { return crate::plant_scans::run(&args) };
     if args.scan_views.is_some() {
         bail!("--scan-views is the plant scans' budget; the paper's experiments have their own");
+    }
+    if args.scan_region_height_m.is_some() {
+        bail!("--scan-region-height-m is the plant scans' region; the paper's experiments have their own");
     }
     if args.global != [crate::scan::GlobalArg::Sweep] {
         bail!("--global is the plant scans' global phase; the paper's experiments have none");

@@ -65,17 +65,30 @@ pub struct ScanLine {
     pub outcome: ScanOutcome,
 }
 
-/// Identity of a scan across runs and shards: scan, arm, seed, quick, budget.
-type ScanKey = (usize, String, u64, bool, usize);
+/// Identity of a scan across runs and shards: scan, arm, seed, quick, and its table.
+type ScanKey = (usize, String, u64, bool, TableKey);
+
+/// What sets a scan's table apart: its budget (views after view 0) and its region's heights
+/// (as bits, so that it orders and compares exactly).
+type TableKey = (usize, [u64; 2]);
 
 impl ScanLine {
     fn key(&self) -> ScanKey {
-        (self.scan, self.arm.clone(), self.seed, self.quick, self.budget())
+        (self.scan, self.arm.clone(), self.seed, self.quick, self.table_key())
     }
 
     /// The scan's view budget (views after view 0).
     pub fn budget(&self) -> usize {
         self.outcome.trial.views
+    }
+
+    /// Lowest and highest point of the scan's mapped region, metres.
+    pub fn region_height_m(&self) -> [f64; 2] {
+        self.outcome.report.settings.region_height_m
+    }
+
+    fn table_key(&self) -> TableKey {
+        (self.budget(), self.region_height_m().map(f64::to_bits))
     }
 }
 
@@ -141,13 +154,12 @@ impl Arm {
         &self.name
     }
 
-    fn settings(&self, budget: usize) -> ScanSettings {
+    fn settings(&self, budget: usize, region_height_m: [f64; 2]) -> ScanSettings {
         let global = self.global.phase();
+        let base = ScanSettings { global, region_height_m, ..ScanSettings::default() };
         match self.local {
-            None => ScanSettings { sweep_views: budget + 1, local_views: 0, global, ..ScanSettings::default() },
-            Some(_) => {
-                ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), global, ..ScanSettings::default() }
-            }
+            None => ScanSettings { sweep_views: budget + 1, local_views: 0, ..base },
+            Some(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), ..base },
         }
     }
 }
@@ -168,8 +180,18 @@ fn arm_parts(arm: &str) -> (Option<usize>, Option<&str>) {
     }
 }
 
+/// What every scan of one run shares: its plants, budget and region.
+struct ScanPlan<'a> {
+    scenes: &'a Scenes,
+    seed: u64,
+    quick: bool,
+    budget: usize,
+    region_height_m: [f64; 2],
+}
+
 /// Runs one scan of the experiment without recording.
-fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes, budget: usize) -> Result<ScanLine> {
+fn run_one(scan: usize, arm: &Arm, plan: &ScanPlan) -> Result<ScanLine> {
+    let ScanPlan { scenes, seed, quick, budget, region_height_m } = *plan;
     let mut config = scan_config(scan, seed, quick, &scenes.plants, budget);
     if let Some(p) = &arm.local {
         config.planner = p.spec();
@@ -178,7 +200,8 @@ fn run_one(scan: usize, arm: &Arm, seed: u64, quick: bool, scenes: &Scenes, budg
     let options =
         ScanRunOptions { record: RecordTarget::None, log_images: false, profile: false, single_threaded: true };
     let started = std::time::Instant::now();
-    let (outcome, _) = run_scan(config, arm.settings(budget), local, &options, Arc::new(AtomicBool::new(false)))?;
+    let settings = arm.settings(budget, region_height_m);
+    let (outcome, _) = run_scan(config, settings, local, &options, Arc::new(AtomicBool::new(false)))?;
     Ok(ScanLine {
         experiment: "plants".into(),
         scan,
@@ -197,12 +220,15 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     }
     let scenes = Scenes::from_args(&args.scenes)?;
     let budget = args.scan_views.unwrap_or(BUDGET_VIEWS);
+    let default_height_m = ScanSettings::default().region_height_m;
+    let region_height_m = args.scan_region_height_m.map_or(default_height_m, |h| h.0);
+    ScanSettings { region_height_m, ..ScanSettings::default() }.validate().context("--scan-region-height-m")?;
     let folder = args.scenes.plants.as_ref().and_then(|d| d.file_name()).map(|n| format!("-{}", n.to_string_lossy()));
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!(
             "plants{}{}{}.jsonl",
             folder.unwrap_or_default(),
-            if budget == BUDGET_VIEWS { String::new() } else { format!("-views{budget}") },
+            table_suffix(budget, region_height_m),
             if args.quick { "-quick" } else { "" }
         ))
     });
@@ -227,7 +253,10 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     let pending: Vec<(usize, &Arm)> = in_shard
         .iter()
         .copied()
-        .filter(|(s, a)| !done.contains(&(*s, a.name().to_string(), args.seed, args.quick, budget)))
+        .filter(|(s, a)| {
+            let table = (budget, region_height_m.map(f64::to_bits));
+            !done.contains(&(*s, a.name().to_string(), args.seed, args.quick, table))
+        })
         .collect();
     eprintln!(
         "plant scans{}: {} scans in this shard, {} already in {}, {} to run",
@@ -237,6 +266,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         out.display(),
         pending.len()
     );
+    let plan = ScanPlan { scenes: &scenes, seed: args.seed, quick: args.quick, budget, region_height_m };
     // Running share of the reachable nodes found per arm, for the progress bar.
     let found: std::sync::Mutex<BTreeMap<String, (f64, usize)>> = Default::default();
     crate::batch::run_batch(
@@ -244,7 +274,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         args.jobs,
         &out,
         "scans",
-        |&(s, arm)| run_one(s, arm, args.seed, args.quick, &scenes, budget),
+        |&(s, arm)| run_one(s, arm, &plan),
         |&(s, arm)| format!("scan {s} {}", arm.name()),
         |line: &ScanLine| {
             let mut means = found.lock().expect("progress lock");
@@ -281,7 +311,7 @@ pub fn is_scan_file(path: &Path) -> bool {
 pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
     let mut lines = crate::batch::read_lines(paths, |l| serde_json::from_str::<ScanLine>(l), ScanLine::key)?;
     lines.sort_by(|a, b| {
-        (a.budget(), a.seed, a.quick, a.scan, &a.arm).cmp(&(b.budget(), b.seed, b.quick, b.scan, &b.arm))
+        (a.table_key(), a.seed, a.quick, a.scan, &a.arm).cmp(&(b.table_key(), b.seed, b.quick, b.scan, &b.arm))
     });
     Ok(lines)
 }
@@ -412,14 +442,15 @@ pub fn table(lines: &[ScanLine]) -> String {
     s
 }
 
-/// What the arm could view, over the distinct scans of `lines` (every arm scans the same plant
-/// from the same start): the reachable nodes it can view, and those outside the region it could
+/// What the arm could view, over the distinct scans of `lines` (the check depends on the plant
+/// and the arm, not on the experiment's arm or the view its scan starts from): the reachable nodes it can view, and those outside the region it could
 /// view though no arm maps or counts them. `None` when a report predates the check.
 fn viewable_line(lines: &[ScanLine]) -> Option<String> {
     let mut scans: BTreeMap<(u64, bool, usize), &nbv_scan::ScanReport> = BTreeMap::new();
     for l in lines {
         scans.entry(pair_key(l)).or_insert(&l.outcome.report);
     }
+    let height_m = lines.first()?.region_height_m();
     let (mut region, mut viewable) = (0, 0);
     let mut outside = nbv_scan::OutsideRegion::default();
     for r in scans.values() {
@@ -436,7 +467,9 @@ fn viewable_line(lines: &[ScanLine]) -> Option<String> {
         }
     }
     Some(format!(
-        "The arm can view {viewable} of the {region} reachable nodes of these {} scans (a collision-free path from its start to one of 30 probes looking at the node: {} m away, turned by up to 40° about the vertical and tilted by up to 20°). Outside the region, which no arm maps or counts, it could view {} of the {} nodes below the band, {} of the {} above it and {} of the {} beside it.",
+        "The arm can view {viewable} of the {region} reachable nodes (junctions {}–{} m high) of these {} scans (a pose of the arm free of collisions with the plant that holds the camera at one of 30 probes looking at the node: {} m away, turned by up to 40° about the vertical and tilted by up to 20°). Outside the region, which no arm maps or counts, it could view {} of the {} nodes below it, {} of the {} above it and {} of the {} beside it.",
+        height_m[0],
+        height_m[1],
         scans.len(),
         nbv_scan::VIEW_PROBE_STANDOFFS_M.map(|d| d.to_string()).join(" or "),
         outside.below.viewable,
@@ -499,14 +532,23 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
     )
 }
 
-/// The name of a budget's table, figure and README block: `plants` for the default budget,
-/// `plants-views<N>` for another.
-pub fn budget_name(budget: usize) -> String {
-    if budget == BUDGET_VIEWS {
-        "plants".into()
+/// The name of a table, figure and README block: `plants` for the default budget and region,
+/// `plants-views<N>` for another budget, `…-height<LOW>-<HIGH>mm` for another region (its
+/// heights to the millimetre).
+pub fn table_name(budget: usize, region_height_m: [f64; 2]) -> String {
+    format!("plants{}", table_suffix(budget, region_height_m))
+}
+
+/// What [`table_name`] and the default results file add to `plants` for a budget and region.
+fn table_suffix(budget: usize, region_height_m: [f64; 2]) -> String {
+    let views = if budget == BUDGET_VIEWS { String::new() } else { format!("-views{budget}") };
+    let height = if region_height_m == ScanSettings::default().region_height_m {
+        String::new()
     } else {
-        format!("plants-views{budget}")
-    }
+        // Millimetres: a dot would read as the figures' file extension.
+        format!("-height{:.0}-{:.0}mm", region_height_m[0] * 1e3, region_height_m[1] * 1e3)
+    };
+    views + &height
 }
 
 /// `nbv report` for plant scan files: per budget, the table (`<name>.md`) and the figure
@@ -517,12 +559,12 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<Vec<(String, String)>> {
         bail!("no plant scans in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut budgets: Vec<usize> = lines.iter().map(ScanLine::budget).collect();
-    budgets.dedup();
+    let mut tables_in: Vec<TableKey> = lines.iter().map(ScanLine::table_key).collect();
+    tables_in.dedup();
     let mut tables = Vec::new();
-    for budget in budgets {
-        let of: Vec<ScanLine> = lines.iter().filter(|l| l.budget() == budget).cloned().collect();
-        let name = budget_name(budget);
+    for key in tables_in {
+        let of: Vec<ScanLine> = lines.iter().filter(|l| l.table_key() == key).cloned().collect();
+        let name = table_name(key.0, of[0].region_height_m());
         let markdown = table(&of);
         std::fs::write(out.join(format!("{name}.md")), &markdown)?;
         found_figure(&of, &out.join(format!("{name}-found")))?;

@@ -49,9 +49,17 @@ pub struct ScanArgs {
     #[arg(long, default_value_t = 31)]
     pub views: usize,
     /// Views of the global sweep (view 0 included): 0.45 m in front of the stem, rows from the
-    /// bottom of the arm's band (0.55 m) to its top (1.45 m), 0.6 m wide.
+    /// bottom of the mapped region to its top, 0.6 m wide.
     #[arg(long, default_value_t = ScanSettings::default().sweep_views)]
     pub sweep_views: usize,
+    /// Lowest and highest point of the mapped region, metres above the floor: only nodes
+    /// between them count. The default is the trials' target band. On the 8 presets 0.4,1.8
+    /// takes in every node the arm can view (their lowest nodes are 0.45 m high, and none above
+    /// 1.8 m is viewable); the report's last lines count the nodes outside the region. Sweep
+    /// views the arm cannot take at the region's top or bottom give way to a tilted or closer
+    /// view of the same point.
+    #[arg(long, value_name = "LOW,HIGH", default_value_t = Numbers(ScanSettings::default().region_height_m))]
+    pub region_height_m: Numbers<2>,
     /// How the global phase picks its views after view 0: sweep (a fixed boustrophedon), or nbv
     /// (global next-best views: the candidate of greatest voxel gain over the whole region, of
     /// 12 points on the stem's plane, each seen straight and turned by ±30°), or nbv-ray-sum
@@ -74,8 +82,8 @@ pub struct ScanArgs {
     pub local_sigma_m: f64,
     /// Half-extents of each node's camera region V^C (x, y, z) around its start view, metres
     /// (the trials' 0.2,0.1,0.15 widened in y to the mapped region's half-width).
-    #[arg(long, value_name = "X,Y,Z", default_value_t = Xyz(nbv_scan::DEFAULT_LOCAL_CAMERA_HALF_M))]
-    pub local_camera_half_m: Xyz,
+    #[arg(long, value_name = "X,Y,Z", default_value_t = Numbers(nbv_scan::DEFAULT_LOCAL_CAMERA_HALF_M))]
+    pub local_camera_half_m: Numbers<3>,
     /// Visit only tracked nodes, not the stem's gaps (where the tracked nodes' spacing says an
     /// untracked node should be) once every track is visited.
     #[arg(long)]
@@ -124,27 +132,25 @@ impl GlobalArg {
     }
 }
 
-/// Three distances written `x,y,z` (metres) on the command line.
+/// `N` numbers written comma-separated on the command line (`x,y,z`, `low,high`).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Xyz(pub [f64; 3]);
+pub struct Numbers<const N: usize>(pub [f64; N]);
 
-impl std::fmt::Display for Xyz {
+impl<const N: usize> std::fmt::Display for Numbers<N> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{},{},{}", self.0[0], self.0[1], self.0[2])
+        let text: Vec<String> = self.0.iter().map(f64::to_string).collect();
+        f.write_str(&text.join(","))
     }
 }
 
-impl std::str::FromStr for Xyz {
+impl<const N: usize> std::str::FromStr for Numbers<N> {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         let v: Vec<f64> = s
             .split(',')
             .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} is not a number")))
             .collect::<Result<_, _>>()?;
-        match v[..] {
-            [x, y, z] => Ok(Xyz([x, y, z])),
-            _ => Err(format!("{s:?} is not three numbers x,y,z")),
-        }
+        v.try_into().map(Numbers).map_err(|_| format!("{s:?} is not {N} comma-separated numbers"))
     }
 }
 
@@ -182,6 +188,7 @@ impl ScanArgs {
             local_sigma_m: self.local_sigma_m,
             stem_gaps: !self.no_stem_gaps,
             local_camera_half_m: self.local_camera_half_m.0,
+            region_height_m: self.region_height_m.0,
             ..ScanSettings::default()
         };
         (cfg, settings)
@@ -418,7 +425,7 @@ pub fn summary(outcome: &ScanOutcome) -> String {
         let (found, n_viewable) = share(&viewable);
         let _ = writeln!(
             s,
-            "the arm can view {n_viewable} of the {n_all} (a collision-free path from its start to a probe looking at the node); {found:.1} % of those localised",
+            "the arm can view {n_viewable} of the {n_all} (a collision-free pose of the arm holding the camera at a probe looking at the node); {found:.1} % of those localised",
         );
         if let Some(o) = r.outside_region {
             let _ = writeln!(

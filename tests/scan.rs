@@ -67,7 +67,7 @@ fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
     let found: Vec<_> = nodes.iter().filter(|n| n["found"].as_bool().unwrap()).collect();
     assert!(found.len() * 2 >= nodes.len(), "at least half the reachable nodes found: {nodes:?}");
     // The arm reaches a view of every node in its band (996 of 996 over the plant experiment's
-    // 96 scans), by inverse kinematics and a collision-free path from its start.
+    // 96 scans): a pose within its joint limits, free of collisions, holds the camera there.
     assert!(nodes.iter().all(|n| n["viewable"] == true), "{nodes:?}");
     let outside = &r["report"]["outside_region"];
     assert!(outside["below"]["viewable"].as_u64() <= outside["below"]["nodes"].as_u64(), "{outside}");
@@ -157,6 +157,9 @@ fn bad_scan_settings_fail_with_one_error_naming_the_field() {
         (vec!["scan", "--sweep-views", "0", "--no-record"], "scan.sweep_views"),
         (vec!["scan", "--local-sigma-m", "-1", "--no-record"], "scan.local_sigma_m"),
         (vec!["scan", "--local-camera-half-m", "0.2,-0.1,0.1", "--no-record"], "scan.local_camera_half_m"),
+        (vec!["scan", "--region-height-m", "1.2,0.6", "--no-record"], "scan.region_height_m"),
+        (vec!["experiment", "plants", "--quick", "--scan-region-height-m", "0.5,inf"], "scan.region_height_m"),
+        (vec!["experiment", "nodes", "--quick", "--scan-region-height-m", "0.2,1.9"], "--scan-region-height-m"),
     ] {
         let (code, errors) = errors_of(&args);
         assert_eq!(code, Some(1), "{args:?}");
@@ -165,7 +168,52 @@ fn bad_scan_settings_fail_with_one_error_naming_the_field() {
     }
     let (code, errors) = errors_of(&["scan", "--local-camera-half-m", "0.2,0.1", "--no-record"]);
     assert_eq!(code, Some(2), "clap rejects two numbers");
-    assert!(errors.iter().any(|e| e.contains("three numbers")), "{errors:?}");
+    assert!(errors.iter().any(|e| e.contains("3 comma-separated numbers")), "{errors:?}");
+}
+
+/// A taller region counts the nodes above and below the trials' band as reachable: every node
+/// of the default region is still there, with the same height, and more join it.
+#[test]
+fn a_taller_region_counts_the_nodes_outside_the_band() {
+    let dir = scratch_dir("scan-height");
+    let scan_with = |name: &str, views: &str, extra: &[&str]| {
+        let mut args = vec!["--plant", "stage4", "--views", views, "--sweep-views", "3", "--sweep-only"];
+        args.extend_from_slice(extra);
+        scan_report(&dir.join(name), &args)
+    };
+    let scan = |name: &str, extra: &[&str]| scan_with(name, "1", extra);
+    let heights = |r: &serde_json::Value| -> Vec<(u64, f64)> {
+        let nodes = r["report"]["nodes"].as_array().unwrap();
+        nodes.iter().map(|n| (n["node"].as_u64().unwrap(), n["height_m"].as_f64().unwrap())).collect()
+    };
+    let band = scan("band.json", &[]);
+    let tall = scan("tall.json", &["--region-height-m", "0.2,1.9"]);
+    assert_eq!(tall["report"]["settings"]["region_height_m"], serde_json::json!([0.2, 1.9]));
+    let (in_band, in_tall) = (heights(&band), heights(&tall));
+    assert!(in_band.iter().all(|n| in_tall.contains(n)), "{in_band:?} ⊄ {in_tall:?}");
+    assert!(in_band.iter().all(|(_, z)| (0.55..=1.45).contains(z)), "{in_band:?}");
+    assert!(in_tall.iter().all(|(_, z)| (0.2..=1.9).contains(z)), "{in_tall:?}");
+    // What the band left outside is now inside: as many more nodes as it counted below and
+    // above it (none lie beside the region).
+    let outside = &band["report"]["outside_region"];
+    let left_out = outside["below"]["nodes"].as_u64().unwrap() + outside["above"]["nodes"].as_u64().unwrap();
+    let tall_outside = &tall["report"]["outside_region"];
+    let still_out = tall_outside["below"]["nodes"].as_u64().unwrap() + tall_outside["above"]["nodes"].as_u64().unwrap();
+    assert!(left_out > 0, "stage4 has nodes outside the band: {outside}");
+    assert_eq!(in_tall.len() as u64 + still_out, in_band.len() as u64 + left_out, "{outside} {tall_outside}");
+    assert!(in_tall.len() > in_band.len(), "{in_band:?} {in_tall:?}");
+    // Up to 2 m the sweep's top row (its camera 1.73 m high, level) is out of the arm's reach:
+    // the scan takes that view tilted up from below instead, and keeps its whole budget.
+    let top = scan_with("top.json", "2", &["--region-height-m", "0.4,2.0"]);
+    let cameras: Vec<Vec<f64>> = top["report"]["views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["camera_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect())
+        .collect();
+    assert_eq!(cameras.len(), 3, "{cameras:?}");
+    assert!(cameras[..2].iter().all(|c| c[0] == 0.2), "level views 0.45 m in front: {cameras:?}");
+    assert!(cameras[2][0] > 0.2 && cameras[2][2] < 1.7, "the top view, tilted: {cameras:?}");
 }
 
 /// The quick plant-scan experiment runs both arms on the same scans, resumes without redoing

@@ -89,6 +89,17 @@ impl MotionCheck for ArmReach {
         view.validate().map_err(|e| MotionFailure::Invalid(InvalidMotion::Viewpoint(e)))?;
         self.planner.plan(&self.joints, &view.pose()).map(|_| ())
     }
+
+    /// Some inverse-kinematics solution within the joint limits (turns taken nearest the home
+    /// configuration, not the current joints, so the answer is the same from every start) is
+    /// free of collisions.
+    fn can_hold(&self, view: &Viewpoint) -> bool {
+        view.validate().is_ok()
+            && self
+                .planner
+                .solutions(&HOME_JOINTS, &view.pose())
+                .is_ok_and(|sols| sols.iter().any(|q| self.planner.contact(q).is_none()))
+    }
 }
 
 impl ArmPlugin {

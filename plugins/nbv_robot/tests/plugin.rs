@@ -120,3 +120,44 @@ fn ticks_in_which_the_arm_touches_a_scene_part_are_counted() {
     assert!(touching[0] >= 1, "the start pose touches the part: {touching:?}");
     assert!(touching.windows(2).all(|w| w[1] > w[0]), "and every move's ticks add to the count: {touching:?}");
 }
+
+/// Whether the arm can hold the camera at a view at all does not depend on where the arm is,
+/// though whether it can move there now may; a view it can move to is one it can hold.
+#[test]
+fn the_views_the_arm_can_hold_are_the_same_from_every_start() {
+    let mut cfg = TrialConfig::default_plant();
+    cfg.views = 3;
+    let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
+    let target = sim.scene().roi.centre_m;
+    let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins).add_plugins(sim).add_plugins(arm);
+    app.add_systems(Update, slide.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+    app.update();
+    let at_start = app.world().resource::<Reachability>().clone();
+    let start_joints = app.world_mut().query::<&ArmState>().single(app.world()).unwrap().joints;
+    let result = nbv_sim::run_trial(&mut app).1.expect("a result");
+    assert_eq!(result.views.len(), 4);
+    let at_end = app.world().resource::<Reachability>().clone();
+    let end_joints = app.world_mut().query::<&ArmState>().single(app.world()).unwrap().joints;
+    assert!(start_joints.iter().zip(&end_joints).any(|(a, b)| (a - b).abs() > 1e-3), "the arm moved");
+
+    // Cameras in front of, beside and above the target: some the arm holds, some out of reach.
+    let mut held = 0;
+    let mut views = 0;
+    for dz in [-0.6, -0.3, 0.0, 0.3, 0.6, 0.9] {
+        for dy in [-0.4, 0.0, 0.4] {
+            for dx in [-0.5, -0.35, -0.2] {
+                let v = Viewpoint::new(target + Vector3::new(dx, dy, dz), target);
+                let can = at_start.0.can_hold(&v);
+                assert_eq!(can, at_end.0.can_hold(&v), "{v:?}");
+                for reach in [&at_start, &at_end] {
+                    assert!(reach.0.check(&v).is_err() || can, "a view the arm moves to is one it holds: {v:?}");
+                }
+                held += usize::from(can);
+                views += 1;
+            }
+        }
+    }
+    assert!(held > 0 && held < views, "{held} of {views} held");
+}

@@ -26,10 +26,12 @@
 //!   experiment uses its whole budget. The scan ends at the budget (the trial's `views`).
 //!
 //! Which nodes count: a node is *reachable* when its junction lies in the mapped region, whose
-//! height is the band the arm reaches ([`TARGET_HEIGHT_BAND_M`], the trials' target band); it
+//! height is [`ScanSettings::region_height_m`] (by default the trials' target band
+//! [`TARGET_HEIGHT_BAND_M`]; wider, it takes in the rest of what the arm can view); it
 //! is *found* when a track of its class lies within [`DETECTION_RADIUS_M`] at the scan's end.
 //! Each node is also checked for whether the arm can view it at all ([`arm_can_view`]: a
-//! collision-free path from the start to one of a fixed set of probe views looking at it), and
+//! collision-free pose of the arm holding the camera at one of a fixed set of probe views
+//! looking at it, the same whichever view the scan starts from), and
 //! the report counts the plant's nodes outside the region that the arm could view all the same.
 //!
 //! The plugin is the supervisor of [`nbv_sim`]'s loop: it plans in [`SupervisorSystems`] and
@@ -123,9 +125,11 @@ pub struct ScanSettings {
     pub global: GlobalPhase,
     /// Distance of the sweep's cameras in front of the stem, metres.
     pub sweep_standoff_m: f64,
-    /// Half-width of the mapped region around the stem along x and y, metres; its height is the
-    /// arm's band [`TARGET_HEIGHT_BAND_M`].
+    /// Half-width of the mapped region around the stem along x and y, metres.
     pub region_half_width_m: f64,
+    /// Lowest and highest point of the mapped region, metres above the floor (default the
+    /// trials' target band [`TARGET_HEIGHT_BAND_M`], which the experiments' tables use).
+    pub region_height_m: [f64; 2],
     /// Views a planner plans for each node after the view that brings the camera to it
     /// (0: no local phase, the sweep alone).
     pub local_views: usize,
@@ -155,6 +159,7 @@ impl Default for ScanSettings {
             global: GlobalPhase::Sweep,
             sweep_standoff_m: 0.45,
             region_half_width_m: 0.3,
+            region_height_m: [TARGET_HEIGHT_BAND_M.0, TARGET_HEIGHT_BAND_M.1],
             local_views: 3,
             local_sigma_m: DETECTION_RADIUS_M / 4.0,
             global_resolution_m: 0.006,
@@ -177,6 +182,10 @@ impl ScanSettings {
         }
         if !positive(self.region_half_width_m) {
             return bad("region_half_width_m", "must be a positive finite distance");
+        }
+        let [low_m, high_m] = self.region_height_m;
+        if !(low_m >= 0.0 && low_m < high_m && high_m.is_finite()) {
+            return bad("region_height_m", "must be two finite heights, 0 ≤ low < high");
         }
         if !(self.local_sigma_m >= 0.0 && self.local_sigma_m.is_finite()) {
             return bad("local_sigma_m", "must be a finite distance ≥ 0");
@@ -202,11 +211,12 @@ impl ScanSettings {
     }
 }
 
-/// The mapped region around a stem whose base is at `base_m`.
-pub fn scan_region(base_m: &Vector3<f64>, half_width_m: f64) -> ScanRegion {
+/// The mapped region around a stem whose base is at `base_m`, `half_width_m` either side of it
+/// along x and y, between the heights `height_m` (metres above the floor).
+pub fn scan_region(base_m: &Vector3<f64>, half_width_m: f64, height_m: [f64; 2]) -> ScanRegion {
     ScanRegion {
-        min_m: Vector3::new(base_m.x - half_width_m, base_m.y - half_width_m, TARGET_HEIGHT_BAND_M.0),
-        max_m: Vector3::new(base_m.x + half_width_m, base_m.y + half_width_m, TARGET_HEIGHT_BAND_M.1),
+        min_m: Vector3::new(base_m.x - half_width_m, base_m.y - half_width_m, height_m[0]),
+        max_m: Vector3::new(base_m.x + half_width_m, base_m.y + half_width_m, height_m[1]),
     }
 }
 
@@ -222,7 +232,7 @@ pub fn prepare_scan(config: &TrialConfig, settings: ScanSettings) -> Result<(Sce
             return Err(nbv_sim::ConfigError::new("scene", "a scan needs a plant, not the occlusion scene").into())
         }
     };
-    let region = scan_region(&base_m, settings.region_half_width_m);
+    let region = scan_region(&base_m, settings.region_half_width_m, settings.region_height_m);
     let mut sweep = sweep_views(&region, base_m.x, settings.sweep_standoff_m, settings.sweep_views, &config.camera);
     let candidates = match settings.global {
         GlobalPhase::Sweep => Vec::new(),
@@ -438,8 +448,8 @@ pub struct ScanViewRecord {
 /// The ground truth a scan is judged on, and its per-view log (the evaluation's).
 #[derive(Resource, Default, Debug, Clone)]
 pub struct ScanLog {
-    /// The reachable nodes: node ids of the plant whose junction lies in the mapped region (its
-    /// height is the arm's band).
+    /// The reachable nodes: node ids of the plant whose junction lies in the mapped region
+    /// (between the heights [`ScanSettings::region_height_m`]).
     pub reachable: Vec<u32>,
     /// One record per view.
     pub views: Vec<ScanViewRecord>,
@@ -453,14 +463,14 @@ pub struct ScanLog {
     pub outside: OutsideRegion,
 }
 
-/// The nodes a scan is judged on: those the arm can view at all, taken as those whose junction
-/// lies in the mapped region (whose height is the arm's band).
+/// The nodes a scan is judged on: those whose junction lies in the mapped region (each is also
+/// checked with [`arm_can_view`]).
 pub fn reachable_node_ids(nodes: &[nbv_sim::plant::NodeTruth], region: &ScanRegion) -> Vec<u32> {
     nodes.iter().filter(|n| region.contains(&n.position_m)).map(|n| n.id).collect()
 }
 
 /// Decides which nodes count ([`reachable_node_ids`]) and which of them the carrier can view
-/// ([`arm_can_view`], from the start configuration).
+/// ([`arm_can_view`]).
 fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, reach: Res<Reachability>, mut log: ResMut<ScanLog>) {
     log.reachable = reachable_node_ids(&truth.nodes, &state.region);
     log.best_visible = vec![0.0; log.reachable.len()];
@@ -479,27 +489,35 @@ fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, reach: Res<Reachabi
     log.outside = outside;
 }
 
-/// True when the carrier can bring the camera, from where it stands, to one of the
-/// [`VIEW_PROBE_STANDOFFS_M`] probes looking at `point`: the arm reaches it (inverse kinematics)
-/// along a path free of collisions with the plant, whatever the leaves in between hide. A node
-/// no probe reaches is one no view of the scan could take, so the scan's share of found nodes is
-/// also given over the viewable ones.
+/// True when the carrier can hold the camera at one of the [`VIEW_PROBE_STANDOFFS_M`] probes
+/// looking at `point` ([`nbv_sim::planner::MotionCheck::can_hold`]: for the arm, a pose within
+/// its joint limits free of collisions with the plant), whatever the leaves in between hide.
+/// It does not depend on where the carrier stands, so every arm of an experiment, whatever view
+/// its scan starts from, counts the same nodes. A node no probe reaches is one no view of the
+/// scan could take, so the scan's share of found nodes is also given over the viewable ones.
 pub fn arm_can_view(reach: &Reachability, point: &Vector3<f64>) -> bool {
     viewing_probes(point, &VIEW_PROBE_STANDOFFS_M, &VIEW_PROBE_YAWS_DEG, &VIEW_PROBE_PITCHES_DEG)
         .iter()
-        .any(|v| reach.0.check(v).is_ok())
+        .any(|v| reach.0.can_hold(v))
 }
 
 /// During the sweep, V^C is the box of the sweep's cameras and the "ROI" the region's cube (the
 /// coarse map's), so that every sweep view passes the sim's constraint check.
 fn sweep_constraints(state: Res<ScanState>, perception: Res<Perception>, mut constraints: ResMut<ViewConstraints>) {
-    *constraints = sweep_region_constraints(&state.sweep, &state.candidates, perception.grid.roi());
+    let standoff_m = state.settings.sweep_standoff_m;
+    *constraints = sweep_region_constraints(&state.sweep, standoff_m, &state.candidates, perception.grid.roi());
 }
 
-/// V^C as the box of the global phase's cameras (the sweep's and the candidates'), the region's
-/// cube as the ROI.
-fn sweep_region_constraints(sweep: &[Viewpoint], candidates: &[Viewpoint], region_roi: &Roi) -> ViewConstraints {
-    let cameras = sweep.iter().chain(candidates).map(|v| v.camera_m);
+/// V^C as the box of the global phase's cameras (the sweep's with their alternatives, and the
+/// candidates'), the region's cube as the ROI.
+fn sweep_region_constraints(
+    sweep: &[Viewpoint],
+    standoff_m: f64,
+    candidates: &[Viewpoint],
+    region_roi: &Roi,
+) -> ViewConstraints {
+    let alternatives: Vec<Viewpoint> = sweep.iter().flat_map(|v| sweep_alternatives(v, standoff_m)).collect();
+    let cameras = sweep.iter().chain(&alternatives).chain(candidates).map(|v| v.camera_m);
     let lo = cameras.clone().fold(Vector3::repeat(f64::INFINITY), |a, c| a.inf(&c));
     let hi = cameras.fold(Vector3::repeat(f64::NEG_INFINITY), |a, c| a.sup(&c));
     ViewConstraints { camera_min_m: lo, camera_max_m: hi, roi: *region_roi }
@@ -598,7 +616,8 @@ fn supervise(
         }
         outputs.perception.grid = map;
         outputs.scoring.0 = false;
-        *outputs.constraints = sweep_region_constraints(&state.sweep, &state.candidates, &truth.roi);
+        let standoff_m = state.settings.sweep_standoff_m;
+        *outputs.constraints = sweep_region_constraints(&state.sweep, standoff_m, &state.candidates, &truth.roi);
     }
 }
 
@@ -643,13 +662,32 @@ fn propose_sweep(state: &mut ScanState, reach: &Reachability, out: &mut PlannerO
     while state.next_sweep < state.sweep.len() {
         let v = state.sweep[state.next_sweep];
         state.next_sweep += 1;
-        // A sweep view the arm cannot take is skipped (counted as a motion failure).
         if out.reachable(reach, &v) {
             out.proposal = Some(v);
             return true;
         }
+        // A sweep view the arm cannot take (counted once as a motion failure) gives way to the
+        // first of its alternatives that it can, so the sweep keeps its budget where the
+        // region's top or bottom rows are out of the arm's reach; one with none is skipped.
+        let standoff_m = state.settings.sweep_standoff_m;
+        if let Some(a) = sweep_alternatives(&v, standoff_m).into_iter().find(|a| reach.0.check(a).is_ok()) {
+            out.proposal = Some(a);
+            return true;
+        }
     }
     false
+}
+
+/// What the sweep takes in place of its view `v` when the arm cannot take it: the same point
+/// seen from `standoff_m` and from the visits' 0.35 m, tilted by 20° either way and turned about
+/// the vertical by up to 40° (the [`arm_can_view`] probes' angles), in [`viewing_probes`]' order
+/// (tilts before turns), `v` itself left out.
+pub fn sweep_alternatives(v: &Viewpoint, standoff_m: f64) -> Vec<Viewpoint> {
+    let standoffs_m = [standoff_m, VIEW_PROBE_STANDOFFS_M[0]];
+    let mut probes = viewing_probes(&v.target_m, &standoffs_m, &VIEW_PROBE_YAWS_DEG, &VIEW_PROBE_PITCHES_DEG);
+    // The first probe is `v`: straight along +x from the sweep's standoff.
+    probes.remove(0);
+    probes
 }
 
 /// Goes on with the current node, or moves to the next one (its ROI, fine grid, constraints and
@@ -1113,8 +1151,8 @@ mod tests {
     #[test]
     fn reachable_nodes_are_those_in_the_arms_band_around_the_stem() {
         let base = Vector3::new(0.65, 0.0, 0.0);
-        let region = scan_region(&base, 0.3);
         let (lo, hi) = TARGET_HEIGHT_BAND_M;
+        let region = scan_region(&base, 0.3, [lo, hi]);
         let nodes = [
             node(0, Vector3::new(0.65, 0.0, lo - 0.01)), // below the band
             node(1, Vector3::new(0.65, 0.0, lo)),        // on its lower edge
@@ -1125,6 +1163,30 @@ mod tests {
             node(6, Vector3::new(0.34, 0.0, 1.0)),       // in front of it
         ];
         assert_eq!(reachable_node_ids(&nodes, &region), vec![1, 2, 3]);
+        // A taller region takes in the nodes above and below the band, not those beside it.
+        let taller = scan_region(&base, 0.3, [lo - 0.05, hi + 0.05]);
+        assert_eq!(reachable_node_ids(&nodes, &taller), vec![0, 1, 2, 3, 4]);
+        // Reports written before the setting existed read back with the trials' band.
+        let mut old = serde_json::to_value(ScanSettings::default()).unwrap();
+        old.as_object_mut().unwrap().remove("region_height_m");
+        assert_eq!(serde_json::from_value::<ScanSettings>(old).unwrap(), ScanSettings::default());
+    }
+
+    #[test]
+    fn a_sweep_views_alternatives_look_at_its_point_from_the_two_distances() {
+        let target = Vector3::new(0.65, 0.1, 1.7);
+        let v = Viewpoint::new(target - Vector3::new(0.45, 0.0, 0.0), target);
+        let alternatives = sweep_alternatives(&v, 0.45);
+        // 2 distances × 5 turns × 3 tilts, less the view itself.
+        assert_eq!(alternatives.len(), 29);
+        assert!(alternatives.iter().all(|a| a.camera_m != v.camera_m && a.target_m == target));
+        for a in &alternatives {
+            let d = (a.target_m - a.camera_m).norm();
+            assert!((d - 0.45).abs() < 1e-12 || (d - 0.35).abs() < 1e-12, "{d}");
+        }
+        // Tilts come first: the first alternative is the camera 20° below the point, looking up.
+        let up = alternatives[0].target_m - alternatives[0].camera_m;
+        assert!((up.z / up.norm() - 20f64.to_radians().sin()).abs() < 1e-12 && up.y == 0.0, "{up}");
     }
 
     #[test]
@@ -1153,10 +1215,13 @@ mod tests {
             let err = ScanSettings { global: g, ..ScanSettings::default() }.validate().unwrap_err().to_string();
             assert!(err.contains(field), "{field}: {err}");
         }
-        let cases: [(&str, Mutation); 5] = [
+        let cases: [(&str, Mutation); 8] = [
             ("scan.sweep_views", |s| s.sweep_views = 0),
             ("scan.sweep_standoff_m", |s| s.sweep_standoff_m = f64::NAN),
             ("scan.region_half_width_m", |s| s.region_half_width_m = 0.0),
+            ("scan.region_height_m", |s| s.region_height_m = [1.0, 1.0]),
+            ("scan.region_height_m", |s| s.region_height_m = [-0.1, 1.0]),
+            ("scan.region_height_m", |s| s.region_height_m = [0.2, f64::INFINITY]),
             ("scan.local_sigma_m", |s| s.local_sigma_m = -0.001),
             ("scan.local_camera_half_m", |s| s.local_camera_half_m[2] = f64::INFINITY),
         ];

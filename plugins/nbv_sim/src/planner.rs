@@ -112,6 +112,14 @@ pub use nbv_core::motion::{Contact, InvalidMotion, MotionFailure, OutOfReach, Pa
 pub trait MotionCheck: Send + Sync + 'static {
     /// `Ok` when the camera's carrier can move it to `view` now.
     fn check(&self, view: &Viewpoint) -> Result<(), MotionFailure>;
+
+    /// True when the carrier can hold the camera at `view` at all, wherever it stands now: a
+    /// pose of its own there that is free of collisions, whatever path leads to it. A property
+    /// of the carrier and the scene, so the same for every start (by default [`Self::check`],
+    /// right for a carrier whose reach does not depend on where it is).
+    fn can_hold(&self, view: &Viewpoint) -> bool {
+        self.check(view).is_ok()
+    }
 }
 
 /// The free camera: every finite viewpoint is reachable.
