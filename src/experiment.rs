@@ -99,8 +99,9 @@ pub struct ExperimentArgs {
     #[arg(long, value_name = "N", value_parser = crate::cli::parse_views, allow_hyphen_values = true)]
     pub scan_views: Option<usize>,
     /// The plant scans' mapped region, its lowest and highest point in metres above the floor
-    /// (default the trials' target band, 0.55,1.45). Another region goes to its own results
-    /// file, `plants-height<LOW>-<HIGH>mm.jsonl` (millimetres), and its own table.
+    /// (default the trials' target band, 0.55,1.45; on the presets 0.4,1.8 takes in every node
+    /// the arm can view). Another region goes to its own results file,
+    /// `plants-height<LOW>-<HIGH>mm.jsonl` (millimetres), and its own table.
     #[arg(long, value_name = "LOW,HIGH")]
     pub scan_region_height_m: Option<crate::scan::Numbers<2>>,
     /// The plant scans' global phases, comma-separated: sweep (the fixed sweep), nbv (global

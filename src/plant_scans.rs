@@ -443,8 +443,9 @@ pub fn table(lines: &[ScanLine]) -> String {
 }
 
 /// What the arm could view, over the distinct scans of `lines` (the check depends on the plant
-/// and the arm, not on the experiment's arm or the view its scan starts from): the reachable nodes it can view, and those outside the region it could
-/// view though no arm maps or counts them. `None` when a report predates the check.
+/// and the arm, not on the experiment's arm or the view its scan starts from): the reachable
+/// nodes it can view, and those outside the region it could view though no arm maps or counts
+/// them. `None` when a report predates the check.
 fn viewable_line(lines: &[ScanLine]) -> Option<String> {
     let mut scans: BTreeMap<(u64, bool, usize), &nbv_scan::ScanReport> = BTreeMap::new();
     for l in lines {
