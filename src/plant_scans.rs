@@ -72,6 +72,11 @@ type ScanKey = (usize, String, u64, bool, TableKey);
 /// (as bits, so that it orders and compares exactly).
 type TableKey = (usize, [u64; 2]);
 
+/// The [`TableKey`] of a budget and a region's heights (metres).
+fn table_key(budget: usize, region_height_m: [f64; 2]) -> TableKey {
+    (budget, region_height_m.map(f64::to_bits))
+}
+
 impl ScanLine {
     fn key(&self) -> ScanKey {
         (self.scan, self.arm.clone(), self.seed, self.quick, self.table_key())
@@ -88,7 +93,7 @@ impl ScanLine {
     }
 
     fn table_key(&self) -> TableKey {
-        (self.budget(), self.region_height_m().map(f64::to_bits))
+        table_key(self.budget(), self.region_height_m())
     }
 }
 
@@ -250,13 +255,11 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         .filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1))
         .map(|(_, x)| *x)
         .collect();
+    let table = table_key(budget, region_height_m);
     let pending: Vec<(usize, &Arm)> = in_shard
         .iter()
         .copied()
-        .filter(|(s, a)| {
-            let table = (budget, region_height_m.map(f64::to_bits));
-            !done.contains(&(*s, a.name().to_string(), args.seed, args.quick, table))
-        })
+        .filter(|(s, a)| !done.contains(&(*s, a.name().to_string(), args.seed, args.quick, table)))
         .collect();
     eprintln!(
         "plant scans{}: {} scans in this shard, {} already in {}, {} to run",
