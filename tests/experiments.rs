@@ -109,23 +109,20 @@ fn views_by_trial(path: &std::path::Path) -> std::collections::BTreeMap<u64, ser
 #[test]
 fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     let dir = scratch_dir("exp-screened");
-    // A third of the 18 trials (shard 1/3: trials 0, 3, …, 15) where that is enough to show
-    // the property, so the test costs 54 trials rather than 90.
-    let sweep_in = |name: &str, jobs: &str, seed: &str, params: &str, shard: &[&str]| {
+    // A third of the 18 trials (shard 1/3: trials 0, 3, …, 15) is enough to show each
+    // property, so the test costs 30 trials rather than 90 (the quick node experiment runs
+    // ScreenedNBV on all 18).
+    let third = |name: &str, jobs: &str, seed: &str, params: &str| {
         let out = dir.join(name);
         let args = ["experiment", "nodes", "--quick", "--planners", "screened", "--jobs", jobs, "--seed", seed];
-        let r = run(&[&args[..], shard, &["--planner-params", params, "--out", out.to_str().unwrap()]].concat());
+        let shard = ["--shard", "1/3", "--planner-params", params, "--out", out.to_str().unwrap()];
+        let r = run(&[&args[..], &shard[..]].concat());
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-        views_by_trial(&out)
-    };
-    let sweep_with = |name: &str, jobs: &str, seed: &str, params: &str| sweep_in(name, jobs, seed, params, &[]);
-    let third = |name: &str, jobs: &str, seed: &str, params: &str| {
-        let trials = sweep_in(name, jobs, seed, params, &["--shard", "1/3"]);
+        let trials = views_by_trial(&out);
         assert_eq!(trials.keys().copied().collect::<Vec<u64>>(), (0..18).step_by(3).collect::<Vec<u64>>());
         trials
     };
-    let one_core = sweep_with("a.jsonl", "1", "0", "{}");
-    assert_eq!(one_core.len(), 18);
+    let one_core = third("a.jsonl", "1", "0", "{}");
     for (trial, views) in &one_core {
         for (k, v) in views.as_array().unwrap().iter().enumerate() {
             // One gradient and two value-only evaluations per planned view, never more.
@@ -133,13 +130,12 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
         }
     }
     // Same seed, same numbers, on one core or two; another seed, other numbers.
-    let one_core_third: std::collections::BTreeMap<u64, serde_json::Value> =
-        one_core.iter().filter(|(t, _)| *t % 3 == 0).map(|(t, v)| (*t, v.clone())).collect();
-    assert_eq!(third("b.jsonl", "2", "0", "{}"), one_core_third, "seed 0 on two cores");
-    assert_ne!(third("c.jsonl", "2", "1", "{}"), one_core_third, "seed 1");
+    assert_eq!(third("b.jsonl", "2", "0", "{}"), one_core, "seed 0 on two cores");
+    assert_ne!(third("c.jsonl", "2", "1", "{}"), one_core, "seed 1");
     // The quadratic model costs no call and shortens the path: the learned trust length keeps
-    // candidates off the sampling ball's edge (on the 18 quick trials 0.31 m against 0.40 m).
-    let curved = sweep_with("d.jsonl", "2", "0", r#"{"curvature_model": true}"#);
+    // candidates off the sampling ball's edge (on this third 0.30 m against 0.39 m; on each
+    // third 0.70–0.76 of the path without it).
+    let curved = third("d.jsonl", "2", "0", r#"{"curvature_model": true}"#);
     let path = |trials: &std::collections::BTreeMap<u64, serde_json::Value>| {
         trials.values().map(|v| v.as_array().unwrap().last().unwrap()["trajectory_m"].as_f64().unwrap()).sum::<f64>()
             / trials.len() as f64
