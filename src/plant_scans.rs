@@ -442,7 +442,40 @@ pub fn table(lines: &[ScanLine]) -> String {
     if let Some(line) = viewable_line(lines) {
         let _ = writeln!(s, "\n{line}");
     }
+    if let Some(line) = in_sight_line(lines, &arms) {
+        let _ = writeln!(s, "\n{line}");
+    }
     s
+}
+
+/// Each arm's share found of the nodes in the detector's sight from a probe and of the others
+/// ([`nbv_scan::arm_can_see`]), pooled over its scans. `None` when a report predates the check.
+fn in_sight_line(lines: &[ScanLine], arms: &[String]) -> Option<String> {
+    let mut parts = Vec::new();
+    for arm in arms {
+        // (found, nodes) of those in sight, then of the others.
+        let mut counts = [[0usize; 2]; 2];
+        for n in lines.iter().filter(|l| &l.arm == arm).flat_map(|l| &l.outcome.report.nodes) {
+            let c = &mut counts[usize::from(!n.in_sight?)];
+            c[0] += usize::from(n.found);
+            c[1] += 1;
+        }
+        let pct = |[found, nodes]: [usize; 2]| 100.0 * found as f64 / nodes.max(1) as f64;
+        parts.push(format!(
+            "{} {:.1} % ({}/{}) and {:.1} % ({}/{})",
+            arm_label(arm),
+            pct(counts[0]),
+            counts[0][0],
+            counts[0][1],
+            pct(counts[1]),
+            counts[1][0],
+            counts[1][1]
+        ));
+    }
+    Some(format!(
+        "Found of the nodes in the detector's sight from a probe, and of those in sight from none: {}.",
+        parts.join("; ")
+    ))
 }
 
 /// What the arm could view, over the distinct scans of `lines` (the check depends on the plant
@@ -456,12 +489,15 @@ fn viewable_line(lines: &[ScanLine]) -> Option<String> {
     }
     let height_m = lines.first()?.region_height_m();
     let (mut region, mut viewable) = (0, 0);
+    // Counted only when every report has the check (older ones do not).
+    let mut in_sight = Some(0);
     let mut outside = nbv_scan::OutsideRegion::default();
     for r in scans.values() {
         let o = r.outside_region?;
         for n in &r.nodes {
             region += 1;
             viewable += usize::from(n.viewable?);
+            in_sight = in_sight.zip(n.in_sight).map(|(k, seen)| k + usize::from(seen));
         }
         for (sum, part) in
             [(&mut outside.below, o.below), (&mut outside.above, o.above), (&mut outside.beside, o.beside)]
@@ -470,8 +506,17 @@ fn viewable_line(lines: &[ScanLine]) -> Option<String> {
             sum.viewable += part.viewable;
         }
     }
+    let detector = lines.first()?.outcome.trial.detector;
+    let sight = in_sight.map_or(String::new(), |k| {
+        format!(
+            " {k} of them ({:.1} %) are in the detector's sight from one of those probes (at least {} pixels and {:.0} % of the node visible, the leaves in front of it included): a reference for the share found, not a bound on it, as a scan's own views are not the probes.",
+            100.0 * k as f64 / region.max(1) as f64,
+            detector.min_pixels,
+            100.0 * detector.min_visible_fraction,
+        )
+    });
     Some(format!(
-        "The arm can view {viewable} of the {region} reachable nodes (junctions {}–{} m high) of these {} scans (a pose of the arm free of collisions with the plant that holds the camera at one of 30 probes looking at the node: {} m away, turned by up to 40° about the vertical and tilted by up to 20°). Outside the region, which no arm maps or counts, it could view {} of the {} nodes below it, {} of the {} above it and {} of the {} beside it.",
+        "The arm can view {viewable} of the {region} reachable nodes (junctions {}–{} m high) of these {} scans (a pose of the arm free of collisions with the plant that holds the camera at one of 30 probes looking at the node: {} m away, turned by up to 40° about the vertical and tilted by up to 20°).{sight} Outside the region, which no arm maps or counts, it could view {} of the {} nodes below it, {} of the {} above it and {} of the {} beside it.",
         height_m[0],
         height_m[1],
         scans.len(),

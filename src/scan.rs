@@ -357,21 +357,18 @@ pub fn summary(outcome: &ScanOutcome) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "| node | class | height m | arm can view | found | error mm | cube coverage % | best visible % | found at view |"
+        "| node | class | height m | arm can view | in sight from a probe | found | error mm | cube coverage % | best visible % | found at view |"
     );
-    let _ = writeln!(s, "|---:|---|---:|---|---|---:|---:|---:|---:|");
+    let _ = writeln!(s, "|---:|---|---:|---|---|---|---:|---:|---:|---:|");
     for n in &r.nodes {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.3} | {} | {} | {} | {:.1} | {:.0} | {} |",
+            "| {} | {} | {:.3} | {} | {} | {} | {} | {:.1} | {:.0} | {} |",
             n.node,
             n.class.label(),
             n.height_m,
-            match n.viewable {
-                Some(true) => "yes",
-                Some(false) => "no",
-                None => "–",
-            },
+            yes_no(n.viewable),
+            yes_no(n.in_sight),
             if n.found { "yes" } else { "no" },
             n.error_m.map_or("–".into(), |e| format!("{:.1}", e * 1e3)),
             n.coverage,
@@ -427,6 +424,14 @@ pub fn summary(outcome: &ScanOutcome) -> String {
             s,
             "the arm can view {n_viewable} of the {n_all} (a collision-free pose of the arm holding the camera at a probe looking at the node); {found:.1} % of those localised",
         );
+        if r.nodes.iter().all(|n| n.in_sight.is_some()) {
+            let in_sight: Vec<&nbv_scan::NodeReport> = r.nodes.iter().filter(|n| n.in_sight == Some(true)).collect();
+            let (found, n_in_sight) = share(&in_sight);
+            let _ = writeln!(
+                s,
+                "{n_in_sight} of the {n_all} are in the detector's sight from such a probe, the leaves in front included; {found:.1} % of those localised",
+            );
+        }
         if let Some(o) = r.outside_region {
             let _ = writeln!(
                 s,
@@ -502,4 +507,13 @@ pub fn run(args: ScanArgs) -> Result<Finished> {
         println!("recording: {}  (open with: rerun {})", p.display(), p.display());
     }
     Ok(if outcome.completed { Finished::Completed } else { Finished::Interrupted })
+}
+
+/// A check's answer for the tables: yes, no, or – for a report written before the check.
+fn yes_no(answer: Option<bool>) -> &'static str {
+    match answer {
+        Some(true) => "yes",
+        Some(false) => "no",
+        None => "–",
+    }
 }

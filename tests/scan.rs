@@ -47,6 +47,7 @@ fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("reachable nodes localised within 2 cm"), "{stdout}");
     assert!(stdout.contains("the arm can view") && stdout.contains("not counted, outside the region"), "{stdout}");
+    assert!(stdout.contains("in the detector's sight from such a probe"), "{stdout}");
     let r = report(&json);
     let views = r["report"]["views"].as_array().unwrap();
     // The budget is used to the end: views 0 ..= 9.
@@ -69,6 +70,8 @@ fn a_scan_sweeps_visits_nodes_and_records_its_queue() {
     // The arm reaches a view of every node in its band (996 of 996 over the plant experiment's
     // 96 scans): a pose within its joint limits, free of collisions, holds the camera there.
     assert!(nodes.iter().all(|n| n["viewable"] == true), "{nodes:?}");
+    // Each node says whether one of those probes has it in the detector's sight.
+    assert!(nodes.iter().all(|n| n["in_sight"].is_boolean()), "{nodes:?}");
     let outside = &r["report"]["outside_region"];
     assert!(outside["below"]["viewable"].as_u64() <= outside["below"]["nodes"].as_u64(), "{outside}");
     for n in &found {
@@ -240,5 +243,6 @@ fn the_plant_scan_experiment_runs_resumes_and_reports() {
     let table = std::fs::read_to_string(report_dir.join("plants.md")).unwrap();
     assert!(table.contains("| sweep alone | 3 |"), "{table}");
     assert!(table.contains("| sweep + Random | 3 |") && table.contains("(n 3)"), "{table}");
+    assert!(table.contains("Found of the nodes in the detector's sight from a probe"), "{table}");
     assert!(report_dir.join("plants-found.svg").exists() && report_dir.join("plants-found.png").exists());
 }

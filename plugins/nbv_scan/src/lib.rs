@@ -31,8 +31,10 @@
 //! is *found* when a track of its class lies within [`DETECTION_RADIUS_M`] at the scan's end.
 //! Each node is also checked for whether the arm can view it at all ([`arm_can_view`]: a
 //! collision-free pose of the arm holding the camera at one of a fixed set of probe views
-//! looking at it, the same whichever view the scan starts from), and
-//! the report counts the plant's nodes outside the region that the arm could view all the same.
+//! looking at it, the same whichever view the scan starts from), and whether one of those probes
+//! has it in the detector's sight, leaves in front included ([`arm_can_see`]: what views like the
+//! probes could detect at all); the report counts the plant's nodes outside the region that the
+//! arm could view all the same.
 //!
 //! The plugin is the supervisor of [`nbv_sim`]'s loop: it plans in [`SupervisorSystems`] and
 //! suspends the planner plugin ([`PlannerSuspended`]) on the views it takes itself, evaluates
@@ -44,7 +46,7 @@ use bevy::prelude::*;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use nbv_core::camera::Viewpoint;
+use nbv_core::camera::{CameraIntrinsics, Viewpoint};
 use nbv_core::class::NodeClass;
 use nbv_core::detection::label_image;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
@@ -52,7 +54,10 @@ use nbv_core::metrics::{false_tracks, match_nodes};
 use nbv_core::scan::{global_candidates, next_node, stem_gaps, sweep_views, viewing_probes, FrameLog, ScanRegion};
 use nbv_core::utility::{GainMeasure, UtilityRequest};
 use nbv_sim::config::{SceneSpec, TrialConfig};
+use nbv_sim::detector::{node_visibility_by_rays, SimulatedDetectorParams};
 use nbv_sim::planner::{target_track, PlannerOutput, PlannerSuspended, Reachability, RoiChanged, ViewConstraints};
+use nbv_sim::plant::NodeTruth;
+use nbv_sim::raycast::SceneRaycaster;
 use nbv_sim::scene::{Scene, SceneTruth, TARGET_HEIGHT_BAND_M};
 use nbv_sim::{
     CurrentView, DetectionsThisView, NbvSet, NodeVisibilityThisView, Perception, SensorFrame, SimError,
@@ -459,23 +464,38 @@ pub struct ScanLog {
     pub first_found: Vec<Option<usize>>,
     /// Whether the camera's carrier can view each reachable node at all ([`arm_can_view`]).
     pub viewable: Vec<bool>,
+    /// Whether one of those views has each reachable node in the detector's sight
+    /// ([`arm_can_see`]).
+    pub in_sight: Vec<bool>,
     /// The plant's nodes outside the region, and how many of those the carrier could view.
     pub outside: OutsideRegion,
 }
 
 /// The nodes a scan is judged on: those whose junction lies in the mapped region (each is also
 /// checked with [`arm_can_view`]).
-pub fn reachable_node_ids(nodes: &[nbv_sim::plant::NodeTruth], region: &ScanRegion) -> Vec<u32> {
+pub fn reachable_node_ids(nodes: &[NodeTruth], region: &ScanRegion) -> Vec<u32> {
     nodes.iter().filter(|n| region.contains(&n.position_m)).map(|n| n.id).collect()
 }
 
 /// Decides which nodes count ([`reachable_node_ids`]) and which of them the carrier can view
 /// ([`arm_can_view`]).
-fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, reach: Res<Reachability>, mut log: ResMut<ScanLog>) {
+fn reachable_nodes(
+    trial: Res<Trial>,
+    truth: Res<Scene>,
+    state: Res<ScanState>,
+    reach: Res<Reachability>,
+    mut log: ResMut<ScanLog>,
+) {
     log.reachable = reachable_node_ids(&truth.nodes, &state.region);
     log.best_visible = vec![0.0; log.reachable.len()];
     log.first_found = vec![None; log.reachable.len()];
     log.viewable = log.reachable.iter().map(|&id| arm_can_view(&reach, &truth.nodes[id as usize].position_m)).collect();
+    let cfg = &trial.0;
+    log.in_sight = log
+        .reachable
+        .iter()
+        .map(|&id| arm_can_see(&reach, &truth.nodes[id as usize], &truth.raycaster, &cfg.camera, &cfg.detector))
+        .collect();
     let mut outside = OutsideRegion::default();
     for n in truth.nodes.iter().filter(|n| !state.region.contains(&n.position_m)) {
         let count = match n.position_m.z {
@@ -496,9 +516,31 @@ fn reachable_nodes(truth: Res<Scene>, state: Res<ScanState>, reach: Res<Reachabi
 /// its scan starts from, counts the same nodes. A node no probe reaches is one no view of the
 /// scan could take, so the scan's share of found nodes is also given over the viewable ones.
 pub fn arm_can_view(reach: &Reachability, point: &Vector3<f64>) -> bool {
+    holdable_probes(reach, point).next().is_some()
+}
+
+/// True when one of the probes of [`arm_can_view`] that the carrier can hold has the node in the
+/// detector's sight ([`SimulatedDetectorParams::in_sight`]: enough of it visible, leaves and
+/// all, counted by [`node_visibility_by_rays`]). A detector sees nothing it is not shown, so this
+/// says how many nodes views like the probes could detect at all: a reference for a scan's share
+/// found, not a bound on it (a scan's own views are not the probes).
+pub fn arm_can_see(
+    reach: &Reachability,
+    node: &NodeTruth,
+    scene: &SceneRaycaster,
+    camera: &CameraIntrinsics,
+    detector: &SimulatedDetectorParams,
+) -> bool {
+    holdable_probes(reach, &node.position_m)
+        .any(|v| detector.in_sight(&node_visibility_by_rays(node.id, camera, &v.pose(), scene)))
+}
+
+/// The probes looking at `point` ([`VIEW_PROBE_STANDOFFS_M`], [`VIEW_PROBE_YAWS_DEG`],
+/// [`VIEW_PROBE_PITCHES_DEG`]) that the carrier can hold, in that order.
+fn holdable_probes<'a>(reach: &'a Reachability, point: &Vector3<f64>) -> impl Iterator<Item = Viewpoint> + 'a {
     viewing_probes(point, &VIEW_PROBE_STANDOFFS_M, &VIEW_PROBE_YAWS_DEG, &VIEW_PROBE_PITCHES_DEG)
-        .iter()
-        .any(|v| reach.0.can_hold(v))
+        .into_iter()
+        .filter(|v| reach.0.can_hold(v))
 }
 
 /// During the sweep, V^C is the box of the sweep's cameras and the "ROI" the region's cube (the
@@ -988,6 +1030,10 @@ pub struct NodeReport {
     /// the check).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub viewable: Option<bool>,
+    /// Whether one of those views has it in the detector's sight ([`arm_can_see`]; absent in
+    /// reports written before the check).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub in_sight: Option<bool>,
 }
 
 /// A whole scan, judged against the plant's ground truth.
@@ -1047,8 +1093,7 @@ impl ScanReport {
         let trial = world.get_resource::<Trial>()?;
         let tracks = perception.tracker.tracks();
         let all: Vec<(Vector3<f64>, NodeClass)> = truth.nodes.iter().map(|n| (n.position_m, n.class)).collect();
-        let reachable: Vec<&nbv_sim::plant::NodeTruth> =
-            scan_log.reachable.iter().map(|&id| &truth.nodes[id as usize]).collect();
+        let reachable: Vec<&NodeTruth> = scan_log.reachable.iter().map(|&id| &truth.nodes[id as usize]).collect();
         let matched = match_nodes(
             &reachable.iter().map(|n| (n.position_m, n.class)).collect::<Vec<_>>(),
             tracks,
@@ -1071,6 +1116,7 @@ impl ScanReport {
                 best_visible: *b,
                 found_at_view: scan_log.first_found[i],
                 viewable: scan_log.viewable.get(i).copied(),
+                in_sight: scan_log.in_sight.get(i).copied(),
             })
             .collect();
         Some(Self {
@@ -1142,6 +1188,34 @@ mod tests {
         assert!(arm_can_view(&reach, &at(1.6)));
         // Every probe of a node at 1.7 m is at least 1.7 − 0.154 = 1.546 m high.
         assert!(!arm_can_view(&reach, &at(1.7)));
+    }
+
+    /// A 4 cm leaf node at 1.2 m behind a plate 0.1 m in front of it (at x = 0.55 m), the plate
+    /// spanning y from `plate_y_m.0` to `.1` and 0.6 m of height, if any.
+    fn in_sight_behind(plate_y_m: Option<(f64, f64)>, ceiling_m: f64) -> bool {
+        use nbv_sim::plant::{MeshData, PartKind};
+        let at = Vector3::new(0.65, 0.0, 1.2);
+        let cube = MeshData::cuboid(&at, &Vector3::repeat(0.04));
+        let plate = plate_y_m.map(|(lo, hi)| {
+            MeshData::cuboid(&Vector3::new(0.55, (lo + hi) / 2.0, 1.2), &Vector3::new(0.002, hi - lo, 0.6))
+        });
+        let parts = std::iter::once((PartKind::LeafNode, Some(0), &cube))
+            .chain(plate.as_ref().map(|p| (PartKind::Occluder, None, p)));
+        let scene = SceneRaycaster::new(parts).unwrap();
+        let reach = Reachability(std::sync::Arc::new(BelowCeiling { max_z_m: ceiling_m }));
+        let camera = CameraIntrinsics::realsense_l515();
+        arm_can_see(&reach, &node(0, at), &scene, &camera, &SimulatedDetectorParams::default())
+    }
+
+    #[test]
+    fn a_node_is_in_sight_when_a_probe_the_arm_can_hold_sees_enough_of_it() {
+        assert!(in_sight_behind(None, 2.0), "nothing in front");
+        assert!(!in_sight_behind(Some((-0.3, 0.3)), 2.0), "a plate hides it from every probe");
+        // A plate that hides it from straight in front but not from 40° to the side (those
+        // probes' rays pass the plate's plane near y = −0.08 m).
+        assert!(in_sight_behind(Some((-0.05, 0.3)), 2.0), "seen past the plate's edge");
+        // Nothing in front, but the arm holds no probe: every one is above 1.0 m.
+        assert!(!in_sight_behind(None, 1.0), "no probe the arm can hold");
     }
 
     fn node(id: u32, at: Vector3<f64>) -> nbv_sim::plant::NodeTruth {

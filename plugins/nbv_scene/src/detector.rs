@@ -92,6 +92,13 @@ impl SimulatedDetectorParams {
         }
         Ok(())
     }
+
+    /// Whether enough of a node is in sight for the detector to consider it: at least
+    /// [`Self::min_pixels`] visible pixels and [`Self::min_visible_fraction`] of its unoccluded
+    /// area (the noise it adds then decides the mask, not whether there is one).
+    pub fn in_sight(&self, vis: &NodeVisibility) -> bool {
+        vis.visible_pixels >= self.min_pixels && vis.fraction() >= self.min_visible_fraction
+    }
 }
 
 /// A node's visibility in one frame.
@@ -123,7 +130,6 @@ pub fn node_visibility(
     scene: &SceneRaycaster,
 ) -> Vec<NodeVisibility> {
     let pose: &Isometry3<f64> = &frame.pose;
-    let inv = pose.inverse();
     let mut visible = std::collections::HashMap::<u32, usize>::new();
     for &p in &frame.part {
         if p != NO_PART {
@@ -132,52 +138,114 @@ pub fn node_visibility(
             }
         }
     }
-    let rot = pose.rotation.to_rotation_matrix().into_inner();
-    let origin = pose.translation.vector;
     scene
         .node_ids()
-        .map(|node| {
-            // Project the node's vertices to bound its image footprint, then cast only there.
-            let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-            let mut any = false;
-            for v in scene.node_vertices(node) {
-                let pc = (inv * Point3::from(v)).coords;
-                if let Some((u, vv)) = intrinsics.project(&pc) {
-                    any = true;
-                    u0 = u0.min(u);
-                    v0 = v0.min(vv);
-                    u1 = u1.max(u);
-                    v1 = v1.max(vv);
-                }
-            }
-            let mut unoccluded = 0;
-            if any {
-                let clamp_u = |x: f64| x.clamp(0.0, intrinsics.width as f64 - 1.0) as usize;
-                let clamp_v = |x: f64| x.clamp(0.0, intrinsics.height as f64 - 1.0) as usize;
-                for v in clamp_v(v0.floor())..=clamp_v(v1.ceil()) {
-                    for u in clamp_u(u0.floor())..=clamp_u(u1.ceil()) {
-                        let ray = intrinsics.pixel_ray(u as f64, v as f64);
-                        let n = ray.norm();
-                        let d = rot * (ray / n);
-                        if let Some(t) = scene.cast_node(node, &origin, &d, intrinsics.max_depth_m * 2.0) {
-                            let z = t / n;
-                            if z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m {
-                                unoccluded += 1;
-                            }
-                        }
-                    }
-                }
-                if u1 < 0.0 || v1 < 0.0 || u0 >= intrinsics.width as f64 || v0 >= intrinsics.height as f64 {
-                    unoccluded = 0;
-                }
-            }
-            NodeVisibility {
-                node,
-                visible_pixels: visible.get(&node).copied().unwrap_or(0),
-                unoccluded_pixels: unoccluded,
-            }
+        .map(|node| NodeVisibility {
+            node,
+            visible_pixels: visible.get(&node).copied().unwrap_or(0),
+            unoccluded_pixels: footprint(node, intrinsics, pose, scene)
+                .map_or(0, |f| f.rays().filter(|ray| ray.unoccluded(scene, node, intrinsics)).count()),
         })
         .collect()
+}
+
+/// One node's visibility from `pose` without rendering a frame: a ray through every pixel of its
+/// image footprint (the pixels [`node_visibility`] casts), the node seen at a pixel when the
+/// scene's first surface there is the node's. It agrees with [`node_visibility`] on a rendered
+/// frame but where the depth buffer and a ray disagree on a grazed edge (`sensor`'s test), and
+/// costs the footprint's casts rather than a frame.
+pub fn node_visibility_by_rays(
+    node: u32,
+    intrinsics: &CameraIntrinsics,
+    pose: &Isometry3<f64>,
+    scene: &SceneRaycaster,
+) -> NodeVisibility {
+    let (mut visible_pixels, mut unoccluded_pixels) = (0, 0);
+    if let Some(f) = footprint(node, intrinsics, pose, scene) {
+        let max_m = intrinsics.max_depth_m * 2.0;
+        for ray in f.rays() {
+            unoccluded_pixels += usize::from(ray.unoccluded(scene, node, intrinsics));
+            let first = scene.cast(&ray.origin_m, &ray.dir, max_m);
+            visible_pixels += usize::from(first.is_some_and(|hit| scene.parts()[hit.part as usize].node == Some(node)));
+        }
+    }
+    NodeVisibility { node, visible_pixels, unoccluded_pixels }
+}
+
+/// The pixel box a node's projected vertices span, clamped to the image, and the camera whose
+/// rays go through it.
+struct Footprint {
+    us: std::ops::RangeInclusive<usize>,
+    vs: std::ops::RangeInclusive<usize>,
+    intrinsics: CameraIntrinsics,
+    rot: nalgebra::Matrix3<f64>,
+    origin_m: nalgebra::Vector3<f64>,
+}
+
+/// A pixel's ray: from the camera's centre along the unit direction `dir` (world), `norm` the
+/// length of K⁻¹(u, v, 1), so that a distance along it divided by `norm` is the pixel's depth.
+struct PixelRay {
+    origin_m: nalgebra::Vector3<f64>,
+    dir: nalgebra::Vector3<f64>,
+    norm: f64,
+}
+
+impl PixelRay {
+    /// Whether the node alone, nothing in front, shows at this pixel within the depth range.
+    fn unoccluded(&self, scene: &SceneRaycaster, node: u32, intrinsics: &CameraIntrinsics) -> bool {
+        scene.cast_node(node, &self.origin_m, &self.dir, intrinsics.max_depth_m * 2.0).is_some_and(|t| {
+            let z = t / self.norm;
+            z >= intrinsics.min_depth_m && z <= intrinsics.max_depth_m
+        })
+    }
+}
+
+impl Footprint {
+    /// The ray of every pixel of the box, row by row.
+    fn rays(&self) -> impl Iterator<Item = PixelRay> + '_ {
+        self.vs.clone().flat_map(move |v| {
+            self.us.clone().map(move |u| {
+                let ray = self.intrinsics.pixel_ray(u as f64, v as f64);
+                let norm = ray.norm();
+                PixelRay { origin_m: self.origin_m, dir: self.rot * (ray / norm), norm }
+            })
+        })
+    }
+}
+
+/// A node's [`Footprint`] from `pose`; `None` when no vertex projects or the box lies wholly
+/// outside the image.
+fn footprint(
+    node: u32,
+    intrinsics: &CameraIntrinsics,
+    pose: &Isometry3<f64>,
+    scene: &SceneRaycaster,
+) -> Option<Footprint> {
+    let inv = pose.inverse();
+    let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    let mut any = false;
+    for v in scene.node_vertices(node) {
+        let pc = (inv * Point3::from(v)).coords;
+        if let Some((u, vv)) = intrinsics.project(&pc) {
+            any = true;
+            u0 = u0.min(u);
+            v0 = v0.min(vv);
+            u1 = u1.max(u);
+            v1 = v1.max(vv);
+        }
+    }
+    if !any || u1 < 0.0 || v1 < 0.0 || u0 >= intrinsics.width as f64 || v0 >= intrinsics.height as f64 {
+        return None;
+    }
+    let clamp_u = |x: f64| x.clamp(0.0, intrinsics.width as f64 - 1.0) as usize;
+    let clamp_v = |x: f64| x.clamp(0.0, intrinsics.height as f64 - 1.0) as usize;
+    Some(Footprint {
+        us: clamp_u(u0.floor())..=clamp_u(u1.ceil()),
+        vs: clamp_v(v0.floor())..=clamp_v(v1.ceil()),
+        intrinsics: *intrinsics,
+        rot: pose.rotation.to_rotation_matrix().into_inner(),
+        origin_m: pose.translation.vector,
+    })
 }
 
 /// Simulated Mask R-CNN: detects a node when enough of it is visible, with a noisy score, a small
@@ -208,7 +276,7 @@ impl Detector for SimulatedDetector {
         let mut rng = ChaCha8Rng::seed_from_u64(nbv_core::seed::detector_frame(self.seed, input.frame_index));
         let mut out = Vec::new();
         for vis in input.visibility {
-            if vis.visible_pixels < p.min_pixels || vis.fraction() < p.min_visible_fraction {
+            if !p.in_sight(vis) {
                 continue;
             }
             let node_of = |px: usize| {
@@ -304,6 +372,37 @@ mod tests {
             frame_index,
         };
         SimulatedDetector::new(params, 7).unwrap().detect(&input).unwrap()
+    }
+
+    /// A 4 cm leaf node 0.35 m in front of the camera, and an occluder plate in front of it
+    /// covering it from `cover_from_m` (world y) on, rendered and counted both ways.
+    fn half_hidden_node(cover_from_m: f64) -> (NodeVisibility, NodeVisibility) {
+        let node = MeshData::cuboid(&Vector3::new(0.35, 0.0, 0.0), &Vector3::repeat(0.04));
+        let plate = MeshData::cuboid(&Vector3::new(0.25, cover_from_m + 0.1, 0.0), &Vector3::new(0.002, 0.2, 0.2));
+        let scene =
+            SceneRaycaster::new([(PartKind::LeafNode, Some(0), &node), (PartKind::Occluder, None, &plate)]).unwrap();
+        let k = CameraIntrinsics::realsense_l515();
+        let pose = nbv_core::camera::Viewpoint::new(Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0)).pose();
+        let frame = crate::sensor::render_frame(&scene, &k, &pose, &crate::sensor::DepthNoise::NONE, 0);
+        let rendered = node_visibility(&frame, &k, &scene)[0];
+        (rendered, node_visibility_by_rays(0, &k, &pose, &scene))
+    }
+
+    /// Counting by rays gives a rendered frame's counts: the same unoccluded pixels, and the
+    /// visible ones to the few where the depth buffer and a ray disagree on a grazed edge.
+    #[test]
+    fn a_nodes_visibility_by_rays_is_that_of_its_rendered_frame() {
+        for (cover_from_m, visible) in [(1.0, 1.0), (0.0, 0.5), (-0.03, 0.0)] {
+            let (rendered, rays) = half_hidden_node(cover_from_m);
+            assert_eq!(rays.unoccluded_pixels, rendered.unoccluded_pixels, "plate from y = {cover_from_m}");
+            assert!(rendered.unoccluded_pixels > 5000, "{rendered:?}");
+            let edge = rendered.visible_pixels.abs_diff(rays.visible_pixels);
+            assert!(edge <= 2 * 80, "{rendered:?} against {rays:?}: more than two edges' pixels apart");
+            // The plate at y ≥ 0 leaves the half at y < 0 in sight (the camera's x points to −y).
+            assert!((rays.fraction() - visible).abs() < 0.05, "plate from y = {cover_from_m}: {rays:?}");
+        }
+        let p = SimulatedDetectorParams::default();
+        assert!(p.in_sight(&half_hidden_node(0.0).1) && !p.in_sight(&half_hidden_node(-0.03).1));
     }
 
     #[test]
