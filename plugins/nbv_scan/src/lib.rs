@@ -489,12 +489,19 @@ fn reachable_nodes(
     log.reachable = reachable_node_ids(&truth.nodes, &state.region);
     log.best_visible = vec![0.0; log.reachable.len()];
     log.first_found = vec![None; log.reachable.len()];
-    log.viewable = log.reachable.iter().map(|&id| arm_can_view(&reach, &truth.nodes[id as usize].position_m)).collect();
     let cfg = &trial.0;
     log.in_sight = log
         .reachable
         .iter()
         .map(|&id| arm_can_see(&reach, &truth.nodes[id as usize], &truth.raycaster, &cfg.camera, &cfg.detector))
+        .collect();
+    // A node in sight from a probe the arm holds is viewable: only the others need the arm's
+    // checks again.
+    log.viewable = log
+        .reachable
+        .iter()
+        .zip(&log.in_sight)
+        .map(|(&id, &seen)| seen || arm_can_view(&reach, &truth.nodes[id as usize].position_m))
         .collect();
     let mut outside = OutsideRegion::default();
     for n in truth.nodes.iter().filter(|n| !state.region.contains(&n.position_m)) {
