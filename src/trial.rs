@@ -86,7 +86,7 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
             Ok(Some(stream))
         }
         RecordTarget::Connect(addr) => {
-            let url = if addr.contains("://") { addr.clone() } else { format!("rerun+http://{addr}/proxy") };
+            let url = viewer_url(addr);
             probe_viewer(&url)?;
             let stream = builder
                 .connect_grpc_opts(url.clone())
@@ -99,8 +99,18 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
 /// How long `--connect` waits for a viewer to accept a connection before the run is refused.
 pub const VIEWER_PROBE_TIMEOUT: Duration = Duration::from_secs(3);
 
-/// How long the end of a run waits for a streamed recording to reach its viewer.
+/// How long the end of a run waits for a streamed recording to reach a viewer that still
+/// accepts connections.
 const VIEWER_FLUSH_TIMEOUT: Duration = Duration::from_secs(20);
+
+/// The gRPC URL of the viewer at `--connect ADDR` (a bare `host:port` is the viewer's proxy).
+fn viewer_url(addr: &str) -> String {
+    if addr.contains("://") {
+        addr.to_owned()
+    } else {
+        format!("rerun+http://{addr}/proxy")
+    }
+}
 
 /// Fails unless something accepts a TCP connection at the viewer URL's host and port.
 ///
@@ -137,8 +147,9 @@ fn probe_viewer(url: &str) -> Result<()> {
 pub struct PreparedTrial {
     app: App,
     recording: Option<rerun::RecordingStream>,
-    /// The recording streams to a viewer (whose loss is a warning) rather than to a file.
-    streamed: bool,
+    /// The URL of the viewer the recording streams to (whose loss is a warning), `None` when it
+    /// goes to a file.
+    viewer: Option<String>,
 }
 
 /// Options of one run.
@@ -202,7 +213,11 @@ pub fn prepare_with(
             schedule.set_executor(bevy::ecs::schedule::SingleThreadedExecutor::new());
         }
     }
-    Ok(PreparedTrial { app, recording, streamed: matches!(options.record, RecordTarget::Connect(_)) })
+    let viewer = match &options.record {
+        RecordTarget::Connect(addr) => Some(viewer_url(addr)),
+        _ => None,
+    };
+    Ok(PreparedTrial { app, recording, viewer })
 }
 
 impl PreparedTrial {
@@ -223,9 +238,14 @@ impl PreparedTrial {
         let taken = take(self.app.world_mut());
         let mut result = result.context("the trial ended without a result");
         if let Some(rec) = self.recording.take() {
-            if !self.streamed {
+            let Some(url) = &self.viewer else {
                 rec.flush_blocking().context("flushing the recording")?;
-            } else if let Err(e) = rec.flush_with_timeout(VIEWER_FLUSH_TIMEOUT) {
+                return finish(exit, result, taken);
+            };
+            // A viewer that was closed mid-run refuses the connection at once; waiting for its
+            // stream to drain would only keep the results from the user for the whole timeout.
+            let wait = if probe_viewer(url).is_ok() { VIEWER_FLUSH_TIMEOUT } else { Duration::ZERO };
+            if let Err(e) = rec.flush_with_timeout(wait) {
                 // A viewer that went away mid-run loses only its stream: the run's results stand.
                 if let Ok(r) = &mut result {
                     r.warnings.push(format!("the viewer stopped answering, its recording is incomplete: {e}"));

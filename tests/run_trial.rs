@@ -280,10 +280,16 @@ fn a_viewer_that_goes_away_mid_run_costs_the_stream_not_the_results() {
         drop(conn);
         drop(listener);
     });
+    let started = std::time::Instant::now();
     let out = run(&["run", "--views", "1", "--no-images", "--connect", &addr, "--metrics", json.to_str().unwrap()]);
+    let took = started.elapsed();
     acceptor.join().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "the run stands: {stderr}");
+    // The closed viewer refuses the end-of-run probe, so the run does not wait out the 20 s
+    // flush timeout meant for a live viewer that is still receiving (the run itself takes
+    // well under a second; 12 s leaves a loaded host room).
+    assert!(took < std::time::Duration::from_secs(12), "the run waited {took:?} for a closed viewer");
     assert!(
         stderr.lines().any(|l| l.starts_with("warning:") && l.contains("viewer stopped answering")),
         "one warning says the stream is incomplete: {stderr}"

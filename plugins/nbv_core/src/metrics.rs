@@ -1,7 +1,5 @@
 //! Evaluation metrics of paper §VI-B.
 
-use std::collections::HashMap;
-
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -18,37 +16,102 @@ pub struct F1Score {
     pub f1: f64,
 }
 
-/// A uniform hash grid over points for radius queries.
+/// A uniform grid of cells over points for radius queries: the points' indices sorted by cell,
+/// and where each cell's run of them starts, over the box of cells the points occupy (a node's
+/// 6 cm cube at 2 mm cells: 31³ cells). A query reads the cells around it by index, with no
+/// hashing: the F1 metric runs it for every point of both sets at every view.
 struct PointIndex<'a> {
+    /// Cell edge, metres (at least the query radius).
     cell: f64,
-    buckets: HashMap<[i64; 3], Vec<usize>>,
+    /// The lowest cell of the box, per axis.
+    lo: [i64; 3],
+    /// Cells of the box per axis.
+    dims: [i64; 3],
+    /// Per cell (x fastest), the first slot of `order` holding one of its points; one more slot
+    /// at the end, so cell c's points are `order[start[c]..start[c + 1]]`.
+    start: Vec<u32>,
+    /// Point indices grouped by cell.
+    order: Vec<u32>,
     points: &'a [Vector3<f64>],
 }
 
+/// At most this many cells per point (or 2¹⁸ in all, whichever is more) in a [`PointIndex`]: a
+/// sparser set gets coarser cells (still at least the radius, so still exact), so the box never
+/// costs far more than the points.
+const CELLS_PER_POINT: usize = 8;
+
 impl<'a> PointIndex<'a> {
+    /// Indexes `points` (fewer than 2³² of them) in cells of edge `cell`, or coarser when their
+    /// box of cells would be far larger than the set.
     fn new(points: &'a [Vector3<f64>], cell: f64) -> Self {
-        let mut buckets: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
-        for (i, p) in points.iter().enumerate() {
-            buckets.entry(Self::key(p, cell)).or_default().push(i);
+        let max_cells = (CELLS_PER_POINT * points.len()).max(1 << 18) as i64;
+        let mut cell = cell;
+        let (lo, dims) = loop {
+            let (mut lo, mut hi) = ([i64::MAX; 3], [i64::MIN; 3]);
+            for p in points {
+                let k = Self::key(p, cell);
+                for a in 0..3 {
+                    lo[a] = lo[a].min(k[a]);
+                    hi[a] = hi[a].max(k[a]);
+                }
+            }
+            if points.is_empty() {
+                break ([0; 3], [1; 3]);
+            }
+            let dims: [i64; 3] = std::array::from_fn(|a| hi[a].saturating_sub(lo[a]).saturating_add(1));
+            let cells = dims.iter().try_fold(1i64, |n, &d| n.checked_mul(d));
+            if cells.is_some_and(|n| n <= max_cells) || !cell.is_finite() {
+                break (lo, dims);
+            }
+            cell *= 2.0;
+        };
+        let cells = (dims[0] * dims[1] * dims[2]) as usize;
+        let local = |p: &Vector3<f64>| {
+            let k = Self::key(p, cell);
+            ((k[0] - lo[0]) + dims[0] * ((k[1] - lo[1]) + dims[1] * (k[2] - lo[2]))) as usize
+        };
+        // A counting sort by cell: counts, their prefix sums, then each point into its slot.
+        let mut start = vec![0u32; cells + 1];
+        let slots: Vec<usize> = points.iter().map(local).collect();
+        for &c in &slots {
+            start[c + 1] += 1;
         }
-        Self { cell, buckets, points }
+        for c in 0..cells {
+            start[c + 1] += start[c];
+        }
+        let mut next = start.clone();
+        let mut order = vec![0u32; points.len()];
+        for (i, &c) in slots.iter().enumerate() {
+            order[next[c] as usize] = i as u32;
+            next[c] += 1;
+        }
+        Self { cell, lo, dims, start, order, points }
     }
 
     fn key(p: &Vector3<f64>, cell: f64) -> [i64; 3] {
         [0, 1, 2].map(|k| (p[k] / cell).floor() as i64)
     }
 
-    /// True when some indexed point lies within `radius` (≤ cell) of `q`.
+    /// True when some indexed point lies within `radius` of `q`.
     fn any_within(&self, q: &Vector3<f64>, radius: f64) -> bool {
-        let c = Self::key(q, self.cell);
         let r2 = radius * radius;
-        for dz in -1..=1 {
-            for dy in -1..=1 {
-                for dx in -1..=1 {
-                    if let Some(b) = self.buckets.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        if b.iter().any(|&i| (self.points[i] - q).norm_squared() <= r2) {
-                            return true;
-                        }
+        // The cells that q ± radius spans per axis (two per axis at most when the radius is the
+        // cell edge), clipped to the box. The radius is widened far beyond any rounding, so every
+        // point that passes the distance test below lies in one of them.
+        let reach = radius * (1.0 + 1e-9);
+        let span = |a: usize| {
+            let from = ((q[a] - reach) / self.cell).floor() as i64 - self.lo[a];
+            let to = ((q[a] + reach) / self.cell).floor() as i64 - self.lo[a];
+            from.max(0)..=to.min(self.dims[a] - 1)
+        };
+        for z in span(2) {
+            for y in span(1) {
+                let row = self.dims[0] * (y + self.dims[1] * z);
+                for x in span(0) {
+                    let cell = (row + x) as usize;
+                    let run = &self.order[self.start[cell] as usize..self.start[cell + 1] as usize];
+                    if run.iter().any(|&i| (self.points[i as usize] - q).norm_squared() <= r2) {
+                        return true;
                     }
                 }
             }
@@ -152,6 +215,36 @@ mod tests {
         let s = point_set_f1(&half, &a, 0.0015);
         assert_eq!(s.precision, 1.0);
         assert!((s.recall - 51.0 / 100.0).abs() < 1e-12);
+    }
+
+    /// The cell index answers every radius query as a search of all points does: on a node's
+    /// cube of clustered points, on a sparse set spread over metres (whose box of cells is
+    /// coarsened), and with no points at all.
+    #[test]
+    fn the_point_index_finds_what_a_search_of_every_point_finds() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut cloud = |n: usize, extent_m: f64| -> Vec<Vector3<f64>> {
+            (0..n).map(|_| Vector3::from_fn(|_, _| rng.random_range(-extent_m..extent_m))).collect()
+        };
+        let radius = 0.002;
+        for (points, queries) in [(cloud(3000, 0.03), cloud(4000, 0.035)), (cloud(50, 5.0), cloud(2000, 5.0))] {
+            let index = PointIndex::new(&points, radius);
+            let mut found = 0;
+            for q in &queries {
+                let brute = points.iter().any(|p| (p - q).norm_squared() <= radius * radius);
+                assert_eq!(index.any_within(q, radius), brute, "query {q:?}");
+                found += brute as usize;
+            }
+            // Every indexed point finds itself, including those a coarse cell holds with others.
+            assert!(points.iter().all(|p| index.any_within(p, radius)));
+            if points.len() > 1000 {
+                assert!(found > 500 && found < 3500, "the clustered queries both hit and miss ({found} of 4000)");
+            }
+        }
+        let cells = |points: &[Vector3<f64>]| PointIndex::new(points, radius).start.len() - 1;
+        assert!(cells(&cloud(50, 5.0)) <= 1 << 18, "a sparse set's box is coarsened");
+        assert!(!PointIndex::new(&[], radius).any_within(&Vector3::zeros(), radius));
     }
 
     #[test]
