@@ -44,6 +44,9 @@ impl<'a> PointIndex<'a> {
     /// Indexes `points` (fewer than 2³² of them) in cells of edge `cell`, or coarser when their
     /// box of cells would be far larger than the set.
     fn new(points: &'a [Vector3<f64>], cell: f64) -> Self {
+        if points.is_empty() {
+            return Self { cell, lo: [0; 3], dims: [1; 3], start: vec![0; 2], order: Vec::new(), points };
+        }
         let max_cells = (CELLS_PER_POINT * points.len()).max(1 << 18) as i64;
         let mut cell = cell;
         let (lo, dims) = loop {
@@ -54,9 +57,6 @@ impl<'a> PointIndex<'a> {
                     lo[a] = lo[a].min(k[a]);
                     hi[a] = hi[a].max(k[a]);
                 }
-            }
-            if points.is_empty() {
-                break ([0; 3], [1; 3]);
             }
             let dims: [i64; 3] = std::array::from_fn(|a| hi[a].saturating_sub(lo[a]).saturating_add(1));
             let cells = dims.iter().try_fold(1i64, |n, &d| n.checked_mul(d));
