@@ -181,9 +181,9 @@ fn paired_table(
         head.join(" | ")
     );
     let _ = writeln!(md, "|---|---|{}---|---|---|", "---|".repeat(head.len()));
-    let mm = |d: Option<Stat>| d.map_or("–".to_string(), |d| format!("{:+.1} ± {:.1}", 1e3 * d.mean, 1e3 * d.se));
+    let mm = |d: Option<Stat>| d.map_or("–".to_string(), |d| d.scaled(1e3).pm_signed(1));
     // Two decimals: the one-SE rule is decided in the second.
-    let fmt = |d: Option<Stat>| d.map_or("–".to_string(), |d| format!("{:+.2} ± {:.2}", d.mean, d.se));
+    let fmt = |d: Option<Stat>| d.map_or("–".to_string(), |d| d.pm_signed(2));
     let gradient_path = metric_stat(gradient, "trajectory_m", last).mean;
     for (v, ts) in nodes {
         if v.planner == "sampling" && v.changed.is_empty() {
@@ -246,14 +246,11 @@ fn occlusion_paired_table(
         }
         let cells: Vec<String> = views
             .iter()
-            .map(|&k| {
-                paired(ts, sampling, "roi_coverage", k)
-                    .map_or("–".into(), |d| format!("{:+.1} ± {:.1}", d.mean, d.se))
-            })
+            .map(|&k| paired(ts, sampling, "roi_coverage", k).map_or("–".into(), |d| d.pm_signed(1)))
             .collect();
         let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
         let against = paired_against(ts, gradient, "trajectory_m", last, OCCLUSION_PATH_FACTOR)
-            .map_or("–".to_string(), |d| format!("{:+.2} ± {:.2}", d.mean, d.se));
+            .map_or("–".to_string(), |d| d.pm_signed(2));
         let _ = writeln!(md, "| {} | {} | {} | {path:.2} | {against} |", v.label(), ts.len(), cells.join(" | "));
     }
     md
@@ -312,8 +309,7 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
         let calls = n.map(|ts| metric_stat(ts, "utility_calls", ln)).filter(|s| s.mean.is_finite());
         let delta = match (n, &sampling) {
             (Some(ts), Some(s)) if !(v.planner == "sampling" && v.changed.is_empty()) => {
-                worst_paired_coverage(ts, s, ln)
-                    .map_or(String::new(), |(k, d)| format!("{:+.1} ± {:.1} (@{k})", d.mean, d.se))
+                worst_paired_coverage(ts, s, ln).map_or(String::new(), |(k, d)| format!("{} (@{k})", d.pm_signed(1)))
             }
             _ => String::new(),
         };

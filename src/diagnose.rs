@@ -30,6 +30,7 @@ use nbv_sim::sensor::render_frame;
 use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 
 use crate::experiment::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
+use crate::report::Stat;
 use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Options of `nbv diagnose`.
@@ -175,14 +176,6 @@ fn spearman(x: &[f64], y: &[f64]) -> Option<f64> {
     (sxx > 0.0 && syy > 0.0).then(|| sxy / (sxx * syy).sqrt())
 }
 
-/// Mean and standard error.
-fn mean_se(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    let var = if v.len() > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
-    (m, (var / n).sqrt())
-}
-
 /// Runs the diagnosis and prints its table (Markdown).
 pub fn run(args: DiagnoseArgs) -> Result<()> {
     if args.candidates < 3 {
@@ -255,8 +248,8 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
                 println!("| {measure_name} | {gain_name} | – | 0 |");
                 continue;
             }
-            let (m, se) = mean_se(&rhos);
-            println!("| {measure_name} | {gain_name} | {m:.3} ± {se:.3} | {} |", rhos.len());
+            let rho = Stat::of(&rhos);
+            println!("| {measure_name} | {gain_name} | {} | {} |", rho.pm(3), rhos.len());
         }
     }
     Ok(())

@@ -392,7 +392,6 @@ pub fn table(lines: &[ScanLine]) -> String {
     for arm in &arms {
         let of: Vec<&ScanLine> = lines.iter().filter(|l| &l.arm == arm).collect();
         let stat = |f: &dyn Fn(&ScanLine) -> f64| Stat::of(&of.iter().map(|l| f(l)).collect::<Vec<_>>());
-        let pm = |x: Stat, d: usize| format!("{:.d$} ± {:.d$}", x.mean, x.se);
         let class_share = |class: nbv_core::class::NodeClass| {
             let nodes: Vec<_> = of.iter().flat_map(|l| &l.outcome.report.nodes).filter(|n| n.class == class).collect();
             let found = nodes.iter().filter(|n| n.found).count();
@@ -404,7 +403,7 @@ pub fn table(lines: &[ScanLine]) -> String {
             "–".to_string()
         } else {
             let d = Stat::of(&paired);
-            format!("{:+.1} ± {:.1} (n {})", d.mean, d.se, d.n)
+            format!("{} (n {})", d.pm_signed(1), d.n)
         };
         let (err_mean, err_p90) = crate::scan::mean_p90(
             of.iter().flat_map(|l| &l.outcome.report.nodes).filter(|n| n.found).filter_map(|n| n.error_m).collect(),
@@ -416,23 +415,21 @@ pub fn table(lines: &[ScanLine]) -> String {
             "| {} | {} | {} | {vs} | {} | {} | {:.1} / {:.1} | {} | {} | {} | {} | {} | {} |",
             arm_label(arm),
             of.len(),
-            pm(stat(&found_share), 1),
+            stat(&found_share).pm(1),
             class_share(nbv_core::class::NodeClass::Leaf),
             class_share(nbv_core::class::NodeClass::Fruit),
             err_mean * 1e3,
             err_p90 * 1e3,
-            pm(stat(&|l| l.outcome.report.false_tracks as f64), 2),
-            pm(
-                stat(&|l| {
-                    let n = &l.outcome.report.nodes;
-                    n.iter().map(|x| x.coverage).sum::<f64>() / n.len().max(1) as f64
-                }),
-                1
-            ),
-            pm(stat(&|l| l.outcome.report.views.len() as f64), 1),
-            pm(stat(&|l| last(l, |v| v.path_m)), 2),
-            pm(stat(&|l| last(l, |v| v.utility_calls as f64)), 0),
-            pm(stat(&|l| l.outcome.scan_s), 1),
+            stat(&|l| l.outcome.report.false_tracks as f64).pm(2),
+            stat(&|l| {
+                let n = &l.outcome.report.nodes;
+                n.iter().map(|x| x.coverage).sum::<f64>() / n.len().max(1) as f64
+            })
+            .pm(1),
+            stat(&|l| l.outcome.report.views.len() as f64).pm(1),
+            stat(&|l| last(l, |v| v.path_m)).pm(2),
+            stat(&|l| last(l, |v| v.utility_calls as f64)).pm(0),
+            stat(&|l| l.outcome.scan_s).pm(1),
         );
     }
     let _ = writeln!(

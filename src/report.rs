@@ -42,22 +42,40 @@ pub struct ReportArgs {
 pub struct Stat {
     /// Mean.
     pub mean: f64,
-    /// Standard error of the mean.
+    /// Standard error of the mean (NaN below two samples: one value says nothing of its spread).
     pub se: f64,
     /// Sample size.
     pub n: usize,
 }
 
 impl Stat {
-    /// Mean and standard error of `v` (NaN mean when empty).
+    /// Mean and standard error of `v` (NaN mean when empty, NaN standard error below two values).
     pub fn of(v: &[f64]) -> Stat {
         let n = v.len();
         if n == 0 {
             return Stat { mean: f64::NAN, se: f64::NAN, n };
         }
         let mean = v.iter().sum::<f64>() / n as f64;
-        let var = if n > 1 { v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
+        if n == 1 {
+            return Stat { mean, se: f64::NAN, n };
+        }
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
         Stat { mean, se: (var / n as f64).sqrt(), n }
+    }
+
+    /// Mean and standard error multiplied by `k` (a change of unit).
+    pub fn scaled(self, k: f64) -> Stat {
+        Stat { mean: k * self.mean, se: k * self.se, ..self }
+    }
+
+    /// "mean ± SE" to `decimals` places, "mean ± –" when the standard error is undefined.
+    pub fn pm(&self, decimals: usize) -> String {
+        format!("{:.decimals$} ± {}", self.mean, se_text(self.se, decimals))
+    }
+
+    /// As [`Stat::pm`] with the mean's sign always shown (for differences).
+    pub fn pm_signed(&self, decimals: usize) -> String {
+        format!("{:+.decimals$} ± {}", self.mean, se_text(self.se, decimals))
     }
 
     /// Half-width of the mean's 95 % confidence interval: Student's t for n − 1 degrees of
@@ -67,6 +85,15 @@ impl Stat {
             return f64::NAN;
         }
         student_t_975(self.n - 1) * self.se
+    }
+}
+
+/// A standard error to `decimals` places, "–" when it is undefined (NaN).
+fn se_text(se: f64, decimals: usize) -> String {
+    if se.is_nan() {
+        "–".to_string()
+    } else {
+        format!("{se:.decimals$}")
     }
 }
 
@@ -285,7 +312,7 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport
                     } else {
                         col.iter().cloned().fold(f64::MAX, f64::min)
                     };
-                    let text = format!("{} ± {}", fmt(m, s.mean), fmt(m, s.se));
+                    let text = s.pm(m.decimals);
                     if (s.mean - best).abs() < 1e-12 && col.len() > 1 {
                         format!("**{text}**{paper}")
                     } else {
@@ -302,7 +329,8 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport
                     m.key,
                     &v.to_string(),
                     &s.mean.to_string(),
-                    &s.se.to_string(),
+                    // Empty where undefined (one trial), as CSV readers take a missing value.
+                    &if s.se.is_nan() { String::new() } else { s.se.to_string() },
                     &s.n.to_string(),
                     &paper,
                 ])?;
@@ -564,6 +592,18 @@ mod tests {
         assert_eq!(s.mean, 2.5);
         assert!((s.se - (1.6666666666666667f64 / 4.0).sqrt()).abs() < 1e-12);
         assert!(Stat::of(&[]).mean.is_nan());
+        assert_eq!(s.pm(2), "2.50 ± 0.65");
+        assert_eq!(Stat::of(&[-1.0, -3.0]).pm_signed(1), "-2.0 ± 1.0");
+        assert_eq!(Stat::of(&[1.0, 3.0]).scaled(10.0).pm_signed(0), "+20 ± 10");
+    }
+
+    #[test]
+    fn one_value_has_a_mean_but_no_standard_error() {
+        let s = Stat::of(&[0.3]);
+        assert_eq!((s.mean, s.n), (0.3, 1));
+        assert!(s.se.is_nan() && s.ci95_half_width().is_nan());
+        assert_eq!(s.pm(1), "0.3 ± –");
+        assert_eq!(s.pm_signed(2), "+0.30 ± –");
     }
 
     #[test]
