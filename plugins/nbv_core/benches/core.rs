@@ -97,6 +97,33 @@ fn bench_utility(c: &mut Criterion) {
     });
 }
 
+/// A trial's F1 after three views: the occupied voxel centres in the 6 cm cube around the node
+/// against its surface at the scenes' ground-truth density (one point per mm², here evenly
+/// spread over the target sphere: about 1 800 points), 2 mm match distance.
+fn bench_metrics(c: &mut Criterion) {
+    let scene = SyntheticScene::cluttered_roi();
+    let camera = CameraIntrinsics::realsense_l515();
+    let mut grid = scene.paper_grid();
+    for v in scene.arc_views(3, 1.2) {
+        let depth = scene.render_depth(&camera, &v);
+        fuse_depth(&mut grid, &camera, &v.pose(), &depth, None).unwrap();
+    }
+    let target = scene.spheres[0];
+    let n = (4.0 * std::f64::consts::PI * target.radius_m.powi(2) * 1e6).round() as usize;
+    // A Fibonacci lattice: n nearly evenly spaced points on the sphere.
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let truth: Vec<Vector3<f64>> = (0..n)
+        .map(|i| {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let (r, a) = ((1.0 - z * z).sqrt(), golden * i as f64);
+            target.centre_m + target.radius_m * Vector3::new(r * a.cos(), r * a.sin(), z)
+        })
+        .collect();
+    c.bench_function("reconstruction_f1 6 cm cube 2 mm", |b| {
+        b.iter(|| reconstruction_f1(&grid, &target.centre_m, &truth, 0.06, 0.002))
+    });
+}
+
 fn bench_tracking(c: &mut Criterion) {
     let dets: Vec<Detection3d> = (0..20)
         .map(|i| Detection3d {
@@ -123,6 +150,6 @@ fn bench_tracking(c: &mut Criterion) {
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(10).measurement_time(std::time::Duration::from_secs(4));
-    targets = bench_fusion, bench_utility, bench_tracking
+    targets = bench_fusion, bench_utility, bench_metrics, bench_tracking
 }
 criterion_main!(benches);
