@@ -14,6 +14,27 @@ use serde::Serialize;
 
 use crate::trial;
 
+/// A countable noun, singular and plural, for progress and summary lines.
+#[derive(Clone, Copy, Debug)]
+pub struct Noun {
+    /// "trial".
+    pub one: &'static str,
+    /// "trials".
+    pub many: &'static str,
+}
+
+impl Noun {
+    /// A batch of trials.
+    pub const TRIALS: Noun = Noun { one: "trial", many: "trials" };
+    /// A batch of plant scans.
+    pub const SCANS: Noun = Noun { one: "scan", many: "scans" };
+
+    /// "1 trial", "2 trials".
+    pub fn count(self, n: usize) -> String {
+        format!("{n} {}", if n == 1 { self.one } else { self.many })
+    }
+}
+
 /// Runs `run` on every job of `pending`, `jobs` at a time, each inside its own one-thread rayon
 /// pool, appending each result to `out` as one JSON line the moment it is done. `what` names
 /// the jobs in messages ("trials"), `describe` one job in an error, and `progress` gives the
@@ -26,7 +47,7 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     pending: &[J],
     jobs: usize,
     out: &Path,
-    what: &str,
+    what: Noun,
     run: impl Fn(&J) -> Result<L> + Sync,
     describe: impl Fn(&J) -> String + Sync,
     progress: impl Fn(&L) -> String + Sync,
@@ -50,7 +71,8 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     let bar = ProgressBar::new(pending.len() as u64);
     bar.set_style(
         ProgressStyle::with_template(&format!(
-            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {what} · ETA {{eta}} · {{msg}}"
+            "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {} · ETA {{eta}} · {{msg}}",
+            what.many
         ))
         .expect("valid template"),
     );
@@ -89,12 +111,12 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     bar.finish_and_clear();
     let failures = failures.into_inner().expect("lock");
     let ran = next.load(Ordering::Relaxed).min(pending.len());
-    eprintln!("ran {ran} {what} in {:.1} s; results in {}", started.elapsed().as_secs_f64(), out.display());
+    eprintln!("ran {} in {:.1} s; results in {}", what.count(ran), started.elapsed().as_secs_f64(), out.display());
     for f in &failures {
         eprintln!("error: {f}");
     }
     if !failures.is_empty() {
-        bail!("{} {what} failed", failures.len());
+        bail!("{} failed", what.count(failures.len()));
     }
     Ok(if stop.load(Ordering::Relaxed) && ran < pending.len() {
         crate::Finished::Interrupted
@@ -147,4 +169,16 @@ pub fn read_lines<L, K: std::hash::Hash + Eq, E: std::fmt::Display>(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_count_of_one_is_singular() {
+        assert_eq!(Noun::TRIALS.count(1), "1 trial");
+        assert_eq!(Noun::TRIALS.count(0), "0 trials");
+        assert_eq!(Noun::SCANS.count(15), "15 scans");
+    }
 }

@@ -435,10 +435,10 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         .collect();
     let total_in_shard = all.iter().enumerate().filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1)).count();
     eprintln!(
-        "{} experiment{}: {} trials in this shard, {} already in {}, {} to run",
+        "{} experiment{}: {} in this shard, {} already in {}, {} to run",
         kind.name(),
         if args.quick { " (quick)" } else { "" },
-        total_in_shard,
+        crate::batch::Noun::TRIALS.count(total_in_shard),
         total_in_shard - pending.len(),
         out.display(),
         pending.len()
@@ -449,7 +449,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         &pending,
         args.jobs,
         &out,
-        "trials",
+        crate::batch::Noun::TRIALS,
         |&(t, planner)| run_one(kind, t, planner, args.seed, args.quick, &scenes),
         |&(t, planner)| format!("trial {t} {}", planner.name),
         |line: &TrialLine| {

@@ -262,9 +262,9 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         .filter(|(s, a)| !done.contains(&(*s, a.name().to_string(), args.seed, args.quick, table)))
         .collect();
     eprintln!(
-        "plant scans{}: {} scans in this shard, {} already in {}, {} to run",
+        "plant scans{}: {} in this shard, {} already in {}, {} to run",
         if args.quick { " (quick)" } else { "" },
-        in_shard.len(),
+        crate::batch::Noun::SCANS.count(in_shard.len()),
         in_shard.len() - pending.len(),
         out.display(),
         pending.len()
@@ -276,7 +276,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         &pending,
         args.jobs,
         &out,
-        "scans",
+        crate::batch::Noun::SCANS,
         |&(s, arm)| run_one(s, arm, &plan),
         |&(s, arm)| format!("scan {s} {}", arm.name()),
         |line: &ScanLine| {
