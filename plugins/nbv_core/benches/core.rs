@@ -30,14 +30,21 @@ fn bench_fusion(c: &mut Criterion) {
     });
 }
 
+/// The bench scene's grid after three views on an arc around the ROI (the utility's and the
+/// metrics' map).
+fn grid_after_three_views(scene: &SyntheticScene, camera: &CameraIntrinsics) -> VoxelGrid {
+    let mut grid = scene.paper_grid();
+    for v in scene.arc_views(3, 1.2) {
+        let depth = scene.render_depth(camera, &v);
+        fuse_depth(&mut grid, camera, &v.pose(), &depth, None).unwrap();
+    }
+    grid
+}
+
 fn bench_utility(c: &mut Criterion) {
     let scene = SyntheticScene::cluttered_roi();
     let camera = CameraIntrinsics::realsense_l515();
-    let mut grid = scene.paper_grid();
-    for v in scene.arc_views(3, 1.2) {
-        let depth = scene.render_depth(&camera, &v);
-        fuse_depth(&mut grid, &camera, &v.pose(), &depth, None).unwrap();
-    }
+    let grid = grid_after_three_views(&scene, &camera);
     let view = Viewpoint::new(Vector3::new(-0.33, 0.1, 1.05), scene.roi.centre_m);
     let cfg = UtilityConfig::default();
     c.bench_function("utility+gradient 960x540x128", |b| {
@@ -103,11 +110,7 @@ fn bench_utility(c: &mut Criterion) {
 fn bench_metrics(c: &mut Criterion) {
     let scene = SyntheticScene::cluttered_roi();
     let camera = CameraIntrinsics::realsense_l515();
-    let mut grid = scene.paper_grid();
-    for v in scene.arc_views(3, 1.2) {
-        let depth = scene.render_depth(&camera, &v);
-        fuse_depth(&mut grid, &camera, &v.pose(), &depth, None).unwrap();
-    }
+    let grid = grid_after_three_views(&scene, &camera);
     let target = scene.spheres[0];
     let n = (4.0 * std::f64::consts::PI * target.radius_m.powi(2) * 1e6).round() as usize;
     // A Fibonacci lattice: n nearly evenly spaced points on the sphere.
