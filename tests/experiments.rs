@@ -109,20 +109,27 @@ fn views_by_trial(path: &std::path::Path) -> std::collections::BTreeMap<u64, ser
 #[test]
 fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     let dir = scratch_dir("exp-screened");
-    // A third of the 18 trials (shard 1/3: trials 0, 3, …, 15) is enough to show each
-    // property, so the test costs 30 trials rather than 90 (the quick node experiment runs
+    // Shard 1/m of the 18 trials (trials 0, m, 2m, …): a third (0, 3, …, 15) where a mean over
+    // trials is compared, a ninth (0 and 9, one per job on two cores) where trials are compared
+    // one by one, so the test costs 18 trials rather than 90 (the quick node experiment runs
     // ScreenedNBV on all 18).
-    let third = |name: &str, jobs: &str, seed: &str, params: &str| {
+    let shard = |name: &str, m: u64, jobs: &str, seed: &str, params: &str| {
         let out = dir.join(name);
         let args = ["experiment", "nodes", "--quick", "--planners", "screened", "--jobs", jobs, "--seed", seed];
-        let shard = ["--shard", "1/3", "--planner-params", params, "--out", out.to_str().unwrap()];
-        let r = run(&[&args[..], &shard[..]].concat());
+        let part = format!("1/{m}");
+        let flags = ["--shard", &part, "--planner-params", params, "--out", out.to_str().unwrap()];
+        let r = run(&[&args[..], &flags[..]].concat());
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
         let trials = views_by_trial(&out);
-        assert_eq!(trials.keys().copied().collect::<Vec<u64>>(), (0..18).step_by(3).collect::<Vec<u64>>());
+        assert_eq!(trials.keys().copied().collect::<Vec<u64>>(), (0..18).step_by(m as usize).collect::<Vec<u64>>());
         trials
     };
+    let third = |name: &str, jobs: &str, seed: &str, params: &str| shard(name, 3, jobs, seed, params);
     let one_core = third("a.jsonl", "1", "0", "{}");
+    // The trials of the ninth, as the one-core run has them.
+    let one_core_ninth: std::collections::BTreeMap<u64, serde_json::Value> =
+        one_core.iter().filter(|(t, _)| *t % 9 == 0).map(|(t, v)| (*t, v.clone())).collect();
+    assert_eq!(one_core_ninth.len(), 2);
     for (trial, views) in &one_core {
         for (k, v) in views.as_array().unwrap().iter().enumerate() {
             // One gradient and two value-only evaluations per planned view, never more.
@@ -130,8 +137,8 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
         }
     }
     // Same seed, same numbers, on one core or two; another seed, other numbers.
-    assert_eq!(third("b.jsonl", "2", "0", "{}"), one_core, "seed 0 on two cores");
-    assert_ne!(third("c.jsonl", "2", "1", "{}"), one_core, "seed 1");
+    assert_eq!(shard("b.jsonl", 9, "2", "0", "{}"), one_core_ninth, "seed 0 on two cores");
+    assert_ne!(shard("c.jsonl", 9, "2", "1", "{}"), one_core_ninth, "seed 1");
     // The quadratic model costs no call and shortens the path: the learned trust length keeps
     // candidates off the sampling ball's edge (on this third 0.30 m against 0.39 m; on each
     // third 0.70–0.76 of the path without it).
@@ -149,7 +156,7 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     // The other screening options cost no call either; the line search's shortened step is not
     // evaluated.
     let options = r#"{"rank_by_slope": true, "occlusion_screen": true, "range_model": true, "line_search": true}"#;
-    for (trial, views) in &third("e.jsonl", "2", "0", options) {
+    for (trial, views) in &shard("e.jsonl", 9, "2", "0", options) {
         for (k, v) in views.as_array().unwrap().iter().enumerate() {
             assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "{options}, trial {trial} view {k}");
         }
