@@ -72,7 +72,7 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     bar.set_style(
         ProgressStyle::with_template(&format!(
             "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {} · ETA {{eta}} · {{msg}}",
-            what.many
+            if pending.len() == 1 { what.one } else { what.many }
         ))
         .expect("valid template"),
     );
