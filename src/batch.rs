@@ -29,9 +29,18 @@ impl Noun {
     /// A batch of plant scans.
     pub const SCANS: Noun = Noun { one: "scan", many: "scans" };
 
+    /// The form for `n` of them: "trial" for 1, "trials" otherwise.
+    pub fn for_count(self, n: usize) -> &'static str {
+        if n == 1 {
+            self.one
+        } else {
+            self.many
+        }
+    }
+
     /// "1 trial", "2 trials".
     pub fn count(self, n: usize) -> String {
-        format!("{n} {}", if n == 1 { self.one } else { self.many })
+        format!("{n} {}", self.for_count(n))
     }
 }
 
@@ -72,7 +81,7 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     bar.set_style(
         ProgressStyle::with_template(&format!(
             "{{spinner}} [{{elapsed_precise}}] {{bar:40}} {{pos}}/{{len}} {} · ETA {{eta}} · {{msg}}",
-            if pending.len() == 1 { what.one } else { what.many }
+            what.for_count(pending.len())
         ))
         .expect("valid template"),
     );

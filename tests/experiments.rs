@@ -124,8 +124,7 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
         assert_eq!(trials.keys().copied().collect::<Vec<u64>>(), (0..18).step_by(m as usize).collect::<Vec<u64>>());
         trials
     };
-    let third = |name: &str, jobs: &str, seed: &str, params: &str| shard(name, 3, jobs, seed, params);
-    let one_core = third("a.jsonl", "1", "0", "{}");
+    let one_core = shard("a.jsonl", 3, "1", "0", "{}");
     // The trials of the ninth, as the one-core run has them.
     let one_core_ninth: std::collections::BTreeMap<u64, serde_json::Value> =
         one_core.iter().filter(|(t, _)| *t % 9 == 0).map(|(t, v)| (*t, v.clone())).collect();
@@ -142,7 +141,7 @@ fn screened_planner_spends_three_calls_per_view_and_repeats_per_seed() {
     // The quadratic model costs no call and shortens the path: the learned trust length keeps
     // candidates off the sampling ball's edge (on this third 0.30 m against 0.39 m; on each
     // third 0.70–0.76 of the path without it).
-    let curved = third("d.jsonl", "2", "0", r#"{"curvature_model": true}"#);
+    let curved = shard("d.jsonl", 3, "2", "0", r#"{"curvature_model": true}"#);
     let path = |trials: &std::collections::BTreeMap<u64, serde_json::Value>| {
         trials.values().map(|v| v.as_array().unwrap().last().unwrap()["trajectory_m"].as_f64().unwrap()).sum::<f64>()
             / trials.len() as f64
