@@ -62,6 +62,14 @@ struct BenchReport {
     voxel_gain_cost_ratio: f64,
     /// |pruned − dense| / dense of G.
     voxel_gain_rel_err: f64,
+    /// Median time of G with the chord visits (`voxel_gain_chord`) + gradient on the same view, ms.
+    voxel_gain_chord_ms: f64,
+    /// Median time of that G's value alone, ms.
+    voxel_gain_chord_value_ms: f64,
+    /// `voxel_gain_chord_ms / utility_ms`.
+    voxel_gain_chord_cost_ratio: f64,
+    /// The chord G's value over the trilinear G's on the same view.
+    voxel_gain_chord_over_trilinear: f64,
     /// Resident bytes of the default grid with its fusion scratch, after fusing a frame.
     grid_bytes: usize,
     /// Median time to render a 960 × 540 RGB-D frame of preset stage4 (depth buffer), ms.
@@ -179,6 +187,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     ) -> UtilityRequest<'a> {
         UtilityRequest::new(grid, camera, probe, cfg).with_measure(GainMeasure::VoxelGain)
     }
+    let chord = |cfg| voxel_gain(&grid, &camera, &probe, cfg).with_measure(GainMeasure::VoxelGainChord);
     let mut gain = None;
     let voxel_gain_ms = median_ms(args.repeat, || {
         gain = Some(voxel_gain(&grid, &camera, &probe, &cfg).evaluate().expect("voxel gain").utility)
@@ -189,6 +198,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
     });
     let gain_dense =
         voxel_gain(&grid, &camera, &probe, &dense_cfg).value_only().evaluate().expect("voxel gain").utility;
+    let mut chord_gain = None;
+    let voxel_gain_chord_ms = median_ms(args.repeat, || {
+        chord_gain = Some(chord(&cfg).evaluate().expect("voxel gain").utility);
+    });
+    let chord_gain = chord_gain.expect("ran");
+    let voxel_gain_chord_value_ms = median_ms(args.repeat, || {
+        chord(&cfg).value_only().evaluate().expect("voxel gain");
+    });
 
     let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
     let render_ms = median_ms(args.repeat, || {
@@ -213,6 +230,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         voxel_gain_value_ms,
         voxel_gain_cost_ratio: voxel_gain_ms / utility_ms,
         voxel_gain_rel_err: ((gain.value - gain_dense.value) / gain_dense.value).abs(),
+        voxel_gain_chord_ms,
+        voxel_gain_chord_value_ms,
+        voxel_gain_chord_cost_ratio: voxel_gain_chord_ms / utility_ms,
+        voxel_gain_chord_over_trilinear: chord_gain.value / gain.value,
         grid_bytes,
         render_ms,
         render_by_rays_ms,
@@ -284,7 +305,9 @@ impl BenchReport {
             ),
             ("I_s dense (unpruned) reference".into(), ms(self.utility_dense_ms), "scalar".into()),
             ("voxel gain G + exact gradient, same view".into(), ms(self.voxel_gain_ms), gain_path.clone()),
-            ("G value only".into(), ms(self.voxel_gain_value_ms), gain_path),
+            ("G value only".into(), ms(self.voxel_gain_value_ms), gain_path.clone()),
+            ("G with chord visits (`voxel_gain_chord`) + exact gradient".into(), ms(self.voxel_gain_chord_ms), gain_path.clone()),
+            ("G with chord visits, value only".into(), ms(self.voxel_gain_chord_value_ms), gain_path),
             ("render a 960 × 540 RGB-D frame (stage4, depth buffer)".into(), ms(self.render_ms), "–".into()),
             (
                 "the same frame by casting every pixel's ray (`render_by_rays_ms`)".into(),
@@ -309,9 +332,12 @@ impl BenchReport {
             self.scan_peak_rss_mb.map_or("not measured".to_string(), |mb| format!("{mb:.0} MB"))
         ));
         text.push_str(&format!(
-            "\nG + gradient costs {:.1}× I_s + gradient on the same view. Pruned against dense: I_s within {:.1e} \
+            "\nG + gradient costs {:.1}× I_s + gradient on the same view, with chord visits {:.1}× (its G {:.3}× the \
+             trilinear G's). Pruned against dense: I_s within {:.1e} \
              (gradient cosine {:.11}), G within {:.1e}. The grid with its fusion buffers holds {:.1} MB after a frame.\n",
             self.voxel_gain_cost_ratio,
+            self.voxel_gain_chord_cost_ratio,
+            self.voxel_gain_chord_over_trilinear,
             self.utility_rel_err,
             self.gradient_cosine,
             self.voxel_gain_rel_err,

@@ -131,6 +131,8 @@ pub enum ObjectiveArg {
     RaySum,
     /// The voxel gain G.
     VoxelGain,
+    /// The voxel gain G with chord visits (each ray's length inside the voxels it crosses).
+    VoxelGainChord,
 }
 
 impl From<ObjectiveArg> for GainMeasure {
@@ -138,6 +140,7 @@ impl From<ObjectiveArg> for GainMeasure {
         match o {
             ObjectiveArg::RaySum => GainMeasure::RaySum,
             ObjectiveArg::VoxelGain => GainMeasure::VoxelGain,
+            ObjectiveArg::VoxelGainChord => GainMeasure::VoxelGainChord,
         }
     }
 }

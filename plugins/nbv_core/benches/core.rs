@@ -82,6 +82,18 @@ fn bench_utility(c: &mut Criterion) {
                 .unwrap()
         })
     });
+    // G with the chord visits (each ray's length inside the voxels it crosses).
+    for gradient in [true, false] {
+        let what = if gradient { "voxel_gain_chord+gradient" } else { "voxel_gain_chord value" };
+        c.bench_function(&format!("{what} 960x540x128"), |b| {
+            b.iter(|| {
+                let request =
+                    UtilityRequest::new(&grid, &camera, &view, &cfg).with_measure(GainMeasure::VoxelGainChord);
+                let request = if gradient { request } else { request.value_only() };
+                request.evaluate().map(|e| e.utility).unwrap()
+            })
+        });
+    }
     // G with each marcher of the rays' transmittance this CPU runs (its visits are summed one
     // ray at a time by every one of them).
     for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512].into_iter().filter(|b| b.is_available()) {

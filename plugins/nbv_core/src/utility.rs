@@ -16,7 +16,7 @@
 //! # The gradient
 //! The gradient is exact forward-mode differentiation, written out by hand. Every sample point
 //! depends on ξ through ∂x/∂ξ = E + t·D, with E = [I₃ 0] and D = ∂d/∂ξ (one 3 × 6 matrix per
-//! ray, from [`Viewpoint::rotation_with_jacobian`]). Any derivative carried along a ray is
+//! ray, from [`crate::camera::Viewpoint::rotation_with_jacobian`]). Any derivative carried along a ray is
 //! therefore a·E + b·D for two 3-vectors (a, b): the six tangent components cost the same as
 //! two spatial gradients, and D is applied once per ray at the end.
 //!
@@ -299,21 +299,35 @@ mod tests {
         assert_eq!(u.rays_marched, 0);
     }
 
-    fn voxel_gain(grid: &VoxelGrid, k: &CameraIntrinsics, vp: &Viewpoint, cfg: &UtilityConfig) -> Utility {
-        UtilityRequest::new(grid, k, vp, cfg).with_measure(GainMeasure::VoxelGain).evaluate().unwrap().utility
+    /// Both visit models of the voxel gain.
+    const VOXEL_GAINS: [GainMeasure; 2] = [GainMeasure::VoxelGain, GainMeasure::VoxelGainChord];
+
+    fn voxel_gain_by(
+        measure: GainMeasure,
+        grid: &VoxelGrid,
+        k: &CameraIntrinsics,
+        vp: &Viewpoint,
+        cfg: &UtilityConfig,
+    ) -> Utility {
+        UtilityRequest::new(grid, k, vp, cfg).with_measure(measure).evaluate().unwrap().utility
     }
 
+    /// The chord model's G is continuous but its gradient jumps where a ray crosses a voxel's
+    /// edge (its entry face changes); at the 1e-8 m step almost no ray pair does, so both models
+    /// meet the same tolerance.
     #[test]
     fn voxel_gain_gradient_matches_central_finite_differences() {
         let (grid, k, vp) = scene();
-        for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
-            let cfg = UtilityConfig { opacity, transmittance_cutoff: 0.0, ..Default::default() };
-            let u = voxel_gain(&grid, &k, &vp, &cfg);
-            assert!(u.value > 0.0 && u.gradient_norm() > 0.0);
-            let fd = central_differences(&vp, |v| voxel_gain(&grid, &k, v, &cfg).value);
-            let norm = fd.iter().map(|x| x * x).sum::<f64>().sqrt();
-            let err = (0..6).map(|c| (fd[c] - u.gradient[c]).powi(2)).sum::<f64>().sqrt();
-            assert!(err / norm < 1e-3, "{opacity:?}: analytic {:?} vs FD {fd:?}", u.gradient);
+        for measure in VOXEL_GAINS {
+            for opacity in [Opacity::Raw, Opacity::Sigmoid { steepness: 20.0 }] {
+                let cfg = UtilityConfig { opacity, transmittance_cutoff: 0.0, ..Default::default() };
+                let u = voxel_gain_by(measure, &grid, &k, &vp, &cfg);
+                assert!(u.value > 0.0 && u.gradient_norm() > 0.0);
+                let fd = central_differences(&vp, |v| voxel_gain_by(measure, &grid, &k, v, &cfg).value);
+                let norm = fd.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let err = (0..6).map(|c| (fd[c] - u.gradient[c]).powi(2)).sum::<f64>().sqrt();
+                assert!(err / norm < 1e-3, "{measure:?} {opacity:?}: analytic {:?} vs FD {fd:?}", u.gradient);
+            }
         }
     }
 
@@ -321,24 +335,47 @@ mod tests {
     fn voxel_gain_pruned_matches_dense_and_value_only_is_bit_identical() {
         let (grid, k, vp) = scene();
         let cfg = UtilityConfig::default();
-        let p = voxel_gain(&grid, &k, &vp, &cfg);
-        let d = voxel_gain(&grid, &k, &vp, &dense(&cfg));
-        assert!(((p.value - d.value) / d.value).abs() < 1e-6, "{} vs {}", p.value, d.value);
-        let dot: f64 = (0..6).map(|c| p.gradient[c] * d.gradient[c]).sum();
-        assert!(dot / (p.gradient_norm() * d.gradient_norm()) > 0.999_999);
-        assert!(p.samples * 4 < d.samples, "pruning should skip most samples: {} vs {}", p.samples, d.samples);
-        let request = UtilityRequest::new(&grid, &k, &vp, &cfg).with_measure(GainMeasure::VoxelGain);
-        let (value, image) = request
-            .value_only()
-            .with_gain_image()
-            .evaluate()
-            .map(|e| (e.utility, e.gain_image.expect("requested")))
-            .unwrap();
-        assert_eq!(value.value.to_bits(), p.value.to_bits());
-        assert_eq!(value.gradient, [0.0; 6]);
-        // Each ray's share of G: the shares add up to G.
-        let s: f64 = image.gain_bits.iter().map(|g| *g as f64).sum();
-        assert!((s - p.value).abs() / p.value < 1e-5, "{s} vs {}", p.value);
+        for measure in VOXEL_GAINS {
+            let p = voxel_gain_by(measure, &grid, &k, &vp, &cfg);
+            let d = voxel_gain_by(measure, &grid, &k, &vp, &dense(&cfg));
+            assert!(((p.value - d.value) / d.value).abs() < 1e-6, "{measure:?}: {} vs {}", p.value, d.value);
+            let dot: f64 = (0..6).map(|c| p.gradient[c] * d.gradient[c]).sum();
+            assert!(dot / (p.gradient_norm() * d.gradient_norm()) > 0.999_999, "{measure:?}");
+            assert!(p.samples * 4 < d.samples, "pruning should skip most samples: {} vs {}", p.samples, d.samples);
+            let request = UtilityRequest::new(&grid, &k, &vp, &cfg).with_measure(measure);
+            let (value, image) = request
+                .value_only()
+                .with_gain_image()
+                .evaluate()
+                .map(|e| (e.utility, e.gain_image.expect("requested")))
+                .unwrap();
+            assert_eq!(value.value.to_bits(), p.value.to_bits(), "{measure:?}");
+            assert_eq!(value.gradient, [0.0; 6]);
+            // Each ray's share of G: the shares add up to G.
+            let s: f64 = image.gain_bits.iter().map(|g| *g as f64).sum();
+            assert!((s - p.value).abs() / p.value < 1e-5, "{measure:?}: {s} vs {}", p.value);
+        }
+    }
+
+    /// On the same view the two visit models count nearly the same voxels: both give a clear
+    /// ray through a voxel's centre a visit of one voxel edge, and differ only in how a ray's
+    /// visit is spread between neighbouring voxels, which matters at the edge of what the view
+    /// sees (here G differs by 4.7 % and the gradients' cosine is 0.992; on `nbv bench`'s view
+    /// by 1.3 %).
+    #[test]
+    fn the_visit_models_agree_on_a_partly_observed_roi() {
+        let (grid, k, vp) = scene();
+        let cfg = UtilityConfig::default();
+        let (tri, chord) = VOXEL_GAINS.map(|m| voxel_gain_by(m, &grid, &k, &vp, &cfg)).into();
+        let rel = (chord.value - tri.value).abs() / tri.value;
+        assert!(rel < 0.1, "trilinear {} vs chord {}", tri.value, chord.value);
+        let dot: f64 = (0..6).map(|c| tri.gradient[c] * chord.gradient[c]).sum();
+        assert!(
+            dot / (tri.gradient_norm() * chord.gradient_norm()) > 0.95,
+            "{:?} vs {:?}",
+            tri.gradient,
+            chord.gradient
+        );
     }
 
     /// Every marcher of the rays' transmittance (one ray at a time, four or eight lanes) and
@@ -350,8 +387,13 @@ mod tests {
         let (grid, k, vp) = scene();
         let cfg = UtilityConfig::default();
         let run = |backend: Backend, gradient: bool| {
-            [cfg, UtilityConfig { stride: 3, ..cfg }].map(|c| {
-                let request = UtilityRequest::new(&grid, &k, &vp, &c).with_measure(GainMeasure::VoxelGain);
+            [
+                (cfg, GainMeasure::VoxelGain),
+                (UtilityConfig { stride: 3, ..cfg }, GainMeasure::VoxelGain),
+                (cfg, GainMeasure::VoxelGainChord),
+            ]
+            .map(|(c, measure)| {
+                let request = UtilityRequest::new(&grid, &k, &vp, &c).with_measure(measure);
                 let request = if gradient { request } else { request.value_only() };
                 request.with_backend(backend).evaluate().unwrap().utility
             })
@@ -406,11 +448,14 @@ mod tests {
         );
         let ratio = is2.gain_bits / is1.gain_bits;
         assert!((ratio - 2.0).abs() < 0.02, "I_s ratio {ratio}");
-        let (g1, g2) = (voxel_gain(&grid, &k, &vp, &cfg), voxel_gain(&grid, &wide, &vp, &cfg));
-        assert!(((g2.value - g1.value) / g1.value).abs() < 1e-3, "G {} vs {}", g1.value, g2.value);
-        // Saturated: every ROI voxel's full bit is counted, once.
-        let voxels = grid.roi_box().len() as f64;
-        assert!((g1.value - voxels).abs() / voxels < 1e-3, "G {} of {voxels} bits", g1.value);
+        for measure in VOXEL_GAINS {
+            let (g1, g2) =
+                (voxel_gain_by(measure, &grid, &k, &vp, &cfg), voxel_gain_by(measure, &grid, &wide, &vp, &cfg));
+            assert!(((g2.value - g1.value) / g1.value).abs() < 1e-3, "{measure:?}: G {} vs {}", g1.value, g2.value);
+            // Saturated: every ROI voxel's full bit is counted, once.
+            let voxels = grid.roi_box().len() as f64;
+            assert!((g1.value - voxels).abs() / voxels < 1e-3, "{measure:?}: G {} of {voxels} bits", g1.value);
+        }
     }
 
     #[test]
@@ -443,10 +488,12 @@ mod tests {
     fn voxel_gain_is_bounded_by_the_roi_entropy_and_vanishes_looking_away() {
         let (grid, k, vp) = scene();
         let total: f64 = grid.roi_box().iter().map(|v| super::field::entropy_bits(grid.semantic(v).1).0).sum();
-        let u = voxel_gain(&grid, &k, &vp, &UtilityConfig::default());
-        assert!(u.value > 0.0 && u.value < total, "{} of {total}", u.value);
-        let away = Viewpoint::new(Vector3::new(-0.31, 0.0, 0.0), Vector3::new(-0.5, 0.0, 0.0));
-        let u = voxel_gain(&grid, &k, &away, &UtilityConfig::default());
-        assert_eq!((u.value, u.gradient, u.rays_marched), (0.0, [0.0; 6], 0));
+        for measure in VOXEL_GAINS {
+            let u = voxel_gain_by(measure, &grid, &k, &vp, &UtilityConfig::default());
+            assert!(u.value > 0.0 && u.value < total, "{measure:?}: {} of {total}", u.value);
+            let away = Viewpoint::new(Vector3::new(-0.31, 0.0, 0.0), Vector3::new(-0.5, 0.0, 0.0));
+            let u = voxel_gain_by(measure, &grid, &k, &away, &UtilityConfig::default());
+            assert_eq!((u.value, u.gradient, u.rays_marched), (0.0, [0.0; 6], 0), "{measure:?}");
+        }
     }
 }

@@ -177,8 +177,8 @@ impl PlannerOutput {
         let what = match (request.gradient, request.measure) {
             (true, GainMeasure::RaySum) => "utility + gradient",
             (false, GainMeasure::RaySum) => "utility value",
-            (true, GainMeasure::VoxelGain) => "voxel gain + gradient",
-            (false, GainMeasure::VoxelGain) => "voxel gain value",
+            (true, GainMeasure::VoxelGain | GainMeasure::VoxelGainChord) => "voxel gain + gradient",
+            (false, GainMeasure::VoxelGain | GainMeasure::VoxelGainChord) => "voxel gain value",
         };
         let u = self.counted(what, request.viewpoint, || request.evaluate().map(|e| e.utility))?;
         if !request.gain_image {

@@ -192,7 +192,7 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
                     GainMeasure::RaySum => 1.0 / u.roi_rays.max(1) as f64,
                     // G per ROI voxel times the samples a ray takes across the ROI: equal to
                     // I_s per ROI ray on a clear ROI seen face on, so α keeps its meaning.
-                    GainMeasure::VoxelGain => {
+                    GainMeasure::VoxelGain | GainMeasure::VoxelGainChord => {
                         let grid = &perception.grid;
                         let samples_across = grid.roi().edge_m / cfg.utility.sample_spacing_m();
                         samples_across / grid.roi_box().len().max(1) as f64

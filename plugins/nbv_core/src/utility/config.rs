@@ -88,16 +88,21 @@ pub enum GainMeasure {
     /// I_s(ξ) = Σ_r Σ_i T·H (paper Eq. 8): a voxel counts once per sample of every ray through it.
     #[default]
     RaySum,
-    /// G(ξ) = Σ_v H(v)·(1 − exp(−S(v))): the expected entropy of the ROI voxels the view observes.
+    /// G(ξ) = Σ_v H(v)·(1 − exp(−S(v))): the expected entropy of the ROI voxels the view observes,
+    /// a ray's visit of v spread trilinearly from points along it.
     VoxelGain,
+    /// G with a ray's visit of v its transmittance-weighted length inside v (its chord): only the
+    /// voxels a ray crosses are visited, as fusion marks them.
+    VoxelGainChord,
 }
 
 impl GainMeasure {
-    /// The name configuration files use (`ray_sum`, `voxel_gain`).
+    /// The name configuration files use (`ray_sum`, `voxel_gain`, `voxel_gain_chord`).
     pub fn name(self) -> &'static str {
         match self {
             GainMeasure::RaySum => "ray_sum",
             GainMeasure::VoxelGain => "voxel_gain",
+            GainMeasure::VoxelGainChord => "voxel_gain_chord",
         }
     }
 }

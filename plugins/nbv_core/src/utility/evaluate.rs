@@ -159,7 +159,7 @@ pub fn evaluate_utility(request: &UtilityRequest) -> Result<UtilityEvaluation, C
         GainMeasure::RaySum => {
             evaluate(r.grid, &info, r.intrinsics, r.viewpoint, r.config, r.gain_image, r.gradient, r.backend)
         }
-        GainMeasure::VoxelGain => super::voxel_gain::evaluate_voxel_gain(
+        GainMeasure::VoxelGain | GainMeasure::VoxelGainChord => super::voxel_gain::evaluate_voxel_gain(
             r.grid,
             &info,
             r.intrinsics,
@@ -168,6 +168,7 @@ pub fn evaluate_utility(request: &UtilityRequest) -> Result<UtilityEvaluation, C
             r.gain_image,
             r.gradient,
             r.backend,
+            r.measure == GainMeasure::VoxelGainChord,
         ),
     }
     .map(|(utility, gain_image)| UtilityEvaluation { utility, gain_image })

@@ -35,6 +35,31 @@
 //! What moves G is the voxels at the edge of what is seen — behind partial occluders, at the
 //! frustum's border, deep in unknown space.
 //!
+//! # Chord visits (`voxel_gain_chord`)
+//! [`super::GainMeasure::VoxelGainChord`] counts a ray's visit of v as the transmittance-weighted
+//! length of the ray inside v, the voxels it crosses only:
+//!
+//! ```text
+//! o_r(v) = s² · (1/ρ) · ∫_{t ∈ r ∩ v} T_r(t) dt,   T_r(t) = T_r(i) on [t_i − Δt/2, t_i + Δt/2)
+//! ```
+//!
+//! with P, S and G as above. It is the m → ∞ limit of the trilinear model above with the tent
+//! weight w replaced by the voxel's indicator: a clear ray through a voxel's centre still gives
+//! o = 1, but no visit spills into neighbours the ray never crosses, the way fusion marks a
+//! ray's voxels (see `crate::fusion`). Its cost is one step of a voxel walk per voxel face the
+//! ray crosses, where the trilinear model visits eight corners at ⌈Δt/ρ⌉ points per sample.
+//! With C(t) = ∫ T from the first sample interval's start (a prefix sum over the intervals), a
+//! piece [t_a, t_b] of the ray inside v weighs C(t_b) − C(t_a), and
+//!
+//! ```text
+//! dC(t) = dC(s_k) + dT(k)·(t − s_k) + T(k)·∂t/∂ξ,   ∂t/∂ξ = −(∂o_a/∂ξ + t ∂d_a/∂ξ) / d_a
+//! ```
+//!
+//! for t in interval k (starting at s_k) on a voxel face of constant coordinate a; the ends of
+//! the marched intervals are fixed distances and do not move. S(v) is continuous in ξ; its
+//! gradient jumps where a ray crosses a voxel's edge (its entry face changes), which the sum
+//! over thousands of rays smooths.
+//!
 //! # The gradient
 //! Forward mode along each ray as for I_s: the transmittance's tangent (a, b) (see
 //! [`super::ray::Transmittance`]) and ∂w/∂x = ∇w give ∂(T·w)/∂ξ = (dT·w + T·∇w·(E + t_j D)) at
@@ -237,6 +262,262 @@ fn visit_run<const GRAD: bool>(
     }
 }
 
+/// How a ray's visits of the ROI voxels are counted.
+#[derive(Clone, Copy)]
+enum VisitModel {
+    /// Trilinear weights from `sub` points per sample interval ([`visit_run`]).
+    Trilinear { sub: usize },
+    /// The ray's length inside each voxel it crosses ([`visit_chords`]).
+    Chord,
+}
+
+/// The world box of the ROI's cells (metres) and what a chord walk needs of the grid.
+struct CellBox {
+    lo_m: Vector3<f64>,
+    hi_m: Vector3<f64>,
+    /// The grid's minimum corner (metres) and voxel edge ρ (metres).
+    min_m: Vector3<f64>,
+    res: f64,
+}
+
+impl CellBox {
+    fn new(cells: &RoiCells, s: &Sampler) -> Self {
+        let res = 1.0 / s.inv_res;
+        let corner = |v: [i64; 3]| s.min + Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64) * res;
+        let hi: [i64; 3] = std::array::from_fn(|k| cells.lo[k] + cells.dims[k]);
+        Self { lo_m: corner(cells.lo), hi_m: corner(hi), min_m: s.min, res }
+    }
+}
+
+/// ∂t/∂ξ of the distance t at which the ray crosses a plane of constant coordinate along `axis`:
+/// from o_a + t d_a = const, ∂t/∂ξ = −(∂o_a/∂ξ + t ∂d_a/∂ξ) / d_a.
+#[inline(always)]
+fn face_tangent(axis: usize, t: f64, inv_d: f64, ray_jac: &[Tangent; 3]) -> Tangent {
+    std::array::from_fn(|c| -((if c == axis { 1.0 } else { 0.0 }) + t * ray_jac[axis][c]) * inv_d)
+}
+
+/// A ray's transmittance integrated along it, C(t) = ∫ T dt from the first sample interval's
+/// start, at each interval's start (and, with the gradient, its tangent): a piece of the ray
+/// then weighs C(t_b) − C(t_a) wherever the intervals' ends fall. Reused between rays.
+#[derive(Default)]
+struct ChordScratch {
+    cum: Vec<f64>,
+    /// T and the start (m) of each interval the walk crosses.
+    trans: Vec<f64>,
+    starts: Vec<f64>,
+    dcum: Vec<Tangent>,
+    /// dT per sample as a 6-vector (a·E + b·D).
+    dtrans: Vec<Tangent>,
+}
+
+/// One ray's [`ChordScratch`] filled, with what evaluating C(t) needs, and the interval of
+/// the last end asked for (the walk asks in increasing t).
+struct Prefix<'a> {
+    cum: &'a [f64],
+    trans: &'a [f64],
+    starts: &'a [f64],
+    dcum: &'a [Tangent],
+    dtrans: &'a [Tangent],
+    inv_d: [f64; 3],
+    ray_jac: &'a [Tangent; 3],
+    /// Index into the arrays of the interval holding the last end.
+    at: usize,
+}
+
+impl Prefix<'_> {
+    /// C(t) and dC(t) for an end at distance `t` on a face along `axis` (usize::MAX: a fixed
+    /// distance, which does not move with ξ), t no less than the last end's.
+    #[inline(always)]
+    fn at<const GRAD: bool>(&mut self, t: f64, axis: usize) -> (f64, Tangent) {
+        let mut j = self.at;
+        while j + 1 < self.trans.len() && t >= self.starts[j + 1] {
+            j += 1;
+        }
+        self.at = j;
+        let (trans, from) = (self.trans[j], t - self.starts[j]);
+        let c = self.cum[j] + trans * from;
+        let mut dc = [0.0; 6];
+        if GRAD {
+            let (base, dtk) = (&self.dcum[j], &self.dtrans[j]);
+            let face =
+                if axis != usize::MAX { face_tangent(axis, t, self.inv_d[axis], self.ray_jac) } else { [0.0; 6] };
+            for x in 0..6 {
+                dc[x] = base[x] + dtk[x] * from + trans * face[x];
+            }
+        }
+        (c, dc)
+    }
+}
+
+/// Hands every visit of one ray to an ROI voxel to `visit(cell, weight, tangent)` as
+/// [`visit_run`] does, with the chord model: the ray's path through the ROI's cells is cut at
+/// the voxel faces, and the piece [t_a, t_b] inside voxel v visits it with ∫ T dt / Δt over the
+/// piece, T(i) being constant over sample i's interval [t_i − Δt/2, t_i + Δt/2) (so the same
+/// scaling by s²·Δt/ρ makes o_r(v) = s²·∫ T dt / ρ, a transmittance-weighted length in voxel
+/// edges). The integral is C(t_b) − C(t_a) ([`ChordScratch`]); its tangent moves with each
+/// end: dC(t) = dC(s_k) + dT(k)·(t − s_k) + T(k)·∂t/∂ξ for t in interval k starting at s_k,
+/// where a face's ∂t/∂ξ is [`face_tangent`]'s and a walk's end at an interval's end (a fixed
+/// distance) does not move.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn visit_chords<const GRAD: bool>(
+    cells: &RoiCells,
+    cell_box: &CellBox,
+    setup: &RaySetup,
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    ray_jac: &[Tangent; 3],
+    span: &SampleSpan,
+    run: TransmittanceRun,
+    scratch: &mut ChordScratch,
+    mut visit: impl FnMut(usize, f64, &Tangent),
+) {
+    let samples = run.len();
+    if samples == 0 {
+        return;
+    }
+    let (dt, inv_dt) = (setup.dt, 1.0 / setup.dt);
+    let inv_d = [1.0 / d.x, 1.0 / d.y, 1.0 / d.z];
+    // Entry into and exit from the cells' box, with the axis of the face crossed there.
+    let (mut enter, mut leave) = ((f64::NEG_INFINITY, usize::MAX), (f64::INFINITY, usize::MAX));
+    for k in 0..3 {
+        if inv_d[k].is_infinite() {
+            if o[k] < cell_box.lo_m[k] || o[k] >= cell_box.hi_m[k] {
+                return;
+            }
+            continue;
+        }
+        let a = (cell_box.lo_m[k] - o[k]) * inv_d[k];
+        let b = (cell_box.hi_m[k] - o[k]) * inv_d[k];
+        let (near, far) = if a < b { (a, b) } else { (b, a) };
+        if near > enter.0 {
+            enter = (near, k);
+        }
+        if far < leave.0 {
+            leave = (far, k);
+        }
+    }
+    // The walk covers the marched samples' intervals only.
+    let first = span.start;
+    let begin = setup.near + dt * first as f64 - 0.5 * dt;
+    let end = begin + dt * samples as f64;
+    let (t0, axis0) = if enter.0 > begin { enter } else { (begin, usize::MAX) };
+    let (t_end, end_axis) = if leave.0 < end { leave } else { (end, usize::MAX) };
+    // (Written so that a NaN bound returns too.)
+    if t0.partial_cmp(&t_end) != Some(std::cmp::Ordering::Less) {
+        return;
+    }
+    // The intervals the walk crosses, k0..=k1 of the run, with C, T and the start of each.
+    // (The cast truncates, which is ⌊·⌋ for t ≥ begin, and saturates below it to 0.)
+    let interval = |t: f64| (((t - begin) * inv_dt) as usize).min(samples - 1);
+    let (k0, k1) = (interval(t0), interval(t_end));
+    let ChordScratch { cum, trans, starts, dcum, dtrans } = scratch;
+    cum.clear();
+    trans.clear();
+    starts.clear();
+    cum.push(0.0);
+    for k in k0..=k1 {
+        let tk = run.value(k);
+        trans.push(tk);
+        starts.push(begin + dt * k as f64);
+        cum.push(cum[k - k0] + tk * dt);
+    }
+    if GRAD {
+        dcum.clear();
+        dtrans.clear();
+        dcum.push([0.0; 6]);
+        for k in k0..=k1 {
+            let (a, b) = run.tangent(k);
+            let dtk: Tangent = std::array::from_fn(|c| {
+                let direct = if c < 3 { a[c] } else { 0.0 };
+                direct + b[0] * ray_jac[0][c] + b[1] * ray_jac[1][c] + b[2] * ray_jac[2][c]
+            });
+            let last = dcum[k - k0];
+            dcum.push(std::array::from_fn(|c| last[c] + dtk[c] * dt));
+            dtrans.push(dtk);
+        }
+    }
+    let mut prefix = Prefix { cum, trans, starts, dcum, dtrans, inv_d, ray_jac, at: 0 };
+    let mut integral = |t: f64, axis: usize| prefix.at::<GRAD>(t, axis);
+    // The voxel the walk starts in (from a point just inside it), as a local index into the
+    // cells, and how many steps along each axis stay inside the box.
+    let mid = t0 + 1e-9 * (t_end - t0).min(dt);
+    let x = o + d * mid;
+    let v: [i64; 3] = std::array::from_fn(|k| {
+        let g = ((x[k] - cell_box.min_m[k]) / cell_box.res).floor() as i64;
+        g.clamp(cells.lo[k], cells.lo[k] + cells.dims[k] - 1)
+    });
+    let l: [i64; 3] = std::array::from_fn(|k| v[k] - cells.lo[k]);
+    let stride = [1, cells.dims[0], cells.dims[0] * cells.dims[1]];
+    let mut cell = l[0] + l[1] * stride[1] + l[2] * stride[2];
+    let step: [i64; 3] = std::array::from_fn(|k| if d[k] > 0.0 { stride[k] } else { -stride[k] });
+    let mut steps_left: [i64; 3] = std::array::from_fn(|k| if d[k] > 0.0 { cells.dims[k] - 1 - l[k] } else { l[k] });
+    // The next voxel face along each axis.
+    let face_t = |k: usize, v: i64| {
+        if inv_d[k].is_infinite() {
+            return f64::INFINITY;
+        }
+        let plane = cell_box.min_m[k] + (v + i64::from(d[k] > 0.0)) as f64 * cell_box.res;
+        (plane - o[k]) * inv_d[k]
+    };
+    let mut vk = v;
+    let mut next_face = [face_t(0, v[0]), face_t(1, v[1]), face_t(2, v[2])];
+    let (mut c_start, mut dc_start) = integral(t0, axis0);
+    loop {
+        let a01 = usize::from(next_face[1] < next_face[0]);
+        let axis = if next_face[2] < next_face[a01] { 2 } else { a01 };
+        let last = next_face[axis] >= t_end;
+        let (c_end, dc_end) = if last { integral(t_end, end_axis) } else { integral(next_face[axis], axis) };
+        let weight = c_end - c_start;
+        if weight > 0.0 && has_entropy(cells.prob[cell as usize]) {
+            let mut tangent = [0.0; 6];
+            if GRAD {
+                for x in 0..6 {
+                    tangent[x] = (dc_end[x] - dc_start[x]) * inv_dt;
+                }
+            }
+            visit(cell as usize, weight * inv_dt, &tangent);
+        }
+        if last || steps_left[axis] == 0 {
+            return;
+        }
+        steps_left[axis] -= 1;
+        cell += step[axis];
+        vk[axis] += if d[axis] > 0.0 { 1 } else { -1 };
+        next_face[axis] = face_t(axis, vk[axis]);
+        (c_start, dc_start) = (c_end, dc_end);
+    }
+}
+
+/// One marched ray as the visit passes read it.
+struct RayVisits<'a> {
+    d: &'a Vector3<f64>,
+    ray_jac: &'a [Tangent; 3],
+    span: &'a SampleSpan,
+    run: TransmittanceRun<'a>,
+}
+
+/// The visits of one ray by `model` ([`visit_run`] or [`visit_chords`]).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn visit_ray<const GRAD: bool>(
+    model: VisitModel,
+    s: &Sampler,
+    setup: &RaySetup,
+    cells: &RoiCells,
+    cell_box: &CellBox,
+    o: &Vector3<f64>,
+    ray: &RayVisits,
+    chord: &mut ChordScratch,
+    visit: impl FnMut(usize, f64, &Tangent),
+) {
+    let RayVisits { d, ray_jac, span, run } = *ray;
+    match model {
+        VisitModel::Trilinear { sub } => visit_run::<GRAD>(s, setup, cells, sub, o, d, ray_jac, span, run, visit),
+        VisitModel::Chord => visit_chords::<GRAD>(cells, cell_box, setup, o, d, ray_jac, span, run, chord, visit),
+    }
+}
+
 /// ∂d_k/∂ξ_c of the ray with camera-frame direction `dc` (zeros without the gradient).
 fn ray_jacobian(view: &ViewRays, dc: &Vector3<f64>, gradient: bool) -> [Tangent; 3] {
     let mut out = [[0.0; 6]; 3];
@@ -309,6 +590,8 @@ struct BlockScratch {
     block: u64,
     /// The transmittance of the rays of the group being marched.
     runs: TransmittanceRuns,
+    /// The chord model's integrals of one ray.
+    chord: ChordScratch,
 }
 
 thread_local! {
@@ -328,7 +611,8 @@ struct BlockMarch<'a> {
     view: &'a ViewRays<'a>,
     sampler: &'a Sampler<'a>,
     cells: &'a RoiCells,
-    sub: usize,
+    cell_box: &'a CellBox,
+    visits: VisitModel,
     gradient: bool,
     /// The marcher of the rays' transmittance (several rays per instruction, the same bits).
     backend: Backend,
@@ -416,7 +700,7 @@ impl BlockMarch<'_> {
         scratch.touched.clear();
         let (mut marched, mut total_samples) = (0, 0u64);
         {
-            let BlockScratch { s: acc_s, ds: acc_ds, stamp, touched, block: this_block, runs } = &mut *scratch;
+            let BlockScratch { s: acc_s, ds: acc_ds, stamp, touched, block: this_block, runs, chord } = &mut *scratch;
             let this_block = *this_block;
             let mut add = |cell: usize, weight: f64, tangent: &Tangent| {
                 if stamp[cell] != this_block {
@@ -430,7 +714,7 @@ impl BlockMarch<'_> {
                     }
                 }
             };
-            let (s, setup, origin, sub) = (self.sampler, &view.setup, &view.origin, self.sub);
+            let (s, setup, origin) = (self.sampler, &view.setup, &view.origin);
             let lanes = self.backend.lanes();
             let mut rays: Vec<RayLane> = Vec::with_capacity(lanes);
             for r in block.first..block.end {
@@ -452,14 +736,35 @@ impl BlockMarch<'_> {
                     for (l, ray) in rays.iter().enumerate() {
                         let Some(span) = &ray.span else { continue };
                         let run = runs.lane(l);
+                        let ray = RayVisits { d: &ray.d, ray_jac: &ray.ray_jac, span, run };
                         if gradient {
-                            visit_run::<true>(s, setup, cells, sub, origin, &ray.d, &ray.ray_jac, span, run, &mut add);
+                            visit_ray::<true>(
+                                self.visits,
+                                s,
+                                setup,
+                                cells,
+                                self.cell_box,
+                                origin,
+                                &ray,
+                                chord,
+                                &mut add,
+                            );
                         } else {
-                            visit_run::<false>(s, setup, cells, sub, origin, &ray.d, &ray.ray_jac, span, run, &mut add);
+                            visit_ray::<false>(
+                                self.visits,
+                                s,
+                                setup,
+                                cells,
+                                self.cell_box,
+                                origin,
+                                &ray,
+                                chord,
+                                &mut add,
+                            );
                         }
-                        if run.len() > 0 {
+                        if ray.run.len() > 0 {
                             marched += 1;
-                            total_samples += run.len() as u64;
+                            total_samples += ray.run.len() as u64;
                         }
                     }
                 }
@@ -509,17 +814,31 @@ pub(super) fn evaluate_voxel_gain(
     want_image: bool,
     want_gradient: bool,
     backend: Backend,
+    chords: bool,
 ) -> Result<(Utility, Option<GainImage>), CoreError> {
     let view = ViewRays::new(grid, info, intrinsics, viewpoint, config)?;
     let backend = marcher(backend, config)?;
     let sampler = Sampler::new(grid, info);
     let cells = RoiCells::new(info);
+    let cell_box = CellBox::new(&cells, &sampler);
     let scale = view.setup.dt / grid.spec().resolution_m * (view.stride as f64).powi(2);
-    // Visit points per sample: at most one voxel edge apart along the ray.
-    let sub = (view.setup.dt / grid.spec().resolution_m).ceil().max(1.0) as usize;
+    let visits = if chords {
+        VisitModel::Chord
+    } else {
+        // Visit points per sample: at most one voxel edge apart along the ray.
+        VisitModel::Trilinear { sub: (view.setup.dt / grid.spec().resolution_m).ceil().max(1.0) as usize }
+    };
     let rows = view.row_range.clone();
     let blocks = rows.len().div_ceil(BLOCK_ROWS as usize) as u32;
-    let march = BlockMarch { view: &view, sampler: &sampler, cells: &cells, sub, gradient: want_gradient, backend };
+    let march = BlockMarch {
+        view: &view,
+        sampler: &sampler,
+        cells: &cells,
+        cell_box: &cell_box,
+        visits,
+        gradient: want_gradient,
+        backend,
+    };
     let per_block: Vec<BlockVisits> = (0..blocks)
         .into_par_iter()
         .map(|b| {
@@ -566,27 +885,20 @@ pub(super) fn evaluate_voxel_gain(
                     return row;
                 }
                 let mut runs = TransmittanceRuns::default();
+                let mut chord = ChordScratch::default();
                 for c in view.col_range.clone() {
                     let (_, d) = view.ray_directions(r, c);
                     let mut share = 0.0;
                     let (setup, origin, no_jac) = (&view.setup, &view.origin, [[0.0; 6]; 3]);
                     if let Some(span) = sample_span(setup, origin, &d) {
                         runs.march::<false>(&sampler, setup, origin, &d, &span);
-                        let run = runs.lane(0);
-                        visit_run::<false>(
-                            &sampler,
-                            setup,
-                            &cells,
-                            sub,
-                            origin,
-                            &d,
-                            &no_jac,
-                            &span,
-                            run,
-                            |cell, weight, _| {
-                                let s = total.s[cell];
-                                share += cells.entropy(cell) * (1.0 - (-s).exp()) * weight * scale / s;
-                            },
+                        let ray = RayVisits { d: &d, ray_jac: &no_jac, span: &span, run: runs.lane(0) };
+                        let share_of = |cell: usize, weight: f64, _: &Tangent| {
+                            let s = total.s[cell];
+                            share += cells.entropy(cell) * (1.0 - (-s).exp()) * weight * scale / s;
+                        };
+                        visit_ray::<false>(
+                            visits, &sampler, setup, &cells, &cell_box, origin, &ray, &mut chord, share_of,
                         );
                     }
                     row[c as usize] = share as f32;
