@@ -306,7 +306,11 @@ impl BenchReport {
             ("I_s dense (unpruned) reference".into(), ms(self.utility_dense_ms), "scalar".into()),
             ("voxel gain G + exact gradient, same view".into(), ms(self.voxel_gain_ms), gain_path.clone()),
             ("G value only".into(), ms(self.voxel_gain_value_ms), gain_path.clone()),
-            ("G with chord visits (`voxel_gain_chord`) + exact gradient".into(), ms(self.voxel_gain_chord_ms), gain_path.clone()),
+            (
+                "G with chord visits (`voxel_gain_chord`) + exact gradient".into(),
+                ms(self.voxel_gain_chord_ms),
+                gain_path.clone(),
+            ),
             ("G with chord visits, value only".into(), ms(self.voxel_gain_chord_value_ms), gain_path),
             ("render a 960 × 540 RGB-D frame (stage4, depth buffer)".into(), ms(self.render_ms), "–".into()),
             (

@@ -42,8 +42,9 @@ enum Command {
     Ablation(ablation::AblationArgs),
     /// Plant presets as files: `nbv plant export --plant stage4 --out plant.glb`.
     Plant(plant::PlantArgs),
-    /// How well the ray sum I_s and the voxel gain G rank local candidates by what they really
-    /// gain (ROI coverage, target visibility) on copies of the map; counted in no results.
+    /// How well the ray sum I_s and the voxel gain G (both visit models) rank local candidates
+    /// by what they really gain (ROI coverage, target visibility) on copies of the map; counted
+    /// in no results.
     Diagnose(diagnose::DiagnoseArgs),
     /// Scan a whole plant: a global sweep finds the nodes, then a local planner takes
     /// next-best views of each tracked node in turn, on the same map; prints every node found
@@ -231,8 +232,9 @@ pub struct RunArgs {
     #[arg(long)]
     fixed_step: bool,
     /// What the planner's utility counts: ray_sum (the paper's I_s, a voxel once per ray and
-    /// sample through it) or voxel_gain (G, each ROI voxel's entropy once, weighted by the
-    /// chance the view observes it). Default: the planner's own (ScreenedNBV: voxel_gain,
+    /// sample through it), voxel_gain (G, each ROI voxel's entropy once, weighted by the
+    /// chance the view observes it) or voxel_gain_chord (G with a ray's visits the lengths it
+    /// runs inside the voxels it crosses, at about 0.6× the cost). Default: the planner's own (ScreenedNBV: voxel_gain,
     /// GradientNBV and SamplingNBV: ray_sum). Only for planners that evaluate a utility.
     #[arg(long, value_enum, value_name = "MEASURE", conflicts_with = "config")]
     objective: Option<ObjectiveArg>,

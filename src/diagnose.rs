@@ -2,10 +2,10 @@
 //!
 //! At every planned view of every trial (the trajectory is the `--planner`'s own, unchanged), K
 //! local candidates are drawn as SamplingNBV draws them, from a stream of their own. Each is
-//! scored with the ray sum I_s and the voxel gain G, then taken on a copy of the map: the
-//! candidate's frame is rendered (the trial's depth noise), fused into the copy, and what it
-//! gained is measured: the ROI coverage gained (points) and the target's visible fraction in
-//! that frame. Per view, the Spearman rank correlation ρ of each measure with each gain over the
+//! scored with the ray sum I_s and the voxel gain G (with trilinear and with chord visits),
+//! then taken on a copy of the map: the candidate's frame is rendered (the trial's depth
+//! noise), fused into the copy, and what it gained is measured: the ROI coverage gained
+//! (points) and the target's visible fraction in that frame. Per view, the Spearman rank correlation ρ of each measure with each gain over the
 //! K candidates; the table gives the mean ρ over views with its standard error.
 //!
 //! Nothing here is counted in any planner's results: the candidates' evaluations are not
@@ -61,11 +61,12 @@ pub struct DiagnoseArgs {
     pub scenes: SceneArgs,
 }
 
-/// One candidate: its two scores and what it really gained.
+/// One candidate: its scores and what it really gained.
 #[derive(Clone, Copy, Debug)]
 struct Candidate {
     ray_sum_bits: f64,
     voxel_gain_bits: f64,
+    voxel_gain_chord_bits: f64,
     coverage_gain_pts: f64,
     target_visible: f64,
 }
@@ -127,6 +128,7 @@ fn diagnose_view(
                 UtilityRequest::new(grid, &cfg.camera, c, &cfg.utility).value_only().with_measure(m).evaluate()
             };
             let (ray_sum, voxel_gain) = (score(GainMeasure::RaySum).ok()?, score(GainMeasure::VoxelGain).ok()?);
+            let voxel_gain_chord = score(GainMeasure::VoxelGainChord).ok()?;
             let frame = render_frame(&scene.raycaster, &cfg.camera, &c.pose(), &cfg.depth_noise, noise_seed);
             let mut copy = grid.clone();
             fuse_depth(&mut copy, &cfg.camera, &frame.pose, &frame.depth, None).ok()?;
@@ -134,6 +136,7 @@ fn diagnose_view(
             Some(Candidate {
                 ray_sum_bits: ray_sum.utility.gain_bits,
                 voxel_gain_bits: voxel_gain.utility.gain_bits,
+                voxel_gain_chord_bits: voxel_gain_chord.utility.gain_bits,
                 coverage_gain_pts: 100.0 * (copy.roi_coverage() - before),
                 target_visible: seen.iter().find(|v| v.node == target).map_or(0.0, |v| v.fraction()),
             })
@@ -218,8 +221,11 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     type Pick = fn(&Candidate) -> f64;
-    let measures: [(&str, Pick); 2] =
-        [("I_s (ray sum)", |c| c.ray_sum_bits), ("G (voxel gain)", |c| c.voxel_gain_bits)];
+    let measures: [(&str, Pick); 3] = [
+        ("I_s (ray sum)", |c| c.ray_sum_bits),
+        ("G (voxel gain)", |c| c.voxel_gain_bits),
+        ("G, chord visits", |c| c.voxel_gain_chord_bits),
+    ];
     let gains: [(&str, Pick); 2] =
         [("ROI coverage gained", |c| c.coverage_gain_pts), ("target visible fraction", |c| c.target_visible)];
     let all: Vec<&Vec<Candidate>> = views.iter().flatten().filter(|v| v.len() >= 3).collect();

@@ -17,8 +17,8 @@
 //! Adam on −log(mean gain) with learning rate 0.03 (the authors' released code) is an option;
 //! Adam normalises its steps, so they do not shrink with the gain.
 //!
-//! With `objective: voxel_gain` the ascent climbs the voxel gain G (each ROI voxel counted
-//! once) instead of I_s, as f = G · N_s / |ROI| with N_s = edge / Δt the samples a ray takes
+//! With `objective: voxel_gain` (or `voxel_gain_chord`) the ascent climbs the voxel gain G
+//! (each ROI voxel counted once) instead of I_s, as f = G · N_s / |ROI| with N_s = edge / Δt the samples a ray takes
 //! across the ROI: on a clear ROI seen face on every ROI ray's I_s is N_s·H and every voxel's
 //! G is H, so the two f agree there and α = 0.065 means the same step.
 //!

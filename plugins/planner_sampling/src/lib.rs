@@ -2,8 +2,8 @@
 //!
 //! SamplingNBV (paper §V): N_c = 10 local candidates (`candidates`), p_c and p_t each uniform
 //! within 0.1 m of the current ones and projected onto the constraints; I_s is evaluated for each
-//! (N_c utility calls per view) and the best one is taken. With `objective: voxel_gain` the
-//! candidates are ranked by the voxel gain G instead (an ablation: does the objective alone
+//! (N_c utility calls per view) and the best one is taken. With `objective: voxel_gain` (or
+//! `voxel_gain_chord`) the candidates are ranked by the voxel gain G instead (an ablation: does the objective alone
 //! change SamplingNBV?). When the arm cannot take it (unreachable or colliding), the next best is
 //! tried, down the ranking; when none can be taken the camera stays.
 

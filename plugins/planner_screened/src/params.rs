@@ -43,8 +43,8 @@ pub struct ScreenedParams {
     /// Rank candidates by the predicted slope g·δ / ‖δ‖ (bits per metre of ξ) instead of the
     /// predicted gain g·δ: the gradient says which way, not how far.
     pub rank_by_slope: bool,
-    /// What the gradient, the probes and the stay rule evaluate: the voxel gain G (the default)
-    /// or the paper's ray sum I_s.
+    /// What the gradient, the probes and the stay rule evaluate: the voxel gain G (the default;
+    /// `voxel_gain_chord` for G with chord visits) or the paper's ray sum I_s.
     pub objective: GainMeasure,
 }
 
