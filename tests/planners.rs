@@ -61,6 +61,34 @@ fn planners_are_deterministic_per_seed() {
     assert_ne!(trial(&dir, "random", "3", "5", "top"), trial(&dir, "random", "3", "6", "top"));
 }
 
+/// `--objective voxel_gain_chord` reaches the planner: ScreenedNBV still spends three calls per
+/// view, records its own utility (not the trilinear G's), uncovers the ROI, and gives the same
+/// bits for the same seed.
+#[test]
+fn screened_nbv_on_chord_visits_is_its_own_deterministic_objective() {
+    let dir = scratch_dir("chord-objective");
+    let run_with = |objective: &str, name: &str| {
+        let json = dir.join(format!("{name}.json"));
+        let out = run(&[
+            "run", "--scene", "occlusion", "--occluder", "left", "--planner", "screened", "--objective", objective,
+            "--views", "4", "--seed", "2", "--no-record", "--metrics", json.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{objective}: {}", String::from_utf8_lossy(&out.stderr));
+        metrics(&json)["views"].as_array().unwrap().clone()
+    };
+    let chord = run_with("voxel_gain_chord", "chord");
+    assert_eq!(chord, run_with("voxel_gain_chord", "chord-again"), "same seed, same bits");
+    for (k, v) in chord.iter().enumerate() {
+        assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "three calls per view");
+    }
+    let c = col(&chord, "roi_coverage");
+    assert!(c[4] > c[0] + 30.0, "coverage {c:?}");
+    let trilinear = run_with("voxel_gain", "trilinear");
+    let utility = |views: &[serde_json::Value]| views[1]["utility"].as_f64().unwrap();
+    assert!(utility(&chord) > 0.0);
+    assert_ne!(utility(&chord), utility(&trilinear), "the chord objective is recorded, not G's");
+}
+
 /// One occlusion trial, run as `nbv experiment occlusion` runs it (trial `trial` of `seed`).
 fn experiment_trial(
     dir: &std::path::Path,
