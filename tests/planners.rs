@@ -5,8 +5,20 @@ mod common;
 use common::*;
 
 fn trial(dir: &std::path::Path, planner: &str, views: &str, seed: &str, side: &str) -> Vec<serde_json::Value> {
-    let json = dir.join(format!("{planner}-{views}-{seed}-{side}.json"));
-    let out = run(&[
+    trial_with(dir, planner, views, seed, side, &[])
+}
+
+/// [`trial`] with more arguments to `nbv run`, and a metrics file of its own.
+fn trial_with(
+    dir: &std::path::Path,
+    planner: &str,
+    views: &str,
+    seed: &str,
+    side: &str,
+    extra: &[&str],
+) -> Vec<serde_json::Value> {
+    let json = dir.join(format!("{planner}-{views}-{seed}-{side}{}.json", extra.join("")));
+    let mut args = vec![
         "run",
         "--scene",
         "occlusion",
@@ -21,8 +33,10 @@ fn trial(dir: &std::path::Path, planner: &str, views: &str, seed: &str, side: &s
         "--no-record",
         "--metrics",
         json.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{planner}: {}", String::from_utf8_lossy(&out.stderr));
+    ];
+    args.extend_from_slice(extra);
+    let out = run(&args);
+    assert!(out.status.success(), "{planner} {extra:?}: {}", String::from_utf8_lossy(&out.stderr));
     metrics(&json)["views"].as_array().unwrap().clone()
 }
 
@@ -67,23 +81,15 @@ fn planners_are_deterministic_per_seed() {
 #[test]
 fn screened_nbv_on_chord_visits_is_its_own_deterministic_objective() {
     let dir = scratch_dir("chord-objective");
-    let run_with = |objective: &str, name: &str| {
-        let json = dir.join(format!("{name}.json"));
-        let out = run(&[
-            "run", "--scene", "occlusion", "--occluder", "left", "--planner", "screened", "--objective", objective,
-            "--views", "4", "--seed", "2", "--no-record", "--metrics", json.to_str().unwrap(),
-        ]);
-        assert!(out.status.success(), "{objective}: {}", String::from_utf8_lossy(&out.stderr));
-        metrics(&json)["views"].as_array().unwrap().clone()
-    };
-    let chord = run_with("voxel_gain_chord", "chord");
-    assert_eq!(chord, run_with("voxel_gain_chord", "chord-again"), "same seed, same bits");
+    let run_with = |objective: &str| trial_with(&dir, "screened", "4", "2", "left", &["--objective", objective]);
+    let chord = run_with("voxel_gain_chord");
+    assert_eq!(chord, run_with("voxel_gain_chord"), "same seed, same bits");
     for (k, v) in chord.iter().enumerate() {
         assert_eq!(v["utility_calls"].as_u64().unwrap(), 3 * k as u64, "three calls per view");
     }
     let c = col(&chord, "roi_coverage");
     assert!(c[4] > c[0] + 30.0, "coverage {c:?}");
-    let trilinear = run_with("voxel_gain", "trilinear");
+    let trilinear = run_with("voxel_gain");
     let utility = |views: &[serde_json::Value]| views[1]["utility"].as_f64().unwrap();
     assert!(utility(&chord) > 0.0);
     assert_ne!(utility(&chord), utility(&trilinear), "the chord objective is recorded, not G's");

@@ -497,24 +497,32 @@ struct RayVisits<'a> {
     run: TransmittanceRun<'a>,
 }
 
-/// The visits of one ray by `model` ([`visit_run`] or [`visit_chords`]).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn visit_ray<const GRAD: bool>(
+/// What every ray's visits of one view share: the model, the fields, the march set-up, the
+/// ROI's cells and the camera centre.
+struct VisitPass<'a> {
     model: VisitModel,
-    s: &Sampler,
-    setup: &RaySetup,
-    cells: &RoiCells,
-    cell_box: &CellBox,
-    o: &Vector3<f64>,
-    ray: &RayVisits,
-    chord: &mut ChordScratch,
-    visit: impl FnMut(usize, f64, &Tangent),
-) {
-    let RayVisits { d, ray_jac, span, run } = *ray;
-    match model {
-        VisitModel::Trilinear { sub } => visit_run::<GRAD>(s, setup, cells, sub, o, d, ray_jac, span, run, visit),
-        VisitModel::Chord => visit_chords::<GRAD>(cells, cell_box, setup, o, d, ray_jac, span, run, chord, visit),
+    sampler: &'a Sampler<'a>,
+    setup: &'a RaySetup,
+    cells: &'a RoiCells,
+    cell_box: &'a CellBox,
+    origin: &'a Vector3<f64>,
+}
+
+impl VisitPass<'_> {
+    /// The visits of one ray by the model ([`visit_run`] or [`visit_chords`]).
+    #[inline(always)]
+    fn ray<const GRAD: bool>(
+        &self,
+        ray: &RayVisits,
+        chord: &mut ChordScratch,
+        visit: impl FnMut(usize, f64, &Tangent),
+    ) {
+        let Self { model, sampler: s, setup, cells, cell_box, origin: o } = *self;
+        let RayVisits { d, ray_jac, span, run } = *ray;
+        match model {
+            VisitModel::Trilinear { sub } => visit_run::<GRAD>(s, setup, cells, sub, o, d, ray_jac, span, run, visit),
+            VisitModel::Chord => visit_chords::<GRAD>(cells, cell_box, setup, o, d, ray_jac, span, run, chord, visit),
+        }
     }
 }
 
@@ -714,7 +722,9 @@ impl BlockMarch<'_> {
                     }
                 }
             };
-            let (s, setup, origin) = (self.sampler, &view.setup, &view.origin);
+            let (setup, origin) = (&view.setup, &view.origin);
+            let pass =
+                VisitPass { model: self.visits, sampler: self.sampler, setup, cells, cell_box: self.cell_box, origin };
             let lanes = self.backend.lanes();
             let mut rays: Vec<RayLane> = Vec::with_capacity(lanes);
             for r in block.first..block.end {
@@ -738,29 +748,9 @@ impl BlockMarch<'_> {
                         let run = runs.lane(l);
                         let ray = RayVisits { d: &ray.d, ray_jac: &ray.ray_jac, span, run };
                         if gradient {
-                            visit_ray::<true>(
-                                self.visits,
-                                s,
-                                setup,
-                                cells,
-                                self.cell_box,
-                                origin,
-                                &ray,
-                                chord,
-                                &mut add,
-                            );
+                            pass.ray::<true>(&ray, chord, &mut add);
                         } else {
-                            visit_ray::<false>(
-                                self.visits,
-                                s,
-                                setup,
-                                cells,
-                                self.cell_box,
-                                origin,
-                                &ray,
-                                chord,
-                                &mut add,
-                            );
+                            pass.ray::<false>(&ray, chord, &mut add);
                         }
                         if ray.run.len() > 0 {
                             marched += 1;
@@ -874,6 +864,14 @@ pub(super) fn evaluate_voxel_gain(
             }
         }
     }
+    let image_pass = VisitPass {
+        model: visits,
+        sampler: &sampler,
+        setup: &view.setup,
+        cells: &cells,
+        cell_box: &cell_box,
+        origin: &view.origin,
+    };
     let image = want_image.then(|| {
         // Each ray's share of G: of every voxel it visits, the part of H·P in proportion to its
         // visit, o_r(v) / S(v). The shares sum to G.
@@ -897,9 +895,7 @@ pub(super) fn evaluate_voxel_gain(
                             let s = total.s[cell];
                             share += cells.entropy(cell) * (1.0 - (-s).exp()) * weight * scale / s;
                         };
-                        visit_ray::<false>(
-                            visits, &sampler, setup, &cells, &cell_box, origin, &ray, &mut chord, share_of,
-                        );
+                        image_pass.ray::<false>(&ray, &mut chord, share_of);
                     }
                     row[c as usize] = share as f32;
                 }
