@@ -32,7 +32,20 @@ pub fn line_box_interval(
     lo: &Vector3<f64>,
     hi: &Vector3<f64>,
 ) -> Option<(f64, f64)> {
-    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    // Inlined, the unused axes cost nothing.
+    line_box_faces(o, inv_d, lo, hi).map(|((t0, _), (t1, _))| (t0, t1))
+}
+
+/// [`line_box_interval`] with the axis of the face the line enters and leaves by, `(t, axis)`
+/// each (`usize::MAX` for an unbounded end: no slab constrains it).
+#[inline(always)]
+pub fn line_box_faces(
+    o: &Vector3<f64>,
+    inv_d: &[f64; 3],
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+) -> Option<((f64, usize), (f64, usize))> {
+    let (mut t0, mut t1) = ((f64::NEG_INFINITY, usize::MAX), (f64::INFINITY, usize::MAX));
     for k in 0..3 {
         let inv = inv_d[k];
         if inv.is_infinite() {
@@ -45,8 +58,8 @@ pub fn line_box_interval(
             // Plain comparisons: neither is NaN (inv is finite here), so they pick what
             // `f64::min`/`max` would, without those functions' NaN handling.
             let (near, far) = if a < b { (a, b) } else { (b, a) };
-            t0 = if near > t0 { near } else { t0 };
-            t1 = if far < t1 { far } else { t1 };
+            t0 = if near > t0.0 { (near, k) } else { t0 };
+            t1 = if far < t1.0 { (far, k) } else { t1 };
         }
     }
     Some((t0, t1))

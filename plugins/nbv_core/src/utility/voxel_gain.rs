@@ -91,6 +91,7 @@ use super::ray::{sample_span, RaySetup, SampleSpan, TransmittanceRun, Transmitta
 use super::Backend;
 use super::{GainImage, Utility};
 use crate::camera::{CameraIntrinsics, Viewpoint};
+use crate::geometry::line_box_faces;
 use crate::grid::VoxelGrid;
 use crate::CoreError;
 
@@ -217,14 +218,7 @@ fn visit_run<const GRAD: bool>(
             continue;
         }
         // dT as a 6-vector: a·E + b·D.
-        let mut dt6 = [0.0; 6];
-        if GRAD {
-            let (a, b) = run.tangent(sample);
-            for (c, v) in dt6.iter_mut().enumerate() {
-                let direct = if c < 3 { a[c] } else { 0.0 };
-                *v = direct + b[0] * ray_jac[0][c] + b[1] * ray_jac[1][c] + b[2] * ray_jac[2][c];
-            }
-        }
+        let dt6 = if GRAD { transmittance_tangent(run.tangent(sample), ray_jac) } else { [0.0; 6] };
         let tw = run.value(sample) * sub_weight;
         for j in 0..sub {
             let tj = t + (j as f64 + 0.5 - 0.5 * sub as f64) * sub_dt;
@@ -287,6 +281,16 @@ impl CellBox {
         let hi: [i64; 3] = std::array::from_fn(|k| cells.lo[k] + cells.dims[k]);
         Self { lo_m: corner(cells.lo), hi_m: corner(hi), min_m: s.min, res }
     }
+}
+
+/// The transmittance's tangent (a, b) as a 6-vector, dT = a·E + b·D, with `ray_jac[k][c]` =
+/// ∂d_k/∂ξ_c.
+#[inline(always)]
+fn transmittance_tangent((a, b): ([f64; 3], [f64; 3]), ray_jac: &[Tangent; 3]) -> Tangent {
+    std::array::from_fn(|c| {
+        let direct = if c < 3 { a[c] } else { 0.0 };
+        direct + b[0] * ray_jac[0][c] + b[1] * ray_jac[1][c] + b[2] * ray_jac[2][c]
+    })
 }
 
 /// ∂t/∂ξ of the distance t at which the ray crosses a plane of constant coordinate along `axis`:
@@ -379,24 +383,7 @@ fn visit_chords<const GRAD: bool>(
     let (dt, inv_dt) = (setup.dt, 1.0 / setup.dt);
     let inv_d = [1.0 / d.x, 1.0 / d.y, 1.0 / d.z];
     // Entry into and exit from the cells' box, with the axis of the face crossed there.
-    let (mut enter, mut leave) = ((f64::NEG_INFINITY, usize::MAX), (f64::INFINITY, usize::MAX));
-    for k in 0..3 {
-        if inv_d[k].is_infinite() {
-            if o[k] < cell_box.lo_m[k] || o[k] >= cell_box.hi_m[k] {
-                return;
-            }
-            continue;
-        }
-        let a = (cell_box.lo_m[k] - o[k]) * inv_d[k];
-        let b = (cell_box.hi_m[k] - o[k]) * inv_d[k];
-        let (near, far) = if a < b { (a, b) } else { (b, a) };
-        if near > enter.0 {
-            enter = (near, k);
-        }
-        if far < leave.0 {
-            leave = (far, k);
-        }
-    }
+    let Some((enter, leave)) = line_box_faces(o, &inv_d, &cell_box.lo_m, &cell_box.hi_m) else { return };
     // The walk covers the marched samples' intervals only.
     let first = span.start;
     let begin = setup.near + dt * first as f64 - 0.5 * dt;
@@ -427,11 +414,7 @@ fn visit_chords<const GRAD: bool>(
         dtrans.clear();
         dcum.push([0.0; 6]);
         for k in k0..=k1 {
-            let (a, b) = run.tangent(k);
-            let dtk: Tangent = std::array::from_fn(|c| {
-                let direct = if c < 3 { a[c] } else { 0.0 };
-                direct + b[0] * ray_jac[0][c] + b[1] * ray_jac[1][c] + b[2] * ray_jac[2][c]
-            });
+            let dtk = transmittance_tangent(run.tangent(k), ray_jac);
             let last = dcum[k - k0];
             dcum.push(std::array::from_fn(|c| last[c] + dtk[c] * dt));
             dtrans.push(dtk);
@@ -443,7 +426,7 @@ fn visit_chords<const GRAD: bool>(
     // cells, and how many steps along each axis stay inside the box.
     let mid = t0 + 1e-9 * (t_end - t0).min(dt);
     let x = o + d * mid;
-    let v: [i64; 3] = std::array::from_fn(|k| {
+    let mut v: [i64; 3] = std::array::from_fn(|k| {
         let g = ((x[k] - cell_box.min_m[k]) / cell_box.res).floor() as i64;
         g.clamp(cells.lo[k], cells.lo[k] + cells.dims[k] - 1)
     });
@@ -460,7 +443,6 @@ fn visit_chords<const GRAD: bool>(
         let plane = cell_box.min_m[k] + (v + i64::from(d[k] > 0.0)) as f64 * cell_box.res;
         (plane - o[k]) * inv_d[k]
     };
-    let mut vk = v;
     let mut next_face = [face_t(0, v[0]), face_t(1, v[1]), face_t(2, v[2])];
     let (mut c_start, mut dc_start) = integral(t0, axis0);
     loop {
@@ -483,8 +465,8 @@ fn visit_chords<const GRAD: bool>(
         }
         steps_left[axis] -= 1;
         cell += step[axis];
-        vk[axis] += if d[axis] > 0.0 { 1 } else { -1 };
-        next_face[axis] = face_t(axis, vk[axis]);
+        v[axis] += if d[axis] > 0.0 { 1 } else { -1 };
+        next_face[axis] = face_t(axis, v[axis]);
         (c_start, dc_start) = (c_end, dc_end);
     }
 }
