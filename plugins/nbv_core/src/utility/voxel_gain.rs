@@ -175,7 +175,21 @@ impl RoiCells {
 /// Tangents with respect to ξ = (p_c, p_t) as 6-vectors.
 type Tangent = [f64; 6];
 
-/// Hands every visit of one ray to an ROI voxel to `visit(cell, weight, tangent)`: the visit
+/// Where a ray's visits go: `visit(cell, weight, tangent)` gets each visit of ROI cell `cell`
+/// (weight T·w before the stride and length scaling, and with the gradient its tangent).
+trait VisitSink {
+    /// Takes one visit.
+    fn visit(&mut self, cell: usize, weight: f64, tangent: &Tangent);
+}
+
+impl<F: FnMut(usize, f64, &Tangent)> VisitSink for F {
+    #[inline(always)]
+    fn visit(&mut self, cell: usize, weight: f64, tangent: &Tangent) {
+        self(cell, weight, tangent)
+    }
+}
+
+/// Hands every visit of one ray to an ROI voxel to `sink`: the visit
 /// T·w/m (before the stride and length scaling) and, with `GRAD`, its tangent. `run` is the
 /// ray's transmittance before each sample of `span` it marched, `ray_jac[k][c]` is ∂d_k/∂ξ_c.
 ///
@@ -200,7 +214,7 @@ fn visit_run<const GRAD: bool>(
     ray_jac: &[Tangent; 3],
     span: &SampleSpan,
     run: TransmittanceRun,
-    mut visit: impl FnMut(usize, f64, &Tangent),
+    sink: &mut impl VisitSink,
 ) {
     // Samples outside the ROI's stencil box (the ray's way in from the grid's entry) only carry
     // the transmittance: none of their visit points (all within ±Δt/2 of the sample) can have
@@ -235,22 +249,30 @@ fn visit_run<const GRAD: bool>(
                     }
                 }
             }
-            let w0 = [1.0 - fj[0], 1.0 - fj[1], 1.0 - fj[2]];
+            // Per axis, the factor of a corner at offset 0 and at offset 1, and the sign of its
+            // derivative (per metre). Corner n sits at offsets (n & 1, n >> 1 & 1, n >> 2).
+            let w = [[1.0 - fj[0], fj[0]], [1.0 - fj[1], fj[1]], [1.0 - fj[2], fj[2]]];
+            let sign = [-s.inv_res, s.inv_res];
+            let corner = |n: usize| [w[0][n & 1], w[1][n >> 1 & 1], w[2][n >> 2]];
+            // Every corner's trilinear weight first, in a form the compiler unrolls, then the
+            // visits of the corners with entropy (the weights of the others are never read).
+            let weights: [f64; 8] = std::array::from_fn(|n| {
+                let w1 = corner(n);
+                w1[0] * w1[1] * w1[2]
+            });
             for (n, cell) in cells.stencil(j0).into_iter().enumerate() {
                 let Some(cell) = cell else { continue };
-                let bit = [n & 1, n >> 1 & 1, n >> 2 & 1];
-                // Trilinear weight of this corner and its gradient (per metre).
-                let w1 = [0, 1, 2].map(|k| if bit[k] == 1 { fj[k] } else { w0[k] });
-                let weight = w1[0] * w1[1] * w1[2];
+                let weight = weights[n];
                 if GRAD {
-                    let sign = bit.map(|x| if x == 1 { s.inv_res } else { -s.inv_res });
-                    let dw = [sign[0] * w1[1] * w1[2], sign[1] * w1[0] * w1[2], sign[2] * w1[0] * w1[1]];
+                    let w1 = corner(n);
+                    let dw =
+                        [sign[n & 1] * w1[1] * w1[2], sign[n >> 1 & 1] * w1[0] * w1[2], sign[n >> 2] * w1[0] * w1[1]];
                     let wm = weight * sub_weight;
                     for c in 0..6 {
                         tangent[c] = wm * dt6[c] + dw[0] * n6[0][c] + dw[1] * n6[1][c] + dw[2] * n6[2][c];
                     }
                 }
-                visit(cell, tw * weight, &tangent);
+                sink.visit(cell, tw * weight, &tangent);
             }
         }
     }
@@ -353,7 +375,7 @@ impl Prefix<'_> {
     }
 }
 
-/// Hands every visit of one ray to an ROI voxel to `visit(cell, weight, tangent)` as
+/// Hands every visit of one ray to an ROI voxel to `sink` as
 /// [`visit_run`] does, with the chord model: the ray's path through the ROI's cells is cut at
 /// the voxel faces, and the piece [t_a, t_b] inside voxel v visits it with ∫ T dt / Δt over the
 /// piece, T(i) being constant over sample i's interval [t_i − Δt/2, t_i + Δt/2) (so the same
@@ -374,7 +396,7 @@ fn visit_chords<const GRAD: bool>(
     span: &SampleSpan,
     run: TransmittanceRun,
     scratch: &mut ChordScratch,
-    mut visit: impl FnMut(usize, f64, &Tangent),
+    sink: &mut impl VisitSink,
 ) {
     let samples = run.len();
     if samples == 0 {
@@ -458,7 +480,7 @@ fn visit_chords<const GRAD: bool>(
                     tangent[x] = (dc_end[x] - dc_start[x]) * inv_dt;
                 }
             }
-            visit(cell as usize, weight * inv_dt, &tangent);
+            sink.visit(cell as usize, weight * inv_dt, &tangent);
         }
         if last || steps_left[axis] == 0 {
             return;
@@ -493,17 +515,12 @@ struct VisitPass<'a> {
 impl VisitPass<'_> {
     /// The visits of one ray by the model ([`visit_run`] or [`visit_chords`]).
     #[inline(always)]
-    fn ray<const GRAD: bool>(
-        &self,
-        ray: &RayVisits,
-        chord: &mut ChordScratch,
-        visit: impl FnMut(usize, f64, &Tangent),
-    ) {
+    fn ray<const GRAD: bool>(&self, ray: &RayVisits, chord: &mut ChordScratch, sink: &mut impl VisitSink) {
         let Self { model, sampler: s, setup, cells, cell_box, origin: o } = *self;
         let RayVisits { d, ray_jac, span, run } = *ray;
         match model {
-            VisitModel::Trilinear { sub } => visit_run::<GRAD>(s, setup, cells, sub, o, d, ray_jac, span, run, visit),
-            VisitModel::Chord => visit_chords::<GRAD>(cells, cell_box, setup, o, d, ray_jac, span, run, chord, visit),
+            VisitModel::Trilinear { sub } => visit_run::<GRAD>(s, setup, cells, sub, o, d, ray_jac, span, run, sink),
+            VisitModel::Chord => visit_chords::<GRAD>(cells, cell_box, setup, o, d, ray_jac, span, run, chord, sink),
         }
     }
 }
@@ -584,6 +601,41 @@ struct BlockScratch {
     chord: ChordScratch,
 }
 
+/// One block's sums in a thread's [`BlockScratch`], as the block's rays visit the cells.
+struct BlockSums<'a, const GRAD: bool> {
+    s: &'a mut [f64],
+    ds: &'a mut [[f64; 6]],
+    stamp: &'a mut [u64],
+    touched: &'a mut Vec<u32>,
+    block: u64,
+}
+
+impl<const GRAD: bool> VisitSink for BlockSums<'_, GRAD> {
+    #[inline(always)]
+    fn visit(&mut self, cell: usize, weight: f64, tangent: &Tangent) {
+        if !GRAD {
+            // Visits are never negative and the scratch starts at +0, so without tangents a
+            // cell's sum leaves +0 once, at its first positive visit: that marks it touched,
+            // with no stamp to read. (A cell whose visits are all +0 is left out, as its S = 0
+            // adds nothing to G.)
+            let before = self.s[cell];
+            self.s[cell] = before + weight;
+            if before == 0.0 && weight > 0.0 {
+                self.touched.push(cell as u32);
+            }
+            return;
+        }
+        if self.stamp[cell] != self.block {
+            self.stamp[cell] = self.block;
+            self.touched.push(cell as u32);
+        }
+        self.s[cell] += weight;
+        for (t, x) in self.ds[cell].iter_mut().zip(tangent) {
+            *t += x;
+        }
+    }
+}
+
 thread_local! {
     static SCRATCH: std::cell::RefCell<BlockScratch> = std::cell::RefCell::new(BlockScratch::default());
 }
@@ -661,29 +713,39 @@ impl BlockMarch<'_> {
             #[cfg(target_arch = "x86_64")]
             if use_avx2() {
                 // SAFETY: the CPU supports AVX2, checked at run time just above.
-                return unsafe { self.visits_avx2(block, scratch) };
+                return unsafe {
+                    if self.gradient {
+                        self.visits_avx2::<true>(block, scratch)
+                    } else {
+                        self.visits_avx2::<false>(block, scratch)
+                    }
+                };
             }
-            self.visits_body(block, scratch)
+            if self.gradient {
+                self.visits_body::<true>(block, scratch)
+            } else {
+                self.visits_body::<false>(block, scratch)
+            }
         })
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn visits_avx2(&self, block: BlockRows, scratch: &mut BlockScratch) -> BlockVisits {
-        self.visits_body(block, scratch)
+    fn visits_avx2<const GRAD: bool>(&self, block: BlockRows, scratch: &mut BlockScratch) -> BlockVisits {
+        self.visits_body::<GRAD>(block, scratch)
     }
 
     /// Rows in row, column and sample order (the fixed summation order within a block), summed
     /// in the thread's scratch.
     #[inline(always)]
-    fn visits_body(&self, block: BlockRows, scratch: &mut BlockScratch) -> BlockVisits {
-        let (view, cells, gradient) = (self.view, self.cells, self.gradient);
+    fn visits_body<const GRAD: bool>(&self, block: BlockRows, scratch: &mut BlockScratch) -> BlockVisits {
+        let (view, cells) = (self.view, self.cells);
         let n = cells.len();
         if scratch.s.len() < n {
             scratch.s.resize(n, 0.0);
             scratch.stamp.resize(n, 0);
         }
-        if gradient && scratch.ds.len() < n {
+        if GRAD && scratch.ds.len() < n {
             scratch.ds.resize(n, [0.0; 6]);
         }
         scratch.block += 1;
@@ -692,18 +754,7 @@ impl BlockMarch<'_> {
         {
             let BlockScratch { s: acc_s, ds: acc_ds, stamp, touched, block: this_block, runs, chord } = &mut *scratch;
             let this_block = *this_block;
-            let mut add = |cell: usize, weight: f64, tangent: &Tangent| {
-                if stamp[cell] != this_block {
-                    stamp[cell] = this_block;
-                    touched.push(cell as u32);
-                }
-                acc_s[cell] += weight;
-                if gradient {
-                    for (t, x) in acc_ds[cell].iter_mut().zip(tangent) {
-                        *t += x;
-                    }
-                }
-            };
+            let mut sums = BlockSums::<GRAD> { s: acc_s, ds: acc_ds, stamp, touched, block: this_block };
             let (setup, origin) = (&view.setup, &view.origin);
             let pass =
                 VisitPass { model: self.visits, sampler: self.sampler, setup, cells, cell_box: self.cell_box, origin };
@@ -719,7 +770,7 @@ impl BlockMarch<'_> {
                         let (dc, d) = view.ray_directions(r, c);
                         rays.push(RayLane {
                             d,
-                            ray_jac: ray_jacobian(view, &dc, gradient),
+                            ray_jac: ray_jacobian(view, &dc, GRAD),
                             span: sample_span(setup, origin, &d),
                         });
                     }
@@ -729,11 +780,7 @@ impl BlockMarch<'_> {
                         let Some(span) = &ray.span else { continue };
                         let run = runs.lane(l);
                         let ray = RayVisits { d: &ray.d, ray_jac: &ray.ray_jac, span, run };
-                        if gradient {
-                            pass.ray::<true>(&ray, chord, &mut add);
-                        } else {
-                            pass.ray::<false>(&ray, chord, &mut add);
-                        }
+                        pass.ray::<GRAD>(&ray, chord, &mut sums);
                         if ray.run.len() > 0 {
                             marched += 1;
                             total_samples += ray.run.len() as u64;
@@ -745,14 +792,14 @@ impl BlockMarch<'_> {
         let mut out = BlockVisits {
             cells: scratch.touched.clone(),
             s: Vec::with_capacity(scratch.touched.len()),
-            ds: Vec::with_capacity(if gradient { scratch.touched.len() } else { 0 }),
+            ds: Vec::with_capacity(if GRAD { scratch.touched.len() } else { 0 }),
             marched,
             samples: total_samples,
         };
         for &cell in &scratch.touched {
             let i = cell as usize;
             out.s.push(std::mem::take(&mut scratch.s[i]));
-            if gradient {
+            if GRAD {
                 out.ds.push(std::mem::take(&mut scratch.ds[i]));
             }
         }
@@ -873,11 +920,15 @@ pub(super) fn evaluate_voxel_gain(
                     if let Some(span) = sample_span(setup, origin, &d) {
                         runs.march::<false>(&sampler, setup, origin, &d, &span);
                         let ray = RayVisits { d: &d, ray_jac: &no_jac, span: &span, run: runs.lane(0) };
-                        let share_of = |cell: usize, weight: f64, _: &Tangent| {
+                        let mut share_of = |cell: usize, weight: f64, _: &Tangent| {
+                            // A visit of weight 0 has no share (and its cell may have S = 0).
+                            if weight <= 0.0 {
+                                return;
+                            }
                             let s = total.s[cell];
                             share += cells.entropy(cell) * (1.0 - (-s).exp()) * weight * scale / s;
                         };
-                        image_pass.ray::<false>(&ray, &mut chord, share_of);
+                        image_pass.ray::<false>(&ray, &mut chord, &mut share_of);
                     }
                     row[c as usize] = share as f32;
                 }
