@@ -42,8 +42,8 @@ pub struct DiagnoseArgs {
     /// Diagnose the `--quick` subset (18 node trials, 4 occlusion trials) instead of every trial.
     #[arg(long)]
     pub quick: bool,
-    /// Experiment seed (as for `nbv experiment`).
-    #[arg(long, default_value_t = 0)]
+    /// Experiment seed (as for `nbv experiment`), below 2^20 = 1048576.
+    #[arg(long, default_value_t = 0, value_parser = crate::experiment::parse_experiment_seed)]
     pub seed: u64,
     /// The planner whose trajectory is followed.
     #[arg(long, value_parser = crate::planners::name_parser(), default_value = "sampling")]

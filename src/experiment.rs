@@ -77,8 +77,9 @@ pub struct ExperimentArgs {
     /// Planners to compare, comma-separated.
     #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = "gradient,sampling,screened,random")]
     pub planners: Vec<String>,
-    /// Experiment seed: every trial's random choices derive from (experiment, trial, seed).
-    #[arg(long, default_value_t = 0)]
+    /// Experiment seed, below 2^20 = 1048576: every trial's random choices derive from
+    /// (experiment, trial, seed).
+    #[arg(long, default_value_t = 0, value_parser = parse_experiment_seed)]
     pub seed: u64,
     /// Results file (JSON lines, appended; default results/<experiment>[-<plant folder>][-target<R>mm][-quick].jsonl).
     #[arg(long, value_name = "PATH")]
@@ -236,6 +237,21 @@ impl NodePlants {
 /// One job per core.
 pub fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
+}
+
+/// An experiment seed: a whole number below [`nbv_core::seed::EXPERIMENT_SEED_LIMIT`], whose
+/// trials then share no random stream with another seed's.
+pub(crate) fn parse_experiment_seed(s: &str) -> Result<u64, String> {
+    let seed: u64 = s.trim().parse().map_err(|_| format!("{s:?} is not a whole number"))?;
+    let limit = nbv_core::seed::EXPERIMENT_SEED_LIMIT;
+    if seed >= limit {
+        return Err(format!(
+            "experiment seeds must be below {limit} (2^20), got {seed}: a trial's streams derive from \
+             seed ^ (trial << 20), so this seed's trials would draw the numbers of seed {}'s",
+            seed % limit
+        ));
+    }
+    Ok(seed)
 }
 
 fn parse_shard(s: &str) -> Result<(usize, usize), String> {
@@ -511,5 +527,20 @@ mod reach_tests {
             }
             assert!(unreachable.is_empty(), "{unreachable:#?}");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_experiment_seed;
+
+    #[test]
+    fn experiment_seeds_stop_where_two_seeds_trials_would_share_streams() {
+        let limit = nbv_core::seed::EXPERIMENT_SEED_LIMIT;
+        assert_eq!(parse_experiment_seed("0"), Ok(0));
+        assert_eq!(parse_experiment_seed(&(limit - 1).to_string()), Ok(limit - 1));
+        let err = parse_experiment_seed(&(limit + 3).to_string()).unwrap_err();
+        assert!(err.contains("below 1048576") && err.contains("seed 3's"), "{err}");
+        assert!(parse_experiment_seed("-1").is_err() && parse_experiment_seed("1e3").is_err());
     }
 }

@@ -241,6 +241,17 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
         errors_of(&["experiment", "nodes", "--jobs", "0", "--out", dir.join("x.jsonl").to_str().unwrap()]);
     assert_eq!(code, Some(1));
     assert!(errors[0].contains("--jobs must be at least 1"), "{errors:?}");
+    // An experiment seed from 2^20 up would share its trials' random streams with a smaller
+    // seed's: refused before any trial runs, by every command that takes one.
+    let out = dir.join("seed.jsonl");
+    let experiment = ["experiment", "nodes", "--quick", "--seed", "1048576", "--out", out.to_str().unwrap()];
+    for args in [&experiment[..], &["diagnose", "nodes", "--quick", "--seed", "1048576"][..]] {
+        let (code, errors) = errors_of(args);
+        assert_ne!(code, Some(0), "{args:?}");
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert!(errors[0].contains("--seed") && errors[0].contains("below 1048576"), "{errors:?}");
+    }
+    assert!(!out.exists(), "nothing is written for a refused seed");
 }
 
 /// A port nothing listens on: bound, then closed, so the OS refuses connections to it.

@@ -60,8 +60,15 @@ pub const NODES_EXPERIMENT: u64 = 0x4E4F_4445;
 /// `experiment_trial(seed, PLANTS_EXPERIMENT, scan)`.
 pub const PLANTS_EXPERIMENT: u64 = 0x504C_4E54;
 
+/// Experiment seeds are below this (2²⁰): [`trial`] puts the trial index at bit 20 and up, so a
+/// seed with a bit there would give one of its trials the trial seed of another experiment
+/// seed's trial (seed 2²⁰'s trial 0 is seed 0's trial 1), and the two would draw the same
+/// numbers. Below it, no two (seed, trial) pairs share a trial seed.
+pub const EXPERIMENT_SEED_LIMIT: u64 = 1 << 20;
+
 /// The trial seed of trial `trial`: every stream inside the trial derives from it. The trial
-/// index goes to bits 20 and up, so trials below 2⁴⁴ of one experiment seed never share one.
+/// index goes to bits 20 and up, so trials below 2⁴⁴ of one experiment seed never share one,
+/// nor do those of two experiment seeds below [`EXPERIMENT_SEED_LIMIT`].
 pub const fn trial(experiment_seed: u64, trial: u64) -> u64 {
     mix(&[(experiment_seed, 1), (trial, 1 << 20)])
 }
@@ -187,5 +194,8 @@ mod tests {
         assert_eq!(mix(&[]), 0);
         assert_eq!(mix(&[(3, 5), (7, 1)]), 15 ^ 7);
         assert_eq!(trial(5, 2), 5 ^ (2 << 20));
+        // The limit is where two experiment seeds' trials start to share a seed.
+        assert_eq!(trial(EXPERIMENT_SEED_LIMIT, 0), trial(0, 1));
+        assert_ne!(trial(EXPERIMENT_SEED_LIMIT - 1, 0), trial(0, 1));
     }
 }
