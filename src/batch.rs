@@ -5,7 +5,7 @@ use std::collections::HashSet;
 use std::fs::OpenOptions;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
@@ -61,6 +61,50 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     describe: impl Fn(&J) -> String + Sync,
     progress: impl Fn(&L) -> String + Sync,
 ) -> Result<crate::Finished> {
+    let stop = trial::stop_on_ctrl_c("finishing the running jobs, then stopping (Ctrl-C again to abort)…");
+    let (finished, failures) = run_jobs(pending, jobs, out, what, run, describe, progress, &stop)?;
+    for f in &failures {
+        eprintln!("error: {f}");
+    }
+    if !failures.is_empty() {
+        bail!("{} failed", what.count(failures.len()));
+    }
+    Ok(finished)
+}
+
+/// [`run_batch`] for a library caller that owns the process's Ctrl-C (the Python package): it
+/// stops starting jobs once `stop` is set, and a failed job's error (every failure, in order)
+/// is the returned error's text instead of standard error's.
+#[allow(clippy::too_many_arguments)]
+pub fn run_batch_until<J: Sync, L: Serialize + Send>(
+    pending: &[J],
+    jobs: usize,
+    out: &Path,
+    what: Noun,
+    run: impl Fn(&J) -> Result<L> + Sync,
+    describe: impl Fn(&J) -> String + Sync,
+    progress: impl Fn(&L) -> String + Sync,
+    stop: &AtomicBool,
+) -> Result<crate::Finished> {
+    let (finished, failures) = run_jobs(pending, jobs, out, what, run, describe, progress, stop)?;
+    if !failures.is_empty() {
+        bail!("{} failed:\n{}", what.count(failures.len()), failures.join("\n"));
+    }
+    Ok(finished)
+}
+
+/// The batch's work: the jobs' outcome and every failure's text.
+#[allow(clippy::too_many_arguments)]
+fn run_jobs<J: Sync, L: Serialize + Send>(
+    pending: &[J],
+    jobs: usize,
+    out: &Path,
+    what: Noun,
+    run: impl Fn(&J) -> Result<L> + Sync,
+    describe: impl Fn(&J) -> String + Sync,
+    progress: impl Fn(&L) -> String + Sync,
+    stop: &AtomicBool,
+) -> Result<(crate::Finished, Vec<String>)> {
     if jobs == 0 {
         bail!("--jobs must be at least 1");
     }
@@ -87,13 +131,12 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     );
     let next = AtomicUsize::new(0);
     let failures = Mutex::new(Vec::new());
-    let stop = trial::stop_on_ctrl_c("finishing the running jobs, then stopping (Ctrl-C again to abort)…");
     let started = std::time::Instant::now();
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..jobs {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start a job thread")?;
-            let (next, stop, file, failures, bar, run, describe, progress) =
-                (&next, &stop, &file, &failures, &bar, &run, &describe, &progress);
+            let (next, file, failures, bar, run, describe, progress) =
+                (&next, &file, &failures, &bar, &run, &describe, &progress);
             scope.spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
@@ -121,17 +164,12 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     let failures = failures.into_inner().expect("lock");
     let ran = next.load(Ordering::Relaxed).min(pending.len());
     eprintln!("ran {} in {:.1} s; results in {}", what.count(ran), started.elapsed().as_secs_f64(), out.display());
-    for f in &failures {
-        eprintln!("error: {f}");
-    }
-    if !failures.is_empty() {
-        bail!("{} failed", what.count(failures.len()));
-    }
-    Ok(if stop.load(Ordering::Relaxed) && ran < pending.len() {
+    let finished = if stop.load(Ordering::Relaxed) && ran < pending.len() {
         crate::Finished::Interrupted
     } else {
         crate::Finished::Completed
-    })
+    };
+    Ok((finished, failures))
 }
 
 /// The keys of the jobs already in the results file `path` (none when it does not exist): each

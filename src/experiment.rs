@@ -241,7 +241,7 @@ pub fn default_jobs() -> usize {
 
 /// An experiment seed: a whole number below [`nbv_core::seed::EXPERIMENT_SEED_LIMIT`], whose
 /// trials then share no random stream with another seed's.
-pub(crate) fn parse_experiment_seed(s: &str) -> Result<u64, String> {
+pub fn parse_experiment_seed(s: &str) -> Result<u64, String> {
     let seed: u64 = s.trim().parse().map_err(|_| format!("{s:?} is not a whole number"))?;
     let limit = nbv_core::seed::EXPERIMENT_SEED_LIMIT;
     if seed >= limit {
@@ -402,58 +402,124 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         bail!("--global is the plant scans' global phase; the paper's experiments have none");
     }
     let scenes = Scenes::from_args(&args.scenes)?;
-    let plants = &scenes.plants;
     if kind == ExperimentKind::Occlusion && args.scenes.plants.is_some() {
         bail!("--plants is for the node experiment; the occlusion experiment has no plant");
     }
     if args.jobs == 0 {
         bail!("--jobs must be at least 1");
     }
-    let folder = args.scenes.plants.as_ref().and_then(|d| d.file_name()).map(|n| format!("-{}", n.to_string_lossy()));
-    // A non-default occlusion target gets its own file, so resuming never mixes the two scenes.
-    let target = (kind == ExperimentKind::Occlusion
-        && scenes.occlusion_target_radius_m != DEFAULT_OCCLUSION_TARGET_RADIUS_M)
-        .then(|| format!("-target{}mm", (scenes.occlusion_target_radius_m * 1000.0).round()));
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("results").join(format!(
-            "{}{}{}{}.jsonl",
-            kind.name(),
-            folder.unwrap_or_default(),
-            target.unwrap_or_default(),
-            if args.quick { "-quick" } else { "" }
-        ))
-    });
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    if args.planners.is_empty() {
+    let configured = resolve_planners(&args.planners, args.planner_params.as_ref())?;
+    let batch =
+        ExperimentBatch { kind, quick: args.quick, seed: args.seed, shard: args.shard, jobs: args.jobs, out: args.out, scenes };
+    let (finished, _) = run_planned(
+        &batch,
+        &configured,
+        |spec| spec.name.clone(),
+        |t, spec| run_one(kind, t, spec, batch.seed, batch.quick, &batch.scenes),
+        None,
+    )?;
+    Ok(finished)
+}
+
+/// Reads `--planners` with `--planner-params` into full specs (the error names the field).
+pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) -> Result<Vec<PlannerSpec>> {
+    if names.is_empty() {
         bail!("no planner given");
     }
-    let params = args.planner_params.clone().unwrap_or(serde_json::Value::Null);
-    let configured: Vec<PlannerSpec> = args
-        .planners
+    let params = params.cloned().unwrap_or(serde_json::Value::Null);
+    names
         .iter()
         .map(|p| {
             let spec = PlannerSpec::with_params(p.as_str(), params.clone());
-            planners::registry().resolve(&spec).map(|c| c.spec()).map_err(|e| anyhow::anyhow!("--planner-params: {e}"))
+            planners::registry()
+                .resolve(&spec)
+                .map(|c| c.spec())
+                .map_err(|e| anyhow::Error::new(e).context(if params.is_null() { "--planners" } else { "--planner-params" }))
         })
-        .collect::<Result<_>>()?;
+        .collect()
+}
+
+/// Which of an experiment's trials a batch runs, where their results go and how many run at
+/// once: `nbv experiment`'s settings, for library callers (the Python package).
+#[derive(Clone, Debug)]
+pub struct ExperimentBatch {
+    /// The experiment.
+    pub kind: ExperimentKind,
+    /// The `--quick` subset.
+    pub quick: bool,
+    /// The experiment seed (below [`nbv_core::seed::EXPERIMENT_SEED_LIMIT`]).
+    pub seed: u64,
+    /// Shard K of N (1-based).
+    pub shard: Option<(usize, usize)>,
+    /// Trials run at the same time, each on one core.
+    pub jobs: usize,
+    /// The results file (`None`: the experiment's default, as `nbv experiment` names it).
+    pub out: Option<PathBuf>,
+    /// What the trials' scenes are made of.
+    pub scenes: Scenes,
+}
+
+impl ExperimentBatch {
+    /// The results file: `out`, or `results/<experiment>[-<plant folder>][-target<R>mm][-quick].jsonl`.
+    pub fn results_path(&self) -> PathBuf {
+        if let Some(out) = &self.out {
+            return out.clone();
+        }
+        let folder = match &self.scenes.plants {
+            NodePlants::Files { paths, .. } => paths
+                .first()
+                .and_then(|p| p.parent())
+                .and_then(|d| d.file_name())
+                .map(|n| format!("-{}", n.to_string_lossy())),
+            NodePlants::Presets => None,
+        };
+        let target = (self.kind == ExperimentKind::Occlusion
+            && self.scenes.occlusion_target_radius_m != DEFAULT_OCCLUSION_TARGET_RADIUS_M)
+            .then(|| format!("-target{}mm", (self.scenes.occlusion_target_radius_m * 1000.0).round()));
+        PathBuf::from("results").join(format!(
+            "{}{}{}{}.jsonl",
+            self.kind.name(),
+            folder.unwrap_or_default(),
+            target.unwrap_or_default(),
+            if self.quick { "-quick" } else { "" }
+        ))
+    }
+}
+
+/// Runs the pending trials of `batch` for every planner of `planners` (named in results by
+/// `name_of`), one results line each, trial-major; `stop` set (a library caller's Ctrl-C)
+/// stops starting trials, `None` installs the command line's Ctrl-C handler. Returns how it
+/// ended and the results file.
+fn run_planned<P: Sync>(
+    batch: &ExperimentBatch,
+    planners: &[P],
+    name_of: impl Fn(&P) -> String,
+    run: impl Fn(usize, &P) -> Result<TrialLine> + Sync,
+    stop: Option<&AtomicBool>,
+) -> Result<(crate::Finished, PathBuf)> {
+    let kind = batch.kind;
+    let out = batch.results_path();
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     let done = crate::batch::done_keys(&out, |line| TrialLine::parse(line).ok().map(|t| t.key()))?;
-    let n = trial_count(kind, args.quick, plants);
+    let n = trial_count(kind, batch.quick, &batch.scenes.plants);
+    let names: Vec<String> = planners.iter().map(&name_of).collect();
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
-    let all: Vec<(usize, &PlannerSpec)> = (0..n).flat_map(|t| configured.iter().map(move |p| (t, p))).collect();
-    let pending: Vec<(usize, &PlannerSpec)> = all
+    let all: Vec<(usize, usize)> = (0..n).flat_map(|t| (0..planners.len()).map(move |p| (t, p))).collect();
+    let in_shard = |i: &usize| batch.shard.is_none_or(|(k, m)| i % m == k - 1);
+    let pending: Vec<(usize, usize)> = all
         .iter()
         .enumerate()
-        .filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1))
+        .filter(|(i, _)| in_shard(i))
         .map(|(_, x)| *x)
-        .filter(|(t, p)| !done.contains(&(kind.name().to_string(), *t, p.name.clone(), args.seed, args.quick)))
+        .filter(|(t, p)| !done.contains(&(kind.name().to_string(), *t, names[*p].clone(), batch.seed, batch.quick)))
         .collect();
-    let total_in_shard = all.iter().enumerate().filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1)).count();
+    let total_in_shard = (0..all.len()).filter(in_shard).count();
     eprintln!(
         "{} experiment{}: {} in this shard, {} already in {}, {} to run",
         kind.name(),
-        if args.quick { " (quick)" } else { "" },
+        if batch.quick { " (quick)" } else { "" },
         crate::batch::Noun::TRIALS.count(total_in_shard),
         total_in_shard - pending.len(),
         out.display(),
@@ -461,22 +527,70 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     );
     // Running mean of the last view's ROI coverage per planner, for the progress bar.
     let coverage: Mutex<std::collections::BTreeMap<String, (f64, usize)>> = Mutex::default();
-    crate::batch::run_batch(
-        &pending,
-        args.jobs,
-        &out,
-        crate::batch::Noun::TRIALS,
-        |&(t, planner)| run_one(kind, t, planner, args.seed, args.quick, &scenes),
-        |&(t, planner)| format!("trial {t} {}", planner.name),
-        |line: &TrialLine| {
-            let mut means = coverage.lock().expect("coverage lock");
-            let entry = means.entry(line.planner.clone()).or_default();
-            entry.0 += line.views.last().map_or(0.0, |v| v.roi_coverage);
-            entry.1 += 1;
-            let text: Vec<String> = means.iter().map(|(p, (sum, n))| format!("{p} {:.1}", sum / *n as f64)).collect();
-            format!("mean final coverage % · {}", text.join(" · "))
-        },
-    )
+    let run_job = |&(t, p): &(usize, usize)| run(t, &planners[p]);
+    let describe = |&(t, p): &(usize, usize)| format!("trial {t} {}", names[p]);
+    let progress = |line: &TrialLine| {
+        let mut means = coverage.lock().expect("coverage lock");
+        let entry = means.entry(line.planner.clone()).or_default();
+        entry.0 += line.views.last().map_or(0.0, |v| v.roi_coverage);
+        entry.1 += 1;
+        let text: Vec<String> = means.iter().map(|(p, (sum, n))| format!("{p} {:.1}", sum / *n as f64)).collect();
+        format!("mean final coverage % · {}", text.join(" · "))
+    };
+    let what = crate::batch::Noun::TRIALS;
+    let finished = match stop {
+        None => crate::batch::run_batch(&pending, batch.jobs, &out, what, run_job, describe, progress)?,
+        Some(stop) => {
+            crate::batch::run_batch_until(&pending, batch.jobs, &out, what, run_job, describe, progress, stop)?
+        }
+    };
+    Ok((finished, out))
+}
+
+/// Runs a batch's trials for built-in planners (full specs, as [`resolve_planners`] gives
+/// them) until done or `stop` is set; returns the results file.
+pub fn run_builtin(batch: &ExperimentBatch, planners: &[PlannerSpec], stop: Arc<AtomicBool>) -> Result<PathBuf> {
+    let run = |t: usize, spec: &PlannerSpec| run_one(batch.kind, t, spec, batch.seed, batch.quick, &batch.scenes);
+    Ok(run_planned(batch, planners, |spec| spec.name.clone(), run, Some(&stop))?.1)
+}
+
+/// Runs a batch's trials with a planner outside the app, named `label` in the results: `run`
+/// plays one trial's configuration to its end (a [`crate::session::Session`] driven by the
+/// caller's planner) and returns its result. Stops starting trials once `stop` is set;
+/// returns the results file.
+pub fn run_external(
+    batch: &ExperimentBatch,
+    label: &str,
+    run: &(dyn Fn(TrialConfig) -> Result<nbv_sim::TrialResult> + Sync),
+    stop: Arc<AtomicBool>,
+) -> Result<PathBuf> {
+    if planners::registry().get(label).is_some() {
+        return Err(anyhow::Error::new(nbv_sim::ConfigError::new(
+            "name",
+            format!("{label:?} is a built-in planner's name; a planner of your own needs a name of its own"),
+        )));
+    }
+    let trial = |t: usize, _: &()| -> Result<TrialLine> {
+        let config = trial_config(batch.kind, t, batch.seed, batch.quick, &batch.scenes);
+        let started = std::time::Instant::now();
+        let result = run(config)?;
+        if !result.completed {
+            bail!("the trial was stopped before its last view");
+        }
+        Ok(TrialLine {
+            experiment: batch.kind.name().to_string(),
+            trial: t,
+            planner: label.to_string(),
+            seed: batch.seed,
+            quick: batch.quick,
+            initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
+            elapsed_s: started.elapsed().as_secs_f64(),
+            warnings: result.warnings,
+            config: result.trial,
+            views: result.views,
+        })
+    };
+    Ok(run_planned(batch, &[()], |_| label.to_string(), trial, Some(&stop))?.1)
 }
 
 /// Runs one trial without recording.

@@ -2,8 +2,9 @@
 //!
 //! The laboratory around the simulation: one trial as a Bevy plugin group and its runner
 //! ([`trial`]), the paper's experiments as resumable batches ([`experiment`]), their tables and
-//! figures ([`report`], [`figures`], [`ablation`]), the published numbers ([`paper`]), and the
-//! `nbv` command line ([`cli`]) that the binary is a thin `main` over.
+//! figures ([`report`], [`figures`], [`ablation`]), the published numbers ([`paper`]), trials
+//! driven view by view from outside ([`session`], the Python package's), and the `nbv` command
+//! line ([`cli`]) that the binary is a thin `main` over.
 //!
 //! ```no_run
 //! use std::sync::{atomic::AtomicBool, Arc};
@@ -31,6 +32,7 @@ pub mod plant_scans;
 pub mod report;
 pub mod scan;
 pub mod scenes;
+pub mod session;
 pub mod table;
 pub mod trial;
 

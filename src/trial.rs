@@ -226,6 +226,12 @@ impl PreparedTrial {
         self.app.add_plugins(plugins);
     }
 
+    /// Inserts a non-send resource into the trial's world (a planner's driver, such as the
+    /// external planner's).
+    pub fn insert_non_send<R: 'static>(&mut self, resource: R) {
+        self.app.world_mut().insert_non_send(resource);
+    }
+
     /// Runs the trial to its last view (or until stopped) and flushes the recording.
     pub fn run(self) -> Result<TrialResult> {
         self.run_then(|_| ()).map(|(result, ())| result)

@@ -5,7 +5,7 @@
 //! systems, evaluate each view, and offer the planner and camera-carrier APIs.
 //!
 //! Every tick runs the system sets of [`NbvSet`] in this fixed order:
-//! move → sense → detect → fuse → track → plan → act → evaluate → record.
+//! move → sense → detect → fuse → track → measure → plan → act → evaluate → record.
 //! `Move` runs every tick: the camera's carrier (the free camera, or the arm of `nbv_robot`)
 //! advances towards the goal `act` set. The sets from `Sense` to `Evaluate` run only on view
 //! ticks, when the camera is at rest ([`view_tick`]); `Record` runs every tick, so a replay
@@ -54,11 +54,14 @@ pub enum NbvSet {
     Fuse,
     /// Update the node tracker.
     Track,
+    /// Compute the view's metrics (a trial's), before planning: a planner driven from outside
+    /// (the Python package's) sees view k's metrics when it chooses view k + 1.
+    Measure,
     /// Planner plugins propose the next view.
     Plan,
     /// Check the proposal and hand it to the camera's carrier as the goal.
     Act,
-    /// Compute the view's metrics.
+    /// End the trial after its last view (a supervisor, the scan's, evaluates its views here).
     Evaluate,
     /// Stream the tick to recorders (in `PostUpdate`, after `TransformSystems::Propagate`).
     Record,
@@ -183,6 +186,7 @@ impl Plugin for NbvSimPlugin {
                 NbvSet::Detect,
                 NbvSet::Fuse,
                 NbvSet::Track,
+                NbvSet::Measure,
                 NbvSet::Plan,
                 NbvSet::Act,
                 NbvSet::Evaluate,
@@ -192,7 +196,16 @@ impl Plugin for NbvSimPlugin {
         .configure_sets(PostUpdate, NbvSet::Record.after(bevy::transform::TransformSystems::Propagate))
         .configure_sets(
             Update,
-            (NbvSet::Sense, NbvSet::Detect, NbvSet::Fuse, NbvSet::Track, NbvSet::Plan, NbvSet::Act, NbvSet::Evaluate)
+            (
+                NbvSet::Sense,
+                NbvSet::Detect,
+                NbvSet::Fuse,
+                NbvSet::Track,
+                NbvSet::Measure,
+                NbvSet::Plan,
+                NbvSet::Act,
+                NbvSet::Evaluate,
+            )
                 .run_if(view_tick),
         )
         .insert_resource(constraints)
@@ -236,7 +249,8 @@ impl Plugin for NbvSimPlugin {
         .add_systems(Update, pipeline::count_scene_contacts.in_set(NbvSet::Move).after(CarrierSystems))
         .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate));
         if self.trial_evaluation {
-            app.add_systems(Update, pipeline::evaluate.in_set(NbvSet::Evaluate));
+            app.add_systems(Update, pipeline::measure_view.in_set(NbvSet::Measure))
+                .add_systems(Update, pipeline::end_trial.in_set(NbvSet::Evaluate));
         }
     }
 }

@@ -573,8 +573,11 @@ pub(crate) fn decide_view_tick(in_flight: Res<MoveInFlight>, mut tick: ResMut<Vi
     tick.0 = !in_flight.0;
 }
 
+/// Measures the view just sensed (its map, tracks and visibility are final for this tick) and
+/// logs its record, before planning: nothing the planner or `act` does this tick changes it (the
+/// record's counters are the snapshots taken before planning).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn evaluate(
+pub(crate) fn measure_view(
     trial: Res<Trial>,
     truth: Res<Scene>,
     view: Single<&CurrentView>,
@@ -583,8 +586,6 @@ pub(crate) fn evaluate(
     detections: Res<DetectionsThisView>,
     utility: Res<ViewUtility>,
     mut log: ResMut<TrialLog>,
-    mut commands: Commands,
-    mut exit: MessageWriter<AppExit>,
 ) {
     let cfg = &trial.0;
     // The view evaluated this tick is the one sensed (the camera only moves in later ticks).
@@ -625,8 +626,18 @@ pub(crate) fn evaluate(
     };
     debug!("view {k}: coverage {:.1} %, F1 {:.1} %", record.roi_coverage, record.f1);
     log.records.push(record);
-    if k >= cfg.views {
-        commands.insert_resource(result_of(cfg, &log, true));
+}
+
+/// Ends the trial once its last view is measured, after the tick's warnings are collected.
+pub(crate) fn end_trial(
+    trial: Res<Trial>,
+    view: Single<&CurrentView>,
+    log: Res<TrialLog>,
+    mut commands: Commands,
+    mut exit: MessageWriter<AppExit>,
+) {
+    if view.index >= trial.0.views {
+        commands.insert_resource(result_of(&trial.0, &log, true));
         exit.write(AppExit::Success);
     }
 }

@@ -151,7 +151,9 @@ impl Plugin for StageProfilePlugin {
                 clock(Stage::Score).in_set(NbvSet::Fuse).after(pipeline::score_view).before(pipeline::fuse),
             )
             .add_systems(Update, clock(Stage::Fuse).after(NbvSet::Fuse).before(NbvSet::Track))
-            .add_systems(Update, clock(Stage::Track).after(NbvSet::Track).before(NbvSet::Plan))
+            .add_systems(Update, clock(Stage::Track).after(NbvSet::Track).before(NbvSet::Measure))
+            // A trial's view metrics are measured before planning; their time is the evaluation's.
+            .add_systems(Update, clock(Stage::Evaluate).after(NbvSet::Measure).before(NbvSet::Plan))
             .add_systems(Update, clock(Stage::Plan).after(NbvSet::Plan).before(NbvSet::Act))
             .add_systems(Update, clock(Stage::Act).after(NbvSet::Act).before(NbvSet::Evaluate))
             .add_systems(Update, clock(Stage::Evaluate).after(NbvSet::Evaluate))

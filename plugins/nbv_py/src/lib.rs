@@ -1,0 +1,634 @@
+//! `gradient_nbv._native`: the Python package's native module. The package's Python layer
+//! (`python/gradient_nbv`) wraps it in typed objects; this module speaks JSON for
+//! configurations and results (the same texts as the command line's files, read and written by
+//! serde, so every float keeps its bits) and numpy for the map.
+//!
+//! Every call that works releases the GIL. A long call (a trial, an experiment) runs on a thread
+//! of its own while the calling thread waits with the GIL released and checks Python's signals
+//! every [`SIGNAL_POLL`]: Ctrl-C stops it as the command line's Ctrl-C does (an experiment lets
+//! its running trials finish, keeping every result written) and raises `KeyboardInterrupt`.
+//! No panic crosses into Python: PyO3 turns one into `PanicException`, and the long calls catch
+//! theirs on their own thread.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use numpy::{PyArray1, PyArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use nbv_core::camera::Viewpoint;
+use nbv_core::utility::GainMeasure;
+use nbv_lab::experiment::{ExperimentKind, ExperimentBatch, Scenes};
+use nbv_lab::session::{Session, SessionOptions, Snapshot, Step};
+use nbv_lab::trial::{RecordTarget, RunOptions};
+use nbv_sim::config::TrialConfig;
+use nbv_sim::ConfigError;
+use planner_external::{Proposal, UtilityQuery};
+
+/// How often a waiting call checks Python's signals.
+const SIGNAL_POLL: Duration = Duration::from_millis(50);
+
+/// The Python exception for an error of the library: `ValueError` for bad input (a
+/// configuration error names its field's path), `RuntimeError` for the rest.
+fn to_py(e: anyhow::Error) -> PyErr {
+    for cause in e.chain() {
+        if let Some(c) = cause.downcast_ref::<ConfigError>() {
+            return PyValueError::new_err(c.to_string());
+        }
+        if let Some(nbv_sim::SimError::InvalidConfig(c)) = cause.downcast_ref::<nbv_sim::SimError>() {
+            return PyValueError::new_err(c.to_string());
+        }
+        if let Some(c) = cause.downcast_ref::<nbv_core::CoreError>() {
+            return PyValueError::new_err(c.to_string());
+        }
+    }
+    PyRuntimeError::new_err(format!("{e:#}"))
+}
+
+/// Reads a configuration's JSON text with the field's path in the error, then checks it the
+/// way a trial's start does (the planner's parameters included).
+fn parse_config(json: &str) -> PyResult<TrialConfig> {
+    let mut config: TrialConfig = serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(json))
+        .map_err(|e| {
+            let at = e.path().to_string();
+            let at = if at == "." { "config".to_string() } else { at };
+            PyValueError::new_err(format!("{at}: {}", e.inner()))
+        })?;
+    let planners = nbv_lab::session::registry();
+    let planner = planners.resolve(&config.planner).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    config.planner = planner.spec();
+    config.validate().map_err(|e| to_py(e.into()))?;
+    Ok(config)
+}
+
+fn to_json<T: serde::Serialize>(value: &T) -> String {
+    serde_json::to_string(value).expect("results serialise to JSON")
+}
+
+/// Runs `work` on a thread of its own while this one waits with the GIL released, checking
+/// Python's signals: on Ctrl-C, `stop` is set and the work is waited for (it finishes what
+/// it must keep), then `KeyboardInterrupt` is raised. A panic in `work` becomes `RuntimeError`.
+fn interruptible<T: Send + 'static>(
+    py: Python<'_>,
+    stop: Arc<AtomicBool>,
+    work: impl FnOnce() -> anyhow::Result<T> + Send + 'static,
+) -> PyResult<T> {
+    let (tx, rx) = channel();
+    std::thread::Builder::new()
+        .name("nbv-work".into())
+        .spawn(move || {
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+            let _ = tx.send(outcome);
+        })
+        .map_err(|e| PyRuntimeError::new_err(format!("cannot start a thread: {e}")))?;
+    let mut interrupted: Option<PyErr> = None;
+    // The receiver moves into each wait and back (it may not be shared while detached).
+    let mut rx = rx;
+    loop {
+        let (received, back) = py.detach(move || (rx.recv_timeout(SIGNAL_POLL), rx));
+        rx = back;
+        match received {
+            Ok(outcome) => {
+                if let Some(e) = interrupted {
+                    return Err(e);
+                }
+                return match outcome {
+                    Ok(result) => result.map_err(to_py),
+                    Err(panic) => {
+                        let what = panic
+                            .downcast_ref::<String>()
+                            .cloned()
+                            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                            .unwrap_or_else(|| "unknown panic".into());
+                        Err(PyRuntimeError::new_err(format!("internal error (a bug, please report it): {what}")))
+                    }
+                };
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                if let Err(e) = py.check_signals() {
+                    if interrupted.is_some() {
+                        // A second Ctrl-C: return now, leaving the work to end on its own.
+                        return Err(e);
+                    }
+                    stop.store(true, Ordering::Relaxed);
+                    interrupted = Some(e);
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => {
+                return Err(PyRuntimeError::new_err("the work's thread ended without an answer"));
+            }
+        }
+    }
+}
+
+/// The embedded default trial's configuration, as JSON.
+#[pyfunction]
+fn default_config() -> String {
+    to_json(&TrialConfig::default_plant())
+}
+
+/// Checks a configuration's JSON and writes it back in full (the planner's parameters too).
+#[pyfunction]
+fn check_config(py: Python<'_>, config: &str) -> PyResult<String> {
+    py.detach(|| parse_config(config).map(|c| to_json(&c)))
+}
+
+/// Reads a trial configuration file the way `nbv run --config` does (a bare configuration, a
+/// `--metrics` file or a results line), as JSON.
+#[pyfunction]
+fn load_config(py: Python<'_>, path: PathBuf) -> PyResult<String> {
+    py.detach(|| nbv_lab::load_config(&path).map(|c| to_json(&c)).map_err(to_py))
+}
+
+fn experiment_kind(name: &str) -> PyResult<ExperimentKind> {
+    match name {
+        "nodes" => Ok(ExperimentKind::Nodes),
+        "occlusion" => Ok(ExperimentKind::Occlusion),
+        other => Err(PyValueError::new_err(format!(
+            "experiment: unknown experiment {other:?} (expected \"nodes\" or \"occlusion\")"
+        ))),
+    }
+}
+
+fn objective(name: &str) -> PyResult<GainMeasure> {
+    serde_json::from_value(serde_json::Value::String(name.into())).map_err(|_| {
+        PyValueError::new_err(format!(
+            "objective: unknown gain measure {name:?} (expected \"ray_sum\", \"voxel_gain\" or \"voxel_gain_chord\")"
+        ))
+    })
+}
+
+fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Scenes> {
+    let target_radius_m = match target_radius_m {
+        Some(r) => nbv_lab::experiment::parse_target_radius(&r.to_string())
+            .map_err(|e| PyValueError::new_err(format!("target_radius_m: {e}")))?,
+        None => nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
+    };
+    let args = nbv_lab::experiment::SceneArgs {
+        plants,
+        mesh_units: nbv_lab::MeshUnitsArg::M,
+        mesh_up: nbv_lab::MeshUpArg::Auto,
+        target_radius_m,
+    };
+    Scenes::from_args(&args).map_err(to_py)
+}
+
+/// The configuration of an experiment's trial, as JSON (the same scene and start for every
+/// planner; its planner is the default, scripted).
+#[pyfunction]
+#[pyo3(signature = (experiment, trial, seed=0, quick=false, target_radius_m=None, plants=None))]
+fn experiment_config(
+    experiment: &str,
+    trial: usize,
+    seed: u64,
+    quick: bool,
+    target_radius_m: Option<f64>,
+    plants: Option<PathBuf>,
+) -> PyResult<String> {
+    let kind = experiment_kind(experiment)?;
+    nbv_lab::experiment::parse_experiment_seed(&seed.to_string())
+        .map_err(|e| PyValueError::new_err(format!("seed: {e}")))?;
+    let scenes = scenes(target_radius_m, plants)?;
+    let n = nbv_lab::experiment::trial_count(kind, quick, &scenes.plants);
+    if trial >= n {
+        return Err(PyValueError::new_err(format!(
+            "trial: the {experiment} experiment{} has trials 0..{n}, got {trial}",
+            if quick { " (quick)" } else { "" }
+        )));
+    }
+    Ok(to_json(&nbv_lab::experiment::trial_config(kind, trial, seed, quick, &scenes)))
+}
+
+/// The number of trials of an experiment (per planner).
+#[pyfunction]
+#[pyo3(signature = (experiment, quick=false, plants=None))]
+fn experiment_trials(experiment: &str, quick: bool, plants: Option<PathBuf>) -> PyResult<usize> {
+    let kind = experiment_kind(experiment)?;
+    let scenes = scenes(None, plants)?;
+    Ok(nbv_lab::experiment::trial_count(kind, quick, &scenes.plants))
+}
+
+fn record_target(record: Option<PathBuf>, connect: Option<String>) -> PyResult<RecordTarget> {
+    match (record, connect) {
+        (Some(_), Some(_)) => Err(PyValueError::new_err("record and connect: give one of them, not both")),
+        (Some(path), None) => Ok(RecordTarget::File(path)),
+        (None, Some(url)) => Ok(RecordTarget::Connect(url)),
+        (None, None) => Ok(RecordTarget::None),
+    }
+}
+
+/// Runs one trial as `nbv run` does and returns its result as JSON.
+#[pyfunction]
+#[pyo3(signature = (config, record=None, connect=None, log_images=false))]
+fn run_trial(
+    py: Python<'_>,
+    config: &str,
+    record: Option<PathBuf>,
+    connect: Option<String>,
+    log_images: bool,
+) -> PyResult<String> {
+    let config = py.detach(|| parse_config(config))?;
+    let options = RunOptions { record: record_target(record, connect)?, log_images, with_logging: false, single_threaded: true };
+    let stop = Arc::new(AtomicBool::new(false));
+    let trial_stop = stop.clone();
+    let result = interruptible(py, stop, move || {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+        pool.install(|| nbv_lab::trial::prepare(config, &options, trial_stop)?.run())
+    })?;
+    Ok(to_json(&result))
+}
+
+/// The batch settings both kinds of experiment share.
+fn external_experiment(
+    experiment: &str,
+    quick: bool,
+    seed: u64,
+    shard: Option<(usize, usize)>,
+    jobs: usize,
+    out: Option<PathBuf>,
+    target_radius_m: Option<f64>,
+    plants: Option<PathBuf>,
+) -> PyResult<ExperimentBatch> {
+    let kind = experiment_kind(experiment)?;
+    let seed = nbv_lab::experiment::parse_experiment_seed(&seed.to_string())
+        .map_err(|e| PyValueError::new_err(format!("seed: {e}")))?;
+    if let Some((k, n)) = shard {
+        if n == 0 || k == 0 || k > n {
+            return Err(PyValueError::new_err(format!("shard: ({k}, {n}) needs 1 ≤ K ≤ N")));
+        }
+    }
+    if jobs == 0 {
+        return Err(PyValueError::new_err("jobs: must be at least 1"));
+    }
+    if kind == ExperimentKind::Occlusion && plants.is_some() {
+        return Err(PyValueError::new_err("plants: the occlusion experiment has no plant"));
+    }
+    Ok(ExperimentBatch { kind, quick, seed, shard, jobs, out, scenes: scenes(target_radius_m, plants)? })
+}
+
+/// Runs an experiment's trials for built-in planners, as `nbv experiment` does, and returns
+/// the results file's path.
+#[pyfunction]
+#[pyo3(signature = (experiment, planners, planner_params=None, quick=false, seed=0, shard=None, jobs=1, out=None, target_radius_m=None, plants=None))]
+#[allow(clippy::too_many_arguments)]
+fn run_experiment(
+    py: Python<'_>,
+    experiment: &str,
+    planners: Vec<String>,
+    planner_params: Option<String>,
+    quick: bool,
+    seed: u64,
+    shard: Option<(usize, usize)>,
+    jobs: usize,
+    out: Option<PathBuf>,
+    target_radius_m: Option<f64>,
+    plants: Option<PathBuf>,
+) -> PyResult<String> {
+    let batch = external_experiment(experiment, quick, seed, shard, jobs, out, target_radius_m, plants)?;
+    let params = match planner_params {
+        Some(text) => Some(
+            serde_json::from_str::<serde_json::Value>(&text)
+                .map_err(|e| PyValueError::new_err(format!("planner_params: not JSON: {e}")))?,
+        ),
+        None => None,
+    };
+    let specs = nbv_lab::experiment::resolve_planners(&planners, params.as_ref()).map_err(to_py)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let batch_stop = stop.clone();
+    let out = interruptible(py, stop, move || nbv_lab::experiment::run_builtin(&batch, &specs, batch_stop))?;
+    Ok(out.display().to_string())
+}
+
+/// Runs an experiment's trials with a planner written in Python: `plan(session, snapshot)`
+/// answers every planned view of every trial (`snapshot` as [`Session.snapshot`] returns it,
+/// the answer a proposal tuple). Returns the results file's path.
+#[pyfunction]
+#[pyo3(signature = (experiment, plan, label, objective="ray_sum", map_margin=0, quick=false, seed=0, shard=None, jobs=1, out=None, target_radius_m=None, plants=None))]
+#[allow(clippy::too_many_arguments)]
+fn run_external_experiment(
+    py: Python<'_>,
+    experiment: &str,
+    plan: Py<PyAny>,
+    label: String,
+    objective: &str,
+    map_margin: usize,
+    quick: bool,
+    seed: u64,
+    shard: Option<(usize, usize)>,
+    jobs: usize,
+    out: Option<PathBuf>,
+    target_radius_m: Option<f64>,
+    plants: Option<PathBuf>,
+) -> PyResult<String> {
+    planner_external::validate_label(&label).map_err(|e| PyValueError::new_err(format!("name: {e}")))?;
+    let options = SessionOptions { label, objective: self::objective(objective)?, map_margin, ..Default::default() };
+    let batch = external_experiment(experiment, quick, seed, shard, jobs, out, target_radius_m, plants)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let batch_stop = stop.clone();
+    let out = interruptible(py, stop, move || {
+        let run = |config: TrialConfig| -> anyhow::Result<nbv_sim::TrialResult> {
+            let session = NativeSession::start(config, &options).map_err(|e| anyhow::anyhow!("{e:#}"))?;
+            drive(&plan, session)
+        };
+        nbv_lab::experiment::run_external(&batch, &options.label, &run, batch_stop)
+    })?;
+    Ok(out.display().to_string())
+}
+
+/// Drives one session with the Python planner `plan` until the trial ends.
+fn drive(plan: &Py<PyAny>, session: NativeSession) -> anyhow::Result<nbv_sim::TrialResult> {
+    let session = Python::attach(|py| Py::new(py, session)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    loop {
+        let outcome = Python::attach(|py| -> PyResult<Option<nbv_sim::TrialResult>> {
+            let bound = session.bind(py);
+            if let Some(result) = bound.borrow().finished()? {
+                return Ok(Some(result));
+            }
+            let snapshot = bound.borrow().snapshot(py)?;
+            let answer = plan.call1(py, (bound.clone(), snapshot))?;
+            let proposal = proposal_of(answer.bind(py))?;
+            bound.borrow().answer(py, proposal)?;
+            Ok(None)
+        });
+        match outcome {
+            Ok(Some(result)) => return Ok(result),
+            Ok(None) => {}
+            Err(e) => {
+                // The traceback is the user's to read: it goes into the trial's error.
+                let text = Python::attach(|py| traceback_text(py, &e));
+                return Err(anyhow::anyhow!("the Python planner raised an exception:\n{text}"));
+            }
+        }
+    }
+}
+
+/// The exception with its Python traceback, as Python prints it.
+fn traceback_text(py: Python<'_>, e: &PyErr) -> String {
+    let formatted = py.import("traceback").and_then(|tb| {
+        tb.call_method1("format_exception", (e.get_type(py), e.value(py), e.traceback(py)))
+            .and_then(|lines| lines.extract::<Vec<String>>())
+    });
+    match formatted {
+        Ok(lines) => lines.concat(),
+        Err(_) => e.to_string(),
+    }
+}
+
+fn finite_point(name: &str, value: &Bound<'_, PyAny>) -> PyResult<nalgebra::Vector3<f64>> {
+    let values: Vec<f64> = value.extract().map_err(|_| {
+        PyTypeError::new_err(format!("{name}: expected a sequence of 3 floats, got {}", type_name(value)))
+    })?;
+    if values.len() != 3 {
+        return Err(PyValueError::new_err(format!("{name}: expected 3 coordinates, got {}", values.len())));
+    }
+    if let Some(bad) = values.iter().find(|v| !v.is_finite()) {
+        return Err(PyValueError::new_err(format!("{name}: coordinates must be finite, got {bad}")));
+    }
+    Ok(nalgebra::Vector3::new(values[0], values[1], values[2]))
+}
+
+fn type_name(value: &Bound<'_, PyAny>) -> String {
+    value.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "an unknown type".into())
+}
+
+/// A viewpoint from its camera position and target, both finite and distinct.
+fn viewpoint(camera: &Bound<'_, PyAny>, target: &Bound<'_, PyAny>) -> PyResult<Viewpoint> {
+    let v = Viewpoint::new(finite_point("camera_m", camera)?, finite_point("target_m", target)?);
+    v.validate().map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(v)
+}
+
+/// A planner's answer: `None` (stay), `"stop"`, or `(camera_m, target_m)`.
+fn proposal_of(answer: &Bound<'_, PyAny>) -> PyResult<Proposal> {
+    if answer.is_none() {
+        return Ok(Proposal::Stay);
+    }
+    if let Ok(word) = answer.extract::<String>() {
+        return match word.as_str() {
+            "stop" => Ok(Proposal::Stop),
+            "stay" => Ok(Proposal::Stay),
+            _ => Err(PyValueError::new_err(format!("a planner answers a viewpoint, None or \"stop\", got {word:?}"))),
+        };
+    }
+    let (camera, target): (Bound<'_, PyAny>, Bound<'_, PyAny>) = answer.extract().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "a planner answers a viewpoint (camera_m, target_m), None or \"stop\", got {}",
+            type_name(answer)
+        ))
+    })?;
+    Ok(Proposal::Move(viewpoint(&camera, &target)?))
+}
+
+/// Where a native session stands.
+enum SessionState {
+    Planning(Box<Snapshot>),
+    Finished(Box<nbv_sim::TrialResult>),
+}
+
+/// A stepwise trial: the app runs on a thread of its own with the external planner in the
+/// planner's seat, and waits at each planned view for this object's answer.
+#[pyclass(module = "gradient_nbv._native", name = "Session")]
+struct NativeSession {
+    inner: Mutex<(Session, SessionState)>,
+}
+
+impl NativeSession {
+    fn start(config: TrialConfig, options: &SessionOptions) -> anyhow::Result<Self> {
+        let (session, step) = Session::start(config, options)?;
+        Ok(Self { inner: Mutex::new((session, state_of(step))) })
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, (Session, SessionState)> {
+        self.inner.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    fn finished(&self) -> PyResult<Option<nbv_sim::TrialResult>> {
+        Ok(match &self.lock().1 {
+            SessionState::Finished(result) => Some((**result).clone()),
+            SessionState::Planning(_) => None,
+        })
+    }
+
+    fn answer(&self, py: Python<'_>, proposal: Proposal) -> PyResult<()> {
+        py.detach(|| {
+            let mut guard = self.lock();
+            if let SessionState::Finished(_) = guard.1 {
+                return Err(PyRuntimeError::new_err("the trial is over: no view waits for a plan"));
+            }
+            let step = guard.0.propose(proposal).map_err(to_py)?;
+            guard.1 = state_of(step);
+            Ok(())
+        })
+    }
+}
+
+fn state_of(step: Step) -> SessionState {
+    match step {
+        Step::Planning(s) => SessionState::Planning(s),
+        Step::Finished(r) => SessionState::Finished(r),
+    }
+}
+
+fn array3<'py, T: numpy::Element + Copy>(py: Python<'py>, data: &[T], dims: [usize; 3]) -> PyResult<Bound<'py, PyAny>> {
+    let flat = PyArray1::from_slice(py, data);
+    Ok(flat.reshape(dims)?.into_any())
+}
+
+#[pymethods]
+impl NativeSession {
+    /// Starts a trial from its configuration's JSON and runs it to its first planned view.
+    #[new]
+    #[pyo3(signature = (config, label="python", objective="ray_sum", map_margin=0, record=None, connect=None, log_images=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        config: &str,
+        label: &str,
+        objective: &str,
+        map_margin: usize,
+        record: Option<PathBuf>,
+        connect: Option<String>,
+        log_images: bool,
+    ) -> PyResult<Self> {
+        planner_external::validate_label(label).map_err(|e| PyValueError::new_err(format!("name: {e}")))?;
+        let options = SessionOptions {
+            label: label.into(),
+            objective: self::objective(objective)?,
+            map_margin,
+            record: record_target(record, connect)?,
+            log_images,
+        };
+        let config = py.detach(|| parse_config(config))?;
+        py.detach(|| Self::start(config, &options)).map_err(to_py)
+    }
+
+    /// True once the trial is over.
+    #[getter]
+    fn done(&self) -> bool {
+        matches!(self.lock().1, SessionState::Finished(_))
+    }
+
+    /// The view waiting for a plan: a dict with the JSON of its metrics, tracks and constraints
+    /// and the map as numpy arrays; `None` once the trial is over.
+    fn snapshot<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let guard = self.lock();
+        let SessionState::Planning(s) = &guard.1 else { return Ok(None) };
+        let d = PyDict::new(py);
+        d.set_item("index", s.index)?;
+        d.set_item("viewpoint", (s.viewpoint.camera_m.as_slice().to_vec(), s.viewpoint.target_m.as_slice().to_vec()))?;
+        d.set_item("records", to_json(&s.records))?;
+        d.set_item("tracks", to_json(&s.tracks))?;
+        d.set_item("target_track", s.target_track)?;
+        let c = &s.constraints;
+        d.set_item(
+            "constraints",
+            (
+                c.camera_min_m.as_slice().to_vec(),
+                c.camera_max_m.as_slice().to_vec(),
+                c.roi.centre_m.as_slice().to_vec(),
+                c.roi.edge_m,
+            ),
+        )?;
+        d.set_item("utility_calls", s.utility_calls)?;
+        d.set_item("motion_failures", s.motion_failures)?;
+        let m = &s.map;
+        let map = PyDict::new(py);
+        map.set_item("origin_m", m.origin_m.to_vec())?;
+        map.set_item("resolution_m", m.resolution_m)?;
+        map.set_item("occupancy", array3(py, &m.occupancy, m.dims)?)?;
+        map.set_item("semantic", array3(py, &m.semantic, m.dims)?)?;
+        map.set_item("observed", array3(py, &m.observed, m.dims)?)?;
+        map.set_item("in_roi", array3(py, &m.in_roi, m.dims)?)?;
+        d.set_item("map", map)?;
+        Ok(Some(d))
+    }
+
+    /// The trial's result as JSON once it is over, else `None`.
+    fn result(&self) -> Option<String> {
+        match &self.lock().1 {
+            SessionState::Finished(r) => Some(to_json(&**r)),
+            SessionState::Planning(_) => None,
+        }
+    }
+
+    /// Evaluates the utility at a viewpoint on the current map (counted in `utility_calls`):
+    /// the `Utility` as JSON.
+    #[pyo3(signature = (camera_m, target_m, objective="ray_sum", gradient=true, prior_margin_m=0.0))]
+    fn utility(
+        &self,
+        py: Python<'_>,
+        camera_m: &Bound<'_, PyAny>,
+        target_m: &Bound<'_, PyAny>,
+        objective: &str,
+        gradient: bool,
+        prior_margin_m: f64,
+    ) -> PyResult<String> {
+        let viewpoint = viewpoint(camera_m, target_m)?;
+        let measure = self::objective(objective)?;
+        if !(prior_margin_m.is_finite() && prior_margin_m >= 0.0) {
+            return Err(PyValueError::new_err(format!("prior_margin_m: must be a finite number ≥ 0, got {prior_margin_m}")));
+        }
+        let query = UtilityQuery { viewpoint, measure, gradient, prior_margin_m };
+        py.detach(|| {
+            let mut guard = self.lock();
+            if let SessionState::Finished(_) = guard.1 {
+                return Err(PyRuntimeError::new_err("the trial is over: its map is no longer planned on"));
+            }
+            guard.0.utility(query).map(|u| to_json(&u)).map_err(to_py)
+        })
+    }
+
+    /// Whether the carrier can take the camera to a viewpoint now: `None` when it can, else the
+    /// refusal's reason (counted as a motion failure).
+    fn reachable(&self, py: Python<'_>, camera_m: &Bound<'_, PyAny>, target_m: &Bound<'_, PyAny>) -> PyResult<Option<String>> {
+        let viewpoint = viewpoint(camera_m, target_m)?;
+        py.detach(|| {
+            let mut guard = self.lock();
+            if let SessionState::Finished(_) = guard.1 {
+                return Err(PyRuntimeError::new_err("the trial is over: the camera no longer moves"));
+            }
+            guard.0.reachable(viewpoint).map(|r| r.err().map(|f| f.to_string())).map_err(to_py)
+        })
+    }
+
+    /// Answers the view waiting for a plan (`(camera_m, target_m)`, `None` to stay, or
+    /// `"stop"`) and runs the trial to its next planned view or its end.
+    fn propose(&self, py: Python<'_>, answer: &Bound<'_, PyAny>) -> PyResult<()> {
+        let proposal = proposal_of(answer)?;
+        self.answer(py, proposal)
+    }
+
+    /// Ends the trial now, keeping the views taken so far (its result is marked incomplete).
+    fn stop(&self, py: Python<'_>) -> PyResult<()> {
+        py.detach(|| {
+            let mut guard = self.lock();
+            if let SessionState::Planning(_) = guard.1 {
+                let result = guard.0.stop().map_err(to_py)?;
+                guard.1 = SessionState::Finished(Box::new(result));
+            }
+            Ok(())
+        })
+    }
+}
+
+/// The native half of the `gradient_nbv` package.
+#[pymodule]
+#[pyo3(name = "_native")]
+fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(default_config, m)?)?;
+    m.add_function(wrap_pyfunction!(check_config, m)?)?;
+    m.add_function(wrap_pyfunction!(load_config, m)?)?;
+    m.add_function(wrap_pyfunction!(experiment_config, m)?)?;
+    m.add_function(wrap_pyfunction!(experiment_trials, m)?)?;
+    m.add_function(wrap_pyfunction!(run_trial, m)?)?;
+    m.add_function(wrap_pyfunction!(run_experiment, m)?)?;
+    m.add_function(wrap_pyfunction!(run_external_experiment, m)?)?;
+    m.add_class::<NativeSession>()?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

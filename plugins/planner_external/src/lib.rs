@@ -1,0 +1,325 @@
+//! # planner_external
+//!
+//! A planner whose viewpoints come from outside the app. Once per planned view, its system hands
+//! a [`PlanningView`] (the view just taken, its metrics, the map and tracks, the constraints) to
+//! the trial's [`Driver`], which may evaluate the utility on the current map and ask whether the
+//! carrier can take a viewpoint, then answers with a [`Proposal`]. The Python package drives
+//! trials through it (a stepwise trial hands each view to Python and waits for the next
+//! viewpoint), so a Python planner runs in the same app and systems as any Rust planner.
+//!
+//! The planners' constraints apply as they do to the built-in planners: a proposal outside the
+//! camera region V^C or with p_t outside the ROI, or one the carrier refuses, is counted as a
+//! motion failure and the camera stays for that view. Utility evaluations go through
+//! [`PlannerOutput`], so they are counted in `utility_calls`.
+//!
+//! The driver is a non-send resource, [`ExternalDriver`], inserted by whoever builds the app;
+//! without one the trial ends at its first planned view with an error.
+
+use bevy::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use nbv_core::camera::Viewpoint;
+use nbv_core::tracker::Track;
+use nbv_core::utility::{GainMeasure, Utility, UtilityRequest};
+use nbv_core::CoreError;
+use nbv_sim::config::TrialConfig;
+use nbv_sim::planner::{
+    planning_needed, target_track, InvalidMotion, MotionFailure, PlannerInputs, PlannerOutput, Reachability,
+    ScoredMeasure, ViewConstraints,
+};
+use nbv_sim::registry::Planner;
+use nbv_sim::{ConfigError, NbvSet, Perception, PlannerSystems, StopSignal, TrialLog, TrialWarning, ViewRecord};
+
+/// The external planner as a registry lists it (`"planner": {"external": {"label": "mine"}}`).
+/// The command line's registry does not hold it: it needs a driver, which only a library user
+/// (the Python package) provides.
+pub struct ExternalPlanner;
+
+impl Planner for ExternalPlanner {
+    const NAME: &'static str = "external";
+    const DISPLAY_NAME: &'static str = "External";
+    const SUMMARY: &'static str = "Viewpoints from a driver outside the app (a Python planner); utility calls as it makes them";
+    const SEED_TAG: Option<u64> = None;
+    type Params = ExternalParams;
+    type Plugin = ExternalPlannerPlugin;
+
+    fn plugin(params: ExternalParams) -> ExternalPlannerPlugin {
+        ExternalPlannerPlugin { params }
+    }
+
+    fn validate(params: &ExternalParams) -> Result<(), ConfigError> {
+        validate_label(&params.label).map_err(|problem| ConfigError::new("label", problem))
+    }
+}
+
+/// Checks a planner label: the name results lines and reports carry.
+pub fn validate_label(label: &str) -> Result<(), String> {
+    let ok = !label.is_empty()
+        && label.len() <= 64
+        && label.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '+' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("must be 1 to 64 characters of A–Z, a–z, 0–9, '_', '-', '+' or '.', got {label:?}"))
+    }
+}
+
+/// The external planner's parameters.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExternalParams {
+    /// The planner's name in results lines and reports (the user's name for their planner).
+    pub label: String,
+    /// The gain measure each view's recorded utility is scored in (the objective the driver
+    /// optimises, so the record shows what it saw).
+    pub objective: GainMeasure,
+}
+
+impl Default for ExternalParams {
+    fn default() -> Self {
+        Self { label: "external".into(), objective: GainMeasure::RaySum }
+    }
+}
+
+/// What a driver answers for a planned view.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Proposal {
+    /// Move the camera to this viewpoint (checked against the constraints and the carrier).
+    Move(Viewpoint),
+    /// Keep the current viewpoint for the next view.
+    Stay,
+    /// End the trial now, keeping the views taken so far (its result is marked incomplete).
+    Stop,
+}
+
+/// Answers each planned view with the next viewpoint.
+pub trait Driver: 'static {
+    /// Called once per planned view, on the app's thread, with the view just taken.
+    fn plan(&mut self, view: &mut PlanningView<'_>) -> Proposal;
+}
+
+/// The trial's driver (a non-send resource: a driver may hold a channel's receiving end).
+pub struct ExternalDriver(pub Box<dyn Driver>);
+
+/// A utility evaluation a driver asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UtilityQuery {
+    /// Where to evaluate.
+    pub viewpoint: Viewpoint,
+    /// I_s (the paper's ray sum) or the voxel gain G.
+    pub measure: GainMeasure,
+    /// Also compute ∂/∂ξ (the value is the same bits either way).
+    pub gradient: bool,
+    /// The prior margin around the ROI, metres (0: the paper's prior on the ROI alone; see
+    /// `UtilityRequest::with_prior_margin`).
+    pub prior_margin_m: f64,
+}
+
+/// The map around the ROI: probabilities of the voxels of the ROI's voxel box, grown by a margin,
+/// in C order (x slowest, z fastest), as numpy wants them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoiMap {
+    /// Centre of the first voxel, metres.
+    pub origin_m: [f64; 3],
+    /// Voxel edge, metres.
+    pub resolution_m: f64,
+    /// Voxels along x, y, z.
+    pub dims: [usize; 3],
+    /// Occupancy probability p_o of each voxel (0.5: never observed).
+    pub occupancy: Vec<f32>,
+    /// Semantic probability p_s of each voxel (the probability the utility's entropy reads; 1
+    /// outside the ROI, certain background).
+    pub semantic: Vec<f32>,
+    /// Whether each voxel has been observed at least once.
+    pub observed: Vec<bool>,
+    /// Whether each voxel belongs to the ROI.
+    pub in_roi: Vec<bool>,
+}
+
+/// What a driver sees of a planned view, and what it can ask.
+pub struct PlanningView<'a> {
+    trial: &'a TrialConfig,
+    view: Viewpoint,
+    index: usize,
+    perception: &'a Perception,
+    constraints: &'a ViewConstraints,
+    reach: &'a Reachability,
+    log: &'a TrialLog,
+    out: &'a mut PlannerOutput,
+}
+
+impl PlanningView<'_> {
+    /// The trial's configuration.
+    pub fn trial(&self) -> &TrialConfig {
+        self.trial
+    }
+
+    /// The view just taken, ξ_k.
+    pub fn viewpoint(&self) -> Viewpoint {
+        self.view
+    }
+
+    /// The view index k (0: the predefined start view).
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// The metrics of views 0 ..= k (view k's as just measured).
+    pub fn records(&self) -> &[ViewRecord] {
+        &self.log.records
+    }
+
+    /// The node tracker's tracks, in the order they started.
+    pub fn tracks(&self) -> &[Track] {
+        self.perception.tracker.tracks()
+    }
+
+    /// The track the planners take for the target (nearest the ROI centre, inside the ROI).
+    pub fn target_track(&self) -> Option<&Track> {
+        target_track(&self.perception.tracker, &self.constraints.roi)
+    }
+
+    /// V^C and the ROI.
+    pub fn constraints(&self) -> &ViewConstraints {
+        self.constraints
+    }
+
+    /// The voxel map.
+    pub fn perception(&self) -> &Perception {
+        self.perception
+    }
+
+    /// Utility calls so far, this view's included.
+    pub fn utility_calls(&self) -> u64 {
+        self.log.utility_calls + self.out.utility_calls
+    }
+
+    /// Refused proposals so far, this view's included.
+    pub fn motion_failures(&self) -> u32 {
+        self.log.motion_failures + self.out.motion_failures
+    }
+
+    /// Evaluates the utility on the current map (counted in `utility_calls`). The request is
+    /// the one the built-in planners make: the trial's utility settings, the query's measure and
+    /// prior margin.
+    pub fn utility(&mut self, query: &UtilityQuery) -> Result<Utility, CoreError> {
+        query.viewpoint.validate()?;
+        let request = UtilityRequest::new(&self.perception.grid, &self.trial.camera, &query.viewpoint, &self.trial.utility)
+            .with_measure(query.measure)
+            .with_prior_margin(query.prior_margin_m);
+        let request = if query.gradient { request } else { request.value_only() };
+        self.out.evaluate_with(request)
+    }
+
+    /// Whether the carrier can take the camera to `viewpoint` now; a refusal is counted as a
+    /// motion failure, as the built-in planners' are, and returned.
+    pub fn reachable(&mut self, viewpoint: &Viewpoint) -> Result<(), MotionFailure> {
+        if let Err(e) = self.constraints.check(viewpoint) {
+            let failure = MotionFailure::Invalid(InvalidMotion::Viewpoint(e));
+            self.out.motion_failures += 1;
+            self.out.last_motion_failure = Some(failure.clone());
+            return Err(failure);
+        }
+        if self.out.reachable(self.reach, viewpoint) {
+            Ok(())
+        } else {
+            Err(self.out.last_motion_failure.clone().expect("a refusal keeps its reason"))
+        }
+    }
+
+    /// The map of the ROI's voxel box grown by `margin` voxels on every side (clipped to the
+    /// grid).
+    pub fn roi_map(&self, margin: usize) -> RoiMap {
+        let grid = &self.perception.grid;
+        let spec = grid.spec();
+        let roi = grid.roi_box();
+        let lo: [usize; 3] = std::array::from_fn(|a| roi.lo[a].saturating_sub(margin));
+        let hi: [usize; 3] = std::array::from_fn(|a| (roi.hi[a] + margin).min(spec.dims[a]));
+        let dims: [usize; 3] = std::array::from_fn(|a| hi[a] - lo[a]);
+        let n = dims.iter().product();
+        let mut map = RoiMap {
+            origin_m: spec.centre_of(lo).into(),
+            resolution_m: spec.resolution_m,
+            dims,
+            occupancy: Vec::with_capacity(n),
+            semantic: Vec::with_capacity(n),
+            observed: Vec::with_capacity(n),
+            in_roi: Vec::with_capacity(n),
+        };
+        for i in lo[0]..hi[0] {
+            for j in lo[1]..hi[1] {
+                for k in lo[2]..hi[2] {
+                    let v = [i, j, k];
+                    map.occupancy.push(grid.occupancy_prob(v) as f32);
+                    map.semantic.push(grid.semantic(v).1 as f32);
+                    map.observed.push(grid.is_observed(v));
+                    map.in_roi.push(grid.is_roi(v));
+                }
+            }
+        }
+        map
+    }
+}
+
+/// Adds the external planner to [`NbvSet::Plan`].
+pub struct ExternalPlannerPlugin {
+    /// The planner's parameters.
+    pub params: ExternalParams,
+}
+
+impl Plugin for ExternalPlannerPlugin {
+    fn build(&self, app: &mut App) {
+        app.insert_resource(ScoredMeasure(self.params.objective)).add_systems(
+            Update,
+            plan_external.run_if(planning_needed).in_set(NbvSet::Plan).in_set(PlannerSystems),
+        );
+    }
+}
+
+/// What the external planner's system writes besides its proposal: a warning when it has no
+/// driver, and the stop a driver asks for.
+#[derive(bevy::ecs::system::SystemParam)]
+struct ExternalOutputs<'w> {
+    out: ResMut<'w, PlannerOutput>,
+    warnings: MessageWriter<'w, TrialWarning>,
+    stop: Res<'w, StopSignal>,
+}
+
+fn plan_external(
+    inputs: PlannerInputs,
+    log: Res<TrialLog>,
+    driver: Option<NonSendMut<ExternalDriver>>,
+    outputs: ExternalOutputs,
+) {
+    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
+    let ExternalOutputs { mut out, mut warnings, stop } = outputs;
+    let Some(mut driver) = driver else {
+        warnings.write(TrialWarning(format!(
+            "view {}: the external planner has no driver (it runs from the Python package); the trial stops",
+            view.index
+        )));
+        stop.0.store(true, std::sync::atomic::Ordering::Relaxed);
+        return;
+    };
+    let mut planning = PlanningView {
+        trial: &trial.0,
+        view: view.view,
+        index: view.index,
+        perception: &perception,
+        constraints: &constraints,
+        reach: &reach,
+        log: &log,
+        out: &mut out,
+    };
+    let next = match driver.0.plan(&mut planning) {
+        // A refused proposal is counted (by `reachable`, as the built-in planners' are) and the
+        // camera stays for the next view.
+        Proposal::Move(next) => planning.reachable(&next).is_ok().then_some(next),
+        Proposal::Stay => None,
+        Proposal::Stop => {
+            stop.0.store(true, std::sync::atomic::Ordering::Relaxed);
+            None
+        }
+    };
+    out.proposal = next;
+}

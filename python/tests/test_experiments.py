@@ -1,0 +1,70 @@
+"""Python planners in the experiments, and the examples."""
+
+import json
+
+import pytest
+
+import gradient_nbv as nbv
+from gradient_ascent import GradientAscent
+from random_planner import RandomPlanner
+
+
+def lines(path):
+    return [json.loads(l) for l in path.read_text().splitlines() if l.strip()]
+
+
+def test_the_gradient_ascent_example_reproduces_gradientnbv_bit_for_bit(tmp_path):
+    out = tmp_path / "nodes.jsonl"
+    nbv.run_experiment("nodes", "gradient", quick=True, shard=(1, 9), out=out)
+    nbv.run_experiment("nodes", GradientAscent(), name="py-gradient", quick=True, shard=(1, 9), out=out)
+    by_planner = {}
+    for line in lines(out):
+        by_planner.setdefault(line["planner"], {})[line["trial"]] = line
+    assert sorted(by_planner) == ["gradient", "py-gradient"]
+    assert sorted(by_planner["gradient"]) == sorted(by_planner["py-gradient"]) == [0, 9]
+    for trial, builtin in by_planner["gradient"].items():
+        ours = by_planner["py-gradient"][trial]
+        assert ours["views"] == builtin["views"], f"trial {trial}"
+
+
+def test_the_random_example_runs_two_trials_resumes_and_shards(tmp_path):
+    out = tmp_path / "nodes.jsonl"
+    nbv.run_experiment("nodes", RandomPlanner(), name="py-random", quick=True, shard=(1, 9), out=out)
+    first = lines(out)
+    assert [(l["planner"], l["trial"]) for l in first] == [("py-random", 0), ("py-random", 9)]
+    assert all(len(l["views"]) == 6 and l["config"]["planner"]["external"]["label"] == "py-random" for l in first)
+    nbv.run_experiment("nodes", RandomPlanner(), name="py-random", quick=True, shard=(1, 9), out=out)
+    assert lines(out) == first, "a finished trial is not run again"
+
+
+def test_an_exception_in_a_planner_ends_its_trial_with_the_traceback_and_keeps_the_others(tmp_path):
+    out = tmp_path / "nodes.jsonl"
+
+    probe = nbv.Trial(experiment="nodes", trial=9, quick=True)
+    start_of_trial_9 = probe.state.viewpoint.camera_m
+    probe.stop()
+
+    def flaky(state):
+        if state.metrics[0].camera_m == start_of_trial_9 and state.index == 2:
+            raise ZeroDivisionError("the planner's own bug")
+        return None
+
+    with pytest.raises(RuntimeError) as raised:
+        nbv.run_experiment("nodes", flaky, name="flaky", quick=True, shard=(1, 9), out=out)
+    text = str(raised.value)
+    assert "ZeroDivisionError: the planner's own bug" in text and "Traceback" in text and "trial 9" in text
+    assert [l["trial"] for l in lines(out)] == [0], "the trial before it is kept"
+
+
+def test_names_and_arguments_are_checked(tmp_path):
+    with pytest.raises(TypeError, match="name"):
+        nbv.run_experiment("nodes", lambda s: None, quick=True, out=tmp_path / "x.jsonl")
+    with pytest.raises(ValueError, match="name"):
+        nbv.run_experiment("nodes", lambda s: None, name="my planner", quick=True, out=tmp_path / "x.jsonl")
+    with pytest.raises(ValueError, match="name"):
+        nbv.run_experiment("nodes", lambda s: None, name="gradient", quick=True, out=tmp_path / "x.jsonl")
+    with pytest.raises(ValueError, match="shard"):
+        nbv.run_experiment("nodes", "random", quick=True, shard=(3, 2), out=tmp_path / "x.jsonl")
+    with pytest.raises(ValueError, match="planner"):
+        nbv.run_experiment("nodes", "gradiant", quick=True, out=tmp_path / "x.jsonl")
+    assert not (tmp_path / "x.jsonl").exists()
