@@ -409,8 +409,15 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         bail!("--jobs must be at least 1");
     }
     let configured = resolve_planners(&args.planners, args.planner_params.as_ref())?;
-    let batch =
-        ExperimentBatch { kind, quick: args.quick, seed: args.seed, shard: args.shard, jobs: args.jobs, out: args.out, scenes };
+    let batch = ExperimentBatch {
+        kind,
+        quick: args.quick,
+        seed: args.seed,
+        shard: args.shard,
+        jobs: args.jobs,
+        out: args.out,
+        scenes,
+    };
     let (finished, _) = run_planned(
         &batch,
         &configured,
@@ -431,10 +438,9 @@ pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) ->
         .iter()
         .map(|p| {
             let spec = PlannerSpec::with_params(p.as_str(), params.clone());
-            planners::registry()
-                .resolve(&spec)
-                .map(|c| c.spec())
-                .map_err(|e| anyhow::Error::new(e).context(if params.is_null() { "--planners" } else { "--planner-params" }))
+            planners::registry().resolve(&spec).map(|c| c.spec()).map_err(|e| {
+                anyhow::Error::new(e).context(if params.is_null() { "--planners" } else { "--planner-params" })
+            })
         })
         .collect()
 }

@@ -68,3 +68,32 @@ def test_names_and_arguments_are_checked(tmp_path):
     with pytest.raises(ValueError, match="planner"):
         nbv.run_experiment("nodes", "gradiant", quick=True, out=tmp_path / "x.jsonl")
     assert not (tmp_path / "x.jsonl").exists()
+
+
+def test_ctrl_c_returns_promptly_and_keeps_the_results_written(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "nodes.jsonl"
+    script = (
+        "import gradient_nbv as nbv, sys\n"
+        "try:\n"
+        f"    nbv.run_experiment('nodes', lambda s: None, name='idle', quick=True, out={str(out)!r})\n"
+        "except KeyboardInterrupt:\n"
+        "    sys.exit(42)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (out.exists() and out.read_text().count("\n") >= 1):
+        time.sleep(0.05)
+    assert out.exists(), "no trial finished within two minutes"
+    proc.send_signal(signal.SIGINT)
+    sent = time.monotonic()
+    assert proc.wait(timeout=60) == 42, "KeyboardInterrupt reaches the caller"
+    waited = time.monotonic() - sent
+    assert waited < 30, f"it took {waited:.1f} s to stop"
+    kept = lines(out)
+    assert 1 <= len(kept) < 18, "the running trial finished, the rest did not start"
+    assert all(len(l["views"]) == 6 for l in kept)

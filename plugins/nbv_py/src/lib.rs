@@ -23,7 +23,7 @@ use pyo3::types::PyDict;
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::GainMeasure;
-use nbv_lab::experiment::{ExperimentKind, ExperimentBatch, Scenes};
+use nbv_lab::experiment::{ExperimentBatch, ExperimentKind, Scenes};
 use nbv_lab::session::{Session, SessionOptions, Snapshot, Step};
 use nbv_lab::trial::{RecordTarget, RunOptions};
 use nbv_sim::config::TrialConfig;
@@ -233,7 +233,8 @@ fn run_trial(
     log_images: bool,
 ) -> PyResult<String> {
     let config = py.detach(|| parse_config(config))?;
-    let options = RunOptions { record: record_target(record, connect)?, log_images, with_logging: false, single_threaded: true };
+    let options =
+        RunOptions { record: record_target(record, connect)?, log_images, with_logging: false, single_threaded: true };
     let stop = Arc::new(AtomicBool::new(false));
     let trial_stop = stop.clone();
     let result = interruptible(py, stop, move || {
@@ -571,7 +572,9 @@ impl NativeSession {
         let viewpoint = viewpoint(camera_m, target_m)?;
         let measure = self::objective(objective)?;
         if !(prior_margin_m.is_finite() && prior_margin_m >= 0.0) {
-            return Err(PyValueError::new_err(format!("prior_margin_m: must be a finite number ≥ 0, got {prior_margin_m}")));
+            return Err(PyValueError::new_err(format!(
+                "prior_margin_m: must be a finite number ≥ 0, got {prior_margin_m}"
+            )));
         }
         let query = UtilityQuery { viewpoint, measure, gradient, prior_margin_m };
         py.detach(|| {
@@ -585,7 +588,12 @@ impl NativeSession {
 
     /// Whether the carrier can take the camera to a viewpoint now: `None` when it can, else the
     /// refusal's reason (counted as a motion failure).
-    fn reachable(&self, py: Python<'_>, camera_m: &Bound<'_, PyAny>, target_m: &Bound<'_, PyAny>) -> PyResult<Option<String>> {
+    fn reachable(
+        &self,
+        py: Python<'_>,
+        camera_m: &Bound<'_, PyAny>,
+        target_m: &Bound<'_, PyAny>,
+    ) -> PyResult<Option<String>> {
         let viewpoint = viewpoint(camera_m, target_m)?;
         py.detach(|| {
             let mut guard = self.lock();

@@ -38,7 +38,8 @@ pub struct ExternalPlanner;
 impl Planner for ExternalPlanner {
     const NAME: &'static str = "external";
     const DISPLAY_NAME: &'static str = "External";
-    const SUMMARY: &'static str = "Viewpoints from a driver outside the app (a Python planner); utility calls as it makes them";
+    const SUMMARY: &'static str =
+        "Viewpoints from a driver outside the app (a Python planner); utility calls as it makes them";
     const SEED_TAG: Option<u64> = None;
     type Params = ExternalParams;
     type Plugin = ExternalPlannerPlugin;
@@ -204,9 +205,10 @@ impl PlanningView<'_> {
     /// prior margin.
     pub fn utility(&mut self, query: &UtilityQuery) -> Result<Utility, CoreError> {
         query.viewpoint.validate()?;
-        let request = UtilityRequest::new(&self.perception.grid, &self.trial.camera, &query.viewpoint, &self.trial.utility)
-            .with_measure(query.measure)
-            .with_prior_margin(query.prior_margin_m);
+        let request =
+            UtilityRequest::new(&self.perception.grid, &self.trial.camera, &query.viewpoint, &self.trial.utility)
+                .with_measure(query.measure)
+                .with_prior_margin(query.prior_margin_m);
         let request = if query.gradient { request } else { request.value_only() };
         self.out.evaluate_with(request)
     }
@@ -269,10 +271,8 @@ pub struct ExternalPlannerPlugin {
 
 impl Plugin for ExternalPlannerPlugin {
     fn build(&self, app: &mut App) {
-        app.insert_resource(ScoredMeasure(self.params.objective)).add_systems(
-            Update,
-            plan_external.run_if(planning_needed).in_set(NbvSet::Plan).in_set(PlannerSystems),
-        );
+        app.insert_resource(ScoredMeasure(self.params.objective))
+            .add_systems(Update, plan_external.run_if(planning_needed).in_set(NbvSet::Plan).in_set(PlannerSystems));
     }
 }
 

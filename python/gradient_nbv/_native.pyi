@@ -1,0 +1,92 @@
+"""Type stubs of the native module (``gradient_nbv._native``); use the package's typed API instead."""
+
+from os import PathLike
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+__version__: str
+
+_Path = Union[str, PathLike]
+_Vec3 = Sequence[float]
+
+def default_config() -> str:
+    """The embedded default trial's configuration, as JSON."""
+
+def check_config(config: str) -> str:
+    """Checks a configuration's JSON and writes it back in full; ``ValueError`` names the bad field."""
+
+def load_config(path: _Path) -> str:
+    """Reads a configuration file as ``nbv run --config`` does, as JSON."""
+
+def experiment_config(
+    experiment: str, trial: int, seed: int = 0, quick: bool = False, target_radius_m: Optional[float] = None, plants: Optional[_Path] = None
+) -> str:
+    """An experiment trial's configuration, as JSON."""
+
+def experiment_trials(experiment: str, quick: bool = False, plants: Optional[_Path] = None) -> int:
+    """The number of trials of an experiment (per planner)."""
+
+def run_trial(config: str, record: Optional[_Path] = None, connect: Optional[str] = None, log_images: bool = False) -> str:
+    """Runs one trial as ``nbv run`` does; its result as JSON."""
+
+def run_experiment(
+    experiment: str,
+    planners: List[str],
+    planner_params: Optional[str] = None,
+    quick: bool = False,
+    seed: int = 0,
+    shard: Optional[Tuple[int, int]] = None,
+    jobs: int = 1,
+    out: Optional[_Path] = None,
+    target_radius_m: Optional[float] = None,
+    plants: Optional[_Path] = None,
+) -> str:
+    """Runs an experiment's trials for built-in planners; the results file's path."""
+
+def run_external_experiment(
+    experiment: str,
+    plan: Callable[["Session", Dict[str, Any]], Any],
+    label: str,
+    objective: str = "ray_sum",
+    map_margin: int = 0,
+    quick: bool = False,
+    seed: int = 0,
+    shard: Optional[Tuple[int, int]] = None,
+    jobs: int = 1,
+    out: Optional[_Path] = None,
+    target_radius_m: Optional[float] = None,
+    plants: Optional[_Path] = None,
+) -> str:
+    """Runs an experiment's trials with a Python planner; the results file's path."""
+
+class Session:
+    """A stepwise trial waiting at each planned view for its owner's answer."""
+
+    def __init__(
+        self,
+        config: str,
+        label: str = "python",
+        objective: str = "ray_sum",
+        map_margin: int = 0,
+        record: Optional[_Path] = None,
+        connect: Optional[str] = None,
+        log_images: bool = False,
+    ) -> None: ...
+    @property
+    def done(self) -> bool:
+        """True once the trial is over."""
+    def snapshot(self) -> Optional[Dict[str, Any]]:
+        """The view waiting for a plan (JSON texts and numpy arrays); ``None`` once over."""
+    def result(self) -> Optional[str]:
+        """The trial's result as JSON once it is over."""
+    def utility(
+        self, camera_m: _Vec3, target_m: _Vec3, objective: str = "ray_sum", gradient: bool = True, prior_margin_m: float = 0.0
+    ) -> str:
+        """The utility at a viewpoint on the current map, as JSON (counted)."""
+    def reachable(self, camera_m: _Vec3, target_m: _Vec3) -> Optional[str]:
+        """``None`` when the camera can move there now, else the refusal's reason (counted)."""
+    def propose(self, answer: Union[None, str, Tuple[_Vec3, _Vec3]]) -> None:
+        """Answers the planned view and runs to the next one."""
+    def stop(self) -> None:
+        """Ends the trial now, keeping its views."""
