@@ -417,6 +417,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         jobs: args.jobs,
         out: args.out,
         scenes,
+        fidelity: Default::default(),
     };
     let (finished, _) = run_planned(
         &batch,
@@ -463,10 +464,21 @@ pub struct ExperimentBatch {
     pub out: Option<PathBuf>,
     /// What the trials' scenes are made of.
     pub scenes: Scenes,
+    /// The camera's and the map's resolution (the paper's, or the learning preset's).
+    pub fidelity: nbv_sim::config::Fidelity,
 }
 
 impl ExperimentBatch {
-    /// The results file: `out`, or `results/<experiment>[-<plant folder>][-target<R>mm][-quick].jsonl`.
+    /// The configuration of the batch's trial `trial`.
+    pub fn trial_config(&self, trial: usize) -> TrialConfig {
+        let mut config = trial_config(self.kind, trial, self.seed, self.quick, &self.scenes);
+        self.fidelity.apply(&mut config);
+        config
+    }
+
+    /// The results file: `out`, or
+    /// `results/<experiment>[-<plant folder>][-target<R>mm][-<fidelity>][-quick].jsonl` (the
+    /// paper's fidelity has no suffix).
     pub fn results_path(&self) -> PathBuf {
         if let Some(out) = &self.out {
             return out.clone();
@@ -482,8 +494,12 @@ impl ExperimentBatch {
         let target = (self.kind == ExperimentKind::Occlusion
             && self.scenes.occlusion_target_radius_m != DEFAULT_OCCLUSION_TARGET_RADIUS_M)
             .then(|| format!("-target{}mm", (self.scenes.occlusion_target_radius_m * 1000.0).round()));
+        let fidelity = match self.fidelity {
+            nbv_sim::config::Fidelity::Paper => String::new(),
+            other => format!("-{}", other.name()),
+        };
         PathBuf::from("results").join(format!(
-            "{}{}{}{}.jsonl",
+            "{}{}{}{fidelity}{}.jsonl",
             self.kind.name(),
             folder.unwrap_or_default(),
             target.unwrap_or_default(),
@@ -556,7 +572,8 @@ fn run_planned<P: Sync>(
 /// Runs a batch's trials for built-in planners (full specs, as [`resolve_planners`] gives
 /// them) until done or `stop` is set; returns the results file.
 pub fn run_builtin(batch: &ExperimentBatch, planners: &[PlannerSpec], stop: Arc<AtomicBool>) -> Result<PathBuf> {
-    let run = |t: usize, spec: &PlannerSpec| run_one(batch.kind, t, spec, batch.seed, batch.quick, &batch.scenes);
+    let run =
+        |t: usize, spec: &PlannerSpec| run_config(batch.kind, t, batch.trial_config(t), spec, batch.seed, batch.quick);
     Ok(run_planned(batch, planners, |spec| spec.name.clone(), run, Some(&stop))?.1)
 }
 
@@ -577,7 +594,7 @@ pub fn run_external(
         )));
     }
     let trial = |t: usize, _: &()| -> Result<TrialLine> {
-        let config = trial_config(batch.kind, t, batch.seed, batch.quick, &batch.scenes);
+        let config = batch.trial_config(t);
         let started = std::time::Instant::now();
         let result = run(config)?;
         if !result.completed {
@@ -608,7 +625,18 @@ pub fn run_one(
     quick: bool,
     scenes: &Scenes,
 ) -> Result<TrialLine> {
-    let mut config = trial_config(kind, trial, seed, quick, scenes);
+    run_config(kind, trial, trial_config(kind, trial, seed, quick, scenes), planner, seed, quick)
+}
+
+/// Runs trial `trial` of the experiment, whose configuration is `config`, with `planner`.
+fn run_config(
+    kind: ExperimentKind,
+    trial: usize,
+    mut config: TrialConfig,
+    planner: &PlannerSpec,
+    seed: u64,
+    quick: bool,
+) -> Result<TrialLine> {
     config.planner = planner.clone();
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };

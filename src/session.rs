@@ -25,7 +25,9 @@ use nbv_sim::config::{PlannerSpec, TrialConfig};
 use nbv_sim::planner::{MotionFailure, ViewConstraints};
 use nbv_sim::registry::PlannerRegistry;
 use nbv_sim::{TrialResult, ViewRecord};
-use planner_external::{Driver, ExternalDriver, ExternalParams, PlanningView, Proposal, RoiMap, UtilityQuery};
+use planner_external::{
+    Driver, ExternalDriver, ExternalParams, PlanningView, Proposal, RoiMap, UtilityQuery, ViewImages,
+};
 
 use crate::trial::{RecordTarget, RunOptions};
 
@@ -51,6 +53,8 @@ pub struct Snapshot {
     pub constraints: ViewConstraints,
     /// The map around the ROI.
     pub map: RoiMap,
+    /// The view's images, when the session asks for them ([`SessionOptions::images`]).
+    pub images: Option<ViewImages>,
     /// Utility calls so far.
     pub utility_calls: u64,
     /// Refused proposals so far.
@@ -76,6 +80,7 @@ enum Command {
 /// What the app's thread answers.
 enum Event {
     Planning(Box<Snapshot>),
+    Final(Box<Snapshot>),
     Utility(Result<Utility, CoreError>),
     Reachable(Result<(), MotionFailure>),
     Finished(Result<TrialResult>),
@@ -87,11 +92,12 @@ struct ChannelDriver {
     commands: Receiver<Command>,
     events: Sender<Event>,
     map_margin: usize,
+    images: bool,
 }
 
-impl Driver for ChannelDriver {
-    fn plan(&mut self, view: &mut PlanningView<'_>) -> Proposal {
-        let snapshot = Snapshot {
+impl ChannelDriver {
+    fn snapshot(&self, view: &PlanningView<'_>) -> Snapshot {
+        Snapshot {
             index: view.index(),
             viewpoint: view.viewpoint(),
             records: view.records().to_vec(),
@@ -99,9 +105,20 @@ impl Driver for ChannelDriver {
             target_track: view.target_track().map(|t| t.id),
             constraints: *view.constraints(),
             map: view.roi_map(self.map_margin),
+            images: if self.images { view.images() } else { None },
             utility_calls: view.utility_calls(),
             motion_failures: view.motion_failures(),
-        };
+        }
+    }
+}
+
+impl Driver for ChannelDriver {
+    fn finish(&mut self, view: &mut PlanningView<'_>) {
+        let _ = self.events.send(Event::Final(Box::new(self.snapshot(view))));
+    }
+
+    fn plan(&mut self, view: &mut PlanningView<'_>) -> Proposal {
+        let snapshot = self.snapshot(view);
         if self.events.send(Event::Planning(Box::new(snapshot))).is_err() {
             return Proposal::Stop;
         }
@@ -133,6 +150,8 @@ pub struct SessionOptions {
     pub record: RecordTarget,
     /// Log images and the voxel map besides poses and metrics.
     pub log_images: bool,
+    /// Hand each snapshot the view's images (colour, depth, node masks).
+    pub images: bool,
 }
 
 impl Default for SessionOptions {
@@ -143,6 +162,7 @@ impl Default for SessionOptions {
             map_margin: 0,
             record: RecordTarget::None,
             log_images: false,
+            images: false,
         }
     }
 }
@@ -155,6 +175,8 @@ pub struct Session {
     stop: Arc<AtomicBool>,
     /// The view waiting for a proposal, when one is.
     planning: bool,
+    /// The trial's last view, once it is taken.
+    last: Option<Box<Snapshot>>,
 }
 
 impl Session {
@@ -174,7 +196,12 @@ impl Session {
             with_logging: false,
             single_threaded: true,
         };
-        let driver = ChannelDriver { commands: command_rx, events: event_tx.clone(), map_margin: options.map_margin };
+        let driver = ChannelDriver {
+            commands: command_rx,
+            events: event_tx.clone(),
+            map_margin: options.map_margin,
+            images: options.images,
+        };
         let worker_stop = stop.clone();
         let worker = std::thread::Builder::new()
             .name("nbv-session".into())
@@ -198,14 +225,19 @@ impl Session {
             })
             .context("cannot start the session's thread")?;
         let mut session =
-            Session { commands: command_tx, events: event_rx, worker: Some(worker), stop, planning: false };
+            Session { commands: command_tx, events: event_rx, worker: Some(worker), stop, planning: false, last: None };
         let step = session.next_step()?;
         Ok((session, step))
     }
 
     /// Waits for the app's next hand-off.
     fn next_step(&mut self) -> Result<Step> {
-        match self.events.recv() {
+        let mut event = self.events.recv();
+        if let Ok(Event::Final(last)) = event {
+            self.last = Some(last);
+            event = self.events.recv();
+        }
+        match event {
             Ok(Event::Planning(snapshot)) => {
                 self.planning = true;
                 Ok(Step::Planning(snapshot))
@@ -228,6 +260,11 @@ impl Session {
         if let Some(worker) = self.worker.take() {
             let _ = worker.join();
         }
+    }
+
+    /// The trial's last view (its final map, tracks and metrics), once the trial has taken it.
+    pub fn last_view(&self) -> Option<&Snapshot> {
+        self.last.as_deref()
     }
 
     /// True while a planned view waits for a proposal.
@@ -262,11 +299,23 @@ impl Session {
 
     /// Answers the planned view and runs the trial to its next one (or its end).
     pub fn propose(&mut self, proposal: Proposal) -> Result<Step> {
+        self.send_proposal(proposal)?;
+        self.next_step()
+    }
+
+    /// Answers the planned view without waiting: the trial runs on its thread while the
+    /// caller answers other sessions (a vector of worlds stepping in parallel);
+    /// [`wait`](Self::wait) then takes the next step.
+    pub fn send_proposal(&mut self, proposal: Proposal) -> Result<()> {
         if !self.planning {
             bail!("the trial is over: no view waits for a plan");
         }
         self.planning = false;
-        self.commands.send(Command::Propose(proposal)).map_err(|_| anyhow!("the session's trial has ended"))?;
+        self.commands.send(Command::Propose(proposal)).map_err(|_| anyhow!("the session's trial has ended"))
+    }
+
+    /// Waits for the step a [`send_proposal`](Self::send_proposal) started.
+    pub fn wait(&mut self) -> Result<Step> {
         self.next_step()
     }
 

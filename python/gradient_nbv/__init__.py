@@ -29,6 +29,7 @@ from . import _native
 
 __all__ = [
     "Constraints",
+    "FIDELITIES",
     "OBJECTIVES",
     "RoiMap",
     "State",
@@ -48,6 +49,10 @@ __all__ = [
 ]
 
 __version__: str = _native.__version__
+
+#: The fidelities a trial can run at: the paper's camera and 2 mm voxels, or the learning
+#: preset (a quarter of the image's pixels and 4 mm voxels; see docs/gymnasium.md).
+FIDELITIES: Tuple[str, ...] = ("paper", "learning")
 
 #: The gain measures a utility can count: the paper's ray sum I_s, and the voxel gain G (each
 #: ROI voxel counted once), with trilinear or chord-length visits.
@@ -252,6 +257,11 @@ class State:
         self.utility_calls: int = snapshot["utility_calls"]
         #: Refused proposals so far.
         self.motion_failures: int = snapshot["motion_failures"]
+        images = snapshot.get("images")
+        #: The view's images when the trial was asked for them (``images=True``): ``rgb`` uint8
+        #: (H, W, 3), ``depth_m`` float32 (H, W; 0 no return, NaN nearer than the minimum range)
+        #: and ``nodes`` uint8 (H, W; the detector's masks: 0 none, 1 fruit node, 2 leaf node).
+        self.images: Optional[Dict[str, np.ndarray]] = None if images is None else dict(images)
 
     def __repr__(self) -> str:
         last = self.metrics[-1]
@@ -334,7 +344,14 @@ def experiment_trials(experiment: str, *, quick: bool = False, plants: Optional[
     return _native.experiment_trials(experiment, quick, None if plants is None else os.fspath(plants))
 
 
-def _config_json(config: ConfigLike, fields: Mapping[str, Any], base: Optional[Dict[str, Any]] = None) -> str:
+def _check_fidelity(fidelity: str) -> None:
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"fidelity: unknown fidelity {fidelity!r} (expected one of {', '.join(FIDELITIES)})")
+
+
+def _config_json(
+    config: ConfigLike, fields: Mapping[str, Any], base: Optional[Dict[str, Any]] = None, fidelity: str = "paper"
+) -> str:
     """The configuration as JSON: ``config`` (a dict, a JSON text or a file) or the default, with ``fields`` set."""
     if base is not None:
         doc = base
@@ -362,7 +379,9 @@ def _config_json(config: ConfigLike, fields: Mapping[str, Any], base: Optional[D
         raise ValueError(f"config: {e} (NaN and infinity are not valid configuration values)") from None
     except TypeError as e:
         raise TypeError(f"config: {e}") from None
-    return _native.check_config(text)
+    _check_fidelity(fidelity)
+    checked = _native.check_config(text)
+    return checked if fidelity == "paper" else _native.apply_fidelity(checked, fidelity)
 
 
 def run_trial(
@@ -371,6 +390,7 @@ def run_trial(
     record: Optional[Union[str, os.PathLike]] = None,
     connect: Optional[str] = None,
     log_images: bool = False,
+    fidelity: str = "paper",
     **fields: Any,
 ) -> TrialResult:
     """Runs one trial to its last view, as ``nbv run`` does, and returns its result.
@@ -378,9 +398,10 @@ def run_trial(
     ``config`` is a configuration dict, its JSON, or a file ``nbv run --config`` reads (default:
     the embedded default trial); keyword arguments set its top-level fields (``views=3``,
     ``planner="sampling"``). ``record`` writes a Rerun ``.rrd`` file; ``connect`` streams to a
-    viewer. A configuration error raises ``ValueError`` naming the field's path.
+    viewer. ``fidelity="learning"`` runs it at the learning preset's camera and voxels. A
+    configuration error raises ``ValueError`` naming the field's path.
     """
-    text = _config_json(config, fields)
+    text = _config_json(config, fields, fidelity=fidelity)
     return TrialResult._from_json(
         _native.run_trial(text, None if record is None else os.fspath(record), connect, bool(log_images))
     )
@@ -397,7 +418,9 @@ class Trial:
     The configuration is ``config`` (as :func:`run_trial` takes it) or, with ``experiment`` and
     ``trial``, that experiment trial's (experiment seed ``experiment_seed``); keyword arguments
     set top-level fields. ``name`` is the planner's name in the result, ``objective`` the measure
-    each view's recorded utility is scored in, ``map_margin`` the voxels of map around the ROI.
+    each view's recorded utility is scored in, ``map_margin`` the voxels of map around the ROI,
+    ``fidelity`` the camera's and map's resolution, and ``images=True`` adds each view's images to
+    its state.
     """
 
     def __init__(
@@ -414,6 +437,8 @@ class Trial:
         record: Optional[Union[str, os.PathLike]] = None,
         connect: Optional[str] = None,
         log_images: bool = False,
+        fidelity: str = "paper",
+        images: bool = False,
         **fields: Any,
     ):
         _check_objective(objective)
@@ -423,15 +448,22 @@ class Trial:
             if trial is None:
                 raise TypeError("experiment needs trial (the trial's index)")
             base = experiment_config(experiment, trial, seed=experiment_seed, quick=quick)
-            text = _config_json(None, fields, base=base)
+            text = _config_json(None, fields, base=base, fidelity=fidelity)
         elif trial is not None:
             raise TypeError("trial needs experiment (\"nodes\" or \"occlusion\")")
         else:
-            text = _config_json(config, fields)
+            text = _config_json(config, fields, fidelity=fidelity)
         if not isinstance(map_margin, int) or map_margin < 0:
             raise ValueError(f"map_margin: expected a whole number of voxels ≥ 0, got {map_margin!r}")
         self._native = _native.Session(
-            text, name, objective, map_margin, None if record is None else os.fspath(record), connect, bool(log_images)
+            text,
+            name,
+            objective,
+            map_margin,
+            None if record is None else os.fspath(record),
+            connect,
+            bool(log_images),
+            bool(images),
         )
         self.objective = objective
         self._state: Optional[State] = None
@@ -445,6 +477,14 @@ class Trial:
         self._state = None if snapshot is None else State(self._native, snapshot)
         if snapshot is None and self._result is None:
             self._result = TrialResult._from_json(self._native.result())
+            last = self._native.last_view()
+            self._final_state = None if last is None else State(self._native, last)
+
+    @property
+    def final_state(self) -> Optional[State]:
+        """The trial's last view (its final map, tracks and metrics) once it is over, if it ran to
+        its last view; nothing is planned from it, so its ``utility`` and ``reachable`` raise."""
+        return getattr(self, "_final_state", None)
 
     @property
     def state(self) -> Optional[State]:
@@ -477,14 +517,17 @@ class Trial:
     def step(self, viewpoint: Optional[Viewpoint]) -> Optional[State]:
         """Takes ``viewpoint`` as the next view (``None`` keeps the current one) and returns the new state (``None`` at the end)."""
         state = self._planning()
-        failures = state.motion_failures
         answer = None if viewpoint is None else _as_viewpoint(viewpoint)
         self._native.propose(None if answer is None else (answer.camera_m, answer.target_m))
+        self._after_step(state.motion_failures)
+        return self._state
+
+    def _after_step(self, failures_before: int) -> None:
+        """Reads the state the native session reached; `failures_before` is the last view's count."""
         self._refresh()
         views = self._state.metrics if self._state is not None else (self._result.views if self._result else [])
-        refused = bool(views) and views[-1].motion_failures > failures
+        refused = bool(views) and views[-1].motion_failures > failures_before
         self.last_refusal = "refused: the move was counted as a motion failure; see the result's warnings" if refused else None
-        return self._state
 
     def stop(self) -> TrialResult:
         """Ends the trial now, keeping the views taken so far (its result is marked incomplete)."""
@@ -533,6 +576,7 @@ def run_experiment(
     map_margin: int = 0,
     target_radius_m: Optional[float] = None,
     plants: Optional[Union[str, os.PathLike]] = None,
+    fidelity: str = "paper",
 ) -> Path:
     """Runs the ``"nodes"`` or ``"occlusion"`` experiment, appending one results line per trial; returns the file.
 
@@ -542,7 +586,10 @@ def run_experiment(
     skipped), ``shard=(K, N)`` and ``jobs`` work as on the command line; ``nbv report`` puts the
     rows side by side. An exception in a callable ends that trial with its traceback in the error
     and keeps every result written; Ctrl-C lets the running trials finish and keeps theirs.
+    ``fidelity="learning"`` runs the trials at the learning preset (results default to their own
+    file, ``...-learning...jsonl``, since a results line's key does not hold the fidelity).
     """
+    _check_fidelity(fidelity)
     out_s = None if out is None else os.fspath(out)
     plants_s = None if plants is None else os.fspath(plants)
     if shard is not None:
@@ -554,12 +601,24 @@ def run_experiment(
             raise TypeError("planner_params is for built-in planners; a Python planner keeps its own")
         _check_objective(objective)
         path = _native.run_external_experiment(
-            experiment, _adapter(planner), name, objective, map_margin, quick, seed, shard, jobs, out_s, target_radius_m, plants_s
+            experiment, _adapter(planner), name, objective, map_margin, quick, seed, shard, jobs, out_s, target_radius_m, plants_s, fidelity
         )
     else:
         names = [planner] if isinstance(planner, str) else list(planner)
         if name is not None:
             raise TypeError("name is for a Python planner; built-in planners keep theirs")
         params = None if planner_params is None else json.dumps(dict(planner_params), allow_nan=False)
-        path = _native.run_experiment(experiment, names, params, quick, seed, shard, jobs, out_s, target_radius_m, plants_s)
+        path = _native.run_experiment(
+            experiment, names, params, quick, seed, shard, jobs, out_s, target_radius_m, plants_s, fidelity
+        )
     return Path(path)
+
+
+try:  # The Gymnasium environments register themselves when Gymnasium is installed.
+    import gymnasium as _gymnasium  # noqa: F401
+except ImportError:  # pragma: no cover - gymnasium is optional
+    pass
+else:
+    from . import envs as _envs
+
+    _envs.register()

@@ -90,3 +90,11 @@ class Session:
         """Answers the planned view and runs to the next one."""
     def stop(self) -> None:
         """Ends the trial now, keeping its views."""
+    def last_view(self) -> Optional[Dict[str, Any]]:
+        """The trial's last view, as ``snapshot`` gives views, once it is taken."""
+
+def apply_fidelity(config: str, fidelity: str) -> str:
+    """A configuration's JSON at the ``"paper"`` or ``"learning"`` fidelity."""
+
+def step_all(sessions: List[Session], answers: List[Any]) -> None:
+    """Answers every session's planned view and runs them to their next views at the same time."""

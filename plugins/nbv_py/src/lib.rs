@@ -163,6 +163,24 @@ fn objective(name: &str) -> PyResult<GainMeasure> {
     })
 }
 
+fn fidelity(name: &str) -> PyResult<nbv_sim::config::Fidelity> {
+    serde_json::from_value(serde_json::Value::String(name.into())).map_err(|_| {
+        PyValueError::new_err(format!("fidelity: unknown fidelity {name:?} (expected \"paper\" or \"learning\")"))
+    })
+}
+
+/// A configuration's JSON with its camera and voxels set to `fidelity`'s (see
+/// `nbv_sim::config::Fidelity`).
+#[pyfunction]
+fn apply_fidelity(py: Python<'_>, config: &str, fidelity: &str) -> PyResult<String> {
+    let fidelity = self::fidelity(fidelity)?;
+    py.detach(|| {
+        let mut config = parse_config(config)?;
+        fidelity.apply(&mut config);
+        Ok(to_json(&config))
+    })
+}
+
 fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Scenes> {
     let target_radius_m = match target_radius_m {
         Some(r) => nbv_lab::experiment::parse_target_radius(&r.to_string())
@@ -245,6 +263,7 @@ fn run_trial(
 }
 
 /// The batch settings both kinds of experiment share.
+#[allow(clippy::too_many_arguments)]
 fn external_experiment(
     experiment: &str,
     quick: bool,
@@ -254,6 +273,7 @@ fn external_experiment(
     out: Option<PathBuf>,
     target_radius_m: Option<f64>,
     plants: Option<PathBuf>,
+    fidelity: &str,
 ) -> PyResult<ExperimentBatch> {
     let kind = experiment_kind(experiment)?;
     let seed = nbv_lab::experiment::parse_experiment_seed(&seed.to_string())
@@ -269,13 +289,22 @@ fn external_experiment(
     if kind == ExperimentKind::Occlusion && plants.is_some() {
         return Err(PyValueError::new_err("plants: the occlusion experiment has no plant"));
     }
-    Ok(ExperimentBatch { kind, quick, seed, shard, jobs, out, scenes: scenes(target_radius_m, plants)? })
+    Ok(ExperimentBatch {
+        kind,
+        quick,
+        seed,
+        shard,
+        jobs,
+        out,
+        scenes: scenes(target_radius_m, plants)?,
+        fidelity: self::fidelity(fidelity)?,
+    })
 }
 
 /// Runs an experiment's trials for built-in planners, as `nbv experiment` does, and returns
 /// the results file's path.
 #[pyfunction]
-#[pyo3(signature = (experiment, planners, planner_params=None, quick=false, seed=0, shard=None, jobs=1, out=None, target_radius_m=None, plants=None))]
+#[pyo3(signature = (experiment, planners, planner_params=None, quick=false, seed=0, shard=None, jobs=1, out=None, target_radius_m=None, plants=None, fidelity="paper"))]
 #[allow(clippy::too_many_arguments)]
 fn run_experiment(
     py: Python<'_>,
@@ -289,8 +318,9 @@ fn run_experiment(
     out: Option<PathBuf>,
     target_radius_m: Option<f64>,
     plants: Option<PathBuf>,
+    fidelity: &str,
 ) -> PyResult<String> {
-    let batch = external_experiment(experiment, quick, seed, shard, jobs, out, target_radius_m, plants)?;
+    let batch = external_experiment(experiment, quick, seed, shard, jobs, out, target_radius_m, plants, fidelity)?;
     let params = match planner_params {
         Some(text) => Some(
             serde_json::from_str::<serde_json::Value>(&text)
@@ -309,7 +339,7 @@ fn run_experiment(
 /// answers every planned view of every trial (`snapshot` as [`Session.snapshot`] returns it,
 /// the answer a proposal tuple). Returns the results file's path.
 #[pyfunction]
-#[pyo3(signature = (experiment, plan, label, objective="ray_sum", map_margin=0, quick=false, seed=0, shard=None, jobs=1, out=None, target_radius_m=None, plants=None))]
+#[pyo3(signature = (experiment, plan, label, objective="ray_sum", map_margin=0, quick=false, seed=0, shard=None, jobs=1, out=None, target_radius_m=None, plants=None, fidelity="paper"))]
 #[allow(clippy::too_many_arguments)]
 fn run_external_experiment(
     py: Python<'_>,
@@ -325,10 +355,11 @@ fn run_external_experiment(
     out: Option<PathBuf>,
     target_radius_m: Option<f64>,
     plants: Option<PathBuf>,
+    fidelity: &str,
 ) -> PyResult<String> {
     planner_external::validate_label(&label).map_err(|e| PyValueError::new_err(format!("name: {e}")))?;
     let options = SessionOptions { label, objective: self::objective(objective)?, map_margin, ..Default::default() };
-    let batch = external_experiment(experiment, quick, seed, shard, jobs, out, target_radius_m, plants)?;
+    let batch = external_experiment(experiment, quick, seed, shard, jobs, out, target_radius_m, plants, fidelity)?;
     let stop = Arc::new(AtomicBool::new(false));
     let batch_stop = stop.clone();
     let out = interruptible(py, stop, move || {
@@ -475,6 +506,47 @@ fn state_of(step: Step) -> SessionState {
     }
 }
 
+/// A snapshot as Python sees it: JSON texts for its metrics and tracks, numpy for the map and
+/// images.
+fn snapshot_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("index", s.index)?;
+    d.set_item("viewpoint", (s.viewpoint.camera_m.as_slice().to_vec(), s.viewpoint.target_m.as_slice().to_vec()))?;
+    d.set_item("records", to_json(&s.records))?;
+    d.set_item("tracks", to_json(&s.tracks))?;
+    d.set_item("target_track", s.target_track)?;
+    let c = &s.constraints;
+    d.set_item(
+        "constraints",
+        (
+            c.camera_min_m.as_slice().to_vec(),
+            c.camera_max_m.as_slice().to_vec(),
+            c.roi.centre_m.as_slice().to_vec(),
+            c.roi.edge_m,
+        ),
+    )?;
+    d.set_item("utility_calls", s.utility_calls)?;
+    d.set_item("motion_failures", s.motion_failures)?;
+    let m = &s.map;
+    let map = PyDict::new(py);
+    map.set_item("origin_m", m.origin_m.to_vec())?;
+    map.set_item("resolution_m", m.resolution_m)?;
+    map.set_item("occupancy", array3(py, &m.occupancy, m.dims)?)?;
+    map.set_item("semantic", array3(py, &m.semantic, m.dims)?)?;
+    map.set_item("observed", array3(py, &m.observed, m.dims)?)?;
+    map.set_item("in_roi", array3(py, &m.in_roi, m.dims)?)?;
+    d.set_item("map", map)?;
+    if let Some(im) = &s.images {
+        let images = PyDict::new(py);
+        let (h, w) = (im.height, im.width);
+        images.set_item("rgb", PyArray1::from_slice(py, &im.rgb).reshape([h, w, 3])?)?;
+        images.set_item("depth_m", PyArray1::from_slice(py, &im.depth_m).reshape([h, w])?)?;
+        images.set_item("nodes", PyArray1::from_slice(py, &im.nodes).reshape([h, w])?)?;
+        d.set_item("images", images)?;
+    }
+    Ok(d)
+}
+
 fn array3<'py, T: numpy::Element + Copy>(py: Python<'py>, data: &[T], dims: [usize; 3]) -> PyResult<Bound<'py, PyAny>> {
     let flat = PyArray1::from_slice(py, data);
     Ok(flat.reshape(dims)?.into_any())
@@ -484,7 +556,7 @@ fn array3<'py, T: numpy::Element + Copy>(py: Python<'py>, data: &[T], dims: [usi
 impl NativeSession {
     /// Starts a trial from its configuration's JSON and runs it to its first planned view.
     #[new]
-    #[pyo3(signature = (config, label="python", objective="ray_sum", map_margin=0, record=None, connect=None, log_images=false))]
+    #[pyo3(signature = (config, label="python", objective="ray_sum", map_margin=0, record=None, connect=None, log_images=false, images=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -495,6 +567,7 @@ impl NativeSession {
         record: Option<PathBuf>,
         connect: Option<String>,
         log_images: bool,
+        images: bool,
     ) -> PyResult<Self> {
         planner_external::validate_label(label).map_err(|e| PyValueError::new_err(format!("name: {e}")))?;
         let options = SessionOptions {
@@ -503,6 +576,7 @@ impl NativeSession {
             map_margin,
             record: record_target(record, connect)?,
             log_images,
+            images,
         };
         let config = py.detach(|| parse_config(config))?;
         py.detach(|| Self::start(config, &options)).map_err(to_py)
@@ -519,34 +593,17 @@ impl NativeSession {
     fn snapshot<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         let guard = self.lock();
         let SessionState::Planning(s) = &guard.1 else { return Ok(None) };
-        let d = PyDict::new(py);
-        d.set_item("index", s.index)?;
-        d.set_item("viewpoint", (s.viewpoint.camera_m.as_slice().to_vec(), s.viewpoint.target_m.as_slice().to_vec()))?;
-        d.set_item("records", to_json(&s.records))?;
-        d.set_item("tracks", to_json(&s.tracks))?;
-        d.set_item("target_track", s.target_track)?;
-        let c = &s.constraints;
-        d.set_item(
-            "constraints",
-            (
-                c.camera_min_m.as_slice().to_vec(),
-                c.camera_max_m.as_slice().to_vec(),
-                c.roi.centre_m.as_slice().to_vec(),
-                c.roi.edge_m,
-            ),
-        )?;
-        d.set_item("utility_calls", s.utility_calls)?;
-        d.set_item("motion_failures", s.motion_failures)?;
-        let m = &s.map;
-        let map = PyDict::new(py);
-        map.set_item("origin_m", m.origin_m.to_vec())?;
-        map.set_item("resolution_m", m.resolution_m)?;
-        map.set_item("occupancy", array3(py, &m.occupancy, m.dims)?)?;
-        map.set_item("semantic", array3(py, &m.semantic, m.dims)?)?;
-        map.set_item("observed", array3(py, &m.observed, m.dims)?)?;
-        map.set_item("in_roi", array3(py, &m.in_roi, m.dims)?)?;
-        d.set_item("map", map)?;
-        Ok(Some(d))
+        snapshot_dict(py, s).map(Some)
+    }
+
+    /// The trial's last view, as [`snapshot`](Self::snapshot) gives views, once it is taken
+    /// (nothing is planned from it); else `None`.
+    fn last_view<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let guard = self.lock();
+        match guard.0.last_view() {
+            Some(s) => snapshot_dict(py, s).map(Some),
+            None => Ok(None),
+        }
     }
 
     /// The trial's result as JSON once it is over, else `None`.
@@ -624,6 +681,40 @@ impl NativeSession {
     }
 }
 
+/// Answers every session's planned view and runs them to their next views at the same time,
+/// each world on its own thread (a vector environment's step). `answers[i]` is session i's
+/// answer, as `Session.propose` takes it. Every answer is read before any world moves.
+#[pyfunction]
+fn step_all(py: Python<'_>, sessions: Vec<PyRef<'_, NativeSession>>, answers: Vec<Bound<'_, PyAny>>) -> PyResult<()> {
+    if sessions.len() != answers.len() {
+        return Err(PyValueError::new_err(format!(
+            "answers: {} answers for {} sessions",
+            answers.len(),
+            sessions.len()
+        )));
+    }
+    let proposals: Vec<Proposal> = answers.iter().map(|a| proposal_of(a)).collect::<PyResult<_>>()?;
+    let sessions: Vec<&NativeSession> = sessions.iter().map(|s| &**s).collect();
+    py.detach(|| {
+        let mut guards: Vec<_> = sessions.iter().map(|s| s.lock()).collect();
+        for (i, guard) in guards.iter().enumerate() {
+            if let SessionState::Finished(_) = guard.1 {
+                return Err(PyRuntimeError::new_err(format!(
+                    "session {i}: the trial is over: no view waits for a plan"
+                )));
+            }
+        }
+        for (guard, proposal) in guards.iter_mut().zip(proposals) {
+            guard.0.send_proposal(proposal).map_err(to_py)?;
+        }
+        for guard in guards.iter_mut() {
+            let step = guard.0.wait().map_err(to_py)?;
+            guard.1 = state_of(step);
+        }
+        Ok(())
+    })
+}
+
 /// The native half of the `gradient_nbv` package.
 #[pymodule]
 #[pyo3(name = "_native")]
@@ -634,6 +725,8 @@ fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(experiment_config, m)?)?;
     m.add_function(wrap_pyfunction!(experiment_trials, m)?)?;
     m.add_function(wrap_pyfunction!(run_trial, m)?)?;
+    m.add_function(wrap_pyfunction!(apply_fidelity, m)?)?;
+    m.add_function(wrap_pyfunction!(step_all, m)?)?;
     m.add_function(wrap_pyfunction!(run_experiment, m)?)?;
     m.add_function(wrap_pyfunction!(run_external_experiment, m)?)?;
     m.add_class::<NativeSession>()?;

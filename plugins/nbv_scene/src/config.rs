@@ -370,6 +370,40 @@ impl RobotConfig {
     }
 }
 
+/// How finely a trial senses and maps: the paper's camera and voxels, or a coarser setting for
+/// learning, where episodes must be fast (its fidelity is measured in docs/gymnasium.md).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fidelity {
+    /// The paper's: the L515's 960 × 540 image and 2 mm voxels.
+    #[default]
+    Paper,
+    /// A quarter of the image's pixels (480 × 270, intrinsics scaled) and 4 mm voxels.
+    Learning,
+}
+
+impl Fidelity {
+    /// The name configuration files and results use (`paper`, `learning`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Fidelity::Paper => "paper",
+            Fidelity::Learning => "learning",
+        }
+    }
+
+    /// Sets `config`'s camera and voxel size to this fidelity's (from the paper's: a
+    /// configuration with its own camera is scaled from that camera).
+    pub fn apply(self, config: &mut TrialConfig) {
+        match self {
+            Fidelity::Paper => {}
+            Fidelity::Learning => {
+                config.camera = config.camera.downscaled(2);
+                config.grid_resolution_m = 0.004;
+            }
+        }
+    }
+}
+
 /// Everything that defines one trial. Serialised verbatim into `--metrics` files; reading one
 /// rejects unknown fields, so a misspelt key is an error rather than a silent default.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

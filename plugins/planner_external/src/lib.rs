@@ -28,7 +28,10 @@ use nbv_sim::planner::{
     ScoredMeasure, ViewConstraints,
 };
 use nbv_sim::registry::Planner;
-use nbv_sim::{ConfigError, NbvSet, Perception, PlannerSystems, StopSignal, TrialLog, TrialWarning, ViewRecord};
+use nbv_sim::{
+    ConfigError, DetectionsThisView, NbvSet, Perception, PlannerSystems, SensorFrame, StopSignal, TrialLog,
+    TrialWarning, ViewRecord,
+};
 
 /// The external planner as a registry lists it (`"planner": {"external": {"label": "mine"}}`).
 /// The command line's registry does not hold it: it needs a driver, which only a library user
@@ -97,6 +100,10 @@ pub enum Proposal {
 pub trait Driver: 'static {
     /// Called once per planned view, on the app's thread, with the view just taken.
     fn plan(&mut self, view: &mut PlanningView<'_>) -> Proposal;
+
+    /// Called once with the trial's last view, which nothing plans from (its map, tracks and
+    /// metrics are the trial's final state).
+    fn finish(&mut self, _view: &mut PlanningView<'_>) {}
 }
 
 /// The trial's driver (a non-send resource: a driver may hold a channel's receiving end).
@@ -137,6 +144,22 @@ pub struct RoiMap {
     pub in_roi: Vec<bool>,
 }
 
+/// The view's images, row-major (`height` rows of `width` pixels).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ViewImages {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// sRGB colour, 3 bytes a pixel.
+    pub rgb: Vec<u8>,
+    /// Depth z in metres (0: no return within range; NaN: nearer than the minimum range).
+    pub depth_m: Vec<f32>,
+    /// The detector's node masks: 0 none, 1 fruit node, 2 leaf node (the highest-scoring mask
+    /// wins where masks overlap).
+    pub nodes: Vec<u8>,
+}
+
 /// What a driver sees of a planned view, and what it can ask.
 pub struct PlanningView<'a> {
     trial: &'a TrialConfig,
@@ -146,7 +169,14 @@ pub struct PlanningView<'a> {
     constraints: &'a ViewConstraints,
     reach: &'a Reachability,
     log: &'a TrialLog,
+    sensed: &'a SensedImages<'a>,
     out: &'a mut PlannerOutput,
+}
+
+/// The frame and detections a view's images are made of.
+struct SensedImages<'a> {
+    frame: &'a SensorFrame,
+    detections: &'a DetectionsThisView,
 }
 
 impl PlanningView<'_> {
@@ -229,6 +259,34 @@ impl PlanningView<'_> {
         }
     }
 
+    /// The view's colour, depth and node-mask images, when a frame was sensed.
+    pub fn images(&self) -> Option<ViewImages> {
+        let frame = self.sensed.frame.0.as_ref()?;
+        let (width, height) = (frame.depth.width as usize, frame.depth.height as usize);
+        let mut nodes = vec![0u8; width * height];
+        let mut score = vec![f32::NEG_INFINITY; width * height];
+        for mask in &self.sensed.detections.masks {
+            let label = match mask.class {
+                nbv_core::class::NodeClass::Fruit => 1,
+                nbv_core::class::NodeClass::Leaf => 2,
+            };
+            for &p in &mask.pixels {
+                let p = p as usize;
+                if p < nodes.len() && mask.score > score[p] {
+                    score[p] = mask.score;
+                    nodes[p] = label;
+                }
+            }
+        }
+        Some(ViewImages {
+            width,
+            height,
+            rgb: frame.color.iter().flatten().copied().collect(),
+            depth_m: frame.depth.depth_m.clone(),
+            nodes,
+        })
+    }
+
     /// The map of the ROI's voxel box grown by `margin` voxels on every side (clipped to the
     /// grid).
     pub fn roi_map(&self, margin: usize) -> RoiMap {
@@ -271,8 +329,12 @@ pub struct ExternalPlannerPlugin {
 
 impl Plugin for ExternalPlannerPlugin {
     fn build(&self, app: &mut App) {
-        app.insert_resource(ScoredMeasure(self.params.objective))
-            .add_systems(Update, plan_external.run_if(planning_needed).in_set(NbvSet::Plan).in_set(PlannerSystems));
+        app.insert_resource(ScoredMeasure(self.params.objective)).add_systems(
+            Update,
+            (plan_external.run_if(planning_needed), finish_external.run_if(last_view))
+                .in_set(NbvSet::Plan)
+                .in_set(PlannerSystems),
+        );
     }
 }
 
@@ -285,9 +347,47 @@ struct ExternalOutputs<'w> {
     stop: Res<'w, StopSignal>,
 }
 
+/// Run condition: the view just taken is the trial's last.
+fn last_view(view: Single<&nbv_sim::CurrentView>, trial: Res<nbv_sim::Trial>) -> bool {
+    view.index >= trial.0.views
+}
+
+/// Hands the trial's last view to the driver (nothing is planned from it).
+fn finish_external(
+    inputs: PlannerInputs,
+    log: Res<TrialLog>,
+    sensed: Sensed,
+    driver: Option<NonSendMut<ExternalDriver>>,
+    mut out: ResMut<PlannerOutput>,
+) {
+    let Some(mut driver) = driver else { return };
+    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
+    let images = SensedImages { frame: &sensed.frame, detections: &sensed.detections };
+    let mut last = PlanningView {
+        trial: &trial.0,
+        view: view.view,
+        index: view.index,
+        perception: &perception,
+        constraints: &constraints,
+        reach: &reach,
+        log: &log,
+        sensed: &images,
+        out: &mut out,
+    };
+    driver.0.finish(&mut last);
+}
+
+/// What the view sensed: its frame and the detector's masks.
+#[derive(bevy::ecs::system::SystemParam)]
+struct Sensed<'w> {
+    frame: Res<'w, SensorFrame>,
+    detections: Res<'w, DetectionsThisView>,
+}
+
 fn plan_external(
     inputs: PlannerInputs,
     log: Res<TrialLog>,
+    sensed: Sensed,
     driver: Option<NonSendMut<ExternalDriver>>,
     outputs: ExternalOutputs,
 ) {
@@ -301,6 +401,7 @@ fn plan_external(
         stop.0.store(true, std::sync::atomic::Ordering::Relaxed);
         return;
     };
+    let images = SensedImages { frame: &sensed.frame, detections: &sensed.detections };
     let mut planning = PlanningView {
         trial: &trial.0,
         view: view.view,
@@ -309,6 +410,7 @@ fn plan_external(
         constraints: &constraints,
         reach: &reach,
         log: &log,
+        sensed: &images,
         out: &mut out,
     };
     let next = match driver.0.plan(&mut planning) {

@@ -1,0 +1,158 @@
+"""The Gymnasium environments: the checker, determinism, the same simulation, vector stepping, bad input."""
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import gradient_nbv as nbv
+from gradient_nbv.envs import TargetedNodeEnv, TargetedNodeVectorEnv
+
+
+def rollout(env, seed, actions, options=None):
+    obs, info = env.reset(seed=seed, options=options)
+    out = [(obs, None, info)]
+    for a in actions:
+        obs, reward, terminated, truncated, info = env.step(a)
+        out.append((obs, reward, info))
+        if terminated:
+            break
+    return out
+
+
+def same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return type(a) is type(b) and len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+    return a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b))
+
+
+@pytest.mark.parametrize("env_id", ["gradient_nbv/TargetedNode-v0", "gradient_nbv/Occlusion-v0"])
+def test_the_registered_environments_pass_the_checker(env_id):
+    env = gym.make(env_id, quick=True, fidelity="learning", views=2, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    env.reset(seed=1)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 0
+    env.close()
+
+
+def test_images_are_observations_when_asked():
+    env = TargetedNodeEnv(quick=True, fidelity="learning", views=1, images=True)
+    obs, _ = env.reset(seed=2)
+    assert obs["rgb"].shape == (270, 480, 3) and obs["depth_m"].shape == (270, 480) and obs["nodes"].shape == (270, 480)
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+def test_the_same_seed_and_actions_give_the_same_bits():
+    actions = [np.array(a) for a in np.random.default_rng(7).uniform(-1, 1, size=(5, 6))]
+    runs = []
+    for _ in range(2):
+        env = TargetedNodeEnv(quick=True, fidelity="learning")
+        runs.append(rollout(env, 11, actions))
+        env.close()
+    assert len(runs[0]) == len(runs[1]) == 6
+    assert all(same(a, b) for a, b in zip(runs[0], runs[1]))
+
+
+def test_the_viewpoints_sampling_took_give_its_metrics_and_the_return_is_the_coverage_gain():
+    config = nbv.experiment_config("nodes", 4, quick=True)
+    config["planner"] = "sampling"
+    reference = nbv.run_trial(config)
+    env = TargetedNodeEnv(quick=True, action="viewpoint")
+    steps = rollout(env, 0, [np.array(v.camera_m + v.target_m) for v in reference.views[1:]], {"trial": 4, "experiment_seed": 0})
+    metrics = [s[2] for s in steps]
+    for ours, theirs in zip(metrics, reference.views):
+        for field in ("roi_coverage", "f1", "recall", "precision", "camera_m", "target_m", "trajectory_m", "target_detected"):
+            assert ours[field] == getattr(theirs, field), field
+    total = sum(s[1] for s in steps[1:])
+    assert total == pytest.approx(reference.views[-1].roi_coverage - reference.views[0].roi_coverage, abs=1e-9)
+    env.close()
+
+
+def test_each_world_of_the_vector_env_equals_the_same_world_stepped_alone():
+    actions = np.random.default_rng(3).uniform(-1, 1, size=(7, 2, 6))
+    vec = TargetedNodeVectorEnv(2, quick=True, fidelity="learning", views=3)
+    obs, _ = vec.reset(seed=20)
+    vec_steps = [obs]
+    rewards = []
+    for a in actions:
+        obs, r, term, trunc, info = vec.step(a)
+        vec_steps.append(obs)
+        rewards.append(r)
+    vec.close()
+    for i in range(2):
+        env = TargetedNodeEnv(quick=True, fidelity="learning", views=3)
+        obs, _ = env.reset(seed=20 + i)
+        assert same(obs, {k: v[i] for k, v in vec_steps[0].items()})
+        done = False
+        for t, a in enumerate(actions):
+            if done:  # next-step autoreset: the world's new episode starts, as a fresh reset would
+                obs, _ = env.reset()
+                r = 0.0
+                done = False
+            else:
+                obs, r, done, _, _ = env.step(a[i])
+            assert same(obs, {k: v[i] for k, v in vec_steps[t + 1].items()}), f"world {i} step {t}"
+            assert rewards[t][i] == r
+        env.close()
+
+
+def test_sequential_episodes_walk_the_experiments_trials_and_a_policy_is_a_planner(tmp_path):
+    env = TargetedNodeEnv(quick=True, episodes="sequential", views=1)
+    seen = []
+    for _ in range(3):
+        _, info = env.reset()
+        seen.append(info["trial"])
+    assert seen == [0, 1, 2]
+    env.close()
+    out = tmp_path / "nodes.jsonl"
+    zero = lambda obs: np.zeros(6)  # noqa: E731 - a policy that keeps the viewpoint
+    nbv.run_experiment("nodes", env.as_planner(zero), name="still", quick=True, shard=(1, 9), out=out)
+    lines = [json.loads(l) for l in out.read_text().splitlines()]
+    assert [l["trial"] for l in lines] == [0, 9] and all(l["planner"] == "still" for l in lines)
+    assert all(v["camera_m"] == l["views"][0]["camera_m"] for l in lines for v in l["views"])
+
+
+def test_bad_input_raises_the_right_errors():
+    env = TargetedNodeEnv(quick=True, fidelity="learning", views=1)
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(6))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0, 0, 0, 0, 0]))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.inf, 0, 0, 0, 0, 0]))
+    with pytest.raises(ValueError, match=r"shape \(6,\)"):
+        env.step(np.zeros(5))
+    with pytest.raises(TypeError, match="dtype"):
+        env.step(np.array(["a"] * 6))
+    with pytest.raises(ValueError, match="option"):
+        env.reset(options={"trail": 3})
+    with pytest.raises(ValueError, match="trial"):
+        env.reset(options={"trial": 99})
+    env.reset(seed=0)
+    _, _, terminated, _, _ = env.step(np.zeros(6))
+    assert terminated
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(6))
+    u = None
+    env.reset(seed=0)
+    u = env.utility(env.trial.state.viewpoint, gradient=True)
+    assert u.gradient.shape == (6,)
+    env.close()
+    with pytest.raises(ValueError, match="map_voxels"):
+        TargetedNodeEnv(map_voxels=7)
+    with pytest.raises(ValueError, match="action"):
+        TargetedNodeEnv(action="jump")
+    with pytest.raises(ValueError, match="fidelity"):
+        TargetedNodeEnv(fidelity="ultra")
+    with pytest.raises(TypeError):
+        TargetedNodeEnv(viewz=3)
