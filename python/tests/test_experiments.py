@@ -1,6 +1,8 @@
 """Python planners in the experiments, and the examples."""
 
 import json
+import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -25,6 +27,13 @@ def test_the_gradient_ascent_example_reproduces_gradientnbv_bit_for_bit(tmp_path
     for trial, builtin in by_planner["gradient"].items():
         ours = by_planner["py-gradient"][trial]
         assert ours["views"] == builtin["views"], f"trial {trial}"
+    # nbv report puts the Python planner's row beside the built-in one.
+    nbv_bin = Path(__file__).resolve().parents[2] / "target" / "release" / "nbv"
+    if nbv_bin.exists():
+        report = subprocess.run([str(nbv_bin), "report", str(out), "--out", str(tmp_path / "report")], capture_output=True, text=True)
+        assert report.returncode == 0, report.stderr
+        table = (tmp_path / "report" / "nodes.md").read_text() if (tmp_path / "report" / "nodes.md").exists() else report.stdout
+        assert "py-gradient" in table and "GradientNBV" in table, table
 
 
 def test_the_random_example_runs_two_trials_resumes_and_shards(tmp_path):
@@ -35,6 +44,10 @@ def test_the_random_example_runs_two_trials_resumes_and_shards(tmp_path):
     assert all(len(l["views"]) == 6 and l["config"]["planner"]["external"]["label"] == "py-random" for l in first)
     nbv.run_experiment("nodes", RandomPlanner(), name="py-random", quick=True, shard=(1, 9), out=out)
     assert lines(out) == first, "a finished trial is not run again"
+    parallel = tmp_path / "parallel.jsonl"
+    nbv.run_experiment("nodes", RandomPlanner(), name="py-random", quick=True, shard=(1, 9), jobs=2, out=parallel)
+    by_trial = {l["trial"]: l["views"] for l in lines(parallel)}
+    assert by_trial == {l["trial"]: l["views"] for l in first}, "two jobs give the same trials"
 
 
 def test_an_exception_in_a_planner_ends_its_trial_with_the_traceback_and_keeps_the_others(tmp_path):

@@ -695,6 +695,11 @@ fn step_all(py: Python<'_>, sessions: Vec<PyRef<'_, NativeSession>>, answers: Ve
     }
     let proposals: Vec<Proposal> = answers.iter().map(|a| proposal_of(a)).collect::<PyResult<_>>()?;
     let sessions: Vec<&NativeSession> = sessions.iter().map(|s| &**s).collect();
+    for (i, a) in sessions.iter().enumerate() {
+        if let Some(j) = sessions[..i].iter().position(|b| std::ptr::eq(*a, *b)) {
+            return Err(PyValueError::new_err(format!("sessions: session {i} is session {j} again")));
+        }
+    }
     py.detach(|| {
         let mut guards: Vec<_> = sessions.iter().map(|s| s.lock()).collect();
         for (i, guard) in guards.iter().enumerate() {
