@@ -83,7 +83,7 @@ enum Event {
     Final(Box<Snapshot>),
     Utility(Result<Utility, CoreError>),
     Reachable(Result<(), MotionFailure>),
-    Finished(Result<TrialResult>),
+    Finished(Result<Box<TrialResult>>),
 }
 
 /// The external planner's driver in a session: it sends each planned view to the owner and
@@ -221,7 +221,7 @@ impl Session {
                             prepared.run()
                         })
                     });
-                let _ = event_tx.send(Event::Finished(result));
+                let _ = event_tx.send(Event::Finished(result.map(Box::new)));
             })
             .context("cannot start the session's thread")?;
         let mut session =
@@ -245,7 +245,7 @@ impl Session {
             Ok(Event::Finished(result)) => {
                 self.planning = false;
                 self.join();
-                Ok(Step::Finished(Box::new(result?)))
+                Ok(Step::Finished(result?))
             }
             Ok(_) => bail!("the session's trial answered out of turn"),
             Err(_) => {
