@@ -511,6 +511,43 @@ pub enum Finished {
     Interrupted,
 }
 
+/// The command line's definition, for the generated CLI reference and the docs' tests.
+pub fn command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
+}
+
+/// Checks that `args` (the program's name first) parse as an `nbv` command line, without
+/// running anything.
+pub fn check_args<I, T>(args: I) -> std::result::Result<(), clap::Error>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    Cli::try_parse_from(args).map(|_| ())
+}
+
+/// The CLI reference (docs/cli.md): every command's and subcommand's `--help` text, in order.
+pub fn reference_markdown() -> String {
+    use std::fmt::Write as _;
+    fn walk(cmd: &mut clap::Command, path: &str, out: &mut String) {
+        let name = if path.is_empty() { cmd.get_name().to_string() } else { format!("{path} {}", cmd.get_name()) };
+        let _ = writeln!(out, "## `{name}`\n\n```text\n{}\n```\n", cmd.render_long_help().to_string().trim_end());
+        let mut subs: Vec<clap::Command> = cmd.get_subcommands().filter(|s| s.get_name() != "help").cloned().collect();
+        for sub in &mut subs {
+            walk(sub, &name, out);
+        }
+    }
+    let mut out = String::from(
+        "# CLI reference\n\nEvery command's `--help`, generated from the command line's definition: \
+         `NBV_UPDATE_DOCS=1 cargo test --release --test docs` rewrites this page, and `cargo test` \
+         fails when it is out of date.\n\n",
+    );
+    let mut root = command();
+    root.build();
+    walk(&mut root, "", &mut out);
+    out
+}
+
 /// Parses the command line, runs the command, and exits: 0 when done, 130 when Ctrl-C stopped
 /// it (what was done is written), 1 with one `error:` line on failure.
 pub fn main() {

@@ -410,6 +410,40 @@ fn summary(experiment: &str, groups: &[(&str, Vec<&TrialLine>)], max_view: usize
     md
 }
 
+/// The README's headline block (`<!-- nbv report: headline begin -->`): every planner at the
+/// last view of both experiments, mean ± standard error; `None` unless both are in `trials`.
+pub fn headline(trials: &[TrialLine]) -> Option<String> {
+    let occlusion = by_planner("occlusion", trials);
+    let nodes = by_planner("nodes", trials);
+    if occlusion.is_empty() || nodes.is_empty() {
+        return None;
+    }
+    let (vo, vn) = (last_view(&occlusion), last_view(&nodes));
+    let cell = |s: Stat| if s.n == 0 { "–".to_string() } else { format!("{:.1} ± {:.1}", s.mean, s.se) };
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "| planner | occlusion: coverage % @{vo} | nodes: coverage % @{vn} | F1 % @{vn} | occluded-node recall % @{vn} |"
+    );
+    let _ = writeln!(md, "|---|---:|---:|---:|---:|");
+    for (p, ts) in &nodes {
+        let occ = occlusion.iter().find(|(q, _)| q == p).map(|(_, ts)| metric_stat(ts, "roi_coverage", vo));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} |",
+            display_name(p),
+            occ.map_or_else(|| "–".to_string(), cell),
+            cell(metric_stat(ts, "roi_coverage", vn)),
+            cell(metric_stat(ts, "f1", vn)),
+            cell(metric_stat(ts, "recall", vn)),
+        );
+    }
+    let n_occ = occlusion.iter().map(|(_, ts)| ts.len()).max().unwrap_or(0);
+    let n_nodes = nodes.iter().map(|(_, ts)| ts.len()).max().unwrap_or(0);
+    let _ = writeln!(md, "\n{n_occ} occlusion and {n_nodes} node trials per planner; mean ± standard error.");
+    Some(md)
+}
+
 /// Replaces the generated block of `experiment` in a Markdown text; an error names the missing
 /// marker.
 pub fn replace_block(text: &str, experiment: &str, block: &str) -> Result<String> {
@@ -458,18 +492,34 @@ pub fn run(args: ReportArgs) -> Result<()> {
         Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?),
         None => None,
     };
-    for exp in experiments {
+    // `--readme` rewrites every block of these results that the file has (the results page has
+    // the experiments' tables, the README the headline); a file with none of them is an error.
+    let mut rewritten = Vec::new();
+    let has_block = |text: &str, name: &str| text.contains(&format!("<!-- nbv report: {name} begin -->"));
+    for exp in &experiments {
         let r = tables(exp, &trials)?;
         println!("{}", r.markdown);
         std::fs::write(args.out.join(format!("{exp}.md")), &r.markdown)?;
         std::fs::write(args.out.join(format!("{exp}.csv")), &r.csv)?;
         let figures = figures(exp, &trials, &args.out, args.trajectory_trial)?;
         println!("wrote {}/{exp}.md, {exp}.csv and {} figures (SVG and PNG)", args.out.display(), figures);
-        if let Some(text) = readme.as_mut() {
-            *text = replace_block(text, exp, &r.summary).with_context(|| {
-                format!("{} has no generated block for `{exp}`", args.readme.as_ref().unwrap().display())
-            })?;
+        if let Some(text) = readme.as_mut().filter(|t| has_block(t, exp)) {
+            *text = replace_block(text, exp, &r.summary)?;
+            rewritten.push(exp.to_string());
         }
+    }
+    if let Some(text) = readme.as_mut().filter(|t| has_block(t, "headline")) {
+        if let Some(block) = headline(&trials) {
+            *text = replace_block(text, "headline", &block)?;
+            rewritten.push("headline".into());
+        }
+    }
+    if let (Some(path), true) = (&args.readme, rewritten.is_empty()) {
+        bail!(
+            "{} has no generated block for these results (`<!-- nbv report: NAME begin -->` with NAME one of {}, or headline with both experiments)",
+            path.display(),
+            experiments.join(", ")
+        );
     }
     if let (Some(path), Some(text)) = (&args.readme, readme) {
         std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;

@@ -178,76 +178,62 @@ impl Plugin for NbvSimPlugin {
         if !app.is_plugin_added::<TransformPlugin>() {
             app.add_plugins(TransformPlugin);
         }
-        app.configure_sets(
-            Update,
-            (
-                NbvSet::Move,
-                NbvSet::Sense,
-                NbvSet::Detect,
-                NbvSet::Fuse,
-                NbvSet::Track,
-                NbvSet::Measure,
-                NbvSet::Plan,
-                NbvSet::Act,
-                NbvSet::Evaluate,
+        // A view's stages, in order; they run only on view ticks, after the carrier's move.
+        let view_stages = (
+            NbvSet::Sense,
+            NbvSet::Detect,
+            NbvSet::Fuse,
+            NbvSet::Track,
+            NbvSet::Measure,
+            NbvSet::Plan,
+            NbvSet::Act,
+            NbvSet::Evaluate,
+        );
+        app.configure_sets(Update, (NbvSet::Move, view_stages.chain().run_if(view_tick)).chain())
+            .configure_sets(PostUpdate, NbvSet::Record.after(bevy::transform::TransformSystems::Propagate))
+            .insert_resource(constraints)
+            .insert_resource(Perception { grid, tracker: nbv_core::tracker::NodeTracker::new(Default::default()) })
+            .insert_resource(ActiveDetector(Box::new(detector)))
+            .insert_resource(truth)
+            .insert_resource(Trial(cfg))
+            .init_resource::<StopSignal>()
+            .init_resource::<SensorFrame>()
+            .init_resource::<DetectionsThisView>()
+            .init_resource::<ViewUtility>()
+            .init_resource::<GainImageWanted>()
+            .init_resource::<ViewScoring>()
+            .init_resource::<planner::ScoredMeasure>()
+            .init_resource::<pipeline::NodeVisibilityThisView>()
+            .init_resource::<PlannerOutput>()
+            .init_resource::<planner::PlannerSuspended>()
+            .add_message::<planner::RoiChanged>()
+            .init_resource::<TrialLog>()
+            .init_resource::<MoveInFlight>()
+            .add_message::<MoveRequested>()
+            .add_message::<MoveArrived>()
+            .add_message::<MoveRefused>()
+            .add_message::<TrialWarning>()
+            .add_message::<SceneContact>()
+            .insert_resource(ViewTick(true))
+            .init_resource::<Reachability>()
+            .add_systems(Startup, scene::spawn_scene)
+            .add_systems(First, pipeline::stop_on_signal)
+            .add_systems(Update, (pipeline::snapshot_counters, pipeline::sense).in_set(NbvSet::Sense))
+            .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))
+            .add_systems(Update, (pipeline::score_view, pipeline::fuse).chain().in_set(NbvSet::Fuse))
+            .add_systems(Update, pipeline::track.in_set(NbvSet::Track))
+            .configure_sets(Update, SupervisorSystems.in_set(NbvSet::Plan).before(PlannerSystems))
+            .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(SupervisorSystems))
+            .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
+            .add_systems(
+                Update,
+                (pipeline::complete_move, pipeline::decide_view_tick)
+                    .chain()
+                    .in_set(NbvSet::Move)
+                    .after(CarrierSystems),
             )
-                .chain(),
-        )
-        .configure_sets(PostUpdate, NbvSet::Record.after(bevy::transform::TransformSystems::Propagate))
-        .configure_sets(
-            Update,
-            (
-                NbvSet::Sense,
-                NbvSet::Detect,
-                NbvSet::Fuse,
-                NbvSet::Track,
-                NbvSet::Measure,
-                NbvSet::Plan,
-                NbvSet::Act,
-                NbvSet::Evaluate,
-            )
-                .run_if(view_tick),
-        )
-        .insert_resource(constraints)
-        .insert_resource(Perception { grid, tracker: nbv_core::tracker::NodeTracker::new(Default::default()) })
-        .insert_resource(ActiveDetector(Box::new(detector)))
-        .insert_resource(truth)
-        .insert_resource(Trial(cfg))
-        .init_resource::<StopSignal>()
-        .init_resource::<SensorFrame>()
-        .init_resource::<DetectionsThisView>()
-        .init_resource::<ViewUtility>()
-        .init_resource::<GainImageWanted>()
-        .init_resource::<ViewScoring>()
-        .init_resource::<planner::ScoredMeasure>()
-        .init_resource::<pipeline::NodeVisibilityThisView>()
-        .init_resource::<PlannerOutput>()
-        .init_resource::<planner::PlannerSuspended>()
-        .add_message::<planner::RoiChanged>()
-        .init_resource::<TrialLog>()
-        .init_resource::<MoveInFlight>()
-        .add_message::<MoveRequested>()
-        .add_message::<MoveArrived>()
-        .add_message::<MoveRefused>()
-        .add_message::<TrialWarning>()
-        .add_message::<SceneContact>()
-        .insert_resource(ViewTick(true))
-        .init_resource::<Reachability>()
-        .add_systems(Startup, scene::spawn_scene)
-        .add_systems(First, pipeline::stop_on_signal)
-        .add_systems(Update, (pipeline::snapshot_counters, pipeline::sense).in_set(NbvSet::Sense))
-        .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))
-        .add_systems(Update, (pipeline::score_view, pipeline::fuse).chain().in_set(NbvSet::Fuse))
-        .add_systems(Update, pipeline::track.in_set(NbvSet::Track))
-        .configure_sets(Update, SupervisorSystems.in_set(NbvSet::Plan).before(PlannerSystems))
-        .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(SupervisorSystems))
-        .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
-        .add_systems(
-            Update,
-            (pipeline::complete_move, pipeline::decide_view_tick).chain().in_set(NbvSet::Move).after(CarrierSystems),
-        )
-        .add_systems(Update, pipeline::count_scene_contacts.in_set(NbvSet::Move).after(CarrierSystems))
-        .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate));
+            .add_systems(Update, pipeline::count_scene_contacts.in_set(NbvSet::Move).after(CarrierSystems))
+            .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate));
         if self.trial_evaluation {
             app.add_systems(Update, pipeline::measure_view.in_set(NbvSet::Measure))
                 .add_systems(Update, pipeline::end_trial.in_set(NbvSet::Evaluate));

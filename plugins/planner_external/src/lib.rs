@@ -179,6 +179,28 @@ struct SensedImages<'a> {
     detections: &'a DetectionsThisView,
 }
 
+impl<'a> PlanningView<'a> {
+    /// The view a planner system's inputs describe.
+    fn new(
+        inputs: &'a PlannerInputs<'_, '_>,
+        log: &'a TrialLog,
+        sensed: &'a SensedImages<'a>,
+        out: &'a mut PlannerOutput,
+    ) -> Self {
+        Self {
+            trial: &inputs.trial.0,
+            view: inputs.view.view,
+            index: inputs.view.index,
+            perception: &inputs.perception,
+            constraints: &inputs.constraints,
+            reach: &inputs.reach,
+            log,
+            sensed,
+            out,
+        }
+    }
+}
+
 impl PlanningView<'_> {
     /// The trial's configuration.
     pub fn trial(&self) -> &TrialConfig {
@@ -361,19 +383,8 @@ fn finish_external(
     mut out: ResMut<PlannerOutput>,
 ) {
     let Some(mut driver) = driver else { return };
-    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let images = SensedImages { frame: &sensed.frame, detections: &sensed.detections };
-    let mut last = PlanningView {
-        trial: &trial.0,
-        view: view.view,
-        index: view.index,
-        perception: &perception,
-        constraints: &constraints,
-        reach: &reach,
-        log: &log,
-        sensed: &images,
-        out: &mut out,
-    };
+    let mut last = PlanningView::new(&inputs, &log, &images, &mut out);
     driver.0.finish(&mut last);
 }
 
@@ -391,28 +402,17 @@ fn plan_external(
     driver: Option<NonSendMut<ExternalDriver>>,
     outputs: ExternalOutputs,
 ) {
-    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let ExternalOutputs { mut out, mut warnings, stop } = outputs;
     let Some(mut driver) = driver else {
         warnings.write(TrialWarning(format!(
             "view {}: the external planner has no driver (it runs from the Python package); the trial stops",
-            view.index
+            inputs.view.index
         )));
         stop.0.store(true, std::sync::atomic::Ordering::Relaxed);
         return;
     };
     let images = SensedImages { frame: &sensed.frame, detections: &sensed.detections };
-    let mut planning = PlanningView {
-        trial: &trial.0,
-        view: view.view,
-        index: view.index,
-        perception: &perception,
-        constraints: &constraints,
-        reach: &reach,
-        log: &log,
-        sensed: &images,
-        out: &mut out,
-    };
+    let mut planning = PlanningView::new(&inputs, &log, &images, &mut out);
     let next = match driver.0.plan(&mut planning) {
         // A refused proposal is counted (by `reachable`, as the built-in planners' are) and the
         // camera stays for the next view.

@@ -1,0 +1,317 @@
+//! The user documentation cannot rot: the CLI reference is the command line's own help, every
+//! `nbv ...` command quoted in README.md and docs/*.md parses, every relative link and image
+//! exists, and the architecture page's crate list and schedule match the code.
+//!
+//! `NBV_UPDATE_DOCS=1 cargo test --release --test docs` rewrites the generated parts (docs/cli.md
+//! and the architecture page's generated blocks) instead of failing on them.
+
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn updating() -> bool {
+    std::env::var_os("NBV_UPDATE_DOCS").is_some_and(|v| v == "1")
+}
+
+/// README.md and the user pages (docs/*.md; the dated notebook under docs/notes quotes the
+/// commands of its day, which may since have changed).
+fn user_pages() -> Vec<PathBuf> {
+    let mut pages = vec![root().join("README.md")];
+    let mut docs: Vec<PathBuf> = std::fs::read_dir(root().join("docs"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "md"))
+        .collect();
+    docs.sort();
+    pages.extend(docs);
+    pages
+}
+
+/// Every Markdown file of the repository's documentation, notebook included.
+fn all_pages() -> Vec<PathBuf> {
+    let mut pages = user_pages();
+    let mut notes: Vec<PathBuf> = std::fs::read_dir(root().join("docs/notes"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "md"))
+        .collect();
+    notes.sort();
+    pages.extend(notes);
+    pages.push(root().join("python/README.md"));
+    pages
+}
+
+fn check_generated(path: &Path, generated: &str) {
+    let current = std::fs::read_to_string(path).unwrap_or_default();
+    if current == generated {
+        return;
+    }
+    if updating() {
+        std::fs::write(path, generated).unwrap();
+        return;
+    }
+    panic!("{} is out of date: run NBV_UPDATE_DOCS=1 cargo test --release --test docs", path.display());
+}
+
+#[test]
+fn the_cli_reference_is_the_command_lines_own_help() {
+    check_generated(&root().join("docs/cli.md"), &nbv_lab::cli::reference_markdown());
+}
+
+/// Splits a shell command line into words (single and double quotes, backslash escapes).
+fn shell_words(line: &str) -> Vec<String> {
+    let (mut words, mut word, mut in_word) = (Vec::new(), String::new(), false);
+    let mut chars = line.chars();
+    let mut quote: Option<char> = None;
+    while let Some(c) = chars.next() {
+        match (quote, c) {
+            (Some(q), c) if c == q => quote = None,
+            (Some(_), c) => word.push(c),
+            (None, '\'' | '"') => {
+                quote = Some(c);
+                in_word = true;
+            }
+            (None, '\\') => {
+                if let Some(n) = chars.next() {
+                    word.push(n);
+                    in_word = true;
+                }
+            }
+            (None, c) if c.is_whitespace() => {
+                if in_word {
+                    words.push(std::mem::take(&mut word));
+                    in_word = false;
+                }
+            }
+            (None, c) => {
+                word.push(c);
+                in_word = true;
+            }
+        }
+    }
+    if in_word {
+        words.push(word);
+    }
+    words
+}
+
+/// The `nbv ...` command lines a page quotes: lines of its code blocks, and inline code spans.
+fn quoted_commands(text: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut in_block = false;
+    let mut shell_block = false;
+    for line in text.lines() {
+        let trimmed = line.trim_start();
+        if trimmed.starts_with("```") {
+            in_block = !in_block;
+            shell_block =
+                in_block && matches!(trimmed.trim_start_matches('`'), "" | "sh" | "bash" | "shell" | "console");
+            continue;
+        }
+        if in_block {
+            if shell_block && trimmed.starts_with("nbv ") {
+                // A comment ends the command; continuation lines are not used in the docs.
+                let command = trimmed.split(" #").next().unwrap_or(trimmed);
+                out.push(command.trim().to_string());
+            }
+            continue;
+        }
+        // Inline spans: `nbv ...`, possibly broken across a line (the span then ends there).
+        let mut rest = line;
+        while let Some(start) = rest.find('`') {
+            let after = &rest[start + 1..];
+            let Some(end) = after.find('`') else { break };
+            let span = &after[..end];
+            if span.starts_with("nbv ") {
+                out.push(span.to_string());
+            }
+            rest = &after[end + 1..];
+        }
+    }
+    out
+}
+
+/// Placeholders the docs use for values, and a value of the right kind for each.
+fn with_placeholders(word: &str) -> String {
+    match word {
+        "N" => "1".into(),
+        "K/N" => "1/2".into(),
+        "M" => "0.03".into(),
+        "S" | "SEED" => "0".into(),
+        "LOW,HIGH" => "0.5,1.5".into(),
+        "JSON" => "{}".into(),
+        other => other.replace("…", "x").replace("...", "x"),
+    }
+}
+
+#[test]
+fn every_quoted_nbv_command_parses() {
+    let mut failures = Vec::new();
+    let mut checked = 0;
+    for page in user_pages() {
+        let text = std::fs::read_to_string(&page).unwrap();
+        for command in quoted_commands(&text) {
+            let words: Vec<String> = shell_words(&command).iter().map(|w| with_placeholders(w)).collect();
+            // A span that quotes only part of a command line (`nbv run --plant`, a flag's name
+            // alone) still has to name real subcommands and flags.
+            if let Err(e) = nbv_lab::cli::check_args(&words) {
+                use clap::error::ErrorKind;
+                let partial = matches!(
+                    e.kind(),
+                    ErrorKind::MissingRequiredArgument
+                        | ErrorKind::InvalidValue
+                        | ErrorKind::DisplayHelp
+                        | ErrorKind::DisplayVersion
+                ) && words.iter().any(|w| w.chars().all(|c| c.is_ascii_uppercase() || c == '_'));
+                // A span that ends at a flag's name (`nbv run --config`) names a real flag.
+                let ends_at_flag = e.kind() == ErrorKind::InvalidValue && e.to_string().contains("none was supplied");
+                if !partial
+                    && !ends_at_flag
+                    && !matches!(
+                        e.kind(),
+                        ErrorKind::DisplayHelp
+                            | ErrorKind::DisplayVersion
+                            | ErrorKind::MissingRequiredArgument
+                            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+                    )
+                {
+                    let first = e.to_string().lines().next().unwrap_or("").to_string();
+                    failures.push(format!("{}: `{command}`: {first}", page.display()));
+                }
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked > 40, "only {checked} commands found: the extraction is broken");
+    assert!(failures.is_empty(), "{} quoted commands do not parse:\n{}", failures.len(), failures.join("\n"));
+}
+
+#[test]
+fn every_relative_link_and_image_exists() {
+    let mut missing = Vec::new();
+    let mut checked = 0;
+    for page in all_pages() {
+        let text = std::fs::read_to_string(&page).unwrap();
+        let dir = page.parent().unwrap();
+        let mut targets = Vec::new();
+        let mut rest = text.as_str();
+        while let Some(i) = rest.find("](") {
+            let after = &rest[i + 2..];
+            if let Some(end) = after.find(')') {
+                targets.push(after[..end].to_string());
+            }
+            rest = after;
+        }
+        let mut rest = text.as_str();
+        while let Some(i) = rest.find("src=\"") {
+            let after = &rest[i + 5..];
+            if let Some(end) = after.find('"') {
+                targets.push(after[..end].to_string());
+            }
+            rest = after;
+        }
+        for target in targets {
+            let target = target.split_whitespace().next().unwrap_or("");
+            if target.is_empty() || target.starts_with('#') || target.contains("://") || target.starts_with("mailto:") {
+                continue;
+            }
+            let file = target.split('#').next().unwrap();
+            checked += 1;
+            if !dir.join(file).exists() {
+                missing.push(format!("{}: {target}", page.display()));
+            }
+        }
+    }
+    assert!(checked > 20, "only {checked} links found: the extraction is broken");
+    assert!(missing.is_empty(), "links to nothing:\n{}", missing.join("\n"));
+}
+
+/// The workspace's crates in dependency order, each with its description and the workspace
+/// crates it depends on, read from the manifests.
+fn crate_table() -> String {
+    let manifest = std::fs::read_to_string(root().join("Cargo.toml")).unwrap();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root().join("plugins"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("Cargo.toml").exists())
+        .collect();
+    dirs.sort();
+    dirs.insert(0, root());
+    let read = |dir: &Path| {
+        let text = std::fs::read_to_string(dir.join("Cargo.toml")).unwrap();
+        let field = |key: &str| {
+            text.lines()
+                .find_map(|l| l.strip_prefix(&format!("{key} = \"")).map(|v| v.trim_end_matches('"').to_string()))
+                .unwrap_or_default()
+        };
+        let deps_section = text.split("[dependencies]").nth(1).unwrap_or("").split("\n[").next().unwrap_or("");
+        let deps: Vec<String> = deps_section
+            .lines()
+            .filter_map(|l| l.split(['.', ' ', '=']).next().map(str::to_string))
+            .filter(|d| !d.is_empty())
+            .collect();
+        (field("name"), field("description"), deps)
+    };
+    let crates: Vec<(String, String, Vec<String>)> = dirs.iter().map(|d| read(d)).collect();
+    let names: Vec<String> = crates.iter().map(|c| c.0.clone()).collect();
+    let mut md = String::from("| crate | what it is | depends on (this workspace) |\n|---|---|---|\n");
+    for (name, description, deps) in &crates {
+        let ours: Vec<String> = deps.iter().filter(|d| names.contains(d)).map(|d| format!("`{d}`")).collect();
+        let dir = if name == "nbv" { ".".to_string() } else { format!("plugins/{name}") };
+        md.push_str(&format!(
+            "| `{name}` (`{dir}`) | {description} | {} |\n",
+            if ours.is_empty() { "–".into() } else { ours.join(", ") }
+        ));
+    }
+    assert!(manifest.contains("members = [\"plugins/*\"]"), "the workspace's members are plugins/*");
+    md
+}
+
+/// The per-tick system sets of `nbv_sim::NbvSet`, in order, with their one-line docs.
+fn schedule_table() -> String {
+    let text = std::fs::read_to_string(root().join("plugins/nbv_sim/src/lib.rs")).unwrap();
+    let body = text.split("pub enum NbvSet {").nth(1).unwrap().split("\n}").next().unwrap();
+    let mut md = String::from("| order | set | what runs there |\n|---:|---|---|\n");
+    let mut doc = Vec::new();
+    let mut k = 0;
+    for line in body.lines().map(str::trim) {
+        if let Some(d) = line.strip_prefix("///") {
+            doc.push(d.trim().to_string());
+        } else if let Some(variant) = line.strip_suffix(',') {
+            k += 1;
+            md.push_str(&format!("| {k} | `NbvSet::{variant}` | {} |\n", doc.join(" ")));
+            doc.clear();
+        }
+    }
+    md
+}
+
+fn replace_generated(text: &str, name: &str, block: &str) -> String {
+    let begin = format!("<!-- generated: {name} begin -->\n");
+    let end = format!("<!-- generated: {name} end -->");
+    let b = text.find(&begin).unwrap_or_else(|| panic!("docs/architecture.md has no `{begin}`")) + begin.len();
+    let e = text[b..].find(&end).unwrap_or_else(|| panic!("docs/architecture.md has no `{end}`")) + b;
+    format!("{}{block}{}", &text[..b], &text[e..])
+}
+
+#[test]
+fn the_architecture_page_lists_the_crates_and_the_schedule_as_they_are() {
+    let path = root().join("docs/architecture.md");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let text = replace_generated(&text, "crates", &crate_table());
+    let text = replace_generated(&text, "schedule", &schedule_table());
+    check_generated(&path, &text);
+}
+
+#[test]
+fn the_word_splitter_and_the_extraction_behave() {
+    assert_eq!(
+        shell_words(r#"nbv run --planner-params '{"a": 1}' x"#),
+        ["nbv", "run", "--planner-params", r#"{"a": 1}"#, "x"]
+    );
+    let text = "see `nbv run --views 5` and\n```sh\nnbv report a.jsonl   # the tables\n```\n";
+    assert_eq!(quoted_commands(text), ["nbv run --views 5", "nbv report a.jsonl"]);
+    assert!(nbv_lab::cli::check_args(["nbv", "run", "--viewz", "3"]).is_err());
+}
