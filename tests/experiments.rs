@@ -78,6 +78,22 @@ fn quick_node_experiment_shows_the_papers_claims() {
     // The README's generated block is replaced, the rest of the file kept.
     let text = std::fs::read_to_string(&readme).unwrap();
     assert!(!text.contains("old table") && text.contains("kept") && text.contains("| SamplingNBV |"), "{text}");
+    // The headline needs both experiments: a page with only that block is an error for the
+    // node results alone, and is left as it was.
+    let headline_only = dir.join("headline.md");
+    let before = "<!-- nbv report: headline begin -->\nold\n<!-- nbv report: headline end -->\n";
+    std::fs::write(&headline_only, before).unwrap();
+    let rep = run(&[
+        "report",
+        out.to_str().unwrap(),
+        "--out",
+        report_dir.to_str().unwrap(),
+        "--readme",
+        headline_only.to_str().unwrap(),
+    ]);
+    assert!(!rep.status.success());
+    assert!(String::from_utf8_lossy(&rep.stderr).contains("has no generated block for these results"));
+    assert_eq!(std::fs::read_to_string(&headline_only).unwrap(), before);
     for figure in ["roi_coverage", "f1", "recall", "sigma", "trajectory_m", "trajectories"] {
         let svg = std::fs::read_to_string(report_dir.join(format!("nodes-{figure}.svg"))).unwrap();
         let doc = roxmltree::Document::parse(&svg).unwrap_or_else(|e| panic!("nodes-{figure}.svg is not XML: {e}"));

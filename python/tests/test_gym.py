@@ -156,3 +156,13 @@ def test_bad_input_raises_the_right_errors():
         TargetedNodeEnv(fidelity="ultra")
     with pytest.raises(TypeError):
         TargetedNodeEnv(viewz=3)
+
+
+def test_an_episode_can_be_recorded(tmp_path):
+    env = TargetedNodeEnv(quick=True, fidelity="learning", views=1, record_dir=str(tmp_path))
+    env.reset(seed=0)
+    _, _, terminated, _, _ = env.step(np.zeros(6))
+    assert terminated
+    env.close()
+    (recording,) = tmp_path.glob("episode-*.rrd")
+    assert recording.stat().st_size > 10_000, "the episode's recording holds its views"
