@@ -519,15 +519,21 @@ class Trial:
         state = self._planning()
         answer = None if viewpoint is None else _as_viewpoint(viewpoint)
         self._native.propose(None if answer is None else (answer.camera_m, answer.target_m))
-        self._after_step(state.motion_failures)
+        self._after_step(answer)
         return self._state
 
-    def _after_step(self, failures_before: int) -> None:
-        """Reads the state the native session reached; `failures_before` is the last view's count."""
+    def _after_step(self, proposed: Optional[Viewpoint]) -> None:
+        """Reads the state the native session reached after proposing `proposed` (None: stay)."""
         self._refresh()
         views = self._state.metrics if self._state is not None else (self._result.views if self._result else [])
-        refused = bool(views) and views[-1].motion_failures > failures_before
-        self.last_refusal = "refused: the move was counted as a motion failure; see the result's warnings" if refused else None
+        # The carrier reaches a proposal it takes exactly; a refused one leaves the camera where it was.
+        reached = None if not views else Viewpoint(views[-1].camera_m, views[-1].target_m)
+        refused = proposed is not None and reached is not None and reached != proposed
+        self.last_refusal = (
+            "refused: the camera stayed (a constraint, the arm's reach or a collision); counted in motion_failures"
+            if refused
+            else None
+        )
 
     def stop(self) -> TrialResult:
         """Ends the trial now, keeping the views taken so far (its result is marked incomplete)."""

@@ -451,11 +451,10 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
         moving = [i for i in range(self.num_envs) if not self._needs_reset[i]]
         proposals = {i: self._envs[i]._world.proposal(actions[i]) for i in moving}
         before = {i: self._envs[i]._world.metrics()[-1] for i in moving}
-        failures = {i: self._envs[i]._world.state().motion_failures for i in moving}
         trials = [self._envs[i]._world.trial for i in moving]
         _native.step_all([t._native for t in trials], [proposals[i] for i in moving])  # type: ignore[union-attr]
         for i, trial in zip(moving, trials):
-            trial._after_step(failures[i])  # type: ignore[union-attr]
+            trial._after_step(Viewpoint(*proposals[i]))  # type: ignore[union-attr]
         observations, rewards, terminated, infos = [], np.zeros(self.num_envs), np.zeros(self.num_envs, bool), []
         for i, env in enumerate(self._envs):
             if i in proposals:
