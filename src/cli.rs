@@ -193,6 +193,16 @@ pub struct TrialArgs {
     /// through the stem, trusses, fruits or props).
     #[arg(long, conflicts_with = "free_camera")]
     pub leaves_are_obstacles: bool,
+    /// The camera's and the map's resolution: paper (960 × 540, 2 mm voxels) or learning (480 ×
+    /// 270, 4 mm: the Gymnasium environments' fast preset, its fidelity in docs/gymnasium.md).
+    #[arg(long, default_value = "paper", value_parser = parse_fidelity)]
+    pub fidelity: nbv_sim::config::Fidelity,
+}
+
+/// Parses `--fidelity`: `paper` or `learning`.
+pub fn parse_fidelity(s: &str) -> Result<nbv_sim::config::Fidelity, String> {
+    serde_json::from_value(serde_json::Value::String(s.to_string()))
+        .map_err(|_| format!("{s:?} is not a fidelity (expected paper or learning)"))
 }
 
 /// The embedded default trial's plant: on it, with its middle node and seed 0, the target is
@@ -328,6 +338,7 @@ impl TrialArgs {
         cfg.robot.urdf = self.urdf.as_ref().map(|p| p.display().to_string());
         cfg.robot.leaves_are_obstacles = self.leaves_are_obstacles;
         cfg.planner = planner;
+        self.fidelity.apply(&mut cfg);
         cfg
     }
 }

@@ -110,6 +110,10 @@ pub struct ExperimentArgs {
     /// the whole budget and before each local planner.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "sweep")]
     pub global: Vec<crate::scan::GlobalArg>,
+    /// The camera's and the map's resolution for the paper's experiments: paper, or learning
+    /// (480 × 270, 4 mm voxels), whose results go to their own file (`nodes-learning.jsonl`).
+    #[arg(long, default_value = "paper", value_parser = crate::cli::parse_fidelity)]
+    pub fidelity: nbv_sim::config::Fidelity,
     #[command(flatten)]
     pub scenes: SceneArgs,
 }
@@ -391,7 +395,12 @@ pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> us
 
 /// Runs (the pending part of) an experiment, appending one line per finished trial.
 pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
-    let Some(kind) = args.which.trials() else { return crate::plant_scans::run(&args) };
+    let Some(kind) = args.which.trials() else {
+        if args.fidelity != nbv_sim::config::Fidelity::Paper {
+            bail!("--fidelity is for the paper's experiments; the plant scans run at the paper's");
+        }
+        return crate::plant_scans::run(&args);
+    };
     if args.scan_views.is_some() {
         bail!("--scan-views is the plant scans' budget; the paper's experiments have their own");
     }
@@ -417,7 +426,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         jobs: args.jobs,
         out: args.out,
         scenes,
-        fidelity: Default::default(),
+        fidelity: args.fidelity,
     };
     let (finished, _) = run_planned(
         &batch,
