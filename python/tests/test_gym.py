@@ -166,3 +166,15 @@ def test_an_episode_can_be_recorded(tmp_path):
     env.close()
     (recording,) = tmp_path.glob("episode-*.rrd")
     assert recording.stat().st_size > 10_000, "the episode's recording holds its views"
+
+
+def test_make_vec_builds_the_vector_environment():
+    envs = gym.make_vec(
+        "gradient_nbv/Occlusion-v0", num_envs=2, vectorization_mode="vector_entry_point", fidelity="learning", views=1
+    )
+    assert isinstance(envs, TargetedNodeVectorEnv)
+    obs, _ = envs.reset(seed=0)
+    assert obs["viewpoint"].shape == (2, 6) and envs.observation_space.contains(obs)
+    _, rewards, terminated, _, _ = envs.step(np.zeros((2, 6)))
+    assert terminated.all() and rewards.shape == (2,)
+    envs.close()
