@@ -35,6 +35,8 @@ fn a_run_writes_a_readable_recording_with_the_documented_paths() {
         "/metrics/roi_coverage",
         "/metrics/f1",
         "/metrics/gain_image_scale_bits",
+        // The recording's properties name the planner, its parameters and its objective.
+        "/__properties/planner",
     ] {
         assert!(paths.contains(p), "{p} missing from {paths:?}");
     }

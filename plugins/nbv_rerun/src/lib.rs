@@ -157,8 +157,9 @@ pub struct RerunRecorderPlugin {
 
 /// The viewer layout sent with every recording: the 3D world (plant, arm, map, ROI, trajectory,
 /// tracks, planner arrows) beside the camera's four images and the per-view metrics as time
-/// series (percentages, utility in bits, trajectory in metres).
-pub fn default_blueprint() -> rerun::blueprint::Blueprint {
+/// series (percentages, utility in bits, trajectory in metres). The utility plot and the gain
+/// image are named by `measure`, the gain the trial's planner scores views in.
+pub fn default_blueprint(measure: nbv_core::utility::GainMeasure) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{Blueprint, Grid, Horizontal, Spatial2DView, Spatial3DView, TimeSeriesView, Vertical};
     let image = |name: &str, path: &str| {
         Spatial2DView::new(name).with_origin(paths::IMAGE).with_contents([format!("{path}/**")])
@@ -176,12 +177,16 @@ pub fn default_blueprint() -> rerun::blueprint::Blueprint {
                     image("RGB", paths::RGB).into(),
                     image("Depth (m)", paths::DEPTH).into(),
                     image("Segmentation", paths::SEGMENTATION).into(),
-                    image("Expected gain (per view's scale)", paths::GAIN).into(),
+                    image(
+                        &format!("Expected gain {} per ray (per view's scale)", measure_symbol(measure)),
+                        paths::GAIN,
+                    )
+                    .into(),
                 ])
                 .into(),
                 Horizontal::new([
                     series("Coverage and F1 (%)", &["roi_coverage", "f1"]).into(),
-                    series("Utility I_s (bits)", &["utility"]).into(),
+                    series(&format!("{} (bits)", measure_title(measure)), &["utility"]).into(),
                     series("Trajectory (m)", &["trajectory_m"]).into(),
                 ])
                 .into(),
@@ -193,10 +198,38 @@ pub fn default_blueprint() -> rerun::blueprint::Blueprint {
     )
 }
 
+/// The measure's symbol in titles: I_s or G.
+fn measure_symbol(measure: nbv_core::utility::GainMeasure) -> &'static str {
+    match measure {
+        nbv_core::utility::GainMeasure::RaySum => "I_s",
+        nbv_core::utility::GainMeasure::VoxelGain | nbv_core::utility::GainMeasure::VoxelGainChord => "G",
+    }
+}
+
+/// The utility plot's title for the measure views are scored in.
+fn measure_title(measure: nbv_core::utility::GainMeasure) -> &'static str {
+    match measure {
+        nbv_core::utility::GainMeasure::RaySum => "Utility I_s",
+        nbv_core::utility::GainMeasure::VoxelGain => "Voxel gain G",
+        nbv_core::utility::GainMeasure::VoxelGainChord => "Voxel gain G, chord visits",
+    }
+}
+
 impl Plugin for RerunRecorderPlugin {
     fn build(&self, app: &mut App) {
         let activation = rerun::blueprint::BlueprintActivation { make_active: true, make_default: true };
-        warn_on_err("blueprint", default_blueprint().send(&self.stream, activation));
+        // The planner's plugin comes before the recorder's: its measure and the trial's spec
+        // are in the world already.
+        let measure = app.world().get_resource::<nbv_sim::planner::ScoredMeasure>().map(|m| m.0).unwrap_or_default();
+        warn_on_err("blueprint", default_blueprint(measure).send(&self.stream, activation));
+        if let Some(trial) = app.world().get_resource::<nbv_sim::Trial>() {
+            let spec = &trial.0.planner;
+            let properties = rerun::AnyValues::default()
+                .with_component::<rerun::components::Text>("name", [spec.name.as_str()])
+                .with_component::<rerun::components::Text>("parameters", [spec.params.to_string()])
+                .with_component::<rerun::components::Text>("objective", [measure.name()]);
+            warn_on_err("the planner's properties", self.stream.send_property("planner", &properties));
+        }
         if self.log_images {
             app.insert_resource(nbv_sim::GainImageWanted(true));
         }
