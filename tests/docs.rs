@@ -19,26 +19,25 @@ fn updating() -> bool {
 /// commands of its day, which may since have changed).
 fn user_pages() -> Vec<PathBuf> {
     let mut pages = vec![root().join("README.md")];
-    let mut docs: Vec<PathBuf> = std::fs::read_dir(root().join("docs"))
+    pages.extend(markdown_in(&root().join("docs")));
+    pages
+}
+
+/// The Markdown files directly in `dir`, in name order.
+fn markdown_in(dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .unwrap()
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|e| e == "md"))
         .collect();
-    docs.sort();
-    pages.extend(docs);
-    pages
+    files.sort();
+    files
 }
 
 /// Every Markdown file of the repository's documentation, notebook included.
 fn all_pages() -> Vec<PathBuf> {
     let mut pages = user_pages();
-    let mut notes: Vec<PathBuf> = std::fs::read_dir(root().join("docs/notes"))
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "md"))
-        .collect();
-    notes.sort();
-    pages.extend(notes);
+    pages.extend(markdown_in(&root().join("docs/notes")));
     pages.push(root().join("python/README.md"));
     pages
 }
