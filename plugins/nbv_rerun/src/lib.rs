@@ -316,7 +316,10 @@ fn log_static_scene(
             paths::ROI,
             &rerun::Boxes3D::from_centers_and_half_sizes([v3(&truth.roi.centre_m)], [[h, h, h]])
                 .with_colors([rerun::Color::from_rgb(255, 200, 0)])
-                .with_labels(["ROI"]),
+                .with_labels(["ROI"])
+                // Only the target's label is drawn by default: the others crowd the few
+                // centimetres around the ROI; they stay in the data (hover, selection panel).
+                .with_show_labels(false),
         ),
     );
     let mut nodes: Vec<(&NodeMarker, &Transform)> = nodes.iter().collect();
@@ -537,6 +540,7 @@ fn log_tick(
             &rerun::Points3D::new(d.iter().map(|x| v3(&x.position_m)))
                 .with_labels(d.iter().map(|x| format!("{} {:.2}", x.class.label(), x.score)))
                 .with_show_labels(false)
+                .with_show_labels(false)
                 .with_radii([0.005f32]),
         ),
     );
@@ -567,7 +571,8 @@ fn log_tick(
                 let q = nalgebra::UnitQuaternion::from_matrix(&m);
                 rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
             }))
-            .with_labels(tracks.iter().map(|t| format!("track {} ({})", t.id, t.class().label()))),
+            .with_labels(tracks.iter().map(|t| format!("track {} ({})", t.id, t.class().label())))
+            .with_show_labels(false),
         ),
     );
     if rec.log_images {
@@ -604,7 +609,8 @@ fn log_tick(
                     planner.candidates.iter().map(|(v, _)| v3(&((v.target_m - v.camera_m).normalize() * 0.05))),
                 )
                 .with_origins(planner.candidates.iter().map(|(v, _)| v3(&v.camera_m)))
-                .with_labels(planner.candidates.iter().map(|(_, u)| format!("{u:.0} bits"))),
+                .with_labels(planner.candidates.iter().map(|(_, u)| format!("{u:.0} bits")))
+                .with_show_labels(false),
             ),
         );
     }
