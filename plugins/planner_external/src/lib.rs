@@ -285,21 +285,15 @@ impl PlanningView<'_> {
     pub fn images(&self) -> Option<ViewImages> {
         let frame = self.sensed.frame.0.as_ref()?;
         let (width, height) = (frame.depth.width as usize, frame.depth.height as usize);
-        let mut nodes = vec![0u8; width * height];
-        let mut score = vec![f32::NEG_INFINITY; width * height];
-        for mask in &self.sensed.detections.masks {
-            let label = match mask.class {
-                nbv_core::class::NodeClass::Fruit => 1,
-                nbv_core::class::NodeClass::Leaf => 2,
-            };
-            for &p in &mask.pixels {
-                let p = p as usize;
-                if p < nodes.len() && mask.score > score[p] {
-                    score[p] = mask.score;
-                    nodes[p] = label;
-                }
-            }
-        }
+        // The labels fusion reads: the highest-scoring mask wins where masks overlap.
+        let nodes = nbv_core::detection::label_image(width * height, &self.sensed.detections.masks)
+            .iter()
+            .map(|l| match l.class {
+                None => 0,
+                Some(nbv_core::class::NodeClass::Fruit) => 1,
+                Some(nbv_core::class::NodeClass::Leaf) => 2,
+            })
+            .collect();
         Some(ViewImages {
             width,
             height,
