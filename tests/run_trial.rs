@@ -40,13 +40,18 @@ fn a_run_writes_a_readable_recording_with_the_documented_paths() {
     ] {
         assert!(paths.contains(p), "{p} missing from {paths:?}");
     }
-    // The layout the viewer opens on: a viewport, the 3D world, four camera images and three
-    // metric time series, activated as the recording's default.
+    // The layout the viewer opens on: a viewport, the 3D world (two views), four camera images
+    // and three metric time series, activated as the recording's default.
     let (layout, activated) = blueprint_of(&rrd);
     assert!(layout.contains("/viewport"), "a blueprint viewport in {layout:?}");
     let views = layout.iter().filter(|p| p.strip_prefix("/view/").is_some_and(|id| !id.contains('/'))).count();
-    assert_eq!(views, 8, "8 views in {layout:?}");
+    assert_eq!(views, 9, "9 views (the world framed on the ROI and whole) in {layout:?}");
     assert!(activated, "the blueprint is activated as the default layout");
+    // The work view's eye is set in the same blueprint store, as a property of one view.
+    let eyes: Vec<_> = layout.iter().filter(|p| p.starts_with("/view/") && p.ends_with("/EyeControls3D")).collect();
+    assert_eq!(eyes.len(), 1, "one framed 3D view in {layout:?}");
+    let framed_view = eyes[0].trim_end_matches("/EyeControls3D");
+    assert!(layout.contains(framed_view), "the eye belongs to a view of the layout: {framed_view}");
     if rerun_cli_available() {
         let v = std::process::Command::new("rerun").args(["rrd", "verify", rrd.to_str().unwrap()]).output().unwrap();
         assert!(v.status.success(), "rerun rrd verify: {}", String::from_utf8_lossy(&v.stderr));
@@ -184,6 +189,7 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
     };
     let cases: Vec<(std::path::PathBuf, &str)> = vec![
         (write("viewz.json", &|c| c["viewz"] = 7.into()), "at viewz: unknown field `viewz`"),
+        (write("grid.json", &|c| c["grid_resolution_m"] = (-0.002).into()), "grid_resolution_m"),
         (write("robot.json", &|c| c["robot"]["speed_fractoin"] = 0.3.into()), "at robot.speed_fractoin: unknown field"),
         (
             write("step-sise.json", &|c| c["planner"] = serde_json::json!({ "gradient": { "step_sise": 0.5 } })),

@@ -31,8 +31,8 @@
 //! | `metrics/gain_image_scale_bits` | the gain per ray that the gain image's yellow stands for | every view with a gain image |
 //!
 //! Every recording carries [`default_blueprint`], the layout the viewer opens on: the 3D world
-//! on the left; the camera's RGB, depth, segmentation and gain images and the per-view metrics
-//! on the right.
+//! top left, in a tab framed on the ROI ([`Framing`]) and one of the whole scene; the camera's
+//! RGB, depth, segmentation and gain images top right; the per-view metrics along the bottom.
 
 use std::collections::HashMap;
 
@@ -155,12 +155,55 @@ pub struct RerunRecorderPlugin {
     pub log_images: bool,
 }
 
+/// Where the 3D view's eye opens: on the ROI, from the side the camera starts on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Framing {
+    /// The point the eye looks at and orbits around (world frame, metres): the ROI's centre.
+    pub look_target_m: [f32; 3],
+    /// The eye's position (world frame, metres).
+    pub eye_m: [f32; 3],
+}
+
+impl Framing {
+    /// The eye's bearing from the camera's start, about +z (rad): to one side, so the camera's
+    /// frustum and path do not hide the ROI.
+    const BEARING_RAD: f64 = 1.0;
+    /// The eye's elevation above the ROI's horizontal plane (rad).
+    const ELEVATION_RAD: f64 = 0.5;
+    /// The eye's distance from the ROI's centre as a multiple of the camera's start distance:
+    /// the camera's path (which stays near that sphere) and the plant around the ROI in frame.
+    const DISTANCE_FACTOR: f64 = 2.2;
+
+    /// The framing of a trial whose ROI is centred at `roi_centre_m` and whose camera starts at
+    /// `start_camera_offset_m` from it.
+    pub fn on_roi(roi_centre_m: &nalgebra::Vector3<f64>, start_camera_offset_m: &nalgebra::Vector3<f64>) -> Self {
+        let horizontal = nalgebra::Vector2::new(start_camera_offset_m.x, start_camera_offset_m.y);
+        let bearing = if horizontal.norm() > 1e-9 { horizontal.y.atan2(horizontal.x) } else { std::f64::consts::PI };
+        let azimuth = bearing + Self::BEARING_RAD;
+        let distance = Self::DISTANCE_FACTOR * start_camera_offset_m.norm().max(0.1);
+        let direction = nalgebra::Vector3::new(
+            Self::ELEVATION_RAD.cos() * azimuth.cos(),
+            Self::ELEVATION_RAD.cos() * azimuth.sin(),
+            Self::ELEVATION_RAD.sin(),
+        );
+        Self { look_target_m: v3(roi_centre_m), eye_m: v3(&(roi_centre_m + distance * direction)) }
+    }
+}
+
 /// The viewer layout sent with every recording: the 3D world (plant, arm, map, ROI, trajectory,
 /// tracks, planner arrows) beside the camera's four images and the per-view metrics as time
 /// series (percentages, utility in bits, trajectory in metres). The utility plot and the gain
 /// image are named by `measure`, the gain the trial's planner scores views in.
-pub fn default_blueprint(measure: nbv_core::utility::GainMeasure) -> rerun::blueprint::Blueprint {
-    use rerun::blueprint::{Blueprint, Grid, Horizontal, Spatial2DView, Spatial3DView, TimeSeriesView, Vertical};
+///
+/// The world has two tabs: "Work", which opens framed by [`send_blueprint`] on the ROI, and
+/// "Scene", the viewer's own framing of everything. The returned path is the work view's
+/// blueprint path, where its eye is set.
+pub fn default_blueprint(measure: nbv_core::utility::GainMeasure) -> (rerun::blueprint::Blueprint, String) {
+    use rerun::blueprint::components::{PanelState, PlayState};
+    use rerun::blueprint::{
+        Blueprint, BlueprintPanel, ContainerLike, Grid, Horizontal, Spatial2DView, Spatial3DView, Tabs, TimePanel,
+        TimeSeriesView, Vertical,
+    };
     let image = |name: &str, path: &str| {
         Spatial2DView::new(name).with_origin(paths::IMAGE).with_contents([format!("{path}/**")])
     };
@@ -169,33 +212,92 @@ pub fn default_blueprint(measure: nbv_core::utility::GainMeasure) -> rerun::blue
             .with_origin(paths::METRICS)
             .with_contents(metrics.iter().map(|m| format!("{}/{m}", paths::METRICS)))
     };
-    Blueprint::new(
-        Horizontal::new([
-            Spatial3DView::new("World").with_origin(paths::WORLD).into(),
-            Vertical::new([
+    let work: ContainerLike = Spatial3DView::new("Work (ROI)").with_origin(paths::WORLD).into();
+    let ContainerLike::View(view) = &work else { unreachable!("a view converts to ContainerLike::View") };
+    let work_path = view.blueprint_path().to_string();
+    // The plots span the page's width under the world and the images: side by side in one
+    // column, their titles do not fit.
+    let blueprint = Blueprint::new(
+        Vertical::new([
+            Horizontal::new([
+                Tabs::new([work, Spatial3DView::new("Scene").with_origin(paths::WORLD).into()]).into(),
                 Grid::new([
                     image("RGB", paths::RGB).into(),
                     image("Depth (m)", paths::DEPTH).into(),
                     image("Segmentation", paths::SEGMENTATION).into(),
-                    image(
-                        &format!("Expected gain {} per ray (per view's scale)", measure_symbol(measure)),
-                        paths::GAIN,
-                    )
-                    .into(),
-                ])
-                .into(),
-                Horizontal::new([
-                    series("Coverage and F1 (%)", &["roi_coverage", "f1"]).into(),
-                    series(&format!("{} (bits)", measure_title(measure)), &["utility"]).into(),
-                    series("Trajectory (m)", &["trajectory_m"]).into(),
+                    image(&format!("Gain {} per ray", measure_symbol(measure)), paths::GAIN).into(),
                 ])
                 .into(),
             ])
-            .with_row_shares([3.0, 1.0])
+            .with_column_shares([3.0, 2.0])
+            .into(),
+            Horizontal::new([
+                series("Coverage and F1 (%)", &["roi_coverage", "f1"]).into(),
+                series(&format!("{} (bits)", measure_title(measure)), &["utility"]).into(),
+                series("Trajectory (m)", &["trajectory_m"]).into(),
+            ])
             .into(),
         ])
-        .with_column_shares([3.0, 2.0]),
+        .with_row_shares([3.0, 1.0]),
     )
+    // The views get the room: the blueprint tree is folded away, the time panel is the one-line
+    // scrubber on the `view` timeline, and the cursor follows the data to the last view.
+    .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
+    .with_time_panel(
+        TimePanel::new().with_timeline("view").with_state(PanelState::Collapsed).with_play_state(PlayState::Following),
+    );
+    (blueprint, work_path)
+}
+
+/// Sends [`default_blueprint`] to `stream`, with the work view's eye set to `framing`, as the
+/// active and default layout.
+///
+/// Rerun 0.36's Rust blueprint has no setting for a 3D view's eye (its Python one does), so
+/// the blueprint's messages are captured from a memory stream, the eye is logged into the same
+/// blueprint store at the view's `EyeControls3D` property, and the activation goes last, as
+/// the SDK's own send does.
+pub fn send_blueprint(
+    stream: &RecordingStream,
+    measure: nbv_core::utility::GainMeasure,
+    framing: Framing,
+) -> rerun::RecordingStreamResult<()> {
+    use rerun::external::re_log_types::LogMsg;
+    let application_id =
+        stream.store_info().map(|info| info.application_id().clone()).unwrap_or_else(|| "gradient_nbv".into());
+    let (blueprint, work_view) = default_blueprint(measure);
+    let (capture, storage) = rerun::RecordingStreamBuilder::new(application_id.clone()).memory()?;
+    blueprint.send(&capture, rerun::blueprint::BlueprintActivation { make_active: true, make_default: true })?;
+    let captured = storage.take();
+    let Some(activation) = captured.iter().find_map(|m| match m {
+        LogMsg::BlueprintActivationCommand(cmd) => Some(cmd.clone()),
+        _ => None,
+    }) else {
+        // The SDK always activates what it sends; without it there is nothing to extend.
+        return blueprint.send(stream, rerun::blueprint::BlueprintActivation { make_active: true, make_default: true });
+    };
+    let blueprint_id = activation.blueprint_id.clone();
+    let (eye_stream, eye_storage) = rerun::RecordingStreamBuilder::new(application_id)
+        .recording_id(blueprint_id.recording_id().clone())
+        .blueprint()
+        .memory()?;
+    // The viewer reads blueprint data on this timeline, as the SDK's blueprints do.
+    eye_stream.set_time_sequence("blueprint", 0);
+    eye_stream.log(
+        format!("{work_view}/EyeControls3D"),
+        &rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D::new()
+            .with_kind(rerun::blueprint::components::Eye3DKind::Orbital)
+            .with_position(framing.eye_m)
+            .with_look_target(framing.look_target_m)
+            .with_eye_up([0.0, 0.0, 1.0]),
+    )?;
+    let eye = eye_storage.take();
+    let mut messages: Vec<LogMsg> = captured
+        .into_iter()
+        .filter(|m| m.store_id() == &blueprint_id && !matches!(m, LogMsg::BlueprintActivationCommand(_)))
+        .collect();
+    messages.extend(eye.into_iter().filter(|m| matches!(m, LogMsg::ArrowMsg(id, _) if id == &blueprint_id)));
+    stream.send_blueprint(messages, activation);
+    Ok(())
 }
 
 /// The measure's symbol in titles: I_s or G.
@@ -217,11 +319,9 @@ fn measure_title(measure: nbv_core::utility::GainMeasure) -> &'static str {
 
 impl Plugin for RerunRecorderPlugin {
     fn build(&self, app: &mut App) {
-        let activation = rerun::blueprint::BlueprintActivation { make_active: true, make_default: true };
         // The planner's plugin comes before the recorder's: its measure and the trial's spec
-        // are in the world already.
+        // are in the world already. The blueprint waits for the scene (its ROI frames the view).
         let measure = app.world().get_resource::<nbv_sim::planner::ScoredMeasure>().map(|m| m.0).unwrap_or_default();
-        warn_on_err("blueprint", default_blueprint(measure).send(&self.stream, activation));
         if let Some(trial) = app.world().get_resource::<nbv_sim::Trial>() {
             let spec = &trial.0.planner;
             let properties = rerun::AnyValues::default()
@@ -279,16 +379,19 @@ fn pinhole(k: &CameraIntrinsics) -> rerun::Pinhole {
         .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
 }
 
-/// The scene's part and node entities (with the meshes they index), the ROI and the camera
-/// model, once (after Startup has spawned the entities).
+/// The layout, framed on the scene's ROI; the scene's part and node entities (with the meshes
+/// they index), the ROI and the camera model, once (after Startup has spawned the entities).
 fn log_static_scene(
     rec: Res<Recorder>,
     truth: Res<Scene>,
     trial: Res<Trial>,
+    measure: Option<Res<nbv_sim::planner::ScoredMeasure>>,
     parts: Query<&ScenePart>,
     nodes: Query<(&NodeMarker, &Transform)>,
 ) {
     let s = &rec.stream;
+    let framing = Framing::on_roi(&truth.roi.centre_m, &trial.0.start_camera_offset_m);
+    warn_on_err("blueprint", send_blueprint(s, measure.map(|m| m.0).unwrap_or_default(), framing));
     warn_on_err("world", s.log_static(paths::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
     let mut parts: Vec<&ScenePart> = parts.iter().collect();
     parts.sort_by_key(|p| p.index);
@@ -636,6 +739,21 @@ fn view_before_move(log: &TrialLog, k: usize) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_work_view_looks_at_the_roi_from_above_and_beside_the_camera() {
+        let roi = nalgebra::Vector3::new(0.65, 0.0, 1.0);
+        let start = nalgebra::Vector3::new(-0.35, 0.0, 0.0);
+        let f = Framing::on_roi(&roi, &start);
+        assert_eq!(f.look_target_m, [0.65, 0.0, 1.0]);
+        let eye = nalgebra::Vector3::new(f.eye_m[0] as f64, f.eye_m[1] as f64, f.eye_m[2] as f64) - roi;
+        // Far enough back to hold the camera's path (which keeps near the start's distance).
+        assert!((eye.norm() - Framing::DISTANCE_FACTOR * 0.35).abs() < 1e-5, "{}", eye.norm());
+        assert!(eye.z > 0.0, "above the ROI");
+        // Off the camera's line of sight to the ROI, so the camera's frustum does not hide it.
+        let angle = eye.xy().normalize().dot(&start.xy().normalize()).acos();
+        assert!((angle - Framing::BEARING_RAD).abs() < 1e-6, "{angle}");
+    }
 
     #[test]
     fn the_gain_image_shows_structure_at_any_magnitude() {
