@@ -50,11 +50,26 @@ pub fn run(args: &[&str]) -> Output {
     nbv().args(args).output().expect("nbv runs")
 }
 
-/// Runs `nbv` with `args`, returning its exit code and the `error:` lines it printed.
+/// Runs `nbv` with `args`, returning its exit code and the `error:` lines it printed, each
+/// checked to state every cause once ([`assert_each_cause_once`]).
 pub fn errors_of(args: &[&str]) -> (Option<i32>, Vec<String>) {
     let out = run(args);
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    (out.status.code(), stderr.lines().filter(|l| l.starts_with("error:")).map(str::to_string).collect())
+    let errors: Vec<String> = stderr.lines().filter(|l| l.starts_with("error:")).map(str::to_string).collect();
+    for e in &errors {
+        assert_each_cause_once(e);
+    }
+    (out.status.code(), errors)
+}
+
+/// Fails when a segment of an `error:` line (the parts between `: `) comes twice, as when an
+/// error both prints its cause and returns it as its `source()`, so that the chain repeats it.
+/// Segments under 12 characters (a field name, `got 0`) may well repeat by right.
+pub fn assert_each_cause_once(line: &str) {
+    let segments: Vec<&str> = line.split(": ").map(str::trim).filter(|s| s.len() >= 12).collect();
+    for (i, a) in segments.iter().enumerate() {
+        assert!(!segments[i + 1..].contains(a), "{a:?} is said twice in {line:?}");
+    }
 }
 
 /// Entity paths present in an `.rrd` file (decoding it fully; fails on a corrupt file).

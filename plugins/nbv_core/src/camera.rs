@@ -18,7 +18,7 @@
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::CoreError;
+use crate::{ConfigError, CoreError};
 
 /// Pinhole intrinsics and depth range of an RGB-D camera (pixels and metres).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,18 +77,28 @@ impl CameraIntrinsics {
         }
     }
 
-    /// Checks that the numbers describe a usable camera.
+    /// Checks that the numbers describe a usable camera; the error names the field.
     pub fn validate(&self) -> Result<(), CoreError> {
-        let finite =
-            [self.fx, self.fy, self.cx, self.cy, self.min_depth_m, self.max_depth_m].iter().all(|v| v.is_finite());
-        if !finite || self.width == 0 || self.height == 0 || self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(CoreError::InvalidConfig(format!("camera intrinsics are not usable: {self:?}")));
+        for (field, size) in [("width", self.width), ("height", self.height)] {
+            if size == 0 {
+                return Err(ConfigError::new(field, "must be at least 1 pixel").into());
+            }
         }
-        if !(self.min_depth_m > 0.0 && self.max_depth_m > self.min_depth_m) {
-            return Err(CoreError::InvalidConfig(format!(
-                "camera depth range must satisfy 0 < min < max, got {}..{} m",
-                self.min_depth_m, self.max_depth_m
-            )));
+        for (field, f) in [("fx", self.fx), ("fy", self.fy)] {
+            ConfigError::require_positive(field, f)?;
+        }
+        for (field, c) in [("cx", self.cx), ("cy", self.cy)] {
+            if !c.is_finite() {
+                return Err(ConfigError::new(field, format!("must be finite, got {c}")).into());
+            }
+        }
+        ConfigError::require_positive("min_depth_m", self.min_depth_m)?;
+        if !(self.max_depth_m > self.min_depth_m && self.max_depth_m.is_finite()) {
+            return Err(ConfigError::new(
+                "max_depth_m",
+                format!("must be finite and above min_depth_m ({} m), got {} m", self.min_depth_m, self.max_depth_m),
+            )
+            .into());
         }
         Ok(())
     }

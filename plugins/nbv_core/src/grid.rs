@@ -28,7 +28,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::class::NodeClass;
-use crate::CoreError;
+use crate::{ConfigError, CoreError};
 
 /// Fixed-point steps per unit of occupancy log-odds (±8 representable, clamps are within ±3.5).
 pub const LOGODDS_SCALE: f64 = 4096.0;
@@ -48,17 +48,24 @@ impl GridSpec {
     /// A grid of `size_m` metres centred on `centre_m` with voxels of `resolution_m`.
     pub fn centred(centre_m: Vector3<f64>, size_m: Vector3<f64>, resolution_m: f64) -> Result<Self, CoreError> {
         if !(resolution_m.is_finite() && resolution_m > 0.0) {
-            return Err(CoreError::InvalidConfig(format!("grid resolution must be > 0 m, got {resolution_m}")));
+            return Err(CoreError::InvalidConfig(ConfigError::new(
+                "resolution_m",
+                format!("must be > 0 m, got {resolution_m}"),
+            )));
         }
         if !size_m.iter().all(|s| s.is_finite() && *s > 0.0) || !centre_m.iter().all(|c| c.is_finite()) {
-            return Err(CoreError::InvalidConfig(format!(
-                "grid size must be positive and finite, got {size_m:?} at {centre_m:?}"
+            return Err(CoreError::InvalidConfig(ConfigError::new(
+                "size_m",
+                format!("must be positive and finite, got {size_m:?} at {centre_m:?}"),
             )));
         }
         let dims = [0, 1, 2].map(|k| (size_m[k] / resolution_m).round().max(1.0) as usize);
         let total = dims[0] as u128 * dims[1] as u128 * dims[2] as u128;
         if total > u32::MAX as u128 {
-            return Err(CoreError::InvalidConfig(format!("grid of {dims:?} voxels is too large")));
+            return Err(CoreError::InvalidConfig(ConfigError::new(
+                "size_m",
+                format!("a grid of {dims:?} voxels is too large"),
+            )));
         }
         let extent = Vector3::new(dims[0] as f64, dims[1] as f64, dims[2] as f64) * resolution_m;
         Ok(Self { min_m: centre_m - extent / 2.0, dims, resolution_m })
@@ -220,20 +227,22 @@ impl Default for FusionParams {
 }
 
 impl FusionParams {
-    /// Checks that all probabilities are inside (0, 1) and ordered.
+    /// Checks that all probabilities are inside (0, 1) and on their side of ½; the error names
+    /// the field.
     pub fn validate(&self) -> Result<(), CoreError> {
-        let open = |p: f64| p > 0.0 && p < 1.0;
-        if !(open(self.prob_hit) && open(self.prob_miss) && open(self.clamp_min) && open(self.clamp_max)) {
-            return Err(CoreError::InvalidConfig("fusion probabilities must lie in (0, 1)".into()));
+        let fields = [
+            ("prob_hit", self.prob_hit, 0.5, 1.0),
+            ("prob_miss", self.prob_miss, 0.0, 0.5),
+            ("clamp_min", self.clamp_min, 0.0, 0.5),
+            ("clamp_max", self.clamp_max, 0.5, 1.0),
+            ("background_prob", self.background_prob, 0.0, 1.0),
+        ];
+        for (field, p, low, high) in fields {
+            if !(p > low && p < high) {
+                return Err(ConfigError::new(field, format!("must lie in ({low}, {high}), got {p}")).into());
+            }
         }
-        if !(self.prob_hit > 0.5 && self.prob_miss < 0.5 && self.clamp_min < 0.5 && self.clamp_max > 0.5) {
-            return Err(CoreError::InvalidConfig(
-                "need prob_hit > 0.5 > prob_miss and clamp_min < 0.5 < clamp_max".into(),
-            ));
-        }
-        if !(open(self.background_prob) && self.semantic_clamp_logodds > 0.0) {
-            return Err(CoreError::InvalidConfig("background_prob must lie in (0, 1)".into()));
-        }
+        ConfigError::require_positive("semantic_clamp_logodds", self.semantic_clamp_logodds)?;
         Ok(())
     }
 }
@@ -346,7 +355,7 @@ impl VoxelGrid {
     pub fn new(spec: GridSpec, roi: Roi, params: FusionParams) -> Result<Self, CoreError> {
         params.validate()?;
         if !(roi.edge_m.is_finite() && roi.edge_m > 0.0 && roi.centre_m.iter().all(|c| c.is_finite())) {
-            return Err(CoreError::InvalidConfig(format!("ROI is not usable: {roi:?}")));
+            return Err(CoreError::InvalidConfig(ConfigError::new("roi", format!("not usable: {roi:?}"))));
         }
         let n = spec.voxel_count();
         let roi_box = roi_voxel_box(&spec, &roi);

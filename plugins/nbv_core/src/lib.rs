@@ -56,7 +56,7 @@ pub mod synthetic;
 pub mod tracker;
 pub mod utility;
 
-pub use error::CoreError;
+pub use error::{ConfigError, CoreError};
 
 /// The types most users need.
 pub mod prelude {

@@ -502,8 +502,12 @@ impl TrialConfig {
         if self.views == 0 {
             return bad("views", "must be at least 1");
         }
-        let core =
-            |field: &str, r: Result<(), nbv_core::CoreError>| r.map_err(|e| ConfigError::new(field, e.to_string()));
+        let core = |field: &str, r: Result<(), nbv_core::CoreError>| {
+            r.map_err(|e| match e {
+                nbv_core::CoreError::InvalidConfig(c) => c.within(field),
+                other => ConfigError::new(field, other.to_string()),
+            })
+        };
         core("camera", self.camera.validate())?;
         core("fusion", self.fusion.validate())?;
         core("utility", self.utility.validate())?;
@@ -659,7 +663,7 @@ mod tests {
     #[test]
     fn every_invalid_value_is_named_by_its_field_path() {
         type Mutation = fn(&mut TrialConfig);
-        let cases: [(&str, Mutation); 11] = [
+        let cases: [(&str, Mutation); 15] = [
             ("views", |c| c.views = 0),
             ("robot.speed_fraction", |c| c.robot.speed_fraction = 2.0),
             ("robot.base_yaw_rad", |c| c.robot.base_yaw_rad = f64::NAN),
@@ -669,7 +673,11 @@ mod tests {
             ("grid_size_m", |c| c.grid_size_m[1] = 0.0),
             ("roi_offset_m", |c| c.roi_offset_m.x = f64::INFINITY),
             ("start_target_offset_m", |c| c.start_target_offset_m.z = f64::NAN),
-            ("camera", |c| c.camera.fx = -1.0),
+            ("camera.fx", |c| c.camera.fx = -1.0),
+            ("camera.max_depth_m", |c| c.camera.max_depth_m = 0.0),
+            ("fusion.prob_hit", |c| c.fusion.prob_hit = 0.4),
+            ("utility.samples_per_ray", |c| c.utility.samples_per_ray = 1),
+            ("utility.transmittance_cutoff", |c| c.utility.transmittance_cutoff = 1.0),
             ("scene.base_m", |c| {
                 if let SceneSpec::Plant { base_m, .. } = &mut c.scene {
                     base_m.y = f64::NAN;

@@ -47,13 +47,14 @@ pub const PLANT_EXPORT_EXTENSIONS: [&str; 3] = ["glb", "obj", "ply"];
 /// Why a plant file cannot be used.
 #[derive(Debug, Error)]
 pub enum PlantFileError {
-    /// The file cannot be read or written.
-    #[error("{path}: {source}")]
+    /// The file cannot be read or written. The message states the OS's reason, so it is not
+    /// also the error's `source()` (an error chain would print it twice).
+    #[error("{path}: {cause}")]
     Io {
         /// The file.
         path: PathBuf,
         /// What failed.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The extension is not one of the supported formats.
     #[error("{0}: unknown mesh format (expected .glb, .gltf, .obj or .ply)")]
@@ -243,7 +244,7 @@ fn assemble(path: &Path, objects: Vec<RawObject>) -> Result<PlantModel, PlantFil
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> PlantFileError + '_ {
-    move |source| PlantFileError::Io { path: path.to_path_buf(), source }
+    move |cause| PlantFileError::Io { path: path.to_path_buf(), cause }
 }
 
 fn read_gltf(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileError> {
@@ -341,7 +342,7 @@ fn read_gltf(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileE
 
 fn read_obj(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileError> {
     if !path.exists() {
-        return Err(PlantFileError::Io { path: path.to_path_buf(), source: std::io::ErrorKind::NotFound.into() });
+        return Err(PlantFileError::Io { path: path.to_path_buf(), cause: std::io::ErrorKind::NotFound.into() });
     }
     let options = tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() };
     let corrupt = |detail: String| PlantFileError::Corrupt { path: path.to_path_buf(), format: "OBJ", detail };

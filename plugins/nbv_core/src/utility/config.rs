@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::CoreError;
+use crate::{ConfigError, CoreError};
 
 /// Which ray marcher evaluates the utility: all give the same samples and equations, the SIMD
 /// ones agree with each other bit for bit and with the scalar one to the last bits.
@@ -154,24 +154,35 @@ impl UtilityConfig {
         (self.far_m - self.near_m) / (self.samples_per_ray - 1) as f64
     }
 
-    /// Checks ranges.
+    /// Checks ranges; the error names the field.
     pub fn validate(&self) -> Result<(), CoreError> {
-        if !(self.near_m > 0.0 && self.far_m > self.near_m && self.far_m.is_finite()) {
-            return Err(CoreError::InvalidConfig(format!(
-                "utility needs 0 < near < far, got {}..{} m",
-                self.near_m, self.far_m
-            )));
+        ConfigError::require_positive("near_m", self.near_m)?;
+        if !(self.far_m > self.near_m && self.far_m.is_finite()) {
+            return Err(ConfigError::new(
+                "far_m",
+                format!("must be finite and beyond near_m ({} m), got {} m", self.near_m, self.far_m),
+            )
+            .into());
         }
-        if self.samples_per_ray < 2 || self.stride == 0 {
-            return Err(CoreError::InvalidConfig("utility needs ≥ 2 samples per ray and stride ≥ 1".into()));
+        if self.samples_per_ray < 2 {
+            return Err(ConfigError::new(
+                "samples_per_ray",
+                format!("must be at least 2, got {}", self.samples_per_ray),
+            )
+            .into());
+        }
+        if self.stride == 0 {
+            return Err(ConfigError::new("stride", "must be at least 1").into());
         }
         if let Opacity::Sigmoid { steepness } = self.opacity {
-            if !(steepness > 0.0 && steepness.is_finite()) {
-                return Err(CoreError::InvalidConfig("sigmoid steepness must be > 0".into()));
-            }
+            ConfigError::require_positive("opacity.steepness", steepness)?;
         }
         if !(0.0..1.0).contains(&self.transmittance_cutoff) {
-            return Err(CoreError::InvalidConfig("transmittance cutoff must lie in [0, 1)".into()));
+            return Err(ConfigError::new(
+                "transmittance_cutoff",
+                format!("must lie in [0, 1), got {}", self.transmittance_cutoff),
+            )
+            .into());
         }
         Ok(())
     }

@@ -10,7 +10,7 @@ use super::ray::{march, RayResult, RaySetup};
 use super::{GainImage, Utility};
 use crate::camera::{CameraIntrinsics, RotationJacobian, Viewpoint};
 use crate::grid::{MapVersion, VoxelGrid};
-use crate::CoreError;
+use crate::{ConfigError, CoreError};
 
 /// One utility evaluation: what to evaluate and what to compute besides the value.
 ///
@@ -151,7 +151,10 @@ pub(super) fn marcher(backend: Backend, config: &UtilityConfig) -> Result<Backen
 pub fn evaluate_utility(request: &UtilityRequest) -> Result<UtilityEvaluation, CoreError> {
     let r = request;
     if !(r.prior_margin_m.is_finite() && r.prior_margin_m >= 0.0) {
-        return Err(CoreError::InvalidConfig(format!("prior margin must be ≥ 0 m, got {}", r.prior_margin_m)));
+        return Err(CoreError::InvalidConfig(ConfigError::new(
+            "prior_margin_m",
+            format!("must be ≥ 0 m, got {}", r.prior_margin_m),
+        )));
     }
     let margin = (r.prior_margin_m / r.grid.spec().resolution_m).round() as usize;
     let info = InfoField::new(r.grid, margin);
