@@ -250,22 +250,18 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// Whether this CPU has AVX2, the width fusion's and the voxel gain's loops are compiled for.
+/// Whether this CPU has AVX2, the width fusion's and the voxel gain's loops are compiled for
+/// (the same check as the utility marcher's AVX2 backend).
 fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return std::is_x86_feature_detected!("avx2");
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+    Backend::Avx2.is_available()
 }
 
 /// The widest SIMD this CPU offers the kernels: the utility's marcher uses AVX-512 or AVX2,
 /// fusion's and the voxel gain's loops AVX2.
 fn simd_width() -> &'static str {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx512f") {
-        return "AVX-512";
-    }
-    if has_avx2() {
+    if Backend::Avx512.is_available() {
+        "AVX-512"
+    } else if has_avx2() {
         "AVX2 (no AVX-512)"
     } else {
         "no AVX2"

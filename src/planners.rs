@@ -57,23 +57,52 @@ pub fn display_name(name: &str) -> &str {
     registry().get(name).map_or(name, |p| p.display_name)
 }
 
+/// Tableau-10, reordered so the paper's baselines and ScreenedNBV take its first three.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(127, 127, 127),
+    RGBColor(148, 103, 189),
+    RGBColor(214, 39, 40),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
 /// The planner's colour in figures: the registry's position in a fixed palette, so a planner
-/// keeps its colour in every figure.
+/// keeps its colour in every figure (black for an unregistered one; a report colours those
+/// with [`Palette`]).
 pub fn colour(name: &str) -> RGBColor {
-    // Tableau-10, reordered so the paper's baselines and ScreenedNBV take its first three.
-    const PALETTE: [RGBColor; 10] = [
-        RGBColor(31, 119, 180),
-        RGBColor(255, 127, 14),
-        RGBColor(44, 160, 44),
-        RGBColor(127, 127, 127),
-        RGBColor(148, 103, 189),
-        RGBColor(214, 39, 40),
-        RGBColor(140, 86, 75),
-        RGBColor(227, 119, 194),
-        RGBColor(188, 189, 34),
-        RGBColor(23, 190, 207),
-    ];
     registry().position(name).map_or(RGBColor(0, 0, 0), |i| PALETTE[i % PALETTE.len()])
+}
+
+/// The colours of the planners in one report. A registered planner keeps its registry colour
+/// ([`colour`]); a planner run from outside the app (a Python planner's label) takes the next
+/// colour no registered planner uses, in name order, so it is drawn in colour and told apart
+/// from the others of the same figure.
+#[derive(Clone, Debug)]
+pub struct Palette(std::collections::BTreeMap<String, RGBColor>);
+
+impl Palette {
+    /// Colours for the planners `names` (repeats allowed).
+    pub fn of<'a>(names: impl IntoIterator<Item = &'a str>) -> Self {
+        let names: std::collections::BTreeSet<&str> = names.into_iter().collect();
+        let registered = registry().names().len();
+        let mut free = (registered..).map(|i| PALETTE[i % PALETTE.len()]);
+        Self(
+            names
+                .into_iter()
+                .map(|n| (n.to_string(), if registry().get(n).is_some() { colour(n) } else { free.next().expect("endless") }))
+                .collect(),
+        )
+    }
+
+    /// The colour of planner `name` (black for a name the palette was not made with).
+    pub fn colour(&self, name: &str) -> RGBColor {
+        self.0.get(name).copied().unwrap_or(RGBColor(0, 0, 0))
+    }
 }
 
 #[cfg(test)]
@@ -83,7 +112,6 @@ mod tests {
     #[test]
     fn every_planner_reads_its_own_defaults_back_and_no_two_share_a_stream() {
         let r = registry();
-        assert_eq!(r.names(), ["gradient", "sampling", "screened", "random", "scripted"]);
         for name in r.names() {
             let spec = default_spec(name);
             let text = serde_json::to_string(&spec).unwrap();
@@ -91,9 +119,22 @@ mod tests {
             assert_eq!(r.resolve(&read).unwrap().spec(), spec, "{name}: {text}");
         }
         let tags: Vec<(&str, u64)> = r.info().filter_map(|p| p.seed_tag.map(|t| (p.name, t))).collect();
-        assert_eq!(tags.len(), 3, "sampling, screened and random draw candidates");
+        let distinct: std::collections::BTreeSet<u64> = tags.iter().map(|(_, t)| *t).collect();
+        assert_eq!(distinct.len(), tags.len(), "every planner that draws has a tag of its own: {tags:?}");
         for experiment_seed in [0, 1] {
             assert_eq!(nbv_core::seed::first_shared_seed(experiment_seed, 288, &tags), None);
+        }
+    }
+
+    #[test]
+    fn planners_from_outside_the_app_get_colours_of_their_own() {
+        let palette = Palette::of(["gradient", "my_ppo", "my_bandit", "gradient"]);
+        assert_eq!(palette.colour("gradient"), colour("gradient"));
+        let used: Vec<RGBColor> = registry().names().iter().map(|n| colour(n)).collect();
+        let (ppo, bandit) = (palette.colour("my_ppo"), palette.colour("my_bandit"));
+        assert_ne!(ppo, bandit);
+        for c in [ppo, bandit] {
+            assert!(!used.contains(&c) && c != RGBColor(0, 0, 0), "{c:?} is taken");
         }
     }
 

@@ -10,7 +10,7 @@ use clap::Args;
 
 use nalgebra::Vector3;
 
-pub(crate) use crate::planners::{colour as planner_color, display_name, order as planner_order};
+pub(crate) use crate::planners::{display_name, order as planner_order, Palette};
 
 use crate::experiment::TrialLine;
 use crate::figures::{
@@ -545,6 +545,7 @@ fn figure_metrics(experiment: &str) -> Vec<(&'static str, &'static str, &'static
 /// Draws every figure of one experiment; returns how many it wrote.
 fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial: Option<usize>) -> Result<usize> {
     let groups = by_planner(experiment, trials);
+    let palette = Palette::of(trials.iter().map(|t| t.planner.as_str()));
     let max_view = last_view(&groups);
     let mut written = 0;
     for (key, title, y_label, percent) in figure_metrics(experiment) {
@@ -557,7 +558,7 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
                     .collect();
                 Curve {
                     label: display_name(p).to_string(),
-                    color: planner_color(p),
+                    color: palette.colour(p),
                     x: stats.iter().map(|(x, _)| *x).collect(),
                     mean: stats.iter().map(|(_, s)| s.mean).collect(),
                     // 95 % confidence band of the mean (Student's t).
@@ -623,7 +624,7 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
             .iter()
             .map(|t| CameraPath {
                 label: display_name(&t.planner).to_string(),
-                color: planner_color(&t.planner),
+                color: palette.colour(&t.planner),
                 points: t.views.iter().map(|v| Vector3::from(v.camera_m)).collect(),
             })
             .collect(),
