@@ -230,6 +230,13 @@ pub struct RunArgs {
     /// Record only poses, detections and metrics (no images or voxels): small files.
     #[arg(long)]
     no_images: bool,
+    /// The planner's parameters as JSON, read by the planner itself as in a trial file (fields
+    /// left out keep their defaults; a typo is an error naming the field), e.g.
+    /// `--planner screened --planner-params '{"candidates":24,"probes":3}'`. Any planner's, the
+    /// same way; GradientNBV's three flags below are shorthands for some of its own.
+    #[arg(long, value_name = "JSON", value_parser = experiment::parse_json,
+          conflicts_with_all = ["config", "gradient_optimizer", "step_size", "fixed_step"])]
+    planner_params: Option<serde_json::Value>,
     /// GradientNBV's optimiser: plain ascent (paper, α = --step-size) or Adam on −log(mean gain)
     /// with learning rate 0.03 (authors' code).
     #[arg(long, value_enum, default_value = "ascent")]
@@ -344,10 +351,13 @@ impl TrialArgs {
 }
 
 impl RunArgs {
-    /// The trial to run, with the planner and its options.
-    fn config(&self) -> TrialConfig {
+    /// The trial to run, with the planner and its options (the error names a parameter's field).
+    fn config(&self) -> Result<TrialConfig> {
         use nbv_sim::registry::Planner;
-        let planner = if self.planner == planner_gradient::GradientNbv::NAME {
+        let planner = if let Some(params) = &self.planner_params {
+            let spec = PlannerSpec::with_params(self.planner.as_str(), params.clone());
+            planners::registry().resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--planner-params"))?.spec()
+        } else if self.planner == planner_gradient::GradientNbv::NAME {
             let params = match self.gradient_optimizer {
                 GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
                     optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
@@ -361,7 +371,7 @@ impl RunArgs {
         } else {
             planners::default_spec(&self.planner)
         };
-        self.trial.config(planner)
+        Ok(self.trial.config(planner))
     }
 }
 
@@ -416,7 +426,7 @@ fn run(args: RunArgs) -> Result<Finished> {
             if args.trial.plant_mesh.is_some() && args.trial.scene != SceneKind::Plant {
                 anyhow::bail!("--plant-mesh needs --scene plant");
             }
-            let mut config = args.config();
+            let mut config = args.config()?;
             if let Some(objective) = args.objective {
                 // Every planner that evaluates a utility has an `objective` parameter.
                 match config.planner.params.get_mut("objective") {

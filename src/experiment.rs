@@ -118,7 +118,7 @@ pub struct ExperimentArgs {
     pub scenes: SceneArgs,
 }
 
-fn parse_json(s: &str) -> Result<serde_json::Value, String> {
+pub(crate) fn parse_json(s: &str) -> Result<serde_json::Value, String> {
     serde_json::from_str(s).map_err(|e| format!("not JSON: {e}"))
 }
 

@@ -94,7 +94,9 @@ impl Palette {
         Self(
             names
                 .into_iter()
-                .map(|n| (n.to_string(), if registry().get(n).is_some() { colour(n) } else { free.next().expect("endless") }))
+                .map(|n| {
+                    (n.to_string(), if registry().get(n).is_some() { colour(n) } else { free.next().expect("endless") })
+                })
                 .collect(),
         )
     }

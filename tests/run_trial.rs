@@ -262,6 +262,33 @@ fn configuration_mistakes_are_errors_that_name_the_field() {
     assert!(!out.exists(), "nothing is written for a refused seed");
 }
 
+#[test]
+fn any_planner_takes_its_parameters_on_the_command_line() {
+    let dir = scratch_dir("planner-params");
+    let json = dir.join("m.json");
+    let out = run(&[
+        "run",
+        "--no-record",
+        "--views",
+        "1",
+        "--planner",
+        "screened",
+        "--planner-params",
+        r#"{"candidates":24,"probes":3}"#,
+        "--metrics",
+        json.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let params = &metrics(&json)["trial"]["planner"]["screened"];
+    assert_eq!((params["candidates"].as_u64(), params["probes"].as_u64()), (Some(24), Some(3)), "{params}");
+    assert!(params["radius_m"].is_number(), "the fields left out keep their defaults: {params}");
+    let (code, errors) =
+        errors_of(&["run", "--no-record", "--planner", "sampling", "--planner-params", r#"{"candidate":5}"#]);
+    assert_eq!(code, Some(1), "{errors:?}");
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    assert!(errors[0].contains("--planner-params: planner.sampling.candidate: unknown field"), "{errors:?}");
+}
+
 /// A port nothing listens on: bound, then closed, so the OS refuses connections to it.
 fn closed_port() -> u16 {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
