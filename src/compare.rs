@@ -22,7 +22,7 @@ pub struct CompareArgs {
     #[command(flatten)]
     trial: TrialArgs,
     /// The planners to run, comma-separated, in the table's order.
-    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = "screened,gradient,sampling,random")]
+    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = planners::runs_by_default())]
     planners: Vec<String>,
     /// Compare on the trial of this JSON file (a `--metrics` file, a results line or a bare
     /// configuration) instead of the options above; each planner replaces the file's.

@@ -75,7 +75,7 @@ pub struct ExperimentArgs {
     #[arg(long)]
     pub quick: bool,
     /// Planners to compare, comma-separated.
-    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = "gradient,sampling,screened,random")]
+    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = planners::runs_by_default())]
     pub planners: Vec<String>,
     /// Experiment seed, below 2^20 = 1048576: every trial's random choices derive from
     /// (experiment, trial, seed).

@@ -40,6 +40,14 @@ pub fn defaults(name: &str) -> PlannerChoice {
     registry().defaults(name).unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// The planners `nbv experiment` and `nbv compare` run when no `--planners` are given, comma
+/// separated as `--planners` takes them: those whose crate says so
+/// ([`nbv_sim::registry::Planner::RUNS_BY_DEFAULT`]), in the tables' order.
+pub fn runs_by_default() -> &'static str {
+    static LIST: OnceLock<String> = OnceLock::new();
+    LIST.get_or_init(|| registry().runs_by_default().join(","))
+}
+
 /// `--planner`'s values: the registered names, each with its summary in `--help`.
 pub fn name_parser() -> clap::builder::PossibleValuesParser {
     clap::builder::PossibleValuesParser::new(

@@ -30,6 +30,9 @@ pub trait Planner: Send + Sync + 'static {
     /// Tag of the planner's random stream ([`crate::planner::planner_rng`]); `None` when it
     /// draws nothing.
     const SEED_TAG: Option<u64>;
+    /// Whether `nbv experiment` and `nbv compare` run it when no `--planners` are given (the
+    /// planners the tables compare; a scripted sweep or a driver from outside are not).
+    const RUNS_BY_DEFAULT: bool = false;
     /// The planner's parameters; its `Default` is the planner's default, and it should reject
     /// unknown fields (`#[serde(deny_unknown_fields)]`) so a typo is an error.
     type Params: Clone + fmt::Debug + PartialEq + Default + Serialize + DeserializeOwned + Send + Sync + 'static;
@@ -176,12 +179,20 @@ pub struct PlannerInfo {
     pub summary: &'static str,
     /// Its random stream's tag ([`Planner::SEED_TAG`]).
     pub seed_tag: Option<u64>,
+    /// Whether the experiments run it by default ([`Planner::RUNS_BY_DEFAULT`]).
+    pub runs_by_default: bool,
 }
 
 impl PlannerInfo {
     /// Planner `P`'s entry.
     fn of<P: Planner>() -> Self {
-        Self { name: P::NAME, display_name: P::DISPLAY_NAME, summary: P::SUMMARY, seed_tag: P::SEED_TAG }
+        Self {
+            name: P::NAME,
+            display_name: P::DISPLAY_NAME,
+            summary: P::SUMMARY,
+            seed_tag: P::SEED_TAG,
+            runs_by_default: P::RUNS_BY_DEFAULT,
+        }
     }
 }
 
@@ -221,6 +232,11 @@ impl PlannerRegistry {
     /// Every planner's name, in registration order.
     pub fn names(&self) -> Vec<&'static str> {
         self.info().map(|p| p.name).collect()
+    }
+
+    /// The names of the planners the experiments run by default, in registration order.
+    pub fn runs_by_default(&self) -> Vec<&'static str> {
+        self.info().filter(|p| p.runs_by_default).map(|p| p.name).collect()
     }
 
     /// The entry of the planner called `name`.

@@ -62,6 +62,7 @@ impl Planner for GradientNbv {
     const DISPLAY_NAME: &'static str = "GradientNBV";
     const SUMMARY: &'static str = "GradientNBV: gradient ascent on the utility, one utility call per view";
     const SEED_TAG: Option<u64> = None;
+    const RUNS_BY_DEFAULT: bool = true;
     type Params = GradientParams;
     type Plugin = GradientPlannerPlugin;
 

@@ -27,6 +27,7 @@ impl Planner for RandomPlanner {
     const DISPLAY_NAME: &'static str = "Random";
     const SUMMARY: &'static str = "Random: one local candidate, no utility call";
     const SEED_TAG: Option<u64> = Some(SEED_TAG);
+    const RUNS_BY_DEFAULT: bool = true;
     type Params = NoParams;
     type Plugin = RandomPlannerPlugin;
 

@@ -32,6 +32,7 @@ impl Planner for SamplingNbv {
     const DISPLAY_NAME: &'static str = "SamplingNBV";
     const SUMMARY: &'static str = "SamplingNBV: best of 10 local candidates, 10 utility calls per view";
     const SEED_TAG: Option<u64> = Some(SEED_TAG);
+    const RUNS_BY_DEFAULT: bool = true;
     type Params = SamplingParams;
     type Plugin = SamplingPlannerPlugin;
 

@@ -111,6 +111,7 @@ impl Planner for ScreenedNbv {
     const SUMMARY: &'static str =
         "ScreenedNBV: 16 local candidates ranked by the exact gradient, the best two checked by value; 3 utility calls per view";
     const SEED_TAG: Option<u64> = Some(SEED_TAG);
+    const RUNS_BY_DEFAULT: bool = true;
     type Params = ScreenedParams;
     type Plugin = ScreenedPlannerPlugin;
 
