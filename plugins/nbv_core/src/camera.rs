@@ -93,13 +93,7 @@ impl CameraIntrinsics {
             }
         }
         ConfigError::require_positive("min_depth_m", self.min_depth_m)?;
-        if !(self.max_depth_m > self.min_depth_m && self.max_depth_m.is_finite()) {
-            return Err(ConfigError::new(
-                "max_depth_m",
-                format!("must be finite and above min_depth_m ({} m), got {} m", self.min_depth_m, self.max_depth_m),
-            )
-            .into());
-        }
+        ConfigError::require_above_m("max_depth_m", self.max_depth_m, "min_depth_m", self.min_depth_m)?;
         Ok(())
     }
 

@@ -50,6 +50,16 @@ impl ConfigError {
         }
     }
 
+    /// `Ok` when the length `x_m` is finite and above `low_m`, the value of field `low_field`,
+    /// else the error naming `field` (a range's far end: `max_depth_m` above `min_depth_m`).
+    pub fn require_above_m(field: &str, x_m: f64, low_field: &str, low_m: f64) -> Result<(), Self> {
+        if x_m.is_finite() && x_m > low_m {
+            Ok(())
+        } else {
+            Err(Self::new(field, format!("must be finite and above {low_field} ({low_m} m), got {x_m} m")))
+        }
+    }
+
     /// `Ok` when `x` is a finite number ≥ 0, else the error naming `field`.
     pub fn require_non_negative(field: &str, x: f64) -> Result<(), Self> {
         if x.is_finite() && x >= 0.0 {

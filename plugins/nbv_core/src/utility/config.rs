@@ -157,13 +157,7 @@ impl UtilityConfig {
     /// Checks ranges; the error names the field.
     pub fn validate(&self) -> Result<(), CoreError> {
         ConfigError::require_positive("near_m", self.near_m)?;
-        if !(self.far_m > self.near_m && self.far_m.is_finite()) {
-            return Err(ConfigError::new(
-                "far_m",
-                format!("must be finite and beyond near_m ({} m), got {} m", self.near_m, self.far_m),
-            )
-            .into());
-        }
+        ConfigError::require_above_m("far_m", self.far_m, "near_m", self.near_m)?;
         if self.samples_per_ray < 2 {
             return Err(ConfigError::new(
                 "samples_per_ray",
