@@ -299,6 +299,45 @@ pub fn planner_rng(trial_seed: u64, planner_tag: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(nbv_core::seed::planner(trial_seed, planner_tag))
 }
 
+/// The random stream of the trial's planner: seeded by the planner registry from the trial's
+/// seed and the planner's [`crate::registry::Planner::SEED_TAG`] (with [`planner_rng`]), so a
+/// planner that draws reads it and writes no seeding of its own. A planner plugin added without
+/// the registry needs [`PlannerRngPlugin`] beside it.
+#[derive(Resource)]
+pub struct PlannerRng(pub ChaCha8Rng);
+
+/// Seeds [`PlannerRng`] from the trial with the planner's tag, once the app runs (so it may be
+/// added before or after the sim's plugin).
+pub struct PlannerRngPlugin {
+    /// The planner's seed tag.
+    pub tag: u64,
+}
+
+impl Plugin for PlannerRngPlugin {
+    fn build(&self, app: &mut App) {
+        let tag = self.tag;
+        app.add_systems(Startup, move |trial: Res<Trial>, mut commands: Commands| {
+            commands.insert_resource(PlannerRng(planner_rng(trial.0.seed, tag)));
+        });
+    }
+}
+
+/// The paper's ascent step size α (§IV-D: 0.065), in m² per bit of mean gain per ROI ray.
+pub const PAPER_STEP_SIZE: f64 = 0.065;
+
+/// Scales the camera part (`step[0..3]`) and the target part (`step[3..6]`) of a step in ξ so
+/// that neither is longer than `max_m` (paper §IV-D's cap on a gradient step).
+pub fn cap_step(step: &mut [f64; 6], max_m: f64) {
+    for part in [0usize, 3] {
+        let n = (step[part].powi(2) + step[part + 1].powi(2) + step[part + 2].powi(2)).sqrt();
+        if n > max_m {
+            for x in &mut step[part..part + 3] {
+                *x *= max_m / n;
+            }
+        }
+    }
+}
+
 /// A point drawn uniformly from the ball of `radius_m` around `centre`.
 pub fn uniform_in_ball(rng: &mut impl Rng, centre: &Vector3<f64>, radius_m: f64) -> Vector3<f64> {
     loop {

@@ -27,8 +27,9 @@ pub trait Planner: Send + Sync + 'static {
     const DISPLAY_NAME: &'static str;
     /// One line for `--help`: what the planner does and its utility calls per view.
     const SUMMARY: &'static str;
-    /// Tag of the planner's random stream ([`crate::planner::planner_rng`]); `None` when it
-    /// draws nothing.
+    /// Tag of the planner's random stream: the registry seeds [`crate::planner::PlannerRng`] with
+    /// it ([`crate::planner::planner_rng`]) for the planner's systems to draw from; `None` when
+    /// it draws nothing.
     const SEED_TAG: Option<u64>;
     /// Whether `nbv experiment` and `nbv compare` run it when no `--planners` are given (the
     /// planners the tables compare; a scripted sweep or a driver from outside are not).
@@ -116,11 +117,18 @@ impl<P: Planner> ConfiguredPlanner for Configured<P> {
     }
 
     fn add_to(&self, group: PluginGroupBuilder) -> PluginGroupBuilder {
-        group.add(P::plugin(self.params.clone()))
+        let group = group.add(P::plugin(self.params.clone()));
+        match P::SEED_TAG {
+            Some(tag) => group.add(crate::planner::PlannerRngPlugin { tag }),
+            None => group,
+        }
     }
 
     fn add_to_app(&self, app: &mut App) {
         app.add_plugins(P::plugin(self.params.clone()));
+        if let Some(tag) = P::SEED_TAG {
+            app.add_plugins(crate::planner::PlannerRngPlugin { tag });
+        }
     }
 }
 
@@ -367,6 +375,24 @@ mod tests {
         assert_eq!(unknown.to_string(), "planner: unknown planner \"stpper\" (expected one of stepper, idle)");
         let idle = r.resolve(&PlannerSpec::with_params("idle", serde_json::json!({"x": 1}))).unwrap_err();
         assert_eq!(idle.field, "planner.idle.x", "{idle}");
+    }
+
+    #[test]
+    fn a_planner_that_draws_gets_its_stream_from_the_registry() {
+        let mut config = crate::config::TrialConfig::default_plant();
+        config.seed = 11;
+        let started = |name: &str| {
+            let mut app = App::new();
+            app.insert_resource(crate::Trial(config.clone()));
+            registry().defaults(name).unwrap().add_to_app(&mut app);
+            app.update();
+            app.world_mut().remove_resource::<crate::planner::PlannerRng>()
+        };
+        let mut stream = started("stepper").expect("a planner with a seed tag has a PlannerRng").0;
+        let mut expected = crate::planner::planner_rng(11, 7);
+        use rand::Rng;
+        assert_eq!(stream.random::<u64>(), expected.random::<u64>(), "seeded from the trial's seed and the tag");
+        assert!(started("idle").is_none(), "a planner without a tag draws nothing");
     }
 
     #[test]

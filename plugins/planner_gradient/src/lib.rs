@@ -46,7 +46,7 @@ use bevy::prelude::*;
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::{GainMeasure, Objective, UtilityConfig, UtilityRequest};
 use nbv_sim::planner::{
-    anchored_view, planning_needed, PlannerInputs, PlannerOutput, RoiChanged, ScoredMeasure, MAX_MOTION_TRIES,
+    anchored_view, cap_step, planning_needed, PlannerInputs, PlannerOutput, RoiChanged, ScoredMeasure, MAX_MOTION_TRIES,
 };
 use nbv_sim::registry::Planner;
 use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
@@ -140,18 +140,6 @@ fn settle(state: &mut GradientState, step: &mut [f64; 6], taken: impl Fn(&[f64; 
     state.last_camera_step = Some(camera);
     for x in step.iter_mut() {
         *x *= state.step_scale;
-    }
-}
-
-/// Scales the camera and target parts of a step so neither exceeds `max_m`.
-fn cap_step(step: &mut [f64; 6], max_m: f64) {
-    for part in [0usize, 3] {
-        let n = (step[part].powi(2) + step[part + 1].powi(2) + step[part + 2].powi(2)).sqrt();
-        if n > max_m {
-            for x in &mut step[part..part + 3] {
-                *x *= max_m / n;
-            }
-        }
     }
 }
 

@@ -48,7 +48,7 @@ pub struct GradientParams {
 impl Default for GradientParams {
     fn default() -> Self {
         Self {
-            optimizer: Optimizer::Ascent { step_size: 0.065 },
+            optimizer: Optimizer::Ascent { step_size: nbv_sim::planner::PAPER_STEP_SIZE },
             max_step_m: 0.15,
             settle: true,
             objective: GainMeasure::RaySum,

@@ -5,13 +5,12 @@
 //! the arm cannot take it, another is drawn, up to [`MAX_MOTION_TRIES`] draws.
 
 use bevy::prelude::*;
-use rand_chacha::ChaCha8Rng;
 
 use nbv_sim::planner::{
-    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, MAX_MOTION_TRIES,
+    anchored_view, draw_candidate, planning_needed, PlannerInputs, PlannerOutput, PlannerRng, MAX_MOTION_TRIES,
 };
 use nbv_sim::registry::{NoParams, Planner};
-use nbv_sim::{NbvSet, PlannerSystems, Trial};
+use nbv_sim::{NbvSet, PlannerSystems};
 
 /// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
 pub const RADIUS_M: f64 = 0.1;
@@ -39,28 +38,18 @@ impl Planner for RandomPlanner {
 /// Adds the random planner.
 pub struct RandomPlannerPlugin;
 
-/// The planner's random stream.
-#[derive(Resource)]
-struct RandomState(ChaCha8Rng);
-
 impl Plugin for RandomPlannerPlugin {
     fn build(&self, app: &mut App) {
-        app.add_systems(Startup, seed_random)
-            .add_systems(Update, plan_random.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
+        // The candidates' random stream is the registry's `PlannerRng`, seeded with `SEED_TAG`.
+        app.add_systems(Update, plan_random.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
 
-/// Seeds the planner's stream from the trial's seed, once the app runs (so the plugin may be
-/// added before or after the sim's).
-fn seed_random(trial: Res<Trial>, mut commands: Commands) {
-    commands.insert_resource(RandomState(planner_rng(trial.0.seed, SEED_TAG)));
-}
-
-fn plan_random(inputs: PlannerInputs, mut state: ResMut<RandomState>, mut out: ResMut<PlannerOutput>) {
+fn plan_random(inputs: PlannerInputs, mut rng: ResMut<PlannerRng>, mut out: ResMut<PlannerOutput>) {
     let PlannerInputs { view, perception, constraints, reach, .. } = inputs;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     for _ in 0..MAX_MOTION_TRIES {
-        let candidate = draw_candidate(&mut state.0, &current, &constraints, RADIUS_M);
+        let candidate = draw_candidate(&mut rng.0, &current, &constraints, RADIUS_M);
         out.candidates.push((candidate, f64::NAN));
         if out.reachable(&reach, &candidate) {
             out.proposal = Some(candidate);

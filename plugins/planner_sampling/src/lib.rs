@@ -8,14 +8,13 @@
 //! tried, down the ranking; when none can be taken the camera stays.
 
 use bevy::prelude::*;
-use rand_chacha::ChaCha8Rng;
 
 use nbv_core::utility::UtilityRequest;
 use nbv_sim::planner::{
-    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure,
+    anchored_view, draw_candidate, planning_needed, PlannerInputs, PlannerOutput, PlannerRng, ScoredMeasure,
 };
 use nbv_sim::registry::Planner;
-use nbv_sim::{NbvSet, PlannerSystems, Trial};
+use nbv_sim::{NbvSet, PlannerSystems};
 
 mod params;
 pub use nbv_core::utility::GainMeasure;
@@ -60,30 +59,28 @@ pub struct SamplingPlannerPlugin {
 #[derive(Resource)]
 struct SamplingState {
     params: SamplingParams,
-    rng: ChaCha8Rng,
 }
 
 impl Plugin for SamplingPlannerPlugin {
     fn build(&self, app: &mut App) {
-        let params = self.params;
-        // The stream is seeded from the trial once the app runs, so the plugin may be added
-        // before or after the sim's.
-        let seed_state = move |trial: Res<Trial>, mut commands: Commands| {
-            let rng = planner_rng(trial.0.seed, SEED_TAG);
-            commands.insert_resource(SamplingState { params, rng });
-        };
+        // The candidates' random stream is the registry's `PlannerRng`, seeded with `SEED_TAG`.
         app.insert_resource(ScoredMeasure(self.params.objective))
-            .add_systems(Startup, seed_state)
+            .insert_resource(SamplingState { params: self.params })
             .add_systems(Update, plan_sampling.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
 
-fn plan_sampling(inputs: PlannerInputs, mut state: ResMut<SamplingState>, mut out: ResMut<PlannerOutput>) {
+fn plan_sampling(
+    inputs: PlannerInputs,
+    state: Res<SamplingState>,
+    mut rng: ResMut<PlannerRng>,
+    mut out: ResMut<PlannerOutput>,
+) {
     let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     for _ in 0..state.params.candidates {
-        let c = draw_candidate(&mut state.rng, &current, &constraints, RADIUS_M);
+        let c = draw_candidate(&mut rng.0, &current, &constraints, RADIUS_M);
         let request = UtilityRequest::new(&perception.grid, &cfg.camera, &c, &cfg.utility).value_only();
         let gain = match out.evaluate_with(request.with_measure(state.params.objective)) {
             Ok(u) => u.gain_bits,

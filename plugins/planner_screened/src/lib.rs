@@ -86,15 +86,15 @@
 //! is zero with its gradient, would stay where it is.
 
 use bevy::prelude::*;
-use rand_chacha::ChaCha8Rng;
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::UtilityRequest;
 use nbv_sim::planner::{
-    anchored_view, draw_candidate, planner_rng, planning_needed, PlannerInputs, PlannerOutput, ScoredMeasure,
+    anchored_view, cap_step, draw_candidate, planning_needed, PlannerInputs, PlannerOutput, PlannerRng, ScoredMeasure,
+    PAPER_STEP_SIZE,
 };
 use nbv_sim::registry::Planner;
-use nbv_sim::{ConfigError, NbvSet, PlannerSystems, Trial};
+use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
 
 mod params;
 pub use params::ScreenedParams;
@@ -153,7 +153,6 @@ pub struct ScreenedPlannerPlugin {
 #[derive(Resource)]
 struct ScreenedState {
     params: ScreenedParams,
-    rng: ChaCha8Rng,
     trust: TrustLength,
 }
 
@@ -196,15 +195,9 @@ impl TrustLength {
 
 impl Plugin for ScreenedPlannerPlugin {
     fn build(&self, app: &mut App) {
-        let params = self.params;
-        // The stream is seeded from the trial once the app runs, so the plugin may be added
-        // before or after the sim's.
-        let seed_state = move |trial: Res<Trial>, mut commands: Commands| {
-            let rng = planner_rng(trial.0.seed, SEED_TAG);
-            commands.insert_resource(ScreenedState { params, rng, trust: TrustLength::default() });
-        };
+        // The candidates' random stream is the registry's `PlannerRng`, seeded with `SEED_TAG`.
         app.insert_resource(ScoredMeasure(self.params.objective))
-            .add_systems(Startup, seed_state)
+            .insert_resource(ScreenedState { params: self.params, trust: TrustLength::default() })
             .add_systems(Update, plan_screened.in_set(NbvSet::Plan).in_set(PlannerSystems).run_if(planning_needed));
     }
 }
@@ -276,16 +269,10 @@ fn gradient_step(
     max_m: f64,
     constraints: &nbv_sim::planner::ViewConstraints,
 ) -> Viewpoint {
-    const STEP_SIZE: f64 = 0.065;
-    let mut step: [f64; 6] = std::array::from_fn(|k| STEP_SIZE * gradient[k] / roi_rays as f64);
-    for part in [0usize, 3] {
-        let n = (step[part].powi(2) + step[part + 1].powi(2) + step[part + 2].powi(2)).sqrt();
-        if n > max_m {
-            for x in &mut step[part..part + 3] {
-                *x *= max_m / n;
-            }
-        }
-    }
+    // GradientNBV multiplies by the reciprocal, 1 / N_ROI; dividing here keeps ScreenedNBV's
+    // results to the bit (the two round differently in the last place).
+    let mut step: [f64; 6] = std::array::from_fn(|k| PAPER_STEP_SIZE * gradient[k] / roi_rays as f64);
+    cap_step(&mut step, max_m);
     let xi = current.to_array();
     constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + step[k])))
 }
@@ -310,7 +297,12 @@ fn blend(from: &Viewpoint, to: &Viewpoint, f: f64, constraints: &nbv_sim::planne
     constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| a[k] + f * (b[k] - a[k]))))
 }
 
-fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut out: ResMut<PlannerOutput>) {
+fn plan_screened(
+    inputs: PlannerInputs,
+    mut state: ResMut<ScreenedState>,
+    mut rng: ResMut<PlannerRng>,
+    mut out: ResMut<PlannerOutput>,
+) {
     let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let params = state.params;
@@ -345,7 +337,7 @@ fn plan_screened(inputs: PlannerInputs, mut state: ResMut<ScreenedState>, mut ou
     };
     let mut drawn: Vec<(Viewpoint, f64)> = (0..params.candidates)
         .map(|_| {
-            let c = draw_candidate(&mut state.rng, &current, &constraints, params.radius_m);
+            let c = draw_candidate(&mut rng.0, &current, &constraints, params.radius_m);
             let mut prediction = predicted_gain(&gradient, &current, &c);
             if let (true, Some(i0)) = (params.range_model, stay_gain.filter(|i| i.is_finite())) {
                 prediction += i0 * (solid_angle_ratio(&current, &c) - 1.0);
