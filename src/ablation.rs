@@ -14,7 +14,7 @@ use nbv_sim::config::PlannerSpec;
 use crate::experiment::TrialLine;
 use crate::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
 use crate::planners::{colour as planner_color, display_name, order as planner_order};
-use crate::report::{load_keyed, metric_stat, Stat};
+use crate::report::{load_keyed, metric_stat, MetricKey, Stat};
 
 /// Options of `nbv ablation`.
 #[derive(Args, Debug, Clone)]
@@ -93,23 +93,9 @@ fn by_variant<'a>(trials: &'a [TrialLine], experiment: &str) -> Vec<(Variant, Ve
     rows
 }
 
-/// One trial's value of `metric` at `view`: ROI coverage, F1 (points), the camera's path so far
-/// (m) or, for a trial whose target was hidden at view 0, whether it is detected (100 or 0);
-/// `None` where it has none.
-fn trial_value(t: &TrialLine, metric: &str, view: usize) -> Option<f64> {
-    let v = t.views.get(view)?;
-    match metric {
-        "roi_coverage" => Some(v.roi_coverage),
-        "f1" => Some(v.f1),
-        "trajectory_m" => Some(v.trajectory_m),
-        "recall" => t.initially_undetected.then_some(if v.target_detected { 100.0 } else { 0.0 }),
-        _ => None,
-    }
-}
-
 /// The paired difference of `metric` at `view`, `trials` minus `reference`, over the trials
 /// both ran (the same experiment seed and trial index: the same scene and start).
-fn paired(trials: &[&TrialLine], reference: &[&TrialLine], metric: &str, view: usize) -> Option<Stat> {
+fn paired(trials: &[&TrialLine], reference: &[&TrialLine], metric: MetricKey, view: usize) -> Option<Stat> {
     paired_against(trials, reference, metric, view, 1.0)
 }
 
@@ -118,7 +104,7 @@ fn paired(trials: &[&TrialLine], reference: &[&TrialLine], metric: &str, view: u
 fn paired_against(
     trials: &[&TrialLine],
     reference: &[&TrialLine],
-    metric: &str,
+    metric: MetricKey,
     view: usize,
     factor: f64,
 ) -> Option<Stat> {
@@ -127,7 +113,7 @@ fn paired_against(
         .iter()
         .filter_map(|t| {
             let r = reference.get(&(t.seed, t.trial))?;
-            Some(trial_value(t, metric, view)? - factor * trial_value(r, metric, view)?)
+            Some(metric.of(t, view)? - factor * metric.of(r, view)?)
         })
         .collect();
     (!d.is_empty()).then(|| Stat::of(&d))
@@ -142,7 +128,7 @@ const OCCLUSION_PATH_FACTOR: f64 = 1.5;
 /// (view, mean difference in points with its standard error).
 fn worst_paired_coverage(trials: &[&TrialLine], reference: &[&TrialLine], last: usize) -> Option<(usize, Stat)> {
     (1..=last)
-        .filter_map(|k| paired(trials, reference, "roi_coverage", k).map(|d| (k, d)))
+        .filter_map(|k| paired(trials, reference, MetricKey::RoiCoverage, k).map(|d| (k, d)))
         .min_by(|a, b| a.1.mean.total_cmp(&b.1.mean))
 }
 
@@ -184,27 +170,28 @@ fn paired_table(
     let mm = |d: Option<Stat>| d.map_or("–".to_string(), |d| d.scaled(1e3).pm_signed(1));
     // Two decimals: the one-SE rule is decided in the second.
     let fmt = |d: Option<Stat>| d.map_or("–".to_string(), |d| d.pm_signed(2));
-    let gradient_path = metric_stat(gradient, "trajectory_m", last).mean;
+    let gradient_path = metric_stat(gradient, MetricKey::TrajectoryM, last).mean;
     for (v, ts) in nodes {
         if v.planner == "sampling" && v.changed.is_empty() {
             continue;
         }
         let mut cells: Vec<String> = Vec::new();
-        for metric in ["roi_coverage", "f1"] {
+        for metric in [MetricKey::RoiCoverage, MetricKey::F1] {
             cells.extend(views.iter().map(|&k| fmt(paired(ts, sampling, metric, k))));
         }
         for &k in views.iter().skip(1) {
-            let gradient_better = metric_stat(gradient, "recall", k).mean > metric_stat(sampling, "recall", k).mean;
+            let gradient_better =
+                metric_stat(gradient, MetricKey::Recall, k).mean > metric_stat(sampling, MetricKey::Recall, k).mean;
             let (better, name) = if gradient_better { (gradient, "gradient") } else { (sampling, "sampling") };
             cells.push(if v.planner == name && v.changed.is_empty() {
                 "(the better)".to_string()
             } else {
-                fmt(paired(ts, better, "recall", k))
+                fmt(paired(ts, better, MetricKey::Recall, k))
             });
         }
-        let calls = metric_stat(ts, "utility_calls", last).mean / last.max(1) as f64;
-        let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
-        let against = mm(paired_against(ts, gradient, "trajectory_m", last, NODE_PATH_FACTOR));
+        let calls = metric_stat(ts, MetricKey::UtilityCalls, last).mean / last.max(1) as f64;
+        let path = metric_stat(ts, MetricKey::TrajectoryM, last).mean / gradient_path;
+        let against = mm(paired_against(ts, gradient, MetricKey::TrajectoryM, last, NODE_PATH_FACTOR));
         let _ = writeln!(
             md,
             "| {} | {} | {} | {calls:.1} | {path:.3} | {against} |",
@@ -239,17 +226,17 @@ fn occlusion_paired_table(
         head.join(" | ")
     );
     let _ = writeln!(md, "|---|---|{}---|---|", "---|".repeat(head.len()));
-    let gradient_path = metric_stat(gradient, "trajectory_m", last).mean;
+    let gradient_path = metric_stat(gradient, MetricKey::TrajectoryM, last).mean;
     for (v, ts) in occlusion {
         if v.planner == "sampling" && v.changed.is_empty() {
             continue;
         }
         let cells: Vec<String> = views
             .iter()
-            .map(|&k| paired(ts, sampling, "roi_coverage", k).map_or("–".into(), |d| d.pm_signed(1)))
+            .map(|&k| paired(ts, sampling, MetricKey::RoiCoverage, k).map_or("–".into(), |d| d.pm_signed(1)))
             .collect();
-        let path = metric_stat(ts, "trajectory_m", last).mean / gradient_path;
-        let against = paired_against(ts, gradient, "trajectory_m", last, OCCLUSION_PATH_FACTOR)
+        let path = metric_stat(ts, MetricKey::TrajectoryM, last).mean / gradient_path;
+        let against = paired_against(ts, gradient, MetricKey::TrajectoryM, last, OCCLUSION_PATH_FACTOR)
             .map_or("–".to_string(), |d| d.pm_signed(2));
         let _ = writeln!(md, "| {} | {} | {} | {path:.2} | {against} |", v.label(), ts.len(), cells.join(" | "));
     }
@@ -297,7 +284,7 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
         "| variant | trials | coverage % @1 | @3 | @{ln} | F1 % @{ln} | occl. recall % @2 | @{ln} | calls / view | trajectory m @{ln} | Δ coverage vs SamplingNBV (view) | occlusion: coverage % @{lo} | trajectory m @{lo} |"
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
-    let cell = |ts: Option<&Vec<&TrialLine>>, metric: &str, view: usize, decimals: usize| -> String {
+    let cell = |ts: Option<&Vec<&TrialLine>>, metric: MetricKey, view: usize, decimals: usize| -> String {
         ts.map(|ts| metric_stat(ts, metric, view))
             .filter(|s| s.mean.is_finite())
             .map_or(String::new(), |s| format!("{:.*}", decimals, s.mean))
@@ -306,7 +293,7 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
     for v in &variants {
         let n = nodes.iter().find(|(w, _)| w == v).map(|(_, t)| t);
         let o = occlusion.iter().find(|(w, _)| w == v).map(|(_, t)| t);
-        let calls = n.map(|ts| metric_stat(ts, "utility_calls", ln)).filter(|s| s.mean.is_finite());
+        let calls = n.map(|ts| metric_stat(ts, MetricKey::UtilityCalls, ln)).filter(|s| s.mean.is_finite());
         let delta = match (n, &sampling) {
             (Some(ts), Some(s)) if !(v.planner == "sampling" && v.changed.is_empty()) => {
                 worst_paired_coverage(ts, s, ln).map_or(String::new(), |(k, d)| format!("{} (@{k})", d.pm_signed(1)))
@@ -318,20 +305,21 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             v.label(),
             n.map_or(String::new(), |ts| ts.len().to_string()),
-            cell(n, "roi_coverage", 1, 1),
-            cell(n, "roi_coverage", 3.min(ln), 1),
-            cell(n, "roi_coverage", ln, 1),
-            cell(n, "f1", ln, 1),
-            cell(n, "recall", 2.min(ln), 1),
-            cell(n, "recall", ln, 1),
+            cell(n, MetricKey::RoiCoverage, 1, 1),
+            cell(n, MetricKey::RoiCoverage, 3.min(ln), 1),
+            cell(n, MetricKey::RoiCoverage, ln, 1),
+            cell(n, MetricKey::F1, ln, 1),
+            cell(n, MetricKey::Recall, 2.min(ln), 1),
+            cell(n, MetricKey::Recall, ln, 1),
             calls.map_or(String::new(), |s| format!("{:.1}", s.mean / ln.max(1) as f64)),
-            cell(n, "trajectory_m", ln, 3),
+            cell(n, MetricKey::TrajectoryM, ln, 3),
             delta,
-            cell(o, "roi_coverage", lo, 1),
-            cell(o, "trajectory_m", lo, 2),
+            cell(o, MetricKey::RoiCoverage, lo, 1),
+            cell(o, MetricKey::TrajectoryM, lo, 2),
         );
         if let Some(ts) = n {
-            let (path, coverage) = (metric_stat(ts, "trajectory_m", ln), metric_stat(ts, "roi_coverage", ln));
+            let (path, coverage) =
+                (metric_stat(ts, MetricKey::TrajectoryM, ln), metric_stat(ts, MetricKey::RoiCoverage, ln));
             if path.mean.is_finite() && coverage.mean.is_finite() {
                 points.push(TradeoffPoint {
                     mark: (points.len() + 1).to_string(),
@@ -353,9 +341,10 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
         md.push_str(&occlusion_paired_table(&occlusion, &s, &g, lo));
     }
     let target = match (&gradient, &sampling) {
-        (Some(g), Some(s)) => {
-            Some((1.1 * metric_stat(g, "trajectory_m", ln).mean, metric_stat(s, "roi_coverage", ln).mean - 0.5))
-        }
+        (Some(g), Some(s)) => Some((
+            1.1 * metric_stat(g, MetricKey::TrajectoryM, ln).mean,
+            metric_stat(s, MetricKey::RoiCoverage, ln).mean - 0.5,
+        )),
         _ => None,
     };
     let sizes: Vec<usize> = nodes.iter().map(|(_, t)| t.len()).collect();

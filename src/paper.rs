@@ -2,6 +2,8 @@
 //! Next-best-view Planning for Improved Perception of Targeted Plant Nodes", ICRA 2024, Tables I
 //! and II (means over 16 and 288 simulated trials; view 0 is predefined).
 
+use crate::report::MetricKey;
+
 /// One planner's published row: the metric's mean at each listed view (`None` where the paper
 /// prints "–").
 pub struct PaperRow {
@@ -13,8 +15,8 @@ pub struct PaperRow {
 
 /// One metric of a published table.
 pub struct PaperMetric {
-    /// Our metric key (`roi_coverage`, `f1`, `utility_calls`, `trajectory_m`, `recall`, `sigma`).
-    pub key: &'static str,
+    /// The metric.
+    pub key: MetricKey,
     /// The views the paper reports.
     pub views: &'static [usize],
     /// The rows.
@@ -28,7 +30,7 @@ const fn row(planner: &'static str, values: &'static [Option<f64>]) -> PaperRow 
 /// Table I (occlusion handling, 16 trials, views 0, 5, 10, 15, 20).
 pub const TABLE_I: &[PaperMetric] = &[
     PaperMetric {
-        key: "roi_coverage",
+        key: MetricKey::RoiCoverage,
         views: &[0, 5, 10, 15, 20],
         rows: &[
             row("gradient", &[Some(10.2), Some(75.2), Some(89.7), Some(92.6), Some(93.8)]),
@@ -37,7 +39,7 @@ pub const TABLE_I: &[PaperMetric] = &[
         ],
     },
     PaperMetric {
-        key: "utility_calls",
+        key: MetricKey::UtilityCalls,
         views: &[0, 5, 10, 15, 20],
         rows: &[
             row("gradient", &[Some(0.0), Some(5.0), Some(10.0), Some(15.0), Some(20.0)]),
@@ -46,7 +48,7 @@ pub const TABLE_I: &[PaperMetric] = &[
         ],
     },
     PaperMetric {
-        key: "trajectory_m",
+        key: MetricKey::TrajectoryM,
         views: &[0, 5, 10, 15, 20],
         rows: &[
             row("gradient", &[Some(0.0), Some(0.15), Some(0.23), Some(0.28), Some(0.31)]),
@@ -61,7 +63,7 @@ const V5: &[usize] = &[0, 1, 2, 3, 4, 5];
 /// Table II (node reconstruction and position estimation, 288 trials, views 0–5).
 pub const TABLE_II: &[PaperMetric] = &[
     PaperMetric {
-        key: "roi_coverage",
+        key: MetricKey::RoiCoverage,
         views: V5,
         rows: &[
             row("gradient", &[Some(45.0), Some(65.2), Some(74.4), Some(79.6), Some(82.9), Some(84.8)]),
@@ -70,7 +72,7 @@ pub const TABLE_II: &[PaperMetric] = &[
         ],
     },
     PaperMetric {
-        key: "f1",
+        key: MetricKey::F1,
         views: V5,
         rows: &[
             row("gradient", &[Some(72.1), Some(82.0), Some(84.6), Some(86.0), Some(86.8), Some(87.3)]),
@@ -79,7 +81,7 @@ pub const TABLE_II: &[PaperMetric] = &[
         ],
     },
     PaperMetric {
-        key: "utility_calls",
+        key: MetricKey::UtilityCalls,
         views: V5,
         rows: &[
             row("gradient", &[Some(0.0), Some(1.0), Some(2.0), Some(3.0), Some(4.0), Some(5.0)]),
@@ -88,7 +90,7 @@ pub const TABLE_II: &[PaperMetric] = &[
         ],
     },
     PaperMetric {
-        key: "trajectory_m",
+        key: MetricKey::TrajectoryM,
         views: V5,
         rows: &[
             row("gradient", &[Some(0.0), Some(0.11), Some(0.18), Some(0.23), Some(0.27), Some(0.31)]),
@@ -97,7 +99,7 @@ pub const TABLE_II: &[PaperMetric] = &[
         ],
     },
     PaperMetric {
-        key: "recall",
+        key: MetricKey::Recall,
         views: V5,
         rows: &[
             row("gradient", &[Some(0.0), Some(18.2), Some(28.5), Some(35.2), Some(39.4), Some(41.8)]),
@@ -106,7 +108,7 @@ pub const TABLE_II: &[PaperMetric] = &[
         ],
     },
     PaperMetric {
-        key: "sigma",
+        key: MetricKey::Sigma,
         views: V5,
         rows: &[
             row("gradient", &[Some(1.7), Some(1.6), Some(1.4), Some(1.3), Some(1.3), Some(1.2)]),
@@ -131,7 +133,7 @@ pub fn has_planner(experiment: &str, planner: &str) -> bool {
 }
 
 /// The paper's value of `metric` for `planner` at `view`, when it reports one.
-pub fn value(experiment: &str, metric: &str, planner: &str, view: usize) -> Option<f64> {
+pub fn value(experiment: &str, metric: MetricKey, planner: &str, view: usize) -> Option<f64> {
     let m = table(experiment)?.iter().find(|m| m.key == metric)?;
     let col = m.views.iter().position(|v| *v == view)?;
     m.rows.iter().find(|r| r.planner == planner)?.values[col]
@@ -145,13 +147,13 @@ mod tests {
     fn every_row_has_a_value_per_view() {
         for m in TABLE_I.iter().chain(TABLE_II) {
             for r in m.rows {
-                assert_eq!(r.values.len(), m.views.len(), "{} {}", m.key, r.planner);
+                assert_eq!(r.values.len(), m.views.len(), "{:?} {}", m.key, r.planner);
             }
         }
-        assert_eq!(value("nodes", "recall", "gradient", 5), Some(41.8));
-        assert_eq!(value("occlusion", "roi_coverage", "sampling", 20), Some(95.1));
-        assert_eq!(value("occlusion", "utility_calls", "random", 5), None);
-        assert_eq!(value("nodes", "f1", "trust", 5), None);
+        assert_eq!(value("nodes", MetricKey::Recall, "gradient", 5), Some(41.8));
+        assert_eq!(value("occlusion", MetricKey::RoiCoverage, "sampling", 20), Some(95.1));
+        assert_eq!(value("occlusion", MetricKey::UtilityCalls, "random", 5), None);
+        assert_eq!(value("nodes", MetricKey::F1, "trust", 5), None);
         assert!(has_planner("nodes", "random") && !has_planner("nodes", "trust"));
     }
 }

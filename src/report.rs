@@ -117,89 +117,103 @@ pub fn student_t_975(df: usize) -> f64 {
         + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * v * v * v)
 }
 
+/// A per-view metric of the reports: what tables, figures and the paper's tables are keyed by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, strum::EnumIter, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
+pub enum MetricKey {
+    /// ROI coverage (%).
+    RoiCoverage,
+    /// F1-score of the 3D node reconstruction (%).
+    F1,
+    /// Utility calls so far.
+    UtilityCalls,
+    /// The camera's path so far (m).
+    TrajectoryM,
+    /// For a trial whose target was hidden at view 0: detected by this view (100 or 0).
+    Recall,
+    /// σ of the target's position estimate (cm), where it has a track.
+    Sigma,
+    /// Ticks in which the arm touched the plant so far, where counted.
+    SceneContactTicks,
+    /// Plant parts the arm has touched so far, each once, where counted.
+    ScenePartsTouched,
+}
+
+impl MetricKey {
+    /// The key in results tables, figure file names and the paper's tables (`roi_coverage`).
+    pub fn key(self) -> &'static str {
+        self.into()
+    }
+
+    /// Trial `t`'s value at `view`, in the unit the tables print; `None` where the trial has
+    /// none (no such view, a target seen from view 0 for recall, no track for σ, a count
+    /// older results lack).
+    pub fn of(self, t: &TrialLine, view: usize) -> Option<f64> {
+        let v = t.views.get(view)?;
+        match self {
+            MetricKey::RoiCoverage => Some(v.roi_coverage),
+            MetricKey::F1 => Some(v.f1),
+            MetricKey::UtilityCalls => Some(v.utility_calls as f64),
+            MetricKey::TrajectoryM => Some(v.trajectory_m),
+            MetricKey::Recall => t.initially_undetected.then_some(if v.target_detected { 100.0 } else { 0.0 }),
+            MetricKey::Sigma => v.target_sigma_m.map(|s| s * 100.0),
+            MetricKey::SceneContactTicks => v.scene_contact_ticks.map(f64::from),
+            MetricKey::ScenePartsTouched => v.scene_parts_touched.map(f64::from),
+        }
+    }
+}
+
 /// A metric of the tables: name, unit label, how to read it from a trial's view, and which way
 /// is better.
 struct Metric {
-    key: &'static str,
+    key: MetricKey,
     title: &'static str,
     higher_is_better: bool,
     decimals: usize,
 }
 
 const METRICS: [Metric; 8] = [
-    Metric { key: "roi_coverage", title: "ROI coverage (%) ↑", higher_is_better: true, decimals: 1 },
-    Metric { key: "f1", title: "F1-score of 3D node reconstruction (%) ↑", higher_is_better: true, decimals: 1 },
+    Metric { key: MetricKey::RoiCoverage, title: "ROI coverage (%) ↑", higher_is_better: true, decimals: 1 },
     Metric {
-        key: "utility_calls",
+        key: MetricKey::F1,
+        title: "F1-score of 3D node reconstruction (%) ↑",
+        higher_is_better: true,
+        decimals: 1,
+    },
+    Metric {
+        key: MetricKey::UtilityCalls,
         title: "Number of utility (ray-tracing) calls ↓",
         higher_is_better: false,
         decimals: 0,
     },
-    Metric { key: "trajectory_m", title: "Trajectory distance (m) ↓", higher_is_better: false, decimals: 2 },
-    Metric { key: "recall", title: "Recall of occluded node detection (%) ↑", higher_is_better: true, decimals: 1 },
-    Metric { key: "sigma", title: "σ of 3D node position (m × 10⁻²) ↓", higher_is_better: false, decimals: 2 },
+    Metric { key: MetricKey::TrajectoryM, title: "Trajectory distance (m) ↓", higher_is_better: false, decimals: 2 },
     Metric {
-        key: "scene_contact_ticks",
+        key: MetricKey::Recall,
+        title: "Recall of occluded node detection (%) ↑",
+        higher_is_better: true,
+        decimals: 1,
+    },
+    Metric {
+        key: MetricKey::Sigma, title: "σ of 3D node position (m × 10⁻²) ↓", higher_is_better: false, decimals: 2
+    },
+    Metric {
+        key: MetricKey::SceneContactTicks,
         title: "Ticks in which the arm touches the plant, 50 ms each (results since it is counted) ↓",
         higher_is_better: false,
         decimals: 1,
     },
     Metric {
-        key: "scene_parts_touched",
+        key: MetricKey::ScenePartsTouched,
         title: "Plant parts the arm has touched, each once (results since it is counted) ↓",
         higher_is_better: false,
         decimals: 1,
     },
 ];
 
-/// Per-view statistic of `metric` over the trials of one planner.
-pub(crate) fn metric_stat(trials: &[&TrialLine], metric: &str, view: usize) -> Stat {
-    match metric {
-        "recall" => {
-            // Among trials whose target was undetected at view 0: detected by view `view`.
-            let hits: Vec<f64> = trials
-                .iter()
-                .filter(|t| t.initially_undetected)
-                .filter_map(|t| t.views.get(view))
-                .map(|v| if v.target_detected { 100.0 } else { 0.0 })
-                .collect();
-            Stat::of(&hits)
-        }
-        "sigma" => {
-            let s: Vec<f64> =
-                trials.iter().filter_map(|t| t.views.get(view)?.target_sigma_m).map(|s| s * 100.0).collect();
-            Stat::of(&s)
-        }
-        "scene_contact_ticks" | "scene_parts_touched" => {
-            let s: Vec<f64> = trials
-                .iter()
-                .filter_map(|t| {
-                    let v = t.views.get(view)?;
-                    if metric == "scene_contact_ticks" {
-                        v.scene_contact_ticks
-                    } else {
-                        v.scene_parts_touched
-                    }
-                })
-                .map(f64::from)
-                .collect();
-            Stat::of(&s)
-        }
-        _ => {
-            let v: Vec<f64> = trials
-                .iter()
-                .filter_map(|t| t.views.get(view))
-                .map(|v| match metric {
-                    "roi_coverage" => v.roi_coverage,
-                    "f1" => v.f1,
-                    "utility_calls" => v.utility_calls as f64,
-                    "trajectory_m" => v.trajectory_m,
-                    _ => f64::NAN,
-                })
-                .collect();
-            Stat::of(&v)
-        }
-    }
+/// Per-view statistic of `metric` over the trials of one planner (those that have a value).
+pub(crate) fn metric_stat(trials: &[&TrialLine], metric: MetricKey, view: usize) -> Stat {
+    let values: Vec<f64> = trials.iter().filter_map(|t| metric.of(t, view)).collect();
+    Stat::of(&values)
 }
 
 /// Reads and de-duplicates trial lines from all files.
@@ -261,7 +275,10 @@ fn table_layout(experiment: &str, max_view: usize) -> (Vec<&'static Metric>, Vec
     if experiment == "occlusion" {
         let mut v: Vec<usize> = (0..=4).map(|i| i * max_view / 4).collect();
         v.dedup();
-        let m = METRICS.iter().filter(|m| ["roi_coverage", "utility_calls", "trajectory_m"].contains(&m.key)).collect();
+        let m = METRICS
+            .iter()
+            .filter(|m| [MetricKey::RoiCoverage, MetricKey::UtilityCalls, MetricKey::TrajectoryM].contains(&m.key))
+            .collect();
         (m, v)
     } else {
         (METRICS.iter().collect(), (0..=max_view).collect())
@@ -326,7 +343,7 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport
                 csv.write_record([
                     experiment,
                     p,
-                    m.key,
+                    m.key.key(),
                     &v.to_string(),
                     &s.mean.to_string(),
                     // Empty where undefined (one trial), as CSV readers take a missing value.
@@ -345,45 +362,57 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport
 /// The README's compact table: selected views of each metric, ours with the paper's value in
 /// parentheses.
 fn summary(experiment: &str, groups: &[(&str, Vec<&TrialLine>)], max_view: usize) -> String {
-    let columns: Vec<(&str, usize)> = if experiment == "occlusion" {
+    let columns: Vec<(MetricKey, usize)> = if experiment == "occlusion" {
         let q = |k: usize| k * max_view / 4;
         vec![
-            ("roi_coverage", 0),
-            ("roi_coverage", q(1)),
-            ("roi_coverage", q(2)),
-            ("roi_coverage", max_view),
-            ("utility_calls", max_view),
-            ("trajectory_m", q(1)),
-            ("trajectory_m", max_view),
+            (MetricKey::RoiCoverage, 0),
+            (MetricKey::RoiCoverage, q(1)),
+            (MetricKey::RoiCoverage, q(2)),
+            (MetricKey::RoiCoverage, max_view),
+            (MetricKey::UtilityCalls, max_view),
+            (MetricKey::TrajectoryM, q(1)),
+            (MetricKey::TrajectoryM, max_view),
         ]
     } else {
         let last = max_view;
-        let mut c = vec![("roi_coverage", 0), ("roi_coverage", 1.min(last)), ("roi_coverage", 3.min(last))];
-        c.extend([("roi_coverage", last), ("f1", 0), ("f1", 1.min(last)), ("f1", last), ("utility_calls", last)]);
+        let mut c = vec![
+            (MetricKey::RoiCoverage, 0),
+            (MetricKey::RoiCoverage, 1.min(last)),
+            (MetricKey::RoiCoverage, 3.min(last)),
+        ];
         c.extend([
-            ("trajectory_m", 1.min(last)),
-            ("trajectory_m", last),
-            ("recall", 1.min(last)),
-            ("recall", 2.min(last)),
+            (MetricKey::RoiCoverage, last),
+            (MetricKey::F1, 0),
+            (MetricKey::F1, 1.min(last)),
+            (MetricKey::F1, last),
+            (MetricKey::UtilityCalls, last),
         ]);
-        c.extend([("recall", last), ("sigma", 0), ("sigma", last)]);
+        c.extend([
+            (MetricKey::TrajectoryM, 1.min(last)),
+            (MetricKey::TrajectoryM, last),
+            (MetricKey::Recall, 1.min(last)),
+            (MetricKey::Recall, 2.min(last)),
+        ]);
+        c.extend([(MetricKey::Recall, last), (MetricKey::Sigma, 0), (MetricKey::Sigma, last)]);
         c
     };
-    let short = |key: &str| match key {
-        "roi_coverage" => "coverage %",
-        "f1" => "F1 %",
-        "utility_calls" => "calls",
-        "trajectory_m" => "trajectory m",
-        "recall" => "occl. recall %",
-        _ => "σ cm",
+    let short = |key: MetricKey| match key {
+        MetricKey::RoiCoverage => "coverage %",
+        MetricKey::F1 => "F1 %",
+        MetricKey::UtilityCalls => "calls",
+        MetricKey::TrajectoryM => "trajectory m",
+        MetricKey::Recall => "occl. recall %",
+        MetricKey::Sigma => "σ cm",
+        MetricKey::SceneContactTicks => "contact ticks",
+        MetricKey::ScenePartsTouched => "parts touched",
     };
     let mut md = String::new();
-    let mut last_key = "";
+    let mut last_key = None;
     let heads: Vec<String> = columns
         .iter()
-        .map(|(k, v)| {
-            let h = if *k == last_key { format!("@{v}") } else { format!("{} @{v}", short(k)) };
-            last_key = k;
+        .map(|&(k, v)| {
+            let h = if Some(k) == last_key { format!("@{v}") } else { format!("{} @{v}", short(k)) };
+            last_key = Some(k);
             h
         })
         .collect();
@@ -394,11 +423,11 @@ fn summary(experiment: &str, groups: &[(&str, Vec<&TrialLine>)], max_view: usize
     for (p, ts) in groups {
         let cells: Vec<String> = columns
             .iter()
-            .map(|(k, v)| {
-                let m = METRICS.iter().find(|m| m.key == *k).expect("a known metric");
-                let s = metric_stat(ts, k, *v);
+            .map(|&(k, v)| {
+                let m = METRICS.iter().find(|m| m.key == k).expect("every metric key has a table entry");
+                let s = metric_stat(ts, k, v);
                 let ours = if s.mean.is_finite() { fmt(m, s.mean) } else { "–".into() };
-                let paper = crate::paper::value(experiment, k, p, *v).map_or_else(
+                let paper = crate::paper::value(experiment, k, p, v).map_or_else(
                     || if crate::paper::has_planner(experiment, p) { " (–)".into() } else { String::new() },
                     |x| format!(" ({})", fmt(m, x)),
                 );
@@ -427,15 +456,15 @@ pub fn headline(trials: &[TrialLine]) -> Option<String> {
     );
     let _ = writeln!(md, "|---|---:|---:|---:|---:|");
     for (p, ts) in &nodes {
-        let occ = occlusion.iter().find(|(q, _)| q == p).map(|(_, ts)| metric_stat(ts, "roi_coverage", vo));
+        let occ = occlusion.iter().find(|(q, _)| q == p).map(|(_, ts)| metric_stat(ts, MetricKey::RoiCoverage, vo));
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {} |",
             display_name(p),
             occ.map_or_else(|| "–".to_string(), cell),
-            cell(metric_stat(ts, "roi_coverage", vn)),
-            cell(metric_stat(ts, "f1", vn)),
-            cell(metric_stat(ts, "recall", vn)),
+            cell(metric_stat(ts, MetricKey::RoiCoverage, vn)),
+            cell(metric_stat(ts, MetricKey::F1, vn)),
+            cell(metric_stat(ts, MetricKey::Recall, vn)),
         );
     }
     let n_occ = occlusion.iter().map(|(_, ts)| ts.len()).max().unwrap_or(0);
@@ -529,16 +558,16 @@ pub fn run(args: ReportArgs) -> Result<()> {
 }
 
 /// The metric figures of an experiment: key, title, value axis label, clamp to 0–100.
-fn figure_metrics(experiment: &str) -> Vec<(&'static str, &'static str, &'static str, bool)> {
-    let mut m = vec![("roi_coverage", "ROI coverage", "ROI coverage (%)", true)];
+fn figure_metrics(experiment: &str) -> Vec<(MetricKey, &'static str, &'static str, bool)> {
+    let mut m = vec![(MetricKey::RoiCoverage, "ROI coverage", "ROI coverage (%)", true)];
     if experiment != "occlusion" {
         m.extend([
-            ("f1", "F1-score of 3D node reconstruction", "F1-score (%)", true),
-            ("recall", "Occluded-node recall", "Recall (%)", true),
-            ("sigma", "σ of the 3D node position", "σ (cm)", false),
+            (MetricKey::F1, "F1-score of 3D node reconstruction", "F1-score (%)", true),
+            (MetricKey::Recall, "Occluded-node recall", "Recall (%)", true),
+            (MetricKey::Sigma, "σ of the 3D node position", "σ (cm)", false),
         ]);
     }
-    m.push(("trajectory_m", "Trajectory distance", "Distance (m)", false));
+    m.push((MetricKey::TrajectoryM, "Trajectory distance", "Distance (m)", false));
     m
 }
 
@@ -571,12 +600,12 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
             .collect();
         let n = groups.first().map_or(0, |(_, t)| t.len());
         let sample = match key {
-            "recall" => {
+            MetricKey::Recall => {
                 let hidden = groups.first().map_or(0, |(_, t)| t.iter().filter(|t| t.initially_undetected).count());
                 // Short enough for the caption to fit above the plot.
                 format!("{hidden} of {n} trials hidden at view 0")
             }
-            "sigma" => format!("{n} trials, those with a track"),
+            MetricKey::Sigma => format!("{n} trials, those with a track"),
             _ => format!("{n} trials"),
         };
         let fig = MetricFigure {
@@ -585,7 +614,7 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
             curves,
             clamp: percent.then_some((0.0, 100.0)),
         };
-        metric_figure(&out.join(format!("{experiment}-{key}")), &fig)?;
+        metric_figure(&out.join(format!("{experiment}-{}", key.key())), &fig)?;
         written += 1;
     }
     // The chosen trial: the same scene for every planner.
@@ -636,6 +665,29 @@ fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_metric_has_a_table_entry_and_its_documented_key() {
+        use strum::IntoEnumIterator;
+        for k in MetricKey::iter() {
+            assert_eq!(METRICS.iter().filter(|m| m.key == k).count(), 1, "{k:?}");
+        }
+        let keys: Vec<&str> = MetricKey::iter().map(MetricKey::key).collect();
+        assert_eq!(
+            keys,
+            [
+                "roi_coverage",
+                "f1",
+                "utility_calls",
+                "trajectory_m",
+                "recall",
+                "sigma",
+                "scene_contact_ticks",
+                "scene_parts_touched"
+            ],
+            "the keys results tables and figure names use"
+        );
+    }
 
     #[test]
     fn standard_error_of_a_known_sample() {
