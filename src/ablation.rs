@@ -11,7 +11,7 @@ use clap::Args;
 
 use nbv_sim::config::PlannerSpec;
 
-use crate::experiment::TrialLine;
+use crate::experiment::{ExperimentKind, TrialLine};
 use crate::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
 use crate::planners::{colour as planner_color, display_name, order as planner_order};
 use crate::report::{load_keyed, metric_stat, MetricKey, Stat};
@@ -80,7 +80,7 @@ fn changed_params(spec: &PlannerSpec) -> String {
 
 /// The trials of one experiment, grouped by variant, in row order: by planner, each planner's
 /// defaults first, then its variants in the order the results files first name them.
-fn by_variant<'a>(trials: &'a [TrialLine], experiment: &str) -> Vec<(Variant, Vec<&'a TrialLine>)> {
+fn by_variant<'a>(trials: &'a [TrialLine], experiment: ExperimentKind) -> Vec<(Variant, Vec<&'a TrialLine>)> {
     let mut first_seen: BTreeMap<Variant, usize> = BTreeMap::new();
     let mut groups: BTreeMap<Variant, Vec<&TrialLine>> = BTreeMap::new();
     for (i, t) in trials.iter().enumerate().filter(|(_, t)| t.experiment == experiment) {
@@ -255,8 +255,8 @@ fn last_view(trials: &[&TrialLine]) -> usize {
 
 /// The ablation table (Markdown) and the trade-off figure's points.
 fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
-    let nodes = by_variant(trials, "nodes");
-    let occlusion = by_variant(trials, "occlusion");
+    let nodes = by_variant(trials, ExperimentKind::Nodes);
+    let occlusion = by_variant(trials, ExperimentKind::Occlusion);
     let sampling = defaults_of(&nodes, "sampling");
     let gradient = defaults_of(&nodes, "gradient");
     let mut variants: Vec<Variant> = nodes.iter().map(|(v, _)| v.clone()).collect();

@@ -21,13 +21,19 @@ use crate::planners;
 use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Which experiment.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ExperimentKind {
     /// Paper §VI-C, Table I: a target object behind a box on one of four sides; 20 views.
     Occlusion,
     /// Paper §VI-D, Table II: 8 plants × 3 target nodes × 12 rotations; 5 views.
     Nodes,
+}
+
+impl std::fmt::Display for ExperimentKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 impl ExperimentKind {
@@ -272,7 +278,7 @@ fn parse_shard(s: &str) -> Result<(usize, usize), String> {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrialLine {
     /// Experiment name.
-    pub experiment: String,
+    pub experiment: ExperimentKind,
     /// Trial index within the experiment (the same scene and start for every planner).
     pub trial: usize,
     /// Planner name.
@@ -307,12 +313,12 @@ impl TrialLine {
 
     /// Identity of a trial across runs and shards.
     pub fn key(&self) -> TrialKey {
-        (self.experiment.clone(), self.trial, self.planner.clone(), self.seed, self.quick)
+        (self.experiment, self.trial, self.planner.clone(), self.seed, self.quick)
     }
 }
 
 /// Identity of a trial: experiment, trial index, planner, seed, quick.
-pub type TrialKey = (String, usize, String, u64, bool);
+pub type TrialKey = (ExperimentKind, usize, String, u64, bool);
 
 /// Deterministic per-trial random stream.
 fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
@@ -544,7 +550,7 @@ fn run_planned<P: Sync>(
         .enumerate()
         .filter(|(i, _)| in_shard(i))
         .map(|(_, x)| *x)
-        .filter(|(t, p)| !done.contains(&(kind.name().to_string(), *t, names[*p].clone(), batch.seed, batch.quick)))
+        .filter(|(t, p)| !done.contains(&(kind, *t, names[*p].clone(), batch.seed, batch.quick)))
         .collect();
     let total_in_shard = (0..all.len()).filter(in_shard).count();
     eprintln!(
@@ -610,7 +616,7 @@ pub fn run_external(
             bail!("the trial was stopped before its last view");
         }
         Ok(TrialLine {
-            experiment: batch.kind.name().to_string(),
+            experiment: batch.kind,
             trial: t,
             planner: label.to_string(),
             seed: batch.seed,
@@ -652,7 +658,7 @@ fn run_config(
     let started = std::time::Instant::now();
     let result = trial::prepare(config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
     Ok(TrialLine {
-        experiment: kind.name().to_string(),
+        experiment: kind,
         trial,
         planner: planner.name.clone(),
         seed,

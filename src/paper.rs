@@ -2,6 +2,7 @@
 //! Next-best-view Planning for Improved Perception of Targeted Plant Nodes", ICRA 2024, Tables I
 //! and II (means over 16 and 288 simulated trials; view 0 is predefined).
 
+use crate::experiment::ExperimentKind;
 use crate::report::MetricKey;
 
 /// One planner's published row: the metric's mean at each listed view (`None` where the paper
@@ -119,22 +120,21 @@ pub const TABLE_II: &[PaperMetric] = &[
 ];
 
 /// The published table of an experiment (`occlusion` → Table I, `nodes` → Table II).
-pub fn table(experiment: &str) -> Option<&'static [PaperMetric]> {
+pub fn table(experiment: ExperimentKind) -> &'static [PaperMetric] {
     match experiment {
-        "occlusion" => Some(TABLE_I),
-        "nodes" => Some(TABLE_II),
-        _ => None,
+        ExperimentKind::Occlusion => TABLE_I,
+        ExperimentKind::Nodes => TABLE_II,
     }
 }
 
 /// Whether the paper's table of `experiment` has a row for `planner`.
-pub fn has_planner(experiment: &str, planner: &str) -> bool {
-    table(experiment).is_some_and(|t| t.iter().any(|m| m.rows.iter().any(|r| r.planner == planner)))
+pub fn has_planner(experiment: ExperimentKind, planner: &str) -> bool {
+    table(experiment).iter().any(|m| m.rows.iter().any(|r| r.planner == planner))
 }
 
 /// The paper's value of `metric` for `planner` at `view`, when it reports one.
-pub fn value(experiment: &str, metric: MetricKey, planner: &str, view: usize) -> Option<f64> {
-    let m = table(experiment)?.iter().find(|m| m.key == metric)?;
+pub fn value(experiment: ExperimentKind, metric: MetricKey, planner: &str, view: usize) -> Option<f64> {
+    let m = table(experiment).iter().find(|m| m.key == metric)?;
     let col = m.views.iter().position(|v| *v == view)?;
     m.rows.iter().find(|r| r.planner == planner)?.values[col]
 }
@@ -150,10 +150,10 @@ mod tests {
                 assert_eq!(r.values.len(), m.views.len(), "{:?} {}", m.key, r.planner);
             }
         }
-        assert_eq!(value("nodes", MetricKey::Recall, "gradient", 5), Some(41.8));
-        assert_eq!(value("occlusion", MetricKey::RoiCoverage, "sampling", 20), Some(95.1));
-        assert_eq!(value("occlusion", MetricKey::UtilityCalls, "random", 5), None);
-        assert_eq!(value("nodes", MetricKey::F1, "trust", 5), None);
-        assert!(has_planner("nodes", "random") && !has_planner("nodes", "trust"));
+        assert_eq!(value(ExperimentKind::Nodes, MetricKey::Recall, "gradient", 5), Some(41.8));
+        assert_eq!(value(ExperimentKind::Occlusion, MetricKey::RoiCoverage, "sampling", 20), Some(95.1));
+        assert_eq!(value(ExperimentKind::Occlusion, MetricKey::UtilityCalls, "random", 5), None);
+        assert_eq!(value(ExperimentKind::Nodes, MetricKey::F1, "trust", 5), None);
+        assert!(has_planner(ExperimentKind::Nodes, "random") && !has_planner(ExperimentKind::Nodes, "trust"));
     }
 }

@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 
 pub(crate) use crate::planners::{display_name, order as planner_order, Palette};
 
-use crate::experiment::TrialLine;
+use crate::experiment::{ExperimentKind, TrialLine};
 use crate::figures::{
     metric_figure, trajectory_figure, CameraPath, Curve, MetricFigure, SceneSketch, TrajectoryFigure,
 };
@@ -235,8 +235,8 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     }
     // Stable, so lines with equal positions (variants of one planner) keep their file order.
     out.sort_by(|a, b| {
-        (a.experiment.as_str(), a.seed, a.quick, a.trial, a.planner.as_str()).cmp(&(
-            b.experiment.as_str(),
+        (a.experiment.name(), a.seed, a.quick, a.trial, a.planner.as_str()).cmp(&(
+            b.experiment.name(),
             b.seed,
             b.quick,
             b.trial,
@@ -247,7 +247,7 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
 }
 
 /// One experiment's trials grouped by planner, in report order.
-fn by_planner<'a>(experiment: &str, trials: &'a [TrialLine]) -> Vec<(&'a str, Vec<&'a TrialLine>)> {
+fn by_planner<'a>(experiment: ExperimentKind, trials: &'a [TrialLine]) -> Vec<(&'a str, Vec<&'a TrialLine>)> {
     let mut groups: BTreeMap<(usize, &str), Vec<&TrialLine>> = BTreeMap::new();
     for t in trials.iter().filter(|t| t.experiment == experiment) {
         groups.entry((planner_order(&t.planner), t.planner.as_str())).or_default().push(t);
@@ -271,8 +271,8 @@ pub struct ExperimentReport {
 }
 
 /// The metrics and views a table of `experiment` shows.
-fn table_layout(experiment: &str, max_view: usize) -> (Vec<&'static Metric>, Vec<usize>) {
-    if experiment == "occlusion" {
+fn table_layout(experiment: ExperimentKind, max_view: usize) -> (Vec<&'static Metric>, Vec<usize>) {
+    if experiment == ExperimentKind::Occlusion {
         let mut v: Vec<usize> = (0..=4).map(|i| i * max_view / 4).collect();
         v.dedup();
         let m = METRICS
@@ -291,7 +291,7 @@ fn fmt(m: &Metric, x: f64) -> String {
 }
 
 /// Builds the tables of one experiment.
-pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport> {
+pub fn tables(experiment: ExperimentKind, trials: &[TrialLine]) -> Result<ExperimentReport> {
     let groups = by_planner(experiment, trials);
     let max_view = last_view(&groups);
     let (metrics, views) = table_layout(experiment, max_view);
@@ -302,7 +302,7 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport
         let occluded = ts.iter().filter(|t| t.initially_undetected).count();
         let _ = writeln!(md, "Target occluded and undetected in view 0: {occluded} of {} trials.\n", ts.len());
     }
-    if crate::paper::table(experiment).is_some() {
+    if !crate::paper::table(experiment).is_empty() {
         let _ = writeln!(md, "The paper's value (Burusa et al., ICRA 2024) in parentheses where it reports one.\n");
     }
     let mut csv = csv::Writer::from_writer(Vec::new());
@@ -341,7 +341,7 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport
             for (v, s) in views.iter().zip(row) {
                 let paper = crate::paper::value(experiment, m.key, p, *v).map(|x| x.to_string()).unwrap_or_default();
                 csv.write_record([
-                    experiment,
+                    experiment.name(),
                     p,
                     m.key.key(),
                     &v.to_string(),
@@ -361,8 +361,8 @@ pub fn tables(experiment: &str, trials: &[TrialLine]) -> Result<ExperimentReport
 
 /// The README's compact table: selected views of each metric, ours with the paper's value in
 /// parentheses.
-fn summary(experiment: &str, groups: &[(&str, Vec<&TrialLine>)], max_view: usize) -> String {
-    let columns: Vec<(MetricKey, usize)> = if experiment == "occlusion" {
+fn summary(experiment: ExperimentKind, groups: &[(&str, Vec<&TrialLine>)], max_view: usize) -> String {
+    let columns: Vec<(MetricKey, usize)> = if experiment == ExperimentKind::Occlusion {
         let q = |k: usize| k * max_view / 4;
         vec![
             (MetricKey::RoiCoverage, 0),
@@ -442,8 +442,8 @@ fn summary(experiment: &str, groups: &[(&str, Vec<&TrialLine>)], max_view: usize
 /// The README's headline block (`<!-- nbv report: headline begin -->`): every planner at the
 /// last view of both experiments, mean ± standard error; `None` unless both are in `trials`.
 pub fn headline(trials: &[TrialLine]) -> Option<String> {
-    let occlusion = by_planner("occlusion", trials);
-    let nodes = by_planner("nodes", trials);
+    let occlusion = by_planner(ExperimentKind::Occlusion, trials);
+    let nodes = by_planner(ExperimentKind::Nodes, trials);
     if occlusion.is_empty() || nodes.is_empty() {
         return None;
     }
@@ -514,8 +514,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let args = ReportArgs { results, ..args };
     let trials = load(&args.results)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let mut experiments: Vec<&str> = trials.iter().map(|t| t.experiment.as_str()).collect();
-    experiments.sort();
+    let mut experiments: Vec<ExperimentKind> = trials.iter().map(|t| t.experiment).collect();
+    experiments.sort_by_key(|e| e.name());
     experiments.dedup();
     let mut readme = match &args.readme {
         Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?),
@@ -525,15 +525,15 @@ pub fn run(args: ReportArgs) -> Result<()> {
     // the experiments' tables, the README the headline); a file with none of them is an error.
     let mut rewritten = Vec::new();
     let has_block = |text: &str, name: &str| text.contains(&format!("<!-- nbv report: {name} begin -->"));
-    for exp in &experiments {
+    for &exp in &experiments {
         let r = tables(exp, &trials)?;
         println!("{}", r.markdown);
         std::fs::write(args.out.join(format!("{exp}.md")), &r.markdown)?;
         std::fs::write(args.out.join(format!("{exp}.csv")), &r.csv)?;
         let figures = figures(exp, &trials, &args.out, args.trajectory_trial)?;
         println!("wrote {}/{exp}.md, {exp}.csv and {} figures (SVG and PNG)", args.out.display(), figures);
-        if let Some(text) = readme.as_mut().filter(|t| has_block(t, exp)) {
-            *text = replace_block(text, exp, &r.summary)?;
+        if let Some(text) = readme.as_mut().filter(|t| has_block(t, exp.name())) {
+            *text = replace_block(text, exp.name(), &r.summary)?;
             rewritten.push(exp.to_string());
         }
     }
@@ -547,7 +547,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
         bail!(
             "{} has no generated block for these results (`<!-- nbv report: NAME begin -->` with NAME one of {}, or headline with both experiments)",
             path.display(),
-            experiments.join(", ")
+            experiments.iter().map(|e| e.name()).collect::<Vec<_>>().join(", ")
         );
     }
     if let (Some(path), Some(text)) = (&args.readme, readme) {
@@ -558,9 +558,9 @@ pub fn run(args: ReportArgs) -> Result<()> {
 }
 
 /// The metric figures of an experiment: key, title, value axis label, clamp to 0–100.
-fn figure_metrics(experiment: &str) -> Vec<(MetricKey, &'static str, &'static str, bool)> {
+fn figure_metrics(experiment: ExperimentKind) -> Vec<(MetricKey, &'static str, &'static str, bool)> {
     let mut m = vec![(MetricKey::RoiCoverage, "ROI coverage", "ROI coverage (%)", true)];
-    if experiment != "occlusion" {
+    if experiment != ExperimentKind::Occlusion {
         m.extend([
             (MetricKey::F1, "F1-score of 3D node reconstruction", "F1-score (%)", true),
             (MetricKey::Recall, "Occluded-node recall", "Recall (%)", true),
@@ -572,7 +572,12 @@ fn figure_metrics(experiment: &str) -> Vec<(MetricKey, &'static str, &'static st
 }
 
 /// Draws every figure of one experiment; returns how many it wrote.
-fn figures(experiment: &str, trials: &[TrialLine], out: &std::path::Path, trial: Option<usize>) -> Result<usize> {
+fn figures(
+    experiment: ExperimentKind,
+    trials: &[TrialLine],
+    out: &std::path::Path,
+    trial: Option<usize>,
+) -> Result<usize> {
     let groups = by_planner(experiment, trials);
     let palette = Palette::of(trials.iter().map(|t| t.planner.as_str()));
     let max_view = last_view(&groups);
