@@ -80,7 +80,7 @@ fn changed_params(spec: &PlannerSpec) -> String {
 
 /// The trials of one experiment, grouped by variant, in row order: by planner, each planner's
 /// defaults first, then its variants in the order the results files first name them.
-fn by_variant<'a>(trials: &'a [TrialLine], experiment: ExperimentKind) -> Vec<(Variant, Vec<&'a TrialLine>)> {
+fn by_variant(trials: &[TrialLine], experiment: ExperimentKind) -> Vec<(Variant, Vec<&TrialLine>)> {
     let mut first_seen: BTreeMap<Variant, usize> = BTreeMap::new();
     let mut groups: BTreeMap<Variant, Vec<&TrialLine>> = BTreeMap::new();
     for (i, t) in trials.iter().enumerate().filter(|(_, t)| t.experiment == experiment) {

@@ -247,7 +247,7 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
 }
 
 /// One experiment's trials grouped by planner, in report order.
-fn by_planner<'a>(experiment: ExperimentKind, trials: &'a [TrialLine]) -> Vec<(&'a str, Vec<&'a TrialLine>)> {
+fn by_planner(experiment: ExperimentKind, trials: &[TrialLine]) -> Vec<(&str, Vec<&TrialLine>)> {
     let mut groups: BTreeMap<(usize, &str), Vec<&TrialLine>> = BTreeMap::new();
     for t in trials.iter().filter(|t| t.experiment == experiment) {
         groups.entry((planner_order(&t.planner), t.planner.as_str())).or_default().push(t);
