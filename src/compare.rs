@@ -145,6 +145,9 @@ pub fn command_for(args: &TrialArgs) -> String {
     if args.leaves_are_obstacles {
         push("leaves-are-obstacles", None);
     }
+    if args.fidelity != defaults.fidelity {
+        push("fidelity", Some(args.fidelity.name().into()));
+    }
     words.join(" ")
 }
 
@@ -166,6 +169,7 @@ mod tests {
             vec!["nbv"],
             vec!["nbv", "--plant", "stage7", "--target-node", "top", "--seed", "3", "--views", "2", "--free-camera"],
             vec!["nbv", "--scene", "occlusion", "--occluder", "bottom", "--target-radius-m", "0.02"],
+            vec!["nbv", "--fidelity", "learning", "--seed", "2"],
             vec!["nbv", "--plant-mesh", "p.obj", "--mesh-units", "mm", "--mesh-up", "y", "--target-node", "2"],
         ] {
             let given = Parsed::parse_from(&argv).args.trial;
