@@ -187,6 +187,20 @@ fn every_quoted_nbv_command_parses() {
     assert!(failures.is_empty(), "{} quoted commands do not parse:\n{}", failures.len(), failures.join("\n"));
 }
 
+/// Every text in `text` that follows `open` and runs up to the next `close`.
+fn between(text: &str, open: &str, close: char) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut rest = text;
+    while let Some(i) = rest.find(open) {
+        let after = &rest[i + open.len()..];
+        if let Some(end) = after.find(close) {
+            found.push(after[..end].to_string());
+        }
+        rest = after;
+    }
+    found
+}
+
 #[test]
 fn every_relative_link_and_image_exists() {
     let mut missing = Vec::new();
@@ -194,23 +208,9 @@ fn every_relative_link_and_image_exists() {
     for page in all_pages() {
         let text = std::fs::read_to_string(&page).unwrap();
         let dir = page.parent().unwrap();
-        let mut targets = Vec::new();
-        let mut rest = text.as_str();
-        while let Some(i) = rest.find("](") {
-            let after = &rest[i + 2..];
-            if let Some(end) = after.find(')') {
-                targets.push(after[..end].to_string());
-            }
-            rest = after;
-        }
-        let mut rest = text.as_str();
-        while let Some(i) = rest.find("src=\"") {
-            let after = &rest[i + 5..];
-            if let Some(end) = after.find('"') {
-                targets.push(after[..end].to_string());
-            }
-            rest = after;
-        }
+        // Markdown links and images, `](target)`, and HTML images, `src="target"`.
+        let mut targets = between(&text, "](", ')');
+        targets.extend(between(&text, "src=\"", '"'));
         for target in targets {
             let target = target.split_whitespace().next().unwrap_or("");
             if target.is_empty() || target.starts_with('#') || target.contains("://") || target.starts_with("mailto:") {

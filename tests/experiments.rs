@@ -60,14 +60,18 @@ fn quick_node_experiment_shows_the_papers_claims() {
         "# Title\n\n<!-- nbv report: nodes begin -->\nold table\n<!-- nbv report: nodes end -->\n\nkept\n",
     )
     .unwrap();
-    let rep = run(&[
-        "report",
-        out.to_str().unwrap(),
-        "--out",
-        report_dir.to_str().unwrap(),
-        "--readme",
-        readme.to_str().unwrap(),
-    ]);
+    // `nbv report` of these results into `report_dir`, rewriting the blocks of `page`.
+    let report_with_page = |page: &std::path::Path| {
+        run(&[
+            "report",
+            out.to_str().unwrap(),
+            "--out",
+            report_dir.to_str().unwrap(),
+            "--readme",
+            page.to_str().unwrap(),
+        ])
+    };
+    let rep = report_with_page(&readme);
     assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
     let md = std::fs::read_to_string(report_dir.join("nodes.md")).unwrap();
     assert!(md.contains("ROI coverage") && md.contains("GradientNBV") && md.contains("**"), "{md}");
@@ -83,14 +87,7 @@ fn quick_node_experiment_shows_the_papers_claims() {
     let headline_only = dir.join("headline.md");
     let before = "<!-- nbv report: headline begin -->\nold\n<!-- nbv report: headline end -->\n";
     std::fs::write(&headline_only, before).unwrap();
-    let rep = run(&[
-        "report",
-        out.to_str().unwrap(),
-        "--out",
-        report_dir.to_str().unwrap(),
-        "--readme",
-        headline_only.to_str().unwrap(),
-    ]);
+    let rep = report_with_page(&headline_only);
     assert!(!rep.status.success());
     assert!(String::from_utf8_lossy(&rep.stderr).contains("has no generated block for these results"));
     assert_eq!(std::fs::read_to_string(&headline_only).unwrap(), before);
