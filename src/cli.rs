@@ -64,86 +64,39 @@ pub enum SceneKind {
     Occlusion,
 }
 
-/// `--occluder`: the side of the target the occlusion scene's box covers.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum OccluderArg {
-    /// Left of the target, seen from the start view.
-    Left,
-    /// Right of it.
-    Right,
-    /// Above it.
-    Top,
-    /// Below it.
-    Bottom,
-    /// No occluder.
-    None,
+/// `--mesh-units` and `--mesh-up`: how to read a plant mesh file's coordinates.
+#[derive(Args, Debug, Clone, Copy, Default)]
+pub struct MeshFrameArgs {
+    /// Units of the plant mesh file's coordinates.
+    #[arg(long, value_enum, default_value_t)]
+    pub mesh_units: nbv_sim::plant_file::MeshUnits,
+    /// Up axis of the plant mesh file (auto: y for glTF, as its specification says; z for OBJ
+    /// and PLY).
+    #[arg(long, value_enum, default_value_t)]
+    pub mesh_up: nbv_sim::plant_file::MeshUp,
 }
 
-/// Units of a mesh file (`--mesh-units`).
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MeshUnitsArg {
-    /// Metres.
-    M,
-    /// Millimetres.
-    Mm,
-}
-
-/// Up axis of a mesh file (`--mesh-up`).
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MeshUpArg {
-    /// The format's convention: y for glTF, z for OBJ and PLY.
-    Auto,
-    /// z up.
-    Z,
-    /// y up.
-    Y,
-}
-
-/// The mesh frame the two options describe.
-pub fn mesh_frame(units: MeshUnitsArg, up: MeshUpArg) -> nbv_sim::plant_file::MeshFrame {
-    use nbv_sim::plant_file::{MeshFrame, MeshUnits, MeshUp};
-    MeshFrame {
-        units: match units {
-            MeshUnitsArg::M => MeshUnits::M,
-            MeshUnitsArg::Mm => MeshUnits::Mm,
-        },
-        up: match up {
-            MeshUpArg::Auto => MeshUp::Auto,
-            MeshUpArg::Z => MeshUp::Z,
-            MeshUpArg::Y => MeshUp::Y,
-        },
+impl MeshFrameArgs {
+    /// The frame the two options describe.
+    pub fn frame(self) -> nbv_sim::plant_file::MeshFrame {
+        nbv_sim::plant_file::MeshFrame { units: self.mesh_units, up: self.mesh_up }
     }
 }
 
-/// `--gradient-optimizer`: GradientNBV's optimiser.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum GradientOptimizerArg {
-    /// ξ ← ξ + α ∂f/∂ξ.
-    Ascent,
-    /// Adam, lr 0.03.
-    Adam,
-}
-
-/// `--objective`: the gain measure a planner optimises (written as in configuration files).
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-#[value(rename_all = "snake_case")]
-pub enum ObjectiveArg {
-    /// The paper's ray sum I_s.
-    RaySum,
-    /// The voxel gain G.
-    VoxelGain,
-    /// The voxel gain G with chord visits (each ray's length inside the voxels it crosses).
-    VoxelGainChord,
-}
-
-impl From<ObjectiveArg> for GainMeasure {
-    fn from(o: ObjectiveArg) -> Self {
-        match o {
-            ObjectiveArg::RaySum => GainMeasure::RaySum,
-            ObjectiveArg::VoxelGain => GainMeasure::VoxelGain,
-            ObjectiveArg::VoxelGainChord => GainMeasure::VoxelGainChord,
-        }
+/// `--occluder`: a side of [`OccluderSide`], or `none` for the scene without its box.
+fn parse_occluder(s: &str) -> Result<Option<OccluderSide>, String> {
+    match s {
+        "none" => Ok(None),
+        side => side.parse().map(Some).map_err(|e: nbv_sim::SimError| format!("{e}, or none")),
     }
+}
+
+/// `--occluder`'s parser, whose choices (in `--help`) are every side, then `none`.
+fn occluder_parser() -> impl clap::builder::TypedValueParser<Value = Option<OccluderSide>> {
+    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+    let sides = OccluderSide::value_variants().iter().filter_map(ValueEnum::to_possible_value);
+    PossibleValuesParser::new(sides.chain([PossibleValue::new("none").help("No occluder")]))
+        .try_map(|s| parse_occluder(&s))
 }
 
 /// The scene and the trial's course: what `nbv run` and `nbv compare` share.
@@ -159,18 +112,15 @@ pub struct TrialArgs {
     /// see the README for how parts and nodes are named.
     #[arg(long, value_name = "PATH", conflicts_with_all = ["plant", "occluder"])]
     pub plant_mesh: Option<PathBuf>,
-    /// Units of the mesh file's coordinates.
-    #[arg(long, value_enum, default_value = "m")]
-    pub mesh_units: MeshUnitsArg,
-    /// Up axis of the mesh file (auto: y for glTF, as its specification says; z for OBJ, PLY).
-    #[arg(long, value_enum, default_value = "auto")]
-    pub mesh_up: MeshUpArg,
+    #[command(flatten)]
+    pub mesh: MeshFrameArgs,
     /// Target node: bottom, middle, top (among nodes 0.55–1.45 m high) or a node index.
     #[arg(long, default_value = "middle")]
     pub target_node: nbv_sim::config::TargetNode,
     /// Side of the target the box occluder covers (occlusion scene).
-    #[arg(long, value_enum, default_value = "left")]
-    pub occluder: OccluderArg,
+    #[arg(long, default_value = "left", value_parser = occluder_parser())]
+    // Written out in full so that clap takes `none` as a value rather than the option as optional.
+    pub occluder: std::option::Option<OccluderSide>,
     /// Radius of the occlusion scene's target sphere, metres (default half-fills the 6 cm ROI).
     #[arg(long, value_name = "M", default_value_t = nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
           value_parser = experiment::parse_target_radius, conflicts_with = "plant_mesh")]
@@ -235,26 +185,17 @@ pub struct RunArgs {
     /// `--planner screened --planner-params '{"candidates":24,"probes":3}'`. Any planner's, the
     /// same way; GradientNBV's three flags below are shorthands for some of its own.
     #[arg(long, value_name = "JSON", value_parser = experiment::parse_json,
-          conflicts_with_all = ["config", "gradient_optimizer", "step_size", "fixed_step"])]
+          conflicts_with = "config", conflicts_with_all = planner_gradient::cli::GradientFlags::NAMES)]
     planner_params: Option<serde_json::Value>,
-    /// GradientNBV's optimiser: plain ascent (paper, α = --step-size) or Adam on −log(mean gain)
-    /// with learning rate 0.03 (authors' code).
-    #[arg(long, value_enum, default_value = "ascent")]
-    gradient_optimizer: GradientOptimizerArg,
-    /// GradientNBV's step size α in m² (ascent on the mean gain per ROI ray; paper: 0.065).
-    #[arg(long, default_value_t = 0.065, value_parser = parse_positive, allow_hyphen_values = true)]
-    step_size: f64,
-    /// Keep GradientNBV's α fixed (the paper's rule) instead of halving it each time the
-    /// camera's step turns back.
-    #[arg(long)]
-    fixed_step: bool,
+    #[command(flatten)]
+    gradient: planner_gradient::cli::GradientFlags,
     /// What the planner's utility counts: ray_sum (the paper's I_s, a voxel once per ray and
     /// sample through it), voxel_gain (G, each ROI voxel's entropy once, weighted by the
     /// chance the view observes it) or voxel_gain_chord (G with a ray's visits the lengths it
     /// runs inside the voxels it crosses, at about 0.6× the cost). Default: the planner's own (ScreenedNBV: voxel_gain,
     /// GradientNBV and SamplingNBV: ray_sum). Only for planners that evaluate a utility.
     #[arg(long, value_enum, value_name = "MEASURE", conflicts_with = "config")]
-    objective: Option<ObjectiveArg>,
+    objective: Option<GainMeasure>,
     /// Write the per-view metrics and the full configuration as JSON.
     #[arg(long, value_name = "PATH.json")]
     pub metrics: Option<PathBuf>,
@@ -268,14 +209,6 @@ pub struct RunArgs {
     /// "config"), or a bare configuration. Replays any recorded trial exactly.
     #[arg(long, value_name = "PATH.json")]
     config: Option<PathBuf>,
-}
-
-fn parse_positive(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
-    if !(v.is_finite() && v > 0.0) {
-        return Err(format!("must be a positive finite number, got {v}"));
-    }
-    Ok(v)
 }
 
 pub(crate) fn parse_views(s: &str) -> Result<usize, String> {
@@ -312,7 +245,7 @@ impl TrialArgs {
                     if let Some(path) = &self.plant_mesh {
                         c.scene = SceneSpec::PlantMesh {
                             path: path.display().to_string(),
-                            frame: mesh_frame(self.mesh_units, self.mesh_up),
+                            frame: self.mesh.frame(),
                             base_m: *base_m,
                             yaw_rad: *yaw_rad,
                             target_node: self.target_node,
@@ -322,14 +255,7 @@ impl TrialArgs {
                 c
             }
             SceneKind::Occlusion => {
-                let side = match self.occluder {
-                    OccluderArg::Left => Some(OccluderSide::Left),
-                    OccluderArg::Right => Some(OccluderSide::Right),
-                    OccluderArg::Top => Some(OccluderSide::Top),
-                    OccluderArg::Bottom => Some(OccluderSide::Bottom),
-                    OccluderArg::None => None,
-                };
-                let mut c = TrialConfig::occlusion(side);
+                let mut c = TrialConfig::occlusion(self.occluder);
                 if let SceneSpec::Occlusion { target_radius_m, .. } = &mut c.scene {
                     *target_radius_m = self.target_radius_m;
                 }
@@ -358,15 +284,7 @@ impl RunArgs {
             let spec = PlannerSpec::with_params(self.planner.as_str(), params.clone());
             planners::registry().resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--planner-params"))?.spec()
         } else if self.planner == planner_gradient::GradientNbv::NAME {
-            let params = match self.gradient_optimizer {
-                GradientOptimizerArg::Ascent => planner_gradient::GradientParams {
-                    optimizer: planner_gradient::Optimizer::Ascent { step_size: self.step_size },
-                    settle: !self.fixed_step,
-                    ..Default::default()
-                },
-                GradientOptimizerArg::Adam => planner_gradient::GradientParams::adam(),
-            };
-            let params = serde_json::to_value(params).expect("GradientNBV's parameters serialise");
+            let params = serde_json::to_value(self.gradient.params()).expect("GradientNBV's parameters serialise");
             PlannerSpec::with_params(planner_gradient::GradientNbv::NAME, params)
         } else {
             planners::default_spec(&self.planner)
@@ -430,7 +348,7 @@ fn run(args: RunArgs) -> Result<Finished> {
             if let Some(objective) = args.objective {
                 // Every planner that evaluates a utility has an `objective` parameter.
                 match config.planner.params.get_mut("objective") {
-                    Some(field) => *field = GainMeasure::from(objective).name().into(),
+                    Some(field) => *field = objective.name().into(),
                     None => anyhow::bail!("--objective: planner {} evaluates no utility", config.planner.name),
                 }
             }

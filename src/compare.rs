@@ -102,6 +102,11 @@ fn comparison_table(rows: &[(TrialResult, f64)]) -> String {
     out
 }
 
+/// A choice as the command line writes it.
+fn value_name(choice: impl clap::ValueEnum) -> String {
+    choice.to_possible_value().expect("no choice is hidden").get_name().to_owned()
+}
+
 /// The `nbv compare` command that runs the planners on the trial these options describe.
 pub fn command_for(args: &TrialArgs) -> String {
     let defaults = crate::RunArgs::default().trial;
@@ -114,18 +119,18 @@ pub fn command_for(args: &TrialArgs) -> String {
         crate::SceneKind::Plant => match &args.plant_mesh {
             Some(path) => {
                 push("plant-mesh", Some(path.display().to_string()));
-                if args.mesh_units != defaults.mesh_units {
-                    push("mesh-units", Some("mm".into()));
+                if args.mesh.mesh_units != defaults.mesh.mesh_units {
+                    push("mesh-units", Some(value_name(args.mesh.mesh_units)));
                 }
-                if args.mesh_up != defaults.mesh_up {
-                    push("mesh-up", Some(format!("{:?}", args.mesh_up).to_ascii_lowercase()));
+                if args.mesh.mesh_up != defaults.mesh.mesh_up {
+                    push("mesh-up", Some(value_name(args.mesh.mesh_up)));
                 }
             }
             None => push("plant", Some(args.plant.to_string())),
         },
         crate::SceneKind::Occlusion => {
             push("scene", Some("occlusion".into()));
-            push("occluder", Some(format!("{:?}", args.occluder).to_ascii_lowercase()));
+            push("occluder", Some(args.occluder.map_or("none", <&str>::from).to_owned()));
             if args.target_radius_m != defaults.target_radius_m {
                 push("target-radius-m", Some(args.target_radius_m.to_string()));
             }

@@ -136,12 +136,8 @@ pub struct SceneArgs {
     /// folder (.glb, .gltf, .obj, .ply, in name order) instead of the eight presets.
     #[arg(long, value_name = "DIR")]
     pub plants: Option<PathBuf>,
-    /// Units of the files' coordinates.
-    #[arg(long, value_enum, default_value = "m")]
-    pub mesh_units: crate::MeshUnitsArg,
-    /// Up axis of the files (auto: y for glTF, z for OBJ and PLY).
-    #[arg(long, value_enum, default_value = "auto")]
-    pub mesh_up: crate::MeshUpArg,
+    #[command(flatten)]
+    pub mesh: crate::cli::MeshFrameArgs,
     /// Radius of the occlusion experiment's target sphere, metres (at most 0.085, where it would
     /// touch the box). The default half-fills the 6 cm ROI; 0.035 fills it, which hides most of
     /// the ROI at view 0 and leaves its inside unobservable from every view.
@@ -212,7 +208,7 @@ impl NodePlants {
         if paths.is_empty() {
             bail!("{} holds no plant file (.glb, .gltf, .obj, .ply)", dir.display());
         }
-        let frame = crate::mesh_frame(args.mesh_units, args.mesh_up);
+        let frame = args.mesh.frame();
         // Every file is read and given a target before the sweep starts, so a bad one fails here.
         for path in &paths {
             let mut model = nbv_sim::plant_file::load_plant(path, frame)?;
@@ -367,7 +363,7 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, 
             let target_node = [TargetNode::Bottom, TargetNode::Middle, TargetNode::Top][target];
             c.scene = match plants {
                 NodePlants::Presets => SceneSpec::Plant {
-                    preset: nbv_sim::plant::PresetName::ALL[plant],
+                    preset: nbv_sim::plant::PRESETS[plant].name,
                     plant_seed: seed,
                     base_m,
                     yaw_rad,

@@ -37,4 +37,4 @@ pub mod table;
 pub mod trial;
 
 pub use cli::{load_config, RunArgs, SceneKind, TrialArgs};
-pub use cli::{mesh_frame, Finished, MeshUnitsArg, MeshUpArg};
+pub use cli::Finished;

@@ -115,7 +115,7 @@ pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants, bud
     let mut c = TrialConfig::default_plant();
     c.scene = match plants {
         NodePlants::Presets => SceneSpec::Plant {
-            preset: nbv_sim::plant::PresetName::ALL[plant],
+            preset: nbv_sim::plant::PRESETS[plant].name,
             plant_seed: seed,
             base_m,
             yaw_rad,

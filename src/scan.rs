@@ -19,7 +19,7 @@ use nbv_sim::config::{SceneSpec, TargetNode, TrialConfig};
 use nbv_sim::registry::PlannerChoice;
 use nbv_sim::{NbvSimPlugin, StopSignal};
 
-use crate::cli::{mesh_frame, Finished, MeshUnitsArg, MeshUpArg};
+use crate::cli::{Finished, MeshFrameArgs};
 use crate::planners;
 use crate::trial::{self, RecordTarget};
 
@@ -32,12 +32,8 @@ pub struct ScanArgs {
     /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset.
     #[arg(long, value_name = "PATH", conflicts_with = "plant")]
     pub plant_mesh: Option<PathBuf>,
-    /// Units of the mesh file's coordinates.
-    #[arg(long, value_enum, default_value = "m")]
-    pub mesh_units: MeshUnitsArg,
-    /// Up axis of the mesh file (auto: y for glTF, z for OBJ and PLY).
-    #[arg(long, value_enum, default_value = "auto")]
-    pub mesh_up: MeshUpArg,
+    #[command(flatten)]
+    pub mesh: MeshFrameArgs,
     /// Rotation of the plant about its stem, degrees.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub rotation_deg: f64,
@@ -162,7 +158,7 @@ impl ScanArgs {
         cfg.scene = match &self.plant_mesh {
             Some(path) => SceneSpec::PlantMesh {
                 path: path.display().to_string(),
-                frame: mesh_frame(self.mesh_units, self.mesh_up),
+                frame: self.mesh.frame(),
                 base_m: TrialConfig::default_plant_base_m(),
                 yaw_rad,
                 target_node: TargetNode::Middle,

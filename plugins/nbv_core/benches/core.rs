@@ -4,6 +4,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use nbv_core::prelude::*;
 use nbv_core::synthetic::SyntheticScene;
+use strum::IntoEnumIterator;
 
 fn bench_fusion(c: &mut Criterion) {
     let scene = SyntheticScene::cluttered_roi();
@@ -51,7 +52,7 @@ fn bench_utility(c: &mut Criterion) {
         b.iter(|| UtilityRequest::new(&grid, &camera, &view, &cfg).evaluate().map(|e| e.utility).unwrap())
     });
     // Each ray marcher this CPU runs, so their speed-up can be read off one report.
-    for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512].into_iter().filter(|b| b.is_available()) {
+    for backend in Backend::iter().filter(|b| b.is_available()) {
         c.bench_function(&format!("utility+gradient 960x540x128 {}", backend.name()), |b| {
             b.iter(|| {
                 UtilityRequest::new(&grid, &camera, &view, &cfg)
@@ -96,7 +97,7 @@ fn bench_utility(c: &mut Criterion) {
     }
     // G with each marcher of the rays' transmittance this CPU runs (its visits are summed one
     // ray at a time by every one of them).
-    for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512].into_iter().filter(|b| b.is_available()) {
+    for backend in Backend::iter().filter(|b| b.is_available()) {
         for gradient in [true, false] {
             let what = if gradient { "voxel_gain+gradient" } else { "voxel_gain value" };
             c.bench_function(&format!("{what} 960x540x128 {}", backend.name()), |b| {

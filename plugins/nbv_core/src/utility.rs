@@ -110,6 +110,7 @@ mod tests {
     use crate::fusion::fuse_depth;
     use crate::grid::{FusionParams, GridSpec, Roi, VoxelGrid};
     use nalgebra::Vector3;
+    use strum::IntoEnumIterator;
 
     /// A small grid with a partially observed ROI and clutter in front of it.
     fn scene() -> (VoxelGrid, CameraIntrinsics, Viewpoint) {
@@ -401,7 +402,7 @@ mod tests {
         for gradient in [true, false] {
             let reference = run(Backend::Scalar, gradient);
             let mut compared = 0;
-            for backend in [Backend::Scalar, Backend::Avx2, Backend::Avx512] {
+            for backend in Backend::iter() {
                 if !backend.is_available() {
                     eprintln!("no {} on this CPU: not compared", backend.name());
                     continue;

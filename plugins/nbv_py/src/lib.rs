@@ -189,8 +189,7 @@ fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Sce
     };
     let args = nbv_lab::experiment::SceneArgs {
         plants,
-        mesh_units: nbv_lab::MeshUnitsArg::M,
-        mesh_up: nbv_lab::MeshUpArg::Auto,
+        mesh: Default::default(),
         target_radius_m,
     };
     Scenes::from_args(&args).map_err(to_py)

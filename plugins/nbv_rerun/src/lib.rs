@@ -38,6 +38,7 @@ use std::collections::HashMap;
 
 use bevy::prelude::*;
 use rerun::RecordingStream;
+use strum::IntoEnumIterator;
 
 use nbv_core::camera::CameraIntrinsics;
 use nbv_core::class::NodeClass;
@@ -366,7 +367,7 @@ fn warn_on_err(what: &str, r: rerun::RecordingStreamResult<()>) {
 fn annotation_context() -> rerun::AnnotationContext {
     let mut classes: Vec<rerun::datatypes::ClassDescriptionMapElem> =
         vec![(0u16, "no return", rerun::Rgba32::from_rgb(0, 0, 0)).into()];
-    for k in PartKind::ALL {
+    for k in PartKind::iter() {
         let c = k.color();
         classes.push((k.segmentation_id(), k.label(), rerun::Rgba32::from_rgb(c[0], c[1], c[2])).into());
     }
@@ -395,7 +396,7 @@ fn log_static_scene(
     warn_on_err("world", s.log_static(paths::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
     let mut parts: Vec<&ScenePart> = parts.iter().collect();
     parts.sort_by_key(|p| p.index);
-    for kind in PartKind::ALL {
+    for kind in PartKind::iter() {
         let mut positions = Vec::new();
         let mut triangles = Vec::new();
         for part in parts.iter().filter(|p| p.kind == kind).map(|p| &truth.parts[p.index as usize]) {

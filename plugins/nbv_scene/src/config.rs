@@ -15,8 +15,10 @@ use crate::{ConfigError, SimError};
 
 /// Which side of the target the occlusion experiment's box covers, as seen from the robot
 /// (looking along +x: left is +y, top is +z).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, strum::EnumIter, strum::IntoStaticStr)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum OccluderSide {
     /// Covers the target's +y half.
     Left,
@@ -31,16 +33,11 @@ pub enum OccluderSide {
 impl std::str::FromStr for OccluderSide {
     type Err = SimError;
     fn from_str(s: &str) -> Result<Self, SimError> {
-        match s {
-            "left" => Ok(Self::Left),
-            "right" => Ok(Self::Right),
-            "top" => Ok(Self::Top),
-            "bottom" => Ok(Self::Bottom),
-            other => Err(SimError::InvalidConfig(ConfigError::new(
-                "scene.occluder",
-                format!("{other:?} is not left, right, top or bottom"),
-            ))),
-        }
+        use strum::IntoEnumIterator;
+        Self::iter().find(|side| <&str>::from(side) == s).ok_or_else(|| {
+            let known: Vec<&str> = Self::iter().map(<&str>::from).collect();
+            SimError::InvalidConfig(ConfigError::new("scene.occluder", format!("{s:?} is not one of {}", known.join(", "))))
+        })
     }
 }
 

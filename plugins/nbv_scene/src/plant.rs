@@ -33,8 +33,12 @@ use nbv_core::class::NodeClass;
 use crate::config::TargetNode;
 use crate::SimError;
 
-/// What a plant part (or scene prop) is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+/// What a plant part (or scene prop) is. Its written name (`leaf_node`) is the variant's name in
+/// snake case; its label (`leaf node`) is the strum message of the kinds whose label differs.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, strum::EnumIter, strum::IntoStaticStr, strum::EnumMessage,
+)]
+#[strum(serialize_all = "snake_case")]
 pub enum PartKind {
     /// The main stem.
     Stem,
@@ -47,63 +51,39 @@ pub enum PartKind {
     /// A fruit.
     Fruit,
     /// The junction of a truss with the stem (semantic class 0).
+    #[strum(message = "fruit node")]
     FruitNode,
     /// The junction of a leaf with the stem (semantic class 1).
+    #[strum(message = "leaf node")]
     LeafNode,
     /// The occlusion experiment's box.
     Occluder,
     /// The occlusion experiment's single target object (treated as a fruit node).
+    #[strum(message = "target object")]
     TargetObject,
 }
 
 impl PartKind {
-    /// All kinds, in segmentation-id order.
-    pub const ALL: [PartKind; 9] = [
-        PartKind::Stem,
-        PartKind::Petiole,
-        PartKind::Leaflet,
-        PartKind::Peduncle,
-        PartKind::Fruit,
-        PartKind::FruitNode,
-        PartKind::LeafNode,
-        PartKind::Occluder,
-        PartKind::TargetObject,
-    ];
-
     /// True for the parts of a plant (false for the occlusion experiment's props).
     pub fn is_plant_part(self) -> bool {
         !matches!(self, PartKind::Occluder | PartKind::TargetObject)
     }
 
-    /// Segmentation class id (0 is reserved for "no surface").
+    /// Segmentation class id: the declaration order from 1 (0 is reserved for "no surface").
     pub fn segmentation_id(self) -> u16 {
-        PartKind::ALL.iter().position(|k| *k == self).unwrap() as u16 + 1
+        self as u16 + 1
     }
 
     /// The written name: objects in plant files (`leaf_node.3`) and the recording's entity
     /// paths (`world/scene/leaf_node`).
     pub fn name(self) -> &'static str {
-        self.names().0
+        self.into()
     }
 
     /// Human-readable label (`leaf node`).
     pub fn label(self) -> &'static str {
-        self.names().1
-    }
-
-    /// The kind's written name and label: the one table of them.
-    fn names(self) -> (&'static str, &'static str) {
-        match self {
-            PartKind::Stem => ("stem", "stem"),
-            PartKind::Petiole => ("petiole", "petiole"),
-            PartKind::Leaflet => ("leaflet", "leaflet"),
-            PartKind::Peduncle => ("peduncle", "peduncle"),
-            PartKind::Fruit => ("fruit", "fruit"),
-            PartKind::FruitNode => ("fruit_node", "fruit node"),
-            PartKind::LeafNode => ("leaf_node", "leaf node"),
-            PartKind::Occluder => ("occluder", "occluder"),
-            PartKind::TargetObject => ("target_object", "target object"),
-        }
+        use strum::EnumMessage;
+        self.get_message().unwrap_or_else(|| self.name())
     }
 
     /// Base colour (sRGB).
@@ -295,8 +275,8 @@ pub struct NodeTruth {
 /// A named growth stage.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlantPreset {
-    /// Preset name used on the command line.
-    pub name: &'static str,
+    /// Its name.
+    pub name: PresetName,
     /// Growth stage 1–8.
     pub stage: u32,
     /// One-line description.
@@ -305,20 +285,23 @@ pub struct PlantPreset {
 
 /// The eight presets of increasing growth stage and complexity (like the paper's eight models).
 pub const PRESETS: [PlantPreset; 8] = [
-    PlantPreset { name: "stage1", stage: 1, description: "young plant, 8 leaves, no truss" },
-    PlantPreset { name: "stage2", stage: 2, description: "10 nodes, first truss" },
-    PlantPreset { name: "stage3", stage: 3, description: "12 nodes, 2 trusses" },
-    PlantPreset { name: "stage4", stage: 4, description: "14 nodes, 3 trusses, full-size leaves" },
-    PlantPreset { name: "stage5", stage: 5, description: "16 nodes, 3 trusses, more fruits" },
-    PlantPreset { name: "stage6", stage: 6, description: "18 nodes, 4 trusses" },
-    PlantPreset { name: "stage7", stage: 7, description: "20 nodes, 5 trusses, 9-leaflet leaves" },
-    PlantPreset { name: "stage8", stage: 8, description: "22 nodes, 5 trusses, dense canopy" },
+    PlantPreset { name: PresetName::Stage1, stage: 1, description: "young plant, 8 leaves, no truss" },
+    PlantPreset { name: PresetName::Stage2, stage: 2, description: "10 nodes, first truss" },
+    PlantPreset { name: PresetName::Stage3, stage: 3, description: "12 nodes, 2 trusses" },
+    PlantPreset { name: PresetName::Stage4, stage: 4, description: "14 nodes, 3 trusses, full-size leaves" },
+    PlantPreset { name: PresetName::Stage5, stage: 5, description: "16 nodes, 3 trusses, more fruits" },
+    PlantPreset { name: PresetName::Stage6, stage: 6, description: "18 nodes, 4 trusses" },
+    PlantPreset { name: PresetName::Stage7, stage: 7, description: "20 nodes, 5 trusses, 9-leaflet leaves" },
+    PlantPreset { name: PresetName::Stage8, stage: 8, description: "22 nodes, 5 trusses, dense canopy" },
 ];
 
 /// Which preset: the typed name that configurations, the CLI and the experiments use, written
 /// `stage1` … `stage8`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, strum::EnumIter, strum::IntoStaticStr,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
 pub enum PresetName {
     /// Growth stage 1, the youngest plant.
     Stage1,
@@ -339,18 +322,6 @@ pub enum PresetName {
 }
 
 impl PresetName {
-    /// Every preset, youngest first (the order of [`PRESETS`]).
-    pub const ALL: [PresetName; 8] = [
-        PresetName::Stage1,
-        PresetName::Stage2,
-        PresetName::Stage3,
-        PresetName::Stage4,
-        PresetName::Stage5,
-        PresetName::Stage6,
-        PresetName::Stage7,
-        PresetName::Stage8,
-    ];
-
     /// The preset this names.
     pub fn preset(self) -> PlantPreset {
         // Declared in the order of PRESETS.
@@ -359,7 +330,7 @@ impl PresetName {
 
     /// The name as written (`stage4`).
     pub fn name(self) -> &'static str {
-        self.preset().name
+        self.into()
     }
 }
 
@@ -372,11 +343,9 @@ impl std::fmt::Display for PresetName {
 impl std::str::FromStr for PresetName {
     type Err = SimError;
     fn from_str(name: &str) -> Result<Self, SimError> {
-        Self::ALL.into_iter().find(|p| p.name() == name).ok_or_else(|| {
-            SimError::UnknownPreset(format!(
-                "{name:?} (known: {})",
-                PRESETS.iter().map(|p| p.name).collect::<Vec<_>>().join(", ")
-            ))
+        use strum::IntoEnumIterator;
+        Self::iter().find(|p| p.name() == name).ok_or_else(|| {
+            SimError::UnknownPreset(format!("{name:?} (known: {})", Self::iter().map(Self::name).collect::<Vec<_>>().join(", ")))
         })
     }
 }
@@ -788,9 +757,10 @@ mod tests {
 
     #[test]
     fn preset_names_index_the_presets_in_order() {
-        for (i, name) in PresetName::ALL.into_iter().enumerate() {
+        use strum::IntoEnumIterator;
+        for (i, name) in PresetName::iter().enumerate() {
             assert_eq!(name as usize, i);
-            assert_eq!(name.name(), PRESETS[i].name);
+            assert_eq!(name, PRESETS[i].name);
             assert_eq!(name.name().parse::<PresetName>().unwrap(), name);
         }
     }

@@ -37,6 +37,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::plant::{MeshData, NodeTruth, PartKind, PlantModel, PlantPart};
+use strum::IntoEnumIterator;
 
 /// The file extensions [`load_plant`] reads (case-insensitive).
 pub const PLANT_FILE_EXTENSIONS: [&str; 4] = ["glb", "gltf", "obj", "ply"];
@@ -97,6 +98,7 @@ pub enum PlantFileError {
 
 /// Length unit of a mesh file's coordinates.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum MeshUnits {
     /// Metres.
@@ -108,6 +110,7 @@ pub enum MeshUnits {
 
 /// The axis that points up in a mesh file.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum MeshUp {
     /// Each format's own convention: y for glTF (its specification), z for OBJ and PLY.
@@ -154,7 +157,7 @@ struct RawObject {
 /// What a name says an object is: its kind and, for nodes, the node id in the file.
 fn parse_name(name: &str) -> Option<(PartKind, Option<u64>)> {
     let (head, tail) = name.split_once('.').map_or((name, None), |(h, t)| (h, Some(t)));
-    let kind = PartKind::ALL.into_iter().filter(|k| k.is_plant_part()).find(|k| k.name() == head)?;
+    let kind = PartKind::iter().filter(|k| k.is_plant_part()).find(|k| k.name() == head)?;
     if kind.node_class().is_some() {
         // A node's id is the number after the dot (a further `.suffix` is a copy's name).
         let id = tail?.split('.').next()?.parse().ok()?;
@@ -429,8 +432,8 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
             face.get("part_kind").and_then(scalar).ok_or_else(|| corrupt(format!("face {f} has no part_kind")))? as i64;
         let node = face.get("node_id").and_then(scalar).unwrap_or(-1.0) as i64;
         let part = face.get("part_id").and_then(scalar).unwrap_or(-1.0) as i64;
-        // `part_kind` is the position in `PartKind::ALL`, whose plant parts come first.
-        let name = match usize::try_from(kind).ok().and_then(|k| PartKind::ALL.get(k)).filter(|k| k.is_plant_part()) {
+        // `part_kind` is the kind's declaration index, and the plant parts are declared first.
+        let name = match usize::try_from(kind).ok().and_then(|k| PartKind::iter().nth(k)).filter(|k| k.is_plant_part()) {
             Some(k) if k.node_class().is_some() => format!("{}.{node}", k.name()),
             Some(k) => k.name().to_string(),
             None => format!("part_kind {kind}"),
@@ -690,7 +693,7 @@ pub fn export_ply(model: &PlantModel, path: &Path) -> Result<(), PlantFileError>
         .add(element("junction", &[("node_id", int), ("x", double.clone()), ("y", double.clone()), ("z", double)]));
     let (mut vertices, mut faces, mut junctions) = (Vec::new(), Vec::new(), Vec::new());
     for part in &model.parts {
-        let kind = PartKind::ALL.iter().position(|k| *k == part.kind).expect("every kind is listed") as u8;
+        let kind = part.kind as u8;
         let node_id = part.node.map_or(-1, |n| model.nodes[n as usize].id as i32);
         let (order, triangles) = first_use_order(&part.mesh);
         let base = vertices.len() as u32;

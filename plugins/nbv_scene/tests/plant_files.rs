@@ -187,7 +187,6 @@ fn ply_with_per_face_parts_reads_like_the_obj() {
     let dir = Scratch::new("ply_with_per_face_parts_reads_like_the_obj");
     let obj = load_plant(&example_obj(), Z_UP).unwrap();
     // Write the OBJ's plant as ASCII PLY with part_kind and node_id per face.
-    let kind_index = |k: PartKind| PartKind::ALL.iter().position(|x| *x == k).unwrap();
     let mut vertices = String::new();
     let mut faces = String::new();
     let (mut nv, mut nf) = (0u32, 0);
@@ -204,7 +203,7 @@ fn ply_with_per_face_parts_reads_like_the_obj() {
                 t[0] + base,
                 t[1] + base,
                 t[2] + base,
-                kind_index(part.kind)
+                part.kind as usize
             ));
             nf += 1;
         }

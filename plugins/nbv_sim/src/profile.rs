@@ -14,12 +14,16 @@
 use std::time::{Duration, Instant};
 
 use bevy::prelude::*;
+use strum::{EnumCount, IntoEnumIterator};
 
 use crate::pipeline;
 use crate::NbvSet;
 
-/// One stage of a view, in pipeline order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// One stage of a view, in pipeline order; its name for tables is the variant's in kebab case.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, strum::EnumIter, strum::EnumCount, strum::IntoStaticStr,
+)]
+#[strum(serialize_all = "kebab-case")]
 pub enum Stage {
     /// From building the sim plugin to the first tick (spawning the scene, start-up systems).
     StartUp,
@@ -47,45 +51,14 @@ pub enum Stage {
     /// The Rerun recorder, when recording.
     Record,
     /// Everything outside the stages: Bevy's other schedules and the time between ticks.
+    #[strum(serialize = "between ticks")]
     BetweenTicks,
 }
 
 impl Stage {
-    /// Every stage, in the order the table lists them (their declaration order, so a stage's
-    /// discriminant is its index here).
-    pub const ALL: [Stage; 13] = [
-        Stage::StartUp,
-        Stage::Move,
-        Stage::Sense,
-        Stage::Visibility,
-        Stage::Detect,
-        Stage::Score,
-        Stage::Fuse,
-        Stage::Track,
-        Stage::Plan,
-        Stage::Act,
-        Stage::Evaluate,
-        Stage::Record,
-        Stage::BetweenTicks,
-    ];
-
     /// Short name for tables.
     pub fn name(self) -> &'static str {
-        match self {
-            Stage::StartUp => "start-up",
-            Stage::Move => "move",
-            Stage::Sense => "sense",
-            Stage::Visibility => "visibility",
-            Stage::Detect => "detect",
-            Stage::Score => "score",
-            Stage::Fuse => "fuse",
-            Stage::Track => "track",
-            Stage::Plan => "plan",
-            Stage::Act => "act",
-            Stage::Evaluate => "evaluate",
-            Stage::Record => "record",
-            Stage::BetweenTicks => "between ticks",
-        }
+        self.into()
     }
 }
 
@@ -96,13 +69,13 @@ pub struct StageProfile {
     last: Instant,
     /// Whether the first tick has started (until then the time is start-up).
     started: bool,
-    /// Time per stage, indexed like [`Stage::ALL`].
-    totals: [Duration; Stage::ALL.len()],
+    /// Time per stage, indexed by its declaration order.
+    totals: [Duration; Stage::COUNT],
 }
 
 impl Default for StageProfile {
     fn default() -> Self {
-        Self { last: Instant::now(), started: false, totals: [Duration::ZERO; Stage::ALL.len()] }
+        Self { last: Instant::now(), started: false, totals: [Duration::ZERO; Stage::COUNT] }
     }
 }
 
@@ -114,7 +87,7 @@ impl StageProfile {
 
     /// Every stage with its time, in table order.
     pub fn stages(&self) -> impl Iterator<Item = (Stage, Duration)> + '_ {
-        Stage::ALL.into_iter().zip(self.totals)
+        Stage::iter().zip(self.totals)
     }
 
     /// The sum over the stages.

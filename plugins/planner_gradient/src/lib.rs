@@ -51,6 +51,8 @@ use nbv_sim::planner::{
 use nbv_sim::registry::Planner;
 use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
 
+#[cfg(feature = "clap")]
+pub mod cli;
 mod params;
 pub use params::{GradientParams, Optimizer};
 

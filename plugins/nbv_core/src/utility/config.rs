@@ -7,7 +7,8 @@ use crate::{ConfigError, CoreError};
 
 /// Which ray marcher evaluates the utility: all give the same samples and equations, the SIMD
 /// ones agree with each other bit for bit and with the scalar one to the last bits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, strum::EnumIter, strum::IntoStaticStr)]
+#[strum(serialize_all = "lowercase")]
 pub enum Backend {
     /// One ray at a time (the reference; always available).
     Scalar,
@@ -18,9 +19,10 @@ pub enum Backend {
 }
 
 impl Backend {
-    /// The widest marcher this CPU can run.
+    /// The widest marcher this CPU can run (the variants are declared narrowest first).
     pub fn detect() -> Self {
-        [Backend::Avx512, Backend::Avx2].into_iter().find(|b| b.is_available()).unwrap_or(Backend::Scalar)
+        use strum::IntoEnumIterator;
+        Backend::iter().rev().find(|b| b.is_available()).unwrap_or(Backend::Scalar)
     }
 
     /// Whether this CPU can run it.
@@ -46,11 +48,7 @@ impl Backend {
 
     /// A short lower-case name (`scalar`, `avx2`, `avx512`).
     pub fn name(self) -> &'static str {
-        match self {
-            Backend::Scalar => "scalar",
-            Backend::Avx2 => "avx2",
-            Backend::Avx512 => "avx512",
-        }
+        self.into()
     }
 }
 
@@ -82,8 +80,10 @@ pub enum Objective {
 
 /// What a view's utility counts: the paper's ray sum I_s, or the voxel gain G that counts each
 /// ROI voxel once (see the `voxel_gain` module).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum), value(rename_all = "snake_case"))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum GainMeasure {
     /// I_s(ξ) = Σ_r Σ_i T·H (paper Eq. 8): a voxel counts once per sample of every ray through it.
     #[default]
@@ -99,11 +99,7 @@ pub enum GainMeasure {
 impl GainMeasure {
     /// The name configuration files use (`ray_sum`, `voxel_gain`, `voxel_gain_chord`).
     pub fn name(self) -> &'static str {
-        match self {
-            GainMeasure::RaySum => "ray_sum",
-            GainMeasure::VoxelGain => "voxel_gain",
-            GainMeasure::VoxelGainChord => "voxel_gain_chord",
-        }
+        self.into()
     }
 }
 
