@@ -384,7 +384,8 @@ pub fn summary(outcome: &ScanOutcome) -> String {
                 VisitEnd::Sigma => "σ reached".to_string(),
                 VisitEnd::Views => "its views".to_string(),
                 VisitEnd::Budget => "budget".to_string(),
-                VisitEnd::Unreachable(why) => format!("unreachable: {why}"),
+                VisitEnd::StartInsideGrid => "start inside its grid".to_string(),
+                VisitEnd::Unreachable(failure) => failure.to_string(),
             };
             let _ = writeln!(
                 s,
@@ -445,7 +446,7 @@ pub fn summary(outcome: &ScanOutcome) -> String {
             last.path_m,
             last.utility_calls,
             outcome.scan_s,
-            r.visits.iter().filter(|v| !matches!(v.end, VisitEnd::Unreachable(_))).count(),
+            r.visits.iter().filter(|v| v.end.reached()).count(),
             r.replay_s,
             outcome.set_up_s,
             outcome.evaluate_s,

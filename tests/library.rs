@@ -58,7 +58,8 @@ fn note_view(
 ) {
     if seen.0.last() != Some(&view.index) {
         seen.0.push(view.index);
-        warnings.write(nbv_sim::TrialWarning(format!("instrument saw view {}", view.index)));
+        warnings
+            .write(nbv_sim::TrialWarning::Plugin { plugin: "instrument", message: format!("saw view {}", view.index) });
     }
 }
 
@@ -73,7 +74,7 @@ fn a_plugin_of_another_crate_runs_beside_the_trial() {
     assert_eq!(seen, vec![0, 1, 2], "the instrument saw every view the trial recorded");
     // Its warnings reach the trial's result, in order, through the one collecting system.
     let ours: Vec<&String> = result.warnings.iter().filter(|w| w.starts_with("instrument")).collect();
-    assert_eq!(ours, ["instrument saw view 0", "instrument saw view 1", "instrument saw view 2"]);
+    assert_eq!(ours, ["instrument: saw view 0", "instrument: saw view 1", "instrument: saw view 2"]);
 }
 
 #[test]

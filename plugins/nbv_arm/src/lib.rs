@@ -23,6 +23,7 @@ pub mod ik;
 pub mod model;
 pub mod motion;
 
+use nbv_core::motion::MotionFailure;
 use thiserror::Error;
 
 /// Errors of the arm: its URDF, its kinematics, the trial's start view.
@@ -48,8 +49,13 @@ pub enum RobotError {
     #[error("kinematics: {0}")]
     Kinematics(String),
     /// The trial's start view cannot be taken by the arm.
-    #[error("the arm cannot take the start view: {0}")]
-    StartUnreachable(String),
+    #[error("the arm cannot take the start view, camera at {camera_m:?}: {failure}")]
+    StartUnreachable {
+        /// The start view's camera position, metres.
+        camera_m: [f64; 3],
+        /// Why not.
+        failure: MotionFailure,
+    },
 }
 
 impl RobotError {

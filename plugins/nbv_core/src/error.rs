@@ -1,9 +1,12 @@
 //! The core crate's error type.
 
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// Errors returned by the core library.
-#[derive(Debug, Error, Clone, PartialEq)]
+/// Errors returned by the core library (serialisable, as a scan's report keeps the motion
+/// failures that end its visits).
+#[derive(Debug, Error, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum CoreError {
     /// A configuration value is out of its valid range. The message names the field and its
     /// problem, so the `ConfigError` is not also the error's `source()` (a chain would print it
@@ -21,7 +24,7 @@ pub enum CoreError {
 /// A configuration value that fails its check, named by its field path in the trial
 /// configuration (`robot.speed_fraction`, `planner.screened.probes`); a library's own check
 /// names the field within its struct (`near_m`), and the caller nests it (`utility.near_m`).
-#[derive(Clone, Debug, PartialEq, Eq, Error)]
+#[derive(Clone, Debug, PartialEq, Eq, Error, Serialize, Deserialize)]
 #[error("{field}: {problem}")]
 pub struct ConfigError {
     /// The field's path, dot-separated, as in the configuration file.

@@ -4,10 +4,13 @@
 //! Each answer is a typed value (a planner can react to a collision differently from a pose out
 //! of reach); its text is what the trial's warnings and results files carry.
 
+use serde::{Deserialize, Serialize};
+
 use crate::CoreError;
 
 /// Why the camera cannot move to a viewpoint.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[derive(Clone, Debug, PartialEq, thiserror::Error, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum MotionFailure {
     /// No joint configuration within the limits puts the camera there.
     #[error("unreachable: {0}")]
@@ -27,7 +30,8 @@ pub enum MotionFailure {
 }
 
 /// Why no joint configuration puts the camera at a pose.
-#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Unreachable {
     /// The wrist centre the pose asks for lies outside the reach of the upper arm and forearm.
     #[error(transparent)]
@@ -42,7 +46,7 @@ pub enum Unreachable {
 
 /// No joint configuration puts the camera at the pose: its wrist centre lies outside the reach
 /// of the upper arm and forearm (an inverse-kinematics solver's miss).
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, Serialize, Deserialize)]
 #[error("the wrist centre would be {wrist_distance_m:.3} m from joint 2, outside the reach {min_m:.3}–{max_m:.3} m")]
 pub struct OutOfReach {
     /// Distance of the wrist centre the pose asks for from joint 2, metres.
@@ -54,7 +58,8 @@ pub struct OutOfReach {
 }
 
 /// A contact the carrier found (link and part names as the carrier's model has them).
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Contact {
     /// Two links of the arm touch.
     SelfCollision(String, String),
@@ -75,7 +80,7 @@ impl std::fmt::Display for Contact {
 }
 
 /// Where on a path a contact happens: the fraction of the path from its start (1 = the goal).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PathPoint(pub f64);
 
 impl std::fmt::Display for PathPoint {
@@ -89,7 +94,8 @@ impl std::fmt::Display for PathPoint {
 }
 
 /// Why a motion request is malformed.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[derive(Clone, Debug, PartialEq, thiserror::Error, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum InvalidMotion {
     /// The camera pose has a NaN or infinite component.
     #[error("the camera pose is not finite")]

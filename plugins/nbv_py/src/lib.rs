@@ -187,11 +187,7 @@ fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Sce
             .map_err(|e| PyValueError::new_err(format!("target_radius_m: {e}")))?,
         None => nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
     };
-    let args = nbv_lab::experiment::SceneArgs {
-        plants,
-        mesh: Default::default(),
-        target_radius_m,
-    };
+    let args = nbv_lab::experiment::SceneArgs { plants, mesh: Default::default(), target_radius_m };
     Scenes::from_args(&args).map_err(to_py)
 }
 

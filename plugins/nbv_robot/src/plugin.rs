@@ -9,6 +9,7 @@ use bevy_rapier3d::prelude::Collider;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use nbv_core::camera::Viewpoint;
+use nbv_core::motion::Contact;
 use nbv_sim::config::RobotConfig;
 use nbv_sim::convert::to_transform;
 use nbv_sim::planner::{InvalidMotion, MotionCheck, MotionFailure, Reachability};
@@ -72,12 +73,13 @@ pub struct ArmPlugin {
     planner: Arc<ArmPlanner>,
     start: Joints,
     tick_s: f64,
-    warnings: Vec<String>,
+    /// The contact of a start view that only colliding joint configurations take.
+    start_contact: Option<Contact>,
 }
 
-/// Warnings found while setting the arm up, for the trial log.
+/// The start view's contact, for the trial log once (taken by the system that logs it).
 #[derive(Resource)]
-struct ArmSetupWarnings(Vec<String>);
+struct StartContact(Option<Contact>);
 
 struct ArmReach {
     planner: Arc<ArmPlanner>,
@@ -128,17 +130,12 @@ impl ArmPlugin {
         let view = scene.start_view;
         let sols = planner
             .solutions(&HOME_JOINTS, &view.pose())
-            .map_err(|e| RobotError::StartUnreachable(format!("camera at {:?}: {e}", view.camera_m.as_slice())))?;
-        let mut warnings = Vec::new();
-        let start = match sols.iter().find(|q| planner.contact(q).is_none()) {
-            Some(q) => *q,
-            None => {
-                let c = planner.contact(&sols[0]).expect("all solutions collide");
-                warnings.push(format!("the start view puts the arm in collision ({c}); moves away are still allowed"));
-                sols[0]
-            }
+            .map_err(|failure| RobotError::StartUnreachable { camera_m: view.camera_m.into(), failure })?;
+        let (start, start_contact) = match sols.iter().find(|q| planner.contact(q).is_none()) {
+            Some(q) => (*q, None),
+            None => (sols[0], Some(planner.contact(&sols[0]).expect("all solutions collide"))),
         };
-        Ok(Self { planner: Arc::new(planner), start, tick_s: robot.tick_s, warnings })
+        Ok(Self { planner: Arc::new(planner), start, tick_s: robot.tick_s, start_contact })
     }
 
     /// The start joints, radians.
@@ -156,7 +153,7 @@ impl Plugin for ArmPlugin {
     fn build(&self, app: &mut App) {
         let planner = self.planner.clone();
         let state = ArmState { joints: self.start, active: None, time_s: 0.0, tick_s: self.tick_s };
-        app.insert_resource(ArmSetupWarnings(self.warnings.clone()))
+        app.insert_resource(StartContact(self.start_contact.clone()))
             .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
             .insert_resource(Arm(planner))
             .add_systems(Startup, (spawn_arm(state), log_setup_warnings))
@@ -170,9 +167,9 @@ impl Plugin for ArmPlugin {
     }
 }
 
-/// Hands the set-up warnings to the trial log once, whichever plugin was added first.
-fn log_setup_warnings(mut setup: ResMut<ArmSetupWarnings>, mut warnings: MessageWriter<TrialWarning>) {
-    warnings.write_batch(setup.0.drain(..).map(TrialWarning));
+/// Hands the start view's contact to the trial log once, whichever plugin was added first.
+fn log_setup_warnings(mut start: ResMut<StartContact>, mut warnings: MessageWriter<TrialWarning>) {
+    warnings.write_batch(start.0.take().map(TrialWarning::StartInCollision));
 }
 
 /// The start-up system that spawns the arm's entity (with `state`, at the base), its links

@@ -51,6 +51,7 @@ use nbv_core::class::NodeClass;
 use nbv_core::detection::label_image;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::metrics::{false_tracks, match_nodes};
+use nbv_core::motion::MotionFailure;
 use nbv_core::scan::{global_candidates, next_node, stem_gaps, sweep_views, viewing_probes, FrameLog, ScanRegion};
 use nbv_core::utility::{GainMeasure, UtilityRequest};
 use nbv_sim::config::{SceneSpec, TrialConfig};
@@ -333,8 +334,18 @@ pub enum VisitEnd {
     Views,
     /// The scan's view budget ran out.
     Budget,
-    /// The arm cannot take its start view (the reason); no view was taken.
-    Unreachable(String),
+    /// Its start view's camera would lie inside its own grid (the settings' start offset is
+    /// shorter than the grid is wide); no view was taken.
+    StartInsideGrid,
+    /// The arm cannot take its start view (the carrier's answer); no view was taken.
+    Unreachable(MotionFailure),
+}
+
+impl VisitEnd {
+    /// Whether the visit took its start view (its ROI was reached and mapped).
+    pub fn reached(&self) -> bool {
+        !matches!(self, VisitEnd::StartInsideGrid | VisitEnd::Unreachable(_))
+    }
 }
 
 /// One node (or stem gap) of the local phase.
@@ -585,7 +596,7 @@ fn log_frame(
     let labels = label_image(camera.pixel_count(), &detections.masks);
     let log = state.frames.get_or_insert_with(|| FrameLog::new(camera));
     if let Err(e) = log.push(f.pose, f.depth.clone(), &labels) {
-        warnings.write(TrialWarning(format!("scan: frame not logged: {e}")));
+        warnings.write(TrialWarning::Plugin { plugin: "scan", message: format!("frame not logged: {e}") });
     }
 }
 
@@ -653,14 +664,17 @@ fn supervise(
         let mut map = match VoxelGrid::new(truth.grid, truth.roi, cfg.fusion) {
             Ok(m) => m,
             Err(e) => {
-                outputs.warnings.write(TrialWarning(format!("scan: no coarse map: {e}")));
+                outputs.warnings.write(TrialWarning::Plugin { plugin: "scan", message: format!("no coarse map: {e}") });
                 state.finished = true;
                 return;
             }
         };
         if let Some(log) = &state.frames {
             if let Err(e) = log.replay_into(&mut map) {
-                outputs.warnings.write(TrialWarning(format!("scan: replay into the coarse map failed: {e}")));
+                outputs.warnings.write(TrialWarning::Plugin {
+                    plugin: "scan",
+                    message: format!("replay into the coarse map failed: {e}"),
+                });
             }
         }
         outputs.perception.grid = map;
@@ -806,19 +820,20 @@ fn visit_next(
         let spec = match GridSpec::centred(roi.centre_m, Vector3::from(cfg.grid_size_m), cfg.grid_resolution_m) {
             Ok(s) if s.voxel_of(&start.camera_m).is_none() => s,
             Ok(_) => {
-                visit.end = VisitEnd::Unreachable("its start camera lies inside its grid".into());
+                visit.end = VisitEnd::StartInsideGrid;
                 state.visits.push(visit);
                 continue;
             }
             Err(e) => {
-                visit.end = VisitEnd::Unreachable(e.to_string());
-                state.visits.push(visit);
+                // The settings were validated at load, so this is no visit's end but a bug's.
+                outputs
+                    .warnings
+                    .write(TrialWarning::Plugin { plugin: "scan", message: format!("no grid at {centre_m:?}: {e}") });
                 continue;
             }
         };
-        if !outputs.out.reachable(reach, &start) {
-            let why = outputs.out.last_motion_failure.as_ref().map_or_else(String::new, |f| f.to_string());
-            visit.end = VisitEnd::Unreachable(why);
+        if let Err(failure) = outputs.out.reach(reach, &start) {
+            visit.end = VisitEnd::Unreachable(failure);
             state.visits.push(visit);
             continue;
         }
@@ -826,13 +841,18 @@ fn visit_next(
         let mut grid = match VoxelGrid::new(spec, roi, cfg.fusion) {
             Ok(g) => g,
             Err(e) => {
-                outputs.warnings.write(TrialWarning(format!("scan: no grid at {centre_m:?}: {e}")));
+                outputs
+                    .warnings
+                    .write(TrialWarning::Plugin { plugin: "scan", message: format!("no grid at {centre_m:?}: {e}") });
                 continue;
             }
         };
         if let Some(log) = &state.frames {
             if let Err(e) = log.replay_into(&mut grid) {
-                outputs.warnings.write(TrialWarning(format!("scan: replay at {centre_m:?} failed: {e}")));
+                outputs.warnings.write(TrialWarning::Plugin {
+                    plugin: "scan",
+                    message: format!("replay at {centre_m:?} failed: {e}"),
+                });
             }
         }
         state.replay_s += started.elapsed().as_secs_f64();

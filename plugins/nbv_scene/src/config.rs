@@ -36,7 +36,10 @@ impl std::str::FromStr for OccluderSide {
         use strum::IntoEnumIterator;
         Self::iter().find(|side| <&str>::from(side) == s).ok_or_else(|| {
             let known: Vec<&str> = Self::iter().map(<&str>::from).collect();
-            SimError::InvalidConfig(ConfigError::new("scene.occluder", format!("{s:?} is not one of {}", known.join(", "))))
+            SimError::InvalidConfig(ConfigError::new(
+                "scene.occluder",
+                format!("{s:?} is not one of {}", known.join(", ")),
+            ))
         })
     }
 }

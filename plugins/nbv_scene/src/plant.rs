@@ -36,7 +36,17 @@ use crate::SimError;
 /// What a plant part (or scene prop) is. Its written name (`leaf_node`) is the variant's name in
 /// snake case; its label (`leaf node`) is the strum message of the kinds whose label differs.
 #[derive(
-    Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, strum::EnumIter, strum::IntoStaticStr, strum::EnumMessage,
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::EnumIter,
+    strum::IntoStaticStr,
+    strum::EnumMessage,
 )]
 #[strum(serialize_all = "snake_case")]
 pub enum PartKind {
@@ -298,7 +308,18 @@ pub const PRESETS: [PlantPreset; 8] = [
 /// Which preset: the typed name that configurations, the CLI and the experiments use, written
 /// `stage1` … `stage8`.
 #[derive(
-    Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, strum::EnumIter, strum::IntoStaticStr,
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    Deserialize,
+    strum::EnumIter,
+    strum::IntoStaticStr,
 )]
 #[serde(rename_all = "lowercase")]
 #[strum(serialize_all = "lowercase")]
@@ -345,7 +366,10 @@ impl std::str::FromStr for PresetName {
     fn from_str(name: &str) -> Result<Self, SimError> {
         use strum::IntoEnumIterator;
         Self::iter().find(|p| p.name() == name).ok_or_else(|| {
-            SimError::UnknownPreset(format!("{name:?} (known: {})", Self::iter().map(Self::name).collect::<Vec<_>>().join(", ")))
+            SimError::UnknownPreset(format!(
+                "{name:?} (known: {})",
+                Self::iter().map(Self::name).collect::<Vec<_>>().join(", ")
+            ))
         })
     }
 }

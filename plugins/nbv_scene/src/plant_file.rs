@@ -433,7 +433,8 @@ fn read_ply(path: &Path, frame: MeshFrame) -> Result<Vec<RawObject>, PlantFileEr
         let node = face.get("node_id").and_then(scalar).unwrap_or(-1.0) as i64;
         let part = face.get("part_id").and_then(scalar).unwrap_or(-1.0) as i64;
         // `part_kind` is the kind's declaration index, and the plant parts are declared first.
-        let name = match usize::try_from(kind).ok().and_then(|k| PartKind::iter().nth(k)).filter(|k| k.is_plant_part()) {
+        let name = match usize::try_from(kind).ok().and_then(|k| PartKind::iter().nth(k)).filter(|k| k.is_plant_part())
+        {
             Some(k) if k.node_class().is_some() => format!("{}.{node}", k.name()),
             Some(k) => k.name().to_string(),
             None => format!("part_kind {kind}"),

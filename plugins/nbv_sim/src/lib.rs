@@ -32,8 +32,8 @@ pub use nbv_scene::{
 
 pub use pipeline::{
     view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
-    NodeVisibilityThisView, Perception, SceneContact, SensorCamera, SensorFrame, TrackedNode, TrialLog, TrialResult,
-    TrialWarning, ViewRecord, ViewScoring, ViewTick, ViewUtility,
+    NodeVisibilityThisView, Perception, Refusal, SceneContact, SensorCamera, SensorFrame, TrackedNode, TrialLog,
+    TrialResult, TrialWarning, ViewRecord, ViewScoring, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;

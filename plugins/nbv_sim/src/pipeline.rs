@@ -8,8 +8,10 @@ use nbv_core::detection::{label_image, localize_mask, InstanceMask};
 use nbv_core::fusion::fuse_depth;
 use nbv_core::grid::VoxelGrid;
 use nbv_core::metrics::{node_detected, reconstruction_f1};
+use nbv_core::motion::MotionFailure;
 use nbv_core::tracker::{Detection3d, NodeTracker};
 use nbv_core::utility::{GainImage, Utility, UtilityRequest};
+use nbv_core::CoreError;
 
 use crate::config::TrialConfig;
 use crate::detector::{node_visibility, DetectorInput, NodeVisibility};
@@ -238,25 +240,87 @@ impl TrialLog {
     }
 
     /// Counts a refused move to view `view` and returns the warning that names the planner.
-    fn refused(&mut self, view: usize, planner: &str, reason: &dyn std::fmt::Display) -> TrialWarning {
+    fn refused(&mut self, view: usize, planner: &str, reason: Refusal) -> TrialWarning {
         self.motion_failures += 1;
-        TrialWarning(format!("view {view}: planner {planner} proposed a viewpoint it cannot take: {reason}"))
+        TrialWarning::Refused { view, planner: planner.to_owned(), reason }
     }
 }
 
 /// A problem worth telling the user, from any stage or plugin. One system adds them to
-/// [`TrialLog::warnings`], in the order they were written; it runs every tick after
-/// [`NbvSet::Act`](crate::NbvSet::Act), so write warnings in or before that set (in the
-/// trial's last tick, one written later would miss the result).
-#[derive(Message, Debug, Clone, PartialEq, Eq)]
-pub struct TrialWarning(pub String);
+/// [`TrialLog::warnings`] (as their text, which the results files carry), in the order they were
+/// written; it runs every tick after [`NbvSet::Act`](crate::NbvSet::Act), so write warnings in
+/// or before that set (in the trial's last tick, one written later would miss the result).
+#[derive(Message, Debug, thiserror::Error)]
+pub enum TrialWarning {
+    /// The planner proposed a viewpoint the camera did not take (the view it was for).
+    #[error("view {view}: planner {planner} proposed a viewpoint it cannot take: {reason}")]
+    Refused {
+        /// The view the proposal was for.
+        view: usize,
+        /// The planner's registered name.
+        planner: String,
+        /// Why the camera stayed.
+        reason: Refusal,
+    },
+    /// The detector failed on a view's frame; the view has no detections.
+    #[error("view {view}: detector {detector} failed: {error}")]
+    Detector {
+        /// The view.
+        view: usize,
+        /// The detector's name.
+        detector: String,
+        /// Its error.
+        error: crate::SimError,
+    },
+    /// The utility of the view taken could not be scored.
+    #[error("view {view}: utility failed: {error}")]
+    Utility {
+        /// The view.
+        view: usize,
+        /// The utility's error.
+        error: CoreError,
+    },
+    /// A view's frame could not be fused into the map.
+    #[error("view {view}: fusion failed: {error}")]
+    Fusion {
+        /// The view.
+        view: usize,
+        /// The fusion's error.
+        error: CoreError,
+    },
+    /// The tracker rejected a view's detections.
+    #[error("tracker: {0}")]
+    Tracker(CoreError),
+    /// The arm takes the start view only in collision (the contact); moves away are allowed.
+    #[error("the start view puts the arm in collision ({0}); moves away are still allowed")]
+    StartInCollision(nbv_core::motion::Contact),
+    /// A plugin's own warning (a scan's, an external planner's, an instrument's), as it words it.
+    #[error("{plugin}: {message}")]
+    Plugin {
+        /// Who warns (`scan`, `external planner`).
+        plugin: &'static str,
+        /// What it says.
+        message: String,
+    },
+}
+
+/// Why a proposed viewpoint was not taken.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Refusal {
+    /// It lies outside the trial's view constraints.
+    #[error(transparent)]
+    Constraints(CoreError),
+    /// The carrier cannot move the camera there.
+    #[error(transparent)]
+    Carrier(MotionFailure),
+}
 
 /// Logs every [`TrialWarning`] and keeps it in the trial's log (runs every tick, before the
 /// view is evaluated, so a view's warnings are in the result it ends).
 pub(crate) fn collect_warnings(mut warnings: MessageReader<TrialWarning>, mut log: ResMut<TrialLog>) {
-    for TrialWarning(msg) in warnings.read() {
-        warn!("{msg}");
-        log.warnings.push(msg.clone());
+    for warning in warnings.read() {
+        warn!("{warning}");
+        log.warnings.push(warning.to_string());
     }
 }
 
@@ -343,7 +407,11 @@ pub(crate) fn detect(
     let masks = match detector.0.detect(&input) {
         Ok(m) => m,
         Err(e) => {
-            warnings.write(TrialWarning(format!("view {}: detector {} failed: {e}", view.index, detector.0.name())));
+            warnings.write(TrialWarning::Detector {
+                view: view.index,
+                detector: detector.0.name().to_owned(),
+                error: e,
+            });
             Vec::new()
         }
     };
@@ -402,7 +470,7 @@ pub(crate) fn score_view(
     *utility = match request.evaluate() {
         Ok(e) => ViewUtility { utility: Some(e.utility), gain_image: e.gain_image, from_planner: false },
         Err(e) => {
-            warnings.write(TrialWarning(format!("view {}: utility failed: {e}", view.index)));
+            warnings.write(TrialWarning::Utility { view: view.index, error: e });
             ViewUtility::default()
         }
     };
@@ -423,7 +491,7 @@ pub(crate) fn fuse(
     match fuse_depth(&mut perception.grid, &cfg.camera, &frame.pose, &frame.depth, Some(&labels)) {
         Ok(stats) => debug!("view {}: fused in {:.1} ms: {stats:?}", view.index, started.elapsed().as_secs_f64() * 1e3),
         Err(e) => {
-            warnings.write(TrialWarning(format!("view {}: fusion failed: {e}", view.index)));
+            warnings.write(TrialWarning::Fusion { view: view.index, error: e });
         }
     }
 }
@@ -442,7 +510,7 @@ pub(crate) fn track(
     match perception.tracker.update(&detections.localized) {
         Ok(ids) => detections.track_ids = ids,
         Err(e) => {
-            warnings.write(TrialWarning(format!("tracker: {e}")));
+            warnings.write(TrialWarning::Tracker(e));
         }
     }
     // The tracker keeps its tracks in the order they started, so track i is entity i.
@@ -522,7 +590,7 @@ pub(crate) fn act(
         Some(p) => match constraints.check(&p) {
             Ok(()) => p,
             Err(e) => {
-                out.warnings.write(log.refused(view.index + 1, &trial.0.planner.name, &e));
+                out.warnings.write(log.refused(view.index + 1, &trial.0.planner.name, Refusal::Constraints(e)));
                 view.view
             }
         },
@@ -551,7 +619,7 @@ pub(crate) fn complete_move(
         in_flight.0 = false;
     }
     for r in refusals.read() {
-        warnings.write(log.refused(view.index + 1, &trial.0.planner.name, &r.reason));
+        warnings.write(log.refused(view.index + 1, &trial.0.planner.name, Refusal::Carrier(r.reason.clone())));
         view.index += 1;
         in_flight.0 = false;
     }

@@ -239,15 +239,17 @@ impl PlannerOutput {
 
     /// Asks whether the camera can move to `view`; a refusal is counted as a motion failure.
     pub fn reachable(&mut self, reach: &Reachability, view: &Viewpoint) -> bool {
-        match reach.0.check(view) {
-            Ok(()) => true,
-            Err(e) => {
-                debug!("motion check refused {view:?}: {e}");
-                self.motion_failures += 1;
-                self.last_motion_failure = Some(e);
-                false
-            }
-        }
+        self.reach(reach, view).is_ok()
+    }
+
+    /// Asks the carrier whether the camera can move to `view`, and why not; a refusal is
+    /// counted as a motion failure and kept as [`Self::last_motion_failure`].
+    pub fn reach(&mut self, reach: &Reachability, view: &Viewpoint) -> Result<(), MotionFailure> {
+        reach.0.check(view).inspect_err(|e| {
+            debug!("motion check refused {view:?}: {e}");
+            self.motion_failures += 1;
+            self.last_motion_failure = Some(e.clone());
+        })
     }
 }
 

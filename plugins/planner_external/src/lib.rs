@@ -398,10 +398,13 @@ fn plan_external(
 ) {
     let ExternalOutputs { mut out, mut warnings, stop } = outputs;
     let Some(mut driver) = driver else {
-        warnings.write(TrialWarning(format!(
-            "view {}: the external planner has no driver (it runs from the Python package); the trial stops",
-            inputs.view.index
-        )));
+        warnings.write(TrialWarning::Plugin {
+            plugin: "external planner",
+            message: format!(
+                "view {}: no driver (the planner runs from the Python package); the trial stops",
+                inputs.view.index
+            ),
+        });
         stop.0.store(true, std::sync::atomic::Ordering::Relaxed);
         return;
     };
