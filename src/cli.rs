@@ -487,12 +487,43 @@ pub fn reference_markdown() -> String {
     out
 }
 
-/// Parses the command line, runs the command, and exits: 0 when done, 130 when Ctrl-C stopped
-/// it (what was done is written), 1 with one `error:` line on failure.
+/// Parses the command line, runs the command with the app's own planners, and exits: 0 when
+/// done, 130 when Ctrl-C stopped it (what was done is written), 1 with one `error:` line on
+/// failure.
 pub fn main() {
-    let cli = Cli::parse();
+    main_with(planners::builtin())
+}
+
+/// [`main`] with `planners` as the registry: a crate that uses the app as a library runs its
+/// own planner through every command (`nbv experiment --planners slide,gradient`, the report's
+/// tables and figures) with `main_with(nbv_lab::planners::builtin().with::<Slide>())`.
+pub fn main_with(planners: planners::PlannerRegistry) {
+    let outcome = planners::install(planners).map_err(anyhow::Error::new).and_then(|()| dispatch(Cli::parse()));
+    match outcome {
+        Ok(Finished::Completed) => {}
+        Ok(Finished::Interrupted) => std::process::exit(130),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}
+
+/// Runs the command line `args` (the program's name first) with `planners` as the registry, in
+/// this process, and returns instead of exiting: [`main_with`] for a test or a notebook.
+pub fn run_with<I, T>(planners: planners::PlannerRegistry, args: I) -> Result<Finished>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    planners::install(planners)?;
+    dispatch(Cli::try_parse_from(args)?)
+}
+
+/// Runs the parsed command.
+fn dispatch(cli: Cli) -> Result<Finished> {
     let done = |r: Result<()>| r.map(|()| Finished::Completed);
-    let outcome = match cli.command {
+    match cli.command {
         None => run(RunArgs::default()),
         Some(Command::Run(args)) => run(args),
         Some(Command::Compare(args)) => compare::run(args),
@@ -504,13 +535,5 @@ pub fn main() {
         Some(Command::Diagnose(args)) => done(diagnose::run(args)),
         Some(Command::Plant(args)) => done(plant::run(args)),
         Some(Command::Scan(args)) => crate::scan::run(args),
-    };
-    match outcome {
-        Ok(Finished::Completed) => {}
-        Ok(Finished::Interrupted) => std::process::exit(130),
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::exit(1);
-        }
     }
 }

@@ -36,5 +36,5 @@ pub mod session;
 pub mod table;
 pub mod trial;
 
-pub use cli::{load_config, RunArgs, SceneKind, TrialArgs};
 pub use cli::Finished;
+pub use cli::{load_config, RunArgs, SceneKind, TrialArgs};

@@ -1,11 +1,13 @@
 //! The planners this app runs, in the order its tables and figures list them: the one list that
 //! trial files, `--planner`, the experiments and the report read. A new planner is its own
-//! crate implementing [`nbv_sim::registry::Planner`], plus one line in [`builtin`].
+//! crate implementing [`nbv_sim::registry::Planner`], plus one line in [`builtin`]; or, from a
+//! crate that uses the app as a library, [`crate::cli::main_with`] given `builtin()` and it.
 
 use std::sync::OnceLock;
 
 use nbv_sim::config::PlannerSpec;
-use nbv_sim::registry::{PlannerChoice, PlannerRegistry};
+use nbv_sim::registry::PlannerChoice;
+pub use nbv_sim::registry::PlannerRegistry;
 use plotters::style::RGBColor;
 
 /// The planners of this repository.
@@ -18,10 +20,36 @@ pub fn builtin() -> PlannerRegistry {
         .with::<planner_scripted::ScriptedPlanner>()
 }
 
-/// The app's registry ([`builtin`]), built once.
+/// The registry the app runs with: the one [`install`]ed by its entry point, or else
+/// [`builtin`] (installed on first use).
 pub fn registry() -> &'static PlannerRegistry {
-    static REGISTRY: OnceLock<PlannerRegistry> = OnceLock::new();
     REGISTRY.get_or_init(builtin)
+}
+
+static REGISTRY: OnceLock<PlannerRegistry> = OnceLock::new();
+
+/// Makes `planners` the registry the app runs with, before anything reads it: what
+/// [`crate::cli::main_with`] does first. Installing the same planners again is allowed.
+pub fn install(planners: PlannerRegistry) -> Result<(), RegistryInstalled> {
+    let names = planners.names();
+    let installed = REGISTRY.get_or_init(|| planners);
+    if installed.names() == names {
+        Ok(())
+    } else {
+        Err(RegistryInstalled { installed: installed.names().join(", "), wanted: names.join(", ") })
+    }
+}
+
+/// [`install`] came after another registry was in use.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "the app already runs with the planners {installed}, not {wanted}: install the registry before anything reads it"
+)]
+pub struct RegistryInstalled {
+    /// The planners in use.
+    pub installed: String,
+    /// The ones asked for.
+    pub wanted: String,
 }
 
 /// The registered planner called `name` with its defaults, written out in full.
