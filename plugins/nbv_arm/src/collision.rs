@@ -8,7 +8,8 @@
 //! MoveIt's "adjacent" and "default" disabled pairs).
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
-use parry3d::math::{Pose, Rotation, Vector as PVec};
+use nbv_core::convert::{to_quat, to_vec3};
+use parry3d::math::{Pose, Vector as PVec};
 use parry3d::query::intersection_test;
 use parry3d::shape::{SharedShape, TriMesh};
 
@@ -16,16 +17,6 @@ use crate::model::{ArmModel, Geometry, Joints, PlacedGeometry};
 
 /// A contact of the arm (its type lives with the carriers' answers, which report it).
 pub use nbv_core::motion::Contact;
-
-/// nalgebra f64 vector → parry's f32 vector.
-fn to_vec3(v: &Vector3<f64>) -> PVec {
-    PVec::new(v.x as f32, v.y as f32, v.z as f32)
-}
-
-/// nalgebra f64 rotation → parry's f32 rotation.
-fn to_quat(q: &UnitQuaternion<f64>) -> Rotation {
-    Rotation::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32)
-}
 
 /// nalgebra isometry → parry pose (the collision queries' frame).
 fn to_parry_pose(iso: &Isometry3<f64>) -> Pose {

@@ -42,6 +42,7 @@
 
 pub mod camera;
 pub mod class;
+pub mod convert;
 pub mod detection;
 mod error;
 pub mod frame;

@@ -354,7 +354,7 @@ fn rgba(c: [u8; 3]) -> rerun::Color {
 }
 
 fn v3(v: &nalgebra::Vector3<f64>) -> [f32; 3] {
-    [v.x as f32, v.y as f32, v.z as f32]
+    nbv_core::convert::to_vec3(v).to_array()
 }
 
 fn warn_on_err(what: &str, r: rerun::RecordingStreamResult<()>) {
@@ -455,7 +455,7 @@ fn log_static_scene(
 }
 
 fn quat(q: &nalgebra::UnitQuaternion<f64>) -> rerun::Quaternion {
-    rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
+    quat_f32(&nbv_core::convert::to_quat(q))
 }
 
 /// Entity path of every arm link, `world/robot/<root>/…/<link>`: the names of the link and of
@@ -672,8 +672,7 @@ fn log_tick(
                 if m.determinant() < 0.0 {
                     m.column_mut(2).neg_mut();
                 }
-                let q = nalgebra::UnitQuaternion::from_matrix(&m);
-                rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
+                quat(&nalgebra::UnitQuaternion::from_matrix(&m))
             }))
             .with_labels(tracks.iter().map(|t| format!("track {} ({})", t.id, t.class().label())))
             .with_show_labels(false),

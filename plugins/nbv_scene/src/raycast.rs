@@ -7,17 +7,13 @@
 //! and gives the triangle index, from which the part (and so the instance and class) follows.
 
 use nalgebra::Vector3;
+use nbv_core::convert::to_vec3;
 use parry3d::math::Vector as PVec;
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::{FeatureId, TriMesh};
 
 use crate::plant::{MeshData, PartKind};
 use crate::SimError;
-
-/// nalgebra f64 vector → parry's f32 vector.
-fn to_vec3(v: &Vector3<f64>) -> PVec {
-    PVec::new(v.x as f32, v.y as f32, v.z as f32)
-}
 
 /// One part as the ray caster knows it.
 #[derive(Clone, Debug, PartialEq)]

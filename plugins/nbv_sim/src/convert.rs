@@ -1,32 +1,10 @@
-//! Where glam (Bevy) and nalgebra (the core) types are converted for the Bevy plugins (the pure
-//! arm crate converts its own to parry's).
+//! Bevy transforms ↔ nalgebra isometries, over the vector and quaternion conversions of
+//! [`nbv_core::convert`] (re-exported here), the one place precision changes.
 
-use bevy::math::{Quat, Vec3};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use bevy::math::Vec3;
+use nalgebra::{Isometry3, Translation3};
 
-/// nalgebra f64 vector → glam f32 vector.
-#[inline]
-pub fn to_vec3(v: &Vector3<f64>) -> Vec3 {
-    Vec3::new(v.x as f32, v.y as f32, v.z as f32)
-}
-
-/// glam f32 vector → nalgebra f64 vector.
-#[inline]
-pub fn to_vector3(v: Vec3) -> Vector3<f64> {
-    Vector3::new(v.x as f64, v.y as f64, v.z as f64)
-}
-
-/// nalgebra f64 unit quaternion → glam f32 quaternion.
-#[inline]
-pub fn to_quat(q: &UnitQuaternion<f64>) -> Quat {
-    Quat::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32)
-}
-
-/// glam f32 quaternion → nalgebra f64 unit quaternion.
-#[inline]
-pub fn to_unit_quaternion(q: Quat) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(Quaternion::new(q.w as f64, q.x as f64, q.y as f64, q.z as f64))
-}
+pub use nbv_core::convert::{to_quat, to_unit_quaternion, to_vec3, to_vector3};
 
 /// nalgebra isometry → Bevy transform.
 pub fn to_transform(iso: &Isometry3<f64>) -> bevy::transform::components::Transform {
@@ -45,6 +23,7 @@ pub fn to_isometry(t: &bevy::transform::components::Transform) -> Isometry3<f64>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
 
     #[test]
     fn round_trips() {
