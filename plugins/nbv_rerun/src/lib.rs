@@ -386,6 +386,7 @@ fn log_static_scene(
     rec: Res<Recorder>,
     truth: Res<Scene>,
     trial: Res<Trial>,
+    sensor: Single<&SensorCamera>,
     measure: Option<Res<nbv_sim::planner::ScoredMeasure>>,
     parts: Query<&ScenePart>,
     nodes: Query<(&NodeMarker, &Transform)>,
@@ -450,7 +451,7 @@ fn log_static_scene(
                 .with_colors([rerun::Color::from_rgb(255, 0, 255)]),
         ),
     );
-    warn_on_err("pinhole", s.log_static(paths::IMAGE, &pinhole(&trial.0.camera)));
+    warn_on_err("pinhole", s.log_static(paths::IMAGE, &pinhole(&sensor.intrinsics)));
     warn_on_err("annotations", s.log_static(paths::SEGMENTATION, &annotation_context()));
 }
 
@@ -581,30 +582,27 @@ fn quat_f32(q: &Quat) -> rerun::Quaternion {
 #[allow(clippy::too_many_arguments)]
 fn log_tick(
     rec: Res<Recorder>,
-    trial: Res<Trial>,
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
     perception: Res<Perception>,
     utility: Res<ViewUtility>,
     planner: Res<PlannerOutput>,
     log: Res<TrialLog>,
-    camera: Query<&GlobalTransform, With<SensorCamera>>,
+    camera: Single<(&SensorCamera, &GlobalTransform)>,
     tracked: Query<&TrackedNode>,
 ) {
     let s = &rec.stream;
     let k = log.records.len().saturating_sub(1);
-    let cam = &trial.0.camera;
-    let wh = [cam.width, cam.height];
-    for t in &camera {
-        let t = t.compute_transform();
-        warn_on_err(
-            "camera",
-            s.log(
-                paths::CAMERA,
-                &rerun::Transform3D::from_translation_rotation(t.translation.to_array(), quat_f32(&t.rotation)),
-            ),
-        );
-    }
+    let (sensor, pose) = *camera;
+    let wh = [sensor.intrinsics.width, sensor.intrinsics.height];
+    let t = pose.compute_transform();
+    warn_on_err(
+        "camera",
+        s.log(
+            paths::CAMERA,
+            &rerun::Transform3D::from_translation_rotation(t.translation.to_array(), quat_f32(&t.rotation)),
+        ),
+    );
     if let Some(f) = frame.0.as_ref() {
         if rec.log_images {
             let rgb: Vec<u8> = f.color.iter().flatten().copied().collect();

@@ -61,7 +61,7 @@ use nbv_sim::plant::NodeTruth;
 use nbv_sim::raycast::SceneRaycaster;
 use nbv_sim::scene::{Scene, SceneTruth, TARGET_HEIGHT_BAND_M};
 use nbv_sim::{
-    CurrentView, DetectionsThisView, NbvSet, NodeVisibilityThisView, Perception, SensorFrame, SimError,
+    CurrentView, DetectionsThisView, NbvSet, NodeVisibilityThisView, Perception, SensorCamera, SensorFrame, SimError,
     SupervisorSystems, Trial, TrialLog, TrialWarning, ViewRecord, ViewScoring, ViewUtility,
 };
 
@@ -492,6 +492,7 @@ pub fn reachable_node_ids(nodes: &[NodeTruth], region: &ScanRegion) -> Vec<u32> 
 /// ([`arm_can_view`]).
 fn reachable_nodes(
     trial: Res<Trial>,
+    sensor: Single<&SensorCamera>,
     truth: Res<Scene>,
     state: Res<ScanState>,
     reach: Res<Reachability>,
@@ -504,7 +505,7 @@ fn reachable_nodes(
     log.in_sight = log
         .reachable
         .iter()
-        .map(|&id| arm_can_see(&reach, &truth.nodes[id as usize], &truth.raycaster, &cfg.camera, &cfg.detector))
+        .map(|&id| arm_can_see(&reach, &truth.nodes[id as usize], &truth.raycaster, &sensor.intrinsics, &cfg.detector))
         .collect();
     // A node in sight from a probe the arm holds is viewable: only the others need the arm's
     // checks again.
@@ -585,14 +586,14 @@ fn sweep_region_constraints(
 
 /// Keeps every fused frame (after fusion) for the nodes' fine grids.
 fn log_frame(
-    trial: Res<Trial>,
+    sensor: Single<&SensorCamera>,
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
     mut state: ResMut<ScanState>,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
     let Some(f) = frame.0.as_ref() else { return };
-    let camera = trial.0.camera;
+    let camera = sensor.intrinsics;
     let labels = label_image(camera.pixel_count(), &detections.masks);
     let log = state.frames.get_or_insert_with(|| FrameLog::new(camera));
     if let Err(e) = log.push(f.pose, f.depth.clone(), &labels) {
@@ -618,12 +619,13 @@ struct SupervisorOutputs<'w> {
 fn supervise(
     trial: Res<Trial>,
     truth: Res<Scene>,
-    view: Single<&CurrentView>,
+    camera: Single<(&SensorCamera, &CurrentView)>,
     reach: Res<Reachability>,
     mut state: ResMut<ScanState>,
     mut outputs: SupervisorOutputs,
 ) {
     let cfg = &trial.0;
+    let (sensor, view) = *camera;
     // The view just taken belongs to the phase that chose it, before this tick changes it.
     state.phase_of_view = state.phase();
     outputs.suspended.0 = true;
@@ -634,14 +636,14 @@ fn supervise(
         if propose_sweep(&mut state, &reach, &mut outputs.out) {
             return;
         }
-        if propose_global_nbv(cfg, &mut state, &outputs.perception.grid, &reach, &mut outputs.out) {
+        if propose_global_nbv(cfg, &sensor.intrinsics, &mut state, &outputs.perception.grid, &reach, &mut outputs.out) {
             return;
         }
         if state.settings.local_views == 0 {
             state.finished = true;
             return;
         }
-        if visit_next(cfg, &view, &reach, &mut state, &mut outputs) {
+        if visit_next(cfg, view, &reach, &mut state, &mut outputs) {
             return;
         }
         // Nothing left to visit: the rest of the budget goes to a sweep, on the region's coarse
@@ -654,8 +656,13 @@ fn supervise(
         }
         state.resweep_done = true;
         if state.candidates.is_empty() {
-            state.sweep =
-                sweep_views(&state.region, state.plane_x_m, state.settings.sweep_standoff_m, remaining, &cfg.camera);
+            state.sweep = sweep_views(
+                &state.region,
+                state.plane_x_m,
+                state.settings.sweep_standoff_m,
+                remaining,
+                &sensor.intrinsics,
+            );
         } else {
             state.sweep.clear();
             state.global_left = remaining;
@@ -689,6 +696,7 @@ fn supervise(
 /// global view is left to take.
 fn propose_global_nbv(
     cfg: &TrialConfig,
+    intrinsics: &CameraIntrinsics,
     state: &mut ScanState,
     map: &VoxelGrid,
     reach: &Reachability,
@@ -700,7 +708,7 @@ fn propose_global_nbv(
         state.global_left -= 1;
         let mut scored: Vec<(f64, usize)> = Vec::with_capacity(state.candidates.len());
         for (i, c) in state.candidates.iter().enumerate() {
-            let request = UtilityRequest::new(map, &cfg.camera, c, &utility).value_only().with_measure(measure);
+            let request = UtilityRequest::new(map, intrinsics, c, &utility).value_only().with_measure(measure);
             // A candidate whose utility cannot be evaluated is not taken.
             let gain = out.evaluate_with(request).map_or(f64::NAN, |u| u.value);
             out.candidates.push((*c, gain));

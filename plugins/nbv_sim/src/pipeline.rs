@@ -356,11 +356,17 @@ fn result_of(trial: &TrialConfig, log: &TrialLog, completed: bool) -> TrialResul
     TrialResult { trial: trial.clone(), views: log.records.clone(), warnings: log.warnings.clone(), completed }
 }
 
-pub(crate) fn sense(trial: Res<Trial>, truth: Res<Scene>, view: Single<&CurrentView>, mut frame: ResMut<SensorFrame>) {
+pub(crate) fn sense(
+    trial: Res<Trial>,
+    truth: Res<Scene>,
+    camera: Single<(&SensorCamera, &CurrentView)>,
+    mut frame: ResMut<SensorFrame>,
+) {
     let cfg = &trial.0;
+    let (sensor, view) = *camera;
     frame.0 = Some(render_frame(
         &truth.raycaster,
-        &cfg.camera,
+        &sensor.intrinsics,
         &view.view.pose(),
         &cfg.depth_noise,
         nbv_core::seed::depth_noise_frame(cfg.seed, view.index as u64),
@@ -369,21 +375,20 @@ pub(crate) fn sense(trial: Res<Trial>, truth: Res<Scene>, view: Single<&CurrentV
 
 /// Measures every node's visibility in the frame just sensed.
 pub(crate) fn measure_visibility(
-    trial: Res<Trial>,
+    sensor: Single<&SensorCamera>,
     truth: Res<Scene>,
     frame: Res<SensorFrame>,
     mut visibility: ResMut<NodeVisibilityThisView>,
 ) {
-    visibility.0 = frame.0.as_ref().map_or_else(Vec::new, |f| node_visibility(f, &trial.0.camera, &truth.raycaster));
+    visibility.0 = frame.0.as_ref().map_or_else(Vec::new, |f| node_visibility(f, &sensor.intrinsics, &truth.raycaster));
 }
 
-/// What a detector looks at in a view: the trial, the scene, the view, its frame and the nodes'
-/// visibility in it.
+/// What a detector looks at in a view: the scene, the camera and its view, its frame and the
+/// nodes' visibility in it.
 #[derive(bevy::ecs::system::SystemParam)]
 pub(crate) struct SensedView<'w, 's> {
-    trial: Res<'w, Trial>,
     truth: Res<'w, Scene>,
-    view: Single<'w, 's, &'static CurrentView>,
+    camera: Single<'w, 's, (&'static SensorCamera, &'static CurrentView)>,
     frame: Res<'w, SensorFrame>,
     visibility: Res<'w, NodeVisibilityThisView>,
 }
@@ -394,12 +399,12 @@ pub(crate) fn detect(
     mut out: ResMut<DetectionsThisView>,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
-    let SensedView { trial, truth, view, frame, visibility } = sensed;
+    let SensedView { truth, camera, frame, visibility } = sensed;
     let Some(frame) = frame.0.as_ref() else { return };
-    let cfg = &trial.0;
+    let (sensor, view) = *camera;
     let input = DetectorInput {
         frame,
-        intrinsics: &cfg.camera,
+        intrinsics: &sensor.intrinsics,
         scene: &truth.raycaster,
         visibility: &visibility.0,
         frame_index: view.index as u64,
@@ -417,7 +422,7 @@ pub(crate) fn detect(
     };
     let localized = masks
         .iter()
-        .filter_map(|m| localize_mask(m, &frame.depth, &cfg.camera, &frame.pose, MIN_LOCALIZE_POINTS))
+        .filter_map(|m| localize_mask(m, &frame.depth, &sensor.intrinsics, &frame.pose, MIN_LOCALIZE_POINTS))
         .collect();
     *out = DetectionsThisView { masks, localized, track_ids: Vec::new() };
 }
@@ -442,7 +447,7 @@ pub(crate) struct ScoringChoice<'w> {
 /// this request ([`PlannerOutput::evaluated`]).
 pub(crate) fn score_view(
     trial: Res<Trial>,
-    view: Single<&CurrentView>,
+    camera: Single<(&SensorCamera, &CurrentView)>,
     perception: Res<Perception>,
     choice: ScoringChoice,
     planner: Res<PlannerOutput>,
@@ -454,8 +459,8 @@ pub(crate) fn score_view(
         *utility = ViewUtility::default();
         return;
     }
-    let cfg = &trial.0;
-    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &view.view, &cfg.utility)
+    let (sensor, view) = *camera;
+    let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &view.view, &trial.0.utility)
         .with_measure(measure.0)
         .value_only();
     // The value is the same bits with or without the image (the image is a pass of its own).
@@ -477,18 +482,17 @@ pub(crate) fn score_view(
 }
 
 pub(crate) fn fuse(
-    trial: Res<Trial>,
-    view: Single<&CurrentView>,
+    camera: Single<(&SensorCamera, &CurrentView)>,
     frame: Res<SensorFrame>,
     detections: Res<DetectionsThisView>,
     mut perception: ResMut<Perception>,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
     let Some(frame) = frame.0.as_ref() else { return };
-    let cfg = &trial.0;
-    let labels = label_image(cfg.camera.pixel_count(), &detections.masks);
+    let (sensor, view) = *camera;
+    let labels = label_image(sensor.intrinsics.pixel_count(), &detections.masks);
     let started = std::time::Instant::now();
-    match fuse_depth(&mut perception.grid, &cfg.camera, &frame.pose, &frame.depth, Some(&labels)) {
+    match fuse_depth(&mut perception.grid, &sensor.intrinsics, &frame.pose, &frame.depth, Some(&labels)) {
         Ok(stats) => debug!("view {}: fused in {:.1} ms: {stats:?}", view.index, started.elapsed().as_secs_f64() * 1e3),
         Err(e) => {
             warnings.write(TrialWarning::Fusion { view: view.index, error: e });
@@ -532,7 +536,8 @@ pub(crate) fn track(
 pub struct TrackedNode(pub nbv_core::tracker::Track);
 
 /// The RGB-D camera: an entity whose `Transform` is the optical frame's pose (x right, y down,
-/// z forward) at the current view, and whose intrinsics are the trial's.
+/// z forward) at the current view. Its intrinsics (the trial's, at spawn) are the ones every
+/// stage renders, detects, scores, fuses and plans with: systems read them here.
 #[derive(Component, Debug, Clone, Copy)]
 pub struct SensorCamera {
     /// Pinhole intrinsics and depth range.

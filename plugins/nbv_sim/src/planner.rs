@@ -262,6 +262,8 @@ pub struct PlannerInputs<'w, 's> {
     pub trial: Res<'w, Trial>,
     /// The view just taken (the camera entity's).
     pub view: Single<'w, 's, &'static CurrentView>,
+    /// The camera (its intrinsics).
+    pub sensor: Single<'w, 's, &'static crate::SensorCamera>,
     /// Voxel grid and node tracker.
     pub perception: Res<'w, Perception>,
     /// V^C and the ROI.

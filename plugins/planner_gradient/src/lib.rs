@@ -146,7 +146,7 @@ fn settle(state: &mut GradientState, step: &mut [f64; 6], taken: impl Fn(&[f64; 
 }
 
 fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut out: ResMut<PlannerOutput>) {
-    let PlannerInputs { trial, view, perception, constraints, reach } = inputs;
+    let PlannerInputs { trial, view, sensor, perception, constraints, reach } = inputs;
     let cfg = &trial.0;
     let current = anchored_view(&view.view, &perception.tracker, &constraints);
     let objective = match state.params.optimizer {
@@ -154,7 +154,7 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
         Optimizer::Adam { .. } => Objective::LogMean,
     };
     let utility_cfg = UtilityConfig { objective, ..cfg.utility };
-    let request = UtilityRequest::new(&perception.grid, &cfg.camera, &current, &utility_cfg);
+    let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &current, &utility_cfg);
     let request = request.with_measure(state.params.objective).with_prior_margin(state.params.prior_margin_m);
     let u = match out.evaluate_with(request) {
         Ok(u) => u,
