@@ -104,6 +104,7 @@ fn diagnose_view(
     trial: Res<Trial>,
     view: Single<&CurrentView>,
     perception: Res<Perception>,
+    tracked: nbv_sim::TrackedNodes,
     constraints: Res<ViewConstraints>,
     scene: Res<Scene>,
     mut state: ResMut<DiagnoseState>,
@@ -111,7 +112,7 @@ fn diagnose_view(
 ) {
     let cfg = &trial.0;
     let grid = &perception.grid;
-    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     let before = grid.roi_coverage();
     let drawn: Vec<_> = (0..state.candidates)
         .map(|_| {

@@ -101,7 +101,7 @@ impl ChannelDriver {
             index: view.index(),
             viewpoint: view.viewpoint(),
             records: view.records().to_vec(),
-            tracks: view.tracks().to_vec(),
+            tracks: view.tracks().iter().map(|t| (*t).clone()).collect(),
             target_track: view.target_track().map(|t| t.id),
             constraints: *view.constraints(),
             map: view.roi_map(self.map_margin),

@@ -176,28 +176,36 @@ pub struct NodeMatch {
 
 /// Matches `nodes` (true position and class) against `tracks`: for each node, its nearest track
 /// of the same class and whether that one lies within `radius_m`.
-pub fn match_nodes(
+pub fn match_nodes<T: std::borrow::Borrow<crate::tracker::Track>>(
     nodes: &[(Vector3<f64>, crate::class::NodeClass)],
-    tracks: &[crate::tracker::Track],
+    tracks: &[T],
     radius_m: f64,
 ) -> Vec<NodeMatch> {
     nodes
         .iter()
         .map(|(p, class)| {
-            let error_m =
-                tracks.iter().filter(|t| t.class() == *class).map(|t| (t.mean_m - p).norm()).min_by(f64::total_cmp);
+            let error_m = tracks
+                .iter()
+                .map(|t| t.borrow())
+                .filter(|t| t.class() == *class)
+                .map(|t| (t.mean_m - p).norm())
+                .min_by(f64::total_cmp);
             NodeMatch { error_m, found: error_m.is_some_and(|e| e <= radius_m) }
         })
         .collect()
 }
 
 /// Tracks that are no node of the plant: no node of the track's class lies within `radius_m`.
-pub fn false_tracks(
+pub fn false_tracks<T: std::borrow::Borrow<crate::tracker::Track>>(
     nodes: &[(Vector3<f64>, crate::class::NodeClass)],
-    tracks: &[crate::tracker::Track],
+    tracks: &[T],
     radius_m: f64,
 ) -> usize {
-    tracks.iter().filter(|t| !nodes.iter().any(|(p, c)| node_detected(&t.mean_m, t.class(), p, *c, radius_m))).count()
+    tracks
+        .iter()
+        .map(|t| t.borrow())
+        .filter(|t| !nodes.iter().any(|(p, c)| node_detected(&t.mean_m, t.class(), p, *c, radius_m)))
+        .count()
 }
 
 #[cfg(test)]
@@ -267,6 +275,8 @@ mod tests {
         assert!(!m[1].found && (m[1].error_m.unwrap() - 0.03).abs() < 1e-12);
         assert!(!m[2].found && (m[2].error_m.unwrap() - 0.99).abs() < 1e-12);
         assert_eq!(false_tracks(&nodes, &tracks, 0.02), 2);
-        assert!(match_nodes(&nodes, &[], 0.02).iter().all(|m| m.error_m.is_none() && !m.found));
+        assert!(match_nodes::<crate::tracker::Track>(&nodes, &[], 0.02)
+            .iter()
+            .all(|m| m.error_m.is_none() && !m.found));
     }
 }

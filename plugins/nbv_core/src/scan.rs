@@ -217,8 +217,8 @@ pub fn viewing_probes(
 /// `visited_radius_m` from every ROI already visited, the one whose start camera (its mean plus
 /// `start_offset_m`) is nearest the camera at `camera_m` (nearest neighbour keeps the arm's path
 /// short); ties go to the older track.
-pub fn next_node<'a>(
-    tracks: &'a [Track],
+pub fn next_node<'a, T: std::borrow::Borrow<Track>>(
+    tracks: &'a [T],
     visited_m: &[Vector3<f64>],
     visited_radius_m: f64,
     region: &ScanRegion,
@@ -227,6 +227,7 @@ pub fn next_node<'a>(
 ) -> Option<&'a Track> {
     tracks
         .iter()
+        .map(|t| t.borrow())
         .filter(|t| region.contains(&t.mean_m))
         .filter(|t| visited_m.iter().all(|v| (v - t.mean_m).norm() > visited_radius_m))
         .min_by(|a, b| {

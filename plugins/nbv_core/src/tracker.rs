@@ -13,6 +13,8 @@
 //! start new tracks. The class is not used for gating, because the detector confuses classes now
 //! and then; the majority vote over all associated detections decides the label.
 
+use std::borrow::Borrow;
+
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -95,7 +97,8 @@ impl Track {
     }
 }
 
-/// A Kalman filter bank over all nodes seen so far.
+/// A Kalman filter bank over all nodes seen so far, holding its tracks itself (for a caller
+/// without a world; the simulation keeps each track on an entity and calls [`update_tracks`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct NodeTracker {
     params: TrackerParams,
@@ -115,75 +118,96 @@ impl NodeTracker {
 
     /// Associates and fuses one frame of detections; returns the track id of each detection.
     pub fn update(&mut self, detections: &[Detection3d]) -> Result<Vec<u32>, CoreError> {
-        for d in detections {
-            if !d.position_m.iter().all(|v| v.is_finite()) || !d.variance_along_view_m2.is_finite() {
-                return Err(CoreError::InvalidInput(format!("detection is not finite: {d:?}")));
-            }
-        }
-        let p = self.params;
-        let covs: Vec<Matrix3<f64>> =
-            detections.iter().map(|d| d.covariance(p.lateral_sigma_m, p.min_sigma_m)).collect();
-        let mut pairs = Vec::new();
-        for (ti, t) in self.tracks.iter().enumerate() {
-            for (di, d) in detections.iter().enumerate() {
-                let r = d.position_m - t.mean_m;
-                if r.norm() > p.max_distance_m {
-                    continue;
-                }
-                let Some(s_inv) = (t.covariance + covs[di]).try_inverse() else { continue };
-                let m2 = (r.transpose() * s_inv * r)[0];
-                if m2 <= p.gate_mahalanobis2 {
-                    pairs.push((m2, ti, di));
-                }
-            }
-        }
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
-        let mut track_used = vec![false; self.tracks.len()];
-        let mut assigned: Vec<Option<usize>> = vec![None; detections.len()];
-        for (_, ti, di) in pairs {
-            if !track_used[ti] && assigned[di].is_none() {
-                track_used[ti] = true;
-                assigned[di] = Some(ti);
-            }
-        }
-        let mut ids = Vec::with_capacity(detections.len());
-        for (di, d) in detections.iter().enumerate() {
-            let vote = d.class.index();
-            match assigned[di] {
-                Some(ti) => {
-                    let t = &mut self.tracks[ti];
-                    // Kalman update with H = I: K = Σ (Σ + R)⁻¹.
-                    let s = t.covariance + covs[di];
-                    let k = t.covariance * s.try_inverse().unwrap_or_else(Matrix3::zeros);
-                    t.mean_m += k * (d.position_m - t.mean_m);
-                    let ik = Matrix3::identity() - k;
-                    // Joseph form keeps Σ symmetric positive definite.
-                    t.covariance = ik * t.covariance * ik.transpose() + k * covs[di] * k.transpose();
-                    t.votes[vote] += 1;
-                    t.updates += 1;
-                    ids.push(t.id);
-                }
-                None => {
-                    let id = self.tracks.len() as u32;
-                    let mut votes = [0; 2];
-                    votes[vote] = 1;
-                    self.tracks.push(Track { id, mean_m: d.position_m, covariance: covs[di], votes, updates: 1 });
-                    ids.push(id);
-                }
-            }
-        }
+        let mut tracks: Vec<&mut Track> = self.tracks.iter_mut().collect();
+        let (ids, started) = update_tracks(&self.params, &mut tracks, detections)?;
+        self.tracks.extend(started);
         Ok(ids)
     }
 
     /// The track nearest to `expected_m` within `radius_m` (the target node's track).
     pub fn nearest(&self, expected_m: &Vector3<f64>, radius_m: f64) -> Option<&Track> {
-        self.tracks
-            .iter()
-            .map(|t| ((t.mean_m - expected_m).norm(), t))
-            .filter(|(d, _)| *d <= radius_m)
-            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.id.cmp(&b.1.id)))
-            .map(|(_, t)| t)
+        nearest(&self.tracks, expected_m, radius_m)
     }
+}
+
+/// Associates one frame of detections with `tracks` (ids 0..n, in id order) and fuses them
+/// in place; returns the track id of each detection and the tracks the unassigned detections
+/// start (ids n, n + 1, …), for the caller to keep. Nothing changes when a detection is not
+/// finite.
+pub fn update_tracks(
+    params: &TrackerParams,
+    tracks: &mut [&mut Track],
+    detections: &[Detection3d],
+) -> Result<(Vec<u32>, Vec<Track>), CoreError> {
+    for d in detections {
+        if !d.position_m.iter().all(|v| v.is_finite()) || !d.variance_along_view_m2.is_finite() {
+            return Err(CoreError::InvalidInput(format!("detection is not finite: {d:?}")));
+        }
+    }
+    let p = *params;
+    let covs: Vec<Matrix3<f64>> = detections.iter().map(|d| d.covariance(p.lateral_sigma_m, p.min_sigma_m)).collect();
+    let mut pairs = Vec::new();
+    for (ti, t) in tracks.iter().enumerate() {
+        for (di, d) in detections.iter().enumerate() {
+            let r = d.position_m - t.mean_m;
+            if r.norm() > p.max_distance_m {
+                continue;
+            }
+            let Some(s_inv) = (t.covariance + covs[di]).try_inverse() else { continue };
+            let m2 = (r.transpose() * s_inv * r)[0];
+            if m2 <= p.gate_mahalanobis2 {
+                pairs.push((m2, ti, di));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let mut track_used = vec![false; tracks.len()];
+    let mut assigned: Vec<Option<usize>> = vec![None; detections.len()];
+    for (_, ti, di) in pairs {
+        if !track_used[ti] && assigned[di].is_none() {
+            track_used[ti] = true;
+            assigned[di] = Some(ti);
+        }
+    }
+    let mut ids = Vec::with_capacity(detections.len());
+    let mut started = Vec::new();
+    for (di, d) in detections.iter().enumerate() {
+        let vote = d.class.index();
+        match assigned[di] {
+            Some(ti) => {
+                let t = &mut *tracks[ti];
+                // Kalman update with H = I: K = Σ (Σ + R)⁻¹.
+                let s = t.covariance + covs[di];
+                let k = t.covariance * s.try_inverse().unwrap_or_else(Matrix3::zeros);
+                t.mean_m += k * (d.position_m - t.mean_m);
+                let ik = Matrix3::identity() - k;
+                // Joseph form keeps Σ symmetric positive definite.
+                t.covariance = ik * t.covariance * ik.transpose() + k * covs[di] * k.transpose();
+                t.votes[vote] += 1;
+                t.updates += 1;
+                ids.push(t.id);
+            }
+            None => {
+                let id = (tracks.len() + started.len()) as u32;
+                let mut votes = [0; 2];
+                votes[vote] = 1;
+                started.push(Track { id, mean_m: d.position_m, covariance: covs[di], votes, updates: 1 });
+                ids.push(id);
+            }
+        }
+    }
+    Ok((ids, started))
+}
+
+/// Of `tracks`, the one nearest to `expected_m` within `radius_m` (ties to the older track).
+pub fn nearest<'a, T: Borrow<Track>>(tracks: &'a [T], expected_m: &Vector3<f64>, radius_m: f64) -> Option<&'a Track> {
+    tracks
+        .iter()
+        .map(|t| t.borrow())
+        .map(|t| ((t.mean_m - expected_m).norm(), t))
+        .filter(|(d, _)| *d <= radius_m)
+        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.id.cmp(&b.1.id)))
+        .map(|(_, t)| t)
 }
 
 #[cfg(test)]

@@ -62,7 +62,7 @@ use nbv_sim::raycast::SceneRaycaster;
 use nbv_sim::scene::{Scene, SceneTruth, TARGET_HEIGHT_BAND_M};
 use nbv_sim::{
     CurrentView, DetectionsThisView, NbvSet, NodeVisibilityThisView, Perception, SensorCamera, SensorFrame, SimError,
-    SupervisorSystems, Trial, TrialLog, TrialWarning, ViewRecord, ViewScoring, ViewUtility,
+    SupervisorSystems, TrackedNodes, Trial, TrialLog, TrialWarning, ViewRecord, ViewScoring, ViewUtility,
 };
 
 /// A node counts as localised within this distance of the truth, with its class (as in trials).
@@ -604,8 +604,9 @@ fn log_frame(
 /// What the supervisor changes when it moves to a node: the map, the constraints, the planner's
 /// turn and output.
 #[derive(bevy::ecs::system::SystemParam)]
-struct SupervisorOutputs<'w> {
+struct SupervisorOutputs<'w, 's> {
     perception: ResMut<'w, Perception>,
+    tracked: TrackedNodes<'w, 's>,
     constraints: ResMut<'w, ViewConstraints>,
     out: ResMut<'w, PlannerOutput>,
     suspended: ResMut<'w, PlannerSuspended>,
@@ -770,13 +771,10 @@ fn visit_next(
     state: &mut ScanState,
     outputs: &mut SupervisorOutputs,
 ) -> bool {
-    let sigma_of = |perception: &Perception| {
-        let roi = *perception.grid.roi();
-        target_track(&perception.tracker, &roi).map(|t| t.sigma_m())
-    };
     if let Some(mut visit) = state.current.take() {
         visit.views = view.index + 1 - visit.first_view;
-        visit.sigma_m = sigma_of(&outputs.perception);
+        let roi = *outputs.perception.grid.roi();
+        visit.sigma_m = target_track(&outputs.tracked.tracks(), &roi).map(|t| t.sigma_m());
         let sharp = visit.sigma_m.is_some_and(|s| s <= state.settings.local_sigma_m);
         if !sharp && visit.views <= state.settings.local_views {
             state.current = Some(visit);
@@ -789,7 +787,7 @@ fn visit_next(
     let offset = cfg.start_camera_offset_m;
     let visited_radius = cfg.roi_edge_m / 2.0;
     loop {
-        let tracks = outputs.perception.tracker.tracks();
+        let tracks = outputs.tracked.tracks();
         // A track already as sharp as a visit would make it needs no visit.
         let unsettled: Vec<_> = tracks.iter().filter(|t| t.sigma_m() > state.settings.local_sigma_m).cloned().collect();
         let next = next_node(&unsettled, &state.visited_m, visited_radius, &state.region, &view.view.camera_m, &offset)
@@ -885,6 +883,7 @@ struct EvaluatedView<'w, 's> {
     truth: Res<'w, Scene>,
     view: Single<'w, 's, &'static CurrentView>,
     perception: Res<'w, Perception>,
+    tracked: TrackedNodes<'w, 's>,
     visibility: Res<'w, NodeVisibilityThisView>,
     detections: Res<'w, DetectionsThisView>,
     utility: Res<'w, ViewUtility>,
@@ -900,7 +899,8 @@ fn evaluate_scan(
     mut commands: Commands,
     mut exit: MessageWriter<AppExit>,
 ) {
-    let EvaluatedView { trial, truth, view, perception, visibility, detections, utility } = seen;
+    let EvaluatedView { trial, truth, view, perception, tracked, visibility, detections, utility } = seen;
+    let tracks = tracked.tracks();
     let cfg = &trial.0;
     let k = view.index;
     log.trajectory.push(view.view);
@@ -912,7 +912,7 @@ fn evaluate_scan(
             (n.position_m, n.class)
         })
         .collect();
-    let matched = match_nodes(&nodes, perception.tracker.tracks(), DETECTION_RADIUS_M);
+    let matched = match_nodes(&nodes, &tracks, DETECTION_RADIUS_M);
     let found = matched.iter().filter(|m| m.found).count();
     for (first, m) in scan_log.first_found.iter_mut().zip(&matched) {
         if m.found && first.is_none() {
@@ -927,11 +927,11 @@ fn evaluate_scan(
     }
     let phase = state.phase_of_view;
     let roi = *perception.grid.roi();
-    let track = target_track(&perception.tracker, &roi);
+    let track = target_track(&tracks, &roi);
     scan_log.views.push(ScanViewRecord {
         view: k,
         phase,
-        tracks: perception.tracker.tracks().len(),
+        tracks: tracks.len(),
         found,
         path_m: log.camera_path_m,
         utility_calls: log.calls_before_tick(),
@@ -987,6 +987,7 @@ fn record_scan(
     trial: Res<Trial>,
     state: Res<ScanState>,
     perception: Res<Perception>,
+    tracked: TrackedNodes,
     log: Res<TrialLog>,
 ) {
     let s = &rec.stream;
@@ -996,7 +997,7 @@ fn record_scan(
             warn!("scan recording: {what}: {e}");
         }
     };
-    let f = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+    let f = |v: &Vector3<f64>| nbv_core::convert::to_vec3(v).to_array();
     match &state.current {
         Some(_) => {
             let roi = perception.grid.roi();
@@ -1014,10 +1015,9 @@ fn record_scan(
     }
     // The supervisor's rule: a track within half an ROI edge of a visited centre is covered.
     let radius = trial.0.roi_edge_m / 2.0;
-    let queued: Vec<_> = perception
-        .tracker
+    let queued: Vec<_> = tracked
         .tracks()
-        .iter()
+        .into_iter()
         .filter(|t| state.region.contains(&t.mean_m) && t.sigma_m() > state.settings.local_sigma_m)
         .filter(|t| state.visited_m.iter().all(|v| (v - t.mean_m).norm() > radius))
         .collect();
@@ -1124,14 +1124,13 @@ impl ScanReport {
         let truth = world.get_resource::<Scene>()?;
         let state = world.get_resource::<ScanState>()?;
         let scan_log = world.get_resource::<ScanLog>()?;
-        let perception = world.get_resource::<Perception>()?;
         let trial = world.get_resource::<Trial>()?;
-        let tracks = perception.tracker.tracks();
+        let tracks = nbv_sim::tracks_in(world);
         let all: Vec<(Vector3<f64>, NodeClass)> = truth.nodes.iter().map(|n| (n.position_m, n.class)).collect();
         let reachable: Vec<&NodeTruth> = scan_log.reachable.iter().map(|&id| &truth.nodes[id as usize]).collect();
         let matched = match_nodes(
             &reachable.iter().map(|n| (n.position_m, n.class)).collect::<Vec<_>>(),
-            tracks,
+            &tracks,
             DETECTION_RADIUS_M,
         );
         let coverage = cube_coverage(state.frames(), &reachable, &trial.0);
@@ -1158,7 +1157,7 @@ impl ScanReport {
             settings: state.settings,
             nodes,
             tracks: tracks.len(),
-            false_tracks: false_tracks(&all, tracks, DETECTION_RADIUS_M),
+            false_tracks: false_tracks(&all, &tracks, DETECTION_RADIUS_M),
             visits: state.visits().cloned().collect(),
             views: scan_log.views.clone(),
             frame_log_bytes: state.frames().map_or(0, |f| f.bytes()),

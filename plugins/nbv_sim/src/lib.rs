@@ -31,9 +31,9 @@ pub use nbv_scene::{
 };
 
 pub use pipeline::{
-    view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused, MoveRequested,
-    NodeVisibilityThisView, Perception, Refusal, SceneContact, SensorCamera, SensorFrame, TrackedNode, TrialLog,
-    TrialResult, TrialWarning, ViewRecord, ViewScoring, ViewTick, ViewUtility,
+    tracks_in, view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused,
+    MoveRequested, NodeVisibilityThisView, Perception, Refusal, SceneContact, SensorCamera, SensorFrame, TrackedNode,
+    TrackedNodes, TrackerSettings, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewScoring, ViewTick, ViewUtility,
 };
 
 use config::TrialConfig;
@@ -192,7 +192,8 @@ impl Plugin for NbvSimPlugin {
         app.configure_sets(Update, (NbvSet::Move, view_stages.chain().run_if(view_tick)).chain())
             .configure_sets(PostUpdate, NbvSet::Record.after(bevy::transform::TransformSystems::Propagate))
             .insert_resource(constraints)
-            .insert_resource(Perception { grid, tracker: nbv_core::tracker::NodeTracker::new(Default::default()) })
+            .insert_resource(Perception { grid })
+            .init_resource::<TrackerSettings>()
             .insert_resource(ActiveDetector(Box::new(detector)))
             .insert_resource(truth)
             .insert_resource(Trial(cfg))

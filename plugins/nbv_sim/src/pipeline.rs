@@ -9,7 +9,7 @@ use nbv_core::fusion::fuse_depth;
 use nbv_core::grid::VoxelGrid;
 use nbv_core::metrics::{node_detected, reconstruction_f1};
 use nbv_core::motion::MotionFailure;
-use nbv_core::tracker::{Detection3d, NodeTracker};
+use nbv_core::tracker::{update_tracks, Detection3d, Track, TrackerParams};
 use nbv_core::utility::{GainImage, Utility, UtilityRequest};
 use nbv_core::CoreError;
 
@@ -108,13 +108,44 @@ pub struct DetectionsThisView {
     pub track_ids: Vec<u32>,
 }
 
-/// The map state: voxel grid and node tracker.
+/// The map: the 4D voxel grid. (The node tracker's tracks are entities, [`TrackedNode`].)
 #[derive(Resource)]
 pub struct Perception {
     /// The 4D voxel grid.
     pub grid: VoxelGrid,
-    /// The node tracker.
-    pub tracker: NodeTracker,
+}
+
+/// The node tracker's settings: its gate, distance cap and measurement noise.
+#[derive(Resource, Debug, Clone, Copy, Default)]
+pub struct TrackerSettings(pub TrackerParams);
+
+/// The tracked nodes, read as the tracker's tracks: what planners, the scan, the evaluation and
+/// the recorder read ([`TrackedNode`] entities, the one copy of each track).
+#[derive(bevy::ecs::system::SystemParam)]
+pub struct TrackedNodes<'w, 's> {
+    nodes: Query<'w, 's, &'static TrackedNode>,
+}
+
+impl TrackedNodes<'_, '_> {
+    /// Every track, in id order (the order they started).
+    pub fn tracks(&self) -> Vec<&Track> {
+        sorted_tracks(self.nodes.iter())
+    }
+}
+
+/// The tracks of a world's [`TrackedNode`] entities, in id order (for code holding the world,
+/// such as a scan's report once the app has run).
+pub fn tracks_in(world: &World) -> Vec<&Track> {
+    match world.try_query::<&TrackedNode>() {
+        Some(mut query) => sorted_tracks(query.iter(world)),
+        None => Vec::new(),
+    }
+}
+
+fn sorted_tracks<'a>(nodes: impl Iterator<Item = &'a TrackedNode>) -> Vec<&'a Track> {
+    let mut tracks: Vec<&Track> = nodes.map(|n| &n.0).collect();
+    tracks.sort_by_key(|t| t.id);
+    tracks
 }
 
 /// Every node's true visibility in this view's frame (pixels seen and unoccluded), measured once
@@ -500,38 +531,33 @@ pub(crate) fn fuse(
     }
 }
 
-/// Updates the node tracker with this view's detections and its tracks' entities: one
-/// [`TrackedNode`] per track, spawned when the track starts and set to its state every view.
-/// This system owns both; the tracker never ends a track, so neither ends an entity.
+/// Runs the node tracker on this view's detections over the [`TrackedNode`] entities: fuses
+/// the detections into the tracks they join and spawns an entity for each track that starts.
+/// This system owns the entities; the tracker never ends a track, so none is despawned.
 pub(crate) fn track(
-    mut perception: ResMut<Perception>,
+    settings: Res<TrackerSettings>,
     mut detections: ResMut<DetectionsThisView>,
-    mut track_entities: Local<Vec<Entity>>,
     mut nodes: Query<&mut TrackedNode>,
     mut commands: Commands,
     mut warnings: MessageWriter<TrialWarning>,
 ) {
-    match perception.tracker.update(&detections.localized) {
-        Ok(ids) => detections.track_ids = ids,
+    let mut tracks: Vec<&mut Track> = nodes.iter_mut().map(|n| &mut n.into_inner().0).collect();
+    tracks.sort_by_key(|t| t.id);
+    match update_tracks(&settings.0, &mut tracks, &detections.localized) {
+        Ok((ids, started)) => {
+            detections.track_ids = ids;
+            for track in started {
+                commands.spawn((Name::new(format!("track {}", track.id)), TrackedNode(track)));
+            }
+        }
         Err(e) => {
             warnings.write(TrialWarning::Tracker(e));
         }
     }
-    // The tracker keeps its tracks in the order they started, so track i is entity i.
-    let tracks = perception.tracker.tracks();
-    for (entity, track) in track_entities.iter().zip(tracks) {
-        if let Ok(mut node) = nodes.get_mut(*entity) {
-            node.0 = track.clone();
-        }
-    }
-    for track in &tracks[track_entities.len()..] {
-        track_entities
-            .push(commands.spawn((Name::new(format!("track {}", track.id)), TrackedNode(track.clone()))).id());
-    }
 }
 
-/// A tracked node: an entity per track of the node tracker, owned by the track stage, which
-/// spawns it when the track starts and sets it to the track's state every view.
+/// A tracked node: the one copy of a track of the node tracker, owned by the track stage,
+/// which spawns it when the track starts and fuses every detection that joins it.
 #[derive(Component, Debug, Clone)]
 pub struct TrackedNode(pub nbv_core::tracker::Track);
 
@@ -655,6 +681,7 @@ pub(crate) fn measure_view(
     truth: Res<Scene>,
     view: Single<&CurrentView>,
     perception: Res<Perception>,
+    tracked: TrackedNodes,
     visibility: Res<NodeVisibilityThisView>,
     detections: Res<DetectionsThisView>,
     utility: Res<ViewUtility>,
@@ -672,11 +699,11 @@ pub(crate) fn measure_view(
         F1_CUBE_EDGE_M,
         cfg.grid_resolution_m,
     );
-    let track = target_track(&perception.tracker, &truth.roi);
-    let detected =
-        perception.tracker.tracks().iter().any(|t| {
-            node_detected(&t.mean_m, t.class(), &truth.target.position_m, truth.target.class, DETECTION_RADIUS_M)
-        });
+    let tracks = tracked.tracks();
+    let track = target_track(&tracks, &truth.roi);
+    let detected = tracks
+        .iter()
+        .any(|t| node_detected(&t.mean_m, t.class(), &truth.target.position_m, truth.target.class, DETECTION_RADIUS_M));
     let visible = visibility.0.iter().find(|v| v.node == truth.target.id).map_or(0.0, |v| v.fraction());
     let record = ViewRecord {
         view: k,

@@ -1,7 +1,7 @@
 //! The planner API: what a planner plugin reads and writes.
 //!
 //! A planner is a Bevy plugin that adds its systems to [`crate::NbvSet::Plan`] with the run
-//! condition [`planning_needed`]. It reads [`crate::Perception`] (voxel grid and tracker),
+//! condition [`planning_needed`]. It reads [`crate::Perception`] (the voxel grid), the tracks ([`crate::TrackedNodes`]),
 //! the camera entity's [`crate::CurrentView`] and [`ViewConstraints`], and writes its proposal for the next view into
 //! [`PlannerOutput`]. Utility evaluations go through [`PlannerOutput::evaluate`] so they are
 //! counted (the paper's "ray-tracing calls").
@@ -17,7 +17,9 @@ use nalgebra::Vector3;
 
 use nbv_core::camera::{CameraIntrinsics, Viewpoint};
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
-use nbv_core::tracker::{NodeTracker, Track};
+use std::borrow::Borrow;
+
+use nbv_core::tracker::{nearest, Track};
 use nbv_core::utility::{GainMeasure, RequestKey, Utility, UtilityConfig, UtilityRequest};
 use nbv_core::CoreError;
 
@@ -264,8 +266,10 @@ pub struct PlannerInputs<'w, 's> {
     pub view: Single<'w, 's, &'static CurrentView>,
     /// The camera (its intrinsics).
     pub sensor: Single<'w, 's, &'static crate::SensorCamera>,
-    /// Voxel grid and node tracker.
+    /// The voxel grid.
     pub perception: Res<'w, Perception>,
+    /// The tracked nodes.
+    pub tracked: crate::TrackedNodes<'w, 's>,
     /// V^C and the ROI.
     pub constraints: Res<'w, ViewConstraints>,
     /// The carrier's motion check.
@@ -293,8 +297,8 @@ pub fn planning_needed(view: Single<&CurrentView>, trial: Res<Trial>, suspended:
 }
 
 /// The tracker's track of the target: the one nearest the ROI centre and inside the ROI.
-pub fn target_track<'a>(tracker: &'a NodeTracker, roi: &Roi) -> Option<&'a Track> {
-    tracker.nearest(&roi.centre_m, roi.edge_m * 0.5 * 3f64.sqrt()).filter(|t| roi.contains(&t.mean_m))
+pub fn target_track<'a, T: Borrow<Track>>(tracks: &'a [T], roi: &Roi) -> Option<&'a Track> {
+    nearest(tracks, &roi.centre_m, roi.edge_m * 0.5 * 3f64.sqrt()).filter(|t| roi.contains(&t.mean_m))
 }
 
 /// A planner's own random stream, seeded from the trial seed and the planner's tag
@@ -369,8 +373,8 @@ pub fn draw_candidate(
 
 /// The current view with p_t moved to the target track's estimate once the tracker has one
 /// (paper §IV-E: the target node's position is assigned to p_t), kept inside the ROI.
-pub fn anchored_view(current: &Viewpoint, tracker: &NodeTracker, constraints: &ViewConstraints) -> Viewpoint {
-    match target_track(tracker, &constraints.roi) {
+pub fn anchored_view<T: Borrow<Track>>(current: &Viewpoint, tracks: &[T], constraints: &ViewConstraints) -> Viewpoint {
+    match target_track(tracks, &constraints.roi) {
         Some(t) => constraints.project(&Viewpoint::new(current.camera_m, t.mean_m)),
         None => constraints.project(current),
     }

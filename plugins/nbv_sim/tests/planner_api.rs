@@ -127,16 +127,14 @@ fn tracked_nodes_and_the_camera_are_entities_of_the_world() {
     let mut entities: Vec<nbv_core::tracker::Track> =
         world.query::<&nbv_sim::TrackedNode>().iter(world).map(|n| n.0.clone()).collect();
     entities.sort_unstable_by_key(|t| t.id);
-    let tracker = world.resource::<nbv_sim::Perception>().tracker.tracks().to_vec();
-    assert!(!tracker.is_empty(), "the plant's nodes are tracked");
-    assert_eq!(entities.len(), tracker.len(), "one entity per track");
-    for (e, t) in entities.iter().zip(&tracker) {
-        assert_eq!(
-            (e.id, e.mean_m, e.covariance, e.votes, e.updates),
-            (t.id, t.mean_m, t.covariance, t.votes, t.updates),
-            "as of the last view"
-        );
-    }
+    assert!(!entities.is_empty(), "the plant's nodes are tracked");
+    // The entities are the tracks, numbered as they started, each fused at least once.
+    assert!(entities.iter().enumerate().all(|(i, t)| t.id as usize == i && t.updates >= 1), "{entities:?}");
+    assert_eq!(nbv_sim::tracks_in(world).into_iter().cloned().collect::<Vec<_>>(), entities);
+    // The record's target σ is read from them.
+    let roi = world.resource::<nbv_sim::scene::Scene>().roi;
+    let target = nbv_sim::planner::target_track(&entities, &roi);
+    assert_eq!(result.views.last().unwrap().target_sigma_m, target.map(|t| t.sigma_m()));
     let truth = world.resource::<nbv_sim::scene::Scene>().clone();
     assert_eq!(
         world.query::<&nbv_sim::scene::ScenePart>().iter(world).count(),

@@ -166,6 +166,7 @@ pub struct PlanningView<'a> {
     view: Viewpoint,
     index: usize,
     perception: &'a Perception,
+    tracks: Vec<&'a Track>,
     constraints: &'a ViewConstraints,
     reach: &'a Reachability,
     log: &'a TrialLog,
@@ -192,6 +193,7 @@ impl<'a> PlanningView<'a> {
             view: inputs.view.view,
             index: inputs.view.index,
             perception: &inputs.perception,
+            tracks: inputs.tracked.tracks(),
             constraints: &inputs.constraints,
             reach: &inputs.reach,
             log,
@@ -223,13 +225,13 @@ impl PlanningView<'_> {
     }
 
     /// The node tracker's tracks, in the order they started.
-    pub fn tracks(&self) -> &[Track] {
-        self.perception.tracker.tracks()
+    pub fn tracks(&self) -> &[&Track] {
+        &self.tracks
     }
 
     /// The track the planners take for the target (nearest the ROI centre, inside the ROI).
     pub fn target_track(&self) -> Option<&Track> {
-        target_track(&self.perception.tracker, &self.constraints.roi)
+        target_track(&self.tracks, &self.constraints.roi)
     }
 
     /// V^C and the ROI.

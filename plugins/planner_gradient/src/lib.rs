@@ -146,9 +146,9 @@ fn settle(state: &mut GradientState, step: &mut [f64; 6], taken: impl Fn(&[f64; 
 }
 
 fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut out: ResMut<PlannerOutput>) {
-    let PlannerInputs { trial, view, sensor, perception, constraints, reach } = inputs;
+    let PlannerInputs { trial, view, sensor, perception, tracked, constraints, reach } = inputs;
     let cfg = &trial.0;
-    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     let objective = match state.params.optimizer {
         Optimizer::Ascent { .. } => Objective::Sum,
         Optimizer::Adam { .. } => Objective::LogMean,

@@ -46,8 +46,8 @@ impl Plugin for RandomPlannerPlugin {
 }
 
 fn plan_random(inputs: PlannerInputs, mut rng: ResMut<PlannerRng>, mut out: ResMut<PlannerOutput>) {
-    let PlannerInputs { view, perception, constraints, reach, .. } = inputs;
-    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let PlannerInputs { view, tracked, constraints, reach, .. } = inputs;
+    let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     for _ in 0..MAX_MOTION_TRIES {
         let candidate = draw_candidate(&mut rng.0, &current, &constraints, RADIUS_M);
         out.candidates.push((candidate, f64::NAN));

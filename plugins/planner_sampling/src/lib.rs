@@ -76,9 +76,9 @@ fn plan_sampling(
     mut rng: ResMut<PlannerRng>,
     mut out: ResMut<PlannerOutput>,
 ) {
-    let PlannerInputs { trial, view, sensor, perception, constraints, reach } = inputs;
+    let PlannerInputs { trial, view, sensor, perception, tracked, constraints, reach } = inputs;
     let cfg = &trial.0;
-    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     for _ in 0..state.params.candidates {
         let c = draw_candidate(&mut rng.0, &current, &constraints, RADIUS_M);
         let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &c, &cfg.utility).value_only();

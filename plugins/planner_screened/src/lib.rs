@@ -303,10 +303,10 @@ fn plan_screened(
     mut rng: ResMut<PlannerRng>,
     mut out: ResMut<PlannerOutput>,
 ) {
-    let PlannerInputs { trial, view, sensor, perception, constraints, reach } = inputs;
+    let PlannerInputs { trial, view, sensor, perception, tracked, constraints, reach } = inputs;
     let cfg = &trial.0;
     let params = state.params;
-    let current = anchored_view(&view.view, &perception.tracker, &constraints);
+    let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     let mut stay_gain = None;
     let mut roi_rays = 0;
     let (grid, objective) = (&perception.grid, params.objective);
