@@ -4,8 +4,11 @@ use std::path::Path;
 use std::sync::Arc;
 
 use bevy::prelude::*;
-use bevy_rapier3d::parry::bounding_volume::BoundingVolume;
-use bevy_rapier3d::prelude::Collider;
+use bevy_rapier3d::plugin::{RapierBevyComponentApply, RapierTransformPropagateSet};
+use bevy_rapier3d::prelude::{
+    ActiveCollisionTypes, ActiveEvents, Collider, CollidingEntities, CollisionGroups, Group, NoUserData, PhysicsSet,
+    RapierPhysicsPlugin, Sensor, TimestepMode,
+};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use nbv_core::camera::Viewpoint;
@@ -159,12 +162,37 @@ impl Plugin for ArmPlugin {
             .add_systems(Startup, (spawn_arm(state), log_setup_warnings))
             .add_systems(
                 Update,
-                (drive_arm, update_links, update_reachability, monitor_scene_contacts)
-                    .chain()
-                    .in_set(NbvSet::Move)
-                    .in_set(CarrierSystems),
+                (drive_arm, update_links, update_reachability).chain().in_set(NbvSet::Move).in_set(CarrierSystems),
+            )
+            .add_systems(
+                Update,
+                monitor_scene_contacts.after(PhysicsSet::Writeback).in_set(NbvSet::Move).in_set(CarrierSystems),
             );
+        add_contact_detection(app, self.tick_s);
     }
+}
+
+/// Runs bevy_rapier3d's pipeline in the arm's move, between the links' update and the contact
+/// monitor, so that the contacts a move makes are found in the tick it makes them: rapier syncs
+/// the colliders from the entities' `GlobalTransform`s (propagating them itself), steps (no
+/// rigid bodies, so no dynamics: only its broad and narrow phases), and writes the links'
+/// `CollidingEntities`.
+fn add_contact_detection(app: &mut App, tick_s: f64) {
+    type Rapier = RapierPhysicsPlugin<NoUserData>;
+    app.add_plugins(Rapier::default().with_default_system_setup(false))
+        .insert_resource(TimestepMode::Fixed { dt: tick_s as f32, substeps: 1 })
+        .configure_sets(
+            Update,
+            (PhysicsSet::SyncBackend, PhysicsSet::StepSimulation, PhysicsSet::Writeback)
+                .chain()
+                .after(update_links)
+                .in_set(NbvSet::Move),
+        )
+        .configure_sets(Update, RapierTransformPropagateSet.in_set(PhysicsSet::SyncBackend))
+        .configure_sets(Update, RapierBevyComponentApply.in_set(PhysicsSet::SyncBackend))
+        .add_systems(Update, Rapier::get_systems(PhysicsSet::SyncBackend))
+        .add_systems(Update, Rapier::get_systems(PhysicsSet::StepSimulation))
+        .add_systems(Update, Rapier::get_systems(PhysicsSet::Writeback));
 }
 
 /// Hands the start view's contact to the trial log once, whichever plugin was added first.
@@ -189,7 +217,16 @@ fn spawn_arm_entities(mut commands: Commands, arm: &Arm, camera: Entity, state: 
         .map(|(i, link)| {
             let mut e = commands.spawn((Name::new(link.name.clone()), ArmLink { index: i }, to_transform(&poses[i])));
             if let Some(shape) = link_shape(&link.collisions, 0.0) {
-                e.insert(Collider::from(shape));
+                // A sensor: rapier tests it against the scene's (fixed) colliders exactly, with
+                // no contact response, and never against the other links.
+                e.insert((
+                    Collider::from(shape),
+                    Sensor,
+                    ActiveCollisionTypes::default() | ActiveCollisionTypes::STATIC_STATIC,
+                    ActiveEvents::COLLISION_EVENTS,
+                    CollisionGroups::new(Group::GROUP_1, Group::GROUP_2),
+                    CollidingEntities::default(),
+                ));
             }
             e.id()
         })
@@ -255,53 +292,25 @@ fn update_reachability(arm: Res<Arm>, state: Single<&ArmState>, mut reach: ResMu
     }
 }
 
-/// Checks the arm against the scene whenever its joints change: every link entity's collider,
-/// at the link's pose, against every scene part entity's collider, exactly (no clearance).
-/// The arm's planner keeps its clearance from the obstacles it knows (by default every part
-/// but leaflets and petioles), so what this finds is mostly the arm brushing leaves; it is
-/// reported as a [`SceneContact`] for the trial's count.
+/// Reports the scene parts the arm's links touch whenever its joints change, exactly (no
+/// clearance), as rapier found them this tick ([`add_contact_detection`]). The arm's planner
+/// keeps its clearance from the obstacles it knows (by default every part but leaflets and
+/// petioles), so what this finds is mostly the arm brushing leaves; it is reported as a
+/// [`SceneContact`] for the trial's count.
 fn monitor_scene_contacts(
-    arm: Res<Arm>,
     state: Single<Ref<ArmState>>,
-    links: Query<(&ArmLink, &Collider)>,
-    parts: Query<(Entity, &ScenePart, &Collider, &Transform)>,
-    mut bounds: Local<Vec<(u32, Entity, bevy_rapier3d::parry::bounding_volume::Aabb)>>,
+    links: Query<&CollidingEntities, With<ArmLink>>,
+    parts: Query<&ScenePart>,
     mut contacts: MessageWriter<SceneContact>,
 ) {
     if !state.is_changed() {
         return;
     }
-    if bounds.is_empty() {
-        // The scene is static: each part's world box once.
-        *bounds = parts
-            .iter()
-            .map(|(e, part, collider, t)| (part.index, e, collider.raw.compute_aabb(&to_parry_pose(t))))
-            .collect();
-    }
-    let poses = arm.0.link_poses_world(&state.joints);
-    let mut touched: Vec<u32> = Vec::new();
-    for (link, collider) in &links {
-        let pose = to_parry_pose(&to_transform(&poses[link.index]));
-        let link_box = collider.raw.compute_aabb(&pose);
-        for (index, entity, part_box) in bounds.iter() {
-            if touched.contains(index) || !BoundingVolume::intersects(&link_box, part_box) {
-                continue;
-            }
-            let (_, _, part, t) = parts.get(*entity).expect("scene parts are never despawned");
-            let hit =
-                bevy_rapier3d::parry::query::intersection_test(&to_parry_pose(t), &*part.raw, &pose, &*collider.raw);
-            if hit.unwrap_or(true) {
-                touched.push(*index);
-            }
-        }
-    }
+    let mut touched: Vec<u32> =
+        links.iter().flat_map(|c| c.iter()).filter_map(|e| parts.get(e).ok()).map(|p| p.index).collect();
     if !touched.is_empty() {
         touched.sort_unstable();
+        touched.dedup();
         contacts.write(SceneContact { parts: touched });
     }
-}
-
-/// A Bevy transform as a parry pose (the same glam types; scale is not used).
-fn to_parry_pose(t: &Transform) -> bevy_rapier3d::parry::math::Pose {
-    bevy_rapier3d::parry::math::Pose::from_parts(t.translation, t.rotation)
 }
