@@ -37,7 +37,7 @@ pub const BUDGET_VIEWS: usize = 31;
 /// Views of the sweep before a local planner takes over.
 pub const LOCAL_SWEEP_VIEWS: usize = 8;
 /// The sweep arm's name in results files.
-pub const SWEEP_ARM: &str = "sweep";
+const SWEEP_ARM: &str = "sweep";
 /// The global phases other than the sweep: the arm name in results files (alone, and the prefix
 /// of their local arms' names, `nbv+screened`), the table's label and the figure legend's.
 const GLOBAL_ARMS: [(GlobalArg, &str, &str, &str); 2] = [
@@ -52,9 +52,8 @@ pub struct ScanLine {
     pub experiment: String,
     /// Scan index within the plant set (the same plant, rotation and seed for every arm).
     pub scan: usize,
-    /// "sweep", or the local planner's name, after the sweep; "nbv", or "nbv+" and the local
-    /// planner's name, after global next-best views.
-    pub arm: String,
+    /// The arm: its global phase and local planner.
+    pub arm: ArmKey,
     /// Experiment seed.
     pub seed: u64,
     /// True when this scan belongs to the `--quick` subset run.
@@ -66,7 +65,75 @@ pub struct ScanLine {
 }
 
 /// Identity of a scan across runs and shards: scan, arm, seed, quick, and its table.
-type ScanKey = (usize, String, u64, bool, TableKey);
+type ScanKey = (usize, ArmKey, u64, bool, TableKey);
+
+/// A scan's arm: a global phase (the sweep, or global next-best views), alone or followed by a
+/// local planner. Results files write it `sweep`, `screened` (after the sweep), `nbv` or
+/// `nbv+screened` (after global next-best views on G), `nbv_ray_sum+gradient`.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct ArmKey {
+    /// The global phase: its position in [`GLOBAL_ARMS`], `None` for the sweep.
+    global: Option<usize>,
+    /// The local planner's registered name (or a planner's run from outside the app).
+    local: Option<String>,
+}
+
+impl ArmKey {
+    /// The arm of `global` followed by the planner `local` (`None`: the global phase alone).
+    fn new(global: GlobalArg, local: Option<&str>) -> Self {
+        Self { global: GLOBAL_ARMS.iter().position(|(g, ..)| *g == global), local: local.map(str::to_owned) }
+    }
+
+    /// True for the sweep alone, the arm every other is paired with.
+    fn is_sweep_alone(&self) -> bool {
+        self.global.is_none() && self.local.is_none()
+    }
+
+    /// The order tables list arms in: the sweep alone, then after the sweep the planners as the
+    /// experiments list them; then the same after each other global phase.
+    fn table_order(&self) -> (Option<usize>, bool, usize, Option<String>) {
+        (self.global, self.local.is_some(), self.local.as_deref().map_or(0, crate::planners::order), self.local.clone())
+    }
+}
+
+impl std::fmt::Display for ArmKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match (self.global.map(|g| GLOBAL_ARMS[g].1), &self.local) {
+            (None, None) => f.write_str(SWEEP_ARM),
+            (None, Some(p)) => f.write_str(p),
+            (Some(g), None) => f.write_str(g),
+            (Some(g), Some(p)) => write!(f, "{g}+{p}"),
+        }
+    }
+}
+
+impl From<ArmKey> for String {
+    fn from(arm: ArmKey) -> String {
+        arm.to_string()
+    }
+}
+
+impl TryFrom<String> for ArmKey {
+    type Error = String;
+    fn try_from(name: String) -> Result<Self, String> {
+        if name.is_empty() {
+            return Err("an arm has a name".into());
+        }
+        if name == SWEEP_ARM {
+            return Ok(Self { global: None, local: None });
+        }
+        let (global, local) = match name.split_once('+') {
+            Some((g, p)) => (g, Some(p)),
+            None => (name.as_str(), None),
+        };
+        Ok(match GLOBAL_ARMS.iter().position(|(_, n, ..)| *n == global) {
+            Some(g) => Self { global: Some(g), local: local.map(str::to_owned) },
+            // A local planner after the sweep.
+            None => Self { global: None, local: Some(name) },
+        })
+    }
+}
 
 /// What sets a scan's table apart: its budget (views after view 0) and its region's heights
 /// (as bits, so that it orders and compares exactly).
@@ -134,29 +201,18 @@ pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants, bud
     c
 }
 
-/// One arm: a global phase (the sweep or global next-best views), alone or followed by a local
-/// planner.
+/// One arm to run: its key, its global phase and its local planner with its parameters.
 #[derive(Clone, Debug)]
 struct Arm {
     global: GlobalArg,
     local: Option<PlannerChoice>,
-    name: String,
+    key: ArmKey,
 }
 
 impl Arm {
     fn new(global: GlobalArg, local: Option<PlannerChoice>) -> Self {
-        let prefix = GLOBAL_ARMS.iter().find(|(g, ..)| *g == global).map(|(_, name, ..)| *name);
-        let name = match (prefix, &local) {
-            (None, None) => SWEEP_ARM.to_string(),
-            (None, Some(p)) => p.name().to_string(),
-            (Some(g), None) => g.to_string(),
-            (Some(g), Some(p)) => format!("{g}+{}", p.name()),
-        };
-        Self { global, local, name }
-    }
-
-    fn name(&self) -> &str {
-        &self.name
+        let key = ArmKey::new(global, local.as_ref().map(|p| p.name()));
+        Self { global, local, key }
     }
 
     fn settings(&self, budget: usize, region_height_m: [f64; 2]) -> ScanSettings {
@@ -166,22 +222,6 @@ impl Arm {
             None => ScanSettings { sweep_views: budget + 1, local_views: 0, ..base },
             Some(_) => ScanSettings { sweep_views: LOCAL_SWEEP_VIEWS.min(budget + 1), ..base },
         }
-    }
-}
-
-/// An arm's name split into its global phase (its position in [`GLOBAL_ARMS`], `None` for the
-/// sweep) and its local planner (`None`: the global phase alone).
-fn arm_parts(arm: &str) -> (Option<usize>, Option<&str>) {
-    if arm == SWEEP_ARM {
-        return (None, None);
-    }
-    let (global, local) = match arm.split_once('+') {
-        Some((g, p)) => (g, Some(p)),
-        None => (arm, None),
-    };
-    match GLOBAL_ARMS.iter().position(|(_, name, ..)| *name == global) {
-        Some(g) => (Some(g), local),
-        None => (None, Some(arm)),
     }
 }
 
@@ -210,7 +250,7 @@ fn run_one(scan: usize, arm: &Arm, plan: &ScanPlan) -> Result<ScanLine> {
     Ok(ScanLine {
         experiment: "plants".into(),
         scan,
-        arm: arm.name().to_string(),
+        arm: arm.key.clone(),
         seed,
         quick,
         elapsed_s: started.elapsed().as_secs_f64(),
@@ -259,7 +299,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     let pending: Vec<(usize, &Arm)> = in_shard
         .iter()
         .copied()
-        .filter(|(s, a)| !done.contains(&(*s, a.name().to_string(), args.seed, args.quick, table)))
+        .filter(|(s, a)| !done.contains(&(*s, a.key.clone(), args.seed, args.quick, table)))
         .collect();
     eprintln!(
         "plant scans{}: {} in this shard, {} already in {}, {} to run",
@@ -271,14 +311,14 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     );
     let plan = ScanPlan { scenes: &scenes, seed: args.seed, quick: args.quick, budget, region_height_m };
     // Running share of the reachable nodes found per arm, for the progress bar.
-    let found: std::sync::Mutex<BTreeMap<String, (f64, usize)>> = Default::default();
+    let found: std::sync::Mutex<BTreeMap<ArmKey, (f64, usize)>> = Default::default();
     crate::batch::run_batch(
         &pending,
         args.jobs,
         &out,
         crate::batch::Noun::SCANS,
         |&(s, arm)| run_one(s, arm, &plan),
-        |&(s, arm)| format!("scan {s} {}", arm.name()),
+        |&(s, arm)| format!("scan {s} {}", arm.key),
         |line: &ScanLine| {
             let mut means = found.lock().expect("progress lock");
             let entry = means.entry(line.arm.clone()).or_default();
@@ -321,30 +361,26 @@ pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
 
 /// The arms in table order: the sweep alone, then after the sweep the planners as the
 /// experiments list them; then the same after global next-best views.
-fn arm_order(lines: &[ScanLine]) -> Vec<String> {
-    let mut arms: Vec<String> = lines.iter().map(|l| l.arm.clone()).collect();
-    arms.sort_by_key(|a| {
-        let (global, local) = arm_parts(a);
-        (global, local.is_some(), local.map_or(0, crate::planners::order), a.clone())
-    });
+fn arm_order(lines: &[ScanLine]) -> Vec<ArmKey> {
+    let mut arms: Vec<ArmKey> = lines.iter().map(|l| l.arm.clone()).collect();
+    arms.sort_by_key(ArmKey::table_order);
     arms.dedup();
     arms
 }
 
 /// An arm as tables name it: "sweep alone", "sweep + <planner>", "global NBV alone", "global
 /// NBV + <planner>".
-fn arm_label(arm: &str) -> String {
-    let (global, local) = arm_parts(arm);
-    let global = global.map_or("sweep", |g| GLOBAL_ARMS[g].2);
-    match local {
+fn arm_label(arm: &ArmKey) -> String {
+    let global = arm.global.map_or("sweep", |g| GLOBAL_ARMS[g].2);
+    match arm.local.as_deref() {
         None => format!("{global} alone"),
         Some(p) => format!("{global} + {}", crate::planners::display_name(p)),
     }
 }
 
 /// An arm as the figure's legend names it (short: the legend is narrow).
-fn arm_legend(arm: &str) -> String {
-    match arm_parts(arm) {
+fn arm_legend(arm: &ArmKey) -> String {
+    match (arm.global, arm.local.as_deref()) {
         (None, None) => "sweep alone".into(),
         (None, Some(p)) => format!("+ {}", crate::planners::display_name(p)),
         (Some(g), None) => format!("{} alone", GLOBAL_ARMS[g].3),
@@ -354,12 +390,12 @@ fn arm_legend(arm: &str) -> String {
 
 /// An arm's colour in figures: its planner's (black for the sweep alone), darker after global
 /// next-best views on G and lighter after those on I_s (red and brown for them alone).
-fn arm_colour(arm: &str) -> plotters::style::RGBColor {
+fn arm_colour(arm: &ArmKey) -> plotters::style::RGBColor {
     use plotters::style::RGBColor;
     let darker = |RGBColor(r, g, b): RGBColor| {
         RGBColor((r as f64 * 0.55) as u8, (g as f64 * 0.55) as u8, (b as f64 * 0.55) as u8)
     };
-    match arm_parts(arm) {
+    match (arm.global, arm.local.as_deref()) {
         (None, None) => RGBColor(0, 0, 0),
         (None, Some(p)) => crate::planners::colour(p),
         (Some(g), None) => [RGBColor(214, 39, 40), RGBColor(140, 86, 75)][g % 2],
@@ -382,7 +418,7 @@ pub fn table(lines: &[ScanLine]) -> String {
     use std::fmt::Write;
     let arms = arm_order(lines);
     let sweep: BTreeMap<_, f64> =
-        lines.iter().filter(|l| l.arm == SWEEP_ARM).map(|l| (pair_key(l), found_share(l))).collect();
+        lines.iter().filter(|l| l.arm.is_sweep_alone()).map(|l| (pair_key(l), found_share(l))).collect();
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -399,7 +435,7 @@ pub fn table(lines: &[ScanLine]) -> String {
         };
         let paired: Vec<f64> =
             of.iter().filter_map(|l| sweep.get(&pair_key(l)).map(|base| found_share(l) - base)).collect();
-        let vs = if arm == SWEEP_ARM || paired.is_empty() {
+        let vs = if arm.is_sweep_alone() || paired.is_empty() {
             "–".to_string()
         } else {
             let d = Stat::of(&paired);
@@ -447,7 +483,7 @@ pub fn table(lines: &[ScanLine]) -> String {
 
 /// Each arm's share found of the nodes in the detector's sight from a probe and of the others
 /// ([`nbv_scan::arm_can_see`]), pooled over its scans. `None` when a report predates the check.
-fn in_sight_line(lines: &[ScanLine], arms: &[String]) -> Option<String> {
+fn in_sight_line(lines: &[ScanLine], arms: &[ArmKey]) -> Option<String> {
     let mut parts = Vec::new();
     for arm in arms {
         // (found, nodes) of those in sight, then of the others.
@@ -568,7 +604,7 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
         &crate::figures::MetricFigure {
             title: format!(
                 "Nodes found within 2 cm ({} scans per arm, {} views after view 0)",
-                lines.iter().filter(|l| l.arm == SWEEP_ARM).count(),
+                lines.iter().filter(|l| l.arm.is_sweep_alone()).count(),
                 lines.first().map_or(0, |l| l.budget())
             ),
             y_label: "nodes found (%)".into(),
@@ -617,4 +653,33 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<Vec<(String, String)>> {
         tables.push((name, markdown));
     }
     Ok(tables)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn arm(name: &str) -> ArmKey {
+        serde_json::from_value(serde_json::Value::String(name.into())).unwrap()
+    }
+
+    #[test]
+    fn arm_names_read_back_as_written_and_order_as_the_tables_list_them() {
+        let names =
+            ["nbv_ray_sum+gradient", "nbv+screened", "screened", "nbv", "sweep", "gradient", "my_python_planner"];
+        for name in names {
+            assert_eq!(serde_json::to_value(arm(name)).unwrap(), name, "round trip");
+        }
+        assert_eq!(arm("nbv+screened"), ArmKey::new(GlobalArg::Nbv, Some("screened")));
+        assert_eq!(arm("screened"), ArmKey::new(GlobalArg::Sweep, Some("screened")));
+        assert!(arm("sweep").is_sweep_alone() && !arm("nbv").is_sweep_alone());
+        let mut sorted: Vec<ArmKey> = names.iter().map(|n| arm(n)).collect();
+        sorted.sort_by_key(ArmKey::table_order);
+        let sorted: Vec<String> = sorted.iter().map(ToString::to_string).collect();
+        assert_eq!(
+            sorted,
+            ["sweep", "gradient", "screened", "my_python_planner", "nbv", "nbv+screened", "nbv_ray_sum+gradient"]
+        );
+        assert!(serde_json::from_value::<ArmKey>(serde_json::Value::String(String::new())).is_err());
+    }
 }
