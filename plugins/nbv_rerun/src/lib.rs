@@ -29,10 +29,13 @@
 //! | `world/planner/candidates` | candidate camera positions, as arrows to their targets | when a planner samples |
 //! | `metrics/<name>` | per-view scalars: `roi_coverage`, `f1`, `utility`, `utility_calls`, `trajectory_m` | every view |
 //! | `metrics/gain_image_scale_bits` | the gain per ray that the gain image's yellow stands for | every view with a gain image |
+//! | `world/scan/roi`, `world/scan/queue`, `world/scan/visited` | a whole-plant scan's active ROI, queued tracks and visited ROI centres ([`scan::paths`]) | every view of a scan |
 //!
 //! Every recording carries [`default_blueprint`], the layout the viewer opens on: the 3D world
 //! top left, in a tab framed on the ROI ([`Framing`]) and one of the whole scene; the camera's
 //! RGB, depth, segmentation and gain images top right; the per-view metrics along the bottom.
+
+pub mod scan;
 
 use std::collections::HashMap;
 
@@ -336,7 +339,14 @@ impl Plugin for RerunRecorderPlugin {
         }
         app.insert_resource(Recorder { stream: self.stream.clone(), log_images: self.log_images, tick: 0 })
             .add_systems(PostStartup, log_static_scene)
-            .add_systems(PostUpdate, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record));
+            .add_systems(PostUpdate, (log_arm, log_tick.run_if(nbv_sim::view_tick)).chain().in_set(NbvSet::Record))
+            .add_systems(
+                PostUpdate,
+                scan::record_scan
+                    .in_set(NbvSet::Record)
+                    .run_if(nbv_sim::view_tick)
+                    .run_if(resource_exists::<nbv_scan::ScanState>),
+            );
     }
 }
 

@@ -53,6 +53,7 @@ use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::metrics::{false_tracks, match_nodes};
 use nbv_core::motion::MotionFailure;
 use nbv_core::scan::{global_candidates, next_node, stem_gaps, sweep_views, viewing_probes, FrameLog, ScanRegion};
+use nbv_core::tracker::Track;
 use nbv_core::utility::{GainMeasure, UtilityRequest};
 use nbv_sim::config::{SceneSpec, TrialConfig};
 use nbv_sim::detector::{node_visibility_by_rays, SimulatedDetectorParams};
@@ -313,14 +314,7 @@ impl Plugin for ScanPlugin {
         .add_systems(Startup, (reachable_nodes, sweep_constraints))
         .add_systems(Update, log_frame.in_set(NbvSet::Track))
         .add_systems(Update, supervise.in_set(SupervisorSystems))
-        .add_systems(Update, evaluate_scan.in_set(NbvSet::Evaluate))
-        .add_systems(
-            PostUpdate,
-            record_scan
-                .in_set(NbvSet::Record)
-                .run_if(nbv_sim::view_tick)
-                .run_if(resource_exists::<nbv_rerun::Recorder>),
-        );
+        .add_systems(Update, evaluate_scan.in_set(NbvSet::Evaluate));
     }
 }
 
@@ -422,6 +416,28 @@ impl ScanState {
     /// Seconds spent re-fusing the frame log into the nodes' fine grids.
     pub fn replay_s(&self) -> f64 {
         self.replay_s
+    }
+
+    /// The node visit under way (`None` in the sweep and the global phase).
+    pub fn current(&self) -> Option<&NodeVisit> {
+        self.current.as_ref()
+    }
+
+    /// Of `tracks`, those still waiting for a visit: in the region, σ above the bound a visit
+    /// makes, and farther than `visited_radius_m` from every ROI centre visited (the rule the
+    /// supervisor picks the next node by).
+    pub fn queued<'a>(&self, tracks: &[&'a Track], visited_radius_m: f64) -> Vec<&'a Track> {
+        tracks
+            .iter()
+            .copied()
+            .filter(|t| self.region.contains(&t.mean_m) && t.sigma_m() > self.settings.local_sigma_m)
+            .filter(|t| self.visited_m.iter().all(|v| (v - t.mean_m).norm() > visited_radius_m))
+            .collect()
+    }
+
+    /// The ROI centres visited so far, metres.
+    pub fn visited_m(&self) -> &[Vector3<f64>] {
+        &self.visited_m
     }
 }
 
@@ -789,7 +805,7 @@ fn visit_next(
     loop {
         let tracks = outputs.tracked.tracks();
         // A track already as sharp as a visit would make it needs no visit.
-        let unsettled: Vec<_> = tracks.iter().filter(|t| t.sigma_m() > state.settings.local_sigma_m).cloned().collect();
+        let unsettled = state.queued(&tracks, visited_radius);
         let next = next_node(&unsettled, &state.visited_m, visited_radius, &state.region, &view.view.camera_m, &offset)
             .map(|t| (t.mean_m, Some((t.id, t.class(), t.sigma_m()))));
         let next = next.or_else(|| {
@@ -969,77 +985,6 @@ fn evaluate_scan(
         commands.insert_resource(log.result(cfg, true));
         exit.write(AppExit::Success);
     }
-}
-
-/// Entity paths the scan adds to a recording.
-pub mod paths {
-    /// The active node's ROI cube (cleared during the sweep).
-    pub const ROI: &str = "world/scan/roi";
-    /// Tracks still queued for a visit (in the region, unvisited, σ above the settled bound).
-    pub const QUEUE: &str = "world/scan/queue";
-    /// ROI centres already visited.
-    pub const VISITED: &str = "world/scan/visited";
-}
-
-/// Logs the active ROI, the queue and the visited nodes at each view.
-fn record_scan(
-    rec: Res<nbv_rerun::Recorder>,
-    trial: Res<Trial>,
-    state: Res<ScanState>,
-    perception: Res<Perception>,
-    tracked: TrackedNodes,
-    log: Res<TrialLog>,
-) {
-    let s = &rec.stream;
-    s.set_time_sequence("view", log.records.len().saturating_sub(1) as i64);
-    let warn = |what: &str, r: rerun::RecordingStreamResult<()>| {
-        if let Err(e) = r {
-            warn!("scan recording: {what}: {e}");
-        }
-    };
-    let f = |v: &Vector3<f64>| nbv_core::convert::to_vec3(v).to_array();
-    match &state.current {
-        Some(_) => {
-            let roi = perception.grid.roi();
-            let h = roi.edge_m as f32 / 2.0;
-            warn(
-                "roi",
-                s.log(
-                    paths::ROI,
-                    &rerun::Boxes3D::from_centers_and_half_sizes([f(&roi.centre_m)], [[h, h, h]])
-                        .with_colors([rerun::Color::from_rgb(255, 120, 0)]),
-                ),
-            );
-        }
-        None => warn("roi", s.log(paths::ROI, &rerun::Clear::flat())),
-    }
-    // The supervisor's rule: a track within half an ROI edge of a visited centre is covered.
-    let radius = trial.0.roi_edge_m / 2.0;
-    let queued: Vec<_> = tracked
-        .tracks()
-        .into_iter()
-        .filter(|t| state.region.contains(&t.mean_m) && t.sigma_m() > state.settings.local_sigma_m)
-        .filter(|t| state.visited_m.iter().all(|v| (v - t.mean_m).norm() > radius))
-        .collect();
-    warn(
-        "queue",
-        s.log(
-            paths::QUEUE,
-            &rerun::Points3D::new(queued.iter().map(|t| f(&t.mean_m)))
-                .with_labels(queued.iter().map(|t| format!("queued: track {}", t.id)))
-                .with_colors([rerun::Color::from_rgb(255, 255, 255)])
-                .with_radii([0.008f32]),
-        ),
-    );
-    warn(
-        "visited",
-        s.log(
-            paths::VISITED,
-            &rerun::Points3D::new(state.visited_m.iter().map(f))
-                .with_colors([rerun::Color::from_rgb(255, 120, 0)])
-                .with_radii([0.006f32]),
-        ),
-    );
 }
 
 /// One reachable node of the plant, judged at the scan's end.
