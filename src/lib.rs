@@ -1,10 +1,15 @@
 //! # nbv_lab
 //!
-//! The laboratory around the simulation: one trial as a Bevy plugin group and its runner
-//! ([`trial`]), the paper's experiments as resumable batches ([`experiment`]), their tables and
-//! figures ([`report`], [`figures`], [`ablation`]), the published numbers ([`paper`]), trials
-//! driven view by view from outside ([`session`], the Python package's), and the `nbv` command
-//! line ([`cli`]) that the binary is a thin `main` over.
+//! The laboratory around the simulation, by concern:
+//! - [`trial`]: one trial as a Bevy plugin group and its runner; trials driven view by view from
+//!   outside ([`trial::session`], the Python package's) and whole-plant scans ([`trial::scan`]);
+//! - [`experiments`]: the paper's experiments and the plant scans as resumable batches, and the
+//!   difficulty of their scenes;
+//! - [`report`]: their tables and figures, the ablation, and the published numbers;
+//! - [`tools`]: `nbv bench`, `nbv compare`, `nbv diagnose`, `nbv plant`;
+//! - [`planners`]: the registry every part reads;
+//! - [`cli`]: the `nbv` command line, which the binary is a thin `main` over
+//!   ([`cli::main_with`] runs it with a library's own planners).
 //!
 //! ```no_run
 //! use std::sync::{atomic::AtomicBool, Arc};
@@ -17,23 +22,11 @@
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 
-pub mod ablation;
-pub mod batch;
-pub mod bench;
 pub mod cli;
-pub mod compare;
-pub mod diagnose;
-pub mod experiment;
-pub mod figures;
-pub mod paper;
+pub mod experiments;
 pub mod planners;
-pub mod plant;
-pub mod plant_scans;
 pub mod report;
-pub mod scan;
-pub mod scenes;
-pub mod session;
-pub mod table;
+pub mod tools;
 pub mod trial;
 
 pub use cli::Finished;

@@ -23,8 +23,8 @@ use pyo3::types::PyDict;
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::GainMeasure;
-use nbv_lab::experiment::{ExperimentBatch, ExperimentKind, Scenes};
-use nbv_lab::session::{Session, SessionOptions, Snapshot, Step};
+use nbv_lab::experiments::{ExperimentBatch, ExperimentKind, Scenes};
+use nbv_lab::trial::session::{Session, SessionOptions, Snapshot, Step};
 use nbv_lab::trial::{RecordTarget, RunOptions};
 use nbv_sim::config::TrialConfig;
 use nbv_sim::ConfigError;
@@ -59,7 +59,7 @@ fn parse_config(json: &str) -> PyResult<TrialConfig> {
             let at = if at == "." { "config".to_string() } else { at };
             PyValueError::new_err(format!("{at}: {}", e.inner()))
         })?;
-    let planners = nbv_lab::session::registry();
+    let planners = nbv_lab::trial::session::registry();
     let planner = planners.resolve(&config.planner).map_err(|e| PyValueError::new_err(e.to_string()))?;
     config.planner = planner.spec();
     config.validate().map_err(|e| to_py(e.into()))?;
@@ -183,11 +183,11 @@ fn apply_fidelity(py: Python<'_>, config: &str, fidelity: &str) -> PyResult<Stri
 
 fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Scenes> {
     let target_radius_m = match target_radius_m {
-        Some(r) => nbv_lab::experiment::parse_target_radius(&r.to_string())
+        Some(r) => nbv_lab::experiments::parse_target_radius(&r.to_string())
             .map_err(|e| PyValueError::new_err(format!("target_radius_m: {e}")))?,
         None => nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
     };
-    let args = nbv_lab::experiment::SceneArgs { plants, mesh: Default::default(), target_radius_m };
+    let args = nbv_lab::experiments::SceneArgs { plants, mesh: Default::default(), target_radius_m };
     Scenes::from_args(&args).map_err(to_py)
 }
 
@@ -204,17 +204,17 @@ fn experiment_config(
     plants: Option<PathBuf>,
 ) -> PyResult<String> {
     let kind = experiment_kind(experiment)?;
-    nbv_lab::experiment::parse_experiment_seed(&seed.to_string())
+    nbv_lab::experiments::parse_experiment_seed(&seed.to_string())
         .map_err(|e| PyValueError::new_err(format!("seed: {e}")))?;
     let scenes = scenes(target_radius_m, plants)?;
-    let n = nbv_lab::experiment::trial_count(kind, quick, &scenes.plants);
+    let n = nbv_lab::experiments::trial_count(kind, quick, &scenes.plants);
     if trial >= n {
         return Err(PyValueError::new_err(format!(
             "trial: the {experiment} experiment{} has trials 0..{n}, got {trial}",
             if quick { " (quick)" } else { "" }
         )));
     }
-    Ok(to_json(&nbv_lab::experiment::trial_config(kind, trial, seed, quick, &scenes)))
+    Ok(to_json(&nbv_lab::experiments::trial_config(kind, trial, seed, quick, &scenes)))
 }
 
 /// The number of trials of an experiment (per planner).
@@ -223,7 +223,7 @@ fn experiment_config(
 fn experiment_trials(experiment: &str, quick: bool, plants: Option<PathBuf>) -> PyResult<usize> {
     let kind = experiment_kind(experiment)?;
     let scenes = scenes(None, plants)?;
-    Ok(nbv_lab::experiment::trial_count(kind, quick, &scenes.plants))
+    Ok(nbv_lab::experiments::trial_count(kind, quick, &scenes.plants))
 }
 
 fn record_target(record: Option<PathBuf>, connect: Option<String>) -> PyResult<RecordTarget> {
@@ -271,7 +271,7 @@ fn external_experiment(
     fidelity: &str,
 ) -> PyResult<ExperimentBatch> {
     let kind = experiment_kind(experiment)?;
-    let seed = nbv_lab::experiment::parse_experiment_seed(&seed.to_string())
+    let seed = nbv_lab::experiments::parse_experiment_seed(&seed.to_string())
         .map_err(|e| PyValueError::new_err(format!("seed: {e}")))?;
     if let Some((k, n)) = shard {
         if n == 0 || k == 0 || k > n {
@@ -323,10 +323,10 @@ fn run_experiment(
         ),
         None => None,
     };
-    let specs = nbv_lab::experiment::resolve_planners(&planners, params.as_ref()).map_err(to_py)?;
+    let specs = nbv_lab::experiments::resolve_planners(&planners, params.as_ref()).map_err(to_py)?;
     let stop = Arc::new(AtomicBool::new(false));
     let batch_stop = stop.clone();
-    let out = interruptible(py, stop, move || nbv_lab::experiment::run_builtin(&batch, &specs, batch_stop))?;
+    let out = interruptible(py, stop, move || nbv_lab::experiments::run_builtin(&batch, &specs, batch_stop))?;
     Ok(out.display().to_string())
 }
 
@@ -362,7 +362,7 @@ fn run_external_experiment(
             let session = NativeSession::start(config, &options).map_err(|e| anyhow::anyhow!("{e:#}"))?;
             drive(&plan, session)
         };
-        nbv_lab::experiment::run_external(&batch, &options.label, &run, batch_stop)
+        nbv_lab::experiments::run_external(&batch, &options.label, &run, batch_stop)
     })?;
     Ok(out.display().to_string())
 }

@@ -11,9 +11,9 @@ use clap::Args;
 
 use nbv_sim::config::PlannerSpec;
 
-use crate::experiment::{ExperimentKind, TrialLine};
-use crate::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
+use crate::experiments::{ExperimentKind, TrialLine};
 use crate::planners::{colour as planner_color, display_name, order as planner_order};
+use crate::report::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
 use crate::report::{load_keyed, metric_stat, MetricKey, Stat};
 
 /// Options of `nbv ablation`.

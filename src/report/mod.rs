@@ -1,6 +1,11 @@
 //! `nbv report`: merges results files (shards) into tables shaped like the paper's, set beside
 //! the paper's numbers, and figures.
 
+pub mod ablation;
+pub mod figures;
+pub mod paper;
+pub mod table;
+
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -12,8 +17,8 @@ use nalgebra::Vector3;
 
 pub(crate) use crate::planners::{display_name, order as planner_order, Palette};
 
-use crate::experiment::{ExperimentKind, TrialLine};
-use crate::figures::{
+use crate::experiments::{ExperimentKind, TrialLine};
+use crate::report::figures::{
     metric_figure, trajectory_figure, CameraPath, Curve, MetricFigure, SceneSketch, TrajectoryFigure,
 };
 
@@ -229,7 +234,7 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     paths: &[PathBuf],
     key: impl Fn(&TrialLine) -> K,
 ) -> Result<Vec<TrialLine>> {
-    let mut out = crate::batch::read_lines(paths, TrialLine::parse, key)?;
+    let mut out = crate::experiments::batch::read_lines(paths, TrialLine::parse, key)?;
     if out.is_empty() {
         bail!("no trials in the given results files");
     }
@@ -302,7 +307,7 @@ pub fn tables(experiment: ExperimentKind, trials: &[TrialLine]) -> Result<Experi
         let occluded = ts.iter().filter(|t| t.initially_undetected).count();
         let _ = writeln!(md, "Target occluded and undetected in view 0: {occluded} of {} trials.\n", ts.len());
     }
-    if !crate::paper::table(experiment).is_empty() {
+    if !crate::report::paper::table(experiment).is_empty() {
         let _ = writeln!(md, "The paper's value (Burusa et al., ICRA 2024) in parentheses where it reports one.\n");
     }
     let mut csv = csv::Writer::from_writer(Vec::new());
@@ -318,7 +323,7 @@ pub fn tables(experiment: ExperimentKind, trials: &[TrialLine]) -> Result<Experi
                 .iter()
                 .enumerate()
                 .map(|(c, s)| {
-                    let paper = crate::paper::value(experiment, m.key, p, views[c]);
+                    let paper = crate::report::paper::value(experiment, m.key, p, views[c]);
                     let paper = paper.map(|x| format!(" ({})", fmt(m, x))).unwrap_or_default();
                     if !s.mean.is_finite() {
                         return format!("–{paper}");
@@ -339,7 +344,8 @@ pub fn tables(experiment: ExperimentKind, trials: &[TrialLine]) -> Result<Experi
                 .collect();
             let _ = writeln!(md, "| {} | {} |", display_name(p), cells.join(" | "));
             for (v, s) in views.iter().zip(row) {
-                let paper = crate::paper::value(experiment, m.key, p, *v).map(|x| x.to_string()).unwrap_or_default();
+                let paper =
+                    crate::report::paper::value(experiment, m.key, p, *v).map(|x| x.to_string()).unwrap_or_default();
                 csv.write_record([
                     experiment.name(),
                     p,
@@ -427,8 +433,8 @@ fn summary(experiment: ExperimentKind, groups: &[(&str, Vec<&TrialLine>)], max_v
                 let m = METRICS.iter().find(|m| m.key == k).expect("every metric key has a table entry");
                 let s = metric_stat(ts, k, v);
                 let ours = if s.mean.is_finite() { fmt(m, s.mean) } else { "–".into() };
-                let paper = crate::paper::value(experiment, k, p, v).map_or_else(
-                    || if crate::paper::has_planner(experiment, p) { " (–)".into() } else { String::new() },
+                let paper = crate::report::paper::value(experiment, k, p, v).map_or_else(
+                    || if crate::report::paper::has_planner(experiment, p) { " (–)".into() } else { String::new() },
                     |x| format!(" ({})", fmt(m, x)),
                 );
                 format!("{ours}{paper}")
@@ -498,9 +504,9 @@ pub fn rewrite_readme_block(path: &std::path::Path, name: &str, block: &str) -> 
 pub fn run(args: ReportArgs) -> Result<()> {
     // Plant scan files have their own table and figure.
     let (scans, results): (Vec<PathBuf>, Vec<PathBuf>) =
-        args.results.iter().cloned().partition(|p| crate::plant_scans::is_scan_file(p));
+        args.results.iter().cloned().partition(|p| crate::experiments::plant_scans::is_scan_file(p));
     if !scans.is_empty() {
-        for (name, markdown) in crate::plant_scans::report(&scans, &args.out)? {
+        for (name, markdown) in crate::experiments::plant_scans::report(&scans, &args.out)? {
             println!("{markdown}");
             println!("wrote {}/{name}.md and the {name}-found figure (SVG and PNG)", args.out.display());
             if let Some(path) = &args.readme {

@@ -1,5 +1,9 @@
 //! `nbv experiment`: the paper's two experiments as resumable, shardable batches of trials.
 
+pub mod batch;
+pub mod plant_scans;
+pub mod scenes;
+
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -110,12 +114,12 @@ pub struct ExperimentArgs {
     /// the arm can view). Another region goes to its own results file,
     /// `plants-height<LOW>-<HIGH>mm.jsonl` (millimetres), and its own table.
     #[arg(long, value_name = "LOW,HIGH")]
-    pub scan_region_height_m: Option<crate::scan::Numbers<2>>,
+    pub scan_region_height_m: Option<crate::trial::scan::Numbers<2>>,
     /// The plant scans' global phases, comma-separated: sweep (the fixed sweep), nbv (global
     /// next-best views on the voxel gain), nbv-ray-sum (on the ray sum). Each runs alone with
     /// the whole budget and before each local planner.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "sweep")]
-    pub global: Vec<crate::scan::GlobalArg>,
+    pub global: Vec<crate::trial::scan::GlobalArg>,
     /// The camera's and the map's resolution for the paper's experiments: paper, or learning
     /// (480 × 270, 4 mm voxels), whose results go to their own file (`nodes-learning.jsonl`).
     #[arg(long, default_value = "paper", value_parser = crate::cli::parse_fidelity)]
@@ -401,7 +405,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         if args.fidelity != nbv_sim::config::Fidelity::Paper {
             bail!("--fidelity is for the paper's experiments; the plant scans run at the paper's");
         }
-        return crate::plant_scans::run(&args);
+        return crate::experiments::plant_scans::run(&args);
     };
     if args.scan_views.is_some() {
         bail!("--scan-views is the plant scans' budget; the paper's experiments have their own");
@@ -409,7 +413,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     if args.scan_region_height_m.is_some() {
         bail!("--scan-region-height-m is the plant scans' region; the paper's experiments have their own");
     }
-    if args.global != [crate::scan::GlobalArg::Sweep] {
+    if args.global != [crate::trial::scan::GlobalArg::Sweep] {
         bail!("--global is the plant scans' global phase; the paper's experiments have none");
     }
     let scenes = Scenes::from_args(&args.scenes)?;
@@ -535,7 +539,7 @@ fn run_planned<P: Sync>(
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    let done = crate::batch::done_keys(&out, |line| TrialLine::parse(line).ok().map(|t| t.key()))?;
+    let done = crate::experiments::batch::done_keys(&out, |line| TrialLine::parse(line).ok().map(|t| t.key()))?;
     let n = trial_count(kind, batch.quick, &batch.scenes.plants);
     let names: Vec<String> = planners.iter().map(&name_of).collect();
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
@@ -553,7 +557,7 @@ fn run_planned<P: Sync>(
         "{} experiment{}: {} in this shard, {} already in {}, {} to run",
         kind.name(),
         if batch.quick { " (quick)" } else { "" },
-        crate::batch::Noun::TRIALS.count(total_in_shard),
+        crate::experiments::batch::Noun::TRIALS.count(total_in_shard),
         total_in_shard - pending.len(),
         out.display(),
         pending.len()
@@ -570,12 +574,12 @@ fn run_planned<P: Sync>(
         let text: Vec<String> = means.iter().map(|(p, (sum, n))| format!("{p} {:.1}", sum / *n as f64)).collect();
         format!("mean final coverage % · {}", text.join(" · "))
     };
-    let what = crate::batch::Noun::TRIALS;
+    let what = crate::experiments::batch::Noun::TRIALS;
     let finished = match stop {
-        None => crate::batch::run_batch(&pending, batch.jobs, &out, what, run_job, describe, progress)?,
-        Some(stop) => {
-            crate::batch::run_batch_until(&pending, batch.jobs, &out, what, run_job, describe, progress, stop)?
-        }
+        None => crate::experiments::batch::run_batch(&pending, batch.jobs, &out, what, run_job, describe, progress)?,
+        Some(stop) => crate::experiments::batch::run_batch_until(
+            &pending, batch.jobs, &out, what, run_job, describe, progress, stop,
+        )?,
     };
     Ok((finished, out))
 }
@@ -589,7 +593,7 @@ pub fn run_builtin(batch: &ExperimentBatch, planners: &[PlannerSpec], stop: Arc<
 }
 
 /// Runs a batch's trials with a planner outside the app, named `label` in the results: `run`
-/// plays one trial's configuration to its end (a [`crate::session::Session`] driven by the
+/// plays one trial's configuration to its end (a [`crate::trial::session::Session`] driven by the
 /// caller's planner) and returns its result. Stops starting trials once `stop` is set;
 /// returns the results file.
 pub fn run_external(

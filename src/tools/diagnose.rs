@@ -29,7 +29,7 @@ use nbv_sim::scene::Scene;
 use nbv_sim::sensor::render_frame;
 use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
 
-use crate::experiment::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
+use crate::experiments::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
 use crate::report::Stat;
 use crate::trial::{self, RecordTarget, RunOptions};
 
@@ -43,7 +43,7 @@ pub struct DiagnoseArgs {
     #[arg(long)]
     pub quick: bool,
     /// Experiment seed (as for `nbv experiment`), below 2^20 = 1048576.
-    #[arg(long, default_value_t = 0, value_parser = crate::experiment::parse_experiment_seed)]
+    #[arg(long, default_value_t = 0, value_parser = crate::experiments::parse_experiment_seed)]
     pub seed: u64,
     /// The planner whose trajectory is followed.
     #[arg(long, value_parser = crate::planners::name_parser(), default_value = "sampling")]
@@ -55,7 +55,7 @@ pub struct DiagnoseArgs {
     #[arg(long, default_value_t = planner_sampling::RADIUS_M)]
     pub radius_m: f64,
     /// Trials run at the same time, each on one core.
-    #[arg(long, default_value_t = crate::experiment::default_jobs())]
+    #[arg(long, default_value_t = crate::experiments::default_jobs())]
     pub jobs: usize,
     #[command(flatten)]
     pub scenes: SceneArgs,

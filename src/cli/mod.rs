@@ -6,9 +6,11 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
 
+use crate::experiments::{self as experiment, scenes};
 use crate::planners;
+use crate::report::{self, ablation, table};
+use crate::tools::{bench, compare, diagnose, plant};
 use crate::trial::{self, RecordTarget, RunOptions};
-use crate::{ablation, bench, compare, diagnose, experiment, plant, report, scenes, table};
 use nbv_core::utility::GainMeasure;
 use nbv_sim::config::{OccluderSide, PlannerSpec, SceneSpec, TrialConfig};
 
@@ -49,7 +51,7 @@ enum Command {
     /// Scan a whole plant: a global sweep finds the nodes, then a local planner takes
     /// next-best views of each tracked node in turn, on the same map; prints every node found
     /// or missed against the plant's truth and records the scan.
-    Scan(crate::scan::ScanArgs),
+    Scan(crate::trial::scan::ScanArgs),
     /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
     /// per plant preset or occluder side, as a Markdown table.
     Scenes(scenes::ScenesArgs),
@@ -534,6 +536,6 @@ fn dispatch(cli: Cli) -> Result<Finished> {
         Some(Command::Scenes(args)) => done(scenes::run(args)),
         Some(Command::Diagnose(args)) => done(diagnose::run(args)),
         Some(Command::Plant(args)) => done(plant::run(args)),
-        Some(Command::Scan(args)) => crate::scan::run(args),
+        Some(Command::Scan(args)) => crate::trial::scan::run(args),
     }
 }

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use nbv_sim::config::RobotConfig;
 
-use crate::experiment::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
+use crate::experiments::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
 use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Options of `nbv scenes`.

@@ -2,7 +2,7 @@
 //! Next-best-view Planning for Improved Perception of Targeted Plant Nodes", ICRA 2024, Tables I
 //! and II (means over 16 and 288 simulated trials; view 0 is predefined).
 
-use crate::experiment::ExperimentKind;
+use crate::experiments::ExperimentKind;
 use crate::report::MetricKey;
 
 /// One planner's published row: the metric's mean at each listed view (`None` where the paper

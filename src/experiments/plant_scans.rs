@@ -25,9 +25,9 @@ use nbv_scan::ScanSettings;
 use nbv_sim::config::{SceneSpec, TargetNode, TrialConfig};
 use nbv_sim::registry::PlannerChoice;
 
-use crate::experiment::{ExperimentArgs, NodePlants, Scenes};
+use crate::experiments::{ExperimentArgs, NodePlants, Scenes};
 use crate::report::Stat;
-use crate::scan::{run_scan, GlobalArg, ScanOutcome, ScanRunOptions};
+use crate::trial::scan::{run_scan, GlobalArg, ScanOutcome, ScanRunOptions};
 use crate::trial::RecordTarget;
 
 /// Rotations of each plant about its stem (60° apart).
@@ -285,7 +285,9 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
                 .chain(args.planners.iter().map(move |p| Arm::new(g, Some(crate::planners::defaults(p)))))
         })
         .collect();
-    let done = crate::batch::done_keys(&out, |line| serde_json::from_str::<ScanLine>(line).ok().map(|l| l.key()))?;
+    let done = crate::experiments::batch::done_keys(&out, |line| {
+        serde_json::from_str::<ScanLine>(line).ok().map(|l| l.key())
+    })?;
     let n = scan_count(args.quick, &scenes.plants);
     // Scan-major order, so an interrupted batch has comparable scans for every arm.
     let all: Vec<(usize, &Arm)> = (0..n).flat_map(|s| arms.iter().map(move |a| (s, a))).collect();
@@ -304,7 +306,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     eprintln!(
         "plant scans{}: {} in this shard, {} already in {}, {} to run",
         if args.quick { " (quick)" } else { "" },
-        crate::batch::Noun::SCANS.count(in_shard.len()),
+        crate::experiments::batch::Noun::SCANS.count(in_shard.len()),
         in_shard.len() - pending.len(),
         out.display(),
         pending.len()
@@ -312,11 +314,11 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
     let plan = ScanPlan { scenes: &scenes, seed: args.seed, quick: args.quick, budget, region_height_m };
     // Running share of the reachable nodes found per arm, for the progress bar.
     let found: std::sync::Mutex<BTreeMap<ArmKey, (f64, usize)>> = Default::default();
-    crate::batch::run_batch(
+    crate::experiments::batch::run_batch(
         &pending,
         args.jobs,
         &out,
-        crate::batch::Noun::SCANS,
+        crate::experiments::batch::Noun::SCANS,
         |&(s, arm)| run_one(s, arm, &plan),
         |&(s, arm)| format!("scan {s} {}", arm.key),
         |line: &ScanLine| {
@@ -352,7 +354,8 @@ pub fn is_scan_file(path: &Path) -> bool {
 /// Reads scan lines from every file, keeping the first of each key, in (seed, quick, scan, arm)
 /// order.
 pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
-    let mut lines = crate::batch::read_lines(paths, |l| serde_json::from_str::<ScanLine>(l), ScanLine::key)?;
+    let mut lines =
+        crate::experiments::batch::read_lines(paths, |l| serde_json::from_str::<ScanLine>(l), ScanLine::key)?;
     lines.sort_by(|a, b| {
         (a.table_key(), a.seed, a.quick, a.scan, &a.arm).cmp(&(b.table_key(), b.seed, b.quick, b.scan, &b.arm))
     });
@@ -441,7 +444,7 @@ pub fn table(lines: &[ScanLine]) -> String {
             let d = Stat::of(&paired);
             format!("{} (n {})", d.pm_signed(1), d.n)
         };
-        let (err_mean, err_p90) = crate::scan::mean_p90(
+        let (err_mean, err_p90) = crate::trial::scan::mean_p90(
             of.iter().flat_map(|l| &l.outcome.report.nodes).filter(|n| n.found).filter_map(|n| n.error_m).collect(),
         );
         let last =
@@ -590,7 +593,7 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
                 mean.push(st.mean);
                 band.push((st.mean - h, st.mean + h));
             }
-            crate::figures::Curve {
+            crate::report::figures::Curve {
                 label: arm_legend(arm),
                 color: arm_colour(arm),
                 x: (0..max_views).map(|k| k as f64).collect(),
@@ -599,9 +602,9 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
             }
         })
         .collect();
-    crate::figures::metric_figure(
+    crate::report::figures::metric_figure(
         stem,
-        &crate::figures::MetricFigure {
+        &crate::report::figures::MetricFigure {
             title: format!(
                 "Nodes found within 2 cm ({} scans per arm, {} views after view 0)",
                 lines.iter().filter(|l| l.arm.is_sweep_alone()).count(),

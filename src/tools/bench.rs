@@ -98,13 +98,13 @@ fn bench_scan() -> Result<(f64, Option<f64>)> {
     #[derive(Parser)]
     struct Defaults {
         #[command(flatten)]
-        args: crate::scan::ScanArgs,
+        args: crate::trial::scan::ScanArgs,
     }
     let args = Defaults::parse_from(["nbv"]).args;
     let (config, settings) = args.config();
     let local = Some(crate::planners::defaults(&config.planner.name));
     let peak_reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
-    let options = crate::scan::ScanRunOptions {
+    let options = crate::trial::scan::ScanRunOptions {
         record: crate::trial::RecordTarget::None,
         log_images: false,
         profile: false,
@@ -112,9 +112,9 @@ fn bench_scan() -> Result<(f64, Option<f64>)> {
     };
     let started = Instant::now();
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    crate::scan::run_scan(config, settings, local, &options, stop)?;
+    crate::trial::scan::run_scan(config, settings, local, &options, stop)?;
     let scan_s = started.elapsed().as_secs_f64();
-    let rss = crate::scan::peak_rss_bytes().filter(|_| peak_reset).map(|b| b as f64 / 1e6);
+    let rss = crate::trial::scan::peak_rss_bytes().filter(|_| peak_reset).map(|b| b as f64 / 1e6);
     Ok((scan_s, rss))
 }
 
@@ -446,7 +446,7 @@ fn profile_trials(args: &BenchArgs) -> Result<()> {
             "{} on {}:\n{}\n",
             crate::planners::display_name(planner),
             result.trial.scene.short_name(),
-            crate::table::stage_profile_table(set_up, &profile, result.views.len())
+            crate::report::table::stage_profile_table(set_up, &profile, result.views.len())
         ));
     }
     print!("{text}");

@@ -1,5 +1,8 @@
 //! Building and running one trial as a headless Bevy app.
 
+pub mod scan;
+pub mod session;
+
 use std::net::{TcpStream, ToSocketAddrs};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;

@@ -487,7 +487,7 @@ pub fn run(args: ScanArgs) -> Result<Finished> {
     println!("{}", summary(&outcome));
     if let Some(profile) = &profile {
         let set_up = std::time::Duration::from_secs_f64(outcome.set_up_s);
-        println!("{}", crate::table::stage_profile_table(set_up, profile, outcome.report.views.len()));
+        println!("{}", crate::report::table::stage_profile_table(set_up, profile, outcome.report.views.len()));
     }
     for w in &outcome.warnings {
         eprintln!("warning: {w}");
