@@ -539,3 +539,66 @@ fn dispatch(cli: Cli) -> Result<Finished> {
         Some(Command::Scan(args)) => crate::trial::scan::run(args),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A file of its own in the temporary directory, removed when dropped.
+    struct TempFile(std::path::PathBuf);
+
+    impl TempFile {
+        fn with(name: &str, text: &str) -> Self {
+            let path = std::env::temp_dir().join(format!("nbv-cli-{}-{name}", std::process::id()));
+            std::fs::write(&path, text).unwrap();
+            Self(path)
+        }
+    }
+
+    impl Drop for TempFile {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.0);
+        }
+    }
+
+    #[test]
+    fn a_configuration_loads_from_a_metrics_file_a_results_line_or_itself() {
+        let mut config = TrialConfig::default_plant();
+        config.seed = 17;
+        config.planner = planners::default_spec("sampling");
+        let bare = serde_json::to_value(&config).unwrap();
+        let metrics = serde_json::json!({"trial": bare, "views": []});
+        let line = serde_json::json!({"experiment": "nodes", "config": bare});
+        let results = format!("{line}\n{}\n", serde_json::json!({"experiment": "nodes", "config": {}}));
+        for (name, text) in
+            [("bare.json", bare.to_string()), ("metrics.json", metrics.to_string()), ("results.jsonl", results)]
+        {
+            let file = TempFile::with(name, &text);
+            assert_eq!(load_config(&file.0).unwrap(), config, "{name}");
+        }
+    }
+
+    #[test]
+    fn a_bad_configuration_names_its_file_and_field() {
+        // As `nbv run --metrics` writes it: the scene's `kind` first (a map with sorted keys would
+        // put `base_m` before it, and the error could then only name `scene`).
+        let text = serde_json::to_string(&TrialConfig::default_plant()).unwrap();
+        let bad = text.replace("\"base_m\":[0.65,0.0,0.0]", "\"base_m\":[0.6,0.0]");
+        assert_ne!(bad, text);
+        let file = TempFile::with("bad-scene.json", &format!("{{\"trial\":{bad}}}"));
+        let e = load_config(&file.0).unwrap_err().to_string();
+        assert!(e.contains("is not a valid trial configuration at scene.base_m"), "{e}");
+        let file = TempFile::with("not-json.json", "{ nope");
+        assert!(load_config(&file.0).unwrap_err().to_string().ends_with("is not JSON"));
+        let missing = std::env::temp_dir().join("nbv-cli-no-such-file.json");
+        assert!(load_config(&missing).unwrap_err().to_string().starts_with("cannot read"));
+    }
+
+    #[test]
+    fn the_occluder_takes_each_side_or_none_and_names_them_when_wrong() {
+        assert_eq!(parse_occluder("top"), Ok(Some(OccluderSide::Top)));
+        assert_eq!(parse_occluder("none"), Ok(None));
+        let e = parse_occluder("middle").unwrap_err();
+        assert!(e.contains("left, right, top, bottom") && e.ends_with("or none"), "{e}");
+    }
+}

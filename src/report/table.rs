@@ -54,3 +54,38 @@ pub fn stage_profile_table(
     row("total", total);
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view(view: usize, sigma_m: Option<f64>, detected: bool) -> nbv_sim::ViewRecord {
+        serde_json::from_value(serde_json::json!({
+            "view": view, "roi_coverage": 12.345, "f1": 50.0, "precision": 60.0, "recall": 40.0,
+            "utility_calls": 3, "trajectory_m": 0.1234, "target_detected": detected,
+            "target_sigma_m": sigma_m, "utility": 1234.4, "camera_m": [0.0, 0.0, 0.0],
+            "target_m": [0.0, 0.0, 1.0], "detections": 1, "target_visible_fraction": 0.5,
+            "motion_failures": 2
+        }))
+        .unwrap()
+    }
+
+    #[test]
+    fn the_per_view_table_has_a_row_per_view_under_its_header() {
+        let result = TrialResult {
+            trial: nbv_sim::config::TrialConfig::default_plant(),
+            views: vec![view(0, None, false), view(1, Some(0.0042), true)],
+            warnings: Vec::new(),
+            completed: true,
+        };
+        let table = per_view_table(&result);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 4, "{table}");
+        assert_eq!(lines[0], "stage4 · planner scripted · seed 0 · camera on the arm");
+        let header: Vec<&str> = lines[1].split_whitespace().collect();
+        let rows: Vec<Vec<&str>> = lines[2..].iter().map(|l| l.split_whitespace().collect()).collect();
+        assert!(rows.iter().all(|r| r.len() == header.len()), "a value under every column: {table}");
+        assert_eq!(rows[0], ["0", "12.3", "50.0", "60.0", "40.0", "3", "0.123", "no", "-", "1234", "2"]);
+        assert_eq!(rows[1][7..9], ["yes", "4.2"]);
+    }
+}
