@@ -29,5 +29,5 @@ pub mod report;
 pub mod tools;
 pub mod trial;
 
+/// How a command ended when it did not fail (what [`cli::run_with`] returns).
 pub use cli::Finished;
-pub use cli::{load_config, RunArgs, SceneKind, TrialArgs};

@@ -12,9 +12,10 @@ use clap::Args;
 
 use nbv_sim::TrialResult;
 
+use crate::cli::TrialArgs;
 use crate::planners;
 use crate::trial::{self, RecordTarget, RunOptions};
-use crate::{Finished, TrialArgs};
+use crate::Finished;
 
 /// Options of `nbv compare`.
 #[derive(Args, Debug, Clone)]
@@ -37,7 +38,7 @@ pub struct CompareArgs {
 /// Runs `nbv compare`.
 pub fn run(args: CompareArgs) -> Result<Finished> {
     let base = match &args.config {
-        Some(path) => crate::load_config(path)?,
+        Some(path) => crate::cli::load_config(path)?,
         None => args.trial.config(planners::default_spec("scripted")),
     };
     let stop = trial::stop_on_ctrl_c("stopping after this trial (Ctrl-C again to abort)…");
@@ -109,14 +110,14 @@ fn value_name(choice: impl clap::ValueEnum) -> String {
 
 /// The `nbv compare` command that runs the planners on the trial these options describe.
 pub fn command_for(args: &TrialArgs) -> String {
-    let defaults = crate::RunArgs::default().trial;
+    let defaults = crate::cli::RunArgs::default().trial;
     let mut words = vec!["nbv".to_string(), "compare".to_string()];
     let mut push = |flag: &str, value: Option<String>| {
         words.push(format!("--{flag}"));
         words.extend(value);
     };
     match args.scene {
-        crate::SceneKind::Plant => match &args.plant_mesh {
+        crate::cli::SceneKind::Plant => match &args.plant_mesh {
             Some(path) => {
                 push("plant-mesh", Some(path.display().to_string()));
                 if args.mesh.mesh_units != defaults.mesh.mesh_units {
@@ -128,7 +129,7 @@ pub fn command_for(args: &TrialArgs) -> String {
             }
             None => push("plant", Some(args.plant.to_string())),
         },
-        crate::SceneKind::Occlusion => {
+        crate::cli::SceneKind::Occlusion => {
             push("scene", Some("occlusion".into()));
             push("occluder", Some(args.occluder.map_or("none", <&str>::from).to_owned()));
             if args.target_radius_m != defaults.target_radius_m {
@@ -136,7 +137,7 @@ pub fn command_for(args: &TrialArgs) -> String {
             }
         }
     }
-    if args.scene == crate::SceneKind::Plant {
+    if args.scene == crate::cli::SceneKind::Plant {
         push("target-node", Some(args.target_node.to_string()));
     }
     push("seed", Some(args.seed.to_string()));

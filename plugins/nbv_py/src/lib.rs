@@ -142,7 +142,7 @@ fn check_config(py: Python<'_>, config: &str) -> PyResult<String> {
 /// `--metrics` file or a results line), as JSON.
 #[pyfunction]
 fn load_config(py: Python<'_>, path: PathBuf) -> PyResult<String> {
-    py.detach(|| nbv_lab::load_config(&path).map(|c| to_json(&c)).map_err(to_py))
+    py.detach(|| nbv_lab::cli::load_config(&path).map(|c| to_json(&c)).map_err(to_py))
 }
 
 fn experiment_kind(name: &str) -> PyResult<ExperimentKind> {
