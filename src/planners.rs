@@ -83,6 +83,59 @@ pub fn name_parser() -> clap::builder::PossibleValuesParser {
     )
 }
 
+/// A planner as results files name it: a registered planner's name, or the label of one run
+/// from outside the app (a Python planner's). Written as the bare name.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(transparent)]
+pub struct PlannerName(String);
+
+impl PlannerName {
+    /// The name as written.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The name tables and legends print (the registry's display name, or the name itself).
+    pub fn display_name(&self) -> &str {
+        display_name(&self.0)
+    }
+
+    /// Its position in tables and figures ([`order`]).
+    pub fn table_order(&self) -> usize {
+        order(&self.0)
+    }
+}
+
+impl From<&str> for PlannerName {
+    fn from(name: &str) -> Self {
+        Self(name.to_owned())
+    }
+}
+
+impl From<String> for PlannerName {
+    fn from(name: String) -> Self {
+        Self(name)
+    }
+}
+
+impl std::fmt::Display for PlannerName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl PartialEq<str> for PlannerName {
+    fn eq(&self, other: &str) -> bool {
+        self.0 == other
+    }
+}
+
+impl PartialEq<&str> for PlannerName {
+    fn eq(&self, other: &&str) -> bool {
+        self.0 == *other
+    }
+}
+
 /// The planner's position in tables and figures (unregistered names after every registered one).
 pub fn order(name: &str) -> usize {
     registry().position(name).unwrap_or(usize::MAX)

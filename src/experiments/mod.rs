@@ -281,8 +281,8 @@ pub struct TrialLine {
     pub experiment: ExperimentKind,
     /// Trial index within the experiment (the same scene and start for every planner).
     pub trial: usize,
-    /// Planner name.
-    pub planner: String,
+    /// The planner.
+    pub planner: crate::planners::PlannerName,
     /// Experiment seed.
     pub seed: u64,
     /// True when this trial belongs to the `--quick` subset run.
@@ -318,7 +318,7 @@ impl TrialLine {
 }
 
 /// Identity of a trial: experiment, trial index, planner, seed, quick.
-pub type TrialKey = (ExperimentKind, usize, String, u64, bool);
+pub type TrialKey = (ExperimentKind, usize, crate::planners::PlannerName, u64, bool);
 
 /// Deterministic per-trial random stream.
 fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
@@ -550,7 +550,7 @@ fn run_planned<P: Sync>(
         .enumerate()
         .filter(|(i, _)| in_shard(i))
         .map(|(_, x)| *x)
-        .filter(|(t, p)| !done.contains(&(kind, *t, names[*p].clone(), batch.seed, batch.quick)))
+        .filter(|(t, p)| !done.contains(&(kind, *t, names[*p].as_str().into(), batch.seed, batch.quick)))
         .collect();
     let total_in_shard = (0..all.len()).filter(in_shard).count();
     eprintln!(
@@ -563,7 +563,7 @@ fn run_planned<P: Sync>(
         pending.len()
     );
     // Running mean of the last view's ROI coverage per planner, for the progress bar.
-    let coverage: Mutex<std::collections::BTreeMap<String, (f64, usize)>> = Mutex::default();
+    let coverage: Mutex<std::collections::BTreeMap<crate::planners::PlannerName, (f64, usize)>> = Mutex::default();
     let run_job = |&(t, p): &(usize, usize)| run(t, &planners[p]);
     let describe = |&(t, p): &(usize, usize)| format!("trial {t} {}", names[p]);
     let progress = |line: &TrialLine| {
@@ -618,7 +618,7 @@ pub fn run_external(
         Ok(TrialLine {
             experiment: batch.kind,
             trial: t,
-            planner: label.to_string(),
+            planner: label.into(),
             seed: batch.seed,
             quick: batch.quick,
             initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
@@ -660,7 +660,7 @@ fn run_config(
     Ok(TrialLine {
         experiment: kind,
         trial,
-        planner: planner.name.clone(),
+        planner: planner.name.as_str().into(),
         seed,
         quick,
         initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),

@@ -12,7 +12,7 @@ use clap::Args;
 use nbv_sim::config::PlannerSpec;
 
 use crate::experiments::{ExperimentKind, TrialLine};
-use crate::planners::{colour as planner_color, display_name, order as planner_order};
+use crate::planners::colour as planner_color;
 use crate::report::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
 use crate::report::{load_keyed, metric_stat, MetricKey, Stat};
 
@@ -42,7 +42,7 @@ pub struct AblationArgs {
 /// defaults, as `field: value` (empty for the defaults).
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
 struct Variant {
-    planner: String,
+    planner: crate::planners::PlannerName,
     changed: String,
 }
 
@@ -53,9 +53,9 @@ impl Variant {
 
     fn label(&self) -> String {
         if self.changed.is_empty() {
-            display_name(&self.planner).to_string()
+            self.planner.display_name().to_string()
         } else {
-            format!("{} `{}`", display_name(&self.planner), self.changed)
+            format!("{} `{}`", self.planner.display_name(), self.changed)
         }
     }
 }
@@ -89,7 +89,7 @@ fn by_variant(trials: &[TrialLine], experiment: ExperimentKind) -> Vec<(Variant,
         groups.entry(v).or_default().push(t);
     }
     let mut rows: Vec<(Variant, Vec<&TrialLine>)> = groups.into_iter().collect();
-    rows.sort_by_key(|(v, _)| (planner_order(&v.planner), !v.changed.is_empty(), first_seen[v]));
+    rows.sort_by_key(|(v, _)| (v.planner.table_order(), !v.changed.is_empty(), first_seen[v]));
     rows
 }
 
@@ -267,7 +267,7 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
     }
     // A variant run in one experiment only keeps its place among its planner's rows.
     let first_seen = |v: &Variant| trials.iter().position(|t| Variant::of(t) == *v).unwrap_or(usize::MAX);
-    variants.sort_by_cached_key(|v| (planner_order(&v.planner), !v.changed.is_empty(), first_seen(v)));
+    variants.sort_by_cached_key(|v| (v.planner.table_order(), !v.changed.is_empty(), first_seen(v)));
     let all_nodes: Vec<&TrialLine> = nodes.iter().flat_map(|(_, t)| t.iter().copied()).collect();
     let all_occlusion: Vec<&TrialLine> = occlusion.iter().flat_map(|(_, t)| t.iter().copied()).collect();
     let (ln, lo) = (last_view(&all_nodes), last_view(&all_occlusion));
@@ -324,7 +324,7 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
                 points.push(TradeoffPoint {
                     mark: (points.len() + 1).to_string(),
                     label: v.label().replace('`', ""),
-                    color: planner_color(&v.planner),
+                    color: planner_color(v.planner.as_str()),
                     x: path.mean,
                     y: coverage.mean,
                     y_half_width: coverage.ci95_half_width(),

@@ -15,7 +15,7 @@ use clap::Args;
 
 use nalgebra::Vector3;
 
-pub(crate) use crate::planners::{display_name, order as planner_order, Palette};
+pub(crate) use crate::planners::{display_name, Palette};
 
 use crate::experiments::{ExperimentKind, TrialLine};
 use crate::report::figures::{
@@ -255,7 +255,7 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
 fn by_planner(experiment: ExperimentKind, trials: &[TrialLine]) -> Vec<(&str, Vec<&TrialLine>)> {
     let mut groups: BTreeMap<(usize, &str), Vec<&TrialLine>> = BTreeMap::new();
     for t in trials.iter().filter(|t| t.experiment == experiment) {
-        groups.entry((planner_order(&t.planner), t.planner.as_str())).or_default().push(t);
+        groups.entry((t.planner.table_order(), t.planner.as_str())).or_default().push(t);
     }
     groups.into_iter().map(|((_, p), ts)| (p, ts)).collect()
 }
@@ -663,8 +663,8 @@ fn figures(
         paths: lines
             .iter()
             .map(|t| CameraPath {
-                label: display_name(&t.planner).to_string(),
-                color: palette.colour(&t.planner),
+                label: t.planner.display_name().to_string(),
+                color: palette.colour(t.planner.as_str()),
                 points: t.views.iter().map(|v| Vector3::from(v.camera_m)).collect(),
             })
             .collect(),
