@@ -121,14 +121,7 @@ fn viewer_url(addr: &str) -> String {
 /// the whole trial before anything noticed; a refused or silent port now ends the run before it
 /// starts, within [`VIEWER_PROBE_TIMEOUT`] per resolved address.
 fn probe_viewer(url: &str) -> Result<()> {
-    let authority = url.split_once("://").map_or(url, |(_, rest)| rest);
-    let authority = authority.split('/').next().unwrap_or(authority);
-    // Rerun's gRPC port when the URL names none.
-    let host_port = if authority.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) {
-        authority.to_owned()
-    } else {
-        format!("{authority}:9876")
-    };
+    let host_port = viewer_host_port(url);
     let addrs: Vec<_> = host_port
         .to_socket_addrs()
         .with_context(|| format!("cannot resolve the Rerun viewer address {host_port} (from {url})"))?
@@ -143,6 +136,17 @@ fn probe_viewer(url: &str) -> Result<()> {
     match last_error {
         Some(e) => bail!("no Rerun viewer answers at {url} ({e}); start one with `rerun`, or record to a file"),
         None => bail!("the Rerun viewer address {host_port} resolves to nothing"),
+    }
+}
+
+/// The `host:port` a viewer URL names (Rerun's gRPC port, 9876, when it names none).
+fn viewer_host_port(url: &str) -> String {
+    let authority = url.split_once("://").map_or(url, |(_, rest)| rest);
+    let authority = authority.split('/').next().unwrap_or(authority);
+    if authority.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) {
+        authority.to_owned()
+    } else {
+        format!("{authority}:9876")
     }
 }
 
@@ -324,4 +328,29 @@ pub fn default_record_path(config: &TrialConfig) -> PathBuf {
         config.planner.name,
         config.seed
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_connect_address_becomes_the_viewers_url_and_port() {
+        assert_eq!(viewer_url("127.0.0.1:9877"), "rerun+http://127.0.0.1:9877/proxy");
+        assert_eq!(viewer_url("rerun+http://host:1234/proxy"), "rerun+http://host:1234/proxy");
+        assert_eq!(viewer_host_port("rerun+http://127.0.0.1:9877/proxy"), "127.0.0.1:9877");
+        assert_eq!(viewer_host_port("rerun+http://viewer.local/proxy"), "viewer.local:9876");
+        assert_eq!(viewer_host_port("[::1]:9000"), "[::1]:9000");
+    }
+
+    #[test]
+    fn the_probe_accepts_a_listening_port_and_refuses_a_closed_one() {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let open = listener.local_addr().unwrap();
+        assert!(probe_viewer(&viewer_url(&open.to_string())).is_ok());
+        // A port that was just free: bound, then released.
+        let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
+        let e = probe_viewer(&viewer_url(&closed.to_string())).unwrap_err().to_string();
+        assert!(e.starts_with("no Rerun viewer answers at rerun+http://127.0.0.1:"), "{e}");
+    }
 }
