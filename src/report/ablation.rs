@@ -39,11 +39,29 @@ pub struct AblationArgs {
 }
 
 /// A planner with the parameters it ran with: its name and the parameters that differ from its
-/// defaults, as `field: value` (empty for the defaults).
-#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+/// defaults.
+#[derive(Clone, Debug, PartialEq, Eq)]
 struct Variant {
     planner: crate::planners::PlannerName,
-    changed: String,
+    changed: ChangedParams,
+}
+
+/// The parameters of a run that differ from its planner's defaults, in field order (none for
+/// the defaults); written `field: value, …`.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
+struct ChangedParams(Vec<(String, String)>);
+
+impl ChangedParams {
+    fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+impl std::fmt::Display for ChangedParams {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let fields: Vec<String> = self.0.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+        f.write_str(&fields.join(", "))
+    }
 }
 
 impl Variant {
@@ -63,34 +81,36 @@ impl Variant {
 /// The parameters of `spec` that differ from its planner's defaults, `field: value, …` in
 /// field order; empty when there are none (or the planner is not registered). The spec is read
 /// through the registry first, so an older file's parameters are upgraded as a run reads them.
-fn changed_params(spec: &PlannerSpec) -> String {
+fn changed_params(spec: &PlannerSpec) -> ChangedParams {
     let registry = crate::planners::registry();
-    let (Ok(ran), Ok(default)) = (registry.resolve(spec), registry.defaults(&spec.name)) else { return String::new() };
+    let (Ok(ran), Ok(default)) = (registry.resolve(spec), registry.defaults(&spec.name)) else {
+        return ChangedParams::default();
+    };
     let (serde_json::Value::Object(ran), serde_json::Value::Object(default)) =
         (ran.spec().params, default.spec().params)
     else {
-        return String::new();
+        return ChangedParams::default();
     };
-    ran.iter()
-        .filter(|(k, v)| default.get(*k) != Some(*v))
-        .map(|(k, v)| format!("{k}: {v}"))
-        .collect::<Vec<_>>()
-        .join(", ")
+    // The values as JSON writes them (a variant is told apart by what its results file says).
+    ChangedParams(
+        ran.iter().filter(|(k, v)| default.get(*k) != Some(*v)).map(|(k, v)| (k.clone(), v.to_string())).collect(),
+    )
 }
 
 /// The trials of one experiment, grouped by variant, in row order: by planner, each planner's
 /// defaults first, then its variants in the order the results files first name them.
 fn by_variant(trials: &[TrialLine], experiment: ExperimentKind) -> Vec<(Variant, Vec<&TrialLine>)> {
-    let mut first_seen: BTreeMap<Variant, usize> = BTreeMap::new();
-    let mut groups: BTreeMap<Variant, Vec<&TrialLine>> = BTreeMap::new();
+    // Each variant with the index of the first trial that ran it, and its trials.
+    let mut groups: Vec<(Variant, usize, Vec<&TrialLine>)> = Vec::new();
     for (i, t) in trials.iter().enumerate().filter(|(_, t)| t.experiment == experiment) {
         let v = Variant::of(t);
-        first_seen.entry(v.clone()).or_insert(i);
-        groups.entry(v).or_default().push(t);
+        match groups.iter_mut().find(|(g, ..)| *g == v) {
+            Some((.., ts)) => ts.push(t),
+            None => groups.push((v, i, vec![t])),
+        }
     }
-    let mut rows: Vec<(Variant, Vec<&TrialLine>)> = groups.into_iter().collect();
-    rows.sort_by_key(|(v, _)| (v.planner.table_order(), !v.changed.is_empty(), first_seen[v]));
-    rows
+    groups.sort_by_key(|(v, first, _)| (v.planner.table_order(), !v.changed.is_empty(), *first));
+    groups.into_iter().map(|(v, _, ts)| (v, ts)).collect()
 }
 
 /// The paired difference of `metric` at `view`, `trials` minus `reference`, over the trials
@@ -389,13 +409,13 @@ mod tests {
     #[test]
     fn a_variant_names_only_the_parameters_it_changed() {
         for name in ["screened", "sampling", "gradient", "random"] {
-            assert_eq!(changed_params(&default_spec(name)), "", "{name}");
+            assert!(changed_params(&default_spec(name)).is_empty(), "{name}");
         }
         let slope = PlannerSpec::with_params("screened", serde_json::json!({"rank_by_slope": true, "radius_m": 0.08}));
-        assert_eq!(changed_params(&slope), "radius_m: 0.08, rank_by_slope: true");
+        assert_eq!(changed_params(&slope).to_string(), "radius_m: 0.08, rank_by_slope: true");
         // A full map written before ScreenedNBV took an objective ran the ray sum.
         let mut old = default_spec("screened");
         old.params.as_object_mut().unwrap().remove("objective");
-        assert_eq!(changed_params(&old), "objective: \"ray_sum\"");
+        assert_eq!(changed_params(&old).to_string(), "objective: \"ray_sum\"");
     }
 }
