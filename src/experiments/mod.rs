@@ -231,6 +231,34 @@ impl NodePlants {
         }
     }
 
+    /// The scene of plant `plant` (its preset grown from `seed`, or its file), placed at
+    /// `base_m`, turned by `yaw_rad`, with its target node.
+    pub(crate) fn scene(
+        &self,
+        plant: usize,
+        seed: u64,
+        base_m: Vector3<f64>,
+        yaw_rad: f64,
+        target_node: TargetNode,
+    ) -> SceneSpec {
+        match self {
+            NodePlants::Presets => SceneSpec::Plant {
+                preset: nbv_sim::plant::PRESETS[plant].name,
+                plant_seed: seed,
+                base_m,
+                yaw_rad,
+                target_node,
+            },
+            NodePlants::Files { paths, frame } => SceneSpec::PlantMesh {
+                path: paths[plant].display().to_string(),
+                frame: *frame,
+                base_m,
+                yaw_rad,
+                target_node,
+            },
+        }
+    }
+
     /// Plants of the `--quick` subset (indices): three spread over the stages or files.
     pub(crate) fn quick(&self) -> Vec<usize> {
         match self {
@@ -365,22 +393,7 @@ pub fn trial_config(kind: ExperimentKind, trial: usize, seed: u64, quick: bool, 
             let base_m = Vector3::new(0.65, u(0.10), u(0.10));
             let yaw_rad = (rotation as f64 * 30.0).to_radians();
             let target_node = [TargetNode::Bottom, TargetNode::Middle, TargetNode::Top][target];
-            c.scene = match plants {
-                NodePlants::Presets => SceneSpec::Plant {
-                    preset: nbv_sim::plant::PRESETS[plant].name,
-                    plant_seed: seed,
-                    base_m,
-                    yaw_rad,
-                    target_node,
-                },
-                NodePlants::Files { paths, frame } => SceneSpec::PlantMesh {
-                    path: paths[plant].display().to_string(),
-                    frame: *frame,
-                    base_m,
-                    yaw_rad,
-                    target_node,
-                },
-            };
+            c.scene = plants.scene(plant, seed, base_m, yaw_rad, target_node);
             c.views = 5;
             c.roi_offset_m = Vector3::new(u(0.03), u(0.03), u(0.03));
             c.seed = nbv_core::seed::trial(seed, trial as u64);

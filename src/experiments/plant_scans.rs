@@ -22,7 +22,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use nbv_scan::ScanSettings;
-use nbv_sim::config::{SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::config::{TargetNode, TrialConfig};
 use nbv_sim::registry::PlannerChoice;
 
 use crate::experiments::{ExperimentArgs, NodePlants, Scenes};
@@ -83,6 +83,11 @@ impl ArmKey {
     /// The arm of `global` followed by the planner `local` (`None`: the global phase alone).
     fn new(global: GlobalArg, local: Option<&str>) -> Self {
         Self { global: GLOBAL_ARMS.iter().position(|(g, ..)| *g == global), local: local.map(str::to_owned) }
+    }
+
+    /// Its global phase.
+    fn global_phase(&self) -> GlobalArg {
+        self.global.map_or(GlobalArg::Sweep, |g| GLOBAL_ARMS[g].0)
     }
 
     /// True for the sweep alone, the arm every other is paired with.
@@ -180,31 +185,15 @@ pub fn scan_config(scan: usize, seed: u64, quick: bool, plants: &NodePlants, bud
     let base_m = TrialConfig::default_plant_base_m();
     let yaw_rad = (rotation as f64 * 360.0 / ROTATIONS as f64).to_radians();
     let mut c = TrialConfig::default_plant();
-    c.scene = match plants {
-        NodePlants::Presets => SceneSpec::Plant {
-            preset: nbv_sim::plant::PRESETS[plant].name,
-            plant_seed: seed,
-            base_m,
-            yaw_rad,
-            target_node: TargetNode::Middle,
-        },
-        NodePlants::Files { paths, frame } => SceneSpec::PlantMesh {
-            path: paths[plant].display().to_string(),
-            frame: *frame,
-            base_m,
-            yaw_rad,
-            target_node: TargetNode::Middle,
-        },
-    };
+    c.scene = plants.scene(plant, seed, base_m, yaw_rad, TargetNode::Middle);
     c.views = budget;
     c.seed = nbv_core::seed::experiment_trial(seed, nbv_core::seed::PLANTS_EXPERIMENT, scan as u64);
     c
 }
 
-/// One arm to run: its key, its global phase and its local planner with its parameters.
+/// One arm to run: its key and its local planner with its parameters.
 #[derive(Clone, Debug)]
 struct Arm {
-    global: GlobalArg,
     local: Option<PlannerChoice>,
     key: ArmKey,
 }
@@ -212,11 +201,11 @@ struct Arm {
 impl Arm {
     fn new(global: GlobalArg, local: Option<PlannerChoice>) -> Self {
         let key = ArmKey::new(global, local.as_ref().map(|p| p.name()));
-        Self { global, local, key }
+        Self { local, key }
     }
 
     fn settings(&self, budget: usize, region_height_m: [f64; 2]) -> ScanSettings {
-        let global = self.global.phase();
+        let global = self.key.global_phase().phase();
         let base = ScanSettings { global, region_height_m, ..ScanSettings::default() };
         match self.local {
             None => ScanSettings { sweep_views: budget + 1, local_views: 0, ..base },

@@ -47,9 +47,7 @@ impl GradientFlags {
 
 fn parse_positive(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
-    if !(v.is_finite() && v > 0.0) {
-        return Err(format!("must be a positive finite number, got {v}"));
-    }
+    nbv_sim::ConfigError::require_positive("step_size", v).map_err(|e| e.problem)?;
     Ok(v)
 }
 
