@@ -1,0 +1,55 @@
+//! The Python test (`tests/python.rs`) builds the native module with `maturin develop --release`
+//! into the target directory that `cargo test --release` has just filled. Cargo reuses a
+//! dependency only when its feature set is the same in both builds; one differing feature low in
+//! the graph (num-complex's `default`, say) rebuilds everything above it, which cost CI 3½
+//! minutes. This test fails when a crate present in both builds gets different features.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::Command;
+
+/// `package version → features` for one `cargo tree` resolution.
+fn resolution(args: &[&str]) -> BTreeMap<String, String> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new(env!("CARGO"))
+        .args(["tree", "--offline", "--prefix", "none", "-f", "{p}|{f}"])
+        .args(args)
+        .current_dir(&root)
+        .output()
+        .expect("cannot start cargo tree");
+    assert!(out.status.success(), "cargo tree {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout)
+        .expect("cargo tree prints UTF-8")
+        .lines()
+        .filter_map(|line| {
+            let line = line.trim_end_matches(" (*)");
+            let (package, features) = line.split_once('|')?;
+            // Path packages print their directory, which differs between clones but not builds.
+            let package = package.split(" (/").next().unwrap_or(package).trim().to_string();
+            Some((package, features.trim().to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn the_native_module_build_reuses_every_crate_the_test_build_made() {
+    // What `cargo test --release` builds: the default members with their dev-dependencies.
+    let tests = resolution(&["-e", "normal,dev,build"]);
+    // What maturin builds (python/pyproject.toml): the module with its features, no dev-deps.
+    let module = resolution(&["-p", "nbv_py", "-e", "normal,build", "--features", "pyo3/extension-module"]);
+    let differing: Vec<String> = module
+        .iter()
+        .filter_map(|(package, features)| {
+            let theirs = tests.get(package)?;
+            (theirs != features).then(|| format!("{package}: tests [{theirs}], module [{features}]"))
+        })
+        .collect();
+    assert!(
+        differing.is_empty(),
+        "these crates are built twice, once per feature set (align them in Cargo.toml's \
+         dev-dependencies):\n{}",
+        differing.join("\n")
+    );
+    // The module's build must not lose the crates the comparison is about.
+    assert!(module.keys().any(|p| p.starts_with("nbv_core ")), "nbv_core is missing from nbv_py's tree");
+}
