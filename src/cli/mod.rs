@@ -164,6 +164,9 @@ const DEFAULT_PLANT: &str = "stage2";
 /// Options of `nbv run`.
 #[derive(Args, Debug, Clone)]
 pub struct RunArgs {
+    // First: it reads `--planner`, which the derived fields take out of the matches as they go.
+    #[command(flatten)]
+    planner_options: PlannerOptions,
     #[command(flatten)]
     pub trial: TrialArgs,
     /// Planner (ScreenedNBV is this project's; GradientNBV and SamplingNBV the paper's).
@@ -185,17 +188,15 @@ pub struct RunArgs {
     /// The planner's parameters as JSON, read by the planner itself as in a trial file (fields
     /// left out keep their defaults; a typo is an error naming the field), e.g.
     /// `--planner screened --planner-params '{"candidates":24,"probes":3}'`. Any planner's, the
-    /// same way; GradientNBV's three flags below are shorthands for some of its own.
-    #[arg(long, value_name = "JSON", value_parser = experiment::parse_json,
-          conflicts_with = "config", conflicts_with_all = planner_gradient::cli::GradientFlags::NAMES)]
+    /// same way; a planner's own options (below, from its crate) are shorthands for some of them.
+    #[arg(long, value_name = "JSON", value_parser = experiment::parse_json, conflicts_with = "config")]
     planner_params: Option<serde_json::Value>,
-    #[command(flatten)]
-    gradient: planner_gradient::cli::GradientFlags,
     /// What the planner's utility counts: ray_sum (the paper's I_s, a voxel once per ray and
     /// sample through it), voxel_gain (G, each ROI voxel's entropy once, weighted by the
     /// chance the view observes it) or voxel_gain_chord (G with a ray's visits the lengths it
     /// runs inside the voxels it crosses, at about 0.6× the cost). Default: the planner's own (ScreenedNBV: voxel_gain,
-    /// GradientNBV and SamplingNBV: ray_sum). Only for planners that evaluate a utility.
+    /// GradientNBV and SamplingNBV: ray_sum). A shorthand for the planner's `objective`
+    /// parameter, so only for planners that evaluate a utility.
     #[arg(long, value_enum, value_name = "MEASURE", conflicts_with = "config")]
     objective: Option<GainMeasure>,
     /// Write the per-view metrics and the full configuration as JSON.
@@ -211,6 +212,43 @@ pub struct RunArgs {
     /// "config"), or a bare configuration. Replays any recorded trial exactly.
     #[arg(long, value_name = "PATH.json")]
     config: Option<PathBuf>,
+}
+
+/// The registered planners' own `nbv run` options ([`nbv_sim::registry::Planner::flags`]), read
+/// into the spec of the planner `--planner` names when any of them was given: a planner's
+/// options are shorthands for its parameters, so they conflict with `--planner-params` and
+/// `--config`, and another planner's are an error.
+#[derive(Debug, Clone, Default)]
+struct PlannerOptions(Option<PlannerSpec>);
+
+impl clap::Args for PlannerOptions {
+    fn augment_args(command: clap::Command) -> clap::Command {
+        let registry = planners::registry();
+        let flags = registry.flag_ids();
+        let command = registry.add_flags(command);
+        flags.into_iter().fold(command, |command, id| {
+            command.mut_arg(id, |a| a.conflicts_with_all(["planner_params", "config"]))
+        })
+    }
+
+    fn augment_args_for_update(command: clap::Command) -> clap::Command {
+        Self::augment_args(command)
+    }
+}
+
+impl clap::FromArgMatches for PlannerOptions {
+    fn from_arg_matches(matches: &clap::ArgMatches) -> std::result::Result<Self, clap::Error> {
+        let planner = matches.get_one::<String>("planner").expect("--planner has a default");
+        planners::registry()
+            .spec_from_flags(planner, matches)
+            .map(Self)
+            .map_err(|e| clap::Error::raw(clap::error::ErrorKind::ArgumentConflict, e))
+    }
+
+    fn update_from_arg_matches(&mut self, matches: &clap::ArgMatches) -> std::result::Result<(), clap::Error> {
+        *self = Self::from_arg_matches(matches)?;
+        Ok(())
+    }
 }
 
 pub(crate) fn parse_views(s: &str) -> Result<usize, String> {
@@ -281,16 +319,31 @@ impl TrialArgs {
 impl RunArgs {
     /// The trial to run, with the planner and its options (the error names a parameter's field).
     fn config(&self) -> Result<TrialConfig> {
-        use nbv_sim::registry::Planner;
-        let planner = if let Some(params) = &self.planner_params {
+        let mut planner = if let Some(params) = &self.planner_params {
             let spec = PlannerSpec::with_params(self.planner.as_str(), params.clone());
             planners::registry().resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--planner-params"))?.spec()
-        } else if self.planner == planner_gradient::GradientNbv::NAME {
-            let params = serde_json::to_value(self.gradient.params()).expect("GradientNBV's parameters serialise");
-            PlannerSpec::with_params(planner_gradient::GradientNbv::NAME, params)
+        } else if let Some(spec) = &self.planner_options.0 {
+            spec.clone()
         } else {
             planners::default_spec(&self.planner)
         };
+        if let Some(objective) = self.objective {
+            // Parameters are written in full, so a planner that has an objective shows it.
+            if planner.params.get("objective").is_none() {
+                anyhow::bail!("--objective: planner {} evaluates no utility", self.planner);
+            }
+            // The planner's own parameter type reads the new value.
+            let mut params = match planner.params {
+                serde_json::Value::Object(map) => map,
+                _ => serde_json::Map::new(),
+            };
+            params.insert("objective".into(), objective.name().into());
+            let spec = PlannerSpec::with_params(self.planner.as_str(), params.into());
+            planner = planners::registry()
+                .resolve(&spec)
+                .map_err(|e| anyhow::Error::new(e).context("--objective"))?
+                .spec();
+        }
         Ok(self.trial.config(planner))
     }
 }
@@ -346,15 +399,7 @@ fn run(args: RunArgs) -> Result<Finished> {
             if args.trial.plant_mesh.is_some() && args.trial.scene != SceneKind::Plant {
                 anyhow::bail!("--plant-mesh needs --scene plant");
             }
-            let mut config = args.config()?;
-            if let Some(objective) = args.objective {
-                // Every planner that evaluates a utility has an `objective` parameter.
-                match config.planner.params.get_mut("objective") {
-                    Some(field) => *field = objective.name().into(),
-                    None => anyhow::bail!("--objective: planner {} evaluates no utility", config.planner.name),
-                }
-            }
-            config
+            args.config()?
         }
     };
     let record = if args.no_record {
@@ -592,6 +637,33 @@ mod tests {
         assert!(load_config(&file.0).unwrap_err().to_string().ends_with("is not JSON"));
         let missing = std::env::temp_dir().join("nbv-cli-no-such-file.json");
         assert!(load_config(&missing).unwrap_err().to_string().starts_with("cannot read"));
+    }
+
+    /// `nbv run ARGS`'s trial configuration.
+    fn run_config(args: &[&str]) -> Result<TrialConfig> {
+        let cli = Cli::try_parse_from(["nbv", "run"].iter().chain(args))?;
+        let Some(Command::Run(run)) = cli.command else { unreachable!("nbv run parses as Run") };
+        run.config()
+    }
+
+    #[test]
+    fn a_planners_own_options_are_its_parameters_and_only_its() {
+        let planner = |args: &[&str]| run_config(args).map(|c| c.planner);
+        // GradientNBV's options come from its crate, through the registry.
+        let fixed = planner(&["--planner", "gradient", "--step-size", "0.1", "--fixed-step"]).unwrap();
+        let params = serde_json::json!({"optimizer": {"kind": "ascent", "step_size": 0.1}, "settle": false});
+        let written = planners::registry().resolve(&PlannerSpec::with_params("gradient", params)).unwrap().spec();
+        assert_eq!(fixed, written);
+        // None given: the planner's defaults; another planner's option is an error naming both.
+        assert_eq!(planner(&["--planner", "gradient"]).unwrap(), planners::default_spec("gradient"));
+        let wrong = planner(&["--planner", "sampling", "--step-size", "0.1"]).unwrap_err().to_string();
+        assert!(wrong.contains("--step-size is a flag of GradientNBV, not of the planner sampling"), "{wrong}");
+        assert!(planner(&["--planner", "gradient", "--planner-params", "{}", "--fixed-step"]).is_err());
+        // --objective is the planner's own `objective` parameter, read by its type.
+        let voxel = planner(&["--planner", "sampling", "--objective", "voxel_gain"]).unwrap();
+        assert_eq!(voxel.params["objective"], "voxel_gain");
+        let none = planner(&["--planner", "random", "--objective", "voxel_gain"]).unwrap_err();
+        assert_eq!(format!("{none:#}"), "--objective: planner random evaluates no utility");
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! `nbv ablation`: one row per planner variant (a planner with the parameters its trials ran
-//! with) from results files of both experiments, each set beside SamplingNBV on the same node
-//! trials, and the figure of coverage against path length that the variants trace.
+//! with) from results files of both experiments, each set beside the registry's references on
+//! the same trials ([`Reference`]: SamplingNBV for coverage, GradientNBV for the path), and the
+//! figure of coverage against path length that the variants trace.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -10,6 +11,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use nbv_sim::config::PlannerSpec;
+use nbv_sim::registry::{PlannerInfo, PlannerRegistry, Reference};
 
 use crate::experiments::{ExperimentKind, TrialLine};
 use crate::planners::colour as planner_color;
@@ -20,9 +22,9 @@ use crate::report::{load_keyed, metric_stat, MetricKey, Stat};
 #[derive(Args, Debug, Clone)]
 pub struct AblationArgs {
     /// Results files of `nbv experiment nodes` and `occlusion`, any mix: every planner with every
-    /// set of parameters found is one row (shards are merged, duplicates dropped). SamplingNBV
-    /// and GradientNBV with their defaults must be among the node trials for the comparison
-    /// columns and the target region.
+    /// set of parameters found is one row (shards are merged, duplicates dropped). The
+    /// references (SamplingNBV and GradientNBV) with their defaults must be among the node
+    /// trials for the comparison columns and the target region.
     #[arg(required = true)]
     pub results: Vec<PathBuf>,
     /// Directory for `ablation.md` and the figure `nodes-tradeoff.svg` / `.png`.
@@ -139,6 +141,35 @@ fn paired_against(
     (!d.is_empty()).then(|| Stat::of(&d))
 }
 
+/// The planners every variant is paired with: the registry's [`Reference`]s.
+#[derive(Clone, Copy, Debug)]
+struct References {
+    /// Coverage, F1 and recall are paired against its trials ([`Reference::Coverage`]).
+    coverage: PlannerInfo,
+    /// The path is bounded by its trials' ([`Reference::Path`]).
+    path: PlannerInfo,
+}
+
+impl References {
+    /// The references `registry` names; an error names a role no planner holds.
+    fn of(registry: &PlannerRegistry) -> Result<Self> {
+        let get = |role: Reference| {
+            registry.reference(role).with_context(|| {
+                format!(
+                    "no registered planner is the {} reference (Planner::REFERENCE_FOR), so nothing to pair the variants with",
+                    <&str>::from(role)
+                )
+            })
+        };
+        Ok(Self { coverage: get(Reference::Coverage)?, path: get(Reference::Path)? })
+    }
+
+    /// Whether `v` is the coverage reference with its defaults (the row every other is paired with).
+    fn is_coverage_reference(&self, v: &Variant) -> bool {
+        v.planner == self.coverage.name && v.changed.is_empty()
+    }
+}
+
 /// Node path target: at most this many times GradientNBV's.
 const NODE_PATH_FACTOR: f64 = 1.1;
 /// Occlusion path target: at most this many times GradientNBV's.
@@ -153,24 +184,27 @@ fn worst_paired_coverage(trials: &[&TrialLine], reference: &[&TrialLine], last: 
 }
 
 /// The paired differences every node-experiment target reads, one row per variant: coverage
-/// and F1 from SamplingNBV at every view, occluded-node recall from the better baseline at that
-/// view (views 2…), the calls per view and the path against GradientNBV's.
+/// and F1 from the coverage reference at every view, occluded-node recall from the better
+/// reference at that view (views 2…), the calls per view and the path against the path
+/// reference's.
 fn paired_table(
     nodes: &[(Variant, Vec<&TrialLine>)],
-    sampling: &[&TrialLine],
-    gradient: &[&TrialLine],
+    refs: &References,
+    coverage_ref: &[&TrialLine],
+    path_ref: &[&TrialLine],
     last: usize,
 ) -> String {
+    let (c, p) = (refs.coverage.display_name, refs.path.display_name);
     let mut md = String::new();
-    let seeds: std::collections::BTreeSet<u64> = sampling.iter().map(|t| t.seed).collect();
+    let seeds: std::collections::BTreeSet<u64> = coverage_ref.iter().map(|t| t.seed).collect();
     let seeds: Vec<String> = seeds.iter().map(u64::to_string).collect();
     let _ = writeln!(
         md,
         "Paired per-trial differences on the node experiment (experiment seeds {}; mean ± standard \
-         error in points): coverage and F1 from SamplingNBV, occluded-node recall from the better \
-         baseline at that view (GradientNBV or SamplingNBV, whichever has the higher mean); path: \
-         mean trajectory after view {last} over GradientNBV's, and the paired path minus \
-         {NODE_PATH_FACTOR} × GradientNBV's in mm (the path target holds when it is at most one \
+         error in points): coverage and F1 from {c}, occluded-node recall from the better \
+         baseline at that view ({p} or {c}, whichever has the higher mean); path: \
+         mean trajectory after view {last} over {p}'s, and the paired path minus \
+         {NODE_PATH_FACTOR} × {p}'s in mm (the path target holds when it is at most one \
          standard error above 0).\n",
         seeds.join(" and ")
     );
@@ -183,26 +217,26 @@ fn paired_table(
         .collect();
     let _ = writeln!(
         md,
-        "| variant | trials | {} | calls / view | path / GradientNBV's | path − {NODE_PATH_FACTOR} × GradientNBV's, mm |",
+        "| variant | trials | {} | calls / view | path / {p}'s | path − {NODE_PATH_FACTOR} × {p}'s, mm |",
         head.join(" | ")
     );
     let _ = writeln!(md, "|---|---|{}---|---|---|", "---|".repeat(head.len()));
     let mm = |d: Option<Stat>| d.map_or("–".to_string(), |d| d.scaled(1e3).pm_signed(1));
     // Two decimals: the one-SE rule is decided in the second.
     let fmt = |d: Option<Stat>| d.map_or("–".to_string(), |d| d.pm_signed(2));
-    let gradient_path = metric_stat(gradient, MetricKey::TrajectoryM, last).mean;
+    let reference_path = metric_stat(path_ref, MetricKey::TrajectoryM, last).mean;
     for (v, ts) in nodes {
-        if v.planner == "sampling" && v.changed.is_empty() {
+        if refs.is_coverage_reference(v) {
             continue;
         }
         let mut cells: Vec<String> = Vec::new();
         for metric in [MetricKey::RoiCoverage, MetricKey::F1] {
-            cells.extend(views.iter().map(|&k| fmt(paired(ts, sampling, metric, k))));
+            cells.extend(views.iter().map(|&k| fmt(paired(ts, coverage_ref, metric, k))));
         }
         for &k in views.iter().skip(1) {
-            let gradient_better =
-                metric_stat(gradient, MetricKey::Recall, k).mean > metric_stat(sampling, MetricKey::Recall, k).mean;
-            let (better, name) = if gradient_better { (gradient, "gradient") } else { (sampling, "sampling") };
+            let path_ref_better =
+                metric_stat(path_ref, MetricKey::Recall, k).mean > metric_stat(coverage_ref, MetricKey::Recall, k).mean;
+            let (better, name) = if path_ref_better { (path_ref, refs.path.name) } else { (coverage_ref, refs.coverage.name) };
             cells.push(if v.planner == name && v.changed.is_empty() {
                 "(the better)".to_string()
             } else {
@@ -210,8 +244,8 @@ fn paired_table(
             });
         }
         let calls = metric_stat(ts, MetricKey::UtilityCalls, last).mean / last.max(1) as f64;
-        let path = metric_stat(ts, MetricKey::TrajectoryM, last).mean / gradient_path;
-        let against = mm(paired_against(ts, gradient, MetricKey::TrajectoryM, last, NODE_PATH_FACTOR));
+        let path = metric_stat(ts, MetricKey::TrajectoryM, last).mean / reference_path;
+        let against = mm(paired_against(ts, path_ref, MetricKey::TrajectoryM, last, NODE_PATH_FACTOR));
         let _ = writeln!(
             md,
             "| {} | {} | {} | {calls:.1} | {path:.3} | {against} |",
@@ -223,40 +257,42 @@ fn paired_table(
     md
 }
 
-/// The occlusion experiment's paired figures, one row per variant: ROI coverage from
-/// SamplingNBV at a few views and the path after the last view over GradientNBV's.
+/// The occlusion experiment's paired figures, one row per variant: ROI coverage from the
+/// coverage reference at a few views and the path after the last view over the path reference's.
 fn occlusion_paired_table(
     occlusion: &[(Variant, Vec<&TrialLine>)],
-    sampling: &[&TrialLine],
-    gradient: &[&TrialLine],
+    refs: &References,
+    coverage_ref: &[&TrialLine],
+    path_ref: &[&TrialLine],
     last: usize,
 ) -> String {
+    let (c, p) = (refs.coverage.display_name, refs.path.display_name);
     let mut md = String::new();
     let views: Vec<usize> = [5, 10, 20].into_iter().filter(|k| *k < last).chain([last]).collect();
     let _ = writeln!(
         md,
-        "Occlusion experiment, paired per-trial differences of ROI coverage from SamplingNBV (mean ± \
-         standard error in points), the mean path after view {last} over GradientNBV's and the \
-         paired path minus {OCCLUSION_PATH_FACTOR} × GradientNBV's in m:\n"
+        "Occlusion experiment, paired per-trial differences of ROI coverage from {c} (mean ± \
+         standard error in points), the mean path after view {last} over {p}'s and the \
+         paired path minus {OCCLUSION_PATH_FACTOR} × {p}'s in m:\n"
     );
     let head: Vec<String> = views.iter().map(|k| format!("Δ coverage @{k}")).collect();
     let _ = writeln!(
         md,
-        "| variant | trials | {} | path / GradientNBV's | path − {OCCLUSION_PATH_FACTOR} × GradientNBV's, m |",
+        "| variant | trials | {} | path / {p}'s | path − {OCCLUSION_PATH_FACTOR} × {p}'s, m |",
         head.join(" | ")
     );
     let _ = writeln!(md, "|---|---|{}---|---|", "---|".repeat(head.len()));
-    let gradient_path = metric_stat(gradient, MetricKey::TrajectoryM, last).mean;
+    let reference_path = metric_stat(path_ref, MetricKey::TrajectoryM, last).mean;
     for (v, ts) in occlusion {
-        if v.planner == "sampling" && v.changed.is_empty() {
+        if refs.is_coverage_reference(v) {
             continue;
         }
         let cells: Vec<String> = views
             .iter()
-            .map(|&k| paired(ts, sampling, MetricKey::RoiCoverage, k).map_or("–".into(), |d| d.pm_signed(1)))
+            .map(|&k| paired(ts, coverage_ref, MetricKey::RoiCoverage, k).map_or("–".into(), |d| d.pm_signed(1)))
             .collect();
-        let path = metric_stat(ts, MetricKey::TrajectoryM, last).mean / gradient_path;
-        let against = paired_against(ts, gradient, MetricKey::TrajectoryM, last, OCCLUSION_PATH_FACTOR)
+        let path = metric_stat(ts, MetricKey::TrajectoryM, last).mean / reference_path;
+        let against = paired_against(ts, path_ref, MetricKey::TrajectoryM, last, OCCLUSION_PATH_FACTOR)
             .map_or("–".to_string(), |d| d.pm_signed(2));
         let _ = writeln!(md, "| {} | {} | {} | {path:.2} | {against} |", v.label(), ts.len(), cells.join(" | "));
     }
@@ -273,12 +309,14 @@ fn last_view(trials: &[&TrialLine]) -> usize {
     trials.iter().map(|t| t.views.len()).max().unwrap_or(1).saturating_sub(1)
 }
 
-/// The ablation table (Markdown) and the trade-off figure's points.
-fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
+/// The ablation table (Markdown) and the trade-off figure's points, each variant paired with
+/// the references `refs`.
+fn ablation(trials: &[TrialLine], refs: &References) -> (String, Option<TradeoffFigure>) {
+    let (c, p) = (refs.coverage.display_name, refs.path.display_name);
     let nodes = by_variant(trials, ExperimentKind::Nodes);
     let occlusion = by_variant(trials, ExperimentKind::Occlusion);
-    let sampling = defaults_of(&nodes, "sampling");
-    let gradient = defaults_of(&nodes, "gradient");
+    let coverage_ref = defaults_of(&nodes, refs.coverage.name);
+    let path_ref = defaults_of(&nodes, refs.path.name);
     let mut variants: Vec<Variant> = nodes.iter().map(|(v, _)| v.clone()).collect();
     for (v, _) in &occlusion {
         if !variants.contains(v) {
@@ -295,13 +333,13 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
     let _ = writeln!(
         md,
         "Node experiment: {ln} views; occlusion experiment: {} trials per row, {lo} views. \
-         Δ: the lowest over views 1–{ln} of the mean paired difference in ROI coverage from SamplingNBV \
+         Δ: the lowest over views 1–{ln} of the mean paired difference in ROI coverage from {c} \
          on the same node trials (± its standard error).\n",
         occlusion.first().map_or(0, |(_, t)| t.len()),
     );
     let _ = writeln!(
         md,
-        "| variant | trials | coverage % @1 | @3 | @{ln} | F1 % @{ln} | occl. recall % @2 | @{ln} | calls / view | trajectory m @{ln} | Δ coverage vs SamplingNBV (view) | occlusion: coverage % @{lo} | trajectory m @{lo} |"
+        "| variant | trials | coverage % @1 | @3 | @{ln} | F1 % @{ln} | occl. recall % @2 | @{ln} | calls / view | trajectory m @{ln} | Δ coverage vs {c} (view) | occlusion: coverage % @{lo} | trajectory m @{lo} |"
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let cell = |ts: Option<&Vec<&TrialLine>>, metric: MetricKey, view: usize, decimals: usize| -> String {
@@ -314,8 +352,8 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
         let n = nodes.iter().find(|(w, _)| w == v).map(|(_, t)| t);
         let o = occlusion.iter().find(|(w, _)| w == v).map(|(_, t)| t);
         let calls = n.map(|ts| metric_stat(ts, MetricKey::UtilityCalls, ln)).filter(|s| s.mean.is_finite());
-        let delta = match (n, &sampling) {
-            (Some(ts), Some(s)) if !(v.planner == "sampling" && v.changed.is_empty()) => {
+        let delta = match (n, &coverage_ref) {
+            (Some(ts), Some(s)) if !refs.is_coverage_reference(v) => {
                 worst_paired_coverage(ts, s, ln).map_or(String::new(), |(k, d)| format!("{} (@{k})", d.pm_signed(1)))
             }
             _ => String::new(),
@@ -352,17 +390,17 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
             }
         }
     }
-    if let (Some(s), Some(g)) = (&sampling, &gradient) {
+    if let (Some(s), Some(g)) = (&coverage_ref, &path_ref) {
         let _ = writeln!(md);
-        md.push_str(&paired_table(&nodes, s, g, ln));
+        md.push_str(&paired_table(&nodes, refs, s, g, ln));
     }
-    if let (Some(s), Some(g)) = (defaults_of(&occlusion, "sampling"), defaults_of(&occlusion, "gradient")) {
+    if let (Some(s), Some(g)) = (defaults_of(&occlusion, refs.coverage.name), defaults_of(&occlusion, refs.path.name)) {
         let _ = writeln!(md);
-        md.push_str(&occlusion_paired_table(&occlusion, &s, &g, lo));
+        md.push_str(&occlusion_paired_table(&occlusion, refs, &s, &g, lo));
     }
-    let target = match (&gradient, &sampling) {
+    let target = match (&path_ref, &coverage_ref) {
         (Some(g), Some(s)) => Some((
-            1.1 * metric_stat(g, MetricKey::TrajectoryM, ln).mean,
+            NODE_PATH_FACTOR * metric_stat(g, MetricKey::TrajectoryM, ln).mean,
             metric_stat(s, MetricKey::RoiCoverage, ln).mean - 0.5,
         )),
         _ => None,
@@ -374,8 +412,9 @@ fn ablation(trials: &[TrialLine]) -> (String, Option<TradeoffFigure>) {
         title: format!("After {ln} node views, {per_point} trials per point"),
         points,
         target,
-        note: "Bars: 95 % confidence interval of the mean.\nShaded: path ≤ 1.1 × GradientNBV's and\ncoverage ≥ SamplingNBV's − 0.5 points."
-            .into(),
+        note: format!(
+            "Bars: 95 % confidence interval of the mean.\nShaded: path ≤ {NODE_PATH_FACTOR} × {p}'s and\ncoverage ≥ {c}'s − 0.5 points."
+        ),
     });
     (md, figure)
 }
@@ -386,7 +425,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
     // one planner on the same trial are both kept.
     let trials = load_keyed(&args.results, |t| (t.key(), changed_params(&t.config.planner)))?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let (md, figure) = ablation(&trials);
+    let (md, figure) = ablation(&trials, &References::of(crate::planners::registry())?);
     println!("{md}");
     std::fs::write(args.out.join("ablation.md"), &md)?;
     if let Some(fig) = figure {
@@ -408,7 +447,7 @@ mod tests {
 
     #[test]
     fn a_variant_names_only_the_parameters_it_changed() {
-        for name in ["screened", "sampling", "gradient", "random"] {
+        for name in crate::planners::registry().names() {
             assert!(changed_params(&default_spec(name)).is_empty(), "{name}");
         }
         let slope = PlannerSpec::with_params("screened", serde_json::json!({"rank_by_slope": true, "radius_m": 0.08}));

@@ -51,8 +51,8 @@ pub struct DiagnoseArgs {
     /// Candidates scored and taken per view (K ≥ 3).
     #[arg(long, default_value_t = 10)]
     pub candidates: usize,
-    /// Sampling radius around the current p_c and p_t, metres (SamplingNBV's).
-    #[arg(long, default_value_t = planner_sampling::RADIUS_M)]
+    /// Sampling radius around the current p_c and p_t, metres (the paper's, as SamplingNBV's).
+    #[arg(long, default_value_t = nbv_sim::planner::PAPER_CANDIDATE_RADIUS_M)]
     pub radius_m: f64,
     /// Trials run at the same time, each on one core.
     #[arg(long, default_value_t = crate::experiments::default_jobs())]

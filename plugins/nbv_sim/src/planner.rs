@@ -356,6 +356,10 @@ pub fn uniform_in_ball(rng: &mut impl Rng, centre: &Vector3<f64>, radius_m: f64)
     }
 }
 
+/// The paper's local-candidate radius (§V: 0.1 m): how far from the current p_c and p_t
+/// SamplingNBV and the Random baseline draw their candidates ([`draw_candidate`]).
+pub const PAPER_CANDIDATE_RADIUS_M: f64 = 0.1;
+
 /// A local candidate (paper §V): p_c and p_t each uniform within `radius_m` of the current ones,
 /// projected onto the constraints.
 pub fn draw_candidate(

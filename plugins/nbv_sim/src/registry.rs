@@ -34,6 +34,9 @@ pub trait Planner: Send + Sync + 'static {
     /// Whether `nbv experiment` and `nbv compare` run it when no `--planners` are given (the
     /// planners the tables compare; a scripted sweep or a driver from outside are not).
     const RUNS_BY_DEFAULT: bool = false;
+    /// The comparisons this planner is the reference of ([`Reference`]): at most one planner
+    /// of a registry holds each.
+    const REFERENCE_FOR: &'static [Reference] = &[];
     /// The planner's parameters; its `Default` is the planner's default, and it should reject
     /// unknown fields (`#[serde(deny_unknown_fields)]`) so a typo is an error.
     type Params: Clone + fmt::Debug + PartialEq + Default + Serialize + DeserializeOwned + Send + Sync + 'static;
@@ -51,6 +54,33 @@ pub trait Planner: Send + Sync + 'static {
     /// Rewrites a parameter map written by an older version into today's form before it is
     /// read (e.g. a field that was added with another default); `params` is never `Null`.
     fn upgrade(_params: &mut serde_json::Value) {}
+
+    /// The planner's own `nbv run` flags: shorthands for some of its parameters (their ids
+    /// must not clash with another planner's or the command's). None by default.
+    #[cfg(feature = "clap")]
+    fn flags() -> Vec<clap::Arg> {
+        Vec::new()
+    }
+
+    /// The parameters that the flags of [`Planner::flags`] in `matches` stand for, the others at
+    /// their defaults; called only when one of them was given on the command line.
+    #[cfg(feature = "clap")]
+    fn params_from_flags(_matches: &clap::ArgMatches) -> Self::Params {
+        Self::Params::default()
+    }
+}
+
+/// A comparison the ablation and the targets make against one planner's trials, paired per
+/// trial. The registry names which planner is each ([`Planner::REFERENCE_FOR`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, strum::EnumIter, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
+pub enum Reference {
+    /// The baseline whose ROI coverage, F1 and occluded-node recall every variant's are paired
+    /// against (SamplingNBV: the paper's best coverage).
+    Coverage,
+    /// The planner whose trajectory length bounds every variant's (GradientNBV: the paper's
+    /// shortest path).
+    Path,
 }
 
 /// The parameters of a planner that takes none: written as the planner's bare name.
@@ -62,6 +92,10 @@ pub struct NoParams {}
 trait RegisteredPlanner: Send + Sync {
     fn info(&self) -> PlannerInfo;
     fn resolve(&self, params: &serde_json::Value) -> Result<PlannerChoice, ConfigError>;
+    #[cfg(feature = "clap")]
+    fn flags(&self) -> Vec<clap::Arg>;
+    #[cfg(feature = "clap")]
+    fn spec_from_flags(&self, matches: &clap::ArgMatches) -> PlannerSpec;
 }
 
 struct Registered<P>(std::marker::PhantomData<fn() -> P>);
@@ -89,6 +123,16 @@ impl<P: Planner> RegisteredPlanner for Registered<P> {
         };
         P::validate(&params).map_err(|e| e.within(&format!("planner.{}", P::NAME)))?;
         Ok(PlannerChoice(Arc::new(Configured::<P> { params })))
+    }
+
+    #[cfg(feature = "clap")]
+    fn flags(&self) -> Vec<clap::Arg> {
+        P::flags()
+    }
+
+    #[cfg(feature = "clap")]
+    fn spec_from_flags(&self, matches: &clap::ArgMatches) -> PlannerSpec {
+        Configured::<P> { params: P::params_from_flags(matches) }.spec()
     }
 }
 
@@ -189,6 +233,8 @@ pub struct PlannerInfo {
     pub seed_tag: Option<u64>,
     /// Whether the experiments run it by default ([`Planner::RUNS_BY_DEFAULT`]).
     pub runs_by_default: bool,
+    /// The comparisons it is the reference of ([`Planner::REFERENCE_FOR`]).
+    pub reference_for: &'static [Reference],
 }
 
 impl PlannerInfo {
@@ -200,6 +246,7 @@ impl PlannerInfo {
             summary: P::SUMMARY,
             seed_tag: P::SEED_TAG,
             runs_by_default: P::RUNS_BY_DEFAULT,
+            reference_for: P::REFERENCE_FOR,
         }
     }
 }
@@ -226,6 +273,15 @@ impl PlannerRegistry {
             assert_ne!(other.name, P::NAME, "planner {} is registered twice", P::NAME);
             if let (Some(a), Some(b)) = (other.seed_tag, P::SEED_TAG) {
                 assert_ne!(a, b, "planners {} and {} share seed tag {a:#x}", other.name, P::NAME);
+            }
+            for role in P::REFERENCE_FOR {
+                assert!(
+                    !other.reference_for.contains(role),
+                    "planners {} and {} are both the {} reference",
+                    other.name,
+                    P::NAME,
+                    <&str>::from(role)
+                );
             }
         }
         self.planners.push(Box::new(Registered::<P>(std::marker::PhantomData)));
@@ -274,6 +330,74 @@ impl PlannerRegistry {
     pub fn defaults(&self, name: &str) -> Result<PlannerChoice, ConfigError> {
         self.resolve(&PlannerSpec::named(name))
     }
+
+    /// The planner that is the reference of `role`, if one registered is.
+    pub fn reference(&self, role: Reference) -> Option<PlannerInfo> {
+        self.info().find(|p| p.reference_for.contains(&role))
+    }
+
+    /// `command` with every planner's own flags ([`Planner::flags`]) added, each planner's
+    /// under its display name as the heading.
+    ///
+    /// # Panics
+    /// When two flags share an id: the command line could not tell them apart.
+    #[cfg(feature = "clap")]
+    pub fn add_flags(&self, mut command: clap::Command) -> clap::Command {
+        let mut seen: Vec<String> = command.get_arguments().map(|a| a.get_id().to_string()).collect();
+        for planner in &self.planners {
+            let name = planner.info().display_name;
+            for arg in planner.flags() {
+                let id = arg.get_id().to_string();
+                assert!(!seen.contains(&id), "{name}'s flag {id} is taken already");
+                seen.push(id);
+                command = command.arg(arg.help_heading(name));
+            }
+        }
+        command
+    }
+
+    /// The ids of every planner's own flags ([`Planner::flags`]), for options that conflict
+    /// with them.
+    #[cfg(feature = "clap")]
+    pub fn flag_ids(&self) -> Vec<clap::Id> {
+        self.planners.iter().flat_map(|p| p.flags()).map(|a| a.get_id().clone()).collect()
+    }
+
+    /// The spec of `planner` that the flags given on the command line in `matches` stand for:
+    /// `None` when none of its flags was given, an error when a flag of another planner was.
+    #[cfg(feature = "clap")]
+    pub fn spec_from_flags(&self, planner: &str, matches: &clap::ArgMatches) -> Result<Option<PlannerSpec>, FlagError> {
+        let given = |arg: &clap::Arg| {
+            matches.try_get_raw(arg.get_id().as_str()).is_ok()
+                && matches.value_source(arg.get_id().as_str()) == Some(clap::parser::ValueSource::CommandLine)
+        };
+        let mut spec = None;
+        for p in &self.planners {
+            let info = p.info();
+            let Some(flag) = p.flags().into_iter().find(|a| given(a)) else { continue };
+            if info.name != planner {
+                return Err(FlagError {
+                    flag: flag.get_long().map_or_else(|| flag.get_id().to_string(), |l| format!("--{l}")),
+                    owner: info.display_name,
+                    planner: planner.to_string(),
+                });
+            }
+            spec = Some(p.spec_from_flags(matches));
+        }
+        Ok(spec)
+    }
+}
+
+/// A planner's own flag was given for another planner.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{flag} is a flag of {owner}, not of the planner {planner}")]
+pub struct FlagError {
+    /// The flag as typed (`--step-size`).
+    pub flag: String,
+    /// The display name of the planner it belongs to.
+    pub owner: &'static str,
+    /// The planner that runs.
+    pub planner: String,
 }
 
 #[cfg(test)]
@@ -307,11 +431,22 @@ mod tests {
         const DISPLAY_NAME: &'static str = "Stepper";
         const SUMMARY: &'static str = "steps";
         const SEED_TAG: Option<u64> = Some(7);
+        const REFERENCE_FOR: &'static [Reference] = &[Reference::Path];
         type Params = StepperParams;
         type Plugin = Nothing;
 
         fn plugin(_: StepperParams) -> Nothing {
             Nothing
+        }
+
+        #[cfg(feature = "clap")]
+        fn flags() -> Vec<clap::Arg> {
+            vec![clap::Arg::new("step_m").long("step-m").value_parser(clap::value_parser!(f64)).default_value("0.1")]
+        }
+
+        #[cfg(feature = "clap")]
+        fn params_from_flags(matches: &clap::ArgMatches) -> StepperParams {
+            StepperParams { step_m: *matches.get_one::<f64>("step_m").unwrap(), ..Default::default() }
         }
 
         fn validate(params: &StepperParams) -> Result<(), ConfigError> {
@@ -399,5 +534,55 @@ mod tests {
     #[should_panic(expected = "registered twice")]
     fn a_name_registers_once() {
         let _ = registry().with::<Idle>();
+    }
+
+    /// Idle again, under another name, claiming Stepper's reference role.
+    struct Rival;
+
+    impl Planner for Rival {
+        const NAME: &'static str = "rival";
+        const DISPLAY_NAME: &'static str = "Rival";
+        const SUMMARY: &'static str = "also stays";
+        const SEED_TAG: Option<u64> = None;
+        const REFERENCE_FOR: &'static [Reference] = &[Reference::Path];
+        type Params = NoParams;
+        type Plugin = Nothing;
+
+        fn plugin(_: NoParams) -> Nothing {
+            Nothing
+        }
+    }
+
+    #[test]
+    fn each_reference_is_one_planner() {
+        let r = registry();
+        assert_eq!(r.reference(Reference::Path).map(|p| p.name), Some("stepper"));
+        assert_eq!(r.reference(Reference::Coverage), None);
+        let claimed = std::panic::catch_unwind(|| registry().with::<Rival>()).map(|_| ()).unwrap_err();
+        let message = claimed.downcast_ref::<String>().cloned().unwrap_or_default();
+        assert_eq!(message, "planners stepper and rival are both the path reference");
+    }
+
+    #[cfg(feature = "clap")]
+    #[test]
+    fn a_planners_own_flags_stand_for_its_parameters_and_only_its() {
+        let r = registry();
+        let command = r.add_flags(clap::Command::new("run").arg(clap::Arg::new("planner").long("planner")));
+        let parse = |args: &[&str]| command.clone().try_get_matches_from(args).unwrap();
+        let given = parse(&["run", "--step-m", "0.25"]);
+        let spec = r.spec_from_flags("stepper", &given).unwrap().expect("a flag was given");
+        assert_eq!(spec.params, serde_json::json!({"step_m": 0.25, "objective": "ray_sum"}));
+        // Its default alone is not a given flag, so the planner keeps its defaults.
+        assert_eq!(r.spec_from_flags("stepper", &parse(&["run"])).unwrap(), None);
+        let wrong = r.spec_from_flags("idle", &given).unwrap_err();
+        assert_eq!(wrong.to_string(), "--step-m is a flag of Stepper, not of the planner idle");
+        assert_eq!(r.flag_ids(), [clap::Id::from("step_m")]);
+    }
+
+    #[cfg(feature = "clap")]
+    #[test]
+    #[should_panic(expected = "Stepper's flag step_m is taken already")]
+    fn a_flag_may_not_shadow_the_commands_own() {
+        let _ = registry().add_flags(clap::Command::new("run").arg(clap::Arg::new("step_m").long("step")));
     }
 }

@@ -1,5 +1,6 @@
 //! GradientNBV's command-line flags: shorthands for some of its [`GradientParams`], kept because
 //! the paper's experiments are written with them (`--gradient-optimizer adam`, `--step-size`).
+//! The registry gives them to `nbv run` ([`nbv_sim::registry::Planner::flags`]).
 
 use crate::{GradientParams, Optimizer};
 
@@ -29,9 +30,6 @@ pub struct GradientFlags {
 }
 
 impl GradientFlags {
-    /// The flags' names, for a command line that makes other options conflict with them.
-    pub const NAMES: [&'static str; 3] = ["gradient_optimizer", "step_size", "fixed_step"];
-
     /// The parameters these flags stand for (the others at their defaults).
     pub fn params(&self) -> GradientParams {
         match self.gradient_optimizer {

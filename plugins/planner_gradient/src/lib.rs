@@ -48,7 +48,7 @@ use nbv_core::utility::{GainMeasure, Objective, UtilityConfig, UtilityRequest};
 use nbv_sim::planner::{
     anchored_view, cap_step, planning_needed, PlannerInputs, PlannerOutput, RoiChanged, ScoredMeasure, MAX_MOTION_TRIES,
 };
-use nbv_sim::registry::Planner;
+use nbv_sim::registry::{Planner, Reference};
 use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
 
 #[cfg(feature = "clap")]
@@ -65,6 +65,7 @@ impl Planner for GradientNbv {
     const SUMMARY: &'static str = "GradientNBV: gradient ascent on the utility, one utility call per view";
     const SEED_TAG: Option<u64> = None;
     const RUNS_BY_DEFAULT: bool = true;
+    const REFERENCE_FOR: &'static [Reference] = &[Reference::Path];
     type Params = GradientParams;
     type Plugin = GradientPlannerPlugin;
 
@@ -74,6 +75,19 @@ impl Planner for GradientNbv {
 
     fn validate(params: &GradientParams) -> Result<(), ConfigError> {
         params.validate()
+    }
+
+    #[cfg(feature = "clap")]
+    fn flags() -> Vec<clap::Arg> {
+        use clap::Args as _;
+        cli::GradientFlags::augment_args(clap::Command::new(Self::NAME)).get_arguments().cloned().collect()
+    }
+
+    #[cfg(feature = "clap")]
+    fn params_from_flags(matches: &clap::ArgMatches) -> GradientParams {
+        use clap::FromArgMatches as _;
+        // The registry calls this with the matches of a command its flags were added to.
+        cli::GradientFlags::from_arg_matches(matches).expect("GradientNBV's flags were added to the command").params()
     }
 }
 

@@ -12,8 +12,8 @@ use nbv_sim::planner::{
 use nbv_sim::registry::{NoParams, Planner};
 use nbv_sim::{NbvSet, PlannerSystems};
 
-/// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
-pub const RADIUS_M: f64 = 0.1;
+/// Sampling radius around the current p_c and p_t, metres: the paper's.
+pub const RADIUS_M: f64 = nbv_sim::planner::PAPER_CANDIDATE_RADIUS_M;
 
 /// Tag of the random planner's stream ("RAND").
 pub const SEED_TAG: u64 = 0x5241_4E44;

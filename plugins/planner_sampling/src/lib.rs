@@ -32,6 +32,7 @@ impl Planner for SamplingNbv {
     const SUMMARY: &'static str = "SamplingNBV: best of 10 local candidates, 10 utility calls per view";
     const SEED_TAG: Option<u64> = Some(SEED_TAG);
     const RUNS_BY_DEFAULT: bool = true;
+    const REFERENCE_FOR: &'static [nbv_sim::registry::Reference] = &[nbv_sim::registry::Reference::Coverage];
     type Params = SamplingParams;
     type Plugin = SamplingPlannerPlugin;
 
@@ -46,8 +47,8 @@ impl Planner for SamplingNbv {
 
 /// Candidates per view by default (paper: N_c = 10).
 pub const CANDIDATES: usize = 10;
-/// Sampling radius around the current p_c and p_t, metres (paper: 0.1).
-pub const RADIUS_M: f64 = 0.1;
+/// Sampling radius around the current p_c and p_t, metres: the paper's.
+pub const RADIUS_M: f64 = nbv_sim::planner::PAPER_CANDIDATE_RADIUS_M;
 
 /// Adds SamplingNBV with its parameters.
 #[derive(Default)]

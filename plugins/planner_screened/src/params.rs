@@ -53,7 +53,7 @@ impl Default for ScreenedParams {
         Self {
             candidates: 16,
             probes: 2,
-            radius_m: 0.1,
+            radius_m: nbv_sim::planner::PAPER_CANDIDATE_RADIUS_M,
             min_probe_angle_deg: 60.0,
             travel_weight_per_m: 0.0,
             stay_when_best: false,
