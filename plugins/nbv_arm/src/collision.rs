@@ -10,8 +10,10 @@
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use nbv_core::convert::{to_quat, to_vec3};
 use parry3d::math::{Pose, Vector as PVec};
+use parry3d::bounding_volume::Aabb;
+use parry3d::partitioning::{Bvh, BvhBuildStrategy};
 use parry3d::query::intersection_test;
-use parry3d::shape::{SharedShape, TriMesh};
+use parry3d::shape::SharedShape;
 
 use crate::model::{ArmModel, Geometry, Joints, PlacedGeometry};
 
@@ -74,12 +76,37 @@ struct LinkShapes {
     on_floor: bool,
 }
 
+/// The scene's obstacles as the arm checks them: the parts' own shared shapes (the scene's,
+/// not copies), with a tree of their bounding boxes to find the parts a link's box reaches.
+struct SceneObstacles {
+    shapes: Vec<SharedShape>,
+    boxes: Bvh,
+}
+
+impl SceneObstacles {
+    fn new(shapes: Vec<SharedShape>) -> Self {
+        let aabbs: Vec<Aabb> = shapes.iter().map(|s| s.compute_aabb(&Pose::IDENTITY)).collect();
+        Self { boxes: Bvh::from_leaves(BvhBuildStrategy::default(), &aabbs), shapes }
+    }
+
+    /// Whether `shape` at `pose` (world) touches any obstacle.
+    fn touches(&self, pose: &Pose, shape: &SharedShape) -> bool {
+        let reach = shape.compute_aabb(pose);
+        // The tree yields the parts whose boxes overlap the link's; their triangles decide.
+        let touching = self
+            .boxes
+            .intersect_aabb(&reach)
+            .any(|i| intersection_test(&Pose::IDENTITY, &*self.shapes[i as usize], pose, &**shape).unwrap_or(true));
+        touching
+    }
+}
+
 /// The arm's collision model and the world it moves in (root-frame scene geometry).
 pub struct ArmCollision {
     shapes: Vec<LinkShapes>,
     self_pairs: Vec<(usize, usize)>,
     names: Vec<String>,
-    scene: Option<TriMesh>,
+    scene: Option<SceneObstacles>,
     /// Root frame in the world.
     base: Isometry3<f64>,
 }
@@ -142,9 +169,10 @@ impl ArmCollision {
         this
     }
 
-    /// Adds the scene's static geometry (world coordinates).
-    pub fn with_scene(mut self, mesh: TriMesh) -> Self {
-        self.scene = Some(mesh);
+    /// Adds the scene's static geometry: its obstacles' shapes in world coordinates, shared with
+    /// whoever else holds them (a `SharedShape` is an `Arc`). No shapes, no scene.
+    pub fn with_scene(mut self, shapes: Vec<SharedShape>) -> Self {
+        self.scene = (!shapes.is_empty()).then(|| SceneObstacles::new(shapes));
         self
     }
 
@@ -180,9 +208,7 @@ impl ArmCollision {
                 }
             }
             if let Some(scene) = &self.scene {
-                let hit =
-                    intersection_test(&Pose::from_translation(PVec::ZERO), scene, &world, &*s.inflated).unwrap_or(true);
-                if hit {
+                if scene.touches(&world, &s.inflated) {
                     return Some(Contact::Scene(self.names[s.link].clone()));
                 }
             }

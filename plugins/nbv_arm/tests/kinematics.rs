@@ -109,7 +109,7 @@ fn planner(scene: Option<TriMesh>) -> ArmPlanner {
     let m = ArmModel::irb1200();
     let mut c = ArmCollision::new(&m, Isometry3::identity(), 0.005);
     if let Some(s) = scene {
-        c = c.with_scene(s);
+        c = c.with_scene(vec![parry3d::shape::SharedShape::new(s)]);
     }
     ArmPlanner::new(m, Isometry3::identity(), c, MotionSettings::default()).unwrap()
 }

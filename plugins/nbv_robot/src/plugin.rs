@@ -121,13 +121,8 @@ impl ArmPlugin {
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), robot.base_yaw_rad),
         );
         let leaves = robot.leaves_are_obstacles;
-        let obstacles = scene
-            .collision_mesh(|k| leaves || !matches!(k, PartKind::Leaflet | PartKind::Petiole))
-            .map_err(|e| RobotError::Kinematics(format!("scene collision mesh: {e}")))?;
-        let mut collision = ArmCollision::new(&model, base, robot.clearance_m);
-        if let Some(mesh) = obstacles {
-            collision = collision.with_scene(mesh);
-        }
+        let obstacles = scene.shapes_of(|k| leaves || !matches!(k, PartKind::Leaflet | PartKind::Petiole));
+        let collision = ArmCollision::new(&model, base, robot.clearance_m).with_scene(obstacles);
         let settings = MotionSettings { speed_fraction: robot.speed_fraction, ..MotionSettings::default() };
         let planner = ArmPlanner::new(model, base, collision, settings)?;
         let view = scene.start_view;

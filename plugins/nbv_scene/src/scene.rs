@@ -9,6 +9,7 @@ use nbv_core::grid::{GridSpec, Roi};
 use crate::config::{OccluderSide, SceneSpec, TrialConfig};
 use crate::plant::{sample_surface_points, MeshData, NodeTruth, PartKind, PlantModel, PlantPart};
 use crate::raycast::SceneRaycaster;
+use parry3d::shape::SharedShape;
 use crate::{ConfigError, SimError};
 
 /// Nodes are chosen as targets only between these heights (m), so the arm can reach them.
@@ -28,7 +29,13 @@ pub struct SceneTruth {
     pub target: NodeTruth,
     /// Ground-truth surface points in the F1 cube around the target.
     pub target_gt_points: Vec<Vector3<f64>>,
-    /// Ray-castable geometry.
+    /// Each part's triangle mesh as a parry shape, index for index with `parts` (`None` for a
+    /// part without a valid mesh). A `SharedShape` is an `Arc`: the colliders and the arm's
+    /// obstacles hold these, not copies.
+    pub shapes: Vec<Option<SharedShape>>,
+    /// Ray-castable geometry: every triangle in one tree, which a ray descends once (a tree of
+    /// parts over the parts' own trees would take two descents per ray, on the renderer's hot
+    /// path).
     pub raycaster: SceneRaycaster,
     /// The ROI given to the planner.
     pub roi: Roi,
@@ -39,18 +46,10 @@ pub struct SceneTruth {
 }
 
 impl SceneTruth {
-    /// The parts of the kinds `include` accepts as one triangle mesh, for collision checks;
-    /// `None` when no part is included.
-    pub fn collision_mesh(
-        &self,
-        include: impl Fn(PartKind) -> bool,
-    ) -> Result<Option<parry3d::shape::TriMesh>, SimError> {
-        let meshes: Vec<&crate::plant::MeshData> =
-            self.parts.iter().filter(|p| include(p.kind) && !p.mesh.triangles.is_empty()).map(|p| &p.mesh).collect();
-        if meshes.is_empty() {
-            return Ok(None);
-        }
-        crate::raycast::build_trimesh(&meshes).map(Some)
+    /// The shapes of the parts of the kinds `include` accepts, for collision checks: the
+    /// scene's own ([`SceneTruth::shapes`]), shared.
+    pub fn shapes_of(&self, include: impl Fn(PartKind) -> bool) -> Vec<SharedShape> {
+        self.parts.iter().zip(&self.shapes).filter(|(p, _)| include(p.kind)).filter_map(|(_, s)| s.clone()).collect()
     }
 
     /// Builds the scene of a (validated) trial configuration.
@@ -98,7 +97,14 @@ impl SceneTruth {
             nbv_core::seed::ground_truth_points(config.seed),
         );
         let raycaster = SceneRaycaster::new(parts.iter().map(|p| (p.kind, p.node, &p.mesh)))?;
-        Ok(Self { parts, nodes, target, target_gt_points, raycaster, roi, grid, start_view })
+        let shapes = parts
+            .iter()
+            .map(|p| {
+                let mesh = (!p.mesh.triangles.is_empty()).then(|| crate::raycast::build_trimesh(&[&p.mesh]));
+                mesh.and_then(Result::ok).map(SharedShape::new)
+            })
+            .collect();
+        Ok(Self { parts, nodes, target, target_gt_points, shapes, raycaster, roi, grid, start_view })
     }
 }
 

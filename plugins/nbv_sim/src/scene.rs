@@ -42,7 +42,7 @@ pub struct NodeMarker {
     pub is_target: bool,
 }
 
-/// Spawns one entity per part (with a trimesh collider when its mesh makes one) and per node.
+/// Spawns one entity per part (with its shape as a collider when its mesh makes one) and per node.
 pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
     for (index, part) in truth.parts.iter().enumerate() {
         let mut e = commands.spawn((
@@ -50,12 +50,15 @@ pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
             ScenePart { index: index as u32, kind: part.kind, node: part.node },
             Transform::IDENTITY,
         ));
-        let vertices: Vec<Vec3> = part.mesh.vertices.iter().map(to_vec3).collect();
-        match Collider::trimesh(vertices, part.mesh.triangles.clone()) {
-            Ok(c) => {
-                e.insert(c);
+        // The scene's own shape (an `Arc`), which the arm's obstacles share too.
+        match &truth.shapes[index] {
+            Some(shape) => {
+                e.insert(Collider::from(shape.clone()));
             }
-            Err(err) => warn!("part {} ({}) has no valid collider: {err:?}", part.id, part.kind.label()),
+            None if !part.mesh.triangles.is_empty() => {
+                warn!("part {} ({}) has no valid collider", part.id, part.kind.label())
+            }
+            None => {}
         }
     }
     for n in &truth.nodes {
@@ -64,5 +67,33 @@ pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
             NodeMarker { id: n.id, class: n.class, is_target: n.id == truth.target.id },
             Transform::from_translation(to_vec3(&n.position_m)),
         ));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{OccluderSide, TrialConfig};
+
+    #[test]
+    fn a_parts_collider_is_the_scenes_own_shape_not_a_copy() {
+        let truth = SceneTruth::build(&TrialConfig::occlusion(Some(OccluderSide::Left))).unwrap();
+        let scene = Scene(std::sync::Arc::new(truth));
+        let mut app = App::new();
+        app.insert_resource(scene.clone()).add_systems(Update, spawn_scene);
+        app.update();
+        let mut colliders = app.world_mut().query::<(&ScenePart, &Collider)>();
+        let mut seen = 0;
+        for (part, collider) in colliders.iter(app.world()) {
+            let own = scene.shapes[part.index as usize].as_ref().expect("a part with a collider has a shape");
+            assert!(std::sync::Arc::ptr_eq(&collider.raw.0, &own.0), "part {} holds a copy", part.index);
+            seen += 1;
+        }
+        // The target sphere and the occluder plate.
+        assert_eq!(seen, scene.parts.len());
+        assert_eq!(seen, 2);
+        // The arm's obstacles are the same shapes again.
+        let obstacles = scene.shapes_of(|_| true);
+        assert!(obstacles.iter().zip(scene.shapes.iter().flatten()).all(|(a, b)| std::sync::Arc::ptr_eq(&a.0, &b.0)));
     }
 }
