@@ -24,10 +24,10 @@ use rayon::prelude::*;
 use nbv_core::fusion::fuse_depth;
 use nbv_core::utility::{GainMeasure, UtilityRequest};
 use nbv_sim::detector::node_visibility;
-use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed, ViewConstraints};
+use nbv_sim::planner::{anchored_view, draw_candidate, planner_rng, planning_needed};
 use nbv_sim::scene::Scene;
 use nbv_sim::sensor::render_frame;
-use nbv_sim::{CurrentView, NbvSet, Perception, PlannerSystems, Trial};
+use nbv_sim::{NbvSet, PlannerSystems};
 
 use crate::experiments::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
 use crate::report::Stat;
@@ -99,18 +99,16 @@ impl Plugin for DiagnosePlugin {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Draws, scores and takes the view's candidates on copies of the map.
 fn diagnose_view(
-    trial: Res<Trial>,
-    view: Single<&CurrentView>,
-    perception: Res<Perception>,
-    tracked: nbv_sim::TrackedNodes,
-    constraints: Res<ViewConstraints>,
+    inputs: nbv_sim::planner::PlannerInputs,
+    seed: Res<nbv_sim::TrialSeed>,
     scene: Res<Scene>,
     mut state: ResMut<DiagnoseState>,
     mut out: ResMut<Diagnosis>,
 ) {
-    let cfg = &trial.0;
+    let nbv_sim::planner::PlannerInputs { utility, view, sensor, perception, tracked, constraints, .. } = inputs;
+    let (camera, noise) = (&sensor.intrinsics, &sensor.depth_noise);
     let grid = &perception.grid;
     let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     let before = grid.roi_coverage();
@@ -120,20 +118,20 @@ fn diagnose_view(
             draw_candidate(&mut state.rng, &current, &constraints, radius)
         })
         .collect();
-    let noise_seed = nbv_core::seed::depth_noise_frame(cfg.seed, view.index as u64 + 1);
+    let noise_seed = nbv_core::seed::depth_noise_frame(seed.0, view.index as u64 + 1);
     let target = scene.target.id;
     let rows: Vec<Candidate> = drawn
         .iter()
         .filter_map(|c| {
             let score = |m: GainMeasure| {
-                UtilityRequest::new(grid, &cfg.camera, c, &cfg.utility).value_only().with_measure(m).evaluate()
+                UtilityRequest::new(grid, camera, c, &utility.0).value_only().with_measure(m).evaluate()
             };
             let (ray_sum, voxel_gain) = (score(GainMeasure::RaySum).ok()?, score(GainMeasure::VoxelGain).ok()?);
             let voxel_gain_chord = score(GainMeasure::VoxelGainChord).ok()?;
-            let frame = render_frame(&scene.raycaster, &cfg.camera, &c.pose(), &cfg.depth_noise, noise_seed);
+            let frame = render_frame(&scene.raycaster, camera, &c.pose(), noise, noise_seed);
             let mut copy = grid.clone();
-            fuse_depth(&mut copy, &cfg.camera, &frame.pose, &frame.depth, None).ok()?;
-            let seen = node_visibility(&frame, &cfg.camera, &scene.raycaster);
+            fuse_depth(&mut copy, camera, &frame.pose, &frame.depth, None).ok()?;
+            let seen = node_visibility(&frame, camera, &scene.raycaster);
             Some(Candidate {
                 ray_sum_bits: ray_sum.utility.gain_bits,
                 voxel_gain_bits: voxel_gain.utility.gain_bits,

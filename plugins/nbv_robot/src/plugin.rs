@@ -19,7 +19,7 @@ use nbv_sim::planner::{InvalidMotion, MotionCheck, MotionFailure, Reachability};
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::{ScenePart, SceneTruth};
 use nbv_sim::{
-    CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, SceneContact, SensorCamera, TrialWarning,
+    CarrierSystems, SceneSpawnSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, SceneContact, SensorCamera, TrialWarning,
 };
 
 use crate::collision::{link_shape, ArmCollision};
@@ -154,7 +154,7 @@ impl Plugin for ArmPlugin {
         app.insert_resource(StartContact(self.start_contact.clone()))
             .insert_resource(Reachability(Arc::new(ArmReach { planner: planner.clone(), joints: self.start })))
             .insert_resource(Arm(planner))
-            .add_systems(Startup, (spawn_arm(state), log_setup_warnings))
+            .add_systems(Startup, (spawn_arm(state).after(SceneSpawnSystems), log_setup_warnings))
             .add_systems(
                 Update,
                 (drive_arm, update_links, update_reachability).chain().in_set(NbvSet::Move).in_set(CarrierSystems),

@@ -161,3 +161,30 @@ fn the_views_the_arm_can_hold_are_the_same_from_every_start() {
     }
     assert!(held > 0 && held < views, "{held} of {views} held");
 }
+
+#[test]
+fn the_scene_is_spawned_before_the_arm_whatever_else_starts_up() {
+    // rapier pairs colliders in the order they were made, and parry's test of a grazing pair can
+    // depend on that order: so the parts come first, whichever plugin is added first and
+    // whatever other start-up systems there are.
+    let cfg = TrialConfig::default_plant();
+    for arm_first in [false, true] {
+        let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
+        let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
+        let mut app = App::new();
+        app.add_plugins(MinimalPlugins);
+        if arm_first {
+            app.add_plugins(arm).add_plugins(sim);
+        } else {
+            app.add_plugins(sim).add_plugins(arm);
+        }
+        app.add_systems(Startup, |_: Res<nbv_sim::TrialSeed>, _: Commands| {});
+        app.update();
+        let world = app.world_mut();
+        let parts: Vec<u32> =
+            world.query_filtered::<Entity, With<nbv_sim::scene::ScenePart>>().iter(world).map(|e| e.index_u32()).collect();
+        let links: Vec<u32> = world.query_filtered::<Entity, With<ArmLink>>().iter(world).map(|e| e.index_u32()).collect();
+        assert!(!parts.is_empty() && !links.is_empty());
+        assert!(parts.iter().max() < links.iter().min(), "arm first: {arm_first}");
+    }
+}

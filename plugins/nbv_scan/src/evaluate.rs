@@ -17,7 +17,9 @@ use crate::*;
 /// What the scan's evaluation reads besides the map.
 #[derive(bevy::ecs::system::SystemParam)]
 pub(crate) struct EvaluatedView<'w, 's> {
+    /// The configuration as written, for the result.
     trial: Res<'w, Trial>,
+    budget: Res<'w, nbv_sim::ViewBudget>,
     truth: Res<'w, Scene>,
     view: Single<'w, 's, &'static CurrentView>,
     perception: Res<'w, Perception>,
@@ -37,9 +39,8 @@ pub(crate) fn evaluate_scan(
     mut commands: Commands,
     mut exit: MessageWriter<AppExit>,
 ) {
-    let EvaluatedView { trial, truth, view, perception, tracked, visibility, detections, utility } = seen;
+    let EvaluatedView { trial, budget, truth, view, perception, tracked, visibility, detections, utility } = seen;
     let tracks = tracked.tracks();
-    let cfg = &trial.0;
     let k = view.index;
     log.trajectory.push(view.view);
     let nodes: Vec<(Vector3<f64>, NodeClass)> = scan_log
@@ -97,14 +98,14 @@ pub(crate) fn evaluate_scan(
         scene_parts_touched: Some(log.scene_parts_touched.len() as u32),
     };
     log.records.push(record);
-    if k >= cfg.views || state.finished {
+    if k >= budget.0 || state.finished {
         if let Some(mut visit) = state.current.take() {
             visit.views = k + 1 - visit.first_view;
             visit.sigma_m = track.map(|t| t.sigma_m());
             visit.end = VisitEnd::Budget;
             state.visits.push(visit);
         }
-        commands.insert_resource(log.result(cfg, true));
+        commands.insert_resource(log.result(&trial.0, true));
         exit.write(AppExit::Success);
     }
 }

@@ -10,7 +10,7 @@ use nbv_sim::planner::Reachability;
 use nbv_sim::plant::NodeTruth;
 use nbv_sim::raycast::SceneRaycaster;
 use nbv_sim::scene::Scene;
-use nbv_sim::{SensorCamera, Trial};
+use nbv_sim::{DetectorSettings, SensorCamera};
 
 use crate::*;
 
@@ -23,7 +23,7 @@ pub fn reachable_node_ids(nodes: &[NodeTruth], region: &ScanRegion) -> Vec<u32> 
 /// Decides which nodes count ([`reachable_node_ids`]) and which of them the carrier can view
 /// ([`arm_can_view`]).
 pub(crate) fn reachable_nodes(
-    trial: Res<Trial>,
+    detector: Res<DetectorSettings>,
     sensor: Single<&SensorCamera>,
     truth: Res<Scene>,
     state: Res<ScanState>,
@@ -33,11 +33,10 @@ pub(crate) fn reachable_nodes(
     log.reachable = reachable_node_ids(&truth.nodes, &state.region);
     log.best_visible = vec![0.0; log.reachable.len()];
     log.first_found = vec![None; log.reachable.len()];
-    let cfg = &trial.0;
     log.in_sight = log
         .reachable
         .iter()
-        .map(|&id| arm_can_see(&reach, &truth.nodes[id as usize], &truth.raycaster, &sensor.intrinsics, &cfg.detector))
+        .map(|&id| arm_can_see(&reach, &truth.nodes[id as usize], &truth.raycaster, &sensor.intrinsics, &detector.0))
         .collect();
     // A node in sight from a probe the arm holds is viewable: only the others need the arm's
     // checks again.

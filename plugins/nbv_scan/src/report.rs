@@ -8,10 +8,8 @@ use nbv_core::class::NodeClass;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::metrics::{false_tracks, match_nodes};
 use nbv_core::scan::FrameLog;
-use nbv_sim::config::TrialConfig;
 use nbv_sim::plant::NodeTruth;
 use nbv_sim::scene::Scene;
-use nbv_sim::Trial;
 
 use crate::*;
 
@@ -97,7 +95,7 @@ impl ScanReport {
         let truth = world.get_resource::<Scene>()?;
         let state = world.get_resource::<ScanState>()?;
         let scan_log = world.get_resource::<ScanLog>()?;
-        let trial = world.get_resource::<Trial>()?;
+        let layout = world.get_resource::<nbv_sim::MapLayout>()?;
         let tracks = nbv_sim::tracks_in(world);
         let all: Vec<(Vector3<f64>, NodeClass)> = truth.nodes.iter().map(|n| (n.position_m, n.class)).collect();
         let reachable: Vec<&NodeTruth> = scan_log.reachable.iter().map(|&id| &truth.nodes[id as usize]).collect();
@@ -106,7 +104,7 @@ impl ScanReport {
             &tracks,
             DETECTION_RADIUS_M,
         );
-        let coverage = cube_coverage(state.frames(), &reachable, &trial.0);
+        let coverage = cube_coverage(state.frames(), &reachable, layout);
         let nodes = reachable
             .iter()
             .zip(&matched)
@@ -147,7 +145,7 @@ impl ScanReport {
 pub(crate) fn cube_coverage(
     frames: Option<&FrameLog>,
     nodes: &[&nbv_sim::plant::NodeTruth],
-    cfg: &TrialConfig,
+    cfg: &nbv_sim::MapLayout,
 ) -> Vec<f64> {
     use rayon::prelude::*;
     let edge = nbv_sim::scene::F1_CUBE_EDGE_M;

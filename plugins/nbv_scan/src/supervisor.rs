@@ -8,11 +8,11 @@ use nbv_core::detection::label_image;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::scan::{next_node, stem_gaps, sweep_views, viewing_probes, FrameLog};
 use nbv_core::utility::UtilityRequest;
-use nbv_sim::config::TrialConfig;
+use nbv_sim::MapLayout;
 use nbv_sim::planner::{target_track, PlannerOutput, PlannerSuspended, Reachability, RoiChanged, ViewConstraints};
 use nbv_sim::scene::Scene;
 use nbv_sim::{
-    CurrentView, DetectionsThisView, Perception, SensorCamera, SensorFrame, TrackedNodes, Trial, TrialWarning,
+    CurrentView, DetectionsThisView, Perception, SensorCamera, SensorFrame, TrackedNodes, TrialWarning,
     ViewScoring,
 };
 
@@ -75,42 +75,51 @@ pub(crate) struct SupervisorOutputs<'w, 's> {
     warnings: MessageWriter<'w, TrialWarning>,
 }
 
+/// The trial's settings the supervisor plans with: its view budget, the utility's settings and
+/// how each node's map is laid out.
+#[derive(bevy::ecs::system::SystemParam)]
+pub(crate) struct ScanSettingsParam<'w> {
+    budget: Res<'w, nbv_sim::ViewBudget>,
+    utility: Res<'w, nbv_sim::UtilitySettings>,
+    layout: Res<'w, MapLayout>,
+}
+
 /// Plans the views the scan takes itself (the sweep, each node's start view) and hands the rest
 /// to the planner plugin.
 pub(crate) fn supervise(
-    trial: Res<Trial>,
+    settings: ScanSettingsParam,
     truth: Res<Scene>,
     camera: Single<(&SensorCamera, &CurrentView)>,
     reach: Res<Reachability>,
     mut state: ResMut<ScanState>,
     mut outputs: SupervisorOutputs,
 ) {
-    let cfg = &trial.0;
+    let ScanSettingsParam { budget, utility, layout } = settings;
     let (sensor, view) = *camera;
     // The view just taken belongs to the phase that chose it, before this tick changes it.
     state.phase_of_view = state.phase();
     outputs.suspended.0 = true;
-    if view.index >= cfg.views || state.finished {
+    if view.index >= budget.0 || state.finished {
         return;
     }
     loop {
         if propose_sweep(&mut state, &reach, &mut outputs.out) {
             return;
         }
-        if propose_global_nbv(cfg, &sensor.intrinsics, &mut state, &outputs.perception.grid, &reach, &mut outputs.out) {
+        if propose_global_nbv(&utility.0, &sensor.intrinsics, &mut state, &outputs.perception.grid, &reach, &mut outputs.out) {
             return;
         }
         if state.settings.local_views == 0 {
             state.finished = true;
             return;
         }
-        if visit_next(cfg, view, &reach, &mut state, &mut outputs) {
+        if visit_next(&layout, view, &reach, &mut state, &mut outputs) {
             return;
         }
         // Nothing left to visit: the rest of the budget goes to a sweep, on the region's coarse
         // map rebuilt from every frame (once; the views the sweep's own tracks would want are
         // past the budget by then).
-        let remaining = cfg.views - view.index;
+        let remaining = budget.0 - view.index;
         if state.resweep_done || remaining == 0 {
             state.finished = true;
             return;
@@ -129,7 +138,7 @@ pub(crate) fn supervise(
             state.global_left = remaining;
         }
         state.next_sweep = 0;
-        let mut map = match VoxelGrid::new(truth.grid, truth.roi, cfg.fusion) {
+        let mut map = match VoxelGrid::new(truth.grid, truth.roi, layout.fusion) {
             Ok(m) => m,
             Err(e) => {
                 outputs.warnings.write(TrialWarning::Plugin { plugin: "scan", message: format!("no coarse map: {e}") });
@@ -156,7 +165,7 @@ pub(crate) fn supervise(
 /// (ties to the earlier candidate) that the arm can take, tried in order of G; false when no
 /// global view is left to take.
 pub(crate) fn propose_global_nbv(
-    cfg: &TrialConfig,
+    settings: &nbv_core::utility::UtilityConfig,
     intrinsics: &CameraIntrinsics,
     state: &mut ScanState,
     map: &VoxelGrid,
@@ -164,7 +173,7 @@ pub(crate) fn propose_global_nbv(
     out: &mut PlannerOutput,
 ) -> bool {
     let GlobalPhase::NextBestView { stride, measure, .. } = state.settings.global else { return false };
-    let utility = nbv_core::utility::UtilityConfig { stride, ..cfg.utility };
+    let utility = nbv_core::utility::UtilityConfig { stride, ..*settings };
     while state.global_left > 0 {
         state.global_left -= 1;
         let mut scored: Vec<(f64, usize)> = Vec::with_capacity(state.candidates.len());
@@ -225,7 +234,7 @@ pub fn sweep_alternatives(v: &Viewpoint, standoff_m: f64) -> Vec<Viewpoint> {
 /// Goes on with the current node, or moves to the next one (its ROI, fine grid, constraints and
 /// start view); false when nothing is left to visit.
 pub(crate) fn visit_next(
-    cfg: &TrialConfig,
+    cfg: &MapLayout,
     view: &CurrentView,
     reach: &Reachability,
     state: &mut ScanState,

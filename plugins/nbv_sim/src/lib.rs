@@ -37,7 +37,7 @@ pub use pipeline::{
 };
 
 use config::TrialConfig;
-use detector::{Detector, SimulatedDetector};
+use detector::{Detector, SimulatedDetector, SimulatedDetectorParams};
 use planner::{PlannerOutput, Reachability, ViewConstraints};
 use scene::{Scene, SceneTruth};
 
@@ -67,9 +67,49 @@ pub enum NbvSet {
     Record,
 }
 
-/// The trial's configuration (a resource).
+/// The trial's configuration as written (a resource): what its result and its recording keep,
+/// and what a driver from outside is shown. The stages read their own settings instead: the
+/// camera entity's [`SensorCamera`], [`ViewBudget`], [`TrialSeed`], [`UtilitySettings`],
+/// [`MapLayout`], [`DetectorSettings`] and [`RunningPlanner`].
 #[derive(Resource, Clone, Debug)]
 pub struct Trial(pub TrialConfig);
+
+/// How many views the trial takes after view 0: planning stops, and the trial ends, at the last.
+#[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ViewBudget(pub usize);
+
+/// The trial's seed, from which each of its random streams derives ([`nbv_core::seed`]).
+#[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TrialSeed(pub u64);
+
+/// The utility's settings, with which the view scoring and the planners evaluate views.
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub struct UtilitySettings(pub nbv_core::utility::UtilityConfig);
+
+/// How a map is laid out around an ROI, and view 0 with it: what the trial's map was built
+/// from, and what a whole-plant scan builds each node's map from.
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub struct MapLayout {
+    /// The voxel grid's extent, metres.
+    pub grid_size_m: [f64; 3],
+    /// The voxel edge, metres.
+    pub grid_resolution_m: f64,
+    /// The ROI cube's edge, metres.
+    pub roi_edge_m: f64,
+    /// The fusion's parameters.
+    pub fusion: nbv_core::grid::FusionParams,
+    /// View 0's camera from the ROI's centre, metres.
+    pub start_camera_offset_m: nalgebra::Vector3<f64>,
+}
+
+/// The simulated detector's parameters: what it takes to detect a node (a scan's reachability
+/// asks the same of the arm's views).
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub struct DetectorSettings(pub SimulatedDetectorParams);
+
+/// The planner the trial runs, by its registered name: the warnings name it.
+#[derive(Resource, Clone, Debug, PartialEq, Eq)]
+pub struct RunningPlanner(pub String);
 
 /// The node detector in use.
 #[derive(Resource)]
@@ -174,7 +214,7 @@ impl Plugin for NbvSimPlugin {
         let constraints = ViewConstraints::around_start(&truth.start_view, &truth.grid, truth.roi);
         let detector =
             SimulatedDetector::new(cfg.detector, nbv_core::seed::detector(cfg.seed)).expect("validated detector");
-        app.world_mut().spawn(pipeline::camera_at_start(cfg.camera, truth.start_view));
+        app.world_mut().spawn(pipeline::camera_at_start(cfg.camera, cfg.depth_noise, truth.start_view));
         if !app.is_plugin_added::<TransformPlugin>() {
             app.add_plugins(TransformPlugin);
         }
@@ -196,6 +236,18 @@ impl Plugin for NbvSimPlugin {
             .init_resource::<TrackerSettings>()
             .insert_resource(ActiveDetector(Box::new(detector)))
             .insert_resource(truth)
+            .insert_resource(ViewBudget(cfg.views))
+            .insert_resource(TrialSeed(cfg.seed))
+            .insert_resource(UtilitySettings(cfg.utility))
+            .insert_resource(MapLayout {
+                grid_size_m: cfg.grid_size_m,
+                grid_resolution_m: cfg.grid_resolution_m,
+                roi_edge_m: cfg.roi_edge_m,
+                fusion: cfg.fusion,
+                start_camera_offset_m: cfg.start_camera_offset_m,
+            })
+            .insert_resource(DetectorSettings(cfg.detector))
+            .insert_resource(RunningPlanner(cfg.planner.name.clone()))
             .insert_resource(Trial(cfg))
             .init_resource::<StopSignal>()
             .init_resource::<SensorFrame>()
@@ -217,7 +269,7 @@ impl Plugin for NbvSimPlugin {
             .add_message::<SceneContact>()
             .insert_resource(ViewTick(true))
             .init_resource::<Reachability>()
-            .add_systems(Startup, scene::spawn_scene)
+            .add_systems(Startup, scene::spawn_scene.in_set(SceneSpawnSystems))
             .add_systems(First, pipeline::stop_on_signal)
             .add_systems(Update, (pipeline::snapshot_counters, pipeline::sense).in_set(NbvSet::Sense))
             .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))
@@ -241,6 +293,13 @@ impl Plugin for NbvSimPlugin {
         }
     }
 }
+
+/// The start-up set that spawns the scene's part and node entities. A plugin whose entities
+/// meet the parts' (the arm's links: rapier pairs colliders in the order they were made, and
+/// parry's test of a grazing pair can depend on that order) spawns them after it, so that the
+/// world is built in one order whatever other start-up systems there are.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SceneSpawnSystems;
 
 /// Camera carriers' motion systems go in this set (inside [`NbvSet::Move`]), before the view
 /// tick is decided.

@@ -18,7 +18,7 @@ use crate::detector::{node_visibility, DetectorInput, NodeVisibility};
 use crate::planner::{target_track, PlannerOutput, ScoredMeasure, ViewConstraints};
 use crate::scene::{Scene, F1_CUBE_EDGE_M};
 use crate::sensor::{render_frame, RgbdFrame};
-use crate::{ActiveDetector, StopSignal, Trial};
+use crate::{ActiveDetector, RunningPlanner, StopSignal, Trial, TrialSeed, UtilitySettings, ViewBudget};
 
 /// Minimum masked pixels with depth to localise a detection.
 const MIN_LOCALIZE_POINTS: usize = 20;
@@ -388,19 +388,18 @@ fn result_of(trial: &TrialConfig, log: &TrialLog, completed: bool) -> TrialResul
 }
 
 pub(crate) fn sense(
-    trial: Res<Trial>,
+    seed: Res<TrialSeed>,
     truth: Res<Scene>,
     camera: Single<(&SensorCamera, &CurrentView)>,
     mut frame: ResMut<SensorFrame>,
 ) {
-    let cfg = &trial.0;
     let (sensor, view) = *camera;
     frame.0 = Some(render_frame(
         &truth.raycaster,
         &sensor.intrinsics,
         &view.view.pose(),
-        &cfg.depth_noise,
-        nbv_core::seed::depth_noise_frame(cfg.seed, view.index as u64),
+        &sensor.depth_noise,
+        nbv_core::seed::depth_noise_frame(seed.0, view.index as u64),
     ));
 }
 
@@ -477,7 +476,7 @@ pub(crate) struct ScoringChoice<'w> {
 /// not counted). Taken from the planner's evaluations of the last tick when one of them was
 /// this request ([`PlannerOutput::evaluated`]).
 pub(crate) fn score_view(
-    trial: Res<Trial>,
+    settings: Res<UtilitySettings>,
     camera: Single<(&SensorCamera, &CurrentView)>,
     perception: Res<Perception>,
     choice: ScoringChoice,
@@ -491,7 +490,7 @@ pub(crate) fn score_view(
         return;
     }
     let (sensor, view) = *camera;
-    let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &view.view, &trial.0.utility)
+    let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &view.view, &settings.0)
         .with_measure(measure.0)
         .value_only();
     // The value is the same bits with or without the image (the image is a pass of its own).
@@ -562,19 +561,25 @@ pub(crate) fn track(
 pub struct TrackedNode(pub nbv_core::tracker::Track);
 
 /// The RGB-D camera: an entity whose `Transform` is the optical frame's pose (x right, y down,
-/// z forward) at the current view. Its intrinsics (the trial's, at spawn) are the ones every
-/// stage renders, detects, scores, fuses and plans with: systems read them here.
+/// z forward) at the current view. Its intrinsics and depth noise (the trial's, at spawn) are
+/// the ones every stage renders, detects, scores, fuses and plans with: systems read them here.
 #[derive(Component, Debug, Clone, Copy)]
 pub struct SensorCamera {
     /// Pinhole intrinsics and depth range.
     pub intrinsics: nbv_core::camera::CameraIntrinsics,
+    /// The depth image's noise model.
+    pub depth_noise: crate::sensor::DepthNoise,
 }
 
 /// The camera entity at the start view: the sensor, its view and its pose.
-pub(crate) fn camera_at_start(intrinsics: nbv_core::camera::CameraIntrinsics, start: Viewpoint) -> impl Bundle {
+pub(crate) fn camera_at_start(
+    intrinsics: nbv_core::camera::CameraIntrinsics,
+    depth_noise: crate::sensor::DepthNoise,
+    start: Viewpoint,
+) -> impl Bundle {
     (
         Name::new("camera"),
-        SensorCamera { intrinsics },
+        SensorCamera { intrinsics, depth_noise },
         CurrentView { view: start, index: 0 },
         crate::convert::to_transform(&start.pose()),
     )
@@ -603,7 +608,8 @@ pub(crate) struct ActOutputs<'w> {
 /// Asks the camera's carrier for the planner's proposal after checking it against the
 /// constraints; a proposal outside them is reported, counted, and the camera stays.
 pub(crate) fn act(
-    trial: Res<Trial>,
+    budget: Res<ViewBudget>,
+    planner_name: Res<RunningPlanner>,
     constraints: Res<ViewConstraints>,
     planner: Res<PlannerOutput>,
     view: Single<&CurrentView>,
@@ -612,7 +618,7 @@ pub(crate) fn act(
 ) {
     log.utility_calls += planner.utility_calls;
     log.motion_failures += planner.motion_failures;
-    if view.index >= trial.0.views {
+    if view.index >= budget.0 {
         return;
     }
     // The planner should have asked the constraints and the carrier already; a refusal here is
@@ -621,7 +627,7 @@ pub(crate) fn act(
         Some(p) => match constraints.check(&p) {
             Ok(()) => p,
             Err(e) => {
-                out.warnings.write(log.refused(view.index + 1, &trial.0.planner.name, Refusal::Constraints(e)));
+                out.warnings.write(log.refused(view.index + 1, &planner_name.0, Refusal::Constraints(e)));
                 view.view
             }
         },
@@ -635,7 +641,7 @@ pub(crate) fn act(
 /// after travelling its path, or, refused, stays where it is (the index advances too: the view
 /// is taken again) and the refusal is counted.
 pub(crate) fn complete_move(
-    trial: Res<Trial>,
+    planner_name: Res<RunningPlanner>,
     mut arrivals: MessageReader<MoveArrived>,
     mut refusals: MessageReader<MoveRefused>,
     mut view: Single<&mut CurrentView>,
@@ -650,7 +656,7 @@ pub(crate) fn complete_move(
         in_flight.0 = false;
     }
     for r in refusals.read() {
-        warnings.write(log.refused(view.index + 1, &trial.0.planner.name, Refusal::Carrier(r.reason.clone())));
+        warnings.write(log.refused(view.index + 1, &planner_name.0, Refusal::Carrier(r.reason.clone())));
         view.index += 1;
         in_flight.0 = false;
     }
@@ -677,7 +683,6 @@ pub(crate) fn decide_view_tick(in_flight: Res<MoveInFlight>, mut tick: ResMut<Vi
 /// record's counters are the snapshots taken before planning).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn measure_view(
-    trial: Res<Trial>,
     truth: Res<Scene>,
     view: Single<&CurrentView>,
     perception: Res<Perception>,
@@ -687,7 +692,6 @@ pub(crate) fn measure_view(
     utility: Res<ViewUtility>,
     mut log: ResMut<TrialLog>,
 ) {
-    let cfg = &trial.0;
     // The view evaluated this tick is the one sensed (the camera only moves in later ticks).
     let k = view.index;
     let sensed = view.view;
@@ -697,7 +701,7 @@ pub(crate) fn measure_view(
         &truth.target.position_m,
         &truth.target_gt_points,
         F1_CUBE_EDGE_M,
-        cfg.grid_resolution_m,
+        perception.grid.spec().resolution_m,
     );
     let tracks = tracked.tracks();
     let track = target_track(&tracks, &truth.roi);
@@ -731,12 +735,13 @@ pub(crate) fn measure_view(
 /// Ends the trial once its last view is measured, after the tick's warnings are collected.
 pub(crate) fn end_trial(
     trial: Res<Trial>,
+    budget: Res<ViewBudget>,
     view: Single<&CurrentView>,
     log: Res<TrialLog>,
     mut commands: Commands,
     mut exit: MessageWriter<AppExit>,
 ) {
-    if view.index >= trial.0.views {
+    if view.index >= budget.0 {
         commands.insert_resource(result_of(&trial.0, &log, true));
         exit.write(AppExit::Success);
     }

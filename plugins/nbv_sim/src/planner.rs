@@ -28,7 +28,7 @@ use std::sync::Arc;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::{CurrentView, Perception, Trial};
+use crate::{CurrentView, Perception, TrialSeed, ViewBudget};
 
 /// Half-extents of the camera region V^C around the start camera (authors' code: ±0.20 m in x,
 /// ±0.10 m in y, ±0.15 m in z).
@@ -255,13 +255,13 @@ impl PlannerOutput {
     }
 }
 
-/// What every planner reads: the trial, the current view, the map and tracks, the constraints
-/// and the carrier's answer to "can the camera go there?". Planner systems take it as one
-/// parameter and add their own state and [`PlannerOutput`].
+/// What every planner reads: the utility's settings, the current view, the map and tracks, the
+/// constraints and the carrier's answer to "can the camera go there?". Planner systems take it
+/// as one parameter and add their own state and [`PlannerOutput`].
 #[derive(bevy::ecs::system::SystemParam)]
 pub struct PlannerInputs<'w, 's> {
-    /// The trial's configuration.
-    pub trial: Res<'w, Trial>,
+    /// The utility's settings (the trial's).
+    pub utility: Res<'w, crate::UtilitySettings>,
     /// The view just taken (the camera entity's).
     pub view: Single<'w, 's, &'static CurrentView>,
     /// The camera (its intrinsics).
@@ -292,8 +292,8 @@ pub struct RoiChanged {
 
 /// Run condition: true on every tick except the last view's (nothing left to plan) and those a
 /// supervisor plans ([`PlannerSuspended`]).
-pub fn planning_needed(view: Single<&CurrentView>, trial: Res<Trial>, suspended: Res<PlannerSuspended>) -> bool {
-    view.index < trial.0.views && !suspended.0
+pub fn planning_needed(view: Single<&CurrentView>, budget: Res<ViewBudget>, suspended: Res<PlannerSuspended>) -> bool {
+    view.index < budget.0 && !suspended.0
 }
 
 /// The tracker's track of the target: the one nearest the ROI centre and inside the ROI.
@@ -324,8 +324,8 @@ pub struct PlannerRngPlugin {
 impl Plugin for PlannerRngPlugin {
     fn build(&self, app: &mut App) {
         let tag = self.tag;
-        app.add_systems(Startup, move |trial: Res<Trial>, mut commands: Commands| {
-            commands.insert_resource(PlannerRng(planner_rng(trial.0.seed, tag)));
+        app.add_systems(Startup, move |seed: Res<TrialSeed>, mut commands: Commands| {
+            commands.insert_resource(PlannerRng(planner_rng(seed.0, tag)));
         });
     }
 }

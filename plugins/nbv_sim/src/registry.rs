@@ -514,11 +514,9 @@ mod tests {
 
     #[test]
     fn a_planner_that_draws_gets_its_stream_from_the_registry() {
-        let mut config = crate::config::TrialConfig::default_plant();
-        config.seed = 11;
         let started = |name: &str| {
             let mut app = App::new();
-            app.insert_resource(crate::Trial(config.clone()));
+            app.insert_resource(crate::TrialSeed(11));
             registry().defaults(name).unwrap().add_to_app(&mut app);
             app.update();
             app.world_mut().remove_resource::<crate::planner::PlannerRng>()

@@ -163,6 +163,8 @@ pub struct ViewImages {
 /// What a driver sees of a planned view, and what it can ask.
 pub struct PlanningView<'a> {
     trial: &'a TrialConfig,
+    sensor: &'a nbv_sim::SensorCamera,
+    utility: &'a nbv_core::utility::UtilityConfig,
     view: Viewpoint,
     index: usize,
     perception: &'a Perception,
@@ -183,13 +185,16 @@ struct SensedImages<'a> {
 impl<'a> PlanningView<'a> {
     /// The view a planner system's inputs describe.
     fn new(
+        trial: &'a TrialConfig,
         inputs: &'a PlannerInputs<'_, '_>,
         log: &'a TrialLog,
         sensed: &'a SensedImages<'a>,
         out: &'a mut PlannerOutput,
     ) -> Self {
         Self {
-            trial: &inputs.trial.0,
+            trial,
+            sensor: &inputs.sensor,
+            utility: &inputs.utility.0,
             view: inputs.view.view,
             index: inputs.view.index,
             perception: &inputs.perception,
@@ -204,7 +209,7 @@ impl<'a> PlanningView<'a> {
 }
 
 impl PlanningView<'_> {
-    /// The trial's configuration.
+    /// The trial's configuration, as written.
     pub fn trial(&self) -> &TrialConfig {
         self.trial
     }
@@ -260,7 +265,7 @@ impl PlanningView<'_> {
     pub fn utility(&mut self, query: &UtilityQuery) -> Result<Utility, CoreError> {
         query.viewpoint.validate()?;
         let request =
-            UtilityRequest::new(&self.perception.grid, &self.trial.camera, &query.viewpoint, &self.trial.utility)
+            UtilityRequest::new(&self.perception.grid, &self.sensor.intrinsics, &query.viewpoint, self.utility)
                 .with_measure(query.measure)
                 .with_prior_margin(query.prior_margin_m);
         let request = if query.gradient { request } else { request.value_only() };
@@ -366,12 +371,13 @@ struct ExternalOutputs<'w> {
 }
 
 /// Run condition: the view just taken is the trial's last.
-fn last_view(view: Single<&nbv_sim::CurrentView>, trial: Res<nbv_sim::Trial>) -> bool {
-    view.index >= trial.0.views
+fn last_view(view: Single<&nbv_sim::CurrentView>, budget: Res<nbv_sim::ViewBudget>) -> bool {
+    view.index >= budget.0
 }
 
 /// Hands the trial's last view to the driver (nothing is planned from it).
 fn finish_external(
+    trial: Res<nbv_sim::Trial>,
     inputs: PlannerInputs,
     log: Res<TrialLog>,
     sensed: Sensed,
@@ -380,7 +386,7 @@ fn finish_external(
 ) {
     let Some(mut driver) = driver else { return };
     let images = SensedImages { frame: &sensed.frame, detections: &sensed.detections };
-    let mut last = PlanningView::new(&inputs, &log, &images, &mut out);
+    let mut last = PlanningView::new(&trial.0, &inputs, &log, &images, &mut out);
     driver.0.finish(&mut last);
 }
 
@@ -392,6 +398,7 @@ struct Sensed<'w> {
 }
 
 fn plan_external(
+    trial: Res<nbv_sim::Trial>,
     inputs: PlannerInputs,
     log: Res<TrialLog>,
     sensed: Sensed,
@@ -411,7 +418,7 @@ fn plan_external(
         return;
     };
     let images = SensedImages { frame: &sensed.frame, detections: &sensed.detections };
-    let mut planning = PlanningView::new(&inputs, &log, &images, &mut out);
+    let mut planning = PlanningView::new(&trial.0, &inputs, &log, &images, &mut out);
     let next = match driver.0.plan(&mut planning) {
         // A refused proposal is counted (by `reachable`, as the built-in planners' are) and the
         // camera stays for the next view.

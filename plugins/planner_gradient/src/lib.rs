@@ -160,14 +160,13 @@ fn settle(state: &mut GradientState, step: &mut [f64; 6], taken: impl Fn(&[f64; 
 }
 
 fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut out: ResMut<PlannerOutput>) {
-    let PlannerInputs { trial, view, sensor, perception, tracked, constraints, reach } = inputs;
-    let cfg = &trial.0;
+    let PlannerInputs { utility, view, sensor, perception, tracked, constraints, reach } = inputs;
     let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     let objective = match state.params.optimizer {
         Optimizer::Ascent { .. } => Objective::Sum,
         Optimizer::Adam { .. } => Objective::LogMean,
     };
-    let utility_cfg = UtilityConfig { objective, ..cfg.utility };
+    let utility_cfg = UtilityConfig { objective, ..utility.0 };
     let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &current, &utility_cfg);
     let request = request.with_measure(state.params.objective).with_prior_margin(state.params.prior_margin_m);
     let u = match out.evaluate_with(request) {
@@ -199,7 +198,7 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
                     // I_s per ROI ray on a clear ROI seen face on, so α keeps its meaning.
                     GainMeasure::VoxelGain | GainMeasure::VoxelGainChord => {
                         let grid = &perception.grid;
-                        let samples_across = grid.roi().edge_m / cfg.utility.sample_spacing_m();
+                        let samples_across = grid.roi().edge_m / utility.0.sample_spacing_m();
                         samples_across / grid.roi_box().len().max(1) as f64
                     }
                 };

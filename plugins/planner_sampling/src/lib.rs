@@ -77,12 +77,11 @@ fn plan_sampling(
     mut rng: ResMut<PlannerRng>,
     mut out: ResMut<PlannerOutput>,
 ) {
-    let PlannerInputs { trial, view, sensor, perception, tracked, constraints, reach } = inputs;
-    let cfg = &trial.0;
+    let PlannerInputs { utility, view, sensor, perception, tracked, constraints, reach } = inputs;
     let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     for _ in 0..state.params.candidates {
         let c = draw_candidate(&mut rng.0, &current, &constraints, RADIUS_M);
-        let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &c, &cfg.utility).value_only();
+        let request = UtilityRequest::new(&perception.grid, &sensor.intrinsics, &c, &utility.0).value_only();
         let gain = match out.evaluate_with(request.with_measure(state.params.objective)) {
             Ok(u) => u.gain_bits,
             Err(e) => {

@@ -303,14 +303,13 @@ fn plan_screened(
     mut rng: ResMut<PlannerRng>,
     mut out: ResMut<PlannerOutput>,
 ) {
-    let PlannerInputs { trial, view, sensor, perception, tracked, constraints, reach } = inputs;
-    let cfg = &trial.0;
+    let PlannerInputs { utility, view, sensor, perception, tracked, constraints, reach } = inputs;
     let params = state.params;
     let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     let mut stay_gain = None;
     let mut roi_rays = 0;
     let (grid, objective) = (&perception.grid, params.objective);
-    let request = UtilityRequest::new(grid, &sensor.intrinsics, &current, &cfg.utility).with_measure(objective);
+    let request = UtilityRequest::new(grid, &sensor.intrinsics, &current, &utility.0).with_measure(objective);
     let gradient = match out.evaluate_with(request) {
         Ok(u) => {
             stay_gain = Some(u.gain_bits);
@@ -371,7 +370,7 @@ fn plan_screened(
     let mut best: Option<(Viewpoint, f64)> = None;
     let mut best_fit: Option<(f64, f64)> = None;
     for p in probes {
-        let request = UtilityRequest::new(grid, &sensor.intrinsics, &p, &cfg.utility).with_measure(objective);
+        let request = UtilityRequest::new(grid, &sensor.intrinsics, &p, &utility.0).with_measure(objective);
         let gain = match out.evaluate_with(request.value_only()) {
             Ok(u) => u.gain_bits,
             Err(e) => {

@@ -48,9 +48,9 @@ pub fn sweep_view(constraints: &ViewConstraints, k: usize, n: usize) -> Viewpoin
     Viewpoint::new(Vector3::new(x, y, z), constraints.roi.centre_m)
 }
 
-fn plan_scripted(inputs: PlannerInputs, mut out: ResMut<PlannerOutput>) {
-    let PlannerInputs { trial, view, constraints, reach, .. } = inputs;
+fn plan_scripted(inputs: PlannerInputs, budget: Res<nbv_sim::ViewBudget>, mut out: ResMut<PlannerOutput>) {
+    let PlannerInputs { view, constraints, reach, .. } = inputs;
     // A sweep point the arm cannot take is skipped (the camera stays for that view).
-    let next = sweep_view(&constraints, view.index, trial.0.views);
+    let next = sweep_view(&constraints, view.index, budget.0);
     out.proposal = out.reachable(&reach, &next).then_some(next);
 }
