@@ -15,7 +15,7 @@
 //!   When the viewing direction is (nearly) vertical the world +x axis is used as the reference
 //!   instead, so the rotation stays defined everywhere.
 
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::{ConfigError, CoreError};
@@ -171,19 +171,19 @@ impl Viewpoint {
         Self { camera_m, target_m }
     }
 
-    /// ξ as the six numbers (p_c, p_t).
-    pub fn to_array(&self) -> [f64; 6] {
-        [self.camera_m.x, self.camera_m.y, self.camera_m.z, self.target_m.x, self.target_m.y, self.target_m.z]
+    /// ξ = (p_c, p_t), metres.
+    pub fn xi(&self) -> Vector6<f64> {
+        Vector6::new(self.camera_m.x, self.camera_m.y, self.camera_m.z, self.target_m.x, self.target_m.y, self.target_m.z)
     }
 
-    /// ξ from the six numbers (p_c, p_t).
-    pub fn from_array(a: [f64; 6]) -> Self {
-        Self::new(Vector3::new(a[0], a[1], a[2]), Vector3::new(a[3], a[4], a[5]))
+    /// The viewpoint ξ = (p_c, p_t) stands for, metres.
+    pub fn from_xi(xi: &Vector6<f64>) -> Self {
+        Self::new(xi.fixed_rows::<3>(0).into_owned(), xi.fixed_rows::<3>(3).into_owned())
     }
 
     /// Fails on a NaN/infinite component or when camera and target coincide.
     pub fn validate(&self) -> Result<(), CoreError> {
-        if !self.to_array().iter().all(|v| v.is_finite()) {
+        if !self.xi().iter().all(|v| v.is_finite()) {
             return Err(CoreError::InvalidViewpoint(format!("non-finite viewpoint {self:?}")));
         }
         if (self.target_m - self.camera_m).norm() < 1e-6 {
@@ -282,11 +282,11 @@ mod tests {
         let (_, jac) = vp.rotation_with_jacobian();
         let h = 1e-6;
         for k in 0..6 {
-            let mut a = vp.to_array();
+            let mut a = vp.xi();
             a[k] += h;
-            let rp = Viewpoint::from_array(a).rotation();
+            let rp = Viewpoint::from_xi(&a).rotation();
             a[k] -= 2.0 * h;
-            let rm = Viewpoint::from_array(a).rotation();
+            let rm = Viewpoint::from_xi(&a).rotation();
             let fd = (rp - rm) / (2.0 * h);
             assert!((fd - jac.d_rotation[k]).norm() < 1e-6, "component {k}: {fd} vs {}", jac.d_rotation[k]);
         }

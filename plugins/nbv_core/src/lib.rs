@@ -32,11 +32,7 @@
 //! // Utility and its exact gradient, then one gradient-ascent step ξ ← ξ + α ∂I_s/∂ξ.
 //! let u = UtilityRequest::new(&grid, &camera, &view, &UtilityConfig::default()).evaluate().unwrap().utility;
 //! let alpha = 0.065 / u.gradient_norm().max(1e-12);
-//! let mut xi = view.to_array();
-//! for k in 0..6 {
-//!     xi[k] += alpha * u.gradient[k];
-//! }
-//! let next = Viewpoint::from_array(xi);
+//! let next = Viewpoint::from_xi(&(view.xi() + alpha * u.gradient));
 //! assert!(next.validate().is_ok());
 //! ```
 

@@ -70,8 +70,8 @@ pub struct Utility {
     pub value: f64,
     /// I_s(ξ) in bits, scaled by stride² to estimate the full-resolution sum.
     pub gain_bits: f64,
-    /// ∂value/∂ξ for ξ = (p_c, p_t), per metre.
-    pub gradient: [f64; 6],
+    /// ∂value/∂ξ for ξ = (p_c, p_t) ([`crate::camera::Viewpoint::xi`]), per metre.
+    pub gradient: nalgebra::Vector6<f64>,
     /// Rays in the evaluation.
     pub rays: usize,
     /// Rays that were actually marched (the rest provably add nothing).
@@ -86,7 +86,7 @@ pub struct Utility {
 impl Utility {
     /// Euclidean norm of the gradient.
     pub fn gradient_norm(&self) -> f64 {
-        self.gradient.iter().map(|g| g * g).sum::<f64>().sqrt()
+        self.gradient.norm()
     }
 }
 
@@ -138,11 +138,11 @@ mod tests {
         let h = 1e-8;
         (0..6)
             .map(|c| {
-                let mut a = vp.to_array();
+                let mut a = vp.xi();
                 a[c] += h;
-                let up = f(&Viewpoint::from_array(a));
+                let up = f(&Viewpoint::from_xi(&a));
                 a[c] -= 2.0 * h;
-                let um = f(&Viewpoint::from_array(a));
+                let um = f(&Viewpoint::from_xi(&a));
                 (up - um) / (2.0 * h)
             })
             .collect()
@@ -195,7 +195,7 @@ mod tests {
             assert!(full.gradient_norm() > 0.0);
             assert_eq!(value.value.to_bits(), full.value.to_bits(), "{objective:?}");
             assert_eq!(value.gain_bits.to_bits(), full.gain_bits.to_bits());
-            assert_eq!(value.gradient, [0.0; 6]);
+            assert_eq!(value.gradient, nalgebra::Vector6::zeros());
             assert_eq!((value.rays_marched, value.samples), (full.rays_marched, full.samples));
             let (_, full_image) = UtilityRequest::new(&grid, &k, &vp, &cfg)
                 .with_gain_image()
@@ -351,7 +351,7 @@ mod tests {
                 .map(|e| (e.utility, e.gain_image.expect("requested")))
                 .unwrap();
             assert_eq!(value.value.to_bits(), p.value.to_bits(), "{measure:?}");
-            assert_eq!(value.gradient, [0.0; 6]);
+            assert_eq!(value.gradient, nalgebra::Vector6::zeros());
             // Each ray's share of G: the shares add up to G.
             let s: f64 = image.gain_bits.iter().map(|g| *g as f64).sum();
             assert!((s - p.value).abs() / p.value < 1e-5, "{measure:?}: {s} vs {}", p.value);
@@ -494,7 +494,7 @@ mod tests {
             assert!(u.value > 0.0 && u.value < total, "{measure:?}: {} of {total}", u.value);
             let away = Viewpoint::new(Vector3::new(-0.31, 0.0, 0.0), Vector3::new(-0.5, 0.0, 0.0));
             let u = voxel_gain_by(measure, &grid, &k, &away, &UtilityConfig::default());
-            assert_eq!((u.value, u.gradient, u.rays_marched), (0.0, [0.0; 6], 0), "{measure:?}");
+            assert_eq!((u.value, u.gradient, u.rays_marched), (0.0, nalgebra::Vector6::zeros(), 0), "{measure:?}");
         }
     }
 }

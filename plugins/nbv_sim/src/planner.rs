@@ -157,7 +157,7 @@ pub struct PlannerOutput {
     /// Utility evaluations made this tick.
     pub utility_calls: u64,
     /// Gradient ∂I_s/∂ξ at the current view, when the planner computed one.
-    pub gradient: Option<[f64; 6]>,
+    pub gradient: Option<nalgebra::Vector6<f64>>,
     /// Evaluated or drawn candidates with their utility (`NaN` when not evaluated).
     pub candidates: Vec<(Viewpoint, f64)>,
     /// Utility of the current view, when the planner computed it.
@@ -335,13 +335,12 @@ pub const PAPER_STEP_SIZE: f64 = 0.065;
 
 /// Scales the camera part (`step[0..3]`) and the target part (`step[3..6]`) of a step in ξ so
 /// that neither is longer than `max_m` (paper §IV-D's cap on a gradient step).
-pub fn cap_step(step: &mut [f64; 6], max_m: f64) {
+pub fn cap_step(step: &mut nalgebra::Vector6<f64>, max_m: f64) {
     for part in [0usize, 3] {
-        let n = (step[part].powi(2) + step[part + 1].powi(2) + step[part + 2].powi(2)).sqrt();
+        let mut part = step.fixed_rows_mut::<3>(part);
+        let n = part.norm();
         if n > max_m {
-            for x in &mut step[part..part + 3] {
-                *x *= max_m / n;
-            }
+            part *= max_m / n;
         }
     }
 }

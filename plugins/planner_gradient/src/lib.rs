@@ -42,6 +42,7 @@
 //! tried again, up to [`MAX_MOTION_TRIES`] times; then the camera stays for this view.
 
 use bevy::prelude::*;
+use nalgebra::Vector6;
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::{GainMeasure, Objective, UtilityConfig, UtilityRequest};
@@ -101,8 +102,8 @@ pub struct GradientPlannerPlugin {
 #[derive(Resource)]
 struct GradientState {
     params: GradientParams,
-    adam_m: [f64; 6],
-    adam_v: [f64; 6],
+    adam_m: Vector6<f64>,
+    adam_v: Vector6<f64>,
     adam_t: i32,
     /// Camera part of the last planned step, for the settling rule.
     last_camera_step: Option<[f64; 3]>,
@@ -113,7 +114,14 @@ struct GradientState {
 impl GradientState {
     /// The state at the start of a trial, or of a new ROI.
     fn fresh(params: GradientParams) -> Self {
-        Self { params, adam_m: [0.0; 6], adam_v: [0.0; 6], adam_t: 0, last_camera_step: None, step_scale: 1.0 }
+        Self {
+            params,
+            adam_m: Vector6::zeros(),
+            adam_v: Vector6::zeros(),
+            adam_t: 0,
+            last_camera_step: None,
+            step_scale: 1.0,
+        }
     }
 }
 
@@ -145,18 +153,15 @@ fn reset_on_new_roi(mut changes: MessageReader<RoiChanged>, mut state: ResMut<Gr
 /// onto the constraints). Reversals are judged on that, not on the raw step: with the camera
 /// pinned against a face of its region, the raw step's push into the face (clipped away every
 /// time) would otherwise hide a sideways step flipping back and forth.
-fn settle(state: &mut GradientState, step: &mut [f64; 6], taken: impl Fn(&[f64; 6]) -> [f64; 3]) {
-    let scaled: [f64; 6] = std::array::from_fn(|k| step[k] * state.step_scale);
-    let camera = taken(&scaled);
+fn settle(state: &mut GradientState, step: &mut Vector6<f64>, taken: impl Fn(&Vector6<f64>) -> [f64; 3]) {
+    let camera = taken(&(*step * state.step_scale));
     if let Some(last) = state.last_camera_step {
         if camera.iter().zip(&last).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
             state.step_scale *= 0.5;
         }
     }
     state.last_camera_step = Some(camera);
-    for x in step.iter_mut() {
-        *x *= state.step_scale;
-    }
+    *step *= state.step_scale;
 }
 
 fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut out: ResMut<PlannerOutput>) {
@@ -181,11 +186,9 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
     out.gradient = Some(u.gradient);
     let g = u.gradient;
     // The viewpoint a step (scaled by `scale`) leads to, projected onto the constraints.
-    let xi = current.to_array();
-    let stepped = |s: &[f64; 6], scale: f64| {
-        constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + scale * s[k])))
-    };
-    let mut step = [0.0; 6];
+    let xi = current.xi();
+    let stepped = |s: &Vector6<f64>, scale: f64| constraints.project(&Viewpoint::from_xi(&(xi + s * scale)));
+    let mut step = Vector6::zeros();
     if u.gain_bits > 0.0 && g.iter().all(|x| x.is_finite()) {
         let params = state.params;
         match params.optimizer {
@@ -202,9 +205,7 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
                         samples_across / grid.roi_box().len().max(1) as f64
                     }
                 };
-                for k in 0..6 {
-                    step[k] = step_size * g[k] * per_ray;
-                }
+                step = g.map(|x| step_size * x * per_ray);
                 if params.settle {
                     settle(&mut state, &mut step, |s| (stepped(s, 1.0).camera_m - current.camera_m).into());
                 }
@@ -241,7 +242,7 @@ mod tests {
 
     #[test]
     fn steps_are_capped_per_part() {
-        let mut s = [3.0, 4.0, 0.0, 0.01, 0.0, 0.0];
+        let mut s = Vector6::new(3.0, 4.0, 0.0, 0.01, 0.0, 0.0);
         cap_step(&mut s, 0.1);
         assert!(((s[0] * s[0] + s[1] * s[1]).sqrt() - 0.1).abs() < 1e-12);
         assert_eq!(s[3], 0.01);
@@ -250,24 +251,24 @@ mod tests {
     #[test]
     fn reversals_halve_the_step_and_forward_steps_keep_it() {
         let mut state = GradientState::fresh(GradientParams::default());
-        let free = |s: &[f64; 6]| [s[0], s[1], s[2]];
-        let mut forward = [0.02, 0.0, 0.0, 0.01, 0.0, 0.0];
+        let free = |s: &Vector6<f64>| [s[0], s[1], s[2]];
+        let mut forward = Vector6::new(0.02, 0.0, 0.0, 0.01, 0.0, 0.0);
         settle(&mut state, &mut forward, free);
         assert_eq!(forward[0], 0.02);
-        let mut back = [-0.02, 0.001, 0.0, 0.0, 0.0, 0.0];
+        let mut back = Vector6::new(-0.02, 0.001, 0.0, 0.0, 0.0, 0.0);
         settle(&mut state, &mut back, free);
         assert_eq!(back[0], -0.01, "the reversal halves it");
-        let mut again = [-0.02, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut again = Vector6::new(-0.02, 0.0, 0.0, 0.0, 0.0, 0.0);
         settle(&mut state, &mut again, free);
         assert_eq!(again[0], -0.01, "same direction: the scale stays");
         // Pinned against the region's +x face: the raw steps agree (their push into the face
         // dominates the dot product), but the displacements actually taken flip in y.
         state.last_camera_step = None;
         state.step_scale = 1.0;
-        let pinned = |s: &[f64; 6]| [0.0, s[1], s[2]];
-        let mut right = [0.05, 0.01, 0.0, 0.0, 0.0, 0.0];
+        let pinned = |s: &Vector6<f64>| [0.0, s[1], s[2]];
+        let mut right = Vector6::new(0.05, 0.01, 0.0, 0.0, 0.0, 0.0);
         settle(&mut state, &mut right, pinned);
-        let mut left = [0.05, -0.01, 0.0, 0.0, 0.0, 0.0];
+        let mut left = Vector6::new(0.05, -0.01, 0.0, 0.0, 0.0, 0.0);
         settle(&mut state, &mut left, pinned);
         assert_eq!(left[1], -0.005, "a reversal of the step actually taken halves it");
     }

@@ -86,6 +86,7 @@
 //! is zero with its gradient, would stay where it is.
 
 use bevy::prelude::*;
+use nalgebra::Vector6;
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::UtilityRequest;
@@ -203,9 +204,11 @@ impl Plugin for ScreenedPlannerPlugin {
 }
 
 /// First-order predicted gain g · (ξ − ξ₀), bits.
-fn predicted_gain(gradient: &[f64; 6], from: &Viewpoint, to: &Viewpoint) -> f64 {
-    let (a, b) = (from.to_array(), to.to_array());
-    (0..6).map(|k| gradient[k] * (b[k] - a[k])).sum()
+fn predicted_gain(gradient: &Vector6<f64>, from: &Viewpoint, to: &Viewpoint) -> f64 {
+    // Summed as an iterator sums, from −0.0, not by `dot`, which starts from +0.0: the two
+    // differ for a zero gradient, and the candidates' ranking (`total_cmp`) tells the zeros apart.
+    let delta = to.xi() - from.xi();
+    gradient.iter().zip(delta.iter()).map(|(g, d)| g * d).sum()
 }
 
 /// (r₀ / r)²: how much larger a solid angle the region around the current target p_t fills
@@ -221,8 +224,7 @@ fn solid_angle_ratio(from: &Viewpoint, to: &Viewpoint) -> f64 {
 
 /// ‖ξ − ξ₀‖², m².
 fn step_sq(from: &Viewpoint, to: &Viewpoint) -> f64 {
-    let (a, b) = (from.to_array(), to.to_array());
-    (0..6).map(|k| (b[k] - a[k]).powi(2)).sum()
+    (to.xi() - from.xi()).norm_squared()
 }
 
 /// Picks up to `k` probes from candidates ranked best first: greedily the best that `accept`s,
@@ -264,17 +266,16 @@ fn pick_probes(
 /// each of the camera and target parts capped at `max_m`, projected onto the constraints.
 fn gradient_step(
     current: &Viewpoint,
-    gradient: &[f64; 6],
+    gradient: &Vector6<f64>,
     roi_rays: usize,
     max_m: f64,
     constraints: &nbv_sim::planner::ViewConstraints,
 ) -> Viewpoint {
     // GradientNBV multiplies by the reciprocal, 1 / N_ROI; dividing here keeps ScreenedNBV's
     // results to the bit (the two round differently in the last place).
-    let mut step: [f64; 6] = std::array::from_fn(|k| PAPER_STEP_SIZE * gradient[k] / roi_rays as f64);
+    let mut step = gradient.map(|g| PAPER_STEP_SIZE * g / roi_rays as f64);
     cap_step(&mut step, max_m);
-    let xi = current.to_array();
-    constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| xi[k] + step[k])))
+    constraints.project(&Viewpoint::from_xi(&(current.xi() + step)))
 }
 
 /// Where, as a fraction of a step, the quadratic through I_s(ξ₀) (the origin), the first-order
@@ -293,8 +294,8 @@ fn peak_fraction(predicted_bits: f64, measured_bits: f64) -> Option<f64> {
 
 /// ξ₀ + f (ξ − ξ₀), projected onto the constraints.
 fn blend(from: &Viewpoint, to: &Viewpoint, f: f64, constraints: &nbv_sim::planner::ViewConstraints) -> Viewpoint {
-    let (a, b) = (from.to_array(), to.to_array());
-    constraints.project(&Viewpoint::from_array(std::array::from_fn(|k| a[k] + f * (b[k] - a[k]))))
+    let (a, b) = (from.xi(), to.xi());
+    constraints.project(&Viewpoint::from_xi(&(a + (b - a) * f)))
 }
 
 fn plan_screened(
@@ -319,12 +320,12 @@ fn plan_screened(
             if u.gradient.iter().all(|g| g.is_finite()) {
                 u.gradient
             } else {
-                [0.0; 6]
+                Vector6::zeros()
             }
         }
         Err(e) => {
             warn!("screened: utility failed at {current:?}: {e}");
-            [0.0; 6]
+            Vector6::zeros()
         }
     };
     // The quadratic model's penalty ½ (‖g‖ / L) ‖δ‖², whose maximum along g lies at ‖δ‖ = L,
@@ -432,10 +433,16 @@ mod tests {
 
     #[test]
     fn the_prediction_is_the_gradient_times_the_step() {
-        let g = [1.0, 2.0, 0.0, 0.0, 0.0, -1.0];
+        let g = Vector6::new(1.0, 2.0, 0.0, 0.0, 0.0, -1.0);
         let from = Viewpoint::new(Vector3::zeros(), Vector3::new(1.0, 0.0, 0.0));
         let to = Viewpoint::new(Vector3::new(0.1, 0.1, 0.0), Vector3::new(1.0, 0.0, 0.2));
         assert!((predicted_gain(&g, &from, &to) - (0.1 + 0.2 - 0.2)).abs() < 1e-12);
+        // A zero gradient against a step back along every axis predicts −0.0, as the ranking
+        // has always seen it (`dot` would give +0.0, which `total_cmp` orders differently).
+        let back = Viewpoint::new(Vector3::repeat(-0.1), Vector3::new(0.9, -0.1, -0.1));
+        let zero = predicted_gain(&Vector6::zeros(), &from, &back);
+        assert!(zero == 0.0 && zero.is_sign_negative());
+        assert!(Vector6::<f64>::zeros().dot(&(back.xi() - from.xi())).is_sign_positive());
     }
 
     #[test]

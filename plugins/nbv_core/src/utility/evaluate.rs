@@ -419,5 +419,6 @@ pub(super) fn evaluate(
         gain_bits: per_row.into_iter().flat_map(|r| r.image).collect(),
     });
     let roi_rays = view.roi_rays();
+    let gradient = gradient.into();
     Ok((Utility { value, gain_bits, gradient, rays, rays_marched: marched, roi_rays, samples }, image))
 }

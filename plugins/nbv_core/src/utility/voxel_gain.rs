@@ -949,7 +949,7 @@ pub(super) fn evaluate_voxel_gain(
     let utility = Utility {
         value,
         gain_bits: gain,
-        gradient: value_gradient,
+        gradient: value_gradient.into(),
         rays: view.ray_count(),
         rays_marched: total.marched,
         roi_rays: view.roi_rays(),
