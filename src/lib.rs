@@ -9,7 +9,8 @@
 //! - [`tools`]: `nbv bench`, `nbv compare`, `nbv diagnose`, `nbv plant`;
 //! - [`planners`]: the registry every part reads;
 //! - [`cli`]: the `nbv` command line, which the binary is a thin `main` over
-//!   ([`cli::main_with`] runs it with a library's own planners).
+//!   ([`cli::main_with`] runs it with a library's own planners);
+//! - [`Error`]: what its entry points return when they fail, with an [`ErrorKind`] to act on.
 //!
 //! ```no_run
 //! use std::sync::{atomic::AtomicBool, Arc};
@@ -19,10 +20,11 @@
 //! let options = RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
 //! let result = trial::prepare(config, &options, Arc::new(AtomicBool::new(false)))?.run()?;
 //! println!("ROI coverage after the last view: {:.1} %", result.views.last().unwrap().roi_coverage);
-//! # Ok::<(), anyhow::Error>(())
+//! # Ok::<(), nbv_lab::Error>(())
 //! ```
 
 pub mod cli;
+mod error;
 pub mod experiments;
 pub mod planners;
 pub mod report;
@@ -31,3 +33,5 @@ pub mod trial;
 
 /// How a command ended when it did not fail (what [`cli::run_with`] returns).
 pub use cli::Finished;
+/// The library's error, its kinds and its `Result`.
+pub use error::{Error, ErrorKind, Result};

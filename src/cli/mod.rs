@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
 
+use crate::error::invalid_input;
 use crate::experiments::{self as experiment, scenes};
 use crate::planners;
 use crate::report::{self, ablation, table};
@@ -330,7 +331,7 @@ impl RunArgs {
         if let Some(objective) = self.objective {
             // Parameters are written in full, so a planner that has an objective shows it.
             if planner.params.get("objective").is_none() {
-                anyhow::bail!("--objective: planner {} evaluates no utility", self.planner);
+                return Err(invalid_input(format!("--objective: planner {} evaluates no utility", self.planner)));
             }
             // The planner's own parameter type reads the new value.
             let mut params = match planner.params {
@@ -349,7 +350,12 @@ impl RunArgs {
 }
 
 /// Reads a trial configuration from a metrics file, a results line or a bare configuration.
-pub fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
+pub fn load_config(path: &std::path::Path) -> crate::Result<TrialConfig> {
+    read_config(path).map_err(Into::into)
+}
+
+/// [`load_config`], inside the app.
+fn read_config(path: &std::path::Path) -> Result<TrialConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     // A whole JSON document, or else the first line of a JSON-lines results file.
     let document = if serde_json::from_str::<serde::de::IgnoredAny>(&text).is_ok() {
@@ -381,11 +387,11 @@ pub fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
     let mut config: TrialConfig = read.map_err(|e| {
         let at = e.path().to_string();
         let at = if at == "." { String::new() } else { format!(" at {at}") };
-        anyhow::anyhow!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner())
+        invalid_input(format!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner()))
     })?;
     // The planner's parameters are read by the planner itself, named the same way.
     let planner = planners::registry().resolve(&config.planner).map_err(|e| {
-        anyhow::anyhow!("{} is not a valid trial configuration at {}: {}", path.display(), e.field, e.problem)
+        invalid_input(format!("{} is not a valid trial configuration at {}: {}", path.display(), e.field, e.problem))
     })?;
     config.planner = planner.spec();
     Ok(config)
@@ -394,10 +400,10 @@ pub fn load_config(path: &std::path::Path) -> Result<TrialConfig> {
 /// Runs one trial and reports it.
 fn run(args: RunArgs) -> Result<Finished> {
     let config = match &args.config {
-        Some(path) => load_config(path)?,
+        Some(path) => read_config(path)?,
         None => {
             if args.trial.plant_mesh.is_some() && args.trial.scene != SceneKind::Plant {
-                anyhow::bail!("--plant-mesh needs --scene plant");
+                return Err(invalid_input("--plant-mesh needs --scene plant"));
             }
             args.config()?
         }
@@ -474,7 +480,7 @@ fn run(args: RunArgs) -> Result<Finished> {
 /// Fails early when a file cannot be created (so a long run does not end in a write error).
 pub(crate) fn check_writable(path: &std::path::Path) -> Result<()> {
     if path.is_dir() {
-        anyhow::bail!("cannot write {}: it is a directory", path.display());
+        return Err(invalid_input(format!("cannot write {}: it is a directory", path.display())));
     }
     let existed = path.exists();
     std::fs::OpenOptions::new()
@@ -558,13 +564,14 @@ pub fn main_with(planners: planners::PlannerRegistry) {
 
 /// Runs the command line `args` (the program's name first) with `planners` as the registry, in
 /// this process, and returns instead of exiting: [`main_with`] for a test or a notebook.
-pub fn run_with<I, T>(planners: planners::PlannerRegistry, args: I) -> Result<Finished>
+pub fn run_with<I, T>(planners: planners::PlannerRegistry, args: I) -> crate::Result<Finished>
 where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    planners::install(planners)?;
-    dispatch(Cli::try_parse_from(args)?)
+    planners::install(planners).map_err(anyhow::Error::new)?;
+    let cli = Cli::try_parse_from(args)?;
+    dispatch(cli).map_err(Into::into)
 }
 
 /// Runs the parsed command.
@@ -634,7 +641,7 @@ mod tests {
         let e = load_config(&file.0).unwrap_err().to_string();
         assert!(e.contains("is not a valid trial configuration at scene.base_m"), "{e}");
         let file = TempFile::with("not-json.json", "{ nope");
-        assert!(load_config(&file.0).unwrap_err().to_string().ends_with("is not JSON"));
+        assert!(load_config(&file.0).unwrap_err().to_string().contains("is not JSON: "));
         let missing = std::env::temp_dir().join("nbv-cli-no-such-file.json");
         assert!(load_config(&missing).unwrap_err().to_string().starts_with("cannot read"));
     }
@@ -664,6 +671,25 @@ mod tests {
         assert_eq!(voxel.params["objective"], "voxel_gain");
         let none = planner(&["--planner", "random", "--objective", "voxel_gain"]).unwrap_err();
         assert_eq!(format!("{none:#}"), "--objective: planner random evaluates no utility");
+    }
+
+    #[test]
+    fn a_failed_command_says_what_kind_of_failure_it_is() {
+        use crate::ErrorKind;
+        let kind = |args: &[&str]| {
+            let args = ["nbv"].iter().chain(args).copied();
+            run_with(planners::builtin(), args).map(|_| ()).unwrap_err()
+        };
+        assert_eq!(kind(&["run", "--viewz", "3"]).kind(), ErrorKind::Usage);
+        let params = kind(&["run", "--planner", "screened", "--planner-params", r#"{"probes":0}"#, "--no-record"]);
+        assert_eq!(params.kind(), ErrorKind::InvalidInput);
+        assert_eq!(params.find::<nbv_sim::ConfigError>().map(|c| c.field.as_str()), Some("planner.screened.probes"));
+        let mesh = kind(&["run", "--scene", "occlusion", "--plant-mesh", "plant.glb", "--no-record"]);
+        assert_eq!((mesh.kind(), mesh.to_string().as_str()), (ErrorKind::InvalidInput, "--plant-mesh needs --scene plant"));
+        let missing = std::env::temp_dir().join("nbv-cli-no-such-config.json");
+        let io = kind(&["run", "--config", missing.to_str().unwrap()]);
+        assert_eq!(io.kind(), ErrorKind::Io, "{io}");
+        assert!(io.to_string().starts_with("cannot read"), "{io}");
     }
 
     #[test]

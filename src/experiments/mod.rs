@@ -210,7 +210,7 @@ impl NodePlants {
             .collect();
         paths.sort();
         if paths.is_empty() {
-            bail!("{} holds no plant file (.glb, .gltf, .obj, .ply)", dir.display());
+            return Err(crate::error::invalid_input(format!("{} holds no plant file (.glb, .gltf, .obj, .ply)", dir.display())));
         }
         let frame = args.mesh.frame();
         // Every file is read and given a target before the sweep starts, so a bad one fails here.
@@ -416,25 +416,25 @@ pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> us
 pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let Some(kind) = args.which.trials() else {
         if args.fidelity != nbv_sim::config::Fidelity::Paper {
-            bail!("--fidelity is for the paper's experiments; the plant scans run at the paper's");
+            return Err(crate::error::invalid_input("--fidelity is for the paper's experiments; the plant scans run at the paper's"));
         }
         return crate::experiments::plant_scans::run(&args);
     };
     if args.scan_views.is_some() {
-        bail!("--scan-views is the plant scans' budget; the paper's experiments have their own");
+        return Err(crate::error::invalid_input("--scan-views is the plant scans' budget; the paper's experiments have their own"));
     }
     if args.scan_region_height_m.is_some() {
-        bail!("--scan-region-height-m is the plant scans' region; the paper's experiments have their own");
+        return Err(crate::error::invalid_input("--scan-region-height-m is the plant scans' region; the paper's experiments have their own"));
     }
     if args.global != [crate::trial::scan::GlobalArg::Sweep] {
-        bail!("--global is the plant scans' global phase; the paper's experiments have none");
+        return Err(crate::error::invalid_input("--global is the plant scans' global phase; the paper's experiments have none"));
     }
     let scenes = Scenes::from_args(&args.scenes)?;
     if kind == ExperimentKind::Occlusion && args.scenes.plants.is_some() {
-        bail!("--plants is for the node experiment; the occlusion experiment has no plant");
+        return Err(crate::error::invalid_input("--plants is for the node experiment; the occlusion experiment has no plant"));
     }
     if args.jobs == 0 {
-        bail!("--jobs must be at least 1");
+        return Err(crate::error::invalid_input("--jobs must be at least 1"));
     }
     let configured = resolve_planners(&args.planners, args.planner_params.as_ref())?;
     let batch = ExperimentBatch {
@@ -460,7 +460,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
 /// Reads `--planners` with `--planner-params` into full specs (the error names the field).
 pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) -> Result<Vec<PlannerSpec>> {
     if names.is_empty() {
-        bail!("no planner given");
+        return Err(crate::error::invalid_input("no planner given"));
     }
     let params = params.cloned().unwrap_or(serde_json::Value::Null);
     names

@@ -49,7 +49,7 @@ impl PluginGroup for TrialPlugins {
 
 /// Reads the configuration's planner through `planners` and writes its spec back in full, so
 /// the result records every parameter the trial ran with.
-pub fn resolve_planner(planners: &PlannerRegistry, config: &mut TrialConfig) -> Result<PlannerChoice> {
+pub fn resolve_planner(planners: &PlannerRegistry, config: &mut TrialConfig) -> crate::Result<PlannerChoice> {
     let planner = planners
         .resolve(&config.planner)
         .map_err(nbv_sim::SimError::from)
@@ -70,7 +70,7 @@ pub enum RecordTarget {
 }
 
 /// Opens the Rerun stream; fails (creating nothing else) if the file cannot be written.
-pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun::RecordingStream>> {
+pub(crate) fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun::RecordingStream>> {
     let builder = rerun::RecordingStreamBuilder::new("gradient_nbv").recording_name(name);
     match target {
         RecordTarget::None => Ok(None),
@@ -82,7 +82,10 @@ pub fn open_recording(target: &RecordTarget, name: &str) -> Result<Option<rerun:
                 }
             }
             if path.is_dir() {
-                bail!("cannot write the recording to {}: it is a directory", path.display());
+                return Err(crate::error::invalid_input(format!(
+                    "cannot write the recording to {}: it is a directory",
+                    path.display()
+                )));
             }
             let stream =
                 builder.save(path).with_context(|| format!("cannot write the recording to {}", path.display()))?;
@@ -134,8 +137,10 @@ fn probe_viewer(url: &str) -> Result<()> {
         }
     }
     match last_error {
-        Some(e) => bail!("no Rerun viewer answers at {url} ({e}); start one with `rerun`, or record to a file"),
-        None => bail!("the Rerun viewer address {host_port} resolves to nothing"),
+        Some(e) => Err(crate::error::not_reached(format!(
+            "no Rerun viewer answers at {url} ({e}); start one with `rerun`, or record to a file"
+        ))),
+        None => Err(crate::error::not_reached(format!("the Rerun viewer address {host_port} resolves to nothing"))),
     }
 }
 
@@ -177,7 +182,7 @@ pub struct RunOptions {
 /// Validates the configuration, builds the scene and the app, and opens the recording: every
 /// error that bad input can cause happens here, before anything is written. The planner is
 /// one of the app's ([`crate::planners::registry`]).
-pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> Result<PreparedTrial> {
+pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> crate::Result<PreparedTrial> {
     prepare_with(crate::planners::registry(), config, options, stop)
 }
 
@@ -187,7 +192,7 @@ pub fn prepare_with(
     mut config: TrialConfig,
     options: &RunOptions,
     stop: Arc<AtomicBool>,
-) -> Result<PreparedTrial> {
+) -> crate::Result<PreparedTrial> {
     let planner = resolve_planner(planners, &mut config)?;
     let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
     let cfg = sim.config().clone();
@@ -240,20 +245,20 @@ impl PreparedTrial {
     }
 
     /// Runs the trial to its last view (or until stopped) and flushes the recording.
-    pub fn run(self) -> Result<TrialResult> {
+    pub fn run(self) -> crate::Result<TrialResult> {
         self.run_then(|_| ()).map(|(result, ())| result)
     }
 
     /// Runs the trial like [`run`](Self::run), then hands its world to `take` (to read what an
     /// added plugin collected).
-    pub fn run_then<T>(mut self, take: impl FnOnce(&mut World) -> T) -> Result<(TrialResult, T)> {
+    pub fn run_then<T>(mut self, take: impl FnOnce(&mut World) -> T) -> crate::Result<(TrialResult, T)> {
         let (exit, result) = nbv_sim::run_trial(&mut self.app);
         let taken = take(self.app.world_mut());
         let mut result = result.context("the trial ended without a result");
         if let Some(rec) = self.recording.take() {
             let Some(url) = &self.viewer else {
                 rec.flush_blocking().context("flushing the recording")?;
-                return finish(exit, result, taken);
+                return finish(exit, result, taken).map_err(Into::into);
             };
             // A viewer that was closed mid-run refuses the connection at once; waiting for its
             // stream to drain would only keep the results from the user for the whole timeout.
@@ -269,10 +274,10 @@ impl PreparedTrial {
                 // threads end with the process).
                 std::mem::forget(rec);
                 std::mem::forget(self);
-                return finish(exit, result, taken);
+                return finish(exit, result, taken).map_err(Into::into);
             }
         }
-        finish(exit, result, taken)
+        finish(exit, result, taken).map_err(Into::into)
     }
 }
 
@@ -285,10 +290,10 @@ pub fn run_profiled(
     config: TrialConfig,
     options: &RunOptions,
     stop: Arc<AtomicBool>,
-) -> Result<(TrialResult, Duration, nbv_sim::profile::StageProfile)> {
+) -> crate::Result<(TrialResult, Duration, nbv_sim::profile::StageProfile)> {
     let options = RunOptions { single_threaded: true, ..options.clone() };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start the trial's thread")?;
-    pool.install(|| {
+    pool.install(|| -> crate::Result<_> {
         let started = std::time::Instant::now();
         let mut prepared = prepare(config, &options, stop)?;
         let set_up = started.elapsed();

@@ -213,12 +213,12 @@ impl Session {
                     .build()
                     .context("cannot start the trial's thread")
                     .and_then(|pool| {
-                        pool.install(|| {
+                        pool.install(|| -> Result<TrialResult> {
                             let planners = registry();
                             let mut prepared =
                                 crate::trial::prepare_with(&planners, config, &run_options, worker_stop)?;
                             prepared.insert_non_send(ExternalDriver(Box::new(driver)));
-                            prepared.run()
+                            Ok(prepared.run()?)
                         })
                     });
                 let _ = event_tx.send(Event::Finished(result.map(Box::new)));

@@ -35,19 +35,18 @@ const SIGNAL_POLL: Duration = Duration::from_millis(50);
 
 /// The Python exception for an error of the library: `ValueError` for bad input (a
 /// configuration error names its field's path), `RuntimeError` for the rest.
-fn to_py(e: anyhow::Error) -> PyErr {
-    for cause in e.chain() {
-        if let Some(c) = cause.downcast_ref::<ConfigError>() {
-            return PyValueError::new_err(c.to_string());
-        }
-        if let Some(nbv_sim::SimError::InvalidConfig(c)) = cause.downcast_ref::<nbv_sim::SimError>() {
-            return PyValueError::new_err(c.to_string());
-        }
-        if let Some(c) = cause.downcast_ref::<nbv_core::CoreError>() {
-            return PyValueError::new_err(c.to_string());
-        }
+fn to_py(e: impl Into<anyhow::Error>) -> PyErr {
+    let e = nbv_lab::Error::from(e.into());
+    if let Some(c) = e.find::<ConfigError>() {
+        return PyValueError::new_err(c.to_string());
     }
-    PyRuntimeError::new_err(format!("{e:#}"))
+    if let Some(nbv_sim::SimError::InvalidConfig(c)) = e.find::<nbv_sim::SimError>() {
+        return PyValueError::new_err(c.to_string());
+    }
+    if let Some(c) = e.find::<nbv_core::CoreError>() {
+        return PyValueError::new_err(c.to_string());
+    }
+    PyRuntimeError::new_err(e.to_string())
 }
 
 /// Reads a configuration's JSON text with the field's path in the error, then checks it the
@@ -62,7 +61,7 @@ fn parse_config(json: &str) -> PyResult<TrialConfig> {
     let planners = nbv_lab::trial::session::registry();
     let planner = planners.resolve(&config.planner).map_err(|e| PyValueError::new_err(e.to_string()))?;
     config.planner = planner.spec();
-    config.validate().map_err(|e| to_py(e.into()))?;
+    config.validate().map_err(to_py)?;
     Ok(config)
 }
 
@@ -252,7 +251,7 @@ fn run_trial(
     let trial_stop = stop.clone();
     let result = interruptible(py, stop, move || {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-        pool.install(|| nbv_lab::trial::prepare(config, &options, trial_stop)?.run())
+        Ok(pool.install(|| nbv_lab::trial::prepare(config, &options, trial_stop)?.run())?)
     })?;
     Ok(to_json(&result))
 }
