@@ -458,9 +458,9 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
 }
 
 /// Reads `--planners` with `--planner-params` into full specs (the error names the field).
-pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) -> Result<Vec<PlannerSpec>> {
+pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) -> crate::Result<Vec<PlannerSpec>> {
     if names.is_empty() {
-        return Err(crate::error::invalid_input("no planner given"));
+        return Err(crate::error::invalid_input("no planner given").into());
     }
     let params = params.cloned().unwrap_or(serde_json::Value::Null);
     names
@@ -471,7 +471,8 @@ pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) ->
                 anyhow::Error::new(e).context(if params.is_null() { "--planners" } else { "--planner-params" })
             })
         })
-        .collect()
+        .collect::<Result<_>>()
+        .map_err(Into::into)
 }
 
 /// Which of an experiment's trials a batch runs, where their results go and how many run at
@@ -599,7 +600,7 @@ fn run_planned<P: Sync>(
 
 /// Runs a batch's trials for built-in planners (full specs, as [`resolve_planners`] gives
 /// them) until done or `stop` is set; returns the results file.
-pub fn run_builtin(batch: &ExperimentBatch, planners: &[PlannerSpec], stop: Arc<AtomicBool>) -> Result<PathBuf> {
+pub fn run_builtin(batch: &ExperimentBatch, planners: &[PlannerSpec], stop: Arc<AtomicBool>) -> crate::Result<PathBuf> {
     let run =
         |t: usize, spec: &PlannerSpec| run_config(batch.kind, t, batch.trial_config(t), spec, batch.seed, batch.quick);
     Ok(run_planned(batch, planners, |spec| spec.name.clone(), run, Some(&stop))?.1)
@@ -614,12 +615,13 @@ pub fn run_external(
     label: &str,
     run: &(dyn Fn(TrialConfig) -> Result<nbv_sim::TrialResult> + Sync),
     stop: Arc<AtomicBool>,
-) -> Result<PathBuf> {
+) -> crate::Result<PathBuf> {
     if planners::registry().get(label).is_some() {
         return Err(anyhow::Error::new(nbv_sim::ConfigError::new(
             "name",
             format!("{label:?} is a built-in planner's name; a planner of your own needs a name of its own"),
-        )));
+        ))
+        .into());
     }
     let trial = |t: usize, _: &()| -> Result<TrialLine> {
         let config = batch.trial_config(t);

@@ -179,11 +179,16 @@ pub struct Session {
     last: Option<Box<Snapshot>>,
 }
 
+/// The session's trial answered with something other than what was asked: a bug, not input.
+fn out_of_turn() -> crate::Error {
+    anyhow!("the session's trial answered out of turn").into()
+}
+
 impl Session {
     /// Starts `config`'s trial with the external planner (its own planner is replaced), and
     /// runs it to its first planned view. Bad configuration fails here with the field's path
     /// (a [`nbv_sim::ConfigError`] in the error's chain).
-    pub fn start(mut config: TrialConfig, options: &SessionOptions) -> Result<(Session, Step)> {
+    pub fn start(mut config: TrialConfig, options: &SessionOptions) -> crate::Result<(Session, Step)> {
         let params = ExternalParams { label: options.label.clone(), objective: options.objective };
         config.planner =
             PlannerSpec::with_params("external", serde_json::to_value(params).expect("parameters serialise"));
@@ -281,46 +286,46 @@ impl Session {
     }
 
     /// Evaluates the utility on the current view's map (counted in `utility_calls`).
-    pub fn utility(&mut self, query: UtilityQuery) -> Result<Utility> {
+    pub fn utility(&mut self, query: UtilityQuery) -> crate::Result<Utility> {
         match self.ask(Command::Utility(query))? {
-            Event::Utility(u) => Ok(u?),
-            _ => bail!("the session's trial answered out of turn"),
+            Event::Utility(u) => Ok(u.map_err(anyhow::Error::new)?),
+            _ => Err(out_of_turn()),
         }
     }
 
     /// Whether the carrier can take the camera to `viewpoint` now (a refusal is counted as a
     /// motion failure, and returned as the inner error).
-    pub fn reachable(&mut self, viewpoint: Viewpoint) -> Result<Result<(), MotionFailure>> {
+    pub fn reachable(&mut self, viewpoint: Viewpoint) -> crate::Result<Result<(), MotionFailure>> {
         match self.ask(Command::Reachable(viewpoint))? {
             Event::Reachable(r) => Ok(r),
-            _ => bail!("the session's trial answered out of turn"),
+            _ => Err(out_of_turn()),
         }
     }
 
     /// Answers the planned view and runs the trial to its next one (or its end).
-    pub fn propose(&mut self, proposal: Proposal) -> Result<Step> {
+    pub fn propose(&mut self, proposal: Proposal) -> crate::Result<Step> {
         self.send_proposal(proposal)?;
-        self.next_step()
+        Ok(self.next_step()?)
     }
 
     /// Answers the planned view without waiting: the trial runs on its thread while the
     /// caller answers other sessions (a vector of worlds stepping in parallel);
     /// [`wait`](Self::wait) then takes the next step.
-    pub fn send_proposal(&mut self, proposal: Proposal) -> Result<()> {
+    pub fn send_proposal(&mut self, proposal: Proposal) -> crate::Result<()> {
         if !self.planning {
-            bail!("the trial is over: no view waits for a plan");
+            return Err(anyhow!("the trial is over: no view waits for a plan").into());
         }
         self.planning = false;
-        self.commands.send(Command::Propose(proposal)).map_err(|_| anyhow!("the session's trial has ended"))
+        self.commands.send(Command::Propose(proposal)).map_err(|_| anyhow!("the session's trial has ended").into())
     }
 
     /// Waits for the step a [`send_proposal`](Self::send_proposal) started.
-    pub fn wait(&mut self) -> Result<Step> {
-        self.next_step()
+    pub fn wait(&mut self) -> crate::Result<Step> {
+        Ok(self.next_step()?)
     }
 
     /// Ends the trial now, keeping the views taken so far (its result is marked incomplete).
-    pub fn stop(&mut self) -> Result<TrialResult> {
+    pub fn stop(&mut self) -> crate::Result<TrialResult> {
         self.stop.store(true, Ordering::Relaxed);
         loop {
             let step = if self.planning { self.propose(Proposal::Stop)? } else { self.next_step()? };

@@ -325,7 +325,7 @@ fn run_experiment(
     let specs = nbv_lab::experiments::resolve_planners(&planners, params.as_ref()).map_err(to_py)?;
     let stop = Arc::new(AtomicBool::new(false));
     let batch_stop = stop.clone();
-    let out = interruptible(py, stop, move || nbv_lab::experiments::run_builtin(&batch, &specs, batch_stop))?;
+    let out = interruptible(py, stop, move || Ok(nbv_lab::experiments::run_builtin(&batch, &specs, batch_stop)?))?;
     Ok(out.display().to_string())
 }
 
@@ -361,7 +361,7 @@ fn run_external_experiment(
             let session = NativeSession::start(config, &options).map_err(|e| anyhow::anyhow!("{e:#}"))?;
             drive(&plan, session)
         };
-        nbv_lab::experiments::run_external(&batch, &options.label, &run, batch_stop)
+        Ok(nbv_lab::experiments::run_external(&batch, &options.label, &run, batch_stop)?)
     })?;
     Ok(out.display().to_string())
 }
