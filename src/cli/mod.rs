@@ -227,9 +227,9 @@ impl clap::Args for PlannerOptions {
         let registry = planners::registry();
         let flags = registry.flag_ids();
         let command = registry.add_flags(command);
-        flags.into_iter().fold(command, |command, id| {
-            command.mut_arg(id, |a| a.conflicts_with_all(["planner_params", "config"]))
-        })
+        flags
+            .into_iter()
+            .fold(command, |command, id| command.mut_arg(id, |a| a.conflicts_with_all(["planner_params", "config"])))
     }
 
     fn augment_args_for_update(command: clap::Command) -> clap::Command {
@@ -340,10 +340,8 @@ impl RunArgs {
             };
             params.insert("objective".into(), objective.name().into());
             let spec = PlannerSpec::with_params(self.planner.as_str(), params.into());
-            planner = planners::registry()
-                .resolve(&spec)
-                .map_err(|e| anyhow::Error::new(e).context("--objective"))?
-                .spec();
+            planner =
+                planners::registry().resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--objective"))?.spec();
         }
         Ok(self.trial.config(planner))
     }
@@ -685,7 +683,10 @@ mod tests {
         assert_eq!(params.kind(), ErrorKind::InvalidInput);
         assert_eq!(params.find::<nbv_sim::ConfigError>().map(|c| c.field.as_str()), Some("planner.screened.probes"));
         let mesh = kind(&["run", "--scene", "occlusion", "--plant-mesh", "plant.glb", "--no-record"]);
-        assert_eq!((mesh.kind(), mesh.to_string().as_str()), (ErrorKind::InvalidInput, "--plant-mesh needs --scene plant"));
+        assert_eq!(
+            (mesh.kind(), mesh.to_string().as_str()),
+            (ErrorKind::InvalidInput, "--plant-mesh needs --scene plant")
+        );
         let missing = std::env::temp_dir().join("nbv-cli-no-such-config.json");
         let io = kind(&["run", "--config", missing.to_str().unwrap()]);
         assert_eq!(io.kind(), ErrorKind::Io, "{io}");

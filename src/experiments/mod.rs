@@ -210,7 +210,10 @@ impl NodePlants {
             .collect();
         paths.sort();
         if paths.is_empty() {
-            return Err(crate::error::invalid_input(format!("{} holds no plant file (.glb, .gltf, .obj, .ply)", dir.display())));
+            return Err(crate::error::invalid_input(format!(
+                "{} holds no plant file (.glb, .gltf, .obj, .ply)",
+                dir.display()
+            )));
         }
         let frame = args.mesh.frame();
         // Every file is read and given a target before the sweep starts, so a bad one fails here.
@@ -416,22 +419,32 @@ pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> us
 pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     let Some(kind) = args.which.trials() else {
         if args.fidelity != nbv_sim::config::Fidelity::Paper {
-            return Err(crate::error::invalid_input("--fidelity is for the paper's experiments; the plant scans run at the paper's"));
+            return Err(crate::error::invalid_input(
+                "--fidelity is for the paper's experiments; the plant scans run at the paper's",
+            ));
         }
         return crate::experiments::plant_scans::run(&args);
     };
     if args.scan_views.is_some() {
-        return Err(crate::error::invalid_input("--scan-views is the plant scans' budget; the paper's experiments have their own"));
+        return Err(crate::error::invalid_input(
+            "--scan-views is the plant scans' budget; the paper's experiments have their own",
+        ));
     }
     if args.scan_region_height_m.is_some() {
-        return Err(crate::error::invalid_input("--scan-region-height-m is the plant scans' region; the paper's experiments have their own"));
+        return Err(crate::error::invalid_input(
+            "--scan-region-height-m is the plant scans' region; the paper's experiments have their own",
+        ));
     }
     if args.global != [crate::trial::scan::GlobalArg::Sweep] {
-        return Err(crate::error::invalid_input("--global is the plant scans' global phase; the paper's experiments have none"));
+        return Err(crate::error::invalid_input(
+            "--global is the plant scans' global phase; the paper's experiments have none",
+        ));
     }
     let scenes = Scenes::from_args(&args.scenes)?;
     if kind == ExperimentKind::Occlusion && args.scenes.plants.is_some() {
-        return Err(crate::error::invalid_input("--plants is for the node experiment; the occlusion experiment has no plant"));
+        return Err(crate::error::invalid_input(
+            "--plants is for the node experiment; the occlusion experiment has no plant",
+        ));
     }
     if args.jobs == 0 {
         return Err(crate::error::invalid_input("--jobs must be at least 1"));

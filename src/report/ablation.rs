@@ -236,7 +236,8 @@ fn paired_table(
         for &k in views.iter().skip(1) {
             let path_ref_better =
                 metric_stat(path_ref, MetricKey::Recall, k).mean > metric_stat(coverage_ref, MetricKey::Recall, k).mean;
-            let (better, name) = if path_ref_better { (path_ref, refs.path.name) } else { (coverage_ref, refs.coverage.name) };
+            let (better, name) =
+                if path_ref_better { (path_ref, refs.path.name) } else { (coverage_ref, refs.coverage.name) };
             cells.push(if v.planner == name && v.changed.is_empty() {
                 "(the better)".to_string()
             } else {

@@ -9,8 +9,8 @@
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use nbv_core::convert::{to_quat, to_vec3};
-use parry3d::math::{Pose, Vector as PVec};
 use parry3d::bounding_volume::Aabb;
+use parry3d::math::{Pose, Vector as PVec};
 use parry3d::partitioning::{Bvh, BvhBuildStrategy};
 use parry3d::query::intersection_test;
 use parry3d::shape::SharedShape;

@@ -173,7 +173,14 @@ impl Viewpoint {
 
     /// ξ = (p_c, p_t), metres.
     pub fn xi(&self) -> Vector6<f64> {
-        Vector6::new(self.camera_m.x, self.camera_m.y, self.camera_m.z, self.target_m.x, self.target_m.y, self.target_m.z)
+        Vector6::new(
+            self.camera_m.x,
+            self.camera_m.y,
+            self.camera_m.z,
+            self.target_m.x,
+            self.target_m.y,
+            self.target_m.z,
+        )
     }
 
     /// The viewpoint ξ = (p_c, p_t) stands for, metres.

@@ -19,7 +19,8 @@ use nbv_sim::planner::{InvalidMotion, MotionCheck, MotionFailure, Reachability};
 use nbv_sim::plant::PartKind;
 use nbv_sim::scene::{ScenePart, SceneTruth};
 use nbv_sim::{
-    CarrierSystems, SceneSpawnSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, SceneContact, SensorCamera, TrialWarning,
+    CarrierSystems, MoveArrived, MoveRefused, MoveRequested, NbvSet, SceneContact, SceneSpawnSystems, SensorCamera,
+    TrialWarning,
 };
 
 use crate::collision::{link_shape, ArmCollision};

@@ -181,9 +181,13 @@ fn the_scene_is_spawned_before_the_arm_whatever_else_starts_up() {
         app.add_systems(Startup, |_: Res<nbv_sim::TrialSeed>, _: Commands| {});
         app.update();
         let world = app.world_mut();
-        let parts: Vec<u32> =
-            world.query_filtered::<Entity, With<nbv_sim::scene::ScenePart>>().iter(world).map(|e| e.index_u32()).collect();
-        let links: Vec<u32> = world.query_filtered::<Entity, With<ArmLink>>().iter(world).map(|e| e.index_u32()).collect();
+        let parts: Vec<u32> = world
+            .query_filtered::<Entity, With<nbv_sim::scene::ScenePart>>()
+            .iter(world)
+            .map(|e| e.index_u32())
+            .collect();
+        let links: Vec<u32> =
+            world.query_filtered::<Entity, With<ArmLink>>().iter(world).map(|e| e.index_u32()).collect();
         assert!(!parts.is_empty() && !links.is_empty());
         assert!(parts.iter().max() < links.iter().min(), "arm first: {arm_first}");
     }

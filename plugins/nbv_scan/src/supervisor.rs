@@ -8,12 +8,11 @@ use nbv_core::detection::label_image;
 use nbv_core::grid::{GridSpec, Roi, VoxelGrid};
 use nbv_core::scan::{next_node, stem_gaps, sweep_views, viewing_probes, FrameLog};
 use nbv_core::utility::UtilityRequest;
-use nbv_sim::MapLayout;
 use nbv_sim::planner::{target_track, PlannerOutput, PlannerSuspended, Reachability, RoiChanged, ViewConstraints};
 use nbv_sim::scene::Scene;
+use nbv_sim::MapLayout;
 use nbv_sim::{
-    CurrentView, DetectionsThisView, Perception, SensorCamera, SensorFrame, TrackedNodes, TrialWarning,
-    ViewScoring,
+    CurrentView, DetectionsThisView, Perception, SensorCamera, SensorFrame, TrackedNodes, TrialWarning, ViewScoring,
 };
 
 use crate::*;
@@ -106,7 +105,14 @@ pub(crate) fn supervise(
         if propose_sweep(&mut state, &reach, &mut outputs.out) {
             return;
         }
-        if propose_global_nbv(&utility.0, &sensor.intrinsics, &mut state, &outputs.perception.grid, &reach, &mut outputs.out) {
+        if propose_global_nbv(
+            &utility.0,
+            &sensor.intrinsics,
+            &mut state,
+            &outputs.perception.grid,
+            &reach,
+            &mut outputs.out,
+        ) {
             return;
         }
         if state.settings.local_views == 0 {

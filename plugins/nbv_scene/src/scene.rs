@@ -9,8 +9,8 @@ use nbv_core::grid::{GridSpec, Roi};
 use crate::config::{OccluderSide, SceneSpec, TrialConfig};
 use crate::plant::{sample_surface_points, MeshData, NodeTruth, PartKind, PlantModel, PlantPart};
 use crate::raycast::SceneRaycaster;
-use parry3d::shape::SharedShape;
 use crate::{ConfigError, SimError};
+use parry3d::shape::SharedShape;
 
 /// Nodes are chosen as targets only between these heights (m), so the arm can reach them.
 pub const TARGET_HEIGHT_BAND_M: (f64, f64) = (0.55, 1.45);
