@@ -43,11 +43,6 @@ impl Error {
         })
     }
 
-    /// The error with `context` stated before it (`context: error`), of the same kind.
-    pub fn context(self, context: impl fmt::Display + Send + Sync + 'static) -> Self {
-        Self { kind: self.kind, inner: self.inner.context(context) }
-    }
-
     /// The kind an error's chain shows: the kind of a library error inside it, else that of
     /// the first typed cause this library knows.
     fn kind_of(e: &anyhow::Error) -> ErrorKind {

@@ -145,7 +145,7 @@ impl ScanReport {
 pub(crate) fn cube_coverage(
     frames: Option<&FrameLog>,
     nodes: &[&nbv_sim::plant::NodeTruth],
-    cfg: &nbv_sim::MapLayout,
+    layout: &nbv_sim::MapLayout,
 ) -> Vec<f64> {
     use rayon::prelude::*;
     let edge = nbv_sim::scene::F1_CUBE_EDGE_M;
@@ -154,10 +154,10 @@ pub(crate) fn cube_coverage(
         .map(|n| {
             let Some(frames) = frames else { return 0.0 };
             let roi = Roi { centre_m: n.position_m, edge_m: edge };
-            let Ok(spec) = GridSpec::centred(n.position_m, Vector3::repeat(edge), cfg.grid_resolution_m) else {
+            let Ok(spec) = GridSpec::centred(n.position_m, Vector3::repeat(edge), layout.grid_resolution_m) else {
                 return f64::NAN;
             };
-            let Ok(mut grid) = VoxelGrid::new(spec, roi, cfg.fusion) else { return f64::NAN };
+            let Ok(mut grid) = VoxelGrid::new(spec, roi, layout.fusion) else { return f64::NAN };
             match frames.replay_into(&mut grid) {
                 Ok(()) => 100.0 * grid.roi_coverage(),
                 Err(_) => f64::NAN,

@@ -240,7 +240,7 @@ pub fn sweep_alternatives(v: &Viewpoint, standoff_m: f64) -> Vec<Viewpoint> {
 /// Goes on with the current node, or moves to the next one (its ROI, fine grid, constraints and
 /// start view); false when nothing is left to visit.
 pub(crate) fn visit_next(
-    cfg: &MapLayout,
+    layout: &MapLayout,
     view: &CurrentView,
     reach: &Reachability,
     state: &mut ScanState,
@@ -259,8 +259,8 @@ pub(crate) fn visit_next(
         visit.end = if sharp { VisitEnd::Sigma } else { VisitEnd::Views };
         state.visits.push(visit);
     }
-    let offset = cfg.start_camera_offset_m;
-    let visited_radius = cfg.roi_edge_m / 2.0;
+    let offset = layout.start_camera_offset_m;
+    let visited_radius = layout.roi_edge_m / 2.0;
     loop {
         let tracks = outputs.tracked.tracks();
         // A track already as sharp as a visit would make it needs no visit.
@@ -287,7 +287,7 @@ pub(crate) fn visit_next(
             return false;
         };
         state.visited_m.push(centre_m);
-        let roi = Roi { centre_m, edge_m: cfg.roi_edge_m };
+        let roi = Roi { centre_m, edge_m: layout.roi_edge_m };
         let start = Viewpoint::new(centre_m + offset, centre_m);
         let mut visit = NodeVisit {
             track: track.map(|t| t.0),
@@ -298,7 +298,7 @@ pub(crate) fn visit_next(
             sigma_m: track.map(|t| t.2),
             end: VisitEnd::Views,
         };
-        let spec = match GridSpec::centred(roi.centre_m, Vector3::from(cfg.grid_size_m), cfg.grid_resolution_m) {
+        let spec = match GridSpec::centred(roi.centre_m, Vector3::from(layout.grid_size_m), layout.grid_resolution_m) {
             Ok(s) if s.voxel_of(&start.camera_m).is_none() => s,
             Ok(_) => {
                 visit.end = VisitEnd::StartInsideGrid;
@@ -319,7 +319,7 @@ pub(crate) fn visit_next(
             continue;
         }
         let started = std::time::Instant::now();
-        let mut grid = match VoxelGrid::new(spec, roi, cfg.fusion) {
+        let mut grid = match VoxelGrid::new(spec, roi, layout.fusion) {
             Ok(g) => g,
             Err(e) => {
                 outputs
