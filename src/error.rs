@@ -56,7 +56,6 @@ impl Error {
             if cause.is::<InvalidInput>()
                 || cause.is::<nbv_sim::ConfigError>()
                 || cause.is::<serde_json::Error>()
-                || cause.is::<crate::planners::RegistryInstalled>()
                 || matches!(cause.downcast_ref::<nbv_sim::SimError>(), Some(nbv_sim::SimError::InvalidConfig(_)))
                 || matches!(cause.downcast_ref::<nbv_core::CoreError>(), Some(nbv_core::CoreError::InvalidConfig(_)))
             {

@@ -1,9 +1,8 @@
 //! The planners this app runs, in the order its tables and figures list them: the one list that
-//! trial files, `--planner`, the experiments and the report read. A new planner is its own
-//! crate implementing [`nbv_sim::registry::Planner`], plus one line in [`builtin`]; or, from a
-//! crate that uses the app as a library, [`crate::cli::main_with`] given `builtin()` and it.
-
-use std::sync::OnceLock;
+//! trial files, `--planner`, the experiments and the report read, passed to each of them. A new
+//! planner is its own crate implementing [`nbv_sim::registry::Planner`], plus one line in
+//! [`builtin`]; or, from a crate that uses the app as a library, [`crate::cli::main_with`]
+//! given `builtin()` and it.
 
 use nbv_sim::config::PlannerSpec;
 use nbv_sim::registry::PlannerChoice;
@@ -20,67 +19,64 @@ pub fn builtin() -> PlannerRegistry {
         .with::<planner_scripted::ScriptedPlanner>()
 }
 
-/// The registry the app runs with: the one [`install`]ed by its entry point, or else
-/// [`builtin`] (installed on first use).
-pub fn registry() -> &'static PlannerRegistry {
-    REGISTRY.get_or_init(builtin)
+/// What the app's command line, tables and figures read of a registry: of the one passed to
+/// them ([`crate::cli::main_with`] takes it; the app's own is [`builtin`]).
+pub trait PlannerRegistryExt {
+    /// The registered planner called `name` with its defaults, written out in full.
+    ///
+    /// # Panics
+    /// When no planner has that name: for names the command line has already checked.
+    fn default_spec(&self, name: &str) -> PlannerSpec;
+
+    /// The registered planner called `name` with its defaults.
+    ///
+    /// # Panics
+    /// When no planner has that name: for names the command line has already checked.
+    fn default_choice(&self, name: &str) -> PlannerChoice;
+
+    /// Where tables and figures place the planner (unregistered names after every
+    /// registered one).
+    fn table_order(&self, name: &str) -> usize;
+
+    /// The name tables print (the name itself for an unregistered planner).
+    fn display_name<'a>(&self, name: &'a str) -> &'a str;
+
+    /// Its colour in figures: its place in the registry picks it from a fixed
+    /// palette, so a planner keeps its colour in every figure (black for an unregistered one; a
+    /// report colours those with [`Palette`]).
+    fn colour(&self, name: &str) -> RGBColor;
+
+    /// Values for an option that names planners: the registered names, each with its summary
+    /// in `--help`.
+    fn name_parser(&self) -> clap::builder::PossibleValuesParser;
 }
 
-static REGISTRY: OnceLock<PlannerRegistry> = OnceLock::new();
-
-/// Makes `planners` the registry the app runs with, before anything reads it: what
-/// [`crate::cli::main_with`] does first. Installing the same planners again is allowed.
-pub fn install(planners: PlannerRegistry) -> Result<(), RegistryInstalled> {
-    let names = planners.names();
-    let installed = REGISTRY.get_or_init(|| planners);
-    if installed.names() == names {
-        Ok(())
-    } else {
-        Err(RegistryInstalled { installed: installed.names().join(", "), wanted: names.join(", ") })
+impl PlannerRegistryExt for PlannerRegistry {
+    fn default_spec(&self, name: &str) -> PlannerSpec {
+        self.default_choice(name).spec()
     }
-}
 
-/// [`install`] came after another registry was in use.
-#[derive(Debug, thiserror::Error)]
-#[error(
-    "the app already runs with the planners {installed}, not {wanted}: install the registry before anything reads it"
-)]
-pub struct RegistryInstalled {
-    /// The planners in use.
-    pub installed: String,
-    /// The ones asked for.
-    pub wanted: String,
-}
+    fn default_choice(&self, name: &str) -> PlannerChoice {
+        self.defaults(name).unwrap_or_else(|e| panic!("{e}"))
+    }
 
-/// The registered planner called `name` with its defaults, written out in full.
-///
-/// # Panics
-/// When no planner has that name: for names the command line has already checked.
-pub fn default_spec(name: &str) -> PlannerSpec {
-    registry().defaults(name).unwrap_or_else(|e| panic!("{e}")).spec()
-}
+    fn table_order(&self, name: &str) -> usize {
+        self.position(name).unwrap_or(usize::MAX)
+    }
 
-/// The registered planner called `name` with its defaults.
-///
-/// # Panics
-/// When no planner has that name: for names the command line has already checked.
-pub fn defaults(name: &str) -> PlannerChoice {
-    registry().defaults(name).unwrap_or_else(|e| panic!("{e}"))
-}
+    fn display_name<'a>(&self, name: &'a str) -> &'a str {
+        self.get(name).map_or(name, |p| p.display_name)
+    }
 
-/// The planners `nbv experiment` and `nbv compare` run when no `--planners` are given, comma
-/// separated as `--planners` takes them: those whose crate says so
-/// ([`nbv_sim::registry::Planner::RUNS_BY_DEFAULT`]), in the tables' order.
-pub fn runs_by_default() -> &'static str {
-    static LIST: OnceLock<String> = OnceLock::new();
-    LIST.get_or_init(|| registry().runs_by_default().join(","))
-}
+    fn colour(&self, name: &str) -> RGBColor {
+        self.position(name).map_or(RGBColor(0, 0, 0), |i| PALETTE[i % PALETTE.len()])
+    }
 
-/// `--planner`'s values: the registered names, each with its summary in `--help`.
-pub fn name_parser() -> clap::builder::PossibleValuesParser {
-    clap::builder::PossibleValuesParser::new(
-        registry().info().map(|p| clap::builder::PossibleValue::new(p.name).help(p.summary)),
-    )
+    fn name_parser(&self) -> clap::builder::PossibleValuesParser {
+        clap::builder::PossibleValuesParser::new(
+            self.info().map(|p| clap::builder::PossibleValue::new(p.name).help(p.summary)),
+        )
+    }
 }
 
 /// A planner as results files name it: a registered planner's name, or the label of one run
@@ -93,16 +89,6 @@ impl PlannerName {
     /// The name as written.
     pub fn as_str(&self) -> &str {
         &self.0
-    }
-
-    /// The name tables and legends print (the registry's display name, or the name itself).
-    pub fn display_name(&self) -> &str {
-        display_name(&self.0)
-    }
-
-    /// Its position in tables and figures ([`order`]).
-    pub fn table_order(&self) -> usize {
-        order(&self.0)
     }
 }
 
@@ -136,16 +122,6 @@ impl PartialEq<&str> for PlannerName {
     }
 }
 
-/// The planner's position in tables and figures (unregistered names after every registered one).
-pub fn order(name: &str) -> usize {
-    registry().position(name).unwrap_or(usize::MAX)
-}
-
-/// The name tables print (the name itself for an unregistered planner).
-pub fn display_name(name: &str) -> &str {
-    registry().get(name).map_or(name, |p| p.display_name)
-}
-
 /// Tableau-10, reordered so the paper's baselines and ScreenedNBV take its first three.
 const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
@@ -160,31 +136,27 @@ const PALETTE: [RGBColor; 10] = [
     RGBColor(23, 190, 207),
 ];
 
-/// The planner's colour in figures: the registry's position in a fixed palette, so a planner
-/// keeps its colour in every figure (black for an unregistered one; a report colours those
-/// with [`Palette`]).
-pub fn colour(name: &str) -> RGBColor {
-    registry().position(name).map_or(RGBColor(0, 0, 0), |i| PALETTE[i % PALETTE.len()])
-}
-
 /// The colours of the planners in one report. A registered planner keeps its registry colour
-/// ([`colour`]); a planner run from outside the app (a Python planner's label) takes the next
+/// ([`PlannerRegistryExt::colour`]); a planner run from outside the app (a Python planner's label) takes the next
 /// colour no registered planner uses, in name order, so it is drawn in colour and told apart
 /// from the others of the same figure.
 #[derive(Clone, Debug)]
 pub struct Palette(std::collections::BTreeMap<String, RGBColor>);
 
 impl Palette {
-    /// Colours for the planners `names` (repeats allowed).
-    pub fn of<'a>(names: impl IntoIterator<Item = &'a str>) -> Self {
+    /// Colours for the planners `names` (repeats allowed), with `registry`'s own.
+    pub fn of<'a>(registry: &PlannerRegistry, names: impl IntoIterator<Item = &'a str>) -> Self {
         let names: std::collections::BTreeSet<&str> = names.into_iter().collect();
-        let registered = registry().names().len();
+        let registered = registry.names().len();
         let mut free = (registered..).map(|i| PALETTE[i % PALETTE.len()]);
         Self(
             names
                 .into_iter()
                 .map(|n| {
-                    (n.to_string(), if registry().get(n).is_some() { colour(n) } else { free.next().expect("endless") })
+                    (
+                        n.to_string(),
+                        if registry.get(n).is_some() { registry.colour(n) } else { free.next().expect("endless") },
+                    )
                 })
                 .collect(),
         )
@@ -202,9 +174,9 @@ mod tests {
 
     #[test]
     fn every_planner_reads_its_own_defaults_back_and_no_two_share_a_stream() {
-        let r = registry();
+        let r = builtin();
         for name in r.names() {
-            let spec = default_spec(name);
+            let spec = r.default_spec(name);
             let text = serde_json::to_string(&spec).unwrap();
             let read: PlannerSpec = serde_json::from_str(&text).unwrap();
             assert_eq!(r.resolve(&read).unwrap().spec(), spec, "{name}: {text}");
@@ -219,9 +191,10 @@ mod tests {
 
     #[test]
     fn planners_from_outside_the_app_get_colours_of_their_own() {
-        let palette = Palette::of(["gradient", "my_ppo", "my_bandit", "gradient"]);
-        assert_eq!(palette.colour("gradient"), colour("gradient"));
-        let used: Vec<RGBColor> = registry().names().iter().map(|n| colour(n)).collect();
+        let r = builtin();
+        let palette = Palette::of(&r, ["gradient", "my_ppo", "my_bandit", "gradient"]);
+        assert_eq!(palette.colour("gradient"), r.colour("gradient"));
+        let used: Vec<RGBColor> = r.names().iter().map(|n| r.colour(n)).collect();
         let (ppo, bandit) = (palette.colour("my_ppo"), palette.colour("my_bandit"));
         assert_ne!(ppo, bandit);
         for c in [ppo, bandit] {
@@ -232,12 +205,13 @@ mod tests {
     #[test]
     fn results_files_keep_their_planner_form() {
         // A planner without parameters is its bare name, one with parameters a map of them all.
-        assert_eq!(serde_json::to_string(&default_spec("random")).unwrap(), r#""random""#);
+        assert_eq!(serde_json::to_string(&builtin().default_spec("random")).unwrap(), r#""random""#);
         assert_eq!(
-            serde_json::to_string(&default_spec("sampling")).unwrap(),
+            serde_json::to_string(&builtin().default_spec("sampling")).unwrap(),
             r#"{"sampling":{"candidates":10,"objective":"ray_sum"}}"#
         );
-        assert!(serde_json::to_value(default_spec("gradient")).unwrap()["gradient"]["optimizer"]["step_size"]
+        assert!(serde_json::to_value(builtin().default_spec("gradient")).unwrap()["gradient"]["optimizer"]
+            ["step_size"]
             .as_f64()
             .is_some_and(|a| a == 0.065));
     }
@@ -246,10 +220,10 @@ mod tests {
     fn an_older_screened_map_reads_as_the_ray_sum_it_evaluated() {
         let mut full = serde_json::to_value(planner_screened::ScreenedParams::default()).unwrap();
         full.as_object_mut().unwrap().remove("objective");
-        let old = registry().resolve(&PlannerSpec::with_params("screened", full)).unwrap();
+        let old = builtin().resolve(&PlannerSpec::with_params("screened", full)).unwrap();
         assert_eq!(old.spec().params["objective"], "ray_sum");
         let partial =
-            registry().resolve(&PlannerSpec::with_params("screened", serde_json::json!({"probes": 3}))).unwrap();
+            builtin().resolve(&PlannerSpec::with_params("screened", serde_json::json!({"probes": 3}))).unwrap();
         assert_eq!(
             partial.spec().params["objective"],
             "voxel_gain",
@@ -259,7 +233,7 @@ mod tests {
 
     #[test]
     fn mistakes_in_a_planner_name_its_field() {
-        let r = registry();
+        let r = builtin();
         let resolve = |name: &str, params: serde_json::Value| r.resolve(&PlannerSpec::with_params(name, params));
         let typo = resolve("gradient", serde_json::json!({"step_sise": 0.5})).unwrap_err();
         assert!(typo.to_string().starts_with("planner.gradient.step_sise: unknown field `step_sise`"), "{typo}");

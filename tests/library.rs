@@ -6,12 +6,17 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use bevy::prelude::*;
-use nbv_lab::planners::default_spec;
+use nbv_lab::planners::PlannerRegistryExt;
 use nbv_lab::trial::{self, RecordTarget, RunOptions};
 use nbv_sim::config::TrialConfig;
 use nbv_sim::{CurrentView, NbvSet};
 
 mod common;
+
+/// The app's planner called `name`, with its defaults.
+fn default_spec(name: &str) -> nbv_sim::config::PlannerSpec {
+    nbv_lab::planners::builtin().default_spec(name)
+}
 
 fn small_trial() -> TrialConfig {
     let mut config = TrialConfig::default_plant();
@@ -87,7 +92,7 @@ fn a_planner_plugin_may_come_before_the_sim() {
     let expected = trial::prepare(config.clone(), &options(), Arc::new(AtomicBool::new(false))).unwrap().run().unwrap();
     let mut app = App::new();
     app.add_plugins(MinimalPlugins);
-    nbv_lab::planners::registry().resolve(&config.planner).unwrap().add_to_app(&mut app);
+    nbv_lab::planners::builtin().resolve(&config.planner).unwrap().add_to_app(&mut app);
     app.add_plugins((nbv_sim::NbvSimPlugin::new(config).unwrap(), nbv_sim::FreeCameraPlugin));
     let (_, result) = nbv_sim::run_trial(&mut app);
     let result = result.expect("the trial ends with a result");

@@ -80,9 +80,10 @@ fn a_planner_from_outside_the_app_runs_through_the_experiment_and_the_report() {
     // The report names it as its crate does, and draws it in its registry colour.
     let table = std::fs::read_to_string(report.join("nodes.md")).unwrap();
     assert!(table.lines().any(|l| l.starts_with("| Slide ")), "{table}");
-    let colour = nbv_lab::planners::colour("slide");
+    use nbv_lab::planners::PlannerRegistryExt;
+    let colour = planners().colour("slide");
     let hex = format!("#{:02X}{:02X}{:02X}", colour.0, colour.1, colour.2);
-    assert_ne!(colour, nbv_lab::planners::colour("random"));
+    assert_ne!(colour, planners().colour("random"));
     let figures: Vec<std::path::PathBuf> = std::fs::read_dir(&report)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -97,4 +98,11 @@ fn a_planner_from_outside_the_app_runs_through_the_experiment_and_the_report() {
             svg.display()
         );
     }
+    // Each command reads the registry it is given, in the same process: without Slide, the
+    // same results name it as they write it.
+    let plain = dir.join("report-builtin");
+    let line = ["nbv", "report", results_arg, "--out", plain.to_str().unwrap()];
+    assert_eq!(nbv_lab::cli::run_with(nbv_lab::planners::builtin(), line).unwrap(), nbv_lab::Finished::Completed);
+    let table = std::fs::read_to_string(plain.join("nodes.md")).unwrap();
+    assert!(table.lines().any(|l| l.starts_with("| slide ")), "{table}");
 }

@@ -90,8 +90,11 @@ def test_ctrl_c_returns_promptly_and_keeps_the_results_written(tmp_path):
     import time
 
     out = tmp_path / "nodes.jsonl"
+    # A shell's background job starts with SIGINT ignored, and Python then installs no
+    # KeyboardInterrupt handler: restore it, so the test holds however pytest was started.
     script = (
-        "import gradient_nbv as nbv, sys\n"
+        "import gradient_nbv as nbv, signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "try:\n"
         f"    nbv.run_experiment('nodes', lambda s: None, name='idle', quick=True, out={str(out)!r})\n"
         "except KeyboardInterrupt:\n"

@@ -3,12 +3,12 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
 use nalgebra::Vector3;
 
 use crate::error::invalid_input;
 use crate::experiments::{self as experiment, scenes};
-use crate::planners;
+use crate::planners::{self, PlannerRegistry, PlannerRegistryExt};
 use crate::report::{self, ablation, table};
 use crate::tools::{bench, compare, diagnose, plant};
 use crate::trial::{self, RecordTarget, RunOptions};
@@ -165,14 +165,14 @@ const DEFAULT_PLANT: &str = "stage2";
 /// Options of `nbv run`.
 #[derive(Args, Debug, Clone)]
 pub struct RunArgs {
-    // First: it reads `--planner`, which the derived fields take out of the matches as they go.
-    #[command(flatten)]
-    planner_options: PlannerOptions,
     #[command(flatten)]
     pub trial: TrialArgs,
     /// Planner (ScreenedNBV is this project's; GradientNBV and SamplingNBV the paper's).
-    #[arg(long, value_parser = planners::name_parser(), default_value = "screened")]
+    #[arg(long, default_value = "screened")]
     planner: String,
+    /// The planner's own options, when any was given, read into its spec ([`parse_from`]).
+    #[arg(skip)]
+    planner_flags: Option<PlannerSpec>,
     /// Recording file (default recordings/<scene>-<planner>-seed<N>.rrd).
     #[arg(long, value_name = "PATH", conflicts_with_all = ["no_record", "connect"])]
     record: Option<PathBuf>,
@@ -213,43 +213,6 @@ pub struct RunArgs {
     /// "config"), or a bare configuration. Replays any recorded trial exactly.
     #[arg(long, value_name = "PATH.json")]
     config: Option<PathBuf>,
-}
-
-/// The registered planners' own `nbv run` options ([`nbv_sim::registry::Planner::flags`]), read
-/// into the spec of the planner `--planner` names when any of them was given: a planner's
-/// options are shorthands for its parameters, so they conflict with `--planner-params` and
-/// `--config`, and another planner's are an error.
-#[derive(Debug, Clone, Default)]
-struct PlannerOptions(Option<PlannerSpec>);
-
-impl clap::Args for PlannerOptions {
-    fn augment_args(command: clap::Command) -> clap::Command {
-        let registry = planners::registry();
-        let flags = registry.flag_ids();
-        let command = registry.add_flags(command);
-        flags
-            .into_iter()
-            .fold(command, |command, id| command.mut_arg(id, |a| a.conflicts_with_all(["planner_params", "config"])))
-    }
-
-    fn augment_args_for_update(command: clap::Command) -> clap::Command {
-        Self::augment_args(command)
-    }
-}
-
-impl clap::FromArgMatches for PlannerOptions {
-    fn from_arg_matches(matches: &clap::ArgMatches) -> std::result::Result<Self, clap::Error> {
-        let planner = matches.get_one::<String>("planner").expect("--planner has a default");
-        planners::registry()
-            .spec_from_flags(planner, matches)
-            .map(Self)
-            .map_err(|e| clap::Error::raw(clap::error::ErrorKind::ArgumentConflict, e))
-    }
-
-    fn update_from_arg_matches(&mut self, matches: &clap::ArgMatches) -> std::result::Result<(), clap::Error> {
-        *self = Self::from_arg_matches(matches)?;
-        Ok(())
-    }
 }
 
 pub(crate) fn parse_views(s: &str) -> Result<usize, String> {
@@ -319,14 +282,14 @@ impl TrialArgs {
 
 impl RunArgs {
     /// The trial to run, with the planner and its options (the error names a parameter's field).
-    fn config(&self) -> Result<TrialConfig> {
+    fn config(&self, registry: &PlannerRegistry) -> Result<TrialConfig> {
         let mut planner = if let Some(params) = &self.planner_params {
             let spec = PlannerSpec::with_params(self.planner.as_str(), params.clone());
-            planners::registry().resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--planner-params"))?.spec()
-        } else if let Some(spec) = &self.planner_options.0 {
+            registry.resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--planner-params"))?.spec()
+        } else if let Some(spec) = &self.planner_flags {
             spec.clone()
         } else {
-            planners::default_spec(&self.planner)
+            registry.default_spec(&self.planner)
         };
         if let Some(objective) = self.objective {
             // Parameters are written in full, so a planner that has an objective shows it.
@@ -340,20 +303,20 @@ impl RunArgs {
             };
             params.insert("objective".into(), objective.name().into());
             let spec = PlannerSpec::with_params(self.planner.as_str(), params.into());
-            planner =
-                planners::registry().resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--objective"))?.spec();
+            planner = registry.resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--objective"))?.spec();
         }
         Ok(self.trial.config(planner))
     }
 }
 
-/// Reads a trial configuration from a metrics file, a results line or a bare configuration.
-pub fn load_config(path: &std::path::Path) -> crate::Result<TrialConfig> {
-    read_config(path).map_err(Into::into)
+/// Reads a trial configuration from a metrics file, a results line or a bare configuration,
+/// its planner's parameters read by that planner of `registry`.
+pub fn load_config(registry: &PlannerRegistry, path: &std::path::Path) -> crate::Result<TrialConfig> {
+    read_config(registry, path).map_err(Into::into)
 }
 
 /// [`load_config`], inside the app.
-fn read_config(path: &std::path::Path) -> Result<TrialConfig> {
+pub(crate) fn read_config(registry: &PlannerRegistry, path: &std::path::Path) -> Result<TrialConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     // A whole JSON document, or else the first line of a JSON-lines results file.
     let document = if serde_json::from_str::<serde::de::IgnoredAny>(&text).is_ok() {
@@ -388,7 +351,7 @@ fn read_config(path: &std::path::Path) -> Result<TrialConfig> {
         invalid_input(format!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner()))
     })?;
     // The planner's parameters are read by the planner itself, named the same way.
-    let planner = planners::registry().resolve(&config.planner).map_err(|e| {
+    let planner = registry.resolve(&config.planner).map_err(|e| {
         invalid_input(format!("{} is not a valid trial configuration at {}: {}", path.display(), e.field, e.problem))
     })?;
     config.planner = planner.spec();
@@ -396,14 +359,14 @@ fn read_config(path: &std::path::Path) -> Result<TrialConfig> {
 }
 
 /// Runs one trial and reports it.
-fn run(args: RunArgs) -> Result<Finished> {
+fn run(registry: &PlannerRegistry, args: RunArgs) -> Result<Finished> {
     let config = match &args.config {
-        Some(path) => read_config(path)?,
+        Some(path) => read_config(registry, path)?,
         None => {
             if args.trial.plant_mesh.is_some() && args.trial.scene != SceneKind::Plant {
                 return Err(invalid_input("--plant-mesh needs --scene plant"));
             }
-            args.config()?
+            args.config(registry)?
         }
     };
     let record = if args.no_record {
@@ -426,10 +389,10 @@ fn run(args: RunArgs) -> Result<Finished> {
     };
     let started = std::time::Instant::now();
     let (result, profile) = if args.profile {
-        let (result, set_up, profile) = trial::run_profiled(config, &options, stop)?;
+        let (result, set_up, profile) = trial::run_profiled(registry, config, &options, stop)?;
         (result, Some((set_up, profile)))
     } else {
-        (trial::prepare(config, &options, stop)?.run()?, None)
+        (trial::prepare_with(registry, config, &options, stop)?.run()?, None)
     };
     let elapsed = started.elapsed();
     println!("{}", table::per_view_table(&result));
@@ -501,9 +464,65 @@ pub enum Finished {
     Interrupted,
 }
 
-/// The command line's definition, for the generated CLI reference and the docs' tests.
+/// The options that name one registered planner, by subcommand: their values are the
+/// registry's names.
+const PLANNER_OPTIONS: [(&str, &str); 3] = [("run", "planner"), ("diagnose", "planner"), ("scan", "local_planner")];
+
+/// The options that name several registered planners, by subcommand: their values are the
+/// registry's names, and they default to those that run by default.
+const PLANNER_LIST_OPTIONS: [(&str, &str); 2] = [("experiment", "planners"), ("compare", "planners")];
+
+/// The command line's definition with `registry`'s planners: the values (and their `--help`)
+/// of the options that name planners, the default planner lists, and each planner's own `nbv
+/// run` options ([`nbv_sim::registry::Planner::flags`]).
+pub fn command_with(registry: &PlannerRegistry) -> clap::Command {
+    // Each subcommand is changed in place, so `--help` keeps their order.
+    Cli::command().mut_subcommands(|sub| {
+        let name = sub.get_name().to_owned();
+        let mut sub = sub;
+        for (_, id) in PLANNER_OPTIONS.iter().filter(|(s, _)| *s == name) {
+            sub = sub.mut_arg(id, |a| a.value_parser(registry.name_parser()));
+        }
+        for (_, id) in PLANNER_LIST_OPTIONS.iter().filter(|(s, _)| *s == name) {
+            sub = sub.mut_arg(id, |a| {
+                a.value_parser(registry.name_parser()).default_value(registry.runs_by_default().join(","))
+            });
+        }
+        if name == "run" {
+            // A planner's options are shorthands for its parameters, so they conflict with
+            // `--planner-params` and `--config`.
+            let flags = registry.flag_ids();
+            sub = flags.into_iter().fold(registry.add_flags(sub), |sub, id| {
+                sub.mut_arg(id, |a| a.conflicts_with_all(["planner_params", "config"]))
+            });
+        }
+        sub
+    })
+}
+
+/// The command line's definition with the app's own planners, for the generated CLI reference
+/// and the docs' tests.
 pub fn command() -> clap::Command {
-    <Cli as clap::CommandFactory>::command()
+    command_with(&planners::builtin())
+}
+
+/// Parses `args` (the program's name first) as an `nbv` command line of `registry`'s planners:
+/// `nbv run`'s planner options are read into the spec of the planner `--planner` names, and
+/// another planner's are an error.
+fn parse_from<I, T>(registry: &PlannerRegistry, args: I) -> std::result::Result<Cli, clap::Error>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let mut command = command_with(registry);
+    let matches = command.try_get_matches_from_mut(args)?;
+    let mut cli = Cli::from_arg_matches(&matches).map_err(|e| e.format(&mut command))?;
+    if let (Some(Command::Run(run)), Some(("run", run_matches))) = (&mut cli.command, matches.subcommand()) {
+        run.planner_flags = registry
+            .spec_from_flags(&run.planner, run_matches)
+            .map_err(|e| command.error(clap::error::ErrorKind::ArgumentConflict, e))?;
+    }
+    Ok(cli)
 }
 
 /// Checks that `args` (the program's name first) parse as an `nbv` command line, without
@@ -513,7 +532,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    Cli::try_parse_from(args).map(|_| ())
+    parse_from(&planners::builtin(), args).map(|_| ())
 }
 
 /// The CLI reference (docs/cli.md): every command's and subcommand's `--help` text, in order.
@@ -548,9 +567,9 @@ pub fn main() {
 /// [`main`] with `planners` as the registry: a crate that uses the app as a library runs its
 /// own planner through every command (`nbv experiment --planners slide,gradient`, the report's
 /// tables and figures) with `main_with(nbv_lab::planners::builtin().with::<Slide>())`.
-pub fn main_with(planners: planners::PlannerRegistry) {
-    let outcome = planners::install(planners).map_err(anyhow::Error::new).and_then(|()| dispatch(Cli::parse()));
-    match outcome {
+pub fn main_with(planners: PlannerRegistry) {
+    let cli = parse_from(&planners, std::env::args_os()).unwrap_or_else(|e| e.exit());
+    match dispatch(&planners, cli) {
         Ok(Finished::Completed) => {}
         Ok(Finished::Interrupted) => std::process::exit(130),
         Err(e) => {
@@ -562,31 +581,30 @@ pub fn main_with(planners: planners::PlannerRegistry) {
 
 /// Runs the command line `args` (the program's name first) with `planners` as the registry, in
 /// this process, and returns instead of exiting: [`main_with`] for a test or a notebook.
-pub fn run_with<I, T>(planners: planners::PlannerRegistry, args: I) -> crate::Result<Finished>
+pub fn run_with<I, T>(planners: PlannerRegistry, args: I) -> crate::Result<Finished>
 where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    planners::install(planners).map_err(anyhow::Error::new)?;
-    let cli = Cli::try_parse_from(args)?;
-    dispatch(cli).map_err(Into::into)
+    let cli = parse_from(&planners, args)?;
+    dispatch(&planners, cli).map_err(Into::into)
 }
 
-/// Runs the parsed command.
-fn dispatch(cli: Cli) -> Result<Finished> {
+/// Runs the parsed command with `registry`'s planners.
+fn dispatch(registry: &PlannerRegistry, cli: Cli) -> Result<Finished> {
     let done = |r: Result<()>| r.map(|()| Finished::Completed);
     match cli.command {
-        None => run(RunArgs::default()),
-        Some(Command::Run(args)) => run(args),
-        Some(Command::Compare(args)) => compare::run(args),
-        Some(Command::Bench(args)) => done(bench::run(args)),
-        Some(Command::Experiment(args)) => experiment::run(args),
-        Some(Command::Report(args)) => done(report::run(args)),
-        Some(Command::Ablation(args)) => done(ablation::run(args)),
+        None => run(registry, RunArgs::default()),
+        Some(Command::Run(args)) => run(registry, args),
+        Some(Command::Compare(args)) => compare::run(registry, args),
+        Some(Command::Bench(args)) => done(bench::run(registry, args)),
+        Some(Command::Experiment(args)) => experiment::run(registry, args),
+        Some(Command::Report(args)) => done(report::run(registry, args)),
+        Some(Command::Ablation(args)) => done(ablation::run(registry, args)),
         Some(Command::Scenes(args)) => done(scenes::run(args)),
-        Some(Command::Diagnose(args)) => done(diagnose::run(args)),
+        Some(Command::Diagnose(args)) => done(diagnose::run(registry, args)),
         Some(Command::Plant(args)) => done(plant::run(args)),
-        Some(Command::Scan(args)) => crate::trial::scan::run(args),
+        Some(Command::Scan(args)) => crate::trial::scan::run(registry, args),
     }
 }
 
@@ -615,7 +633,7 @@ mod tests {
     fn a_configuration_loads_from_a_metrics_file_a_results_line_or_itself() {
         let mut config = TrialConfig::default_plant();
         config.seed = 17;
-        config.planner = planners::default_spec("sampling");
+        config.planner = planners::builtin().default_spec("sampling");
         let bare = serde_json::to_value(&config).unwrap();
         let metrics = serde_json::json!({"trial": bare, "views": []});
         let line = serde_json::json!({"experiment": "nodes", "config": bare});
@@ -624,7 +642,7 @@ mod tests {
             [("bare.json", bare.to_string()), ("metrics.json", metrics.to_string()), ("results.jsonl", results)]
         {
             let file = TempFile::with(name, &text);
-            assert_eq!(load_config(&file.0).unwrap(), config, "{name}");
+            assert_eq!(load_config(&planners::builtin(), &file.0).unwrap(), config, "{name}");
         }
     }
 
@@ -636,19 +654,20 @@ mod tests {
         let bad = text.replace("\"base_m\":[0.65,0.0,0.0]", "\"base_m\":[0.6,0.0]");
         assert_ne!(bad, text);
         let file = TempFile::with("bad-scene.json", &format!("{{\"trial\":{bad}}}"));
-        let e = load_config(&file.0).unwrap_err().to_string();
+        let e = load_config(&planners::builtin(), &file.0).unwrap_err().to_string();
         assert!(e.contains("is not a valid trial configuration at scene.base_m"), "{e}");
         let file = TempFile::with("not-json.json", "{ nope");
-        assert!(load_config(&file.0).unwrap_err().to_string().contains("is not JSON: "));
+        assert!(load_config(&planners::builtin(), &file.0).unwrap_err().to_string().contains("is not JSON: "));
         let missing = std::env::temp_dir().join("nbv-cli-no-such-file.json");
-        assert!(load_config(&missing).unwrap_err().to_string().starts_with("cannot read"));
+        assert!(load_config(&planners::builtin(), &missing).unwrap_err().to_string().starts_with("cannot read"));
     }
 
     /// `nbv run ARGS`'s trial configuration.
     fn run_config(args: &[&str]) -> Result<TrialConfig> {
-        let cli = Cli::try_parse_from(["nbv", "run"].iter().chain(args))?;
+        let registry = planners::builtin();
+        let cli = parse_from(&registry, ["nbv", "run"].iter().chain(args))?;
         let Some(Command::Run(run)) = cli.command else { unreachable!("nbv run parses as Run") };
-        run.config()
+        run.config(&registry)
     }
 
     #[test]
@@ -657,10 +676,10 @@ mod tests {
         // GradientNBV's options come from its crate, through the registry.
         let fixed = planner(&["--planner", "gradient", "--step-size", "0.1", "--fixed-step"]).unwrap();
         let params = serde_json::json!({"optimizer": {"kind": "ascent", "step_size": 0.1}, "settle": false});
-        let written = planners::registry().resolve(&PlannerSpec::with_params("gradient", params)).unwrap().spec();
+        let written = planners::builtin().resolve(&PlannerSpec::with_params("gradient", params)).unwrap().spec();
         assert_eq!(fixed, written);
         // None given: the planner's defaults; another planner's option is an error naming both.
-        assert_eq!(planner(&["--planner", "gradient"]).unwrap(), planners::default_spec("gradient"));
+        assert_eq!(planner(&["--planner", "gradient"]).unwrap(), planners::builtin().default_spec("gradient"));
         let wrong = planner(&["--planner", "sampling", "--step-size", "0.1"]).unwrap_err().to_string();
         assert!(wrong.contains("--step-size is a flag of GradientNBV, not of the planner sampling"), "{wrong}");
         assert!(planner(&["--planner", "gradient", "--planner-params", "{}", "--fixed-step"]).is_err());

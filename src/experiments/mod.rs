@@ -21,7 +21,7 @@ use nbv_sim::config::{
 };
 use nbv_sim::ViewRecord;
 
-use crate::planners;
+use crate::planners::PlannerRegistry;
 use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Which experiment.
@@ -85,7 +85,8 @@ pub struct ExperimentArgs {
     #[arg(long)]
     pub quick: bool,
     /// Planners to compare, comma-separated.
-    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = planners::runs_by_default())]
+    // Its values and default are the registry's (`crate::cli::command_with`).
+    #[arg(long, value_delimiter = ',')]
     pub planners: Vec<String>,
     /// Experiment seed, below 2^20 = 1048576: every trial's random choices derive from
     /// (experiment, trial, seed).
@@ -415,15 +416,16 @@ pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> us
     }
 }
 
-/// Runs (the pending part of) an experiment, appending one line per finished trial.
-pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
+/// Runs (the pending part of) an experiment with `registry`'s planners, appending one line per
+/// finished trial.
+pub fn run(registry: &PlannerRegistry, args: ExperimentArgs) -> Result<crate::Finished> {
     let Some(kind) = args.which.trials() else {
         if args.fidelity != nbv_sim::config::Fidelity::Paper {
             return Err(crate::error::invalid_input(
                 "--fidelity is for the paper's experiments; the plant scans run at the paper's",
             ));
         }
-        return crate::experiments::plant_scans::run(&args);
+        return crate::experiments::plant_scans::run(registry, &args);
     };
     if args.scan_views.is_some() {
         return Err(crate::error::invalid_input(
@@ -449,7 +451,7 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
     if args.jobs == 0 {
         return Err(crate::error::invalid_input("--jobs must be at least 1"));
     }
-    let configured = resolve_planners(&args.planners, args.planner_params.as_ref())?;
+    let configured = resolve_planners(registry, &args.planners, args.planner_params.as_ref())?;
     let batch = ExperimentBatch {
         kind,
         quick: args.quick,
@@ -464,14 +466,19 @@ pub fn run(args: ExperimentArgs) -> Result<crate::Finished> {
         &batch,
         &configured,
         |spec| spec.name.clone(),
-        |t, spec| run_one(kind, t, spec, batch.seed, batch.quick, &batch.scenes),
+        |t, spec| run_one(registry, kind, t, spec, batch.seed, batch.quick, &batch.scenes),
         None,
     )?;
     Ok(finished)
 }
 
-/// Reads `--planners` with `--planner-params` into full specs (the error names the field).
-pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) -> crate::Result<Vec<PlannerSpec>> {
+/// Reads `--planners` with `--planner-params` into full specs of `registry`'s planners (the error
+/// names the field).
+pub fn resolve_planners(
+    registry: &PlannerRegistry,
+    names: &[String],
+    params: Option<&serde_json::Value>,
+) -> crate::Result<Vec<PlannerSpec>> {
     if names.is_empty() {
         return Err(crate::error::invalid_input("no planner given").into());
     }
@@ -480,7 +487,7 @@ pub fn resolve_planners(names: &[String], params: Option<&serde_json::Value>) ->
         .iter()
         .map(|p| {
             let spec = PlannerSpec::with_params(p.as_str(), params.clone());
-            planners::registry().resolve(&spec).map(|c| c.spec()).map_err(|e| {
+            registry.resolve(&spec).map(|c| c.spec()).map_err(|e| {
                 anyhow::Error::new(e).context(if params.is_null() { "--planners" } else { "--planner-params" })
             })
         })
@@ -611,25 +618,32 @@ fn run_planned<P: Sync>(
     Ok((finished, out))
 }
 
-/// Runs a batch's trials for built-in planners (full specs, as [`resolve_planners`] gives
+/// Runs a batch's trials for planners of `registry` (full specs, as [`resolve_planners`] gives
 /// them) until done or `stop` is set; returns the results file.
-pub fn run_builtin(batch: &ExperimentBatch, planners: &[PlannerSpec], stop: Arc<AtomicBool>) -> crate::Result<PathBuf> {
-    let run =
-        |t: usize, spec: &PlannerSpec| run_config(batch.kind, t, batch.trial_config(t), spec, batch.seed, batch.quick);
+pub fn run_builtin(
+    registry: &PlannerRegistry,
+    batch: &ExperimentBatch,
+    planners: &[PlannerSpec],
+    stop: Arc<AtomicBool>,
+) -> crate::Result<PathBuf> {
+    let run = |t: usize, spec: &PlannerSpec| {
+        run_config(registry, batch.kind, t, batch.trial_config(t), spec, batch.seed, batch.quick)
+    };
     Ok(run_planned(batch, planners, |spec| spec.name.clone(), run, Some(&stop))?.1)
 }
 
-/// Runs a batch's trials with a planner outside the app, named `label` in the results: `run`
-/// plays one trial's configuration to its end (a [`crate::trial::session::Session`] driven by the
-/// caller's planner) and returns its result. Stops starting trials once `stop` is set;
-/// returns the results file.
+/// Runs a batch's trials with a planner outside the app, named `label` in the results (a name
+/// none of `registry`'s planners has): `run` plays one trial's configuration to its end (a
+/// [`crate::trial::session::Session`] driven by the caller's planner) and returns its result.
+/// Stops starting trials once `stop` is set; returns the results file.
 pub fn run_external(
+    registry: &PlannerRegistry,
     batch: &ExperimentBatch,
     label: &str,
     run: &(dyn Fn(TrialConfig) -> Result<nbv_sim::TrialResult> + Sync),
     stop: Arc<AtomicBool>,
 ) -> crate::Result<PathBuf> {
-    if planners::registry().get(label).is_some() {
+    if registry.get(label).is_some() {
         return Err(anyhow::Error::new(nbv_sim::ConfigError::new(
             "name",
             format!("{label:?} is a built-in planner's name; a planner of your own needs a name of its own"),
@@ -659,8 +673,9 @@ pub fn run_external(
     Ok(run_planned(batch, &[()], |_| label.to_string(), trial, Some(&stop))?.1)
 }
 
-/// Runs one trial without recording.
+/// Runs one trial without recording, its planner one of `registry`'s.
 pub fn run_one(
+    registry: &PlannerRegistry,
     kind: ExperimentKind,
     trial: usize,
     planner: &PlannerSpec,
@@ -668,11 +683,12 @@ pub fn run_one(
     quick: bool,
     scenes: &Scenes,
 ) -> Result<TrialLine> {
-    run_config(kind, trial, trial_config(kind, trial, seed, quick, scenes), planner, seed, quick)
+    run_config(registry, kind, trial, trial_config(kind, trial, seed, quick, scenes), planner, seed, quick)
 }
 
 /// Runs trial `trial` of the experiment, whose configuration is `config`, with `planner`.
 fn run_config(
+    registry: &PlannerRegistry,
     kind: ExperimentKind,
     trial: usize,
     mut config: TrialConfig,
@@ -684,7 +700,7 @@ fn run_config(
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
     let started = std::time::Instant::now();
-    let result = trial::prepare(config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
+    let result = trial::prepare_with(registry, config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
     Ok(TrialLine {
         experiment: kind,
         trial,

@@ -25,6 +25,8 @@ use nbv_scan::ScanSettings;
 use nbv_sim::config::{TargetNode, TrialConfig};
 use nbv_sim::registry::PlannerChoice;
 
+use crate::planners::{PlannerRegistry, PlannerRegistryExt};
+
 use crate::experiments::{ExperimentArgs, NodePlants, Scenes};
 use crate::report::Stat;
 use crate::trial::scan::{run_scan, GlobalArg, ScanOutcome, ScanRunOptions};
@@ -97,8 +99,9 @@ impl ArmKey {
 
     /// The order tables list arms in: the sweep alone, then after the sweep the planners as the
     /// experiments list them; then the same after each other global phase.
-    fn table_order(&self) -> (Option<usize>, bool, usize, Option<String>) {
-        (self.global, self.local.is_some(), self.local.as_deref().map_or(0, crate::planners::order), self.local.clone())
+    fn table_order(&self, registry: &PlannerRegistry) -> (Option<usize>, bool, usize, Option<String>) {
+        let planner = self.local.as_deref().map_or(0, |p| registry.table_order(p));
+        (self.global, self.local.is_some(), planner, self.local.clone())
     }
 }
 
@@ -247,8 +250,9 @@ fn run_one(scan: usize, arm: &Arm, plan: &ScanPlan) -> Result<ScanLine> {
     })
 }
 
-/// Runs (the pending part of) the plant scans, appending one line per finished scan.
-pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
+/// Runs (the pending part of) the plant scans with `registry`'s planners, appending one line
+/// per finished scan.
+pub fn run(registry: &PlannerRegistry, args: &ExperimentArgs) -> Result<crate::Finished> {
     if args.planner_params.is_some() {
         bail!("--planner-params is for the paper's experiments; the plant scans run each planner's defaults");
     }
@@ -271,7 +275,7 @@ pub fn run(args: &ExperimentArgs) -> Result<crate::Finished> {
         .iter()
         .flat_map(|&g| {
             std::iter::once(Arm::new(g, None))
-                .chain(args.planners.iter().map(move |p| Arm::new(g, Some(crate::planners::defaults(p)))))
+                .chain(args.planners.iter().map(move |p| Arm::new(g, Some(registry.default_choice(p)))))
         })
         .collect();
     let done = crate::experiments::batch::done_keys(&out, |line| {
@@ -353,48 +357,48 @@ pub fn load(paths: &[PathBuf]) -> Result<Vec<ScanLine>> {
 
 /// The arms in table order: the sweep alone, then after the sweep the planners as the
 /// experiments list them; then the same after global next-best views.
-fn arm_order(lines: &[ScanLine]) -> Vec<ArmKey> {
+fn arm_order(registry: &PlannerRegistry, lines: &[ScanLine]) -> Vec<ArmKey> {
     let mut arms: Vec<ArmKey> = lines.iter().map(|l| l.arm.clone()).collect();
-    arms.sort_by_key(ArmKey::table_order);
+    arms.sort_by_key(|a| a.table_order(registry));
     arms.dedup();
     arms
 }
 
 /// An arm as tables name it: "sweep alone", "sweep + <planner>", "global NBV alone", "global
 /// NBV + <planner>".
-fn arm_label(arm: &ArmKey) -> String {
+fn arm_label(registry: &PlannerRegistry, arm: &ArmKey) -> String {
     let global = arm.global.map_or("sweep", |g| GLOBAL_ARMS[g].2);
     match arm.local.as_deref() {
         None => format!("{global} alone"),
-        Some(p) => format!("{global} + {}", crate::planners::display_name(p)),
+        Some(p) => format!("{global} + {}", registry.display_name(p)),
     }
 }
 
 /// An arm as the figure's legend names it (short: the legend is narrow).
-fn arm_legend(arm: &ArmKey) -> String {
+fn arm_legend(registry: &PlannerRegistry, arm: &ArmKey) -> String {
     match (arm.global, arm.local.as_deref()) {
         (None, None) => "sweep alone".into(),
-        (None, Some(p)) => format!("+ {}", crate::planners::display_name(p)),
+        (None, Some(p)) => format!("+ {}", registry.display_name(p)),
         (Some(g), None) => format!("{} alone", GLOBAL_ARMS[g].3),
-        (Some(g), Some(p)) => format!("{} + {}", GLOBAL_ARMS[g].3, crate::planners::display_name(p)),
+        (Some(g), Some(p)) => format!("{} + {}", GLOBAL_ARMS[g].3, registry.display_name(p)),
     }
 }
 
 /// An arm's colour in figures: its planner's (black for the sweep alone), darker after global
 /// next-best views on G and lighter after those on I_s (red and brown for them alone).
-fn arm_colour(arm: &ArmKey) -> plotters::style::RGBColor {
+fn arm_colour(registry: &PlannerRegistry, arm: &ArmKey) -> plotters::style::RGBColor {
     use plotters::style::RGBColor;
     let darker = |RGBColor(r, g, b): RGBColor| {
         RGBColor((r as f64 * 0.55) as u8, (g as f64 * 0.55) as u8, (b as f64 * 0.55) as u8)
     };
     match (arm.global, arm.local.as_deref()) {
         (None, None) => RGBColor(0, 0, 0),
-        (None, Some(p)) => crate::planners::colour(p),
+        (None, Some(p)) => registry.colour(p),
         (Some(g), None) => [RGBColor(214, 39, 40), RGBColor(140, 86, 75)][g % 2],
-        (Some(0), Some(p)) => darker(crate::planners::colour(p)),
+        (Some(0), Some(p)) => darker(registry.colour(p)),
         // Another global phase's local arms: the planner's colour halfway to white.
         (Some(_), Some(p)) => {
-            let RGBColor(r, g, b) = crate::planners::colour(p);
+            let RGBColor(r, g, b) = registry.colour(p);
             RGBColor(((r as u16 + 255) / 2) as u8, ((g as u16 + 255) / 2) as u8, ((b as u16 + 255) / 2) as u8)
         }
     }
@@ -406,9 +410,9 @@ fn pair_key(l: &ScanLine) -> (u64, bool, usize) {
 }
 
 /// The plant scans' table (Markdown) and what `--readme` puts in its block.
-pub fn table(lines: &[ScanLine]) -> String {
+pub fn table(registry: &PlannerRegistry, lines: &[ScanLine]) -> String {
     use std::fmt::Write;
-    let arms = arm_order(lines);
+    let arms = arm_order(registry, lines);
     let sweep: BTreeMap<_, f64> =
         lines.iter().filter(|l| l.arm.is_sweep_alone()).map(|l| (pair_key(l), found_share(l))).collect();
     let mut s = String::new();
@@ -441,7 +445,7 @@ pub fn table(lines: &[ScanLine]) -> String {
         let _ = writeln!(
             s,
             "| {} | {} | {} | {vs} | {} | {} | {:.1} / {:.1} | {} | {} | {} | {} | {} | {} |",
-            arm_label(arm),
+            arm_label(registry, arm),
             of.len(),
             stat(&found_share).pm(1),
             class_share(nbv_core::class::NodeClass::Leaf),
@@ -467,7 +471,7 @@ pub fn table(lines: &[ScanLine]) -> String {
     if let Some(line) = viewable_line(lines) {
         let _ = writeln!(s, "\n{line}");
     }
-    if let Some(line) = in_sight_line(lines, &arms) {
+    if let Some(line) = in_sight_line(registry, lines, &arms) {
         let _ = writeln!(s, "\n{line}");
     }
     s
@@ -475,7 +479,7 @@ pub fn table(lines: &[ScanLine]) -> String {
 
 /// Each arm's share found of the nodes in the detector's sight from a probe and of the others
 /// ([`nbv_scan::arm_can_see`]), pooled over its scans. `None` when a report predates the check.
-fn in_sight_line(lines: &[ScanLine], arms: &[ArmKey]) -> Option<String> {
+fn in_sight_line(registry: &PlannerRegistry, lines: &[ScanLine], arms: &[ArmKey]) -> Option<String> {
     let mut parts = Vec::new();
     for arm in arms {
         // (found, nodes) of those in sight, then of the others.
@@ -488,7 +492,7 @@ fn in_sight_line(lines: &[ScanLine], arms: &[ArmKey]) -> Option<String> {
         let pct = |[found, nodes]: [usize; 2]| 100.0 * found as f64 / nodes.max(1) as f64;
         parts.push(format!(
             "{} {:.1} % ({}/{}) and {:.1} % ({}/{})",
-            arm_label(arm),
+            arm_label(registry, arm),
             pct(counts[0]),
             counts[0][0],
             counts[0][1],
@@ -557,8 +561,8 @@ fn viewable_line(lines: &[ScanLine]) -> Option<String> {
 
 /// The found-against-views figure: per arm, the share of reachable nodes found after each view
 /// with its 95 % band over scans.
-pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
-    let arms = arm_order(lines);
+pub fn found_figure(registry: &PlannerRegistry, lines: &[ScanLine], stem: &Path) -> Result<()> {
+    let arms = arm_order(registry, lines);
     let max_views = lines.iter().map(|l| l.outcome.report.views.len()).max().unwrap_or(0);
     let curves = arms
         .iter()
@@ -583,8 +587,8 @@ pub fn found_figure(lines: &[ScanLine], stem: &Path) -> Result<()> {
                 band.push((st.mean - h, st.mean + h));
             }
             crate::report::figures::Curve {
-                label: arm_legend(arm),
-                color: arm_colour(arm),
+                label: arm_legend(registry, arm),
+                color: arm_colour(registry, arm),
                 x: (0..max_views).map(|k| k as f64).collect(),
                 mean,
                 band,
@@ -627,7 +631,7 @@ fn table_suffix(budget: usize, region_height_m: [f64; 2]) -> String {
 
 /// `nbv report` for plant scan files: per budget, the table (`<name>.md`) and the figure
 /// (`<name>-found.svg`, `.png`). Returns each budget's name and table.
-pub fn report(paths: &[PathBuf], out: &Path) -> Result<Vec<(String, String)>> {
+pub fn report(registry: &PlannerRegistry, paths: &[PathBuf], out: &Path) -> Result<Vec<(String, String)>> {
     let lines = load(paths)?;
     if lines.is_empty() {
         bail!("no plant scans in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
@@ -639,9 +643,9 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<Vec<(String, String)>> {
     for key in tables_in {
         let of: Vec<ScanLine> = lines.iter().filter(|l| l.table_key() == key).cloned().collect();
         let name = table_name(key.0, of[0].region_height_m());
-        let markdown = table(&of);
+        let markdown = table(registry, &of);
         std::fs::write(out.join(format!("{name}.md")), &markdown)?;
-        found_figure(&of, &out.join(format!("{name}-found")))?;
+        found_figure(registry, &of, &out.join(format!("{name}-found")))?;
         tables.push((name, markdown));
     }
     Ok(tables)
@@ -666,7 +670,8 @@ mod tests {
         assert_eq!(arm("screened"), ArmKey::new(GlobalArg::Sweep, Some("screened")));
         assert!(arm("sweep").is_sweep_alone() && !arm("nbv").is_sweep_alone());
         let mut sorted: Vec<ArmKey> = names.iter().map(|n| arm(n)).collect();
-        sorted.sort_by_key(ArmKey::table_order);
+        let registry = crate::planners::builtin();
+        sorted.sort_by_key(|a| a.table_order(&registry));
         let sorted: Vec<String> = sorted.iter().map(ToString::to_string).collect();
         assert_eq!(
             sorted,

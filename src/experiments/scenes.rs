@@ -15,6 +15,7 @@ use rayon::prelude::*;
 use nbv_sim::config::RobotConfig;
 
 use crate::experiments::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
+use crate::planners::PlannerRegistryExt;
 use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Options of `nbv scenes`.
@@ -45,6 +46,7 @@ struct StartView {
 }
 
 /// Runs view 0 of every trial and prints one Markdown line per scene group and a total.
+/// View 0 is the same for every planner, so the app's own scripted planner takes it.
 pub fn run(args: ScenesArgs) -> Result<()> {
     let scenes = Scenes::from_args(&args.scenes)?;
     let n = trial_count(args.which, args.quick, &scenes.plants);
@@ -99,7 +101,7 @@ fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, scenes: &S
     let mut config = trial_config(kind, t, seed, quick, scenes);
     config.views = 1;
     config.robot = RobotConfig::free_camera();
-    config.planner = crate::planners::default_spec("scripted");
+    config.planner = crate::planners::builtin().default_spec("scripted");
     let group = config.scene.short_name();
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };

@@ -14,7 +14,7 @@ use nbv_sim::config::PlannerSpec;
 use nbv_sim::registry::{PlannerInfo, PlannerRegistry, Reference};
 
 use crate::experiments::{ExperimentKind, TrialLine};
-use crate::planners::colour as planner_color;
+use crate::planners::PlannerRegistryExt;
 use crate::report::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
 use crate::report::{load_keyed, metric_stat, MetricKey, Stat};
 
@@ -41,11 +41,14 @@ pub struct AblationArgs {
 }
 
 /// A planner with the parameters it ran with: its name and the parameters that differ from its
-/// defaults.
+/// defaults, with where the registry places it and the name it prints (both follow from the
+/// name).
 #[derive(Clone, Debug, PartialEq, Eq)]
 struct Variant {
     planner: crate::planners::PlannerName,
     changed: ChangedParams,
+    table_order: usize,
+    display_name: String,
 }
 
 /// The parameters of a run that differ from its planner's defaults, in field order (none for
@@ -67,15 +70,21 @@ impl std::fmt::Display for ChangedParams {
 }
 
 impl Variant {
-    fn of(t: &TrialLine) -> Variant {
-        Variant { planner: t.planner.clone(), changed: changed_params(&t.config.planner) }
+    fn of(registry: &PlannerRegistry, t: &TrialLine) -> Variant {
+        let name = t.planner.as_str();
+        Variant {
+            planner: t.planner.clone(),
+            changed: changed_params(registry, &t.config.planner),
+            table_order: registry.table_order(name),
+            display_name: registry.display_name(name).to_string(),
+        }
     }
 
     fn label(&self) -> String {
         if self.changed.is_empty() {
-            self.planner.display_name().to_string()
+            self.display_name.clone()
         } else {
-            format!("{} `{}`", self.planner.display_name(), self.changed)
+            format!("{} `{}`", self.display_name, self.changed)
         }
     }
 }
@@ -83,8 +92,7 @@ impl Variant {
 /// The parameters of `spec` that differ from its planner's defaults, `field: value, …` in
 /// field order; empty when there are none (or the planner is not registered). The spec is read
 /// through the registry first, so an older file's parameters are upgraded as a run reads them.
-fn changed_params(spec: &PlannerSpec) -> ChangedParams {
-    let registry = crate::planners::registry();
+fn changed_params(registry: &PlannerRegistry, spec: &PlannerSpec) -> ChangedParams {
     let (Ok(ran), Ok(default)) = (registry.resolve(spec), registry.defaults(&spec.name)) else {
         return ChangedParams::default();
     };
@@ -101,17 +109,21 @@ fn changed_params(spec: &PlannerSpec) -> ChangedParams {
 
 /// The trials of one experiment, grouped by variant, in row order: by planner, each planner's
 /// defaults first, then its variants in the order the results files first name them.
-fn by_variant(trials: &[TrialLine], experiment: ExperimentKind) -> Vec<(Variant, Vec<&TrialLine>)> {
+fn by_variant<'t>(
+    registry: &PlannerRegistry,
+    trials: &'t [TrialLine],
+    experiment: ExperimentKind,
+) -> Vec<(Variant, Vec<&'t TrialLine>)> {
     // Each variant with the index of the first trial that ran it, and its trials.
     let mut groups: Vec<(Variant, usize, Vec<&TrialLine>)> = Vec::new();
     for (i, t) in trials.iter().enumerate().filter(|(_, t)| t.experiment == experiment) {
-        let v = Variant::of(t);
+        let v = Variant::of(registry, t);
         match groups.iter_mut().find(|(g, ..)| *g == v) {
             Some((.., ts)) => ts.push(t),
             None => groups.push((v, i, vec![t])),
         }
     }
-    groups.sort_by_key(|(v, first, _)| (v.planner.table_order(), !v.changed.is_empty(), *first));
+    groups.sort_by_key(|(v, first, _)| (v.table_order, !v.changed.is_empty(), *first));
     groups.into_iter().map(|(v, _, ts)| (v, ts)).collect()
 }
 
@@ -312,10 +324,10 @@ fn last_view(trials: &[&TrialLine]) -> usize {
 
 /// The ablation table (Markdown) and the trade-off figure's points, each variant paired with
 /// the references `refs`.
-fn ablation(trials: &[TrialLine], refs: &References) -> (String, Option<TradeoffFigure>) {
+fn ablation(registry: &PlannerRegistry, trials: &[TrialLine], refs: &References) -> (String, Option<TradeoffFigure>) {
     let (c, p) = (refs.coverage.display_name, refs.path.display_name);
-    let nodes = by_variant(trials, ExperimentKind::Nodes);
-    let occlusion = by_variant(trials, ExperimentKind::Occlusion);
+    let nodes = by_variant(registry, trials, ExperimentKind::Nodes);
+    let occlusion = by_variant(registry, trials, ExperimentKind::Occlusion);
     let coverage_ref = defaults_of(&nodes, refs.coverage.name);
     let path_ref = defaults_of(&nodes, refs.path.name);
     let mut variants: Vec<Variant> = nodes.iter().map(|(v, _)| v.clone()).collect();
@@ -325,8 +337,8 @@ fn ablation(trials: &[TrialLine], refs: &References) -> (String, Option<Tradeoff
         }
     }
     // A variant run in one experiment only keeps its place among its planner's rows.
-    let first_seen = |v: &Variant| trials.iter().position(|t| Variant::of(t) == *v).unwrap_or(usize::MAX);
-    variants.sort_by_cached_key(|v| (v.planner.table_order(), !v.changed.is_empty(), first_seen(v)));
+    let first_seen = |v: &Variant| trials.iter().position(|t| Variant::of(registry, t) == *v).unwrap_or(usize::MAX);
+    variants.sort_by_cached_key(|v| (v.table_order, !v.changed.is_empty(), first_seen(v)));
     let all_nodes: Vec<&TrialLine> = nodes.iter().flat_map(|(_, t)| t.iter().copied()).collect();
     let all_occlusion: Vec<&TrialLine> = occlusion.iter().flat_map(|(_, t)| t.iter().copied()).collect();
     let (ln, lo) = (last_view(&all_nodes), last_view(&all_occlusion));
@@ -383,7 +395,7 @@ fn ablation(trials: &[TrialLine], refs: &References) -> (String, Option<Tradeoff
                 points.push(TradeoffPoint {
                     mark: (points.len() + 1).to_string(),
                     label: v.label().replace('`', ""),
-                    color: planner_color(v.planner.as_str()),
+                    color: registry.colour(v.planner.as_str()),
                     x: path.mean,
                     y: coverage.mean,
                     y_half_width: coverage.ci95_half_width(),
@@ -420,13 +432,14 @@ fn ablation(trials: &[TrialLine], refs: &References) -> (String, Option<Tradeoff
     (md, figure)
 }
 
-/// Runs `nbv ablation`.
-pub fn run(args: AblationArgs) -> Result<()> {
+/// Runs `nbv ablation`, each variant read by its planner of `registry` and paired with the
+/// registry's references.
+pub fn run(registry: &PlannerRegistry, args: AblationArgs) -> Result<()> {
     // A trial is one row's when its planner ran with that row's parameters, so two variants of
     // one planner on the same trial are both kept.
-    let trials = load_keyed(&args.results, |t| (t.key(), changed_params(&t.config.planner)))?;
+    let trials = load_keyed(&args.results, |t| (t.key(), changed_params(registry, &t.config.planner)))?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let (md, figure) = ablation(&trials, &References::of(crate::planners::registry())?);
+    let (md, figure) = ablation(registry, &trials, &References::of(registry)?);
     println!("{md}");
     std::fs::write(args.out.join("ablation.md"), &md)?;
     if let Some(fig) = figure {
@@ -444,18 +457,18 @@ pub fn run(args: AblationArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planners::default_spec;
 
     #[test]
     fn a_variant_names_only_the_parameters_it_changed() {
-        for name in crate::planners::registry().names() {
-            assert!(changed_params(&default_spec(name)).is_empty(), "{name}");
+        let r = crate::planners::builtin();
+        for name in r.names() {
+            assert!(changed_params(&r, &r.default_spec(name)).is_empty(), "{name}");
         }
         let slope = PlannerSpec::with_params("screened", serde_json::json!({"rank_by_slope": true, "radius_m": 0.08}));
-        assert_eq!(changed_params(&slope).to_string(), "radius_m: 0.08, rank_by_slope: true");
+        assert_eq!(changed_params(&r, &slope).to_string(), "radius_m: 0.08, rank_by_slope: true");
         // A full map written before ScreenedNBV took an objective ran the ray sum.
-        let mut old = default_spec("screened");
+        let mut old = r.default_spec("screened");
         old.params.as_object_mut().unwrap().remove("objective");
-        assert_eq!(changed_params(&old).to_string(), "objective: \"ray_sum\"");
+        assert_eq!(changed_params(&r, &old).to_string(), "objective: \"ray_sum\"");
     }
 }

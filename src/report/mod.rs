@@ -15,7 +15,8 @@ use clap::Args;
 
 use nalgebra::Vector3;
 
-pub(crate) use crate::planners::{display_name, Palette};
+pub(crate) use crate::planners::Palette;
+use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 
 use crate::experiments::{ExperimentKind, TrialLine};
 use crate::report::figures::{
@@ -252,10 +253,14 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
 }
 
 /// One experiment's trials grouped by planner, in report order.
-fn by_planner(experiment: ExperimentKind, trials: &[TrialLine]) -> Vec<(&str, Vec<&TrialLine>)> {
+fn by_planner<'t>(
+    registry: &PlannerRegistry,
+    experiment: ExperimentKind,
+    trials: &'t [TrialLine],
+) -> Vec<(&'t str, Vec<&'t TrialLine>)> {
     let mut groups: BTreeMap<(usize, &str), Vec<&TrialLine>> = BTreeMap::new();
     for t in trials.iter().filter(|t| t.experiment == experiment) {
-        groups.entry((t.planner.table_order(), t.planner.as_str())).or_default().push(t);
+        groups.entry((registry.table_order(t.planner.as_str()), t.planner.as_str())).or_default().push(t);
     }
     groups.into_iter().map(|((_, p), ts)| (p, ts)).collect()
 }
@@ -295,13 +300,17 @@ fn fmt(m: &Metric, x: f64) -> String {
     format!("{:.*}", m.decimals, x)
 }
 
-/// Builds the tables of one experiment.
-pub fn tables(experiment: ExperimentKind, trials: &[TrialLine]) -> Result<ExperimentReport> {
-    let groups = by_planner(experiment, trials);
+/// Builds the tables of one experiment, its planners named and ordered by `registry`.
+pub fn tables(
+    registry: &PlannerRegistry,
+    experiment: ExperimentKind,
+    trials: &[TrialLine],
+) -> Result<ExperimentReport> {
+    let groups = by_planner(registry, experiment, trials);
     let max_view = last_view(&groups);
     let (metrics, views) = table_layout(experiment, max_view);
     let mut md = String::new();
-    let counts: Vec<String> = groups.iter().map(|(p, t)| format!("{} {}", display_name(p), t.len())).collect();
+    let counts: Vec<String> = groups.iter().map(|(p, t)| format!("{} {}", registry.display_name(p), t.len())).collect();
     let _ = writeln!(md, "### Experiment `{experiment}` — trials per planner: {}\n", counts.join(", "));
     if let Some((_, ts)) = groups.first() {
         let occluded = ts.iter().filter(|t| t.initially_undetected).count();
@@ -342,7 +351,7 @@ pub fn tables(experiment: ExperimentKind, trials: &[TrialLine]) -> Result<Experi
                     }
                 })
                 .collect();
-            let _ = writeln!(md, "| {} | {} |", display_name(p), cells.join(" | "));
+            let _ = writeln!(md, "| {} | {} |", registry.display_name(p), cells.join(" | "));
             for (v, s) in views.iter().zip(row) {
                 let paper =
                     crate::report::paper::value(experiment, m.key, p, *v).map(|x| x.to_string()).unwrap_or_default();
@@ -362,12 +371,17 @@ pub fn tables(experiment: ExperimentKind, trials: &[TrialLine]) -> Result<Experi
         md.push('\n');
     }
     let csv = String::from_utf8(csv.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?)?;
-    Ok(ExperimentReport { markdown: md, summary: summary(experiment, &groups, max_view), csv })
+    Ok(ExperimentReport { markdown: md, summary: summary(registry, experiment, &groups, max_view), csv })
 }
 
 /// The README's compact table: selected views of each metric, ours with the paper's value in
 /// parentheses.
-fn summary(experiment: ExperimentKind, groups: &[(&str, Vec<&TrialLine>)], max_view: usize) -> String {
+fn summary(
+    registry: &PlannerRegistry,
+    experiment: ExperimentKind,
+    groups: &[(&str, Vec<&TrialLine>)],
+    max_view: usize,
+) -> String {
     let columns: Vec<(MetricKey, usize)> = if experiment == ExperimentKind::Occlusion {
         let q = |k: usize| k * max_view / 4;
         vec![
@@ -440,16 +454,16 @@ fn summary(experiment: ExperimentKind, groups: &[(&str, Vec<&TrialLine>)], max_v
                 format!("{ours}{paper}")
             })
             .collect();
-        let _ = writeln!(md, "| {} | {} |", display_name(p), cells.join(" | "));
+        let _ = writeln!(md, "| {} | {} |", registry.display_name(p), cells.join(" | "));
     }
     md
 }
 
 /// The README's headline block (`<!-- nbv report: headline begin -->`): every planner at the
 /// last view of both experiments, mean ± standard error; `None` unless both are in `trials`.
-pub fn headline(trials: &[TrialLine]) -> Option<String> {
-    let occlusion = by_planner(ExperimentKind::Occlusion, trials);
-    let nodes = by_planner(ExperimentKind::Nodes, trials);
+pub fn headline(registry: &PlannerRegistry, trials: &[TrialLine]) -> Option<String> {
+    let occlusion = by_planner(registry, ExperimentKind::Occlusion, trials);
+    let nodes = by_planner(registry, ExperimentKind::Nodes, trials);
     if occlusion.is_empty() || nodes.is_empty() {
         return None;
     }
@@ -466,7 +480,7 @@ pub fn headline(trials: &[TrialLine]) -> Option<String> {
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {} |",
-            display_name(p),
+            registry.display_name(p),
             occ.map_or_else(|| "–".to_string(), cell),
             cell(metric_stat(ts, MetricKey::RoiCoverage, vn)),
             cell(metric_stat(ts, MetricKey::F1, vn)),
@@ -500,13 +514,13 @@ pub fn rewrite_readme_block(path: &std::path::Path, name: &str, block: &str) -> 
     Ok(())
 }
 
-/// Runs `nbv report`.
-pub fn run(args: ReportArgs) -> Result<()> {
+/// Runs `nbv report`, its planners named, ordered and coloured by `registry`.
+pub fn run(registry: &PlannerRegistry, args: ReportArgs) -> Result<()> {
     // Plant scan files have their own table and figure.
     let (scans, results): (Vec<PathBuf>, Vec<PathBuf>) =
         args.results.iter().cloned().partition(|p| crate::experiments::plant_scans::is_scan_file(p));
     if !scans.is_empty() {
-        for (name, markdown) in crate::experiments::plant_scans::report(&scans, &args.out)? {
+        for (name, markdown) in crate::experiments::plant_scans::report(registry, &scans, &args.out)? {
             println!("{markdown}");
             println!("wrote {}/{name}.md and the {name}-found figure (SVG and PNG)", args.out.display());
             if let Some(path) = &args.readme {
@@ -532,11 +546,11 @@ pub fn run(args: ReportArgs) -> Result<()> {
     let mut rewritten = Vec::new();
     let has_block = |text: &str, name: &str| text.contains(&format!("<!-- nbv report: {name} begin -->"));
     for &exp in &experiments {
-        let r = tables(exp, &trials)?;
+        let r = tables(registry, exp, &trials)?;
         println!("{}", r.markdown);
         std::fs::write(args.out.join(format!("{exp}.md")), &r.markdown)?;
         std::fs::write(args.out.join(format!("{exp}.csv")), &r.csv)?;
-        let figures = figures(exp, &trials, &args.out, args.trajectory_trial)?;
+        let figures = figures(registry, exp, &trials, &args.out, args.trajectory_trial)?;
         println!("wrote {}/{exp}.md, {exp}.csv and {} figures (SVG and PNG)", args.out.display(), figures);
         if let Some(text) = readme.as_mut().filter(|t| has_block(t, exp.name())) {
             *text = replace_block(text, exp.name(), &r.summary)?;
@@ -544,7 +558,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
         }
     }
     if let Some(text) = readme.as_mut().filter(|t| has_block(t, "headline")) {
-        if let Some(block) = headline(&trials) {
+        if let Some(block) = headline(registry, &trials) {
             *text = replace_block(text, "headline", &block)?;
             rewritten.push("headline".into());
         }
@@ -579,13 +593,14 @@ fn figure_metrics(experiment: ExperimentKind) -> Vec<(MetricKey, &'static str, &
 
 /// Draws every figure of one experiment; returns how many it wrote.
 fn figures(
+    registry: &PlannerRegistry,
     experiment: ExperimentKind,
     trials: &[TrialLine],
     out: &std::path::Path,
     trial: Option<usize>,
 ) -> Result<usize> {
-    let groups = by_planner(experiment, trials);
-    let palette = Palette::of(trials.iter().map(|t| t.planner.as_str()));
+    let groups = by_planner(registry, experiment, trials);
+    let palette = Palette::of(registry, trials.iter().map(|t| t.planner.as_str()));
     let max_view = last_view(&groups);
     let mut written = 0;
     for (key, title, y_label, percent) in figure_metrics(experiment) {
@@ -597,7 +612,7 @@ fn figures(
                     .filter(|(_, s)| s.mean.is_finite())
                     .collect();
                 Curve {
-                    label: display_name(p).to_string(),
+                    label: registry.display_name(p).to_string(),
                     color: palette.colour(p),
                     x: stats.iter().map(|(x, _)| *x).collect(),
                     mean: stats.iter().map(|(_, s)| s.mean).collect(),
@@ -663,7 +678,7 @@ fn figures(
         paths: lines
             .iter()
             .map(|t| CameraPath {
-                label: t.planner.display_name().to_string(),
+                label: registry.display_name(t.planner.as_str()).to_string(),
                 color: palette.colour(t.planner.as_str()),
                 points: t.views.iter().map(|v| Vector3::from(v.camera_m)).collect(),
             })

@@ -10,6 +10,8 @@ use serde::Serialize;
 use nbv_core::prelude::*;
 use nbv_core::synthetic::SyntheticScene;
 
+use crate::planners::{PlannerRegistry, PlannerRegistryExt};
+
 /// Options of `nbv bench`.
 #[derive(Args, Debug, Clone)]
 pub struct BenchArgs {
@@ -93,7 +95,7 @@ struct BenchReport {
 /// Runs the default `nbv scan` on one core, recording off: its wall time (seconds) and the
 /// process's peak resident memory during it (MB), which is reset first through
 /// `/proc/self/clear_refs` so that it is the scan's.
-fn bench_scan() -> Result<(f64, Option<f64>)> {
+fn bench_scan(registry: &PlannerRegistry) -> Result<(f64, Option<f64>)> {
     use clap::Parser;
     #[derive(Parser)]
     struct Defaults {
@@ -101,8 +103,8 @@ fn bench_scan() -> Result<(f64, Option<f64>)> {
         args: crate::trial::scan::ScanArgs,
     }
     let args = Defaults::parse_from(["nbv"]).args;
-    let (config, settings) = args.config();
-    let local = Some(crate::planners::defaults(&config.planner.name));
+    let (config, settings) = args.config(registry);
+    let local = Some(registry.default_choice(&config.planner.name));
     let peak_reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
     let options = crate::trial::scan::ScanRunOptions {
         record: crate::trial::RecordTarget::None,
@@ -130,13 +132,13 @@ fn median_ms(repeat: usize, mut f: impl FnMut()) -> f64 {
     t[t.len() / 2]
 }
 
-/// Runs the measurements and prints the JSON line.
-pub fn run(args: BenchArgs) -> Result<()> {
+/// Runs the measurements, the trials' with `registry`'s planners, and prints the JSON line.
+pub fn run(registry: &PlannerRegistry, args: BenchArgs) -> Result<()> {
     if args.trials {
-        return profile_trials(&args);
+        return profile_trials(registry, &args);
     }
     // First, so that the process's peak memory is the scan's.
-    let (scan_s, scan_peak_rss_mb) = bench_scan()?;
+    let (scan_s, scan_peak_rss_mb) = bench_scan(registry)?;
     let scene = SyntheticScene::cluttered_roi();
     let camera = CameraIntrinsics::realsense_l515();
     let view = scene.arc_views(1, 0.0)[0];
@@ -212,7 +214,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         nbv_sim::sensor::render_frame(&truth.raycaster, &camera, &truth.start_view.pose(), &Default::default(), 1);
     });
     let render_by_rays_ms = render_by_rays_ms(&truth, &camera, args.repeat);
-    let fuse_trial_view_ms = fuse_trial_view_ms(args.repeat)?;
+    let fuse_trial_view_ms = fuse_trial_view_ms(registry, args.repeat)?;
 
     let report = BenchReport {
         fuse_ms,
@@ -371,12 +373,12 @@ fn render_by_rays_ms(truth: &nbv_sim::scene::SceneTruth, camera: &CameraIntrinsi
 }
 
 /// The trial `--trials` profiles first: GradientNBV on stage6's middle node, seed 0.
-fn profiled_trial(planner: &str) -> nbv_sim::config::TrialConfig {
+fn profiled_trial(registry: &PlannerRegistry, planner: &str) -> nbv_sim::config::TrialConfig {
     let mut config = nbv_sim::config::TrialConfig::default_plant();
     if let nbv_sim::config::SceneSpec::Plant { preset, .. } = &mut config.scene {
         *preset = nbv_sim::plant::PresetName::Stage6;
     }
-    config.planner = crate::planners::default_spec(planner);
+    config.planner = registry.default_spec(planner);
     config
 }
 
@@ -384,13 +386,13 @@ fn profiled_trial(planner: &str) -> nbv_sim::config::TrialConfig {
 /// rendered with the trial's depth noise and fused in order into a fresh grid of the trial's
 /// geometry (median over `repeat` passes), ms. These frames, at the arm's distance from the
 /// leaves, cost fusion more than the synthetic frame of `fuse_ms`.
-fn fuse_trial_view_ms(repeat: usize) -> Result<f64> {
+fn fuse_trial_view_ms(registry: &PlannerRegistry, repeat: usize) -> Result<f64> {
     use crate::trial::{self, RecordTarget, RunOptions};
-    let config = profiled_trial("gradient");
+    let config = profiled_trial(registry, "gradient");
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: false };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let result = trial::prepare(config.clone(), &options, stop)?.run()?;
+    let result = trial::prepare_with(registry, config.clone(), &options, stop)?.run()?;
     let truth = nbv_sim::scene::SceneTruth::build(&config)?;
     let frames: Vec<_> = result
         .views
@@ -427,7 +429,7 @@ fn cpu_model() -> String {
 
 /// `nbv bench --trials`: the per-stage profiles of a GradientNBV, a SamplingNBV and a ScreenedNBV
 /// (the default planner's) trial.
-fn profile_trials(args: &BenchArgs) -> Result<()> {
+fn profile_trials(registry: &PlannerRegistry, args: &BenchArgs) -> Result<()> {
     use crate::trial::{self, RecordTarget, RunOptions};
     let truth = nbv_sim::scene::SceneTruth::build(&nbv_sim::config::TrialConfig::default_plant())?;
     let render_by_rays_ms = render_by_rays_ms(&truth, &CameraIntrinsics::realsense_l515(), args.repeat);
@@ -439,12 +441,12 @@ fn profile_trials(args: &BenchArgs) -> Result<()> {
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
     for planner in ["gradient", "sampling", "screened"] {
-        let config = profiled_trial(planner);
+        let config = profiled_trial(registry, planner);
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let (result, set_up, profile) = trial::run_profiled(config, &options, stop)?;
+        let (result, set_up, profile) = trial::run_profiled(registry, config, &options, stop)?;
         text.push_str(&format!(
             "{} on {}:\n{}\n",
-            crate::planners::display_name(planner),
+            registry.display_name(planner),
             result.trial.scene.short_name(),
             crate::report::table::stage_profile_table(set_up, &profile, result.views.len())
         ));

@@ -13,7 +13,7 @@ use clap::Args;
 use nbv_sim::TrialResult;
 
 use crate::cli::TrialArgs;
-use crate::planners;
+use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::trial::{self, RecordTarget, RunOptions};
 use crate::Finished;
 
@@ -23,7 +23,8 @@ pub struct CompareArgs {
     #[command(flatten)]
     trial: TrialArgs,
     /// The planners to run, comma-separated, in the table's order.
-    #[arg(long, value_parser = planners::name_parser(), value_delimiter = ',', default_value = planners::runs_by_default())]
+    // Its values and default are the registry's (`crate::cli::command_with`).
+    #[arg(long, value_delimiter = ',')]
     planners: Vec<String>,
     /// Compare on the trial of this JSON file (a `--metrics` file, a results line or a bare
     /// configuration) instead of the options above; each planner replaces the file's.
@@ -35,11 +36,12 @@ pub struct CompareArgs {
     readme: Option<PathBuf>,
 }
 
-/// Runs `nbv compare`.
-pub fn run(args: CompareArgs) -> Result<Finished> {
+/// Runs `nbv compare` with `registry`'s planners.
+pub fn run(registry: &PlannerRegistry, args: CompareArgs) -> Result<Finished> {
+    // Each run replaces the base trial's planner.
     let base = match &args.config {
-        Some(path) => crate::cli::load_config(path)?,
-        None => args.trial.config(planners::default_spec("scripted")),
+        Some(path) => crate::cli::read_config(registry, path)?,
+        None => args.trial.config(registry.default_spec(&args.planners[0])),
     };
     let stop = trial::stop_on_ctrl_c("stopping after this trial (Ctrl-C again to abort)…");
     let mut rows = Vec::new();
@@ -48,15 +50,15 @@ pub fn run(args: CompareArgs) -> Result<Finished> {
             break;
         }
         let mut config = base.clone();
-        config.planner = planners::default_spec(planner);
+        config.planner = registry.default_spec(planner);
         let options =
             RunOptions { record: RecordTarget::None, log_images: false, with_logging: i == 0, single_threaded: false };
-        eprintln!("[{}/{}] {} …", i + 1, args.planners.len(), planners::display_name(planner));
+        eprintln!("[{}/{}] {} …", i + 1, args.planners.len(), registry.display_name(planner));
         let started = std::time::Instant::now();
-        let result = trial::prepare(config, &options, stop.clone())?.run()?;
+        let result = trial::prepare_with(registry, config, &options, stop.clone())?.run()?;
         rows.push((result, started.elapsed().as_secs_f64()));
     }
-    let table = comparison_table(&rows);
+    let table = comparison_table(registry, &rows);
     println!("{table}");
     println!("One trial: `nbv experiment nodes` compares the planners over 288 trials, with standard errors.");
     if let Some(path) = &args.readme {
@@ -66,7 +68,7 @@ pub fn run(args: CompareArgs) -> Result<Finished> {
 }
 
 /// The table: one row per planner, first and last view.
-fn comparison_table(rows: &[(TrialResult, f64)]) -> String {
+fn comparison_table(registry: &PlannerRegistry, rows: &[(TrialResult, f64)]) -> String {
     let mut out = String::new();
     if let Some((first, _)) = rows.first() {
         let t = &first.trial;
@@ -88,7 +90,7 @@ fn comparison_table(rows: &[(TrialResult, f64)]) -> String {
         };
         out.push_str(&format!(
             "{:<12}  {:>5.1} → {:>5.1}   {:>5.1} → {:>5.1}   {:>12}  {:>6.2}  {:>5}  {:>6.1}{}\n",
-            planners::display_name(&result.trial.planner.name),
+            registry.display_name(&result.trial.planner.name),
             first.roi_coverage,
             last.roi_coverage,
             first.f1,
@@ -182,7 +184,7 @@ mod tests {
             let command = command_for(&given);
             let words: Vec<&str> = std::iter::once("nbv").chain(command.split(' ').skip(2)).collect();
             let again = Parsed::parse_from(&words).args.trial;
-            let planner = planners::default_spec("random");
+            let planner = crate::planners::builtin().default_spec("random");
             assert_eq!(
                 serde_json::to_value(again.config(planner.clone())).unwrap(),
                 serde_json::to_value(given.config(planner)).unwrap(),

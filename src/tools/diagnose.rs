@@ -30,6 +30,7 @@ use nbv_sim::sensor::render_frame;
 use nbv_sim::{NbvSet, PlannerSystems};
 
 use crate::experiments::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
+use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::report::Stat;
 use crate::trial::{self, RecordTarget, RunOptions};
 
@@ -46,7 +47,7 @@ pub struct DiagnoseArgs {
     #[arg(long, default_value_t = 0, value_parser = crate::experiments::parse_experiment_seed)]
     pub seed: u64,
     /// The planner whose trajectory is followed.
-    #[arg(long, value_parser = crate::planners::name_parser(), default_value = "sampling")]
+    #[arg(long, default_value = "sampling")]
     pub planner: String,
     /// Candidates scored and taken per view (K ≥ 3).
     #[arg(long, default_value_t = 10)]
@@ -178,8 +179,8 @@ fn spearman(x: &[f64], y: &[f64]) -> Option<f64> {
     (sxx > 0.0 && syy > 0.0).then(|| sxy / (sxx * syy).sqrt())
 }
 
-/// Runs the diagnosis and prints its table (Markdown).
-pub fn run(args: DiagnoseArgs) -> Result<()> {
+/// Runs the diagnosis, following a planner of `registry`, and prints its table (Markdown).
+pub fn run(registry: &PlannerRegistry, args: DiagnoseArgs) -> Result<()> {
     if args.candidates < 3 {
         bail!("--candidates: a rank correlation needs at least 3 candidates, got {}", args.candidates);
     }
@@ -202,7 +203,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
             .into_par_iter()
             .map(|t| -> Result<Vec<Vec<Candidate>>> {
                 let mut config = trial_config(args.which, t, args.seed, args.quick, &scenes);
-                config.planner = crate::planners::default_spec(&args.planner);
+                config.planner = registry.default_spec(&args.planner);
                 let options = RunOptions {
                     record: RecordTarget::None,
                     log_images: false,
@@ -210,7 +211,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
                     single_threaded: true,
                 };
                 let seed = config.seed;
-                let mut prepared = trial::prepare(config, &options, Arc::new(AtomicBool::new(false)))?;
+                let mut prepared = trial::prepare_with(registry, config, &options, Arc::new(AtomicBool::new(false)))?;
                 prepared.add_plugins(DiagnosePlugin { candidates: args.candidates, radius_m: args.radius_m, seed });
                 let (_, diagnosis) = prepared.run_then(|world| world.remove_resource::<Diagnosis>())?;
                 bar.inc(1);

@@ -181,9 +181,9 @@ pub struct RunOptions {
 
 /// Validates the configuration, builds the scene and the app, and opens the recording: every
 /// error that bad input can cause happens here, before anything is written. The planner is
-/// one of the app's ([`crate::planners::registry`]).
+/// one of the app's own ([`crate::planners::builtin`]).
 pub fn prepare(config: TrialConfig, options: &RunOptions, stop: Arc<AtomicBool>) -> crate::Result<PreparedTrial> {
-    prepare_with(crate::planners::registry(), config, options, stop)
+    prepare_with(&crate::planners::builtin(), config, options, stop)
 }
 
 /// [`prepare`] with the planners of `planners`, e.g. the app's plus one of another crate.
@@ -283,10 +283,12 @@ impl PreparedTrial {
 
 /// Runs a trial on one core, as the experiment sweeps run each trial (the single-threaded
 /// executor and a one-thread rayon pool), with [`StageProfilePlugin`] timing its stages.
-/// Returns the result, the time `prepare` took, and the profile.
+/// Returns the result, the time `prepare` took, and the profile. The planner is one of
+/// `planners`.
 ///
 /// [`StageProfilePlugin`]: nbv_sim::profile::StageProfilePlugin
 pub fn run_profiled(
+    planners: &PlannerRegistry,
     config: TrialConfig,
     options: &RunOptions,
     stop: Arc<AtomicBool>,
@@ -295,7 +297,7 @@ pub fn run_profiled(
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().context("cannot start the trial's thread")?;
     pool.install(|| -> crate::Result<_> {
         let started = std::time::Instant::now();
-        let mut prepared = prepare(config, &options, stop)?;
+        let mut prepared = prepare_with(planners, config, &options, stop)?;
         let set_up = started.elapsed();
         prepared.add_plugins(nbv_sim::profile::StageProfilePlugin);
         let (result, profile) = prepared.run_then(|world| world.remove_resource::<nbv_sim::profile::StageProfile>())?;

@@ -20,7 +20,7 @@ use nbv_sim::registry::PlannerChoice;
 use nbv_sim::{NbvSimPlugin, StopSignal};
 
 use crate::cli::{Finished, MeshFrameArgs};
-use crate::planners;
+use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::trial::{self, RecordTarget};
 
 /// Options of `nbv scan`.
@@ -64,7 +64,7 @@ pub struct ScanArgs {
     pub global: GlobalArg,
     /// The planner of the local phase, run on each tracked node (and stem gap) in turn on its own
     /// 6 cm ROI.
-    #[arg(long, value_parser = planners::name_parser(), default_value = "screened", conflicts_with = "sweep_only")]
+    #[arg(long, default_value = "screened", conflicts_with = "sweep_only")]
     pub local_planner: String,
     /// No local phase: the global phase alone (give it the whole budget with --sweep-views).
     #[arg(long)]
@@ -152,7 +152,7 @@ impl<const N: usize> std::str::FromStr for Numbers<N> {
 
 impl ScanArgs {
     /// The trial configuration (plant, sensor, arm, budget, local planner) and the scan's settings.
-    pub fn config(&self) -> (TrialConfig, ScanSettings) {
+    pub fn config(&self, registry: &PlannerRegistry) -> (TrialConfig, ScanSettings) {
         let mut cfg = TrialConfig::default_plant();
         let yaw_rad = self.rotation_deg.to_radians();
         cfg.scene = match &self.plant_mesh {
@@ -173,7 +173,7 @@ impl ScanArgs {
         };
         cfg.seed = self.seed;
         cfg.views = self.views;
-        cfg.planner = planners::default_spec(&self.local_planner);
+        cfg.planner = registry.default_spec(&self.local_planner);
         if self.free_camera {
             cfg.robot = nbv_sim::config::RobotConfig::free_camera();
         }
@@ -458,10 +458,10 @@ pub fn summary(outcome: &ScanOutcome) -> String {
     s
 }
 
-/// Runs `nbv scan` and prints its summary.
-pub fn run(args: ScanArgs) -> Result<Finished> {
-    let (config, settings) = args.config();
-    let local = (!args.sweep_only).then(|| planners::defaults(&config.planner.name));
+/// Runs `nbv scan` with a local planner of `registry` and prints its summary.
+pub fn run(registry: &PlannerRegistry, args: ScanArgs) -> Result<Finished> {
+    let (config, settings) = args.config(registry);
+    let local = (!args.sweep_only).then(|| registry.default_choice(&config.planner.name));
     let record = if args.no_record {
         RecordTarget::None
     } else {

@@ -141,7 +141,7 @@ fn check_config(py: Python<'_>, config: &str) -> PyResult<String> {
 /// `--metrics` file or a results line), as JSON.
 #[pyfunction]
 fn load_config(py: Python<'_>, path: PathBuf) -> PyResult<String> {
-    py.detach(|| nbv_lab::cli::load_config(&path).map(|c| to_json(&c)).map_err(to_py))
+    py.detach(|| nbv_lab::cli::load_config(&nbv_lab::planners::builtin(), &path).map(|c| to_json(&c)).map_err(to_py))
 }
 
 fn experiment_kind(name: &str) -> PyResult<ExperimentKind> {
@@ -322,10 +322,12 @@ fn run_experiment(
         ),
         None => None,
     };
-    let specs = nbv_lab::experiments::resolve_planners(&planners, params.as_ref()).map_err(to_py)?;
+    let registry = nbv_lab::planners::builtin();
+    let specs = nbv_lab::experiments::resolve_planners(&registry, &planners, params.as_ref()).map_err(to_py)?;
     let stop = Arc::new(AtomicBool::new(false));
     let batch_stop = stop.clone();
-    let out = interruptible(py, stop, move || Ok(nbv_lab::experiments::run_builtin(&batch, &specs, batch_stop)?))?;
+    let out =
+        interruptible(py, stop, move || Ok(nbv_lab::experiments::run_builtin(&registry, &batch, &specs, batch_stop)?))?;
     Ok(out.display().to_string())
 }
 
@@ -361,7 +363,8 @@ fn run_external_experiment(
             let session = NativeSession::start(config, &options).map_err(|e| anyhow::anyhow!("{e:#}"))?;
             drive(&plan, session)
         };
-        Ok(nbv_lab::experiments::run_external(&batch, &options.label, &run, batch_stop)?)
+        let registry = nbv_lab::planners::builtin();
+        Ok(nbv_lab::experiments::run_external(&registry, &batch, &options.label, &run, batch_stop)?)
     })?;
     Ok(out.display().to_string())
 }
