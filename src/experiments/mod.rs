@@ -640,7 +640,7 @@ pub fn run_external(
     registry: &PlannerRegistry,
     batch: &ExperimentBatch,
     label: &str,
-    run: &(dyn Fn(TrialConfig) -> Result<nbv_sim::TrialResult> + Sync),
+    run: &(dyn Fn(TrialConfig) -> crate::Result<nbv_sim::TrialResult> + Sync),
     stop: Arc<AtomicBool>,
 ) -> crate::Result<PathBuf> {
     if registry.get(label).is_some() {

@@ -359,9 +359,9 @@ fn run_external_experiment(
     let stop = Arc::new(AtomicBool::new(false));
     let batch_stop = stop.clone();
     let out = interruptible(py, stop, move || {
-        let run = |config: TrialConfig| -> anyhow::Result<nbv_sim::TrialResult> {
-            let session = NativeSession::start(config, &options).map_err(|e| anyhow::anyhow!("{e:#}"))?;
-            drive(&plan, session)
+        let run = |config: TrialConfig| -> nbv_lab::Result<nbv_sim::TrialResult> {
+            let session = NativeSession::start(config, &options).map_err(nbv_lab::Error::from)?;
+            drive(&plan, session).map_err(nbv_lab::Error::from)
         };
         let registry = nbv_lab::planners::builtin();
         Ok(nbv_lab::experiments::run_external(&registry, &batch, &options.label, &run, batch_stop)?)

@@ -333,6 +333,31 @@ impl Plugin for PlannerRngPlugin {
 /// The paper's ascent step size α (§IV-D: 0.065), in m² per bit of mean gain per ROI ray.
 pub const PAPER_STEP_SIZE: f64 = 0.065;
 
+/// The paper's ascent step α ∂f/∂ξ on the mean gain per ROI ray f, before the cap
+/// ([`cap_step`]) and the projection: GradientNBV's step, and ScreenedNBV's gradient probe.
+/// `u` is the utility evaluated with `measure` on `grid`, with the trial's `settings`, and
+/// `step_size_m2_per_bit` is α ([`PAPER_STEP_SIZE`]).
+///
+/// For the ray sum, f is I_s over the rays that can see the ROI (held fixed for the step). For
+/// the voxel gain, f is G per ROI voxel times the samples a ray takes across the ROI: equal to
+/// I_s per ROI ray on a clear ROI seen face on, so α keeps its meaning for both.
+pub fn ascent_step(
+    u: &Utility,
+    measure: GainMeasure,
+    grid: &VoxelGrid,
+    settings: &UtilityConfig,
+    step_size_m2_per_bit: f64,
+) -> nalgebra::Vector6<f64> {
+    let per_ray = match measure {
+        GainMeasure::RaySum => 1.0 / u.roi_rays.max(1) as f64,
+        GainMeasure::VoxelGain | GainMeasure::VoxelGainChord => {
+            let samples_across = grid.roi().edge_m / settings.sample_spacing_m();
+            samples_across / grid.roi_box().len().max(1) as f64
+        }
+    };
+    u.gradient.map(|x| step_size_m2_per_bit * x * per_ray)
+}
+
 /// Scales the camera part (`step[0..3]`) and the target part (`step[3..6]`) of a step in ξ so
 /// that neither is longer than `max_m` (paper §IV-D's cap on a gradient step).
 pub fn cap_step(step: &mut nalgebra::Vector6<f64>, max_m: f64) {

@@ -45,9 +45,10 @@ use bevy::prelude::*;
 use nalgebra::Vector6;
 
 use nbv_core::camera::Viewpoint;
-use nbv_core::utility::{GainMeasure, Objective, UtilityConfig, UtilityRequest};
+use nbv_core::utility::{Objective, UtilityConfig, UtilityRequest};
 use nbv_sim::planner::{
-    anchored_view, cap_step, planning_needed, PlannerInputs, PlannerOutput, RoiChanged, ScoredMeasure, MAX_MOTION_TRIES,
+    anchored_view, ascent_step, cap_step, planning_needed, PlannerInputs, PlannerOutput, RoiChanged, ScoredMeasure,
+    MAX_MOTION_TRIES,
 };
 use nbv_sim::registry::{Planner, Reference};
 use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
@@ -193,19 +194,7 @@ fn plan_gradient(inputs: PlannerInputs, mut state: ResMut<GradientState>, mut ou
         let params = state.params;
         match params.optimizer {
             Optimizer::Ascent { step_size } => {
-                let per_ray = match state.params.objective {
-                    // Mean gain per ROI ray: I_s over the rays that can see the ROI (held fixed
-                    // for the step).
-                    GainMeasure::RaySum => 1.0 / u.roi_rays.max(1) as f64,
-                    // G per ROI voxel times the samples a ray takes across the ROI: equal to
-                    // I_s per ROI ray on a clear ROI seen face on, so α keeps its meaning.
-                    GainMeasure::VoxelGain | GainMeasure::VoxelGainChord => {
-                        let grid = &perception.grid;
-                        let samples_across = grid.roi().edge_m / utility.0.sample_spacing_m();
-                        samples_across / grid.roi_box().len().max(1) as f64
-                    }
-                };
-                step = g.map(|x| step_size * x * per_ray);
+                step = ascent_step(&u, params.objective, &perception.grid, &utility.0, step_size);
                 if params.settle {
                     settle(&mut state, &mut step, |s| (stepped(s, 1.0).camera_m - current.camera_m).into());
                 }

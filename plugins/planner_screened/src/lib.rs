@@ -27,9 +27,10 @@
 //!    and the camera stops wandering.
 //!
 //! 6. **Gradient probe** (`gradient_probe`, optional): GradientNBV's own step,
-//!    Π(ξ₀ + α g / N_ROI) with the paper's α = 0.065 and each part capped at r, is ranked first,
-//!    so the probes are the gradient's short step and the best screened candidate in another
-//!    direction. It keeps GradientNBV's path length and recovers part of SamplingNBV's coverage.
+//!    Π(ξ₀ + α ∂f/∂ξ), f the mean gain per ROI ray, with the paper's α = 0.065 and each part
+//!    capped at r (`nbv_sim::planner::ascent_step`, the function GradientNBV steps with), is
+//!    ranked first, so the probes are the gradient's step and the best screened candidate in
+//!    another direction. The value check then chooses between them.
 //!
 //! 7. **Curvature model** (`curvature_model`, optional): the first-order prediction always
 //!    favours the candidates farthest along g, at the edge of the ball. With it, candidates are
@@ -89,10 +90,11 @@ use bevy::prelude::*;
 use nalgebra::Vector6;
 
 use nbv_core::camera::Viewpoint;
-use nbv_core::utility::UtilityRequest;
+use nbv_core::grid::VoxelGrid;
+use nbv_core::utility::{GainMeasure, Utility, UtilityConfig, UtilityRequest};
 use nbv_sim::planner::{
-    anchored_view, cap_step, draw_candidate, planning_needed, PlannerInputs, PlannerOutput, PlannerRng, ScoredMeasure,
-    PAPER_STEP_SIZE,
+    anchored_view, ascent_step, cap_step, draw_candidate, planning_needed, PlannerInputs, PlannerOutput, PlannerRng,
+    ScoredMeasure, PAPER_STEP_SIZE,
 };
 use nbv_sim::registry::Planner;
 use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
@@ -262,18 +264,19 @@ fn pick_probes(
     probes
 }
 
-/// GradientNBV's ascent step from `current`: ξ + α ∂I_s/∂ξ / N_ROI with the paper's α = 0.065,
-/// each of the camera and target parts capped at `max_m`, projected onto the constraints.
+/// GradientNBV's ascent step from `current` ([`ascent_step`] with the paper's α = 0.065 on
+/// the utility `u` of `measure`), each of the camera and target parts capped at `max_m`,
+/// projected onto the constraints.
 fn gradient_step(
     current: &Viewpoint,
-    gradient: &Vector6<f64>,
-    roi_rays: usize,
+    u: &Utility,
+    measure: GainMeasure,
+    grid: &VoxelGrid,
+    settings: &UtilityConfig,
     max_m: f64,
     constraints: &nbv_sim::planner::ViewConstraints,
 ) -> Viewpoint {
-    // GradientNBV multiplies by the reciprocal, 1 / N_ROI; dividing here keeps ScreenedNBV's
-    // results to the bit (the two round differently in the last place).
-    let mut step = gradient.map(|g| PAPER_STEP_SIZE * g / roi_rays as f64);
+    let mut step = ascent_step(u, measure, grid, settings, PAPER_STEP_SIZE);
     cap_step(&mut step, max_m);
     constraints.project(&Viewpoint::from_xi(&(current.xi() + step)))
 }
@@ -308,13 +311,13 @@ fn plan_screened(
     let params = state.params;
     let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
     let mut stay_gain = None;
-    let mut roi_rays = 0;
+    let mut evaluated = None;
     let (grid, objective) = (&perception.grid, params.objective);
     let request = UtilityRequest::new(grid, &sensor.intrinsics, &current, &utility.0).with_measure(objective);
     let gradient = match out.evaluate_with(request) {
         Ok(u) => {
             stay_gain = Some(u.gain_bits);
-            roi_rays = u.roi_rays;
+            evaluated = Some(u);
             out.current_utility = Some(u.gain_bits);
             out.gradient = Some(u.gradient);
             if u.gradient.iter().all(|g| g.is_finite()) {
@@ -360,8 +363,12 @@ fn plan_screened(
         drawn.sort_by_cached_key(|(c, _)| perception.grid.blocked_before_roi(&c.camera_m, &c.target_m, 0.5));
     }
     let mut ranked: Vec<Viewpoint> = drawn.into_iter().map(|(c, _)| c).collect();
-    if params.gradient_probe && roi_rays > 0 && gradient.iter().any(|g| *g != 0.0) {
-        ranked.insert(0, gradient_step(&current, &gradient, roi_rays, params.radius_m, &constraints));
+    match &evaluated {
+        Some(u) if params.gradient_probe && u.roi_rays > 0 && gradient.iter().any(|g| *g != 0.0) => {
+            let step = gradient_step(&current, u, objective, grid, &utility.0, params.radius_m, &constraints);
+            ranked.insert(0, step);
+        }
+        _ => {}
     }
     let probes = pick_probes(&ranked, &current, params.probes, params.min_probe_angle_deg.to_radians(), |c| {
         out.reachable(&reach, c)
