@@ -29,13 +29,8 @@ pub struct SceneTruth {
     pub target: NodeTruth,
     /// Ground-truth surface points in the F1 cube around the target.
     pub target_gt_points: Vec<Vector3<f64>>,
-    /// Each part's triangle mesh as a parry shape, index for index with `parts` (`None` for a
-    /// part without a valid mesh). A `SharedShape` is an `Arc`: the colliders and the arm's
-    /// obstacles hold these, not copies.
-    pub shapes: Vec<Option<SharedShape>>,
-    /// Ray-castable geometry: every triangle in one tree, which a ray descends once (a tree of
-    /// parts over the parts' own trees would take two descents per ray, on the renderer's hot
-    /// path).
+    /// The parts' geometry: each part's shape, a tree of their boxes for ray casts, and the
+    /// triangles for the depth buffer.
     pub raycaster: SceneRaycaster,
     /// The ROI given to the planner.
     pub roi: Roi,
@@ -46,10 +41,17 @@ pub struct SceneTruth {
 }
 
 impl SceneTruth {
+    /// Each part's triangle mesh as a parry shape, index for index with `parts` (`None` for a
+    /// part without triangles): the ray caster's. A `SharedShape` is an `Arc`: the colliders and
+    /// the arm's obstacles hold these, not copies.
+    pub fn shapes(&self) -> &[Option<SharedShape>] {
+        self.raycaster.shapes()
+    }
+
     /// The shapes of the parts of the kinds `include` accepts, for collision checks: the
     /// scene's own ([`SceneTruth::shapes`]), shared.
     pub fn shapes_of(&self, include: impl Fn(PartKind) -> bool) -> Vec<SharedShape> {
-        self.parts.iter().zip(&self.shapes).filter(|(p, _)| include(p.kind)).filter_map(|(_, s)| s.clone()).collect()
+        self.parts.iter().zip(self.shapes()).filter(|(p, _)| include(p.kind)).filter_map(|(_, s)| s.clone()).collect()
     }
 
     /// Builds the scene of a (validated) trial configuration.
@@ -97,14 +99,7 @@ impl SceneTruth {
             nbv_core::seed::ground_truth_points(config.seed),
         );
         let raycaster = SceneRaycaster::new(parts.iter().map(|p| (p.kind, p.node, &p.mesh)))?;
-        let shapes = parts
-            .iter()
-            .map(|p| {
-                let mesh = (!p.mesh.triangles.is_empty()).then(|| crate::raycast::build_trimesh(&[&p.mesh]));
-                mesh.and_then(Result::ok).map(SharedShape::new)
-            })
-            .collect();
-        Ok(Self { parts, nodes, target, target_gt_points, shapes, raycaster, roi, grid, start_view })
+        Ok(Self { parts, nodes, target, target_gt_points, raycaster, roi, grid, start_view })
     }
 }
 

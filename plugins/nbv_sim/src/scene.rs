@@ -51,7 +51,7 @@ pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
             Transform::IDENTITY,
         ));
         // The scene's own shape (an `Arc`), which the arm's obstacles share too.
-        match &truth.shapes[index] {
+        match &truth.shapes()[index] {
             Some(shape) => {
                 e.insert(Collider::from(shape.clone()));
             }
@@ -85,7 +85,7 @@ mod tests {
         let mut colliders = app.world_mut().query::<(&ScenePart, &Collider)>();
         let mut seen = 0;
         for (part, collider) in colliders.iter(app.world()) {
-            let own = scene.shapes[part.index as usize].as_ref().expect("a part with a collider has a shape");
+            let own = scene.shapes()[part.index as usize].as_ref().expect("a part with a collider has a shape");
             assert!(std::sync::Arc::ptr_eq(&collider.raw.0, &own.0), "part {} holds a copy", part.index);
             seen += 1;
         }
@@ -94,6 +94,6 @@ mod tests {
         assert_eq!(seen, 2);
         // The arm's obstacles are the same shapes again.
         let obstacles = scene.shapes_of(|_| true);
-        assert!(obstacles.iter().zip(scene.shapes.iter().flatten()).all(|(a, b)| std::sync::Arc::ptr_eq(&a.0, &b.0)));
+        assert!(obstacles.iter().zip(scene.shapes().iter().flatten()).all(|(a, b)| std::sync::Arc::ptr_eq(&a.0, &b.0)));
     }
 }
