@@ -289,7 +289,8 @@ impl RunArgs {
         } else if let Some(spec) = &self.planner_flags {
             spec.clone()
         } else {
-            registry.default_spec(&self.planner)
+            // `nbv` alone runs ScreenedNBV, which a registry without it names as unknown.
+            registry.defaults(&self.planner).map_err(|e| anyhow::Error::new(e).context("--planner"))?.spec()
         };
         if let Some(objective) = self.objective {
             // Parameters are written in full, so a planner that has an objective shows it.
@@ -688,6 +689,16 @@ mod tests {
         assert_eq!(voxel.params["objective"], "voxel_gain");
         let none = planner(&["--planner", "random", "--objective", "voxel_gain"]).unwrap_err();
         assert_eq!(format!("{none:#}"), "--objective: planner random evaluates no utility");
+    }
+
+    #[test]
+    fn a_registry_without_the_default_planner_says_so() {
+        let registry = PlannerRegistry::new().with::<planner_random::RandomPlanner>();
+        let cli = parse_from(&registry, ["nbv", "run", "--planner", "random"]).unwrap();
+        let Some(Command::Run(run)) = cli.command else { unreachable!("nbv run parses as Run") };
+        assert_eq!(run.config(&registry).unwrap().planner.name, "random");
+        let e = RunArgs::default().config(&registry).unwrap_err();
+        assert!(format!("{e:#}").contains("unknown planner \"screened\""), "{e:#}");
     }
 
     #[test]
