@@ -478,9 +478,8 @@ const PLANNER_LIST_OPTIONS: [(&str, &str); 2] = [("experiment", "planners"), ("c
 /// run` options ([`nbv_sim::registry::Planner::flags`]).
 pub fn command_with(registry: &PlannerRegistry) -> clap::Command {
     // Each subcommand is changed in place, so `--help` keeps their order.
-    Cli::command().mut_subcommands(|sub| {
+    Cli::command().mut_subcommands(|mut sub| {
         let name = sub.get_name().to_owned();
-        let mut sub = sub;
         for (_, id) in PLANNER_OPTIONS.iter().filter(|(s, _)| *s == name) {
             sub = sub.mut_arg(id, |a| a.value_parser(registry.name_parser()));
         }

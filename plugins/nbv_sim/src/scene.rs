@@ -42,7 +42,7 @@ pub struct NodeMarker {
     pub is_target: bool,
 }
 
-/// Spawns one entity per part (with its shape as a collider when its mesh makes one) and per node.
+/// Spawns one entity per part (with its shape as a collider when it has triangles) and per node.
 pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
     for (index, part) in truth.parts.iter().enumerate() {
         let mut e = commands.spawn((
@@ -50,15 +50,10 @@ pub fn spawn_scene(mut commands: Commands, truth: Res<Scene>) {
             ScenePart { index: index as u32, kind: part.kind, node: part.node },
             Transform::IDENTITY,
         ));
-        // The scene's own shape (an `Arc`), which the arm's obstacles share too.
-        match &truth.shapes()[index] {
-            Some(shape) => {
-                e.insert(Collider::from(shape.clone()));
-            }
-            None if !part.mesh.triangles.is_empty() => {
-                warn!("part {} ({}) has no valid collider", part.id, part.kind.label())
-            }
-            None => {}
+        // The scene's own shape (an `Arc`), which the arm's obstacles share too. Every part with
+        // triangles has one: the scene is not built otherwise.
+        if let Some(shape) = &truth.shapes()[index] {
+            e.insert(Collider::from(shape.clone()));
         }
     }
     for n in &truth.nodes {

@@ -310,13 +310,11 @@ fn plan_screened(
     let PlannerInputs { utility, view, sensor, perception, tracked, constraints, reach } = inputs;
     let params = state.params;
     let current = anchored_view(&view.view, &tracked.tracks(), &constraints);
-    let mut stay_gain = None;
     let mut evaluated = None;
     let (grid, objective) = (&perception.grid, params.objective);
     let request = UtilityRequest::new(grid, &sensor.intrinsics, &current, &utility.0).with_measure(objective);
     let gradient = match out.evaluate_with(request) {
         Ok(u) => {
-            stay_gain = Some(u.gain_bits);
             evaluated = Some(u);
             out.current_utility = Some(u.gain_bits);
             out.gradient = Some(u.gradient);
@@ -331,6 +329,8 @@ fn plan_screened(
             Vector6::zeros()
         }
     };
+    // The current view's own gain, known from the gradient call.
+    let stay_gain = evaluated.map(|u| u.gain_bits);
     // The quadratic model's penalty ½ (‖g‖ / L) ‖δ‖², whose maximum along g lies at ‖δ‖ = L,
     // once a trust length has been measured (bits/m²).
     let g_norm = gradient.iter().map(|g| g * g).sum::<f64>().sqrt();
@@ -363,12 +363,10 @@ fn plan_screened(
         drawn.sort_by_cached_key(|(c, _)| perception.grid.blocked_before_roi(&c.camera_m, &c.target_m, 0.5));
     }
     let mut ranked: Vec<Viewpoint> = drawn.into_iter().map(|(c, _)| c).collect();
-    match &evaluated {
-        Some(u) if params.gradient_probe && u.roi_rays > 0 && gradient.iter().any(|g| *g != 0.0) => {
-            let step = gradient_step(&current, u, objective, grid, &utility.0, params.radius_m, &constraints);
-            ranked.insert(0, step);
-        }
-        _ => {}
+    let probe_from =
+        evaluated.filter(|u| params.gradient_probe && u.roi_rays > 0 && gradient.iter().any(|g| *g != 0.0));
+    if let Some(u) = probe_from {
+        ranked.insert(0, gradient_step(&current, &u, objective, grid, &utility.0, params.radius_m, &constraints));
     }
     let probes = pick_probes(&ranked, &current, params.probes, params.min_probe_angle_deg.to_radians(), |c| {
         out.reachable(&reach, c)
