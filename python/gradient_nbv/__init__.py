@@ -419,8 +419,9 @@ class Trial:
     ``trial``, that experiment trial's (experiment seed ``experiment_seed``); keyword arguments
     set top-level fields. ``name`` is the planner's name in the result, ``objective`` the measure
     each view's recorded utility is scored in, ``map_margin`` the voxels of map around the ROI,
-    ``fidelity`` the camera's and map's resolution, and ``images=True`` adds each view's images to
-    its state.
+    ``fidelity`` the camera's and map's resolution, ``images=True`` adds each view's images to
+    its state, and ``score_views=False`` skips scoring each view's utility into its metrics (its
+    ``utility`` is then ``None``; a view costs one utility evaluation less).
     """
 
     def __init__(
@@ -439,6 +440,7 @@ class Trial:
         log_images: bool = False,
         fidelity: str = "paper",
         images: bool = False,
+        score_views: bool = True,
         **fields: Any,
     ):
         _check_objective(objective)
@@ -464,6 +466,7 @@ class Trial:
             connect,
             bool(log_images),
             bool(images),
+            bool(score_views),
         )
         self.objective = objective
         self._state: Optional[State] = None

@@ -72,6 +72,8 @@ class Session:
         record: Optional[_Path] = None,
         connect: Optional[str] = None,
         log_images: bool = False,
+        images: bool = False,
+        score_views: bool = True,
     ) -> None: ...
     @property
     def done(self) -> bool:

@@ -13,7 +13,7 @@ import json
 import math
 import os
 from dataclasses import asdict
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
@@ -46,16 +46,19 @@ class _World:
         quick: bool,
         episodes: str,
         experiment_seed: int,
+        experiment_seeds: Tuple[int, int],
         fidelity: str,
         action: str,
         step_m: Tuple[float, float],
         reward: str,
+        path_cost_per_m: float,
         map_voxels: int,
         images: bool,
         views: Optional[int],
         name: str,
         objective: str,
         record_dir: Optional[str],
+        score_views: Optional[bool],
     ):
         if experiment not in ("nodes", "occlusion"):
             raise ValueError(f"experiment: unknown experiment {experiment!r} (expected 'nodes' or 'occlusion')")
@@ -70,12 +73,25 @@ class _World:
                 raise ValueError(f"{what}: unknown value {value!r} (expected one of {', '.join(allowed)})")
         if len(step_m) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) and x > 0 for x in step_m):
             raise ValueError(f"step_m: expected two positive step sizes (camera, target) in metres, got {step_m!r}")
+        if not isinstance(path_cost_per_m, (int, float)) or not math.isfinite(path_cost_per_m) or path_cost_per_m < 0:
+            raise ValueError(f"path_cost_per_m: expected a finite number ≥ 0 (reward units per metre), got {path_cost_per_m!r}")
+        if score_views is not None and not isinstance(score_views, bool):
+            raise TypeError(f"score_views: expected True, False or None, got {score_views!r}")
+        lo_hi = tuple(experiment_seeds)
+        if len(lo_hi) != 2 or not all(isinstance(x, (int, np.integer)) for x in lo_hi) or not 0 <= lo_hi[0] < lo_hi[1] <= 1 << 20:
+            raise ValueError(f"experiment_seeds: expected (lo, hi) with 0 ≤ lo < hi ≤ 2**20, got {experiment_seeds!r}")
+        self.experiment_seeds = (int(lo_hi[0]), int(lo_hi[1]))
         if views is not None and (not isinstance(views, int) or views < 1):
             raise ValueError(f"views: expected a whole number ≥ 1, got {views!r}")
         self.experiment, self.quick, self.episodes = experiment, quick, episodes
         self.experiment_seed, self.fidelity, self.action = experiment_seed, fidelity, action
         self.step_m, self.reward, self.images, self.views = (float(step_m[0]), float(step_m[1])), reward, images, views
         self.name, self.objective, self.record_dir = name, objective, record_dir
+        self.path_cost_per_m = float(path_cost_per_m)
+        # Each view's recorded utility (info["utility"]) costs a utility evaluation that no
+        # observation or reward reads: kept at the paper's fidelity, skipped at the learning
+        # preset unless asked for.
+        self.score_views = (fidelity == "paper") if score_views is None else score_views
         self.trials = experiment_trials(experiment, quick=quick)
         self.trial: Optional[Trial] = None
         self.episode = 0
@@ -140,7 +156,7 @@ class _World:
         elif self.episodes == "sequential":
             seed = self.experiment_seed
         else:
-            seed = int(rng.integers(1 << 20))
+            seed = int(rng.integers(*self.experiment_seeds))
         self.close()
         fields: Dict[str, Any] = {} if self.views is None else {"views": self.views}
         record = None
@@ -157,6 +173,7 @@ class _World:
             fidelity=self.fidelity,
             images=self.images,
             record=record,
+            score_views=self.score_views,
             **fields,
         )
         self.episode += 1
@@ -259,6 +276,8 @@ class _World:
             reward = now.f1 - before.f1
         else:
             reward = float(now.target_detected and not before.target_detected)
+        if self.path_cost_per_m:
+            reward -= self.path_cost_per_m * (now.trajectory_m - before.trajectory_m)
         return float(reward), self.trial.done, self.info(now)
 
     def info(self, now: Any) -> Dict[str, Any]:
@@ -282,13 +301,18 @@ class TargetedNodeEnv(gym.Env):
     takes one view; the episode ends after the trial's last view.
 
     Parameters: ``experiment`` (``"nodes"`` or ``"occlusion"``), ``quick`` (the quick subset's
-    trials), ``episodes``, ``experiment_seed``, ``fidelity`` (``"paper"`` or ``"learning"``),
+    trials), ``episodes``, ``experiment_seed`` (the sequential episodes'), ``experiment_seeds``
+    (``(lo, hi)``: the range random episodes draw their experiment seed from, so that training
+    can leave out the seeds a policy is evaluated on), ``fidelity`` (``"paper"`` or ``"learning"``),
     ``action`` (``"step"``, ``"absolute"`` or ``"viewpoint"``), ``step_m`` (the step mode's largest
     move of p_c and of p_t, metres), ``reward`` (``"coverage"``, ``"f1"`` or ``"target_found"``),
+    ``path_cost_per_m`` (λ: each step's reward less λ × the metres the camera moved),
     ``map_voxels`` (the map observation's edge in voxels), ``images`` (add the RGB, depth and node
     images), ``views`` (views per episode, default the experiment's), ``name``, ``objective`` (the
     measure views' recorded utility is scored in), ``record_dir`` (a Rerun recording per episode)
-    and ``render_mode`` (``"rgb_array"``: the camera's image).
+    ``score_views`` (score each view's utility into ``info["utility"]``; default: at the paper's
+    fidelity only, since nothing else reads it) and ``render_mode`` (``"rgb_array"``: the
+    camera's image).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -300,16 +324,19 @@ class TargetedNodeEnv(gym.Env):
         quick: bool = False,
         episodes: str = "random",
         experiment_seed: int = 0,
+        experiment_seeds: Sequence[int] = (0, 1 << 20),
         fidelity: str = "paper",
         action: str = "step",
         step_m: Sequence[float] = (0.05, 0.03),
         reward: str = "coverage",
+        path_cost_per_m: float = 0.0,
         map_voxels: int = 15,
         images: bool = False,
         views: Optional[int] = None,
         name: str = "gym",
         objective: str = "ray_sum",
         record_dir: Optional[str] = None,
+        score_views: Optional[bool] = None,
         render_mode: Optional[str] = None,
     ):
         if render_mode not in (None, "rgb_array"):
@@ -320,16 +347,19 @@ class TargetedNodeEnv(gym.Env):
             quick=quick,
             episodes=episodes,
             experiment_seed=experiment_seed,
+            experiment_seeds=tuple(experiment_seeds),  # type: ignore[arg-type]
             fidelity=fidelity,
             action=action,
             step_m=tuple(step_m),  # type: ignore[arg-type]
             reward=reward,
+            path_cost_per_m=path_cost_per_m,
             map_voxels=map_voxels,
             images=images or render_mode == "rgb_array",
             views=views,
             name=name,
             objective=objective,
             record_dir=record_dir,
+            score_views=score_views,
         )
         self._images_in_obs = images
         space = self._world.observation_space()
@@ -436,16 +466,36 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
             out = self._add_info(out, info, i)
         return out
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None):
+    def reset(
+        self,
+        *,
+        seed: Optional[Union[int, Sequence[Optional[int]]]] = None,
+        options: Optional[Union[Dict[str, Any], Sequence[Optional[Dict[str, Any]]]]] = None,
+    ):
+        """Resets every world: ``seed`` is one seed (world i gets ``seed + i``) or one per world
+        (``None`` keeps that world's generator); ``options`` is one dict for all worlds or one per
+        world (``None`` for none)."""
+        seeds = self._per_world("seed", seed, lambda s, i: None if s is None else s + i)
+        per_world = self._per_world("options", options, lambda o, i: o)
         observations, infos = [], []
         for i, env in enumerate(self._envs):
-            obs, info = env.reset(seed=None if seed is None else seed + i, options=options)
+            obs, info = env.reset(seed=seeds[i], options=per_world[i])
             observations.append(obs)
             infos.append(info)
         self._needs_reset = [False] * self.num_envs
         return self._stack(observations), self._infos(infos)
 
-    def step(self, actions: Any):
+    def _per_world(self, what: str, value: Any, spread: Any) -> List[Any]:
+        """One value per world: `value` as given for each world (a list or tuple), or `spread(value, i)`."""
+        if isinstance(value, (list, tuple)):
+            if len(value) != self.num_envs:
+                raise ValueError(f"{what}: expected one per world ({self.num_envs}), got {len(value)}")
+            return list(value)
+        return [spread(value, i) for i in range(self.num_envs)]
+
+    def _move(self, actions: Any) -> Tuple[List[int], Dict[int, Any]]:
+        """Steps the worlds whose episode goes on with their actions, all at once; returns them
+        and each one's metrics before the step."""
         actions = np.asarray(actions)
         if actions.shape[:1] != (self.num_envs,):
             raise ValueError(f"actions: expected a first axis of {self.num_envs} worlds, got shape {actions.shape}")
@@ -456,9 +506,32 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
         _native.step_all([t._native for t in trials], [proposals[i] for i in moving])  # type: ignore[union-attr]
         for i, trial in zip(moving, trials):
             trial._after_step(Viewpoint(*proposals[i]))  # type: ignore[union-attr]
+        return moving, before
+
+    def _step_same_reset(self, actions: Any):
+        """A step with same-step autoreset (Stable-Baselines3's convention): a world whose
+        episode ends is reset at once; its last observation is ``infos[i]["terminal_observation"]``.
+        Returns the observations, rewards, dones and one info dict per world."""
+        moving, before = self._move(actions)
+        assert len(moving) == self.num_envs, "same-step autoreset leaves no world waiting for a reset"
+        observations, rewards, dones, infos = [], np.zeros(self.num_envs), np.zeros(self.num_envs, bool), []
+        for i, env in enumerate(self._envs):
+            reward, done, info = env._world.outcome(before[i])
+            obs = env._obs()
+            rewards[i], dones[i] = reward, done
+            if done:
+                info["terminal_observation"] = obs
+                info["TimeLimit.truncated"] = False
+                obs, _ = env.reset()
+            observations.append(obs)
+            infos.append(info)
+        return self._stack(observations), rewards, dones, infos
+
+    def step(self, actions: Any):
+        moving, before = self._move(actions)
         observations, rewards, terminated, infos = [], np.zeros(self.num_envs), np.zeros(self.num_envs, bool), []
         for i, env in enumerate(self._envs):
-            if i in proposals:
+            if i in before:
                 reward, done, info = env._world.outcome(before[i])
                 observations.append(env._obs())
                 rewards[i], terminated[i] = reward, done

@@ -3,10 +3,12 @@
 import json
 import math
 
-import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
+
+# The environments are an extra (`pip install "./python[gym]"`): without Gymnasium, skip.
+gym = pytest.importorskip("gymnasium")
+from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import gradient_nbv as nbv
 from gradient_nbv.envs import TargetedNodeEnv, TargetedNodeVectorEnv
@@ -46,7 +48,7 @@ def test_the_registered_environments_pass_the_checker(env_id):
 def test_images_are_observations_when_asked():
     env = TargetedNodeEnv(quick=True, fidelity="learning", views=1, images=True)
     obs, _ = env.reset(seed=2)
-    assert obs["rgb"].shape == (270, 480, 3) and obs["depth_m"].shape == (270, 480) and obs["nodes"].shape == (270, 480)
+    assert obs["rgb"].shape == (135, 240, 3) and obs["depth_m"].shape == (135, 240) and obs["nodes"].shape == (135, 240)
     assert env.observation_space.contains(obs)
     env.close()
 
@@ -178,3 +180,65 @@ def test_make_vec_builds_the_vector_environment():
     _, rewards, terminated, _, _ = envs.step(np.zeros((2, 6)))
     assert terminated.all() and rewards.shape == (2,)
     envs.close()
+
+
+def test_the_sb3_adapter_steps_seeds_and_resets_in_the_same_step():
+    from gradient_nbv.sb3 import SB3VecEnv
+
+    settings = dict(quick=True, fidelity="learning", views=2, map_voxels=5, experiment_seeds=(3, 1 << 20))
+    runs = []
+    for _ in range(2):
+        env = SB3VecEnv(2, **settings)
+        env.seed(5)
+        obs = env.reset()
+        assert set(obs) == set(env.observation_space.spaces)
+        assert obs["occupancy"].shape == (2, 5, 5, 5) and obs["viewpoint"].shape == (2, 6)
+        rng = np.random.default_rng(0)
+        trace, episodes = [], 0
+        for _ in range(150):
+            obs, rewards, dones, infos = env.step(rng.uniform(-1, 1, (2, 6)))
+            assert rewards.shape == (2,) and dones.shape == (2,) and len(infos) == 2
+            for i in range(2):
+                if dones[i]:
+                    episodes += 1
+                    # The returned observation is the next episode's view 0; the last one is kept.
+                    assert obs["view"][i] == 0 and infos[i]["terminal_observation"]["view"] == 2
+                    assert 3 <= infos[i]["experiment_seed"] < 1 << 20
+                else:
+                    assert obs["view"][i] == infos[i]["view"] > 0
+            trace.append((obs["viewpoint"].copy(), rewards.copy(), dones.copy()))
+        env.close()
+        # Two views an episode: every second step of each world ends an episode.
+        assert episodes == 150
+        runs.append(trace)
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(*runs)), "same seed, same bits"
+
+
+def test_the_vector_env_takes_a_seed_and_options_per_world():
+    vec = TargetedNodeVectorEnv(2, quick=True, fidelity="learning", views=1)
+    _, infos = vec.reset(seed=[7, None], options=[{"trial": 3, "experiment_seed": 4}, None])
+    assert infos["trial"][0] == 3 and infos["experiment_seed"][0] == 4
+    with pytest.raises(ValueError, match="one per world"):
+        vec.reset(seed=[1, 2, 3])
+    vec.close()
+    single = TargetedNodeEnv(quick=True, fidelity="learning", views=1)
+    _, a = single.reset(seed=7)
+    vec = TargetedNodeVectorEnv(2, quick=True, fidelity="learning", views=1)
+    _, b = vec.reset(seed=[9, 7])
+    assert b["trial"][1] == a["trial"] and b["experiment_seed"][1] == a["experiment_seed"]
+    vec.close()
+    single.close()
+
+
+def test_the_path_cost_takes_lambda_times_the_metres_moved():
+    runs = {}
+    for cost in (0.0, 10.0):
+        env = TargetedNodeEnv(quick=True, fidelity="learning", views=1, path_cost_per_m=cost)
+        env.reset(seed=4)
+        _, reward, _, _, info = env.step(np.ones(6))
+        runs[cost] = (reward, info["trajectory_m"])
+        env.close()
+    assert runs[0.0][1] == runs[10.0][1] > 0
+    assert runs[10.0][0] == pytest.approx(runs[0.0][0] - 10.0 * runs[0.0][1], abs=1e-12)
+    with pytest.raises(ValueError, match="path_cost_per_m"):
+        TargetedNodeEnv(path_cost_per_m=-1.0)

@@ -319,6 +319,10 @@ pub struct TrialLine {
     pub seed: u64,
     /// True when this trial belongs to the `--quick` subset run.
     pub quick: bool,
+    /// The camera's and the map's resolution the trial ran at (lines written before the field
+    /// existed ran at the paper's).
+    #[serde(default)]
+    pub fidelity: nbv_sim::config::Fidelity,
     /// The target was not detected in view 0 (the denominator of occluded-node recall).
     pub initially_undetected: bool,
     /// Wall time of the trial, seconds.
@@ -345,12 +349,13 @@ impl TrialLine {
 
     /// Identity of a trial across runs and shards.
     pub fn key(&self) -> TrialKey {
-        (self.experiment, self.trial, self.planner.clone(), self.seed, self.quick)
+        (self.experiment, self.trial, self.planner.clone(), self.seed, self.quick, self.fidelity)
     }
 }
 
-/// Identity of a trial: experiment, trial index, planner, seed, quick.
-pub type TrialKey = (ExperimentKind, usize, crate::planners::PlannerName, u64, bool);
+/// Identity of a trial: experiment, trial index, planner, seed, quick, fidelity (so that a
+/// results file shared by two fidelities resumes each on its own).
+pub type TrialKey = (ExperimentKind, usize, crate::planners::PlannerName, u64, bool, nbv_sim::config::Fidelity);
 
 /// Deterministic per-trial random stream.
 fn trial_rng(kind: ExperimentKind, trial: usize, seed: u64) -> ChaCha8Rng {
@@ -462,13 +467,9 @@ pub fn run(registry: &PlannerRegistry, args: ExperimentArgs) -> Result<crate::Fi
         scenes,
         fidelity: args.fidelity,
     };
-    let (finished, _) = run_planned(
-        &batch,
-        &configured,
-        |spec| spec.name.clone(),
-        |t, spec| run_one(registry, kind, t, spec, batch.seed, batch.quick, &batch.scenes),
-        None,
-    )?;
+    // The command line runs its batch through the library's runner: one path builds every
+    // trial's configuration (the fidelity included).
+    let (finished, _) = run_planned(&batch, &configured, |spec| spec.name.clone(), builtin_trial(registry, &batch), None)?;
     Ok(finished)
 }
 
@@ -584,7 +585,7 @@ fn run_planned<P: Sync>(
         .enumerate()
         .filter(|(i, _)| in_shard(i))
         .map(|(_, x)| *x)
-        .filter(|(t, p)| !done.contains(&(kind, *t, names[*p].as_str().into(), batch.seed, batch.quick)))
+        .filter(|(t, p)| !done.contains(&(kind, *t, names[*p].as_str().into(), batch.seed, batch.quick, batch.fidelity)))
         .collect();
     let total_in_shard = (0..all.len()).filter(in_shard).count();
     eprintln!(
@@ -626,10 +627,16 @@ pub fn run_builtin(
     planners: &[PlannerSpec],
     stop: Arc<AtomicBool>,
 ) -> crate::Result<PathBuf> {
-    let run = |t: usize, spec: &PlannerSpec| {
-        run_config(registry, batch.kind, t, batch.trial_config(t), spec, batch.seed, batch.quick)
-    };
-    Ok(run_planned(batch, planners, |spec| spec.name.clone(), run, Some(&stop))?.1)
+    Ok(run_planned(batch, planners, |spec| spec.name.clone(), builtin_trial(registry, batch), Some(&stop))?.1)
+}
+
+/// Runs trial `t` of `batch` with a built-in planner: the one trial runner of the command
+/// line's and the library's batches.
+fn builtin_trial<'a>(
+    registry: &'a PlannerRegistry,
+    batch: &'a ExperimentBatch,
+) -> impl Fn(usize, &PlannerSpec) -> Result<TrialLine> + Sync + 'a {
+    move |t, spec| run_config(registry, batch, t, batch.trial_config(t), spec)
 }
 
 /// Runs a batch's trials with a planner outside the app, named `label` in the results (a name
@@ -663,6 +670,7 @@ pub fn run_external(
             planner: label.into(),
             seed: batch.seed,
             quick: batch.quick,
+            fidelity: batch.fidelity,
             initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
             elapsed_s: started.elapsed().as_secs_f64(),
             warnings: result.warnings,
@@ -673,28 +681,13 @@ pub fn run_external(
     Ok(run_planned(batch, &[()], |_| label.to_string(), trial, Some(&stop))?.1)
 }
 
-/// Runs one trial without recording, its planner one of `registry`'s.
-pub fn run_one(
-    registry: &PlannerRegistry,
-    kind: ExperimentKind,
-    trial: usize,
-    planner: &PlannerSpec,
-    seed: u64,
-    quick: bool,
-    scenes: &Scenes,
-) -> Result<TrialLine> {
-    run_config(registry, kind, trial, trial_config(kind, trial, seed, quick, scenes), planner, seed, quick)
-}
-
 /// Runs trial `trial` of the experiment, whose configuration is `config`, with `planner`.
 fn run_config(
     registry: &PlannerRegistry,
-    kind: ExperimentKind,
+    batch: &ExperimentBatch,
     trial: usize,
     mut config: TrialConfig,
     planner: &PlannerSpec,
-    seed: u64,
-    quick: bool,
 ) -> Result<TrialLine> {
     config.planner = planner.clone();
     let options =
@@ -702,11 +695,12 @@ fn run_config(
     let started = std::time::Instant::now();
     let result = trial::prepare_with(registry, config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
     Ok(TrialLine {
-        experiment: kind,
+        experiment: batch.kind,
         trial,
         planner: planner.name.as_str().into(),
-        seed,
-        quick,
+        seed: batch.seed,
+        quick: batch.quick,
+        fidelity: batch.fidelity,
         initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
         elapsed_s: started.elapsed().as_secs_f64(),
         warnings: result.warnings,

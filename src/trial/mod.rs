@@ -238,6 +238,12 @@ impl PreparedTrial {
         self.app.add_plugins(plugins);
     }
 
+    /// Inserts a resource into the trial's world, replacing the plugins' own (a stage's setting
+    /// chosen by the caller, such as [`nbv_sim::ViewScoring`]).
+    pub fn insert_resource<R: Resource>(&mut self, resource: R) {
+        self.app.world_mut().insert_resource(resource);
+    }
+
     /// Inserts a non-send resource into the trial's world (a planner's driver, such as the
     /// external planner's).
     pub fn insert_non_send<R: 'static>(&mut self, resource: R) {

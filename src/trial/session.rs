@@ -152,6 +152,9 @@ pub struct SessionOptions {
     pub log_images: bool,
     /// Hand each snapshot the view's images (colour, depth, node masks).
     pub images: bool,
+    /// Score each view's utility into its record ([`nbv_sim::ViewScoring`]); off, the records'
+    /// `utility` is NaN and a view costs one utility evaluation less (nothing else reads it).
+    pub score_views: bool,
 }
 
 impl Default for SessionOptions {
@@ -163,6 +166,7 @@ impl Default for SessionOptions {
             record: RecordTarget::None,
             log_images: false,
             images: false,
+            score_views: true,
         }
     }
 }
@@ -208,6 +212,7 @@ impl Session {
             images: options.images,
         };
         let worker_stop = stop.clone();
+        let score_views = options.score_views;
         let worker = std::thread::Builder::new()
             .name("nbv-session".into())
             .spawn(move || {
@@ -223,6 +228,7 @@ impl Session {
                             let mut prepared =
                                 crate::trial::prepare_with(&planners, config, &run_options, worker_stop)?;
                             prepared.insert_non_send(ExternalDriver(Box::new(driver)));
+                            prepared.insert_resource(nbv_sim::ViewScoring(score_views));
                             Ok(prepared.run()?)
                         })
                     });

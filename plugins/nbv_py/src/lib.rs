@@ -196,23 +196,25 @@ fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Sce
 #[pyo3(signature = (experiment, trial, seed=0, quick=false, target_radius_m=None, plants=None))]
 fn experiment_config(
     experiment: &str,
-    trial: usize,
-    seed: u64,
+    trial: i64,
+    seed: i64,
     quick: bool,
     target_radius_m: Option<f64>,
     plants: Option<PathBuf>,
 ) -> PyResult<String> {
     let kind = experiment_kind(experiment)?;
-    nbv_lab::experiments::parse_experiment_seed(&seed.to_string())
+    let seed = nbv_lab::experiments::parse_experiment_seed(&seed.to_string())
         .map_err(|e| PyValueError::new_err(format!("seed: {e}")))?;
     let scenes = scenes(target_radius_m, plants)?;
     let n = nbv_lab::experiments::trial_count(kind, quick, &scenes.plants);
-    if trial >= n {
-        return Err(PyValueError::new_err(format!(
+    // A negative index is taken as i64 so that its error names the field (an unsigned
+    // parameter would make PyO3 raise an OverflowError that names nothing).
+    let trial = usize::try_from(trial).ok().filter(|&t| t < n).ok_or_else(|| {
+        PyValueError::new_err(format!(
             "trial: the {experiment} experiment{} has trials 0..{n}, got {trial}",
             if quick { " (quick)" } else { "" }
-        )));
-    }
+        ))
+    })?;
     Ok(to_json(&nbv_lab::experiments::trial_config(kind, trial, seed, quick, &scenes)))
 }
 
@@ -261,7 +263,7 @@ fn run_trial(
 fn external_experiment(
     experiment: &str,
     quick: bool,
-    seed: u64,
+    seed: i64,
     shard: Option<(usize, usize)>,
     jobs: usize,
     out: Option<PathBuf>,
@@ -306,7 +308,7 @@ fn run_experiment(
     planners: Vec<String>,
     planner_params: Option<String>,
     quick: bool,
-    seed: u64,
+    seed: i64,
     shard: Option<(usize, usize)>,
     jobs: usize,
     out: Option<PathBuf>,
@@ -345,7 +347,7 @@ fn run_external_experiment(
     objective: &str,
     map_margin: usize,
     quick: bool,
-    seed: u64,
+    seed: i64,
     shard: Option<(usize, usize)>,
     jobs: usize,
     out: Option<PathBuf>,
@@ -553,7 +555,7 @@ fn array3<'py, T: numpy::Element + Copy>(py: Python<'py>, data: &[T], dims: [usi
 impl NativeSession {
     /// Starts a trial from its configuration's JSON and runs it to its first planned view.
     #[new]
-    #[pyo3(signature = (config, label="python", objective="ray_sum", map_margin=0, record=None, connect=None, log_images=false, images=false))]
+    #[pyo3(signature = (config, label="python", objective="ray_sum", map_margin=0, record=None, connect=None, log_images=false, images=false, score_views=true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -565,6 +567,7 @@ impl NativeSession {
         connect: Option<String>,
         log_images: bool,
         images: bool,
+        score_views: bool,
     ) -> PyResult<Self> {
         planner_external::validate_label(label).map_err(|e| PyValueError::new_err(format!("name: {e}")))?;
         let options = SessionOptions {
@@ -574,6 +577,7 @@ impl NativeSession {
             record: record_target(record, connect)?,
             log_images,
             images,
+            score_views,
         };
         let config = py.detach(|| parse_config(config))?;
         py.detach(|| Self::start(config, &options)).map_err(to_py)

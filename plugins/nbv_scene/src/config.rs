@@ -371,16 +371,26 @@ impl RobotConfig {
 }
 
 /// How finely a trial senses and maps: the paper's camera and voxels, or a coarser setting for
-/// learning, where episodes must be fast (its fidelity is measured in docs/gymnasium.md).
+/// learning, where episodes must be fast (its fidelity is measured in docs/gymnasium.md). The
+/// learning preset's smaller map changes no score: the ROI coverage, the F1 and every viewpoint
+/// are the same bits as with the full grid at its camera and voxels, and the utility differs
+/// only in its sums' rounding (tests/fidelity.rs).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Fidelity {
     /// The paper's: the L515's 960 × 540 image and 2 mm voxels.
     #[default]
     Paper,
-    /// A quarter of the image's pixels (480 × 270, intrinsics scaled) and 4 mm voxels.
+    /// A sixteenth of the image's pixels (240 × 135, intrinsics scaled), 4 mm voxels, and the
+    /// map cut to the part a trial's scores and utility depend on
+    /// ([`crate::region::covering_grid_size_m`]).
     Learning,
 }
+
+/// The learning preset's voxel edge, metres.
+pub const LEARNING_VOXEL_M: f64 = 0.004;
+/// The learning preset's image: the paper's camera's pixels binned by this factor per side.
+pub const LEARNING_IMAGE_BINNING: u32 = 4;
 
 impl Fidelity {
     /// The name configuration files and results use (`paper`, `learning`).
@@ -397,8 +407,17 @@ impl Fidelity {
         match self {
             Fidelity::Paper => {}
             Fidelity::Learning => {
-                config.camera = config.camera.downscaled(2);
-                config.grid_resolution_m = 0.004;
+                config.camera = config.camera.downscaled(LEARNING_IMAGE_BINNING);
+                config.grid_resolution_m = LEARNING_VOXEL_M;
+                // The F1 cube lies around the target, which lies inside the ROI.
+                let keep_half_m = config.roi_edge_m / 2.0 + crate::scene::F1_CUBE_EDGE_M / 2.0;
+                config.grid_size_m = crate::region::covering_grid_size_m(
+                    config.grid_size_m,
+                    LEARNING_VOXEL_M,
+                    config.roi_edge_m,
+                    keep_half_m,
+                    &config.start_camera_offset_m,
+                );
             }
         }
     }

@@ -14,6 +14,7 @@ pub mod plant;
 pub mod plant_file;
 pub mod raster;
 pub mod raycast;
+pub mod region;
 pub mod scene;
 pub mod sensor;
 

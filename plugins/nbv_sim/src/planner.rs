@@ -30,11 +30,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::{CurrentView, Perception, TrialSeed, ViewBudget};
 
-/// Half-extents of the camera region V^C around the start camera (authors' code: ±0.20 m in x,
-/// ±0.10 m in y, ±0.15 m in z).
-pub const CAMERA_REGION_HALF_M: [f64; 3] = [0.20, 0.10, 0.15];
-/// Gap kept between V^C and the grid region V^T, metres.
-pub const REGION_GAP_M: f64 = 0.01;
+pub use nbv_scene::region::{CAMERA_REGION_HALF_M, REGION_GAP_M};
 
 /// Where viewpoints may go: p_c ∈ V^C (an axis-aligned box), p_t ∈ the ROI.
 #[derive(Resource, Clone, Copy, Debug, PartialEq)]
@@ -57,24 +53,7 @@ impl ViewConstraints {
     /// [`around_start`](Self::around_start) with V^C's half-extents `half_m` (metres) instead
     /// of [`CAMERA_REGION_HALF_M`].
     pub fn around_start_within(start: &Viewpoint, grid: &GridSpec, roi: Roi, half_m: Vector3<f64>) -> Self {
-        let half = half_m;
-        let mut lo = start.camera_m - half;
-        let mut hi = start.camera_m + half;
-        let (gmin, gmax) = (grid.min_m, grid.max_m());
-        // Touching counts as overlapping: the regions must stay REGION_GAP_M apart.
-        let overlaps = |lo: &Vector3<f64>, hi: &Vector3<f64>| {
-            (0..3).all(|k| lo[k] < gmax[k] + REGION_GAP_M && hi[k] > gmin[k] - REGION_GAP_M)
-        };
-        if overlaps(&lo, &hi) {
-            // Cut along the axis where the start camera is farthest outside the grid.
-            let outside = |k: usize| (gmin[k] - start.camera_m[k]).max(start.camera_m[k] - gmax[k]);
-            let k = (0..3).max_by(|a, b| outside(*a).total_cmp(&outside(*b))).unwrap();
-            if start.camera_m[k] < gmin[k] {
-                hi[k] = hi[k].min(gmin[k] - REGION_GAP_M);
-            } else {
-                lo[k] = lo[k].max(gmax[k] + REGION_GAP_M);
-            }
-        }
+        let (lo, hi) = nbv_scene::region::camera_region(&start.camera_m, &grid.min_m, &grid.max_m(), &half_m);
         Self { camera_min_m: lo, camera_max_m: hi, roi }
     }
 
