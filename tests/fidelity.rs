@@ -78,4 +78,8 @@ fn the_command_line_runs_its_trials_at_the_fidelity_asked_for() {
             other => panic!("fidelity {other}"),
         }
     }
+    // A report over both would average two fidelities' numbers: it is refused, naming them.
+    let (code, errors) = common::errors_of(&["report", out.to_str().unwrap(), "--out", dir.join("report").to_str().unwrap()]);
+    assert_eq!(code, Some(1), "{errors:?}");
+    assert!(errors.iter().any(|e| e.contains("mix fidelities (learning, paper)")), "{errors:?}");
 }

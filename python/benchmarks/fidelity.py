@@ -5,7 +5,8 @@
 Runs the node (or occlusion) experiment's quick subset with GradientNBV, SamplingNBV,
 ScreenedNBV and Random at the paper's fidelity and at the learning preset (resuming files that
 exist), then prints a Markdown table: each planner's last-view ROI coverage, F1 and target-found
-rate at both fidelities with standard errors, the paired difference (learning − paper, per
+rate, the environment's return (the coverage gained over the episode, reward="coverage") and the
+camera path at both fidelities with standard errors, the paired difference (learning − paper, per
 trial) with its SE, and the mean wall time per trial on one core.
 """
 
@@ -50,7 +51,10 @@ def main() -> None:
         nbv.run_experiment(args.experiment, PLANNERS, quick=True, jobs=args.jobs, out=files[fidelity], fidelity=fidelity)
     paper, learning = read(files["paper"]), read(files["learning"])
     metrics = [("coverage %", lambda d: d["views"][-1]["roi_coverage"]), ("F1 %", lambda d: d["views"][-1]["f1"]),
-               ("target found %", lambda d: 100.0 * d["views"][-1]["target_detected"])]
+               ("target found %", lambda d: 100.0 * d["views"][-1]["target_detected"]),
+               # The environment's return with reward="coverage": the last view's coverage less view 0's.
+               ("return (coverage gain, points)", lambda d: d["views"][-1]["roi_coverage"] - d["views"][0]["roi_coverage"]),
+               ("path m", lambda d: d["views"][-1]["trajectory_m"])]
     print(f"| planner | metric | paper | learning | learning − paper (paired) |")
     print("|---|---|---:|---:|---:|")
     for p in PLANNERS:
@@ -59,7 +63,8 @@ def main() -> None:
             a = [f(paper[(p, t)]) for t in trials]
             b = [f(learning[(p, t)]) for t in trials]
             (ma, sa), (mb, sb), (md, sd) = mean_se(a), mean_se(b), mean_se([y - x for x, y in zip(a, b)])
-            print(f"| {NAMES[p]} | {name} | {ma:.1f} ± {sa:.1f} | {mb:.1f} ± {sb:.1f} | {md:+.1f} ± {sd:.1f} |")
+            digits = 3 if name == "path m" else 1
+            print(f"| {NAMES[p]} | {name} | {ma:.{digits}f} ± {sa:.{digits}f} | {mb:.{digits}f} ± {sb:.{digits}f} | {md:+.{digits}f} ± {sd:.{digits}f} |")
         ta = mean_se([paper[(p, t)]["elapsed_s"] for t in trials])[0]
         tb = mean_se([learning[(p, t)]["elapsed_s"] for t in trials])[0]
         print(f"| {NAMES[p]} | wall s / trial | {ta:.2f} | {tb:.2f} | {tb / ta:.2f}× |")

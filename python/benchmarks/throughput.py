@@ -4,8 +4,12 @@
 
 Random actions (step mode) on the node experiment's trials, resets included (each episode is a
 new trial: its scene, arm and first view). One world runs its app on one core; the vector
-environment steps its worlds at once, each on its own thread. Prints steps per second and the
-ratio of the vector's rate to one world's.
+environment steps its worlds at once, each on its own thread, with same-step resets (the
+Stable-Baselines3 adapter, `gradient_nbv.sb3.SB3VecEnv`, as training uses it). Every counted
+step takes a view; a reset is part of the step that ends an episode. (Gymnasium's own vector
+interface, `TargetedNodeVectorEnv.step`, resets at the next step instead: that step takes no
+view, and is not a step here.) Prints steps per second and the ratio of the vector's rate to
+one world's.
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ import time
 
 import numpy as np
 
-from gradient_nbv.envs import TargetedNodeEnv, TargetedNodeVectorEnv
+from gradient_nbv.envs import TargetedNodeEnv
+from gradient_nbv.sb3 import SB3VecEnv
 
 
 def single(fidelity: str, steps: int, seed: int) -> float:
@@ -35,9 +40,10 @@ def single(fidelity: str, steps: int, seed: int) -> float:
 
 
 def vector(fidelity: str, steps: int, worlds: int, seed: int) -> float:
-    env = TargetedNodeVectorEnv(worlds, fidelity=fidelity)
+    env = SB3VecEnv(worlds, fidelity=fidelity)
     rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
+    env.seed(seed)
+    env.reset()
     started = time.perf_counter()
     for _ in range(steps // worlds):
         env.step(rng.uniform(-1, 1, (worlds, 6)))

@@ -113,3 +113,20 @@ def test_ctrl_c_returns_promptly_and_keeps_the_results_written(tmp_path):
     kept = lines(out)
     assert 1 <= len(kept) < 18, "the running trial finished, the rest did not start"
     assert all(len(l["views"]) == 6 for l in kept)
+
+
+def test_every_runner_writes_lines_at_the_fidelity_asked_for(tmp_path):
+    out = tmp_path / "nodes.jsonl"
+    nbv.run_experiment("nodes", "random", quick=True, shard=(1, 18), out=out, fidelity="learning")
+    nbv.run_experiment("nodes", RandomPlanner(), name="py-random", quick=True, shard=(1, 18), out=out, fidelity="learning")
+    # The same file at the paper's fidelity: its own trials, not taken for the learning ones.
+    nbv.run_experiment("nodes", "random", quick=True, shard=(1, 18), out=out)
+    seen = [(l["planner"], l["fidelity"], l["config"]["camera"]["width"], l["config"]["grid_resolution_m"]) for l in lines(out)]
+    assert seen == [("random", "learning", 240, 0.004), ("py-random", "learning", 240, 0.004), ("random", "paper", 960, 0.002)]
+
+
+def test_a_negative_trial_index_names_the_field():
+    with pytest.raises(ValueError, match="trial"):
+        nbv.Trial(experiment="nodes", trial=-3)
+    with pytest.raises(ValueError, match="seed"):
+        nbv.experiment_config("nodes", 0, seed=-1)

@@ -146,8 +146,9 @@ pub struct TrialArgs {
     /// through the stem, trusses, fruits or props).
     #[arg(long, conflicts_with = "free_camera")]
     pub leaves_are_obstacles: bool,
-    /// The camera's and the map's resolution: paper (960 × 540, 2 mm voxels) or learning (480 ×
-    /// 270, 4 mm: the Gymnasium environments' fast preset, its fidelity in docs/gymnasium.md).
+    /// The camera's and the map's resolution: paper (960 × 540, 2 mm voxels) or learning (240 ×
+    /// 135, 4 mm voxels, the map cut to what the trial scores: the Gymnasium environments' fast
+    /// preset, its fidelity in docs/gymnasium.md).
     #[arg(long, default_value = "paper", value_parser = parse_fidelity)]
     pub fidelity: nbv_sim::config::Fidelity,
 }

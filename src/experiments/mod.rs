@@ -122,7 +122,7 @@ pub struct ExperimentArgs {
     #[arg(long, value_enum, value_delimiter = ',', default_value = "sweep")]
     pub global: Vec<crate::trial::scan::GlobalArg>,
     /// The camera's and the map's resolution for the paper's experiments: paper, or learning
-    /// (480 × 270, 4 mm voxels), whose results go to their own file (`nodes-learning.jsonl`).
+    /// (240 × 135, 4 mm voxels), whose results go to their own file (`nodes-learning.jsonl`).
     #[arg(long, default_value = "paper", value_parser = crate::cli::parse_fidelity)]
     pub fidelity: nbv_sim::config::Fidelity,
     #[command(flatten)]

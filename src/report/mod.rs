@@ -239,6 +239,14 @@ pub(crate) fn load_keyed<K: std::hash::Hash + Eq>(
     if out.is_empty() {
         bail!("no trials in the given results files");
     }
+    // A planner's mean over two fidelities would be neither's: the numbers do not compare.
+    let fidelities: std::collections::BTreeSet<&str> = out.iter().map(|t| t.fidelity.name()).collect();
+    if fidelities.len() > 1 {
+        return Err(crate::error::invalid_input(format!(
+            "the results mix fidelities ({}): report one fidelity at a time",
+            fidelities.into_iter().collect::<Vec<_>>().join(", ")
+        )));
+    }
     // Stable, so lines with equal positions (variants of one planner) keep their file order.
     out.sort_by(|a, b| {
         (a.experiment.name(), a.seed, a.quick, a.trial, a.planner.as_str()).cmp(&(
