@@ -14,7 +14,8 @@ Seeds: training episodes draw their experiment seed from 3 .. 2^20, the periodic
 the quick subset's trials at experiment seed 2, and the evaluation (``evaluate_policy.py``) uses
 experiment seeds 0 and 1, which training never sees. Written next to ``--out``: the policy
 (``.zip``), its card (``.json``: the command, budget, seeds, host, wall time and the learning
-curve's points) and the learning curve (``.svg`` and ``.png``).
+curve's points: the training episodes' mean return per 2000 steps and every validation) and the
+learning curve (``.svg`` and ``.png``; ``--replot`` redraws it from the card).
 """
 
 from __future__ import annotations
@@ -64,21 +65,23 @@ def cpu_name() -> str:
 
 
 def validate(model: "PPO", settings: dict) -> dict:
-    """The deterministic policy on the quick subset's trials at the validation seed: mean return
-    (coverage points gained) and path, and the same for the zero action (stay) as a reference."""
+    """The deterministic policy on the quick subset's trials at the validation seed: the mean
+    return (the reward's sum, the path cost included), the coverage gained, and the path."""
     env = TargetedNodeEnv(quick=True, episodes="sequential", experiment_seed=VALIDATION_SEED, **settings)
-    returns, paths = [], []
+    returns, gains, paths = [], [], []
     for trial in range(env._world.trials):
         obs, info = env.reset(options={"trial": trial, "experiment_seed": VALIDATION_SEED})
-        total, done = 0.0, False
+        first, total, done = info["roi_coverage"], 0.0, False
         while not done:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, done, _, info = env.step(action)
             total += reward
         returns.append(total)
+        gains.append(info["roi_coverage"] - first)
         paths.append(info["trajectory_m"])
     env.close()
-    return {"return": float(np.mean(returns)), "return_se": float(np.std(returns, ddof=1) / len(returns) ** 0.5), "path_m": float(np.mean(paths))}
+    se = lambda x: float(np.std(x, ddof=1) / len(x) ** 0.5)  # noqa: E731
+    return {"return": float(np.mean(returns)), "return_se": se(returns), "coverage_gain": float(np.mean(gains)), "coverage_gain_se": se(gains), "path_m": float(np.mean(paths))}
 
 
 class Curve(BaseCallback):
@@ -112,27 +115,34 @@ class Curve(BaseCallback):
         return time.perf_counter() - self.started < self.max_s
 
 
-def plot(curve: Curve, out: Path, title: str) -> None:
+def binned(train: list, width: int = 2000) -> list:
+    """The training episodes' returns as (bin's last step, mean return, episodes) per `width` steps."""
+    bins: dict = {}
+    for step, ret in train:
+        b = bins.setdefault(int(step) // width, [0, 0.0, 0])
+        b[0], b[1], b[2] = max(b[0], int(step)), b[1] + ret, b[2] + 1
+    return [[last, round(total / n, 4), n] for _, (last, total, n) in sorted(bins.items())]
+
+
+def plot(train: list, validation: list, out: Path, title: str, path_cost: float) -> None:
+    """The learning curve: the training episodes' returns and the validation's, to .svg and .png."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=150)
-    if curve.train:
-        steps, ret = np.array(curve.train).T
-        k = max(1, len(ret) // 50)
-        smooth = np.convolve(ret, np.ones(k) / k, mode="valid")
-        ax.plot(steps, ret, ".", ms=1.5, alpha=0.25, color="tab:blue", label="training episodes")
-        ax.plot(steps[k - 1 :], smooth, color="tab:blue", lw=1.5, label=f"training, mean of {k}")
-    if curve.validation:
-        v = curve.validation
+    if train:
+        steps, ret, _ = np.array(train).T
+        ax.plot(steps, ret, color="tab:blue", lw=1.2, label="training episodes, mean per 2000 steps")
+    if validation:
+        v = validation
         s = [x["steps"] for x in v]
         m = np.array([x["return"] for x in v])
         e = np.array([x["return_se"] for x in v])
         ax.errorbar(s, m, yerr=e, color="tab:red", marker="o", ms=3, lw=1.2, capsize=2, label="validation (seed 2, quick trials)")
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("return: ROI coverage gained, points")
+    ax.set_ylabel("return, points" if not path_cost else f"return: coverage gained − {path_cost:g}/m × path", fontsize=8)
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
@@ -152,7 +162,13 @@ def main() -> None:
     parser.add_argument("--n-steps", type=int, default=256, help="PPO's rollout per world")
     parser.add_argument("--max-minutes", type=float, default=55.0, help="wall-time budget: training stops there")
     parser.add_argument("--out", type=Path, default=Path("python/examples/policies/ppo_nodes"), help="path without suffix")
+    parser.add_argument("--replot", action="store_true", help="only redraw the learning curve from --out's card")
     args = parser.parse_args()
+    if args.replot:
+        card = json.loads(args.out.with_suffix(".json").read_text())
+        title = f"PPO on the node scenes, learning preset ({card['timesteps']} steps, {card['wall_s'] / 60:.0f} min)"
+        plot(card["train_episodes"], card["validation"], args.out, title, card["env"].get("path_cost_per_m", 0.0))
+        return
     torch.set_num_threads(1)  # the worlds take the cores; the network is small
     settings = dict(ENV_SETTINGS, path_cost_per_m=args.path_cost)
     env = SB3VecEnv(args.worlds, experiment_seeds=TRAIN_SEEDS, **settings)
@@ -193,10 +209,11 @@ def main() -> None:
         "ppo": {"n_steps": args.n_steps, "batch_size": 128, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.95},
         "host": f"{cpu_name()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch {torch.__version__}",
         "validation": curve.validation,
-        "train_episodes": curve.train,
+        "train_episodes": binned(curve.train),
     }
     args.out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
-    plot(curve, args.out, f"PPO on the node scenes, learning preset ({model.num_timesteps} steps, {wall_s / 60:.0f} min)")
+    title = f"PPO on the node scenes, learning preset ({model.num_timesteps} steps, {wall_s / 60:.0f} min)"
+    plot(card["train_episodes"], curve.validation, args.out, title, args.path_cost)
     print(f"saved {args.out.with_suffix('.zip')} after {model.num_timesteps} steps in {wall_s:.0f} s; validation return {v['return']:.2f}")
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
@@ -456,6 +457,7 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self._needs_reset = [True] * num_envs
+        self._pool: Optional[ThreadPoolExecutor] = None
 
     def _stack(self, observations: List[Dict[str, Any]]) -> Dict[str, np.ndarray]:
         return {k: np.stack([np.asarray(o[k]) for o in observations]) for k in observations[0]}
@@ -477,13 +479,23 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
         world (``None`` for none)."""
         seeds = self._per_world("seed", seed, lambda s, i: None if s is None else s + i)
         per_world = self._per_world("options", options, lambda o, i: o)
-        observations, infos = [], []
-        for i, env in enumerate(self._envs):
-            obs, info = env.reset(seed=seeds[i], options=per_world[i])
-            observations.append(obs)
-            infos.append(info)
+        started = self._reset_worlds(list(range(self.num_envs)), seeds, per_world)
         self._needs_reset = [False] * self.num_envs
-        return self._stack(observations), self._infos(infos)
+        return self._stack([started[i][0] for i in range(self.num_envs)]), self._infos([started[i][1] for i in range(self.num_envs)])
+
+    def _reset_worlds(self, indices: List[int], seeds: Optional[List[Any]] = None, options: Optional[List[Any]] = None) -> Dict[int, Any]:
+        """Resets the worlds `indices` at once, each on a thread of its own (a reset builds its
+        trial's scene and arm and takes view 0 in Rust, without the GIL); returns each one's
+        observation and info. Each world draws from its own generator, so the order is free."""
+        seeds = seeds if seeds is not None else [None] * self.num_envs
+        options = options if options is not None else [None] * self.num_envs
+        reset = lambda i: self._envs[i].reset(seed=seeds[i], options=options[i])  # noqa: E731
+        if len(indices) < 2:
+            return {i: reset(i) for i in indices}
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self.num_envs, thread_name_prefix="nbv-reset")
+        futures = {i: self._pool.submit(reset, i) for i in indices}
+        return {i: f.result() for i, f in futures.items()}
 
     def _per_world(self, what: str, value: Any, spread: Any) -> List[Any]:
         """One value per world: `value` as given for each world (a list or tuple), or `spread(value, i)`."""
@@ -522,13 +534,15 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
             if done:
                 info["terminal_observation"] = obs
                 info["TimeLimit.truncated"] = False
-                obs, _ = env.reset()
             observations.append(obs)
             infos.append(info)
+        for i, (obs, _) in self._reset_worlds([i for i in range(self.num_envs) if dones[i]]).items():
+            observations[i] = obs
         return self._stack(observations), rewards, dones, infos
 
     def step(self, actions: Any):
         moving, before = self._move(actions)
+        started = self._reset_worlds([i for i in range(self.num_envs) if i not in before])
         observations, rewards, terminated, infos = [], np.zeros(self.num_envs), np.zeros(self.num_envs, bool), []
         for i, env in enumerate(self._envs):
             if i in before:
@@ -538,7 +552,7 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
                 infos.append(info)
                 self._needs_reset[i] = done
             else:
-                obs, info = env.reset()
+                obs, info = started[i]
                 observations.append(obs)
                 infos.append(info)
                 self._needs_reset[i] = False
@@ -549,6 +563,9 @@ class TargetedNodeVectorEnv(gym.vector.VectorEnv):
         return self._envs[index].utility(viewpoint, objective, gradient)
 
     def close_extras(self, **kwargs: Any) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
         for env in self._envs:
             env.close()
 
