@@ -242,3 +242,12 @@ def test_the_path_cost_takes_lambda_times_the_metres_moved():
     assert runs[10.0][0] == pytest.approx(runs[0.0][0] - 10.0 * runs[0.0][1], abs=1e-12)
     with pytest.raises(ValueError, match="path_cost_per_m"):
         TargetedNodeEnv(path_cost_per_m=-1.0)
+
+
+def test_views_are_scored_at_the_papers_fidelity_and_skipped_at_the_learning_presets():
+    for fidelity, score_views, scored in (("learning", None, False), ("learning", True, True), ("paper", None, True)):
+        env = TargetedNodeEnv(quick=True, fidelity=fidelity, views=1, score_views=score_views)
+        env.reset(seed=0)
+        _, _, _, _, info = env.step(np.zeros(6))
+        assert (info["utility"] is not None) == scored, (fidelity, score_views, info["utility"])
+        env.close()
