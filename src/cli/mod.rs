@@ -112,7 +112,7 @@ pub struct TrialArgs {
     #[arg(long, default_value = DEFAULT_PLANT)]
     pub plant: nbv_sim::plant::PresetName,
     /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset;
-    /// see the README for how parts and nodes are named.
+    /// docs/experiments.md ("Plants from mesh files") says how parts and nodes are named.
     #[arg(long, value_name = "PATH", conflicts_with_all = ["plant", "occluder"])]
     pub plant_mesh: Option<PathBuf>,
     #[command(flatten)]
