@@ -44,11 +44,20 @@ fn the_learning_presets_smaller_map_scores_what_the_full_grid_scores() {
         assert_eq!(small.views.len(), big.views.len());
         for (a, b) in small.views.iter().zip(&big.views) {
             let at = format!("{kind:?} trial {t} {planner} view {}", a.view);
-            assert_eq!((a.roi_coverage, a.f1, a.precision, a.recall), (b.roi_coverage, b.f1, b.precision, b.recall), "{at}");
+            assert_eq!(
+                (a.roi_coverage, a.f1, a.precision, a.recall),
+                (b.roi_coverage, b.f1, b.precision, b.recall),
+                "{at}"
+            );
             assert_eq!((a.camera_m, a.target_m, a.trajectory_m), (b.camera_m, b.target_m, b.trajectory_m), "{at}");
             assert_eq!((a.target_detected, a.detections), (b.target_detected, b.detections), "{at}");
             // Summed over other bricks of the map, in another order: the last bits may differ.
-            assert!((a.utility - b.utility).abs() <= 1e-9 * b.utility.abs().max(1.0), "{at}: {} vs {}", a.utility, b.utility);
+            assert!(
+                (a.utility - b.utility).abs() <= 1e-9 * b.utility.abs().max(1.0),
+                "{at}: {} vs {}",
+                a.utility,
+                b.utility
+            );
         }
     }
 }
@@ -61,7 +70,16 @@ fn the_command_line_runs_its_trials_at_the_fidelity_asked_for() {
     let out = dir.join("nodes.jsonl");
     for fidelity in ["learning", "paper"] {
         let o = common::run(&[
-            "experiment", "nodes", "--quick", "--planners", "random", "--shard", "1/9", "--fidelity", fidelity, "--out",
+            "experiment",
+            "nodes",
+            "--quick",
+            "--planners",
+            "random",
+            "--shard",
+            "1/9",
+            "--fidelity",
+            fidelity,
+            "--out",
             out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -71,7 +89,10 @@ fn the_command_line_runs_its_trials_at_the_fidelity_asked_for() {
     // One shared file: each fidelity's trials are its own (the fidelity is in the results' key).
     assert_eq!(lines.len(), 4, "2 trials at each fidelity");
     for line in &lines {
-        let (width, voxel) = (line["config"]["camera"]["width"].as_u64().unwrap(), line["config"]["grid_resolution_m"].as_f64().unwrap());
+        let (width, voxel) = (
+            line["config"]["camera"]["width"].as_u64().unwrap(),
+            line["config"]["grid_resolution_m"].as_f64().unwrap(),
+        );
         match line["fidelity"].as_str().unwrap() {
             "learning" => assert_eq!((width, voxel), (240, 0.004)),
             "paper" => assert_eq!((width, voxel), (960, 0.002)),
@@ -79,7 +100,8 @@ fn the_command_line_runs_its_trials_at_the_fidelity_asked_for() {
         }
     }
     // A report over both would average two fidelities' numbers: it is refused, naming them.
-    let (code, errors) = common::errors_of(&["report", out.to_str().unwrap(), "--out", dir.join("report").to_str().unwrap()]);
+    let (code, errors) =
+        common::errors_of(&["report", out.to_str().unwrap(), "--out", dir.join("report").to_str().unwrap()]);
     assert_eq!(code, Some(1), "{errors:?}");
     assert!(errors.iter().any(|e| e.contains("mix fidelities (learning, paper)")), "{errors:?}");
 }

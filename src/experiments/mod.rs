@@ -469,7 +469,8 @@ pub fn run(registry: &PlannerRegistry, args: ExperimentArgs) -> Result<crate::Fi
     };
     // The command line runs its batch through the library's runner: one path builds every
     // trial's configuration (the fidelity included).
-    let (finished, _) = run_planned(&batch, &configured, |spec| spec.name.clone(), builtin_trial(registry, &batch), None)?;
+    let (finished, _) =
+        run_planned(&batch, &configured, |spec| spec.name.clone(), builtin_trial(registry, &batch), None)?;
     Ok(finished)
 }
 
@@ -585,7 +586,9 @@ fn run_planned<P: Sync>(
         .enumerate()
         .filter(|(i, _)| in_shard(i))
         .map(|(_, x)| *x)
-        .filter(|(t, p)| !done.contains(&(kind, *t, names[*p].as_str().into(), batch.seed, batch.quick, batch.fidelity)))
+        .filter(|(t, p)| {
+            !done.contains(&(kind, *t, names[*p].as_str().into(), batch.seed, batch.quick, batch.fidelity))
+        })
         .collect();
     let total_in_shard = (0..all.len()).filter(in_shard).count();
     eprintln!(

@@ -71,8 +71,7 @@ pub fn covering_grid_size_m(
     start_offset_m: &Vector3<f64>,
 ) -> [f64; 3] {
     let full_half = Vector3::from(full_m) / 2.0;
-    let (vc_lo, vc_hi) =
-        camera_region(start_offset_m, &-full_half, &full_half, &Vector3::from(CAMERA_REGION_HALF_M));
+    let (vc_lo, vc_hi) = camera_region(start_offset_m, &-full_half, &full_half, &Vector3::from(CAMERA_REGION_HALF_M));
     let k = cut_axis(start_offset_m, &-full_half, &full_half);
     let roi_half = roi_edge_m / 2.0;
     let corners = |lo: Vector3<f64>, hi: Vector3<f64>| {
