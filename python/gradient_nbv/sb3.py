@@ -88,14 +88,10 @@ class SB3VecEnv(_Base):
         self._actions: Optional[np.ndarray] = None
 
     def reset(self) -> Dict[str, np.ndarray]:
-        seeds = list(getattr(self, "_seeds", [None] * self.num_envs))
-        options = list(getattr(self, "_options", [{}] * self.num_envs))
-        obs, _ = self.venv.reset(seed=seeds, options=[o or None for o in options])
+        obs, _ = self.venv.reset(seed=list(self._seeds), options=[o or None for o in self._options])
         # SB3 resets its seeds and options after each reset: the next one is unseeded.
-        if hasattr(self, "_reset_seeds"):
-            self._reset_seeds()
-        if hasattr(self, "_reset_options"):
-            self._reset_options()
+        self._reset_seeds()
+        self._reset_options()
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:

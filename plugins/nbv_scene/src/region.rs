@@ -2,8 +2,7 @@
 //! voxel grid a trial's scores can depend on.
 //!
 //! V^C is a box around the start camera, cut back where it would reach into the grid's box
-//! ([`camera_region`]); the planners' [`ViewConstraints`](../../nbv_sim/planner/struct.ViewConstraints.html)
-//! are built with it. [`covering_grid_size_m`] gives the smallest grid, on the same voxel
+//! ([`camera_region`]); the planners' `nbv_sim::planner::ViewConstraints` are built with it. [`covering_grid_size_m`] gives the smallest grid, on the same voxel
 //! lattice, that holds every segment from V^C to the ROI and the F1 cube: what the learning
 //! preset maps, since nothing a trial scores or plans on lies outside it.
 
@@ -86,10 +85,9 @@ pub fn covering_grid_size_m(
             need[a] = need[a].max(p[a].abs());
         }
     };
+    // Every corner is an end of a segment to each other corner, so a corner inside the slab is
+    // taken as its clipped segments' end at t = 0 or 1.
     for (i, p) in points.iter().enumerate() {
-        if (slab_lo..=slab_hi).contains(&p[k]) {
-            take(p);
-        }
         for q in &points[i + 1..] {
             // The segment p → q clipped to the slab along k.
             let d = q - p;
