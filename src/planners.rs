@@ -16,6 +16,9 @@ pub fn builtin() -> PlannerRegistry {
         .with::<planner_sampling::SamplingNbv>()
         .with::<planner_screened::ScreenedNbv>()
         .with::<planner_random::RandomPlanner>()
+        .with::<planner_pattern::FixedPattern>()
+        .with::<planner_pattern::LocalPattern>()
+        .with::<planner_oracle::GreedyOracle>()
         .with::<planner_scripted::ScriptedPlanner>()
 }
 

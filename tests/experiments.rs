@@ -26,7 +26,11 @@ fn quick_node_experiment_shows_the_papers_claims() {
     let out = dir.join("nodes.jsonl");
     let run_out = run(&["experiment", "nodes", "--quick", "--out", out.to_str().unwrap()]);
     assert!(run_out.status.success(), "{}", String::from_utf8_lossy(&run_out.stderr));
-    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 72, "18 trials × 4 planners");
+    assert_eq!(
+        std::fs::read_to_string(&out).unwrap().lines().count(),
+        108,
+        "18 trials × 6 planners: the four compared and the two floors"
+    );
     let last = 5;
     let cov = means(&out, "roi_coverage", last);
     let f1 = means(&out, "f1", last);
@@ -77,6 +81,12 @@ fn quick_node_experiment_shows_the_papers_claims() {
     assert!(md.contains("ROI coverage") && md.contains("GradientNBV") && md.contains("**"), "{md}");
     // The paper's Table II value sits beside ours (SamplingNBV's coverage after 5 views: 86.1).
     assert!(md.contains("(86.1)"), "{md}");
+    // The planners are set beside the floors, paired, with the anytime measures; the pattern
+    // moves far further than the local planners, its local twin no further than 0.1 m a view.
+    assert!(md.contains("#### Against the references: `nodes`") && md.contains("Δ cov @5 vs FixedPattern"), "{md}");
+    let (p, l) = ("pattern", "pattern_local");
+    assert!(traj[p] > 2.0 * traj[s] && traj[l] <= 0.5 + 1e-9, "trajectory {traj:?}");
+    assert_eq!(calls[p] + calls[l], 0.0);
     let csv = std::fs::read_to_string(report_dir.join("nodes.csv")).unwrap();
     assert!(csv.starts_with("experiment,planner,metric,view,mean,se,n,paper\n"), "{csv}");
     // The README's generated block is replaced, the rest of the file kept.
@@ -91,7 +101,7 @@ fn quick_node_experiment_shows_the_papers_claims() {
     assert!(!rep.status.success());
     assert!(String::from_utf8_lossy(&rep.stderr).contains("has no generated block for these results"));
     assert_eq!(std::fs::read_to_string(&headline_only).unwrap(), before);
-    for figure in ["roi_coverage", "f1", "recall", "sigma", "trajectory_m", "trajectories"] {
+    for figure in ["roi_coverage", "f1", "recall", "sigma", "trajectory_m", "coverage_vs_path", "trajectories"] {
         let svg = std::fs::read_to_string(report_dir.join(format!("nodes-{figure}.svg"))).unwrap();
         let doc = roxmltree::Document::parse(&svg).unwrap_or_else(|e| panic!("nodes-{figure}.svg is not XML: {e}"));
         let texts: Vec<String> = doc
@@ -101,7 +111,11 @@ fn quick_node_experiment_shows_the_papers_claims() {
             .map(|t| t.trim().to_string())
             .collect();
         // Real text in mixed case: the axis label and the planners' names in the legend.
-        let axis = if figure == "trajectories" { "x (m)" } else { "Views" };
+        let axis = match figure {
+            "trajectories" => "x (m)",
+            "coverage_vs_path" => "Camera path so far (m)",
+            _ => "Views",
+        };
         assert!(texts.iter().any(|t| t == axis), "{figure}: no axis label {axis:?} in {texts:?}");
         assert!(texts.iter().any(|t| t == "SamplingNBV"), "{figure}: no legend in {texts:?}");
         let bytes = std::fs::read(report_dir.join(format!("nodes-{figure}.png"))).unwrap();

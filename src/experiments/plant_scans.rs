@@ -606,6 +606,7 @@ pub fn found_figure(registry: &PlannerRegistry, lines: &[ScanLine], stem: &Path)
             y_label: "nodes found (%)".into(),
             curves,
             clamp: Some((0.0, 100.0)),
+            x_axis: Default::default(),
         },
     )
 }

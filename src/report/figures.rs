@@ -50,6 +50,18 @@ pub struct MetricFigure {
     pub curves: Vec<Curve>,
     /// The value axis never extends past these bounds (0–100 for percentages).
     pub clamp: Option<(f64, f64)>,
+    /// What the horizontal axis counts.
+    pub x_axis: XAxis,
+}
+
+/// The horizontal axis of a [`MetricFigure`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum XAxis {
+    /// The view index (integer ticks).
+    #[default]
+    Views,
+    /// The camera's path so far, metres.
+    PathM,
 }
 
 /// A camera path of one planner in the trajectory figure.
@@ -296,7 +308,13 @@ fn draw_metric<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &MetricFi
     let (plot, legend) = root.split_horizontally(w - LEGEND_W);
     let x_max = fig.curves.iter().flat_map(|c| c.x.iter().copied()).fold(1.0, f64::max);
     let (lo, hi, step) = value_range(fig);
-    let x_step = tick_step(x_max, 10.0).max(1.0);
+    let (x_step, x_desc, x_dec) = match fig.x_axis {
+        XAxis::Views => (tick_step(x_max, 10.0).max(1.0), "Views", 0),
+        XAxis::PathM => {
+            let step = tick_step(x_max, 10.0);
+            (step, "Camera path so far (m)", decimals(step))
+        }
+    };
     let mut chart = ChartBuilder::on(&plot)
         .caption(&fig.title, (FONT, 19))
         .margin(12)
@@ -307,11 +325,11 @@ fn draw_metric<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &MetricFi
     let y_dec = decimals(step);
     chart
         .configure_mesh()
-        .x_desc("Views")
+        .x_desc(x_desc)
         .y_desc(fig.y_label.as_str())
         .x_labels((x_max / x_step) as usize + 1)
         .y_labels(((hi - lo) / step).round() as usize + 1)
-        .x_label_formatter(&|x| format!("{x:.0}"))
+        .x_label_formatter(&|x| tick_label(*x, x_dec))
         .y_label_formatter(&|y| tick_label(*y, y_dec))
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 15))

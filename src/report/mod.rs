@@ -2,6 +2,7 @@
 //! the paper's numbers, and figures.
 
 pub mod ablation;
+pub mod anytime;
 pub mod figures;
 pub mod paper;
 pub mod table;
@@ -284,6 +285,9 @@ pub struct ExperimentReport {
     pub markdown: String,
     /// The compact table beside the paper's, for the README.
     pub summary: String,
+    /// The tables against the floors and the ceiling (empty when none of them ran), for the
+    /// results page's `references-<experiment>` block.
+    pub references: String,
     /// CSV rows (experiment, planner, metric, view, mean, se, n, paper).
     pub csv: String,
 }
@@ -378,8 +382,10 @@ pub fn tables(
         }
         md.push('\n');
     }
+    let references = anytime::tables(registry, experiment, &groups);
+    md.push_str(&references);
     let csv = String::from_utf8(csv.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?)?;
-    Ok(ExperimentReport { markdown: md, summary: summary(registry, experiment, &groups, max_view), csv })
+    Ok(ExperimentReport { markdown: md, summary: summary(registry, experiment, &groups, max_view), references, csv })
 }
 
 /// The README's compact table: selected views of each metric, ours with the paper's value in
@@ -478,21 +484,29 @@ pub fn headline(registry: &PlannerRegistry, trials: &[TrialLine]) -> Option<Stri
     let (vo, vn) = (last_view(&occlusion), last_view(&nodes));
     let cell = |s: Stat| if s.n == 0 { "–".to_string() } else { format!("{:.1} ± {:.1}", s.mean, s.se) };
     let mut md = String::new();
+    let budget = anytime::PATH_BUDGETS_M[0];
     let _ = writeln!(
         md,
-        "| planner | occlusion: coverage % @{vo} | nodes: coverage % @{vn} | F1 % @{vn} | occluded-node recall % @{vn} |"
+        "| planner | occlusion: coverage % @{vo} | nodes: coverage % @{vn} | mean 1–{vn} | @{budget} m path | F1 % @{vn} | occluded-node recall % @{vn} | path m @{vn} |"
     );
-    let _ = writeln!(md, "|---|---:|---:|---:|---:|");
+    let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    let anytime = |ts: &[&TrialLine], f: fn(&anytime::Anytime) -> f64| {
+        Stat::of(&ts.iter().filter_map(|t| anytime::Anytime::of(t)).map(|a| f(&a)).collect::<Vec<_>>())
+    };
     for (p, ts) in &nodes {
         let occ = occlusion.iter().find(|(q, _)| q == p).map(|(_, ts)| metric_stat(ts, MetricKey::RoiCoverage, vo));
+        let path = metric_stat(ts, MetricKey::TrajectoryM, vn);
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {:.2} |",
             registry.display_name(p),
             occ.map_or_else(|| "–".to_string(), cell),
             cell(metric_stat(ts, MetricKey::RoiCoverage, vn)),
+            cell(anytime(ts, |a| a.coverage_mean)),
+            cell(anytime(ts, |a| a.coverage_at_path[0])),
             cell(metric_stat(ts, MetricKey::F1, vn)),
             cell(metric_stat(ts, MetricKey::Recall, vn)),
+            path.mean,
         );
     }
     let n_occ = occlusion.iter().map(|(_, ts)| ts.len()).max().unwrap_or(0);
@@ -563,6 +577,11 @@ pub fn run(registry: &PlannerRegistry, args: ReportArgs) -> Result<()> {
         if let Some(text) = readme.as_mut().filter(|t| has_block(t, exp.name())) {
             *text = replace_block(text, exp.name(), &r.summary)?;
             rewritten.push(exp.to_string());
+        }
+        let block = format!("references-{exp}");
+        if let Some(text) = readme.as_mut().filter(|t| has_block(t, &block) && !r.references.is_empty()) {
+            *text = replace_block(text, &block, &r.references)?;
+            rewritten.push(block);
         }
     }
     if let Some(text) = readme.as_mut().filter(|t| has_block(t, "headline")) {
@@ -647,10 +666,39 @@ fn figures(
             y_label: y_label.to_string(),
             curves,
             clamp: percent.then_some((0.0, 100.0)),
+            x_axis: Default::default(),
         };
         metric_figure(&out.join(format!("{experiment}-{}", key.key())), &fig)?;
         written += 1;
     }
+    // Coverage against the camera path: each planner's mean at each view, placed at its mean
+    // path so far.
+    let curves: Vec<Curve> = groups
+        .iter()
+        .map(|(p, ts)| {
+            let views: Vec<(Stat, Stat)> = (0..=max_view)
+                .map(|v| (metric_stat(ts, MetricKey::TrajectoryM, v), metric_stat(ts, MetricKey::RoiCoverage, v)))
+                .filter(|(x, y)| x.mean.is_finite() && y.mean.is_finite())
+                .collect();
+            Curve {
+                label: registry.display_name(p).to_string(),
+                color: palette.colour(p),
+                x: views.iter().map(|(x, _)| x.mean).collect(),
+                mean: views.iter().map(|(_, y)| y.mean).collect(),
+                band: views.iter().map(|(_, y)| (y.mean - y.ci95_half_width(), y.mean + y.ci95_half_width())).collect(),
+            }
+        })
+        .collect();
+    let n = groups.first().map_or(0, |(_, t)| t.len());
+    let fig = MetricFigure {
+        title: format!("ROI coverage against camera path ({experiment}, {n} trials; one point per view)"),
+        y_label: "ROI coverage (%)".into(),
+        curves,
+        clamp: Some((0.0, 100.0)),
+        x_axis: figures::XAxis::PathM,
+    };
+    metric_figure(&out.join(format!("{experiment}-coverage_vs_path")), &fig)?;
+    written += 1;
     // The chosen trial: the same scene for every planner.
     let ran_by_all = |i: usize| groups.iter().all(|(_, ts)| ts.iter().any(|t| t.trial == i));
     let first = groups.first().map(|(_, ts)| ts.as_slice()).unwrap_or(&[]);

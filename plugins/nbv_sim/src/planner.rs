@@ -309,6 +309,32 @@ impl Plugin for PlannerRngPlugin {
     }
 }
 
+/// The scene's ground truth, for an oracle alone: the registry adds [`GroundTruthSeatPlugin`],
+/// which inserts this resource, only for a planner that declares
+/// [`crate::registry::Planner::READS_GROUND_TRUTH`], so no other planner's system can read it.
+/// It cannot be made outside this crate.
+#[derive(Resource, Clone)]
+pub struct GroundTruthSeat(std::sync::Arc<crate::scene::SceneTruth>);
+
+impl GroundTruthSeat {
+    /// The trial's scene: its parts' geometry, its nodes and the target.
+    pub fn truth(&self) -> &crate::scene::SceneTruth {
+        &self.0
+    }
+}
+
+/// Inserts [`GroundTruthSeat`] from the trial's scene once the app runs; the registry adds it
+/// beside an oracle's plugin.
+pub(crate) struct GroundTruthSeatPlugin;
+
+impl Plugin for GroundTruthSeatPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(Startup, |scene: Res<crate::scene::Scene>, mut commands: Commands| {
+            commands.insert_resource(GroundTruthSeat(scene.0.clone()));
+        });
+    }
+}
+
 /// The paper's ascent step size α (§IV-D: 0.065), in m² per bit of mean gain per ROI ray.
 pub const PAPER_STEP_SIZE: f64 = 0.065;
 
@@ -359,6 +385,28 @@ pub fn uniform_in_ball(rng: &mut impl Rng, centre: &Vector3<f64>, radius_m: f64)
     }
 }
 
+/// The lattice of `n` points per axis over V^C (its corners included; x fastest, then y, then
+/// z): the fixed pattern's and the oracle's candidate camera positions.
+pub fn camera_region_lattice(constraints: &ViewConstraints, n: usize) -> Vec<Vector3<f64>> {
+    let (lo, hi) = (constraints.camera_min_m, constraints.camera_max_m);
+    let at = |k: usize, i: usize| {
+        if n > 1 {
+            lo[k] + (hi[k] - lo[k]) * i as f64 / (n - 1) as f64
+        } else {
+            0.5 * (lo[k] + hi[k])
+        }
+    };
+    let mut points = Vec::with_capacity(n * n * n);
+    for iz in 0..n {
+        for iy in 0..n {
+            for ix in 0..n {
+                points.push(Vector3::new(at(0, ix), at(1, iy), at(2, iz)));
+            }
+        }
+    }
+    points
+}
+
 /// The paper's local-candidate radius (§V: 0.1 m): how far from the current p_c and p_t
 /// SamplingNBV and the Random baseline draw their candidates ([`draw_candidate`]).
 pub const PAPER_CANDIDATE_RADIUS_M: f64 = 0.1;
@@ -405,5 +453,11 @@ mod tests {
         assert!(c.check(&p).is_ok());
         let nan = Viewpoint::new(Vector3::new(f64::NAN, 0.0, 0.0), roi.centre_m);
         assert!(c.check(&nan).is_err());
+        // The lattice spans V^C corner to corner, x fastest, and stays inside it.
+        let l = camera_region_lattice(&c, 3);
+        assert_eq!(l.len(), 27);
+        assert_eq!((l[0], l[26]), (c.camera_min_m, c.camera_max_m));
+        assert_eq!(l[1].x, 0.5 * (c.camera_min_m.x + c.camera_max_m.x));
+        assert!(l.iter().all(|p| c.check(&Viewpoint::new(*p, roi.centre_m)).is_ok()));
     }
 }

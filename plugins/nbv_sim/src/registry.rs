@@ -37,6 +37,10 @@ pub trait Planner: Send + Sync + 'static {
     /// The comparisons this planner is the reference of ([`Reference`]): at most one planner
     /// of a registry holds each.
     const REFERENCE_FOR: &'static [Reference] = &[];
+    /// Whether the planner reads the scene's ground truth, through
+    /// [`crate::planner::GroundTruthSeat`]: an oracle, a reference no real planner can be. The
+    /// registry inserts the seat for such a planner alone, and tables mark it.
+    const READS_GROUND_TRUTH: bool = false;
     /// The planner's parameters; its `Default` is the planner's default, and it should reject
     /// unknown fields (`#[serde(deny_unknown_fields)]`) so a typo is an error.
     type Params: Clone + fmt::Debug + PartialEq + Default + Serialize + DeserializeOwned + Send + Sync + 'static;
@@ -81,6 +85,15 @@ pub enum Reference {
     /// The planner whose trajectory length bounds every variant's (GradientNBV: the paper's
     /// shortest path).
     Path,
+    /// The floor: a planner that reads no map and spreads its views over the camera region
+    /// anywhere (the fixed pattern). A planner that does not beat it gains nothing by planning.
+    Floor,
+    /// The floor at the local planners' motion: the fixed pattern limited to their largest move
+    /// per view.
+    LocalFloor,
+    /// The ceiling: a planner that reads the ground truth ([`Planner::READS_GROUND_TRUTH`]) and
+    /// takes each view's largest true gain (the greedy oracle).
+    Ceiling,
 }
 
 /// The parameters of a planner that takes none: written as the planner's bare name.
@@ -161,17 +174,23 @@ impl<P: Planner> ConfiguredPlanner for Configured<P> {
     }
 
     fn add_to(&self, group: PluginGroupBuilder) -> PluginGroupBuilder {
-        let group = group.add(P::plugin(self.params.clone()));
-        match P::SEED_TAG {
-            Some(tag) => group.add(crate::planner::PlannerRngPlugin { tag }),
-            None => group,
+        let mut group = group.add(P::plugin(self.params.clone()));
+        if let Some(tag) = P::SEED_TAG {
+            group = group.add(crate::planner::PlannerRngPlugin { tag });
         }
+        if P::READS_GROUND_TRUTH {
+            group = group.add(crate::planner::GroundTruthSeatPlugin);
+        }
+        group
     }
 
     fn add_to_app(&self, app: &mut App) {
         app.add_plugins(P::plugin(self.params.clone()));
         if let Some(tag) = P::SEED_TAG {
             app.add_plugins(crate::planner::PlannerRngPlugin { tag });
+        }
+        if P::READS_GROUND_TRUTH {
+            app.add_plugins(crate::planner::GroundTruthSeatPlugin);
         }
     }
 }
@@ -206,6 +225,45 @@ impl PlannerChoice {
     pub fn add_to_app(&self, app: &mut App) {
         self.0.add_to_app(app)
     }
+
+    /// What the planner's systems (and their run conditions) may read or write of a world:
+    /// its plugins alone in an empty app, every system's access as Bevy computes it to
+    /// schedule them. Tests ask it which planners can see the ground truth or the map.
+    pub fn world_access(&self) -> WorldAccess {
+        let mut app = App::new();
+        self.add_to_app(&mut app);
+        let mut access = bevy::ecs::query::Access::default();
+        let world = app.world_mut();
+        world.resource_scope(|world, mut schedules: Mut<Schedules>| {
+            for (_, schedule) in schedules.iter_mut() {
+                let systems = &mut schedule.graph_mut().systems;
+                let keys: Vec<_> = systems.iter().map(|(key, _, _)| key).collect();
+                for key in keys {
+                    if let Some(system) = systems.get_mut(key) {
+                        access.extend(system.initialize(world).combined_access());
+                    }
+                    for condition in systems.get_conditions_mut(key).into_iter().flatten() {
+                        access.extend(condition.condition.initialize(world).combined_access());
+                    }
+                }
+            }
+        });
+        WorldAccess { world: std::mem::take(app.world_mut()), access }
+    }
+}
+
+/// What a planner's systems may touch of a world ([`PlannerChoice::world_access`]).
+pub struct WorldAccess {
+    world: World,
+    access: bevy::ecs::query::Access,
+}
+
+impl WorldAccess {
+    /// True when some system of the planner reads (or writes) `T`, a resource or a component.
+    pub fn reads<T: 'static>(&self) -> bool {
+        self.access.has_read_all()
+            || self.world.components().get_id(std::any::TypeId::of::<T>()).is_some_and(|id| self.access.has_read(id))
+    }
 }
 
 impl fmt::Debug for PlannerChoice {
@@ -235,6 +293,8 @@ pub struct PlannerInfo {
     pub runs_by_default: bool,
     /// The comparisons it is the reference of ([`Planner::REFERENCE_FOR`]).
     pub reference_for: &'static [Reference],
+    /// Whether it reads the ground truth: an oracle ([`Planner::READS_GROUND_TRUTH`]).
+    pub reads_ground_truth: bool,
 }
 
 impl PlannerInfo {
@@ -247,6 +307,7 @@ impl PlannerInfo {
             seed_tag: P::SEED_TAG,
             runs_by_default: P::RUNS_BY_DEFAULT,
             reference_for: P::REFERENCE_FOR,
+            reads_ground_truth: P::READS_GROUND_TRUTH,
         }
     }
 }
