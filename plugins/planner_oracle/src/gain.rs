@@ -19,6 +19,13 @@ use nbv_sim::raycast::SceneRaycaster;
 /// beyond it reads as no return.
 const SEARCH_RANGE_FACTOR: f64 = 2.0;
 
+/// The most pixels along an image axis that span no more than `spacing_m` at `distance_m` from
+/// the camera (at least 1): the stride that casts rays `spacing_m` apart there.
+pub fn pixel_stride(intrinsics: &CameraIntrinsics, distance_m: f64, spacing_m: f64) -> u32 {
+    let pixels = spacing_m * intrinsics.fx.min(intrinsics.fy) / distance_m.max(1e-9);
+    (pixels.floor() as u32).max(1)
+}
+
 /// The ROI voxels not yet observed in `grid` that the camera at `view` would observe, counting
 /// the rays of every `stride`-th pixel along each image axis that fall within the ROI's
 /// projection (`stride` 1: every ray of the sensor's image there).
@@ -153,5 +160,14 @@ mod tests {
             assert!(coarse < gain.max(1), "nothing is left to see from the same view: {coarse}");
         }
         assert!(seen[0] > 1000 && seen[1] == 0 && seen[2] > 1000, "{seen:?}");
+    }
+
+    #[test]
+    fn rays_are_spaced_the_same_at_the_roi_whatever_the_image() {
+        let paper = CameraIntrinsics::realsense_l515();
+        assert_eq!(pixel_stride(&paper, 0.35, 0.002), 3);
+        assert_eq!(pixel_stride(&paper, 0.70, 0.002), 1);
+        assert_eq!(pixel_stride(&paper.downscaled(4), 0.35, 0.002), 1);
+        assert_eq!(pixel_stride(&paper, 0.35, 0.0), 1);
     }
 }

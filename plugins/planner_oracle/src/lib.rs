@@ -31,16 +31,18 @@ pub struct GreedyOracle;
 pub struct OracleParams {
     /// Lattice points per axis of V^C: the candidates scored per view are its cube.
     pub lattice_points_per_axis: usize,
-    /// Every `pixel_stride`-th pixel along each image axis casts a ray for the true gain (4:
-    /// rays 2 mm apart at the ROI from 0.35 m, finer than the 3 mm voxels).
-    pub pixel_stride: u32,
+    /// The spacing of the rays that count a candidate's true gain, metres at the ROI centre's
+    /// distance: every k-th pixel along each image axis, k the most pixels that span no more
+    /// than this there (at least 1). The default, 2 mm, is finer than the paper's 3 mm voxels:
+    /// every 3rd pixel of the paper's camera from 0.35 m, every pixel at the learning preset.
+    pub ray_spacing_m: f64,
     /// Candidates tried, best first, before the camera stays where it is.
     pub tries: usize,
 }
 
 impl Default for OracleParams {
     fn default() -> Self {
-        Self { lattice_points_per_axis: 7, pixel_stride: 4, tries: 20 }
+        Self { lattice_points_per_axis: 7, ray_spacing_m: 0.002, tries: 20 }
     }
 }
 
@@ -66,9 +68,7 @@ impl Planner for GreedyOracle {
                 format!("must be at least 2 (V^C's corners), got {}", params.lattice_points_per_axis),
             ));
         }
-        if params.pixel_stride == 0 {
-            return Err(ConfigError::new("pixel_stride", "must be at least 1, got 0"));
-        }
+        ConfigError::require_positive("ray_spacing_m", params.ray_spacing_m)?;
         let candidates = params.lattice_points_per_axis.pow(3);
         if params.tries == 0 || params.tries > candidates {
             return Err(ConfigError::new(
@@ -113,7 +113,10 @@ fn plan_oracle(
     let scene = &truth.truth().raycaster;
     let gains: Vec<usize> = candidates
         .par_iter()
-        .map(|v| gain::true_roi_gain(scene, &perception.grid, &sensor.intrinsics, v, params.pixel_stride))
+        .map(|v| {
+            let stride = gain::pixel_stride(&sensor.intrinsics, (v.target_m - v.camera_m).norm(), params.ray_spacing_m);
+            gain::true_roi_gain(scene, &perception.grid, &sensor.intrinsics, v, stride)
+        })
         .collect();
     debug!("oracle: {} candidates scored in {:.0} ms", candidates.len(), started.elapsed().as_secs_f64() * 1e3);
     let mut order: Vec<usize> = (0..candidates.len()).collect();
@@ -136,7 +139,7 @@ mod tests {
         assert!(GreedyOracle::validate(&OracleParams::default()).is_ok());
         for bad in [
             OracleParams { lattice_points_per_axis: 1, ..Default::default() },
-            OracleParams { pixel_stride: 0, ..Default::default() },
+            OracleParams { ray_spacing_m: 0.0, ..Default::default() },
             OracleParams { tries: 400, ..Default::default() },
         ] {
             assert!(GreedyOracle::validate(&bad).is_err(), "{bad:?}");
