@@ -239,9 +239,9 @@ fn every_relative_link_and_image_exists() {
     assert!(missing.is_empty(), "links to nothing:\n{}", missing.join("\n"));
 }
 
-/// The workspace's crates in dependency order, each with its description and the workspace
-/// crates it depends on, read from the manifests.
-fn crate_table() -> String {
+/// The workspace's crates (the app first, then `plugins/*` by name): name, description and
+/// every dependency's name, read from the manifests.
+fn crates() -> Vec<(String, String, Vec<String>)> {
     let manifest = std::fs::read_to_string(root().join("Cargo.toml")).unwrap();
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(root().join("plugins"))
         .unwrap()
@@ -265,7 +265,13 @@ fn crate_table() -> String {
             .collect();
         (field("name"), field("description"), deps)
     };
-    let crates: Vec<(String, String, Vec<String>)> = dirs.iter().map(|d| read(d)).collect();
+    assert!(manifest.contains("members = [\"plugins/*\"]"), "the workspace's members are plugins/*");
+    dirs.iter().map(|d| read(d)).collect()
+}
+
+/// The crates' table: each with its description and the workspace crates it depends on.
+fn crate_table() -> String {
+    let crates = crates();
     let names: Vec<String> = crates.iter().map(|c| c.0.clone()).collect();
     let mut md = String::from("| crate | what it is | depends on (this workspace) |\n|---|---|---|\n");
     for (name, description, deps) in &crates {
@@ -276,7 +282,31 @@ fn crate_table() -> String {
             if ours.is_empty() { "–".into() } else { ours.join(", ") }
         ));
     }
-    assert!(manifest.contains("members = [\"plugins/*\"]"), "the workspace's members are plugins/*");
+    md
+}
+
+/// The crates' dependency graph as a Mermaid flowchart (GitHub draws it): the app's crates (the
+/// app and those over it), the Bevy plugins and the pure crates, without Bevy, apart, and an
+/// arrow from each crate to each workspace crate it depends on.
+fn crate_graph() -> String {
+    let crates = crates();
+    let names: Vec<String> = crates.iter().map(|c| c.0.clone()).collect();
+    let group = |members: Vec<&String>| members.iter().map(|n| format!("    {n}\n")).collect::<String>();
+    let uses_bevy = |deps: &[String]| deps.iter().any(|d| d == "bevy" || d == "bevy_rapier3d");
+    let app = |c: &(String, String, Vec<String>)| c.0 == "nbv" || c.2.iter().any(|d| d == "nbv");
+    let apps: Vec<&String> = crates.iter().filter(|c| app(c)).map(|c| &c.0).collect();
+    let pure: Vec<&String> = crates.iter().filter(|c| !app(c) && !uses_bevy(&c.2)).map(|c| &c.0).collect();
+    let plugins: Vec<&String> = crates.iter().filter(|c| !app(c) && uses_bevy(&c.2)).map(|c| &c.0).collect();
+    let mut md = String::from("```mermaid\nflowchart LR\n");
+    md.push_str(&format!("  subgraph app [\"the app\"]\n{}  end\n", group(apps)));
+    md.push_str(&format!("  subgraph bevy [\"Bevy plugins\"]\n{}  end\n", group(plugins)));
+    md.push_str(&format!("  subgraph pure [\"pure crates, no Bevy\"]\n{}  end\n", group(pure)));
+    for (name, _, deps) in &crates {
+        for d in deps.iter().filter(|d| names.contains(d)) {
+            md.push_str(&format!("  {name} --> {d}\n"));
+        }
+    }
+    md.push_str("```\n");
     md
 }
 
@@ -312,6 +342,7 @@ fn the_architecture_page_lists_the_crates_and_the_schedule_as_they_are() {
     let path = root().join("docs/architecture.md");
     let text = std::fs::read_to_string(&path).unwrap();
     let text = replace_generated(&text, "crates", &crate_table());
+    let text = replace_generated(&text, "crate-graph", &crate_graph());
     let text = replace_generated(&text, "schedule", &schedule_table());
     check_generated(&path, &text);
 }
@@ -325,4 +356,31 @@ fn the_word_splitter_and_the_extraction_behave() {
     let text = "see `nbv run --views 5` and\n```sh\nnbv report a.jsonl   # the tables\n```\n";
     assert_eq!(quoted_commands(text), ["nbv run --views 5", "nbv report a.jsonl"]);
     assert!(nbv_lab::cli::check_args(["nbv", "run", "--viewz", "3"]).is_err());
+}
+
+/// The words of `text` that read as an abbreviated or full commit hash: 7 to 40 lowercase hex
+/// digits, with at least one digit and one letter.
+fn commit_like_words(text: &str) -> Vec<&str> {
+    text.split(|c: char| !c.is_ascii_alphanumeric())
+        .filter(|w| {
+            (7..=40).contains(&w.len())
+                && w.chars().all(|c| c.is_ascii_digit() || ('a'..='f').contains(&c))
+                && w.chars().any(|c| c.is_ascii_digit())
+                && w.chars().any(|c| c.is_ascii_alphabetic())
+        })
+        .collect()
+}
+
+/// User pages say how to use the software and what it gives; which commit measured what is the
+/// notebook's (docs/notes).
+#[test]
+fn no_user_page_names_a_commit() {
+    assert_eq!(commit_like_words("rerun at 5562c25, since 06f453e; not 1048576 or deadbeef"), ["5562c25", "06f453e"]);
+    let mut pages = user_pages();
+    pages.push(root().join("python/README.md"));
+    for page in pages {
+        let text = std::fs::read_to_string(&page).unwrap();
+        let found = commit_like_words(&text);
+        assert!(found.is_empty(), "{} names commits {found:?}: move what they date to docs/notes/", page.display());
+    }
 }

@@ -358,3 +358,18 @@ fn a_results_line_replays_bit_for_bit() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(!String::from_utf8_lossy(&out.stderr).contains("unreadable"), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+/// `nbv scenes --gallery` draws one captioned tile per scene group: the occlusion scene's four
+/// sides in one row of the camera's image binned by 4 (240 × 135) under a caption strip.
+#[test]
+fn the_scene_gallery_has_a_tile_per_scene() {
+    let dir = scratch_dir("gallery");
+    let path = dir.join("occlusion.png");
+    let out = run(&["scenes", "occlusion", "--quick", "--gallery", path.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    let (w, h) =
+        (u32::from_be_bytes(bytes[16..20].try_into().unwrap()), u32::from_be_bytes(bytes[20..24].try_into().unwrap()));
+    assert_eq!((w, h), (4 * 240, 135 + 24));
+}

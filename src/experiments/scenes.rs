@@ -33,6 +33,10 @@ pub struct ScenesArgs {
     /// Also write what the camera sees at view 0 as PNG images (`<scene>-trial<N>.png`) here.
     #[arg(long, value_name = "DIR")]
     pub images: Option<std::path::PathBuf>,
+    /// Also write one PNG of every scene group at view 0 here (the first trial of each plant
+    /// or occluder side, what the camera sees, a quarter of its size, named): the scene gallery.
+    #[arg(long, value_name = "PATH")]
+    pub gallery: Option<std::path::PathBuf>,
     #[command(flatten)]
     pub scenes: SceneArgs,
 }
@@ -92,6 +96,90 @@ pub fn run(args: ScenesArgs) -> Result<()> {
     }
     let all: Vec<&StartView> = views.iter().collect();
     line("**all**", &all);
+    if let Some(path) = &args.gallery {
+        write_gallery(path, args.which, n, args.seed, args.quick, &scenes)?;
+        println!("wrote the scene gallery to {}", path.display());
+    }
+    Ok(())
+}
+
+/// The gallery's tiles per row.
+const GALLERY_COLUMNS: usize = 4;
+/// The gallery's images are the camera's, binned by this factor.
+const GALLERY_BINNING: u32 = 4;
+/// Height of each tile's caption strip, pixels.
+const GALLERY_CAPTION_PX: u32 = 24;
+
+/// Writes one PNG of the first trial of each scene group at view 0, in trial order, each
+/// captioned with its group and trial.
+fn write_gallery(
+    path: &std::path::Path,
+    kind: ExperimentKind,
+    n: usize,
+    seed: u64,
+    quick: bool,
+    scenes: &Scenes,
+) -> Result<()> {
+    use plotters::prelude::*;
+    let mut firsts: Vec<(String, usize)> = Vec::new();
+    for t in 0..n {
+        let group = trial_config(kind, t, seed, quick, scenes).scene.short_name();
+        if !firsts.iter().any(|(g, _)| *g == group) {
+            firsts.push((group, t));
+        }
+    }
+    let tiles: Vec<(String, usize, nbv_core::camera::CameraIntrinsics, Vec<[u8; 3]>)> = firsts
+        .into_par_iter()
+        .map(|(group, t)| {
+            let config = trial_config(kind, t, seed, quick, scenes);
+            let truth = nbv_sim::scene::SceneTruth::build(&config)?;
+            let camera = config.camera.downscaled(GALLERY_BINNING);
+            let frame = nbv_sim::sensor::render_frame(
+                &truth.raycaster,
+                &camera,
+                &truth.start_view.pose(),
+                &nbv_sim::sensor::DepthNoise::NONE,
+                0,
+            );
+            Ok((group, t, camera, frame.color))
+        })
+        .collect::<Result<_>>()?;
+    let Some((_, _, camera, _)) = tiles.first() else { anyhow::bail!("no scenes to draw") };
+    let (tw, th) = (camera.width, camera.height);
+    let cols = GALLERY_COLUMNS.min(tiles.len()) as u32;
+    let rows = tiles.len().div_ceil(GALLERY_COLUMNS) as u32;
+    let (w, h) = (cols * tw, rows * (th + GALLERY_CAPTION_PX));
+    let mut pixels = vec![255u8; (w * h * 3) as usize];
+    for (i, (_, _, _, color)) in tiles.iter().enumerate() {
+        let (x0, y0) = ((i as u32 % cols) * tw, (i as u32 / cols) * (th + GALLERY_CAPTION_PX) + GALLERY_CAPTION_PX);
+        for y in 0..th {
+            for x in 0..tw {
+                let at = (((y0 + y) * w + x0 + x) * 3) as usize;
+                pixels[at..at + 3].copy_from_slice(&color[(y * tw + x) as usize]);
+            }
+        }
+    }
+    crate::report::figures::register_font();
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
+        let style = TextStyle::from((crate::report::figures::FONT, 15).into_font()).color(&BLACK);
+        for (i, (group, t, _, _)) in tiles.iter().enumerate() {
+            let (x0, y0) = ((i as u32 % cols) * tw, (i as u32 / cols) * (th + GALLERY_CAPTION_PX));
+            root.draw(&Text::new(format!("{group} (trial {t})"), (x0 as i32 + 6, y0 as i32 + 4), style.clone()))
+                .map_err(|e| anyhow::anyhow!("drawing failed: {e}"))?;
+        }
+        root.present().map_err(|e| anyhow::anyhow!("drawing failed: {e}"))?;
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let file = std::fs::File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header()
+        .and_then(|mut writer| writer.write_image_data(&pixels))
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
 

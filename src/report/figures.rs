@@ -10,14 +10,14 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 /// The embedded font's family name (plotters resolves `sans-serif` to the registered face).
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 /// Width of the legend strip, pixels.
 const LEGEND_W: u32 = 190;
 /// Silhouette cell of the plant outline, metres.
 const OUTLINE_CELL_M: f64 = 0.004;
 
 /// Registers DejaVu Sans with plotters' text renderer (once per process).
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // The embedded face is a valid TrueType font; a failure here would be a packaging bug.

@@ -80,7 +80,13 @@ fn comparison_table(registry: &PlannerRegistry, rows: &[(TrialResult, f64)]) -> 
             if t.robot.enabled { "on the arm" } else { "free" }
         ));
     }
-    out.push_str("planner       coverage %      F1 %           target found  path_m  calls  wall_s\n");
+    // The planner column is as wide as its longest name (at least 12).
+    let name_w =
+        rows.iter().map(|(r, _)| registry.display_name(&r.trial.planner.name).chars().count()).fold(12, usize::max);
+    out.push_str(&format!(
+        "{:<name_w$}  coverage %      F1 %           target found  path_m  calls  wall_s\n",
+        "planner"
+    ));
     for (result, seconds) in rows {
         let (Some(first), Some(last)) = (result.views.first(), result.views.last()) else { continue };
         let found = match result.views.iter().find(|v| v.target_detected) {
@@ -89,7 +95,7 @@ fn comparison_table(registry: &PlannerRegistry, rows: &[(TrialResult, f64)]) -> 
             None => "never".to_string(),
         };
         out.push_str(&format!(
-            "{:<12}  {:>5.1} → {:>5.1}   {:>5.1} → {:>5.1}   {:>12}  {:>6.2}  {:>5}  {:>6.1}{}\n",
+            "{:<name_w$}  {:>5.1} → {:>5.1}   {:>5.1} → {:>5.1}   {:>12}  {:>6.2}  {:>5}  {:>6.1}{}\n",
             registry.display_name(&result.trial.planner.name),
             first.roi_coverage,
             last.roi_coverage,

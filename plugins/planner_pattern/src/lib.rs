@@ -72,7 +72,7 @@ impl Default for LocalPatternParams {
 
 impl Planner for LocalPattern {
     const NAME: &'static str = "pattern_local";
-    const DISPLAY_NAME: &'static str = "FixedPattern, 0.1 m moves";
+    const DISPLAY_NAME: &'static str = "FixedPattern 0.1 m";
     const SUMMARY: &'static str =
         "Map-blind floor at the local planners' motion: each move of at most 0.1 m, away from the views taken; no utility call";
     const SEED_TAG: Option<u64> = None;
