@@ -30,7 +30,7 @@ struct Cli {
 enum Command {
     /// Run one trial, print its per-view table and record it to Rerun.
     Run(RunArgs),
-    /// Run several planners (by default the four of the experiments) on one and the same
+    /// Run several planners (by default those the experiments run) on one and the same
     /// trial and print them side by side; records nothing.
     Compare(compare::CompareArgs),
     /// Measure fusion, utility + gradient and rendering on this machine as one JSON line, or
