@@ -18,6 +18,7 @@ use nalgebra::Vector3;
 
 pub(crate) use crate::planners::Palette;
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
+use nbv_sim::registry::Reference;
 
 use crate::experiments::{ExperimentKind, TrialLine};
 use crate::report::figures::{
@@ -330,6 +331,23 @@ pub fn tables(
     }
     if !crate::report::paper::table(experiment).is_empty() {
         let _ = writeln!(md, "The paper's value (Burusa et al., ICRA 2024) in parentheses where it reports one.\n");
+    }
+    let marks: Vec<String> = groups
+        .iter()
+        .filter_map(|(p, _)| {
+            let info = registry.get(p)?;
+            let role = if info.reads_ground_truth {
+                "reads the ground truth: a ceiling, not a planner"
+            } else if info.reference_for.iter().any(|r| matches!(r, Reference::Floor | Reference::LocalFloor)) {
+                "reads no map: a floor"
+            } else {
+                return None;
+            };
+            Some(format!("{} {role}", info.display_name))
+        })
+        .collect();
+    if !marks.is_empty() {
+        let _ = writeln!(md, "References: {}.\n", marks.join("; "));
     }
     let mut csv = csv::Writer::from_writer(Vec::new());
     csv.write_record(["experiment", "planner", "metric", "view", "mean", "se", "n", "paper"])?;
@@ -691,7 +709,7 @@ fn figures(
         .collect();
     let n = groups.first().map_or(0, |(_, t)| t.len());
     let fig = MetricFigure {
-        title: format!("ROI coverage against camera path ({experiment}, {n} trials; one point per view)"),
+        title: format!("ROI coverage against path ({experiment}, {n} trials)"),
         y_label: "ROI coverage (%)".into(),
         curves,
         clamp: Some((0.0, 100.0)),
