@@ -80,18 +80,20 @@ impl Anytime {
     }
 }
 
+/// How a column reads its value from a trial (`None` where the trial has none).
+type ReadTrial = Box<dyn Fn(&TrialLine) -> Option<f64>>;
+
 /// A measure of the references tables: its column heading, its short name in the paired
 /// table, and how to read it from a trial.
 struct Column {
     head: String,
     short: String,
-    read: Box<dyn Fn(&TrialLine) -> Option<f64>>,
+    read: ReadTrial,
 }
 
 fn columns(last: usize) -> Vec<Column> {
     let at_last = move |f: fn(&nbv_sim::ViewRecord) -> f64| move |t: &TrialLine| t.views.get(last).map(f);
-    let column =
-        |head: String, short: String, read: Box<dyn Fn(&TrialLine) -> Option<f64>>| Column { head, short, read };
+    let column = |head: String, short: String, read: ReadTrial| Column { head, short, read };
     let mut c = vec![
         column(format!("coverage % @{last}"), format!("cov @{last}"), Box::new(at_last(|v| v.roi_coverage))),
         column(format!("F1 % @{last}"), format!("F1 @{last}"), Box::new(at_last(|v| v.f1))),
