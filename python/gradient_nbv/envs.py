@@ -406,6 +406,14 @@ class TargetedNodeEnv(gym.Env):
             raise gym.error.ResetNeeded("call reset() first")
         return self._world.trial.utility(viewpoint, objective, gradient, prior_margin_m)
 
+    def proposal(self, action: Any) -> Viewpoint:
+        """The viewpoint ``action`` names at the view just taken, without taking it (checked as
+        :meth:`step` checks it: shape, dtype, finiteness)."""
+        if self._world.trial is None or self._world.trial.state is None:
+            raise gym.error.ResetNeeded("call reset() first")
+        camera, target = self._world.proposal(action)
+        return Viewpoint(tuple(camera), tuple(target))  # type: ignore[arg-type]
+
     def as_planner(self, policy: Any) -> Any:
         """A planner for :func:`gradient_nbv.run_experiment` that asks ``policy(observation) -> action``.
 
