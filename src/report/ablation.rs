@@ -212,12 +212,13 @@ fn paired_table(
     let seeds: Vec<String> = seeds.iter().map(u64::to_string).collect();
     let _ = writeln!(
         md,
-        "Paired per-trial differences on the node experiment (experiment seeds {}; mean ± standard \
+        "Paired per-trial differences on the node experiment (experiment {} {}; mean ± standard \
          error in points): coverage and F1 from {c}, occluded-node recall from the better \
          baseline at that view ({p} or {c}, whichever has the higher mean); path: \
          mean trajectory after view {last} over {p}'s, and the paired path minus \
-         {NODE_PATH_FACTOR} × {p}'s in mm (the path target holds when it is at most one \
-         standard error above 0).\n",
+         {NODE_PATH_FACTOR} × {p}'s in mm (at most one standard error above 0: a path within \
+         {NODE_PATH_FACTOR} × {p}'s).\n",
+        if seeds.len() == 1 { "seed" } else { "seeds" },
         seeds.join(" and ")
     );
     let views: Vec<usize> = (1..=last).collect();
