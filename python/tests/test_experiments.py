@@ -100,7 +100,9 @@ def test_ctrl_c_returns_promptly_and_keeps_the_results_written(tmp_path):
         "except KeyboardInterrupt:\n"
         "    sys.exit(42)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", script])
+    # From a directory outside the source tree: `python -c` puts its working directory first on
+    # the path, and python/ holds the package's source without its native module.
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=tmp_path)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (out.exists() and out.read_text().count("\n") >= 1):
         time.sleep(0.05)
