@@ -126,15 +126,7 @@ fn columns(last: usize) -> Vec<Column> {
 
 /// The mean ± standard error of `a − b` over the trials both ran (paired by seed and trial).
 pub fn paired(a: &[&TrialLine], b: &[&TrialLine], read: impl Fn(&TrialLine) -> Option<f64>) -> Stat {
-    let by_trial: BTreeMap<(u64, bool, usize), &TrialLine> =
-        b.iter().map(|t| ((t.seed, t.quick, t.trial), *t)).collect();
-    let d: Vec<f64> = a
-        .iter()
-        .filter_map(|t| {
-            let other = by_trial.get(&(t.seed, t.quick, t.trial))?;
-            Some(read(t)? - read(other)?)
-        })
-        .collect();
+    let d: Vec<f64> = matched(a, b).into_iter().filter_map(|(t, other)| Some(read(t)? - read(other)?)).collect();
     Stat::of(&d)
 }
 
@@ -212,8 +204,9 @@ pub fn tables(registry: &PlannerRegistry, experiment: ExperimentKind, groups: &[
             if let Some((oracle, refs)) = ceiling {
                 let gain = |t: &TrialLine| Some(t.views.get(last)?.roi_coverage - t.views.first()?.roi_coverage);
                 // The ratio of the mean gains over the same trials (those both ran).
-                let mine: Vec<f64> = matched(ts, refs).into_iter().filter_map(|(a, _)| gain(a)).collect();
-                let its: Vec<f64> = matched(ts, refs).into_iter().filter_map(|(_, b)| gain(b)).collect();
+                let pairs = matched(ts, refs);
+                let mine: Vec<f64> = pairs.iter().filter_map(|(a, _)| gain(a)).collect();
+                let its: Vec<f64> = pairs.iter().filter_map(|(_, b)| gain(b)).collect();
                 let share = Stat::of(&mine).mean / Stat::of(&its).mean;
                 cells.push(if p == &oracle || !share.is_finite() {
                     "–".into()
