@@ -93,7 +93,7 @@ fn a_planner_plugin_may_come_before_the_sim() {
     let mut app = App::new();
     app.add_plugins(MinimalPlugins);
     nbv_lab::planners::builtin().resolve(&config.planner).unwrap().add_to_app(&mut app);
-    app.add_plugins((nbv_sim::NbvSimPlugin::new(config).unwrap(), nbv_sim::FreeCameraPlugin));
+    app.add_plugins((nbv_sim::NbvSimPlugins::new(config).unwrap(), nbv_sim::FreeCameraPlugin));
     let (_, result) = nbv_sim::run_trial(&mut app);
     let result = result.expect("the trial ends with a result");
     assert_eq!(serde_json::to_value(&result.views).unwrap(), serde_json::to_value(&expected.views).unwrap());

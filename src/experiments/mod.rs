@@ -724,7 +724,7 @@ mod reach_tests {
             let mut unreachable = Vec::new();
             for t in 0..trial_count(kind, false, &NodePlants::Presets) {
                 let cfg = trial_config(kind, t, 0, false, &Scenes::default());
-                let sim = nbv_sim::NbvSimPlugin::new(cfg.clone()).unwrap();
+                let sim = nbv_sim::NbvSimPlugins::new(cfg.clone()).unwrap();
                 if let Err(e) = nbv_robot::ArmPlugin::new(&cfg.robot, sim.scene()) {
                     unreachable.push(format!("{kind:?} trial {t}: {e}"));
                 }

@@ -16,13 +16,13 @@ use nbv_rerun::RerunRecorderPlugin;
 use nbv_robot::ArmPlugin;
 use nbv_sim::config::TrialConfig;
 use nbv_sim::registry::{PlannerChoice, PlannerRegistry};
-use nbv_sim::{NbvSimPlugin, StopSignal, TrialResult};
+use nbv_sim::{NbvSimPlugins, StopSignal, TrialResult};
 
 /// One trial's simulation as a plugin group: the sim, the arm when it carries the camera, the
 /// configured planner and, when recording, the Rerun recorder.
 pub struct TrialPlugins {
     /// Scene, sensor, detector, perception, motion and evaluation.
-    pub sim: NbvSimPlugin,
+    pub sim: NbvSimPlugins,
     /// The arm carrying the camera (`None`: the free camera).
     pub arm: Option<ArmPlugin>,
     /// The planner and its parameters.
@@ -33,7 +33,7 @@ pub struct TrialPlugins {
 
 impl PluginGroup for TrialPlugins {
     fn build(self) -> bevy::app::PluginGroupBuilder {
-        let mut group = bevy::app::PluginGroupBuilder::start::<Self>().add(self.sim);
+        let mut group = bevy::app::PluginGroupBuilder::start::<Self>().add_group(self.sim);
         // The camera's carrier: the arm, or the free camera.
         group = match self.arm {
             Some(arm) => group.add(arm),
@@ -194,7 +194,7 @@ pub fn prepare_with(
     stop: Arc<AtomicBool>,
 ) -> crate::Result<PreparedTrial> {
     let planner = resolve_planner(planners, &mut config)?;
-    let sim = NbvSimPlugin::new(config).context("the trial configuration is not valid")?;
+    let sim = NbvSimPlugins::new(config).context("the trial configuration is not valid")?;
     let cfg = sim.config().clone();
     let arm = if cfg.robot.enabled {
         Some(ArmPlugin::new(&cfg.robot, sim.scene()).context("cannot set up the arm")?)

@@ -17,7 +17,7 @@ use nbv_robot::ArmPlugin;
 use nbv_scan::{prepare_scan, ScanPlugin, ScanReport, ScanSettings, VisitEnd};
 use nbv_sim::config::{SceneSpec, TargetNode, TrialConfig};
 use nbv_sim::registry::PlannerChoice;
-use nbv_sim::{NbvSimPlugin, StopSignal};
+use nbv_sim::{NbvSimPlugins, StopSignal};
 
 use crate::cli::{Finished, MeshFrameArgs};
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
@@ -250,7 +250,7 @@ fn scan_on_this_thread(
     let (record, log_images) = (&options.record, options.log_images);
     let started = Instant::now();
     let (scene, scan): (_, ScanPlugin) = prepare_scan(&config, settings).context("the scan is not valid")?;
-    let sim = NbvSimPlugin::with_scene(config.clone(), scene)
+    let sim = NbvSimPlugins::with_scene(config.clone(), scene)
         .context("the scan's trial configuration is not valid")?
         .without_trial_evaluation();
     let arm = if config.robot.enabled {
@@ -262,7 +262,7 @@ fn scan_on_this_thread(
     let recording = trial::open_recording(record, &name)?;
     let mut app = App::new();
     app.add_plugins(MinimalPlugins);
-    let mut group = bevy::app::PluginGroupBuilder::start::<ScanGroup>().add(sim);
+    let mut group = bevy::app::PluginGroupBuilder::start::<ScanGroup>().add_group(sim);
     group = match arm {
         Some(arm) => group.add(arm),
         None => group.add(nbv_sim::FreeCameraPlugin),

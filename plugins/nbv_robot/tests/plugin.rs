@@ -10,7 +10,7 @@ use nbv_robot::{Arm, ArmLink, ArmPlugin, ArmState};
 use nbv_sim::config::TrialConfig;
 use nbv_sim::convert::to_isometry;
 use nbv_sim::planner::{planning_needed, PlannerOutput, Reachability};
-use nbv_sim::{CurrentView, NbvSet, NbvSimPlugin, PlannerSystems, SensorCamera, TrialResult, ViewTick};
+use nbv_sim::{CurrentView, NbvSet, NbvSimPlugins, PlannerSystems, SensorCamera, TrialResult, ViewTick};
 
 /// Slides the camera 3 cm along +y per view, looking at the same point.
 fn slide(view: Single<&CurrentView>, reach: Res<Reachability>, mut out: ResMut<PlannerOutput>) {
@@ -23,7 +23,7 @@ fn slide(view: Single<&CurrentView>, reach: Res<Reachability>, mut out: ResMut<P
 fn links_follow_forward_kinematics_while_the_arm_moves_between_views() {
     let mut cfg = TrialConfig::default_plant();
     cfg.views = 3;
-    let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
+    let sim = NbvSimPlugins::new(cfg.clone()).unwrap();
     let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
     let mut app = App::new();
     app.add_plugins(MinimalPlugins).add_plugins(sim).add_plugins(arm);
@@ -96,7 +96,7 @@ fn ticks_in_which_the_arm_touches_a_scene_part_are_counted() {
     let run = |with_part: bool| {
         let mut cfg = TrialConfig::default_plant();
         cfg.views = 2;
-        let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
+        let sim = NbvSimPlugins::new(cfg.clone()).unwrap();
         let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
         let elbow = arm.planner().link_poses_world(&arm.start_joints())[3].translation.vector;
         let mut app = App::new();
@@ -127,7 +127,7 @@ fn ticks_in_which_the_arm_touches_a_scene_part_are_counted() {
 fn the_views_the_arm_can_hold_are_the_same_from_every_start() {
     let mut cfg = TrialConfig::default_plant();
     cfg.views = 3;
-    let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
+    let sim = NbvSimPlugins::new(cfg.clone()).unwrap();
     let target = sim.scene().roi.centre_m;
     let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
     let mut app = App::new();
@@ -169,7 +169,7 @@ fn the_scene_is_spawned_before_the_arm_whatever_else_starts_up() {
     // whatever other start-up systems there are.
     let cfg = TrialConfig::default_plant();
     for arm_first in [false, true] {
-        let sim = NbvSimPlugin::new(cfg.clone()).unwrap();
+        let sim = NbvSimPlugins::new(cfg.clone()).unwrap();
         let arm = ArmPlugin::new(&cfg.robot, sim.scene()).unwrap();
         let mut app = App::new();
         app.add_plugins(MinimalPlugins);

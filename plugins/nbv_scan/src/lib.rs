@@ -39,7 +39,7 @@
 //! The plugin is the supervisor of [`nbv_sim`]'s loop: it plans in [`nbv_sim::SupervisorSystems`] and
 //! suspends the planner plugin ([`nbv_sim::planner::PlannerSuspended`]) on the views it takes itself, evaluates
 //! each view against the plant's ground truth, and ends the run. Add it beside
-//! [`nbv_sim::NbvSimPlugin`] built with [`prepare_scan`]'s scene and without the trial's
+//! [`nbv_sim::NbvSimPlugins`] built with [`prepare_scan`]'s scene and without the trial's
 //! evaluation; the planner plugin is optional (without one the scan is the sweep alone).
 //!
 //! Modules: the settings, the state the supervisor keeps, which nodes count and can be seen, the

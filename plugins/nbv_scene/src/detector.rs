@@ -250,6 +250,7 @@ fn footprint(
 
 /// Simulated Mask R-CNN: detects a node when enough of it is visible, with a noisy score, a small
 /// class-confusion probability and noisy mask edges, all seeded.
+#[derive(Clone, Debug)]
 pub struct SimulatedDetector {
     params: SimulatedDetectorParams,
     seed: u64,

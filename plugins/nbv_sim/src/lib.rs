@@ -20,25 +20,42 @@ use std::sync::Arc;
 use bevy::prelude::*;
 
 pub mod convert;
-mod pipeline;
+mod detect;
+mod evaluate;
+mod fuse;
+mod motion;
+mod plan;
 pub mod planner;
 pub mod profile;
 pub mod registry;
 pub mod scene;
+mod score;
+mod sense;
+mod track;
+mod trial_log;
 
 pub use nbv_scene::{
     config, detector, planner_spec, plant, plant_file, raster, raycast, sensor, ConfigError, SimError,
 };
 
-pub use pipeline::{
-    tracks_in, view_tick, CurrentView, DetectionsThisView, GainImageWanted, MoveArrived, MoveInFlight, MoveRefused,
-    MoveRequested, NodeVisibilityThisView, Perception, Refusal, SceneContact, SensorCamera, SensorFrame, TrackedNode,
-    TrackedNodes, TrackerSettings, TrialLog, TrialResult, TrialWarning, ViewRecord, ViewScoring, ViewTick, ViewUtility,
+pub use detect::{DetectPlugin, DetectionsThisView, NodeVisibilityThisView};
+pub use evaluate::{EvaluatePlugin, ViewRecord};
+pub use fuse::{FusePlugin, Perception};
+pub use motion::{
+    view_tick, FreeCameraPlugin, MotionPlugin, MoveArrived, MoveInFlight, MoveRefused, MoveRequested, SceneContact,
+    ViewTick,
 };
+pub use plan::PlanPlugin;
+pub use score::{GainImageWanted, ScorePlugin, ViewScoring, ViewUtility};
+pub use sense::{CurrentView, SensePlugin, SensorCamera, SensorFrame};
+pub use track::{tracks_in, TrackPlugin, TrackedNode, TrackedNodes, TrackerSettings};
+pub use trial_log::{Refusal, TrialLog, TrialResult, TrialWarning};
+
+use bevy::app::PluginGroupBuilder;
 
 use config::TrialConfig;
 use detector::{Detector, SimulatedDetector, SimulatedDetectorParams};
-use planner::{PlannerOutput, Reachability, ViewConstraints};
+use planner::ViewConstraints;
 use scene::{Scene, SceneTruth};
 
 /// The per-tick stages, run in this order every tick; `Sense` to `Evaluate` only on view ticks.
@@ -143,52 +160,43 @@ pub fn run_trial(app: &mut App) -> (AppExit, Option<TrialResult>) {
     (exit, app.world_mut().remove_resource::<TrialResult>())
 }
 
-/// The free camera as the camera's carrier: it jumps straight to each requested viewpoint in
-/// one tick (no reach limits, no collisions). Add it, or a robot's carrier plugin that answers
-/// [`MoveRequested`] with [`MoveArrived`] or [`MoveRefused`] (as `nbv_robot::ArmPlugin` does),
-/// beside [`NbvSimPlugin`]: exactly one carrier per trial. A carrier also places the camera
-/// entity ([`SensorCamera`]): the free camera writes its `Transform` at each view it reaches;
-/// the arm parents it to its optical frame, so it rides along between views.
-pub struct FreeCameraPlugin;
-
-impl Plugin for FreeCameraPlugin {
-    fn build(&self, app: &mut App) {
-        // The free camera has no parent: its `Transform` is its pose in the world, put at each
-        // view it reaches (a robot's carrier parents the camera to its optical frame instead).
-        app.add_systems(Update, pipeline::teleport_camera.in_set(NbvSet::Move).in_set(CarrierSystems))
-            .add_systems(Update, pipeline::place_camera.in_set(NbvSet::Move).after(pipeline::complete_move));
-    }
-}
-
-/// The simulation: scene, sensor, detector, perception, motion and evaluation for one trial.
+/// The simulation of one trial, one plugin per stage: [`SensePlugin`], the trial's core (its
+/// sets, settings, scene, log and warnings), [`MotionPlugin`], [`FusePlugin`], [`TrackPlugin`],
+/// [`DetectPlugin`], [`ScorePlugin`], [`PlanPlugin`] and, unless left out, [`EvaluatePlugin`].
 ///
 /// Add exactly one planner plugin and one carrier ([`FreeCameraPlugin`] or a robot's) besides
 /// it: the planner fills [`NbvSet::Plan`], the carrier moves the camera in [`CarrierSystems`].
-pub struct NbvSimPlugin {
+pub struct NbvSimPlugins {
     config: TrialConfig,
     scene: Arc<SceneTruth>,
+    fuse: FusePlugin,
+    detect: DetectPlugin,
     trial_evaluation: bool,
 }
 
-impl NbvSimPlugin {
-    /// Validates the configuration and builds the scene, so that bad input fails here, before
-    /// any app or file exists.
+impl NbvSimPlugins {
+    /// Validates the configuration and builds the scene, the map's layout and the detector, so
+    /// that bad input fails here, before any app or file exists.
     pub fn new(config: TrialConfig) -> Result<Self, SimError> {
         config.validate()?;
         let truth = SceneTruth::build(&config)?;
-        Ok(Self { config, scene: Arc::new(truth), trial_evaluation: true })
+        Self::with_scene(config, truth)
     }
 
     /// Like [`new`](Self::new) on a scene built (and possibly changed) by the caller: a
     /// whole-plant scan replaces the trial's ROI, grid and start view with its own.
     pub fn with_scene(config: TrialConfig, scene: SceneTruth) -> Result<Self, SimError> {
         config.validate()?;
-        Ok(Self { config, scene: Arc::new(scene), trial_evaluation: true })
+        let fuse = FusePlugin::new(scene.grid, scene.roi, config.fusion)?;
+        let detect = DetectPlugin {
+            detector: SimulatedDetector::new(config.detector, nbv_core::seed::detector(config.seed))?,
+        };
+        Ok(Self { config, scene: Arc::new(scene), fuse, detect, trial_evaluation: true })
     }
 
-    /// Leaves out the trial's evaluation (per-view metrics around the one target, and the end
-    /// of the run after `views` views): a supervisor plugin (the scan's) evaluates and ends
-    /// the run instead, and keeps [`TrialLog::records`] for the recorder.
+    /// Leaves out the trial's evaluation ([`EvaluatePlugin`]: per-view metrics around the one
+    /// target, and the end of the run after `views` views): a supervisor plugin (the scan's)
+    /// evaluates and ends the run instead, and keeps [`TrialLog::records`] for the recorder.
     pub fn without_trial_evaluation(mut self) -> Self {
         self.trial_evaluation = false;
         self
@@ -206,15 +214,39 @@ impl NbvSimPlugin {
     }
 }
 
-impl Plugin for NbvSimPlugin {
+impl PluginGroup for NbvSimPlugins {
+    fn build(self) -> PluginGroupBuilder {
+        let Self { config, scene, fuse, detect, trial_evaluation } = self;
+        let core = TrialCorePlugin { config: config.clone(), scene: Scene(scene.clone()) };
+        let group = PluginGroupBuilder::start::<Self>()
+            .add(SensePlugin { intrinsics: config.camera, depth_noise: config.depth_noise, start_view: scene.start_view })
+            .add(core)
+            .add(MotionPlugin {
+                constraints: ViewConstraints::around_start(&scene.start_view, &scene.grid, scene.roi),
+            })
+            .add(fuse)
+            .add(TrackPlugin::default())
+            .add(detect)
+            .add(ScorePlugin)
+            .add(PlanPlugin);
+        if trial_evaluation {
+            group.add(EvaluatePlugin)
+        } else {
+            group
+        }
+    }
+}
+
+/// What every stage shares: the schedule's sets, the trial's configuration and settings, its
+/// scene, its log and warnings, and the stop signal (the first plugin of [`NbvSimPlugins`]).
+struct TrialCorePlugin {
+    config: TrialConfig,
+    scene: Scene,
+}
+
+impl Plugin for TrialCorePlugin {
     fn build(&self, app: &mut App) {
         let cfg = self.config.clone();
-        let truth = Scene(self.scene.clone());
-        let grid = nbv_core::grid::VoxelGrid::new(truth.grid, truth.roi, cfg.fusion).expect("valid grid");
-        let constraints = ViewConstraints::around_start(&truth.start_view, &truth.grid, truth.roi);
-        let detector =
-            SimulatedDetector::new(cfg.detector, nbv_core::seed::detector(cfg.seed)).expect("validated detector");
-        app.world_mut().spawn(pipeline::camera_at_start(cfg.camera, cfg.depth_noise, truth.start_view));
         if !app.is_plugin_added::<TransformPlugin>() {
             app.add_plugins(TransformPlugin);
         }
@@ -231,11 +263,7 @@ impl Plugin for NbvSimPlugin {
         );
         app.configure_sets(Update, (NbvSet::Move, view_stages.chain().run_if(view_tick)).chain())
             .configure_sets(PostUpdate, NbvSet::Record.after(bevy::transform::TransformSystems::Propagate))
-            .insert_resource(constraints)
-            .insert_resource(Perception { grid })
-            .init_resource::<TrackerSettings>()
-            .insert_resource(ActiveDetector(Box::new(detector)))
-            .insert_resource(truth)
+            .insert_resource(self.scene.clone())
             .insert_resource(ViewBudget(cfg.views))
             .insert_resource(TrialSeed(cfg.seed))
             .insert_resource(UtilitySettings(cfg.utility))
@@ -250,47 +278,12 @@ impl Plugin for NbvSimPlugin {
             .insert_resource(RunningPlanner(cfg.planner.name.clone()))
             .insert_resource(Trial(cfg))
             .init_resource::<StopSignal>()
-            .init_resource::<SensorFrame>()
-            .init_resource::<DetectionsThisView>()
-            .init_resource::<ViewUtility>()
-            .init_resource::<GainImageWanted>()
-            .init_resource::<ViewScoring>()
-            .init_resource::<planner::ScoredMeasure>()
-            .init_resource::<pipeline::NodeVisibilityThisView>()
-            .init_resource::<PlannerOutput>()
-            .init_resource::<planner::PlannerSuspended>()
-            .add_message::<planner::RoiChanged>()
             .init_resource::<TrialLog>()
-            .init_resource::<MoveInFlight>()
-            .add_message::<MoveRequested>()
-            .add_message::<MoveArrived>()
-            .add_message::<MoveRefused>()
             .add_message::<TrialWarning>()
-            .add_message::<SceneContact>()
-            .insert_resource(ViewTick(true))
-            .init_resource::<Reachability>()
             .add_systems(Startup, scene::spawn_scene.in_set(SceneSpawnSystems))
-            .add_systems(First, pipeline::stop_on_signal)
-            .add_systems(Update, (pipeline::snapshot_counters, pipeline::sense).in_set(NbvSet::Sense))
-            .add_systems(Update, (pipeline::measure_visibility, pipeline::detect).chain().in_set(NbvSet::Detect))
-            .add_systems(Update, (pipeline::score_view, pipeline::fuse).chain().in_set(NbvSet::Fuse))
-            .add_systems(Update, pipeline::track.in_set(NbvSet::Track))
-            .configure_sets(Update, SupervisorSystems.in_set(NbvSet::Plan).before(PlannerSystems))
-            .add_systems(Update, pipeline::clear_planner_output.in_set(NbvSet::Plan).before(SupervisorSystems))
-            .add_systems(Update, pipeline::act.in_set(NbvSet::Act))
-            .add_systems(
-                Update,
-                (pipeline::complete_move, pipeline::decide_view_tick)
-                    .chain()
-                    .in_set(NbvSet::Move)
-                    .after(CarrierSystems),
-            )
-            .add_systems(Update, pipeline::count_scene_contacts.in_set(NbvSet::Move).after(CarrierSystems))
-            .add_systems(Update, pipeline::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate));
-        if self.trial_evaluation {
-            app.add_systems(Update, pipeline::measure_view.in_set(NbvSet::Measure))
-                .add_systems(Update, pipeline::end_trial.in_set(NbvSet::Evaluate));
-        }
+            .add_systems(First, trial_log::stop_on_signal)
+            .add_systems(Update, trial_log::snapshot_counters.in_set(NbvSet::Sense))
+            .add_systems(Update, trial_log::collect_warnings.after(NbvSet::Act).before(NbvSet::Evaluate));
     }
 }
 

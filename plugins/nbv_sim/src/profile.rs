@@ -16,7 +16,6 @@ use std::time::{Duration, Instant};
 use bevy::prelude::*;
 use strum::{EnumCount, IntoEnumIterator};
 
-use crate::pipeline;
 use crate::NbvSet;
 
 /// One stage of a view, in pipeline order; its name for tables is the variant's in kebab case.
@@ -115,13 +114,13 @@ impl Plugin for StageProfilePlugin {
                 Update,
                 clock(Stage::Visibility)
                     .in_set(NbvSet::Detect)
-                    .after(pipeline::measure_visibility)
-                    .before(pipeline::detect),
+                    .after(crate::detect::measure_visibility)
+                    .before(crate::detect::detect),
             )
             .add_systems(Update, clock(Stage::Detect).after(NbvSet::Detect).before(NbvSet::Fuse))
             .add_systems(
                 Update,
-                clock(Stage::Score).in_set(NbvSet::Fuse).after(pipeline::score_view).before(pipeline::fuse),
+                clock(Stage::Score).in_set(NbvSet::Fuse).after(crate::score::score_view).before(crate::fuse::fuse),
             )
             .add_systems(Update, clock(Stage::Fuse).after(NbvSet::Fuse).before(NbvSet::Track))
             .add_systems(Update, clock(Stage::Track).after(NbvSet::Track).before(NbvSet::Measure))

@@ -9,7 +9,7 @@ use nbv_core::camera::Viewpoint;
 use nbv_sim::config::TrialConfig;
 use nbv_sim::planner::{planning_needed, MotionFailure, OutOfReach, PlannerOutput, Unreachable};
 use nbv_sim::{
-    CarrierSystems, CurrentView, MoveArrived, MoveRefused, MoveRequested, NbvSet, NbvSimPlugin, PlannerSystems,
+    CarrierSystems, CurrentView, MoveArrived, MoveRefused, MoveRequested, NbvSet, NbvSimPlugins, PlannerSystems,
     TrialResult, ViewTick,
 };
 
@@ -62,7 +62,7 @@ fn small_trial(views: usize) -> TrialConfig {
 #[test]
 fn a_carrier_answers_requests_with_arrivals_and_refusals() {
     let mut app = App::new();
-    app.add_plugins(MinimalPlugins).add_plugins(NbvSimPlugin::new(small_trial(4)).unwrap());
+    app.add_plugins(MinimalPlugins).add_plugins(NbvSimPlugins::new(small_trial(4)).unwrap());
     // This test's carrier is the only one: no FreeCameraPlugin.
     app.init_resource::<SlowCarrier>()
         .add_systems(Update, carry.in_set(NbvSet::Move).in_set(CarrierSystems))

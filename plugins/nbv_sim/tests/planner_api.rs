@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use nbv_core::camera::Viewpoint;
 use nbv_sim::config::TrialConfig;
 use nbv_sim::planner::{planning_needed, PlannerOutput};
-use nbv_sim::{CurrentView, FreeCameraPlugin, NbvSet, NbvSimPlugin, PlannerSystems, TrialResult};
+use nbv_sim::{CurrentView, FreeCameraPlugin, NbvSet, NbvSimPlugins, PlannerSystems, TrialResult};
 
 /// The README's smallest planner: slide the camera 2 cm along +y every view.
 struct SlidePlanner;
@@ -49,7 +49,7 @@ fn small_trial(views: usize) -> TrialConfig {
 fn run_with(planner: impl Plugin, cfg: TrialConfig) -> TrialResult {
     let mut app = App::new();
     app.add_plugins(MinimalPlugins)
-        .add_plugins((NbvSimPlugin::new(cfg).unwrap(), FreeCameraPlugin))
+        .add_plugins((NbvSimPlugins::new(cfg).unwrap(), FreeCameraPlugin))
         .add_plugins(planner);
     nbv_sim::run_trial(&mut app).1.expect("a result")
 }
@@ -73,7 +73,7 @@ fn a_registered_planner_adds_its_plugin_from_the_trial_configuration() {
     cfg.planner = nbv_sim::config::PlannerSpec::named("slide");
     let choice = registry.resolve(&cfg.planner).unwrap();
     let mut app = App::new();
-    app.add_plugins(MinimalPlugins).add_plugins((NbvSimPlugin::new(cfg).unwrap(), FreeCameraPlugin));
+    app.add_plugins(MinimalPlugins).add_plugins((NbvSimPlugins::new(cfg).unwrap(), FreeCameraPlugin));
     choice.add_to_app(&mut app);
     let result = nbv_sim::run_trial(&mut app).1.expect("a result");
     assert!((result.views[2].trajectory_m - 0.04).abs() < 1e-9, "{}", result.views[2].trajectory_m);
@@ -120,7 +120,7 @@ fn tracked_nodes_and_the_camera_are_entities_of_the_world() {
     cfg.robot = nbv_sim::config::RobotConfig::free_camera();
     let mut app = App::new();
     app.add_plugins(MinimalPlugins)
-        .add_plugins((NbvSimPlugin::new(cfg).unwrap(), FreeCameraPlugin))
+        .add_plugins((NbvSimPlugins::new(cfg).unwrap(), FreeCameraPlugin))
         .add_plugins(SlidePlanner);
     let result = nbv_sim::run_trial(&mut app).1.expect("a result");
     let world = app.world_mut();
