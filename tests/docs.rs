@@ -311,10 +311,60 @@ fn crate_graph() -> String {
 }
 
 /// The per-tick system sets of `nbv_sim::NbvSet`, in order, with their one-line docs.
+/// The plugins that put systems in each set, read from the sources of every crate: `set name`
+/// to `crate::Plugin` names, in crate order. A system is the plugin's whose `impl Plugin for`
+/// block (the last one above it in its file) adds it with `in_set(NbvSet::…)`.
+fn plugins_by_set() -> std::collections::BTreeMap<String, Vec<String>> {
+    fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        paths.sort();
+        for path in paths {
+            if path.is_dir() {
+                rust_files(&path, out);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                out.push(path);
+            }
+        }
+    }
+    let mut crates: Vec<(String, PathBuf)> = vec![("nbv".into(), root().join("src"))];
+    for entry in std::fs::read_dir(root().join("plugins")).unwrap().filter_map(|e| e.ok()) {
+        crates.push((entry.file_name().to_string_lossy().into_owned(), entry.path().join("src")));
+    }
+    crates.sort();
+    let mut sets: std::collections::BTreeMap<String, Vec<String>> = Default::default();
+    for (name, src) in crates {
+        let mut files = Vec::new();
+        rust_files(&src, &mut files);
+        for file in files {
+            let text = std::fs::read_to_string(&file).unwrap();
+            let mut plugin: Option<String> = None;
+            for line in text.lines() {
+                if let Some(rest) = line.trim_start().strip_prefix("impl Plugin for ") {
+                    let p = rest.split(|c: char| !c.is_alphanumeric() && c != '_').next().unwrap_or_default();
+                    plugin = Some(format!("{name}::{p}"));
+                } else if line.starts_with("impl") || line.starts_with("fn ") || line.starts_with("pub fn ") {
+                    plugin = None;
+                }
+                let Some(plugin) = &plugin else { continue };
+                for part in line.split("in_set(NbvSet::").skip(1) {
+                    let set: String = part.chars().take_while(|c| c.is_alphanumeric()).collect();
+                    let list = sets.entry(set).or_default();
+                    if !list.contains(plugin) {
+                        list.push(plugin.clone());
+                    }
+                }
+            }
+        }
+    }
+    sets
+}
+
 fn schedule_table() -> String {
     let text = std::fs::read_to_string(root().join("plugins/nbv_sim/src/lib.rs")).unwrap();
     let body = text.split("pub enum NbvSet {").nth(1).unwrap().split("\n}").next().unwrap();
-    let mut md = String::from("| order | set | what runs there |\n|---:|---|---|\n");
+    let plugins = plugins_by_set();
+    let mut md = String::from("| order | set | what runs there | plugins with systems there |\n|---:|---|---|---|\n");
     let mut doc = Vec::new();
     let mut k = 0;
     for line in body.lines().map(str::trim) {
@@ -322,7 +372,9 @@ fn schedule_table() -> String {
             doc.push(d.trim().to_string());
         } else if let Some(variant) = line.strip_suffix(',') {
             k += 1;
-            md.push_str(&format!("| {k} | `NbvSet::{variant}` | {} |\n", doc.join(" ")));
+            let names: Vec<String> =
+                plugins.get(variant).map(|v| v.iter().map(|n| format!("`{n}`")).collect()).unwrap_or_default();
+            md.push_str(&format!("| {k} | `NbvSet::{variant}` | {} | {} |\n", doc.join(" "), names.join(", ")));
             doc.clear();
         }
     }

@@ -59,7 +59,7 @@ use planner::ViewConstraints;
 use scene::{Scene, SceneTruth};
 
 /// The per-tick stages, run in this order every tick; `Sense` to `Evaluate` only on view ticks.
-#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash, strum::EnumIter)]
 pub enum NbvSet {
     /// The camera's carrier moves towards the goal (every tick); then the view tick is decided.
     Move,
@@ -239,7 +239,7 @@ impl PluginGroup for NbvSimPlugins {
 
 /// What every stage shares: the schedule's sets, the trial's configuration and settings, its
 /// scene, its log and warnings, and the stop signal (the first plugin of [`NbvSimPlugins`]).
-struct TrialCorePlugin {
+pub struct TrialCorePlugin {
     config: TrialConfig,
     scene: Scene,
 }
