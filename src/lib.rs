@@ -1,16 +1,18 @@
 //! # nbv_lab
 //!
-//! The laboratory around the simulation, by concern:
+//! The laboratory around the simulation, by concern, in layers (a module imports only those
+//! above it in this list; a test keeps it so):
+//! - [`planners`]: the registry every part reads; [`Error`]: what the entry points return when
+//!   they fail, with an [`ErrorKind`] to act on;
 //! - [`trial`]: one trial as a Bevy plugin group and its runner; trials driven view by view from
 //!   outside ([`trial::session`], the Python package's) and whole-plant scans ([`trial::scan`]);
-//! - [`experiments`]: the paper's experiments and the plant scans as resumable batches, and the
-//!   difficulty of their scenes;
+//!   [`files`]: the trial configurations and output files commands read and write;
+//! - [`experiments`]: the paper's experiments and the plant scans as resumable batches;
 //! - [`report`]: their tables and figures, the ablation, and the published numbers;
-//! - [`tools`]: `nbv bench`, `nbv compare`, `nbv diagnose`, `nbv plant`;
-//! - [`planners`]: the registry every part reads;
-//! - [`cli`]: the `nbv` command line, which the binary is a thin `main` over
-//!   ([`cli::main_with`] runs it with a library's own planners);
-//! - [`Error`]: what its entry points return when they fail, with an [`ErrorKind`] to act on.
+//!   [`options`]: the command-line options several commands share;
+//! - [`tools`]: `nbv bench`, `nbv compare`, `nbv diagnose`, `nbv plant`, `nbv scenes`;
+//! - [`cli`]: the `nbv` command line, the leaf, which the binary is a thin `main` over
+//!   ([`cli::main_with`] runs it with a library's own planners).
 //!
 //! ```no_run
 //! use std::sync::{atomic::AtomicBool, Arc};
@@ -26,12 +28,14 @@
 pub mod cli;
 mod error;
 pub mod experiments;
+pub mod files;
+pub mod options;
 pub mod planners;
 pub mod report;
 pub mod tools;
 pub mod trial;
 
 /// How a command ended when it did not fail (what [`cli::run_with`] returns).
-pub use cli::Finished;
+pub use experiments::batch::Finished;
 /// The library's error, its kinds and its `Result`.
 pub use error::{Error, ErrorKind, Result};

@@ -399,6 +399,77 @@ fn the_architecture_page_lists_the_crates_and_the_schedule_as_they_are() {
     check_generated(&path, &text);
 }
 
+/// The app's top-level modules (`src/<module>.rs` or `src/<module>/`) and, for each, the other
+/// modules its code names through `crate::` (comments left out).
+fn app_module_imports() -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
+    fn visit(dir: &Path, module: &str, out: &mut std::collections::BTreeMap<String, std::collections::BTreeSet<String>>) {
+        for entry in std::fs::read_dir(dir).unwrap().filter_map(|e| e.ok()) {
+            let path = entry.path();
+            let name = path.file_stem().unwrap().to_string_lossy().into_owned();
+            let module = if module.is_empty() { name.clone() } else { module.to_string() };
+            if path.is_dir() {
+                visit(&path, &module, out);
+                continue;
+            }
+            if module == "lib" || module == "main" {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            let uses = out.entry(module.clone()).or_default();
+            for line in text.lines().filter(|l| !l.trim_start().starts_with("//")) {
+                for part in line.split("crate::").skip(1) {
+                    let used: String = part.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+                    if !used.is_empty() && used != module && used.chars().next().is_some_and(char::is_lowercase) {
+                        uses.insert(used);
+                    }
+                }
+            }
+        }
+    }
+    let mut out = Default::default();
+    visit(&root().join("src"), "", &mut out);
+    out
+}
+
+/// The command line is the app's leaf and its modules form layers: no module imports `cli`, and
+/// the imports between modules have no circle.
+#[test]
+fn the_apps_modules_have_no_import_circle_and_nothing_imports_the_cli() {
+    let imports = app_module_imports();
+    assert!(imports.contains_key("cli") && imports.contains_key("trial") && imports.len() >= 8, "{imports:?}");
+    for (module, uses) in &imports {
+        assert!(!uses.contains("cli"), "{module} imports cli: what it needs belongs in options or files");
+    }
+    // Depth-first search for a back edge.
+    fn circle(
+        m: &str,
+        imports: &std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
+        path: &mut Vec<String>,
+        done: &mut std::collections::BTreeSet<String>,
+    ) -> Option<Vec<String>> {
+        if let Some(i) = path.iter().position(|p| p == m) {
+            return Some(path[i..].iter().cloned().chain([m.to_string()]).collect());
+        }
+        if !done.insert(m.to_string()) {
+            return None;
+        }
+        path.push(m.to_string());
+        for next in imports.get(m).into_iter().flatten() {
+            if let Some(c) = circle(next, imports, path, done) {
+                return Some(c);
+            }
+        }
+        path.pop();
+        None
+    }
+    let mut done = Default::default();
+    for module in imports.keys() {
+        if let Some(c) = circle(module, &imports, &mut Vec::new(), &mut done) {
+            panic!("the app's modules import in a circle: {}", c.join(" → "));
+        }
+    }
+}
+
 #[test]
 fn the_word_splitter_and_the_extraction_behave() {
     assert_eq!(

@@ -1,19 +1,18 @@
-//! The `nbv` command line: its options, `nbv run`, and the dispatch to every subcommand.
+//! The `nbv` command line: its subcommands and the dispatch to each. The leaf of the app: no
+//! other module imports it; the options several commands share are in [`crate::options`].
 
-use std::path::PathBuf;
+mod experiment;
+mod run;
+mod scan;
 
-use anyhow::{Context, Result};
-use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
-use nalgebra::Vector3;
+use anyhow::Result;
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
-use crate::error::invalid_input;
-use crate::experiments::{self as experiment, scenes};
+use crate::options::{ExperimentArgs, RunArgs, ScanArgs};
 use crate::planners::{self, PlannerRegistry, PlannerRegistryExt};
-use crate::report::{self, ablation, table};
-use crate::tools::{bench, compare, diagnose, plant};
-use crate::trial::{self, RecordTarget, RunOptions};
-use nbv_core::utility::GainMeasure;
-use nbv_sim::config::{OccluderSide, PlannerSpec, SceneSpec, TrialConfig};
+use crate::report::{self, ablation};
+use crate::tools::{bench, compare, diagnose, plant, scenes};
+use crate::Finished;
 
 /// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
 /// tomato-plant nodes (GradientNBV, ICRA 2024). With no subcommand, runs `nbv run` with its
@@ -37,7 +36,7 @@ enum Command {
     /// (--trials) where whole trials spend their time, per pipeline stage.
     Bench(bench::BenchArgs),
     /// Run the paper's occlusion (Table I) or node (Table II) experiment as a resumable batch.
-    Experiment(experiment::ExperimentArgs),
+    Experiment(ExperimentArgs),
     /// Merge results files into tables (Markdown, CSV) and PNG plots.
     Report(report::ReportArgs),
     /// One row per planner variant (planner + the parameters it ran with) of both experiments,
@@ -52,418 +51,10 @@ enum Command {
     /// Scan a whole plant: a global sweep finds the nodes, then a local planner takes
     /// next-best views of each tracked node in turn, on the same map; prints every node found
     /// or missed against the plant's truth and records the scan.
-    Scan(crate::trial::scan::ScanArgs),
+    Scan(ScanArgs),
     /// Measure how hard an experiment's scenes are at view 0 (ROI coverage, targets hidden),
     /// per plant preset or occluder side, as a Markdown table.
     Scenes(scenes::ScenesArgs),
-}
-
-/// `--scene`: which kind of scene a trial simulates.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SceneKind {
-    /// A procedural tomato plant (see --plant and --target-node).
-    Plant,
-    /// The occlusion experiment: one target object and a box occluder (see --occluder).
-    Occlusion,
-}
-
-/// `--mesh-units` and `--mesh-up`: how to read a plant mesh file's coordinates.
-#[derive(Args, Debug, Clone, Copy, Default)]
-pub struct MeshFrameArgs {
-    /// Units of the plant mesh file's coordinates.
-    #[arg(long, value_enum, default_value_t)]
-    pub mesh_units: nbv_sim::plant_file::MeshUnits,
-    /// Up axis of the plant mesh file (auto: y for glTF, as its specification says; z for OBJ
-    /// and PLY).
-    #[arg(long, value_enum, default_value_t)]
-    pub mesh_up: nbv_sim::plant_file::MeshUp,
-}
-
-impl MeshFrameArgs {
-    /// The frame the two options describe.
-    pub fn frame(self) -> nbv_sim::plant_file::MeshFrame {
-        nbv_sim::plant_file::MeshFrame { units: self.mesh_units, up: self.mesh_up }
-    }
-}
-
-/// `--occluder`: a side of [`OccluderSide`], or `none` for the scene without its box.
-fn parse_occluder(s: &str) -> Result<Option<OccluderSide>, String> {
-    match s {
-        "none" => Ok(None),
-        side => side.parse().map(Some).map_err(|e: nbv_sim::SimError| format!("{e}, or none")),
-    }
-}
-
-/// `--occluder`'s parser, whose choices (in `--help`) are every side, then `none`.
-fn occluder_parser() -> impl clap::builder::TypedValueParser<Value = Option<OccluderSide>> {
-    use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
-    let sides = OccluderSide::value_variants().iter().filter_map(ValueEnum::to_possible_value);
-    PossibleValuesParser::new(sides.chain([PossibleValue::new("none").help("No occluder")]))
-        .try_map(|s| parse_occluder(&s))
-}
-
-/// The scene and the trial's course: what `nbv run` and `nbv compare` share.
-#[derive(Args, Debug, Clone)]
-pub struct TrialArgs {
-    /// Scene to simulate.
-    #[arg(long, value_enum, default_value = "plant")]
-    pub scene: SceneKind,
-    /// Plant preset, stage1 (young) … stage8 (dense canopy).
-    #[arg(long, default_value = DEFAULT_PLANT)]
-    pub plant: nbv_sim::plant::PresetName,
-    /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset;
-    /// docs/experiments.md ("Plants from mesh files") says how parts and nodes are named.
-    #[arg(long, value_name = "PATH", conflicts_with_all = ["plant", "occluder"])]
-    pub plant_mesh: Option<PathBuf>,
-    #[command(flatten)]
-    pub mesh: MeshFrameArgs,
-    /// Target node: bottom, middle, top (among nodes 0.55–1.45 m high) or a node index.
-    #[arg(long, default_value = "middle")]
-    pub target_node: nbv_sim::config::TargetNode,
-    /// Side of the target the box occluder covers (occlusion scene).
-    #[arg(long, default_value = "left", value_parser = occluder_parser())]
-    // Written out in full so that clap takes `none` as a value rather than the option as optional.
-    pub occluder: std::option::Option<OccluderSide>,
-    /// Radius of the occlusion scene's target sphere, metres (default half-fills the 6 cm ROI).
-    #[arg(long, value_name = "M", default_value_t = nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
-          value_parser = experiment::parse_target_radius, conflicts_with = "plant_mesh")]
-    pub target_radius_m: f64,
-    /// Seed of every random choice (plant growth, depth noise, detector, planner).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Number of planned views after the predefined view 0.
-    #[arg(long, default_value_t = 5, value_parser = parse_views, allow_hyphen_values = true)]
-    pub views: usize,
-    /// Move the camera freely instead of carrying it on the ABB IRB 1200 (no reach limits,
-    /// no collisions, straight-line trajectories).
-    #[arg(long)]
-    pub free_camera: bool,
-    /// URDF of the arm carrying the camera (default: the embedded IRB 1200 with an L515,
-    /// assets/abb_irb1200_5_09.urdf). It needs a link named camera_optical_frame.
-    #[arg(long, value_name = "PATH.urdf", conflicts_with = "free_camera")]
-    pub urdf: Option<PathBuf>,
-    /// Treat leaves as obstacles for the arm (by default it may brush through leaves, but never
-    /// through the stem, trusses, fruits or props).
-    #[arg(long, conflicts_with = "free_camera")]
-    pub leaves_are_obstacles: bool,
-    /// The camera's and the map's resolution: paper (960 × 540, 2 mm voxels) or learning (240 ×
-    /// 135, 4 mm voxels, the map cut to what the trial scores: the Gymnasium environments' fast
-    /// preset, its fidelity in docs/gymnasium.md).
-    #[arg(long, default_value = "paper", value_parser = parse_fidelity)]
-    pub fidelity: nbv_sim::config::Fidelity,
-}
-
-/// Parses `--fidelity`: `paper` or `learning`.
-pub fn parse_fidelity(s: &str) -> Result<nbv_sim::config::Fidelity, String> {
-    serde_json::from_value(serde_json::Value::String(s.to_string()))
-        .map_err(|_| format!("{s:?} is not a fidelity (expected paper or learning)"))
-}
-
-/// The embedded default trial's plant: on it, with its middle node and seed 0, the target is
-/// hidden from view 0, so the first run shows a planner finding it.
-const DEFAULT_PLANT: &str = "stage2";
-
-/// Options of `nbv run`.
-#[derive(Args, Debug, Clone)]
-pub struct RunArgs {
-    #[command(flatten)]
-    pub trial: TrialArgs,
-    /// Planner (ScreenedNBV is this project's; GradientNBV and SamplingNBV the paper's).
-    #[arg(long, default_value = "screened")]
-    planner: String,
-    /// The planner's own options, when any was given, read into its spec ([`parse_from`]).
-    #[arg(skip)]
-    planner_flags: Option<PlannerSpec>,
-    /// Recording file (default recordings/<scene>-<planner>-seed<N>.rrd).
-    #[arg(long, value_name = "PATH", conflicts_with_all = ["no_record", "connect"])]
-    record: Option<PathBuf>,
-    /// Do not record.
-    #[arg(long)]
-    no_record: bool,
-    /// Stream to a running Rerun viewer instead of a file (host:port or a rerun+http:// URL).
-    /// If nothing accepts a connection there within 3 s, the run ends before it starts.
-    #[arg(long, value_name = "ADDR", conflicts_with = "no_record")]
-    connect: Option<String>,
-    /// Record only poses, detections and metrics (no images or voxels): small files.
-    #[arg(long)]
-    no_images: bool,
-    /// The planner's parameters as JSON, read by the planner itself as in a trial file (fields
-    /// left out keep their defaults; a typo is an error naming the field), e.g.
-    /// `--planner screened --planner-params '{"candidates":24,"probes":3}'`. Any planner's, the
-    /// same way; a planner's own options (below, from its crate) are shorthands for some of them.
-    #[arg(long, value_name = "JSON", value_parser = experiment::parse_json, conflicts_with = "config")]
-    planner_params: Option<serde_json::Value>,
-    /// What the planner's utility counts: ray_sum (the paper's I_s, a voxel once per ray and
-    /// sample through it), voxel_gain (G, each ROI voxel's entropy once, weighted by the
-    /// chance the view observes it) or voxel_gain_chord (G with a ray's visits the lengths it
-    /// runs inside the voxels it crosses, at about 0.6× the cost). Default: the planner's own (ScreenedNBV: voxel_gain,
-    /// GradientNBV and SamplingNBV: ray_sum). A shorthand for the planner's `objective`
-    /// parameter, so only for planners that evaluate a utility.
-    #[arg(long, value_enum, value_name = "MEASURE", conflicts_with = "config")]
-    objective: Option<GainMeasure>,
-    /// Write the per-view metrics and the full configuration as JSON.
-    #[arg(long, value_name = "PATH.json")]
-    pub metrics: Option<PathBuf>,
-    /// Also print where the trial's time went, per pipeline stage (render, detect, score, fuse,
-    /// plan, …). The trial then runs on one core, as the experiment sweeps run each trial, so
-    /// each stage's wall time is its CPU time; the numbers are the same as without it.
-    #[arg(long)]
-    pub profile: bool,
-    /// Run the trial configuration in this JSON file instead of building one from the options
-    /// above: a `--metrics` file (its "trial"), a line of an experiment's results (its
-    /// "config"), or a bare configuration. Replays any recorded trial exactly.
-    #[arg(long, value_name = "PATH.json")]
-    config: Option<PathBuf>,
-}
-
-pub(crate) fn parse_views(s: &str) -> Result<usize, String> {
-    let v: i64 = s.parse().map_err(|_| format!("{s:?} is not a whole number"))?;
-    if v <= 0 {
-        return Err(format!("views must be at least 1, got {v}"));
-    }
-    Ok(v as usize)
-}
-
-/// `RunArgs` alone, to get its defaults from clap itself (one source of truth).
-#[derive(Parser)]
-struct RunDefaults {
-    #[command(flatten)]
-    args: RunArgs,
-}
-
-impl Default for RunArgs {
-    fn default() -> Self {
-        RunDefaults::parse_from(["nbv"]).args
-    }
-}
-
-impl TrialArgs {
-    /// The trial these options describe, run by `planner`.
-    pub fn config(&self, planner: PlannerSpec) -> TrialConfig {
-        let mut cfg = match self.scene {
-            SceneKind::Plant => {
-                let mut c = TrialConfig::default_plant();
-                if let SceneSpec::Plant { preset, plant_seed, base_m, yaw_rad, target_node } = &mut c.scene {
-                    *preset = self.plant;
-                    *plant_seed = self.seed;
-                    *target_node = self.target_node;
-                    if let Some(path) = &self.plant_mesh {
-                        c.scene = SceneSpec::PlantMesh {
-                            path: path.display().to_string(),
-                            frame: self.mesh.frame(),
-                            base_m: *base_m,
-                            yaw_rad: *yaw_rad,
-                            target_node: self.target_node,
-                        };
-                    }
-                }
-                c
-            }
-            SceneKind::Occlusion => {
-                let mut c = TrialConfig::occlusion(self.occluder);
-                if let SceneSpec::Occlusion { target_radius_m, .. } = &mut c.scene {
-                    *target_radius_m = self.target_radius_m;
-                }
-                c.start_camera_offset_m = Vector3::new(-0.35, 0.0, 0.0);
-                c
-            }
-        };
-        cfg.seed = self.seed;
-        cfg.views = self.views;
-        if self.free_camera {
-            cfg.robot = nbv_sim::config::RobotConfig::free_camera();
-        }
-        cfg.robot.urdf = self.urdf.as_ref().map(|p| p.display().to_string());
-        cfg.robot.leaves_are_obstacles = self.leaves_are_obstacles;
-        cfg.planner = planner;
-        self.fidelity.apply(&mut cfg);
-        cfg
-    }
-}
-
-impl RunArgs {
-    /// The trial to run, with the planner and its options (the error names a parameter's field).
-    fn config(&self, registry: &PlannerRegistry) -> Result<TrialConfig> {
-        let mut planner = if let Some(params) = &self.planner_params {
-            let spec = PlannerSpec::with_params(self.planner.as_str(), params.clone());
-            registry.resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--planner-params"))?.spec()
-        } else if let Some(spec) = &self.planner_flags {
-            spec.clone()
-        } else {
-            // `nbv` alone runs ScreenedNBV, which a registry without it names as unknown.
-            registry.defaults(&self.planner).map_err(|e| anyhow::Error::new(e).context("--planner"))?.spec()
-        };
-        if let Some(objective) = self.objective {
-            // Parameters are written in full, so a planner that has an objective shows it.
-            if planner.params.get("objective").is_none() {
-                return Err(invalid_input(format!("--objective: planner {} evaluates no utility", self.planner)));
-            }
-            // The planner's own parameter type reads the new value.
-            let mut params = match planner.params {
-                serde_json::Value::Object(map) => map,
-                _ => serde_json::Map::new(),
-            };
-            params.insert("objective".into(), objective.name().into());
-            let spec = PlannerSpec::with_params(self.planner.as_str(), params.into());
-            planner = registry.resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--objective"))?.spec();
-        }
-        Ok(self.trial.config(planner))
-    }
-}
-
-/// Reads a trial configuration from a metrics file, a results line or a bare configuration,
-/// its planner's parameters read by that planner of `registry`.
-pub fn load_config(registry: &PlannerRegistry, path: &std::path::Path) -> crate::Result<TrialConfig> {
-    read_config(registry, path).map_err(Into::into)
-}
-
-/// [`load_config`], inside the app.
-pub(crate) fn read_config(registry: &PlannerRegistry, path: &std::path::Path) -> Result<TrialConfig> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    // A whole JSON document, or else the first line of a JSON-lines results file.
-    let document = if serde_json::from_str::<serde::de::IgnoredAny>(&text).is_ok() {
-        text.as_str()
-    } else {
-        text.lines().next().unwrap_or("")
-    };
-    let value: serde_json::Value =
-        serde_json::from_str(document).with_context(|| format!("{} is not JSON", path.display()))?;
-    let wrapper = ["trial", "config"].into_iter().find(|k| value.get(k).is_some_and(|v| v.is_object()));
-    let mut inner = wrapper.map_or_else(|| value.clone(), |k| value[k].clone());
-    // The configuration is read from its text, not from the parsed value, so that its objects
-    // keep the file's key order: a scene's `kind` comes first, and an error inside the scene
-    // then names its field (`scene.base_m`). A legacy planner is rewritten in the value first.
-    let read = if nbv_sim::planner_spec::upgrade_legacy_planner(&mut inner) {
-        serde_path_to_error::deserialize(inner)
-    } else {
-        let raw = match wrapper {
-            Some(key) => {
-                let parts: std::collections::HashMap<String, &serde_json::value::RawValue> =
-                    serde_json::from_str(document).with_context(|| format!("{} is not JSON", path.display()))?;
-                parts[key].get()
-            }
-            None => document,
-        };
-        serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(raw))
-    };
-    // The error names the field's path, e.g. `robot.speed_fraction` or `viewz` (unknown field).
-    let mut config: TrialConfig = read.map_err(|e| {
-        let at = e.path().to_string();
-        let at = if at == "." { String::new() } else { format!(" at {at}") };
-        invalid_input(format!("{} is not a valid trial configuration{at}: {}", path.display(), e.inner()))
-    })?;
-    // The planner's parameters are read by the planner itself, named the same way.
-    let planner = registry.resolve(&config.planner).map_err(|e| {
-        invalid_input(format!("{} is not a valid trial configuration at {}: {}", path.display(), e.field, e.problem))
-    })?;
-    config.planner = planner.spec();
-    Ok(config)
-}
-
-/// Runs one trial and reports it.
-fn run(registry: &PlannerRegistry, args: RunArgs) -> Result<Finished> {
-    let config = match &args.config {
-        Some(path) => read_config(registry, path)?,
-        None => {
-            if args.trial.plant_mesh.is_some() && args.trial.scene != SceneKind::Plant {
-                return Err(invalid_input("--plant-mesh needs --scene plant"));
-            }
-            args.config(registry)?
-        }
-    };
-    let record = if args.no_record {
-        RecordTarget::None
-    } else if let Some(addr) = &args.connect {
-        RecordTarget::Connect(addr.clone())
-    } else {
-        RecordTarget::File(args.record.clone().unwrap_or_else(|| trial::default_record_path(&config)))
-    };
-    if let Some(path) = &args.metrics {
-        check_writable(path)?;
-    }
-    // A first Ctrl-C ends the trial after the current view, keeping the recording readable.
-    let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
-    let options = RunOptions {
-        record: record.clone(),
-        log_images: !args.no_images,
-        with_logging: true,
-        single_threaded: args.profile,
-    };
-    let started = std::time::Instant::now();
-    let (result, profile) = if args.profile {
-        let (result, set_up, profile) = trial::run_profiled(registry, config, &options, stop)?;
-        (result, Some((set_up, profile)))
-    } else {
-        (trial::prepare_with(registry, config, &options, stop)?.run()?, None)
-    };
-    let elapsed = started.elapsed();
-    println!("{}", table::per_view_table(&result));
-    if let Some((set_up, profile)) = &profile {
-        println!("{}", table::stage_profile_table(*set_up, profile, result.views.len()));
-    }
-    for w in &result.warnings {
-        eprintln!("warning: {w}");
-    }
-    if let Some(path) = &args.metrics {
-        let json = serde_json::to_string_pretty(&result).context("serialising metrics")?;
-        std::fs::write(path, json).with_context(|| format!("cannot write metrics to {}", path.display()))?;
-        println!("metrics: {}", path.display());
-    }
-    match &record {
-        RecordTarget::File(p) => println!("recording: {}  (open with: rerun {})", p.display(), p.display()),
-        RecordTarget::Connect(a) => println!("streamed to the Rerun viewer at {a}"),
-        RecordTarget::None => {}
-    }
-    if let (Some(first), Some(last)) = (result.views.first(), result.views.last()) {
-        let found = result
-            .views
-            .iter()
-            .find(|v| v.target_detected)
-            .map_or("never".to_string(), |v| format!("at view {}", v.view));
-        println!(
-            "{} views in {:.2} s{}: ROI coverage {:.1} → {:.1} %, F1 {:.1} → {:.1} %, target detected {found}, camera path {:.2} m, {} utility calls",
-            result.views.len(),
-            elapsed.as_secs_f64(),
-            if result.completed { "" } else { " (stopped early)" },
-            first.roi_coverage,
-            last.roi_coverage,
-            first.f1,
-            last.f1,
-            last.trajectory_m,
-            last.utility_calls
-        );
-    }
-    match &args.config {
-        Some(path) => println!("compare the planners on this trial: nbv compare --config {}", path.display()),
-        None => println!("compare the planners on this trial: {}", compare::command_for(&args.trial)),
-    }
-    Ok(if result.completed { Finished::Completed } else { Finished::Interrupted })
-}
-
-/// Fails early when a file cannot be created (so a long run does not end in a write error).
-pub(crate) fn check_writable(path: &std::path::Path) -> Result<()> {
-    if path.is_dir() {
-        return Err(invalid_input(format!("cannot write {}: it is a directory", path.display())));
-    }
-    let existed = path.exists();
-    std::fs::OpenOptions::new()
-        .append(true)
-        .create(true)
-        .open(path)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    if !existed {
-        let _ = std::fs::remove_file(path);
-    }
-    Ok(())
-}
-
-/// How a command ended when it did not fail.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Finished {
-    /// It did all it was asked.
-    Completed,
-    /// Ctrl-C stopped it; what was done is written (exit status 130, as shells report SIGINT).
-    Interrupted,
 }
 
 /// The options that name one registered planner, by subcommand: their values are the
@@ -595,8 +186,8 @@ where
 fn dispatch(registry: &PlannerRegistry, cli: Cli) -> Result<Finished> {
     let done = |r: Result<()>| r.map(|()| Finished::Completed);
     match cli.command {
-        None => run(registry, RunArgs::default()),
-        Some(Command::Run(args)) => run(registry, args),
+        None => run::run(registry, RunArgs::default()),
+        Some(Command::Run(args)) => run::run(registry, args),
         Some(Command::Compare(args)) => compare::run(registry, args),
         Some(Command::Bench(args)) => done(bench::run(registry, args)),
         Some(Command::Experiment(args)) => experiment::run(registry, args),
@@ -605,7 +196,7 @@ fn dispatch(registry: &PlannerRegistry, cli: Cli) -> Result<Finished> {
         Some(Command::Scenes(args)) => done(scenes::run(args)),
         Some(Command::Diagnose(args)) => done(diagnose::run(registry, args)),
         Some(Command::Plant(args)) => done(plant::run(args)),
-        Some(Command::Scan(args)) => crate::trial::scan::run(registry, args),
+        Some(Command::Scan(args)) => scan::run(registry, args),
     }
 }
 

@@ -218,6 +218,15 @@ pub fn read_lines<L, K: std::hash::Hash + Eq, E: std::fmt::Display>(
     Ok(out)
 }
 
+/// How a command ended when it did not fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Finished {
+    /// It did all it was asked.
+    Completed,
+    /// Ctrl-C stopped it; what was done is written (exit status 130, as shells report SIGINT).
+    Interrupted,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

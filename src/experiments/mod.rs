@@ -2,14 +2,13 @@
 
 pub mod batch;
 pub mod plant_scans;
-pub mod scenes;
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, ValueEnum};
+use clap::ValueEnum;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -50,106 +49,6 @@ impl ExperimentKind {
     }
 }
 
-/// Which batch `nbv experiment` runs: one of the paper's two experiments, or the whole-plant
-/// scans.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ExperimentChoice {
-    /// Paper §VI-C, Table I: a target object behind a box on one of four sides; 20 views.
-    Occlusion,
-    /// Paper §VI-D, Table II: 8 plants × 3 target nodes × 12 rotations; 5 views.
-    Nodes,
-    /// Whole-plant scans (`nbv scan`): 8 plants × 6 rotations, the sweep alone against sweep +
-    /// each local planner at one view budget.
-    Plants,
-}
-
-impl ExperimentChoice {
-    /// The paper's experiment, or `None` for the plant scans.
-    pub fn trials(self) -> Option<ExperimentKind> {
-        match self {
-            ExperimentChoice::Occlusion => Some(ExperimentKind::Occlusion),
-            ExperimentChoice::Nodes => Some(ExperimentKind::Nodes),
-            ExperimentChoice::Plants => None,
-        }
-    }
-}
-
-/// Options of `nbv experiment`.
-#[derive(Args, Debug, Clone)]
-pub struct ExperimentArgs {
-    /// The experiment to run.
-    #[arg(value_enum)]
-    pub which: ExperimentChoice,
-    /// A small representative subset (occlusion: one trial per side, 10 views; nodes: 3 plants ×
-    /// 3 targets × 2 rotations) that runs in about a minute.
-    #[arg(long)]
-    pub quick: bool,
-    /// Planners to compare, comma-separated.
-    // Its values and default are the registry's (`crate::cli::command_with`).
-    #[arg(long, value_delimiter = ',')]
-    pub planners: Vec<String>,
-    /// Experiment seed, below 2^20 = 1048576: every trial's random choices derive from
-    /// (experiment, trial, seed).
-    #[arg(long, default_value_t = 0, value_parser = parse_experiment_seed)]
-    pub seed: u64,
-    /// Results file (JSON lines, appended; default results/<experiment>[-<plant folder>][-target<R>mm][-quick].jsonl).
-    #[arg(long, value_name = "PATH")]
-    pub out: Option<PathBuf>,
-    /// Run only shard K of N (1-based), e.g. `--shard 3/8`, to split a sweep across machines.
-    #[arg(long, value_name = "K/N", value_parser = parse_shard)]
-    pub shard: Option<(usize, usize)>,
-    /// Trials run at the same time, each on one core (default: every core of this machine).
-    #[arg(long, default_value_t = default_jobs())]
-    pub jobs: usize,
-    /// Planner parameters as JSON, given to every planner of `--planners` (for ablations, with
-    /// one planner and its own `--out`), e.g. `--planners screened --planner-params
-    /// '{"candidates":16,"probes":2,"radius_m":0.1,"min_probe_angle_deg":0,"travel_weight_per_m":0}'`.
-    #[arg(long, value_name = "JSON", value_parser = parse_json)]
-    pub planner_params: Option<serde_json::Value>,
-    /// The plant scans' view budget, views after view 0 in every arm (default 31). Another
-    /// budget goes to its own results file, `plants-views<N>.jsonl`.
-    #[arg(long, value_name = "N", value_parser = crate::cli::parse_views, allow_hyphen_values = true)]
-    pub scan_views: Option<usize>,
-    /// The plant scans' mapped region, its lowest and highest point in metres above the floor
-    /// (default the trials' target band, 0.55,1.45; on the presets 0.4,1.8 takes in every node
-    /// the arm can view). Another region goes to its own results file,
-    /// `plants-height<LOW>-<HIGH>mm.jsonl` (millimetres), and its own table.
-    #[arg(long, value_name = "LOW,HIGH")]
-    pub scan_region_height_m: Option<crate::trial::scan::Numbers<2>>,
-    /// The plant scans' global phases, comma-separated: sweep (the fixed sweep), nbv (global
-    /// next-best views on the voxel gain), nbv-ray-sum (on the ray sum). Each runs alone with
-    /// the whole budget and before each local planner.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "sweep")]
-    pub global: Vec<crate::trial::scan::GlobalArg>,
-    /// The camera's and the map's resolution for the paper's experiments: paper, or learning
-    /// (240 × 135, 4 mm voxels), whose results go to their own file (`nodes-learning.jsonl`).
-    #[arg(long, default_value = "paper", value_parser = crate::cli::parse_fidelity)]
-    pub fidelity: nbv_sim::config::Fidelity,
-    #[command(flatten)]
-    pub scenes: SceneArgs,
-}
-
-pub(crate) fn parse_json(s: &str) -> Result<serde_json::Value, String> {
-    serde_json::from_str(s).map_err(|e| format!("not JSON: {e}"))
-}
-
-/// What the experiments' scenes are made of: the node experiment's plants (`--plants`, with the
-/// files' frame) and the occlusion experiment's target size.
-#[derive(Args, Debug, Clone)]
-pub struct SceneArgs {
-    /// Run the node protocol (3 nodes × 12 rotations per plant) on every mesh file in this
-    /// folder (.glb, .gltf, .obj, .ply, in name order) instead of the eight presets.
-    #[arg(long, value_name = "DIR")]
-    pub plants: Option<PathBuf>,
-    #[command(flatten)]
-    pub mesh: crate::cli::MeshFrameArgs,
-    /// Radius of the occlusion experiment's target sphere, metres (at most 0.085, where it would
-    /// touch the box). The default half-fills the 6 cm ROI; 0.035 fills it, which hides most of
-    /// the ROI at view 0 and leaves its inside unobservable from every view.
-    #[arg(long, value_name = "M", default_value_t = DEFAULT_OCCLUSION_TARGET_RADIUS_M, value_parser = parse_target_radius)]
-    pub target_radius_m: f64,
-}
-
 /// Parses `--target-radius-m`: metres in (0, [`MAX_OCCLUSION_TARGET_RADIUS_M`]].
 pub fn parse_target_radius(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
@@ -174,13 +73,6 @@ impl Default for Scenes {
     }
 }
 
-impl Scenes {
-    /// The scenes `args` describe; mesh plants are read and checked here.
-    pub fn from_args(args: &SceneArgs) -> Result<Self> {
-        Ok(Self { plants: NodePlants::from_args(args)?, occlusion_target_radius_m: args.target_radius_m })
-    }
-}
-
 /// The node experiment's plants.
 #[derive(Clone, Debug, Default)]
 pub enum NodePlants {
@@ -197,9 +89,10 @@ pub enum NodePlants {
 }
 
 impl NodePlants {
-    /// The plants `args` name: the presets, or every mesh file in `--plants`.
-    pub fn from_args(args: &SceneArgs) -> Result<Self> {
-        let Some(dir) = &args.plants else { return Ok(NodePlants::Presets) };
+    /// The presets, or every mesh file in the folder `dir` (`--plants`) read in `frame`; each
+    /// file is read and given a target here, so a bad one fails before a batch starts.
+    pub fn from_folder(dir: Option<&std::path::Path>, frame: nbv_sim::plant_file::MeshFrame) -> Result<Self> {
+        let Some(dir) = dir else { return Ok(NodePlants::Presets) };
         let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
             .with_context(|| format!("cannot read the plant folder {}", dir.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -216,7 +109,6 @@ impl NodePlants {
                 dir.display()
             )));
         }
-        let frame = args.mesh.frame();
         // Every file is read and given a target before the sweep starts, so a bad one fails here.
         for path in &paths {
             let mut model = nbv_sim::plant_file::load_plant(path, frame)?;
@@ -294,16 +186,6 @@ pub fn parse_experiment_seed(s: &str) -> Result<u64, String> {
         ));
     }
     Ok(seed)
-}
-
-fn parse_shard(s: &str) -> Result<(usize, usize), String> {
-    let (k, n) = s.split_once('/').ok_or_else(|| format!("{s:?} is not K/N"))?;
-    let k: usize = k.trim().parse().map_err(|_| format!("{k:?} is not a whole number"))?;
-    let n: usize = n.trim().parse().map_err(|_| format!("{n:?} is not a whole number"))?;
-    if n == 0 || k == 0 || k > n {
-        return Err(format!("shard {k}/{n}: need 1 ≤ K ≤ N"));
-    }
-    Ok((k, n))
 }
 
 /// One finished trial: a line of the results file.
@@ -419,59 +301,6 @@ pub fn trial_count(kind: ExperimentKind, quick: bool, plants: &NodePlants) -> us
         (ExperimentKind::Nodes, false) => 36 * plants.count(),
         (ExperimentKind::Nodes, true) => 6 * plants.quick().len(),
     }
-}
-
-/// Runs (the pending part of) an experiment with `registry`'s planners, appending one line per
-/// finished trial.
-pub fn run(registry: &PlannerRegistry, args: ExperimentArgs) -> Result<crate::Finished> {
-    let Some(kind) = args.which.trials() else {
-        if args.fidelity != nbv_sim::config::Fidelity::Paper {
-            return Err(crate::error::invalid_input(
-                "--fidelity is for the paper's experiments; the plant scans run at the paper's",
-            ));
-        }
-        return crate::experiments::plant_scans::run(registry, &args);
-    };
-    if args.scan_views.is_some() {
-        return Err(crate::error::invalid_input(
-            "--scan-views is the plant scans' budget; the paper's experiments have their own",
-        ));
-    }
-    if args.scan_region_height_m.is_some() {
-        return Err(crate::error::invalid_input(
-            "--scan-region-height-m is the plant scans' region; the paper's experiments have their own",
-        ));
-    }
-    if args.global != [crate::trial::scan::GlobalArg::Sweep] {
-        return Err(crate::error::invalid_input(
-            "--global is the plant scans' global phase; the paper's experiments have none",
-        ));
-    }
-    let scenes = Scenes::from_args(&args.scenes)?;
-    if kind == ExperimentKind::Occlusion && args.scenes.plants.is_some() {
-        return Err(crate::error::invalid_input(
-            "--plants is for the node experiment; the occlusion experiment has no plant",
-        ));
-    }
-    if args.jobs == 0 {
-        return Err(crate::error::invalid_input("--jobs must be at least 1"));
-    }
-    let configured = resolve_planners(registry, &args.planners, args.planner_params.as_ref())?;
-    let batch = ExperimentBatch {
-        kind,
-        quick: args.quick,
-        seed: args.seed,
-        shard: args.shard,
-        jobs: args.jobs,
-        out: args.out,
-        scenes,
-        fidelity: args.fidelity,
-    };
-    // The command line runs its batch through the library's runner: one path builds every
-    // trial's configuration (the fidelity included).
-    let (finished, _) =
-        run_planned(&batch, &configured, |spec| spec.name.clone(), builtin_trial(registry, &batch), None)?;
-    Ok(finished)
 }
 
 /// Reads `--planners` with `--planner-params` into full specs of `registry`'s planners (the error
@@ -620,6 +449,17 @@ fn run_planned<P: Sync>(
         )?,
     };
     Ok((finished, out))
+}
+
+/// Runs a batch's trials for planners of `registry` (full specs, as [`resolve_planners`] gives
+/// them), stopped by Ctrl-C (the command line's handler, which it installs); returns how the
+/// batch ended.
+pub fn run_builtin_on_command_line(
+    registry: &PlannerRegistry,
+    batch: &ExperimentBatch,
+    planners: &[PlannerSpec],
+) -> Result<crate::Finished> {
+    Ok(run_planned(batch, planners, |spec| spec.name.clone(), builtin_trial(registry, batch), None)?.0)
 }
 
 /// Runs a batch's trials for planners of `registry` (full specs, as [`resolve_planners`] gives

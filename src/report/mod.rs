@@ -5,6 +5,7 @@ pub mod ablation;
 pub mod anytime;
 pub mod figures;
 pub mod paper;
+pub mod plant_scans;
 pub mod table;
 
 use std::collections::BTreeMap;
@@ -558,9 +559,9 @@ pub fn rewrite_readme_block(path: &std::path::Path, name: &str, block: &str) -> 
 pub fn run(registry: &PlannerRegistry, args: ReportArgs) -> Result<()> {
     // Plant scan files have their own table and figure.
     let (scans, results): (Vec<PathBuf>, Vec<PathBuf>) =
-        args.results.iter().cloned().partition(|p| crate::experiments::plant_scans::is_scan_file(p));
+        args.results.iter().cloned().partition(|p| crate::report::plant_scans::is_scan_file(p));
     if !scans.is_empty() {
-        for (name, markdown) in crate::experiments::plant_scans::report(registry, &scans, &args.out)? {
+        for (name, markdown) in crate::report::plant_scans::report(registry, &scans, &args.out)? {
             println!("{markdown}");
             println!("wrote {}/{name}.md and the {name}-found figure (SVG and PNG)", args.out.display());
             if let Some(path) = &args.readme {

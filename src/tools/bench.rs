@@ -100,7 +100,7 @@ fn bench_scan(registry: &PlannerRegistry) -> Result<(f64, Option<f64>)> {
     #[derive(Parser)]
     struct Defaults {
         #[command(flatten)]
-        args: crate::trial::scan::ScanArgs,
+        args: crate::options::ScanArgs,
     }
     let args = Defaults::parse_from(["nbv"]).args;
     let (config, settings) = args.config(registry);

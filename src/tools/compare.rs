@@ -12,7 +12,7 @@ use clap::Args;
 
 use nbv_sim::TrialResult;
 
-use crate::cli::TrialArgs;
+use crate::options::TrialArgs;
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::trial::{self, RecordTarget, RunOptions};
 use crate::Finished;
@@ -40,7 +40,7 @@ pub struct CompareArgs {
 pub fn run(registry: &PlannerRegistry, args: CompareArgs) -> Result<Finished> {
     // Each run replaces the base trial's planner.
     let base = match &args.config {
-        Some(path) => crate::cli::read_config(registry, path)?,
+        Some(path) => crate::files::read_config(registry, path)?,
         None => args.trial.config(registry.default_spec(&args.planners[0])),
     };
     let stop = trial::stop_on_ctrl_c("stopping after this trial (Ctrl-C again to abort)…");
@@ -118,14 +118,14 @@ fn value_name(choice: impl clap::ValueEnum) -> String {
 
 /// The `nbv compare` command that runs the planners on the trial these options describe.
 pub fn command_for(args: &TrialArgs) -> String {
-    let defaults = crate::cli::RunArgs::default().trial;
+    let defaults = crate::options::RunArgs::default().trial;
     let mut words = vec!["nbv".to_string(), "compare".to_string()];
     let mut push = |flag: &str, value: Option<String>| {
         words.push(format!("--{flag}"));
         words.extend(value);
     };
     match args.scene {
-        crate::cli::SceneKind::Plant => match &args.plant_mesh {
+        crate::options::SceneKind::Plant => match &args.plant_mesh {
             Some(path) => {
                 push("plant-mesh", Some(path.display().to_string()));
                 if args.mesh.mesh_units != defaults.mesh.mesh_units {
@@ -137,7 +137,7 @@ pub fn command_for(args: &TrialArgs) -> String {
             }
             None => push("plant", Some(args.plant.to_string())),
         },
-        crate::cli::SceneKind::Occlusion => {
+        crate::options::SceneKind::Occlusion => {
             push("scene", Some("occlusion".into()));
             push("occluder", Some(args.occluder.map_or("none", <&str>::from).to_owned()));
             if args.target_radius_m != defaults.target_radius_m {
@@ -145,7 +145,7 @@ pub fn command_for(args: &TrialArgs) -> String {
             }
         }
     }
-    if args.scene == crate::cli::SceneKind::Plant {
+    if args.scene == crate::options::SceneKind::Plant {
         push("target-node", Some(args.target_node.to_string()));
     }
     push("seed", Some(args.seed.to_string()));

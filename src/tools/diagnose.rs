@@ -29,7 +29,8 @@ use nbv_sim::scene::Scene;
 use nbv_sim::sensor::render_frame;
 use nbv_sim::{NbvSet, PlannerSystems};
 
-use crate::experiments::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
+use crate::experiments::{trial_config, trial_count, ExperimentKind};
+use crate::options::SceneArgs;
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::report::Stat;
 use crate::trial::{self, RecordTarget, RunOptions};
@@ -190,7 +191,7 @@ pub fn run(registry: &PlannerRegistry, args: DiagnoseArgs) -> Result<()> {
     if args.jobs == 0 {
         bail!("--jobs: must be at least 1");
     }
-    let scenes = Scenes::from_args(&args.scenes)?;
+    let scenes = args.scenes.scenes()?;
     let n = trial_count(args.which, args.quick, &scenes.plants);
     let bar = ProgressBar::new(n as u64);
     bar.set_style(

@@ -1,110 +1,23 @@
 //! `nbv scan`: one plant, one arm at the aisle, every node: a global sweep that finds the nodes,
 //! then local next-best-view per tracked node on the same map ([`nbv_scan`]).
 
-use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use bevy::prelude::*;
-use clap::Args;
 
 use nbv_core::class::NodeClass;
 use nbv_core::utility::GainMeasure;
 use nbv_rerun::RerunRecorderPlugin;
 use nbv_robot::ArmPlugin;
 use nbv_scan::{prepare_scan, ScanPlugin, ScanReport, ScanSettings, VisitEnd};
-use nbv_sim::config::{SceneSpec, TargetNode, TrialConfig};
+use nbv_sim::config::TrialConfig;
 use nbv_sim::registry::PlannerChoice;
 use nbv_sim::{NbvSimPlugins, StopSignal};
 
-use crate::cli::{Finished, MeshFrameArgs};
-use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::trial::{self, RecordTarget};
-
-/// Options of `nbv scan`.
-#[derive(Args, Debug, Clone)]
-pub struct ScanArgs {
-    /// Plant preset, stage1 (young) … stage8 (dense canopy).
-    #[arg(long, default_value = "stage6")]
-    pub plant: nbv_sim::plant::PresetName,
-    /// Load the plant from this mesh file (.glb, .gltf, .obj, .ply) instead of growing a preset.
-    #[arg(long, value_name = "PATH", conflicts_with = "plant")]
-    pub plant_mesh: Option<PathBuf>,
-    #[command(flatten)]
-    pub mesh: MeshFrameArgs,
-    /// Rotation of the plant about its stem, degrees.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    pub rotation_deg: f64,
-    /// Seed of every random choice (plant growth, depth noise, detector, planner).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// The scan's view budget: views after view 0 (the sweep's first), sweep and local together;
-    /// what the nodes leave goes to a second sweep, so the scan always takes them all.
-    #[arg(long, default_value_t = 31)]
-    pub views: usize,
-    /// Views of the global sweep (view 0 included): 0.45 m in front of the stem, rows from the
-    /// bottom of the mapped region to its top, 0.6 m wide.
-    #[arg(long, default_value_t = ScanSettings::default().sweep_views)]
-    pub sweep_views: usize,
-    /// Lowest and highest point of the mapped region, metres above the floor: only nodes
-    /// between them count. The default is the trials' target band. On the 8 presets 0.4,1.8
-    /// takes in every node the arm can view (their lowest nodes are 0.45 m high, and none above
-    /// 1.8 m is viewable); the report's last lines count the nodes outside the region. Sweep
-    /// views the arm cannot take at the region's top or bottom give way to a tilted or closer
-    /// view of the same point.
-    #[arg(long, value_name = "LOW,HIGH", default_value_t = Numbers(ScanSettings::default().region_height_m))]
-    pub region_height_m: Numbers<2>,
-    /// How the global phase picks its views after view 0: sweep (a fixed boustrophedon), or nbv
-    /// (global next-best views: the candidate of greatest voxel gain over the whole region, of
-    /// 12 points on the stem's plane, each seen straight and turned by ±30°), or nbv-ray-sum
-    /// (the same, ranked by the paper's ray sum I_s, several times cheaper on the region).
-    #[arg(long, value_enum, default_value = "sweep")]
-    pub global: GlobalArg,
-    /// The planner of the local phase, run on each tracked node (and stem gap) in turn on its own
-    /// 6 cm ROI.
-    #[arg(long, default_value = "screened", conflicts_with = "sweep_only")]
-    pub local_planner: String,
-    /// No local phase: the global phase alone (give it the whole budget with --sweep-views).
-    #[arg(long)]
-    pub sweep_only: bool,
-    /// Views the local planner plans per node, after the view that brings the camera to it.
-    #[arg(long, default_value_t = ScanSettings::default().local_views)]
-    pub local_views: usize,
-    /// A node's local phase ends early once its track's σ is at or below this, metres; a track
-    /// already that sharp gets no visit (default: a quarter of the 2 cm detection radius).
-    #[arg(long, default_value_t = ScanSettings::default().local_sigma_m, allow_hyphen_values = true)]
-    pub local_sigma_m: f64,
-    /// Half-extents of each node's camera region V^C (x, y, z) around its start view, metres
-    /// (the trials' 0.2,0.1,0.15 widened in y to the mapped region's half-width).
-    #[arg(long, value_name = "X,Y,Z", default_value_t = Numbers(nbv_scan::DEFAULT_LOCAL_CAMERA_HALF_M))]
-    pub local_camera_half_m: Numbers<3>,
-    /// Visit only tracked nodes, not the stem's gaps (where the tracked nodes' spacing says an
-    /// untracked node should be) once every track is visited.
-    #[arg(long)]
-    pub no_stem_gaps: bool,
-    /// Move the camera freely instead of carrying it on the ABB IRB 1200.
-    #[arg(long)]
-    pub free_camera: bool,
-    /// Recording file (default recordings/scan-<plant>-<planner>-seed<N>.rrd).
-    #[arg(long, value_name = "PATH", conflicts_with = "no_record")]
-    pub record: Option<PathBuf>,
-    /// Do not record.
-    #[arg(long)]
-    pub no_record: bool,
-    /// Record only poses, detections, tracks and the queue (no images or voxels).
-    #[arg(long)]
-    pub no_images: bool,
-    /// Also print where the scan's time went, per pipeline stage (the supervisor's re-fusion of
-    /// the frame log for each node is charged to "plan"). The scan then runs on one core, as
-    /// experiments run each scan; the numbers are the same without it.
-    #[arg(long)]
-    pub profile: bool,
-    /// Write the scan's report (every node, visit and view) as JSON.
-    #[arg(long, value_name = "PATH.json")]
-    pub out: Option<PathBuf>,
-}
 
 /// `--global`: how a scan's global phase picks its views.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -147,47 +60,6 @@ impl<const N: usize> std::str::FromStr for Numbers<N> {
             .map(|x| x.trim().parse::<f64>().map_err(|_| format!("{x:?} is not a number")))
             .collect::<Result<_, _>>()?;
         v.try_into().map(Numbers).map_err(|_| format!("{s:?} is not {N} comma-separated numbers"))
-    }
-}
-
-impl ScanArgs {
-    /// The trial configuration (plant, sensor, arm, budget, local planner) and the scan's settings.
-    pub fn config(&self, registry: &PlannerRegistry) -> (TrialConfig, ScanSettings) {
-        let mut cfg = TrialConfig::default_plant();
-        let yaw_rad = self.rotation_deg.to_radians();
-        cfg.scene = match &self.plant_mesh {
-            Some(path) => SceneSpec::PlantMesh {
-                path: path.display().to_string(),
-                frame: self.mesh.frame(),
-                base_m: TrialConfig::default_plant_base_m(),
-                yaw_rad,
-                target_node: TargetNode::Middle,
-            },
-            None => SceneSpec::Plant {
-                preset: self.plant,
-                plant_seed: self.seed,
-                base_m: TrialConfig::default_plant_base_m(),
-                yaw_rad,
-                target_node: TargetNode::Middle,
-            },
-        };
-        cfg.seed = self.seed;
-        cfg.views = self.views;
-        cfg.planner = registry.default_spec(&self.local_planner);
-        if self.free_camera {
-            cfg.robot = nbv_sim::config::RobotConfig::free_camera();
-        }
-        let settings = ScanSettings {
-            sweep_views: self.sweep_views,
-            global: self.global.phase(),
-            local_views: if self.sweep_only { 0 } else { self.local_views },
-            local_sigma_m: self.local_sigma_m,
-            stem_gaps: !self.no_stem_gaps,
-            local_camera_half_m: self.local_camera_half_m.0,
-            region_height_m: self.region_height_m.0,
-            ..ScanSettings::default()
-        };
-        (cfg, settings)
     }
 }
 
@@ -456,54 +328,6 @@ pub fn summary(outcome: &ScanOutcome) -> String {
     let curve: Vec<String> = r.views.iter().map(|v| v.found.to_string()).collect();
     let _ = writeln!(s, "found after each view: {}", curve.join(" "));
     s
-}
-
-/// Runs `nbv scan` with a local planner of `registry` and prints its summary.
-pub fn run(registry: &PlannerRegistry, args: ScanArgs) -> Result<Finished> {
-    let (config, settings) = args.config(registry);
-    let local = (!args.sweep_only).then(|| registry.default_choice(&config.planner.name));
-    let record = if args.no_record {
-        RecordTarget::None
-    } else {
-        let name = format!(
-            "scan-{}-{}-seed{}.rrd",
-            config.scene.short_name(),
-            local.as_ref().map_or("sweep", |p| p.name()),
-            config.seed
-        );
-        RecordTarget::File(args.record.clone().unwrap_or_else(|| std::path::Path::new("recordings").join(name)))
-    };
-    if let Some(path) = &args.out {
-        crate::cli::check_writable(path)?;
-    }
-    let stop = trial::stop_on_ctrl_c("stopping after this view (Ctrl-C again to abort)…");
-    let options = ScanRunOptions {
-        record: record.clone(),
-        log_images: !args.no_images,
-        profile: args.profile,
-        single_threaded: args.profile,
-    };
-    let (outcome, profile) = run_scan(config, settings, local, &options, stop)?;
-    println!("{}", summary(&outcome));
-    if let Some(profile) = &profile {
-        let set_up = std::time::Duration::from_secs_f64(outcome.set_up_s);
-        println!("{}", crate::report::table::stage_profile_table(set_up, profile, outcome.report.views.len()));
-    }
-    for w in &outcome.warnings {
-        eprintln!("warning: {w}");
-    }
-    if let Some(rss) = peak_rss_bytes() {
-        println!("peak RSS {:.0} MB", rss as f64 / 1e6);
-    }
-    if let Some(path) = &args.out {
-        let json = serde_json::to_string_pretty(&outcome).context("serialising the scan report")?;
-        std::fs::write(path, json).with_context(|| format!("cannot write {}", path.display()))?;
-        println!("report: {}", path.display());
-    }
-    if let RecordTarget::File(p) = &record {
-        println!("recording: {}  (open with: rerun {})", p.display(), p.display());
-    }
-    Ok(if outcome.completed { Finished::Completed } else { Finished::Interrupted })
 }
 
 /// A check's answer for the tables: yes, no, or – for a report written before the check.

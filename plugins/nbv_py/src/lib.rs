@@ -141,7 +141,7 @@ fn check_config(py: Python<'_>, config: &str) -> PyResult<String> {
 /// `--metrics` file or a results line), as JSON.
 #[pyfunction]
 fn load_config(py: Python<'_>, path: PathBuf) -> PyResult<String> {
-    py.detach(|| nbv_lab::cli::load_config(&nbv_lab::planners::builtin(), &path).map(|c| to_json(&c)).map_err(to_py))
+    py.detach(|| nbv_lab::files::load_config(&nbv_lab::planners::builtin(), &path).map(|c| to_json(&c)).map_err(to_py))
 }
 
 fn experiment_kind(name: &str) -> PyResult<ExperimentKind> {
@@ -186,8 +186,9 @@ fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Sce
             .map_err(|e| PyValueError::new_err(format!("target_radius_m: {e}")))?,
         None => nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
     };
-    let args = nbv_lab::experiments::SceneArgs { plants, mesh: Default::default(), target_radius_m };
-    Scenes::from_args(&args).map_err(to_py)
+    let plants = nbv_lab::experiments::NodePlants::from_folder(plants.as_deref(), Default::default())
+        .map_err(to_py)?;
+    Ok(Scenes { plants, occlusion_target_radius_m: target_radius_m })
 }
 
 /// The configuration of an experiment's trial, as JSON (the same scene and start for every

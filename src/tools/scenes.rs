@@ -14,7 +14,8 @@ use rayon::prelude::*;
 
 use nbv_sim::config::RobotConfig;
 
-use crate::experiments::{trial_config, trial_count, ExperimentKind, SceneArgs, Scenes};
+use crate::experiments::{trial_config, trial_count, ExperimentKind, Scenes};
+use crate::options::SceneArgs;
 use crate::planners::PlannerRegistryExt;
 use crate::trial::{self, RecordTarget, RunOptions};
 
@@ -52,7 +53,7 @@ struct StartView {
 /// Runs view 0 of every trial and prints one Markdown line per scene group and a total.
 /// View 0 is the same for every planner, so the app's own scripted planner takes it.
 pub fn run(args: ScenesArgs) -> Result<()> {
-    let scenes = Scenes::from_args(&args.scenes)?;
+    let scenes = args.scenes.scenes()?;
     let n = trial_count(args.which, args.quick, &scenes.plants);
     if let Some(dir) = &args.images {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
