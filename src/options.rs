@@ -512,3 +512,16 @@ impl ScanArgs {
         (cfg, settings)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_occluder_takes_each_side_or_none_and_names_them_when_wrong() {
+        assert_eq!(parse_occluder("top"), Ok(Some(OccluderSide::Top)));
+        assert_eq!(parse_occluder("none"), Ok(None));
+        let e = parse_occluder("middle").unwrap_err();
+        assert!(e.contains("left, right, top, bottom") && e.ends_with("or none"), "{e}");
+    }
+}

@@ -203,6 +203,8 @@ fn dispatch(registry: &PlannerRegistry, cli: Cli) -> Result<Finished> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::files::load_config;
+    use nbv_sim::config::{PlannerSpec, TrialConfig};
 
     /// A file of its own in the temporary directory, removed when dropped.
     struct TempFile(std::path::PathBuf);
@@ -312,13 +314,5 @@ mod tests {
         let io = kind(&["run", "--config", missing.to_str().unwrap()]);
         assert_eq!(io.kind(), ErrorKind::Io, "{io}");
         assert!(io.to_string().starts_with("cannot read"), "{io}");
-    }
-
-    #[test]
-    fn the_occluder_takes_each_side_or_none_and_names_them_when_wrong() {
-        assert_eq!(parse_occluder("top"), Ok(Some(OccluderSide::Top)));
-        assert_eq!(parse_occluder("none"), Ok(None));
-        let e = parse_occluder("middle").unwrap_err();
-        assert!(e.contains("left, right, top, bottom") && e.ends_with("or none"), "{e}");
     }
 }
