@@ -35,7 +35,7 @@ pub mod report;
 pub mod tools;
 pub mod trial;
 
-/// How a command ended when it did not fail (what [`cli::run_with`] returns).
-pub use experiments::batch::Finished;
 /// The library's error, its kinds and its `Result`.
 pub use error::{Error, ErrorKind, Result};
+/// How a command ended when it did not fail (what [`cli::run_with`] returns).
+pub use experiments::batch::Finished;

@@ -10,12 +10,17 @@ use nalgebra::Vector3;
 
 use nbv_core::utility::GainMeasure;
 use nbv_scan::ScanSettings;
-use nbv_sim::config::{OccluderSide, PlannerSpec, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M};
+use nbv_sim::config::{
+    OccluderSide, PlannerSpec, SceneSpec, TargetNode, TrialConfig, DEFAULT_OCCLUSION_TARGET_RADIUS_M,
+};
 
 use crate::error::invalid_input;
-use crate::experiments::{default_jobs, parse_experiment_seed, parse_target_radius, ExperimentKind, NodePlants, Scenes};
+use crate::experiments::{
+    default_jobs, parse_experiment_seed, parse_target_radius, ExperimentKind, NodePlants, Scenes,
+};
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::trial::scan::{GlobalArg, Numbers};
+use nbv_sim::registry::Reference;
 
 /// `--scene`: which kind of scene a trial simulates.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -114,8 +119,8 @@ pub struct TrialArgs {
 
 /// Parses `--fidelity`: `paper` or `learning`.
 pub fn parse_fidelity(s: &str) -> Result<nbv_sim::config::Fidelity, String> {
-    serde_json::from_value(serde_json::Value::String(s.to_string()))
-        .map_err(|_| format!("{s:?} is not a fidelity (expected paper or learning)"))
+    use nbv_sim::config::Fidelity;
+    s.parse::<Fidelity>().map_err(|_| format!("{s:?} is not a fidelity (expected {})", Fidelity::names().join(" or ")))
 }
 
 /// The embedded default trial's plant: on it, with its middle node and seed 0, the target is
@@ -128,8 +133,10 @@ pub struct RunArgs {
     #[command(flatten)]
     pub trial: TrialArgs,
     /// Planner (ScreenedNBV is this project's; GradientNBV and SamplingNBV the paper's).
-    #[arg(long, default_value = "screened")]
-    pub planner: String,
+    // Its values and default are the registry's (`crate::cli::command_with`); `None` is the
+    // registry's command default ([`Reference::CommandDefault`]).
+    #[arg(long)]
+    pub planner: Option<String>,
     /// The planner's own options, when any was given, read into its spec ([`parse_from`]).
     #[arg(skip)]
     pub planner_flags: Option<PlannerSpec>,
@@ -240,22 +247,41 @@ impl TrialArgs {
     }
 }
 
+/// The planner an option names, or else the registry's planner of `role` (`option` names the
+/// option in the error of a registry that has none).
+pub fn planner_or_default(
+    registry: &PlannerRegistry,
+    named: Option<&str>,
+    role: Reference,
+    option: &str,
+) -> Result<String> {
+    match named {
+        Some(name) => Ok(name.to_string()),
+        None => registry.reference(role).map(|p| p.name.to_string()).ok_or_else(|| {
+            invalid_input(format!(
+                "{option}: no planner given, and no planner of this registry is its default ({})",
+                <&'static str>::from(role)
+            ))
+        }),
+    }
+}
+
 impl RunArgs {
     /// The trial to run, with the planner and its options (the error names a parameter's field).
     pub fn config(&self, registry: &PlannerRegistry) -> Result<TrialConfig> {
+        let name = planner_or_default(registry, self.planner.as_deref(), Reference::CommandDefault, "--planner")?;
         let mut planner = if let Some(params) = &self.planner_params {
-            let spec = PlannerSpec::with_params(self.planner.as_str(), params.clone());
+            let spec = PlannerSpec::with_params(name.as_str(), params.clone());
             registry.resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--planner-params"))?.spec()
         } else if let Some(spec) = &self.planner_flags {
             spec.clone()
         } else {
-            // `nbv` alone runs ScreenedNBV, which a registry without it names as unknown.
-            registry.defaults(&self.planner).map_err(|e| anyhow::Error::new(e).context("--planner"))?.spec()
+            registry.defaults(&name).map_err(|e| anyhow::Error::new(e).context("--planner"))?.spec()
         };
         if let Some(objective) = self.objective {
             // Parameters are written in full, so a planner that has an objective shows it.
             if planner.params.get("objective").is_none() {
-                return Err(invalid_input(format!("--objective: planner {} evaluates no utility", self.planner)));
+                return Err(invalid_input(format!("--objective: planner {name} evaluates no utility")));
             }
             // The planner's own parameter type reads the new value.
             let mut params = match planner.params {
@@ -263,7 +289,7 @@ impl RunArgs {
                 _ => serde_json::Map::new(),
             };
             params.insert("objective".into(), objective.name().into());
-            let spec = PlannerSpec::with_params(self.planner.as_str(), params.into());
+            let spec = PlannerSpec::with_params(name.as_str(), params.into());
             planner = registry.resolve(&spec).map_err(|e| anyhow::Error::new(e).context("--objective"))?.spec();
         }
         Ok(self.trial.config(planner))
@@ -430,8 +456,10 @@ pub struct ScanArgs {
     pub global: GlobalArg,
     /// The planner of the local phase, run on each tracked node (and stem gap) in turn on its own
     /// 6 cm ROI.
-    #[arg(long, default_value = "screened", conflicts_with = "sweep_only")]
-    pub local_planner: String,
+    // Its values and default are the registry's (`crate::cli::command_with`); `None` is the
+    // registry's command default.
+    #[arg(long, conflicts_with = "sweep_only")]
+    pub local_planner: Option<String>,
     /// No local phase: the global phase alone (give it the whole budget with --sweep-views).
     #[arg(long)]
     pub sweep_only: bool,
@@ -474,7 +502,7 @@ pub struct ScanArgs {
 
 impl ScanArgs {
     /// The trial configuration (plant, sensor, arm, budget, local planner) and the scan's settings.
-    pub fn config(&self, registry: &PlannerRegistry) -> (TrialConfig, ScanSettings) {
+    pub fn config(&self, registry: &PlannerRegistry) -> Result<(TrialConfig, ScanSettings)> {
         let mut cfg = TrialConfig::default_plant();
         let yaw_rad = self.rotation_deg.to_radians();
         cfg.scene = match &self.plant_mesh {
@@ -495,7 +523,9 @@ impl ScanArgs {
         };
         cfg.seed = self.seed;
         cfg.views = self.views;
-        cfg.planner = registry.default_spec(&self.local_planner);
+        let local =
+            planner_or_default(registry, self.local_planner.as_deref(), Reference::CommandDefault, "--local-planner")?;
+        cfg.planner = registry.default_spec(&local);
         if self.free_camera {
             cfg.robot = nbv_sim::config::RobotConfig::free_camera();
         }
@@ -509,7 +539,7 @@ impl ScanArgs {
             region_height_m: self.region_height_m.0,
             ..ScanSettings::default()
         };
-        (cfg, settings)
+        Ok((cfg, settings))
     }
 }
 

@@ -402,7 +402,11 @@ fn the_architecture_page_lists_the_crates_and_the_schedule_as_they_are() {
 /// The app's top-level modules (`src/<module>.rs` or `src/<module>/`) and, for each, the other
 /// modules its code names through `crate::` (comments left out).
 fn app_module_imports() -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
-    fn visit(dir: &Path, module: &str, out: &mut std::collections::BTreeMap<String, std::collections::BTreeSet<String>>) {
+    fn visit(
+        dir: &Path,
+        module: &str,
+        out: &mut std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
+    ) {
         for entry in std::fs::read_dir(dir).unwrap().filter_map(|e| e.ok()) {
             let path = entry.path();
             let name = path.file_stem().unwrap().to_string_lossy().into_owned();

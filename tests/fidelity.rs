@@ -52,12 +52,8 @@ fn the_learning_presets_smaller_map_scores_what_the_full_grid_scores() {
             assert_eq!((a.camera_m, a.target_m, a.trajectory_m), (b.camera_m, b.target_m, b.trajectory_m), "{at}");
             assert_eq!((a.target_detected, a.detections), (b.target_detected, b.detections), "{at}");
             // Summed over other bricks of the map, in another order: the last bits may differ.
-            assert!(
-                (a.utility - b.utility).abs() <= 1e-9 * b.utility.abs().max(1.0),
-                "{at}: {} vs {}",
-                a.utility,
-                b.utility
-            );
+            let (ua, ub) = (a.utility.expect("scored"), b.utility.expect("scored"));
+            assert!((ua - ub).abs() <= 1e-9 * ub.abs().max(1.0), "{at}: {ua} vs {ub}");
         }
     }
 }

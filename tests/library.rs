@@ -117,7 +117,7 @@ fn a_trial_that_shows_no_images_computes_no_gain_image() {
         })
         .unwrap();
     assert!(!wanted && !image);
-    assert_eq!(utility.map(f64::to_bits), result.views.last().map(|v| v.utility.to_bits()));
+    assert_eq!(utility.map(f64::to_bits), result.views.last().and_then(|v| v.utility).map(f64::to_bits));
 }
 
 /// A planner written in this test crate, as a user's own crate would: it moves the camera
@@ -270,7 +270,8 @@ fn a_view_the_planner_evaluated_is_scored_with_its_evaluation_bit_for_bit() {
         let scored: Vec<(u64, u64)> = seen.scored.iter().map(|s| s.0).collect();
         assert_eq!(scored, seen.fresh, "{planner}: the scores are a fresh evaluation's bits");
         assert!(scored.iter().any(|s| f64::from_bits(s.1) > 0.0), "{planner}: some view has a gain to compare");
-        let recorded: Vec<u64> = result.views.iter().map(|v| v.utility.to_bits()).collect();
+        let recorded: Vec<u64> =
+            result.views.iter().map(|v| v.utility.map_or(f64::NAN.to_bits(), f64::to_bits)).collect();
         assert_eq!(recorded, scored.iter().map(|s| s.1).collect::<Vec<_>>(), "{planner}: and they are recorded");
     }
 }

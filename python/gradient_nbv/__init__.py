@@ -52,11 +52,11 @@ __version__: str = _native.__version__
 
 #: The fidelities a trial can run at: the paper's camera and 2 mm voxels, or the learning
 #: preset (a quarter of the image's pixels and 4 mm voxels; see docs/gymnasium.md).
-FIDELITIES: Tuple[str, ...] = ("paper", "learning")
+FIDELITIES: Tuple[str, ...] = tuple(_native.FIDELITIES)
 
 #: The gain measures a utility can count: the paper's ray sum I_s, and the voxel gain G (each
 #: ROI voxel counted once), with trilinear or chord-length visits.
-OBJECTIVES: Tuple[str, ...] = ("ray_sum", "voxel_gain", "voxel_gain_chord")
+OBJECTIVES: Tuple[str, ...] = tuple(_native.OBJECTIVES)
 
 Vector3 = Tuple[float, float, float]
 ConfigLike = Union[Mapping[str, Any], str, os.PathLike, None]
@@ -135,27 +135,30 @@ class ViewMetrics:
 
 @dataclass(frozen=True)
 class Track:
-    """A tracked node: the tracker's estimate of one plant node."""
+    """A tracked node: the tracker's estimate of one plant node (its class and σ as the tracker decides them)."""
 
     id: int
+    #: ``"fruit"`` or ``"leaf"``: the majority of the detections' votes, ties to the fruit node.
     node_class: str
     mean_m: np.ndarray
     covariance_m2: np.ndarray
     votes: Tuple[int, int]
     updates: int
-
-    @property
-    def sigma_m(self) -> float:
-        """σ of the position estimate, metres (the square root of the covariance's largest eigenvalue)."""
-        return float(math.sqrt(max(np.linalg.eigvalsh(self.covariance_m2))))
+    #: σ of the position estimate, metres: √(trace Σ / 3), as the tracker computes it (the view
+    #: records' ``target_sigma_m``).
+    sigma_m: float
 
     @staticmethod
-    def _from_json(d: Mapping[str, Any]) -> "Track":
-        votes = tuple(d["votes"])
-        # Majority vote, ties to the fruit node (as the tracker decides).
-        node_class = "leaf" if votes[1] > votes[0] else "fruit"
-        cov = np.array(d["covariance"], dtype=np.float64).reshape(3, 3).T
-        return Track(d["id"], node_class, np.array(d["mean_m"], dtype=np.float64), cov, votes, d["updates"])  # type: ignore[arg-type]
+    def _from_native(d: Mapping[str, Any]) -> "Track":
+        return Track(
+            d["id"],
+            d["class"],
+            np.array(d["mean_m"], dtype=np.float64),
+            np.array(d["covariance_m2"], dtype=np.float64),
+            tuple(d["votes"]),  # type: ignore[arg-type]
+            d["updates"],
+            d["sigma_m"],
+        )
 
 
 @dataclass(frozen=True)
@@ -169,10 +172,11 @@ class Constraints:
 
     def project(self, viewpoint: Viewpoint) -> Viewpoint:
         """The viewpoint with p_c clamped into V^C and p_t into the ROI (the built-in planners' projection)."""
-        camera = tuple(min(max(c, lo), hi) for c, lo, hi in zip(viewpoint.camera_m, self.camera_min_m, self.camera_max_m))
-        h = self.roi_edge_m / 2.0
-        target = tuple(min(max(t, c - h), c + h) for t, c in zip(viewpoint.target_m, self.roi_centre_m))
-        return Viewpoint(camera, target)  # type: ignore[arg-type]
+        viewpoint = _as_viewpoint(viewpoint)
+        camera, target = _native.project_viewpoint(
+            self.camera_min_m, self.camera_max_m, self.roi_centre_m, self.roi_edge_m, viewpoint.camera_m, viewpoint.target_m
+        )
+        return Viewpoint(tuple(camera), tuple(target))  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -241,9 +245,9 @@ class State:
         #: The view just taken, ξ_k.
         self.viewpoint: Viewpoint = Viewpoint(tuple(camera), tuple(target))  # type: ignore[arg-type]
         #: Metrics of views 0 ..= k.
-        self.metrics: List[ViewMetrics] = [ViewMetrics.from_dict(r) for r in json.loads(snapshot["records"])]
+        self.metrics: List[ViewMetrics] = [ViewMetrics.from_dict(r) for r in snapshot["records"]]
         #: The node tracker's tracks.
-        self.tracks: List[Track] = [Track._from_json(t) for t in json.loads(snapshot["tracks"])]
+        self.tracks: List[Track] = [Track._from_native(t) for t in snapshot["tracks"]]
         target_id = snapshot["target_track"]
         #: The track the planners take for the target (nearest the ROI centre, inside the ROI).
         self.target_track: Optional[Track] = next((t for t in self.tracks if t.id == target_id), None)
@@ -284,7 +288,7 @@ class State:
         _check_objective(objective)
         if not isinstance(gradient, bool):
             raise TypeError(f"gradient: expected a bool, got {type(gradient).__name__}")
-        u = json.loads(self._native.utility(viewpoint.camera_m, viewpoint.target_m, objective, gradient, float(prior_margin_m)))
+        u = self._native.utility(viewpoint.camera_m, viewpoint.target_m, objective, gradient, float(prior_margin_m))
         grad = np.array(u["gradient"], dtype=np.float64) if gradient else None
         return Utility(u["value"], u["gain_bits"], grad, u["rays"], u["rays_marched"], u["roi_rays"], u["samples"])
 

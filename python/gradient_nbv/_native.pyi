@@ -1,11 +1,33 @@
 """Type stubs of the native module (``gradient_nbv._native``); use the package's typed API instead."""
 
 from os import PathLike
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union, final
 
 import numpy as np
 
+__all__ = [
+    "default_config",
+    "check_config",
+    "load_config",
+    "experiment_config",
+    "experiment_trials",
+    "run_trial",
+    "apply_fidelity",
+    "step_all",
+    "run_experiment",
+    "run_external_experiment",
+    "project_viewpoint",
+    "Session",
+    "FIDELITIES",
+    "OBJECTIVES",
+    "__version__",
+]
+
 __version__: str
+#: The fidelities' names (``nbv_sim::config::Fidelity``), in declaration order.
+FIDELITIES: List[str]
+#: The gain measures' names (``nbv_core::utility::GainMeasure``), in declaration order.
+OBJECTIVES: List[str]
 
 _Path = Union[str, PathLike]
 _Vec3 = Sequence[float]
@@ -41,6 +63,7 @@ def run_experiment(
     out: Optional[_Path] = None,
     target_radius_m: Optional[float] = None,
     plants: Optional[_Path] = None,
+    fidelity: str = "paper",
 ) -> str:
     """Runs an experiment's trials for built-in planners; the results file's path."""
 
@@ -57,14 +80,16 @@ def run_external_experiment(
     out: Optional[_Path] = None,
     target_radius_m: Optional[float] = None,
     plants: Optional[_Path] = None,
+    fidelity: str = "paper",
 ) -> str:
     """Runs an experiment's trials with a Python planner; the results file's path."""
 
+@final
 class Session:
     """A stepwise trial waiting at each planned view for its owner's answer."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         config: str,
         label: str = "python",
         objective: str = "ray_sum",
@@ -74,18 +99,18 @@ class Session:
         log_images: bool = False,
         images: bool = False,
         score_views: bool = True,
-    ) -> None: ...
+    ) -> "Session": ...
     @property
     def done(self) -> bool:
         """True once the trial is over."""
     def snapshot(self) -> Optional[Dict[str, Any]]:
-        """The view waiting for a plan (JSON texts and numpy arrays); ``None`` once over."""
+        """The view waiting for a plan (dicts of its records and tracks, numpy arrays of its map); ``None`` once over."""
     def result(self) -> Optional[str]:
         """The trial's result as JSON once it is over."""
     def utility(
         self, camera_m: _Vec3, target_m: _Vec3, objective: str = "ray_sum", gradient: bool = True, prior_margin_m: float = 0.0
-    ) -> str:
-        """The utility at a viewpoint on the current map, as JSON (counted)."""
+    ) -> Dict[str, Any]:
+        """The utility at a viewpoint on the current map, as a dict (counted)."""
     def reachable(self, camera_m: _Vec3, target_m: _Vec3) -> Optional[str]:
         """``None`` when the camera can move there now, else the refusal's reason (counted)."""
     def propose(self, answer: Union[None, str, Tuple[_Vec3, _Vec3]]) -> None:
@@ -94,6 +119,11 @@ class Session:
         """Ends the trial now, keeping its views."""
     def last_view(self) -> Optional[Dict[str, Any]]:
         """The trial's last view, as ``snapshot`` gives views, once it is taken."""
+
+def project_viewpoint(
+    camera_min_m: _Vec3, camera_max_m: _Vec3, roi_centre_m: _Vec3, roi_edge_m: float, camera_m: _Vec3, target_m: _Vec3
+) -> Tuple[Tuple[float, float, float], Tuple[float, float, float]]:
+    """A viewpoint projected onto view constraints as the built-in planners project: (p_c, p_t)."""
 
 def apply_fidelity(config: str, fidelity: str) -> str:
     """A configuration's JSON at the ``"paper"`` or ``"learning"`` fidelity."""

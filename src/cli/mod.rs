@@ -13,6 +13,7 @@ use crate::planners::{self, PlannerRegistry, PlannerRegistryExt};
 use crate::report::{self, ablation};
 use crate::tools::{bench, compare, diagnose, plant, scenes};
 use crate::Finished;
+use nbv_sim::registry::Reference;
 
 /// Headless simulation of a robot arm with an RGB-D camera planning viewpoints to see occluded
 /// tomato-plant nodes (GradientNBV, ICRA 2024). With no subcommand, runs `nbv run` with its
@@ -59,7 +60,11 @@ enum Command {
 
 /// The options that name one registered planner, by subcommand: their values are the
 /// registry's names.
-const PLANNER_OPTIONS: [(&str, &str); 3] = [("run", "planner"), ("diagnose", "planner"), ("scan", "local_planner")];
+const PLANNER_OPTIONS: [(&str, &str, Reference); 3] = [
+    ("run", "planner", Reference::CommandDefault),
+    ("diagnose", "planner", Reference::Diagnosed),
+    ("scan", "local_planner", Reference::CommandDefault),
+];
 
 /// The options that name several registered planners, by subcommand: their values are the
 /// registry's names, and they default to those that run by default.
@@ -72,8 +77,14 @@ pub fn command_with(registry: &PlannerRegistry) -> clap::Command {
     // Each subcommand is changed in place, so `--help` keeps their order.
     Cli::command().mut_subcommands(|mut sub| {
         let name = sub.get_name().to_owned();
-        for (_, id) in PLANNER_OPTIONS.iter().filter(|(s, _)| *s == name) {
-            sub = sub.mut_arg(id, |a| a.value_parser(registry.name_parser()));
+        for (_, id, role) in PLANNER_OPTIONS.iter().filter(|(s, ..)| *s == name) {
+            sub = sub.mut_arg(id, |a| {
+                let a = a.value_parser(registry.name_parser());
+                match registry.reference(*role) {
+                    Some(p) => a.default_value(p.name),
+                    None => a,
+                }
+            });
         }
         for (_, id) in PLANNER_LIST_OPTIONS.iter().filter(|(s, _)| *s == name) {
             sub = sub.mut_arg(id, |a| {
@@ -111,7 +122,7 @@ where
     let mut cli = Cli::from_arg_matches(&matches).map_err(|e| e.format(&mut command))?;
     if let (Some(Command::Run(run)), Some(("run", run_matches))) = (&mut cli.command, matches.subcommand()) {
         run.planner_flags = registry
-            .spec_from_flags(&run.planner, run_matches)
+            .spec_from_flags(run.planner.as_deref().unwrap_or_default(), run_matches)
             .map_err(|e| command.error(clap::error::ErrorKind::ArgumentConflict, e))?;
     }
     Ok(cli)
@@ -291,7 +302,7 @@ mod tests {
         let Some(Command::Run(run)) = cli.command else { unreachable!("nbv run parses as Run") };
         assert_eq!(run.config(&registry).unwrap().planner.name, "random");
         let e = RunArgs::default().config(&registry).unwrap_err();
-        assert!(format!("{e:#}").contains("unknown planner \"screened\""), "{e:#}");
+        assert!(format!("{e:#}").contains("--planner: no planner given"), "{e:#}");
     }
 
     #[test]

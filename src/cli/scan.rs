@@ -10,7 +10,7 @@ use crate::Finished;
 
 /// Runs `nbv scan` with a local planner of `registry` and prints its summary.
 pub fn run(registry: &PlannerRegistry, args: ScanArgs) -> Result<Finished> {
-    let (config, settings) = args.config(registry);
+    let (config, settings) = args.config(registry)?;
     let local = (!args.sweep_only).then(|| registry.default_choice(&config.planner.name));
     let record = if args.no_record {
         RecordTarget::None

@@ -25,7 +25,7 @@ pub fn per_view_table(result: &TrialResult) -> String {
             v.trajectory_m,
             if v.target_detected { "yes" } else { "no" },
             v.target_sigma_m.map_or("-".to_string(), |s| format!("{:.1}", s * 1000.0)),
-            v.utility,
+            v.utility.unwrap_or(f64::NAN),
             v.motion_failures
         ));
     }

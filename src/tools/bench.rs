@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -103,7 +103,7 @@ fn bench_scan(registry: &PlannerRegistry) -> Result<(f64, Option<f64>)> {
         args: crate::options::ScanArgs,
     }
     let args = Defaults::parse_from(["nbv"]).args;
-    let (config, settings) = args.config(registry);
+    let (config, settings) = args.config(registry)?;
     let local = Some(registry.default_choice(&config.planner.name));
     let peak_reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
     let options = crate::trial::scan::ScanRunOptions {
@@ -388,7 +388,8 @@ fn profiled_trial(registry: &PlannerRegistry, planner: &str) -> nbv_sim::config:
 /// leaves, cost fusion more than the synthetic frame of `fuse_ms`.
 fn fuse_trial_view_ms(registry: &PlannerRegistry, repeat: usize) -> Result<f64> {
     use crate::trial::{self, RecordTarget, RunOptions};
-    let config = profiled_trial(registry, "gradient");
+    let path = registry.reference(nbv_sim::registry::Reference::Path).context("no planner is the path reference")?;
+    let config = profiled_trial(registry, path.name);
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: false };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -440,7 +441,13 @@ fn profile_trials(registry: &PlannerRegistry, args: &BenchArgs) -> Result<()> {
     );
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
-    for planner in ["gradient", "sampling", "screened"] {
+    // The paper's two references and the commands' default, as the registry names them.
+    use nbv_sim::registry::Reference;
+    let profiled: Vec<&str> = [Reference::Path, Reference::Coverage, Reference::CommandDefault]
+        .into_iter()
+        .filter_map(|role| registry.reference(role).map(|p| p.name))
+        .collect();
+    for planner in profiled {
         let config = profiled_trial(registry, planner);
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (result, set_up, profile) = trial::run_profiled(registry, config, &options, stop)?;

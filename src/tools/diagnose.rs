@@ -48,8 +48,10 @@ pub struct DiagnoseArgs {
     #[arg(long, default_value_t = 0, value_parser = crate::experiments::parse_experiment_seed)]
     pub seed: u64,
     /// The planner whose trajectory is followed.
-    #[arg(long, default_value = "sampling")]
-    pub planner: String,
+    // Its values and default are the registry's (`crate::cli::command_with`); `None` is the
+    // registry's diagnosed planner ([`nbv_sim::registry::Reference::Diagnosed`]).
+    #[arg(long)]
+    pub planner: Option<String>,
     /// Candidates scored and taken per view (K ≥ 3).
     #[arg(long, default_value_t = 10)]
     pub candidates: usize,
@@ -191,6 +193,12 @@ pub fn run(registry: &PlannerRegistry, args: DiagnoseArgs) -> Result<()> {
     if args.jobs == 0 {
         bail!("--jobs: must be at least 1");
     }
+    let planner = crate::options::planner_or_default(
+        registry,
+        args.planner.as_deref(),
+        nbv_sim::registry::Reference::Diagnosed,
+        "--planner",
+    )?;
     let scenes = args.scenes.scenes()?;
     let n = trial_count(args.which, args.quick, &scenes.plants);
     let bar = ProgressBar::new(n as u64);
@@ -204,7 +212,7 @@ pub fn run(registry: &PlannerRegistry, args: DiagnoseArgs) -> Result<()> {
             .into_par_iter()
             .map(|t| -> Result<Vec<Vec<Candidate>>> {
                 let mut config = trial_config(args.which, t, args.seed, args.quick, &scenes);
-                config.planner = registry.default_spec(&args.planner);
+                config.planner = registry.default_spec(&planner);
                 let options = RunOptions {
                     record: RecordTarget::None,
                     log_images: false,
@@ -237,7 +245,7 @@ pub fn run(registry: &PlannerRegistry, args: DiagnoseArgs) -> Result<()> {
         if args.quick { " (quick)" } else { "" },
         all.len(),
         args.candidates,
-        args.planner
+        planner
     );
     println!();
     println!("| measure | gain | Spearman ρ (mean ± SE over views) | views with a ρ |");

@@ -185,12 +185,17 @@ fn write_gallery(
 }
 
 /// View 0 of trial `t`: it does not depend on the planner or on what carries the camera, so the
-/// trial runs one scripted view on the free camera and keeps its first record.
+/// trial runs one view of the registry's smallest planner ([`Reference::Minimal`]) on the free
+/// camera and keeps its first record.
+///
+/// [`Reference::Minimal`]: nbv_sim::registry::Reference::Minimal
 fn start_view(kind: ExperimentKind, t: usize, seed: u64, quick: bool, scenes: &Scenes) -> Result<StartView> {
     let mut config = trial_config(kind, t, seed, quick, scenes);
     config.views = 1;
     config.robot = RobotConfig::free_camera();
-    config.planner = crate::planners::builtin().default_spec("scripted");
+    let registry = crate::planners::builtin();
+    let minimal = registry.reference(nbv_sim::registry::Reference::Minimal).context("no minimal planner registered")?;
+    config.planner = registry.default_spec(minimal.name);
     let group = config.scene.short_name();
     let options =
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };

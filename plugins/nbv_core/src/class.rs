@@ -7,8 +7,9 @@
 use serde::{Deserialize, Serialize};
 
 /// The class of a plant node.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, strum::IntoStaticStr)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum NodeClass {
     /// Where a truss's peduncle meets the stem.
     Fruit,
@@ -19,6 +20,11 @@ pub enum NodeClass {
 impl NodeClass {
     /// Both classes, in vote-index order.
     pub const ALL: [NodeClass; 2] = [NodeClass::Fruit, NodeClass::Leaf];
+
+    /// The name results and the Python package use (`fruit`, `leaf`).
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
 
     /// Index into per-class arrays (fruit 0, leaf 1).
     pub fn index(self) -> usize {

@@ -154,18 +154,102 @@ fn experiment_kind(name: &str) -> PyResult<ExperimentKind> {
     }
 }
 
+/// `names` quoted for an error message: `"a", "b" or "c"`.
+fn one_of(names: &[&str]) -> String {
+    let quoted: Vec<String> = names.iter().map(|n| format!("{n:?}")).collect();
+    match quoted.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
+    }
+}
+
 fn objective(name: &str) -> PyResult<GainMeasure> {
-    serde_json::from_value(serde_json::Value::String(name.into())).map_err(|_| {
+    name.parse::<GainMeasure>().map_err(|_| {
         PyValueError::new_err(format!(
-            "objective: unknown gain measure {name:?} (expected \"ray_sum\", \"voxel_gain\" or \"voxel_gain_chord\")"
+            "objective: unknown gain measure {name:?} (expected {})",
+            one_of(&GainMeasure::names())
         ))
     })
 }
 
 fn fidelity(name: &str) -> PyResult<nbv_sim::config::Fidelity> {
-    serde_json::from_value(serde_json::Value::String(name.into())).map_err(|_| {
-        PyValueError::new_err(format!("fidelity: unknown fidelity {name:?} (expected \"paper\" or \"learning\")"))
+    use nbv_sim::config::Fidelity;
+    name.parse::<Fidelity>().map_err(|_| {
+        PyValueError::new_err(format!("fidelity: unknown fidelity {name:?} (expected {})", one_of(&Fidelity::names())))
     })
+}
+
+/// A serialised value as Python objects (dicts, lists, floats, ints, strings, `None`): what
+/// crosses the boundary instead of JSON text, with every float's bits (no text in between).
+fn to_python<'py>(py: Python<'py>, value: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
+    use pyo3::IntoPyObjectExt;
+    use serde_json::Value;
+    Ok(match value {
+        Value::Null => py.None().into_bound(py),
+        Value::Bool(b) => b.into_bound_py_any(py)?,
+        Value::Number(n) => match (n.as_u64(), n.as_i64()) {
+            (Some(u), _) => u.into_bound_py_any(py)?,
+            (None, Some(i)) => i.into_bound_py_any(py)?,
+            _ => n.as_f64().unwrap_or(f64::NAN).into_bound_py_any(py)?,
+        },
+        Value::String(s) => s.into_bound_py_any(py)?,
+        Value::Array(items) => {
+            let list = pyo3::types::PyList::empty(py);
+            for item in items {
+                list.append(to_python(py, item)?)?;
+            }
+            list.into_any()
+        }
+        Value::Object(map) => {
+            let dict = PyDict::new(py);
+            for (k, v) in map {
+                dict.set_item(k, to_python(py, v)?)?;
+            }
+            dict.into_any()
+        }
+    })
+}
+
+/// `value` serialised and handed to Python as objects ([`to_python`]).
+fn as_python<'py, T: serde::Serialize>(py: Python<'py>, value: &T) -> PyResult<Bound<'py, PyAny>> {
+    let value = serde_json::to_value(value).map_err(|e| PyRuntimeError::new_err(format!("serialising: {e}")))?;
+    to_python(py, &value)
+}
+
+/// A track as Python sees it: the tracker's estimate with its class and σ as the tracker
+/// decides them (majority vote, ties to the fruit node; the covariance's largest eigenvalue).
+fn track_dict<'py>(py: Python<'py>, t: &nbv_core::tracker::Track) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("id", t.id)?;
+    d.set_item("class", t.class().name())?;
+    d.set_item("mean_m", t.mean_m.as_slice().to_vec())?;
+    let rows: Vec<Vec<f64>> = (0..3).map(|r| (0..3).map(|c| t.covariance[(r, c)]).collect()).collect();
+    d.set_item("covariance_m2", rows)?;
+    d.set_item("votes", t.votes.to_vec())?;
+    d.set_item("updates", t.updates)?;
+    d.set_item("sigma_m", t.sigma_m())?;
+    Ok(d)
+}
+
+/// Projects a viewpoint onto view constraints as the built-in planners do (p_c clamped into
+/// V^C, p_t into the ROI cube): the one projection, `nbv_sim::planner::ViewConstraints::project`.
+#[pyfunction]
+fn project_viewpoint(
+    camera_min_m: [f64; 3],
+    camera_max_m: [f64; 3],
+    roi_centre_m: [f64; 3],
+    roi_edge_m: f64,
+    camera_m: [f64; 3],
+    target_m: [f64; 3],
+) -> ([f64; 3], [f64; 3]) {
+    let constraints = nbv_sim::planner::ViewConstraints {
+        camera_min_m: camera_min_m.into(),
+        camera_max_m: camera_max_m.into(),
+        roi: nbv_core::grid::Roi { centre_m: roi_centre_m.into(), edge_m: roi_edge_m },
+    };
+    let v = constraints.project(&Viewpoint::new(camera_m.into(), target_m.into()));
+    (v.camera_m.into(), v.target_m.into())
 }
 
 /// A configuration's JSON with its camera and voxels set to `fidelity`'s (see
@@ -186,8 +270,7 @@ fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Sce
             .map_err(|e| PyValueError::new_err(format!("target_radius_m: {e}")))?,
         None => nbv_sim::config::DEFAULT_OCCLUSION_TARGET_RADIUS_M,
     };
-    let plants = nbv_lab::experiments::NodePlants::from_folder(plants.as_deref(), Default::default())
-        .map_err(to_py)?;
+    let plants = nbv_lab::experiments::NodePlants::from_folder(plants.as_deref(), Default::default()).map_err(to_py)?;
     Ok(Scenes { plants, occlusion_target_radius_m: target_radius_m })
 }
 
@@ -506,14 +589,17 @@ fn state_of(step: Step) -> SessionState {
     }
 }
 
-/// A snapshot as Python sees it: JSON texts for its metrics and tracks, numpy for the map and
-/// images.
+/// A snapshot as Python sees it: dicts for its metrics and tracks, numpy for the map and images.
 fn snapshot_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("index", s.index)?;
     d.set_item("viewpoint", (s.viewpoint.camera_m.as_slice().to_vec(), s.viewpoint.target_m.as_slice().to_vec()))?;
-    d.set_item("records", to_json(&s.records))?;
-    d.set_item("tracks", to_json(&s.tracks))?;
+    d.set_item("records", as_python(py, &s.records)?)?;
+    let tracks = pyo3::types::PyList::empty(py);
+    for t in &s.tracks {
+        tracks.append(track_dict(py, t)?)?;
+    }
+    d.set_item("tracks", tracks)?;
     d.set_item("target_track", s.target_track)?;
     let c = &s.constraints;
     d.set_item(
@@ -617,7 +703,7 @@ impl NativeSession {
     }
 
     /// Evaluates the utility at a viewpoint on the current map (counted in `utility_calls`):
-    /// the `Utility` as JSON.
+    /// the `Utility` as a dict.
     #[pyo3(signature = (camera_m, target_m, objective="ray_sum", gradient=true, prior_margin_m=0.0))]
     fn utility(
         &self,
@@ -627,7 +713,7 @@ impl NativeSession {
         objective: &str,
         gradient: bool,
         prior_margin_m: f64,
-    ) -> PyResult<String> {
+    ) -> PyResult<Py<PyAny>> {
         let viewpoint = viewpoint(camera_m, target_m)?;
         let measure = self::objective(objective)?;
         if !(prior_margin_m.is_finite() && prior_margin_m >= 0.0) {
@@ -641,8 +727,9 @@ impl NativeSession {
             if let SessionState::Finished(_) = guard.1 {
                 return Err(PyRuntimeError::new_err("the trial is over: its map is no longer planned on"));
             }
-            guard.0.utility(query).map(|u| to_json(&u)).map_err(to_py)
+            guard.0.utility(query).map_err(to_py)
         })
+        .and_then(|u| Ok(as_python(py, &u)?.unbind()))
     }
 
     /// Whether the carrier can take the camera to a viewpoint now: `None` when it can, else the
@@ -736,7 +823,10 @@ fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(step_all, m)?)?;
     m.add_function(wrap_pyfunction!(run_experiment, m)?)?;
     m.add_function(wrap_pyfunction!(run_external_experiment, m)?)?;
+    m.add_function(wrap_pyfunction!(project_viewpoint, m)?)?;
     m.add_class::<NativeSession>()?;
+    m.add("FIDELITIES", nbv_sim::config::Fidelity::names())?;
+    m.add("OBJECTIVES", GainMeasure::names())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -729,7 +729,7 @@ fn log_tick(
         for (name, value) in [
             ("roi_coverage", r.roi_coverage),
             ("f1", r.f1),
-            ("utility", r.utility),
+            ("utility", r.utility.unwrap_or(f64::NAN)),
             ("utility_calls", r.utility_calls as f64),
             ("trajectory_m", r.trajectory_m),
         ] {

@@ -88,7 +88,7 @@ pub(crate) fn evaluate_scan(
         trajectory_m: log.camera_path_m,
         target_detected: track.is_some(),
         target_sigma_m: track.map(|t| t.sigma_m()),
-        utility: utility.utility.map_or(f64::NAN, |u| u.gain_bits),
+        utility: utility.utility.map(|u| u.gain_bits),
         camera_m: view.view.camera_m.into(),
         target_m: view.view.target_m.into(),
         detections: detections.localized.len(),
@@ -98,7 +98,7 @@ pub(crate) fn evaluate_scan(
         scene_parts_touched: Some(log.scene_parts_touched.len() as u32),
     };
     log.records.push(record);
-    if k >= budget.0 || state.finished {
+    if k >= budget.0 || state.stage == ScanStage::Finished {
         if let Some(mut visit) = state.current.take() {
             visit.views = k + 1 - visit.first_view;
             visit.sigma_m = track.map(|t| t.sigma_m());

@@ -143,10 +143,9 @@ impl Plugin for ScanPlugin {
             current: None,
             visits: Vec::new(),
             global_map: None,
-            finished: false,
+            stage: ScanStage::Global,
             replay_s: 0.0,
             plane_x_m: self.plane_x_m,
-            resweep_done: false,
             phase_of_view: ScanPhase::Sweep,
         })
         .init_resource::<ScanLog>()

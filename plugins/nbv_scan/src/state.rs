@@ -56,6 +56,25 @@ pub struct NodeVisit {
     pub end: VisitEnd,
 }
 
+/// Where the scan stands: its phases in the order the supervisor takes them. The global phase
+/// finds the nodes; each is then visited in turn; what is left of the budget once nothing is left
+/// to visit goes to a second global pass (once), after which nodes it found are visited while
+/// the budget lasts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScanStage {
+    /// The global phase: the sweep's views, or the global next-best views.
+    Global,
+    /// Visiting the tracked nodes (and stem gaps) one by one.
+    Visiting,
+    /// The second global pass, over the rest of the budget, on the region's coarse map rebuilt
+    /// from every frame.
+    SecondPass,
+    /// Visiting what is left to visit after the second pass.
+    VisitingAfterSecondPass,
+    /// Nothing more to plan: the budget is spent, or nothing is left to view.
+    Finished,
+}
+
 /// The scan's state (owned by its supervisor).
 #[derive(Resource)]
 pub struct ScanState {
@@ -72,12 +91,11 @@ pub struct ScanState {
     pub(crate) current: Option<NodeVisit>,
     pub(crate) visits: Vec<NodeVisit>,
     pub(crate) global_map: Option<VoxelGrid>,
-    pub(crate) finished: bool,
+    /// Where the scan stands.
+    pub(crate) stage: ScanStage,
     pub(crate) replay_s: f64,
     /// x of the stem plane the sweeps face, metres.
     pub(crate) plane_x_m: f64,
-    /// The rest of the budget went to a second sweep.
-    pub(crate) resweep_done: bool,
     /// The phase of the view being taken (set before the supervisor plans the next one).
     pub(crate) phase_of_view: ScanPhase,
 }

@@ -98,39 +98,50 @@ pub(crate) fn supervise(
     // The view just taken belongs to the phase that chose it, before this tick changes it.
     state.phase_of_view = state.phase();
     outputs.suspended.0 = true;
-    if view.index >= budget.0 || state.finished {
+    if view.index >= budget.0 {
         return;
     }
     loop {
-        if propose_sweep(&mut state, &reach, &mut outputs.out) {
-            return;
+        match state.stage {
+            ScanStage::Finished => return,
+            stage @ (ScanStage::Global | ScanStage::SecondPass) => {
+                if propose_sweep(&mut state, &reach, &mut outputs.out) {
+                    return;
+                }
+                if propose_global_nbv(
+                    &utility.0,
+                    &sensor.intrinsics,
+                    &mut state,
+                    &outputs.perception.grid,
+                    &reach,
+                    &mut outputs.out,
+                ) {
+                    return;
+                }
+                state.stage = if state.settings.local_views == 0 {
+                    ScanStage::Finished
+                } else if stage == ScanStage::Global {
+                    ScanStage::Visiting
+                } else {
+                    ScanStage::VisitingAfterSecondPass
+                };
+                continue;
+            }
+            ScanStage::Visiting | ScanStage::VisitingAfterSecondPass => {
+                if visit_next(&layout, view, &reach, &mut state, &mut outputs) {
+                    return;
+                }
+            }
         }
-        if propose_global_nbv(
-            &utility.0,
-            &sensor.intrinsics,
-            &mut state,
-            &outputs.perception.grid,
-            &reach,
-            &mut outputs.out,
-        ) {
-            return;
-        }
-        if state.settings.local_views == 0 {
-            state.finished = true;
-            return;
-        }
-        if visit_next(&layout, view, &reach, &mut state, &mut outputs) {
-            return;
-        }
-        // Nothing left to visit: the rest of the budget goes to a sweep, on the region's coarse
-        // map rebuilt from every frame (once; the views the sweep's own tracks would want are
-        // past the budget by then).
+        // Nothing left to visit: the rest of the budget goes to a second global pass, on the
+        // region's coarse map rebuilt from every frame (once; the views the pass's own tracks
+        // would want are past the budget by then).
         let remaining = budget.0 - view.index;
-        if state.resweep_done || remaining == 0 {
-            state.finished = true;
+        if state.stage == ScanStage::VisitingAfterSecondPass || remaining == 0 {
+            state.stage = ScanStage::Finished;
             return;
         }
-        state.resweep_done = true;
+        state.stage = ScanStage::SecondPass;
         if state.candidates.is_empty() {
             state.sweep = sweep_views(
                 &state.region,
@@ -148,7 +159,7 @@ pub(crate) fn supervise(
             Ok(m) => m,
             Err(e) => {
                 outputs.warnings.write(TrialWarning::Plugin { plugin: "scan", message: format!("no coarse map: {e}") });
-                state.finished = true;
+                state.stage = ScanStage::Finished;
                 return;
             }
         };

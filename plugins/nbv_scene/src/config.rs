@@ -375,8 +375,22 @@ impl RobotConfig {
 /// learning preset's smaller map changes no score: the ROI coverage, the F1 and every viewpoint
 /// are the same bits as with the full grid at its camera and voxels, and the utility differs
 /// only in its sums' rounding (tests/fidelity.rs).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumIter,
+    strum::EnumString,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Fidelity {
     /// The paper's: the L515's 960 × 540 image and 2 mm voxels.
     #[default]
@@ -395,10 +409,12 @@ pub const LEARNING_IMAGE_BINNING: u32 = 4;
 impl Fidelity {
     /// The name configuration files and results use (`paper`, `learning`).
     pub fn name(self) -> &'static str {
-        match self {
-            Fidelity::Paper => "paper",
-            Fidelity::Learning => "learning",
-        }
+        self.into()
+    }
+
+    /// Every fidelity's name, in declaration order (`paper`, `learning`).
+    pub fn names() -> Vec<&'static str> {
+        <Self as strum::IntoEnumIterator>::iter().map(Self::name).collect()
     }
 
     /// Sets `config`'s camera and voxel size to this fidelity's (from the paper's: a

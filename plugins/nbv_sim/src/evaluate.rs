@@ -50,8 +50,9 @@ pub struct ViewRecord {
     pub target_detected: bool,
     /// σ of the target track's position, metres.
     pub target_sigma_m: Option<f64>,
-    /// I_s of this view in bits, evaluated before fusing its frame.
-    pub utility: f64,
+    /// I_s (or G) of this view in bits, evaluated before fusing its frame; `None` (JSON `null`)
+    /// when the view was not scored.
+    pub utility: Option<f64>,
     /// Camera position p_c, metres.
     pub camera_m: [f64; 3],
     /// Looked-at target p_t, metres.
@@ -114,7 +115,7 @@ pub(crate) fn measure_view(
         trajectory_m: log.camera_path_m,
         target_detected: detected,
         target_sigma_m: track.map(|t| t.sigma_m()),
-        utility: utility.utility.map_or(f64::NAN, |u| u.gain_bits),
+        utility: utility.utility.map(|u| u.gain_bits),
         camera_m: sensed.camera_m.into(),
         target_m: sensed.target_m.into(),
         detections: detections.localized.len(),

@@ -188,9 +188,8 @@ impl NbvSimPlugins {
     pub fn with_scene(config: TrialConfig, scene: SceneTruth) -> Result<Self, SimError> {
         config.validate()?;
         let fuse = FusePlugin::new(scene.grid, scene.roi, config.fusion)?;
-        let detect = DetectPlugin {
-            detector: SimulatedDetector::new(config.detector, nbv_core::seed::detector(config.seed))?,
-        };
+        let detect =
+            DetectPlugin { detector: SimulatedDetector::new(config.detector, nbv_core::seed::detector(config.seed))? };
         Ok(Self { config, scene: Arc::new(scene), fuse, detect, trial_evaluation: true })
     }
 
@@ -219,11 +218,13 @@ impl PluginGroup for NbvSimPlugins {
         let Self { config, scene, fuse, detect, trial_evaluation } = self;
         let core = TrialCorePlugin { config: config.clone(), scene: Scene(scene.clone()) };
         let group = PluginGroupBuilder::start::<Self>()
-            .add(SensePlugin { intrinsics: config.camera, depth_noise: config.depth_noise, start_view: scene.start_view })
-            .add(core)
-            .add(MotionPlugin {
-                constraints: ViewConstraints::around_start(&scene.start_view, &scene.grid, scene.roi),
+            .add(SensePlugin {
+                intrinsics: config.camera,
+                depth_noise: config.depth_noise,
+                start_view: scene.start_view,
             })
+            .add(core)
+            .add(MotionPlugin { constraints: ViewConstraints::around_start(&scene.start_view, &scene.grid, scene.roi) })
             .add(fuse)
             .add(TrackPlugin::default())
             .add(detect)

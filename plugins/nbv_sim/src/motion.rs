@@ -20,7 +20,7 @@ pub struct MotionPlugin {
 
 impl Plugin for MotionPlugin {
     fn build(&self, app: &mut App) {
-        app.insert_resource(self.constraints.clone())
+        app.insert_resource(self.constraints)
             .init_resource::<Reachability>()
             .init_resource::<MoveInFlight>()
             .insert_resource(ViewTick(true))

@@ -94,6 +94,16 @@ pub enum Reference {
     /// The ceiling: a planner that reads the ground truth ([`Planner::READS_GROUND_TRUTH`]) and
     /// takes each view's largest true gain (the greedy oracle).
     Ceiling,
+    /// The planner the commands run when none is named: `nbv run` (the embedded default trial)
+    /// and `nbv scan`'s local phase (ScreenedNBV). `nbv bench` profiles it beside the
+    /// [`Coverage`](Self::Coverage) and [`Path`](Self::Path) references.
+    CommandDefault,
+    /// The planner whose trajectory `nbv diagnose` follows by default while it ranks local
+    /// candidates (SamplingNBV, whose own candidates are the ones ranked).
+    Diagnosed,
+    /// The smallest planner: a fixed sweep with no utility call, for what needs a trial but no
+    /// planning (`nbv scenes`' view 0).
+    Minimal,
 }
 
 /// The parameters of a planner that takes none: written as the planner's bare name.

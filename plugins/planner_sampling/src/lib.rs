@@ -32,7 +32,8 @@ impl Planner for SamplingNbv {
     const SUMMARY: &'static str = "SamplingNBV: best of 10 local candidates, 10 utility calls per view";
     const SEED_TAG: Option<u64> = Some(SEED_TAG);
     const RUNS_BY_DEFAULT: bool = true;
-    const REFERENCE_FOR: &'static [nbv_sim::registry::Reference] = &[nbv_sim::registry::Reference::Coverage];
+    const REFERENCE_FOR: &'static [nbv_sim::registry::Reference] =
+        &[nbv_sim::registry::Reference::Coverage, nbv_sim::registry::Reference::Diagnosed];
     type Params = SamplingParams;
     type Plugin = SamplingPlannerPlugin;
 

@@ -115,6 +115,7 @@ impl Planner for ScreenedNbv {
         "ScreenedNBV: 16 local candidates ranked by the exact gradient, the best two checked by value; 3 utility calls per view";
     const SEED_TAG: Option<u64> = Some(SEED_TAG);
     const RUNS_BY_DEFAULT: bool = true;
+    const REFERENCE_FOR: &'static [nbv_sim::registry::Reference] = &[nbv_sim::registry::Reference::CommandDefault];
     type Params = ScreenedParams;
     type Plugin = ScreenedPlannerPlugin;
 

@@ -17,6 +17,7 @@ pub struct ScriptedPlanner;
 
 impl Planner for ScriptedPlanner {
     const NAME: &'static str = "scripted";
+    const REFERENCE_FOR: &'static [nbv_sim::registry::Reference] = &[nbv_sim::registry::Reference::Minimal];
     const DISPLAY_NAME: &'static str = "Scripted sweep";
     const SUMMARY: &'static str = "A fixed sweep across the camera region, looking at the ROI (no utility calls)";
     const SEED_TAG: Option<u64> = None;

@@ -80,7 +80,19 @@ pub enum Objective {
 
 /// What a view's utility counts: the paper's ray sum I_s, or the voxel gain G that counts each
 /// ROI voxel once (see the `voxel_gain` module).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, strum::IntoStaticStr)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumIter,
+    strum::EnumString,
+)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum), value(rename_all = "snake_case"))]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
@@ -100,6 +112,11 @@ impl GainMeasure {
     /// The name configuration files use (`ray_sum`, `voxel_gain`, `voxel_gain_chord`).
     pub fn name(self) -> &'static str {
         self.into()
+    }
+
+    /// Every measure's name, in declaration order.
+    pub fn names() -> Vec<&'static str> {
+        <Self as strum::IntoEnumIterator>::iter().map(Self::name).collect()
     }
 }
 

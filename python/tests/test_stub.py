@@ -1,0 +1,56 @@
+"""The native module's stub (`_native.pyi`) cannot drift from the module: mypy's stubtest compares
+every name, signature and default of the installed extension with the stub; and the package
+reads Rust's logic and name tables instead of copying them."""
+
+import dataclasses
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+import gradient_nbv as nbv
+from gradient_nbv import _native
+
+
+def test_the_stub_matches_the_native_module():
+    # From a scratch directory, so the installed wheel is what stubtest imports.
+    with tempfile.TemporaryDirectory() as cwd:
+        done = subprocess.run(
+            [sys.executable, "-m", "mypy.stubtest", "gradient_nbv._native", "--ignore-disjoint-bases"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+        )
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_the_name_lists_are_rusts():
+    assert nbv.FIDELITIES == ("paper", "learning")
+    assert nbv.OBJECTIVES == ("ray_sum", "voxel_gain", "voxel_gain_chord")
+
+
+def test_the_projection_is_the_planners_one():
+    constraints = nbv.Constraints((0.0, -0.2, 0.9), (0.3, 0.2, 1.3), (0.6, 0.0, 1.1), 0.06)
+    p = constraints.project(nbv.Viewpoint((-1.0, 0.1, 2.0), (0.7, -0.02, 1.1)))
+    assert p.camera_m == (0.0, 0.1, 1.3)
+    assert p.target_m == (0.63, -0.02, 1.1)
+
+
+def test_a_trials_records_and_tracks_read_as_rust_writes_them():
+    trial = nbv.Trial(experiment="nodes", trial=0, quick=True)
+    state = trial.state
+    # Every field of Rust's view record, and no other, is a field of ViewMetrics.
+    names = {f.name for f in dataclasses.fields(nbv.ViewMetrics)}
+    snapshot_keys = set(trial._native.snapshot()["records"][0])
+    assert names == snapshot_keys
+    for _ in range(3):
+        if trial.done:
+            break
+        trial.step(state.constraints.project(nbv.Viewpoint.from_array(state.viewpoint.as_array() + 0.03)))
+        state = trial.state if not trial.done else state
+    for t in state.tracks:
+        # The class and σ are the tracker's: majority vote (ties to fruit), √(trace Σ / 3).
+        assert t.node_class == ("leaf" if t.votes[1] > t.votes[0] else "fruit")
+        assert t.sigma_m == float(np.sqrt(np.trace(t.covariance_m2) / 3.0))
+    assert state.tracks, "the trial tracked no node in four views: the check above checked nothing"
