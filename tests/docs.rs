@@ -68,7 +68,7 @@ fn the_planner_the_docs_tell_how_to_write_is_the_one_a_test_runs() {
 
 #[test]
 fn the_cli_reference_is_the_command_lines_own_help() {
-    check_generated(&root().join("docs/cli.md"), &nbv_lab::cli::reference_markdown());
+    check_generated(&root().join("docs/cli.md"), &nbv_app::cli::reference_markdown());
 }
 
 /// Splits a shell command line into words (single and double quotes, backslash escapes).
@@ -167,7 +167,7 @@ fn every_quoted_nbv_command_parses() {
             let words: Vec<String> = shell_words(&command).iter().map(|w| with_placeholders(w)).collect();
             // A span that quotes only part of a command line (`nbv run --plant`, a flag's name
             // alone) still has to name real subcommands and flags.
-            if let Err(e) = nbv_lab::cli::check_args(&words) {
+            if let Err(e) = nbv_app::cli::check_args(&words) {
                 use clap::error::ErrorKind;
                 let partial = matches!(
                     e.kind(),
@@ -293,7 +293,9 @@ fn crate_graph() -> String {
     let names: Vec<String> = crates.iter().map(|c| c.0.clone()).collect();
     let group = |members: Vec<&String>| members.iter().map(|n| format!("    {n}\n")).collect::<String>();
     let uses_bevy = |deps: &[String]| deps.iter().any(|d| d == "bevy" || d == "bevy_rapier3d");
-    let app = |c: &(String, String, Vec<String>)| c.0 == "nbv" || c.2.iter().any(|d| d == "nbv");
+    // The app, its library and what is built on them (the Python extension).
+    let is_app = |name: &str| name == "nbv" || name == "nbv_lab";
+    let app = |c: &(String, String, Vec<String>)| is_app(&c.0) || c.2.iter().any(|d| is_app(d));
     let apps: Vec<&String> = crates.iter().filter(|c| app(c)).map(|c| &c.0).collect();
     let pure: Vec<&String> = crates.iter().filter(|c| !app(c) && !uses_bevy(&c.2)).map(|c| &c.0).collect();
     let plugins: Vec<&String> = crates.iter().filter(|c| !app(c) && uses_bevy(&c.2)).map(|c| &c.0).collect();
@@ -399,9 +401,9 @@ fn the_architecture_page_lists_the_crates_and_the_schedule_as_they_are() {
     check_generated(&path, &text);
 }
 
-/// The app's top-level modules (`src/<module>.rs` or `src/<module>/`) and, for each, the other
-/// modules its code names through `crate::` (comments left out).
-fn app_module_imports() -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
+/// A crate's top-level modules (`<src>/<module>.rs` or `<src>/<module>/`) and, for each, the
+/// other modules its code names through `crate::` (comments left out).
+fn module_imports(src: &Path) -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
     fn visit(
         dir: &Path,
         module: &str,
@@ -431,19 +433,28 @@ fn app_module_imports() -> std::collections::BTreeMap<String, std::collections::
         }
     }
     let mut out = Default::default();
-    visit(&root().join("src"), "", &mut out);
+    visit(src, "", &mut out);
     out
 }
 
-/// The command line is the app's leaf and its modules form layers: no module imports `cli`, and
-/// the imports between modules have no circle.
+/// The command line is the app's leaf and the modules of the app and of its library form
+/// layers: no module imports `cli`, and the imports between modules have no circle.
 #[test]
 fn the_apps_modules_have_no_import_circle_and_nothing_imports_the_cli() {
-    let imports = app_module_imports();
-    assert!(imports.contains_key("cli") && imports.contains_key("trial") && imports.len() >= 8, "{imports:?}");
-    for (module, uses) in &imports {
+    let app = module_imports(&root().join("src"));
+    let lab = module_imports(&root().join("plugins/nbv_lab/src"));
+    assert!(["cli", "options", "report", "tools"].iter().all(|m| app.contains_key(*m)), "{app:?}");
+    assert!(["trial", "experiments", "planners", "files"].iter().all(|m| lab.contains_key(*m)), "{lab:?}");
+    for (module, uses) in &app {
         assert!(!uses.contains("cli"), "{module} imports cli: what it needs belongs in options or files");
     }
+    for imports in [app, lab] {
+        check_no_circle(&imports);
+    }
+}
+
+/// Panics with the circle when the module imports `imports` have one.
+fn check_no_circle(imports: &std::collections::BTreeMap<String, std::collections::BTreeSet<String>>) {
     // Depth-first search for a back edge.
     fn circle(
         m: &str,
@@ -468,7 +479,7 @@ fn the_apps_modules_have_no_import_circle_and_nothing_imports_the_cli() {
     }
     let mut done = Default::default();
     for module in imports.keys() {
-        if let Some(c) = circle(module, &imports, &mut Vec::new(), &mut done) {
+        if let Some(c) = circle(module, imports, &mut Vec::new(), &mut done) {
             panic!("the app's modules import in a circle: {}", c.join(" → "));
         }
     }
@@ -482,7 +493,7 @@ fn the_word_splitter_and_the_extraction_behave() {
     );
     let text = "see `nbv run --views 5` and\n```sh\nnbv report a.jsonl   # the tables\n```\n";
     assert_eq!(quoted_commands(text), ["nbv run --views 5", "nbv report a.jsonl"]);
-    assert!(nbv_lab::cli::check_args(["nbv", "run", "--viewz", "3"]).is_err());
+    assert!(nbv_app::cli::check_args(["nbv", "run", "--viewz", "3"]).is_err());
 }
 
 /// The words of `text` that read as an abbreviated or full commit hash: 7 to 40 lowercase hex

@@ -2,7 +2,7 @@
 //!
 //! The planner is the code of docs/planners.md's "Write your own planner", word for word
 //! (`tests/docs.rs` checks it), and the app runs it the way a crate that uses the app as a
-//! library would: `nbv_lab::cli::run_with`, given the app's planners and this one.
+//! library would: `nbv_app::cli::run_with`, given the app's planners and this one.
 
 mod common;
 
@@ -51,7 +51,7 @@ fn planners() -> nbv_lab::planners::PlannerRegistry {
 
 fn nbv(args: &[&str]) -> nbv_lab::Finished {
     let line = std::iter::once("nbv").chain(args.iter().copied());
-    nbv_lab::cli::run_with(planners(), line).unwrap_or_else(|e| panic!("nbv {args:?}: {e:#}"))
+    nbv_app::cli::run_with(planners(), line).unwrap_or_else(|e| panic!("nbv {args:?}: {e:#}"))
 }
 
 #[test]
@@ -80,7 +80,7 @@ fn a_planner_from_outside_the_app_runs_through_the_experiment_and_the_report() {
     // The report names it as its crate does, and draws it in its registry colour.
     let table = std::fs::read_to_string(report.join("nodes.md")).unwrap();
     assert!(table.lines().any(|l| l.starts_with("| Slide ")), "{table}");
-    use nbv_lab::planners::PlannerRegistryExt;
+    use nbv_app::report::palette::PlannerColours;
     let colour = planners().colour("slide");
     let hex = format!("#{:02X}{:02X}{:02X}", colour.0, colour.1, colour.2);
     assert_ne!(colour, planners().colour("random"));
@@ -102,7 +102,7 @@ fn a_planner_from_outside_the_app_runs_through_the_experiment_and_the_report() {
     // same results name it as they write it.
     let plain = dir.join("report-builtin");
     let line = ["nbv", "report", results_arg, "--out", plain.to_str().unwrap()];
-    assert_eq!(nbv_lab::cli::run_with(nbv_lab::planners::builtin(), line).unwrap(), nbv_lab::Finished::Completed);
+    assert_eq!(nbv_app::cli::run_with(nbv_lab::planners::builtin(), line).unwrap(), nbv_lab::Finished::Completed);
     let table = std::fs::read_to_string(plain.join("nodes.md")).unwrap();
     assert!(table.lines().any(|l| l.starts_with("| slide ")), "{table}");
 }

@@ -16,6 +16,7 @@ use nbv_sim::registry::{PlannerInfo, PlannerRegistry, Reference};
 use crate::experiments::{ExperimentKind, TrialLine};
 use crate::planners::PlannerRegistryExt;
 use crate::report::figures::{tradeoff_figure, TradeoffFigure, TradeoffPoint};
+use crate::report::palette::PlannerColours;
 use crate::report::{load_keyed, metric_stat, MetricKey, Stat};
 
 /// Options of `nbv ablation`.

@@ -4,6 +4,7 @@
 pub mod ablation;
 pub mod anytime;
 pub mod figures;
+pub mod palette;
 pub mod paper;
 pub mod plant_scans;
 pub mod table;
@@ -17,8 +18,8 @@ use clap::Args;
 
 use nalgebra::Vector3;
 
-pub(crate) use crate::planners::Palette;
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
+pub(crate) use crate::report::palette::Palette;
 use nbv_sim::registry::Reference;
 
 use crate::experiments::{ExperimentKind, TrialLine};

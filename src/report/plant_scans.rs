@@ -9,6 +9,7 @@ use anyhow::{bail, Context, Result};
 
 use crate::experiments::plant_scans::{found_share, table_suffix, ArmKey, ScanLine, TableKey, GLOBAL_ARMS};
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
+use crate::report::palette::PlannerColours;
 use crate::report::Stat;
 
 /// True when the file's first line is a plant scan (so `nbv report` reads it here).

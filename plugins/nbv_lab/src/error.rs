@@ -104,7 +104,7 @@ impl std::error::Error for Error {}
 pub(crate) struct InvalidInput(pub(crate) String);
 
 /// An [`ErrorKind::InvalidInput`] error with `message`, for `return Err(invalid_input(…))`.
-pub(crate) fn invalid_input(message: impl fmt::Display) -> anyhow::Error {
+pub fn invalid_input(message: impl fmt::Display) -> anyhow::Error {
     InvalidInput(message.to_string()).into()
 }
 

@@ -1,13 +1,12 @@
 //! The planners this app runs, in the order its tables and figures list them: the one list that
 //! trial files, `--planner`, the experiments and the report read, passed to each of them. A new
 //! planner is its own crate implementing [`nbv_sim::registry::Planner`], plus one line in
-//! [`builtin`]; or, from a crate that uses the app as a library, [`crate::cli::main_with`]
+//! [`builtin`]; or, from a crate that uses the app as a library, the app's `cli::main_with`
 //! given `builtin()` and it.
 
 use nbv_sim::config::PlannerSpec;
 use nbv_sim::registry::PlannerChoice;
 pub use nbv_sim::registry::PlannerRegistry;
-use plotters::style::RGBColor;
 
 /// The planners of this repository.
 pub fn builtin() -> PlannerRegistry {
@@ -23,7 +22,7 @@ pub fn builtin() -> PlannerRegistry {
 }
 
 /// What the app's command line, tables and figures read of a registry: of the one passed to
-/// them ([`crate::cli::main_with`] takes it; the app's own is [`builtin`]).
+/// them (the app's `cli::main_with` takes it; the app's own is [`builtin`]).
 pub trait PlannerRegistryExt {
     /// The registered planner called `name` with its defaults, written out in full.
     ///
@@ -43,11 +42,6 @@ pub trait PlannerRegistryExt {
 
     /// The name tables print (the name itself for an unregistered planner).
     fn display_name<'a>(&self, name: &'a str) -> &'a str;
-
-    /// Its colour in figures: its place in the registry picks it from a fixed
-    /// palette, so a planner keeps its colour in every figure (black for an unregistered one; a
-    /// report colours those with [`Palette`]).
-    fn colour(&self, name: &str) -> RGBColor;
 
     /// Values for an option that names planners: the registered names, each with its summary
     /// in `--help`.
@@ -69,10 +63,6 @@ impl PlannerRegistryExt for PlannerRegistry {
 
     fn display_name<'a>(&self, name: &'a str) -> &'a str {
         self.get(name).map_or(name, |p| p.display_name)
-    }
-
-    fn colour(&self, name: &str) -> RGBColor {
-        self.position(name).map_or(RGBColor(0, 0, 0), |i| PALETTE[i % PALETTE.len()])
     }
 
     fn name_parser(&self) -> clap::builder::PossibleValuesParser {
@@ -125,52 +115,6 @@ impl PartialEq<&str> for PlannerName {
     }
 }
 
-/// Tableau-10, reordered so the paper's baselines and ScreenedNBV take its first three.
-const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(127, 127, 127),
-    RGBColor(148, 103, 189),
-    RGBColor(214, 39, 40),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
-
-/// The colours of the planners in one report. A registered planner keeps its registry colour
-/// ([`PlannerRegistryExt::colour`]); a planner run from outside the app (a Python planner's label) takes the next
-/// colour no registered planner uses, in name order, so it is drawn in colour and told apart
-/// from the others of the same figure.
-#[derive(Clone, Debug)]
-pub struct Palette(std::collections::BTreeMap<String, RGBColor>);
-
-impl Palette {
-    /// Colours for the planners `names` (repeats allowed), with `registry`'s own.
-    pub fn of<'a>(registry: &PlannerRegistry, names: impl IntoIterator<Item = &'a str>) -> Self {
-        let names: std::collections::BTreeSet<&str> = names.into_iter().collect();
-        let registered = registry.names().len();
-        let mut free = (registered..).map(|i| PALETTE[i % PALETTE.len()]);
-        Self(
-            names
-                .into_iter()
-                .map(|n| {
-                    (
-                        n.to_string(),
-                        if registry.get(n).is_some() { registry.colour(n) } else { free.next().expect("endless") },
-                    )
-                })
-                .collect(),
-        )
-    }
-
-    /// The colour of planner `name` (black for a name the palette was not made with).
-    pub fn colour(&self, name: &str) -> RGBColor {
-        self.0.get(name).copied().unwrap_or(RGBColor(0, 0, 0))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -189,19 +133,6 @@ mod tests {
         assert_eq!(distinct.len(), tags.len(), "every planner that draws has a tag of its own: {tags:?}");
         for experiment_seed in [0, 1] {
             assert_eq!(nbv_core::seed::first_shared_seed(experiment_seed, 288, &tags), None);
-        }
-    }
-
-    #[test]
-    fn planners_from_outside_the_app_get_colours_of_their_own() {
-        let r = builtin();
-        let palette = Palette::of(&r, ["gradient", "my_ppo", "my_bandit", "gradient"]);
-        assert_eq!(palette.colour("gradient"), r.colour("gradient"));
-        let used: Vec<RGBColor> = r.names().iter().map(|n| r.colour(n)).collect();
-        let (ppo, bandit) = (palette.colour("my_ppo"), palette.colour("my_bandit"));
-        assert_ne!(ppo, bandit);
-        for c in [ppo, bandit] {
-            assert!(!used.contains(&c) && c != RGBColor(0, 0, 0), "{c:?} is taken");
         }
     }
 

@@ -208,7 +208,7 @@ fn share(nodes: &[&nbv_scan::NodeReport]) -> (f64, usize) {
 }
 
 /// The mean and 90th percentile (nearest rank) of `x`.
-pub(crate) fn mean_p90(mut x: Vec<f64>) -> (f64, f64) {
+pub fn mean_p90(mut x: Vec<f64>) -> (f64, f64) {
     if x.is_empty() {
         return (f64::NAN, f64::NAN);
     }

@@ -15,7 +15,7 @@ pub fn load_config(registry: &PlannerRegistry, path: &std::path::Path) -> crate:
 }
 
 /// [`load_config`], inside the app.
-pub(crate) fn read_config(registry: &PlannerRegistry, path: &std::path::Path) -> Result<TrialConfig> {
+pub fn read_config(registry: &PlannerRegistry, path: &std::path::Path) -> Result<TrialConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     // A whole JSON document, or else the first line of a JSON-lines results file.
     let document = if serde_json::from_str::<serde::de::IgnoredAny>(&text).is_ok() {
@@ -58,7 +58,7 @@ pub(crate) fn read_config(registry: &PlannerRegistry, path: &std::path::Path) ->
 }
 
 /// Fails early when a file cannot be created (so a long run does not end in a write error).
-pub(crate) fn check_writable(path: &std::path::Path) -> Result<()> {
+pub fn check_writable(path: &std::path::Path) -> Result<()> {
     if path.is_dir() {
         return Err(invalid_input(format!("cannot write {}: it is a directory", path.display())));
     }

@@ -120,7 +120,7 @@ impl NodePlants {
     }
 
     /// How many plants.
-    pub(crate) fn count(&self) -> usize {
+    pub fn count(&self) -> usize {
         match self {
             NodePlants::Presets => nbv_sim::plant::PRESETS.len(),
             NodePlants::Files { paths, .. } => paths.len(),
@@ -129,7 +129,7 @@ impl NodePlants {
 
     /// The scene of plant `plant` (its preset grown from `seed`, or its file), placed at
     /// `base_m`, turned by `yaw_rad`, with its target node.
-    pub(crate) fn scene(
+    pub fn scene(
         &self,
         plant: usize,
         seed: u64,
@@ -156,7 +156,7 @@ impl NodePlants {
     }
 
     /// Plants of the `--quick` subset (indices): three spread over the stages or files.
-    pub(crate) fn quick(&self) -> Vec<usize> {
+    pub fn quick(&self) -> Vec<usize> {
         match self {
             NodePlants::Presets => vec![1, 4, 7],
             NodePlants::Files { paths, .. } => {

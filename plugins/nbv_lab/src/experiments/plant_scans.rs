@@ -37,10 +37,10 @@ pub const BUDGET_VIEWS: usize = 31;
 /// Views of the sweep before a local planner takes over.
 pub const LOCAL_SWEEP_VIEWS: usize = 8;
 /// The sweep arm's name in results files.
-pub(crate) const SWEEP_ARM: &str = "sweep";
+pub const SWEEP_ARM: &str = "sweep";
 /// The global phases other than the sweep: the arm name in results files (alone, and the prefix
 /// of their local arms' names, `nbv+screened`), the table's label and the figure legend's.
-pub(crate) const GLOBAL_ARMS: [(GlobalArg, &str, &str, &str); 2] = [
+pub const GLOBAL_ARMS: [(GlobalArg, &str, &str, &str); 2] = [
     (GlobalArg::Nbv, "nbv", "global NBV on G", "G-NBV"),
     (GlobalArg::NbvRaySum, "nbv_ray_sum", "global NBV on I_s", "I-NBV"),
 ];
@@ -74,9 +74,9 @@ type ScanKey = (usize, ArmKey, u64, bool, TableKey);
 #[serde(try_from = "String", into = "String")]
 pub struct ArmKey {
     /// The global phase: its position in [`GLOBAL_ARMS`], `None` for the sweep.
-    pub(crate) global: Option<usize>,
+    pub global: Option<usize>,
     /// The local planner's registered name (or a planner's run from outside the app).
-    pub(crate) local: Option<String>,
+    pub local: Option<String>,
 }
 
 impl ArmKey {
@@ -91,13 +91,13 @@ impl ArmKey {
     }
 
     /// True for the sweep alone, the arm every other is paired with.
-    pub(crate) fn is_sweep_alone(&self) -> bool {
+    pub fn is_sweep_alone(&self) -> bool {
         self.global.is_none() && self.local.is_none()
     }
 
     /// The order tables list arms in: the sweep alone, then after the sweep the planners as the
     /// experiments list them; then the same after each other global phase.
-    pub(crate) fn table_order(&self, registry: &PlannerRegistry) -> (Option<usize>, bool, usize, Option<String>) {
+    pub fn table_order(&self, registry: &PlannerRegistry) -> (Option<usize>, bool, usize, Option<String>) {
         let planner = self.local.as_deref().map_or(0, |p| registry.table_order(p));
         (self.global, self.local.is_some(), planner, self.local.clone())
     }
@@ -143,7 +143,7 @@ impl TryFrom<String> for ArmKey {
 
 /// What sets a scan's table apart: its budget (views after view 0) and its region's heights
 /// (as bits, so that it orders and compares exactly).
-pub(crate) type TableKey = (usize, [u64; 2]);
+pub type TableKey = (usize, [u64; 2]);
 
 /// The [`TableKey`] of a budget and a region's heights (metres).
 fn table_key(budget: usize, region_height_m: [f64; 2]) -> TableKey {
@@ -151,7 +151,7 @@ fn table_key(budget: usize, region_height_m: [f64; 2]) -> TableKey {
 }
 
 impl ScanLine {
-    pub(crate) fn key(&self) -> ScanKey {
+    pub fn key(&self) -> ScanKey {
         (self.scan, self.arm.clone(), self.seed, self.quick, self.table_key())
     }
 
@@ -165,7 +165,7 @@ impl ScanLine {
         self.outcome.report.settings.region_height_m
     }
 
-    pub(crate) fn table_key(&self) -> TableKey {
+    pub fn table_key(&self) -> TableKey {
         table_key(self.budget(), self.region_height_m())
     }
 }
@@ -353,13 +353,13 @@ pub fn run(registry: &PlannerRegistry, args: &PlantScanBatch) -> Result<crate::F
 }
 
 /// Share (%) of the scan's reachable nodes localised within 2 cm.
-pub(crate) fn found_share(line: &ScanLine) -> f64 {
+pub fn found_share(line: &ScanLine) -> f64 {
     let nodes = &line.outcome.report.nodes;
     100.0 * nodes.iter().filter(|n| n.found).count() as f64 / nodes.len().max(1) as f64
 }
 
 /// What [`table_name`] and the default results file add to `plants` for a budget and region.
-pub(crate) fn table_suffix(budget: usize, region_height_m: [f64; 2]) -> String {
+pub fn table_suffix(budget: usize, region_height_m: [f64; 2]) -> String {
     let views = if budget == BUDGET_VIEWS { String::new() } else { format!("-views{budget}") };
     let height = if region_height_m == ScanSettings::default().region_height_m {
         String::new()
