@@ -4,12 +4,13 @@
 //! the graph (num-complex's `default`, say) rebuilds everything above it, which cost CI 3½
 //! minutes. This test fails when a crate present in both builds gets different features.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::process::Command;
 
-/// `package version → features` for one `cargo tree` resolution.
-fn resolution(args: &[&str]) -> BTreeMap<String, String> {
+/// `package version → its feature sets` for one `cargo tree` resolution (a package built for
+/// the host, as a build script's or a proc macro's dependency, and for the target has two).
+fn resolution(args: &[&str]) -> BTreeMap<String, BTreeSet<String>> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let out = Command::new(env!("CARGO"))
         .args(["tree", "--offline", "--prefix", "none", "-f", "{p}|{f}"])
@@ -18,17 +19,15 @@ fn resolution(args: &[&str]) -> BTreeMap<String, String> {
         .output()
         .expect("cannot start cargo tree");
     assert!(out.status.success(), "cargo tree {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8(out.stdout)
-        .expect("cargo tree prints UTF-8")
-        .lines()
-        .filter_map(|line| {
-            let line = line.trim_end_matches(" (*)");
-            let (package, features) = line.split_once('|')?;
-            // Path packages print their directory, which differs between clones but not builds.
-            let package = package.split(" (/").next().unwrap_or(package).trim().to_string();
-            Some((package, features.trim().to_string()))
-        })
-        .collect()
+    let mut sets: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for line in String::from_utf8(out.stdout).expect("cargo tree prints UTF-8").lines() {
+        let line = line.trim_end_matches(" (*)");
+        let Some((package, features)) = line.split_once('|') else { continue };
+        // Path packages print their directory, which differs between clones but not builds.
+        let package = package.split(" (/").next().unwrap_or(package).trim().to_string();
+        sets.entry(package).or_default().insert(features.trim().to_string());
+    }
+    sets
 }
 
 #[test]
@@ -41,7 +40,7 @@ fn the_native_module_build_reuses_every_crate_the_test_build_made() {
         .iter()
         .filter_map(|(package, features)| {
             let theirs = tests.get(package)?;
-            (theirs != features).then(|| format!("{package}: tests [{theirs}], module [{features}]"))
+            (theirs != features).then(|| format!("{package}: tests {theirs:?}, module {features:?}"))
         })
         .collect();
     assert!(
