@@ -78,8 +78,14 @@ fn a_plugin_of_another_crate_runs_beside_the_trial() {
     assert_eq!(result.views.len(), 3);
     assert_eq!(seen, vec![0, 1, 2], "the instrument saw every view the trial recorded");
     // Its warnings reach the trial's result, in order, through the one collecting system.
-    let ours: Vec<&String> = result.warnings.iter().filter(|w| w.starts_with("instrument")).collect();
+    let ours: Vec<&str> =
+        result.warnings.iter().filter(|w| w.message.starts_with("instrument")).map(|w| w.message.as_str()).collect();
     assert_eq!(ours, ["instrument: saw view 0", "instrument: saw view 1", "instrument: saw view 2"]);
+    assert!(result
+        .warnings
+        .iter()
+        .filter(|w| w.message.starts_with("instrument"))
+        .all(|w| w.kind == nbv_sim::WarningKind::Plugin));
 }
 
 #[test]

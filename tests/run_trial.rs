@@ -342,7 +342,12 @@ fn a_viewer_that_goes_away_mid_run_costs_the_stream_not_the_results() {
     );
     let m = metrics(&json);
     assert_eq!(m["views"].as_array().unwrap().len(), 2, "views 0 and 1 kept");
-    assert!(m["warnings"].as_array().unwrap().iter().any(|w| w.as_str().unwrap().contains("viewer")));
+    // Typed in the file: its kind, and its text.
+    assert!(m["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|w| w["kind"] == "recording" && w["message"].as_str().unwrap().contains("viewer")));
 }
 
 #[test]

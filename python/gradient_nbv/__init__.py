@@ -36,6 +36,7 @@ __all__ = [
     "Track",
     "Trial",
     "TrialResult",
+    "TrialWarning",
     "Utility",
     "ViewMetrics",
     "Viewpoint",
@@ -218,12 +219,35 @@ class Utility:
 
 
 @dataclass(frozen=True)
+class TrialWarning:
+    """A problem a trial met, as its result keeps it: its kind, the view it concerns and its text."""
+
+    #: ``"refused"``, ``"detector"``, ``"utility"``, ``"fusion"``, ``"tracker"``,
+    #: ``"start_in_collision"``, ``"plugin"``, ``"recording"``, or ``"unclassified"`` (read
+    #: from a results file written before warnings had kinds).
+    kind: str
+    #: The view it concerns, when it concerns one.
+    view: Optional[int]
+    #: The warning as the command line prints it.
+    message: str
+
+    def __str__(self) -> str:
+        return self.message
+
+    @staticmethod
+    def _from_native(d: Any) -> "TrialWarning":
+        if isinstance(d, str):
+            return TrialWarning("unclassified", None, d)
+        return TrialWarning(d["kind"], d.get("view"), d["message"])
+
+
+@dataclass(frozen=True)
 class TrialResult:
     """A finished (or stopped) trial: its configuration, per-view metrics and warnings."""
 
     config: Dict[str, Any]
     views: List[ViewMetrics]
-    warnings: List[str]
+    warnings: List[TrialWarning]
     completed: bool
     #: The result as the library wrote it (JSON), for files that ``nbv`` reads.
     json: str = field(repr=False, default="")
@@ -231,7 +255,8 @@ class TrialResult:
     @staticmethod
     def _from_json(text: str) -> "TrialResult":
         d = json.loads(text)
-        return TrialResult(d["trial"], [ViewMetrics.from_dict(v) for v in d["views"]], d["warnings"], d["completed"], text)
+        warnings = [TrialWarning._from_native(w) for w in d["warnings"]]
+        return TrialResult(d["trial"], [ViewMetrics.from_dict(v) for v in d["views"]], warnings, d["completed"], text)
 
 
 class State:

@@ -54,3 +54,9 @@ def test_a_trials_records_and_tracks_read_as_rust_writes_them():
         assert t.node_class == ("leaf" if t.votes[1] > t.votes[0] else "fruit")
         assert t.sigma_m == float(np.sqrt(np.trace(t.covariance_m2) / 3.0))
     assert state.tracks, "the trial tracked no node in four views: the check above checked nothing"
+
+
+def test_a_results_warning_reads_with_its_kind_and_old_texts_still_read():
+    new = nbv.TrialWarning._from_native({"kind": "refused", "view": 3, "message": "view 3: planner x proposed …"})
+    assert (new.kind, new.view, str(new)) == ("refused", 3, "view 3: planner x proposed …")
+    assert nbv.TrialWarning._from_native("scan: no grid") == nbv.TrialWarning("unclassified", None, "scan: no grid")

@@ -49,7 +49,7 @@ pub use plan::PlanPlugin;
 pub use score::{GainImageWanted, ScorePlugin, ViewScoring, ViewUtility};
 pub use sense::{CurrentView, SensePlugin, SensorCamera, SensorFrame};
 pub use track::{tracks_in, TrackPlugin, TrackedNode, TrackedNodes, TrackerSettings};
-pub use trial_log::{Refusal, TrialLog, TrialResult, TrialWarning};
+pub use trial_log::{Refusal, TrialLog, TrialResult, TrialWarning, WarningKind, WarningRecord};
 
 use bevy::app::PluginGroupBuilder;
 

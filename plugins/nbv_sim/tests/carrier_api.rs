@@ -89,5 +89,5 @@ fn a_carrier_answers_requests_with_arrivals_and_refusals() {
     assert!((result.views[4].trajectory_m - 0.04).abs() < 1e-9);
     assert_eq!(result.views[4].motion_failures, 2);
     assert_eq!(result.warnings.len(), 2, "{:?}", result.warnings);
-    assert!(result.warnings[0].contains("outside the reach 0.200–0.700 m"), "{:?}", result.warnings);
+    assert!(result.warnings[0].message.contains("outside the reach 0.200–0.700 m"), "{:?}", result.warnings);
 }

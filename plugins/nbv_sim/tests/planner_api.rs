@@ -106,8 +106,8 @@ fn nan_and_out_of_bounds_proposals_are_caught_and_the_trial_goes_on() {
     assert_eq!(result.views.len(), 4);
     assert_eq!(result.views.last().unwrap().motion_failures, 2);
     assert_eq!(result.warnings.len(), 2, "{:?}", result.warnings);
-    assert!(result.warnings[0].contains("non-finite"), "{}", result.warnings[0]);
-    assert!(result.warnings[1].contains("outside the camera region"), "{}", result.warnings[1]);
+    assert!(result.warnings[0].message.contains("non-finite"), "{}", result.warnings[0]);
+    assert!(result.warnings[1].message.contains("outside the camera region"), "{}", result.warnings[1]);
     // The camera never moved.
     assert!(result.views.iter().all(|v| v.trajectory_m == 0.0));
 }

@@ -210,7 +210,7 @@ pub struct TrialLine {
     /// Wall time of the trial, seconds.
     pub elapsed_s: f64,
     /// Warnings raised during the trial.
-    pub warnings: Vec<String>,
+    pub warnings: Vec<nbv_sim::WarningRecord>,
     /// The full trial configuration.
     pub config: TrialConfig,
     /// Per-view records (as in `--metrics`).

@@ -272,7 +272,10 @@ impl PreparedTrial {
             if let Err(e) = rec.flush_with_timeout(wait) {
                 // A viewer that went away mid-run loses only its stream: the run's results stand.
                 if let Ok(r) = &mut result {
-                    r.warnings.push(format!("the viewer stopped answering, its recording is incomplete: {e}"));
+                    r.warnings.push(nbv_sim::WarningRecord::new(
+                        nbv_sim::WarningKind::Recording,
+                        format!("the viewer stopped answering, its recording is incomplete: {e}"),
+                    ));
                 }
                 // The SDK's sink thread can stay blocked on a full channel to a viewer that never
                 // comes back, and dropping the last stream handle joins that thread: it would hang

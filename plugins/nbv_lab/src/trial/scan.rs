@@ -77,7 +77,7 @@ pub struct ScanOutcome {
     /// Wall time of the evaluation after the scan (the nodes' cube coverage), seconds.
     pub evaluate_s: f64,
     /// Warnings raised during the scan.
-    pub warnings: Vec<String>,
+    pub warnings: Vec<nbv_sim::WarningRecord>,
     /// False when the scan was stopped before its end.
     pub completed: bool,
 }
