@@ -1,5 +1,6 @@
-//! The Python test (`tests/python.rs`) builds the native module with `maturin develop --release`
-//! into the target directory that `cargo test --release` has just filled. Cargo reuses a
+//! The Python test (`tests/python.rs`) builds the native module with `maturin build --release`
+//! into the target directory that `cargo test --release` has just filled, and the README's other
+//! command, `cargo run --release`, builds the app there without dev-dependencies. Cargo reuses a
 //! dependency only when its feature set is the same in both builds; one differing feature low in
 //! the graph (num-complex's `default`, say) rebuilds everything above it, which cost CI 3½
 //! minutes. This test fails when a crate present in both builds gets different features.
@@ -47,6 +48,22 @@ fn the_native_module_build_reuses_every_crate_the_test_build_made() {
         differing.is_empty(),
         "these crates are built twice, once per feature set (align them in Cargo.toml's \
          dev-dependencies):\n{}",
+        differing.join("\n")
+    );
+    // The README's other command, `cargo run --release`: the app without dev-dependencies. A
+    // difference here rebuilt 67 crates (3 min on 2 cores) after the test command.
+    let bins = resolution(&["-e", "normal,build"]);
+    let differing: Vec<String> = bins
+        .iter()
+        .filter_map(|(package, features)| {
+            let theirs = tests.get(package)?;
+            (theirs != features).then(|| format!("{package}: tests {theirs:?}, cargo build {features:?}"))
+        })
+        .collect();
+    assert!(
+        differing.is_empty(),
+        "`cargo run --release` after `cargo test --release` builds these crates again (give the app the \
+         features as normal dependencies):\n{}",
         differing.join("\n")
     );
     // The module's build must not lose the crates the comparison is about.

@@ -350,10 +350,9 @@ impl Clone for VoxelGrid {
 }
 
 impl VoxelGrid {
-    /// Whether a grid can be made of `spec`, `roi` and `params`: the errors [`VoxelGrid::new`]
+    /// Whether a grid can be made around `roi` with `params`: the errors [`VoxelGrid::new`]
     /// would give, without allocating the grid.
-    pub fn check(spec: &GridSpec, roi: &Roi, params: &FusionParams) -> Result<(), CoreError> {
-        let _ = spec;
+    pub fn check(roi: &Roi, params: &FusionParams) -> Result<(), CoreError> {
         params.validate()?;
         if !(roi.edge_m.is_finite() && roi.edge_m > 0.0 && roi.centre_m.iter().all(|c| c.is_finite())) {
             return Err(CoreError::InvalidConfig(ConfigError::new("roi", format!("not usable: {roi:?}"))));
@@ -364,7 +363,7 @@ impl VoxelGrid {
     /// A grid initialised as in the paper: p_o = 0.5 everywhere, background outside the ROI,
     /// p_s = 0.5 inside it.
     pub fn new(spec: GridSpec, roi: Roi, params: FusionParams) -> Result<Self, CoreError> {
-        Self::check(&spec, &roi, &params)?;
+        Self::check(&roi, &params)?;
         let n = spec.voxel_count();
         let roi_box = roi_voxel_box(&spec, &roi);
         let semantic = vec![SemanticVoxel { class: None, logodds: 0.0 }; roi_box.len()];

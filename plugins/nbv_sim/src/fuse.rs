@@ -23,7 +23,7 @@ impl FusePlugin {
     /// A map of `spec` around `roi`, fused with `params`; fails here, not when the app is
     /// built, on a grid the map cannot be made of.
     pub fn new(spec: GridSpec, roi: Roi, params: FusionParams) -> Result<Self, CoreError> {
-        VoxelGrid::check(&spec, &roi, &params)?;
+        VoxelGrid::check(&roi, &params)?;
         Ok(Self { spec, roi, params })
     }
 }
@@ -58,5 +58,24 @@ pub(crate) fn fuse(
         Err(e) => {
             warnings.write(TrialWarning::Fusion { view: view.index, error: e });
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn a_map_that_cannot_be_made_fails_in_new_and_a_good_one_builds() {
+        let spec = GridSpec::centred(Vector3::new(0.6, 0.0, 1.0), Vector3::new(0.1, 0.1, 0.1), 0.01).unwrap();
+        let roi = Roi { centre_m: Vector3::new(0.6, 0.0, 1.0), edge_m: 0.06 };
+        let bad_roi = Roi { edge_m: f64::NAN, ..roi };
+        assert!(FusePlugin::new(spec, bad_roi, FusionParams::default()).is_err());
+        let bad_params = FusionParams { prob_hit: 1.5, ..FusionParams::default() };
+        assert!(FusePlugin::new(spec, roi, bad_params).is_err());
+        let mut app = App::new();
+        app.add_plugins(FusePlugin::new(spec, roi, FusionParams::default()).unwrap());
+        assert_eq!(app.world().resource::<Perception>().grid.spec().dims, spec.dims);
     }
 }

@@ -119,6 +119,19 @@ impl NodePlants {
         Ok(NodePlants::Files { paths, frame })
     }
 
+    /// `-<folder>` for mesh plants (the folder's name, which a batch's results file carries),
+    /// `None` for the presets.
+    pub fn folder_suffix(&self) -> Option<String> {
+        match self {
+            NodePlants::Files { paths, .. } => paths
+                .first()
+                .and_then(|p| p.parent())
+                .and_then(|d| d.file_name())
+                .map(|n| format!("-{}", n.to_string_lossy())),
+            NodePlants::Presets => None,
+        }
+    }
+
     /// How many plants.
     pub fn count(&self) -> usize {
         match self {
@@ -218,6 +231,31 @@ pub struct TrialLine {
 }
 
 impl TrialLine {
+    /// The line of trial `trial` of `batch`, run by `planner` with `config`, which gave `result`
+    /// in `elapsed_s` seconds.
+    pub fn of(
+        batch: &ExperimentBatch,
+        trial: usize,
+        planner: crate::planners::PlannerName,
+        config: TrialConfig,
+        result: nbv_sim::TrialResult,
+        elapsed_s: f64,
+    ) -> Self {
+        Self {
+            experiment: batch.kind,
+            trial,
+            planner,
+            seed: batch.seed,
+            quick: batch.quick,
+            fidelity: batch.fidelity,
+            initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
+            elapsed_s,
+            warnings: result.warnings,
+            config,
+            views: result.views,
+        }
+    }
+
     /// Parses a results line, upgrading a configuration written by an earlier version
     /// ([`nbv_sim::planner_spec::upgrade_legacy_planner`]); the planner's own parameters are
     /// upgraded when the registry reads them.
@@ -363,14 +401,7 @@ impl ExperimentBatch {
         if let Some(out) = &self.out {
             return out.clone();
         }
-        let folder = match &self.scenes.plants {
-            NodePlants::Files { paths, .. } => paths
-                .first()
-                .and_then(|p| p.parent())
-                .and_then(|d| d.file_name())
-                .map(|n| format!("-{}", n.to_string_lossy())),
-            NodePlants::Presets => None,
-        };
+        let folder = self.scenes.plants.folder_suffix();
         let target = (self.kind == ExperimentKind::Occlusion
             && self.scenes.occlusion_target_radius_m != DEFAULT_OCCLUSION_TARGET_RADIUS_M)
             .then(|| format!("-target{}mm", (self.scenes.occlusion_target_radius_m * 1000.0).round()));
@@ -507,19 +538,8 @@ pub fn run_external(
         if !result.completed {
             bail!("the trial was stopped before its last view");
         }
-        Ok(TrialLine {
-            experiment: batch.kind,
-            trial: t,
-            planner: label.into(),
-            seed: batch.seed,
-            quick: batch.quick,
-            fidelity: batch.fidelity,
-            initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
-            elapsed_s: started.elapsed().as_secs_f64(),
-            warnings: result.warnings,
-            config: result.trial,
-            views: result.views,
-        })
+        let config = result.trial.clone();
+        Ok(TrialLine::of(batch, t, label.into(), config, result, started.elapsed().as_secs_f64()))
     };
     Ok(run_planned(batch, &[()], |_| label.to_string(), trial, Some(&stop))?.1)
 }
@@ -537,19 +557,7 @@ fn run_config(
         RunOptions { record: RecordTarget::None, log_images: false, with_logging: false, single_threaded: true };
     let started = std::time::Instant::now();
     let result = trial::prepare_with(registry, config.clone(), &options, Arc::new(AtomicBool::new(false)))?.run()?;
-    Ok(TrialLine {
-        experiment: batch.kind,
-        trial,
-        planner: planner.name.as_str().into(),
-        seed: batch.seed,
-        quick: batch.quick,
-        fidelity: batch.fidelity,
-        initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
-        elapsed_s: started.elapsed().as_secs_f64(),
-        warnings: result.warnings,
-        config,
-        views: result.views,
-    })
+    Ok(TrialLine::of(batch, trial, planner.name.as_str().into(), config, result, started.elapsed().as_secs_f64()))
 }
 
 #[cfg(test)]

@@ -281,14 +281,7 @@ pub fn run(registry: &PlannerRegistry, args: &PlantScanBatch) -> Result<crate::F
     let budget = args.budget;
     let region_height_m = args.region_height_m.unwrap_or(ScanSettings::default().region_height_m);
     ScanSettings { region_height_m, ..ScanSettings::default() }.validate().context("--scan-region-height-m")?;
-    let folder = match &scenes.plants {
-        NodePlants::Files { paths, .. } => paths
-            .first()
-            .and_then(|p| p.parent())
-            .and_then(|d| d.file_name())
-            .map(|n| format!("-{}", n.to_string_lossy())),
-        NodePlants::Presets => None,
-    };
+    let folder = scenes.plants.folder_suffix();
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!(
             "plants{}{}{}.jsonl",
