@@ -24,8 +24,9 @@ use crate::planners::PlannerRegistry;
 use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Which experiment.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, strum::IntoStaticStr)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum ExperimentKind {
     /// Paper §VI-C, Table I: a target object behind a box on one of four sides; 20 views.
     Occlusion,
@@ -42,10 +43,7 @@ impl std::fmt::Display for ExperimentKind {
 impl ExperimentKind {
     /// Name in results files.
     pub fn name(self) -> &'static str {
-        match self {
-            ExperimentKind::Occlusion => "occlusion",
-            ExperimentKind::Nodes => "nodes",
-        }
+        self.into()
     }
 }
 
@@ -594,5 +592,15 @@ mod tests {
         let err = parse_experiment_seed(&(limit + 3).to_string()).unwrap_err();
         assert!(err.contains("below 1048576") && err.contains("seed 3's"), "{err}");
         assert!(parse_experiment_seed("-1").is_err() && parse_experiment_seed("1e3").is_err());
+    }
+
+    #[test]
+    fn an_experiment_has_one_name_in_results_files_and_on_the_command_line() {
+        use super::ExperimentKind;
+        use clap::ValueEnum;
+        for kind in [ExperimentKind::Occlusion, ExperimentKind::Nodes] {
+            assert_eq!(serde_json::to_value(kind).unwrap(), kind.name());
+            assert_eq!(kind.to_possible_value().unwrap().get_name(), kind.name());
+        }
     }
 }
