@@ -31,19 +31,28 @@ fn resolution(args: &[&str]) -> BTreeMap<String, BTreeSet<String>> {
     sets
 }
 
+/// The packages of `other` (a build called `name`) that the test build has with other features.
+fn differences(
+    tests: &BTreeMap<String, BTreeSet<String>>,
+    other: &BTreeMap<String, BTreeSet<String>>,
+    name: &str,
+) -> Vec<String> {
+    other
+        .iter()
+        .filter_map(|(package, features)| {
+            let theirs = tests.get(package)?;
+            (theirs != features).then(|| format!("{package}: tests {theirs:?}, {name} {features:?}"))
+        })
+        .collect()
+}
+
 #[test]
 fn the_native_module_build_reuses_every_crate_the_test_build_made() {
     // What `cargo test --release` builds: the default members with their dev-dependencies.
     let tests = resolution(&["-e", "normal,dev,build"]);
     // What maturin builds (python/pyproject.toml): the module with its features, no dev-deps.
     let module = resolution(&["-p", "nbv_py", "-e", "normal,build", "--features", "pyo3/extension-module"]);
-    let differing: Vec<String> = module
-        .iter()
-        .filter_map(|(package, features)| {
-            let theirs = tests.get(package)?;
-            (theirs != features).then(|| format!("{package}: tests {theirs:?}, module {features:?}"))
-        })
-        .collect();
+    let differing = differences(&tests, &module, "module");
     assert!(
         differing.is_empty(),
         "these crates are built twice, once per feature set (align them in Cargo.toml's \
@@ -53,13 +62,7 @@ fn the_native_module_build_reuses_every_crate_the_test_build_made() {
     // The README's other command, `cargo run --release`: the app without dev-dependencies. A
     // difference here rebuilt 67 crates (3 min on 2 cores) after the test command.
     let bins = resolution(&["-e", "normal,build"]);
-    let differing: Vec<String> = bins
-        .iter()
-        .filter_map(|(package, features)| {
-            let theirs = tests.get(package)?;
-            (theirs != features).then(|| format!("{package}: tests {theirs:?}, cargo build {features:?}"))
-        })
-        .collect();
+    let differing = differences(&tests, &bins, "cargo build");
     assert!(
         differing.is_empty(),
         "`cargo run --release` after `cargo test --release` builds these crates again (give the app the \
