@@ -8,6 +8,9 @@
 //! that wheel into the environment, as a user installs it, checks from outside the source tree
 //! that Python imports the installed copy, and runs pytest. pytest's summary line is kept in
 //! `target/pytest-summary.txt` for `.ci/run`'s count.
+//!
+//! It also checks that the wheel's build leaves the README's other command, `cargo run
+//! --release`, nothing to compile.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -22,6 +25,54 @@ fn run(cmd: &mut Command, what: &str) -> String {
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{what} failed ({}):\n{text}", out.status);
     text
+}
+
+/// Whether cargo sets the environment variable `name` for the test process it runs (the
+/// package's manifest, name and version, the binaries' paths).
+fn set_by_cargo_for_tests(name: &str) -> bool {
+    matches!(
+        name,
+        "CARGO_MANIFEST_DIR"
+            | "CARGO_MANIFEST_PATH"
+            | "CARGO_CRATE_NAME"
+            | "CARGO_PRIMARY_PACKAGE"
+            | "CARGO_TARGET_TMPDIR"
+    ) || name.starts_with("CARGO_PKG_")
+        || name.starts_with("CARGO_BIN_")
+}
+
+/// `cmd` without the variables cargo set for this test, as a user's shell would run it.
+///
+/// Why: ring's build script watches `CARGO_MANIFEST_DIR` and the `CARGO_PKG_*` variables
+/// (`cargo:rerun-if-env-changed`). A wheel built with this test's values rewrites ring's
+/// fingerprint in the shared target directory, and `cargo run --release` from a shell, where they
+/// are unset, then rebuilt ring and the six crates over it (22 s on 2 cores).
+fn as_a_shell_runs(cmd: &mut Command) -> &mut Command {
+    for (name, _) in std::env::vars_os() {
+        let name = name.to_string_lossy();
+        if set_by_cargo_for_tests(&name) {
+            cmd.env_remove(&*name);
+        }
+    }
+    cmd
+}
+
+/// The packages that `cargo build --release --bins`, run as from a shell, compiles in `target`
+/// (none, when the test build and the wheel's left everything fresh).
+fn compiled_by_cargo_build(root: &Path, target: &Path) -> Vec<String> {
+    let text = run(
+        as_a_shell_runs(
+            Command::new(env!("CARGO"))
+                .args(["build", "--release", "--bins", "--message-format=json"])
+                .current_dir(root)
+                .env("CARGO_TARGET_DIR", target),
+        ),
+        "cargo build --release --bins",
+    );
+    text.lines()
+        .filter(|l| l.contains(r#""reason":"compiler-artifact""#) && l.contains(r#""fresh":false"#))
+        .filter_map(|l| l.split(r#""package_id":""#).nth(1)?.split('"').next().map(str::to_string))
+        .collect()
 }
 
 /// The environment's Python, with the pinned packages installed.
@@ -60,14 +111,25 @@ fn the_python_package_passes_its_test_suite() {
     let wheels = target.join("wheels");
     let _ = std::fs::remove_dir_all(&wheels);
     run(
-        Command::new(bin.join("maturin"))
-            .args(["build", "--release", "--strip", "--quiet", "--out"])
-            .arg(&wheels)
-            .current_dir(root.join("python"))
-            .env("VIRTUAL_ENV", python.parent().unwrap().parent().unwrap())
-            .env("PATH", &path)
-            .env("CARGO_TARGET_DIR", &target),
+        as_a_shell_runs(
+            Command::new(bin.join("maturin"))
+                .args(["build", "--release", "--strip", "--quiet", "--out"])
+                .arg(&wheels)
+                .current_dir(root.join("python"))
+                .env("VIRTUAL_ENV", python.parent().unwrap().parent().unwrap())
+                .env("PATH", &path)
+                .env("CARGO_TARGET_DIR", &target),
+        ),
         "building the wheel (maturin build --release)",
+    );
+    // The README's two commands share one build: after the test command (this wheel included),
+    // `cargo run --release` finds everything compiled.
+    let compiled = compiled_by_cargo_build(&root, &target);
+    assert!(
+        compiled.is_empty(),
+        "after `cargo test --release` and the wheel's build, `cargo build --release --bins` compiled \
+         again:\n{}",
+        compiled.join("\n")
     );
     let wheel = std::fs::read_dir(&wheels)
         .unwrap()
