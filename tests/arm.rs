@@ -88,13 +88,19 @@ fn the_free_camera_travels_in_straight_lines() {
     assert!(m["views"].as_array().unwrap().iter().all(|v| v["motion_failures"] == 0));
 }
 
-/// In the dense stage-8 canopy, with leaves as obstacles, many proposals collide; every planner
-/// reacts, the refusals are counted, and the trial still ends with all its views.
+/// In the dense stage-8 canopy, with leaves as obstacles, many proposals collide; every
+/// registered planner reacts, the refusals are counted, and the trial still ends with all its
+/// views.
 #[test]
 fn refused_viewpoints_are_counted_and_never_freeze_a_trial() {
     let dir = scratch_dir("arm-refusals");
+    // The paper's planners' bounded reactions: MAX_MOTION_TRIES (5) tries per view, SamplingNBV
+    // down its ranking of 10. (The others' bounds are their own parameters.)
+    let tries_per_view = [("gradient", 5), ("sampling", 10), ("random", 5)];
+    let registry = nbv_app::planners::builtin();
+    assert!(tries_per_view.iter().all(|(p, _)| registry.get(p).is_some()), "a renamed planner");
     let mut total = 0;
-    for planner in ["gradient", "sampling", "random"] {
+    for planner in registry.names() {
         let json = dir.join(format!("{planner}.json"));
         let out = run(&[
             "run",
@@ -116,9 +122,9 @@ fn refused_viewpoints_are_counted_and_never_freeze_a_trial() {
         assert_eq!(views.len(), 5);
         let f: Vec<u64> = views.iter().map(|v| v["motion_failures"].as_u64().unwrap()).collect();
         assert!(f.windows(2).all(|w| w[1] >= w[0]), "{planner}: failures only accumulate {f:?}");
-        // Bounded reactions: at most MAX_MOTION_TRIES (5) tries per view (10 for SamplingNBV's ranking).
-        let per_view = if planner == "sampling" { 10 } else { 5 };
-        assert!(f.windows(2).all(|w| w[1] - w[0] <= per_view), "{planner}: {f:?}");
+        if let Some((_, per_view)) = tries_per_view.iter().find(|(p, _)| *p == planner) {
+            assert!(f.windows(2).all(|w| w[1] - w[0] <= *per_view), "{planner}: {f:?}");
+        }
         total += f[4];
     }
     assert!(total > 0, "stage8 has leaves in the way of some proposals");

@@ -1,4 +1,4 @@
-//! End-to-end: the three planners on the paper's occlusion scene.
+//! End-to-end: the planners on the paper's occlusion scene.
 
 mod common;
 
@@ -64,15 +64,27 @@ fn gradient_uses_one_call_per_view_sampling_ten_random_none() {
     assert!(s[10] > s[0] + 30.0, "sampling coverage {s:?}");
 }
 
+/// Every registered planner: the same seed gives the same bits; a planner that draws (one with a
+/// seed tag) takes other viewpoints with another seed.
 #[test]
 fn planners_are_deterministic_per_seed() {
     let dir = scratch_dir("planner-seeds");
-    for planner in ["gradient", "sampling", "random"] {
-        let a = trial(&dir, planner, "3", "5", "top");
-        let b = trial(&dir, planner, "3", "5", "top");
-        assert_eq!(a, b, "{planner} with the same seed");
+    let registry = nbv_app::planners::builtin();
+    let camera_path = |views: &[serde_json::Value]| views.iter().map(|v| v["camera_m"].clone()).collect::<Vec<_>>();
+    for planner in registry.info() {
+        let a = trial(&dir, planner.name, "3", "5", "top");
+        let b = trial(&dir, planner.name, "3", "5", "top");
+        assert_eq!(a, b, "{} with the same seed", planner.name);
+        if planner.seed_tag.is_some() {
+            let other = trial(&dir, planner.name, "3", "6", "top");
+            assert_ne!(
+                camera_path(&a),
+                camera_path(&other),
+                "{}: seeds 5 and 6 drew the same viewpoints",
+                planner.name
+            );
+        }
     }
-    assert_ne!(trial(&dir, "random", "3", "5", "top"), trial(&dir, "random", "3", "6", "top"));
 }
 
 /// `--objective voxel_gain_chord` reaches the planner: ScreenedNBV still spends three calls per

@@ -160,6 +160,18 @@ pub fn run_trial(app: &mut App) -> (AppExit, Option<TrialResult>) {
     (exit, app.world_mut().remove_resource::<TrialResult>())
 }
 
+/// The smallest headless app for one trial of `config`: Bevy's minimal plugins, the
+/// simulation, the free camera ([`FreeCameraPlugin`], no arm) and the planner `config.planner`
+/// names in `registry`. Run it with [`run_trial`], as a planner crate's own tests do.
+pub fn free_camera_trial(config: TrialConfig, registry: &registry::PlannerRegistry) -> Result<App, SimError> {
+    let planner = registry.resolve(&config.planner).map_err(SimError::InvalidConfig)?;
+    let sim = NbvSimPlugins::new(config)?;
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins).add_plugins((sim, FreeCameraPlugin));
+    planner.add_to_app(&mut app);
+    Ok(app)
+}
+
 /// The simulation of one trial, one plugin per stage: [`SensePlugin`], the trial's core (its
 /// sets, settings, scene, log and warnings), [`MotionPlugin`], [`FusePlugin`], [`TrackPlugin`],
 /// [`DetectPlugin`], [`ScorePlugin`], [`PlanPlugin`] and, unless left out, [`EvaluatePlugin`].

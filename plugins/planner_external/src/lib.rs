@@ -406,6 +406,11 @@ fn plan_external(
     outputs: ExternalOutputs,
 ) {
     let ExternalOutputs { mut out, mut warnings, stop } = outputs;
+    // After a stop (the driver's, or Ctrl-C) the app ends at the next tick's start and keeps the
+    // views logged before it; a view sensed meanwhile is not the trial's, so nobody plans from it.
+    if stop.requested() {
+        return;
+    }
     let Some(mut driver) = driver else {
         warnings.write(TrialWarning::Plugin {
             plugin: "external planner",
@@ -430,4 +435,134 @@ fn plan_external(
         }
     };
     out.proposal = next;
+}
+
+#[cfg(test)]
+mod tests {
+    use std::cell::RefCell;
+    use std::rc::Rc;
+
+    use super::*;
+    use nalgebra::Vector3;
+    use nbv_sim::config::{OccluderSide, PlannerSpec, RobotConfig};
+    use nbv_sim::TrialResult;
+
+    /// What a test driver saw: the views it planned from, and the one it finished with.
+    #[derive(Default)]
+    struct Seen {
+        planned: Vec<usize>,
+        finished: Vec<usize>,
+        images: Vec<(usize, usize, usize)>,
+    }
+
+    /// Answers view k with `script(k, view)`, keeping what it saw.
+    struct Scripted<F> {
+        script: F,
+        seen: Rc<RefCell<Seen>>,
+    }
+
+    impl<F: FnMut(usize, &mut PlanningView<'_>) -> Proposal + 'static> Driver for Scripted<F> {
+        fn plan(&mut self, view: &mut PlanningView<'_>) -> Proposal {
+            let mut seen = self.seen.borrow_mut();
+            seen.planned.push(view.index());
+            let images = view.images().expect("a sensed frame");
+            assert_eq!(images.depth_m.len(), images.width * images.height);
+            seen.images.push((images.width, images.height, images.nodes.len()));
+            let map = view.roi_map(2);
+            assert_eq!(map.occupancy.len(), map.dims.iter().product::<usize>());
+            assert!(map.in_roi.iter().any(|r| *r) && map.in_roi.iter().any(|r| !r), "the ROI and a margin");
+            drop(seen);
+            (self.script)(view.index(), view)
+        }
+
+        fn finish(&mut self, view: &mut PlanningView<'_>) {
+            self.seen.borrow_mut().finished.push(view.index());
+        }
+    }
+
+    /// A trial of `views` views on the small occlusion scene, free camera, driven by `driver`
+    /// (none: no driver inserted).
+    fn trial(views: usize, driver: Option<Box<dyn Driver>>) -> TrialResult {
+        let mut config = TrialConfig::occlusion(Some(OccluderSide::Top));
+        config.camera = config.camera.downscaled(4);
+        config.robot = RobotConfig::free_camera();
+        config.views = views;
+        config.planner = PlannerSpec::named(ExternalPlanner::NAME);
+        let registry = nbv_sim::registry::PlannerRegistry::new().with::<ExternalPlanner>();
+        let mut app = nbv_sim::free_camera_trial(config, &registry).unwrap();
+        if let Some(driver) = driver {
+            app.insert_non_send(ExternalDriver(driver));
+        }
+        nbv_sim::run_trial(&mut app).1.expect("a result")
+    }
+
+    #[test]
+    fn a_drivers_moves_calls_refusals_and_stop_are_the_trials() {
+        let seen = Rc::new(RefCell::new(Seen::default()));
+        let script = |k: usize, view: &mut PlanningView<'_>| {
+            let here = view.viewpoint();
+            match k {
+                0 => {
+                    let query = UtilityQuery {
+                        viewpoint: here,
+                        measure: GainMeasure::RaySum,
+                        gradient: false,
+                        prior_margin_m: 0.0,
+                    };
+                    assert!(view.utility(&query).is_ok());
+                    assert_eq!(view.utility_calls(), 1, "counted as it is made");
+                    Proposal::Move(Viewpoint::new(here.camera_m + Vector3::new(0.0, 0.02, 0.0), here.target_m))
+                }
+                // Into the plant, outside V^C: refused, counted, and the camera stays.
+                1 => Proposal::Move(Viewpoint::new(here.target_m, here.target_m + Vector3::new(0.1, 0.0, 0.0))),
+                2 => Proposal::Stay,
+                _ => Proposal::Stop,
+            }
+        };
+        let result = trial(6, Some(Box::new(Scripted { script, seen: seen.clone() })));
+        assert!(!result.completed, "the driver stopped it");
+        let views = &result.views;
+        assert_eq!(views.len(), 4, "views 0 ..= 3, the one the driver stopped at");
+        let calls: Vec<u64> = views.iter().map(|v| v.utility_calls).collect();
+        assert_eq!(calls, [0, 1, 1, 1]);
+        let failures: Vec<u32> = views.iter().map(|v| v.motion_failures).collect();
+        assert_eq!(failures, [0, 0, 1, 1]);
+        let path: Vec<f64> = views.iter().map(|v| v.trajectory_m).collect();
+        assert!((path[1] - 0.02).abs() < 1e-9 && path[3] == path[1], "one 2 cm move: {path:?}");
+        let seen = seen.borrow();
+        assert_eq!(seen.planned, [0, 1, 2, 3]);
+        assert!(seen.finished.is_empty(), "a stopped trial has no last view to finish");
+        assert!(seen.images.iter().all(|&(w, h, n)| w * h == n && n > 0), "{:?}", seen.images);
+    }
+
+    #[test]
+    fn the_driver_finishes_with_the_last_view() {
+        let seen = Rc::new(RefCell::new(Seen::default()));
+        let result = trial(
+            2,
+            Some(Box::new(Scripted { script: |_, _: &mut PlanningView<'_>| Proposal::Stay, seen: seen.clone() })),
+        );
+        assert!(result.completed && result.warnings.is_empty(), "{:?}", result.warnings);
+        assert_eq!((seen.borrow().planned.clone(), seen.borrow().finished.clone()), (vec![0, 1], vec![2]));
+        assert!(result.views.iter().all(|v| v.trajectory_m == 0.0 && v.motion_failures == 0));
+    }
+
+    #[test]
+    fn without_a_driver_the_trial_stops_at_its_first_planned_view_and_says_why() {
+        let result = trial(3, None);
+        assert!(!result.completed);
+        assert_eq!(result.views.len(), 1, "view 0 only");
+        assert_eq!(result.warnings.len(), 1, "{:?}", result.warnings);
+        assert!(result.warnings[0].message.contains("no driver"), "{}", result.warnings[0]);
+    }
+
+    #[test]
+    fn a_label_is_a_short_plain_name() {
+        assert!(validate_label("my-planner_2.1+x").is_ok());
+        for bad in ["", "has space", "ünïcode", &"x".repeat(65)] {
+            assert!(validate_label(bad).is_err(), "{bad:?}");
+        }
+        let params = ExternalParams { label: "bad label".into(), ..ExternalParams::default() };
+        assert_eq!(ExternalPlanner::validate(&params).unwrap_err().field, "label");
+    }
 }

@@ -57,3 +57,36 @@ fn plan_random(inputs: PlannerInputs, mut rng: ResMut<PlannerRng>, mut out: ResM
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nbv_sim::config::{OccluderSide, PlannerSpec, RobotConfig, TrialConfig};
+
+    /// A four-view trial on the small occlusion scene, free camera.
+    fn trial(seed: u64) -> Vec<nbv_sim::ViewRecord> {
+        let mut config = TrialConfig::occlusion(Some(OccluderSide::Top));
+        config.camera = config.camera.downscaled(4);
+        config.robot = RobotConfig::free_camera();
+        config.views = 4;
+        config.seed = seed;
+        config.planner = PlannerSpec::named(RandomPlanner::NAME);
+        let registry = nbv_sim::registry::PlannerRegistry::new().with::<RandomPlanner>();
+        let mut app = nbv_sim::free_camera_trial(config, &registry).unwrap();
+        let result = nbv_sim::run_trial(&mut app).1.expect("a result");
+        assert!(result.completed && result.warnings.is_empty(), "{:?}", result.warnings);
+        result.views
+    }
+
+    #[test]
+    fn it_never_evaluates_and_each_step_stays_within_the_sampling_radius() {
+        let views = trial(3);
+        assert!(views.iter().all(|v| v.utility_calls == 0 && v.motion_failures == 0), "{views:?}");
+        // p_c is drawn in a ball of RADIUS_M around the current one, then projected onto the
+        // (convex) camera region, which brings it no farther; the free camera takes it in a line.
+        let steps: Vec<f64> = views.windows(2).map(|w| w[1].trajectory_m - w[0].trajectory_m).collect();
+        assert!(steps.iter().all(|s| *s > 0.0 && *s <= RADIUS_M + 1e-12), "{steps:?}");
+        assert_eq!(trial(3), views, "same seed, same draws");
+        assert_ne!(trial(4), views, "another seed, other draws");
+    }
+}

@@ -9,6 +9,7 @@
 
 use bevy::prelude::*;
 
+use nbv_core::camera::Viewpoint;
 use nbv_core::utility::UtilityRequest;
 use nbv_sim::planner::{
     anchored_view, draw_candidate, planning_needed, PlannerInputs, PlannerOutput, PlannerRng, ScoredMeasure,
@@ -92,8 +93,73 @@ fn plan_sampling(
         };
         out.candidates.push((c, gain));
     }
-    // Best first; the sort is stable, so ties keep the earlier candidate (deterministic).
-    let mut ranked = out.candidates.clone();
+    let candidates = out.candidates.clone();
+    let proposal = best_reachable(&candidates, |c| out.reachable(&reach, c));
+    out.proposal = proposal;
+}
+
+/// The best candidate the carrier can take: `candidates` (viewpoint, gain) ranked by gain, best
+/// first, and offered to `reachable` in that order until one is taken. The sort is stable, so
+/// ties keep the earlier candidate and the choice is deterministic.
+fn best_reachable(candidates: &[(Viewpoint, f64)], mut reachable: impl FnMut(&Viewpoint) -> bool) -> Option<Viewpoint> {
+    let mut ranked = candidates.to_vec();
     ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
-    out.proposal = ranked.into_iter().map(|(c, _)| c).find(|c| out.reachable(&reach, c));
+    ranked.into_iter().map(|(c, _)| c).find(|c| reachable(c))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+    use nbv_sim::config::{OccluderSide, PlannerSpec, RobotConfig, TrialConfig};
+
+    fn at(y: f64) -> Viewpoint {
+        Viewpoint::new(Vector3::new(0.0, y, 1.0), Vector3::new(0.5, 0.0, 1.0))
+    }
+
+    #[test]
+    fn the_best_candidate_the_carrier_takes_wins_and_ties_keep_the_earlier() {
+        let (a, b, c, d) = (at(0.0), at(0.1), at(0.2), at(0.3));
+        let candidates = [(a, 1.0), (b, 3.0), (c, 3.0), (d, 2.0)];
+        assert_eq!(best_reachable(&candidates, |_| true), Some(b));
+        let mut asked = Vec::new();
+        let none = best_reachable(&candidates, |v| {
+            asked.push(*v);
+            false
+        });
+        assert_eq!(none, None, "nothing the carrier takes: the camera stays");
+        assert_eq!(asked, vec![b, c, d, a], "offered best first, the tie in draw order");
+        assert_eq!(best_reachable(&candidates, |v| *v != b), Some(c));
+        assert_eq!(best_reachable(&candidates, |v| *v == a), Some(a));
+    }
+
+    /// A three-view trial on the small occlusion scene, free camera, `candidates` per view.
+    fn trial(candidates: usize, seed: u64) -> nbv_sim::TrialResult {
+        let mut config = TrialConfig::occlusion(Some(OccluderSide::Top));
+        config.camera = config.camera.downscaled(4);
+        config.robot = RobotConfig::free_camera();
+        config.views = 3;
+        config.seed = seed;
+        config.planner = PlannerSpec::with_params("sampling", serde_json::json!({ "candidates": candidates }));
+        let registry = nbv_sim::registry::PlannerRegistry::new().with::<SamplingNbv>();
+        let mut app = nbv_sim::free_camera_trial(config, &registry).unwrap();
+        nbv_sim::run_trial(&mut app).1.expect("a result")
+    }
+
+    #[test]
+    fn each_view_evaluates_its_candidates_and_moves_at_most_the_sampling_radius() {
+        let result = trial(3, 7);
+        assert!(result.completed && result.warnings.is_empty(), "{:?}", result.warnings);
+        for (k, v) in result.views.iter().enumerate() {
+            assert_eq!(v.utility_calls, 3 * k as u64, "view {k}: three candidates, three calls");
+        }
+        // A candidate's p_c is drawn within RADIUS_M of the current one and projected onto the
+        // (convex) camera region, which brings it no farther.
+        for w in result.views.windows(2) {
+            assert!(w[1].trajectory_m - w[0].trajectory_m <= RADIUS_M + 1e-12, "{w:?}");
+        }
+        assert!(result.views[3].trajectory_m > 0.0, "the camera moved");
+        assert_eq!(trial(3, 7).views, result.views, "same seed, same trial");
+        assert_ne!(trial(3, 8).views, result.views, "another seed, other candidates");
+    }
 }
