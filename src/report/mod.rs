@@ -155,6 +155,39 @@ impl MetricKey {
         self.into()
     }
 
+    /// The title its table carries: name, unit and which way is better.
+    pub fn title(self) -> &'static str {
+        match self {
+            MetricKey::RoiCoverage => "ROI coverage (%) ↑",
+            MetricKey::F1 => "F1-score of 3D node reconstruction (%) ↑",
+            MetricKey::UtilityCalls => "Number of utility (ray-tracing) calls ↓",
+            MetricKey::TrajectoryM => "Trajectory distance (m) ↓",
+            MetricKey::Recall => "Recall of occluded node detection (%) ↑",
+            MetricKey::Sigma => "σ of 3D node position (m × 10⁻²) ↓",
+            MetricKey::SceneContactTicks => {
+                "Ticks in which the arm touches the plant, 50 ms each (results since it is counted) ↓"
+            }
+            MetricKey::ScenePartsTouched => {
+                "Plant parts the arm has touched, each once (results since it is counted) ↓"
+            }
+        }
+    }
+
+    /// True when a larger value is better (the table's bold marks the largest mean).
+    pub fn higher_is_better(self) -> bool {
+        matches!(self, MetricKey::RoiCoverage | MetricKey::F1 | MetricKey::Recall)
+    }
+
+    /// Decimals the tables print it with.
+    pub fn decimals(self) -> usize {
+        match self {
+            MetricKey::UtilityCalls => 0,
+            MetricKey::RoiCoverage | MetricKey::F1 | MetricKey::Recall => 1,
+            MetricKey::SceneContactTicks | MetricKey::ScenePartsTouched => 1,
+            MetricKey::TrajectoryM | MetricKey::Sigma => 2,
+        }
+    }
+
     /// Trial `t`'s value at `view`, in the unit the tables print; `None` where the trial has
     /// none (no such view, a target seen from view 0 for recall, no track for σ, a count
     /// older results lack).
@@ -172,53 +205,6 @@ impl MetricKey {
         }
     }
 }
-
-/// A metric of the tables: name, unit label, how to read it from a trial's view, and which way
-/// is better.
-struct Metric {
-    key: MetricKey,
-    title: &'static str,
-    higher_is_better: bool,
-    decimals: usize,
-}
-
-const METRICS: [Metric; 8] = [
-    Metric { key: MetricKey::RoiCoverage, title: "ROI coverage (%) ↑", higher_is_better: true, decimals: 1 },
-    Metric {
-        key: MetricKey::F1,
-        title: "F1-score of 3D node reconstruction (%) ↑",
-        higher_is_better: true,
-        decimals: 1,
-    },
-    Metric {
-        key: MetricKey::UtilityCalls,
-        title: "Number of utility (ray-tracing) calls ↓",
-        higher_is_better: false,
-        decimals: 0,
-    },
-    Metric { key: MetricKey::TrajectoryM, title: "Trajectory distance (m) ↓", higher_is_better: false, decimals: 2 },
-    Metric {
-        key: MetricKey::Recall,
-        title: "Recall of occluded node detection (%) ↑",
-        higher_is_better: true,
-        decimals: 1,
-    },
-    Metric {
-        key: MetricKey::Sigma, title: "σ of 3D node position (m × 10⁻²) ↓", higher_is_better: false, decimals: 2
-    },
-    Metric {
-        key: MetricKey::SceneContactTicks,
-        title: "Ticks in which the arm touches the plant, 50 ms each (results since it is counted) ↓",
-        higher_is_better: false,
-        decimals: 1,
-    },
-    Metric {
-        key: MetricKey::ScenePartsTouched,
-        title: "Plant parts the arm has touched, each once (results since it is counted) ↓",
-        higher_is_better: false,
-        decimals: 1,
-    },
-];
 
 /// Per-view statistic of `metric` over the trials of one planner (those that have a value).
 pub(crate) fn metric_stat(trials: &[&TrialLine], metric: MetricKey, view: usize) -> Stat {
@@ -296,23 +282,20 @@ pub struct ExperimentReport {
 }
 
 /// The metrics and views a table of `experiment` shows.
-fn table_layout(experiment: ExperimentKind, max_view: usize) -> (Vec<&'static Metric>, Vec<usize>) {
+fn table_layout(experiment: ExperimentKind, max_view: usize) -> (Vec<MetricKey>, Vec<usize>) {
+    use strum::IntoEnumIterator;
     if experiment == ExperimentKind::Occlusion {
         let mut v: Vec<usize> = (0..=4).map(|i| i * max_view / 4).collect();
         v.dedup();
-        let m = METRICS
-            .iter()
-            .filter(|m| [MetricKey::RoiCoverage, MetricKey::UtilityCalls, MetricKey::TrajectoryM].contains(&m.key))
-            .collect();
-        (m, v)
+        (vec![MetricKey::RoiCoverage, MetricKey::UtilityCalls, MetricKey::TrajectoryM], v)
     } else {
-        (METRICS.iter().collect(), (0..=max_view).collect())
+        (MetricKey::iter().collect(), (0..=max_view).collect())
     }
 }
 
 /// A number with the metric's decimals.
-fn fmt(m: &Metric, x: f64) -> String {
-    format!("{:.*}", m.decimals, x)
+fn fmt(m: MetricKey, x: f64) -> String {
+    format!("{:.*}", m.decimals(), x)
 }
 
 /// Builds the tables of one experiment, its planners named and ordered by `registry`.
@@ -353,29 +336,29 @@ pub fn tables(
     }
     let mut csv = csv::Writer::from_writer(Vec::new());
     csv.write_record(["experiment", "planner", "metric", "view", "mean", "se", "n", "paper"])?;
-    for m in &metrics {
-        let _ = writeln!(md, "**{}** (mean ± standard error; best in bold)\n", m.title);
+    for &m in &metrics {
+        let _ = writeln!(md, "**{}** (mean ± standard error; best in bold)\n", m.title());
         let _ = writeln!(md, "| # views | {} |", views.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(" | "));
         let _ = writeln!(md, "|---|{}", "---|".repeat(views.len()));
         let stats: Vec<(&str, Vec<Stat>)> =
-            groups.iter().map(|(p, ts)| (*p, views.iter().map(|&v| metric_stat(ts, m.key, v)).collect())).collect();
+            groups.iter().map(|(p, ts)| (*p, views.iter().map(|&v| metric_stat(ts, m, v)).collect())).collect();
         for (p, row) in &stats {
             let cells: Vec<String> = row
                 .iter()
                 .enumerate()
                 .map(|(c, s)| {
-                    let paper = crate::report::paper::value(experiment, m.key, p, views[c]);
+                    let paper = crate::report::paper::value(experiment, m, p, views[c]);
                     let paper = paper.map(|x| format!(" ({})", fmt(m, x))).unwrap_or_default();
                     if !s.mean.is_finite() {
                         return format!("–{paper}");
                     }
                     let col: Vec<f64> = stats.iter().map(|(_, r)| r[c].mean).filter(|x| x.is_finite()).collect();
-                    let best = if m.higher_is_better {
+                    let best = if m.higher_is_better() {
                         col.iter().cloned().fold(f64::MIN, f64::max)
                     } else {
                         col.iter().cloned().fold(f64::MAX, f64::min)
                     };
-                    let text = s.pm(m.decimals);
+                    let text = s.pm(m.decimals());
                     if (s.mean - best).abs() < 1e-12 && col.len() > 1 {
                         format!("**{text}**{paper}")
                     } else {
@@ -386,11 +369,11 @@ pub fn tables(
             let _ = writeln!(md, "| {} | {} |", registry.display_name(p), cells.join(" | "));
             for (v, s) in views.iter().zip(row) {
                 let paper =
-                    crate::report::paper::value(experiment, m.key, p, *v).map(|x| x.to_string()).unwrap_or_default();
+                    crate::report::paper::value(experiment, m, p, *v).map(|x| x.to_string()).unwrap_or_default();
                 csv.write_record([
                     experiment.name(),
                     p,
-                    m.key.key(),
+                    m.key(),
                     &v.to_string(),
                     &s.mean.to_string(),
                     // Empty where undefined (one trial), as CSV readers take a missing value.
@@ -478,7 +461,7 @@ fn summary(
         let cells: Vec<String> = columns
             .iter()
             .map(|&(k, v)| {
-                let m = METRICS.iter().find(|m| m.key == k).expect("every metric key has a table entry");
+                let m = k;
                 let s = metric_stat(ts, k, v);
                 let ours = if s.mean.is_finite() { fmt(m, s.mean) } else { "–".into() };
                 let paper = crate::report::paper::value(experiment, k, p, v).map_or_else(
@@ -769,10 +752,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_metric_has_a_table_entry_and_its_documented_key() {
+    fn every_metric_has_its_documented_key_and_its_title_points_the_better_way() {
         use strum::IntoEnumIterator;
         for k in MetricKey::iter() {
-            assert_eq!(METRICS.iter().filter(|m| m.key == k).count(), 1, "{k:?}");
+            let arrow = if k.higher_is_better() { '↑' } else { '↓' };
+            assert!(k.title().ends_with(arrow), "{k:?}: {}", k.title());
         }
         let keys: Vec<&str> = MetricKey::iter().map(MetricKey::key).collect();
         assert_eq!(

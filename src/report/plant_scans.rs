@@ -7,10 +7,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use crate::experiments::plant_scans::{found_share, table_suffix, ArmKey, ScanLine, TableKey, GLOBAL_ARMS};
+use crate::experiments::plant_scans::{found_share, table_suffix, ArmKey, ScanLine, TableKey};
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 use crate::report::palette::PlannerColours;
 use crate::report::Stat;
+use crate::trial::scan::GlobalArg;
 
 /// True when the file's first line is a plant scan (so `nbv report` reads it here).
 pub fn is_scan_file(path: &Path) -> bool {
@@ -48,7 +49,7 @@ fn arm_order(registry: &PlannerRegistry, lines: &[ScanLine]) -> Vec<ArmKey> {
 /// An arm as tables name it: "sweep alone", "sweep + <planner>", "global NBV alone", "global
 /// NBV + <planner>".
 fn arm_label(registry: &PlannerRegistry, arm: &ArmKey) -> String {
-    let global = arm.global.map_or("sweep", |g| GLOBAL_ARMS[g].2);
+    let global = arm.global.table_label();
     match arm.local.as_deref() {
         None => format!("{global} alone"),
         Some(p) => format!("{global} + {}", registry.display_name(p)),
@@ -58,10 +59,9 @@ fn arm_label(registry: &PlannerRegistry, arm: &ArmKey) -> String {
 /// An arm as the figure's legend names it (short: the legend is narrow).
 fn arm_legend(registry: &PlannerRegistry, arm: &ArmKey) -> String {
     match (arm.global, arm.local.as_deref()) {
-        (None, None) => "sweep alone".into(),
-        (None, Some(p)) => format!("+ {}", registry.display_name(p)),
-        (Some(g), None) => format!("{} alone", GLOBAL_ARMS[g].3),
-        (Some(g), Some(p)) => format!("{} + {}", GLOBAL_ARMS[g].3, registry.display_name(p)),
+        (GlobalArg::Sweep, Some(p)) => format!("+ {}", registry.display_name(p)),
+        (g, None) => format!("{} alone", g.legend_label()),
+        (g, Some(p)) => format!("{} + {}", g.legend_label(), registry.display_name(p)),
     }
 }
 
@@ -73,12 +73,13 @@ fn arm_colour(registry: &PlannerRegistry, arm: &ArmKey) -> plotters::style::RGBC
         RGBColor((r as f64 * 0.55) as u8, (g as f64 * 0.55) as u8, (b as f64 * 0.55) as u8)
     };
     match (arm.global, arm.local.as_deref()) {
-        (None, None) => RGBColor(0, 0, 0),
-        (None, Some(p)) => registry.colour(p),
-        (Some(g), None) => [RGBColor(214, 39, 40), RGBColor(140, 86, 75)][g % 2],
-        (Some(0), Some(p)) => darker(registry.colour(p)),
+        (GlobalArg::Sweep, None) => RGBColor(0, 0, 0),
+        (GlobalArg::Sweep, Some(p)) => registry.colour(p),
+        (GlobalArg::Nbv, None) => RGBColor(214, 39, 40),
+        (GlobalArg::NbvRaySum, None) => RGBColor(140, 86, 75),
+        (GlobalArg::Nbv, Some(p)) => darker(registry.colour(p)),
         // Another global phase's local arms: the planner's colour halfway to white.
-        (Some(_), Some(p)) => {
+        (GlobalArg::NbvRaySum, Some(p)) => {
             let RGBColor(r, g, b) = registry.colour(p);
             RGBColor(((r as u16 + 255) / 2) as u8, ((g as u16 + 255) / 2) as u8, ((b as u16 + 255) / 2) as u8)
         }

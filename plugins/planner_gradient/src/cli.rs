@@ -2,16 +2,7 @@
 //! the paper's experiments are written with them (`--gradient-optimizer adam`, `--step-size`).
 //! The registry gives them to `nbv run` ([`nbv_sim::registry::Planner::flags`]).
 
-use crate::{GradientParams, Optimizer};
-
-/// `--gradient-optimizer`: which [`Optimizer`] runs, with its published settings.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum OptimizerKind {
-    /// ξ ← ξ + α ∂f/∂ξ (paper), α = --step-size.
-    Ascent,
-    /// Adam on −log(mean gain), learning rate 0.03 (authors' code).
-    Adam,
-}
+use crate::{GradientParams, Optimizer, OptimizerKind};
 
 /// GradientNBV's flags, for a command line to flatten in.
 #[derive(clap::Args, Debug, Clone, Copy, PartialEq)]
@@ -68,5 +59,17 @@ mod tests {
         assert_eq!(fixed.optimizer, Optimizer::Ascent { step_size: 0.1 });
         assert!(!fixed.settle);
         assert!(Cli::try_parse_from(["x", "--step-size", "-1"]).is_err());
+    }
+
+    #[test]
+    fn the_flags_kinds_are_the_trial_files_kinds() {
+        use clap::ValueEnum;
+        for optimizer in [GradientParams::default().optimizer, GradientParams::adam().optimizer] {
+            let kind = OptimizerKind::from(optimizer);
+            let tag = serde_json::to_value(optimizer).unwrap()["kind"].clone();
+            assert_eq!(tag, <&str>::from(kind), "{optimizer:?}");
+            assert_eq!(kind.to_possible_value().unwrap().get_name(), <&str>::from(kind));
+        }
+        assert_eq!(OptimizerKind::value_variants().len(), 2, "one kind per optimiser");
     }
 }

@@ -56,6 +56,9 @@ use nbv_sim::{ConfigError, NbvSet, PlannerSystems};
 #[cfg(feature = "clap")]
 pub mod cli;
 mod params;
+/// An [`Optimizer`]'s kind without its settings: `--gradient-optimizer`'s values, named as
+/// trial files name the optimiser's `kind`.
+pub use params::OptimizerKind;
 pub use params::{GradientParams, Optimizer};
 
 /// GradientNBV as the app registers it (`"planner": {"gradient": {…}}`).

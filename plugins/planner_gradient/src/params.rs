@@ -5,16 +5,20 @@ use serde::{Deserialize, Serialize};
 use nbv_core::utility::GainMeasure;
 use nbv_sim::ConfigError;
 
-/// How GradientNBV turns the gradient into a step.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// How GradientNBV turns the gradient into a step. Its kinds, without their settings, are
+/// [`OptimizerKind`] (`--gradient-optimizer`), derived from it so the names cannot part.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, strum::EnumDiscriminants)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+#[strum_discriminants(name(OptimizerKind), derive(strum::IntoStaticStr))]
+#[strum_discriminants(strum(serialize_all = "snake_case"))]
+#[cfg_attr(feature = "clap", strum_discriminants(derive(clap::ValueEnum)))]
 pub enum Optimizer {
-    /// Plain gradient ascent on the mean gain per ROI ray with step size α (m² per bit).
+    /// The paper's plain ascent on the mean gain per ROI ray, ξ ← ξ + α ∂f/∂ξ (α in m² per bit).
     Ascent {
         /// α (paper: 0.065).
         step_size: f64,
     },
-    /// Adam on −log(mean gain).
+    /// Adam on −log(mean gain), as the authors' code (its learning rate: 0.03).
     Adam {
         /// Learning rate (authors' code: 0.03).
         learning_rate: f64,

@@ -36,15 +36,6 @@ pub const ROTATIONS: usize = 6;
 pub const BUDGET_VIEWS: usize = 31;
 /// Views of the sweep before a local planner takes over.
 pub const LOCAL_SWEEP_VIEWS: usize = 8;
-/// The sweep arm's name in results files.
-pub const SWEEP_ARM: &str = "sweep";
-/// The global phases other than the sweep: the arm name in results files (alone, and the prefix
-/// of their local arms' names, `nbv+screened`), the table's label and the figure legend's.
-pub const GLOBAL_ARMS: [(GlobalArg, &str, &str, &str); 2] = [
-    (GlobalArg::Nbv, "nbv", "global NBV on G", "G-NBV"),
-    (GlobalArg::NbvRaySum, "nbv_ray_sum", "global NBV on I_s", "I-NBV"),
-];
-
 /// One finished scan: a line of the results file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ScanLine {
@@ -73,8 +64,8 @@ type ScanKey = (usize, ArmKey, u64, bool, TableKey);
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct ArmKey {
-    /// The global phase: its position in [`GLOBAL_ARMS`], `None` for the sweep.
-    pub global: Option<usize>,
+    /// The global phase.
+    pub global: GlobalArg,
     /// The local planner's registered name (or a planner's run from outside the app).
     pub local: Option<String>,
 }
@@ -82,22 +73,17 @@ pub struct ArmKey {
 impl ArmKey {
     /// The arm of `global` followed by the planner `local` (`None`: the global phase alone).
     fn new(global: GlobalArg, local: Option<&str>) -> Self {
-        Self { global: GLOBAL_ARMS.iter().position(|(g, ..)| *g == global), local: local.map(str::to_owned) }
-    }
-
-    /// Its global phase.
-    fn global_phase(&self) -> GlobalArg {
-        self.global.map_or(GlobalArg::Sweep, |g| GLOBAL_ARMS[g].0)
+        Self { global, local: local.map(str::to_owned) }
     }
 
     /// True for the sweep alone, the arm every other is paired with.
     pub fn is_sweep_alone(&self) -> bool {
-        self.global.is_none() && self.local.is_none()
+        self.global == GlobalArg::Sweep && self.local.is_none()
     }
 
     /// The order tables list arms in: the sweep alone, then after the sweep the planners as the
     /// experiments list them; then the same after each other global phase.
-    pub fn table_order(&self, registry: &PlannerRegistry) -> (Option<usize>, bool, usize, Option<String>) {
+    pub fn table_order(&self, registry: &PlannerRegistry) -> (GlobalArg, bool, usize, Option<String>) {
         let planner = self.local.as_deref().map_or(0, |p| registry.table_order(p));
         (self.global, self.local.is_some(), planner, self.local.clone())
     }
@@ -105,11 +91,11 @@ impl ArmKey {
 
 impl std::fmt::Display for ArmKey {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match (self.global.map(|g| GLOBAL_ARMS[g].1), &self.local) {
-            (None, None) => f.write_str(SWEEP_ARM),
-            (None, Some(p)) => f.write_str(p),
-            (Some(g), None) => f.write_str(g),
-            (Some(g), Some(p)) => write!(f, "{g}+{p}"),
+        match (self.global, &self.local) {
+            // A local planner after the sweep is the planner's name alone.
+            (GlobalArg::Sweep, Some(p)) => f.write_str(p),
+            (g, None) => f.write_str(g.name()),
+            (g, Some(p)) => write!(f, "{}+{p}", g.name()),
         }
     }
 }
@@ -126,17 +112,16 @@ impl TryFrom<String> for ArmKey {
         if name.is_empty() {
             return Err("an arm has a name".into());
         }
-        if name == SWEEP_ARM {
-            return Ok(Self { global: None, local: None });
-        }
         let (global, local) = match name.split_once('+') {
             Some((g, p)) => (g, Some(p)),
             None => (name.as_str(), None),
         };
-        Ok(match GLOBAL_ARMS.iter().position(|(_, n, ..)| *n == global) {
-            Some(g) => Self { global: Some(g), local: local.map(str::to_owned) },
+        Ok(match global.parse::<GlobalArg>() {
+            // `sweep+…` is never written: a planner after the sweep is its name alone.
+            Ok(GlobalArg::Sweep) if local.is_some() => Self { global: GlobalArg::Sweep, local: Some(name) },
+            Ok(g) => Self { global: g, local: local.map(str::to_owned) },
             // A local planner after the sweep.
-            None => Self { global: None, local: Some(name) },
+            Err(_) => Self { global: GlobalArg::Sweep, local: Some(name) },
         })
     }
 }
@@ -206,7 +191,7 @@ impl Arm {
     }
 
     fn settings(&self, budget: usize, region_height_m: [f64; 2]) -> ScanSettings {
-        let global = self.key.global_phase().phase();
+        let global = self.key.global.phase();
         let base = ScanSettings { global, region_height_m, ..ScanSettings::default() };
         match self.local {
             None => ScanSettings { sweep_views: budget + 1, local_views: 0, ..base },

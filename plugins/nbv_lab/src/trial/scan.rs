@@ -19,8 +19,24 @@ use nbv_sim::{NbvSimPlugins, StopSignal};
 
 use crate::trial::{self, RecordTarget};
 
-/// `--global`: how a scan's global phase picks its views.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+/// `--global`: how a scan's global phase picks its views. Results files name it in snake case
+/// (`nbv_ray_sum`, [`name`](Self::name)); the command line in kebab case (`nbv-ray-sum`), as every
+/// option value.
+#[derive(
+    clap::ValueEnum,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::EnumIter,
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+)]
+#[strum(serialize_all = "snake_case")]
 pub enum GlobalArg {
     /// The fixed sweep.
     Sweep,
@@ -31,6 +47,30 @@ pub enum GlobalArg {
 }
 
 impl GlobalArg {
+    /// Its name in results files: the arm's name alone, and the prefix of its local arms'
+    /// (`nbv+screened`).
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
+
+    /// What tables call it.
+    pub fn table_label(self) -> &'static str {
+        match self {
+            GlobalArg::Sweep => "sweep",
+            GlobalArg::Nbv => "global NBV on G",
+            GlobalArg::NbvRaySum => "global NBV on I_s",
+        }
+    }
+
+    /// What a figure's legend calls it (short: the legend is narrow).
+    pub fn legend_label(self) -> &'static str {
+        match self {
+            GlobalArg::Sweep => "sweep",
+            GlobalArg::Nbv => "G-NBV",
+            GlobalArg::NbvRaySum => "I-NBV",
+        }
+    }
+
     /// The global phase it names, with its defaults.
     pub fn phase(self) -> nbv_scan::GlobalPhase {
         match self {
