@@ -16,6 +16,7 @@ to it for the same configuration and viewpoints.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -249,14 +250,19 @@ class TrialResult:
     views: List[ViewMetrics]
     warnings: List[TrialWarning]
     completed: bool
-    #: The result as the library wrote it (JSON), for files that ``nbv`` reads.
-    json: str = field(repr=False, default="")
+    #: The result as the library gave it (plain dicts and lists), for files that ``nbv`` reads
+    #: (``json.dumps`` it).
+    raw: Dict[str, Any] = field(repr=False, default_factory=dict)
+
+    @property
+    def json(self) -> str:
+        """The result as JSON, as ``nbv run --metrics`` writes it (every float's bits kept)."""
+        return json.dumps(self.raw, allow_nan=False)
 
     @staticmethod
-    def _from_json(text: str) -> "TrialResult":
-        d = json.loads(text)
+    def _from_native(d: Dict[str, Any]) -> "TrialResult":
         warnings = [TrialWarning._from_native(w) for w in d["warnings"]]
-        return TrialResult(d["trial"], [ViewMetrics.from_dict(v) for v in d["views"]], warnings, d["completed"], text)
+        return TrialResult(d["trial"], [ViewMetrics.from_dict(v) for v in d["views"]], warnings, d["completed"], d)
 
 
 class State:
@@ -340,7 +346,7 @@ def _check_objective(objective: str) -> None:
 
 def default_config() -> Dict[str, Any]:
     """The embedded default trial's configuration (``cargo run --release``'s), as a dict."""
-    return json.loads(_native.default_config())
+    return _native.default_config()
 
 
 def config_fields() -> Tuple[str, ...]:
@@ -350,7 +356,7 @@ def config_fields() -> Tuple[str, ...]:
 
 def load_config(path: Union[str, os.PathLike]) -> Dict[str, Any]:
     """Reads a configuration file as ``nbv run --config`` does (a configuration, ``--metrics`` file or results line)."""
-    return json.loads(_native.load_config(os.fspath(path)))
+    return _native.load_config(os.fspath(path))
 
 
 def experiment_config(
@@ -363,9 +369,7 @@ def experiment_config(
     plants: Optional[Union[str, os.PathLike]] = None,
 ) -> Dict[str, Any]:
     """The configuration of trial ``trial`` of the ``"nodes"`` or ``"occlusion"`` experiment (experiment seed ``seed``)."""
-    return json.loads(
-        _native.experiment_config(experiment, trial, seed, quick, target_radius_m, None if plants is None else os.fspath(plants))
-    )
+    return _native.experiment_config(experiment, trial, seed, quick, target_radius_m, None if plants is None else os.fspath(plants))
 
 
 def experiment_trials(experiment: str, *, quick: bool = False, plants: Optional[Union[str, os.PathLike]] = None) -> int:
@@ -378,16 +382,16 @@ def _check_fidelity(fidelity: str) -> None:
         raise ValueError(f"fidelity: unknown fidelity {fidelity!r} (expected one of {', '.join(FIDELITIES)})")
 
 
-def _config_json(
+def _checked_config(
     config: ConfigLike, fields: Mapping[str, Any], base: Optional[Dict[str, Any]] = None, fidelity: str = "paper"
-) -> str:
-    """The configuration as JSON: ``config`` (a dict, a JSON text or a file) or the default, with ``fields`` set."""
+) -> Dict[str, Any]:
+    """The configuration, checked and written out in full: ``config`` (a dict, a JSON text or a file) or the default, with ``fields`` set."""
     if base is not None:
         doc = base
     elif config is None:
         doc = default_config()
     elif isinstance(config, Mapping):
-        doc = json.loads(json.dumps(dict(config)))
+        doc = copy.deepcopy(dict(config))
     elif isinstance(config, (str, os.PathLike)) and not (isinstance(config, str) and config.lstrip().startswith("{")):
         doc = load_config(config)
     elif isinstance(config, str):
@@ -402,14 +406,8 @@ def _config_json(
         if name not in known:
             raise TypeError(f"unexpected keyword argument {name!r}: not a trial configuration field (fields: {', '.join(known)})")
         doc[name] = value
-    try:
-        text = json.dumps(doc, allow_nan=False)
-    except ValueError as e:
-        raise ValueError(f"config: {e} (NaN and infinity are not valid configuration values)") from None
-    except TypeError as e:
-        raise TypeError(f"config: {e}") from None
     _check_fidelity(fidelity)
-    checked = _native.check_config(text)
+    checked = _native.check_config(doc)
     return checked if fidelity == "paper" else _native.apply_fidelity(checked, fidelity)
 
 
@@ -430,9 +428,9 @@ def run_trial(
     viewer. ``fidelity="learning"`` runs it at the learning preset's camera and voxels. A
     configuration error raises ``ValueError`` naming the field's path.
     """
-    text = _config_json(config, fields, fidelity=fidelity)
-    return TrialResult._from_json(
-        _native.run_trial(text, None if record is None else os.fspath(record), connect, bool(log_images))
+    checked = _checked_config(config, fields, fidelity=fidelity)
+    return TrialResult._from_native(
+        _native.run_trial(checked, None if record is None else os.fspath(record), connect, bool(log_images))
     )
 
 
@@ -479,15 +477,15 @@ class Trial:
             if trial is None:
                 raise TypeError("experiment needs trial (the trial's index)")
             base = experiment_config(experiment, trial, seed=experiment_seed, quick=quick)
-            text = _config_json(None, fields, base=base, fidelity=fidelity)
+            checked = _checked_config(None, fields, base=base, fidelity=fidelity)
         elif trial is not None:
             raise TypeError("trial needs experiment (\"nodes\" or \"occlusion\")")
         else:
-            text = _config_json(config, fields, fidelity=fidelity)
+            checked = _checked_config(config, fields, fidelity=fidelity)
         if not isinstance(map_margin, int) or map_margin < 0:
             raise ValueError(f"map_margin: expected a whole number of voxels ≥ 0, got {map_margin!r}")
         self._native = _native.Session(
-            text,
+            checked,
             name,
             objective,
             map_margin,
@@ -508,7 +506,7 @@ class Trial:
         snapshot = self._native.snapshot()
         self._state = None if snapshot is None else State(self._native, snapshot)
         if snapshot is None and self._result is None:
-            self._result = TrialResult._from_json(self._native.result())
+            self._result = TrialResult._from_native(self._native.result())
             last = self._native.last_view()
             self._final_state = None if last is None else State(self._native, last)
 
@@ -645,7 +643,7 @@ def run_experiment(
         names = [planner] if isinstance(planner, str) else list(planner)
         if name is not None:
             raise TypeError("name is for a Python planner; built-in planners keep theirs")
-        params = None if planner_params is None else json.dumps(dict(planner_params), allow_nan=False)
+        params = None if planner_params is None else dict(planner_params)
         path = _native.run_experiment(
             experiment, names, params, quick, seed, shard, jobs, out_s, target_radius_m, plants_s, fidelity
         )

@@ -1,7 +1,7 @@
 """Type stubs of the native module (``gradient_nbv._native``); use the package's typed API instead."""
 
 from os import PathLike
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union, final
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union, final
 
 import numpy as np
 
@@ -32,30 +32,32 @@ OBJECTIVES: List[str]
 _Path = Union[str, PathLike]
 _Vec3 = Sequence[float]
 
-def default_config() -> str:
-    """The embedded default trial's configuration, as JSON."""
+def default_config() -> Dict[str, Any]:
+    """The embedded default trial's configuration, as a dict."""
 
-def check_config(config: str) -> str:
-    """Checks a configuration's JSON and writes it back in full; ``ValueError`` names the bad field."""
+def check_config(config: Mapping[str, Any]) -> Dict[str, Any]:
+    """Checks a configuration and gives it back in full; ``ValueError`` names the bad field."""
 
-def load_config(path: _Path) -> str:
-    """Reads a configuration file as ``nbv run --config`` does, as JSON."""
+def load_config(path: _Path) -> Dict[str, Any]:
+    """Reads a configuration file as ``nbv run --config`` does, as a dict."""
 
 def experiment_config(
     experiment: str, trial: int, seed: int = 0, quick: bool = False, target_radius_m: Optional[float] = None, plants: Optional[_Path] = None
-) -> str:
-    """An experiment trial's configuration, as JSON."""
+) -> Dict[str, Any]:
+    """An experiment trial's configuration, as a dict."""
 
 def experiment_trials(experiment: str, quick: bool = False, plants: Optional[_Path] = None) -> int:
     """The number of trials of an experiment (per planner)."""
 
-def run_trial(config: str, record: Optional[_Path] = None, connect: Optional[str] = None, log_images: bool = False) -> str:
-    """Runs one trial as ``nbv run`` does; its result as JSON."""
+def run_trial(
+    config: Mapping[str, Any], record: Optional[_Path] = None, connect: Optional[str] = None, log_images: bool = False
+) -> Dict[str, Any]:
+    """Runs one trial as ``nbv run`` does; its result as a dict."""
 
 def run_experiment(
     experiment: str,
     planners: List[str],
-    planner_params: Optional[str] = None,
+    planner_params: Optional[Mapping[str, Any]] = None,
     quick: bool = False,
     seed: int = 0,
     shard: Optional[Tuple[int, int]] = None,
@@ -90,7 +92,7 @@ class Session:
 
     def __new__(
         cls,
-        config: str,
+        config: Mapping[str, Any],
         label: str = "python",
         objective: str = "ray_sum",
         map_margin: int = 0,
@@ -105,8 +107,8 @@ class Session:
         """True once the trial is over."""
     def snapshot(self) -> Optional[Dict[str, Any]]:
         """The view waiting for a plan (dicts of its records and tracks, numpy arrays of its map); ``None`` once over."""
-    def result(self) -> Optional[str]:
-        """The trial's result as JSON once it is over."""
+    def result(self) -> Optional[Dict[str, Any]]:
+        """The trial's result as a dict once it is over."""
     def utility(
         self, camera_m: _Vec3, target_m: _Vec3, objective: str = "ray_sum", gradient: bool = True, prior_margin_m: float = 0.0
     ) -> Dict[str, Any]:
@@ -125,8 +127,8 @@ def project_viewpoint(
 ) -> Tuple[Tuple[float, float, float], Tuple[float, float, float]]:
     """A viewpoint projected onto view constraints as the built-in planners project: (p_c, p_t)."""
 
-def apply_fidelity(config: str, fidelity: str) -> str:
-    """A configuration's JSON at the ``"paper"`` or ``"learning"`` fidelity."""
+def apply_fidelity(config: Mapping[str, Any], fidelity: str) -> Dict[str, Any]:
+    """A configuration at the ``"paper"`` or ``"learning"`` fidelity."""
 
 def step_all(sessions: List[Session], answers: List[Any]) -> None:
     """Answers every session's planned view and runs them to their next views at the same time."""

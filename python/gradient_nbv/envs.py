@@ -9,7 +9,6 @@ Every observation, action and info field is described in docs/gymnasium.md.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -99,7 +98,7 @@ class _World:
         self.next_trial = 0
         # The observation's shapes come from a trial's configuration (the ROI's voxels, the image).
         probe = experiment_config(experiment, 0, seed=experiment_seed, quick=quick)
-        probe = json.loads(_native.apply_fidelity(json.dumps(probe), fidelity))
+        probe = _native.apply_fidelity(probe, fidelity)
         roi_voxels = round(probe["roi_edge_m"] / probe["grid_resolution_m"])
         if not isinstance(map_voxels, int) or map_voxels < 1 or roi_voxels % map_voxels != 0:
             raise ValueError(

@@ -3,11 +3,13 @@ every name, signature and default of the installed extension with the stub; and 
 reads Rust's logic and name tables instead of copying them."""
 
 import dataclasses
+import json
 import subprocess
 import sys
 import tempfile
 
 import numpy as np
+import pytest
 
 import gradient_nbv as nbv
 from gradient_nbv import _native
@@ -60,3 +62,30 @@ def test_a_results_warning_reads_with_its_kind_and_old_texts_still_read():
     new = nbv.TrialWarning._from_native({"kind": "refused", "view": 3, "message": "view 3: planner x proposed …"})
     assert (new.kind, new.view, str(new)) == ("refused", 3, "view 3: planner x proposed …")
     assert nbv.TrialWarning._from_native("scan: no grid") == nbv.TrialWarning("unclassified", None, "scan: no grid")
+
+
+def test_configurations_and_results_cross_as_python_objects_in_rusts_field_order():
+    config = nbv.default_config()
+    # Fields in the order Rust declares them (the order `nbv run --metrics` writes), lists for
+    # arrays, so a configuration is edited in place.
+    assert list(config)[:2] == ["seed", "views"]
+    assert isinstance(config["grid_size_m"], list)
+    config["grid_size_m"][2] = 0.5
+    config["views"] = 1
+    checked = nbv._native.check_config(config)
+    assert checked["grid_size_m"][2] == 0.5 and checked == nbv._native.check_config(checked)
+    result = nbv.run_trial(checked)
+    assert result.raw["trial"] == checked
+    # The JSON text reads back to the same values, bit for bit.
+    assert json.loads(result.json) == result.raw
+    assert [v.roi_coverage for v in result.views] == [v["roi_coverage"] for v in result.raw["views"]]
+
+
+def test_nan_and_infinity_in_a_configuration_are_refused_by_path():
+    config = nbv.default_config()
+    config["grid_size_m"][1] = float("nan")
+    with pytest.raises(ValueError, match=r"config\.grid_size_m\[1\]: NaN \(NaN and infinity"):
+        nbv.run_trial(config)
+    # A value of the wrong type is named by its path too.
+    with pytest.raises(ValueError, match=r"^views: .*'str'"):
+        nbv.run_trial(views="three")

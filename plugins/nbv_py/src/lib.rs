@@ -49,15 +49,17 @@ fn to_py(e: impl Into<anyhow::Error>) -> PyErr {
     PyRuntimeError::new_err(e.to_string())
 }
 
-/// Reads a configuration's JSON text with the field's path in the error, then checks it the
-/// way a trial's start does (the planner's parameters included).
-fn parse_config(json: &str) -> PyResult<TrialConfig> {
-    let mut config: TrialConfig = serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(json))
+/// Reads a configuration from Python objects (a dict, as `default_config` gives it) with the
+/// field's path in the error, then checks it the way a trial's start does (the planner's
+/// parameters included).
+fn config_from(config: &Bound<'_, PyAny>) -> PyResult<TrialConfig> {
+    reject_non_finite(config, "config")?;
+    let mut config: TrialConfig = serde_path_to_error::deserialize(&mut pythonize::Depythonizer::from_object(config))
         .map_err(|e| {
-            let at = e.path().to_string();
-            let at = if at == "." { "config".to_string() } else { at };
-            PyValueError::new_err(format!("{at}: {}", e.inner()))
-        })?;
+        let at = e.path().to_string();
+        let at = if at == "." { "config".to_string() } else { at };
+        PyValueError::new_err(format!("{at}: {}", e.inner()))
+    })?;
     let planners = nbv_lab::trial::session::registry();
     let planner = planners.resolve(&config.planner).map_err(|e| PyValueError::new_err(e.to_string()))?;
     config.planner = planner.spec();
@@ -65,8 +67,26 @@ fn parse_config(json: &str) -> PyResult<TrialConfig> {
     Ok(config)
 }
 
-fn to_json<T: serde::Serialize>(value: &T) -> String {
-    serde_json::to_string(value).expect("results serialise to JSON")
+/// Refuses NaN and infinity anywhere in a configuration, naming where: a configuration file
+/// (JSON) cannot hold them, so neither can a configuration from Python.
+fn reject_non_finite(value: &Bound<'_, PyAny>, at: &str) -> PyResult<()> {
+    if let Ok(x) = value.cast::<pyo3::types::PyFloat>() {
+        let x = x.value();
+        if !x.is_finite() {
+            return Err(PyValueError::new_err(format!(
+                "{at}: {x} (NaN and infinity are not valid configuration values)"
+            )));
+        }
+    } else if let Ok(map) = value.cast::<PyDict>() {
+        for (key, item) in map.iter() {
+            reject_non_finite(&item, &format!("{at}.{key}"))?;
+        }
+    } else if value.cast::<pyo3::types::PyList>().is_ok() || value.cast::<pyo3::types::PyTuple>().is_ok() {
+        for (i, item) in value.try_iter()?.enumerate() {
+            reject_non_finite(&item?, &format!("{at}[{i}]"))?;
+        }
+    }
+    Ok(())
 }
 
 /// Runs `work` on a thread of its own while this one waits with the GIL released, checking
@@ -125,33 +145,33 @@ fn interruptible<T: Send + 'static>(
     }
 }
 
-/// The embedded default trial's configuration, as JSON.
+/// The embedded default trial's configuration, as a dict.
 #[pyfunction]
-fn default_config() -> String {
-    to_json(&TrialConfig::default_plant())
+fn default_config(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    as_python(py, &TrialConfig::default_plant())
 }
 
-/// Checks a configuration's JSON and writes it back in full (the planner's parameters too).
+/// Checks a configuration (a dict) and gives it back in full (the planner's parameters too).
 #[pyfunction]
-fn check_config(py: Python<'_>, config: &str) -> PyResult<String> {
-    py.detach(|| parse_config(config).map(|c| to_json(&c)))
+fn check_config<'py>(py: Python<'py>, config: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    as_python(py, &config_from(config)?)
 }
 
 /// Reads a trial configuration file the way `nbv run --config` does (a bare configuration, a
-/// `--metrics` file or a results line), as JSON.
+/// `--metrics` file or a results line), as a dict.
 #[pyfunction]
-fn load_config(py: Python<'_>, path: PathBuf) -> PyResult<String> {
-    py.detach(|| nbv_lab::files::load_config(&nbv_lab::planners::builtin(), &path).map(|c| to_json(&c)).map_err(to_py))
+fn load_config(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyAny>> {
+    let config = py.detach(|| nbv_lab::files::load_config(&nbv_lab::planners::builtin(), &path).map_err(to_py))?;
+    as_python(py, &config)
 }
 
 fn experiment_kind(name: &str) -> PyResult<ExperimentKind> {
-    match name {
-        "nodes" => Ok(ExperimentKind::Nodes),
-        "occlusion" => Ok(ExperimentKind::Occlusion),
-        other => Err(PyValueError::new_err(format!(
-            "experiment: unknown experiment {other:?} (expected \"nodes\" or \"occlusion\")"
-        ))),
-    }
+    name.parse::<ExperimentKind>().map_err(|_| {
+        PyValueError::new_err(format!(
+            "experiment: unknown experiment {name:?} (expected {})",
+            one_of(&ExperimentKind::names())
+        ))
+    })
 }
 
 /// `names` quoted for an error message: `"a", "b" or "c"`.
@@ -180,41 +200,33 @@ fn fidelity(name: &str) -> PyResult<nbv_sim::config::Fidelity> {
     })
 }
 
-/// A serialised value as Python objects (dicts, lists, floats, ints, strings, `None`): what
-/// crosses the boundary instead of JSON text, with every float's bits (no text in between).
-fn to_python<'py>(py: Python<'py>, value: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
-    use pyo3::IntoPyObjectExt;
-    use serde_json::Value;
-    Ok(match value {
-        Value::Null => py.None().into_bound(py),
-        Value::Bool(b) => b.into_bound_py_any(py)?,
-        Value::Number(n) => match (n.as_u64(), n.as_i64()) {
-            (Some(u), _) => u.into_bound_py_any(py)?,
-            (None, Some(i)) => i.into_bound_py_any(py)?,
-            _ => n.as_f64().unwrap_or(f64::NAN).into_bound_py_any(py)?,
-        },
-        Value::String(s) => s.into_bound_py_any(py)?,
-        Value::Array(items) => {
-            let list = pyo3::types::PyList::empty(py);
-            for item in items {
-                list.append(to_python(py, item)?)?;
-            }
-            list.into_any()
-        }
-        Value::Object(map) => {
-            let dict = PyDict::new(py);
-            for (k, v) in map {
-                dict.set_item(k, to_python(py, v)?)?;
-            }
-            dict.into_any()
-        }
-    })
+/// `value` as Python objects (dicts in the fields' order, lists and tuples, floats, ints,
+/// strings, `None`): what results and configurations cross the boundary as, every float's bits
+/// kept (no text in between).
+fn as_python<'py, T: serde::Serialize>(py: Python<'py>, value: &T) -> PyResult<Bound<'py, PyAny>> {
+    let value = pythonize::pythonize(py, value).map_err(|e| PyRuntimeError::new_err(format!("serialising: {e}")))?;
+    lists_for_tuples(value)
 }
 
-/// `value` serialised and handed to Python as objects ([`to_python`]).
-fn as_python<'py, T: serde::Serialize>(py: Python<'py>, value: &T) -> PyResult<Bound<'py, PyAny>> {
-    let value = serde_json::to_value(value).map_err(|e| PyRuntimeError::new_err(format!("serialising: {e}")))?;
-    to_python(py, &value)
+/// `value` with every tuple a list: serde writes fixed-size arrays (`[f64; 3]`, vectors) as
+/// tuples, which pythonize keeps, but a configuration is edited in place (`config["grid_size_m"][2]
+/// = 0.5`) and JSON has lists only.
+fn lists_for_tuples(value: Bound<'_, PyAny>) -> PyResult<Bound<'_, PyAny>> {
+    use pyo3::types::{PyList, PyTuple};
+    if let Ok(map) = value.cast::<PyDict>() {
+        for (key, item) in map.iter() {
+            if item.cast::<PyDict>().is_ok() || item.cast::<PyList>().is_ok() || item.cast::<PyTuple>().is_ok() {
+                map.set_item(key, lists_for_tuples(item)?)?;
+            }
+        }
+        Ok(value)
+    } else if value.cast::<PyList>().is_ok() || value.cast::<PyTuple>().is_ok() {
+        let items: Vec<Bound<'_, PyAny>> =
+            value.try_iter()?.map(|item| lists_for_tuples(item?)).collect::<PyResult<_>>()?;
+        Ok(PyList::new(value.py(), items)?.into_any())
+    } else {
+        Ok(value)
+    }
 }
 
 /// A track as Python sees it: the tracker's estimate with its class and σ as the tracker
@@ -252,16 +264,14 @@ fn project_viewpoint(
     (v.camera_m.into(), v.target_m.into())
 }
 
-/// A configuration's JSON with its camera and voxels set to `fidelity`'s (see
+/// A configuration (a dict) with its camera and voxels set to `fidelity`'s (see
 /// `nbv_sim::config::Fidelity`).
 #[pyfunction]
-fn apply_fidelity(py: Python<'_>, config: &str, fidelity: &str) -> PyResult<String> {
+fn apply_fidelity<'py>(py: Python<'py>, config: &Bound<'py, PyAny>, fidelity: &str) -> PyResult<Bound<'py, PyAny>> {
     let fidelity = self::fidelity(fidelity)?;
-    py.detach(|| {
-        let mut config = parse_config(config)?;
-        fidelity.apply(&mut config);
-        Ok(to_json(&config))
-    })
+    let mut config = config_from(config)?;
+    fidelity.apply(&mut config);
+    as_python(py, &config)
 }
 
 fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Scenes> {
@@ -274,18 +284,19 @@ fn scenes(target_radius_m: Option<f64>, plants: Option<PathBuf>) -> PyResult<Sce
     Ok(Scenes { plants, occlusion_target_radius_m: target_radius_m })
 }
 
-/// The configuration of an experiment's trial, as JSON (the same scene and start for every
+/// The configuration of an experiment's trial, as a dict (the same scene and start for every
 /// planner; its planner is the default, scripted).
 #[pyfunction]
 #[pyo3(signature = (experiment, trial, seed=0, quick=false, target_radius_m=None, plants=None))]
-fn experiment_config(
+fn experiment_config<'py>(
+    py: Python<'py>,
     experiment: &str,
     trial: i64,
     seed: i64,
     quick: bool,
     target_radius_m: Option<f64>,
     plants: Option<PathBuf>,
-) -> PyResult<String> {
+) -> PyResult<Bound<'py, PyAny>> {
     let kind = experiment_kind(experiment)?;
     let seed = nbv_lab::experiments::parse_experiment_seed(&seed.to_string())
         .map_err(|e| PyValueError::new_err(format!("seed: {e}")))?;
@@ -299,7 +310,7 @@ fn experiment_config(
             if quick { " (quick)" } else { "" }
         ))
     })?;
-    Ok(to_json(&nbv_lab::experiments::trial_config(kind, trial, seed, quick, &scenes)))
+    as_python(py, &nbv_lab::experiments::trial_config(kind, trial, seed, quick, &scenes))
 }
 
 /// The number of trials of an experiment (per planner).
@@ -320,17 +331,17 @@ fn record_target(record: Option<PathBuf>, connect: Option<String>) -> PyResult<R
     }
 }
 
-/// Runs one trial as `nbv run` does and returns its result as JSON.
+/// Runs one trial (its configuration a dict) as `nbv run` does and returns its result as a dict.
 #[pyfunction]
 #[pyo3(signature = (config, record=None, connect=None, log_images=false))]
-fn run_trial(
-    py: Python<'_>,
-    config: &str,
+fn run_trial<'py>(
+    py: Python<'py>,
+    config: &Bound<'py, PyAny>,
     record: Option<PathBuf>,
     connect: Option<String>,
     log_images: bool,
-) -> PyResult<String> {
-    let config = py.detach(|| parse_config(config))?;
+) -> PyResult<Bound<'py, PyAny>> {
+    let config = config_from(config)?;
     let options =
         RunOptions { record: record_target(record, connect)?, log_images, with_logging: false, single_threaded: true };
     let stop = Arc::new(AtomicBool::new(false));
@@ -339,7 +350,7 @@ fn run_trial(
         let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
         Ok(pool.install(|| nbv_lab::trial::prepare(config, &options, trial_stop)?.run())?)
     })?;
-    Ok(to_json(&result))
+    as_python(py, &result)
 }
 
 /// The batch settings both kinds of experiment share.
@@ -390,7 +401,7 @@ fn run_experiment(
     py: Python<'_>,
     experiment: &str,
     planners: Vec<String>,
-    planner_params: Option<String>,
+    planner_params: Option<Bound<'_, PyAny>>,
     quick: bool,
     seed: i64,
     shard: Option<(usize, usize)>,
@@ -402,10 +413,13 @@ fn run_experiment(
 ) -> PyResult<String> {
     let batch = external_experiment(experiment, quick, seed, shard, jobs, out, target_radius_m, plants, fidelity)?;
     let params = match planner_params {
-        Some(text) => Some(
-            serde_json::from_str::<serde_json::Value>(&text)
-                .map_err(|e| PyValueError::new_err(format!("planner_params: not JSON: {e}")))?,
-        ),
+        Some(params) => {
+            reject_non_finite(&params, "planner_params")?;
+            Some(
+                pythonize::depythonize::<serde_json::Value>(&params)
+                    .map_err(|e| PyValueError::new_err(format!("planner_params: {e}")))?,
+            )
+        }
         None => None,
     };
     let registry = nbv_lab::planners::builtin();
@@ -640,13 +654,13 @@ fn array3<'py, T: numpy::Element + Copy>(py: Python<'py>, data: &[T], dims: [usi
 
 #[pymethods]
 impl NativeSession {
-    /// Starts a trial from its configuration's JSON and runs it to its first planned view.
+    /// Starts a trial from its configuration (a dict) and runs it to its first planned view.
     #[new]
     #[pyo3(signature = (config, label="python", objective="ray_sum", map_margin=0, record=None, connect=None, log_images=false, images=false, score_views=true))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
-        config: &str,
+        config: &Bound<'_, PyAny>,
         label: &str,
         objective: &str,
         map_margin: usize,
@@ -666,7 +680,7 @@ impl NativeSession {
             images,
             score_views,
         };
-        let config = py.detach(|| parse_config(config))?;
+        let config = config_from(config)?;
         py.detach(|| Self::start(config, &options)).map_err(to_py)
     }
 
@@ -694,11 +708,11 @@ impl NativeSession {
         }
     }
 
-    /// The trial's result as JSON once it is over, else `None`.
-    fn result(&self) -> Option<String> {
+    /// The trial's result as a dict once it is over, else `None`.
+    fn result<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
         match &self.lock().1 {
-            SessionState::Finished(r) => Some(to_json(&**r)),
-            SessionState::Planning(_) => None,
+            SessionState::Finished(r) => as_python(py, &**r).map(Some),
+            SessionState::Planning(_) => Ok(None),
         }
     }
 

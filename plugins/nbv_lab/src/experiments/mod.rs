@@ -24,7 +24,20 @@ use crate::planners::PlannerRegistry;
 use crate::trial::{self, RecordTarget, RunOptions};
 
 /// Which experiment.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, strum::IntoStaticStr)]
+#[derive(
+    ValueEnum,
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::EnumIter,
+)]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
 pub enum ExperimentKind {
@@ -44,6 +57,12 @@ impl ExperimentKind {
     /// Name in results files.
     pub fn name(self) -> &'static str {
         self.into()
+    }
+
+    /// Every experiment's name, in declaration order.
+    pub fn names() -> Vec<&'static str> {
+        use strum::IntoEnumIterator;
+        Self::iter().map(Self::name).collect()
     }
 }
 
