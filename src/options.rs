@@ -409,9 +409,7 @@ fn parse_shard(s: &str) -> Result<(usize, usize), String> {
     let (k, n) = s.split_once('/').ok_or_else(|| format!("{s:?} is not K/N"))?;
     let k: usize = k.trim().parse().map_err(|_| format!("{k:?} is not a whole number"))?;
     let n: usize = n.trim().parse().map_err(|_| format!("{n:?} is not a whole number"))?;
-    if n == 0 || k == 0 || k > n {
-        return Err(format!("shard {k}/{n}: need 1 ≤ K ≤ N"));
-    }
+    crate::experiments::check_shard(k, n).map_err(|problem| format!("shard {problem}"))?;
     Ok((k, n))
 }
 

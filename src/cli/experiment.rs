@@ -24,12 +24,7 @@ pub fn run(registry: &PlannerRegistry, args: ExperimentArgs) -> Result<Finished>
             ));
         }
         let batch = PlantScanBatch {
-            quick: args.quick,
-            seed: args.seed,
-            shard: args.shard,
-            jobs: args.jobs,
-            out: args.out,
-            scenes: args.scenes.scenes()?,
+            run: batch_run(args.quick, args.seed, args.shard, args.jobs, args.out, args.scenes.scenes()?)?,
             budget: args.scan_views.unwrap_or(BUDGET_VIEWS),
             region_height_m: args.scan_region_height_m.map(|h| h.0),
             global: args.global,
@@ -58,21 +53,24 @@ pub fn run(registry: &PlannerRegistry, args: ExperimentArgs) -> Result<Finished>
             "--plants is for the node experiment; the occlusion experiment has no plant",
         ));
     }
-    if args.jobs == 0 {
-        return Err(crate::error::invalid_input("--jobs must be at least 1"));
-    }
+    let run = batch_run(args.quick, args.seed, args.shard, args.jobs, args.out, scenes)?;
     let configured = resolve_planners(registry, &args.planners, args.planner_params.as_ref())?;
-    let batch = ExperimentBatch {
-        kind,
-        quick: args.quick,
-        seed: args.seed,
-        shard: args.shard,
-        jobs: args.jobs,
-        out: args.out,
-        scenes,
-        fidelity: args.fidelity,
-    };
+    let batch = ExperimentBatch { kind, run, fidelity: args.fidelity };
     // The command line runs its batch through the library's runner: one path builds every
     // trial's configuration (the fidelity included).
     crate::experiments::run_builtin_on_command_line(registry, &batch, &configured)
+}
+
+/// The batch the options describe, checked, its mistakes named by their flag (`--jobs`).
+fn batch_run(
+    quick: bool,
+    seed: u64,
+    shard: Option<(usize, usize)>,
+    jobs: usize,
+    out: Option<std::path::PathBuf>,
+    scenes: crate::experiments::Scenes,
+) -> Result<crate::experiments::BatchRun> {
+    let run = crate::experiments::BatchRun { quick, seed, shard, jobs, out, scenes };
+    run.validate().map_err(|e| crate::error::invalid_input(format!("--{} {}", e.field, e.problem)))?;
+    Ok(run)
 }

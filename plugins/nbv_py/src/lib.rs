@@ -23,7 +23,7 @@ use pyo3::types::PyDict;
 
 use nbv_core::camera::Viewpoint;
 use nbv_core::utility::GainMeasure;
-use nbv_lab::experiments::{ExperimentBatch, ExperimentKind, Scenes};
+use nbv_lab::experiments::{BatchRun, ExperimentBatch, ExperimentKind, Scenes};
 use nbv_lab::trial::session::{Session, SessionOptions, Snapshot, Step};
 use nbv_lab::trial::{RecordTarget, RunOptions};
 use nbv_sim::config::TrialConfig;
@@ -369,27 +369,12 @@ fn external_experiment(
     let kind = experiment_kind(experiment)?;
     let seed = nbv_lab::experiments::parse_experiment_seed(&seed.to_string())
         .map_err(|e| PyValueError::new_err(format!("seed: {e}")))?;
-    if let Some((k, n)) = shard {
-        if n == 0 || k == 0 || k > n {
-            return Err(PyValueError::new_err(format!("shard: ({k}, {n}) needs 1 ≤ K ≤ N")));
-        }
-    }
-    if jobs == 0 {
-        return Err(PyValueError::new_err("jobs: must be at least 1"));
-    }
     if kind == ExperimentKind::Occlusion && plants.is_some() {
         return Err(PyValueError::new_err("plants: the occlusion experiment has no plant"));
     }
-    Ok(ExperimentBatch {
-        kind,
-        quick,
-        seed,
-        shard,
-        jobs,
-        out,
-        scenes: scenes(target_radius_m, plants)?,
-        fidelity: self::fidelity(fidelity)?,
-    })
+    let run = BatchRun { quick, seed, shard, jobs, out, scenes: scenes(target_radius_m, plants)? };
+    run.validate().map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(ExperimentBatch { kind, run, fidelity: self::fidelity(fidelity)? })
 }
 
 /// Runs an experiment's trials for built-in planners, as `nbv experiment` does, and returns

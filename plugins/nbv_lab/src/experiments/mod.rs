@@ -262,8 +262,8 @@ impl TrialLine {
             experiment: batch.kind,
             trial,
             planner,
-            seed: batch.seed,
-            quick: batch.quick,
+            seed: batch.run.seed,
+            quick: batch.run.quick,
             fidelity: batch.fidelity,
             initially_undetected: result.views.first().is_some_and(|v| !v.target_detected),
             elapsed_s,
@@ -381,24 +381,68 @@ pub fn resolve_planners(
         .map_err(Into::into)
 }
 
-/// Which of an experiment's trials a batch runs, where their results go and how many run at
-/// once: `nbv experiment`'s settings, for library callers (the Python package).
+/// What every batch shares, the paper's experiments and the plant scans: which of its trials
+/// (or scans) run, how many at once, where their lines go, and what their scenes are made of.
 #[derive(Clone, Debug)]
-pub struct ExperimentBatch {
-    /// The experiment.
-    pub kind: ExperimentKind,
+pub struct BatchRun {
     /// The `--quick` subset.
     pub quick: bool,
     /// The experiment seed (below [`nbv_core::seed::EXPERIMENT_SEED_LIMIT`]).
     pub seed: u64,
     /// Shard K of N (1-based).
     pub shard: Option<(usize, usize)>,
-    /// Trials run at the same time, each on one core.
+    /// Trials (or scans) run at the same time, each on one core.
     pub jobs: usize,
-    /// The results file (`None`: the experiment's default, as `nbv experiment` names it).
+    /// The results file (`None`: the batch's default, as `nbv experiment` names it).
     pub out: Option<PathBuf>,
-    /// What the trials' scenes are made of.
+    /// What the scenes are made of.
     pub scenes: Scenes,
+}
+
+impl BatchRun {
+    /// Checks the shard and the jobs, naming the field at fault.
+    pub fn validate(&self) -> std::result::Result<(), nbv_sim::ConfigError> {
+        if let Some((k, n)) = self.shard {
+            check_shard(k, n).map_err(|problem| nbv_sim::ConfigError::new("shard", problem))?;
+        }
+        if self.jobs == 0 {
+            return Err(nbv_sim::ConfigError::new("jobs", "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    /// Whether item `i` of the batch (a trial's or scan's index, in the batch's order) is in
+    /// this run's shard: shard K of N takes every N-th, from the K-th.
+    pub fn in_shard(&self, i: usize) -> bool {
+        self.shard.is_none_or(|(k, n)| i % n == k - 1)
+    }
+
+    /// " (quick)" for the quick subset, for progress and summary lines.
+    fn subset_note(&self) -> &'static str {
+        if self.quick {
+            " (quick)"
+        } else {
+            ""
+        }
+    }
+}
+
+/// Checks shard K of N: 1 ≤ K ≤ N.
+pub fn check_shard(k: usize, n: usize) -> std::result::Result<(), String> {
+    if n == 0 || k == 0 || k > n {
+        return Err(format!("{k}/{n} needs 1 ≤ K ≤ N"));
+    }
+    Ok(())
+}
+
+/// Which of an experiment's trials a batch runs, where their results go and how many run at
+/// once: `nbv experiment`'s settings, for library callers (the Python package).
+#[derive(Clone, Debug)]
+pub struct ExperimentBatch {
+    /// The experiment.
+    pub kind: ExperimentKind,
+    /// The trials it runs, where and how many at once.
+    pub run: BatchRun,
     /// The camera's and the map's resolution (the paper's, or the learning preset's).
     pub fidelity: nbv_sim::config::Fidelity,
 }
@@ -406,7 +450,7 @@ pub struct ExperimentBatch {
 impl ExperimentBatch {
     /// The configuration of the batch's trial `trial`.
     pub fn trial_config(&self, trial: usize) -> TrialConfig {
-        let mut config = trial_config(self.kind, trial, self.seed, self.quick, &self.scenes);
+        let mut config = trial_config(self.kind, trial, self.run.seed, self.run.quick, &self.run.scenes);
         self.fidelity.apply(&mut config);
         config
     }
@@ -415,13 +459,13 @@ impl ExperimentBatch {
     /// `results/<experiment>[-<plant folder>][-target<R>mm][-<fidelity>][-quick].jsonl` (the
     /// paper's fidelity has no suffix).
     pub fn results_path(&self) -> PathBuf {
-        if let Some(out) = &self.out {
+        if let Some(out) = &self.run.out {
             return out.clone();
         }
-        let folder = self.scenes.plants.folder_suffix();
+        let folder = self.run.scenes.plants.folder_suffix();
         let target = (self.kind == ExperimentKind::Occlusion
-            && self.scenes.occlusion_target_radius_m != DEFAULT_OCCLUSION_TARGET_RADIUS_M)
-            .then(|| format!("-target{}mm", (self.scenes.occlusion_target_radius_m * 1000.0).round()));
+            && self.run.scenes.occlusion_target_radius_m != DEFAULT_OCCLUSION_TARGET_RADIUS_M)
+            .then(|| format!("-target{}mm", (self.run.scenes.occlusion_target_radius_m * 1000.0).round()));
         let fidelity = match self.fidelity {
             nbv_sim::config::Fidelity::Paper => String::new(),
             other => format!("-{}", other.name()),
@@ -431,7 +475,7 @@ impl ExperimentBatch {
             self.kind.name(),
             folder.unwrap_or_default(),
             target.unwrap_or_default(),
-            if self.quick { "-quick" } else { "" }
+            if self.run.quick { "-quick" } else { "" }
         ))
     }
 }
@@ -447,31 +491,32 @@ fn run_planned<P: Sync>(
     run: impl Fn(usize, &P) -> Result<TrialLine> + Sync,
     stop: Option<&AtomicBool>,
 ) -> Result<(crate::Finished, PathBuf)> {
+    batch.run.validate()?;
     let kind = batch.kind;
     let out = batch.results_path();
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let done = crate::experiments::batch::done_keys(&out, |line| TrialLine::parse(line).ok().map(|t| t.key()))?;
-    let n = trial_count(kind, batch.quick, &batch.scenes.plants);
+    let n = trial_count(kind, batch.run.quick, &batch.run.scenes.plants);
     let names: Vec<String> = planners.iter().map(&name_of).collect();
     // Trial-major order, so an interrupted sweep has comparable trials for every planner.
     let all: Vec<(usize, usize)> = (0..n).flat_map(|t| (0..planners.len()).map(move |p| (t, p))).collect();
-    let in_shard = |i: &usize| batch.shard.is_none_or(|(k, m)| i % m == k - 1);
+    let in_shard = |i: &usize| batch.run.in_shard(*i);
     let pending: Vec<(usize, usize)> = all
         .iter()
         .enumerate()
         .filter(|(i, _)| in_shard(i))
         .map(|(_, x)| *x)
         .filter(|(t, p)| {
-            !done.contains(&(kind, *t, names[*p].as_str().into(), batch.seed, batch.quick, batch.fidelity))
+            !done.contains(&(kind, *t, names[*p].as_str().into(), batch.run.seed, batch.run.quick, batch.fidelity))
         })
         .collect();
     let total_in_shard = (0..all.len()).filter(in_shard).count();
     eprintln!(
         "{} experiment{}: {} in this shard, {} already in {}, {} to run",
         kind.name(),
-        if batch.quick { " (quick)" } else { "" },
+        batch.run.subset_note(),
         crate::experiments::batch::Noun::TRIALS.count(total_in_shard),
         total_in_shard - pending.len(),
         out.display(),
@@ -491,9 +536,18 @@ fn run_planned<P: Sync>(
     };
     let what = crate::experiments::batch::Noun::TRIALS;
     let finished = match stop {
-        None => crate::experiments::batch::run_batch(&pending, batch.jobs, &out, what, run_job, describe, progress)?,
+        None => {
+            crate::experiments::batch::run_batch(&pending, batch.run.jobs, &out, what, run_job, describe, progress)?
+        }
         Some(stop) => crate::experiments::batch::run_batch_until(
-            &pending, batch.jobs, &out, what, run_job, describe, progress, stop,
+            &pending,
+            batch.run.jobs,
+            &out,
+            what,
+            run_job,
+            describe,
+            progress,
+            stop,
         )?,
     };
     Ok((finished, out))

@@ -24,6 +24,7 @@ use nbv_scan::ScanSettings;
 use nbv_sim::config::{TargetNode, TrialConfig};
 use nbv_sim::registry::PlannerChoice;
 
+use crate::experiments::BatchRun;
 use crate::planners::{PlannerRegistry, PlannerRegistryExt};
 
 use crate::experiments::{NodePlants, Scenes};
@@ -237,18 +238,9 @@ fn run_one(scan: usize, arm: &Arm, plan: &ScanPlan) -> Result<ScanLine> {
 /// plants`'s settings.
 #[derive(Clone, Debug)]
 pub struct PlantScanBatch {
-    /// The `--quick` subset.
-    pub quick: bool,
-    /// The experiment seed.
-    pub seed: u64,
-    /// Shard K of N (1-based).
-    pub shard: Option<(usize, usize)>,
-    /// Scans run at the same time, each on one core.
-    pub jobs: usize,
-    /// The results file (`None`: `results/plants[-<folder>][-views<N>][-height…][-quick].jsonl`).
-    pub out: Option<PathBuf>,
-    /// The plants.
-    pub scenes: Scenes,
+    /// The scans it runs, where and how many at once (the results file's default:
+    /// `results/plants[-<folder>][-views<N>][-height…][-quick].jsonl`).
+    pub run: BatchRun,
     /// Views after view 0 in every arm.
     pub budget: usize,
     /// The mapped region's lowest and highest point, metres (`None`: the scan's default).
@@ -262,17 +254,18 @@ pub struct PlantScanBatch {
 /// Runs (the pending part of) the plant scans with `registry`'s planners, appending one line
 /// per finished scan.
 pub fn run(registry: &PlannerRegistry, args: &PlantScanBatch) -> Result<crate::Finished> {
-    let scenes = &args.scenes;
+    args.run.validate()?;
+    let scenes = &args.run.scenes;
     let budget = args.budget;
     let region_height_m = args.region_height_m.unwrap_or(ScanSettings::default().region_height_m);
     ScanSettings { region_height_m, ..ScanSettings::default() }.validate().context("--scan-region-height-m")?;
     let folder = scenes.plants.folder_suffix();
-    let out = args.out.clone().unwrap_or_else(|| {
+    let out = args.run.out.clone().unwrap_or_else(|| {
         PathBuf::from("results").join(format!(
             "plants{}{}{}.jsonl",
             folder.unwrap_or_default(),
             table_suffix(budget, region_height_m),
-            if args.quick { "-quick" } else { "" }
+            if args.run.quick { "-quick" } else { "" }
         ))
     });
     let arms: Vec<Arm> = args
@@ -286,35 +279,31 @@ pub fn run(registry: &PlannerRegistry, args: &PlantScanBatch) -> Result<crate::F
     let done = crate::experiments::batch::done_keys(&out, |line| {
         serde_json::from_str::<ScanLine>(line).ok().map(|l| l.key())
     })?;
-    let n = scan_count(args.quick, &scenes.plants);
+    let n = scan_count(args.run.quick, &scenes.plants);
     // Scan-major order, so an interrupted batch has comparable scans for every arm.
     let all: Vec<(usize, &Arm)> = (0..n).flat_map(|s| arms.iter().map(move |a| (s, a))).collect();
-    let in_shard: Vec<(usize, &Arm)> = all
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| args.shard.is_none_or(|(k, m)| i % m == k - 1))
-        .map(|(_, x)| *x)
-        .collect();
+    let in_shard: Vec<(usize, &Arm)> =
+        all.iter().enumerate().filter(|(i, _)| args.run.in_shard(*i)).map(|(_, x)| *x).collect();
     let table = table_key(budget, region_height_m);
     let pending: Vec<(usize, &Arm)> = in_shard
         .iter()
         .copied()
-        .filter(|(s, a)| !done.contains(&(*s, a.key.clone(), args.seed, args.quick, table)))
+        .filter(|(s, a)| !done.contains(&(*s, a.key.clone(), args.run.seed, args.run.quick, table)))
         .collect();
     eprintln!(
         "plant scans{}: {} in this shard, {} already in {}, {} to run",
-        if args.quick { " (quick)" } else { "" },
+        args.run.subset_note(),
         crate::experiments::batch::Noun::SCANS.count(in_shard.len()),
         in_shard.len() - pending.len(),
         out.display(),
         pending.len()
     );
-    let plan = ScanPlan { scenes, seed: args.seed, quick: args.quick, budget, region_height_m };
+    let plan = ScanPlan { scenes, seed: args.run.seed, quick: args.run.quick, budget, region_height_m };
     // Running share of the reachable nodes found per arm, for the progress bar.
     let found: std::sync::Mutex<BTreeMap<ArmKey, (f64, usize)>> = Default::default();
     crate::experiments::batch::run_batch(
         &pending,
-        args.jobs,
+        args.run.jobs,
         &out,
         crate::experiments::batch::Noun::SCANS,
         |&(s, arm)| run_one(s, arm, &plan),
