@@ -23,7 +23,7 @@ fn a_missing_file_an_unwritable_path_and_a_bad_scan_field_each_say_their_cause_o
     fails_once(&["run", "--plant-mesh", missing.to_str().unwrap(), "--no-record"], "No such file or directory");
     fails_once(&["plant", "export", "--out", "/nonexistent/x.glb"], "No such file or directory");
     fails_once(&["scan", "--region-height-m", "1.5,0.5", "--no-record"], "scan.region_height_m");
-    // Both kinds of batch check their jobs in one place (the plant scans once did not).
+    // Both kinds of batch check their jobs in one place, before anything runs.
     let out = dir.join("never.jsonl");
     for which in ["nodes", "plants"] {
         fails_once(
