@@ -1,9 +1,11 @@
 //! `gradient_nbv._native`: the Python package's native module. The package's Python layer
-//! (`python/gradient_nbv`) wraps it in typed objects; this module speaks JSON for
-//! configurations and results (the same texts as the command line's files, read and written by
-//! serde, so every float keeps its bits) and numpy for the map.
+//! (`python/gradient_nbv`) wraps it in typed objects; this module hands configurations and
+//! results across as Python objects (dicts and lists with the fields of the command line's JSON
+//! files, in their order, serialised by serde through pythonize, so every float keeps its bits)
+//! and the map and images as numpy arrays.
 //!
-//! Every call that works releases the GIL. A long call (a trial, an experiment) runs on a thread
+//! Every call that works releases the GIL once it has read its Python arguments (a
+//! configuration is read from its dict with the GIL held). A long call (a trial, an experiment) runs on a thread
 //! of its own while the calling thread waits with the GIL released and checks Python's signals
 //! every [`SIGNAL_POLL`]: Ctrl-C stops it as the command line's Ctrl-C does (an experiment lets
 //! its running trials finish, keeping every result written) and raises `KeyboardInterrupt`.
