@@ -151,7 +151,7 @@ pub fn reference_markdown() -> String {
     }
     let mut out = String::from(
         "# CLI reference\n\nEvery command's `--help`, generated from the command line's definition: \
-         `NBV_UPDATE_DOCS=1 cargo test --release --test docs` rewrites this page, and `cargo test` \
+         `NBV_UPDATE_DOCS=1 cargo test --release --test suite docs::` rewrites this page, and `cargo test` \
          fails when it is out of date.\n\n",
     );
     let mut root = command();

@@ -374,7 +374,7 @@ impl RobotConfig {
 /// learning, where episodes must be fast (its fidelity is measured in docs/gymnasium.md). The
 /// learning preset's smaller map changes no score: the ROI coverage, the F1 and every viewpoint
 /// are the same bits as with the full grid at its camera and voxels, and the utility differs
-/// only in its sums' rounding (tests/fidelity.rs).
+/// only in its sums' rounding (tests/suite/fidelity.rs).
 #[derive(
     Clone,
     Copy,

@@ -1,7 +1,7 @@
 //! End-to-end: the ABB IRB 1200 carries the camera — recorded, collision-checked, and never
 //! freezing a trial on a viewpoint it cannot take.
 
-mod common;
+use crate::common;
 
 use common::*;
 

@@ -1,6 +1,6 @@
 //! End-to-end tests of `nbv scan` and `nbv experiment plants` on the real binary.
 
-mod common;
+use crate::common;
 
 use common::{entity_paths, errors_of, run, scratch_dir};
 

@@ -11,7 +11,7 @@ use nbv_lab::trial::{self, RecordTarget, RunOptions};
 use nbv_sim::config::TrialConfig;
 use nbv_sim::{CurrentView, NbvSet};
 
-mod common;
+use crate::common;
 
 /// The app's planner called `name`, with its defaults.
 fn default_spec(name: &str) -> nbv_sim::config::PlannerSpec {

@@ -1,10 +1,10 @@
 //! End-to-end: a planner written outside the app, through `nbv experiment` and `nbv report`.
 //!
 //! The planner is the code of docs/planners.md's "Write your own planner", word for word
-//! (`tests/docs.rs` checks it), and the app runs it the way a crate that uses the app as a
+//! (`tests/suite/docs.rs` checks it), and the app runs it the way a crate that uses the app as a
 //! library would: `nbv_app::cli::run_with`, given the app's planners and this one.
 
-mod common;
+use crate::common;
 
 // docs/planners.md, "Write your own planner": begin
 use bevy::prelude::*;

@@ -2,7 +2,7 @@
 //! preset's per-view results, a folder of plants runs the node protocol, and every kind of bad
 //! file ends with one `error:` line and exit code 1.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,9 +1,9 @@
 //! The user documentation cannot rot: the CLI reference is the command line's own help, every
 //! `nbv ...` command quoted in README.md and docs/*.md parses, every relative link and image
 //! exists, the architecture page's crate list and schedule match the code, and the planner that
-//! docs/planners.md tells how to write is the one `tests/own_planner.rs` runs.
+//! docs/planners.md tells how to write is the one `tests/suite/own_planner.rs` runs.
 //!
-//! `NBV_UPDATE_DOCS=1 cargo test --release --test docs` rewrites the generated parts (docs/cli.md
+//! `NBV_UPDATE_DOCS=1 cargo test --release --test suite docs::` rewrites the generated parts (docs/cli.md
 //! and the architecture page's generated blocks) instead of failing on them.
 
 use std::path::{Path, PathBuf};
@@ -52,7 +52,7 @@ fn check_generated(path: &Path, generated: &str) {
         std::fs::write(path, generated).unwrap();
         return;
     }
-    panic!("{} is out of date: run NBV_UPDATE_DOCS=1 cargo test --release --test docs", path.display());
+    panic!("{} is out of date: run NBV_UPDATE_DOCS=1 cargo test --release --test suite docs::", path.display());
 }
 
 #[test]
@@ -60,10 +60,10 @@ fn the_planner_the_docs_tell_how_to_write_is_the_one_a_test_runs() {
     let page = std::fs::read_to_string(root().join("docs/planners.md")).unwrap();
     let section = &page[page.find("## Write your own planner").expect("the section")..];
     let code = section.split("```rust\n").nth(1).and_then(|c| c.split("```\n").next()).expect("its first Rust block");
-    let test = std::fs::read_to_string(root().join("tests/own_planner.rs")).unwrap();
+    let test = std::fs::read_to_string(root().join("tests/suite/own_planner.rs")).unwrap();
     let begin = "// docs/planners.md, \"Write your own planner\": begin\n";
     let ran = test.split(begin).nth(1).and_then(|t| t.split("// docs/planners.md").next()).expect("the marked block");
-    assert_eq!(ran, code, "docs/planners.md's planner and tests/own_planner.rs's differ");
+    assert_eq!(ran, code, "docs/planners.md's planner and tests/suite/own_planner.rs's differ");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! The references of the tables: the fixed pattern (a floor that reads no map) and the oracle
 //! (a ceiling that reads the ground truth through a seat no other planner has).
 
-mod common;
+use crate::common;
 
 use common::*;
 

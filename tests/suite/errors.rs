@@ -3,7 +3,7 @@
 //! The end-to-end tests' own bad-input cases go through `common::errors_of`, which checks every
 //! `error:` line the same way; these are the cases where a cause used to be printed twice.
 
-mod common;
+use crate::common;
 
 use common::{errors_of, scratch_dir};
 

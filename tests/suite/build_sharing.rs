@@ -1,4 +1,4 @@
-//! The Python test (`tests/python.rs`) builds the native module with `maturin build --release`
+//! The Python test (`tests/suite/python.rs`) builds the native module with `maturin build --release`
 //! into the target directory that `cargo test --release` has just filled, and the README's other
 //! command, `cargo run --release`, builds the app there without dev-dependencies. Cargo reuses a
 //! dependency only when its feature set is the same in both builds; one differing feature low in

@@ -9,7 +9,7 @@ use nbv_lab::planners::PlannerRegistryExt;
 use nbv_lab::trial::{self, RecordTarget, RunOptions};
 use nbv_sim::config::{Fidelity, TrialConfig};
 
-mod common;
+use crate::common;
 
 fn run(config: TrialConfig) -> nbv_sim::TrialResult {
     let options =

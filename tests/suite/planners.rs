@@ -1,6 +1,6 @@
 //! End-to-end: the planners on the paper's occlusion scene.
 
-mod common;
+use crate::common;
 
 use common::*;
 
@@ -57,7 +57,7 @@ fn gradient_uses_one_call_per_view_sampling_ten_random_none() {
         assert_eq!(g["motion_failures"].as_u64().unwrap(), 0);
     }
     // View 0 sees well under half of the ROI; GradientNBV uncovers most of it. (Comparisons
-    // between planners need many trials: see tests/experiments.rs.)
+    // between planners need many trials: see tests/suite/experiments.rs.)
     let g = col(&gradient, "roi_coverage");
     assert!(g[10] > g[0] + 30.0, "gradient coverage {g:?}");
     let s = col(&sampling, "roi_coverage");

@@ -1,6 +1,6 @@
 //! End-to-end: the real `nbv` binary runs trials, records them, and rejects bad input.
 
-mod common;
+use crate::common;
 
 use common::*;
 

@@ -1,7 +1,7 @@
 //! End-to-end: the quick experiment subsets reproduce the paper's qualitative claims, and the
 //! batch runner resumes and shards without losing or repeating trials.
 
-mod common;
+use crate::common;
 
 use std::collections::HashMap;
 
