@@ -256,7 +256,7 @@ class TrialResult:
 
     @property
     def json(self) -> str:
-        """The result as JSON, as ``nbv run --metrics`` writes it (every float's bits kept)."""
+        """The result as JSON text: the fields and values ``nbv run --metrics`` writes (every float's bits kept), in Python's layout."""
         return json.dumps(self.raw, allow_nan=False)
 
     @staticmethod
