@@ -51,7 +51,13 @@ impl Noun {
 ///
 /// Each job runs on one core with Bevy's systems on that same thread: the batch's parallelism
 /// is across jobs, so no core waits on another one's hand-off (with shared pools the two cores
-/// were ~88 % busy). A first Ctrl-C lets the running jobs finish and stops.
+/// were ~88 % busy).
+///
+/// Who stops it: with `stop` `None`, the command line's Ctrl-C (a first one lets the running
+/// jobs finish, and each failure goes to standard error as it comes); with `Some(flag)`, a
+/// library caller that owns the process's Ctrl-C (the Python package) sets the flag, and every
+/// failure, in order, is the returned error's text.
+#[allow(clippy::too_many_arguments)]
 pub fn run_batch<J: Sync, L: Serialize + Send>(
     pending: &[J],
     jobs: usize,
@@ -60,32 +66,19 @@ pub fn run_batch<J: Sync, L: Serialize + Send>(
     run: impl Fn(&J) -> Result<L> + Sync,
     describe: impl Fn(&J) -> String + Sync,
     progress: impl Fn(&L) -> String + Sync,
+    stop: Option<&AtomicBool>,
 ) -> Result<crate::Finished> {
-    let stop = trial::stop_on_ctrl_c("finishing the running jobs, then stopping (Ctrl-C again to abort)…");
-    let (finished, failures) = run_jobs(pending, jobs, out, what, run, describe, progress, &stop)?;
-    for f in &failures {
-        eprintln!("error: {f}");
-    }
-    if !failures.is_empty() {
-        bail!("{} failed", what.count(failures.len()));
-    }
-    Ok(finished)
-}
-
-/// [`run_batch`] for a library caller that owns the process's Ctrl-C (the Python package): it
-/// stops starting jobs once `stop` is set, and a failed job's error (every failure, in order)
-/// is the returned error's text instead of standard error's.
-#[allow(clippy::too_many_arguments)]
-pub fn run_batch_until<J: Sync, L: Serialize + Send>(
-    pending: &[J],
-    jobs: usize,
-    out: &Path,
-    what: Noun,
-    run: impl Fn(&J) -> Result<L> + Sync,
-    describe: impl Fn(&J) -> String + Sync,
-    progress: impl Fn(&L) -> String + Sync,
-    stop: &AtomicBool,
-) -> Result<crate::Finished> {
+    let Some(stop) = stop else {
+        let stop = trial::stop_on_ctrl_c("finishing the running jobs, then stopping (Ctrl-C again to abort)…");
+        let (finished, failures) = run_jobs(pending, jobs, out, what, run, describe, progress, &stop)?;
+        for f in &failures {
+            eprintln!("error: {f}");
+        }
+        if !failures.is_empty() {
+            bail!("{} failed", what.count(failures.len()));
+        }
+        return Ok(finished);
+    };
     let (finished, failures) = run_jobs(pending, jobs, out, what, run, describe, progress, stop)?;
     if !failures.is_empty() {
         bail!("{} failed:\n{}", what.count(failures.len()), failures.join("\n"));

@@ -535,21 +535,8 @@ fn run_planned<P: Sync>(
         format!("mean final coverage % · {}", text.join(" · "))
     };
     let what = crate::experiments::batch::Noun::TRIALS;
-    let finished = match stop {
-        None => {
-            crate::experiments::batch::run_batch(&pending, batch.run.jobs, &out, what, run_job, describe, progress)?
-        }
-        Some(stop) => crate::experiments::batch::run_batch_until(
-            &pending,
-            batch.run.jobs,
-            &out,
-            what,
-            run_job,
-            describe,
-            progress,
-            stop,
-        )?,
-    };
+    let finished =
+        crate::experiments::batch::run_batch(&pending, batch.run.jobs, &out, what, run_job, describe, progress, stop)?;
     Ok((finished, out))
 }
 

@@ -316,6 +316,7 @@ pub fn run(registry: &PlannerRegistry, args: &PlantScanBatch) -> Result<crate::F
             let text: Vec<String> = means.iter().map(|(a, (sum, n))| format!("{a} {:.1}", sum / *n as f64)).collect();
             format!("nodes found % · {}", text.join(" · "))
         },
+        None,
     )
 }
 
